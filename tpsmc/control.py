@@ -1,0 +1,444 @@
+"""The paper's adaptive sliding-mode controllers (pure numerics, no FMI).
+
+One controller covers TPASMC, TPAISMC and TPAISMC with sigma-adaptation:
+
+    u    = u_eq + u_as                                        (12), (21)
+    u_eq = -(sum_i w_i(p) K_i) x                               (10)
+    u_as = -k(t) (C B(p))^-1 sat(sigma / psi)                  (29)
+
+with the sliding surface either conventional, ``sigma = C (x - xd)`` (TPASMC),
+or the integral surface (11)
+
+    sigma = C x(t) - C x(t0) - C int_{t0}^{t} (A(p) x + B(p) u_eq) dtau,
+
+and the adaptive gain either fixed, ``k' = kbar |sigma|`` (13), or the
+sigma-adaptation (22) after Plestan et al. (2010)::
+
+    k' = kbar |sigma| sgn(|sigma| - eps)   if k > mu
+    k' = mu                                if k <= mu
+
+``A(p), B(p)`` and the blended gain come from the TP model (vertex systems and
+weighting functions) and the PDC gains ``K_i``; ``p = P x`` with a constant
+scheduling matrix ``P``.
+
+Sampled-data semantics (SPEC section 6)
+---------------------------------------
+The controller samples ``x(t_k)`` (and ``xd(t_k)``) at each communication
+point, outputs ``u_k`` held over ``[t_k, t_k + h)``, then advances its memory:
+
+* the integral term of (11) is integrated along the *nominal* trajectory
+  predicted from ``x(t_k)`` with the held inputs (``x' = A(p) x + B(p) u_k``,
+  integrand ``A(p) x + B(p) u_eq,k``), classical RK4 on ``ceil(h /
+  internal_step)`` substeps.  This is the paper's reading of the integral as a
+  "trajectory of the nominal system" (Remark 1) made exact for a held input:
+  without uncertainty and disturbance ``sigma`` stays zero to round-off;
+* the adaptive gain is advanced by one explicit Euler step with
+  ``sigma(t_k)``: ``k_{k+1} = k_k + h k'(sigma_k, k_k)``.
+
+Both converge to the continuous-time laws as ``h -> 0``.
+
+The memory (``x(t0)``, the integral term, ``k``, time, step count) is an
+explicit :class:`ControllerState`; :class:`AdaptiveSMC` itself holds only
+constant data, so a state can be copied, saved and restored exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from .errors import ControllerError, DimensionError, DomainError, SlidingSurfaceError
+
+__all__ = [
+    "Surface", "Adaptation", "SMCParams", "ControllerState", "ControlOutput",
+    "AdaptiveSMC", "sat",
+]
+
+
+class Surface(IntEnum):
+    """Sliding surface type (integer codes are the FMU parameter values)."""
+
+    CONVENTIONAL = 0  #: sigma = C (x - xd)            (TPASMC)
+    INTEGRAL = 1      #: integral surface (11)          (TPAISMC)
+
+
+class Adaptation(IntEnum):
+    """Adaptation law of the switching gain k (integer codes are the FMU values)."""
+
+    FIXED = 0   #: k' = 0
+    LINEAR = 1  #: k' = kbar |sigma|                   (13)
+    SIGMA = 2   #: sigma-adaptation                    (22)
+
+
+def _enum(enum_type, value, name):
+    try:
+        if isinstance(value, str):
+            return enum_type[value.upper()]
+        if int(value) != value:
+            raise ValueError
+        return enum_type(int(value))
+    except (KeyError, ValueError, TypeError):
+        allowed = ", ".join(f"{m.value} ({m.name.lower()})" for m in enum_type)
+        raise ControllerError(f"{name} = {value!r} is not allowed; allowed: {allowed}") from None
+
+
+def sat(s: float) -> float:
+    """Boundary-layer saturation (29): ``s`` for ``|s| <= 1``, ``sign(s)`` otherwise."""
+    return s if -1.0 <= s <= 1.0 else (1.0 if s > 0.0 else -1.0)
+
+
+@dataclass(frozen=True)
+class SMCParams:
+    """Sliding-surface and adaptation constants.
+
+    Attributes
+    ----------
+    C : 1-D array_like, length n
+        Sliding-surface row vector.
+    k0 : float
+        Initial switching gain k(t0) >= 0.
+    kbar : float
+        Adaptation rate >= 0 of (13) and (22).
+    psi : float
+        Boundary-layer width >= 0; 0 means the plain signum.
+    eps, mu : float
+        Constants >= 0 of the sigma-adaptation (22).
+    surface : Surface or int or str
+    adaptation : Adaptation or int or str
+    internal_step : float
+        Largest RK4 substep (s) of the nominal prediction of the integral term.
+    """
+
+    C: tuple
+    k0: float
+    kbar: float = 0.0
+    psi: float = 0.0
+    eps: float = 0.0
+    mu: float = 0.0
+    surface: Surface = Surface.INTEGRAL
+    adaptation: Adaptation = Adaptation.LINEAR
+    internal_step: float = 1e-3
+
+    def __post_init__(self):
+        C = np.asarray(self.C, dtype=float).reshape(-1)
+        if C.size == 0:
+            raise DimensionError("C must have at least one entry, got an empty array")
+        if not np.all(np.isfinite(C)):
+            raise ControllerError(f"C must be finite, got {C.tolist()}")
+        if not np.any(C):
+            raise SlidingSurfaceError("C = 0 gives C B(p) = 0: the surface must be nonzero")
+        object.__setattr__(self, "C", tuple(float(c) for c in C))
+        for name in ("k0", "kbar", "psi", "eps", "mu"):
+            v = getattr(self, name)
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise ControllerError(f"{name} must be a real number, got {v!r}") from None
+            if not math.isfinite(v) or v < 0.0:
+                raise ControllerError(f"{name} must be finite and >= 0, got {v!r}")
+            object.__setattr__(self, name, v)
+        step = self.internal_step
+        if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0.0):
+            raise ControllerError(f"internal_step must be finite and > 0 s, got {step!r}")
+        object.__setattr__(self, "internal_step", float(step))
+        object.__setattr__(self, "surface", _enum(Surface, self.surface, "surface"))
+        object.__setattr__(self, "adaptation", _enum(Adaptation, self.adaptation, "adaptation"))
+
+    def replace(self, **changes) -> "SMCParams":
+        """Validated copy with ``changes`` (unknown names raise TypeError)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return {"C": list(self.C), "k0": self.k0, "kbar": self.kbar, "psi": self.psi,
+                "eps": self.eps, "mu": self.mu, "surface": self.surface.name.lower(),
+                "adaptation": self.adaptation.name.lower(),
+                "internal_step": self.internal_step}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SMCParams":
+        return cls(**d)
+
+
+@dataclass
+class ControllerState:
+    """The controller's memory; everything :class:`AdaptiveSMC` needs to continue.
+
+    Attributes
+    ----------
+    t : float
+        Time of the next sample.
+    k : float
+        Adaptive switching gain.
+    integral : 1-D array, length n
+        ``int_{t0}^{t} (A(p) x + B(p) u_eq) dtau`` of (11).
+    x_init : 1-D array or None
+        ``x(t0)``, captured at the first :meth:`AdaptiveSMC.advance`.
+    n_steps : int
+        Number of communication steps taken.
+    """
+
+    t: float
+    k: float
+    integral: np.ndarray
+    x_init: np.ndarray | None = None
+    n_steps: int = 0
+
+    def copy(self) -> "ControllerState":
+        return ControllerState(self.t, self.k, self.integral.copy(),
+                               None if self.x_init is None else self.x_init.copy(), self.n_steps)
+
+    def to_dict(self) -> dict:
+        """JSON-serializable form (floats round-trip exactly through ``repr``)."""
+        return {"t": self.t, "k": self.k, "integral": self.integral.tolist(),
+                "x_init": None if self.x_init is None else self.x_init.tolist(),
+                "n_steps": self.n_steps}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ControllerState":
+        x_init = d.get("x_init")
+        return cls(float(d["t"]), float(d["k"]), np.array(d["integral"], dtype=float),
+                   None if x_init is None else np.array(x_init, dtype=float), int(d["n_steps"]))
+
+    def __eq__(self, other):
+        if not isinstance(other, ControllerState):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+
+class ControlOutput(NamedTuple):
+    """Controller outputs at one sample."""
+
+    u: float
+    u_eq: float
+    u_as: float
+    sigma: float
+    k: float
+
+
+class AdaptiveSMC:
+    """TP-PDC equivalent control plus adaptive (integral) sliding-mode control.
+
+    Parameters
+    ----------
+    A : 3-D array_like, shape (r, n, n)
+        Vertex system matrices of the TP model.
+    B : 3-D array_like, shape (r, n, 1)
+        Vertex input matrices (single input).
+    K : 3-D array_like, shape (r, 1, n)
+        PDC gains, one per vertex.
+    weights : callable
+        ``weights(p) -> (r,)`` vertex weights at the scheduling parameter ``p``
+        (e.g. ``TPModel.vertex_weights``); it raises for ``p`` outside its domain.
+    scheduling : 2-D array_like, shape (N, n)
+        ``p = scheduling @ x``.
+    params : SMCParams
+
+    Notes
+    -----
+    Works for any TP model with ``n`` states and one input.  Use
+    :meth:`from_design` to build it from a ``TPModel`` and a ``PDCDesign``.
+    """
+
+    def __init__(self, A, B, K, weights: Callable, scheduling, params: SMCParams):
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float)
+        K = np.asarray(K, dtype=float)
+        if A.ndim != 3 or A.shape[1] != A.shape[2]:
+            raise DimensionError(f"A must have shape (r, n, n), got {A.shape}")
+        r, n, _ = A.shape
+        if B.ndim == 2:
+            B = B[:, :, None]
+        if B.shape != (r, n, 1):
+            raise DimensionError(
+                f"B must have shape (r, n, 1) = ({r}, {n}, 1) for a single-input plant, got {B.shape}")
+        if K.ndim == 2:
+            K = K[:, None, :]
+        if K.shape != (r, 1, n):
+            raise DimensionError(f"K must have shape (r, 1, n) = ({r}, 1, {n}), got {K.shape}")
+        for name, arr in (("A", A), ("B", B), ("K", K)):
+            if not np.all(np.isfinite(arr)):
+                raise ControllerError(f"{name} must be finite; got non-finite entries in {name}")
+        P = np.asarray(scheduling, dtype=float)
+        if P.ndim != 2 or P.shape[1] != n:
+            raise DimensionError(f"scheduling must have shape (N, n) with n = {n}, got {P.shape}")
+        if len(params.C) != n:
+            raise DimensionError(f"C must have n = {n} entries, got {len(params.C)}")
+        self.params = params
+        self.n_states = n
+        self.n_vertices = r
+        self.A = A
+        self.B = B
+        self.K = K
+        self.scheduling = P
+        self._weights = weights
+        self._A = A.reshape(r, n * n)
+        self._B = B.reshape(r, n)
+        self._K = K.reshape(r, n)
+        self._C = np.array(params.C)
+        self._ident_sched = None
+        # p = x[idx] when the scheduling matrix only selects states (the common case)
+        rows = []
+        for row in P:
+            nz = np.flatnonzero(row)
+            if len(nz) == 1 and row[nz[0]] == 1.0:
+                rows.append(int(nz[0]))
+            else:
+                rows = None
+                break
+        self._select = rows
+        # Assumption 2 on every vertex: C B_i; the blended C B(p) is checked at use
+        self._CB = self._B @ self._C
+
+    @classmethod
+    def from_design(cls, model, design, scheduling, params: SMCParams, *, outside: str = "error"):
+        """Build from a ``TPModel`` (``vertex_matrices``, ``vertex_weights``) and a ``PDCDesign``."""
+        A, B = model.vertex_matrices()
+        if outside not in ("error", "clamp"):
+            raise ValueError(f"outside must be 'error' or 'clamp', got {outside!r}")
+        weights = (lambda p: model.vertex_weights(p, outside=outside))
+        return cls(A, B, design.K, weights, scheduling, params)
+
+    def with_params(self, params: SMCParams) -> "AdaptiveSMC":
+        """The same TP model and gains with other surface/adaptation constants."""
+        return AdaptiveSMC(self.A, self.B, self.K, self._weights, self.scheduling, params)
+
+    def with_gains(self, K) -> "AdaptiveSMC":
+        """The same controller with other PDC gains ``K`` (r, 1, n)."""
+        return AdaptiveSMC(self.A, self.B, K, self._weights, self.scheduling, self.params)
+
+    # -- pieces --------------------------------------------------------------
+    def scheduling_parameter(self, x: np.ndarray) -> np.ndarray:
+        if self._select is not None:
+            return x[self._select]
+        return self.scheduling @ x
+
+    def vertex_weights(self, x: np.ndarray) -> np.ndarray:
+        p = self.scheduling_parameter(x)
+        try:
+            return self._weights(p)
+        except ValueError as exc:
+            raise DomainError(f"scheduling parameter p = {p.tolist()} from x = {x.tolist()}: {exc}") from exc
+
+    def _check_x(self, x, name="x") -> np.ndarray:
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.size != self.n_states:
+            raise DimensionError(f"{name} must have n = {self.n_states} entries, got {x.size}")
+        if not np.all(np.isfinite(x)):
+            raise ControllerError(f"{name} must be finite, got {x.tolist()}")
+        return x
+
+    def initial_state(self, t0: float = 0.0) -> ControllerState:
+        """Fresh memory at ``t0``: ``k = k0``, zero integral, ``x(t0)`` taken at the first step."""
+        return ControllerState(float(t0), self.params.k0, np.zeros(self.n_states), None, 0)
+
+    def _law(self, state: ControllerState, x: np.ndarray, xd, w: np.ndarray):
+        """Outputs and the blended B(p) at sample x with vertex weights w."""
+        prm = self.params
+        C = self._C
+        Bp = w @ self._B
+        CB = float(C @ Bp)
+        scale = float(np.abs(C).sum() * np.abs(Bp).sum())
+        if not (abs(CB) > 1e-12 * scale and abs(CB) > 0.0):
+            p = self.scheduling_parameter(x)
+            raise SlidingSurfaceError(
+                f"C B(p) = {CB!r} at p = {p.tolist()} is not invertible (Assumption 2); "
+                f"choose C with C B(p) != 0 over the whole domain")
+        u_eq = -float((w @ self._K) @ x)
+        if prm.surface is Surface.CONVENTIONAL:
+            sigma = float(C @ x) if xd is None else float(C @ (x - xd))
+        else:
+            x_init = x if state.x_init is None else state.x_init
+            sigma = float(C @ (x - x_init - state.integral))
+        k = state.k
+        if prm.psi > 0.0:
+            switch = sat(sigma / prm.psi)
+        else:
+            switch = (sigma > 0.0) - (sigma < 0.0)
+        u_as = -k * switch / CB
+        return ControlOutput(u_eq + u_as, u_eq, u_as, sigma, k), Bp
+
+    def output(self, state: ControllerState, x, xd=None) -> ControlOutput:
+        """The control outputs at sample ``x`` (and reference ``xd``) for ``state``.
+
+        ``xd`` only enters the conventional surface; None means 0.
+        """
+        x = self._check_x(x)
+        if xd is not None:
+            xd = self._check_x(xd, "xd")
+        return self._law(state, x, xd, self.vertex_weights(x))[0]
+
+    def k_rate(self, sigma: float, k: float) -> float:
+        """``k'`` of the selected adaptation law."""
+        prm = self.params
+        if prm.adaptation is Adaptation.FIXED:
+            return 0.0
+        a = abs(sigma)
+        if prm.adaptation is Adaptation.LINEAR:
+            return prm.kbar * a
+        if k > prm.mu:
+            d = a - prm.eps
+            return prm.kbar * a * ((d > 0.0) - (d < 0.0))
+        return prm.mu
+
+    def step(self, state: ControllerState, x, xd, h: float) -> tuple[ControlOutput, ControllerState]:
+        """Outputs at ``x`` and the state advanced over the hold interval ``h``.
+
+        Returns ``(output, new_state)``; ``state`` is not modified.
+        """
+        x = self._check_x(x)
+        if xd is not None:
+            xd = self._check_x(xd, "xd")
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
+            raise ControllerError(f"communication step h must be finite and > 0 s, got {h!r}")
+        w = self.vertex_weights(x)
+        out, Bp = self._law(state, x, xd, w)
+        x_init = x.copy() if state.x_init is None else state.x_init
+        integral = state.integral
+        if self.params.surface is Surface.INTEGRAL:
+            integral = integral + self._nominal_integral(x, w, out.u_eq, out.u_as, h)
+        k = state.k + h * self.k_rate(out.sigma, state.k)
+        if not math.isfinite(k) or not np.all(np.isfinite(integral)):
+            raise ControllerError(
+                f"controller memory became non-finite at t = {state.t!r} s (k = {k!r}, "
+                f"integral = {np.asarray(integral).tolist()})")
+        n_steps = state.n_steps + 1
+        new = ControllerState(state.t + h, k, integral, x_init, n_steps)
+        return out, new
+
+    def advance(self, state: ControllerState, x, xd, h: float) -> ControllerState:
+        """The state after holding the output for ``x`` over ``h`` (see :meth:`step`)."""
+        return self.step(state, x, xd, h)[1]
+
+    def _nominal_integral(self, x, w0, u_eq, u_as, h):
+        """int over [t, t+h] of A(p) xh + B(p) u_eq along xh' = A(p) xh + B(p) (u_eq + u_as)."""
+        n = self.n_states
+        nsub = max(1, math.ceil(h / self.params.internal_step * (1.0 - 1e-12)))
+        dt = h / nsub
+        Am, Bm = self._A, self._B
+
+        def f(xh, w):
+            Ap = (w @ Am).reshape(n, n)
+            Bp = w @ Bm
+            z = Ap @ xh + Bp * u_eq
+            return z + Bp * u_as, z
+
+        xh = x
+        acc = np.zeros(n)
+        w = w0
+        for i in range(nsub):
+            if i:
+                w = self.vertex_weights(xh)
+            d1, z1 = f(xh, w)
+            x2 = xh + (0.5 * dt) * d1
+            d2, z2 = f(x2, self.vertex_weights(x2))
+            x3 = xh + (0.5 * dt) * d2
+            d3, z3 = f(x3, self.vertex_weights(x3))
+            x4 = xh + dt * d3
+            d4, z4 = f(x4, self.vertex_weights(x4))
+            xh = xh + (dt / 6.0) * (d1 + 2.0 * (d2 + d3) + d4)
+            acc = acc + (dt / 6.0) * (z1 + 2.0 * (z2 + z3) + z4)
+        return acc

@@ -1,0 +1,30 @@
+"""Exception hierarchy of tpsmc: a few domain errors over the built-ins."""
+
+__all__ = [
+    "TPSMCError", "DimensionError", "DomainError", "InfeasibleDesignError",
+    "ControllerError", "SlidingSurfaceError", "PlantDivergedError",
+]
+
+
+class TPSMCError(Exception):
+    """Base class of all tpsmc errors."""
+
+
+class DimensionError(TPSMCError, ValueError):
+    """An array has the wrong shape or size."""
+
+
+class DomainError(TPSMCError, ValueError):
+    """A value lies outside the domain where it is defined."""
+
+
+class ControllerError(TPSMCError, ValueError):
+    """The controller cannot produce a valid control signal."""
+
+
+class SlidingSurfaceError(ControllerError):
+    """C B(p) is not invertible (Assumption 2 of the paper is violated)."""
+
+
+class PlantDivergedError(TPSMCError, ArithmeticError):
+    """The plant state became non-finite or left the admissible range."""
