@@ -57,10 +57,11 @@ def step_plant(rhs, params, disturbance, t: float, x: np.ndarray, u: float, h: f
     n = n_substeps(h, internal_step)
     dt = h / n
     x = np.asarray(x, dtype=float)
-    for i in range(n):
-        ti = t + i * dt
-        w = 0.0 if disturbance is None else disturbance(ti + 0.5 * dt)
-        x = rk4_step(lambda tt, xx: rhs(tt, xx, u, w, params), ti, x, dt)
+    with np.errstate(over="ignore", invalid="ignore"):  # divergence is reported below
+        for i in range(n):
+            ti = t + i * dt
+            w = 0.0 if disturbance is None else disturbance(ti + 0.5 * dt)
+            x = rk4_step(lambda tt, xx: rhs(tt, xx, u, w, params), ti, x, dt)
     if not np.all(np.isfinite(x)):
         raise PlantDivergedError(
             f"plant state became non-finite in the step from t = {t!r} s to {t + h!r} s "
