@@ -28,3 +28,30 @@ class SlidingSurfaceError(ControllerError):
 
 class PlantDivergedError(TPSMCError, ArithmeticError):
     """The plant state became non-finite or left the admissible range."""
+
+
+class InfeasibleDesignError(TPSMCError, ValueError):
+    """The PDC design LMIs have no (verified) solution.
+
+    Attributes
+    ----------
+    family : str or None
+        The constraint family that failed: ``"decay"`` (Theorem 2) or
+        ``"input"`` (Theorem 3).
+    suggestion : str or None
+        What to relax, e.g. ``"lower alpha"``.
+    """
+
+    def __init__(self, message: str, *, family: str | None = None,
+                 suggestion: str | None = None):
+        super().__init__(message)
+        self.family = family
+        self.suggestion = suggestion
+
+
+class ModelError(TPSMCError, ValueError):
+    """An LPV model returned unusable values: non-finite entries, or entries that
+    contradict its dependency mask."""
+
+
+__all__.append("ModelError")

@@ -1,0 +1,901 @@
+"""Parallel distributed compensation (PDC) design by LMIs (SPEC section 3).
+
+Theorems 2 and 3 of Zhao, Sun, Li (2013), after Tanaka and Wang and TPtool's
+``lmi_asym_decay`` / ``lmi_input``.  For a polytopic model
+``x' = sum_i w_i(p) (A_i x + B_i u)`` find ``X = X^T > 0`` and ``M_i`` (one per
+vertex) such that, with ``L_i(X, M) = X A_i^T + A_i X - M^T B_i^T - B_i M``,
+
+* decay rate ``alpha``, every vertex (strict)::
+
+      L_i(X, M_i) + 2 alpha X < 0
+
+* decay rate ``alpha``, every pair ``i < s`` whose weights overlap (non-strict)::
+
+      L_i(X, M_s) + L_s(X, M_i) + 4 alpha X <= 0
+
+* input constraint (Theorem 3), when ``gamma`` and ``phi`` are given::
+
+      phi^2 I <= X,    [[X, M_i^T], [M_i, gamma^2 I]] >= 0
+
+The gains are ``K_i = M_i X^-1`` and the equivalent control is
+``u_eq = -(sum_i w_i K_i) x``, so ``V = x^T X^-1 x`` decays at least as
+``exp(-2 alpha t)`` and, for ``||x(0)|| <= phi``, ``||u_eq(t)|| <= gamma``.
+
+Objective (our decision, SPEC section 3 leaves it open)
+-------------------------------------------------------
+The LMIs alone do not fix a solution, and the obvious objective, the largest
+common margin ``t`` with every LMI ``<= -t I``, is ill-posed here: the decay
+LMIs are homogeneous in ``(X, M)`` so ``t`` is unbounded unless ``X`` is capped,
+a cap on ``X`` changes which ``alpha`` are feasible (with ``X <= I`` and
+``phi^2 I <= X`` the paper's Figs 3-6 setting becomes infeasible), and the
+margin does not pin down ``M``, so an interior-point solver may return
+needlessly large gains (the paper's plant has ``B = [0, 0, 3]^T``: ``M``
+shapes the third row of every LMI freely).  We solve
+instead the *minimum-effort* design::
+
+    minimize   sum_i eta_i
+    subject to X >= s I,
+               [[X, M_i^T], [M_i, eta_i I]] >= 0          (every vertex)
+               eta_i <= gamma^2                            (if gamma, phi given)
+               the decay LMIs at the design rate alpha + delta
+
+with ``s = phi^2`` (or ``s = 1`` without the input constraint) and
+``delta = DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS``.  ``eta_i`` bounds
+``max ||K_i x||^2`` over the invariant ellipsoid ``x^T X^-1 x <= 1``, which
+contains the ball of radius ``sqrt(s)``: the objective is the worst-case
+control effort for initial states in that ball, so the design uses the
+smallest gains that meet the decay rate.  The problem is bounded below and
+scale-consistent: without the input constraint the gains do not depend on
+``s``; with it, ``gamma`` and ``phi`` enter only through ``gamma / phi``.
+
+Imposing the decay LMIs at ``alpha + delta`` makes the strict vertex LMIs at
+``alpha`` hold with margin at least ``2 delta lambda_min(X)``, whatever the
+solver's accuracy.  The non-strict input constraints are tightened by the
+relative amount ``INPUT_MARGIN_REL`` for the same reason.  The problem is
+solved on the normalized scale ``X >= I`` and rescaled by ``s`` afterwards.
+A minimum-effort design is tight: its certified decay rate is about
+``alpha + delta``, not more.
+
+Verification
+------------
+After solving, ``K_i = M_i X^-1`` is recomputed, ``M_i`` is rebuilt as
+``K_i X`` and every LMI is evaluated with numpy.  The *margin* of an LMI is
+how far it is from being violated, in the LMI's own units (those of ``X``):
+
+* ``X_posdef``: ``lambda_min(X)``; strict, needs ``> tol``;
+* ``decay_vertex``: ``-lambda_max(L_i(X, M_i) + 2 alpha X)``; strict, ``> tol``;
+* ``decay_pair``: ``-lambda_max(L_i(X, M_s) + L_s(X, M_i) + 4 alpha X)``;
+  ``>= -tol``;
+* ``input_X``: ``lambda_min(X - phi^2 I)``; ``>= -tol``;
+* ``input_M``: ``lambda_min([[X, M_i^T], [M_i, gamma^2 I]])``; ``>= -tol``;
+
+so a margin ``>= 0`` always means "satisfied".  ``tol`` is ``VERIFY_RTOL``
+times a norm bound of the LMI's terms.  A design that fails verification with
+every solver tried raises :class:`~tpsmc.errors.InfeasibleDesignError`.
+
+References
+----------
+G. Zhao, K. Sun, H. Li, The Scientific World Journal 2013, 726963, Theorems 2-3.
+K. Tanaka, H. O. Wang, *Fuzzy Control Systems Design and Analysis*, Wiley 2001,
+chapter 3 (decay rate and input constraint LMIs).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import numbers
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import DimensionError, DomainError, InfeasibleDesignError
+
+__all__ = [
+    "PDCDesign", "design_pdc", "overlapping_pairs", "verify_pdc",
+    "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS", "INPUT_MARGIN_REL", "VERIFY_RTOL",
+    "OVERLAP_TOL", "DEFAULT_SOLVERS", "SCS_SETTINGS",
+]
+
+#: Relative part of the decay-rate margin: the LMIs are imposed at
+#: ``alpha + DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS``.
+DECAY_MARGIN_REL = 0.01
+#: Absolute part of the decay-rate margin (1/s).
+DECAY_MARGIN_ABS = 1e-3
+#: Relative tightening of ``phi^2 I <= X`` and ``eta_i <= gamma^2``.
+INPUT_MARGIN_REL = 1e-6
+#: Verification tolerance, relative to a norm bound of each LMI's terms.  The
+#: LMIs are evaluated from the recomputed K and X, so the only error left is
+#: floating-point rounding (about ``n * 1e-16`` relative): 1e-10 is generous.
+VERIFY_RTOL = 1e-10
+#: A weight counts as positive above this value (weights lie in [0, 1]).
+OVERLAP_TOL = 1e-10
+#: Solvers tried in order when ``solver`` is None.
+DEFAULT_SOLVERS = ("CLARABEL", "SCS")
+#: SCS settings: its default accuracy (1e-4) can return slightly infeasible points.
+SCS_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 50_000}
+
+_FAMILIES = ("X_posdef", "decay_vertex", "decay_pair", "input_X", "input_M")
+_STRICT = frozenset({"X_posdef", "decay_vertex"})
+_ACCEPTED_STATUS = ("optimal", "optimal_inaccurate")
+_FORMAT = "tpsmc.pdc/1"
+_OPTIONAL_FLOATS = ("design_rate", "certified_rate", "input_gain_bound", "solve_time",
+                    "solver_time")
+
+
+def _nan_to_none(v: float):
+    return None if math.isnan(v) else float(v)
+
+
+# ---------------------------------------------------------------------------
+# result object
+
+
+@dataclass(frozen=True, eq=False)
+class PDCDesign:
+    """A verified PDC design: gains, Lyapunov matrix and the checked margins.
+
+    Attributes
+    ----------
+    K : 3D array, shape (r, m, n)
+        Vertex gains ``K_i = M_i X^-1``; the control is ``u = -(sum_i w_i K_i) x``.
+    X : 2D array, shape (n, n)
+        ``X = X^T > 0``; ``V = x^T X^-1 x`` is the Lyapunov function.
+    M : 3D array, shape (r, m, n)
+        ``M_i = K_i X`` (recomputed from K and X, as verified).
+    alpha, gamma, phi : float (gamma, phi may be None)
+        The requested decay rate and input constraint.
+    solver : str
+        The cvxpy solver whose solution was accepted.
+    status : str
+        Its cvxpy status.
+    objective : float
+        ``sum_i eta_i`` at the solution, in the units of ``X`` (see the module
+        docstring); ``eta_i >= max ||K_i x||^2`` over ``x^T X^-1 x <= 1``.
+    margins : dict of str to float
+        Worst margin per LMI family (``"X_posdef"``, ``"decay_vertex"``,
+        ``"decay_pair"``, ``"input_X"``, ``"input_M"``; families that were not
+        imposed are absent).  ``>= 0`` means satisfied; see the module docstring.
+    pairs : tuple of (int, int)
+        Vertex pairs ``i < s`` whose pair LMI was imposed.
+    details : tuple of dict
+        One record per LMI: ``{"family", "index", "margin", "tol"}``.
+    design_rate : float
+        The decay rate the LMIs were imposed at, ``alpha + delta``.
+    certified_rate : float
+        Largest decay rate for which the LMIs hold at this (X, K): the
+        verified guarantee ``V(t) <= V(0) exp(-2 certified_rate t)``.
+    input_gain_bound : float
+        Guaranteed ``sup ||u_eq(t)|| / ||x(0)||``:
+        ``max_i sqrt(lambda_max(K_i X K_i^T) / lambda_min(X))``; the input
+        constraint holds for every ``gamma / phi`` at least this large.
+    solve_time : float
+        Wall-clock seconds of the accepted solve (cvxpy compilation included).
+    solver_time : float
+        The solver's own time for it, as cvxpy reports it (NaN if unknown).
+    """
+
+    K: np.ndarray
+    X: np.ndarray
+    M: np.ndarray
+    alpha: float
+    gamma: float | None
+    phi: float | None
+    solver: str
+    status: str
+    objective: float
+    margins: dict
+    pairs: tuple
+    details: tuple = ()
+    design_rate: float = math.nan
+    certified_rate: float = math.nan
+    input_gain_bound: float = math.nan
+    solve_time: float = math.nan
+    solver_time: float = math.nan
+
+    def __post_init__(self):
+        for name in ("K", "X", "M"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        if self.K.ndim != 3 or self.M.shape != self.K.shape:
+            raise DimensionError(
+                f"K and M must both have shape (r, m, n); got K {self.K.shape}, M {self.M.shape}")
+        n = self.K.shape[2]
+        if self.X.shape != (n, n):
+            raise DimensionError(f"X must have shape ({n}, {n}) to match K; got {self.X.shape}")
+        object.__setattr__(self, "pairs", tuple((int(i), int(s)) for i, s in self.pairs))
+        object.__setattr__(self, "margins", {str(k): float(v) for k, v in self.margins.items()})
+        object.__setattr__(self, "details", tuple(dict(d) for d in self.details))
+
+    @property
+    def n_vertices(self) -> int:
+        """Number of vertex systems r."""
+        return self.K.shape[0]
+
+    @property
+    def n_lmis(self) -> int:
+        """Number of LMIs of the design (X > 0 included)."""
+        return len(self.details)
+
+    def gain(self, w) -> np.ndarray:
+        """Blended gain ``sum_i w_i K_i``.
+
+        Parameters
+        ----------
+        w : array_like, shape (r,) or (..., r)
+            Vertex weights (convex weights of the TP model at a point).
+
+        Returns
+        -------
+        K : array, shape (m, n) or (..., m, n)
+        """
+        w = np.asarray(w, dtype=float)
+        r = self.n_vertices
+        if w.ndim == 0 or w.shape[-1] != r:
+            raise DimensionError(
+                f"weights w must have shape ({r},) or (..., {r}) for {r} vertices; got {w.shape}")
+        if not np.all(np.isfinite(w)):
+            raise DomainError(f"weights w must be finite; got {w.tolist()}")
+        return np.tensordot(w, self.K, axes=([-1], [0]))
+
+    def to_dict(self) -> dict:
+        """JSON-able dict: lists and floats; None for ``gamma``/``phi`` when absent
+        and for an unknown (NaN) optional figure such as ``solver_time``."""
+        return {
+            "format": _FORMAT,
+            "K": self.K.tolist(), "X": self.X.tolist(), "M": self.M.tolist(),
+            "alpha": self.alpha, "gamma": self.gamma, "phi": self.phi,
+            "solver": self.solver, "status": self.status, "objective": self.objective,
+            "margins": dict(self.margins),
+            "pairs": [list(p) for p in self.pairs],
+            "details": [{"family": d["family"], "index": list(d["index"]),
+                         "margin": float(d["margin"]), "tol": float(d["tol"])}
+                        for d in self.details],
+            **{k: _nan_to_none(getattr(self, k)) for k in _OPTIONAL_FLOATS},
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PDCDesign":
+        """Inverse of :meth:`to_dict`."""
+        if not isinstance(data, dict):
+            raise TypeError(f"from_dict expects a dict, got {type(data).__name__}")
+        fmt = data.get("format", _FORMAT)
+        if fmt != _FORMAT:
+            raise DomainError(f"unknown PDC design format {fmt!r}; allowed: {_FORMAT!r}")
+        required = ("K", "X", "M", "alpha", "gamma", "phi", "solver", "status",
+                    "objective", "margins", "pairs")
+        missing = [k for k in required if k not in data]
+        if missing:
+            raise DomainError(f"PDC design dict lacks the keys {missing}")
+        opt = {k: math.nan if data[k] is None else data[k]
+               for k in _OPTIONAL_FLOATS if k in data}
+        details = tuple({"family": d["family"], "index": tuple(int(i) for i in d["index"]),
+                         "margin": float(d["margin"]), "tol": float(d["tol"])}
+                        for d in data.get("details", ()))
+        return cls(
+            K=np.asarray(data["K"], dtype=float), X=np.asarray(data["X"], dtype=float),
+            M=np.asarray(data["M"], dtype=float), alpha=float(data["alpha"]),
+            gamma=None if data["gamma"] is None else float(data["gamma"]),
+            phi=None if data["phi"] is None else float(data["phi"]),
+            solver=str(data["solver"]), status=str(data["status"]),
+            objective=float(data["objective"]), margins=dict(data["margins"]),
+            pairs=tuple(tuple(p) for p in data["pairs"]), details=details,
+            **{k: float(v) for k, v in opt.items()})
+
+
+# ---------------------------------------------------------------------------
+# input handling
+
+
+def _check_matrix(name: str, a, shape: tuple | None = None) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DimensionError(f"{name} must be a numeric array; got {a!r} ({exc})") from None
+    if shape is not None and arr.shape != shape:
+        raise DimensionError(f"{name} has shape {arr.shape}; expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DomainError(f"{name} must have finite entries only; got {arr.tolist()}")
+    return arr
+
+
+def _stacked(A, B) -> tuple[np.ndarray, np.ndarray]:
+    A = _check_matrix("A", A)
+    if A.ndim != 3 or A.shape[1] != A.shape[2] or A.shape[0] < 1 or A.shape[1] < 1:
+        raise DimensionError(
+            f"stacked vertex matrices A must have shape (r, n, n) with r, n >= 1; got {A.shape}")
+    r, n, _ = A.shape
+    B = _check_matrix("B", B)
+    if B.shape == (r, n):
+        B = B[:, :, None]
+    if B.ndim != 3 or B.shape[:2] != (r, n) or B.shape[2] < 1:
+        raise DimensionError(
+            f"stacked vertex matrices B must have shape ({r}, {n}, m) to match A {A.shape}; "
+            f"got {B.shape}")
+    return A, B
+
+
+def _safe_ndim(a) -> int:
+    """ndim of ``a`` as an array, or -1 when it is ragged (e.g. a pair (A_i, B_i))."""
+    try:
+        return np.asarray(a, dtype=float).ndim
+    except (TypeError, ValueError):
+        return -1
+
+
+def _vertices(obj) -> tuple[np.ndarray, np.ndarray, Any]:
+    """(A (r,n,n), B (r,n,m), U or None) from a TP model, pairs or stacked arrays."""
+    if hasattr(obj, "vertex_matrices") and callable(obj.vertex_matrices):
+        A, B = obj.vertex_matrices()
+        A, B = _stacked(A, B)
+        return A, B, getattr(obj, "U", None)
+    if isinstance(obj, np.ndarray) or not isinstance(obj, Sequence) or len(obj) == 0:
+        raise DimensionError(
+            "model_or_vertices must be a TP model (with vertex_matrices()), a non-empty "
+            "sequence of (A_i, B_i) pairs or a tuple (A, B) of stacked arrays of shapes "
+            f"(r, n, n) and (r, n, m); got {type(obj).__name__}")
+    if len(obj) == 2 and _safe_ndim(obj[0]) == 3:
+        A, B = _stacked(obj[0], obj[1])
+        return A, B, None
+    As, Bs = [], []
+    for i, pair in enumerate(obj):
+        if not isinstance(pair, (Sequence, np.ndarray)) or len(pair) != 2:
+            raise DimensionError(
+                f"vertex {i} must be a pair (A_i, B_i); got {type(pair).__name__}"
+                + (f" of length {len(pair)}" if hasattr(pair, "__len__") else ""))
+        a = _check_matrix(f"A_{i}", pair[0])
+        b = _check_matrix(f"B_{i}", pair[1])
+        if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
+            raise DimensionError(f"A_{i} must be a square (n, n) matrix; got shape {a.shape}")
+        if b.ndim == 1:
+            b = b[:, None]
+        if b.ndim != 2 or b.shape[0] != a.shape[0] or b.shape[1] < 1:
+            raise DimensionError(
+                f"B_{i} must have shape ({a.shape[0]}, m) to match A_{i}; got {b.shape}")
+        if As and (a.shape != As[0].shape or b.shape != Bs[0].shape):
+            raise DimensionError(
+                f"vertex {i} has A_{i} {a.shape}, B_{i} {b.shape}; expected the sizes of "
+                f"vertex 0: A_0 {As[0].shape}, B_0 {Bs[0].shape}")
+        As.append(a)
+        Bs.append(b)
+    return np.stack(As), np.stack(Bs), None
+
+
+def _check_scalar(name: str, value, *, positive: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise DomainError(f"{name} must be a real number; got {value!r}")
+    v = float(value)
+    ok = math.isfinite(v) and (v > 0 if positive else v >= 0)
+    if not ok:
+        allowed = "finite and > 0" if positive else "finite and >= 0"
+        raise DomainError(f"{name} must be {allowed}; got {value!r}")
+    return v
+
+
+def overlapping_pairs(U, tol: float = OVERLAP_TOL) -> list[tuple[int, int]]:
+    """Vertex pairs ``i < s`` whose TP weights are both positive somewhere.
+
+    Parameters
+    ----------
+    U : sequence of 2D arrays, shapes (grid_k, I_k)
+        Sampled weighting functions of each parameter; vertex weights are
+        ``w_i(p) = prod_k U_k(p_k)[i_k]`` with the linear vertex index in C
+        order over ``(i_1, ..., i_N)``.
+    tol : float
+        A weight counts as positive above ``tol``.
+
+    Returns
+    -------
+    list of (int, int)
+
+    Notes
+    -----
+    The weights are evaluated between the grid points by linear interpolation
+    (SPEC section 2), so two weighting functions overlap on a grid segment
+    ``[g, g+1]`` when each is positive at one of its ends, even if they are
+    never positive at the same grid point.  We count those pairs too: that is
+    a superset of "``w_i w_s > 0`` at some grid point" and the right set for the
+    interpolated weights.  The product over parameters separates per mode, so
+    no product grid is built.
+    """
+    mats = []
+    for k, u in enumerate(U):
+        u = _check_matrix(f"U[{k}]", u)
+        if u.ndim != 2 or u.shape[0] < 1 or u.shape[1] < 1:
+            raise DimensionError(f"U[{k}] must have shape (grid_k, I_k); got {u.shape}")
+        pos = u > tol
+        if u.shape[0] > 1:
+            seg = pos[:-1] | pos[1:]          # positive somewhere on segment [g, g+1]
+        else:
+            seg = pos
+        mats.append((seg.T.astype(np.int64) @ seg.astype(np.int64)) > 0)  # (I_k, I_k)
+    if not mats:
+        raise DimensionError("U must hold at least one weight matrix")
+    # C-order linear index: the Kronecker product of the per-mode overlap matrices
+    overlap = mats[0]
+    for mk in mats[1:]:
+        overlap = np.kron(overlap, mk)
+    return [(int(i), int(s)) for i, s in np.argwhere(np.triu(overlap, 1))]
+
+
+def _resolve_pairs(pairs, r: int, U) -> tuple[tuple[int, int], ...]:
+    all_pairs = tuple(itertools.combinations(range(r), 2))
+    if isinstance(pairs, str):
+        if pairs == "all":
+            return all_pairs
+        if pairs == "overlap":
+            if U is None:
+                return all_pairs
+            sizes = [np.shape(u)[1] if np.ndim(u) == 2 else -1 for u in U]
+            if math.prod(sizes) != r:
+                raise DimensionError(
+                    f"the TP model's weight matrices U have {sizes} columns, whose product "
+                    f"must equal the number of vertices {r}")
+            return tuple(overlapping_pairs(U))
+        raise DomainError(
+            f"pairs must be 'overlap', 'all' or a list of (i, s) vertex pairs; got {pairs!r}")
+    try:
+        items = list(pairs)
+    except TypeError:
+        raise DomainError(
+            f"pairs must be 'overlap', 'all' or a list of (i, s) vertex pairs; got {pairs!r}"
+        ) from None
+    out = set()
+    for p in items:
+        ok = (isinstance(p, (Sequence, np.ndarray)) and len(p) == 2
+              and all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in p))
+        if not ok:
+            raise DomainError(f"each entry of pairs must be a pair of vertex indices; got {p!r}")
+        i, s = int(p[0]), int(p[1])
+        if not (0 <= i < r and 0 <= s < r) or i == s:
+            raise DomainError(
+                f"pair {p!r} must hold two different vertex indices in [0, {r - 1}]")
+        out.add((min(i, s), max(i, s)))
+    return tuple(sorted(out))
+
+
+def _resolve_solvers(solver) -> tuple[str, ...]:
+    import cvxpy as cp
+
+    installed = set(cp.installed_solvers())
+    if solver is None:
+        names = tuple(s for s in DEFAULT_SOLVERS if s in installed)
+        if not names:
+            raise DomainError(
+                f"none of the default solvers {DEFAULT_SOLVERS} is installed; "
+                f"installed: {sorted(installed)}")
+        return names
+    if not isinstance(solver, str):
+        raise DomainError(f"solver must be None or a cvxpy solver name; got {solver!r}")
+    name = solver.upper()
+    if name not in installed:
+        raise DomainError(
+            f"solver {solver!r} is not an installed cvxpy solver; installed: {sorted(installed)}")
+    return (name,)
+
+
+# ---------------------------------------------------------------------------
+# the SDP
+
+
+def _sym_basis(n: int) -> np.ndarray:
+    """Basis of the symmetric n x n matrices: e_a e_b^T + e_b e_a^T (a < b), e_a e_a^T."""
+    idx = [(a, b) for a in range(n) for b in range(a, n)]
+    E = np.zeros((len(idx), n, n))
+    for k, (a, b) in enumerate(idx):
+        E[k, a, b] = E[k, b, a] = 1.0
+    return E
+
+
+def _build(A, B, rate: float, pairs, ratio2: float | None, objective: str):
+    """The normalized SDP (X >= I); ratio2 = (gamma / phi)^2 or None.
+
+    The LMIs are affine in ``z = [x, vec M_0, ..., vec M_{r-1}, eta]`` (``x``: the
+    coordinates of X in :func:`_sym_basis`).  Their coefficient matrices are
+    assembled here with numpy into one sparse matrix, so that cvxpy compiles one
+    sparse product per LMI instead of a tree of small matrix products (about
+    3x faster compilation, which dominates the solve time).
+    Every block is written as ``S_k(z) >= 0`` (the negative-semidefinite decay
+    LMIs with their sign flipped).  Returns the problem and ``values()`` ->
+    ``(X, M)`` as numpy arrays (None without a solution).
+    """
+    import cvxpy as cp
+    import scipy.sparse as sp
+
+    r, n, _ = A.shape
+    m = B.shape[2]
+    EX = _sym_basis(n)                               # (nx, n, n)
+    EM = np.eye(m * n).reshape(m * n, m, n)          # (m n, m, n), C order
+    nx, nm = len(EX), m * n
+    n_var = nx + r * nm + r + (1 if objective == "max" else 0)
+    col_x = np.arange(nx)
+
+    def col_m(i):
+        return nx + i * nm + np.arange(nm)
+
+    col_eta = nx + r * nm + np.arange(r)
+
+    def vecs(mats):                                  # (k, d, d) -> (d*d, k)
+        return mats.reshape(len(mats), -1).T
+
+    # images of the basis: X -> A_i X + X A_i^T, X -> X, M -> B_i M + M^T B_i^T
+    GX = [vecs(A[i] @ EX + EX @ A[i].T) for i in range(r)]
+    GI = vecs(EX)
+    GM = [vecs(B[i] @ EM + np.transpose(B[i] @ EM, (0, 2, 1))) for i in range(r)]
+
+    rows, cols, vals, const, sizes = [], [], [], [], []
+    offset = 0
+
+    def add_block(d, parts, g):
+        nonlocal offset
+        for coef, cidx in parts:
+            rr, cc = np.nonzero(coef)
+            rows.append(offset + rr)
+            cols.append(cidx[cc])
+            vals.append(coef[rr, cc])
+        const.append(g.reshape(-1))
+        sizes.append(d)
+        offset += d * d
+
+    lower = 1.0 + INPUT_MARGIN_REL if ratio2 is not None else 1.0
+    add_block(n, [(GI, col_x)], -lower * np.eye(n))                     # X - lower I >= 0
+    zero_n = np.zeros((n, n))
+    for i in range(r):                                                    # -(L_i + 2 rate X)
+        add_block(n, [(-(GX[i] + 2.0 * rate * GI), col_x), (GM[i], col_m(i))], zero_n)
+    for i, s in pairs:                                                    # -(pair + 4 rate X)
+        add_block(n, [(-(GX[i] + GX[s] + 4.0 * rate * GI), col_x),
+                      (GM[i], col_m(s)), (GM[s], col_m(i))], zero_n)
+    d = n + m
+    big = np.zeros((nx, d, d))
+    big[:, :n, :n] = EX
+    BX = vecs(big)
+    big = np.zeros((nm, d, d))
+    big[:, n:, :n] = EM
+    big[:, :n, n:] = np.transpose(EM, (0, 2, 1))
+    BM = vecs(big)
+    big = np.zeros((1, d, d))
+    big[0, n:, n:] = np.eye(m)
+    BE = vecs(big)
+    for i in range(r):                                                    # [[X, M^T], [M, eta I]]
+        add_block(d, [(BX, col_x), (BM, col_m(i)), (BE, col_eta[i:i + 1])], np.zeros((d, d)))
+
+    F = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(offset, n_var))
+    g = np.concatenate(const)
+    z = cp.Variable(n_var, name="z")
+    cons, o = [], 0
+    for d in sizes:
+        expr = F[o:o + d * d] @ z + g[o:o + d * d]
+        cons.append(cp.reshape(expr, (d, d), order="C") >> 0)
+        o += d * d
+    eta = z[col_eta[0]:col_eta[-1] + 1]
+    if objective == "sum":
+        if ratio2 is not None:
+            cons.append(eta <= ratio2 * (1.0 - INPUT_MARGIN_REL))
+        obj = cp.Minimize(cp.sum(eta))
+    else:  # "max": the smallest common effort bound, for diagnosis
+        cons.append(eta <= z[n_var - 1])
+        obj = cp.Minimize(z[n_var - 1])
+
+    def values():
+        if z.value is None:
+            return None
+        zv = np.asarray(z.value, dtype=float)
+        X = np.tensordot(zv[:nx], EX, axes=1)
+        M = np.stack([zv[col_m(i)].reshape(m, n) for i in range(r)])
+        return X, M
+
+    return cp.Problem(obj, cons), values
+
+
+def _solve(problem, name: str) -> tuple[str, float, str]:
+    """Solve; returns (status, seconds, error message or '')."""
+    import cvxpy as cp
+
+    opts = dict(SCS_SETTINGS) if name == "SCS" else {}
+    t0 = time.perf_counter()
+    try:
+        problem.solve(solver=name, **opts)
+    except cp.error.SolverError as exc:
+        return "solver_error", time.perf_counter() - t0, str(exc)
+    return str(problem.status), time.perf_counter() - t0, ""
+
+
+# ---------------------------------------------------------------------------
+# verification
+
+
+def _lmax(S) -> float:
+    return float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1])
+
+
+def _lmin(S) -> float:
+    return float(np.linalg.eigvalsh(0.5 * (S + S.T))[0])
+
+
+def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=()) -> tuple:
+    """Evaluate every LMI of SPEC section 3 at ``(X, M_i = K_i X)``.
+
+    Parameters
+    ----------
+    A : 3D array, shape (r, n, n)
+    B : 3D array, shape (r, n, m)
+    K : 3D array, shape (r, m, n)
+    X : 2D array, shape (n, n)
+    alpha, gamma, phi : float
+    pairs : sequence of (int, int)
+
+    Returns
+    -------
+    margins : dict
+        Worst margin per family (``>= 0`` satisfied; see the module docstring).
+    details : list of dict
+        ``{"family", "index", "margin", "tol"}`` per LMI.
+    failed : list of str
+        Families with an LMI outside its tolerance (strict ones need
+        ``margin > tol``, the others ``margin >= -tol``).
+    """
+    A, B = _stacked(A, B)
+    r, n, _ = A.shape
+    m = B.shape[2]
+    K = _check_matrix("K", K, (r, m, n))
+    X = _check_matrix("X", X, (n, n))
+    if (gamma is None) != (phi is None):
+        raise DomainError(f"give both gamma and phi or neither; got gamma={gamma!r}, phi={phi!r}")
+    X = 0.5 * (X + X.T)
+    M = K @ X
+    nX = np.linalg.norm(X, 2)
+    nA = [np.linalg.norm(a, 2) for a in A]
+    nBM = [[np.linalg.norm(B[i], 2) * np.linalg.norm(M[j], 2) for j in range(len(A))]
+           for i in range(len(A))]
+    details = []
+
+    def add(family, index, margin, scale):
+        details.append({"family": family, "index": tuple(index), "margin": float(margin),
+                        "tol": float(VERIFY_RTOL * scale)})
+
+    def L(i, j):
+        E = A[i] @ X - B[i] @ M[j]
+        return E + E.T
+
+    add("X_posdef", (), _lmin(X), nX)
+    for i in range(len(A)):
+        add("decay_vertex", (i,), -_lmax(L(i, i) + 2 * alpha * X),
+            2 * nX * (nA[i] + alpha) + 2 * nBM[i][i])
+    for i, s in pairs:
+        add("decay_pair", (i, s), -_lmax(L(i, s) + L(s, i) + 4 * alpha * X),
+            2 * nX * (nA[i] + nA[s] + 2 * alpha) + 2 * (nBM[i][s] + nBM[s][i]))
+    if gamma is not None:
+        add("input_X", (), _lmin(X - phi ** 2 * np.eye(n)), max(nX, phi ** 2))
+        for i in range(len(A)):
+            blk = np.block([[X, M[i].T], [M[i], gamma ** 2 * np.eye(m)]])
+            add("input_M", (i,), _lmin(blk), max(nX, gamma ** 2) + np.linalg.norm(M[i], 2))
+    margins, failed = {}, []
+    for fam in _FAMILIES:
+        recs = [d for d in details if d["family"] == fam]
+        if not recs:
+            continue
+        margins[fam] = min(d["margin"] for d in recs)
+        if fam in _STRICT:
+            bad = any(d["margin"] <= d["tol"] for d in recs)
+        else:
+            bad = any(d["margin"] < -d["tol"] for d in recs)
+        if bad:
+            failed.append(fam)
+    return margins, details, failed
+
+
+def _certified_rate(A, B, K, X, pairs) -> float:
+    """Largest alpha with every decay LMI satisfied at (X, K)."""
+    Xh = np.linalg.cholesky(0.5 * (X + X.T))
+    Xhi = np.linalg.inv(Xh)
+    M = K @ X
+
+    def L(i, j):
+        E = A[i] @ X - B[i] @ M[j]
+        return E + E.T
+
+    def rate(S, c):  # S + c alpha X <= 0  <=>  alpha <= -lmax(Xh^-1 S Xh^-T) / c
+        return -_lmax(Xhi @ S @ Xhi.T) / c
+
+    rates = [rate(L(i, i), 2.0) for i in range(len(A))]
+    rates += [rate(L(i, s) + L(s, i), 4.0) for i, s in pairs]
+    return float(min(rates))
+
+
+def _input_gain_bound(K, X) -> float:
+    lmin = _lmin(X)
+    return float(max(math.sqrt(max(_lmax(k @ X @ k.T), 0.0) / lmin) for k in K))
+
+
+# ---------------------------------------------------------------------------
+# design
+
+
+def _attempt(A, B, rate, pairs, ratio2, scale, objective, solvers, check):
+    """Try the solvers in turn; returns (accepted or None, log of attempts).
+
+    ``check(K, X)`` -> list of failed families.  An accepted attempt is a dict
+    with K, X, M, status, solver, time, value.  A clean infeasibility
+    certificate stops the loop (another solver would not change it).
+    """
+    log = []
+    for name in solvers:
+        t0 = time.perf_counter()
+        problem, values = _build(A, B, rate, pairs, ratio2, objective)
+        status, seconds, err = _solve(problem, name)
+        entry = {"solver": name, "status": status, "time": time.perf_counter() - t0,
+                 "error": err, "failed": []}
+        log.append(entry)
+        sol = values() if status in _ACCEPTED_STATUS else None
+        if sol is None:
+            if status == "infeasible":
+                break
+            continue
+        Xn = 0.5 * (sol[0] + sol[0].T)
+        try:
+            np.linalg.cholesky(Xn)
+        except np.linalg.LinAlgError:
+            entry["failed"] = ["X_posdef"]
+            continue
+        Kn = np.stack([np.linalg.solve(Xn, mi.T).T for mi in sol[1]])  # M X^-1, X symmetric
+        X = scale * Xn
+        failed = check(Kn, X)
+        entry["failed"] = failed
+        if not failed:
+            stats = problem.solver_stats
+            solver_time = getattr(stats, "solve_time", None) if stats is not None else None
+            return {"K": Kn, "X": X, "M": Kn @ X, "status": status, "solver": name,
+                    "time": entry["time"], "value": scale * float(problem.value),
+                    "solver_time": math.nan if solver_time is None else float(solver_time)}, log
+    return None, log
+
+
+def _log_text(log) -> str:
+    parts = []
+    for e in log:
+        s = f"{e['solver']}: {e['status']}"
+        if e["failed"]:
+            s += f", verification failed for {', '.join(e['failed'])}"
+        if e["error"]:
+            s += f" ({e['error'].splitlines()[0][:120]})"
+        parts.append(s)
+    return "; ".join(parts)
+
+
+def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
+               pairs="overlap") -> PDCDesign:
+    """Design PDC gains by the decay-rate (and input-constraint) LMIs.
+
+    Parameters
+    ----------
+    model_or_vertices : TPModel, sequence of (A_i, B_i), or tuple (A, B)
+        A TP model (anything with ``vertex_matrices() -> (A, B)`` and the
+        sampled weights ``U``), a sequence of pairs of 2D arrays
+        ``A_i (n, n)``, ``B_i (n, m)``, or stacked arrays ``A (r, n, n)``,
+        ``B (r, n, m)``.
+    alpha : float
+        Decay rate, finite and >= 0: ``V(t) <= V(0) exp(-2 alpha t)``.
+    gamma, phi : float, optional
+        Input constraint of Theorem 3, ``||u_eq|| <= gamma`` whenever
+        ``||x(0)|| <= phi``; give both or neither (both > 0).
+    solver : str, optional
+        A cvxpy solver name.  Default: Clarabel, then SCS (with tight
+        tolerances, :data:`SCS_SETTINGS`) if Clarabel fails or its solution does
+        not verify.
+    pairs : {"overlap", "all"} or sequence of (int, int)
+        Vertex pairs whose pair LMI is imposed.  ``"overlap"``: for a TP model,
+        the pairs whose weights overlap (:func:`overlapping_pairs`); for plain
+        vertices, all pairs.
+
+    Returns
+    -------
+    PDCDesign
+        Gains, X, solver status and the verified margins.
+
+    Raises
+    ------
+    InfeasibleDesignError
+        No verified solution; the message names the failing constraint family
+        (decay rate or input constraint) and what to relax.
+    DimensionError, DomainError
+        Invalid arguments (both are ValueError).
+
+    Notes
+    -----
+    Objective and margins: see the module docstring.
+
+    Examples
+    --------
+    >>> A = [[[0, 1, 0], [0, 0, 1], [a, -1.5, -1]] for a in (3, -3)]
+    >>> B = [[[0], [0], [3]]] * 2
+    >>> d = design_pdc((A, B), alpha=1.0, gamma=5.0, phi=0.5)
+    >>> d.K.shape, d.margins["decay_vertex"] > 0
+    ((2, 1, 3), True)
+    """
+    A, B, U = _vertices(model_or_vertices)
+    r = A.shape[0]
+    alpha = _check_scalar("alpha", alpha, positive=False)
+    if (gamma is None) != (phi is None):
+        given, missing = ("gamma", "phi") if phi is None else ("phi", "gamma")
+        raise DomainError(
+            f"the input constraint needs both gamma and phi; {given} was given but {missing} "
+            f"is None (give both, or neither for the decay-rate design only)")
+    if gamma is not None:
+        gamma = _check_scalar("gamma", gamma, positive=True)
+        phi = _check_scalar("phi", phi, positive=True)
+    pair_list = _resolve_pairs(pairs, r, U)
+    solvers = _resolve_solvers(solver)
+
+    delta = DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS
+    rate = alpha + delta
+    has_input = gamma is not None
+    ratio2 = (gamma / phi) ** 2 if has_input else None
+    scale = phi ** 2 if has_input else 1.0
+
+    def check(K, X):
+        return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pair_list)[2]
+
+    sol, log = _attempt(A, B, rate, pair_list, ratio2, scale, "sum", solvers, check)
+    if sol is None:
+        _diagnose(A, B, alpha, gamma, phi, rate, pair_list, solvers, log)
+
+    K, X = sol["K"], sol["X"]
+    margins, details, _ = verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi,
+                                     pairs=pair_list)
+    return PDCDesign(
+        K=K, X=X, M=K @ X, alpha=alpha, gamma=gamma, phi=phi, solver=sol["solver"],
+        status=sol["status"], objective=sol["value"], margins=margins, pairs=pair_list,
+        details=tuple(details), design_rate=rate,
+        certified_rate=_certified_rate(A, B, K, X, pair_list),
+        input_gain_bound=_input_gain_bound(K, X), solve_time=sol["time"],
+        solver_time=sol["solver_time"])
+
+
+def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log):
+    """Find the failing family by re-solving subsets; always raises."""
+    main = _log_text(log)
+    pair_note = f" ({len(A)} vertex and {len(pairs)} pair LMIs were imposed)"
+
+    def decay_check(K, X):
+        return verify_pdc(A, B, K, X, alpha=alpha, pairs=pairs)[2]
+
+    def decay_error(attempts):
+        return InfeasibleDesignError(
+            f"PDC design failed in the decay-rate LMIs (Theorem 2) at alpha = {alpha!r} "
+            f"(imposed at {rate:.6g}, the strictness margin included): no verified solution "
+            f"without the input constraint ({attempts}). Relax: lower alpha; the vertex "
+            f"systems must be stabilizable with one common Lyapunov matrix{pair_note}.",
+            family="decay", suggestion="lower alpha")
+
+    if gamma is None:  # the problem solved was the decay problem itself
+        raise decay_error(main)
+    dec, dlog = _attempt(A, B, rate, pairs, None, 1.0, "sum", solvers, decay_check)
+    if dec is None:
+        raise decay_error(_log_text(dlog))
+    # decay feasible; phi^2 I <= X alone always is (the decay LMIs are homogeneous),
+    # so the input constraint fails through [[X, M_i^T], [M_i, gamma^2 I]] >= 0.
+    mm, _ = _attempt(A, B, rate, pairs, None, 1.0, "max", solvers, decay_check)
+    need = ""
+    if mm is not None:
+        ratio = math.sqrt(max(mm["value"], 0.0))  # min over X >= I of max_i ||K_i X K_i^T||
+        need = (f"; at this alpha it needs gamma / phi >= {ratio:.4g} (got {gamma / phi:.4g}): "
+                f"gamma >= {ratio * phi:.4g} at phi = {phi!r}, or phi <= {gamma / ratio:.4g} "
+                f"at gamma = {gamma!r}")
+        if ratio < gamma / phi * (1.0 - 1e-3):
+            raise InfeasibleDesignError(
+                f"PDC design failed: the input-constrained problem (gamma = {gamma!r}, "
+                f"phi = {phi!r}, alpha = {alpha!r}) gave no verified solution ({main}), "
+                f"although the decay-rate LMIs alone need only gamma / phi >= {ratio:.4g}: "
+                f"a numerical failure. Relax: raise gamma or lower phi a little, lower "
+                f"alpha, or try another solver.",
+                family="input", suggestion="raise gamma, lower phi, or lower alpha")
+    raise InfeasibleDesignError(
+        f"PDC design failed in the input constraint (Theorem 3: phi^2 I <= X and "
+        f"[[X, M_i^T], [M_i, gamma^2 I]] >= 0) with gamma = {gamma!r}, phi = {phi!r}: the "
+        f"decay-rate LMIs alone are feasible at alpha = {alpha!r}, the input constraint is "
+        f"not ({main}){need}. Relax: raise gamma, lower phi, or lower alpha.",
+        family="input", suggestion="raise gamma, lower phi, or lower alpha")
