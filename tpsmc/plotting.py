@@ -1,0 +1,126 @@
+"""Plots of closed-loop runs in the paper's figure layout (matplotlib, Agg).
+
+Computation modules never import this module.  Each scenario is drawn as one
+PNG of four panels, in the order of the paper's two figures per controller:
+
+* ``fig12``, ``fig34``: Fig N (a) states with the reference, (b) sigma;
+  Fig N+1 (a) u, (b) k;
+* ``fig56``: Fig 5 (a) states, (b) u; Fig 6 (a) sigma, (b) k.
+
+Command line (regenerates ``docs/figures``)::
+
+    python -m tpsmc.plotting docs/figures            # every bundled scenario
+    python -m tpsmc.plotting docs/figures fig34      # one
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_result", "save_scenario_figure", "PANELS", "main"]
+
+#: Panel order and captions per bundled scenario (the paper's figure layout).
+PANELS = {
+    "fig12": (("states", "Fig. 1(a) states, TPASMC"), ("sigma", "Fig. 1(b) sliding surface"),
+              ("u", "Fig. 2(a) control input"), ("k", "Fig. 2(b) adaptive gain")),
+    "fig34": (("states", "Fig. 3(a) states, TPAISMC"), ("sigma", "Fig. 3(b) sliding surface"),
+              ("u", "Fig. 4(a) control input"), ("k", "Fig. 4(b) adaptive gain")),
+    "fig56": (("states", "Fig. 5(a) states, sigma-adaptation"), ("u", "Fig. 5(b) control input"),
+              ("sigma", "Fig. 6(a) sliding surface"), ("k", "Fig. 6(b) adaptive gain")),
+}
+_DEFAULT_PANELS = (("states", "states"), ("sigma", "sliding surface"),
+                   ("u", "control input"), ("k", "adaptive gain"))
+_COLORS = ("tab:blue", "tab:green", "tab:red", "tab:purple", "tab:orange", "tab:brown")
+
+
+def _state_names(table) -> list[str]:
+    return [c for c in table.dtype.names if re.fullmatch(r"x[0-9]+", c)]
+
+
+def plot_result(result, *, name: str | None = None, title: str | None = None,
+                reference: bool = True):
+    """Draw one run in the paper's four-panel layout.
+
+    Parameters
+    ----------
+    result : tpsmc.simulate.SimulationResult
+    name : str, optional
+        Scenario name choosing the panel order (:data:`PANELS`); default
+        ``result.meta["scenario"]``.
+    title : str, optional
+        Figure title.
+    reference : bool
+        Draw ``xd`` (dashed) in the states panel when it is not identically 0.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    tab = result.table
+    name = result.meta.get("scenario") if name is None else name
+    panels = PANELS.get(name, _DEFAULT_PANELS)
+    t = tab["time"]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
+    for ax, (kind, caption) in zip(axes.ravel(), panels):
+        if kind == "states":
+            for i, c in enumerate(_state_names(tab)):
+                color = _COLORS[i % len(_COLORS)]
+                ax.plot(t, tab[c], color=color, lw=1.2, label=f"{c}(t)")
+                xd = tab[f"xd{c[1:]}"]
+                if reference and np.any(xd != 0.0):
+                    ax.plot(t, xd, color=color, lw=1.0, ls="--", label=f"xd{c[1:]}(t)")
+            ax.legend(fontsize=7, ncol=2, loc="best")
+            ax.set_ylabel("x(t)")
+        else:
+            ax.plot(t, tab[kind], color="tab:blue", lw=0.9)
+            ax.set_ylabel({"sigma": "sigma(t)", "u": "u(t)", "k": "k(t)"}[kind])
+            if kind == "k":
+                ax.ticklabel_format(axis="y", useOffset=False)
+        ax.set_title(caption, fontsize=9)
+        ax.grid(True, lw=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("Time (s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def save_scenario_figure(scenario, path, *, result=None, dpi: int = 80) -> Path:
+    """Simulate ``scenario`` (unless ``result`` is given) and write its PNG to ``path``."""
+    result = scenario.simulate() if result is None else result
+    fig = plot_result(result, name=scenario.name, title=f"{scenario.name}: {scenario.title}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    """``python -m tpsmc.plotting OUTDIR [NAME ...]``: write ``OUTDIR/<name>.png``."""
+    from .scenario import load_scenario, scenario_names
+
+    ap = argparse.ArgumentParser(prog="python -m tpsmc.plotting", description=main.__doc__)
+    ap.add_argument("outdir")
+    ap.add_argument("names", nargs="*", help="scenarios (default: every bundled one)")
+    ap.add_argument("--dpi", type=int, default=80)
+    args = ap.parse_args(argv)
+    for name in args.names or scenario_names():
+        path = save_scenario_figure(load_scenario(name), Path(args.outdir) / f"{name}.png",
+                                    dpi=args.dpi)
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,766 @@
+"""Named closed-loop scenarios: the paper's three controllers as data.
+
+A scenario is one small TOML file (``tpsmc/scenarios/<name>.toml``) holding
+everything a run needs: the plant and its parameters (uncertainty,
+disturbance, ``x(0)``), the sliding-mode constants (:class:`SMCParams`), the
+TP transformation settings, the PDC design settings, the reference and the
+horizon.  The bundled scenarios are the paper's figures:
+
+========  ==========================================  =========================
+name      controller                                  figures
+========  ==========================================  =========================
+fig12     TPASMC: conventional surface, (13)          Figs 1-2
+fig34     TPAISMC: integral surface (11), (13)        Figs 3-4
+fig56     TPAISMC with the sigma-adaptation (22)      Figs 5-6
+========  ==========================================  =========================
+
+File layout (every section but ``[reference]`` required)::
+
+    name = "fig34"
+    title = "..."
+    description = "..."
+    plant_model = "paper27"        # plant_models.get_plant(...)
+    stop_time = 10.0               # s
+    step = 1e-3                    # communication step h (s)
+
+    [plant]        # fields of the plant's params_type (e.g. Paper27Params)
+    [controller]   # fields of SMCParams
+    [tp]           # grid, hull, sv_tol, keep  (tpsmc.tp.tp_transform)
+    [pdc]          # alpha, gamma, phi, solver (tpsmc.pdc.design_pdc)
+    [reference]    # optional: type = "harmonic", sin, cos, omega, offset
+
+Omitted plant/controller fields take their dataclass defaults; unknown keys
+are errors.  The design (TP model + PDC gains) depends only on
+``plant_model``, ``[tp]`` and ``[pdc]`` (:meth:`Scenario.design_key`); it is
+computed on first use and cached on the scenario object, and carried over by
+:meth:`Scenario.with_overrides` when those inputs do not change.
+
+Flat override names (also the FMU variable names): ``"plant.<field>"``,
+``"controller.<field>"``, ``"tp.<key>"``, ``"pdc.<key>"``,
+``"reference.<key>"``, ``"step"``, ``"stop_time"``; array elements in FMI
+notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``.
+
+Run ``python -m tpsmc.scenario --report`` to print the figure table of
+``docs/reproduction.md`` from a fresh run (``--update PATH`` rewrites it in
+place).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import numbers
+import re
+import sys
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plant_models import get_plant
+from plant_models.base import PlantModel
+
+from .control import AdaptiveSMC, SMCParams
+from .errors import TPSMCError
+from .metrics import settling_time
+from .reference import HarmonicReference
+from .simulate import SimulationResult, simulate
+
+__all__ = [
+    "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
+    "scenario_path", "figure_metrics", "report_markdown", "update_report",
+    "PAPER_RANGES", "SETTLE_FRACTION", "main",
+]
+
+#: Settling band of :func:`figure_metrics`: ``||x - xd||_inf`` within this
+#: fraction of ``||x(0) - xd(0)||_inf``.
+SETTLE_FRACTION = 0.02
+
+_TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step")
+_SECTIONS = ("plant", "controller", "tp", "pdc", "reference")
+_TP_KEYS = ("grid", "hull", "sv_tol", "keep")
+_PDC_KEYS = ("alpha", "gamma", "phi", "solver")
+_REF_KEYS = ("type", "sin", "cos", "omega", "offset")
+_INDEXED = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]$")
+
+
+class ScenarioError(TPSMCError, ValueError):
+    """A scenario file, dict or override is invalid."""
+
+
+# ---------------------------------------------------------------------------
+# bundled files
+
+
+def _bundled_dir():
+    return resources.files("tpsmc") / "scenarios"
+
+
+def scenario_names() -> list[str]:
+    """Names of the bundled scenarios (sorted)."""
+    return sorted(p.name[:-5] for p in _bundled_dir().iterdir() if p.name.endswith(".toml"))
+
+
+def scenario_path(name: str):
+    """Path (a ``Traversable``) of the bundled scenario ``name``."""
+    names = scenario_names()
+    if name not in names:
+        raise ScenarioError(f"unknown scenario {name!r}; bundled scenarios: {names}")
+    return _bundled_dir() / f"{name}.toml"
+
+
+def load_scenario(name_or_path) -> "Scenario":
+    """Load a bundled scenario by name (``"fig12"``, ...) or a TOML file by path.
+
+    Parameters
+    ----------
+    name_or_path : str or os.PathLike
+        A bundled name (see :func:`scenario_names`) or the path of a TOML file.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Unknown name, missing file, invalid TOML or invalid content.
+    """
+    if isinstance(name_or_path, str) and name_or_path in scenario_names():
+        text = scenario_path(name_or_path).read_text(encoding="utf-8")
+        return Scenario.from_toml(text, default_name=name_or_path)
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise ScenarioError(
+            f"scenario {str(name_or_path)!r} is neither a bundled name {scenario_names()} "
+            f"nor an existing TOML file")
+    return Scenario.from_toml(path.read_text(encoding="utf-8"), default_name=path.stem,
+                              source=str(path))
+
+
+# ---------------------------------------------------------------------------
+# value checks
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _plain(v):
+    """``v`` as plain TOML/JSON data (tuples and arrays to lists, numpy scalars to Python)."""
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(e) for e in v]
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, dict):
+        return {k: _plain(e) for k, e in v.items()}
+    return v
+
+
+def _coerce_like(where: str, value, default):
+    """Check ``value`` has the kind of the field default ``default`` (see module doc)."""
+    if isinstance(value, bool) and not isinstance(default, bool):
+        raise ScenarioError(f"{where} must be a number or string, not a boolean ({value!r})")
+    if default is dataclasses.MISSING:
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where} must be true or false, got {value!r}")
+        return value
+    if _is_int(default) and not hasattr(default, "name"):  # int, not an IntEnum
+        if not (_is_int(value) or (_is_real(value) and float(value).is_integer())):
+            raise ScenarioError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if isinstance(default, float):
+        if not _is_real(value):
+            raise ScenarioError(f"{where} must be a real number, got {value!r}")
+        return float(value)
+    if isinstance(default, (tuple, list)):
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+            raise ScenarioError(
+                f"{where} must be a sequence of {len(default)} numbers, got {value!r}")
+        value = list(value)
+        if len(value) != len(default):
+            raise ScenarioError(
+                f"{where} must have {len(default)} entries, got {len(value)}: {value!r}")
+        if not all(_is_real(v) for v in value):
+            raise ScenarioError(f"{where} must contain real numbers only, got {value!r}")
+        return tuple(float(v) for v in value)
+    return value
+
+
+def _fields(cls) -> dict:
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:  # pragma: no cover - none today
+            out[f.name] = f.default_factory()
+        else:
+            out[f.name] = dataclasses.MISSING
+    return out
+
+
+def _build(where: str, cls, data: dict):
+    """``cls(**data)`` with unknown keys, wrong kinds and constructor errors reported."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where} must be a table (dict), got {type(data).__name__}")
+    fields = _fields(cls)
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(fields)}")
+    missing = sorted(k for k, d in fields.items() if d is dataclasses.MISSING and k not in data)
+    if missing:
+        raise ScenarioError(f"{where}: missing required key(s) {missing}")
+    kw = {k: _coerce_like(f"{where} {k}", v, fields[k]) for k, v in data.items()}
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc
+
+
+def _check_keys(where: str, data, allowed, required=()):
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where} must be a table (dict), got {type(data).__name__}")
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {list(allowed)}")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ScenarioError(f"{where}: missing required key(s) {missing}")
+
+
+def _positive(where: str, v, *, allow_zero=False) -> float:
+    if not _is_real(v) or not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
+        rel = ">= 0" if allow_zero else "> 0"
+        raise ScenarioError(f"{where} must be a finite real number {rel}, got {v!r}")
+    return float(v)
+
+
+def _check_tp(where: str, tp: dict, n_params: int) -> dict:
+    _check_keys(where, tp, _TP_KEYS, required=("grid",))
+    grid = tp["grid"]
+    grid = [grid] * n_params if _is_int(grid) else grid
+    if (not isinstance(grid, (list, tuple)) or len(grid) != n_params
+            or not all(_is_int(g) and g >= 2 for g in grid)):
+        raise ScenarioError(
+            f"{where} grid must be an integer >= 2 or a list of {n_params} such integers "
+            f"(one per scheduling parameter), got {tp['grid']!r}")
+    out = {"grid": [int(g) for g in grid], "hull": tp.get("hull", "cno")}
+    if not isinstance(out["hull"], str):
+        raise ScenarioError(f"{where} hull must be a string (e.g. 'cno'), got {out['hull']!r}")
+    if "sv_tol" in tp:
+        out["sv_tol"] = _positive(f"{where} sv_tol", tp["sv_tol"], allow_zero=True)
+    if "keep" in tp:
+        keep = tp["keep"]
+        keep = [keep] * n_params if _is_int(keep) else keep
+        if (not isinstance(keep, (list, tuple)) or len(keep) != n_params
+                or not all(_is_int(k) and k >= 1 for k in keep)):
+            raise ScenarioError(
+                f"{where} keep must be an integer >= 1 or a list of {n_params} such integers, "
+                f"got {tp['keep']!r}")
+        out["keep"] = [int(k) for k in keep]
+    return out
+
+
+def _check_pdc(where: str, pdc: dict) -> dict:
+    _check_keys(where, pdc, _PDC_KEYS, required=("alpha",))
+    out = {"alpha": _positive(f"{where} alpha", pdc["alpha"], allow_zero=True)}
+    if ("gamma" in pdc) != ("phi" in pdc):
+        raise ScenarioError(f"{where}: the input constraint needs both gamma and phi, or neither")
+    for key in ("gamma", "phi"):
+        if key in pdc:
+            out[key] = _positive(f"{where} {key}", pdc[key])
+    if "solver" in pdc:
+        if not isinstance(pdc["solver"], str):
+            raise ScenarioError(f"{where} solver must be a cvxpy solver name, got {pdc['solver']!r}")
+        out["solver"] = pdc["solver"]
+    return out
+
+
+def _check_reference(where: str, ref, n: int):
+    if ref is None:
+        return None
+    _check_keys(where, ref, _REF_KEYS, required=("type",))
+    if ref["type"] == "zero":
+        extra = sorted(set(ref) - {"type"})
+        if extra:
+            raise ScenarioError(f"{where}: type 'zero' takes no other keys, got {extra}")
+        return None
+    if ref["type"] != "harmonic":
+        raise ScenarioError(f"{where} type must be 'harmonic' or 'zero', got {ref['type']!r}")
+    kw = {k: v for k, v in ref.items() if k != "type"}
+    for key in ("sin", "cos", "offset"):
+        if key in kw:
+            v = kw[key]
+            if (isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != n
+                    or not all(_is_real(e) for e in v)):
+                raise ScenarioError(f"{where} {key} must be a list of {n} real numbers, got {v!r}")
+    if "omega" in kw and not _is_real(kw["omega"]):
+        raise ScenarioError(f"{where} omega must be a real number, got {kw['omega']!r}")
+    kw.setdefault("sin", [0.0] * n)
+    kw.setdefault("cos", [0.0] * n)
+    try:
+        return HarmonicReference(**kw)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where}: {exc}") from exc
+
+
+# ---------------------------------------------------------------------------
+# TOML writer (stdlib tomllib only reads); the data are flat tables of scalars and lists
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if _is_int(v):
+        return str(int(v))
+    if _is_real(v):
+        v = float(v)
+        if not math.isfinite(v):
+            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a valid TOML basic string
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(e) for e in v) + "]"
+    raise ScenarioError(f"cannot write {v!r} ({type(v).__name__}) to TOML")
+
+
+def _to_toml(data: dict) -> str:
+    lines = [f"{k} = {_toml_value(data[k])}" for k in _TOP_KEYS if data.get(k) is not None]
+    for sec in _SECTIONS:
+        table = data.get(sec)
+        if table is None:
+            continue
+        lines += ["", f"[{sec}]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if v is not None]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------
+# the scenario
+
+
+@dataclass(frozen=True)
+class Design:
+    """The design step of a scenario: TP model and PDC gains.
+
+    Attributes
+    ----------
+    model : tpsmc.tp.TPModel
+    pdc : tpsmc.pdc.PDCDesign
+    """
+
+    model: Any
+    pdc: Any
+
+    def to_dict(self) -> dict:
+        """JSON-able form (``{"model": ..., "pdc": ...}``)."""
+        return {"model": self.model.to_dict(), "pdc": self.pdc.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Design":
+        """Inverse of :meth:`to_dict`."""
+        from .pdc import PDCDesign
+        from .tp import TPModel
+        return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]))
+
+
+class Scenario:
+    """A named closed-loop experiment (plant, controller, design, reference, horizon).
+
+    Build it with :func:`load_scenario`, :meth:`from_dict` or :meth:`from_toml`;
+    all inputs are validated there.  Treat the attributes as read-only: use
+    :meth:`with_overrides` for variants.
+
+    Attributes
+    ----------
+    name, title, description : str
+    plant : plant_models.PlantModel
+    plant_params : plant parameter object (``plant.params_type``)
+    smc : SMCParams
+    tp : dict
+        ``grid`` (list of int, one per scheduling parameter), ``hull`` and
+        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.tp.tp_transform``.
+    pdc : dict
+        ``alpha`` and optional ``gamma``, ``phi``, ``solver``: arguments of
+        ``tpsmc.pdc.design_pdc``.
+    reference : HarmonicReference or None
+        ``xd(t)``; None means regulation to 0.
+    stop_time, step : float
+        Horizon and communication step (s).
+    """
+
+    def __init__(self, data: dict, *, default_name: str = "scenario", source: str | None = None):
+        where = f"scenario {data.get('name', default_name)!r}" if isinstance(data, dict) else "scenario"
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{where} must be a dict, got {type(data).__name__}")
+        _check_keys(where, data, _TOP_KEYS + _SECTIONS,
+                    required=("plant_model", "controller", "tp", "pdc"))
+        name = data.get("name", default_name)
+        for key in ("name", "title", "description", "plant_model"):
+            if key in data and not isinstance(data[key], str):
+                raise ScenarioError(f"{where} {key} must be a string, got {data[key]!r}")
+        try:
+            plant: PlantModel = get_plant(data["plant_model"])
+        except ValueError as exc:
+            raise ScenarioError(f"{where} plant_model: {exc}") from exc
+        self.name: str = name
+        self.title: str = data.get("title", "")
+        self.description: str = data.get("description", "")
+        self.source = source
+        self.plant = plant
+        self.plant_params = _build(f"{where} [plant]", plant.params_type, data.get("plant", {}))
+        self.smc: SMCParams = _build(f"{where} [controller]", SMCParams, data["controller"])
+        if len(self.smc.C) != plant.n_states:
+            raise ScenarioError(
+                f"{where} [controller] C must have n = {plant.n_states} entries for plant "
+                f"{plant.name!r}, got {len(self.smc.C)}")
+        self.tp: dict = _check_tp(f"{where} [tp]", data["tp"], len(plant.lpv_domain))
+        self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
+        self.reference = _check_reference(f"{where} [reference]", data.get("reference"),
+                                          plant.n_states)
+        self.stop_time = _positive(f"{where} stop_time", data.get("stop_time", 10.0))
+        self.step = _positive(f"{where} step", data.get("step", 1e-3))
+        n_steps = round(self.stop_time / self.step)
+        if abs(n_steps * self.step - self.stop_time) > 1e-9 * max(1.0, self.stop_time):
+            raise ScenarioError(
+                f"{where}: stop_time = {self.stop_time!r} s is not a whole number of steps "
+                f"step = {self.step!r} s")
+        self._design: Design | None = None
+        self._design_key: str | None = None
+
+    # -- construction --------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict, *, default_name: str = "scenario") -> "Scenario":
+        """Scenario from plain data (the form of :meth:`to_dict` or of a TOML file)."""
+        return cls(data, default_name=default_name)
+
+    @classmethod
+    def from_toml(cls, text: str, *, default_name: str = "scenario",
+                  source: str | None = None) -> "Scenario":
+        """Scenario from TOML text."""
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"scenario {source or default_name!r}: invalid TOML: {exc}") from exc
+        return cls(data, default_name=default_name, source=source)
+
+    def to_dict(self) -> dict:
+        """Plain data (lists, floats, strings); ``from_dict(to_dict())`` equals ``self``."""
+        params = {f.name: _plain(getattr(self.plant_params, f.name))
+                  for f in dataclasses.fields(self.plant_params)}
+        ref = None
+        if self.reference is not None:
+            ref = _plain(self.reference.to_dict())
+        d = {"name": self.name, "title": self.title, "description": self.description,
+             "plant_model": self.plant.name, "stop_time": self.stop_time, "step": self.step,
+             "plant": params, "controller": _plain(self.smc.to_dict()),
+             "tp": _plain(dict(self.tp)), "pdc": dict(self.pdc)}
+        if ref is not None:
+            d["reference"] = ref
+        return d
+
+    def to_toml(self) -> str:
+        """TOML text; ``Scenario.from_toml(to_toml())`` equals ``self``."""
+        return _to_toml(self.to_dict())
+
+    def __eq__(self, other):
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = None
+
+    def __repr__(self):
+        return f"Scenario(name={self.name!r}, title={self.title!r})"
+
+    # -- overrides -----------------------------------------------------------
+    def override_names(self) -> list[str]:
+        """Every name :meth:`with_overrides` accepts (array elements 1-based)."""
+        d = self.to_dict()
+        names = ["step", "stop_time"]
+        for sec, keys in (("plant", list(d["plant"])), ("controller", list(d["controller"])),
+                          ("tp", list(_TP_KEYS)), ("pdc", list(_PDC_KEYS)),
+                          ("reference", [k for k in _REF_KEYS if k != "type"]
+                           if self.reference is not None else [])):
+            for key in keys:
+                names.append(f"{sec}.{key}")
+                cur = d[sec].get(key) if sec in d else None
+                if isinstance(cur, list):
+                    names += [f"{sec}.{key}[{i + 1}]" for i in range(len(cur))]
+        return names
+
+    def with_overrides(self, overrides: dict) -> "Scenario":
+        """A new scenario with flat-named values replaced.
+
+        Parameters
+        ----------
+        overrides : dict
+            ``{"plant.d1": 0.1, "controller.kbar": 2.0, "pdc.alpha": 0.5,
+            "tp.grid": 51, "step": 5e-4, "stop_time": 5, "plant.x0[3]": -0.2}``;
+            see :meth:`override_names`.
+
+        Returns
+        -------
+        Scenario
+            Validated; the cached design is carried over when ``plant_model``,
+            ``[tp]`` and ``[pdc]`` are unchanged.
+
+        Raises
+        ------
+        ScenarioError
+            Unknown name (the message lists the allowed ones), bad index or value.
+        """
+        if not isinstance(overrides, dict):
+            raise ScenarioError(f"overrides must be a dict of name -> value, got {overrides!r}")
+        d = self.to_dict()
+        allowed = self.override_names()
+        for name, value in overrides.items():
+            value = _plain(value)
+            if not isinstance(name, str):
+                raise ScenarioError(f"override name must be a string, got {name!r}")
+            m = _INDEXED.match(name)
+            base, index = (m["base"], int(m["index"])) if m else (name, None)
+            if base not in allowed:
+                raise ScenarioError(
+                    f"unknown override {name!r} for scenario {self.name!r}; allowed: "
+                    f"{', '.join(allowed)}")
+            if "." not in base:
+                target, key = d, base
+            else:
+                sec, key = base.split(".", 1)
+                target = d.setdefault(sec, {})
+            if index is None:
+                target[key] = value
+                continue
+            cur = target.get(key)
+            if not isinstance(cur, list):
+                raise ScenarioError(f"override {name!r}: {base} is not an array")
+            if not 1 <= index <= len(cur):
+                raise ScenarioError(
+                    f"override {name!r}: index {index} out of range; {base} has elements "
+                    f"1..{len(cur)} (FMI notation, 1-based)")
+            cur[index - 1] = value
+        new = Scenario(d, default_name=self.name, source=self.source)
+        if self._design is not None and new.design_key() == self._design_key:
+            new._design, new._design_key = self._design, self._design_key
+        return new
+
+    # -- design and runs -----------------------------------------------------
+    def design_key(self) -> str:
+        """Canonical text of the design inputs (``plant_model``, ``[tp]``, ``[pdc]``)."""
+        return json.dumps({"plant_model": self.plant.name, "tp": self.tp, "pdc": self.pdc},
+                          sort_keys=True)
+
+    def design(self) -> Design:
+        """TP model of the plant's LPV form and the PDC gains (cached, deterministic).
+
+        Raises
+        ------
+        tpsmc.errors.InfeasibleDesignError
+            The PDC LMIs have no verified solution for ``[pdc]``.
+        """
+        key = self.design_key()
+        if self._design is not None and self._design_key == key:
+            return self._design
+        from .pdc import design_pdc  # cvxpy: imported on use
+        from .tp import tp_transform
+        tp_kw = {k: v for k, v in self.tp.items() if k != "grid"}
+        if "keep" in tp_kw:
+            tp_kw["keep"] = tuple(tp_kw["keep"])
+        model = tp_transform(self.plant.lpv, self.plant.lpv_domain, tuple(self.tp["grid"]),
+                             **tp_kw)
+        pdc = design_pdc(model, **self.pdc)
+        self._design, self._design_key = Design(model, pdc), key
+        return self._design
+
+    def controller(self, design: Design | None = None) -> AdaptiveSMC:
+        """The controller of this scenario (its own design unless ``design`` is given)."""
+        design = self.design() if design is None else design
+        return AdaptiveSMC.from_design(design.model, design.pdc, self.plant.scheduling, self.smc)
+
+    def simulate(self, *, h: float | None = None, stop_time: float | None = None,
+                 design: Design | None = None) -> SimulationResult:
+        """Closed-loop run with :func:`tpsmc.simulate.simulate` (defaults: ``step``, ``stop_time``)."""
+        res = simulate(self.plant, self.plant_params, self.controller(design),
+                       stop_time=self.stop_time if stop_time is None else stop_time,
+                       h=self.step if h is None else h, reference=self.reference)
+        res.meta["scenario"] = self.name
+        return res
+
+    def metrics(self, result: SimulationResult | None = None) -> dict:
+        """:func:`figure_metrics` of ``result`` (default: a fresh :meth:`simulate`)."""
+        return figure_metrics(self.simulate() if result is None else result)
+
+
+# ---------------------------------------------------------------------------
+# figure metrics and the reproduction report
+
+
+def figure_metrics(result: SimulationResult, *, settle_fraction: float = SETTLE_FRACTION) -> dict:
+    """The numbers of the reproduction table for one run.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    settle_fraction : float
+        Settling band as a fraction of the initial error (see Returns).
+
+    Returns
+    -------
+    dict
+        ``sigma0``, ``max_abs_sigma``, ``u_min``, ``u_max``, ``k0``, ``k_end``,
+        ``k_max``, ``t_end``, ``settling_time`` (first time after which
+        ``||x - xd||_inf`` stays within ``settle_fraction * ||x(0) - xd(0)||_inf``;
+        nan if never), ``final_error`` (``||x - xd||_2`` at the end; ``|x|`` for
+        regulation), ``x_min``, ``x_max`` (over all states and times) and
+        ``max_abs_sigma_after`` (``max |sigma|`` after the settling time).
+    """
+    tab = result.table
+    n = sum(1 for c in tab.dtype.names if re.fullmatch(r"x[0-9]+", c))
+    x = np.column_stack([tab[f"x{i + 1}"] for i in range(n)])
+    xd = np.column_stack([tab[f"xd{i + 1}"] for i in range(n)])
+    t, s, u, k = tab["time"], tab["sigma"], tab["u"], tab["k"]
+    err0 = float(np.abs(x[0] - xd[0]).max())
+    t_settle = settling_time(t, x - xd, settle_fraction * err0) if err0 > 0.0 else float(t[0])
+    after = s[t >= t_settle] if math.isfinite(t_settle) else s[:0]
+    return {
+        "sigma0": float(s[0]), "max_abs_sigma": float(np.abs(s).max()),
+        "u_min": float(u.min()), "u_max": float(u.max()),
+        "k0": float(k[0]), "k_end": float(k[-1]), "k_max": float(k.max()),
+        "t_end": float(t[-1]), "settling_time": t_settle,
+        "final_error": float(np.linalg.norm(x[-1] - xd[-1])),
+        "x_min": float(x.min()), "x_max": float(x.max()),
+        "max_abs_sigma_after": float(np.abs(after).max()) if after.size else math.nan,
+    }
+
+
+#: What SPEC section 5 says each figure shows (the reproduction target).
+PAPER_RANGES = {
+    "fig12": {
+        "sigma0": "-7.35 exactly", "max_abs_sigma": "7.35 (reaching phase), then about 0",
+        "u": "about [-6, 3]", "k0": "5", "k_end": "about 15",
+        "settling_time": "a few s (sigma about 0, then tracking)",
+        "final_error": "about 0 (tracks xd)", "x": "-",
+    },
+    "fig34": {
+        "sigma0": "0", "max_abs_sigma": "< 0.1", "u": "abs(u) about 0.5 or less",
+        "k0": "2", "k_end": "about 2.016, still growing",
+        "settling_time": "about 4 s (x3 from -0.35 to 0)", "final_error": "about 0",
+        "x": "[-0.35, 0.1]",
+    },
+    "fig56": {
+        "sigma0": "0", "max_abs_sigma": "about 0.2 or less", "u": "abs(u) about 0.5 or less",
+        "k0": "0.5", "k_end": "bounded in [0.5, about 0.64]",
+        "settling_time": "about 4 s (as Figs 3-4)", "final_error": "about 0",
+        "x": "[-0.35, 0.1]",
+    },
+}
+
+
+def _fmt(v, digits=4) -> str:
+    if isinstance(v, float) and math.isnan(v):
+        return "never"
+    return f"{v:.{digits}g}"
+
+
+def report_markdown(names=None, results: dict | None = None) -> str:
+    """Markdown table: the paper's ranges beside the measured values, one block per scenario.
+
+    Parameters
+    ----------
+    names : list of str, optional
+        Bundled scenario names (default: all).
+    results : dict of name -> SimulationResult, optional
+        Precomputed runs (default: fresh runs).
+    """
+    names = scenario_names() if names is None else list(names)
+    out = []
+    for name in names:
+        sc = load_scenario(name)
+        res = (results or {}).get(name) or sc.simulate()
+        m = figure_metrics(res)
+        paper = PAPER_RANGES.get(name, {})
+        rows = [
+            ("sigma(0)", paper.get("sigma0", "-"), _fmt(m["sigma0"], 6)),
+            ("max abs(sigma)", paper.get("max_abs_sigma", "-"),
+             f"{_fmt(m['max_abs_sigma'])} (after settling: {_fmt(m['max_abs_sigma_after'])})"),
+            ("u range", paper.get("u", "-"), f"[{_fmt(m['u_min'])}, {_fmt(m['u_max'])}]"),
+            ("x range", paper.get("x", "-"), f"[{_fmt(m['x_min'])}, {_fmt(m['x_max'])}]"),
+            ("k(0)", paper.get("k0", "-"), _fmt(m["k0"], 6)),
+            (f"k({_fmt(m['t_end'])})", paper.get("k_end", "-"),
+             f"{_fmt(m['k_end'], 6)} (max {_fmt(m['k_max'], 6)})"),
+            ("settling time (s)", paper.get("settling_time", "-"), _fmt(m["settling_time"])),
+            (f"final abs(x - xd)", paper.get("final_error", "-"), _fmt(m["final_error"], 3)),
+        ]
+        out.append(f"### {name}: {sc.title}\n")
+        out.append(f"kbar = {sc.smc.kbar:g}, h = {sc.step:g} s, seed = "
+                   f"{getattr(sc.plant_params, 'w_seed', '-')}, "
+                   f"PDC gains K = {np.round(sc.design().pdc.K.reshape(-1, sc.plant.n_states), 4).tolist()}\n")
+        out.append("| quantity | paper (SPEC section 5) | measured |")
+        out.append("|---|---|---|")
+        out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+        out.append("")
+    return "\n".join(out)
+
+
+_BEGIN = "<!-- BEGIN measured (python -m tpsmc.scenario --report --update docs/reproduction.md) -->"
+_END = "<!-- END measured -->"
+
+
+def update_report(path, text: str) -> None:
+    """Replace the measured block of the markdown file ``path`` with ``text``.
+
+    The block lies between the marker lines ``<!-- BEGIN measured ... -->``
+    and ``<!-- END measured -->``; everything else is kept.
+    """
+    path = Path(path)
+    doc = path.read_text(encoding="utf-8")
+    if _BEGIN not in doc or _END not in doc:
+        raise ScenarioError(f"{path} has no block between {_BEGIN!r} and {_END!r}")
+    head, rest = doc.split(_BEGIN, 1)
+    _, tail = rest.split(_END, 1)
+    path.write_text(f"{head}{_BEGIN}\n\n{text.rstrip()}\n\n{_END}{tail}", encoding="utf-8")
+
+
+def main(argv=None) -> int:
+    """``python -m tpsmc.scenario``: list scenarios, print one, or print the report."""
+    ap = argparse.ArgumentParser(prog="python -m tpsmc.scenario", description=main.__doc__)
+    ap.add_argument("name", nargs="?", help="a scenario to print as TOML")
+    ap.add_argument("--report", action="store_true",
+                    help="run every bundled scenario and print the reproduction table")
+    ap.add_argument("--update", metavar="PATH",
+                    help="with --report: replace the measured block of PATH in place")
+    args = ap.parse_args(argv)
+    if args.report:
+        text = report_markdown()
+        if args.update:
+            try:
+                update_report(args.update, text)
+            except ScenarioError as exc:
+                print(exc, file=sys.stderr)
+                return 2
+        else:
+            print(text)
+        return 0
+    if args.name:
+        print(load_scenario(args.name).to_toml(), end="")
+        return 0
+    for name in scenario_names():
+        print(f"{name}: {load_scenario(name).title}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
