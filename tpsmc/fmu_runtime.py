@@ -1,0 +1,531 @@
+"""What the controller and plant FMUs do, independent of any FMI binding.
+
+:class:`ControllerUnit` and :class:`PlantUnit` hold the values of the
+variables of :mod:`tpsmc.fmu_variables` (indexed by value reference) and
+implement the co-simulation semantics of SPEC section 6 on top of the library
+(:class:`tpsmc.control.AdaptiveSMC`, :func:`tpsmc.integrate.step_plant`).  The
+PythonFMU classes in ``fmu_src/`` only forward FMI calls to them and pass
+their messages to the FMI logger; a native build implements the same
+behaviour.  Nothing here imports an FMI package.
+
+Semantics
+---------
+* Time.  ``setup_experiment`` sets the start time ``t0``.  A ``do_step(t, h)``
+  must continue the previous step: ``|t - t_expected| <= 1e-9 max(1, |t_expected|)``
+  (else an error); the step is computed at the master's ``t``.  After it, the
+  unit's time is ``t0 + n h`` while every step had the same ``h`` (no drift,
+  the same numbers as :func:`tpsmc.simulate.simulate`), else ``t + h``.
+* Controller.  The outputs are a function of the current inputs (direct
+  feedthrough), computed when first read after a change and cached:
+  ``AdaptiveSMC.output(state, x, xd_used(t))`` with
+  ``xd_used(t) = xd + HarmonicReference(ref_*)(t)`` at the unit's time.
+  ``do_step(t, h)`` advances the :class:`~tpsmc.control.ControllerState` with
+  ``AdaptiveSMC.step`` using the inputs set for the communication point ``t``.
+* Plant.  ``do_step(t, h)`` calls :func:`tpsmc.integrate.step_plant` with the
+  plant's ``rhs`` and the held input ``u``; the outputs ``x`` are the state at
+  the communication point (no direct feedthrough).  ``w`` is the disturbance
+  sampled at ``t + dt/2``, the midpoint of the first internal substep after
+  ``t`` (``dt = h / ceil(h / internal_step)``, with ``h`` the last step size,
+  or the default experiment's step size before the first step): the value that
+  :func:`tpsmc.simulate.simulate` records in its ``w`` column.
+* Errors never raise.  An invalid parameter value is stored (``get`` returns
+  what was set) and reported as an ``error`` message when the configuration
+  is next used; while it stays invalid, ``do_step`` returns False and the
+  outputs that depend on it read NaN.  A step that cannot be computed (bad
+  step size or communication point, non-finite input, scheduling parameter
+  outside the TP domain, diverging plant) returns False with a message and
+  leaves the unit unchanged.  A fixed parameter set after initialization is
+  refused (error message; the value is kept).
+* State.  :meth:`get_state` returns the complete internal state as plain JSON
+  data (variable values, time, step count, the controller memory or the plant
+  state); :meth:`set_state` restores it exactly.  The outputs are recomputed
+  from the restored state and inputs (they are a pure function of them); the
+  disturbance is counter-based (a pure function of seed and time), so it has
+  no state of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .control import AdaptiveSMC, ControllerState, SMCParams
+from .errors import TPSMCError
+from .fmu_variables import controller_variables, plant_variables
+from .integrate import n_substeps, step_plant
+from .reference import HarmonicReference
+from .tp import TPModel
+
+__all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
+           "STATE_VERSION"]
+
+#: Relative tolerance of the "communication point continues the last step" check.
+TIME_RTOL = 1e-9
+#: Version of the :meth:`get_state` format.
+STATE_VERSION = 1
+
+_ERRORS = (TPSMCError, ValueError, ArithmeticError, TypeError)
+
+
+class Message(NamedTuple):
+    """A message for the FMI logger: ``status`` is "error", "warning" or "info"."""
+
+    status: str
+    text: str
+
+
+def surface_gain_range(model: TPModel, C) -> tuple[float, float]:
+    """``(min, max)`` of ``C B(p)`` over the whole domain of a single-input TP model.
+
+    ``C B(p) = sum_i w_i(p) C B_i`` with weights interpolated linearly between
+    the grid points of each parameter, so it is multilinear on every grid cell
+    and its extremes lie on grid points: evaluating it on the grid is exact.
+    """
+    A, B = model.vertex_matrices()
+    C = np.asarray(C, dtype=float).reshape(-1)
+    if B.shape[2] != 1 or C.size != B.shape[1]:
+        raise ValueError(f"C must have n = {B.shape[1]} entries for a single-input model")
+    T = (B[:, :, 0] @ C).reshape([u.shape[1] for u in model.U])
+    for U in model.U:
+        T = np.tensordot(T, U, axes=([0], [1]))
+    return float(T.min()), float(T.max())
+
+
+def _coerce(var, value):
+    if var.type == "Real":
+        return float(value)
+    if var.type == "Integer":
+        if isinstance(value, float) and not value.is_integer():
+            raise ValueError(f"{var.name} is an Integer, got {value!r}")
+        return int(value)
+    return bool(value)
+
+
+class _Unit:
+    """Variable values, time and the FMI call sequence shared by both units."""
+
+    kind = "unit"
+
+    def __init__(self, variables, default_step: float):
+        self.variables = tuple(variables)
+        self.index = {v.name: v.vr for v in self.variables}
+        self._values = [v.start for v in self.variables]
+        self.messages: list[Message] = []
+        self.phase = "instantiated"
+        self.default_step = float(default_step)
+        self._t_start = 0.0
+        self._time = 0.0
+        self._n_steps = 0
+        self._h_fixed = None      # the common step size, False once it varied
+        self._dirty = True        # parameters changed since the last configuration
+        self._config_error = None
+        self._cache = None
+
+    # -- messages --------------------------------------------------------------
+    def _error(self, text: str) -> bool:
+        self.messages.append(Message("error", f"{self.kind}: {text}"))
+        return False
+
+    def drain_messages(self) -> list[Message]:
+        """The pending messages (and forget them)."""
+        out, self.messages = self.messages, []
+        return out
+
+    # -- values ----------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """The unit's time: the next communication point expected."""
+        return self._time
+
+    def value(self, name: str):
+        """Current value of the variable ``name`` (outputs computed as by :meth:`get`)."""
+        return self.get(self.index[name])
+
+    def values(self, names) -> list:
+        return [self.value(nm) for nm in names]
+
+    def get(self, vr: int):
+        """Value of variable ``vr``; outputs are computed, NaN when they cannot be."""
+        var = self.variables[vr]
+        if var.causality == "output":
+            return self._output(var)
+        return self._values[vr]
+
+    def set(self, vr: int, value) -> bool:
+        """Set variable ``vr``; False (with a message) if the call is not allowed."""
+        var = self.variables[vr]
+        if var.causality == "output":
+            return self._error(f"{var.name} is an output and cannot be set")
+        try:
+            value = _coerce(var, value)
+        except (TypeError, ValueError) as exc:
+            return self._error(f"cannot set {var.name} = {value!r}: {exc}")
+        if var.variability == "fixed" and self.phase == "step":
+            return self._error(
+                f"{var.name} is a fixed parameter: it cannot change after initialization "
+                f"(value {value!r} refused, {var.name} stays {self._values[vr]!r})")
+        self._values[vr] = value
+        if var.causality == "parameter":
+            self._dirty = True
+        self._cache = None
+        return True
+
+    def set_value(self, name: str, value) -> bool:
+        return self.set(self.index[name], value)
+
+    def _nonfinite_parameter(self) -> str | None:
+        for v in self.variables:
+            if v.causality == "parameter" and v.type == "Real" and not math.isfinite(
+                    self._values[v.vr]):
+                return (f"parameter {v.name} = {self._values[v.vr]!r} is not allowed: "
+                        f"it must be finite")
+        return None
+
+    def _configure(self) -> str | None:
+        """Rebuild the library objects after a parameter change; the error or None."""
+        if self._dirty:
+            self._dirty = False
+            err = self._nonfinite_parameter()
+            if err is None:
+                try:
+                    err = self._build()
+                except _ERRORS as exc:
+                    err = f"invalid parameters: {exc}"
+            self._config_error = err
+            if err is not None:
+                self._error(err)
+        return self._config_error
+
+    def _build(self) -> str | None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # -- FMI call sequence -----------------------------------------------------
+    def setup_experiment(self, start_time: float = 0.0, stop_time=None, tolerance=None) -> bool:
+        if self.phase != "instantiated" or self._n_steps:
+            return self._error("setup_experiment is only allowed before initialization")
+        t0 = float(start_time)
+        if not math.isfinite(t0):
+            return self._error(f"start time {start_time!r} s is not finite")
+        self._t_start = self._time = t0
+        self._cache = None
+        return True
+
+    def enter_initialization_mode(self) -> bool:
+        self.phase = "initialization"
+        return True
+
+    def exit_initialization_mode(self) -> bool:
+        self.phase = "step"
+        return self._configure() is None
+
+    def _check_step(self, t: float, h: float) -> str | None:
+        if self.phase != "step":
+            return "do_step before exit_initialization_mode"
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
+            return f"communication step size h = {h!r} s is not allowed: it must be finite and > 0"
+        expected = self._time
+        if not (isinstance(t, (int, float)) and math.isfinite(t)
+                and abs(t - expected) <= TIME_RTOL * max(1.0, abs(expected))):
+            where = "the start time" if self._n_steps == 0 else "the end of the last step"
+            return (f"communication point t = {t!r} s does not continue the last step: "
+                    f"expected t = {expected!r} s ({where})")
+        return None
+
+    def _advance_time(self, t: float, h: float) -> None:
+        self._n_steps += 1
+        if self._h_fixed is None:
+            self._h_fixed = h
+        elif self._h_fixed is not False and h != self._h_fixed:
+            self._h_fixed = False
+        if self._h_fixed is False:
+            self._time = t + h
+        else:
+            self._time = self._t_start + self._n_steps * self._h_fixed
+        self._cache = None
+
+    # -- state -----------------------------------------------------------------
+    def get_state(self) -> dict:
+        """The complete internal state as JSON-able plain data."""
+        d = {"format": f"tpsmc-{self.kind}-state", "version": STATE_VERSION,
+             "values": list(self._values), "phase": self.phase, "t_start": self._t_start,
+             "time": self._time, "n_steps": self._n_steps, "h_fixed": self._h_fixed}
+        d.update(self._extra_state())
+        return d
+
+    def set_state(self, state) -> bool:
+        """Restore a state of :meth:`get_state`; False (with a message) if it is not one."""
+        fmt = f"tpsmc-{self.kind}-state"
+        if not isinstance(state, dict) or state.get("format") != fmt:
+            return self._error(f"set_state: not a {fmt} (got {type(state).__name__})")
+        if state.get("version") != STATE_VERSION:
+            return self._error(f"set_state: state version {state.get('version')!r}, "
+                               f"expected {STATE_VERSION}")
+        try:
+            values = state["values"]
+            if len(values) != len(self.variables):
+                raise ValueError(f"{len(values)} values for {len(self.variables)} variables")
+            values = [None if v.causality == "output" else _coerce(v, x)
+                      for v, x in zip(self.variables, values)]
+            h_fixed = state["h_fixed"]
+            if h_fixed is not None and h_fixed is not False:
+                h_fixed = float(h_fixed)
+            extra = self._parse_extra_state(state)
+            scalars = (str(state["phase"]), float(state["t_start"]), float(state["time"]),
+                       int(state["n_steps"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            return self._error(f"set_state: invalid state: {exc!r}")
+        self._values = values
+        self.phase, self._t_start, self._time, self._n_steps = scalars
+        self._h_fixed = h_fixed
+        self._apply_extra_state(extra)
+        self._dirty = True
+        self._cache = None
+        return True
+
+    def _extra_state(self) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _parse_extra_state(self, state: dict):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _apply_extra_state(self, extra) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class ControllerUnit(_Unit):
+    """The controller FMU: TP-PDC equivalent control + adaptive (integral) SMC.
+
+    Parameters
+    ----------
+    config : dict
+        The controller configuration written by the build
+        (``tpsmc.build.controller_config``): ``tp_model`` (``TPModel.to_dict()``),
+        ``scheduling``, ``K``, ``smc``, ``reference``, ``n_states``,
+        ``n_vertices``, ``default_experiment``.
+    """
+
+    kind = "controller"
+
+    def __init__(self, config: dict):
+        self.config = config
+        self.model = TPModel.from_dict(config["tp_model"])
+        A, B = self.model.vertex_matrices()
+        r, n = A.shape[0], A.shape[1]
+        if (r, n) != (int(config["n_vertices"]), int(config["n_states"])):
+            raise ValueError(f"the TP model has {r} vertices and {n} states, the configuration "
+                             f"says {config['n_vertices']} and {config['n_states']}")
+        self.n_states, self.n_vertices = n, r
+        self._A, self._B = A, B
+        self._P = np.array(config["scheduling"], dtype=float)
+        model = self.model
+        self._weights = lambda p: model.vertex_weights(p, outside="error")
+        super().__init__(controller_variables(config),
+                         config["default_experiment"]["stepSize"])
+        vs = self.variables
+        pick = lambda field: [v.vr for v in sorted((v for v in vs if v.field == field),
+                                                   key=lambda v: v.index)]
+        self._vr_x, self._vr_xd = pick("x"), pick("xd")
+        self._vr_C = pick("SMCParams.C")
+        self._vr_K = pick("PDCDesign.K")
+        self._vr_ref = {k: pick(f"HarmonicReference.{k}")
+                        for k in ("offset", "sin", "cos", "omega")}
+        self._vr_smc = {v.field.split(".", 1)[1]: v.vr for v in vs
+                        if v.field.startswith("SMCParams.") and v.field != "SMCParams.C"}
+        self._state: ControllerState | None = None
+        self._smc: AdaptiveSMC | None = None
+        self._ref: HarmonicReference | None = None
+
+    # -- configuration ---------------------------------------------------------
+    def _build(self) -> str | None:
+        val = self._values
+        kw = {name: val[vr] for name, vr in self._vr_smc.items()}
+        prm = SMCParams(C=tuple(val[vr] for vr in self._vr_C), **kw)
+        K = np.array([val[vr] for vr in self._vr_K]).reshape(self.n_vertices, 1, self.n_states)
+        smc = AdaptiveSMC(self._A, self._B, K, self._weights, self._P, prm)
+        lo, hi = surface_gain_range(self.model, prm.C)
+        scale = float(np.abs(prm.C).sum() * np.abs(self._B).sum(axis=1).max())
+        if not (lo * hi > 0.0 and min(abs(lo), abs(hi)) > 1e-12 * scale):
+            return (f"C = {list(prm.C)} is not allowed: C B(p) ranges over [{lo!r}, {hi!r}] on "
+                    f"the TP domain and must stay away from 0 (C B(p) invertible, Assumption 2)")
+        ref = HarmonicReference(sin=[val[vr] for vr in self._vr_ref["sin"]],
+                                cos=[val[vr] for vr in self._vr_ref["cos"]],
+                                omega=val[self._vr_ref["omega"][0]],
+                                offset=[val[vr] for vr in self._vr_ref["offset"]])
+        self._smc, self._ref = smc, ref
+        return None
+
+    def controller(self) -> AdaptiveSMC | None:
+        """The library controller for the current parameters (None if they are invalid)."""
+        return None if self._configure() else self._smc
+
+    def _current_state(self) -> ControllerState:
+        if self._state is not None:
+            return self._state
+        return self._smc.initial_state(self._t_start)
+
+    def _inputs(self, t: float):
+        """``(x, xd_used(t))`` or an error message."""
+        val = self._values
+        for vr in self._vr_x + self._vr_xd:
+            if not math.isfinite(val[vr]):
+                return f"input {self.variables[vr].name} = {val[vr]!r} is not finite"
+        x = np.array([val[vr] for vr in self._vr_x])
+        xd = np.array([val[vr] for vr in self._vr_xd]) + self._ref(t)
+        return x, xd
+
+    def _output(self, var):
+        if self._cache is None:
+            if self._configure() is not None:
+                self._cache = "configuration"
+            else:
+                inp = self._inputs(self._time)
+                if isinstance(inp, str):
+                    self._cache = inp
+                    self._error(f"outputs at t = {self._time!r} s: {inp}")
+                else:
+                    try:
+                        self._cache = self._smc.output(self._current_state(), *inp)
+                    except _ERRORS as exc:
+                        self._cache = str(exc)
+                        self._error(f"outputs at t = {self._time!r} s: {exc}")
+        if isinstance(self._cache, str):
+            return math.nan
+        return float(getattr(self._cache, var.field.split(".", 1)[1]))
+
+    # -- stepping --------------------------------------------------------------
+    def do_step(self, t: float, h: float) -> bool:
+        """Advance the controller memory over ``[t, t + h)``; False (with a message) on error."""
+        err = self._check_step(t, h)
+        if err is None:
+            cfg = self._configure()
+            if cfg is not None:
+                err = f"cannot step while the parameters are invalid ({cfg})"
+        if err is None:
+            inp = self._inputs(t)
+            if isinstance(inp, str):
+                err = inp
+        if err is not None:
+            return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
+        try:
+            _, state = self._smc.step(self._current_state(), inp[0], inp[1], float(h))
+        except _ERRORS as exc:
+            return self._error(f"do_step(t = {t!r} s, h = {h!r} s) failed: {exc}")
+        self._state = state
+        self._advance_time(float(t), float(h))
+        return True
+
+    # -- state -----------------------------------------------------------------
+    def _extra_state(self) -> dict:
+        return {"controller_state": None if self._state is None else self._state.to_dict()}
+
+    def _parse_extra_state(self, state: dict):
+        cs = state["controller_state"]
+        return None if cs is None else ControllerState.from_dict(cs)
+
+    def _apply_extra_state(self, extra) -> None:
+        self._state = extra
+
+
+class PlantUnit(_Unit):
+    """The plant FMU: ``x' = rhs(t, x, u, w, params)`` integrated by RK4 substeps.
+
+    Parameters
+    ----------
+    plant : plant_models.PlantModel
+    config : dict
+        ``{"params": {...}, "default_experiment": {"stepSize": ...}}``
+        (``tpsmc.build.plant_config``).
+    """
+
+    kind = "plant"
+
+    def __init__(self, plant, config: dict):
+        self.plant = plant
+        self.config = config
+        super().__init__(plant_variables(plant, config), config["default_experiment"]["stepSize"])
+        vs = self.variables
+        self._vr_u = self.index["u"]
+        self._vr_x = [v.vr for v in sorted((v for v in vs if v.field == "x"),
+                                           key=lambda v: v.index)]
+        prefix = plant.params_type.__name__ + "."
+        self._fields = {}
+        for v in vs:
+            if v.field.startswith(prefix):
+                self._fields.setdefault(v.field[len(prefix):], []).append(v)
+        self._vr_x0 = [v.vr for v in self._fields["x0"]]
+        self._x: np.ndarray | None = None
+        self._h_last: float | None = None
+        self._params = None
+        self._dist = None
+
+    def _build(self) -> str | None:
+        kw = {}
+        for name, vs in self._fields.items():
+            if vs[0].index:
+                kw[name] = tuple(self._values[v.vr] for v in sorted(vs, key=lambda v: v.index))
+            else:
+                kw[name] = self._values[vs[0].vr]
+        params = self.plant.params_type(**kw)
+        self._params, self._dist = params, params.disturbance()
+        return None
+
+    def _state_now(self) -> np.ndarray:
+        if self._x is not None:
+            return self._x
+        return np.array([self._values[vr] for vr in self._vr_x0])
+
+    def _output(self, var):
+        if var.field == "x":
+            return float(self._state_now()[var.index[0]])
+        # w: the disturbance of the first substep after the current time
+        if self._configure() is not None:
+            return math.nan
+        h = self.default_step if self._h_last is None else self._h_last
+        try:
+            dt = h / n_substeps(h, self._params.internal_step)
+            return float(self._dist(self._time + 0.5 * dt))
+        except _ERRORS as exc:
+            self._error(f"w at t = {self._time!r} s: {exc}")
+            return math.nan
+
+    def do_step(self, t: float, h: float) -> bool:
+        """Integrate the plant over ``[t, t + h]``; False (with a message) on error."""
+        err = self._check_step(t, h)
+        if err is None:
+            cfg = self._configure()
+            if cfg is not None:
+                err = f"cannot step while the parameters are invalid ({cfg})"
+        u = self._values[self._vr_u]
+        if err is None and not math.isfinite(u):
+            err = f"input u = {u!r} is not finite"
+        if err is not None:
+            return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
+        prm = self._params
+        try:
+            with np.errstate(all="ignore"):
+                x = step_plant(self.plant.rhs, prm, self._dist, float(t), self._state_now(), u,
+                               float(h), prm.internal_step)
+        except _ERRORS as exc:
+            return self._error(
+                f"do_step(t = {t!r} s, h = {h!r} s) failed, the plant diverged ({exc}); "
+                f"the state is kept at {self._state_now().tolist()}")
+        self._x = x
+        self._h_last = float(h)
+        self._advance_time(float(t), float(h))
+        return True
+
+    def _extra_state(self) -> dict:
+        return {"x": None if self._x is None else self._x.tolist(), "h_last": self._h_last}
+
+    def _parse_extra_state(self, state: dict):
+        x, h_last = state["x"], state["h_last"]
+        if x is not None:
+            x = np.array(x, dtype=float)
+            if x.shape != (self.plant.n_states,):
+                raise ValueError(f"x must have {self.plant.n_states} entries, got {x.shape}")
+        return x, (None if h_last is None else float(h_last))
+
+    def _apply_extra_state(self, extra) -> None:
+        self._x, self._h_last = extra

@@ -1,0 +1,437 @@
+"""The variable tables of the controller and plant FMUs: the single source of truth.
+
+Each FMU declares its variables here, once, as data: a tuple of
+:class:`Variable` records (name, value reference, causality, variability,
+type, start, unit, description, initial, the library field it maps to, and
+the model-structure dependencies).  Everything else reads these tables:
+
+* the PythonFMU glue (``fmu_src/``) registers the variables in table order,
+  so the value reference of a variable is its position in the table
+  (PythonFMU numbers variables in registration order);
+* :mod:`tpsmc.fmi_md` writes ``modelDescription.xml`` from them;
+* :mod:`tpsmc.fmu_runtime` maps values to the library's objects through
+  :attr:`Variable.field` and :attr:`Variable.index`;
+* a native (C) build can generate its tables from :func:`table_as_dicts`.
+
+**The order of a table is part of the FMU interface** (value references);
+append, never insert or reorder, when the interface grows.
+
+Controller (TP-PDC + adaptive SMC, ``n`` states, ``r`` vertices, single input),
+value references in this order::
+
+    x[1..n]            input      continuous  plant state sample
+    xd[1..n]           input      continuous  reference (added to the internal one)
+    u, u_eq, u_as,     output     continuous  ControlOutput fields
+    sigma, k
+    C[1..n]            parameter  fixed       SMCParams.C
+    k0                 parameter  fixed       SMCParams.k0
+    kbar, psi, eps, mu parameter  tunable     SMCParams
+    surface            parameter  fixed       Integer: 0 conventional, 1 integral (11)
+    adaptation         parameter  fixed       Integer: 0 fixed, 1 linear (13), 2 sigma (22)
+    internal_step      parameter  fixed       SMCParams.internal_step
+    K[i,j]             parameter  tunable     PDC gain of vertex i, state j (i slowest)
+    ref_offset[1..n],  parameter  tunable     internal harmonic reference
+    ref_sin[1..n],
+    ref_cos[1..n],
+    ref_omega
+
+The reference used by the controller at time ``t`` is
+``xd_used(t) = xd + ref_offset + ref_sin sin(ref_omega t) + ref_cos cos(ref_omega t)``
+(:class:`tpsmc.reference.HarmonicReference`); it enters the conventional
+surface only.
+
+Plant (``plant_models`` plant with ``n`` states), value references in this order::
+
+    u                  input      continuous  control input
+    x[1..n]            output     continuous  plant state (no direct feedthrough)
+    w                  output     continuous  disturbance sample (see fmu_runtime)
+    <params fields>    parameter  fixed/tunable   the fields of plant.params_type,
+                                               in dataclass order, arrays 1-based
+
+All names follow the library field names; arrays in FMI structured notation
+(``x[1]``, ``K[2,3]``), 1-based.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = [
+    "Variable", "LOG_CATEGORIES", "SURFACE_CODES", "ADAPTATION_CODES", "PLANT_TUNABLE", "UNITS",
+    "controller_variables", "plant_variables", "table_as_dicts", "by_name", "check_table",
+]
+
+#: Integer codes of the ``surface`` parameter (= :class:`tpsmc.control.Surface`).
+SURFACE_CODES = {0: "conventional", 1: "integral"}
+#: Integer codes of the ``adaptation`` parameter (= :class:`tpsmc.control.Adaptation`).
+ADAPTATION_CODES = {0: "fixed", 1: "linear", 2: "sigma"}
+
+#: The log categories of both FMUs (name -> description), in the model description.
+LOG_CATEGORIES = {
+    "logStatusWarning": "Log messages with fmi2Warning status.",
+    "logStatusError": "Log messages with fmi2Error status: invalid parameter values, refused "
+                      "or failed steps, invalid calls.",
+    "logAll": "Log all messages.",
+}
+
+#: Plant parameters that may change between communication steps (the others are fixed).
+PLANT_TUNABLE = {
+    "paper27": frozenset({"d1", "d2", "d3", "db", "w_offset", "w_amplitude"}),
+}
+
+#: Unit definitions used by the tables: name -> SI base-unit exponents (FMI 2.0 BaseUnit).
+UNITS = {
+    "1": {},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "rad/s": {"s": -1, "rad": 1},
+}
+
+_CAUSALITIES = ("parameter", "input", "output")
+_VARIABILITIES = ("fixed", "tunable", "discrete", "continuous")
+_TYPES = ("Real", "Integer", "Boolean")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One FMU variable.
+
+    Attributes
+    ----------
+    name : str
+        FMI name, structured notation (``"x[1]"``, ``"K[2,3]"``).
+    vr : int
+        Value reference = position in the table.
+    causality : {"parameter", "input", "output"}
+    variability : {"fixed", "tunable", "discrete", "continuous"}
+    type : {"Real", "Integer", "Boolean"}
+    start : float, int, bool or None
+        Start value (None for calculated outputs).
+    unit : str
+        Unit name (a key of :data:`UNITS`), ``""`` for none (Integer, Boolean).
+    description : str
+    initial : {"exact", "calculated"} or None
+        Written to the model description only when not None (FMI default otherwise).
+    field : str
+        The library quantity: ``"x"``/``"xd"`` (the samples given to
+        ``AdaptiveSMC.step``), ``"ControlOutput.<f>"``, ``"SMCParams.<f>"``,
+        ``"PDCDesign.K"``, ``"HarmonicReference.<f>"`` (controller);
+        ``"u"``, ``"x"`` (the plant state), ``"w"``,
+        ``"<ParamsClass>.<f>"`` (plant).
+    index : tuple of int
+        0-based index into the field (``()`` for scalars); for
+        ``PDCDesign.K`` it is ``(i, 0, j)`` into the ``(r, m, n)`` gain array.
+    min, max : number or None
+        Declared bounds (documentation for hosts; the FMU checks values itself).
+    dependencies : tuple of str or None
+        Outputs only: the inputs this output depends on directly
+        (ModelStructure/Outputs); ``()`` means none.
+    initial_dependencies : tuple of str or None
+        Outputs only: inputs and parameters the initial value depends on
+        (ModelStructure/InitialUnknowns).
+    """
+
+    name: str
+    vr: int
+    causality: str
+    variability: str
+    type: str
+    start: Any
+    unit: str
+    description: str
+    initial: str | None
+    field: str
+    index: tuple = ()
+    min: Any = None
+    max: Any = None
+    dependencies: tuple | None = None
+    initial_dependencies: tuple | None = None
+
+    def to_dict(self) -> dict:
+        """Plain data (lists for tuples), for JSON and code generators."""
+        d = dataclasses.asdict(self)
+        for key in ("index", "dependencies", "initial_dependencies"):
+            if d[key] is not None:
+                d[key] = list(d[key])
+        return d
+
+
+class _Table:
+    """Append-only builder that numbers the variables."""
+
+    def __init__(self):
+        self.rows: list[Variable] = []
+
+    def add(self, name, causality, variability, type_, start, unit, description, field,
+            index=(), *, initial=None, min=None, max=None, dependencies=None,
+            initial_dependencies=None):
+        if type_ == "Real" and start is not None:
+            start = float(start)
+        elif type_ == "Integer" and start is not None:
+            start = int(start)
+        elif type_ == "Boolean" and start is not None:
+            start = bool(start)
+        self.rows.append(Variable(
+            name, len(self.rows), causality, variability, type_, start, unit, description,
+            initial, field, tuple(index), min, max,
+            None if dependencies is None else tuple(dependencies),
+            None if initial_dependencies is None else tuple(initial_dependencies)))
+
+
+def _vec(d: dict, key: str, n: int, default=0.0) -> list[float]:
+    v = d.get(key)
+    if v is None:
+        return [default] * n
+    v = [float(e) for e in v]
+    if len(v) != n:
+        raise ValueError(f"{key} must have n = {n} entries, got {len(v)}")
+    return v
+
+
+def _code(value, codes: dict, name: str) -> int:
+    if isinstance(value, str):
+        for code, label in codes.items():
+            if label == value.lower():
+                return code
+    elif int(value) == value and int(value) in codes:
+        return int(value)
+    allowed = ", ".join(f"{c} ({label})" for c, label in codes.items())
+    raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
+
+
+def controller_variables(config: dict) -> tuple[Variable, ...]:
+    """The controller FMU's variable table for a design.
+
+    Parameters
+    ----------
+    config : dict
+        The controller configuration (``tpsmc.build.controller_config``): keys
+        ``n_states``, ``n_vertices``, ``smc`` (``SMCParams.to_dict()``), ``K``
+        (nested list, shape ``(r, 1, n)``) and ``reference`` (a
+        ``HarmonicReference.to_dict()`` or None); these give the start values.
+
+    Returns
+    -------
+    tuple of Variable
+        In value-reference order (see the module docstring).
+    """
+    n = int(config["n_states"])
+    r = int(config["n_vertices"])
+    smc = config["smc"]
+    K = config["K"]
+    if len(K) != r or any(len(Ki) != 1 or len(Ki[0]) != n for Ki in K):
+        raise ValueError(f"K must have shape (r, 1, n) = ({r}, 1, {n}) (single input)")
+    ref = config.get("reference") or {}
+    if ref and ref.get("type", "harmonic") != "harmonic":
+        raise ValueError(f"the controller FMU supports a harmonic reference only, got {ref!r}")
+    C = _vec(smc, "C", n)
+    t = _Table()
+    for j in range(n):
+        t.add(f"x[{j + 1}]", "input", "continuous", "Real", 0.0, "1",
+              f"plant state x{j + 1} sampled at the communication point", "x", (j,))
+    for j in range(n):
+        t.add(f"xd[{j + 1}]", "input", "continuous", "Real", 0.0, "1",
+              f"reference xd{j + 1}, added to the internal harmonic reference "
+              f"(conventional surface only)", "xd", (j,))
+    xs = [f"x[{j + 1}]" for j in range(n)]
+    xds = [f"xd[{j + 1}]" for j in range(n)]
+    refs = ([f"ref_offset[{j + 1}]" for j in range(n)] + [f"ref_sin[{j + 1}]" for j in range(n)]
+            + [f"ref_cos[{j + 1}]" for j in range(n)] + ["ref_omega"])
+    Cs = [f"C[{j + 1}]" for j in range(n)]
+    Ks = [f"K[{i + 1},{j + 1}]" for i in range(r) for j in range(n)]
+    sig_init = xs + xds + Cs + ["surface"] + refs
+    uas_init = sig_init + ["k0", "psi"]
+    outputs = [
+        ("u", "control u = u_eq + u_as, held over the communication step (12), (21)",
+         xs + xds, uas_init + Ks),
+        ("u_eq", "TP-PDC equivalent control u_eq = -(sum_i w_i(p) K_i) x (10)",
+         xs, xs + Ks),
+        ("u_as", "adaptive switching control u_as = -k (C B(p))^-1 sat(sigma / psi) (29)",
+         xs + xds, uas_init),
+        ("sigma", "sliding variable: C (x - xd) (conventional) or the integral surface (11)",
+         xs + xds, sig_init),
+        ("k", "adaptive switching gain k at the communication point", (), ("k0",)),
+    ]
+    for name, desc, deps, init_deps in outputs:
+        t.add(name, "output", "continuous", "Real", None, "1", desc, f"ControlOutput.{name}",
+              dependencies=deps, initial_dependencies=init_deps)
+    for j in range(n):
+        t.add(f"C[{j + 1}]", "parameter", "fixed", "Real", C[j], "1",
+              f"sliding-surface row vector C, entry {j + 1}", "SMCParams.C", (j,))
+    t.add("k0", "parameter", "fixed", "Real", smc["k0"], "1",
+          "initial switching gain k(t0) >= 0", "SMCParams.k0", min=0.0)
+    t.add("kbar", "parameter", "tunable", "Real", smc.get("kbar", 0.0), "1/s",
+          "adaptation rate kbar >= 0 of (13) and (22)", "SMCParams.kbar", min=0.0)
+    t.add("psi", "parameter", "tunable", "Real", smc.get("psi", 0.0), "1",
+          "boundary-layer width psi >= 0 of sat(sigma / psi) (29); 0 means sign(sigma)",
+          "SMCParams.psi", min=0.0)
+    t.add("eps", "parameter", "tunable", "Real", smc.get("eps", 0.0), "1",
+          "threshold eps >= 0 of the sigma-adaptation (22)", "SMCParams.eps", min=0.0)
+    t.add("mu", "parameter", "tunable", "Real", smc.get("mu", 0.0), "1/s",
+          "lower gain bound and recovery rate mu >= 0 of the sigma-adaptation (22)",
+          "SMCParams.mu", min=0.0)
+    t.add("surface", "parameter", "fixed", "Integer",
+          _code(smc.get("surface", "integral"), SURFACE_CODES, "surface"), "",
+          "sliding surface: 0 = conventional C (x - xd) (TPASMC), 1 = integral (11) (TPAISMC)",
+          "SMCParams.surface", min=0, max=1)
+    t.add("adaptation", "parameter", "fixed", "Integer",
+          _code(smc.get("adaptation", "linear"), ADAPTATION_CODES, "adaptation"), "",
+          "adaptation law of k: 0 = fixed (k' = 0), 1 = linear k' = kbar |sigma| (13), "
+          "2 = sigma-adaptation (22)", "SMCParams.adaptation", min=0, max=2)
+    t.add("internal_step", "parameter", "fixed", "Real", smc.get("internal_step", 1e-3), "s",
+          "largest RK4 substep (> 0) of the nominal prediction of the integral term",
+          "SMCParams.internal_step")
+    for i in range(r):
+        for j in range(n):
+            t.add(f"K[{i + 1},{j + 1}]", "parameter", "tunable", "Real", K[i][0][j], "1",
+                  f"PDC gain of vertex {i + 1}, state {j + 1} (u_eq = -(sum_i w_i K_i) x)",
+                  "PDCDesign.K", (i, 0, j))
+    for key, label in (("offset", "offset"), ("sin", "sine amplitude"),
+                       ("cos", "cosine amplitude")):
+        vals = _vec(ref, key, n)
+        for j in range(n):
+            t.add(f"ref_{key}[{j + 1}]", "parameter", "tunable", "Real", vals[j], "1",
+                  f"internal reference xd{j + 1}: {label} "
+                  f"(xd_used = xd + ref_offset + ref_sin sin(ref_omega t) "
+                  f"+ ref_cos cos(ref_omega t))",
+                  f"HarmonicReference.{key}", (j,))
+    t.add("ref_omega", "parameter", "tunable", "Real", ref.get("omega", 1.0), "rad/s",
+          "internal reference angular frequency", "HarmonicReference.omega")
+    rows = tuple(t.rows)
+    check_table(rows)
+    return rows
+
+
+def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
+    """The plant FMU's variable table.
+
+    Parameters
+    ----------
+    plant : plant_models.PlantModel
+        Gives the states, the parameter fields (``params_type``, in dataclass
+        order) and their units and descriptions (``param_info``).
+    config : dict
+        ``{"params": {field: value}}``: the start values (missing fields take
+        the dataclass defaults).
+
+    Returns
+    -------
+    tuple of Variable
+        In value-reference order (see the module docstring).
+    """
+    n = plant.n_states
+    if plant.n_inputs != 1:
+        raise ValueError(f"the plant FMU supports single-input plants, {plant.name!r} has "
+                         f"{plant.n_inputs} inputs")
+    info = {p.name: p for p in plant.param_info}
+    params = config.get("params", {})
+    cls = plant.params_type
+    defaults = plant.default_params()
+    tunable = PLANT_TUNABLE.get(plant.name, frozenset())
+    t = _Table()
+    t.add("u", "input", "continuous", "Real", 0.0, "1",
+          "control input u, held over the communication step", "u")
+    # the outputs precede the parameters; their initial dependencies are filled
+    # in below, once the parameter names are known
+    for j, sname in enumerate(plant.state_names):
+        t.add(f"x[{j + 1}]", "output", "continuous", "Real", None, "1",
+              f"plant state {sname} (no direct feedthrough from u)", "x", (j,),
+              dependencies=())
+    t.add("w", "output", "continuous", "Real", None, "1",
+          "disturbance applied in the first internal substep after the communication "
+          "point (midpoint sample)", "w", dependencies=())
+    for f in dataclasses.fields(cls):
+        value = params.get(f.name, getattr(defaults, f.name))
+        pi = info.get(f.name)
+        desc = pi.description if pi is not None else f.name
+        unit = pi.unit if pi is not None else ""
+        var = "tunable" if f.name in tunable else "fixed"
+        field = f"{cls.__name__}.{f.name}"
+        default = getattr(defaults, f.name)
+        if isinstance(default, (tuple, list)):
+            value = [float(v) for v in value]
+            if len(value) != len(default):
+                raise ValueError(f"{f.name} must have {len(default)} entries, got {len(value)}")
+            if f.name == "x0":
+                unit = unit or "1"  # the unit of the states
+            for j, v in enumerate(value):
+                t.add(f"{f.name}[{j + 1}]", "parameter", var, "Real", v, unit,
+                      f"{desc}, entry {j + 1}", field, (j,))
+        elif isinstance(default, bool):
+            t.add(f.name, "parameter", var, "Boolean", bool(value), "", desc, field)
+        elif isinstance(default, int):
+            if int(value) != value or not -2**31 <= int(value) < 2**31:
+                raise ValueError(
+                    f"{f.name} = {value!r} must be an integer in the 32-bit range of an FMI "
+                    f"Integer [-2147483648, 2147483647]")
+            t.add(f.name, "parameter", var, "Integer", int(value), "", desc, field)
+        else:
+            lo = 0.0 if f.name in ("w_amplitude", "w_hold") else None
+            t.add(f.name, "parameter", var, "Real", float(value), unit or "1", desc, field, min=lo)
+    names = [v.name for v in t.rows]
+    x0 = [f"x0[{j + 1}]" for j in range(n)]
+    if not all(nm in names for nm in x0):
+        raise ValueError(f"plant {plant.name!r}: params_type needs a field x0 with {n} entries")
+    init_deps = {f"x[{j + 1}]": (x0[j],) for j in range(n)}
+    init_deps["w"] = tuple(nm for nm in ("w_offset", "w_amplitude", "w_hold", "w_seed",
+                                         "internal_step") if nm in names)
+    rows = tuple(dataclasses.replace(v, initial_dependencies=init_deps[v.name])
+                 if v.name in init_deps else v for v in t.rows)
+    check_table(rows)
+    return rows
+
+
+def by_name(table) -> dict[str, Variable]:
+    """``{name: Variable}`` of a table."""
+    return {v.name: v for v in table}
+
+
+def table_as_dicts(table) -> list[dict]:
+    """The table as a list of plain dicts (JSON-able), in value-reference order."""
+    return [v.to_dict() for v in table]
+
+
+def check_table(table) -> None:
+    """Raise ValueError if ``table`` is inconsistent (order, kinds, units, dependencies)."""
+    names = set()
+    for i, v in enumerate(table):
+        where = f"variable {v.name!r}"
+        if v.vr != i:
+            raise ValueError(f"{where}: value reference {v.vr} is not its position {i}")
+        if v.name in names:
+            raise ValueError(f"{where}: duplicate name")
+        names.add(v.name)
+        if v.causality not in _CAUSALITIES or v.variability not in _VARIABILITIES:
+            raise ValueError(f"{where}: causality {v.causality!r} / variability {v.variability!r}")
+        if v.type not in _TYPES:
+            raise ValueError(f"{where}: type {v.type!r} not in {_TYPES}")
+        if v.type != "Real" and v.variability == "continuous":
+            raise ValueError(f"{where}: a {v.type} cannot be continuous")
+        if v.type != "Real" and v.unit:
+            raise ValueError(f"{where}: only Real variables carry a unit")
+        if v.unit and v.unit not in UNITS:
+            raise ValueError(f"{where}: unit {v.unit!r} not in UNITS")
+        if v.causality == "parameter" and v.variability not in ("fixed", "tunable"):
+            raise ValueError(f"{where}: a parameter must be fixed or tunable")
+        if v.causality in ("parameter", "input"):
+            if v.start is None:
+                raise ValueError(f"{where}: needs a start value")
+            if v.type == "Real" and not math.isfinite(v.start):
+                raise ValueError(f"{where}: start value {v.start!r} is not finite")
+        if v.causality == "output":
+            if v.start is not None:
+                raise ValueError(f"{where}: a calculated output has no start value")
+            if v.dependencies is None or v.initial_dependencies is None:
+                raise ValueError(f"{where}: an output needs dependencies and initial_dependencies")
+    kinds = {v.name: v.causality for v in table}
+    for v in table:
+        for dep in v.dependencies or ():
+            if kinds.get(dep) != "input":
+                raise ValueError(f"variable {v.name!r}: dependency {dep!r} is not an input")
+        for dep in v.initial_dependencies or ():
+            if kinds.get(dep) not in ("input", "parameter"):
+                raise ValueError(
+                    f"variable {v.name!r}: initial dependency {dep!r} is not an input or parameter")
