@@ -1,0 +1,572 @@
+"""The ``tpsmc`` command line (also ``python -m tpsmc``).
+
+Commands (``tpsmc COMMAND --help`` for each)::
+
+    tpsmc build     [--scenario NAME | --config FILE.toml] [--out DIR]
+    tpsmc simulate  --scenario NAME [--set name=value ...] [--stop-time T] [--step H]
+                    [--out DIR] [--engine {master,ssp,container,library}] [--fmus DIR]
+    tpsmc figures   [--out DIR] [--scenarios NAME ...] [--stop-time T] [--engine ...]
+    tpsmc info      NAME | FILE.toml | FILE.fmu | FILE.ssp
+
+``simulate`` and ``figures`` build the controller and plant FMUs of each
+scenario (``<out>/fmus/<scenario>/``, or use ``--fmus DIR``), co-simulate them
+(default engine ``master``: :func:`tpsmc.cosim.closed_loop`, Gauss-Seidel)
+and write, per scenario, ``<out>/<scenario>.csv`` (FMI cross-check format:
+quoted header, one row per communication point, the columns of
+:func:`tpsmc.simulate.simulate`) and ``<out>/<scenario>.png`` (the paper's
+figure layout), then print a summary table (``<out>/summary.csv``).
+
+Engines: ``master`` (tpsmc.cosim, Gauss-Seidel), ``ssp`` (the SSP archive
+``<out>/<scenario>.ssp`` run by FMPy's SSP simulator: Jacobi, every connector
+starting at 0, no row at t = 0), ``container`` (``<out>/<scenario>_closed_loop.fmu``
+run by ``fmpy.simulate_fmu``), ``library`` (:func:`tpsmc.simulate.simulate`,
+no FMU).
+
+``--set name=value`` takes the scenario's override names
+(``controller.kbar``, ``plant.d1``, ``plant.x0[3]``, ``pdc.alpha``, ...; see
+``tpsmc info NAME``); values are JSON literals (``2``, ``0.1``, ``[1, 2, 3]``,
+``true``) or plain strings (``controller.surface=integral``).  FMU variables
+that are no scenario field (``controller.K[1,2]``, ``controller.ref_sin[1]``)
+are passed to the FMUs as start values (FMU engines only).
+
+Failures.  Bad input: a message on stderr and exit status 2, nothing
+written.  A run that fails part-way (an FMU error, a diverging plant): the
+message (FMU instance, time, FMI call, status, the FMU's log) on stderr,
+exit status 1, no ``<scenario>.csv`` or ``.png``; the rows computed before
+the failure go to ``<scenario>.partial.csv`` and the message says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import difflib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main", "build_parser", "ENGINES", "parse_assignment", "summary_row"]
+
+ENGINES = ("master", "ssp", "container", "library")
+_PROG = "tpsmc"
+
+
+class CLIError(Exception):
+    """Bad command-line input (exit status 2)."""
+
+
+class RunFailed(Exception):
+    """A run stopped part-way (exit status 1); ``result`` holds the rows before the failure."""
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+# ---------------------------------------------------------------------------
+# parsing
+
+
+def parse_assignment(text: str) -> tuple[str, object]:
+    """``"name=value"`` -> ``(name, value)``; the value is a JSON literal or a plain string."""
+    if "=" not in text:
+        raise CLIError(f"--set expects name=value, got {text!r}")
+    name, raw = text.split("=", 1)
+    name, raw = name.strip(), raw.strip()
+    if not name:
+        raise CLIError(f"--set expects name=value, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except ValueError:
+        value = raw
+    return name, value
+
+
+def _split_sets(scenario, assignments):
+    """``(scenario overrides, FMU-only start values)``; unknown names are a CLIError."""
+    allowed = set(scenario.override_names())
+    overrides, fmu_values = {}, {}
+    fmu_names = _fmu_only_names(scenario)
+    for text in assignments or ():
+        name, value = parse_assignment(text)
+        if name in allowed:
+            overrides[name] = value
+        elif name in fmu_names:
+            fmu_values[name] = value
+        else:
+            close = difflib.get_close_matches(name, sorted(allowed | fmu_names), n=5, cutoff=0.5)
+            raise CLIError(
+                f"--set {name}: unknown name for scenario {scenario.name!r}"
+                + (f"; close matches: {close}" if close else "")
+                + f" (see `{_PROG} info {scenario.name}` for every name)")
+    return overrides, fmu_values
+
+
+def _fmu_only_names(scenario) -> set[str]:
+    """FMU start-value names of the closed loop that are no scenario override name."""
+    from .cosim import closed_loop_start_values
+    n = scenario.plant.n_states
+    names = {f"controller.ref_{k}[{j}]" for k in ("offset", "sin", "cos") for j in range(1, n + 1)}
+    names.add("controller.ref_omega")
+    try:
+        names |= {k for k in closed_loop_start_values(scenario) if k.startswith("controller.K[")}
+    except Exception:  # the design may be infeasible; K names are then unknown
+        pass
+    return names - set(scenario.override_names())
+
+
+def _float(text: str, name: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
+    return v
+
+
+def _add_run_options(p, *, single: bool):
+    from .scenario import scenario_names
+    if single:
+        p.add_argument("--scenario", required=True, metavar="NAME",
+                       help=f"bundled scenario ({', '.join(scenario_names())}) or a TOML file")
+        p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                       help="override a scenario value (repeatable), e.g. --set controller.kbar=2 "
+                            "--set plant.x0[3]=-0.2")
+    else:
+        p.add_argument("--scenarios", nargs="+", metavar="NAME",
+                       help=f"scenarios to run (default: all bundled: {', '.join(scenario_names())})")
+    p.add_argument("--stop-time", type=lambda s: _float(s, "--stop-time"), metavar="T",
+                   help="horizon in s (default: the scenario's, 10 s for the paper's figures)")
+    p.add_argument("--step", type=lambda s: _float(s, "--step"), metavar="H",
+                   help="communication step in s (default: the scenario's, 1e-3 s)")
+    p.add_argument("--out", default="results" if not single else "results", metavar="DIR",
+                   help="output folder (default: ./results)")
+    p.add_argument("--engine", choices=ENGINES, default="master",
+                   help="master: tpsmc.cosim over the FMUs (default); ssp: FMPy's SSP simulator; "
+                        "container: the closed-loop container FMU in fmpy.simulate_fmu; "
+                        "library: tpsmc.simulate, no FMU")
+    p.add_argument("--fmus", metavar="DIR",
+                   help="use the controller and plant FMUs in DIR (from `tpsmc build`) instead of "
+                        "building them into <out>/fmus/<scenario>")
+    p.add_argument("--no-plot", action="store_true", help="do not write the PNG figures")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog=_PROG,
+        description="TP-model-based adaptive (integral) sliding-mode control (Zhao, Sun, Li 2013) "
+                    "as FMI 2.0 co-simulation units: build the FMUs, co-simulate the paper's "
+                    "scenarios, reproduce the figures.",
+        epilog=f"Run `{_PROG} COMMAND --help` for the options of a command.")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    sub.add_parser("build", help="design step + controller and plant FMUs (tpsmc.build)",
+                   add_help=False,
+                   description="Delegates to tpsmc.build; see `tpsmc build --help`.")
+    p = sub.add_parser("simulate", help="co-simulate one scenario, write CSV + PNG",
+                       description="Co-simulate one scenario through the FMUs (or another engine) "
+                                   "and write <out>/<scenario>.csv and .png.")
+    _add_run_options(p, single=True)
+    p = sub.add_parser("figures", help="all paper figures: build, co-simulate, CSV + PNG + summary",
+                       description="Build the FMUs of every paper scenario, co-simulate each "
+                                   "through them, and write <out>/<scenario>.csv, .png and "
+                                   "<out>/summary.csv.")
+    _add_run_options(p, single=False)
+    p = sub.add_parser("info", help="what a scenario, FMU or SSP contains",
+                       description="Print what a scenario (name or TOML file), an FMU or an SSP "
+                                   "archive contains: variables, parameters, design summary.")
+    p.add_argument("target", metavar="NAME|FILE",
+                   help="bundled scenario name, scenario .toml, .fmu or .ssp file")
+    p.add_argument("--no-design", action="store_true",
+                   help="scenarios: skip the design step (TP model, PDC gains)")
+    return ap
+
+
+# ---------------------------------------------------------------------------
+# running
+
+
+def _scenario(name_or_path, overrides, stop_time, step):
+    from .scenario import load_scenario
+    sc = load_scenario(name_or_path)
+    ov = dict(overrides)
+    if stop_time is not None:
+        ov["stop_time"] = stop_time
+    if step is not None:
+        ov["step"] = step
+    return sc.with_overrides(ov) if ov else sc
+
+
+def _fmus_for(scenario, args, out: Path, log):
+    from .build import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    if args.fmus:
+        d = Path(args.fmus)
+        ctrl, plant = d / CONTROLLER_FILE, d / PLANT_FILE
+        missing = [str(p) for p in (ctrl, plant) if not p.is_file()]
+        if missing:
+            raise CLIError(f"--fmus {d}: missing {missing} (build them with `{_PROG} build --out {d}`)")
+        return ctrl, plant
+    t = time.perf_counter()
+    res = build_fmus(scenario, out / "fmus" / scenario.name, design=scenario.design())
+    log(f"  built {res.controller_fmu} and {res.plant_fmu} ({time.perf_counter() - t:.1f} s)")
+    return res.controller_fmu, res.plant_fmu
+
+
+def run_scenario(scenario, engine: str, out: Path, *, fmu_values=None, args=None, log=print):
+    """One scenario through ``engine``; returns ``(SimulationResult, {kind: path})``.
+
+    Raises
+    ------
+    RunFailed
+        The run stopped part-way (``.result`` holds the rows before the failure).
+    """
+    from .cosim import FMUCallError, closed_loop
+    extra = {}
+    fmu_values = dict(fmu_values or {})
+    if engine == "library":
+        if fmu_values:
+            raise CLIError(f"--set {sorted(fmu_values)}: FMU variables need an FMU engine "
+                           f"(--engine master, ssp or container)")
+        res = scenario.simulate()
+        if not res.success:
+            raise RunFailed(f"scenario {scenario.name}: {res.message}", res)
+        res.meta["engine"] = "library"
+        return res, extra
+    ctrl, plant = _fmus_for(scenario, args, out, log)
+    if engine == "master":
+        with closed_loop((ctrl, plant), scenario, parameters=fmu_values) as cl:
+            try:
+                res = cl.run()
+            except FMUCallError as exc:
+                raise RunFailed(str(exc), exc.result) from None
+        return res, extra
+    if engine == "ssp":
+        from .ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
+        path = export_closed_loop_ssp((ctrl, plant), scenario, out / f"{scenario.name}.ssp")
+        extra["ssp"] = path
+        log(f"  wrote {path}; FMPy's SSP simulator is Jacobi and starts every connector at 0 "
+            f"(no row at t = 0)")
+        try:
+            if fmu_values:
+                from .ssp import read_parameters, simulate_ssp
+                from .cosim import closed_loop_layout
+                vals = read_parameters(path)
+                vals.update(fmu_values)
+                res = simulate_ssp(path, step=scenario.step, stop_time=scenario.stop_time,
+                                   parameters=vals)
+                res.table = closed_loop_layout(res.table, scenario)
+            else:
+                res = simulate_closed_loop_ssp(path, scenario)
+        except Exception as exc:  # FMPy's SSP loop raises plain exceptions and keeps no rows
+            raise RunFailed(f"FMPy's SSP simulator failed: {type(exc).__name__}: {exc}") from None
+        res.meta["scenario"] = scenario.name
+        return res, extra
+    if engine == "container":
+        from fmpy import simulate_fmu
+        from .container import build_container
+        from .cosim import closed_loop_layout
+        from .simulate import SimulationResult
+        path = build_container((ctrl, plant), scenario, out / f"{scenario.name}_closed_loop.fmu")
+        extra["container"] = path
+        log(f"  wrote {path}")
+        msgs = []
+
+        def logger(env, name, status, category, message):
+            msgs.append(message.decode("utf-8", "replace") if message else "")
+
+        t = time.perf_counter()
+        try:
+            raw = simulate_fmu(str(path), stop_time=scenario.stop_time,
+                               output_interval=scenario.step, start_values=fmu_values,
+                               debug_logging=True, logger=logger)
+        except Exception as exc:
+            detail = "\n".join(f"  {m}" for m in msgs[-20:])
+            raise RunFailed(f"the container FMU failed: {type(exc).__name__}: {exc}"
+                            + (f"\nFMU log:\n{detail}" if detail else "")) from None
+        table = closed_loop_layout(raw, scenario)
+        res = SimulationResult(table, True, 0, "finished", None, time.perf_counter() - t,
+                               {"engine": "container", "scenario": scenario.name,
+                                "h": scenario.step, "stop_time": scenario.stop_time})
+        return res, extra
+    raise CLIError(f"--engine {engine!r} is not allowed; allowed: {list(ENGINES)}")
+
+
+def summary_row(name: str, engine: str, res) -> dict:
+    """The summary numbers of one run (``nan`` where a quantity is not available)."""
+    import numpy as np
+    tab = res.table
+    n = sum(1 for c in tab.dtype.names if c[0] == "x" and c[1:].isdigit())
+    x = np.column_stack([tab[f"x{i}"] for i in range(1, n + 1)])
+    xd = np.column_stack([tab[f"xd{i}"] for i in range(1, n + 1)])
+    t0 = res.meta.get("t0", 0.0)
+    has_t0 = len(tab) and abs(tab["time"][0] - t0) <= 1e-12
+    return {
+        "scenario": name, "engine": engine, "rows": len(tab), "t_end": float(tab["time"][-1]),
+        "sigma0": float(tab["sigma"][0]) if has_t0 else math.nan,
+        "max_abs_sigma": float(np.abs(tab["sigma"]).max()),
+        "u_min": float(tab["u"].min()), "u_max": float(tab["u"].max()),
+        "k_end": float(tab["k"][-1]),
+        "final_abs_x": float(np.linalg.norm(x[-1])),
+        "final_abs_error": float(np.linalg.norm(x[-1] - xd[-1])),
+    }
+
+
+_SUMMARY_HEAD = ("scenario", "engine", "sigma(0)", "max|sigma|", "u min", "u max", "k end",
+                 "|x| end", "|x-xd| end")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, float) and math.isnan(v):
+        return "n/a"
+    return f"{v:.5g}"
+
+
+def print_summary(rows, file=None) -> None:
+    file = sys.stdout if file is None else file
+    keys = ("scenario", "engine", "sigma0", "max_abs_sigma", "u_min", "u_max", "k_end",
+            "final_abs_x", "final_abs_error")
+    table = [list(_SUMMARY_HEAD)] + [[_fmt(r[k]) for k in keys] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(keys))]
+    for j, row in enumerate(table):
+        print("  ".join(c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in
+                        enumerate(zip(row, widths))), file=file)
+        if j == 0:
+            print("  ".join("-" * w for w in widths), file=file)
+
+
+def write_summary(rows, path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _write_outputs(scenario, res, out: Path, *, plot: bool, log) -> dict:
+    paths = {}
+    part = out / f"{scenario.name}.csv.part"
+    res.to_csv(part)
+    csv_path = out / f"{scenario.name}.csv"
+    part.replace(csv_path)
+    paths["csv"] = csv_path
+    if plot:
+        from .plotting import save_scenario_figure
+        paths["png"] = save_scenario_figure(scenario, out / f"{scenario.name}.png", result=res)
+    return paths
+
+
+def _clear_outputs(name: str, out: Path) -> list[Path]:
+    removed = []
+    for suffix in (".csv", ".png", ".partial.csv"):
+        p = out / f"{name}{suffix}"
+        if p.exists():
+            p.unlink()
+            removed.append(p)
+    return removed
+
+
+def _simulate_one(scenario, engine, out, args, fmu_values, log, err):
+    """Run, write the outputs; returns (summary row or None, exit code)."""
+    _clear_outputs(scenario.name, out)
+    t = time.perf_counter()
+    try:
+        res, extra = run_scenario(scenario, engine, out, fmu_values=fmu_values, args=args, log=log)
+    except RunFailed as exc:
+        print(f"{_PROG}: error: scenario {scenario.name} ({engine}) failed:\n{exc}", file=err)
+        part = exc.result
+        if part is not None and len(part.table):
+            p = out / f"{scenario.name}.partial.csv"
+            part.to_csv(p)
+            print(f"{_PROG}: the run is INCOMPLETE: the {len(part.table)} rows computed before "
+                  f"the failure (t = {part.table['time'][0]:g} .. {part.table['time'][-1]:g} s "
+                  f"of {scenario.stop_time:g} s) are in {p}; no {scenario.name}.csv or .png "
+                  f"was written", file=err)
+        else:
+            print(f"{_PROG}: no result was written for {scenario.name}", file=err)
+        return None, 1
+    paths = _write_outputs(scenario, res, out, plot=not args.no_plot, log=log)
+    log(f"  {scenario.name}: {len(res.table)} rows, t = {res.table['time'][0]:g} .. "
+        f"{res.table['time'][-1]:g} s ({time.perf_counter() - t:.1f} s)")
+    for kind, p in {**paths, **extra}.items():
+        log(f"    {kind:9s} {p}")
+    return summary_row(scenario.name, engine, res), 0
+
+
+def cmd_simulate(args, log=print, err=None) -> int:
+    err = sys.stderr if err is None else err
+    from .scenario import load_scenario
+    base = load_scenario(args.scenario)
+    overrides, fmu_values = _split_sets(base, args.set)
+    sc = _scenario(args.scenario, overrides, args.stop_time, args.step)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"scenario {sc.name}: {sc.title}")
+    log(f"  engine {args.engine}, h = {sc.step:g} s, stop time {sc.stop_time:g} s"
+        + (f", set {dict(**overrides, **fmu_values)}" if overrides or fmu_values else ""))
+    row, code = _simulate_one(sc, args.engine, out, args, fmu_values, log, err)
+    if row is not None:
+        log("")
+        print_summary([row])
+    return code
+
+
+def cmd_figures(args, log=print, err=None) -> int:
+    err = sys.stderr if err is None else err
+    from .scenario import scenario_names
+    names = args.scenarios or scenario_names()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"tpsmc figures: {len(names)} scenarios through engine {args.engine} into {out.resolve()}")
+    rows, failed = [], []
+    for name in names:
+        sc = _scenario(name, {}, args.stop_time, args.step)
+        log(f"scenario {sc.name}: {sc.title}")
+        row, code = _simulate_one(sc, args.engine, out, args, {}, log, err)
+        if row is None:
+            failed.append(name)
+        else:
+            rows.append(row)
+    log("")
+    if rows:
+        print_summary(rows)
+        summary = out / "summary.csv"
+        write_summary(rows, summary)
+        log("")
+        log(f"results in {out.resolve()}: " + ", ".join(f"{r['scenario']}.csv" for r in rows)
+            + ("" if args.no_plot else ", " + ", ".join(f"{r['scenario']}.png" for r in rows))
+            + ", summary.csv")
+    if failed:
+        print(f"{_PROG}: {len(failed)} scenario(s) failed: {', '.join(failed)}", file=err)
+        return 1
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# info
+
+
+def _info_scenario(target, *, design: bool, log=print) -> int:
+    import numpy as np
+    from .cosim import closed_loop_start_values
+    from .scenario import load_scenario
+    sc = load_scenario(target)
+    log(f"scenario {sc.name}: {sc.title}")
+    if sc.description:
+        log(f"  {sc.description}")
+    log(f"  plant {sc.plant.name} ({sc.plant.n_states} states, {sc.plant.n_inputs} input): "
+        f"{sc.plant.description}")
+    log(f"  horizon {sc.stop_time:g} s, communication step {sc.step:g} s")
+    log("  plant parameters:")
+    for f, v in sc.plant_params.__dict__.items():
+        log(f"    {f} = {v!r}")
+    log("  controller: " + ", ".join(f"{k} = {v!r}" for k, v in sc.smc.to_dict().items()))
+    log(f"  reference: {'none (regulation to 0)' if sc.reference is None else sc.reference.to_dict()}")
+    log(f"  TP transformation: {sc.tp}; PDC design: {sc.pdc}")
+    if design:
+        d = sc.design()
+        A, B = d.model.vertex_matrices()
+        log(f"  design: {d.model.n_vertices} vertex systems; PDC solver {d.pdc.solver} "
+            f"({d.pdc.status}), margins {d.pdc.margins}")
+        for i in range(A.shape[0]):
+            log(f"    vertex {i + 1}: A = {np.round(A[i], 6).tolist()}, B = "
+                f"{np.round(B[i].ravel(), 6).tolist()}, K = {np.round(d.pdc.K[i].ravel(), 6).tolist()}")
+        vals = closed_loop_start_values(sc, d)
+        log(f"  FMU start values ({len(vals)}): "
+            + ", ".join(f"{k}={v!r}" for k, v in vals.items()))
+    log("  --set names: " + ", ".join(sc.override_names()))
+    return 0
+
+
+def _info_fmu(path: Path, log=print) -> int:
+    from fmpy import read_model_description
+    md = read_model_description(str(path), validate=False)
+    log(f"FMU {path}: {md.modelName} (FMI {md.fmiVersion}"
+        + (", co-simulation" if md.coSimulation else "")
+        + (", model exchange" if md.modelExchange else "") + ")")
+    for key in ("description", "generationTool", "guid"):
+        v = getattr(md, key, None)
+        if v:
+            log(f"  {key}: {v}")
+    if md.defaultExperiment is not None:
+        de = md.defaultExperiment
+        log(f"  default experiment: start {de.startTime}, stop {de.stopTime}, step {de.stepSize}")
+    order = ("input", "output", "parameter", "calculatedParameter", "local", "independent")
+    groups = {}
+    for v in md.modelVariables:
+        groups.setdefault(v.causality, []).append(v)
+    for causality in sorted(groups, key=lambda c: order.index(c) if c in order else 99):
+        vs = groups[causality]
+        log(f"  {causality} ({len(vs)}):")
+        for v in vs:
+            start = "" if v.start is None else f" = {v.start}"
+            unit = f" [{v.unit}]" if v.unit else ""
+            log(f"    {v.name}{start}{unit}  {v.type}, {v.variability}"
+                + (f"  {v.description}" if v.description else ""))
+    return 0
+
+
+def _info_ssp(path: Path, log=print) -> int:
+    from fmpy.ssp.ssd import find_components, get_connections, read_ssd
+    from .ssp import read_parameters
+    ssd = read_ssd(str(path))
+    log(f"SSP {path}: system {ssd.system.name!r} (SSD {ssd.version})")
+    for c in find_components(ssd.system):
+        log(f"  component {c.name}: {c.source} ({len(c.connectors)} connectors)")
+    log("  connections:")
+    for a, b in get_connections(ssd.system):
+        log(f"    {a.parent.name}.{a.name} -> {b.parent.name}.{b.name}")
+    params = read_parameters(path)
+    log(f"  parameters ({len(params)}): " + ", ".join(f"{k}={v!r}" for k, v in params.items()))
+    return 0
+
+
+def cmd_info(args, log=print) -> int:
+    target = args.target
+    p = Path(target)
+    if p.suffix.lower() == ".fmu":
+        if not p.exists():
+            raise CLIError(f"FMU {target!r} not found")
+        return _info_fmu(p, log)
+    if p.suffix.lower() == ".ssp":
+        if not p.exists():
+            raise CLIError(f"SSP {target!r} not found")
+        return _info_ssp(p, log)
+    return _info_scenario(target, design=not args.no_design, log=log)
+
+
+# ---------------------------------------------------------------------------
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``tpsmc`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "build":
+        from .build import main as build_main
+        return build_main(argv[1:], prog=f"{_PROG} build")
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    from .errors import TPSMCError
+    try:
+        if args.command == "simulate":
+            return cmd_simulate(args)
+        if args.command == "figures":
+            return cmd_figures(args)
+        if args.command == "info":
+            return cmd_info(args)
+    except CLIError as exc:
+        print(f"{_PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except (TPSMCError, ValueError, OSError) as exc:
+        print(f"{_PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    ap.error(f"unknown command {args.command!r}")  # pragma: no cover
+    return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

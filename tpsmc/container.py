@@ -1,0 +1,195 @@
+"""The closed loop as one FMU: FMPy's container FMU around the controller and plant FMUs.
+
+:func:`build_container` writes ``closed_loop.fmu``, an FMI 2.0 co-simulation
+FMU made with ``fmpy.container_fmu`` (FMPy's native container binary, no
+Python in the container itself; the two PythonFMU components run in the
+host's interpreter as usual).  ``fmpy simulate closed_loop.fmu`` then runs the
+scenario it was built for::
+
+    fmpy simulate closed_loop.fmu --output-interval 0.001 --output-file out.csv
+
+Container variables (value references in this order):
+
+* ``time`` (independent; FMPy's container binary reserves value reference 0
+  for it);
+* outputs ``plant.x[1..n]``, ``plant.w``, ``controller.u``, ``controller.u_eq``,
+  ``controller.u_as``, ``controller.sigma``, ``controller.k``;
+* parameters: every start value of :func:`tpsmc.cosim.closed_loop_start_values`
+  (``plant.d1``, ``controller.kbar``, ``controller.K[1,2]``, ``controller.ref_sin[1]``
+  ...), each mapped to the component variable of that name, with the
+  scenario's value as its start value.  The container sets these start
+  values on the components before their initialization, so the paper's
+  scenario is baked in, and ``--start-values controller.kbar 2`` changes it.
+
+Stepping.  The container steps every component over its fixed internal step
+(the scenario's communication step ``h``; a coarser ``--output-interval`` is
+split into steps of ``h``) and after the steps copies the connections in
+their listed order: ``plant.x[i] -> controller.x[i]`` first, then
+``controller.u -> plant.u``.  The controller's outputs are computed from its
+current inputs when read (direct feedthrough), so ``u`` is read after the new
+``x`` is set: the exchange is the Gauss-Seidel exchange of
+:class:`tpsmc.cosim.CoSimulation` and the container reproduces the master to
+round-off.  The initial exchange happens in initialization mode, where the
+components already hold their start values.
+
+FMPy 0.3.32 quirk worked around here: the configuration writer copies a
+component variable's type ("Real") into ``container.json`` for connections,
+which the container binary refuses ("unknown variant `Real`"); connections
+are therefore built from copies of the variables typed "Float64".
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import tempfile
+import uuid
+from pathlib import Path
+
+from .cosim import (CLOSED_LOOP_RECORD, ConfigurationError, check_closed_loop_fmus,
+                    closed_loop_connections, closed_loop_start_values)
+
+__all__ = ["build_container", "container_variables", "CONTAINER_FILE"]
+
+#: Default file name of the container FMU.
+CONTAINER_FILE = "closed_loop.fmu"
+
+
+def container_variables(scenario) -> tuple[list[str], dict]:
+    """``(outputs, parameters)`` of the container for ``scenario``: FMU variable names."""
+    n = scenario.plant.n_states
+    outputs = [f"plant.x[{i}]" for i in range(1, n + 1)] + [CLOSED_LOOP_RECORD["w"]] + \
+        [CLOSED_LOOP_RECORD[k] for k in ("u", "u_eq", "u_as", "sigma", "k")]
+    return outputs, closed_loop_start_values(scenario)
+
+
+def _literal(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    return repr(float(v))
+
+
+def build_container(build_result_or_paths, scenario, path=None, *, design=None) -> Path:
+    """Write the closed-loop container FMU of ``scenario``.
+
+    Parameters
+    ----------
+    build_result_or_paths : tpsmc.build.BuildResult or (controller, plant)
+        The two FMUs (their TP model must be the scenario's; the PDC gains and
+        all other parameters are set from the scenario).
+    scenario : tpsmc.scenario.Scenario
+    path : path, optional
+        Output file, default ``closed_loop.fmu`` next to the controller FMU.
+    design : tpsmc.scenario.Design, optional
+        Default ``scenario.design()``.
+
+    Returns
+    -------
+    Path
+        The container FMU.  It passes ``fmpy validate``.
+    """
+    from fmpy import read_model_description
+    from fmpy.container_fmu.cli import create_container_fmu
+    from fmpy.container_fmu.config import Component, Configuration, Connection
+    from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
+                                        ModelVariable, Unknown)
+
+    design = scenario.design() if design is None else design
+    ctrl_path, plant_path = (p.resolve() for p in
+                             check_closed_loop_fmus(build_result_or_paths, scenario, design))
+    path = Path(path) if path is not None else ctrl_path.parent / CONTAINER_FILE
+    n = scenario.plant.n_states
+    h = float(scenario.step)
+    outputs, _ = container_variables(scenario)
+    params = closed_loop_start_values(scenario, design)
+
+    mds = {"controller": read_model_description(str(ctrl_path), validate=False),
+           "plant": read_model_description(str(plant_path), validate=False)}
+    comps = {"controller": Component(name="controller", filename=ctrl_path,
+                                     modelDescription=mds["controller"]),
+             "plant": Component(name="plant", filename=plant_path, modelDescription=mds["plant"])}
+    if Path(ctrl_path).stem == Path(plant_path).stem:
+        raise ConfigurationError("the controller and plant FMU files must have different names "
+                                 "(the container extracts each into resources/<file stem>/)")
+    cvars = {k: {v.name: v for v in md.modelVariables} for k, md in mds.items()}
+
+    def comp_var(full):
+        inst, name = full.split(".", 1)
+        v = cvars[inst].get(name)
+        if v is None:
+            import difflib
+            close = difflib.get_close_matches(name, list(cvars[inst]), n=3)
+            raise ConfigurationError(f"the {inst} FMU has no variable {name!r}"
+                                     + (f"; close matches: {close}" if close else ""))
+        return comps[inst], v
+
+    def f64(v):
+        c = copy.copy(v)
+        c.type = "Float64"
+        return c
+
+    variables = [ModelVariable(type="Real", variability="continuous", causality="independent",
+                               name="time", description="simulation time")]
+    mappings = {}
+    unknowns = []
+    for full in outputs:
+        comp, v = comp_var(full)
+        cv = ModelVariable(type=v.type, variability="continuous", causality="output",
+                           initial="calculated", name=full, description=v.description,
+                           unit=v.unit)
+        variables.append(cv)
+        mappings[cv] = [(comp, v)]
+        unknowns.append(cv)
+    for full, value in params.items():
+        comp, v = comp_var(full)
+        if v.causality != "parameter":
+            raise ConfigurationError(f"{full} is not a parameter of the {comp.name} FMU")
+        cv = ModelVariable(type=v.type, variability=v.variability, causality="parameter",
+                           initial="exact", name=full, description=v.description, unit=v.unit,
+                           start=_literal(value))
+        variables.append(cv)
+        mappings[cv] = [(comp, v)]
+
+    connections = []
+    for src, dst in closed_loop_connections(n):
+        sc, sv = comp_var(src)
+        dc, dv = comp_var(dst)
+        connections.append(Connection(sc, [f64(sv)], dc, [f64(dv)]))
+
+    units = {}
+    for md in mds.values():
+        for u in md.unitDefinitions:
+            units.setdefault(u.name, u)
+    used = {v.unit for v in variables if v.unit}
+    digest = hashlib.sha256(json.dumps(
+        {"controller": mds["controller"].guid, "plant": mds["plant"].guid,
+         "params": {k: _literal(v) for k, v in params.items()}, "h": h,
+         "stop": scenario.stop_time}, sort_keys=True).encode()).hexdigest()
+    token = "{" + str(uuid.UUID(digest[:32])) + "}"
+    md = ModelDescription(
+        fmiVersion="2.0", modelName=f"TPSMC_ClosedLoop_{scenario.name}",
+        instantiationToken=token,
+        description=f"tpsmc closed loop (controller + plant FMUs in FMPy's container), scenario "
+                    f"{scenario.name}: {scenario.title}",
+        generationTool="tpsmc.container (fmpy.container_fmu)",
+        variableNamingConvention="structured",
+        unitDefinitions=[units[u] for u in sorted(used) if u in units],
+        defaultExperiment=DefaultExperiment(startTime="0.0", stopTime=repr(float(scenario.stop_time)),
+                                            stepSize=repr(h)),
+        coSimulation=CoSimulation(modelIdentifier="container_fmu", fixedInternalStepSize=h),
+        modelVariables=variables)
+    md.outputs = [Unknown(variable=v, dependencies=[]) for v in unknowns]
+    md.initialUnknowns = [Unknown(variable=v) for v in unknowns]
+    config = Configuration(parallelDoStep=False, modelDescription=md,
+                           components=[comps["plant"], comps["controller"]],
+                           connections=connections, variableMappings=mappings)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    part = path.with_name(path.name + ".part")
+    with tempfile.TemporaryDirectory(prefix="tpsmc_container_") as tmp:
+        (Path(tmp) / "unzip").mkdir()
+        create_container_fmu(config, Path(tmp) / "unzip", part.resolve())
+    part.replace(path)
+    return path
