@@ -175,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "through them, and write <out>/<scenario>.csv, .png and "
                                    "<out>/summary.csv.")
     _add_run_options(p, single=False)
+    sub.add_parser("sweep", help="parameter-variation study on all cores or a Dask cluster "
+                                 "(tpsmc.sweep)", add_help=False,
+                   description="Delegates to tpsmc.sweep; see `tpsmc sweep --help`.")
     p = sub.add_parser("info", help="what a scenario, FMU or SSP contains",
                        description="Print what a scenario (name or TOML file), an FMU or an SSP "
                                    "archive contains: variables, parameters, design summary.")
@@ -548,6 +551,9 @@ def main(argv=None) -> int:
     if argv and argv[0] == "build":
         from .build import main as build_main
         return build_main(argv[1:], prog=f"{_PROG} build")
+    if argv and argv[0] == "sweep":
+        from .sweep import main as sweep_main
+        return sweep_main(argv[1:], prog=f"{_PROG} sweep")
     ap = build_parser()
     args = ap.parse_args(argv)
     from .errors import TPSMCError

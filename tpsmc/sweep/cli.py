@@ -1,0 +1,76 @@
+"""Command line of a study: ``tpsmc sweep STUDY.toml`` (also ``python -m tpsmc.sweep``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["main", "build_parser"]
+
+_EPILOG = """\
+examples:
+  tpsmc sweep studies/gain_sweep.toml                  # local cluster, all cores
+  tpsmc sweep studies/gain_sweep.toml --workers 2 --out runs/gains
+  tpsmc sweep studies/gain_sweep.toml --out runs/gains --resume
+  dask scheduler --scheduler-file sched.json &         # an existing cluster:
+  dask worker --scheduler-file sched.json --nthreads 1 &
+  tpsmc sweep studies/monte_carlo.toml --scheduler tcp://HOST:8786
+
+Results go to OUT (default ./sweeps/NAME): runs.jsonl (appended as runs
+finish), results.csv, summary.txt/json and plots/.  The study file format is
+documented in docs/studies.md.  Exit status: 0 done (failed or diverged runs
+included), 2 invalid study or options, 130 interrupted (complete it with
+--resume).
+"""
+
+
+def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog=prog, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run a parameter-variation study (grid, list, random or Latin hypercube) "
+                    "of the closed loop on all local cores or on a Dask cluster.",
+        epilog=_EPILOG)
+    ap.add_argument("study", metavar="STUDY.toml", help="the study file")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="address of a running Dask scheduler (e.g. tcp://10.0.0.5:8786); "
+                            "default: start a local cluster")
+    where.add_argument("--workers", metavar="N", type=int,
+                       help="worker processes of the local cluster (default: all cores; "
+                            "0: run in this process without Dask)")
+    again = ap.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="complete the interrupted study in --out (refused if the study "
+                            "changed)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="discard earlier results in --out")
+    ap.add_argument("--out", metavar="DIR", help="output folder (default ./sweeps/NAME)")
+    ap.add_argument("--batch-size", metavar="N", type=int,
+                    help="runs per Dask task (default: automatic)")
+    ap.add_argument("--no-plots", action="store_true", help="do not write plots")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+def main(argv=None, *, prog: str = "tpsmc sweep") -> int:
+    """Run the study named in ``argv``; return the exit status."""
+    from .execute import run_study
+    from .study import Study, StudyError
+
+    args = build_parser(prog).parse_args(argv)
+    try:
+        study = Study.from_toml(args.study)
+        result = run_study(study, args.out, scheduler=args.scheduler, workers=args.workers,
+                           resume=args.resume, overwrite=args.overwrite,
+                           batch_size=args.batch_size, progress=not args.no_progress,
+                           plots=not args.no_plots)
+    except StudyError as exc:
+        print(f"tpsmc sweep: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    print(result.summary_text())
+    print(f"results: {result.files['csv']}")
+    for p in result.files.get("plots", []):
+        print(f"plot: {p}")
+    return 0

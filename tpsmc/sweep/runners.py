@@ -1,0 +1,423 @@
+"""Runners: "given a parameter dict, run once and return a result table".
+
+Two implementations behind one small interface (:class:`Runner`):
+
+* :class:`FMURunner` (engine ``"fmu"``, the default of a study): the
+  controller and plant FMUs in closed loop through the co-simulation master
+  :mod:`tpsmc.cosim`; the FMUs are extracted and instantiated once, and
+  ``reset()`` between runs;
+* :class:`LibraryRunner` (engine ``"library"``): the scenario's pure-Python
+  reference loop :meth:`tpsmc.scenario.Scenario.simulate`; the design step
+  (TP model, PDC gains) is computed once per design input and reused.
+
+What travels to a Dask worker is a small picklable *spec*
+(:class:`LibrarySpec`, :class:`FMUSpec`) and, for FMUs, a payload of FMU bytes
+(scattered once to every worker).  :func:`get_runner` keeps one runner per
+spec and process (keyed by the spec's content hash), so a worker builds its
+runner on the first task and reuses it for every later run.
+
+A run never raises: :meth:`Runner.run` returns a :class:`RunOutput` with a
+status ``"ok"``, ``"failed"`` (the run could not be set up or the simulation
+stopped for a non-numerical reason, e.g. an invalid parameter value) or
+``"diverged"`` (the trajectory became non-finite or left the domain where
+the controller is defined), and the reason.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import hashlib
+import os
+import tempfile
+import time
+import traceback
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "RunOutput", "Runner", "LibrarySpec", "LibraryRunner", "FMUSpec", "FMURunner",
+    "get_runner", "clear_runner_cache", "content_hash", "read_fmu_variables",
+]
+
+_CACHE_SIZE = 2
+_RUNNERS: "OrderedDict[str, Runner]" = OrderedDict()
+
+
+def content_hash(data: bytes) -> str:
+    """SHA-256 hex digest of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+@dataclass
+class RunOutput:
+    """What one run produced.
+
+    Attributes
+    ----------
+    status : {"ok", "failed", "diverged"}
+    message : str
+        "" when ok; else the reason (exception type and message).
+    table : structured ndarray or None
+        Canonical columns (``time``, ``x1..xn``, ``xd1..xdn``, ``u``,
+        ``sigma``, ``k``, ...); the rows recorded before a failure, or None.
+    sim_time : float
+        Wall time (s) of the simulation proper (stepping), without setup.
+    setup_time : float
+        Wall time (s) of applying the parameters and resetting.
+    """
+
+    status: str
+    message: str = ""
+    table: np.ndarray | None = None
+    sim_time: float = 0.0
+    setup_time: float = 0.0
+
+
+class Runner:
+    """Interface: ``run(params) -> RunOutput``; ``close()`` frees resources."""
+
+    def run(self, params: dict) -> RunOutput:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release instances and temporary files (the default has none)."""
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc).strip() or repr(exc)
+    return f"{type(exc).__name__}: {text}"
+
+
+def _diverged_error(exc: BaseException | None) -> bool:
+    """True for errors that mean the trajectory left the admissible region."""
+    if exc is None:
+        return False
+    from ..errors import ControllerError, DomainError, PlantDivergedError
+
+    if isinstance(exc, (PlantDivergedError, DomainError, ArithmeticError)):
+        return True
+    return isinstance(exc, ControllerError) and "non-finite" in str(exc)
+
+
+# ---------------------------------------------------------------------------
+# library runner
+
+
+@dataclass(frozen=True)
+class LibrarySpec:
+    """Engine ``"library"``: the scenario (as TOML text, so no file needs to be shared),
+    horizon and step."""
+
+    scenario_toml: str
+    stop_time: float
+    step: float
+
+    @classmethod
+    def from_scenario(cls, name_or_path: str, stop_time: float, step: float) -> "LibrarySpec":
+        from ..scenario import load_scenario
+
+        return cls(load_scenario(name_or_path).to_toml(), float(stop_time), float(step))
+
+    @property
+    def key(self) -> str:
+        text = f"library\n{self.stop_time!r}\n{self.step!r}\n{self.scenario_toml}"
+        return content_hash(text.encode())
+
+    def make_runner(self, payload=None) -> "LibraryRunner":
+        return LibraryRunner(self)
+
+    def check_names(self, names) -> None:
+        """Raise ValueError naming the parameters the scenario does not know."""
+        from ..scenario import Scenario
+
+        allowed = Scenario.from_toml(self.scenario_toml).override_names()
+        bad = [n for n in names if _strip_index(n) not in allowed]
+        if bad:
+            raise ValueError(f"unknown parameter name(s) {bad} for the library engine; "
+                             f"allowed: {', '.join(allowed)}")
+
+    def info(self) -> dict:
+        return {"engine": "library", "scenario_sha256": content_hash(self.scenario_toml.encode())}
+
+
+def _strip_index(name: str) -> str:
+    return name.split("[", 1)[0] if name.endswith("]") else name
+
+
+class LibraryRunner(Runner):
+    """Runs :meth:`Scenario.simulate` of the spec's scenario with per-run overrides."""
+
+    def __init__(self, spec: LibrarySpec):
+        from ..scenario import Scenario
+
+        self.spec = spec
+        self.base = Scenario.from_toml(spec.scenario_toml)
+        self._designs: dict = {}
+        self._design(self.base)  # the design step belongs to the setup, not to a run
+
+    def _design(self, scenario):
+        key = scenario.design_key()
+        if key not in self._designs:
+            self._designs[key] = scenario.design()
+            while len(self._designs) > 8:
+                self._designs.pop(next(iter(self._designs)))
+        return self._designs[key]
+
+    def run(self, params: dict) -> RunOutput:
+        started = time.perf_counter()
+        try:
+            scenario = self.base.with_overrides(dict(params))
+            design = self._design(scenario)
+        except Exception as exc:  # noqa: BLE001 - a run never raises
+            return RunOutput("failed", _describe(exc), None, 0.0, time.perf_counter() - started)
+        setup = time.perf_counter() - started
+        t0 = time.perf_counter()
+        try:
+            res = scenario.simulate(h=self.spec.step, stop_time=self.spec.stop_time, design=design)
+        except Exception as exc:  # noqa: BLE001
+            status = "diverged" if _diverged_error(exc) else "failed"
+            return RunOutput(status, _describe(exc), None, time.perf_counter() - t0, setup)
+        sim = time.perf_counter() - t0
+        if res.success:
+            return RunOutput("ok", "", res.table, sim, setup)
+        status = "diverged" if _diverged_error(res.error) else "failed"
+        msg = res.message if res.error is None else f"{type(res.error).__name__}: {res.message}"
+        return RunOutput(status, msg, res.table, sim, setup)
+
+
+# ---------------------------------------------------------------------------
+# FMU runner
+
+
+@dataclass(frozen=True)
+class FMUSpec:
+    """Engine ``"fmu"``: the two FMUs by content hash, the start values of every run,
+    horizon and step.
+
+    The FMU bytes travel separately (the payload ``{"controller": bytes,
+    "plant": bytes}``), scattered once to each worker.  ``start_values``
+    (``(("plant.d1", 0.3), ...)``) are applied before each run's own values;
+    with a scenario they are :func:`tpsmc.cosim.closed_loop_start_values`
+    (computed once, where the study is started, so the workers need neither
+    the design step nor cvxpy); without one they are empty and the FMUs run
+    with the start values they were built with.
+    """
+
+    hashes: tuple  # (("controller", sha256), ("plant", sha256))
+    stop_time: float
+    step: float
+    start_values: tuple = ()
+
+    @property
+    def key(self) -> str:
+        text = f"fmu\n{self.hashes!r}\n{self.stop_time!r}\n{self.step!r}\n{self.start_values!r}"
+        return content_hash(text.encode())
+
+    def make_runner(self, payload) -> "FMURunner":
+        return FMURunner(self, payload)
+
+    def check_names(self, names, payload) -> None:
+        """Raise ValueError naming the parameters that are not FMU variables."""
+        known = {role: {name for name, (causality, _) in read_fmu_variables(data).items()
+                        if causality in ("parameter", "input")}
+                 for role, data in payload.items()}
+        bad = []
+        for n in names:
+            inst, _, var = n.partition(".")
+            if inst not in known or var not in known[inst]:
+                bad.append(n)
+        if bad:
+            hint = "; ".join(f"{r}: {', '.join(sorted(v))}" for r, v in sorted(known.items()))
+            raise ValueError(f"unknown parameter name(s) {bad} for the FMU engine: names are "
+                             f"'instance.variable' with a parameter or input of that FMU "
+                             f"({hint})")
+
+    def info(self) -> dict:
+        return {"engine": "fmu", "fmu_sha256": dict(self.hashes),
+                "start_values_sha256": content_hash(repr(self.start_values).encode())}
+
+
+def read_fmu_variables(fmu_bytes: bytes) -> dict:
+    """``{variable: (causality, start)}`` of an FMU given as bytes (read in memory)."""
+    import io
+
+    from fmpy.model_description import read_model_description
+
+    md = read_model_description(io.BytesIO(fmu_bytes), validate=False)
+    out = {}
+    for v in md.modelVariables:
+        start = v.start
+        if isinstance(start, str) and v.type in ("Real", "Integer", "Enumeration"):
+            try:
+                start = float(start) if v.type == "Real" else int(start)
+            except ValueError:
+                pass
+        out[v.name] = (v.causality, start)
+    return out
+
+
+def _harmonic_xd(values: dict, times: np.ndarray, n: int) -> np.ndarray | None:
+    """The controller FMU's internal reference (``ref_offset``, ``ref_sin``, ``ref_cos``,
+    ``ref_omega``) at ``times``, or None if the FMU has none."""
+    try:
+        off = np.array([float(values[f"ref_offset[{i}]"]) for i in range(1, n + 1)])
+        sin = np.array([float(values[f"ref_sin[{i}]"]) for i in range(1, n + 1)])
+        cos = np.array([float(values[f"ref_cos[{i}]"]) for i in range(1, n + 1)])
+        omega = float(values["ref_omega"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    t = np.asarray(times, dtype=float)[:, None]
+    return off + sin * np.sin(omega * t) + cos * np.cos(omega * t)
+
+
+def _fmu_file(digest: str, data: bytes) -> str:
+    """A local file holding ``data``, named by its content hash (shared by the runners of
+    this machine, written atomically; the master extracts it to its own folder)."""
+    uid = getattr(os, "getuid", lambda: "user")()
+    root = os.path.join(tempfile.gettempdir(), f"tpsmc-sweep-fmus-{uid}")
+    os.makedirs(root, exist_ok=True)
+    path = os.path.join(root, f"{digest}.fmu")
+    try:
+        with open(path, "rb") as f:
+            if content_hash(f.read()) == digest:
+                return path
+    except OSError:
+        pass
+    fd, tmp = tempfile.mkstemp(dir=root, suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+_DIVERGED_WORDS = ("outside the domain", "non-finite", "diverg")
+
+
+class FMURunner(Runner):
+    """The FMU closed loop through :class:`tpsmc.cosim.CoSimulation`, wired as
+    :func:`tpsmc.cosim.closed_loop` (``plant.x[i] -> controller.x[i]``,
+    ``controller.u -> plant.u``, Gauss-Seidel); instantiated once, ``reset()``
+    between runs (done by :meth:`~tpsmc.cosim.CoSimulation.run`)."""
+
+    def __init__(self, spec: FMUSpec, payload: dict):
+        from .. import cosim
+
+        self.spec = spec
+        expected = dict(spec.hashes)
+        for role, digest in expected.items():
+            if role not in payload:
+                raise ValueError(f"FMU payload lacks the {role!r} FMU")
+            if content_hash(payload[role]) != digest:
+                raise ValueError(f"{role} FMU bytes do not match their content hash {digest[:12]}")
+        self.loop = None
+        try:
+            paths = {role: _fmu_file(expected[role], data) for role, data in payload.items()}
+            ctrl_vars = read_fmu_variables(payload["controller"])
+            self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
+            self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
+                                     if k.startswith("controller.")})
+            plant_vars = read_fmu_variables(payload["plant"])
+            self.n = sum(1 for name in plant_vars if name.startswith("x[")
+                         and name.endswith("]") and name[2:-1].isdigit())
+            record = {f"x{i}": f"plant.x[{i}]" for i in range(1, self.n + 1)}
+            record.update(cosim.CLOSED_LOOP_RECORD)
+            self.loop = cosim.CoSimulation(
+                {"plant": paths["plant"], "controller": paths["controller"]},
+                cosim.closed_loop_connections(self.n), step=spec.step,
+                stop_time=spec.stop_time, parameters=dict(spec.start_values), record=record)
+        except BaseException:
+            self.close()
+            raise
+
+    def _with_reference(self, table: np.ndarray, params: dict) -> np.ndarray:
+        """``table`` with ``xd1..xdn`` = the reference the controller FMU used in this run."""
+        values = dict(self._ctrl_start)
+        values.update({k.split(".", 1)[1]: v for k, v in params.items()
+                       if k.startswith("controller.")})
+        xd = _harmonic_xd(values, table["time"], self.n)
+        names = list(table.dtype.names)
+        extra = [f"xd{i}" for i in range(1, self.n + 1) if f"xd{i}" not in names]
+        if extra:
+            out = np.empty(len(table), dtype=table.dtype.descr + [(c, float) for c in extra])
+            for c in names:
+                out[c] = table[c]
+            table = out
+        for i in range(1, self.n + 1):
+            table[f"xd{i}"] = 0.0 if xd is None else xd[:, i - 1]
+        return table
+
+    def _message(self, error) -> str:
+        text = _describe(error)
+        for inst in ("controller", "plant"):
+            try:
+                logged = [m for m in self.loop.messages(inst) if "rror" in m]
+            except Exception:  # noqa: BLE001
+                logged = []
+            extra = [m for m in logged if m not in text]
+            if extra:
+                text += f"\n{inst} FMU log:\n" + "\n".join(f"  {m}" for m in extra[-5:])
+        return text
+
+    def run(self, params: dict) -> RunOutput:
+        started = time.perf_counter()
+        try:
+            res = self.loop.run(start_values=dict(params), on_error="return")
+        except Exception as exc:  # noqa: BLE001 - e.g. an unknown name or a bad value type
+            return RunOutput("failed", _describe(exc), None, time.perf_counter() - started, 0.0)
+        sim = res.elapsed  # initialization and stepping, without the reset
+        setup = time.perf_counter() - started - sim
+        table = self._with_reference(res.table, params)
+        if res.success:
+            return RunOutput("ok", "", table, sim, setup)
+        message = self._message(res.error if res.error is not None else res.message)
+        failed_at = res.meta.get("failed_at", 0.0)
+        diverged = failed_at > 0.0 and any(w in message for w in _DIVERGED_WORDS)
+        return RunOutput("diverged" if diverged else "failed", message, table, sim, setup)
+
+    def close(self) -> None:
+        if self.loop is not None:
+            self.loop.close()
+            self.loop = None
+
+
+# ---------------------------------------------------------------------------
+# per-process cache
+
+
+def get_runner(spec, payload=None) -> Runner:
+    """The runner of ``spec`` in this process, built on first use (LRU of 2)."""
+    key = spec.key
+    runner = _RUNNERS.get(key)
+    if runner is not None:
+        _RUNNERS.move_to_end(key)
+        return runner
+    runner = spec.make_runner(payload)
+    _RUNNERS[key] = runner
+    while len(_RUNNERS) > _CACHE_SIZE:
+        _, old = _RUNNERS.popitem(last=False)
+        try:
+            old.close()
+        except Exception:  # noqa: BLE001 - closing must not fail a run
+            traceback.print_exc()
+    return runner
+
+
+def clear_runner_cache() -> None:
+    """Close and forget every cached runner of this process (also run at exit)."""
+    while _RUNNERS:
+        _, runner = _RUNNERS.popitem()
+        try:
+            runner.close()
+        except Exception:  # noqa: BLE001 - best effort at exit
+            traceback.print_exc()
+
+
+atexit.register(clear_runner_cache)

@@ -1,0 +1,470 @@
+"""Definition of a parameter study: the ``STUDY.toml`` format and :class:`Study`.
+
+The format is documented in ``docs/studies.md``.  In short::
+
+    [study]
+    name = "gain_sweep"
+    engine = "fmu"            # "fmu" (default): the FMU closed loop; "library": tpsmc.simulate
+    scenario = "fig56"        # scenario name or scenario file
+    stop_time = 2.0
+    step = 1e-3
+
+    [fmus]                    # optional, engine "fmu": prebuilt FMUs instead of building them
+    controller = "build/controller.fmu"
+    plant = "build/plant.fmu"
+
+    [fixed]                   # applied to every run
+    "plant.w_seed" = 3
+
+    [sampling]
+    method = "grid"           # grid | list | random | lhs
+    n = 100                   # random, lhs
+    seed = 1                  # random, lhs
+
+    [parameters]
+    "controller.kbar" = [0.01, 0.05, 0.2]
+    "controller.psi" = { start = 1e-3, stop = 5e-2, num = 4, scale = "log" }
+
+    [metrics]
+    start_time = 0.5
+
+    [summary]
+    objective = "ise_e"
+    sense = "min"
+
+Parameters are named ``"instance.variable"`` (``controller.kbar``,
+``plant.d1``, ``controller.C[1]``); unquoted dotted TOML keys
+(``controller.kbar = [...]``) work as well.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..metrics import METRICS, MetricSettings
+from . import samplers
+
+__all__ = ["StudyError", "ParameterSpec", "Study", "ENGINES", "METHODS", "param_hash"]
+
+ENGINES = ("fmu", "library")
+METHODS = ("grid", "list", "random", "lhs")
+
+_STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step", "batch_size"}
+_TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary"}
+_SAMPLING_KEYS = {"method", "n", "seed"}
+_SUMMARY_KEYS = {"objective", "sense"}
+_SPEC_KEYS = {"values", "start", "stop", "num", "scale", "low", "high", "integer"}
+_FMU_ROLES = ("controller", "plant")
+
+
+class StudyError(ValueError):
+    """A study file or study definition is invalid (the message says where and why)."""
+
+
+def param_hash(params: dict) -> str:
+    """Short content hash (16 hex digits) of a run's parameter values."""
+    text = json.dumps(params, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _number(where: str, v, *, positive=False, nonneg=False) -> float:
+    if not _is_number(v) or not math.isfinite(v):
+        raise StudyError(f"{where} must be a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise StudyError(f"{where} must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise StudyError(f"{where} must be >= 0, got {v!r}")
+    return v
+
+
+def _check_keys(where: str, d: dict, allowed: set):
+    if not isinstance(d, dict):
+        raise StudyError(f"[{where}] must be a table, got {type(d).__name__}")
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise StudyError(f"unknown key(s) {unknown} in [{where}]; allowed: {sorted(allowed)}")
+
+
+def _check_name(where: str, name: str) -> str:
+    inst, dot, var = name.partition(".")
+    if not dot or not inst or not var:
+        raise StudyError(f"{where} name {name!r} must have the form 'instance.variable', "
+                         f"e.g. 'controller.kbar' or 'plant.d1'")
+    return name
+
+
+def _flatten(where: str, d: dict, prefix: str = "", *, specs: bool) -> dict:
+    """Flatten nested TOML tables ``{controller: {kbar: v}}`` to ``{"controller.kbar": v}``."""
+    out = {}
+    for key, value in d.items():
+        name = f"{prefix}.{key}" if prefix else key
+        nested = isinstance(value, dict) and not (specs and set(value) & _SPEC_KEYS)
+        if nested:
+            out.update(_flatten(where, value, name, specs=specs))
+        else:
+            out[name] = value
+    return out
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """How one parameter varies.
+
+    Exactly one form:
+
+    * ``values``: an explicit list (a grid axis, a ``list`` column, or the
+      choices of a random/LHS draw);
+    * ``start``, ``stop``, ``num`` (grid only): ``num`` points from ``start``
+      to ``stop`` inclusive, ``scale`` "linear" or "log" (geometric);
+    * ``low``, ``high`` (random/LHS only): a uniform range, ``scale``
+      "linear" or "log", or ``integer = true`` for the integers
+      ``low..high`` inclusive.
+    """
+
+    name: str
+    values: tuple | None = None
+    start: float | None = None
+    stop: float | None = None
+    num: int | None = None
+    low: float | None = None
+    high: float | None = None
+    scale: str = "linear"
+    integer: bool = False
+
+    @classmethod
+    def parse(cls, name: str, raw, method: str) -> "ParameterSpec":
+        where = f"parameter {name!r}"
+        if isinstance(raw, list):
+            raw = {"values": raw}
+        elif _is_number(raw):
+            raise StudyError(f"{where} has the single value {raw!r}: put constant values in "
+                             f"[fixed], or give a list of values")
+        if not isinstance(raw, dict):
+            raise StudyError(f"{where} must be a list of values or a table, got {raw!r}")
+        _check_keys(f"parameters.{name}", raw, _SPEC_KEYS)
+        scale = raw.get("scale", "linear")
+        if scale not in ("linear", "log"):
+            raise StudyError(f"{where}: scale = {scale!r} is not allowed; allowed: 'linear', 'log'")
+        integer = raw.get("integer", False)
+        if not isinstance(integer, bool):
+            raise StudyError(f"{where}: integer must be true or false, got {integer!r}")
+        keys = set(raw) - {"scale", "integer"}
+        if keys == {"values"}:
+            values = raw["values"]
+            if not isinstance(values, list) or not values:
+                raise StudyError(f"{where}: values must be a non-empty list, got {values!r}")
+            for v in values:
+                if not _is_number(v) or not math.isfinite(v):
+                    raise StudyError(f"{where}: values must be finite numbers, got {v!r}")
+            if "scale" in raw or "integer" in raw:
+                raise StudyError(f"{where}: scale and integer apply to ranges, not to values")
+            return cls(name, values=tuple(values))
+        if keys == {"start", "stop", "num"}:
+            if method != "grid":
+                raise StudyError(f"{where}: start/stop/num defines a grid axis, but the sampling "
+                                 f"method is {method!r}; use low/high for random or lhs")
+            start = _number(f"{where}: start", raw["start"])
+            stop = _number(f"{where}: stop", raw["stop"])
+            num = raw["num"]
+            if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+                raise StudyError(f"{where}: num must be an integer >= 1, got {num!r}")
+            if scale == "log" and (start <= 0 or stop <= 0):
+                raise StudyError(f"{where}: scale 'log' needs start > 0 and stop > 0, got "
+                                 f"start = {start!r}, stop = {stop!r}")
+            if integer:
+                raise StudyError(f"{where}: integer applies to low/high ranges")
+            return cls(name, start=float(start), stop=float(stop), num=num, scale=scale)
+        if keys == {"low", "high"}:
+            if method not in ("random", "lhs"):
+                raise StudyError(f"{where}: low/high defines a random range, but the sampling "
+                                 f"method is {method!r}; use values or start/stop/num for a grid")
+            low = _number(f"{where}: low", raw["low"])
+            high = _number(f"{where}: high", raw["high"])
+            if integer:
+                if int(low) != low or int(high) != high or high < low:
+                    raise StudyError(f"{where}: an integer range needs integers low <= high, "
+                                     f"got low = {low!r}, high = {high!r}")
+                if scale != "linear":
+                    raise StudyError(f"{where}: an integer range must have scale 'linear'")
+                return cls(name, low=int(low), high=int(high), integer=True)
+            if not high > low:
+                raise StudyError(f"{where}: needs low < high, got low = {low!r}, high = {high!r}")
+            if scale == "log" and low <= 0:
+                raise StudyError(f"{where}: scale 'log' needs low > 0, got low = {low!r}")
+            return cls(name, low=float(low), high=float(high), scale=scale)
+        raise StudyError(f"{where}: give exactly one of 'values', 'start/stop/num' (grid) or "
+                         f"'low/high' (random, lhs); got the keys {sorted(raw)}")
+
+    def axis(self) -> list:
+        """Values of a grid axis or a list column."""
+        if self.values is not None:
+            return list(self.values)
+        if self.num is not None:
+            if self.scale == "log":
+                return [float(v) for v in np.geomspace(self.start, self.stop, self.num)]
+            return [float(v) for v in np.linspace(self.start, self.stop, self.num)]
+        raise StudyError(f"parameter {self.name!r} is a random range, not a grid axis")
+
+    def from_unit(self, u) -> list:
+        """Values for unit coordinates ``u`` (random and LHS sampling)."""
+        if self.values is not None:
+            return samplers.scale_unit(u, values=self.values)
+        return samplers.scale_unit(u, low=self.low, high=self.high, scale=self.scale,
+                                   integer=self.integer)
+
+    def to_dict(self) -> dict:
+        d = {}
+        for key in ("values", "start", "stop", "num", "low", "high"):
+            v = getattr(self, key)
+            if v is not None:
+                d[key] = list(v) if key == "values" else v
+        if self.values is None:
+            d["scale"] = self.scale
+            if self.integer:
+                d["integer"] = True
+        return d
+
+
+@dataclass(frozen=True)
+class Study:
+    """A parameter study (see the module docstring and ``docs/studies.md``).
+
+    Build it with :meth:`from_toml` or :meth:`from_dict`; :meth:`samples`
+    gives the runs, :meth:`digest` a hash of the definition used by resume.
+
+    Attributes
+    ----------
+    name, description : str
+    engine : {"fmu", "library"}
+    scenario : str or None
+        Scenario name or (resolved) path to a scenario file.
+    fmus : dict
+        ``{"controller": path, "plant": path}`` (resolved), or empty.
+    stop_time, step : float
+        Horizon and communication step (s) of every run.
+    fixed : dict
+        ``{"instance.variable": value}`` applied to every run.
+    method : {"grid", "list", "random", "lhs"}
+    n, seed : int or None
+        Number of samples and seed of random/LHS sampling.
+    parameters : tuple of ParameterSpec
+    metrics : MetricSettings
+    objective, sense : str
+        Metric and direction ("min"/"max") ranking the best and worst runs.
+    batch_size : int
+        Runs per Dask task; 0 chooses automatically.
+    source : Path or None
+        The study file.
+    """
+
+    name: str
+    engine: str
+    stop_time: float
+    step: float
+    method: str
+    parameters: tuple
+    scenario: str | None = None
+    fmus: dict = field(default_factory=dict)
+    fixed: dict = field(default_factory=dict)
+    n: int | None = None
+    seed: int | None = None
+    metrics: MetricSettings = field(default_factory=MetricSettings)
+    objective: str = "ise_e"
+    sense: str = "min"
+    batch_size: int = 0
+    description: str = ""
+    source: Path | None = None
+
+    # -- construction --------------------------------------------------------
+    @classmethod
+    def from_toml(cls, path) -> "Study":
+        """Read a study file; relative paths in it are relative to its folder."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise StudyError(f"cannot read study file {str(path)!r}: {exc.strerror}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise StudyError(f"study file {str(path)!r} is not valid TOML: {exc}") from None
+        return cls.from_dict(data, base_dir=path.resolve().parent, source=path.resolve(),
+                             default_name=path.stem)
+
+    @classmethod
+    def from_dict(cls, data: dict, *, base_dir=None, source=None,
+                  default_name: str = "study") -> "Study":
+        """Build from the parsed TOML structure (the same tables and keys)."""
+        base = Path.cwd() if base_dir is None else Path(base_dir)
+        _check_keys("top level", data, _TOP_KEYS)
+        st = data.get("study", {})
+        _check_keys("study", st, _STUDY_KEYS)
+        name = st.get("name", default_name)
+        if not isinstance(name, str) or not name:
+            raise StudyError(f"study.name must be a non-empty string, got {name!r}")
+        description = st.get("description", "")
+        engine = st.get("engine", "fmu")
+        if engine not in ENGINES:
+            raise StudyError(f"study.engine = {engine!r} is not allowed; allowed: {list(ENGINES)}")
+        if "stop_time" not in st:
+            raise StudyError("study.stop_time is required (the horizon of every run, in s)")
+        stop_time = float(_number("study.stop_time", st["stop_time"], positive=True))
+        step = float(_number("study.step", st.get("step", 1e-3), positive=True))
+        n_steps = round(stop_time / step)
+        if abs(n_steps * step - stop_time) > 1e-9 * max(1.0, stop_time):
+            raise StudyError(f"study.stop_time = {stop_time!r} s is not a whole number of "
+                             f"steps study.step = {step!r} s")
+        batch_size = st.get("batch_size", 0)
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 0:
+            raise StudyError(f"study.batch_size must be an integer >= 0 (0: automatic), "
+                             f"got {batch_size!r}")
+        scenario = st.get("scenario")
+        if scenario is not None:
+            if not isinstance(scenario, str) or not scenario:
+                raise StudyError(f"study.scenario must be a scenario name or file, "
+                                 f"got {scenario!r}")
+            if scenario.endswith(".toml") or "/" in scenario:
+                scenario = str((base / scenario).resolve())
+        fmus_raw = data.get("fmus", {})
+        _check_keys("fmus", fmus_raw, set(_FMU_ROLES))
+        fmus = {}
+        if fmus_raw:
+            missing = [r for r in _FMU_ROLES if r not in fmus_raw]
+            if missing:
+                raise StudyError(f"[fmus] needs both 'controller' and 'plant'; missing {missing}")
+            if engine != "fmu":
+                raise StudyError("[fmus] is only used with study.engine = 'fmu'")
+            for role in _FMU_ROLES:
+                p = fmus_raw[role]
+                if not isinstance(p, str):
+                    raise StudyError(f"fmus.{role} must be a path, got {p!r}")
+                fmus[role] = str((base / p).resolve())
+        if engine == "library" and scenario is None:
+            raise StudyError("study.engine = 'library' needs study.scenario")
+        if engine == "fmu" and scenario is None and not fmus:
+            raise StudyError("study.engine = 'fmu' needs [fmus] (controller and plant) or "
+                             "study.scenario to build them from")
+
+        fixed = _flatten("fixed", data.get("fixed", {}), specs=False)
+        for k, v in fixed.items():
+            _check_name("fixed", k)
+            if not _is_number(v) or not math.isfinite(v):
+                raise StudyError(f"fixed value {k!r} = {v!r} must be a finite number")
+
+        sm = data.get("sampling", {})
+        _check_keys("sampling", sm, _SAMPLING_KEYS)
+        method = sm.get("method", "grid")
+        if method not in METHODS:
+            raise StudyError(f"sampling.method = {method!r} is not allowed; "
+                             f"allowed: {list(METHODS)}")
+        n = sm.get("n")
+        seed = sm.get("seed")
+        if method in ("random", "lhs"):
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise StudyError(f"sampling.n must be an integer >= 1 for method {method!r}, "
+                                 f"got {n!r}")
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise StudyError(f"sampling.seed must be an integer >= 0 for method {method!r} "
+                                 f"(studies are reproducible), got {seed!r}")
+        elif n is not None or seed is not None:
+            raise StudyError(f"sampling.n and sampling.seed apply to 'random' and 'lhs', "
+                             f"not to {method!r}")
+
+        raw_params = data.get("parameters", {})
+        if not isinstance(raw_params, dict) or not raw_params:
+            raise StudyError("[parameters] must name at least one parameter to vary")
+        raw_params = _flatten("parameters", raw_params, specs=True)
+        specs = []
+        for pname, raw in raw_params.items():
+            _check_name("parameter", pname)
+            if pname in fixed:
+                raise StudyError(f"parameter {pname!r} is both varied and in [fixed]")
+            specs.append(ParameterSpec.parse(pname, raw, method))
+
+        mt = data.get("metrics", {})
+        _check_keys("metrics", mt, set(MetricSettings.__dataclass_fields__))
+        try:
+            metrics = MetricSettings(**mt)
+        except ValueError as exc:
+            raise StudyError(str(exc)) from None
+        if metrics.start_time >= stop_time:
+            raise StudyError(f"metrics.start_time = {metrics.start_time!r} s must be before "
+                             f"study.stop_time = {stop_time!r} s")
+        su = data.get("summary", {})
+        _check_keys("summary", su, _SUMMARY_KEYS)
+        objective = su.get("objective", "ise_e")
+        allowed = [m for m in METRICS if m != "diverged"] + ["elapsed"]
+        if objective not in allowed:
+            raise StudyError(f"summary.objective = {objective!r} is not a metric; "
+                             f"allowed: {allowed}")
+        sense = su.get("sense", "max" if objective == "sliding_fraction" else "min")
+        if sense not in ("min", "max"):
+            raise StudyError(f"summary.sense = {sense!r} is not allowed; allowed: 'min', 'max'")
+        study = cls(name=name, engine=engine, stop_time=stop_time, step=step, method=method,
+                    parameters=tuple(specs), scenario=scenario, fmus=fmus, fixed=fixed,
+                    n=n, seed=seed, metrics=metrics, objective=objective, sense=sense,
+                    batch_size=batch_size, description=str(description),
+                    source=None if source is None else Path(source))
+        study.samples()  # validate list lengths etc. now
+        return study
+
+    # -- the runs ------------------------------------------------------------
+    @property
+    def parameter_names(self) -> list[str]:
+        return [p.name for p in self.parameters]
+
+    def samples(self) -> list[dict]:
+        """The varied parameter values of every run, in run-index order."""
+        names = self.parameter_names
+        if self.method == "grid":
+            points = samplers.grid_points([p.axis() for p in self.parameters])
+        elif self.method == "list":
+            try:
+                points = samplers.zip_points([p.axis() for p in self.parameters])
+            except ValueError as exc:
+                raise StudyError(f"[parameters] of a 'list' study: {exc}") from None
+        else:
+            unit = (samplers.uniform_unit if self.method == "random"
+                    else samplers.latin_hypercube_unit)(self.n, len(names), self.seed)
+            columns = [p.from_unit(unit[:, j]) for j, p in enumerate(self.parameters)]
+            points = list(zip(*columns))
+        return [dict(zip(names, pt)) for pt in points]
+
+    def run_parameters(self, sample: dict) -> dict:
+        """All values set in a run: the fixed ones and the sample."""
+        return {**self.fixed, **sample}
+
+    def __len__(self) -> int:
+        return len(self.samples())
+
+    # -- identity ------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Canonical, JSON-able form of the definition (what :meth:`digest` hashes)."""
+        return {
+            "name": self.name, "engine": self.engine, "scenario": self.scenario,
+            "fmus": dict(self.fmus), "stop_time": self.stop_time, "step": self.step,
+            "fixed": dict(sorted(self.fixed.items())), "method": self.method, "n": self.n,
+            "seed": self.seed,
+            "parameters": {p.name: p.to_dict() for p in self.parameters},
+            "metrics": self.metrics.to_dict(), "objective": self.objective, "sense": self.sense,
+        }
+
+    def digest(self) -> str:
+        """Hash of :meth:`to_dict` (comments, formatting, batch size and description do not
+        count)."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def is_2d_grid(self) -> bool:
+        return self.method == "grid" and len(self.parameters) == 2
