@@ -1,0 +1,754 @@
+"""The native (C) controller and plant FMUs (issue 7).
+
+References: the pure-Python closed loop :func:`tpsmc.simulate.simulate` and the
+PythonFMU units of issue 4 in the same master (the native FMUs must reproduce
+both to round-off), the library objects (:class:`tpsmc.control.AdaptiveSMC`,
+:class:`tpsmc.tp.TPModel`) for single outputs, the variable tables of
+:mod:`tpsmc.fmu_variables`, the FMI 2.0 rules checked by ``fmpy validate``,
+and a C test host of our own (``tests/native_host/host.c``) that runs the FMUs
+in a process without Python.
+
+The invalid-input cases are those of ``tests/test_fmu.py`` (imported from
+there, so both builds are held to the same list); the native FMUs report them
+with fmi2Error where PythonFMU's binary can only return fmi2Discard or fmi2OK.
+"""
+
+import math
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from tpsmc import fmu_variables as fv
+from tpsmc import native_build as nb
+from tpsmc.cosim import closed_loop
+from tpsmc.fmi_md import content_guid, read_fmu, write_fmu
+from tpsmc.scenario import load_scenario
+
+sys.path.insert(0, str(Path(__file__).parent))
+import test_fmu as pyfmu  # noqa: E402  (the PythonFMU tests: helpers and error cases)
+
+from test_fmu import COLS, OUT, X, Instance, library, run_loop, table  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not nb.native_available(),
+                                reason="native FMUs need linux64 and a C compiler")
+
+ERROR, FATAL = 3, 4
+HOST_SRC = Path(__file__).parent / "native_host" / "host.c"
+SCENARIOS = ["fig12", "fig34", "fig56"]
+
+
+# ---------------------------------------------------------------------------
+# fixtures
+
+
+@pytest.fixture(scope="module")
+def native_fmus(tmp_path_factory, scenario_design):
+    """``native_fmus(name) -> NativeBuildResult``, built once per module."""
+    builds = {}
+
+    def get(name):
+        if name not in builds:
+            out = tmp_path_factory.mktemp(f"native_{name}")
+            builds[name] = nb.build_native_fmus(load_scenario(name), out,
+                                                design=scenario_design(name))
+        return builds[name]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def native_extracted(tmp_path_factory, native_fmus):
+    """``native_extracted(name) -> {"controller": (dir, md), "plant": (dir, md)}``."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            res = native_fmus(name)
+            cache[name] = {
+                kind: (extract(path, unzipdir=tmp_path_factory.mktemp(f"nunzip_{name}_{kind}")),
+                       read_model_description(path))
+                for kind, path in (("controller", res.controller_fmu), ("plant", res.plant_fmu))}
+        return cache[name]
+
+    return get
+
+
+def open_pair(native_extracted, name, cstart=None, pstart=None, tag=""):
+    fm = native_extracted(name)
+    c = Instance(fm["controller"], f"nctrl{tag}").init(cstart)
+    p = Instance(fm["plant"], f"nplant{tag}").init(pstart)
+    return c, p
+
+
+def status_of(fn, *args):
+    """The FMI status of a call through fmpy (0 when it did not raise)."""
+    try:
+        fn(*args)
+    except FMICallException as exc:
+        return exc.status
+    return 0
+
+
+def cosim_table(result):
+    assert result.success, result.message
+    return np.column_stack([result.table[c] for c in COLS])
+
+
+# ---------------------------------------------------------------------------
+# the closed loop: native vs the PythonFMU units vs the library
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_closed_loop_native_matches_pythonfmu_and_library(native_fmus, built_fmus, scenario_run,
+                                                          name):
+    """Both builds in the same master (tpsmc.cosim, Gauss-Seidel) at the scenario's step."""
+    T = 1.0
+    sc = load_scenario(name)
+    with closed_loop(native_fmus(name), sc) as cs:
+        nat = cosim_table(cs.run(stop_time=T))
+    with closed_loop(built_fmus(name), sc) as cs:
+        py = cosim_table(cs.run(stop_time=T))
+    ref = table(scenario_run(name, stop_time=T))
+    assert nat.shape == ref.shape == (round(T / sc.step) + 1, len(COLS))
+    np.testing.assert_allclose(nat, py, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(nat, ref, rtol=0, atol=1e-9)
+    if name == "fig12":  # independent: sigma(0) = C (x(0) - xd(0)) = -7.35 (reaching phase)
+        assert nat[0, COLS.index("sigma")] == pytest.approx(-7.35, abs=1e-12)
+    else:               # integral surface: sigma(0) = 0
+        assert nat[0, COLS.index("sigma")] == 0.0
+
+
+@pytest.mark.parametrize("h", [5e-4, 2.5e-3])
+def test_other_communication_steps_match_the_library(native_extracted, scenario_design, h):
+    """h below and above the internal step (1 and 3 RK4 substeps: ceil(2.5))."""
+    name, T = "fig56", 0.5
+    sc = load_scenario(name)
+    c, p = open_pair(native_extracted, name)
+    got = run_loop(c, p, h, 0, round(T / h))
+    ref = table(sc.simulate(h=h, stop_time=T, design=scenario_design(name)))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    c.close()
+    p.close()
+
+
+@pytest.mark.parametrize("label,cstart,pstart,change", pyfmu.CASES, ids=[c[0] for c in pyfmu.CASES])
+def test_start_values_change_the_result_as_the_library_predicts(
+        native_extracted, scenario_design, scenario_run, label, cstart, pstart, change):
+    name, T = "fig34", 0.3
+    design = scenario_design(name)
+    if change == "K":
+        K = design.pdc.K.copy()
+        K[0, 0, 1] = 3.0
+        change = {"K": K}
+    c, p = open_pair(native_extracted, name, cstart, pstart)
+    h = load_scenario(name).step
+    got = run_loop(c, p, h, 0, round(T / h))
+    np.testing.assert_allclose(got, library(name, design, T, **change), rtol=0, atol=1e-9)
+    assert np.abs(got - table(scenario_run(name, stop_time=T))).max() > 1e-6
+    c.close()
+    p.close()
+
+
+def test_outputs_and_tp_weights_match_the_library(native_extracted, scenario_design):
+    """u, u_eq, u_as, sigma at single samples across the TP domain, its ends included
+    (u_eq = -(sum_i w_i(p) K_i) x checks the C weight interpolation)."""
+    name = "fig12"
+    sc = load_scenario(name)
+    ctrl = sc.controller(scenario_design(name))
+    state = ctrl.initial_state()
+    c = Instance(native_extracted(name)["controller"], "weights").init()
+    lo, hi = sc.plant.lpv_domain[0]
+    rng = np.random.default_rng(7)
+    x1s = list(rng.uniform(lo, hi, 40)) + [lo, hi, 0.0, np.nextafter(hi, 10.0),
+                                          np.nextafter(lo, -10.0)]
+    xd = sc.reference(0.0)  # the FMU's internal reference at t = 0
+    for x1 in x1s:
+        x = np.array([x1, rng.normal(), rng.normal()])
+        c.set(dict(zip(X, x)))
+        got = c.get(OUT)
+        want = ctrl.output(state, x, xd)
+        assert got == pytest.approx(list(want), rel=0, abs=1e-14)
+    # beyond the tolerance of the domain ends: an error, as TPModel.vertex_weights
+    c.set({"x[1]": hi + 1e-9})
+    assert status_of(c.get, ["u"]) == ERROR
+    assert "outside the domain of parameter 0, [-3.0, 3.0]" in c.errors()[-1]
+    c.close()
+
+
+# ---------------------------------------------------------------------------
+# the FMUs as files: validation, interface, binary, reproducibility, sources
+
+
+@pytest.mark.parametrize("name", ["fig12", "fig34"])
+def test_native_fmus_pass_fmpy_validate(native_fmus, name):
+    res = native_fmus(name)
+    for path in (res.controller_fmu, res.plant_fmu):
+        assert validate_fmu(str(path)) == [], path
+
+
+def test_same_interface_as_the_pythonfmu_units(native_fmus, built_fmus):
+    """Names, value references, causality, variability, types, start values, units,
+    model structure and default experiment: identical to the PythonFMU build."""
+    nat, py = native_fmus("fig34"), built_fmus("fig34")
+    for kind in ("controller", "plant"):
+        a = read_model_description(getattr(nat, f"{kind}_fmu"))
+        b = read_model_description(getattr(py, f"{kind}_fmu"))
+
+        def rows(md):
+            return [(v.name, v.valueReference, v.causality, v.variability, v.type, v.start,
+                     v.unit, v.description) for v in md.modelVariables]
+
+        assert rows(a) == rows(b)
+        for attr in ("outputs", "initialUnknowns"):
+            assert [(u.variable.name, [d.name for d in u.dependencies or []])
+                    for u in getattr(a, attr)] == \
+                   [(u.variable.name, [d.name for d in u.dependencies or []])
+                    for u in getattr(b, attr)]
+        de_a, de_b = a.defaultExperiment, b.defaultExperiment
+        assert (de_a.startTime, de_a.stopTime, de_a.stepSize) == \
+               (de_b.startTime, de_b.stopTime, de_b.stepSize)
+        assert a.coSimulation.modelIdentifier != b.coSimulation.modelIdentifier
+        assert a.coSimulation.needsExecutionTool is False
+        # the C sources are declared and shipped
+        files = read_fmu(getattr(nat, f"{kind}_fmu"))
+        srcs = a.buildConfigurations[0].sourceFileSets[0].sourceFiles
+        assert srcs == nb.compiled_sources(kind)
+        assert all(f"sources/{s}" in files for s in srcs)
+
+
+def _needed(path):
+    out = subprocess.run(["readelf", "-d", str(path)], capture_output=True, text=True, check=True)
+    return sorted(re.findall(r"\(NEEDED\)\s+Shared library: \[([^\]]+)\]", out.stdout))
+
+
+def test_binaries_link_only_libc_and_libm(native_extracted):
+    if shutil.which("readelf") is None:
+        pytest.skip("readelf (binutils) is not installed")
+    for kind in ("controller", "plant"):
+        udir, md = native_extracted("fig34")[kind]
+        so = Path(udir) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+        assert _needed(so) == ["libc.so.6", "libm.so.6"]
+        # only the FMI functions are exported
+        syms = subprocess.run(["nm", "-D", "--defined-only", str(so)], capture_output=True,
+                              text=True, check=True).stdout.split()
+        exported = [s for s in syms if s.startswith("fmi2") or s.startswith("model_")]
+        assert exported and all(s.startswith("fmi2") for s in exported)
+        # no global state: the writable sections hold only the C runtime's two words
+        # (__dso_handle in .data, crtstuff's 'completed' flag in .bss)
+        sections = subprocess.run(["readelf", "-S", "-W", str(so)], capture_output=True,
+                                  text=True, check=True).stdout
+        sizes = {m[0]: int(m[1], 16) for m in
+                 re.findall(r"\]\s+(\.data|\.bss)\s+\S+\s+\S+\s+\S+\s+([0-9a-f]+)", sections)}
+        assert sizes and sum(sizes.values()) <= 16, sizes
+
+
+def test_build_is_reproducible_and_the_guid_follows_the_content(native_fmus, scenario_design,
+                                                                tmp_path):
+    first = native_fmus("fig34")
+    again = nb.build_native_fmus(load_scenario("fig34"), tmp_path / "again",
+                                 design=scenario_design("fig34"))
+    for a, b in ((first.controller_fmu, again.controller_fmu),
+                 (first.plant_fmu, again.plant_fmu)):
+        assert Path(a).read_bytes() == Path(b).read_bytes()
+    assert first.controller_guid == again.controller_guid
+    # the GUID is the content hash of the model description and the sources, written
+    # with an empty GUID (the binary embeds the GUID, so it is made from them)
+    files = read_fmu(first.plant_fmu)
+    md = files["modelDescription.xml"].replace(first.plant_guid.encode(), b"")
+    srcs = {k: v.replace(first.plant_guid.encode(), b"") for k, v in files.items()
+            if k.startswith("sources/")}
+    assert content_guid(md, srcs) == first.plant_guid
+    assert first.plant_guid.encode() in files["sources/model_config.h"]
+    # a different design value changes the controller's GUID
+    other = nb.build_native_fmus(load_scenario("fig34").with_overrides({"controller.psi": 0.01}),
+                                 tmp_path / "other", design=scenario_design("fig34"))
+    assert other.controller_guid != first.controller_guid
+    assert other.plant_guid == first.plant_guid
+
+
+def test_sources_are_self_contained(native_fmus, tmp_path):
+    """The FMU's sources/ compile on their own (no fmpy headers, no tpsmc): the
+    documented gcc command."""
+    res = native_fmus("fig34")
+    for kind, path in (("controller", res.controller_fmu), ("plant", res.plant_fmu)):
+        src = tmp_path / kind
+        src.mkdir()
+        for name, data in read_fmu(path).items():
+            if name.startswith("sources/"):
+                (src / name[len("sources/"):]).write_bytes(data)
+        so = nb.compile_sources(src, kind, tmp_path / f"{kind}.so")
+        assert so.stat().st_size > 0
+
+
+def test_build_errors_name_the_problem(scenario_design, tmp_path):
+    sc = load_scenario("fig34")
+    design = scenario_design("fig34")
+    data = nb.controller_design_data(design.model, sc.plant.scheduling)
+    table = fv.controller_variables(nb.controller_config(sc, design))
+    kw = dict(model_identifier="m", guid="{g}", design_data=data)
+    import dataclasses
+    renamed = tuple(dataclasses.replace(v, field="SMCParams.new") if v.name == "kbar" else v
+                    for v in table)
+    with pytest.raises(nb.NativeBuildError, match=r"variable 'kbar' \(field 'SMCParams.new'\) "
+                                                  r"has no role in the native controller"):
+        nb.generate_sources("controller", renamed, **kw)
+    twice = tuple(dataclasses.replace(v, field="SMCParams.kbar") if v.name == "ref_omega" else v
+                  for v in table)
+    with pytest.raises(nb.NativeBuildError, match=r"variable 'ref_omega' \(field 'SMCParams.kbar'\) "
+                                                  r"has the role CTRL_KBAR of another variable"):
+        nb.generate_sources("controller", twice, **kw)
+    with pytest.raises(nb.NativeBuildError, match=r"kind = 'observer' is not allowed"):
+        nb.generate_sources("observer", table, **kw)
+    ptable = fv.plant_variables(sc.plant, nb.plant_config(sc))
+    with pytest.raises(nb.NativeBuildError, match=r"no native \(C\) model of plant 'other'"):
+        nb.generate_sources("plant", ptable, model_identifier="m", guid="{g}", plant_name="other")
+    broken = tmp_path / "src"
+    broken.mkdir()
+    for name in nb.compiled_sources("plant"):
+        (broken / name).write_text("this is not C;\n")
+    with pytest.raises(nb.NativeBuildError, match=r"compiling the native plant FMU failed"):
+        nb.compile_sources(broken, "plant", tmp_path / "x.so")
+
+
+def test_build_preferred_is_native_when_available(scenario_design, tmp_path):
+    design = scenario_design("fig34")
+    res = nb.build_preferred("fig34", tmp_path / "auto", design=design)
+    assert res.runtime == "native"
+    md = read_model_description(res.controller_fmu)
+    assert md.coSimulation.modelIdentifier == nb.CONTROLLER_IDENTIFIER
+    assert res.design_json.is_file() and res.controller_fmu.name == "TPSMC_Controller.fmu"
+    py = nb.build_preferred("fig34", tmp_path / "py", native=False, design=design)
+    assert py.runtime.startswith("_tpsmc_rt_")
+    assert read_model_description(py.controller_fmu).coSimulation.modelIdentifier == \
+        "TPSMC_Controller"
+
+
+# ---------------------------------------------------------------------------
+# state, reset, many instances
+
+
+def test_state_save_restore_and_serialize(native_extracted):
+    name = "fig34"
+    h = load_scenario(name).step
+    ks, ke = 500, 750
+    c, p = open_pair(native_extracted, name)
+    run_loop(c, p, h, 0, ks - 1)
+    assert c.step((ks - 1) * h, h) == 0 and p.step((ks - 1) * h, h) == 0
+    states = [u.fmu.getFMUstate() for u in (c, p)]
+    blobs = [u.fmu.serializeFMUstate(s) for u, s in zip((c, p), states)]
+    first = run_loop(c, p, h, ks, ke)
+    for u, s in zip((c, p), states):
+        u.fmu.setFMUstate(s)
+    np.testing.assert_array_equal(run_loop(c, p, h, ks, ke), first)
+    # serialized states restored into fresh instances continue identically
+    c2, p2 = open_pair(native_extracted, name, tag="fresh")
+    for u, blob in zip((c2, p2), blobs):
+        u.fmu.setFMUstate(u.fmu.deSerializeFMUstate(blob))
+    np.testing.assert_array_equal(run_loop(c2, p2, h, ks, ke), first)
+    # a state of another FMU is refused with a message
+    assert status_of(c2.fmu.deSerializeFMUstate, blobs[1]) == ERROR
+    assert "are not a state of this FMU" in c2.errors()[-1] or \
+           "a state of this FMU has" in c2.errors()[-1]
+    garbage = bytes(len(blobs[0]))
+    assert status_of(c2.fmu.deSerializeFMUstate, garbage) == ERROR
+    assert "the bytes are not a state of this FMU" in c2.errors()[-1]
+    for u, s in zip((c, p), states):
+        u.fmu.freeFMUstate(s)
+    for u in (c, p, c2, p2):
+        u.close()
+
+
+def test_reset_returns_to_the_initial_state(native_extracted, scenario_run):
+    name, T = "fig34", 0.1
+    h = load_scenario(name).step
+    n = round(T / h)
+    c, p = open_pair(native_extracted, name)
+    c.set({"kbar": 80.0, "psi": 0.5})
+    p.set({"d1": 0.0})
+    run_loop(c, p, h, 0, n)
+    for u in (c, p):
+        u.fmu.reset()
+        u.init()
+    assert c.get(["kbar", "psi"]) == [load_scenario(name).smc.kbar, 0.005]
+    assert p.get(["d1"]) == [0.3]
+    np.testing.assert_allclose(run_loop(c, p, h, 0, n), table(scenario_run(name, stop_time=T)),
+                               rtol=0, atol=1e-9)
+    c.close()
+    p.close()
+
+
+def test_instances_are_independent_and_coexist_with_pythonfmu(native_extracted, extracted_fmus,
+                                                             scenario_design):
+    """Two native pairs with different parameters and a PythonFMU pair, interleaved in
+    one process: each gives its own library result."""
+    name, T = "fig34", 0.2
+    design = scenario_design(name)
+    h = load_scenario(name).step
+    n = round(T / h)
+    a = open_pair(native_extracted, name, {"kbar": 40.0}, {"w_seed": 3}, tag="a")
+    b = open_pair(native_extracted, name, {"psi": 0.02}, {"d2": -0.4}, tag="b")
+    py = pyfmu.open_pair(extracted_fmus, name, {"psi": 0.02}, {"d2": -0.4}, tag="py")
+    rows = {"a": [], "b": [], "py": []}
+    for k in range(n + 1):
+        for tag, (c, p) in (("a", a), ("b", b), ("py", py)):
+            rows[tag].append(run_loop(c, p, h, k, k)[0])
+            if k < n:
+                assert c.step(k * h, h) == 0 and p.step(k * h, h) == 0
+    np.testing.assert_allclose(np.array(rows["a"]), library(
+        name, design, T, smc={"kbar": 40.0}, plant={"w_seed": 3}), rtol=0, atol=1e-9)
+    ref_b = library(name, design, T, smc={"psi": 0.02}, plant={"d2": -0.4})
+    np.testing.assert_allclose(np.array(rows["b"]), ref_b, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array(rows["py"]), np.array(rows["b"]), rtol=0, atol=1e-9)
+    for c, p in (a, b, py):
+        c.close()
+        p.close()
+
+
+# ---------------------------------------------------------------------------
+# invalid input: fmi2Error, a logged message, the host carries on
+
+
+@pytest.mark.parametrize("label,bad,pattern", pyfmu.CONTROLLER_ERRORS,
+                         ids=[c[0] for c in pyfmu.CONTROLLER_ERRORS])
+def test_invalid_controller_parameters_are_reported_and_refused(native_extracted, label, bad,
+                                                                pattern):
+    fm = native_extracted("fig34")
+    c = Instance(fm["controller"], "bad")
+    c.fmu.setupExperiment(startTime=0.0)
+    c.fmu.enterInitializationMode()
+    c.set(bad)
+    assert status_of(c.fmu.exitInitializationMode) == ERROR
+    assert any(re.search(pattern, m) for m in c.errors()), c.log
+    assert status_of(c.get, ["u"]) == ERROR  # outputs: an error, with the message
+    assert re.search(pattern, c.errors()[-1])
+    assert c.step(0.0, 1e-3) == ERROR         # still in initialization mode
+    assert not any(s == FATAL for s, _, _ in c.log)
+    # the host carries on: after a reset the start values work again
+    c.fmu.reset()
+    c.init()
+    assert c.step(0.0, 1e-3) == 0 and math.isfinite(c.get(["u"])[0])
+    c.close()
+
+
+def test_invalid_tunable_values_mid_run_and_recovery(native_extracted):
+    c, p = open_pair(native_extracted, "fig34")
+    h = 1e-3
+    run_loop(c, p, h, 0, 10)
+    c.set({"K[1,2]": math.nan})
+    assert c.step(10 * h, h) == ERROR
+    assert any("K[1,2] = nan" in m for m in c.errors())
+    assert "refused: cannot step while the parameters are invalid" in c.errors()[-1]
+    assert status_of(c.get, ["u"]) == ERROR
+    c.set({"K[1,2]": 1.5})
+    assert c.step(10 * h, h) == 0  # same communication point: nothing was advanced
+    c.set({"psi": -0.5})
+    assert c.step(11 * h, h) == ERROR
+    assert "psi must be finite and >= 0, got -0.5" in c.errors()[-1]
+    c.set({"psi": 0.005})
+    assert c.step(11 * h, h) == 0
+    p.set({"w_amplitude": -1.0})
+    assert p.step(10 * h, h) == ERROR
+    assert any("w_amplitude must be >= 0, got -1.0" in m for m in p.errors())
+    p.set({"w_amplitude": 0.05})
+    assert p.step(10 * h, h) == 0
+    # a fixed parameter cannot change after initialization; an output cannot be set
+    vr = c.vars["C[1]"].valueReference
+    assert status_of(c.fmu.setReal, [vr], [9.0]) == ERROR
+    assert c.get(["C[1]"]) == [5.0]
+    assert "C[1] is a fixed parameter" in c.errors()[-1]
+    assert status_of(c.fmu.setReal, [c.vars["u"].valueReference], [1.0]) == ERROR
+    assert "u is an output and cannot be set" in c.errors()[-1]
+    assert status_of(c.fmu.setReal, [999], [1.0]) == ERROR
+    assert "unknown Real value reference 999" in c.errors()[-1]
+    c.close()
+    p.close()
+
+
+def test_bad_communication_points_and_step_sizes(native_extracted):
+    c, p = open_pair(native_extracted, "fig34")
+    h = 1e-3
+    run_loop(c, p, h, 0, 3)
+    for u in (c, p):
+        for t, hh, pattern in ((3 * h, 0.0, "h = 0.0 s is not allowed"),
+                               (3 * h, -h, "h = -0.001 s is not allowed"),
+                               (3 * h, math.nan, "h = nan s is not allowed"),
+                               (5 * h, h, "does not continue the last step: expected t = 0.003")):
+            assert u.step(t, hh) == ERROR
+            assert pattern in u.errors()[-1], u.errors()
+    rows = run_loop(c, p, h, 3, 6)
+    assert np.all(np.isfinite(rows))
+    assert not any(s == FATAL for u in (c, p) for s, _, _ in u.log)
+    c.close()
+    p.close()
+    # a step before initialization ends, and past a stop time given to setupExperiment
+    fm = native_extracted("fig34")
+    q = Instance(fm["plant"], "early")
+    assert q.step(0.0, h) == ERROR and "do_step before exit_initialization_mode" in q.errors()[-1]
+    q.fmu.setupExperiment(startTime=0.0, stopTime=2 * h)
+    q.fmu.enterInitializationMode()
+    q.fmu.exitInitializationMode()
+    assert q.step(0.0, h) == 0 and q.step(h, h) == 0
+    assert q.step(2 * h, h) == ERROR and "past the stop time" in q.errors()[-1]
+    q.close()
+
+
+def test_plant_divergence_and_bad_inputs_are_reported(native_extracted):
+    fm = native_extracted("fig34")
+    p = Instance(fm["plant"], "div").init()
+    h = 1e-3
+    p.set({"u": math.nan})
+    assert p.step(0.0, h) == ERROR and "input u = nan is not finite" in p.errors()[-1]
+    p.set({"u": 1e308})
+    assert p.step(0.0, h) == ERROR
+    assert "plant state became non-finite" in p.errors()[-1]
+    assert "the plant state is kept at [0.0, 0.0, -0.35]" in p.errors()[-1]
+    assert p.get(X) == [0.0, 0.0, -0.35]  # the state is kept, never NaN
+    p.set({"u": 0.0})
+    assert p.step(0.0, h) == 0
+    p.close()
+    for bad, text in (({"w_hold": 0.0}, "w_hold must be > 0 s"),
+                      ({"internal_step": -1e-3}, "internal_step must be > 0 s"),
+                      ({"x0[2]": math.inf}, "parameter x0[2] = inf is not allowed")):
+        q = Instance(fm["plant"], "badp")
+        q.fmu.setupExperiment(startTime=0.0)
+        q.fmu.enterInitializationMode()
+        q.set(bad)
+        assert status_of(q.fmu.exitInitializationMode) == ERROR
+        assert any(text in m for m in q.errors()), q.log
+        q.fmu.freeInstance()
+
+
+def test_controller_outside_the_tp_domain_and_bad_inputs(native_extracted):
+    fm = native_extracted("fig34")
+    c = Instance(fm["controller"], "dom").init()
+    c.set({"x[1]": 5.0})
+    assert status_of(c.get, ["u"]) == ERROR
+    assert "outside the domain" in c.errors()[-1]
+    assert c.step(0.0, 1e-3) == ERROR
+    c.set({"x[1]": 0.5, "xd[2]": math.inf})
+    assert c.step(0.0, 1e-3) == ERROR and "input xd[2] = inf is not finite" in c.errors()[-1]
+    c.set({"xd[2]": 0.0})
+    assert c.step(0.0, 1e-3) == 0
+    c.close()
+
+
+def test_wrong_guid_is_refused_with_a_message(native_extracted):
+    from fmpy.fmi2 import FMU2Slave
+    udir, md = native_extracted("fig34")["plant"]
+    fmu = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}", unzipDirectory=udir,
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="guid")
+    msgs = []
+    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, st, cat, msg: msgs.append(msg.decode()))
+    cb.allocateMemory = defaultCallbacks.allocateMemory
+    cb.freeMemory = defaultCallbacks.freeMemory
+    with pytest.raises(Exception, match="Failed to instantiate model"):
+        fmu.instantiate(callbacks=cb)
+    assert any("does not match this binary's" in m for m in msgs), msgs
+    fmu.freeLibrary()
+
+
+def test_native_fmus_drop_into_the_ssp_export(native_fmus, built_fmus, scenario_design,
+                                               tmp_path):
+    """The same SSP export and FMPy's SSP simulator, with either build inside."""
+    from tpsmc.ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
+
+    name, T = "fig12", 0.5
+    sc = load_scenario(name)
+    runs = {}
+    for label, build in (("native", native_fmus(name)), ("pythonfmu", built_fmus(name))):
+        path = export_closed_loop_ssp(build, sc, tmp_path / f"{label}.ssp",
+                                      design=scenario_design(name))
+        runs[label] = cosim_table(simulate_closed_loop_ssp(path, sc, stop_time=T))
+    # FMPy's SSP loop records after each step: rows t_1 .. t_N
+    assert runs["native"].shape == (round(T / sc.step), len(COLS))
+    assert runs["native"][-1, 0] == pytest.approx(T, abs=1e-12)
+    np.testing.assert_allclose(runs["native"], runs["pythonfmu"], rtol=0, atol=1e-9)
+
+
+def test_a_study_runs_on_the_native_fmus(native_fmus, built_fmus, tmp_path):
+    """tpsmc.sweep with [fmus] pointing at either build: the same rows."""
+    from tpsmc.sweep import Study, run_study
+
+    rows = {}
+    for label, build in (("native", native_fmus("fig56")), ("pythonfmu", built_fmus("fig56"))):
+        path = tmp_path / f"{label}.toml"
+        path.write_text(f"""
+[study]
+name = "{label}"
+scenario = "fig56"
+stop_time = 0.05
+step = 1e-3
+[fmus]
+controller = "{build.controller_fmu}"
+plant = "{build.plant_fmu}"
+[sampling]
+method = "list"
+[parameters]
+"controller.kbar" = [0.01, 0.5, 2.0]
+"plant.w_seed" = [1, 2, 3]
+""")
+        res = run_study(Study.from_toml(path), tmp_path / label, workers=0, progress=False,
+                        plots=False, log=lambda m: None)
+        assert res.counts()["ok"] == 3
+        rows[label] = res.rows
+    skip = {"elapsed", "sim_time", "worker", "message", "param_hash"}
+    compared = 0
+    for a, b in zip(rows["native"], rows["pythonfmu"]):
+        for key, va in a.items():
+            if key in skip or not isinstance(va, float):
+                continue
+            assert va == pytest.approx(b[key], rel=0, abs=1e-9, nan_ok=True), key
+            compared += math.isfinite(va)
+    assert compared >= 3 * 5  # metrics with values, not only NaNs
+
+
+@pytest.mark.parametrize("name", ["fig12", "fig56"])
+def test_container_fmu_of_native_components_runs_under_fmpy_simulate(native_fmus, scenario_run,
+                                                                     tmp_path, name):
+    """tpsmc.container around the native FMUs; the fmpy command line runs it."""
+    from tpsmc.container import build_container
+    from tpsmc.simulate import read_csv
+
+    sc = load_scenario(name)
+    fmu = build_container(native_fmus(name), sc, tmp_path / "closed_loop.fmu")
+    assert validate_fmu(str(fmu)) == []
+    T = 1.0
+    out = tmp_path / "out.csv"
+    proc = subprocess.run([sys.executable, "-m", "fmpy", "simulate", str(fmu), "--stop-time",
+                           repr(T), "--output-interval", repr(sc.step), "--output-file",
+                           str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = read_csv(out)
+    ref = scenario_run(name, stop_time=T).table
+    assert len(got) == len(ref)
+    names = {"x1": "plant.x[1]", "x2": "plant.x[2]", "x3": "plant.x[3]", "w": "plant.w",
+             **{k: f"controller.{k}" for k in ("u", "u_eq", "u_as", "sigma", "k")}}
+    np.testing.assert_allclose(got["time"], ref["time"], rtol=0, atol=1e-12)
+    for col, cname in names.items():
+        np.testing.assert_allclose(got[cname], ref[col], rtol=0, atol=1e-9, err_msg=col)
+
+
+# ---------------------------------------------------------------------------
+# a host process without Python: tests/native_host/host.c
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory):
+    exe = tmp_path_factory.mktemp("host") / "host"
+    cmd = [nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror",
+           "-I", str(nb.fmi_headers_dir()), str(HOST_SRC), "-o", str(exe), "-ldl", "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return exe
+
+
+def host_config(native_extracted, name, n_steps, *, extra=(), record_all=True):
+    """The host's configuration text for the closed loop of scenario ``name``."""
+    sc = load_scenario(name)
+    fm = native_extracted(name)
+    lines = []
+    vrs = {}
+    for kind in ("plant", "controller"):
+        udir, md = fm[kind]
+        so = Path(udir) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+        lines.append(f"fmu {kind} {so} {md.guid} {Path(udir, 'resources').as_uri()}")
+        vrs[kind] = {v.name: v.valueReference for v in md.modelVariables}
+    for j in (1, 2, 3):
+        lines.append(f"connect plant {vrs['plant'][f'x[{j}]']} controller "
+                     f"{vrs['controller'][f'x[{j}]']}")
+    lines.append(f"connect controller {vrs['controller']['u']} plant {vrs['plant']['u']}")
+    lines.append("order controller plant")
+    if record_all:
+        for col in COLS[1:]:
+            kind, var = ("plant", f"x[{col[1]}]") if col in ("x1", "x2", "x3") else (
+                ("plant", "w") if col == "w" else ("controller", col))
+            lines.append(f"record {kind} {vrs[kind][var]} {col}")
+    lines.append(f"run 0 {sc.step!r} {n_steps}")
+    lines += list(extra)
+    return "\n".join(lines) + "\n"
+
+
+def run_host(host, config_text, tmp_path, *, prefix=()):
+    cfg = tmp_path / "loop.cfg"
+    cfg.write_text(config_text)
+    # an empty environment: nothing of Python's
+    proc = subprocess.run([*prefix, str(host), str(cfg)], capture_output=True, text=True,
+                          env={}, timeout=600)
+    return proc
+
+
+def test_host_without_python_runs_the_closed_loop(host, native_extracted, scenario_run,
+                                                  tmp_path):
+    n = 1000
+    proc = run_host(host, host_config(native_extracted, "fig34", n,
+                                      extra=["checkpoint 400", "reset"]), tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].split(",") == [f'"{c}"' for c in COLS]
+    got = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    ref = table(scenario_run("fig34", stop_time=n * 1e-3))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    assert "checkpoint replay: rows 400..1000 identical" in proc.stderr
+    assert "reset replay: rows 0..1000 identical" in proc.stderr
+    # the process had no Python: no libpython among the loaded objects
+    loaded = [ln for ln in proc.stderr.splitlines() if ln.startswith("loaded: ")]
+    assert any("TPSMC_Controller_native.so" in ln for ln in loaded)
+    assert not any("python" in ln.lower() for ln in loaded), loaded
+    assert not any("python" in lib.lower() for lib in _needed(host))
+
+
+def test_host_reports_an_fmu_error_and_keeps_the_rows(host, native_extracted, tmp_path):
+    """fig12 with x(0) far outside the TP domain: the controller refuses at t = 0."""
+    vr = {v.name: v.valueReference for v in native_extracted("fig12")["plant"][1].modelVariables}
+    cfg = host_config(native_extracted, "fig12", 20, extra=[f"set plant real {vr['x0[1]']} 7.0"])
+    proc = run_host(host, cfg, tmp_path)
+    assert proc.returncode == 1
+    assert "outside the domain of parameter 0" in proc.stderr
+    assert "controller: fmi2GetReal failed with status 3 at t = 0" in proc.stderr
+
+
+@pytest.mark.slow
+def test_host_under_valgrind(host, native_extracted, tmp_path):
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind is not installed")
+    proc = run_host(host, host_config(native_extracted, "fig56", 200,
+                                      extra=["checkpoint 100", "reset"]), tmp_path,
+                    prefix=("valgrind", "--error-exitcode=99", "--leak-check=full",
+                            "--errors-for-leak-kinds=definite,indirect", "-q"))
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "rows 100..200 identical" in proc.stderr
+
+
+# ---------------------------------------------------------------------------
+# other platforms: rebuild from the shipped sources with fmpy compile
+
+
+@pytest.mark.slow
+def test_fmpy_compile_rebuilds_the_binary_from_the_sources(native_fmus, scenario_run, tmp_path):
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is not installed (fmpy compile needs it)")
+    res = native_fmus("fig34")
+    paths = {}
+    for kind, path in (("controller", res.controller_fmu), ("plant", res.plant_fmu)):
+        files = {k: v for k, v in read_fmu(path).items() if not k.startswith("binaries/")}
+        dest = tmp_path / Path(path).name
+        write_fmu(dest, files)  # the FMU without any binary
+        proc = subprocess.run([sys.executable, "-m", "fmpy", "compile", str(dest)],
+                              capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        ident = read_model_description(dest).coSimulation.modelIdentifier
+        assert f"binaries/linux64/{ident}.so" in read_fmu(dest)
+        paths[kind] = dest
+    with closed_loop(paths, load_scenario("fig34")) as cs:
+        got = cosim_table(cs.run(stop_time=0.5))
+    np.testing.assert_allclose(got, table(scenario_run("fig34", stop_time=0.5)), rtol=0,
+                               atol=1e-9)

@@ -1,0 +1,47 @@
+/* Controller model of the tpsmc native FMUs: TP-PDC equivalent control plus
+ * adaptive (integral) sliding-mode control, as tpsmc.control.AdaptiveSMC.
+ *
+ * Included by the generated model_config.h after the sizes (N_STATES,
+ * N_VERTICES, N_PARAMS, TP_U_SIZE) and the variable indices (CTRL_*).
+ */
+#ifndef TPSMC_MODEL_CONTROLLER_H
+#define TPSMC_MODEL_CONTROLLER_H
+
+/* Per scheduling parameter k: the TP weighting functions sampled on a
+ * uniform grid; exactly the numbers tpsmc.tp.TPModel interpolates with. */
+typedef struct {
+    double lo, hi;   /* domain */
+    double tol;      /* ends: |p - end| <= tol is clamped, beyond is an error */
+    double inv;      /* (grid - 1) / (hi - lo) */
+    int gm1;         /* grid - 1 */
+    int n_weights;   /* I_k */
+    int offset;      /* row 0 of U_k in TP_U (row-major, grid x I_k) */
+} TPParameter;
+
+/* Baked design data (generated model_data.c). */
+extern const TPParameter TP_PARAMETERS[N_PARAMS];
+extern const double TP_U[TP_U_SIZE];
+extern const double TP_A[N_VERTICES][N_STATES * N_STATES];
+extern const double TP_B[N_VERTICES][N_STATES];
+extern const double TP_SCHEDULING[N_PARAMS][N_STATES];
+extern const int TP_SELECT[N_PARAMS];   /* p_k = x[TP_SELECT[k]], or -1: p = P x */
+
+/* Indices of the controller's vector variables among the Reals. */
+extern const short CTRL_X[N_STATES];
+extern const short CTRL_XD[N_STATES];
+extern const short CTRL_C[N_STATES];
+extern const short CTRL_K[N_VERTICES * N_STATES];   /* K_i row: [i * N_STATES + j] */
+extern const short CTRL_REF_OFFSET[N_STATES];
+extern const short CTRL_REF_SIN[N_STATES];
+extern const short CTRL_REF_COS[N_STATES];
+
+/* The controller's memory (tpsmc.control.ControllerState without t and
+ * n_steps, which the glue keeps). */
+typedef struct {
+    double k;                    /* adaptive switching gain */
+    double integral[N_STATES];   /* int (A(p) x + B(p) u_eq) dt of (11) */
+    double x_init[N_STATES];     /* x(t0), taken at the first step */
+    int has_x_init;
+} ModelMemory;
+
+#endif

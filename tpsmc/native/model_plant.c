@@ -1,0 +1,227 @@
+/* Plant model: the uncertain third-order plant (27) of Zhao, Sun, Li (2013),
+ * the numerics of plant_models.paper27.rhs, plant_models.disturbance and
+ * tpsmc.integrate.step_plant in the same floating-point operation order:
+ *
+ *   x1' = x2,  x2' = x3,
+ *   x3' = -(1 + d1 sin t) x1^2 - (1.5 + d2 cos t) x2 - (1 + d3 sin t) x3
+ *         + (3 + db cos x1) u + w,
+ *   w(t) = w_offset + w_amplitude * eta_j,  j = floor(t / w_hold),
+ *   eta_j = 2 * (SplitMix64(w_seed, j) >> 11) * 2^-53 - 1,
+ *
+ * integrated over each communication step by classical RK4 on
+ * ceil(h / internal_step) equal substeps, u held, w sampled at each
+ * substep's midpoint.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "tpsmc_native.h"
+
+/* No fused multiply-add: keep the rounding of the Python code (GCC: the build
+ * passes -ffp-contract=off; it does not implement this pragma). */
+#if defined(__clang__)
+#pragma STDC FP_CONTRACT OFF
+#endif
+
+#define N PLANT_N_STATES
+#define VEC_TEXT 512
+
+typedef struct {
+    double d1, d2, d3, db;
+    double w_offset, w_amplitude, w_hold;
+    uint64_t seed;
+} Params;
+
+static void params(const ModelInstance *c, Params *p)
+{
+    p->d1 = RV(c, PLANT_D1);
+    p->d2 = RV(c, PLANT_D2);
+    p->d3 = RV(c, PLANT_D3);
+    p->db = RV(c, PLANT_DB);
+    p->w_offset = RV(c, PLANT_W_OFFSET);
+    p->w_amplitude = RV(c, PLANT_W_AMPLITUDE);
+    p->w_hold = RV(c, PLANT_W_HOLD);
+    /* the seed modulo 2^64 (two's complement of a negative Integer) */
+    p->seed = (uint64_t)(int64_t)IV(c, PLANT_W_SEED);
+}
+
+/* The (j+1)-th SplitMix64 output of state seed (plant_models.disturbance). */
+static uint64_t splitmix64(uint64_t seed, uint64_t j)
+{
+    uint64_t z = seed + (j + 1u) * UINT64_C(0x9E3779B97F4A7C15);
+    z = (z ^ (z >> 30)) * UINT64_C(0xBF58476D1CE4E5B9);
+    z = (z ^ (z >> 27)) * UINT64_C(0x94D049BB133111EB);
+    return z ^ (z >> 31);
+}
+
+/* w(t) (plant_models.disturbance.Disturbance); 1 (and err) for t < 0 or an
+ * index beyond 2^63. */
+static int disturbance(const Params *p, double t, double *w, char *err, size_t len)
+{
+    double q;
+    double xi;
+    char a[TPSMC_FMT_SIZE];
+    if (t < 0.0) {
+        tpsmc_format(err, len, "disturbance time must be >= 0 s, got %s", tpsmc_fmt(a, t));
+        return 1;
+    }
+    q = floor(t / p->w_hold);
+    if (!(q < 9.2e18)) {
+        tpsmc_format(err, len, "disturbance index floor(t / w_hold) at t = %s s is beyond 2^63",
+                 tpsmc_fmt(a, t));
+        return 1;
+    }
+    xi = (double)(splitmix64(p->seed, (uint64_t)q) >> 11) * 0x1p-53;
+    *w = p->w_offset + p->w_amplitude * (2.0 * xi - 1.0);
+    return 0;
+}
+
+static void rhs(const Params *p, double t, const double *x, double u, double w, double *dx)
+{
+    double x1 = x[0], x2 = x[1], x3 = x[2];
+    double st = sin(t);
+    dx[0] = x2;
+    dx[1] = x3;
+    dx[2] = (-(1.0 + p->d1 * st) * x1 * x1
+             - (1.5 + p->d2 * cos(t)) * x2
+             - (1.0 + p->d3 * st) * x3
+             + (3.0 + p->db * cos(x1)) * u + w);
+}
+
+static void rk4(const Params *p, double t, double *x, double u, double w, double dt)
+{
+    double k1[N], k2[N], k3[N], k4[N], y[N];
+    int j;
+    rhs(p, t, x, u, w, k1);
+    for (j = 0; j < N; j++) {
+        y[j] = x[j] + (0.5 * dt) * k1[j];
+    }
+    rhs(p, t + 0.5 * dt, y, u, w, k2);
+    for (j = 0; j < N; j++) {
+        y[j] = x[j] + (0.5 * dt) * k2[j];
+    }
+    rhs(p, t + 0.5 * dt, y, u, w, k3);
+    for (j = 0; j < N; j++) {
+        y[j] = x[j] + dt * k3[j];
+    }
+    rhs(p, t + dt, y, u, w, k4);
+    for (j = 0; j < N; j++) {
+        x[j] = x[j] + (dt / 6.0) * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+    }
+}
+
+/* Number of RK4 substeps (tpsmc.integrate.n_substeps); 0 if absurd. */
+static long n_substeps(double h, double internal_step)
+{
+    double q = ceil(h / internal_step * (1.0 - 1e-12));
+    if (!(q < 1e9)) {
+        return 0;
+    }
+    return q < 1.0 ? 1 : (long)q;
+}
+
+int model_check_parameters(ModelInstance *c, char *err, size_t len)
+{
+    char num[TPSMC_FMT_SIZE];
+    /* every Real parameter is finite here (checked by the glue) */
+    if (RV(c, PLANT_INTERNAL_STEP) <= 0.0) {
+        tpsmc_format(err, len, "invalid parameters: internal_step must be > 0 s, got %s",
+                 tpsmc_fmt(num, RV(c, PLANT_INTERNAL_STEP)));
+        return 1;
+    }
+    if (RV(c, PLANT_W_HOLD) <= 0.0) {
+        tpsmc_format(err, len, "invalid parameters: w_hold must be > 0 s, got %s",
+                 tpsmc_fmt(num, RV(c, PLANT_W_HOLD)));
+        return 1;
+    }
+    if (RV(c, PLANT_W_AMPLITUDE) < 0.0) {
+        tpsmc_format(err, len, "invalid parameters: w_amplitude must be >= 0, got %s",
+                 tpsmc_fmt(num, RV(c, PLANT_W_AMPLITUDE)));
+        return 1;
+    }
+    return 0;
+}
+
+void model_initialize_memory(ModelInstance *c)
+{
+    int j;
+    for (j = 0; j < N; j++) {
+        c->s.mem.x[j] = RV(c, PLANT_X0[j]);
+    }
+}
+
+/* x: the state at the communication point; w: the disturbance at the midpoint
+ * of the first substep after it, dt = h / ceil(h / internal_step) with h the
+ * last step size (the default experiment's before the first step). */
+fmi2Status model_calculate_outputs(ModelInstance *c)
+{
+    Params p;
+    char err[VEC_TEXT], ts[TPSMC_FMT_SIZE];
+    double h = c->s.n_steps > 0 ? c->s.h_last : DEFAULT_STEP_SIZE, w = 0.0;
+    long n = n_substeps(h, RV(c, PLANT_INTERNAL_STEP));
+    int j;
+    for (j = 0; j < N; j++) {
+        RV(c, PLANT_X[j]) = c->s.mem.x[j];
+    }
+    params(c, &p);
+    if (n == 0) {
+        tpsmc_format(err, sizeof err, "step h = %s s needs more than 1e9 substeps",
+                 tpsmc_fmt(ts, h));
+    }
+    if (n == 0 || disturbance(&p, c->s.time + 0.5 * (h / (double)n), &w, err, sizeof err)) {
+        RV(c, PLANT_W) = NAN;
+        return tpsmc_error(c, "w at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
+    }
+    RV(c, PLANT_W) = w;
+    return fmi2OK;
+}
+
+/* "failed, the plant state is kept at [x]" (for error messages only) */
+static const char *kept_text(const ModelInstance *c, char *buf, size_t len)
+{
+    char v[VEC_TEXT];
+    tpsmc_format(buf, len, "failed, the plant state is kept at %s",
+                 tpsmc_fmt_vector(v, sizeof v, c->s.mem.x, N));
+    return buf;
+}
+
+fmi2Status model_do_step(ModelInstance *c, double t, double h)
+{
+    Params p;
+    double x[N], u = RV(c, PLANT_U), dt, w;
+    long n = n_substeps(h, RV(c, PLANT_INTERNAL_STEP)), i;
+    char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], kept[VEC_TEXT], text[VEC_TEXT], err[VEC_TEXT];
+    int j, finite = 1;
+    if (!isfinite(u)) {
+        return tpsmc_step_error(c, t, h, "refused", "input u = %s is not finite",
+                                tpsmc_fmt(a, u));
+    }
+    if (n == 0) {
+        return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept),
+                                "h needs more than 1e9 substeps of internal_step = %s s",
+                                tpsmc_fmt(a, RV(c, PLANT_INTERNAL_STEP)));
+    }
+    params(c, &p);
+    dt = h / (double)n;
+    memcpy(x, c->s.mem.x, sizeof x);
+    for (i = 0; i < n; i++) {
+        double ti = t + (double)i * dt;
+        if (disturbance(&p, ti + 0.5 * dt, &w, err, sizeof err)) {
+            return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept), "%s", err);
+        }
+        rk4(&p, ti, x, u, w, dt);
+    }
+    for (j = 0; j < N; j++) {
+        finite &= isfinite(x[j]) != 0;
+    }
+    if (!finite) {
+        return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept),
+                                "plant state became non-finite in the step from t = %s s "
+                                "to %s s (u = %s): %s", tpsmc_fmt(a, t), tpsmc_fmt(b, t + h), tpsmc_fmt(text, u),
+                                tpsmc_fmt_vector(err, sizeof err, x, N));
+    }
+    memcpy(c->s.mem.x, x, sizeof x);
+    return fmi2OK;
+}

@@ -1,0 +1,728 @@
+"""Native (C) builds of the controller and plant FMUs.
+
+The native FMUs have the interface of the PythonFMU units (the same
+:mod:`tpsmc.fmu_variables` tables: names, value references, causality,
+variability, start values, units) and the numerics of the library
+(:class:`tpsmc.control.AdaptiveSMC`, :class:`tpsmc.tp.TPModel` weights,
+:mod:`plant_models.paper27`, :func:`tpsmc.integrate.step_plant`), compiled from
+C with the system compiler.  They need no Python on the target.
+
+What is written by hand and what is generated
+---------------------------------------------
+Hand-written, shipped as package data in ``tpsmc/native/``:
+
+``fmi2_glue.c``
+    The FMI 2.0 Co-Simulation functions, once for every model.
+``tpsmc_native.h``
+    The interface between the glue and a model.
+``model_controller.[ch]``, ``model_plant.[ch]``
+    The models: pure numerics on the instance's variables and memory.
+
+Generated per FMU by :func:`generate_sources` from the variable table and the
+design:
+
+``model_config.h``
+    Sizes, the instantiation token (GUID), the index of every variable the
+    model uses (its *role*, e.g. ``CTRL_PSI``) and the model selection.
+``model_data.c``
+    Per FMI type: start values, kinds (causality/variability), names, the
+    value-reference lookup; the model's vector roles; the baked design data
+    (vertex systems, sampled weighting functions, scheduling matrix) as
+    hexadecimal floating-point literals, so the C numbers are the Python
+    numbers bit for bit.
+
+Every variable of the table must have a role the model knows and every role
+must be in the table: a change of the table that the C model does not follow
+stops the build (:class:`NativeBuildError`) instead of giving a silently
+different FMU.
+
+FMU layout
+----------
+``modelDescription.xml`` (written by :mod:`tpsmc.fmi_md` from the same table,
+with ``<SourceFiles>`` in ``<CoSimulation>``), ``binaries/linux64/<id>.so``
+and ``sources/`` with every C file and the FMI 2.0 headers (copied from
+fmpy's ``c-code`` directory at build time), so ``fmpy compile`` can rebuild
+the binary elsewhere.  The binary links only libc and libm.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from . import fmu_variables as fv
+from .errors import TPSMCError
+
+__all__ = [
+    "NativeBuildError", "NativeFMU", "NativeBuildResult", "CFLAGS", "LDFLAGS",
+    "CONTROLLER_IDENTIFIER", "PLANT_IDENTIFIER", "CONTROLLER_FILE", "PLANT_FILE",
+    "CAPABILITIES", "NATIVE_PLANTS", "compiled_sources", "native_available", "fmi_headers_dir",
+    "compiler", "controller_config", "plant_config", "controller_design_data",
+    "generate_sources", "compile_sources", "build_native_fmu", "build_native_fmus",
+    "build_preferred",
+]
+
+#: Compiler flags of the binaries (C99, warnings are errors, no FMA contraction
+#: so that the operation order and rounding are the Python ones).
+CFLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-ffp-contract=off",
+          "-fvisibility=hidden")
+#: Linker flags: a shared object that resolves every symbol against libc and libm.
+LDFLAGS = ("-shared", "-Wl,-Bsymbolic", "-Wl,--no-undefined", "-Wl,--as-needed")
+LIBS = ("-lm",)
+
+#: Model identifiers (the binaries' names); the PythonFMU units are TPSMC_Controller and
+#: TPSMC_Plant, so both builds can be loaded in one process.
+CONTROLLER_IDENTIFIER = "TPSMC_Controller_native"
+PLANT_IDENTIFIER = "TPSMC_Plant_native"
+#: File names in the output folder: the same as the PythonFMU build's.
+CONTROLLER_FILE = "TPSMC_Controller.fmu"
+PLANT_FILE = "TPSMC_Plant.fmu"
+
+_GLUE_FILES = ("tpsmc_native.h", "fmi2_glue.c")
+_MODEL_FILES = {"controller": ("model_controller.h", "model_controller.c"),
+                "plant": ("model_plant.h", "model_plant.c")}
+_FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: Plants with a C model (model_plant.c implements this one).
+NATIVE_PLANTS = ("paper27",)
+
+
+class NativeBuildError(TPSMCError, RuntimeError):
+    """A native FMU cannot be built (no compiler, a table the C model does not know, ...)."""
+
+
+@dataclass(frozen=True)
+class NativeFMU:
+    """One native FMU written by :func:`build_native_fmu`.
+
+    Attributes
+    ----------
+    path : Path
+        The ``.fmu`` file.
+    kind : {"controller", "plant"}
+    model_identifier, guid : str
+    table : tuple of tpsmc.fmu_variables.Variable
+        The variable table it was generated from.
+    """
+
+    path: Path
+    kind: str
+    model_identifier: str
+    guid: str
+    table: tuple = field(repr=False)
+
+    def value_references(self) -> dict[str, int]:
+        """``{name: value reference}``."""
+        return {v.name: v.vr for v in self.table}
+
+
+@dataclass(frozen=True)
+class NativeBuildResult:
+    """What :func:`build_native_fmus` wrote; the fields of :class:`tpsmc.build.BuildResult`,
+    so anything that takes a PythonFMU build takes a native one.
+
+    Attributes
+    ----------
+    scenario : str
+    out_dir, controller_fmu, plant_fmu, design_json : Path
+    controller_guid, plant_guid : str
+    runtime : str
+        ``"native"`` (a PythonFMU build names its bundled runtime package here).
+    controller_info, plant_info : NativeFMU
+        Model identifiers, GUIDs and variable tables.
+    """
+
+    scenario: str
+    out_dir: Path
+    controller_fmu: Path
+    plant_fmu: Path
+    design_json: Path
+    controller_guid: str
+    plant_guid: str
+    runtime: str = "native"
+    controller_info: NativeFMU | None = field(default=None, repr=False)
+    plant_info: NativeFMU | None = field(default=None, repr=False)
+
+    def paths(self) -> tuple[Path, Path, Path]:
+        return self.controller_fmu, self.plant_fmu, self.design_json
+
+
+# ---------------------------------------------------------------------------
+# toolchain
+
+
+def compiler() -> str | None:
+    """The C compiler used (``$CC``, else ``gcc``, else ``cc``), or None."""
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def fmi_headers_dir() -> Path:
+    """fmpy's directory of the FMI 2.0 headers (``fmpy/c-code``)."""
+    try:
+        import fmpy
+    except ImportError as exc:  # pragma: no cover - fmpy is a dependency
+        raise NativeBuildError("fmpy is needed for the FMI 2.0 headers (fmpy/c-code)") from exc
+    d = Path(fmpy.__file__).parent / "c-code"
+    missing = [h for h in _FMI_HEADERS if not (d / h).is_file()]
+    if missing:
+        raise NativeBuildError(f"fmpy's c-code directory {d} lacks {missing}")
+    return d
+
+
+def native_available() -> bool:
+    """True when native FMUs can be built here (linux64, a C compiler, the headers)."""
+    import platform
+    import sys
+    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
+        return False
+    if compiler() is None:
+        return False
+    try:
+        fmi_headers_dir()
+    except NativeBuildError:
+        return False
+    return True
+
+
+def _source_text(name: str) -> str:
+    return (resources.files("tpsmc") / "native" / name).read_text(encoding="utf-8")
+
+
+# ---------------------------------------------------------------------------
+# configurations (the inputs of the fmu_variables tables)
+
+
+def controller_config(scenario, design=None) -> dict:
+    """The controller configuration of the PythonFMU build
+    (:func:`tpsmc.build.controller_config`): the input of
+    :func:`tpsmc.fmu_variables.controller_variables`."""
+    from .build import controller_config as _config
+    return _config(scenario, scenario.design() if design is None else design)
+
+
+def plant_config(scenario) -> dict:
+    """The plant configuration of the PythonFMU build (:func:`tpsmc.build.plant_config`)."""
+    from .build import plant_config as _config
+    return _config(scenario)
+
+
+def controller_design_data(model, scheduling) -> dict:
+    """The TP model numbers baked into the controller binary.
+
+    Parameters
+    ----------
+    model : tpsmc.tp.TPModel
+    scheduling : 2-D array_like, (N, n)
+        ``p = scheduling @ x``.
+
+    Returns
+    -------
+    dict
+        ``A`` (r, n*n), ``B`` (r, n), ``P`` (N, n), ``select`` (N,) and per
+        parameter ``lo, hi, tol, inv, gm1, U`` exactly as
+        :meth:`tpsmc.tp.TPModel.vertex_weights` uses them.
+    """
+    A, B = model.vertex_matrices()
+    r, n, _ = A.shape
+    if B.shape != (r, n, 1):
+        raise NativeBuildError(f"the native controller is single-input; B has shape {B.shape}")
+    P = np.asarray(scheduling, dtype=float)
+    if P.ndim != 2 or P.shape != (model.n_params, n):
+        raise NativeBuildError(
+            f"scheduling must have shape (N, n) = ({model.n_params}, {n}), got {P.shape}")
+    select = []
+    for row in P:
+        nz = np.flatnonzero(row)
+        select.append(int(nz[0]) if len(nz) == 1 and row[nz[0]] == 1.0 else -1)
+    params = []
+    fast = getattr(model, "_fast", None)
+    for k, ((lo, hi), gk, U) in enumerate(zip(model.domain, model.grid, model.U)):
+        lo, hi = float(lo), float(hi)
+        tol = 8 * float(np.spacing(max(abs(lo), abs(hi))))
+        inv = (gk - 1) / (hi - lo)
+        if fast is not None:  # the very numbers TPModel interpolates with
+            flo, fhi, tol, inv, fgm1, _rows = fast[k]
+            if (flo, fhi, fgm1) != (lo, hi, gk - 1):
+                raise NativeBuildError(f"TPModel weight table of parameter {k} is inconsistent")
+        params.append({"lo": lo, "hi": hi, "tol": float(tol), "inv": float(inv),
+                       "gm1": int(gk - 1), "U": np.asarray(U, dtype=float)})
+    return {"A": A.reshape(r, n * n), "B": B.reshape(r, n), "P": P, "select": select,
+            "params": params, "n_states": n, "n_vertices": r}
+
+
+# ---------------------------------------------------------------------------
+# roles: which model quantity each table variable is
+
+# field -> (role, C type); array roles take the variable's index
+_CONTROLLER_ROLES = {
+    "x": ("CTRL_X", "Real"), "xd": ("CTRL_XD", "Real"),
+    "ControlOutput.u": ("CTRL_U", "Real"), "ControlOutput.u_eq": ("CTRL_U_EQ", "Real"),
+    "ControlOutput.u_as": ("CTRL_U_AS", "Real"), "ControlOutput.sigma": ("CTRL_SIGMA", "Real"),
+    "ControlOutput.k": ("CTRL_K_OUT", "Real"),
+    "SMCParams.C": ("CTRL_C", "Real"), "SMCParams.k0": ("CTRL_K0", "Real"),
+    "SMCParams.kbar": ("CTRL_KBAR", "Real"), "SMCParams.psi": ("CTRL_PSI", "Real"),
+    "SMCParams.eps": ("CTRL_EPS", "Real"), "SMCParams.mu": ("CTRL_MU", "Real"),
+    "SMCParams.surface": ("CTRL_SURFACE", "Integer"),
+    "SMCParams.adaptation": ("CTRL_ADAPTATION", "Integer"),
+    "SMCParams.internal_step": ("CTRL_INTERNAL_STEP", "Real"),
+    "PDCDesign.K": ("CTRL_K", "Real"),
+    "HarmonicReference.offset": ("CTRL_REF_OFFSET", "Real"),
+    "HarmonicReference.sin": ("CTRL_REF_SIN", "Real"),
+    "HarmonicReference.cos": ("CTRL_REF_COS", "Real"),
+    "HarmonicReference.omega": ("CTRL_REF_OMEGA", "Real"),
+}
+_CONTROLLER_ARRAYS = {"CTRL_X", "CTRL_XD", "CTRL_C", "CTRL_K", "CTRL_REF_OFFSET",
+                      "CTRL_REF_SIN", "CTRL_REF_COS"}
+
+_PLANT_ROLES = {
+    "paper27": {
+        "u": ("PLANT_U", "Real"), "x": ("PLANT_X", "Real"), "w": ("PLANT_W", "Real"),
+        "Paper27Params.x0": ("PLANT_X0", "Real"), "Paper27Params.d1": ("PLANT_D1", "Real"),
+        "Paper27Params.d2": ("PLANT_D2", "Real"), "Paper27Params.d3": ("PLANT_D3", "Real"),
+        "Paper27Params.db": ("PLANT_DB", "Real"),
+        "Paper27Params.w_offset": ("PLANT_W_OFFSET", "Real"),
+        "Paper27Params.w_amplitude": ("PLANT_W_AMPLITUDE", "Real"),
+        "Paper27Params.w_hold": ("PLANT_W_HOLD", "Real"),
+        "Paper27Params.w_seed": ("PLANT_W_SEED", "Integer"),
+        "Paper27Params.internal_step": ("PLANT_INTERNAL_STEP", "Real"),
+    },
+}
+_PLANT_ARRAYS = {"PLANT_X", "PLANT_X0"}
+
+_KIND = {("parameter", "fixed"): "KIND_PARAMETER_FIXED",
+         ("parameter", "tunable"): "KIND_PARAMETER_TUNABLE",
+         ("input", "continuous"): "KIND_INPUT", ("input", "discrete"): "KIND_INPUT",
+         ("output", "continuous"): "KIND_OUTPUT", ("output", "discrete"): "KIND_OUTPUT"}
+
+
+def _hexf(v: float) -> str:
+    v = float(v)
+    if not np.isfinite(v):
+        raise NativeBuildError(f"cannot bake a non-finite number ({v!r}) into the binary")
+    return v.hex()
+
+
+def _c_string(s: str) -> str:
+    return json.dumps(s)  # a valid C string literal for printable ASCII and escapes
+
+
+def _type_indices(table) -> dict[str, dict[int, int]]:
+    """Per FMI type: ``{vr: index among the variables of that type}``."""
+    out = {"Real": {}, "Integer": {}, "Boolean": {}}
+    for v in table:
+        out[v.type][v.vr] = len(out[v.type])
+    return out
+
+
+def _roles(kind: str, table, plant_name: str | None, n: int, r: int | None):
+    if kind == "controller":
+        roles, arrays = _CONTROLLER_ROLES, _CONTROLLER_ARRAYS
+    else:
+        if plant_name not in _PLANT_ROLES:
+            raise NativeBuildError(
+                f"no native (C) model of plant {plant_name!r}; native plants: {list(NATIVE_PLANTS)}")
+        roles, arrays = _PLANT_ROLES[plant_name], _PLANT_ARRAYS
+    idx = _type_indices(table)
+    scalars: dict[str, int] = {}
+    vectors: dict[str, dict[int, int]] = {}
+    for v in table:
+        if v.field not in roles:
+            raise NativeBuildError(
+                f"variable {v.name!r} (field {v.field!r}) has no role in the native {kind} "
+                f"model; update tpsmc/native/model_{kind}.c and tpsmc.native_build")
+        role, ctype = roles[v.field]
+        if v.type != ctype:
+            raise NativeBuildError(
+                f"variable {v.name!r} is {v.type}, the native {kind} model expects {ctype}")
+        i = idx[v.type][v.vr]
+        if role in arrays:
+            if role == "CTRL_K":
+                if len(v.index) != 3 or v.index[1] != 0:
+                    raise NativeBuildError(f"gain {v.name!r} index {v.index} is not (i, 0, j)")
+                pos = v.index[0] * n + v.index[2]
+            else:
+                if len(v.index) != 1:
+                    raise NativeBuildError(f"variable {v.name!r} index {v.index} is not (j,)")
+                pos = v.index[0]
+            if pos in vectors.get(role, {}):
+                raise NativeBuildError(
+                    f"variable {v.name!r} repeats entry {pos} of {role}: each model quantity "
+                    f"must appear once in the table")
+            vectors.setdefault(role, {})[pos] = i
+        else:
+            if v.index:
+                raise NativeBuildError(f"variable {v.name!r} is an array entry of scalar {role}")
+            if role in scalars:
+                raise NativeBuildError(
+                    f"variable {v.name!r} (field {v.field!r}) has the role {role} of another "
+                    f"variable: each model quantity must appear once in the table")
+            scalars[role] = i
+    missing = sorted(set(r_ for r_, _ in roles.values()) - set(scalars) - set(vectors))
+    if missing:
+        raise NativeBuildError(f"the {kind} table lacks variables for {missing}")
+    for role, entries in vectors.items():
+        size = n * r if role == "CTRL_K" else n
+        if sorted(entries) != list(range(size)):
+            raise NativeBuildError(f"{role} needs entries 0..{size - 1}, got {sorted(entries)}")
+    return scalars, {k: [e[j] for j in range(len(e))] for k, e in vectors.items()}
+
+
+def _array(ctype: str, name: str, values, fmt=str, per_line: int = 4) -> str:
+    vals = [fmt(v) for v in values] or ["0"]
+    lines = []
+    for i in range(0, len(vals), per_line):
+        lines.append("    " + ", ".join(vals[i:i + per_line]) + ",")
+    return f"const {ctype} {name} = {{\n" + "\n".join(lines) + "\n};\n"
+
+
+def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
+                     plant_name: str | None = None, design_data: dict | None = None,
+                     default_step: float = 1e-3) -> dict:
+    """The generated C files of one FMU.
+
+    Parameters
+    ----------
+    kind : {"controller", "plant"}
+    table : tuple of tpsmc.fmu_variables.Variable
+    model_identifier, guid : str
+    plant_name : str
+        The plant model (``"paper27"``), for ``kind="plant"``.
+    design_data : dict
+        :func:`controller_design_data`, for ``kind="controller"``.
+    default_step : float
+        The default experiment's step size (the plant's ``w`` output before
+        the first step uses it, as :class:`tpsmc.fmu_runtime.PlantUnit`).
+
+    Returns
+    -------
+    dict
+        ``{"model_config.h": text, "model_data.c": text}``.
+    """
+    if kind not in _MODEL_FILES:
+        raise NativeBuildError(f"kind = {kind!r} is not allowed; allowed: 'controller', 'plant'")
+    fv.check_table(table)
+    if kind == "controller":
+        if design_data is None:
+            raise NativeBuildError("the controller needs design_data (controller_design_data)")
+        n, r = design_data["n_states"], design_data["n_vertices"]
+    else:
+        n, r = sum(1 for v in table if v.field == "x"), None
+    scalars, vectors = _roles(kind, table, plant_name, n, r)
+    by_type = {t: [v for v in table if v.type == t] for t in ("Real", "Integer", "Boolean")}
+    max_vr = max(v.vr for v in table)
+    head = "/* Generated by tpsmc.native_build from tpsmc.fmu_variables: do not edit. */\n"
+    cfg = [head, "#ifndef MODEL_CONFIG_H", "#define MODEL_CONFIG_H", "",
+           f"#define MODEL_IDENTIFIER_STRING {_c_string(model_identifier)}",
+           f"#define INSTANTIATION_TOKEN {_c_string(guid)}",
+           f"#define TPSMC_MODEL_{kind.upper()} 1",
+           f"#define MODEL_KIND {_c_string(kind)}",
+           f"#define DEFAULT_STEP_SIZE {_hexf(default_step)}",
+           f"#define N_REALS {len(by_type['Real'])}",
+           f"#define N_INTEGERS {len(by_type['Integer'])}",
+           f"#define N_BOOLEANS {len(by_type['Boolean'])}",
+           f"#define MAX_VR {max_vr}", "",
+           "/* Variables (value reference: name, type index):"]
+    idx = _type_indices(table)
+    for v in table:
+        cfg.append(f" *   {v.vr:3d}: {v.name} ({v.type} {idx[v.type][v.vr]}, {v.causality}, "
+                   f"{v.variability})")
+    cfg += [" */", "", "/* Roles: index among the variables of their type. */"]
+    cfg += [f"#define {role} {i}" for role, i in sorted(scalars.items())]
+    cfg.append("")
+    if kind == "controller":
+        U_size = sum(p["U"].size for p in design_data["params"])
+        cfg += [f"#define N_STATES {n}", f"#define N_VERTICES {r}",
+                f"#define N_PARAMS {len(design_data['params'])}",
+                f"#define TP_U_SIZE {U_size}", "", '#include "model_controller.h"']
+    else:
+        cfg += ['#include "model_plant.h"', "",
+                f"#if PLANT_N_STATES != {n}",
+                f'#error "the table has {n} states, model_plant.c has PLANT_N_STATES"',
+                "#endif"]
+    cfg += ["", "#endif", ""]
+
+    data = [head, '#include "tpsmc_native.h"', ""]
+    starts = {"Real": [], "Integer": [], "Boolean": []}
+    for t, vs in by_type.items():
+        for v in vs:
+            s = v.start
+            starts[t].append(0 if s is None else s)
+    data.append(_array("fmi2Real", "REAL_START[N_REALS_ALLOC]", starts["Real"], _hexf))
+    data.append(_array("fmi2Integer", "INTEGER_START[N_INTEGERS_ALLOC]", starts["Integer"],
+                       lambda s: str(int(s))))
+    data.append(_array("fmi2Boolean", "BOOLEAN_START[N_BOOLEANS_ALLOC]", starts["Boolean"],
+                       lambda s: "fmi2True" if s else "fmi2False"))
+    for t, label in (("Real", "REAL"), ("Integer", "INTEGER"), ("Boolean", "BOOLEAN")):
+        kinds = []
+        for v in by_type[t]:
+            key = (v.causality, v.variability)
+            if key not in _KIND:
+                raise NativeBuildError(f"variable {v.name!r}: causality/variability {key} unsupported")
+            kinds.append(_KIND[key])
+        data.append(_array("unsigned char", f"{label}_KIND[N_{label}S_ALLOC]", kinds, per_line=2))
+        data.append(_array("char *const", f"{label}_NAME[N_{label}S_ALLOC]",
+                           [_c_string(v.name) for v in by_type[t]] or ['""'], per_line=6))
+        lookup = [-1] * (max_vr + 1)
+        for i, v in enumerate(by_type[t]):
+            lookup[v.vr] = i
+        data.append(_array("short", f"VR_TO_{label}[MAX_VR + 1]", lookup, per_line=12))
+    for role, entries in sorted(vectors.items()):
+        size = "N_VERTICES * N_STATES" if role == "CTRL_K" else (
+            "N_STATES" if kind == "controller" else "PLANT_N_STATES")
+        data.append(_array("short", f"{role}[{size}]", entries, per_line=12))
+    if kind == "controller":
+        dd = design_data
+        lines = ["const TPParameter TP_PARAMETERS[N_PARAMS] = {"]
+        offset = 0
+        for p in dd["params"]:
+            lines.append(f"    {{{_hexf(p['lo'])}, {_hexf(p['hi'])}, {_hexf(p['tol'])}, "
+                         f"{_hexf(p['inv'])}, {p['gm1']}, {p['U'].shape[1]}, {offset}}},")
+            offset += p["U"].size
+        lines.append("};\n")
+        data.append("\n".join(lines))
+        Uflat = np.concatenate([p["U"].reshape(-1) for p in dd["params"]])
+        data.append(_array("double", "TP_U[TP_U_SIZE]", Uflat, _hexf, per_line=3))
+        for name, M, inner in (("TP_A", dd["A"], "N_STATES * N_STATES"),
+                               ("TP_B", dd["B"], "N_STATES"),
+                               ("TP_SCHEDULING", dd["P"], "N_STATES")):
+            outer = "N_PARAMS" if name == "TP_SCHEDULING" else "N_VERTICES"
+            rows = ["    {" + ", ".join(_hexf(x) for x in row) + "}," for row in np.asarray(M)]
+            data.append(f"const double {name}[{outer}][{inner}] = {{\n" + "\n".join(rows)
+                        + "\n};\n")
+        data.append(_array("int", "TP_SELECT[N_PARAMS]", dd["select"], per_line=12))
+    return {"model_config.h": "\n".join(cfg), "model_data.c": "\n".join(data)}
+
+
+def _all_sources(kind: str, generated: dict) -> dict:
+    """Every file of ``sources/`` (name -> text), FMI headers included."""
+    files = {name: _source_text(name) for name in _GLUE_FILES + _MODEL_FILES[kind]}
+    hdr = fmi_headers_dir()
+    for h in _FMI_HEADERS:
+        files[h] = (hdr / h).read_text(encoding="utf-8")
+    files.update(generated)
+    return files
+
+
+def compiled_sources(kind: str) -> list[str]:
+    """The C files compiled into a ``kind`` FMU (the ``<SourceFiles>`` list)."""
+    return ["fmi2_glue.c", _MODEL_FILES[kind][1], "model_data.c"]
+
+
+def compile_sources(src_dir, kind: str, out_path, *, extra_flags=()) -> Path:
+    """Compile the ``sources/`` of a ``kind`` FMU in ``src_dir`` into ``out_path`` (.so).
+
+    Raises
+    ------
+    NativeBuildError
+        No compiler, or the compiler failed (its output in the message).
+    """
+    cc = compiler()
+    if cc is None:
+        raise NativeBuildError("no C compiler found ($CC, gcc or cc): cannot build native FMUs")
+    src_dir = Path(src_dir)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path = out_path.resolve()
+    cmd = [cc, *CFLAGS, *extra_flags, "-I", ".", *compiled_sources(kind),
+           "-o", str(out_path), *LDFLAGS, *LIBS]
+    # relative paths in the sources folder: no temporary path enters the binary
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=src_dir)
+    if proc.returncode != 0:
+        raise NativeBuildError(
+            f"compiling the native {kind} FMU failed (exit {proc.returncode}):\n"
+            f"{' '.join(cmd)}\n{proc.stderr.strip()}")
+    return out_path
+
+
+#: CoSimulation capabilities of the native FMUs.
+CAPABILITIES = {
+    "needsExecutionTool": False, "canHandleVariableCommunicationStepSize": True,
+    "canInterpolateInputs": False, "maxOutputDerivativeOrder": 0,
+    "canRunAsynchronuously": False, "canBeInstantiatedOnlyOncePerProcess": False,
+    "canNotUseMemoryManagementFunctions": False, "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True, "providesDirectionalDerivative": False,
+}
+
+
+def _with_source_files(md: bytes, files) -> bytes:
+    """Declare the C sources in ``<CoSimulation>`` (FMI 2.0 ``SourceFiles``)."""
+    text = md.decode("utf-8")
+    m = re.search(r"^([ \t]*)<CoSimulation([^>]*?)/>[ \t]*$", text, flags=re.M)
+    if m is None:
+        raise NativeBuildError("the model description has no <CoSimulation .../> element")
+    ind = m.group(1)
+    block = [f"{ind}<CoSimulation{m.group(2)}>", f"{ind}  <SourceFiles>"]
+    block += [f'{ind}    <File name="{f}"/>' for f in files]
+    block += [f"{ind}  </SourceFiles>", f"{ind}</CoSimulation>"]
+    return (text[:m.start()] + "\n".join(block) + text[m.end():]).encode("utf-8")
+
+
+def _model_description(kind: str, table, guid: str, **kw) -> bytes:
+    from . import fmi_md
+    md = fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES,
+                                  log_categories=dict(fv.LOG_CATEGORIES), **kw)
+    return _with_source_files(md, compiled_sources(kind))
+
+
+def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model_name: str,
+                     description: str = "", plant_name: str | None = None,
+                     design_data: dict | None = None,
+                     default_experiment: dict | None = None) -> NativeFMU:
+    """Generate, compile and package one native FMU.
+
+    Parameters
+    ----------
+    kind : {"controller", "plant"}
+    table : tuple of tpsmc.fmu_variables.Variable
+    out_path : path-like
+        The ``.fmu`` to write.
+    model_identifier, model_name, description : str
+    plant_name : str
+        For ``kind="plant"``.
+    design_data : dict
+        For ``kind="controller"`` (:func:`controller_design_data`).
+    default_experiment : dict, optional
+        ``startTime``, ``stopTime``, ``stepSize`` of the model description
+        (``stepSize`` also sets the plant's ``w`` output before the first step).
+
+    Returns
+    -------
+    NativeFMU
+
+    Notes
+    -----
+    The GUID is :func:`tpsmc.fmi_md.content_guid` of the model description and
+    the sources written with an empty GUID; the binary (which embeds the GUID)
+    is compiled from the sources, so the same inputs and compiler give the same
+    FMU byte for byte (the compiler runs in the sources folder on relative
+    paths, so no temporary path enters the binary).
+    """
+    from . import fmi_md
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    de = dict(default_experiment or {})
+    step = float(de.get("stepSize", 1e-3))
+    md_kw = dict(model_name=model_name, model_identifier=model_identifier,
+                 description=description, default_experiment=de or None)
+
+    def sources(guid):
+        gen = generate_sources(kind, table, model_identifier=model_identifier, guid=guid,
+                               plant_name=plant_name, design_data=design_data,
+                               default_step=step)
+        return {f"sources/{k}": v.encode("utf-8") for k, v in _all_sources(kind, gen).items()}
+
+    guid = fmi_md.content_guid(_model_description(kind, table, "", **md_kw), sources(""))
+    entries = sources(guid)
+    with tempfile.TemporaryDirectory(prefix="tpsmc_native_") as tmp:
+        src = Path(tmp) / "sources"
+        src.mkdir()
+        for name, data in entries.items():
+            (src / name[len("sources/"):]).write_bytes(data)
+        so = compile_sources(src, kind, Path(tmp) / f"{model_identifier}.so")
+        entries[f"binaries/linux64/{model_identifier}.so"] = so.read_bytes()
+    entries["modelDescription.xml"] = _model_description(kind, table, guid, **md_kw)
+    fmi_md.write_fmu(out_path, entries)
+    return NativeFMU(out_path, kind, model_identifier, guid, tuple(table))
+
+
+def build_native_fmus(scenario, out_dir, *, design=None) -> NativeBuildResult:
+    """Build the native controller and plant FMUs of a scenario.
+
+    Parameters
+    ----------
+    scenario : tpsmc.scenario.Scenario or str
+        A scenario or the name of a bundled one.
+    out_dir : path-like
+        Where ``TPSMC_Controller.fmu``, ``TPSMC_Plant.fmu`` and ``design.json``
+        are written (created); the layout of :func:`tpsmc.build.build_fmus`.
+    design : tpsmc.scenario.Design, optional
+        Default: ``scenario.design()``.
+
+    Returns
+    -------
+    NativeBuildResult
+
+    Raises
+    ------
+    NativeBuildError
+        No C compiler, a plant without a C model, or a variable table the C
+        models do not know.
+    """
+    if isinstance(scenario, str):
+        from .scenario import load_scenario
+        scenario = load_scenario(scenario)
+    if scenario.plant.name not in NATIVE_PLANTS:
+        raise NativeBuildError(
+            f"no native (C) model of plant {scenario.plant.name!r}; native plants: "
+            f"{list(NATIVE_PLANTS)}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    design = scenario.design() if design is None else design
+    ctable = fv.controller_variables(controller_config(scenario, design))
+    ptable = fv.plant_variables(scenario.plant, plant_config(scenario))
+    data = controller_design_data(design.model, scenario.plant.scheduling)
+    de = {"startTime": 0.0, "stopTime": float(scenario.stop_time),
+          "stepSize": float(scenario.step)}
+    title = f"scenario {scenario.name}" + (f": {scenario.title}" if scenario.title else "")
+    ctrl = build_native_fmu(
+        "controller", ctable, out_dir / CONTROLLER_FILE, model_identifier=CONTROLLER_IDENTIFIER,
+        model_name="TPSMC_Controller", design_data=data, default_experiment=de,
+        description="TP-PDC equivalent control + adaptive (integral) sliding-mode control "
+                    f"(Zhao, Sun, Li 2013), compiled from C, {title}")
+    plant = build_native_fmu(
+        "plant", ptable, out_dir / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
+        model_name="TPSMC_Plant", plant_name=scenario.plant.name, default_experiment=de,
+        description=f"{scenario.plant.description or scenario.plant.name}, compiled from C, "
+                    f"{title}")
+    design_path = out_dir / "design.json"
+    ddict = design.to_dict()
+    ddict["pdc"] = {k: v for k, v in ddict["pdc"].items() if k not in ("solve_time", "solver_time")}
+    doc = {"format": "tpsmc-design", "version": 1, "scenario": scenario.to_dict(),
+           "design": ddict, "runtime": "native",
+           "fmus": {CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid}}
+    part = design_path.with_name(design_path.name + ".part")
+    part.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(part, design_path)
+    return NativeBuildResult(scenario.name, out_dir, ctrl.path, plant.path, design_path,
+                             ctrl.guid, plant.guid, "native", ctrl, plant)
+
+
+def build_preferred(scenario, out_dir, *, native=None, design=None):
+    """Build the scenario's FMUs, native when possible.
+
+    Parameters
+    ----------
+    scenario : tpsmc.scenario.Scenario or str
+    out_dir : path-like
+    native : bool or None
+        True: native (error if it cannot be built here); False: PythonFMU
+        (:func:`tpsmc.build.build_fmus`); None (default): native when
+        :func:`native_available` and the plant has a C model, else PythonFMU.
+    design : tpsmc.scenario.Design, optional
+
+    Returns
+    -------
+    NativeBuildResult or tpsmc.build.BuildResult
+        Both have ``controller_fmu``, ``plant_fmu``, ``design_json``, the GUIDs and
+        ``runtime`` (``"native"`` for a native build).
+    """
+    if isinstance(scenario, str):
+        from .scenario import load_scenario
+        scenario = load_scenario(scenario)
+    if native is None:
+        native = native_available() and scenario.plant.name in NATIVE_PLANTS
+    if native:
+        return build_native_fmus(scenario, out_dir, design=design)
+    from .build import build_fmus
+    return build_fmus(scenario, out_dir, design=design)
