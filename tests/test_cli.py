@@ -197,3 +197,45 @@ def test_info_scenario_fmu_and_ssp(fmu_dir, tmp_path, capsys):
     assert main(["info", str(path)]) == 0
     assert "controller.u -> plant.u" in capsys.readouterr().out
     assert main(["info", str(tmp_path / "missing.fmu")]) == 2
+
+
+# -- FMU kind: native by default where a C compiler is available ---------------------
+
+
+def test_build_defaults_to_native_and_pythonfmu_can_be_forced(tmp_path, capsys):
+    from fmpy import read_model_description
+
+    from tpsmc.build import main as build_main
+    from tpsmc.native_build import native_available
+
+    assert build_main(["--scenario", "fig34", "--out", str(tmp_path / "auto")]) == 0
+    assert build_main(["--scenario", "fig34", "--pythonfmu", "--out", str(tmp_path / "py")]) == 0
+    printed = capsys.readouterr().out
+    auto = read_model_description(str(tmp_path / "auto" / "TPSMC_Controller.fmu"))
+    py = read_model_description(str(tmp_path / "py" / "TPSMC_Controller.fmu"))
+    expected = "TPSMC_Controller_native" if native_available() else "TPSMC_Controller"
+    assert auto.coSimulation.modelIdentifier == expected
+    assert py.coSimulation.modelIdentifier == "TPSMC_Controller"
+    assert "wrote PythonFMU FMUs" in printed
+    # the same interface either way
+    assert ([(v.name, v.valueReference, v.causality) for v in auto.modelVariables]
+            == [(v.name, v.valueReference, v.causality) for v in py.modelVariables])
+    with pytest.raises(SystemExit) as exc:
+        build_main(["--native", "--pythonfmu"])
+    assert exc.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_study_fmu_kind_is_validated():
+    from tpsmc.sweep import StudyError
+    from tpsmc.sweep.study import Study
+
+    base = {"study": {"scenario": "fig56", "stop_time": 0.1},
+            "parameters": {"controller.kbar": [0.05]}}
+    assert Study.from_dict(base).fmu_kind == "auto"
+    base["study"]["fmu_kind"] = "pythonfmu"
+    assert Study.from_dict(base).fmu_kind == "pythonfmu"
+    base["study"]["fmu_kind"] = "rust"
+    with pytest.raises(StudyError, match=r"study.fmu_kind = 'rust' is not allowed; allowed: "
+                                         r"\['auto', 'native', 'pythonfmu'\]"):
+        Study.from_dict(base)

@@ -193,7 +193,7 @@ def test_model_description_follows_the_variable_tables(built_fmus, extracted_fmu
 def test_build_is_reproducible_and_the_guid_follows_the_content(built_fmus, scenario_design,
                                                                 tmp_path, capsys):
     first = built_fmus("fig12")
-    assert tbuild.main(["--scenario", "fig12", "--out", str(tmp_path / "again")]) == 0
+    assert tbuild.main(["--scenario", "fig12", "--pythonfmu", "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
     for path in first.paths():
         again = tmp_path / "again" / path.name

@@ -328,6 +328,16 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, design=None) 
                        runtime[0])
 
 
+def add_fmu_kind_options(ap: argparse.ArgumentParser) -> None:
+    """``--native`` / ``--pythonfmu`` (dest ``native``: True, False, or None for auto)."""
+    kind = ap.add_mutually_exclusive_group()
+    kind.add_argument("--native", dest="native", action="store_const", const=True, default=None,
+                      help="native FMUs compiled from C (error if no C compiler); default: "
+                           "native when a C compiler is available, else PythonFMU")
+    kind.add_argument("--pythonfmu", dest="native", action="store_const", const=False,
+                      help="PythonFMU units (need Python and numpy in the host)")
+
+
 def main(argv=None, prog: str = "tpsmc build") -> int:
     """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
     from .errors import TPSMCError
@@ -336,8 +346,9 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
     ap = argparse.ArgumentParser(
         prog=prog,
         description="Run the design step of a scenario (TP model, PDC gains) and write the "
-                    "controller and plant FMUs (FMI 2.0 co-simulation, PythonFMU) and "
-                    "design.json.")
+                    "controller and plant FMUs (FMI 2.0 co-simulation) and design.json: "
+                    "native FMUs compiled from C when a C compiler is available, else "
+                    "PythonFMU units (force either with --native / --pythonfmu).")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--scenario", metavar="NAME",
                      help=f"a bundled scenario: {', '.join(scenario_names())} "
@@ -345,14 +356,18 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
     src.add_argument("--config", metavar="FILE.toml", help="a scenario TOML file")
     ap.add_argument("--out", metavar="DIR",
                     help=f"output folder (default {DEFAULT_OUT}/<scenario name>)")
+    add_fmu_kind_options(ap)
     args = ap.parse_args(argv)
     which = args.config if args.config is not None else (args.scenario or DEFAULT_SCENARIO)
     try:
-        res = build_fmus(which, args.out)
+        from .native_build import build_preferred
+        res = build_preferred(which, args.out if args.out is not None else None,
+                              native=args.native)
     except (TPSMCError, ValueError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    print(f"scenario {res.scenario}: wrote")
+    kind = "native (C)" if res.runtime == "native" else "PythonFMU"
+    print(f"scenario {res.scenario}: wrote {kind} FMUs")
     for path, guid in ((res.controller_fmu, res.controller_guid), (res.plant_fmu, res.plant_guid),
                        (res.design_json, None)):
         extra = f"  guid {guid}" if guid else ""

@@ -152,6 +152,8 @@ def _add_run_options(p, *, single: bool):
                    help="use the controller and plant FMUs in DIR (from `tpsmc build`) instead of "
                         "building them into <out>/fmus/<scenario>")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG figures")
+    from .build import add_fmu_kind_options
+    add_fmu_kind_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -204,17 +206,22 @@ def _scenario(name_or_path, overrides, stop_time, step):
 
 
 def _fmus_for(scenario, args, out: Path, log):
-    from .build import CONTROLLER_FILE, PLANT_FILE, build_fmus
-    if args.fmus:
-        d = Path(args.fmus)
+    from .build import CONTROLLER_FILE, PLANT_FILE
+    from .native_build import build_preferred
+    fmus_dir = getattr(args, "fmus", None)
+    if fmus_dir:
+        d = Path(fmus_dir)
         ctrl, plant = d / CONTROLLER_FILE, d / PLANT_FILE
         missing = [str(p) for p in (ctrl, plant) if not p.is_file()]
         if missing:
             raise CLIError(f"--fmus {d}: missing {missing} (build them with `{_PROG} build --out {d}`)")
         return ctrl, plant
     t = time.perf_counter()
-    res = build_fmus(scenario, out / "fmus" / scenario.name, design=scenario.design())
-    log(f"  built {res.controller_fmu} and {res.plant_fmu} ({time.perf_counter() - t:.1f} s)")
+    res = build_preferred(scenario, out / "fmus" / scenario.name, native=getattr(args, "native", None),
+                          design=scenario.design())
+    kind = "native" if res.runtime == "native" else "PythonFMU"
+    log(f"  built {kind} FMUs {res.controller_fmu} and {res.plant_fmu} "
+        f"({time.perf_counter() - t:.1f} s)")
     return res.controller_fmu, res.plant_fmu
 
 

@@ -292,6 +292,8 @@ class AdaptiveSMC:
         self._select = rows
         # Assumption 2 on every vertex: C B_i; the blended C B(p) is checked at use
         self._CB = self._B @ self._C
+        # (key, ControlOutput, weights) of the last output() call, reused by step()
+        self._memo = None
 
     @classmethod
     def from_design(cls, model, design, scheduling, params: SMCParams, *, outside: str = "error"):
@@ -336,7 +338,7 @@ class AdaptiveSMC:
         return ControllerState(float(t0), self.params.k0, np.zeros(self.n_states), None, 0)
 
     def _law(self, state: ControllerState, x: np.ndarray, xd, w: np.ndarray):
-        """Outputs and the blended B(p) at sample x with vertex weights w."""
+        """Outputs and the blended B(p) at sample x with vertex weights w (pure)."""
         prm = self.params
         C = self._C
         Bp = w @ self._B
@@ -369,7 +371,16 @@ class AdaptiveSMC:
         x = self._check_x(x)
         if xd is not None:
             xd = self._check_x(xd, "xd")
-        return self._law(state, x, xd, self.vertex_weights(x))[0]
+        w = self.vertex_weights(x)
+        out = self._law(state, x, xd, w)[0]
+        self._memo = (self._memo_key(state, x, xd), out, w)
+        return out
+
+    @staticmethod
+    def _memo_key(state: ControllerState, x: np.ndarray, xd) -> tuple:
+        return (state.t, state.k, state.n_steps, state.integral.tobytes(),
+                None if state.x_init is None else state.x_init.tobytes(),
+                x.tobytes(), None if xd is None else xd.tobytes())
 
     def k_rate(self, sigma: float, k: float) -> float:
         """``k'`` of the selected adaptation law."""
@@ -394,8 +405,13 @@ class AdaptiveSMC:
             xd = self._check_x(xd, "xd")
         if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
             raise ControllerError(f"communication step h must be finite and > 0 s, got {h!r}")
-        w = self.vertex_weights(x)
-        out, Bp = self._law(state, x, xd, w)
+        memo, self._memo = self._memo, None
+        if memo is not None and memo[0] == self._memo_key(state, x, xd):
+            # the outputs at this sample were computed by output(): a host reads u, then steps
+            out, w = memo[1], memo[2]
+        else:
+            w = self.vertex_weights(x)
+            out = self._law(state, x, xd, w)[0]
         x_init = x.copy() if state.x_init is None else state.x_init
         integral = state.integral
         if self.params.surface is Surface.INTEGRAL:

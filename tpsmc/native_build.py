@@ -704,7 +704,8 @@ def build_preferred(scenario, out_dir, *, native=None, design=None):
     Parameters
     ----------
     scenario : tpsmc.scenario.Scenario or str
-    out_dir : path-like
+    out_dir : path-like or None
+        None: ``build/fmus/<scenario>`` (:data:`tpsmc.build.DEFAULT_OUT`).
     native : bool or None
         True: native (error if it cannot be built here); False: PythonFMU
         (:func:`tpsmc.build.build_fmus`); None (default): native when
@@ -720,6 +721,9 @@ def build_preferred(scenario, out_dir, *, native=None, design=None):
     if isinstance(scenario, str):
         from .scenario import load_scenario
         scenario = load_scenario(scenario)
+    if out_dir is None:
+        from .build import DEFAULT_OUT
+        out_dir = DEFAULT_OUT / scenario.name
     if native is None:
         native = native_available() and scenario.plant.name in NATIVE_PLANTS
     if native:

@@ -5,6 +5,8 @@ The format is documented in ``docs/studies.md``.  In short::
     [study]
     name = "gain_sweep"
     engine = "fmu"            # "fmu" (default): the FMU closed loop; "library": tpsmc.simulate
+    fmu_kind = "auto"         # FMUs built from the scenario: "auto" (native when a C compiler
+                              # is available, else PythonFMU), "native" or "pythonfmu"
     scenario = "fig56"        # scenario name or scenario file
     stop_time = 2.0
     step = 1e-3
@@ -56,7 +58,9 @@ __all__ = ["StudyError", "ParameterSpec", "Study", "ENGINES", "METHODS", "param_
 ENGINES = ("fmu", "library")
 METHODS = ("grid", "list", "random", "lhs")
 
-_STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step", "batch_size"}
+_STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step", "batch_size",
+               "fmu_kind"}
+FMU_KINDS = ("auto", "native", "pythonfmu")
 _TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary"}
 _SAMPLING_KEYS = {"method", "n", "seed"}
 _SUMMARY_KEYS = {"objective", "sense"}
@@ -247,6 +251,8 @@ class Study:
     ----------
     name, description : str
     engine : {"fmu", "library"}
+    fmu_kind : {"auto", "native", "pythonfmu"}
+        Which FMUs engine "fmu" builds from the scenario (unused with ``[fmus]``).
     scenario : str or None
         Scenario name or (resolved) path to a scenario file.
     fmus : dict
@@ -283,6 +289,7 @@ class Study:
     objective: str = "ise_e"
     sense: str = "min"
     batch_size: int = 0
+    fmu_kind: str = "auto"
     description: str = ""
     source: Path | None = None
 
@@ -350,6 +357,10 @@ class Study:
                 if not isinstance(p, str):
                     raise StudyError(f"fmus.{role} must be a path, got {p!r}")
                 fmus[role] = str((base / p).resolve())
+        fmu_kind = st.get("fmu_kind", "auto")
+        if fmu_kind not in FMU_KINDS:
+            raise StudyError(f"study.fmu_kind = {fmu_kind!r} is not allowed; "
+                             f"allowed: {list(FMU_KINDS)}")
         if engine == "library" and scenario is None:
             raise StudyError("study.engine = 'library' needs study.scenario")
         if engine == "fmu" and scenario is None and not fmus:
@@ -414,7 +425,7 @@ class Study:
         study = cls(name=name, engine=engine, stop_time=stop_time, step=step, method=method,
                     parameters=tuple(specs), scenario=scenario, fmus=fmus, fixed=fixed,
                     n=n, seed=seed, metrics=metrics, objective=objective, sense=sense,
-                    batch_size=batch_size, description=str(description),
+                    batch_size=batch_size, fmu_kind=fmu_kind, description=str(description),
                     source=None if source is None else Path(source))
         study.samples()  # validate list lengths etc. now
         return study
@@ -453,7 +464,7 @@ class Study:
         """Canonical, JSON-able form of the definition (what :meth:`digest` hashes)."""
         return {
             "name": self.name, "engine": self.engine, "scenario": self.scenario,
-            "fmus": dict(self.fmus), "stop_time": self.stop_time, "step": self.step,
+            "fmus": dict(self.fmus), "fmu_kind": self.fmu_kind, "stop_time": self.stop_time, "step": self.step,
             "fixed": dict(sorted(self.fixed.items())), "method": self.method, "n": self.n,
             "seed": self.seed,
             "parameters": {p.name: p.to_dict() for p in self.parameters},
