@@ -400,16 +400,18 @@ class AdaptiveSMC:
 
         Returns ``(output, new_state)``; ``state`` is not modified.
         """
-        x = self._check_x(x)
-        if xd is not None:
-            xd = self._check_x(xd, "xd")
         if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
             raise ControllerError(f"communication step h must be finite and > 0 s, got {h!r}")
         memo, self._memo = self._memo, None
-        if memo is not None and memo[0] == self._memo_key(state, x, xd):
-            # the outputs at this sample were computed by output(): a host reads u, then steps
+        if (memo is not None and type(x) is np.ndarray and x.dtype == float
+                and (xd is None or (type(xd) is np.ndarray and xd.dtype == float))
+                and memo[0] == self._memo_key(state, x, xd)):
+            # output() computed (and checked) this very sample: a host reads u, then steps
             out, w = memo[1], memo[2]
         else:
+            x = self._check_x(x)
+            if xd is not None:
+                xd = self._check_x(xd, "xd")
             w = self.vertex_weights(x)
             out = self._law(state, x, xd, w)[0]
         x_init = x.copy() if state.x_init is None else state.x_init

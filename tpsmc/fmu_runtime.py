@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import AdaptiveSMC, ControllerState, SMCParams
+from .control import AdaptiveSMC, ControllerState, ControlOutput, SMCParams
 from .errors import TPSMCError
 from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
@@ -122,6 +122,7 @@ class _Unit:
         self._dirty = True        # parameters changed since the last configuration
         self._config_error = None
         self._cache = None
+        self._cache_inputs = None  # (t, inputs) the cached outputs were computed from
 
     # -- messages --------------------------------------------------------------
     def _error(self, text: str) -> bool:
@@ -327,6 +328,9 @@ class ControllerUnit(_Unit):
         pick = lambda field: [v.vr for v in sorted((v for v in vs if v.field == field),
                                                    key=lambda v: v.index)]
         self._vr_x, self._vr_xd = pick("x"), pick("xd")
+        # output vr -> position in ControlOutput (field "ControlOutput.<name>")
+        self._out_index = {v.vr: ControlOutput._fields.index(v.field.split(".", 1)[1])
+                           for v in vs if v.causality == "output"}
         self._vr_C = pick("SMCParams.C")
         self._vr_K = pick("PDCDesign.K")
         self._vr_ref = {k: pick(f"HarmonicReference.{k}")
@@ -387,12 +391,13 @@ class ControllerUnit(_Unit):
                 else:
                     try:
                         self._cache = self._smc.output(self._current_state(), *inp)
+                        self._cache_inputs = (self._time, inp)
                     except _ERRORS as exc:
                         self._cache = str(exc)
                         self._error(f"outputs at t = {self._time!r} s: {exc}")
         if isinstance(self._cache, str):
             return math.nan
-        return float(getattr(self._cache, var.field.split(".", 1)[1]))
+        return float(self._cache[self._out_index[var.vr]])
 
     # -- stepping --------------------------------------------------------------
     def do_step(self, t: float, h: float) -> bool:
@@ -403,9 +408,13 @@ class ControllerUnit(_Unit):
             if cfg is not None:
                 err = f"cannot step while the parameters are invalid ({cfg})"
         if err is None:
-            inp = self._inputs(t)
-            if isinstance(inp, str):
-                err = inp
+            cached = self._cache_inputs
+            if isinstance(self._cache, ControlOutput) and cached is not None and cached[0] == t:
+                inp = cached[1]  # the outputs were read at t: same inputs, no new arrays
+            else:
+                inp = self._inputs(t)
+                if isinstance(inp, str):
+                    err = inp
         if err is not None:
             return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
         try:
@@ -503,10 +512,9 @@ class PlantUnit(_Unit):
         if err is not None:
             return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
         prm = self._params
-        try:
-            with np.errstate(all="ignore"):
-                x = step_plant(self.plant.rhs, prm, self._dist, float(t), self._state_now(), u,
-                               float(h), prm.internal_step)
+        try:  # step_plant silences overflow warnings and reports divergence itself
+            x = step_plant(self.plant.rhs, prm, self._dist, float(t), self._state_now(), u,
+                           float(h), prm.internal_step)
         except _ERRORS as exc:
             return self._error(
                 f"do_step(t = {t!r} s, h = {h!r} s) failed, the plant diverged ({exc}); "
