@@ -222,6 +222,15 @@ class _Unit:
         return self._configure() is None
 
     def _check_step(self, t: float, h: float) -> str | None:
+        """Why ``do_step(t, h)`` cannot run now (call sequence, step, time, parameters), or None."""
+        err = self._check_call(t, h)
+        if err is None:
+            cfg = self._configure()
+            if cfg is not None:
+                err = f"cannot step while the parameters are invalid ({cfg})"
+        return err
+
+    def _check_call(self, t: float, h: float) -> str | None:
         if self.phase != "step":
             return "do_step before exit_initialization_mode"
         if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
@@ -404,10 +413,6 @@ class ControllerUnit(_Unit):
         """Advance the controller memory over ``[t, t + h)``; False (with a message) on error."""
         err = self._check_step(t, h)
         if err is None:
-            cfg = self._configure()
-            if cfg is not None:
-                err = f"cannot step while the parameters are invalid ({cfg})"
-        if err is None:
             cached = self._cache_inputs
             if isinstance(self._cache, ControlOutput) and cached is not None and cached[0] == t:
                 inp = cached[1]  # the outputs were read at t: same inputs, no new arrays
@@ -502,10 +507,6 @@ class PlantUnit(_Unit):
     def do_step(self, t: float, h: float) -> bool:
         """Integrate the plant over ``[t, t + h]``; False (with a message) on error."""
         err = self._check_step(t, h)
-        if err is None:
-            cfg = self._configure()
-            if cfg is not None:
-                err = f"cannot step while the parameters are invalid ({cfg})"
         u = self._values[self._vr_u]
         if err is None and not math.isfinite(u):
             err = f"input u = {u!r} is not finite"

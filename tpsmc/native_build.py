@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from . import fmu_variables as fv
+from .build import BuildResult
 from .errors import TPSMCError
 
 __all__ = [
@@ -125,34 +126,21 @@ class NativeFMU:
 
 
 @dataclass(frozen=True)
-class NativeBuildResult:
-    """What :func:`build_native_fmus` wrote; the fields of :class:`tpsmc.build.BuildResult`,
-    so anything that takes a PythonFMU build takes a native one.
+class NativeBuildResult(BuildResult):
+    """What :func:`build_native_fmus` wrote: a :class:`tpsmc.build.BuildResult`, so
+    anything that takes a PythonFMU build takes a native one.
 
     Attributes
     ----------
-    scenario : str
-    out_dir, controller_fmu, plant_fmu, design_json : Path
-    controller_guid, plant_guid : str
     runtime : str
         ``"native"`` (a PythonFMU build names its bundled runtime package here).
     controller_info, plant_info : NativeFMU
         Model identifiers, GUIDs and variable tables.
     """
 
-    scenario: str
-    out_dir: Path
-    controller_fmu: Path
-    plant_fmu: Path
-    design_json: Path
-    controller_guid: str
-    plant_guid: str
     runtime: str = "native"
     controller_info: NativeFMU | None = field(default=None, repr=False)
     plant_info: NativeFMU | None = field(default=None, repr=False)
-
-    def paths(self) -> tuple[Path, Path, Path]:
-        return self.controller_fmu, self.plant_fmu, self.design_json
 
 
 # ---------------------------------------------------------------------------
