@@ -11,8 +11,10 @@ module reuses them:
 Treat the returned objects as read-only.
 """
 
+import fmu_cases
 import pytest
 
+from tpsmc.native_build import native_available
 from tpsmc.scenario import load_scenario
 
 
@@ -47,7 +49,30 @@ def scenario_run(scenario_design):
 
 
 # ---------------------------------------------------------------------------
-# FMU builds (issue 4, owner: the FMU engineer; used by tests/test_fmu.py)
+# FMU builds, both kinds (issues 4 and 7; used by tests/test_fmu.py and
+# tests/test_native.py; helpers and per-kind expectations in tests/fmu_cases.py)
+#
+# * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.build);
+# * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.native_build);
+# * ``fmu_build``: parametrized over the build kind ("pythonfmu", "native"), an
+#   ``fmu_cases.FMUBuild`` for the tests of the behaviour both builds share.  The
+#   native kind is skipped where no native FMU can be built (no C compiler).
+#
+# Every FMU is built and unzipped once per session.
+
+
+def _builder(tmp_path_factory, scenario_design, build, prefix):
+    """``get(name) -> BuildResult``: ``build`` of the bundled scenario ``name`` with its
+    cached design, once per session into a temporary folder."""
+    builds = {}
+
+    def get(name):
+        if name not in builds:
+            out = tmp_path_factory.mktemp(f"{prefix}_{name}")
+            builds[name] = build(load_scenario(name), out, design=scenario_design(name))
+        return builds[name]
+
+    return get
 
 
 @pytest.fixture(scope="session")
@@ -56,13 +81,24 @@ def built_fmus(tmp_path_factory, scenario_design):
     of the bundled scenario ``name``, built once per session into a temporary folder."""
     from tpsmc.build import build_fmus
 
-    builds = {}
+    return _builder(tmp_path_factory, scenario_design, build_fmus, "fmus")
+
+
+def _extractor(tmp_path_factory, builds, prefix):
+    """``get(name) -> {"controller": (dir, md), "plant": (dir, md)}`` of ``builds(name)``,
+    unzipped once, with the fmpy model descriptions."""
+    from fmpy import extract, read_model_description
+
+    cache = {}
 
     def get(name):
-        if name not in builds:
-            out = tmp_path_factory.mktemp(f"fmus_{name}")
-            builds[name] = build_fmus(load_scenario(name), out, design=scenario_design(name))
-        return builds[name]
+        if name not in cache:
+            res = builds(name)
+            cache[name] = {
+                part: (extract(path, unzipdir=tmp_path_factory.mktemp(f"{prefix}_{name}_{part}")),
+                       read_model_description(path))
+                for part, path in (("controller", res.controller_fmu), ("plant", res.plant_fmu))}
+        return cache[name]
 
     return get
 
@@ -71,17 +107,33 @@ def built_fmus(tmp_path_factory, scenario_design):
 def extracted_fmus(tmp_path_factory, built_fmus):
     """``extracted_fmus(name) -> {"controller": (dir, md), "plant": (dir, md)}``: the
     FMUs of ``built_fmus(name)`` unzipped once, with their fmpy model descriptions."""
-    from fmpy import extract, read_model_description
+    return _extractor(tmp_path_factory, built_fmus, "unzip")
 
-    cache = {}
 
-    def get(name):
-        if name not in cache:
-            res = built_fmus(name)
-            cache[name] = {
-                kind: (extract(path, unzipdir=tmp_path_factory.mktemp(f"unzip_{name}_{kind}")),
-                       read_model_description(path))
-                for kind, path in (("controller", res.controller_fmu), ("plant", res.plant_fmu))}
-        return cache[name]
+@pytest.fixture(scope="session")
+def native_fmus(tmp_path_factory, scenario_design):
+    """``native_fmus(name) -> tpsmc.native_build.NativeBuildResult``: the native (C)
+    FMUs of the bundled scenario ``name``, built once per session."""
+    from tpsmc.native_build import build_native_fmus
 
-    return get
+    return _builder(tmp_path_factory, scenario_design, build_native_fmus, "native")
+
+
+@pytest.fixture(scope="session")
+def native_extracted(tmp_path_factory, native_fmus):
+    """``native_extracted(name)``: as ``extracted_fmus``, of ``native_fmus(name)``."""
+    return _extractor(tmp_path_factory, native_fmus, "nunzip")
+
+
+@pytest.fixture(scope="session", params=[
+    "pythonfmu",
+    pytest.param("native", marks=pytest.mark.skipif(not native_available(),
+                                                    reason=fmu_cases.NO_NATIVE)),
+])
+def fmu_build(request):
+    """``fmu_cases.FMUBuild`` of the build kind ("pythonfmu", "native"): the session's
+    builds and unpacked FMUs of that kind, and what its refusals return."""
+    fixtures = {"pythonfmu": ("built_fmus", "extracted_fmus"),
+                "native": ("native_fmus", "native_extracted")}[request.param]
+    return fmu_cases.FMUBuild(fmu_cases.BUILD_KINDS[request.param],
+                              *map(request.getfixturevalue, fixtures))

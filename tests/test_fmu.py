@@ -4,11 +4,19 @@ References: the pure-Python closed loop :func:`tpsmc.simulate.simulate` (same
 sampled-data semantics, so the FMUs must reproduce it to round-off), the
 library objects for changed parameters, and the FMI 2.0 rules checked by
 ``fmpy validate``.  The FMUs are built once per session (``built_fmus``).
+
+The tests that take ``fmu_build`` hold both builds -- these PythonFMU units and
+the native C units of issue 7 (``tests/test_native.py``) -- to the same
+behaviour: they run once per build kind ("pythonfmu", "native"; the native kind
+is skipped where no C compiler is available), with the statuses a build returns
+for a refused call from ``fmu_cases.BUILD_KINDS``.  The helpers and case lists
+are in ``tests/fmu_cases.py``.
 """
 
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -16,129 +24,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
-                       fmi2CallbackLoggerTYPE)
+from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
+from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, FATAL, OK, X, Instance,
+                       library, open_pair, run_interleaved, run_loop, status_of,
+                       table)
 from tpsmc import build as tbuild
 from tpsmc.fmi_md import content_guid, read_fmu
 from tpsmc.fmu_runtime import ControllerUnit, surface_gain_range
 from tpsmc.fmu_variables import controller_variables, plant_variables
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
-
-COLS = ["time", "x1", "x2", "x3", "u", "u_eq", "u_as", "sigma", "k", "w"]
-DISCARD, ERROR, FATAL = 2, 3, 4
-
-
-# ---------------------------------------------------------------------------
-# helpers
-
-
-class Instance:
-    """An FMU2Slave with a message-capturing logger and name-based access."""
-
-    def __init__(self, unpacked, name):
-        udir, md = unpacked
-        self.md = md
-        self.vars = {v.name: v for v in md.modelVariables}
-        self.log = []
-        self._cb = fmi2CallbackFunctions()
-        self._cb.logger = fmi2CallbackLoggerTYPE(self._logger)
-        self._cb.allocateMemory = defaultCallbacks.allocateMemory
-        self._cb.freeMemory = defaultCallbacks.freeMemory
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=udir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=self._cb, loggingOn=True)
-
-    def _logger(self, env, instance, status, category, message):
-        self.log.append((status, (category or b"").decode(), message.decode()))
-
-    def errors(self):
-        return [m for s, c, m in self.log if s == ERROR and c == "logStatusError"]
-
-    def init(self, start=None, t0=0.0):
-        self.fmu.setupExperiment(startTime=t0)
-        self.fmu.enterInitializationMode()
-        self.set(start or {})
-        self.fmu.exitInitializationMode()
-        return self
-
-    def set(self, values):
-        for name, value in values.items():
-            v = self.vars[name]
-            if v.type == "Integer":
-                self.fmu.setInteger([v.valueReference], [int(value)])
-            else:
-                self.fmu.setReal([v.valueReference], [float(value)])
-
-    def get(self, names):
-        out = []
-        for name in names:
-            v = self.vars[name]
-            if v.type == "Integer":
-                out.append(self.fmu.getInteger([v.valueReference])[0])
-            else:
-                out.append(self.fmu.getReal([v.valueReference])[0])
-        return out
-
-    def step(self, t, h):
-        """doStep; the FMI status (0 = OK)."""
-        try:
-            self.fmu.doStep(t, h)
-        except FMICallException as exc:
-            return exc.status
-        return 0
-
-    def close(self):
-        self.fmu.terminate()
-        self.fmu.freeInstance()
-
-
-X = ["x[1]", "x[2]", "x[3]"]
-OUT = ["u", "u_eq", "u_as", "sigma", "k"]
-
-
-def run_loop(ctrl, plant, h, k_start, k_end):
-    """Gauss-Seidel loop: plant outputs -> controller inputs -> u -> plant, then both
-    doStep.  Rows (k_start..k_end) in the columns of COLS."""
-    rows = []
-    for k in range(k_start, k_end + 1):
-        t = k * h
-        xw = plant.get(X + ["w"])
-        ctrl.set(dict(zip(X, xw[:3])))
-        out = ctrl.get(OUT)
-        plant.set({"u": out[0]})
-        rows.append([t] + xw[:3] + out + [xw[3]])
-        if k < k_end:
-            assert ctrl.step(t, h) == 0, ctrl.log
-            assert plant.step(t, h) == 0, plant.log
-    return np.array(rows)
-
-
-def table(result):
-    assert result.success, result.message
-    return np.column_stack([result.table[c] for c in COLS])
-
-
-def open_pair(extracted_fmus, name, cstart=None, pstart=None, tag=""):
-    fm = extracted_fmus(name)
-    c = Instance(fm["controller"], f"ctrl{tag}").init(cstart)
-    p = Instance(fm["plant"], f"plant{tag}").init(pstart)
-    return c, p
-
-
-def library(name, design, T, *, smc=None, K=None, plant=None):
-    """``simulate`` of scenario ``name`` with changed SMC constants, gains or plant params."""
-    sc = load_scenario(name)
-    ctrl = sc.controller(design)
-    if smc:
-        ctrl = ctrl.with_params(sc.smc.replace(**smc))
-    if K is not None:
-        ctrl = ctrl.with_gains(K)
-    params = sc.plant.with_params(sc.plant_params, **(plant or {}))
-    return table(simulate(sc.plant, params, ctrl, stop_time=T, h=sc.step, reference=sc.reference))
 
 
 # ---------------------------------------------------------------------------
@@ -190,26 +87,53 @@ def test_model_description_follows_the_variable_tables(built_fmus, extracted_fmu
     assert cmd.coSimulation.canGetAndSetFMUstate and cmd.coSimulation.canSerializeFMUstate
 
 
-def test_build_is_reproducible_and_the_guid_follows_the_content(built_fmus, scenario_design,
+# per build: the scenario rebuilt, and a start-value change that must change the
+# controller's GUID (and not the plant's)
+REBUILDS = {"pythonfmu": ("fig12", {"controller.kbar": 2.5}),
+            "native": ("fig34", {"controller.psi": 0.01})}
+
+
+def guid_hash_inputs(kind, files, guid):
+    """``(model description, other files)`` that the GUID of an FMU is the hash of: both
+    written with an empty GUID -- the PythonFMU build hashes all its other files, the
+    native build its sources (its binary embeds the GUID, so it is made from them)."""
+    md = files["modelDescription.xml"].decode()
+    assert f'guid="{guid}"' in md
+    blank = md.replace(f'guid="{guid}"', 'guid=""').encode()
+    if kind == "pythonfmu":
+        return blank, {k: v for k, v in files.items() if k != "modelDescription.xml"}
+    assert blank == files["modelDescription.xml"].replace(guid.encode(), b"")
+    return blank, {k: v.replace(guid.encode(), b"") for k, v in files.items()
+                   if k.startswith("sources/")}
+
+
+def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scenario_design,
                                                                 tmp_path, capsys):
-    first = built_fmus("fig12")
-    assert tbuild.main(["--scenario", "fig12", "--pythonfmu", "--out", str(tmp_path / "again")]) == 0
+    name, change = REBUILDS[fmu_build.name]
+    first = fmu_build.fmus(name)
+    assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag,
+                        "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
     for path in first.paths():
         again = tmp_path / "again" / path.name
         assert str(again) in printed
         assert again.read_bytes() == path.read_bytes(), path.name
+    assert read_model_description(tmp_path / "again" / first.controller_fmu.name).guid == \
+        first.controller_guid
     # the GUID is the hash of the content (model description without GUID + files)
-    entries = read_fmu(first.controller_fmu)
-    md = entries.pop("modelDescription.xml").decode()
-    assert f'guid="{first.controller_guid}"' in md
-    blank = md.replace(f'guid="{first.controller_guid}"', 'guid=""').encode()
-    assert content_guid(blank, entries) == first.controller_guid
+    for fmu, guid in ((first.controller_fmu, first.controller_guid),
+                      (first.plant_fmu, first.plant_guid)):
+        files = read_fmu(fmu)
+        assert content_guid(*guid_hash_inputs(fmu_build.name, files, guid)) == guid, fmu.name
+        if fmu_build.name == "native":
+            assert guid.encode() in files["sources/model_config.h"]
     # a different start value gives a different GUID
-    sc = load_scenario("fig12").with_overrides({"controller.kbar": 2.5})
-    other = tbuild.build_fmus(sc, tmp_path / "kbar", design=scenario_design("fig12"))
+    sc = load_scenario(name).with_overrides(change)
+    other = fmu_build.kind.builder(sc, tmp_path / "other", design=scenario_design(name))
     assert other.controller_guid != first.controller_guid
-    if other.runtime == first.runtime:  # (unless a source file changed in between)
+    if fmu_build.name == "native":
+        assert other.runtime == first.runtime == "native"
+    if other.runtime == first.runtime:  # (PythonFMU: unless a source file changed in between)
         assert other.plant_guid == first.plant_guid
 
 
@@ -244,27 +168,16 @@ def test_closed_loop_matches_simulate(extracted_fmus, scenario_run, name, T):
     p.close()
 
 
-CASES = [
-    ("kbar", {"kbar": 40.0}, {}, dict(smc={"kbar": 40.0})),
-    ("psi", {"psi": 0.05}, {}, dict(smc={"psi": 0.05})),
-    ("sigma-adaptation", {"adaptation": 2, "eps": 0.002, "mu": 0.6, "k0": 0.5}, {},
-     dict(smc={"adaptation": "sigma", "eps": 0.002, "mu": 0.6, "k0": 0.5})),
-    ("gain", {"K[1,2]": 3.0}, {}, "K"),
-    ("d1", {}, {"d1": -0.5}, dict(plant={"d1": -0.5})),
-    ("w_seed", {}, {"w_seed": 12345}, dict(plant={"w_seed": 12345})),
-]
-
-
 @pytest.mark.parametrize("label,cstart,pstart,change", CASES, ids=[c[0] for c in CASES])
 def test_start_values_change_the_result_as_the_library_predicts(
-        extracted_fmus, scenario_design, scenario_run, label, cstart, pstart, change):
+        fmu_build, scenario_design, scenario_run, label, cstart, pstart, change):
     name, T = "fig34", 0.3
     design = scenario_design(name)
     if change == "K":
         K = design.pdc.K.copy()
         K[0, 0, 1] = 3.0
         change = {"K": K}
-    c, p = open_pair(extracted_fmus, name, cstart, pstart)
+    c, p = fmu_build.open_pair(name, cstart, pstart)
     h = load_scenario(name).step
     got = run_loop(c, p, h, 0, round(T / h))
     ref = library(name, design, T, **change)
@@ -416,15 +329,10 @@ def test_two_instances_with_different_parameters_are_independent(extracted_fmus,
     n = round(T / h)
     a = open_pair(extracted_fmus, name, {"kbar": 40.0}, {"w_seed": 3}, tag="a")
     b = open_pair(extracted_fmus, name, {"psi": 0.02}, {"d2": -0.4}, tag="b")
-    rows = {"a": [], "b": []}
-    for k in range(n + 1):  # interleaved, one step of each in turn
-        for tag, (c, p) in (("a", a), ("b", b)):
-            rows[tag].append(run_loop(c, p, h, k, k)[0])
-            if k < n:
-                assert c.step(k * h, h) == 0 and p.step(k * h, h) == 0
-    np.testing.assert_allclose(np.array(rows["a"]), library(
+    rows = run_interleaved({"a": a, "b": b}, h, n)  # one step of each in turn
+    np.testing.assert_allclose(rows["a"], library(
         name, design, T, smc={"kbar": 40.0}, plant={"w_seed": 3}), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(np.array(rows["b"]), library(
+    np.testing.assert_allclose(rows["b"], library(
         name, design, T, smc={"psi": 0.02}, plant={"d2": -0.4}), rtol=0, atol=1e-9)
     for c, p in (a, b):
         c.close()
@@ -435,11 +343,11 @@ def test_two_instances_with_different_parameters_are_independent(extracted_fmus,
 # state, reset
 
 
-def test_state_save_restore_and_serialize(extracted_fmus):
+def test_state_save_restore_and_serialize(fmu_build):
     name = "fig34"
     h = load_scenario(name).step
     ks, ke = 500, 750  # save at t = 0.5 s, run on to 0.75 s
-    c, p = open_pair(extracted_fmus, name)
+    c, p = fmu_build.open_pair(name)
     run_loop(c, p, h, 0, ks - 1)
     assert c.step((ks - 1) * h, h) == 0 and p.step((ks - 1) * h, h) == 0
     states = [u.fmu.getFMUstate() for u in (c, p)]
@@ -450,24 +358,32 @@ def test_state_save_restore_and_serialize(extracted_fmus):
     again = run_loop(c, p, h, ks, ke)
     np.testing.assert_array_equal(again, first)
     # the serialized states, restored into fresh instances, continue identically
-    c2, p2 = open_pair(extracted_fmus, name, tag="fresh")
+    c2, p2 = fmu_build.open_pair(name, tag="fresh")
     for u, blob in zip((c2, p2), blobs):
         u.fmu.setFMUstate(u.fmu.deSerializeFMUstate(blob))
     np.testing.assert_array_equal(run_loop(c2, p2, h, ks, ke), first)
-    saved = json.loads(blobs[0])
-    assert saved["controller_state"]["n_steps"] == ks and saved["controller_state"]["k"] > 2.0
-    assert json.loads(blobs[1])["x"] == first[0, 1:4].tolist()
+    if fmu_build.name == "pythonfmu":  # the PythonFMU state is JSON
+        saved = json.loads(blobs[0])
+        assert saved["controller_state"]["n_steps"] == ks and saved["controller_state"]["k"] > 2.0
+        assert json.loads(blobs[1])["x"] == first[0, 1:4].tolist()
+    else:  # a native state of another FMU, or other bytes, is refused with a message
+        assert status_of(c2.fmu.deSerializeFMUstate, blobs[1]) == ERROR
+        assert "are not a state of this FMU" in c2.errors()[-1] or \
+               "a state of this FMU has" in c2.errors()[-1]
+        garbage = bytes(len(blobs[0]))
+        assert status_of(c2.fmu.deSerializeFMUstate, garbage) == ERROR
+        assert "the bytes are not a state of this FMU" in c2.errors()[-1]
     for u, s in zip((c, p), states):
         u.fmu.freeFMUstate(s)
     for u in (c, p, c2, p2):
         u.close()
 
 
-def test_reset_returns_to_the_initial_state(extracted_fmus, scenario_run):
+def test_reset_returns_to_the_initial_state(fmu_build, scenario_run):
     name, T = "fig34", 0.1
     h = load_scenario(name).step
     n = round(T / h)
-    c, p = open_pair(extracted_fmus, name)
+    c, p = fmu_build.open_pair(name)
     c.set({"kbar": 80.0, "psi": 0.5})
     p.set({"d1": 0.01})
     run_loop(c, p, h, 0, n)
@@ -475,8 +391,9 @@ def test_reset_returns_to_the_initial_state(extracted_fmus, scenario_run):
         u.fmu.reset()
         u.init()
     sc = load_scenario(name)
-    assert c.get(["kbar", "psi"]) == [sc.smc.kbar, sc.smc.psi]  # start values again
-    assert p.get(["d1"]) == [sc.plant_params.d1]
+    # start values again
+    assert c.get(["kbar", "psi"]) == [sc.smc.kbar, sc.smc.psi] == [sc.smc.kbar, 0.005]
+    assert p.get(["d1"]) == [sc.plant_params.d1] == [0.3]
     np.testing.assert_allclose(run_loop(c, p, h, 0, n), table(scenario_run(name, stop_time=T)),
                                rtol=0, atol=1e-9)
     c.close()
@@ -484,64 +401,75 @@ def test_reset_returns_to_the_initial_state(extracted_fmus, scenario_run):
 
 
 # ---------------------------------------------------------------------------
-# invalid input: error status, logged message, the host carries on
-
-
-CONTROLLER_ERRORS = [
-    ("psi<0", {"psi": -1.0}, r"psi must be finite and >= 0, got -1\.0"),
-    ("CB=0", {"C[2]": 0.0, "C[3]": 0.0}, r"C B\(p\) ranges over \[0\.0, 0\.0\]"),
-    ("gain nan", {"K[1,2]": math.nan}, r"parameter K\[1,2\] = nan is not allowed"),
-    ("gain inf", {"K[2,3]": math.inf}, r"parameter K\[2,3\] = inf is not allowed"),
-    ("adaptation", {"adaptation": 3},
-     r"adaptation = 3 is not allowed; allowed: 0 \(fixed\), 1 \(linear\), 2 \(sigma\)"),
-    ("surface", {"surface": -1}, r"surface = -1 is not allowed; allowed: 0 \(conventional\)"),
-]
+# invalid input: a refused call (fmi2Discard from PythonFMU, fmi2Error from the native
+# FMUs), a logged message, the host carries on
 
 
 @pytest.mark.parametrize("label,bad,pattern", CONTROLLER_ERRORS,
                          ids=[c[0] for c in CONTROLLER_ERRORS])
-def test_invalid_controller_parameters_are_reported_and_refused(extracted_fmus, label, bad,
+def test_invalid_controller_parameters_are_reported_and_refused(fmu_build, label, bad,
                                                                 pattern):
-    import re
-
-    fm = extracted_fmus("fig34")
-    c = Instance(fm["controller"], "bad").init(bad)
+    kind = fmu_build.kind
+    c = fmu_build.uninitialized("fig34", "controller", "bad")
+    c.fmu.setupExperiment(startTime=0.0)
+    c.fmu.enterInitializationMode()
+    c.set(bad)
+    assert status_of(c.fmu.exitInitializationMode) == kind.invalid_at_init
     assert any(re.search(pattern, m) for m in c.errors()), c.log
-    assert all(math.isnan(v) for v in c.get(["u", "sigma"]))  # outputs: NaN, with the message
-    assert c.step(0.0, 1e-3) == DISCARD
-    assert any("refused" in m and re.search(pattern, m) for m in c.errors())
+    fmu_build.assert_outputs_refused(c, ["u", "sigma"])  # outputs: NaN or an error
+    assert re.search(pattern, c.errors()[-1])              # with the message
+    assert c.step(0.0, 1e-3) == kind.refused_step
+    if kind.invalid_at_init == OK:  # initialized: the step is refused for the parameters
+        assert any("refused" in m and re.search(pattern, m) for m in c.errors())
+    else:                           # still in initialization mode
+        assert "refused: do_step before exit_initialization_mode" in c.errors()[-1]
     assert not any(s == FATAL for s, _, _ in c.log)
-    # the host carries on: a fresh instance works, and so does this one after a reset
+    # the host carries on: after a reset the start values work again
     c.fmu.reset()
     c.init()
     assert c.step(0.0, 1e-3) == 0 and math.isfinite(c.get(["u"])[0])
     c.close()
 
 
-def test_invalid_tunable_values_mid_run_and_recovery(extracted_fmus):
-    c, p = open_pair(extracted_fmus, "fig34")
+def test_invalid_tunable_values_mid_run_and_recovery(fmu_build):
+    kind = fmu_build.kind
+    c, p = fmu_build.open_pair("fig34")
     h = 1e-3
     run_loop(c, p, h, 0, 10)
     c.set({"K[1,2]": math.nan})
-    assert c.step(10 * h, h) == DISCARD
+    assert c.step(10 * h, h) == kind.refused_step
     assert any("K[1,2] = nan" in m for m in c.errors())
+    assert "refused: cannot step while the parameters are invalid" in c.errors()[-1]
+    fmu_build.assert_outputs_refused(c, ["u"])
     c.set({"K[1,2]": 1.5})
     assert c.step(10 * h, h) == 0  # same communication point: nothing was advanced
+    c.set({"psi": -0.5})
+    assert c.step(11 * h, h) == kind.refused_step
+    assert "psi must be finite and >= 0, got -0.5" in c.errors()[-1]
+    c.set({"psi": 0.005})
+    assert c.step(11 * h, h) == 0
     p.set({"w_amplitude": -1.0})
-    assert p.step(10 * h, h) == DISCARD
+    assert p.step(10 * h, h) == kind.refused_step
     assert any("w_amplitude must be >= 0, got -1.0" in m for m in p.errors())
     p.set({"w_amplitude": 0.05})
     assert p.step(10 * h, h) == 0
-    # a fixed parameter cannot change after initialization
-    c.set({"C[1]": 9.0})
+    # a fixed parameter cannot change after initialization; an output cannot be set
+    vr = c.vars["C[1]"].valueReference
+    assert status_of(c.fmu.setReal, [vr], [9.0]) == kind.refused_setter
     assert c.get(["C[1]"]) == [5.0]
-    assert any("C[1] is a fixed parameter" in m for m in c.errors())
+    assert "C[1] is a fixed parameter" in c.errors()[-1]
+    assert status_of(c.fmu.setReal, [c.vars["u"].valueReference], [1.0]) == kind.refused_setter
+    assert "u is an output and cannot be set" in c.errors()[-1]
+    if fmu_build.name == "native":
+        assert status_of(c.fmu.setReal, [999], [1.0]) == ERROR
+        assert "unknown Real value reference 999" in c.errors()[-1]
     c.close()
     p.close()
 
 
-def test_bad_communication_points_and_step_sizes(extracted_fmus):
-    c, p = open_pair(extracted_fmus, "fig34")
+def test_bad_communication_points_and_step_sizes(fmu_build):
+    kind = fmu_build.kind
+    c, p = fmu_build.open_pair("fig34")
     h = 1e-3
     run_loop(c, p, h, 0, 3)
     for u in (c, p):
@@ -549,7 +477,7 @@ def test_bad_communication_points_and_step_sizes(extracted_fmus):
                                (3 * h, -h, "h = -0.001 s is not allowed"),
                                (3 * h, math.nan, "h = nan s is not allowed"),
                                (5 * h, h, "does not continue the last step: expected t = 0.003")):
-            assert u.step(t, hh) == DISCARD
+            assert u.step(t, hh) == kind.refused_step
             assert pattern in u.errors()[-1], u.errors()
     # the loop carries on where it was
     rows = run_loop(c, p, h, 3, 6)
@@ -557,17 +485,37 @@ def test_bad_communication_points_and_step_sizes(extracted_fmus):
     assert not any(s == FATAL for u in (c, p) for s, _, _ in u.log)
     c.close()
     p.close()
+    # a step before initialization ends, and (native) past a stop time given to
+    # setupExperiment
+    q = fmu_build.uninitialized("fig34", "plant", "early")
+    assert q.step(0.0, h) == kind.refused_step
+    assert "do_step before exit_initialization_mode" in q.errors()[-1]
+    q.fmu.setupExperiment(startTime=0.0, stopTime=2 * h)
+    q.fmu.enterInitializationMode()
+    q.fmu.exitInitializationMode()
+    assert q.step(0.0, h) == 0 and q.step(h, h) == 0
+    if fmu_build.name == "native":
+        assert q.step(2 * h, h) == ERROR and "past the stop time" in q.errors()[-1]
+    q.close()
 
 
-def test_plant_divergence_and_bad_inputs_are_reported(extracted_fmus):
-    fm = extracted_fmus("fig34")
-    p = Instance(fm["plant"], "div").init()
+# what a step that makes the plant state non-finite reports, besides the kept state
+DIVERGED = {"pythonfmu": ["failed, the plant diverged"],
+            "native": ["plant state became non-finite",
+                       "the plant state is kept at [0.0, 0.0, -0.35]"]}
+
+
+def test_plant_divergence_and_bad_inputs_are_reported(fmu_build):
+    kind = fmu_build.kind
+    p = fmu_build.instance("fig34", "plant", "div")
     h = 1e-3
     p.set({"u": math.nan})
-    assert p.step(0.0, h) == DISCARD and "input u = nan is not finite" in p.errors()[-1]
+    assert p.step(0.0, h) == kind.refused_step and "input u = nan is not finite" in p.errors()[-1]
     p.set({"u": 1e308})  # (3 + cos x1) u overflows: the state becomes non-finite
-    assert p.step(0.0, h) == DISCARD
-    assert "failed, the plant diverged" in p.errors()[-1]
+    assert p.step(0.0, h) == kind.refused_step
+    assert "state is kept at [0.0, 0.0, -0.35]" in p.errors()[-1]
+    for text in DIVERGED[fmu_build.name]:
+        assert text in p.errors()[-1]
     assert p.get(X) == [0.0, 0.0, -0.35]  # the state is kept, never NaN
     p.set({"u": 0.0})
     assert p.step(0.0, h) == 0
@@ -576,20 +524,30 @@ def test_plant_divergence_and_bad_inputs_are_reported(extracted_fmus):
     for bad, text in (({"w_hold": 0.0}, "w_hold must be > 0 s"),
                       ({"internal_step": -1e-3}, "internal_step must be > 0 s"),
                       ({"x0[2]": math.inf}, "parameter x0[2] = inf is not allowed")):
-        q = Instance(fm["plant"], "badp").init(bad)
-        assert q.step(0.0, h) == DISCARD
+        q = fmu_build.uninitialized("fig34", "plant", "badp")
+        q.fmu.setupExperiment(startTime=0.0)
+        q.fmu.enterInitializationMode()
+        q.set(bad)
+        assert status_of(q.fmu.exitInitializationMode) == kind.invalid_at_init
+        assert q.step(0.0, h) == kind.refused_step
         assert any(text in m for m in q.errors()), q.log
-        q.close()
+        if kind.invalid_at_init == OK:
+            q.close()
+        else:
+            q.fmu.freeInstance()
 
 
-def test_controller_outside_the_tp_domain_is_reported(extracted_fmus):
-    fm = extracted_fmus("fig34")
-    c = Instance(fm["controller"], "dom").init()
+def test_controller_outside_the_tp_domain_and_bad_inputs_are_reported(fmu_build):
+    kind = fmu_build.kind
+    c = fmu_build.instance("fig34", "controller", "dom")
     c.set({"x[1]": 5.0})
-    assert math.isnan(c.get(["u"])[0])
+    fmu_build.assert_outputs_refused(c, ["u"])
     assert "outside the domain" in c.errors()[-1]
-    assert c.step(0.0, 1e-3) == DISCARD
-    c.set({"x[1]": 0.5})
+    assert c.step(0.0, 1e-3) == kind.refused_step
+    c.set({"x[1]": 0.5, "xd[2]": math.inf})
+    assert c.step(0.0, 1e-3) == kind.refused_step
+    assert "input xd[2] = inf is not finite" in c.errors()[-1]
+    c.set({"xd[2]": 0.0})
     assert c.step(0.0, 1e-3) == 0
     c.close()
 

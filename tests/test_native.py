@@ -8,9 +8,12 @@ both to round-off), the library objects (:class:`tpsmc.control.AdaptiveSMC`,
 and a C test host of our own (``tests/native_host/host.c``) that runs the FMUs
 in a process without Python.
 
-The invalid-input cases are those of ``tests/test_fmu.py`` (imported from
-there, so both builds are held to the same list); the native FMUs report them
-with fmi2Error where PythonFMU's binary can only return fmi2Discard or fmi2OK.
+The behaviour both builds share -- start values, reproducible builds and the
+content GUID, state save/restore, reset, every invalid-input case -- is tested
+once for both in ``tests/test_fmu.py`` (the tests that take ``fmu_build``; the
+native FMUs report a refused call with fmi2Error where PythonFMU's binary can
+only return fmi2Discard or fmi2OK).  This file holds what only the native build
+has.  Helpers and fixtures: ``tests/fmu_cases.py``, ``tests/conftest.py``.
 """
 
 import math
@@ -22,84 +25,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
+from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
+from fmu_cases import (COLS, ERROR, NO_NATIVE, OUT, X, Instance, library, open_pair,
+                       run_interleaved, run_loop, status_of, table)
 from tpsmc import fmu_variables as fv
 from tpsmc import native_build as nb
 from tpsmc.cosim import closed_loop
-from tpsmc.fmi_md import content_guid, read_fmu, write_fmu
+from tpsmc.fmi_md import read_fmu, write_fmu
 from tpsmc.scenario import load_scenario
 
-sys.path.insert(0, str(Path(__file__).parent))
-import test_fmu as pyfmu  # noqa: E402  (the PythonFMU tests: helpers and error cases)
+pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
 
-from test_fmu import COLS, OUT, X, Instance, library, run_loop, table  # noqa: E402
-
-pytestmark = pytest.mark.skipif(not nb.native_available(),
-                                reason="native FMUs need linux64 and a C compiler")
-
-ERROR, FATAL = 3, 4
 HOST_SRC = Path(__file__).parent / "native_host" / "host.c"
 SCENARIOS = ["fig12", "fig34", "fig56"]
 
 
 # ---------------------------------------------------------------------------
-# fixtures
+# helpers (the builds: the session fixtures native_fmus / native_extracted of conftest.py)
 
 
-@pytest.fixture(scope="module")
-def native_fmus(tmp_path_factory, scenario_design):
-    """``native_fmus(name) -> NativeBuildResult``, built once per module."""
-    builds = {}
-
-    def get(name):
-        if name not in builds:
-            out = tmp_path_factory.mktemp(f"native_{name}")
-            builds[name] = nb.build_native_fmus(load_scenario(name), out,
-                                                design=scenario_design(name))
-        return builds[name]
-
-    return get
-
-
-@pytest.fixture(scope="module")
-def native_extracted(tmp_path_factory, native_fmus):
-    """``native_extracted(name) -> {"controller": (dir, md), "plant": (dir, md)}``."""
-    cache = {}
-
-    def get(name):
-        if name not in cache:
-            res = native_fmus(name)
-            cache[name] = {
-                kind: (extract(path, unzipdir=tmp_path_factory.mktemp(f"nunzip_{name}_{kind}")),
-                       read_model_description(path))
-                for kind, path in (("controller", res.controller_fmu), ("plant", res.plant_fmu))}
-        return cache[name]
-
-    return get
-
-
-def open_pair(native_extracted, name, cstart=None, pstart=None, tag=""):
-    fm = native_extracted(name)
-    c = Instance(fm["controller"], f"nctrl{tag}").init(cstart)
-    p = Instance(fm["plant"], f"nplant{tag}").init(pstart)
-    return c, p
-
-
-def status_of(fn, *args):
-    """The FMI status of a call through fmpy (0 when it did not raise)."""
-    try:
-        fn(*args)
-    except FMICallException as exc:
-        return exc.status
-    return 0
-
-
-def cosim_table(result):
-    assert result.success, result.message
-    return np.column_stack([result.table[c] for c in COLS])
+def open_native_pair(native_extracted, name, cstart=None, pstart=None, tag=""):
+    return open_pair(native_extracted, name, cstart, pstart, tag=tag, prefix="n")
 
 
 # ---------------------------------------------------------------------------
@@ -113,9 +61,9 @@ def test_closed_loop_native_matches_pythonfmu_and_library(native_fmus, built_fmu
     T = 1.0
     sc = load_scenario(name)
     with closed_loop(native_fmus(name), sc) as cs:
-        nat = cosim_table(cs.run(stop_time=T))
+        nat = table(cs.run(stop_time=T))
     with closed_loop(built_fmus(name), sc) as cs:
-        py = cosim_table(cs.run(stop_time=T))
+        py = table(cs.run(stop_time=T))
     ref = table(scenario_run(name, stop_time=T))
     assert nat.shape == ref.shape == (round(T / sc.step) + 1, len(COLS))
     np.testing.assert_allclose(nat, py, rtol=0, atol=1e-9)
@@ -131,28 +79,10 @@ def test_other_communication_steps_match_the_library(native_extracted, scenario_
     """h below and above the internal step (1 and 3 RK4 substeps: ceil(2.5))."""
     name, T = "fig56", 0.5
     sc = load_scenario(name)
-    c, p = open_pair(native_extracted, name)
+    c, p = open_native_pair(native_extracted, name)
     got = run_loop(c, p, h, 0, round(T / h))
     ref = table(sc.simulate(h=h, stop_time=T, design=scenario_design(name)))
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
-    c.close()
-    p.close()
-
-
-@pytest.mark.parametrize("label,cstart,pstart,change", pyfmu.CASES, ids=[c[0] for c in pyfmu.CASES])
-def test_start_values_change_the_result_as_the_library_predicts(
-        native_extracted, scenario_design, scenario_run, label, cstart, pstart, change):
-    name, T = "fig34", 0.3
-    design = scenario_design(name)
-    if change == "K":
-        K = design.pdc.K.copy()
-        K[0, 0, 1] = 3.0
-        change = {"K": K}
-    c, p = open_pair(native_extracted, name, cstart, pstart)
-    h = load_scenario(name).step
-    got = run_loop(c, p, h, 0, round(T / h))
-    np.testing.assert_allclose(got, library(name, design, T, **change), rtol=0, atol=1e-9)
-    assert np.abs(got - table(scenario_run(name, stop_time=T))).max() > 1e-6
     c.close()
     p.close()
 
@@ -250,30 +180,6 @@ def test_binaries_link_only_libc_and_libm(native_extracted):
         assert sizes and sum(sizes.values()) <= 16, sizes
 
 
-def test_build_is_reproducible_and_the_guid_follows_the_content(native_fmus, scenario_design,
-                                                                tmp_path):
-    first = native_fmus("fig34")
-    again = nb.build_native_fmus(load_scenario("fig34"), tmp_path / "again",
-                                 design=scenario_design("fig34"))
-    for a, b in ((first.controller_fmu, again.controller_fmu),
-                 (first.plant_fmu, again.plant_fmu)):
-        assert Path(a).read_bytes() == Path(b).read_bytes()
-    assert first.controller_guid == again.controller_guid
-    # the GUID is the content hash of the model description and the sources, written
-    # with an empty GUID (the binary embeds the GUID, so it is made from them)
-    files = read_fmu(first.plant_fmu)
-    md = files["modelDescription.xml"].replace(first.plant_guid.encode(), b"")
-    srcs = {k: v.replace(first.plant_guid.encode(), b"") for k, v in files.items()
-            if k.startswith("sources/")}
-    assert content_guid(md, srcs) == first.plant_guid
-    assert first.plant_guid.encode() in files["sources/model_config.h"]
-    # a different design value changes the controller's GUID
-    other = nb.build_native_fmus(load_scenario("fig34").with_overrides({"controller.psi": 0.01}),
-                                 tmp_path / "other", design=scenario_design("fig34"))
-    assert other.controller_guid != first.controller_guid
-    assert other.plant_guid == first.plant_guid
-
-
 def test_sources_are_self_contained(native_fmus, tmp_path):
     """The FMU's sources/ compile on their own (no fmpy headers, no tpsmc): the
     documented gcc command."""
@@ -332,57 +238,7 @@ def test_build_preferred_is_native_when_available(scenario_design, tmp_path):
 
 
 # ---------------------------------------------------------------------------
-# state, reset, many instances
-
-
-def test_state_save_restore_and_serialize(native_extracted):
-    name = "fig34"
-    h = load_scenario(name).step
-    ks, ke = 500, 750
-    c, p = open_pair(native_extracted, name)
-    run_loop(c, p, h, 0, ks - 1)
-    assert c.step((ks - 1) * h, h) == 0 and p.step((ks - 1) * h, h) == 0
-    states = [u.fmu.getFMUstate() for u in (c, p)]
-    blobs = [u.fmu.serializeFMUstate(s) for u, s in zip((c, p), states)]
-    first = run_loop(c, p, h, ks, ke)
-    for u, s in zip((c, p), states):
-        u.fmu.setFMUstate(s)
-    np.testing.assert_array_equal(run_loop(c, p, h, ks, ke), first)
-    # serialized states restored into fresh instances continue identically
-    c2, p2 = open_pair(native_extracted, name, tag="fresh")
-    for u, blob in zip((c2, p2), blobs):
-        u.fmu.setFMUstate(u.fmu.deSerializeFMUstate(blob))
-    np.testing.assert_array_equal(run_loop(c2, p2, h, ks, ke), first)
-    # a state of another FMU is refused with a message
-    assert status_of(c2.fmu.deSerializeFMUstate, blobs[1]) == ERROR
-    assert "are not a state of this FMU" in c2.errors()[-1] or \
-           "a state of this FMU has" in c2.errors()[-1]
-    garbage = bytes(len(blobs[0]))
-    assert status_of(c2.fmu.deSerializeFMUstate, garbage) == ERROR
-    assert "the bytes are not a state of this FMU" in c2.errors()[-1]
-    for u, s in zip((c, p), states):
-        u.fmu.freeFMUstate(s)
-    for u in (c, p, c2, p2):
-        u.close()
-
-
-def test_reset_returns_to_the_initial_state(native_extracted, scenario_run):
-    name, T = "fig34", 0.1
-    h = load_scenario(name).step
-    n = round(T / h)
-    c, p = open_pair(native_extracted, name)
-    c.set({"kbar": 80.0, "psi": 0.5})
-    p.set({"d1": 0.0})
-    run_loop(c, p, h, 0, n)
-    for u in (c, p):
-        u.fmu.reset()
-        u.init()
-    assert c.get(["kbar", "psi"]) == [load_scenario(name).smc.kbar, 0.005]
-    assert p.get(["d1"]) == [0.3]
-    np.testing.assert_allclose(run_loop(c, p, h, 0, n), table(scenario_run(name, stop_time=T)),
-                               rtol=0, atol=1e-9)
-    c.close()
-    p.close()
+# many instances
 
 
 def test_instances_are_independent_and_coexist_with_pythonfmu(native_extracted, extracted_fmus,
@@ -393,151 +249,22 @@ def test_instances_are_independent_and_coexist_with_pythonfmu(native_extracted, 
     design = scenario_design(name)
     h = load_scenario(name).step
     n = round(T / h)
-    a = open_pair(native_extracted, name, {"kbar": 40.0}, {"w_seed": 3}, tag="a")
-    b = open_pair(native_extracted, name, {"psi": 0.02}, {"d2": -0.4}, tag="b")
-    py = pyfmu.open_pair(extracted_fmus, name, {"psi": 0.02}, {"d2": -0.4}, tag="py")
-    rows = {"a": [], "b": [], "py": []}
-    for k in range(n + 1):
-        for tag, (c, p) in (("a", a), ("b", b), ("py", py)):
-            rows[tag].append(run_loop(c, p, h, k, k)[0])
-            if k < n:
-                assert c.step(k * h, h) == 0 and p.step(k * h, h) == 0
-    np.testing.assert_allclose(np.array(rows["a"]), library(
+    a = open_native_pair(native_extracted, name, {"kbar": 40.0}, {"w_seed": 3}, tag="a")
+    b = open_native_pair(native_extracted, name, {"psi": 0.02}, {"d2": -0.4}, tag="b")
+    py = open_pair(extracted_fmus, name, {"psi": 0.02}, {"d2": -0.4}, tag="py")
+    rows = run_interleaved({"a": a, "b": b, "py": py}, h, n)
+    np.testing.assert_allclose(rows["a"], library(
         name, design, T, smc={"kbar": 40.0}, plant={"w_seed": 3}), rtol=0, atol=1e-9)
     ref_b = library(name, design, T, smc={"psi": 0.02}, plant={"d2": -0.4})
-    np.testing.assert_allclose(np.array(rows["b"]), ref_b, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(np.array(rows["py"]), np.array(rows["b"]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rows["b"], ref_b, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rows["py"], rows["b"], rtol=0, atol=1e-9)
     for c, p in (a, b, py):
         c.close()
         p.close()
 
 
 # ---------------------------------------------------------------------------
-# invalid input: fmi2Error, a logged message, the host carries on
-
-
-@pytest.mark.parametrize("label,bad,pattern", pyfmu.CONTROLLER_ERRORS,
-                         ids=[c[0] for c in pyfmu.CONTROLLER_ERRORS])
-def test_invalid_controller_parameters_are_reported_and_refused(native_extracted, label, bad,
-                                                                pattern):
-    fm = native_extracted("fig34")
-    c = Instance(fm["controller"], "bad")
-    c.fmu.setupExperiment(startTime=0.0)
-    c.fmu.enterInitializationMode()
-    c.set(bad)
-    assert status_of(c.fmu.exitInitializationMode) == ERROR
-    assert any(re.search(pattern, m) for m in c.errors()), c.log
-    assert status_of(c.get, ["u"]) == ERROR  # outputs: an error, with the message
-    assert re.search(pattern, c.errors()[-1])
-    assert c.step(0.0, 1e-3) == ERROR         # still in initialization mode
-    assert not any(s == FATAL for s, _, _ in c.log)
-    # the host carries on: after a reset the start values work again
-    c.fmu.reset()
-    c.init()
-    assert c.step(0.0, 1e-3) == 0 and math.isfinite(c.get(["u"])[0])
-    c.close()
-
-
-def test_invalid_tunable_values_mid_run_and_recovery(native_extracted):
-    c, p = open_pair(native_extracted, "fig34")
-    h = 1e-3
-    run_loop(c, p, h, 0, 10)
-    c.set({"K[1,2]": math.nan})
-    assert c.step(10 * h, h) == ERROR
-    assert any("K[1,2] = nan" in m for m in c.errors())
-    assert "refused: cannot step while the parameters are invalid" in c.errors()[-1]
-    assert status_of(c.get, ["u"]) == ERROR
-    c.set({"K[1,2]": 1.5})
-    assert c.step(10 * h, h) == 0  # same communication point: nothing was advanced
-    c.set({"psi": -0.5})
-    assert c.step(11 * h, h) == ERROR
-    assert "psi must be finite and >= 0, got -0.5" in c.errors()[-1]
-    c.set({"psi": 0.005})
-    assert c.step(11 * h, h) == 0
-    p.set({"w_amplitude": -1.0})
-    assert p.step(10 * h, h) == ERROR
-    assert any("w_amplitude must be >= 0, got -1.0" in m for m in p.errors())
-    p.set({"w_amplitude": 0.05})
-    assert p.step(10 * h, h) == 0
-    # a fixed parameter cannot change after initialization; an output cannot be set
-    vr = c.vars["C[1]"].valueReference
-    assert status_of(c.fmu.setReal, [vr], [9.0]) == ERROR
-    assert c.get(["C[1]"]) == [5.0]
-    assert "C[1] is a fixed parameter" in c.errors()[-1]
-    assert status_of(c.fmu.setReal, [c.vars["u"].valueReference], [1.0]) == ERROR
-    assert "u is an output and cannot be set" in c.errors()[-1]
-    assert status_of(c.fmu.setReal, [999], [1.0]) == ERROR
-    assert "unknown Real value reference 999" in c.errors()[-1]
-    c.close()
-    p.close()
-
-
-def test_bad_communication_points_and_step_sizes(native_extracted):
-    c, p = open_pair(native_extracted, "fig34")
-    h = 1e-3
-    run_loop(c, p, h, 0, 3)
-    for u in (c, p):
-        for t, hh, pattern in ((3 * h, 0.0, "h = 0.0 s is not allowed"),
-                               (3 * h, -h, "h = -0.001 s is not allowed"),
-                               (3 * h, math.nan, "h = nan s is not allowed"),
-                               (5 * h, h, "does not continue the last step: expected t = 0.003")):
-            assert u.step(t, hh) == ERROR
-            assert pattern in u.errors()[-1], u.errors()
-    rows = run_loop(c, p, h, 3, 6)
-    assert np.all(np.isfinite(rows))
-    assert not any(s == FATAL for u in (c, p) for s, _, _ in u.log)
-    c.close()
-    p.close()
-    # a step before initialization ends, and past a stop time given to setupExperiment
-    fm = native_extracted("fig34")
-    q = Instance(fm["plant"], "early")
-    assert q.step(0.0, h) == ERROR and "do_step before exit_initialization_mode" in q.errors()[-1]
-    q.fmu.setupExperiment(startTime=0.0, stopTime=2 * h)
-    q.fmu.enterInitializationMode()
-    q.fmu.exitInitializationMode()
-    assert q.step(0.0, h) == 0 and q.step(h, h) == 0
-    assert q.step(2 * h, h) == ERROR and "past the stop time" in q.errors()[-1]
-    q.close()
-
-
-def test_plant_divergence_and_bad_inputs_are_reported(native_extracted):
-    fm = native_extracted("fig34")
-    p = Instance(fm["plant"], "div").init()
-    h = 1e-3
-    p.set({"u": math.nan})
-    assert p.step(0.0, h) == ERROR and "input u = nan is not finite" in p.errors()[-1]
-    p.set({"u": 1e308})
-    assert p.step(0.0, h) == ERROR
-    assert "plant state became non-finite" in p.errors()[-1]
-    assert "the plant state is kept at [0.0, 0.0, -0.35]" in p.errors()[-1]
-    assert p.get(X) == [0.0, 0.0, -0.35]  # the state is kept, never NaN
-    p.set({"u": 0.0})
-    assert p.step(0.0, h) == 0
-    p.close()
-    for bad, text in (({"w_hold": 0.0}, "w_hold must be > 0 s"),
-                      ({"internal_step": -1e-3}, "internal_step must be > 0 s"),
-                      ({"x0[2]": math.inf}, "parameter x0[2] = inf is not allowed")):
-        q = Instance(fm["plant"], "badp")
-        q.fmu.setupExperiment(startTime=0.0)
-        q.fmu.enterInitializationMode()
-        q.set(bad)
-        assert status_of(q.fmu.exitInitializationMode) == ERROR
-        assert any(text in m for m in q.errors()), q.log
-        q.fmu.freeInstance()
-
-
-def test_controller_outside_the_tp_domain_and_bad_inputs(native_extracted):
-    fm = native_extracted("fig34")
-    c = Instance(fm["controller"], "dom").init()
-    c.set({"x[1]": 5.0})
-    assert status_of(c.get, ["u"]) == ERROR
-    assert "outside the domain" in c.errors()[-1]
-    assert c.step(0.0, 1e-3) == ERROR
-    c.set({"x[1]": 0.5, "xd[2]": math.inf})
-    assert c.step(0.0, 1e-3) == ERROR and "input xd[2] = inf is not finite" in c.errors()[-1]
-    c.set({"xd[2]": 0.0})
-    assert c.step(0.0, 1e-3) == 0
-    c.close()
+# an instance for another GUID
 
 
 def test_wrong_guid_is_refused_with_a_message(native_extracted):
@@ -568,7 +295,7 @@ def test_native_fmus_drop_into_the_ssp_export(native_fmus, built_fmus, scenario_
     for label, build in (("native", native_fmus(name)), ("pythonfmu", built_fmus(name))):
         path = export_closed_loop_ssp(build, sc, tmp_path / f"{label}.ssp",
                                       design=scenario_design(name))
-        runs[label] = cosim_table(simulate_closed_loop_ssp(path, sc, stop_time=T))
+        runs[label] = table(simulate_closed_loop_ssp(path, sc, stop_time=T))
     # FMPy's SSP loop records after each step: rows t_1 .. t_N
     assert runs["native"].shape == (round(T / sc.step), len(COLS))
     assert runs["native"][-1, 0] == pytest.approx(T, abs=1e-12)
@@ -749,6 +476,6 @@ def test_fmpy_compile_rebuilds_the_binary_from_the_sources(native_fmus, scenario
         assert f"binaries/linux64/{ident}.so" in read_fmu(dest)
         paths[kind] = dest
     with closed_loop(paths, load_scenario("fig34")) as cs:
-        got = cosim_table(cs.run(stop_time=0.5))
+        got = table(cs.run(stop_time=0.5))
     np.testing.assert_allclose(got, table(scenario_run("fig34", stop_time=0.5)), rtol=0,
                                atol=1e-9)
