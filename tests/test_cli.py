@@ -106,7 +106,7 @@ def test_simulate_ssp_engine(fmu_dir, tmp_path, capsys):
 
 
 def test_fmu_error_mid_run_fails_cleanly(fmu_dir, tmp_path, capsys):
-    # x3(0) = -30: x1 leaves the TP domain at t = 0.734 s and the controller FMU refuses
+    # x3(0) = -30: x1 leaves the TP domain at t = 0.885 s (Python engine: the same) and the controller FMU refuses
     # the step; a stale complete result of an earlier run must not survive
     (tmp_path / "fig34.csv").write_text("stale\n")
     (tmp_path / "fig34.png").write_bytes(b"stale")
@@ -114,13 +114,13 @@ def test_fmu_error_mid_run_fails_cleanly(fmu_dir, tmp_path, capsys):
                "--set", "plant.x0[3]=-30", "--fmus", str(fmu_dir)])
     assert rc == 1
     err = capsys.readouterr().err
-    assert "FMU instance 'controller'" in err and "fmi2DoStep" in err and "t = 0.734" in err
+    assert "FMU instance 'controller'" in err and "fmi2DoStep" in err and "t = 0.885" in err
     assert "outside the domain" in err  # the FMU's own log message
     assert "INCOMPLETE" in err and "fig34.partial.csv" in err
     assert not (tmp_path / "fig34.csv").exists() and not (tmp_path / "fig34.png").exists()
     sc = load_scenario("fig34").with_overrides({"stop_time": 1.0, "plant.x0[3]": -30.0})
     part = read_csv(tmp_path / "fig34.partial.csv")
-    assert part["time"][-1] == pytest.approx(0.734)
+    assert part["time"][-1] == pytest.approx(0.885)
     ref = sc.simulate()
     assert not ref.success and len(part) == len(ref.table) + 1  # + the row at the failing step
     for c in COLUMNS:

@@ -299,7 +299,7 @@ def test_closed_loop_reuse_matches_library_for_each_parameter(loop_fmus, scenari
 
 
 def test_closed_loop_failure_mid_run_keeps_the_rows_before(loop_fmus, scenario_design):
-    # x3(0) = -30 drives x1 out of the TP domain [-3, 3] at t = 0.734 s
+    # x3(0) = -30 drives x1 out of the TP domain [-3, 3] at t = 0.885 s
     from tpsmc.cosim import closed_loop
     sc = short("fig34", **{"plant.x0[3]": -30.0})
     ref = sc.simulate(design=scenario_design("fig34"))
@@ -309,10 +309,10 @@ def test_closed_loop_failure_mid_run_keeps_the_rows_before(loop_fmus, scenario_d
             cl.run()
     err = info.value
     assert err.instance == "controller" and err.call == "fmi2DoStep" and err.status == 2
-    assert err.time == pytest.approx(0.734, abs=1e-12)
+    assert err.time == pytest.approx(0.885, abs=1e-12)
     assert any("outside the domain" in m for m in err.messages)
     part = err.result
-    assert not part.success and part["time"][-1] == pytest.approx(0.734, abs=1e-12)
+    assert not part.success and part["time"][-1] == pytest.approx(0.885, abs=1e-12)
     n = len(ref.table)  # the library keeps the rows before the failing step
     assert_tables_close(part.table[:n], ref.table, ref.columns, 1e-12)
 

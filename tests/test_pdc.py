@@ -186,6 +186,148 @@ def test_closed_loop_decay_and_input_bound(paper_design):
 
 
 # --------------------------------------------------------------------------
+# damping floor: the conic-sector pole region (Chilali and Gahinet 1996)
+
+
+def sector_block(E, theta):
+    """[[sin (E + E^T), cos (E - E^T)], [cos (E^T - E), sin (E + E^T)]], written out here."""
+    st, ct = np.sin(theta), np.cos(theta)
+    return np.block([[st * (E + E.T), ct * (E - E.T)], [ct * (E.T - E), st * (E + E.T)]])
+
+
+def in_sector(eigs, zeta):
+    """Re < 0 and |Im| <= tan(theta) |Re|, theta = arccos(zeta): damping ratio >= zeta."""
+    tan_t = np.tan(np.arccos(zeta))
+    return bool(np.all(eigs.real < 0.0) and np.all(np.abs(eigs.imag) <= tan_t * np.abs(eigs.real)))
+
+
+@pytest.fixture(scope="module", params=sorted(SETTINGS))
+def damped_design(request):
+    kw = SETTINGS[request.param]
+    return kw, design_pdc(paper_vertices(), damping=0.7, **kw)
+
+
+def test_damping_vertex_eigenvalues_in_sector(damped_design):
+    """Independent check: the eigenvalues of every A_i - B_i K_i have damping >= 0.7."""
+    kw, d = damped_design
+    A, B = stacked()
+    assert d.damping == 0.7
+    for i in range(2):
+        eigs = np.linalg.eigvals(A[i] - B[i] @ d.K[i])
+        assert in_sector(eigs, 0.7), eigs
+        assert np.min(-eigs.real / np.abs(eigs)) >= 0.7
+    # frozen-parameter blended loop sum_ij w_i w_j (A_i - B_i K_j): also in the sector
+    for p in np.linspace(-3.0, 3.0, 13):
+        w = paper_weights(p)
+        G = sum(w[i] * w[j] * (A[i] - B[i] @ d.K[j]) for i in range(2) for j in range(2))
+        assert in_sector(np.linalg.eigvals(G), 0.7), p
+    # the undamped design does not meet the floor (Figs 3-6: damping ratio about 0.49)
+    if kw == SETTINGS["figs3-6"]:
+        ref = design_pdc(paper_vertices(), **kw)
+        assert not in_sector(np.linalg.eigvals(A[0] - B[0] @ ref.K[0]), 0.7)
+
+
+def test_damping_lmis_and_the_others_hold(damped_design):
+    kw, d = damped_design
+    alpha, gamma, phi = kw["alpha"], kw["gamma"], kw["phi"]
+    A, B = stacked()
+    K, X = d.K, d.X
+    assert set(d.margins) == {"X_posdef", "decay_vertex", "decay_pair", "damping_vertex",
+                              "damping_pair", "input_X", "input_M"}
+    assert all(v >= 0.0 for v in d.margins.values())
+    assert d.margins["damping_vertex"] > 0.0
+    # X > 0, 2 decay vertex, 1 decay pair, 2 damping vertex, 1 damping pair, input 1 + 2
+    assert d.n_lmis == 10
+    assert sorted({r["family"] for r in d.details}) == sorted(d.margins)
+    theta = np.arccos(0.7)
+    M = K @ X
+    E = [[A[i] @ X - B[i] @ M[j] for j in range(2)] for i in range(2)]
+    worst = min(-np.linalg.eigvalsh(sector_block(E[i][i], theta))[-1] for i in range(2))
+    assert worst > 0.0
+    assert d.margins["damping_vertex"] == pytest.approx(worst, rel=1e-9)
+    pair = -np.linalg.eigvalsh(sector_block(0.5 * (E[0][1] + E[1][0]), theta))[-1]
+    assert pair >= 0.0
+    assert d.margins["damping_pair"] == pytest.approx(pair, rel=1e-9)
+    # the decay and input LMIs, recomputed from K and X
+    P = np.linalg.inv(X)
+    for i in range(2):
+        G = A[i] - B[i] @ K[i]
+        assert np.linalg.eigvalsh(G.T @ P + P @ G + 2 * alpha * P)[-1] < 0.0
+        assert (K[i] @ X @ K[i].T).item() <= gamma ** 2
+    G = (A[0] - B[0] @ K[1]) + (A[1] - B[1] @ K[0])
+    assert np.linalg.eigvalsh(G.T @ P + P @ G + 4 * alpha * P)[-1] <= 0.0
+    assert np.linalg.eigvalsh(X)[0] >= phi ** 2
+    assert d.certified_rate >= alpha
+    assert d.input_gain_bound <= gamma / phi
+    # verify_pdc agrees and flags the undamped design
+    margins, _, failed = verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi,
+                                    pairs=d.pairs, damping=0.7)
+    assert failed == [] and margins == d.margins
+    if kw == SETTINGS["figs3-6"]:
+        ref = design_pdc(paper_vertices(), **kw)
+        _, _, failed = verify_pdc(A, B, ref.K, ref.X, alpha=alpha, pairs=ref.pairs,
+                                  damping=0.7)
+        assert failed == ["damping_vertex", "damping_pair"]
+
+
+def test_damping_none_is_bit_identical(paper_design):
+    kw, d = paper_design                                  # designed without the keyword
+    e = design_pdc(paper_vertices(), damping=None, **kw)
+    np.testing.assert_array_equal(e.K, d.K)
+    np.testing.assert_array_equal(e.X, d.X)
+    assert e.margins == d.margins and e.details == d.details
+    assert d.damping is None and "damping_vertex" not in d.margins
+
+
+def test_damping_serialization_round_trip(damped_design):
+    _, d = damped_design
+    data = json.loads(json.dumps(d.to_dict(), allow_nan=False))
+    assert data["damping"] == 0.7
+    e = PDCDesign.from_dict(data)
+    assert e.damping == 0.7 and e.margins == d.margins and e.details == d.details
+    np.testing.assert_array_equal(e.K, d.K)
+    # a dict written before the field existed reads as "no damping floor"
+    old = {k: v for k, v in data.items() if k != "damping"}
+    assert PDCDesign.from_dict(old).damping is None
+    assert PDCDesign.from_dict({**data, "damping": None}).to_dict()["damping"] is None
+
+
+def test_damping_infeasible_names_the_family():
+    # a lightly damped mode (-0.1 +- 1j, damping 0.0995) that the input cannot move
+    osc = [(np.array([[-0.1, 1.0], [-1.0, -0.1]]), np.zeros((2, 1)))]
+    design_pdc(osc, alpha=0.05, damping=0.05)             # below its damping: feasible
+    with pytest.raises(InfeasibleDesignError,
+                       match=r"failed in the damping \(pole-region\) LMIs.*decay-rate LMIs "
+                             r"alone are feasible.*Relax: lower damping") as exc:
+        design_pdc(osc, alpha=0.05, damping=0.5)
+    assert exc.value.family == "damping" and exc.value.suggestion == "lower damping"
+    with pytest.raises(InfeasibleDesignError, match=r"damping \(pole-region\)") as exc:
+        design_pdc(osc, alpha=0.05, gamma=1.0, phi=0.5, damping=0.5)
+    assert exc.value.family == "damping"
+
+
+def test_damping_with_tight_input_constraint_names_the_input_family():
+    """Paper vertices: damping 0.999 is reachable, but not with gamma / phi = 10."""
+    design_pdc(paper_vertices(), alpha=1.0, damping=0.999)
+    with pytest.raises(InfeasibleDesignError,
+                       match=r"failed in the input constraint.*decay-rate and damping LMIs "
+                             r"alone are feasible at alpha = 1.0, damping = 0.999.*"
+                             r"lower damping") as exc:
+        design_pdc(paper_vertices(), damping=0.999, **SETTINGS["figs3-6"])
+    assert exc.value.family == "input"
+    assert "lower damping" in exc.value.suggestion
+
+
+@pytest.mark.parametrize("value", [0, 0.0, 1, 1.0, -0.5, float("nan"), float("inf"), "0.7",
+                                   True])
+def test_damping_validation(value):
+    with pytest.raises(DomainError,
+                       match=r"damping must be a real number in the open interval \(0, 1\).*"
+                             r"got " + repr(value).replace("(", r"\(").replace(".", r"\.")):
+        design_pdc(paper_vertices(), alpha=1.0, damping=value)
+
+
+# --------------------------------------------------------------------------
 # infeasibility, determinism, solvers
 
 

@@ -35,7 +35,12 @@ def test_scenarios_carry_the_papers_parameters(name):
     for key in ("C", "k0", "kbar", "psi", "eps", "mu", "surface", "adaptation"):
         if key in want:
             assert getattr(sc.smc, key) == want[key], key
-    assert sc.pdc == {"alpha": want["alpha"], "gamma": want["gamma"], "phi": want["phi"]}
+    pdc = {"alpha": want["alpha"], "gamma": want["gamma"], "phi": want["phi"]}
+    if name != "fig12":
+        # our choice, not the paper's (which prints no gains): a damping-ratio floor of
+        # 0.7 reproduces Fig 3's state range [-0.35, 0.1] (docs/reproduction.md)
+        pdc["damping"] = 0.7
+    assert sc.pdc == pdc
     p = sc.plant_params
     assert p.x0 == (0.0, 0.0, -0.35)
     assert (p.d1, p.d2, p.d3, p.db) == (0.3, 0.2, 0.4, 1.0)
@@ -75,7 +80,11 @@ def test_design_is_the_papers_tp_model_and_a_verified_pdc(name, scenario_design)
     assert pdc.input_gain_bound <= sc.pdc["gamma"] / sc.pdc["phi"] * (1 + 1e-6)
     # the closed-loop vertex matrices decay at least at alpha
     for i in range(2):
-        assert np.linalg.eigvals(A[i] - B[i] @ pdc.K[i]).real.max() <= -sc.pdc["alpha"] + 1e-6
+        eigs = np.linalg.eigvals(A[i] - B[i] @ pdc.K[i])
+        assert eigs.real.max() <= -sc.pdc["alpha"] + 1e-6
+        if "damping" in sc.pdc:  # and have damping ratio >= the floor
+            assert np.min(-eigs.real / np.abs(eigs)) >= sc.pdc["damping"]
+    assert pdc.damping == sc.pdc.get("damping")
 
 
 def test_design_is_deterministic_and_cached(scenario_design):
@@ -92,7 +101,13 @@ def test_design_is_deterministic_and_cached(scenario_design):
     assert g51.design_key() != a.design_key()
     d51 = g51.design()
     assert d51 is not da
-    np.testing.assert_allclose(d51.pdc.K, da.pdc.K, atol=1e-6)   # affine model: any grid
+    # affine model: the same vertices for any grid ...
+    np.testing.assert_allclose(d51.model.vertex_matrices()[0], da.model.vertex_matrices()[0],
+                               rtol=0, atol=1e-12)
+    # ... so the same gains, up to the solver's precision: with the damping sector Clarabel
+    # stops at a relative gap of about 1e-7 ("optimal_inaccurate"), which leaves the gains
+    # reproducible to about 1e-5 under round-off changes of the vertices (tpsmc.pdc notes)
+    np.testing.assert_allclose(d51.pdc.K, da.pdc.K, atol=1e-4)
     assert a.with_overrides({"pdc.alpha": 0.5}).design().pdc.alpha == 0.5
 
 
@@ -269,6 +284,10 @@ def test_override_names_cover_the_fields():
     ({"tp.hull": 3}, r"\[tp\] hull must be a string"),
     ({"pdc.alpha": -1.0}, r"\[pdc\] alpha must be a finite real number >= 0, got -1.0"),
     ({"pdc.gamma": math.inf}, r"\[pdc\] gamma must be a finite real number > 0, got inf"),
+    ({"pdc.damping": 1.0}, r"\[pdc\] damping must be a real number in the open interval "
+                           r"\(0, 1\) \(a damping-ratio floor\), got 1.0"),
+    ({"pdc.damping": 0}, r"\[pdc\] damping must be a real number in the open interval"),
+    ({"pdc.damping": "high"}, r"\[pdc\] damping must be a real number.*got 'high'"),
     ({3: 1.0}, r"override name must be a string, got 3"),
 ])
 def test_bad_overrides_are_clear_errors(overrides, match):
@@ -301,6 +320,18 @@ def test_bad_scenario_data_are_clear_errors(edit, match):
     edit(d)
     with pytest.raises(ScenarioError, match=match):
         Scenario.from_dict(d)
+
+
+def test_pdc_damping_key():
+    sc = load_scenario("fig34")
+    assert sc.pdc["damping"] == 0.7 and sc.design().pdc.damping == 0.7
+    assert "pdc.damping" in sc.override_names()
+    other = sc.with_overrides({"pdc.damping": 0.6})
+    assert other.pdc["damping"] == 0.6 and other.design_key() != sc.design_key()
+    assert Scenario.from_toml(sc.to_toml()) == sc
+    d = _base()
+    del d["pdc"]["damping"]
+    assert "damping" not in Scenario.from_dict(d).pdc
 
 
 def test_zero_reference_means_none_and_pdc_without_input_constraint():

@@ -37,7 +37,7 @@ class InfeasibleDesignError(TPSMCError, ValueError):
     ----------
     family : str or None
         The constraint family that failed: ``"decay"`` (Theorem 2) or
-        ``"input"`` (Theorem 3).
+        ``"input"`` (Theorem 3) or ``"damping"`` (the optional pole region).
     suggestion : str or None
         What to relax, e.g. ``"lower alpha"``.
     """

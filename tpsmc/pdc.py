@@ -17,9 +17,54 @@ vertex) such that, with ``L_i(X, M) = X A_i^T + A_i X - M^T B_i^T - B_i M``,
 
       phi^2 I <= X,    [[X, M_i^T], [M_i, gamma^2 I]] >= 0
 
+* damping floor ``zeta`` (optional pole region, Chilali and Gahinet 1996): the
+  conic sector of half-angle ``theta = arccos(zeta)`` around the negative real
+  axis, with ``E = A_i X - B_i M_i`` on every vertex (strict) and
+  ``E = (A_i X - B_i M_s + A_s X - B_s M_i) / 2`` on every overlapping pair
+  (non-strict)::
+
+      [[sin(theta) (E + E^T),  cos(theta) (E - E^T)],
+       [cos(theta) (E^T - E),  sin(theta) (E + E^T)]] < 0
+
 The gains are ``K_i = M_i X^-1`` and the equivalent control is
 ``u_eq = -(sum_i w_i K_i) x``, so ``V = x^T X^-1 x`` decays at least as
 ``exp(-2 alpha t)`` and, for ``||x(0)|| <= phi``, ``||u_eq(t)|| <= gamma``.
+
+What the damping floor guarantees
+---------------------------------
+The sector LMI with ``E = G X`` holds for some ``X > 0`` if and only if every
+eigenvalue ``lambda`` of ``G`` lies in the open sector
+``Re lambda < 0, |Im lambda| < tan(theta) |Re lambda|``, i.e. has damping
+ratio ``> zeta`` (Chilali and Gahinet 1996, LMI regions).  With one common
+``X`` for all vertices and pairs it is a *sufficient* condition, more
+conservative than the sector alone.  It guarantees:
+
+* every vertex closed-loop matrix ``A_i - B_i K_i`` has its eigenvalues in
+  the sector;
+* the LMI is affine in ``E``, and the frozen-parameter closed loop
+  ``G(p) = sum_i sum_j w_i w_j (A_i - B_i K_j)`` has ``G(p) X`` equal to the
+  convex combination ``sum_i w_i^2 E_ii + sum_{i<s} 2 w_i w_s E_is`` of the
+  vertex and pair matrices above (non-overlapping pairs have ``w_i w_s = 0``),
+  so for every *frozen* ``p`` the eigenvalues of ``G(p)`` lie in the sector
+  (the open one: the vertex LMIs are strict and ``sum_i w_i^2 > 0``).  For
+  the time-varying LPV system this is a frozen-parameter statement, not a
+  bound on the transient: stability and the decay rate come
+  from the decay LMIs (the common Lyapunov function), the damping floor only
+  shapes the frozen-parameter poles.
+
+The sector LMI is imposed at the slightly smaller half-angle
+``theta_d = (1 - DAMPING_MARGIN_REL) theta``.  Because the vertex decay LMI
+makes ``E + E^T <= -2 rate X``, the sector LMI at ``theta`` then holds with
+margin ``2 rate lambda_min(X) sin(theta - theta_d) / cos(theta_d) > 0``
+whatever the solver's accuracy (the same device as the decay margin).
+
+Precision: the sector blocks are real 2n x 2n forms of complex Hermitian
+n x n matrices, so every eigenvalue is doubled, and at the optimum the active
+ones are doubled zeros.  Clarabel then usually stops at a relative gap of about
+1e-7 instead of 1e-8 (status ``optimal_inaccurate``; no solver setting we tried
+changes that).  The solution is verified like any other, but the damped gains
+are reproducible only to about 1e-5 - 1e-4 (absolute, gains of order 1) under round-off
+changes of the vertex matrices, against 1e-6 or better without ``damping``.
 
 Objective (our decision, SPEC section 3 leaves it open)
 -------------------------------------------------------
@@ -66,6 +111,10 @@ how far it is from being violated, in the LMI's own units (those of ``X``):
 * ``decay_vertex``: ``-lambda_max(L_i(X, M_i) + 2 alpha X)``; strict, ``> tol``;
 * ``decay_pair``: ``-lambda_max(L_i(X, M_s) + L_s(X, M_i) + 4 alpha X)``;
   ``>= -tol``;
+* ``damping_vertex``: ``-lambda_max(S_theta(A_i X - B_i M_i))`` (the sector
+  block above); strict, ``> tol``;
+* ``damping_pair``: ``-lambda_max(S_theta((A_i X - B_i M_s + A_s X - B_s M_i) / 2))``;
+  ``>= -tol``;
 * ``input_X``: ``lambda_min(X - phi^2 I)``; ``>= -tol``;
 * ``input_M``: ``lambda_min([[X, M_i^T], [M_i, gamma^2 I]])``; ``>= -tol``;
 
@@ -78,6 +127,9 @@ References
 G. Zhao, K. Sun, H. Li, The Scientific World Journal 2013, 726963, Theorems 2-3.
 K. Tanaka, H. O. Wang, *Fuzzy Control Systems Design and Analysis*, Wiley 2001,
 chapter 3 (decay rate and input constraint LMIs).
+M. Chilali, P. Gahinet, H-infinity design with pole placement constraints: an
+LMI approach, IEEE Trans. Automatic Control 41(3), 358-367, 1996 (LMI regions,
+the conic sector).
 """
 
 from __future__ import annotations
@@ -86,6 +138,7 @@ import itertools
 import math
 import numbers
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -95,7 +148,8 @@ from .errors import DimensionError, DomainError, InfeasibleDesignError
 
 __all__ = [
     "PDCDesign", "design_pdc", "overlapping_pairs", "verify_pdc",
-    "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS", "INPUT_MARGIN_REL", "VERIFY_RTOL",
+    "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS", "INPUT_MARGIN_REL", "DAMPING_MARGIN_REL",
+    "VERIFY_RTOL",
     "OVERLAP_TOL", "DEFAULT_SOLVERS", "SCS_SETTINGS",
 ]
 
@@ -106,6 +160,9 @@ DECAY_MARGIN_REL = 0.01
 DECAY_MARGIN_ABS = 1e-3
 #: Relative tightening of ``phi^2 I <= X`` and ``eta_i <= gamma^2``.
 INPUT_MARGIN_REL = 1e-6
+#: Relative tightening of the damping sector: imposed at the half-angle
+#: ``(1 - DAMPING_MARGIN_REL) arccos(damping)``.
+DAMPING_MARGIN_REL = 0.01
 #: Verification tolerance, relative to a norm bound of each LMI's terms.  The
 #: LMIs are evaluated from the recomputed K and X, so the only error left is
 #: floating-point rounding (about ``n * 1e-16`` relative): 1e-10 is generous.
@@ -117,8 +174,9 @@ DEFAULT_SOLVERS = ("CLARABEL", "SCS")
 #: SCS settings: its default accuracy (1e-4) can return slightly infeasible points.
 SCS_SETTINGS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 50_000}
 
-_FAMILIES = ("X_posdef", "decay_vertex", "decay_pair", "input_X", "input_M")
-_STRICT = frozenset({"X_posdef", "decay_vertex"})
+_FAMILIES = ("X_posdef", "decay_vertex", "decay_pair", "damping_vertex", "damping_pair",
+             "input_X", "input_M")
+_STRICT = frozenset({"X_posdef", "decay_vertex", "damping_vertex"})
 _ACCEPTED_STATUS = ("optimal", "optimal_inaccurate")
 _FORMAT = "tpsmc.pdc/1"
 _OPTIONAL_FLOATS = ("design_rate", "certified_rate", "input_gain_bound", "solve_time",
@@ -147,6 +205,9 @@ class PDCDesign:
         ``M_i = K_i X`` (recomputed from K and X, as verified).
     alpha, gamma, phi : float (gamma, phi may be None)
         The requested decay rate and input constraint.
+    damping : float or None
+        The requested damping floor zeta (conic-sector pole region of
+        half-angle ``arccos(zeta)``), None when not imposed.
     solver : str
         The cvxpy solver whose solution was accepted.
     status : str
@@ -156,7 +217,8 @@ class PDCDesign:
         docstring); ``eta_i >= max ||K_i x||^2`` over ``x^T X^-1 x <= 1``.
     margins : dict of str to float
         Worst margin per LMI family (``"X_posdef"``, ``"decay_vertex"``,
-        ``"decay_pair"``, ``"input_X"``, ``"input_M"``; families that were not
+        ``"decay_pair"``, ``"damping_vertex"``, ``"damping_pair"``,
+        ``"input_X"``, ``"input_M"``; families that were not
         imposed are absent).  ``>= 0`` means satisfied; see the module docstring.
     pairs : tuple of (int, int)
         Vertex pairs ``i < s`` whose pair LMI was imposed.
@@ -189,6 +251,7 @@ class PDCDesign:
     margins: dict
     pairs: tuple
     details: tuple = ()
+    damping: float | None = None
     design_rate: float = math.nan
     certified_rate: float = math.nan
     input_gain_bound: float = math.nan
@@ -242,7 +305,7 @@ class PDCDesign:
         return np.tensordot(w, self.K, axes=([-1], [0]))
 
     def to_dict(self) -> dict:
-        """JSON-able dict: lists and floats; None for ``gamma``/``phi`` when absent
+        """JSON-able dict: lists and floats; None for ``gamma``/``phi``/``damping`` when absent
         and for an unknown (NaN) optional figure such as ``solver_time``."""
         return {
             "format": _FORMAT,
@@ -254,6 +317,7 @@ class PDCDesign:
             "details": [{"family": d["family"], "index": list(d["index"]),
                          "margin": float(d["margin"]), "tol": float(d["tol"])}
                         for d in self.details],
+            "damping": self.damping,
             **{k: _nan_to_none(getattr(self, k)) for k in _OPTIONAL_FLOATS},
         }
 
@@ -272,6 +336,7 @@ class PDCDesign:
             raise DomainError(f"PDC design dict lacks the keys {missing}")
         opt = {k: math.nan if data[k] is None else data[k]
                for k in _OPTIONAL_FLOATS if k in data}
+        damping = data.get("damping")
         details = tuple({"family": d["family"], "index": tuple(int(i) for i in d["index"]),
                          "margin": float(d["margin"]), "tol": float(d["tol"])}
                         for d in data.get("details", ()))
@@ -283,6 +348,7 @@ class PDCDesign:
             solver=str(data["solver"]), status=str(data["status"]),
             objective=float(data["objective"]), margins=dict(data["margins"]),
             pairs=tuple(tuple(p) for p in data["pairs"]), details=details,
+            damping=None if damping is None else float(damping),
             **{k: float(v) for k, v in opt.items()})
 
 
@@ -372,6 +438,18 @@ def _check_scalar(name: str, value, *, positive: bool) -> float:
     if not ok:
         allowed = "finite and > 0" if positive else "finite and >= 0"
         raise DomainError(f"{name} must be {allowed}; got {value!r}")
+    return v
+
+
+def _check_damping(value) -> float | None:
+    if value is None:
+        return None
+    allowed = "a real number in the open interval (0, 1) (a damping-ratio floor zeta), or None"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise DomainError(f"damping must be {allowed}; got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and 0.0 < v < 1.0):
+        raise DomainError(f"damping must be {allowed}; got {value!r}")
     return v
 
 
@@ -490,8 +568,20 @@ def _sym_basis(n: int) -> np.ndarray:
     return E
 
 
-def _build(A, B, rate: float, pairs, ratio2: float | None, objective: str):
-    """The normalized SDP (X >= I); ratio2 = (gamma / phi)^2 or None.
+def _sector(E: np.ndarray, sin_t: float, cos_t: float) -> np.ndarray:
+    """Conic-sector block of Chilali and Gahinet for ``E`` of shape (..., n, n)::
+
+        [[sin_t (E + E^T), cos_t (E - E^T)], [cos_t (E^T - E), sin_t (E + E^T)]]
+    """
+    Et = np.swapaxes(E, -1, -2)
+    sym, skew = sin_t * (E + Et), cos_t * (E - Et)
+    return np.concatenate([np.concatenate([sym, skew], axis=-1),
+                           np.concatenate([-skew, sym], axis=-1)], axis=-2)
+
+
+def _build(A, B, rate: float, pairs, ratio2: float | None, objective: str, sector=None):
+    """The normalized SDP (X >= I); ratio2 = (gamma / phi)^2 or None; sector =
+    ``(sin theta_d, cos theta_d)`` of the damping sector, or None.
 
     The LMIs are affine in ``z = [x, vec M_0, ..., vec M_{r-1}, eta]`` (``x``: the
     coordinates of X in :func:`_sym_basis`).  Their coefficient matrices are
@@ -548,6 +638,15 @@ def _build(A, B, rate: float, pairs, ratio2: float | None, objective: str):
     for i, s in pairs:                                                    # -(pair + 4 rate X)
         add_block(n, [(-(GX[i] + GX[s] + 4.0 * rate * GI), col_x),
                       (GM[i], col_m(s)), (GM[s], col_m(i))], zero_n)
+    if sector is not None:                                                # -S(A X - B M) >= 0
+        SX = [vecs(_sector(A[i] @ EX, *sector)) for i in range(r)]
+        SM = [vecs(_sector(B[i] @ EM, *sector)) for i in range(r)]
+        zero_2n = np.zeros((2 * n, 2 * n))
+        for i in range(r):
+            add_block(2 * n, [(-SX[i], col_x), (SM[i], col_m(i))], zero_2n)
+        for i, s in pairs:                                                # E = (E_is + E_si) / 2
+            add_block(2 * n, [(-0.5 * (SX[i] + SX[s]), col_x),
+                              (0.5 * SM[i], col_m(s)), (0.5 * SM[s], col_m(i))], zero_2n)
     d = n + m
     big = np.zeros((nx, d, d))
     big[:, :n, :n] = EX
@@ -592,13 +691,23 @@ def _build(A, B, rate: float, pairs, ratio2: float | None, objective: str):
 
 
 def _solve(problem, name: str) -> tuple[str, float, str]:
-    """Solve; returns (status, seconds, error message or '')."""
+    """Solve; returns (status, seconds, error message or '').
+
+    cvxpy's "Solution may be inaccurate" warning is silenced: the status is
+    returned ("optimal_inaccurate") and every solution is verified afterwards,
+    which is what decides.  (Clarabel stops just short of its 1e-8 gap
+    tolerance on some damping-sector problems, whose 2n x 2n blocks have
+    doubled eigenvalues.)
+    """
     import cvxpy as cp
 
     opts = dict(SCS_SETTINGS) if name == "SCS" else {}
     t0 = time.perf_counter()
     try:
-        problem.solve(solver=name, **opts)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate",
+                                    category=UserWarning)
+            problem.solve(solver=name, **opts)
     except cp.error.SolverError as exc:
         return "solver_error", time.perf_counter() - t0, str(exc)
     return str(problem.status), time.perf_counter() - t0, ""
@@ -616,7 +725,8 @@ def _lmin(S) -> float:
     return float(np.linalg.eigvalsh(0.5 * (S + S.T))[0])
 
 
-def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=()) -> tuple:
+def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=(),
+               damping=None) -> tuple:
     """Evaluate every LMI of SPEC section 3 at ``(X, M_i = K_i X)``.
 
     Parameters
@@ -627,6 +737,9 @@ def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=()) -> t
     X : 2D array, shape (n, n)
     alpha, gamma, phi : float
     pairs : sequence of (int, int)
+    damping : float, optional
+        Damping floor zeta in (0, 1): also evaluate the sector LMIs of
+        half-angle ``arccos(zeta)`` (families ``damping_vertex``, ``damping_pair``).
 
     Returns
     -------
@@ -661,6 +774,9 @@ def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=()) -> t
         E = A[i] @ X - B[i] @ M[j]
         return E + E.T
 
+    def E(i, j):
+        return A[i] @ X - B[i] @ M[j]
+
     add("X_posdef", (), _lmin(X), nX)
     for i in range(len(A)):
         add("decay_vertex", (i,), -_lmax(L(i, i) + 2 * alpha * X),
@@ -668,6 +784,15 @@ def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=()) -> t
     for i, s in pairs:
         add("decay_pair", (i, s), -_lmax(L(i, s) + L(s, i) + 4 * alpha * X),
             2 * nX * (nA[i] + nA[s] + 2 * alpha) + 2 * (nBM[i][s] + nBM[s][i]))
+    if damping is not None:
+        theta = math.acos(damping)
+        st, ct = math.sin(theta), math.cos(theta)
+        for i in range(len(A)):
+            add("damping_vertex", (i,), -_lmax(_sector(E(i, i), st, ct)),
+                2 * (st + ct) * (nX * nA[i] + nBM[i][i]))
+        for i, s in pairs:
+            add("damping_pair", (i, s), -_lmax(_sector(0.5 * (E(i, s) + E(s, i)), st, ct)),
+                (st + ct) * (nX * (nA[i] + nA[s]) + nBM[i][s] + nBM[s][i]))
     if gamma is not None:
         add("input_X", (), _lmin(X - phi ** 2 * np.eye(n)), max(nX, phi ** 2))
         for i in range(len(A)):
@@ -715,7 +840,7 @@ def _input_gain_bound(K, X) -> float:
 # design
 
 
-def _attempt(A, B, rate, pairs, ratio2, scale, objective, solvers, check):
+def _attempt(A, B, rate, pairs, ratio2, scale, objective, solvers, check, sector=None):
     """Try the solvers in turn; returns (accepted or None, log of attempts).
 
     ``check(K, X)`` -> list of failed families.  An accepted attempt is a dict
@@ -725,7 +850,7 @@ def _attempt(A, B, rate, pairs, ratio2, scale, objective, solvers, check):
     log = []
     for name in solvers:
         t0 = time.perf_counter()
-        problem, values = _build(A, B, rate, pairs, ratio2, objective)
+        problem, values = _build(A, B, rate, pairs, ratio2, objective, sector)
         status, seconds, err = _solve(problem, name)
         entry = {"solver": name, "status": status, "time": time.perf_counter() - t0,
                  "error": err, "failed": []}
@@ -767,7 +892,7 @@ def _log_text(log) -> str:
 
 
 def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
-               pairs="overlap") -> PDCDesign:
+               pairs="overlap", damping=None) -> PDCDesign:
     """Design PDC gains by the decay-rate (and input-constraint) LMIs.
 
     Parameters
@@ -790,6 +915,11 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
         Vertex pairs whose pair LMI is imposed.  ``"overlap"``: for a TP model,
         the pairs whose weights overlap (:func:`overlapping_pairs`); for plain
         vertices, all pairs.
+    damping : float, optional
+        Damping-ratio floor zeta in (0, 1): impose the conic-sector pole
+        region of half-angle ``arccos(zeta)`` (Chilali and Gahinet 1996) on
+        every vertex closed-loop matrix and every imposed pair (see the module
+        docstring for what it guarantees).  None (default): no pole region.
 
     Returns
     -------
@@ -800,7 +930,7 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
     ------
     InfeasibleDesignError
         No verified solution; the message names the failing constraint family
-        (decay rate or input constraint) and what to relax.
+        (decay rate, damping or input constraint) and what to relax.
     DimensionError, DomainError
         Invalid arguments (both are ValueError).
 
@@ -827,8 +957,13 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
     if gamma is not None:
         gamma = _check_scalar("gamma", gamma, positive=True)
         phi = _check_scalar("phi", phi, positive=True)
+    damping = _check_damping(damping)
     pair_list = _resolve_pairs(pairs, r, U)
     solvers = _resolve_solvers(solver)
+    sector = None
+    if damping is not None:
+        theta_d = (1.0 - DAMPING_MARGIN_REL) * math.acos(damping)
+        sector = (math.sin(theta_d), math.cos(theta_d))
 
     delta = DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS
     rate = alpha + delta
@@ -837,31 +972,35 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
     scale = phi ** 2 if has_input else 1.0
 
     def check(K, X):
-        return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pair_list)[2]
+        return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pair_list,
+                          damping=damping)[2]
 
-    sol, log = _attempt(A, B, rate, pair_list, ratio2, scale, "sum", solvers, check)
+    sol, log = _attempt(A, B, rate, pair_list, ratio2, scale, "sum", solvers, check, sector)
     if sol is None:
-        _diagnose(A, B, alpha, gamma, phi, rate, pair_list, solvers, log)
+        _diagnose(A, B, alpha, gamma, phi, rate, pair_list, solvers, log, damping, sector)
 
     K, X = sol["K"], sol["X"]
     margins, details, _ = verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi,
-                                     pairs=pair_list)
+                                     pairs=pair_list, damping=damping)
     return PDCDesign(
         K=K, X=X, M=K @ X, alpha=alpha, gamma=gamma, phi=phi, solver=sol["solver"],
         status=sol["status"], objective=sol["value"], margins=margins, pairs=pair_list,
-        details=tuple(details), design_rate=rate,
+        details=tuple(details), damping=damping, design_rate=rate,
         certified_rate=_certified_rate(A, B, K, X, pair_list),
         input_gain_bound=_input_gain_bound(K, X), solve_time=sol["time"],
         solver_time=sol["solver_time"])
 
 
-def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log):
+def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log, damping=None, sector=None):
     """Find the failing family by re-solving subsets; always raises."""
     main = _log_text(log)
     pair_note = f" ({len(A)} vertex and {len(pairs)} pair LMIs were imposed)"
 
     def decay_check(K, X):
         return verify_pdc(A, B, K, X, alpha=alpha, pairs=pairs)[2]
+
+    def damped_check(K, X):
+        return verify_pdc(A, B, K, X, alpha=alpha, pairs=pairs, damping=damping)[2]
 
     def decay_error(attempts):
         return InfeasibleDesignError(
@@ -871,31 +1010,51 @@ def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log):
             f"systems must be stabilizable with one common Lyapunov matrix{pair_note}.",
             family="decay", suggestion="lower alpha")
 
-    if gamma is None:  # the problem solved was the decay problem itself
+    if gamma is None and damping is None:  # the problem solved was the decay problem itself
         raise decay_error(main)
     dec, dlog = _attempt(A, B, rate, pairs, None, 1.0, "sum", solvers, decay_check)
     if dec is None:
         raise decay_error(_log_text(dlog))
-    # decay feasible; phi^2 I <= X alone always is (the decay LMIs are homogeneous),
-    # so the input constraint fails through [[X, M_i^T], [M_i, gamma^2 I]] >= 0.
-    mm, _ = _attempt(A, B, rate, pairs, None, 1.0, "max", solvers, decay_check)
+    if damping is not None:
+        if gamma is None:  # the problem solved was decay + damping
+            dmp, dmlog = None, log
+        else:
+            dmp, dmlog = _attempt(A, B, rate, pairs, None, 1.0, "sum", solvers, damped_check,
+                                  sector)
+        if dmp is None:
+            raise InfeasibleDesignError(
+                f"PDC design failed in the damping (pole-region) LMIs: the decay-rate LMIs "
+                f"alone are feasible at alpha = {alpha!r}, but not together with the conic "
+                f"sector of damping ratio >= {damping!r} (half-angle "
+                f"{math.degrees(math.acos(damping)):.4g} deg) on the vertex and pair "
+                f"closed-loop matrices with one common X{pair_note}, without the input "
+                f"constraint ({_log_text(dmlog)}). Relax: lower damping (or lower alpha).",
+                family="damping", suggestion="lower damping")
+    # decay (and damping) feasible; phi^2 I <= X alone always is (the LMIs are
+    # homogeneous), so the input constraint fails through [[X, M_i^T], [M_i, gamma^2 I]] >= 0.
+    mm, _ = _attempt(A, B, rate, pairs, None, 1.0, "max", solvers, damped_check, sector)
+    lmis = "decay-rate LMIs" if damping is None else "decay-rate and damping LMIs"
+    at = f"alpha = {alpha!r}" + ("" if damping is None else f", damping = {damping!r}")
+    relax = ("raise gamma, lower phi, or lower alpha" if damping is None
+             else "raise gamma, lower phi, lower alpha, or lower damping")
     need = ""
     if mm is not None:
         ratio = math.sqrt(max(mm["value"], 0.0))  # min over X >= I of max_i ||K_i X K_i^T||
-        need = (f"; at this alpha it needs gamma / phi >= {ratio:.4g} (got {gamma / phi:.4g}): "
+        need = (f"; at this {'alpha' if damping is None else 'alpha and damping'} it needs "
+                f"gamma / phi >= {ratio:.4g} (got {gamma / phi:.4g}): "
                 f"gamma >= {ratio * phi:.4g} at phi = {phi!r}, or phi <= {gamma / ratio:.4g} "
                 f"at gamma = {gamma!r}")
         if ratio < gamma / phi * (1.0 - 1e-3):
             raise InfeasibleDesignError(
                 f"PDC design failed: the input-constrained problem (gamma = {gamma!r}, "
                 f"phi = {phi!r}, alpha = {alpha!r}) gave no verified solution ({main}), "
-                f"although the decay-rate LMIs alone need only gamma / phi >= {ratio:.4g}: "
+                f"although the {lmis} alone need only gamma / phi >= {ratio:.4g}: "
                 f"a numerical failure. Relax: raise gamma or lower phi a little, lower "
-                f"alpha, or try another solver.",
-                family="input", suggestion="raise gamma, lower phi, or lower alpha")
+                f"alpha{'' if damping is None else ' or damping'}, or try another solver.",
+                family="input", suggestion=relax)
     raise InfeasibleDesignError(
         f"PDC design failed in the input constraint (Theorem 3: phi^2 I <= X and "
         f"[[X, M_i^T], [M_i, gamma^2 I]] >= 0) with gamma = {gamma!r}, phi = {phi!r}: the "
-        f"decay-rate LMIs alone are feasible at alpha = {alpha!r}, the input constraint is "
-        f"not ({main}){need}. Relax: raise gamma, lower phi, or lower alpha.",
-        family="input", suggestion="raise gamma, lower phi, or lower alpha")
+        f"{lmis} alone are feasible at {at}, the input constraint is "
+        f"not ({main}){need}. Relax: {relax}.",
+        family="input", suggestion=relax)

@@ -26,7 +26,7 @@ File layout (every section but ``[reference]`` required)::
     [plant]        # fields of the plant's params_type (e.g. Paper27Params)
     [controller]   # fields of SMCParams
     [tp]           # grid, hull, sv_tol, keep  (tpsmc.tp.tp_transform)
-    [pdc]          # alpha, gamma, phi, solver (tpsmc.pdc.design_pdc)
+    [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.pdc.design_pdc)
     [reference]    # optional: type = "harmonic", sin, cos, omega, offset
 
 Omitted plant/controller fields take their dataclass defaults; unknown keys
@@ -84,7 +84,7 @@ SETTLE_FRACTION = 0.02
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step")
 _SECTIONS = ("plant", "controller", "tp", "pdc", "reference")
 _TP_KEYS = ("grid", "hull", "sv_tol", "keep")
-_PDC_KEYS = ("alpha", "gamma", "phi", "solver")
+_PDC_KEYS = ("alpha", "gamma", "phi", "damping", "solver")
 _REF_KEYS = ("type", "sin", "cos", "omega", "offset")
 _INDEXED = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]$")
 
@@ -280,6 +280,13 @@ def _check_pdc(where: str, pdc: dict) -> dict:
     for key in ("gamma", "phi"):
         if key in pdc:
             out[key] = _positive(f"{where} {key}", pdc[key])
+    if "damping" in pdc:
+        v = pdc["damping"]
+        if not _is_real(v) or not math.isfinite(v) or not 0.0 < v < 1.0:
+            raise ScenarioError(
+                f"{where} damping must be a real number in the open interval (0, 1) "
+                f"(a damping-ratio floor), got {v!r}")
+        out["damping"] = float(v)
     if "solver" in pdc:
         if not isinstance(pdc["solver"], str):
             raise ScenarioError(f"{where} solver must be a cvxpy solver name, got {pdc['solver']!r}")
