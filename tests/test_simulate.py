@@ -177,3 +177,30 @@ def test_controller_and_plant_sizes_must_match():
                         SMCParams(C=(1.0, 1.0), k0=1.0))
     with pytest.raises(ValueError, match=r"controller has 2 states, plant 'paper27' has 3"):
         simulate(sc.plant, sc.plant_params, ctrl2, stop_time=0.01)
+
+
+@pytest.mark.parametrize("name", ["fig12", "fig56"])
+def test_a_run_continues_from_its_final_states(name, scenario_design):
+    """0..1 s, then 1..2 s from (controller_state, final_x), equals one 0..2 s run.
+
+    The second leg's times are 1 + k h instead of (1000 + k) h, so rows agree to a
+    few ulps of t, not bit for bit."""
+    from dataclasses import replace
+
+    sc = load_scenario(name)
+    design = scenario_design(name)
+    ctl = sc.controller(design)
+    full = simulate(sc.plant, sc.plant_params, ctl, stop_time=2.0, reference=sc.reference)
+    first = simulate(sc.plant, sc.plant_params, ctl, stop_time=1.0, reference=sc.reference)
+    assert first.controller_state.n_steps == 1000 and first.controller_state.t == pytest.approx(1.0)
+    np.testing.assert_array_equal(first.final_x, first.states()[-1])
+    second = simulate(sc.plant, replace(sc.plant_params, x0=tuple(first.final_x)), ctl,
+                      t0=1.0, stop_time=2.0, reference=sc.reference,
+                      controller_state=first.controller_state)
+    cols = [c for c in full.columns]
+    a = full.table[1000:].view((float, len(cols)))
+    b = second.table.view((float, len(cols)))
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)
+    # a failed run has no final state to continue from
+    bad = sc.with_overrides({"plant.x0": [2.9, 3.0, 0.0]}).simulate(design=design)
+    assert not bad.success and bad.controller_state is None and bad.final_x is None

@@ -52,6 +52,12 @@ class SimulationResult:
     error : Exception or None
     elapsed : float
         Wall time in seconds.
+    controller_state : ControllerState or None
+        The controller memory at the final sample (after the last step), and
+    final_x : 1-D array or None
+        the plant state there: pass both (with ``t0`` = the stop time and
+        ``x0`` = ``final_x``) to :func:`simulate` to continue the run.  None
+        when the run failed.
     """
 
     table: np.ndarray
@@ -61,6 +67,8 @@ class SimulationResult:
     error: BaseException | None = None
     elapsed: float = 0.0
     meta: dict = field(default_factory=dict)
+    controller_state: ControllerState | None = None
+    final_x: np.ndarray | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.table[name]
@@ -172,6 +180,8 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
             break
     table = np.rec.fromarrays(data[:rows].T.copy(), names=cols).view(np.ndarray)
     table = table.astype([(c, float) for c in cols])
-    return SimulationResult(table, status == 0, status, message, error,
+    ok = status == 0
+    return SimulationResult(table, ok, status, message, error,
                             _time.perf_counter() - started,
-                            {"h": h, "stop_time": stop_time, "t0": t0, "n_steps": n_steps})
+                            {"h": h, "stop_time": stop_time, "t0": t0, "n_steps": n_steps},
+                            state.copy() if ok else None, x.copy() if ok else None)
