@@ -385,6 +385,59 @@ def test_cno_on_a_dense_grid():
     assert tp_error(tora_x3, m, points=grid_rows(m), include_grid=False)[0] < 1e-13
 
 
+def test_own_lp_solver_matches_highs():
+    """The dense simplex (tp._vertex_lp) returns HiGHS's optimum when it is unique and
+    declines (None) when it is not."""
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        n = int(rng.integers(2, 7))
+        A = rng.normal(size=(4 * n, n))
+        b = 1.0 + rng.random(4 * n)                 # x = 0 strictly feasible
+        A = np.vstack([A, np.eye(n), -np.eye(n)])   # bounded
+        b = np.concatenate([b, np.full(2 * n, 3.0)])
+        c = rng.normal(size=n)
+        ref = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method="highs")
+        r = tp._vertex_lp(c, A, b, np.zeros(n))
+        assert r is not None
+        np.testing.assert_allclose(r[0], ref.x, atol=1e-10)
+        # warm starts: the optimum itself, and the previous optimum after a row is added
+        np.testing.assert_array_equal(tp._vertex_lp(c, A, b, np.zeros(n), basis=r[1])[0],
+                                      r[0])
+        cut = np.concatenate([c, [0.5 * float(c @ r[0])]])
+        A2, b2 = np.vstack([A, cut[:n]]), np.concatenate([b, cut[n:]])
+        ref2 = linprog(-c, A_ub=A2, b_ub=b2, bounds=(None, None), method="highs")
+        r2 = tp._vertex_lp(c, A2, b2, np.zeros(n), basis=r[1])
+        if r2 is not None:       # the new optimum can be a tie along the cut
+            np.testing.assert_allclose(r2[0], ref2.x, atol=1e-10)
+    # a tie: the objective is the normal of a face of the square
+    sq = np.vstack([np.eye(2), -np.eye(2)])
+    assert tp._vertex_lp(np.array([1.0, 0.0]), sq, np.ones(4), np.zeros(2)) is None
+    assert tp._vertex_lp(np.array([1.0, 0.5]), sq, np.ones(4), np.zeros(2)) is not None
+
+
+@pytest.mark.parametrize("name", ["tora", "wing"])
+def test_cno_own_lp_solver_gives_the_highs_hull(name, monkeypatch):
+    """The sum-of-peaks LPs run on tp._vertex_lp (no linprog call on these grids); the
+    hull is the one of HiGHS alone, to round-off."""
+    c = CASES[name]
+    for grid in (c["grid"], 25, 60, 129):
+        U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], grid)).U[0]
+        calls = []
+        real = tp._LP._linprog
+        monkeypatch.setattr(tp._LP, "_linprog",
+                            staticmethod(lambda *a: calls.append(1) or real(*a)))
+        W, T = hull_transform(U, "cno")
+        assert not calls
+        monkeypatch.setattr(tp._LP, "_sum_vertex", lambda self, targets: None)
+        W_h, T_h = hull_transform(U, "cno")
+        monkeypatch.undo()
+        np.testing.assert_allclose(W, W_h, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(T, T_h, rtol=1e-11, atol=1e-11 * np.abs(T_h).max())
+        np.testing.assert_allclose(W.max(axis=0), W_h.max(axis=0), rtol=0, atol=1e-12)
+
+
 def test_two_functions_closed_form_extremes():
     U = np.linalg.qr(np.column_stack([np.ones(9), np.sin(np.linspace(0, 3, 9))]))[0]
     W, _ = hull_transform(U, "cno")
