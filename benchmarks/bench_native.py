@@ -27,11 +27,12 @@ import argparse
 import os
 import subprocess
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
+
+from bench_sweep import load_average, study_text  # the same study as the sweep benchmark
 
 HERE = Path(__file__).resolve().parent
 HOST_SRC = HERE.parent / "tests" / "native_host" / "host.c"
@@ -226,35 +227,12 @@ def _host_loop(build, tmp: Path, scenario, n_steps: int):
     return t / n_steps
 
 
-def _study_text(fmus, n: int, stop_time: float) -> str:
-    ctrl, plant = fmus
-    return textwrap.dedent(f"""
-    [study]
-    name = "bench_native"
-    engine = "fmu"
-    scenario = "fig56"
-    stop_time = {stop_time!r}
-    step = 1e-3
-    [fmus]
-    controller = "{ctrl}"
-    plant = "{plant}"
-    [sampling]
-    method = "random"
-    n = {n}
-    seed = 1
-    [parameters]
-    controller.kbar = {{ low = 0.01, high = 1.0, scale = "log" }}
-    controller.psi = {{ low = 0.001, high = 0.05, scale = "log" }}
-    plant.d1 = {{ low = 0.0, high = 0.6 }}
-    plant.w_seed = {{ low = 0, high = 9999, integer = true }}
-    """)
-
-
 def _study(fmus, n: int, stop_time: float, out: Path):
     from tpsmc.sweep import Study, run_study
 
     path = out.with_suffix(".toml")
-    path.write_text(_study_text(fmus, n, stop_time))
+    path.write_text(study_text(fmus, n, stop_time, name="bench_native", method="random",
+                               metrics_start=None))
     res = run_study(Study.from_toml(path), out, workers=0, progress=False, plots=False,
                     log=lambda m: None)
     counts = res.counts()
@@ -288,7 +266,7 @@ def main(argv=None) -> int:
     h = sc.step
     design = sc.design()
     print(f"machine: {os.cpu_count()} cores, load average "
-          f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} (shared machine)")
+          f"{load_average()} (shared machine)")
     with tempfile.TemporaryDirectory(prefix="bench_native_") as tmp:
         tmp = Path(tmp)
         t = time.perf_counter()
@@ -372,7 +350,7 @@ def main(argv=None) -> int:
         print(f"   ratio PythonFMU / native = {walls['PythonFMU'] / walls['native']:.1f}x wall, "
               f"{stepping['PythonFMU'] / stepping['native']:.1f}x initialization + stepping "
               f"(the rest: per-run reset, start values, metrics, rows)")
-    print(f"\nload average after: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"\nload average after: {load_average()}")
     return 0
 
 

@@ -43,17 +43,22 @@ from pathlib import Path
 __all__ = ["main"]
 
 
-def _load() -> str:
+def load_average() -> str:
+    """The machine's load averages, printed beside the figures."""
     if not hasattr(os, "getloadavg"):
         return "n/a"
     return ", ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def _study_text(fmus, n: int, stop_time: float) -> str:
+def study_text(fmus, n: int, stop_time: float, *, name: str = "bench", method: str = "lhs",
+               metrics_start: float | None = 0.05) -> str:
+    """The benchmark study over the fig56 FMUs ``fmus = (controller, plant)``:
+    ``n`` runs of kbar, psi, d1 and the disturbance seed, ``method`` sampling."""
     ctrl, plant = fmus
+    metrics = "" if metrics_start is None else f"\n[metrics]\nstart_time = {metrics_start!r}"
     return textwrap.dedent(f"""
     [study]
-    name = "bench"
+    name = "{name}"
     engine = "fmu"
     scenario = "fig56"
     stop_time = {stop_time!r}
@@ -62,7 +67,7 @@ def _study_text(fmus, n: int, stop_time: float) -> str:
     controller = "{ctrl}"
     plant = "{plant}"
     [sampling]
-    method = "lhs"
+    method = "{method}"
     n = {n}
     seed = 1
     [parameters]
@@ -70,9 +75,7 @@ def _study_text(fmus, n: int, stop_time: float) -> str:
     controller.psi = {{ low = 0.001, high = 0.05, scale = "log" }}
     plant.d1 = {{ low = 0.0, high = 0.6 }}
     plant.w_seed = {{ low = 0, high = 9999, integer = true }}
-    [metrics]
-    start_time = 0.05
-    """)
+    """) + metrics + "\n"
 
 
 def _in_process(study, n_runs: int):
@@ -136,13 +139,13 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         built = build_fmus("fig56", tmp / "fmus")
         path = tmp / "bench.toml"
-        path.write_text(_study_text((built.controller_fmu, built.plant_fmu), args.runs,
+        path.write_text(study_text((built.controller_fmu, built.plant_fmu), args.runs,
                                     args.stop_time))
         study = Study.from_toml(path)
         print(f"study: {len(study)} runs of {args.stop_time:g} s "
               f"({round(args.stop_time / study.step)} steps), FMU closed loop of fig56; "
               f"machine: {os.cpu_count()} cores, load average "
-              f"{_load()} (shared machine)")
+              f"{load_average()} (shared machine)")
         setup, run_s, step_s = _in_process(study, min(args.baseline_runs, len(study)))
         print(f"in-process (no Dask): runner set-up {setup * 1e3:.0f} ms once; a run "
               f"{run_s * 1e3:.1f} ms, of which stepping {step_s * 1e3:.1f} ms "
@@ -162,7 +165,7 @@ def main(argv=None) -> int:
                   f"metrics; the rest: transfer, scheduling, writing, idle at the end)")
         speedup = rates[2] / rates[1]
         print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x (target >= 1.8x)")
-        print(f"load average after: {_load()}")
+        print(f"load average after: {load_average()}")
     return 0
 
 

@@ -656,6 +656,25 @@ _VLP_UNIQUE = 1e-7
 _VLP_FEAS = 1e-12
 
 
+def _ratio_test(slack: np.ndarray, Ad: np.ndarray, tol: np.ndarray, inb: np.ndarray,
+                ratio: np.ndarray):
+    """The first row a move along a direction hits: ``(row, step length >= 0)``.
+
+    ``Ad`` is the rate at which each row's ``A_i x`` grows along the direction;
+    rows with ``Ad <= tol`` (parallel or receding) and the rows in the basis
+    (``inb``) cannot block.  Ties go to the first row.  None: nothing blocks
+    (unbounded along the direction).  ``ratio`` is scratch space of length m.
+    """
+    ok = Ad > tol
+    ok[inb] = False
+    ratio.fill(np.inf)
+    np.divide(slack, Ad, out=ratio, where=ok)
+    i = int(np.argmin(ratio))
+    if not ok[i]:
+        return None
+    return i, max(float(ratio[i]), 0.0)
+
+
 def _vertex_lp(c: np.ndarray, A: np.ndarray, b: np.ndarray, x0: np.ndarray,
                basis=None, max_pivots: int | None = None):
     """Maximize ``c @ x`` subject to ``A @ x <= b`` (a bounded polytope): a dense
@@ -739,14 +758,10 @@ def _vertex_lp(c: np.ndarray, A: np.ndarray, b: np.ndarray, x0: np.ndarray,
                 d = R[:, int(np.argmax(np.einsum("ij,ij->j", R, R)))]
                 dn = math.sqrt(float(d @ d))
             Ad = A @ d
-            ok = Ad > thr * dn
-            ok[inb] = False
-            ratio.fill(np.inf)
-            np.divide(slack, Ad, out=ratio, where=ok)
-            i = int(np.argmin(ratio))
-            if not ok[i]:
+            step = _ratio_test(slack, Ad, thr * dn, inb, ratio)
+            if step is None:
                 return None
-            t = max(float(ratio[i]), 0.0)
+            i, t = step
             x += t * d
             slack -= t * Ad
             Qs = Q[:, :s]
@@ -773,14 +788,10 @@ def _vertex_lp(c: np.ndarray, A: np.ndarray, b: np.ndarray, x0: np.ndarray,
         u = Binv[:, k].copy()                # the step is -t u: off row k, inwards
         Ad = A @ u
         Ad *= -1.0
-        ok = Ad > thr * math.sqrt(float(u @ u))
-        ok[inb] = False
-        ratio.fill(np.inf)
-        np.divide(slack, Ad, out=ratio, where=ok)
-        i = int(np.argmin(ratio))
-        if not ok[i]:
+        step = _ratio_test(slack, Ad, thr * math.sqrt(float(u @ u)), inb, ratio)
+        if step is None:
             return None
-        t = max(float(ratio[i]), 0.0)
+        i, t = step
         x -= t * u
         slack -= t * Ad
         z = A[i] @ Binv
