@@ -233,18 +233,9 @@ def controller_design_data(model, scheduling) -> dict:
     for row in P:
         nz = np.flatnonzero(row)
         select.append(int(nz[0]) if len(nz) == 1 and row[nz[0]] == 1.0 else -1)
-    params = []
-    fast = getattr(model, "_fast", None)
-    for k, ((lo, hi), gk, U) in enumerate(zip(model.domain, model.grid, model.U)):
-        lo, hi = float(lo), float(hi)
-        tol = 8 * float(np.spacing(max(abs(lo), abs(hi))))
-        inv = (gk - 1) / (hi - lo)
-        if fast is not None:  # the very numbers TPModel interpolates with
-            flo, fhi, tol, inv, fgm1, _rows = fast[k]
-            if (flo, fhi, fgm1) != (lo, hi, gk - 1):
-                raise NativeBuildError(f"TPModel weight table of parameter {k} is inconsistent")
-        params.append({"lo": lo, "hi": hi, "tol": float(tol), "inv": float(inv),
-                       "gm1": int(gk - 1), "U": np.asarray(U, dtype=float)})
+    params = [{"lo": float(t.lo), "hi": float(t.hi), "tol": float(t.tol), "inv": float(t.inv),
+               "gm1": int(t.gm1), "U": np.asarray(t.U, dtype=float)}
+              for t in model.weight_tables()]
     return {"A": A.reshape(r, n * n), "B": B.reshape(r, n), "P": P, "select": select,
             "params": params, "n_states": n, "n_vertices": r}
 

@@ -98,6 +98,7 @@ __all__ = [
     "HULLS",
     "HOSVDResult",
     "TPModel",
+    "WeightTable",
     "core_tensor",
     "hosvd_lpv",
     "hull_transform",
@@ -1372,6 +1373,32 @@ def core_tensor(samples, U_list) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # 5. the model
 # ---------------------------------------------------------------------------
+class WeightTable(NamedTuple):
+    """The sampled weighting functions of one parameter, as :meth:`TPModel.vertex_weights`
+    interpolates them.
+
+    Attributes
+    ----------
+    lo, hi : float
+        The parameter's domain.
+    tol : float
+        A ``p`` within ``tol`` beyond an end is clamped to it; farther is outside.
+    inv : float
+        ``(grid - 1) / (hi - lo)``: ``t = (p - lo) * inv`` is the fractional grid index.
+    gm1 : int
+        ``grid - 1``, the last grid index.
+    U : 2D array, (grid, I)
+        The weighting functions on the grid points (read-only).
+    """
+
+    lo: float
+    hi: float
+    tol: float
+    inv: float
+    gm1: int
+    U: np.ndarray
+
+
 class TPModel:
     """A TP (polytopic) model: weighting functions per parameter and vertex systems.
 
@@ -1432,12 +1459,13 @@ class TPModel:
         self.n_vertices = int(math.prod(I))
         self.lpv = lpv
         self._core_flat = self.core.reshape(self.n_vertices, -1)
-        # fast path: (lo, hi, tol, 1/step, grid-1, rows as tuples of floats)
-        self._fast = []
-        for (lo, hi), gk, u in zip(self.domain, self.grid, self.U):
-            tol = _END_ULPS * float(np.spacing(max(abs(lo), abs(hi))))
-            self._fast.append((lo, hi, tol, (gk - 1) / (hi - lo), gk - 1,
-                               tuple(tuple(row) for row in u.tolist())))
+        self._tables = tuple(
+            WeightTable(lo, hi, _END_ULPS * float(np.spacing(max(abs(lo), abs(hi)))),
+                        (gk - 1) / (hi - lo), gk - 1, u)
+            for (lo, hi), gk, u in zip(self.domain, self.grid, self.U))
+        # fast path: (lo, hi, tol, inv, grid-1, rows as tuples of floats)
+        self._fast = [(t.lo, t.hi, t.tol, t.inv, t.gm1, tuple(tuple(row) for row in t.U.tolist()))
+                      for t in self._tables]
 
     def __repr__(self) -> str:
         I = "x".join(str(u.shape[1]) for u in self.U)
@@ -1482,6 +1510,14 @@ class TPModel:
             out.append([e * a + f * b for a, b in zip(rows[i], rows[i + 1])])
         return out
 
+    def weight_tables(self) -> tuple["WeightTable", ...]:
+        """Per parameter, the numbers :meth:`vertex_weights` interpolates with.
+
+        A native implementation of the weights (the C controller) reproduces
+        them bit for bit from these tables; see :class:`WeightTable`.
+        """
+        return self._tables
+
     def weights(self, p, *, outside: str = "error") -> list[np.ndarray]:
         """Weights of every parameter at p: a list of N arrays, (I_k,).
 
@@ -1502,8 +1538,7 @@ class TPModel:
         lo)`` and ``p_k`` clamped to ``[lo, hi]``: ``t = (p_k - lo) * inv``,
         ``i = min(int(t), g - 2)``, ``f = t - i``, ``w = (1 - f) * U[i] + f *
         U[i + 1]``; then products in vertex order.  (Other implementations, e.g. a
-        native controller, reproduce these numbers from ``TPModel._fast``: per
-        parameter ``(lo, hi, tol, inv, g - 1, rows of U)``.)
+        native controller, reproduce these numbers from :meth:`weight_tables`.)
         """
         ws = self._weight_lists(p, outside)
         v = ws[0]
