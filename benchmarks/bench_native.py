@@ -2,7 +2,7 @@
 
 Figures, all measured in this invocation (ratios, so the machine's load cancels):
 
-1. Same master (:func:`tpsmc.cosim.closed_loop`, Gauss-Seidel, fig34, the
+1. Same master (:func:`tpsmc.closed_loop.closed_loop`, Gauss-Seidel, fig34, the
    scenario's step): seconds per communication step with the PythonFMU units
    vs the native FMUs.  Target: native >= 50x fewer seconds per step.
 2. The native closed-loop container FMU (:func:`tpsmc.container.build_container`)
@@ -159,7 +159,7 @@ def _real_index(table, name):
 def _compiled_loop(build, tmp: Path):
     """Build the direct C loop of the two native models; returns a callable
     ``(n_steps, h, repeat) -> (seconds per step, final x)``."""
-    from tpsmc import native_build as nb
+    from tpsmc.build import native as nb
     from tpsmc.fmi_md import read_fmu
 
     cc = nb.compiler()
@@ -203,7 +203,7 @@ def _host_loop(build, tmp: Path, scenario, n_steps: int):
     """Seconds per step of the C test host (FMI calls through dlopen, no Python)."""
     from fmpy import extract, read_model_description
 
-    from tpsmc import native_build as nb
+    from tpsmc.build import native as nb
 
     exe = tmp / "host"
     _run([nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I",
@@ -256,10 +256,10 @@ def main(argv=None) -> int:
 
     from fmpy import extract, simulate_fmu
 
-    from tpsmc.build import build_fmus
+    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
     from tpsmc.container import build_container
-    from tpsmc.cosim import closed_loop
-    from tpsmc.native_build import build_native_fmus
+    from tpsmc.closed_loop import closed_loop
+    from tpsmc.build.native import build_native as build_native_fmus
     from tpsmc.scenario import load_scenario
 
     sc = load_scenario(args.scenario)

@@ -132,7 +132,7 @@ def main(argv=None) -> int:
                     help="runs of the in-process baseline (default 40)")
     args = ap.parse_args(argv)
 
-    from tpsmc.build import build_fmus
+    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
     from tpsmc.sweep import Study
 
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:

@@ -14,7 +14,7 @@ Treat the returned objects as read-only.
 import fmu_cases
 import pytest
 
-from tpsmc.native_build import native_available
+from tpsmc.build.native import native_available
 from tpsmc.scenario import load_scenario
 
 
@@ -52,8 +52,8 @@ def scenario_run(scenario_design):
 # FMU builds, both kinds (issues 4 and 7; used by tests/test_fmu.py and
 # tests/test_native.py; helpers and per-kind expectations in tests/fmu_cases.py)
 #
-# * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.build);
-# * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.native_build);
+# * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.build.pythonfmu);
+# * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.build.native);
 # * ``fmu_build``: parametrized over the build kind ("pythonfmu", "native"), an
 #   ``fmu_cases.FMUBuild`` for the tests of the behaviour both builds share.  The
 #   native kind is skipped where no native FMU can be built (no C compiler).
@@ -79,7 +79,7 @@ def _builder(tmp_path_factory, scenario_design, build, prefix):
 def built_fmus(tmp_path_factory, scenario_design):
     """``built_fmus(name) -> tpsmc.build.BuildResult``: the controller and plant FMUs
     of the bundled scenario ``name``, built once per session into a temporary folder."""
-    from tpsmc.build import build_fmus
+    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
 
     return _builder(tmp_path_factory, scenario_design, build_fmus, "fmus")
 
@@ -112,9 +112,9 @@ def extracted_fmus(tmp_path_factory, built_fmus):
 
 @pytest.fixture(scope="session")
 def native_fmus(tmp_path_factory, scenario_design):
-    """``native_fmus(name) -> tpsmc.native_build.NativeBuildResult``: the native (C)
+    """``native_fmus(name) -> tpsmc.build.BuildResult``: the native (C)
     FMUs of the bundled scenario ``name``, built once per session."""
-    from tpsmc.native_build import build_native_fmus
+    from tpsmc.build.native import build_native as build_native_fmus
 
     return _builder(tmp_path_factory, scenario_design, build_native_fmus, "native")
 

@@ -1,7 +1,7 @@
 """Helpers, case lists and per-build expectations shared by the FMU tests.
 
 Both builds of the controller and plant FMUs -- the PythonFMU units of issue 4
-(``tpsmc.build``) and the native C units of issue 7 (``tpsmc.native_build``) --
+(``tpsmc.build.pythonfmu``) and the native C units (``tpsmc.build.native``) --
 have the same interface, so the tests of their common behaviour are written once
 (in ``tests/test_fmu.py``) and run on both through the ``fmu_build`` fixture of
 ``tests/conftest.py``.  Where the builds differ, it is in :class:`BuildKind`:
@@ -19,12 +19,12 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
                        fmi2CallbackLoggerTYPE)
 
-from tpsmc.build import build_fmus
-from tpsmc.native_build import build_native_fmus
+from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
+from tpsmc.build.native import build_native as build_native_fmus
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
 
-NO_NATIVE = ("no native FMUs here: tpsmc.native_build.native_available() is False "
+NO_NATIVE = ("no native FMUs here: tpsmc.build.native.native_available() is False "
              "(they need a C compiler, on linux64, and fmpy's FMI headers)")
 
 COLS = ["time", "x1", "x2", "x3", "u", "u_eq", "u_as", "sigma", "k", "w"]

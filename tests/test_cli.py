@@ -170,7 +170,7 @@ def test_figures_short_horizon(tmp_path, capsys):
 @pytest.mark.slow
 def test_figures_full_horizon_reproduce_the_paper_ranges(tmp_path):
     # the README's main job: every paper scenario over 10 s through the FMUs
-    from tpsmc.scenario import figure_metrics
+    from tpsmc.metrics import figure_metrics
     assert main(["figures", "--out", str(tmp_path)]) == 0
     for name in ("fig12", "fig34", "fig56"):
         sc = load_scenario(name)
@@ -206,7 +206,7 @@ def test_build_defaults_to_native_and_pythonfmu_can_be_forced(tmp_path, capsys):
     from fmpy import read_model_description
 
     from tpsmc.build import main as build_main
-    from tpsmc.native_build import native_available
+    from tpsmc.build.native import native_available
 
     assert build_main(["--scenario", "fig34", "--out", str(tmp_path / "auto")]) == 0
     assert build_main(["--scenario", "fig34", "--pythonfmu", "--out", str(tmp_path / "py")]) == 0

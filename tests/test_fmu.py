@@ -114,7 +114,7 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
     assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag,
                         "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
-    for path in first.paths():
+    for path in (first.controller_fmu, first.plant_fmu, first.design_json):
         again = tmp_path / "again" / path.name
         assert str(again) in printed
         assert again.read_bytes() == path.read_bytes(), path.name
@@ -588,3 +588,29 @@ def test_plant_table_rejects_a_seed_outside_the_fmi_integer_range():
     sc = load_scenario("fig34")
     with pytest.raises(ValueError, match=r"w_seed = 4294967296 must be an integer in the 32-bit"):
         plant_variables(sc.plant, {"params": {"w_seed": 2**32}})
+
+
+def test_closed_loop_wiring_follows_the_tables(built_fmus):
+    """The connections and records of the closed loop join variables the tables declare:
+    plant state outputs to controller state inputs (same field, same index), the control
+    output to the plant input, and every recorded name is an output."""
+    from tpsmc.fmu_variables import closed_loop_wiring
+    res = built_fmus("fig12")
+    tables = {"controller": {v.name: v for v in res.controller_table},
+              "plant": {v.name: v for v in res.plant_table}}
+
+    def var(full):
+        inst, name = full.split(".", 1)
+        return tables[inst][name]
+
+    wiring = closed_loop_wiring(3)
+    assert len(wiring.connections) == 4
+    for src, dst in wiring.connections:
+        s, d = var(src), var(dst)
+        assert (s.causality, d.causality) == ("output", "input"), (src, dst)
+        if d.field == "x":
+            assert (s.field, s.index) == ("x", d.index)
+        else:
+            assert (s.field, d.field) == ("ControlOutput.u", "u")
+    assert list(wiring.record)[:3] == ["x1", "x2", "x3"]
+    assert all(var(full).causality == "output" for full in wiring.outputs)

@@ -31,8 +31,8 @@ from fmpy.validation import validate_fmu
 from fmu_cases import (COLS, ERROR, NO_NATIVE, OUT, X, Instance, library, open_pair,
                        run_interleaved, run_loop, status_of, table)
 from tpsmc import fmu_variables as fv
-from tpsmc import native_build as nb
-from tpsmc.cosim import closed_loop
+from tpsmc.build import native as nb
+from tpsmc.closed_loop import closed_loop
 from tpsmc.fmi_md import read_fmu, write_fmu
 from tpsmc.scenario import load_scenario
 
@@ -224,15 +224,16 @@ def test_build_errors_name_the_problem(scenario_design, tmp_path):
         nb.compile_sources(broken, "plant", tmp_path / "x.so")
 
 
-def test_build_preferred_is_native_when_available(scenario_design, tmp_path):
+def test_build_fmus_is_native_when_available(scenario_design, tmp_path):
+    from tpsmc.build import build_fmus
     design = scenario_design("fig34")
-    res = nb.build_preferred("fig34", tmp_path / "auto", design=design)
-    assert res.runtime == "native"
+    res = build_fmus("fig34", tmp_path / "auto", design=design)
+    assert res.kind == res.runtime == "native"
     md = read_model_description(res.controller_fmu)
     assert md.coSimulation.modelIdentifier == nb.CONTROLLER_IDENTIFIER
     assert res.design_json.is_file() and res.controller_fmu.name == "TPSMC_Controller.fmu"
-    py = nb.build_preferred("fig34", tmp_path / "py", native=False, design=design)
-    assert py.runtime.startswith("_tpsmc_rt_")
+    py = build_fmus("fig34", tmp_path / "py", kind="pythonfmu", design=design)
+    assert py.kind == "pythonfmu" and py.runtime.startswith("_tpsmc_rt_")
     assert read_model_description(py.controller_fmu).coSimulation.modelIdentifier == \
         "TPSMC_Controller"
 

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from tpsmc.control import Adaptation, Surface
-from tpsmc.scenario import (Design, Scenario, ScenarioError, figure_metrics, load_scenario,
-                            main, report_markdown, scenario_names, scenario_path,
-                            update_report)
+from tpsmc.metrics import figure_metrics
+from tpsmc.report import report_markdown, update_report
+from tpsmc.scenario import (Design, Scenario, ScenarioError, load_scenario, main, scenario_names,
+                            scenario_path)
 
 # The paper's parameters (SPEC section 4 table; paper eqs. (30), (31) and section 4 text).
 PAPER = {
@@ -365,7 +366,7 @@ def test_report_and_update(scenario_run, tmp_path):
     assert f"| sigma(0) | -7.35 exactly | {m['sigma0']:.6g} |" in text
     assert f"{m['k_end']:.6g}" in text
     doc = tmp_path / "r.md"
-    begin = ("<!-- BEGIN measured (python -m tpsmc.scenario --report --update "
+    begin = ("<!-- BEGIN measured (python -m tpsmc.report --update "
              "docs/reproduction.md) -->")
     doc.write_text(f"head\n{begin}\nold\n<!-- END measured -->\ntail\n")
     update_report(doc, text)

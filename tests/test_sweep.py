@@ -336,7 +336,7 @@ def local_client():
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     """The controller and plant FMUs of scenario fig56 (built once for this module)."""
-    from tpsmc.build import build_fmus
+    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
 
     built = build_fmus("fig56", tmp_path_factory.mktemp("fmus"))
     return built.controller_fmu, built.plant_fmu

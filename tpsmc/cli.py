@@ -10,7 +10,7 @@ Commands (``tpsmc COMMAND --help`` for each)::
 
 ``simulate`` and ``figures`` build the controller and plant FMUs of each
 scenario (``<out>/fmus/<scenario>/``, or use ``--fmus DIR``), co-simulate them
-(default engine ``master``: :func:`tpsmc.cosim.closed_loop`, Gauss-Seidel)
+(default engine ``master``: :func:`tpsmc.closed_loop.closed_loop`, Gauss-Seidel)
 and write, per scenario, ``<out>/<scenario>.csv`` (FMI cross-check format:
 quoted header, one row per communication point, the columns of
 :func:`tpsmc.simulate.simulate`) and ``<out>/<scenario>.png`` (the paper's
@@ -47,22 +47,15 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["main", "build_parser", "ENGINES", "parse_assignment", "summary_row"]
+from .engines import ENGINES, RunFailed, engine
 
-ENGINES = ("master", "ssp", "container", "library")
+__all__ = ["main", "build_parser", "parse_assignment", "summary_row"]
+
 _PROG = "tpsmc"
 
 
 class CLIError(Exception):
     """Bad command-line input (exit status 2)."""
-
-
-class RunFailed(Exception):
-    """A run stopped part-way (exit status 1); ``result`` holds the rows before the failure."""
-
-    def __init__(self, message: str, result=None):
-        super().__init__(message)
-        self.result = result
 
 
 # ---------------------------------------------------------------------------
@@ -106,7 +99,7 @@ def _split_sets(scenario, assignments):
 
 def _fmu_only_names(scenario) -> set[str]:
     """FMU start-value names of the closed loop that are no scenario override name."""
-    from .cosim import closed_loop_start_values
+    from .closed_loop import closed_loop_start_values
     n = scenario.plant.n_states
     names = {f"controller.ref_{k}[{j}]" for k in ("offset", "sin", "cos") for j in range(1, n + 1)}
     names.add("controller.ref_omega")
@@ -144,10 +137,8 @@ def _add_run_options(p, *, single: bool):
                    help="communication step in s (default: the scenario's, 1e-3 s)")
     p.add_argument("--out", default="results" if not single else "results", metavar="DIR",
                    help="output folder (default: ./results)")
-    p.add_argument("--engine", choices=ENGINES, default="master",
-                   help="master: tpsmc.cosim over the FMUs (default); ssp: FMPy's SSP simulator; "
-                        "container: the closed-loop container FMU in fmpy.simulate_fmu; "
-                        "library: tpsmc.simulate, no FMU")
+    p.add_argument("--engine", choices=list(ENGINES), default="master",
+                   help="; ".join(f"{e.name}: {e.description}" for e in ENGINES.values()))
     p.add_argument("--fmus", metavar="DIR",
                    help="use the controller and plant FMUs in DIR (from `tpsmc build`) instead of "
                         "building them into <out>/fmus/<scenario>")
@@ -206,8 +197,7 @@ def _scenario(name_or_path, overrides, stop_time, step):
 
 
 def _fmus_for(scenario, args, out: Path, log):
-    from .build import CONTROLLER_FILE, PLANT_FILE
-    from .native_build import build_preferred
+    from .build import CONTROLLER_FILE, PLANT_FILE, build_fmus
     fmus_dir = getattr(args, "fmus", None)
     if fmus_dir:
         d = Path(fmus_dir)
@@ -217,111 +207,41 @@ def _fmus_for(scenario, args, out: Path, log):
             raise CLIError(f"--fmus {d}: missing {missing} (build them with `{_PROG} build --out {d}`)")
         return ctrl, plant
     t = time.perf_counter()
-    res = build_preferred(scenario, out / "fmus" / scenario.name, native=getattr(args, "native", None),
-                          design=scenario.design())
-    kind = "native" if res.runtime == "native" else "PythonFMU"
+    res = build_fmus(scenario, out / "fmus" / scenario.name,
+                     kind=getattr(args, "fmu_kind", "auto"), design=scenario.design())
+    kind = "native" if res.kind == "native" else "PythonFMU"
     log(f"  built {kind} FMUs {res.controller_fmu} and {res.plant_fmu} "
         f"({time.perf_counter() - t:.1f} s)")
     return res.controller_fmu, res.plant_fmu
 
 
-def run_scenario(scenario, engine: str, out: Path, *, fmu_values=None, args=None, log=print):
-    """One scenario through ``engine``; returns ``(SimulationResult, {kind: path})``.
+def run_scenario(scenario, engine_name: str, out: Path, *, fmu_values=None, args=None, log=print):
+    """One scenario through the engine ``engine_name``; returns ``(SimulationResult,
+    {kind: path})``.
 
     Raises
     ------
     RunFailed
         The run stopped part-way (``.result`` holds the rows before the failure).
     """
-    from .cosim import FMUCallError, closed_loop
-    extra = {}
+    eng = engine(engine_name)
     fmu_values = dict(fmu_values or {})
-    if engine == "library":
-        if fmu_values:
-            raise CLIError(f"--set {sorted(fmu_values)}: FMU variables need an FMU engine "
-                           f"(--engine master, ssp or container)")
-        res = scenario.simulate()
-        if not res.success:
-            raise RunFailed(f"scenario {scenario.name}: {res.message}", res)
-        res.meta["engine"] = "library"
-        return res, extra
-    ctrl, plant = _fmus_for(scenario, args, out, log)
-    if engine == "master":
-        with closed_loop((ctrl, plant), scenario, parameters=fmu_values) as cl:
-            try:
-                res = cl.run()
-            except FMUCallError as exc:
-                raise RunFailed(str(exc), exc.result) from None
-        return res, extra
-    if engine == "ssp":
-        from .ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
-        path = export_closed_loop_ssp((ctrl, plant), scenario, out / f"{scenario.name}.ssp")
-        extra["ssp"] = path
-        log(f"  wrote {path}; FMPy's SSP simulator is Jacobi and starts every connector at 0 "
-            f"(no row at t = 0)")
-        try:
-            if fmu_values:
-                from .ssp import read_parameters, simulate_ssp
-                from .cosim import closed_loop_layout
-                vals = read_parameters(path)
-                vals.update(fmu_values)
-                res = simulate_ssp(path, step=scenario.step, stop_time=scenario.stop_time,
-                                   parameters=vals)
-                res.table = closed_loop_layout(res.table, scenario)
-            else:
-                res = simulate_closed_loop_ssp(path, scenario)
-        except Exception as exc:  # FMPy's SSP loop raises plain exceptions and keeps no rows
-            raise RunFailed(f"FMPy's SSP simulator failed: {type(exc).__name__}: {exc}") from None
-        res.meta["scenario"] = scenario.name
-        return res, extra
-    if engine == "container":
-        from fmpy import simulate_fmu
-        from .container import build_container
-        from .cosim import closed_loop_layout
-        from .simulate import SimulationResult
-        path = build_container((ctrl, plant), scenario, out / f"{scenario.name}_closed_loop.fmu")
-        extra["container"] = path
-        log(f"  wrote {path}")
-        msgs = []
-
-        def logger(env, name, status, category, message):
-            msgs.append(message.decode("utf-8", "replace") if message else "")
-
-        t = time.perf_counter()
-        try:
-            raw = simulate_fmu(str(path), stop_time=scenario.stop_time,
-                               output_interval=scenario.step, start_values=fmu_values,
-                               debug_logging=True, logger=logger)
-        except Exception as exc:
-            detail = "\n".join(f"  {m}" for m in msgs[-20:])
-            raise RunFailed(f"the container FMU failed: {type(exc).__name__}: {exc}"
-                            + (f"\nFMU log:\n{detail}" if detail else "")) from None
-        table = closed_loop_layout(raw, scenario)
-        res = SimulationResult(table, True, 0, "finished", None, time.perf_counter() - t,
-                               {"engine": "container", "scenario": scenario.name,
-                                "h": scenario.step, "stop_time": scenario.stop_time})
-        return res, extra
-    raise CLIError(f"--engine {engine!r} is not allowed; allowed: {list(ENGINES)}")
+    if fmu_values and not eng.uses_fmus:
+        raise CLIError(f"--set {sorted(fmu_values)}: FMU variables need an FMU engine "
+                       f"(--engine {' or '.join(e.name for e in ENGINES.values() if e.uses_fmus)})")
+    fmus = _fmus_for(scenario, args, out, log) if eng.uses_fmus else None
+    return eng.run(scenario, fmus, out, fmu_values, log)
 
 
-def summary_row(name: str, engine: str, res) -> dict:
-    """The summary numbers of one run (``nan`` where a quantity is not available)."""
-    import numpy as np
-    tab = res.table
-    n = sum(1 for c in tab.dtype.names if c[0] == "x" and c[1:].isdigit())
-    x = np.column_stack([tab[f"x{i}"] for i in range(1, n + 1)])
-    xd = np.column_stack([tab[f"xd{i}"] for i in range(1, n + 1)])
-    t0 = res.meta.get("t0", 0.0)
-    has_t0 = len(tab) and abs(tab["time"][0] - t0) <= 1e-12
-    return {
-        "scenario": name, "engine": engine, "rows": len(tab), "t_end": float(tab["time"][-1]),
-        "sigma0": float(tab["sigma"][0]) if has_t0 else math.nan,
-        "max_abs_sigma": float(np.abs(tab["sigma"]).max()),
-        "u_min": float(tab["u"].min()), "u_max": float(tab["u"].max()),
-        "k_end": float(tab["k"][-1]),
-        "final_abs_x": float(np.linalg.norm(x[-1])),
-        "final_abs_error": float(np.linalg.norm(x[-1] - xd[-1])),
-    }
+def summary_row(name: str, engine_name: str, res) -> dict:
+    """The summary numbers of one run (:func:`tpsmc.metrics.figure_metrics`; ``nan`` where a
+    quantity is not available, e.g. ``sigma(0)`` without a row at t0)."""
+    from .metrics import figure_metrics
+    m = figure_metrics(res.table, t0=res.meta.get("t0", 0.0))
+    return {"scenario": name, "engine": engine_name,
+            **{k: m[k] for k in ("rows", "t_end", "sigma0", "max_abs_sigma", "u_min", "u_max",
+                                 "k_end", "final_abs_x")},
+            "final_abs_error": m["final_error"]}
 
 
 _SUMMARY_HEAD = ("scenario", "engine", "sigma(0)", "max|sigma|", "u min", "u max", "k end",
@@ -462,7 +382,7 @@ def cmd_figures(args, log=print, err=None) -> int:
 
 def _info_scenario(target, *, design: bool, log=print) -> int:
     import numpy as np
-    from .cosim import closed_loop_start_values
+    from .closed_loop import closed_loop_start_values
     from .scenario import load_scenario
     sc = load_scenario(target)
     log(f"scenario {sc.name}: {sc.title}")

@@ -14,7 +14,7 @@ Container variables (value references in this order):
   for it);
 * outputs ``plant.x[1..n]``, ``plant.w``, ``controller.u``, ``controller.u_eq``,
   ``controller.u_as``, ``controller.sigma``, ``controller.k``;
-* parameters: every start value of :func:`tpsmc.cosim.closed_loop_start_values`
+* parameters: every start value of :func:`tpsmc.closed_loop.closed_loop_start_values`
   (``plant.d1``, ``controller.kbar``, ``controller.K[1,2]``, ``controller.ref_sin[1]``
   ...), each mapped to the component variable of that name, with the
   scenario's value as its start value.  The container sets these start
@@ -47,8 +47,9 @@ import tempfile
 import uuid
 from pathlib import Path
 
-from .cosim import (CLOSED_LOOP_RECORD, ConfigurationError, check_closed_loop_fmus,
-                    closed_loop_connections, closed_loop_start_values)
+from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
+from .cosim import ConfigurationError
+from .fmu_variables import closed_loop_wiring
 
 __all__ = ["build_container", "container_variables", "CONTAINER_FILE"]
 
@@ -58,10 +59,7 @@ CONTAINER_FILE = "closed_loop.fmu"
 
 def container_variables(scenario) -> tuple[list[str], dict]:
     """``(outputs, parameters)`` of the container for ``scenario``: FMU variable names."""
-    n = scenario.plant.n_states
-    outputs = [f"plant.x[{i}]" for i in range(1, n + 1)] + [CLOSED_LOOP_RECORD["w"]] + \
-        [CLOSED_LOOP_RECORD[k] for k in ("u", "u_eq", "u_as", "sigma", "k")]
-    return outputs, closed_loop_start_values(scenario)
+    return closed_loop_wiring(scenario.plant.n_states).outputs, closed_loop_start_values(scenario)
 
 
 def _literal(v) -> str:
@@ -101,9 +99,9 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
     ctrl_path, plant_path = (p.resolve() for p in
                              check_closed_loop_fmus(build_result_or_paths, scenario, design))
     path = Path(path) if path is not None else ctrl_path.parent / CONTAINER_FILE
-    n = scenario.plant.n_states
+    wiring = closed_loop_wiring(scenario.plant.n_states)
     h = float(scenario.step)
-    outputs, _ = container_variables(scenario)
+    outputs = wiring.outputs
     params = closed_loop_start_values(scenario, design)
 
     mds = {"controller": read_model_description(str(ctrl_path), validate=False),
@@ -154,7 +152,7 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
         mappings[cv] = [(comp, v)]
 
     connections = []
-    for src, dst in closed_loop_connections(n):
+    for src, dst in wiring.connections:
         sc, sv = comp_var(src)
         dc, dv = comp_var(dst)
         connections.append(Connection(sc, [f64(sv)], dc, [f64(dv)]))

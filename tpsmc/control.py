@@ -52,11 +52,16 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from .errors import ControllerError, DimensionError, DomainError, SlidingSurfaceError
+from .integrate import n_substeps
 
 __all__ = [
     "Surface", "Adaptation", "SMCParams", "ControllerState", "ControlOutput",
-    "AdaptiveSMC", "sat",
+    "AdaptiveSMC", "sat", "CB_RTOL",
 ]
+
+#: ``C B(p)`` counts as not invertible when ``|C B(p)| <= CB_RTOL * sum|C| * sum|B(p)|``
+#: (Assumption 2).  (The native controller uses the same value.)
+CB_RTOL = 1e-12
 
 
 class Surface(IntEnum):
@@ -279,7 +284,6 @@ class AdaptiveSMC:
         self._B = B.reshape(r, n)
         self._K = K.reshape(r, n)
         self._C = np.array(params.C)
-        self._ident_sched = None
         # p = x[idx] when the scheduling matrix only selects states (the common case)
         rows = []
         for row in P:
@@ -290,8 +294,6 @@ class AdaptiveSMC:
                 rows = None
                 break
         self._select = rows
-        # Assumption 2 on every vertex: C B_i; the blended C B(p) is checked at use
-        self._CB = self._B @ self._C
         # (key, ControlOutput, weights) of the last output() call, reused by step()
         self._memo = None
 
@@ -344,7 +346,7 @@ class AdaptiveSMC:
         Bp = w @ self._B
         CB = float(C @ Bp)
         scale = float(np.abs(C).sum() * np.abs(Bp).sum())
-        if not (abs(CB) > 1e-12 * scale and abs(CB) > 0.0):
+        if not (abs(CB) > CB_RTOL * scale and abs(CB) > 0.0):
             p = self.scheduling_parameter(x)
             raise SlidingSurfaceError(
                 f"C B(p) = {CB!r} at p = {p.tolist()} is not invertible (Assumption 2); "
@@ -434,7 +436,10 @@ class AdaptiveSMC:
     def _nominal_integral(self, x, w0, u_eq, u_as, h):
         """int over [t, t+h] of A(p) xh + B(p) u_eq along xh' = A(p) xh + B(p) (u_eq + u_as)."""
         n = self.n_states
-        nsub = max(1, math.ceil(h / self.params.internal_step * (1.0 - 1e-12)))
+        try:
+            nsub = n_substeps(h, self.params.internal_step)
+        except ValueError as exc:
+            raise ControllerError(str(exc)) from None
         dt = h / nsub
         Am, Bm = self._A, self._B
 

@@ -3,7 +3,8 @@
 :class:`CoSimulation` connects any set of FMI 2.0 co-simulation FMUs, runs
 them with a fixed communication step and records chosen variables into a
 result table.  It is generic: nothing in it knows the controller and plant of
-this project; :func:`closed_loop` is the thin layer that wires those two.
+this project; :func:`tpsmc.closed_loop.closed_loop` is the thin layer that wires
+those two.
 
 Stepping (communication points ``t_k = t0 + k h``, ``k = 0..N``)
 -----------------------------------------------------------------
@@ -87,8 +88,8 @@ from .simulate import SimulationResult
 
 __all__ = [
     "CoSimulation", "CoSimulationError", "ConfigurationError", "UnknownVariableError",
-    "FMUCallError", "Connection", "simulate_fmus", "closed_loop", "closed_loop_start_values",
-    "closed_loop_connections", "closed_loop_layout", "check_closed_loop_fmus", "CLOSED_LOOP_RECORD", "STATUS_NAMES",
+    "FMUCallError", "Connection", "SystemVariables", "parse_connections", "simulate_fmus",
+    "STATUS_NAMES",
 ]
 
 _log = logging.getLogger(__name__)
@@ -177,7 +178,9 @@ def _status_text(status: int) -> str:
     return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else str(status)
 
 
-def _parse_connections(connections) -> list[Connection]:
+def parse_connections(connections) -> list[Connection]:
+    """:class:`Connection` objects of the ``connections`` argument of :class:`CoSimulation`
+    (pairs, ``"a.y -> b.u"`` strings, Connections or a mapping source -> input(s))."""
     if connections is None:
         return []
     if isinstance(connections, Mapping):
@@ -413,6 +416,155 @@ _CTYPES = {"Real": c_double, "Integer": c_int, "Enumeration": c_int, "Boolean": 
 _KIND = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
 
 
+class SystemVariables:
+    """The variables of a system of FMU instances, and the checks of names and values.
+
+    The master (:class:`CoSimulation`) and the SSP export (:mod:`tpsmc.ssp`)
+    validate connections, start values and recorded variables with it, so
+    both give the same messages.
+
+    Parameters
+    ----------
+    models : mapping of str -> mapping of str -> fmpy ModelVariable
+        Instance name -> {variable name: variable} (from the model descriptions).
+    """
+
+    def __init__(self, models: Mapping[str, Mapping]):
+        self.models = {name: dict(vs) for name, vs in models.items()}
+
+    def variable_names(self, causality: str | None = None) -> list[str]:
+        """Every ``"instance.variable"`` name (optionally of one causality)."""
+        return [f"{i}.{n}" for i, vs in self.models.items() for n, v in vs.items()
+                if causality is None or v.causality == causality]
+
+    def variable(self, name: str):
+        """``(instance name, fmpy ModelVariable)`` of ``"instance.variable"``.
+
+        Raises
+        ------
+        UnknownVariableError
+            With the closest existing names.
+        """
+        inst_name, var_name = _split(name)
+        variables = self.models.get(inst_name)
+        if variables is None:
+            close = difflib.get_close_matches(inst_name, list(self.models), n=3)
+            raise UnknownVariableError(
+                f"unknown instance {inst_name!r} in {name!r}; instances: {list(self.models)}"
+                + (f"; did you mean {close}?" if close else ""))
+        v = variables.get(var_name)
+        if v is None:
+            close = difflib.get_close_matches(name, self.variable_names(), n=5, cutoff=0.6)
+            if not close:
+                close = difflib.get_close_matches(var_name, list(variables), n=5, cutoff=0.4)
+                close = [f"{inst_name}.{c}" for c in close]
+            raise UnknownVariableError(
+                f"unknown variable {name!r}: instance {inst_name!r} has no variable {var_name!r}"
+                + (f"; close matches: {close}" if close else
+                   f"; its variables: {sorted(variables)[:20]}"))
+        return inst_name, v
+
+    def check_connections(self, conns: list[Connection]) -> list[Connection]:
+        """``conns`` checked: known names, output -> input, matching types, one source per input."""
+        seen: dict[str, Connection] = {}
+        for c in conns:
+            si, sv = self.variable(c.source)
+            di, dv = self.variable(c.destination)
+            if sv.causality != "output":
+                raise ConfigurationError(
+                    f"connection {c}: the source must be an output, {c.source!r} has "
+                    f"causality {sv.causality!r}")
+            if dv.causality != "input":
+                raise ConfigurationError(
+                    f"connection {c}: the destination must be an input, {c.destination!r} has "
+                    f"causality {dv.causality!r}")
+            if sv.type not in _KIND or dv.type not in _KIND or _KIND[sv.type] != _KIND[dv.type]:
+                raise ConfigurationError(
+                    f"connection {c}: types {sv.type} -> {dv.type} are not allowed; both ends must "
+                    f"be Real, Integer/Enumeration or Boolean")
+            if c.destination in seen:
+                raise ConfigurationError(
+                    f"input {c.destination!r} has two sources: {seen[c.destination]} and {c}")
+            seen[c.destination] = c
+        return conns
+
+    def check_record(self, record):
+        """``(columns, [(column, instance, variable), ...])`` of a ``record`` argument
+        (see :class:`CoSimulation`)."""
+        if record is None:
+            pairs = [(n, n) for n in self.variable_names("output")]
+        elif isinstance(record, Mapping):
+            pairs = list(record.items())
+        elif isinstance(record, str):
+            raise ConfigurationError(
+                f"record must be a list of names or a mapping, got the string {record!r}")
+        else:
+            pairs = [(n, n) for n in record]
+        columns, seen = ["time"], {"time"}
+        resolved = []
+        for col, name in pairs:
+            if not isinstance(col, str) or not col:
+                raise ConfigurationError(f"record column names must be non-empty strings, got {col!r}")
+            if col in seen:
+                raise ConfigurationError(f"record column {col!r} appears twice (or is the reserved 'time')")
+            inst, v = self.variable(name)
+            if v.type not in _KIND:
+                raise ConfigurationError(
+                    f"cannot record {name!r} of type {v.type}; allowed: Real, Integer, Enumeration, Boolean")
+            seen.add(col)
+            columns.append(col)
+            resolved.append((col, inst, v))
+        return columns, resolved
+
+    def coerce(self, name: str, v, value):
+        """``value`` as the Python value of the FMI type of variable ``v`` (named ``name``)."""
+        kind = "String" if v.type == "String" else _KIND.get(v.type)
+        if kind is None:
+            raise ConfigurationError(f"{name}: variables of type {v.type} cannot be set")
+        if kind == "Real":
+            if isinstance(value, bool):
+                raise ConfigurationError(f"{name} must be a real number, got the boolean {value!r}")
+            try:
+                return float(value)
+            except (TypeError, ValueError):
+                raise ConfigurationError(f"{name} must be a real number, got {value!r}") from None
+        if kind == "Integer":
+            if isinstance(value, str):
+                try:
+                    value = float(value.strip())
+                except ValueError:
+                    raise ConfigurationError(f"{name} must be an integer, got {value!r}") from None
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                    or not float(value).is_integer():
+                raise ConfigurationError(f"{name} must be an integer, got {value!r}")
+            return int(value)
+        if kind == "Boolean":
+            if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
+                return value.strip().lower() in ("true", "1")
+            if isinstance(value, (bool, np.bool_)) or value in (0, 1):
+                return bool(value)
+            raise ConfigurationError(f"{name} must be a boolean (true/false, 1/0), got {value!r}")
+        if not isinstance(value, str):
+            raise ConfigurationError(f"{name} must be a string, got {value!r}")
+        return value
+
+    def resolve_values(self, values: Mapping) -> dict[str, list]:
+        """``{instance: [(ModelVariable, value), ...]}``, validated."""
+        if not isinstance(values, Mapping):
+            raise ConfigurationError(f"start values must be a mapping name -> value, got {values!r}")
+        out: dict[str, list] = {}
+        for name, value in values.items():
+            inst, v = self.variable(name)
+            if v.variability == "constant":
+                raise ConfigurationError(f"cannot set {name!r}: it is a constant")
+            if not (v.causality in ("parameter", "input") or v.initial in ("exact", "approx")):
+                raise ConfigurationError(
+                    f"cannot set {name!r} (causality {v.causality!r}, initial {v.initial!r}); "
+                    f"allowed: parameters, inputs and variables with initial 'exact' or 'approx'")
+            out.setdefault(inst, []).append((v, self.coerce(name, v, value)))
+        return out
+
+
 class CoSimulation:
     """Fixed-step co-simulation of connected FMI 2.0 co-simulation FMUs.
 
@@ -516,11 +668,12 @@ class CoSimulation:
                     extracted[key] = (md, str(unzip))
                 md, unzip = extracted[key]
                 self._instances[name] = _Instance(name, p, md, unzip, logging_on)
-            self.connections = self._check_connections(_parse_connections(connections))
+            self.system = SystemVariables({n: i.variables for n, i in self._instances.items()})
+            self.connections = self.system.check_connections(parse_connections(connections))
             self.order = self._check_order(order)
             self.parameters = dict(parameters or {})
-            self._resolve_values(self.parameters)  # validate names and values now
-            self.columns, self._record = self._check_record(record)
+            self.system.resolve_values(self.parameters)  # validate names and values now
+            self.columns, self._record = self.system.check_record(record)
             self._build_schedule()
             for inst in self._instances.values():
                 inst.instantiate()
@@ -538,58 +691,12 @@ class CoSimulation:
 
     def variable_names(self, causality: str | None = None) -> list[str]:
         """Every ``"instance.variable"`` name (optionally of one causality)."""
-        return [f"{i.name}.{v.name}" for i in self._instances.values() for v in i.md.modelVariables
-                if causality is None or v.causality == causality]
+        return self.system.variable_names(causality)
 
     def variable(self, name: str):
-        """``(instance name, fmpy ModelVariable)`` of ``"instance.variable"``.
-
-        Raises
-        ------
-        UnknownVariableError
-            With the closest existing names.
-        """
-        inst_name, var_name = _split(name)
-        inst = self._instances.get(inst_name)
-        if inst is None:
-            close = difflib.get_close_matches(inst_name, list(self._instances), n=3)
-            raise UnknownVariableError(
-                f"unknown instance {inst_name!r} in {name!r}; instances: {list(self._instances)}"
-                + (f"; did you mean {close}?" if close else ""))
-        v = inst.variables.get(var_name)
-        if v is None:
-            close = difflib.get_close_matches(name, self.variable_names(), n=5, cutoff=0.6)
-            if not close:
-                close = difflib.get_close_matches(var_name, list(inst.variables), n=5, cutoff=0.4)
-                close = [f"{inst_name}.{c}" for c in close]
-            raise UnknownVariableError(
-                f"unknown variable {name!r}: instance {inst_name!r} has no variable {var_name!r}"
-                + (f"; close matches: {close}" if close else
-                   f"; its variables: {sorted(inst.variables)[:20]}"))
-        return inst_name, v
-
-    def _check_connections(self, conns: list[Connection]) -> list[Connection]:
-        seen: dict[str, Connection] = {}
-        for c in conns:
-            si, sv = self.variable(c.source)
-            di, dv = self.variable(c.destination)
-            if sv.causality != "output":
-                raise ConfigurationError(
-                    f"connection {c}: the source must be an output, {c.source!r} has "
-                    f"causality {sv.causality!r}")
-            if dv.causality != "input":
-                raise ConfigurationError(
-                    f"connection {c}: the destination must be an input, {c.destination!r} has "
-                    f"causality {dv.causality!r}")
-            if sv.type not in _KIND or dv.type not in _KIND or _KIND[sv.type] != _KIND[dv.type]:
-                raise ConfigurationError(
-                    f"connection {c}: types {sv.type} -> {dv.type} are not allowed; both ends must "
-                    f"be Real, Integer/Enumeration or Boolean")
-            if c.destination in seen:
-                raise ConfigurationError(
-                    f"input {c.destination!r} has two sources: {seen[c.destination]} and {c}")
-            seen[c.destination] = c
-        return conns
+        """``(instance name, fmpy ModelVariable)`` of ``"instance.variable"``
+        (:meth:`SystemVariables.variable`)."""
+        return self.system.variable(name)
 
     def _feedthrough_edges(self) -> list[tuple[str, str, Connection]]:
         edges = []
@@ -634,78 +741,6 @@ class CoSimulation:
             remaining.remove(ready[0])
         return out
 
-    def _check_record(self, record):
-        if record is None:
-            pairs = [(n, n) for n in self.variable_names("output")]
-        elif isinstance(record, Mapping):
-            pairs = list(record.items())
-        elif isinstance(record, str):
-            raise ConfigurationError(f"record must be a list of names or a mapping, got the string {record!r}")
-        else:
-            pairs = [(n, n) for n in record]
-        columns, seen = ["time"], {"time"}
-        resolved = []
-        for col, name in pairs:
-            if not isinstance(col, str) or not col:
-                raise ConfigurationError(f"record column names must be non-empty strings, got {col!r}")
-            if col in seen:
-                raise ConfigurationError(f"record column {col!r} appears twice (or is the reserved 'time')")
-            inst, v = self.variable(name)
-            if v.type not in _KIND:
-                raise ConfigurationError(
-                    f"cannot record {name!r} of type {v.type}; allowed: Real, Integer, Enumeration, Boolean")
-            seen.add(col)
-            columns.append(col)
-            resolved.append((col, inst, v))
-        return columns, resolved
-
-    def _coerce(self, name: str, v, value):
-        kind = "String" if v.type == "String" else _KIND.get(v.type)
-        if kind is None:
-            raise ConfigurationError(f"{name}: variables of type {v.type} cannot be set")
-        if kind == "Real":
-            if isinstance(value, bool):
-                raise ConfigurationError(f"{name} must be a real number, got the boolean {value!r}")
-            try:
-                return float(value)
-            except (TypeError, ValueError):
-                raise ConfigurationError(f"{name} must be a real number, got {value!r}") from None
-        if kind == "Integer":
-            if isinstance(value, str):
-                try:
-                    value = float(value.strip())
-                except ValueError:
-                    raise ConfigurationError(f"{name} must be an integer, got {value!r}") from None
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not float(value).is_integer():
-                raise ConfigurationError(f"{name} must be an integer, got {value!r}")
-            return int(value)
-        if kind == "Boolean":
-            if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
-                return value.strip().lower() in ("true", "1")
-            if isinstance(value, (bool, np.bool_)) or value in (0, 1):
-                return bool(value)
-            raise ConfigurationError(f"{name} must be a boolean (true/false, 1/0), got {value!r}")
-        if not isinstance(value, str):
-            raise ConfigurationError(f"{name} must be a string, got {value!r}")
-        return value
-
-    def _resolve_values(self, values: Mapping) -> dict[str, list]:
-        """``{instance: [(ModelVariable, value), ...]}``, validated."""
-        if not isinstance(values, Mapping):
-            raise ConfigurationError(f"start values must be a mapping name -> value, got {values!r}")
-        out: dict[str, list] = {}
-        for name, value in values.items():
-            inst, v = self.variable(name)
-            if v.variability == "constant":
-                raise ConfigurationError(f"cannot set {name!r}: it is a constant")
-            if not (v.causality in ("parameter", "input") or v.initial in ("exact", "approx")):
-                raise ConfigurationError(
-                    f"cannot set {name!r} (causality {v.causality!r}, initial {v.initial!r}); "
-                    f"allowed: parameters, inputs and variables with initial 'exact' or 'approx'")
-            out.setdefault(inst, []).append((v, self._coerce(name, v, value)))
-        return out
-
     # -- schedule ----------------------------------------------------------------
     def _build_schedule(self) -> None:
         pos = {n: i for i, n in enumerate(self.order)}
@@ -713,7 +748,7 @@ class CoSimulation:
         reads: dict[str, dict[str, list]] = {n: {"Real": [], "Integer": [], "Boolean": []}
                                             for n in self._instances}
         for c in self.connections:
-            si, sv = self.variable(c.source)
+            si, sv = self.system.variable(c.source)
             lst = reads[si][_KIND[sv.type]]
             if sv not in lst:
                 lst.append(sv)
@@ -875,7 +910,7 @@ class CoSimulation:
                 f"stop_time - start_time = {stop - t0!r} s is not a whole number of steps step = {h!r} s")
         values = dict(self.parameters)
         values.update(start_values or {})
-        resolved = self._resolve_values(values)
+        resolved = self.system.resolve_values(values)
 
         if self._runs:
             for inst in self._instances.values():
@@ -1009,271 +1044,3 @@ def simulate_fmus(instances, connections=(), *, stop_time: float, step: float, *
     start_values = kwargs.pop("start_values", None)
     with CoSimulation(instances, connections, step=step, stop_time=stop_time, **kwargs) as cs:
         return cs.run(start_values=start_values, on_error=on_error)
-
-
-# ---------------------------------------------------------------------------
-# the closed loop of this project (controller FMU + plant FMU)
-
-#: Result columns of :func:`closed_loop` (the layout of :func:`tpsmc.simulate.simulate`)
-#: -> FMU variable; ``xd1..xdn`` are computed from the scenario's reference.
-CLOSED_LOOP_RECORD = {"u": "controller.u", "u_eq": "controller.u_eq", "u_as": "controller.u_as",
-                      "sigma": "controller.sigma", "k": "controller.k", "w": "plant.w"}
-
-
-def closed_loop_connections(n: int) -> list[tuple[str, str]]:
-    """``plant.x[i] -> controller.x[i]`` (i = 1..n) and ``controller.u -> plant.u``."""
-    return [(f"plant.x[{i}]", f"controller.x[{i}]") for i in range(1, n + 1)] + \
-        [("controller.u", "plant.u")]
-
-
-def closed_loop_start_values(scenario, design=None) -> dict:
-    """FMU start values that make the controller and plant FMUs run ``scenario``.
-
-    Parameters
-    ----------
-    scenario : tpsmc.scenario.Scenario
-    design : tpsmc.scenario.Design, optional
-        Default ``scenario.design()``: its PDC gains become ``K[i,j]``.
-
-    Returns
-    -------
-    dict
-        ``"plant.<field>"`` for every field of the plant parameters (arrays
-        element-wise, 1-based: ``plant.x0[3]``), ``"controller.C[j]"``,
-        ``k0, kbar, psi, eps, mu, internal_step``, ``surface`` and
-        ``adaptation`` (their integer codes), ``K[i,j]`` (vertex i, state j)
-        and the reference ``ref_offset[j], ref_sin[j], ref_cos[j], ref_omega``
-        (zero when the scenario has no reference).  The variable names are
-        those of :mod:`tpsmc.fmu_variables`.
-    """
-    import dataclasses
-
-    out: dict = {}
-    params = scenario.plant_params
-    for f in dataclasses.fields(params):
-        value = getattr(params, f.name)
-        if isinstance(value, (tuple, list, np.ndarray)):
-            for j, v in enumerate(value, 1):
-                out[f"plant.{f.name}[{j}]"] = float(v)
-        elif isinstance(value, bool):
-            out[f"plant.{f.name}"] = bool(value)
-        elif isinstance(value, (int, np.integer)):
-            out[f"plant.{f.name}"] = int(value)
-        else:
-            out[f"plant.{f.name}"] = float(value)
-    smc = scenario.smc
-    n = len(smc.C)
-    for j, c in enumerate(smc.C, 1):
-        out[f"controller.C[{j}]"] = float(c)
-    for name in ("k0", "kbar", "psi", "eps", "mu", "internal_step"):
-        out[f"controller.{name}"] = float(getattr(smc, name))
-    out["controller.surface"] = int(smc.surface)
-    out["controller.adaptation"] = int(smc.adaptation)
-    design = scenario.design() if design is None else design
-    K = np.asarray(design.pdc.K, dtype=float).reshape(-1, n)
-    for i in range(K.shape[0]):
-        for j in range(n):
-            out[f"controller.K[{i + 1},{j + 1}]"] = float(K[i, j])
-    ref = scenario.reference
-    for key in ("offset", "sin", "cos"):
-        vals = [0.0] * n if ref is None else list(getattr(ref, key))
-        for j, v in enumerate(vals, 1):
-            out[f"controller.ref_{key}[{j}]"] = float(v)
-    out["controller.ref_omega"] = 1.0 if ref is None else float(ref.omega)
-    return out
-
-
-def _same_tp_model(data, model, rtol: float = 1e-9) -> bool:
-    """True if the TP model ``data`` (``TPModel.to_dict()``) equals ``model`` up to round-off."""
-    from .tp import TPModel
-    try:
-        other = TPModel.from_dict(data)
-    except Exception:
-        return False
-    if other.n_vertices != model.n_vertices or len(other.U) != len(model.U):
-        return False
-    scale = max(1.0, float(np.abs(model.core).max()))
-    a, b = other.vertex_matrices(), model.vertex_matrices()
-    if any(x.shape != y.shape or not np.allclose(x, y, rtol=rtol, atol=rtol * scale)
-           for x, y in zip(a, b)):
-        return False
-    for (ga, ua), (gb, ub) in zip(_weights(other), _weights(model)):
-        if ga.shape != gb.shape or ua.shape != ub.shape or not np.allclose(ga, gb, rtol=rtol) \
-                or not np.allclose(ua, ub, rtol=rtol, atol=rtol):
-            return False
-    return True
-
-
-def _weights(model):
-    """Per parameter: (grid points, sampled weighting functions)."""
-    return [(np.asarray(g, dtype=float), np.asarray(u, dtype=float))
-            for g, u in zip(model.grid_points, model.U)]
-
-
-def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tuple[Path, Path]:
-    """The ``(controller, plant)`` FMU paths, checked against ``scenario``.
-
-    The TP model (vertex systems and weighting functions) is baked into the
-    controller FMU at build time; everything else is set through start
-    values.  The controller FMU's configuration (``resources/tpsmc_controller.json``)
-    must therefore hold the scenario's TP model, and the plant FMU the
-    scenario's plant model.
-
-    Raises
-    ------
-    ConfigurationError
-        Missing files or FMUs built for a different TP model or plant.
-    """
-    import json
-    import zipfile
-
-    ctrl, plant = _paths(build_result_or_paths)
-    for kind, p in (("controller", ctrl), ("plant", plant)):
-        if not p.is_file():
-            raise ConfigurationError(f"{kind} FMU not found: {str(p)!r}")
-    design = scenario.design() if design is None else design
-
-    def config(path, name):
-        with zipfile.ZipFile(path) as zf:
-            member = f"resources/{name}"
-            return json.loads(zf.read(member)) if member in zf.namelist() else None
-
-    hint = f"build the FMUs for it: tpsmc build --scenario {scenario.name}"
-    ccfg = config(ctrl, "tpsmc_controller.json")
-    if ccfg is not None:
-        same = _same_tp_model(ccfg.get("tp_model"), design.model)
-        sched = np.asarray(ccfg.get("scheduling", []), dtype=float)
-        if not same or sched.shape != np.shape(scenario.plant.scheduling) or \
-                not np.array_equal(sched, scenario.plant.scheduling):
-            raise ConfigurationError(
-                f"the controller FMU {ctrl} was built with another TP model (scenario "
-                f"{ccfg.get('scenario')!r}, settings {ccfg.get('design_settings', {}).get('tp')}) "
-                f"than scenario {scenario.name!r} uses ({scenario.tp}); {hint}")
-    pcfg = config(plant, "tpsmc_plant.json")
-    if pcfg is not None and pcfg.get("plant_model") != scenario.plant.name:
-        raise ConfigurationError(
-            f"the plant FMU {plant} models {pcfg.get('plant_model')!r}, scenario "
-            f"{scenario.name!r} the plant {scenario.plant.name!r}; {hint}")
-    return ctrl, plant
-
-
-def _paths(build_result_or_paths) -> tuple[Path, Path]:
-    b = build_result_or_paths
-    if isinstance(b, Mapping):
-        return Path(b["controller"]), Path(b["plant"])
-    if isinstance(b, (tuple, list)) and len(b) == 2:
-        return Path(b[0]), Path(b[1])
-    for a, c in (("controller", "plant"), ("controller_fmu", "plant_fmu"),
-                 ("controller_path", "plant_path")):
-        if hasattr(b, a) and hasattr(b, c):
-            return Path(getattr(b, a)), Path(getattr(b, c))
-    raise ConfigurationError(
-        f"expected a BuildResult, a (controller, plant) pair of FMU paths or a mapping "
-        f"with 'controller' and 'plant', got {b!r}")
-
-
-class _ClosedLoop(CoSimulation):
-    """:class:`CoSimulation` of the project's two FMUs with the simulate() table layout."""
-
-    def __init__(self, paths, scenario, **kwargs):
-        self.scenario = scenario
-        n = scenario.plant.n_states
-        self.n_states = n
-        record = {f"x{i}": f"plant.x[{i}]" for i in range(1, n + 1)}
-        record.update(CLOSED_LOOP_RECORD)
-        design = kwargs.pop("design", None)
-        design = scenario.design() if design is None else design
-        ctrl, plant = check_closed_loop_fmus(paths, scenario, design)
-        params = closed_loop_start_values(scenario, design)
-        params.update(kwargs.pop("parameters", None) or {})
-        meta = {"scenario": scenario.name, **kwargs.pop("meta", {})}
-        super().__init__({"plant": plant, "controller": ctrl}, closed_loop_connections(n),
-                         step=kwargs.pop("step", scenario.step),
-                         stop_time=kwargs.pop("stop_time", scenario.stop_time),
-                         parameters=params, record=record, meta=meta, **kwargs)
-
-    def run(self, **kwargs) -> SimulationResult:
-        """:meth:`CoSimulation.run`, then the columns of :func:`tpsmc.simulate.simulate`."""
-        on_error = kwargs.get("on_error", "raise")
-        kwargs["on_error"] = "return"
-        res = super().run(**kwargs)
-        res.table = self._layout(res.table)
-        if res.error is not None:
-            res.error.result = res
-            if on_error == "raise":
-                raise res.error
-        return res
-
-    def _layout(self, tab: np.ndarray) -> np.ndarray:
-        return closed_loop_layout(tab, self.scenario)
-
-
-def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
-    """A closed-loop table in the columns of :func:`tpsmc.simulate.simulate`.
-
-    Parameters
-    ----------
-    table : structured ndarray
-        With ``time`` and, per quantity, either the short name (``x1``, ``u``,
-        ...) or the FMU variable (``plant.x[1]``, ``controller.u``, ...).
-    scenario : tpsmc.scenario.Scenario
-        ``xd1..xdn`` are its reference evaluated at ``time`` (zero without one).
-
-    Returns
-    -------
-    structured ndarray
-        Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w``.
-    """
-    from .simulate import result_columns
-    n = scenario.plant.n_states
-    cols = result_columns(n)
-    have = set(table.dtype.names)
-    source = {"time": "time"}
-    source.update({f"x{i}": f"plant.x[{i}]" for i in range(1, n + 1)})
-    source.update(CLOSED_LOOP_RECORD)
-    out = np.empty(len(table), dtype=[(c, float) for c in cols])
-    ref = scenario.reference
-    t = table["time"]
-    xd = np.zeros((len(table), n)) if ref is None else \
-        np.array([ref(ti) for ti in t], dtype=float).reshape(len(table), n)
-    for c in cols:
-        if c.startswith("xd"):
-            out[c] = xd[:, int(c[2:]) - 1]
-        elif c in have:
-            out[c] = table[c]
-        elif source.get(c) in have:
-            out[c] = table[source[c]]
-        else:
-            raise ConfigurationError(
-                f"closed-loop table has neither {c!r} nor {source.get(c)!r}; columns: {sorted(have)}")
-    return out
-
-
-def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
-    """The project's controller and plant FMUs wired for ``scenario``.
-
-    Parameters
-    ----------
-    build_result_or_paths : tpsmc.build.BuildResult or (controller, plant) or mapping
-        The two FMUs (``tpsmc.build.build_fmus``).
-    scenario : tpsmc.scenario.Scenario
-        Its plant parameters, controller constants, design gains and reference
-        become start values (:func:`closed_loop_start_values`); its ``step``
-        and ``stop_time`` the defaults of ``run()``.
-    **kwargs
-        ``design`` (default ``scenario.design()``), and the arguments of
-        :class:`CoSimulation` (``algorithm``, ``order``, ``parameters`` (added
-        to the scenario's), ``initial_inputs``, ...).  The FMUs are checked
-        with :func:`check_closed_loop_fmus`.
-
-    Returns
-    -------
-    CoSimulation
-        Connections ``plant.x[i] -> controller.x[i]``, ``controller.u ->
-        plant.u``; Gauss-Seidel by default (plant outputs read first, then
-        the controller, then the plant's input; see the module doc).  Its
-        results have the columns of :func:`tpsmc.simulate.simulate` (time,
-        x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w), ``xd`` evaluated from
-        the scenario's reference at the communication points.
-    """
-    return _ClosedLoop(build_result_or_paths, scenario, **kwargs)

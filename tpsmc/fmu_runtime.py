@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import AdaptiveSMC, ControllerState, ControlOutput, SMCParams
+from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, SMCParams
 from .errors import TPSMCError
 from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
@@ -61,7 +61,8 @@ from .tp import TPModel
 __all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
            "STATE_VERSION"]
 
-#: Relative tolerance of the "communication point continues the last step" check.
+#: Relative tolerance of the "communication point continues the last step" check (and of
+#: the native FMUs' stop-time check, which use the same value).
 TIME_RTOL = 1e-9
 #: Version of the :meth:`get_state` format.
 STATE_VERSION = 1
@@ -359,7 +360,7 @@ class ControllerUnit(_Unit):
         smc = AdaptiveSMC(self._A, self._B, K, self._weights, self._P, prm)
         lo, hi = surface_gain_range(self.model, prm.C)
         scale = float(np.abs(prm.C).sum() * np.abs(self._B).sum(axis=1).max())
-        if not (lo * hi > 0.0 and min(abs(lo), abs(hi)) > 1e-12 * scale):
+        if not (lo * hi > 0.0 and min(abs(lo), abs(hi)) > CB_RTOL * scale):
             return (f"C = {list(prm.C)} is not allowed: C B(p) ranges over [{lo!r}, {hi!r}] on "
                     f"the TP domain and must stay away from 0 (C B(p) invertible, Assumption 2)")
         ref = HarmonicReference(sin=[val[vr] for vr in self._vr_ref["sin"]],

@@ -11,7 +11,8 @@ the model-structure dependencies).  Everything else reads these tables:
 * :mod:`tpsmc.fmi_md` writes ``modelDescription.xml`` from them;
 * :mod:`tpsmc.fmu_runtime` maps values to the library's objects through
   :attr:`Variable.field` and :attr:`Variable.index`;
-* a native (C) build can generate its tables from :func:`table_as_dicts`.
+* the native (C) build generates its tables from them (:mod:`tpsmc.build.native`);
+* :func:`closed_loop_wiring` derives the closed loop's connections from them.
 
 **The order of a table is part of the FMU interface** (value references);
 append, never insert or reorder, when the interface grows.
@@ -59,15 +60,22 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from .control import Adaptation, ControlOutput, Surface
+
 __all__ = [
     "Variable", "LOG_CATEGORIES", "SURFACE_CODES", "ADAPTATION_CODES", "PLANT_TUNABLE", "UNITS",
-    "controller_variables", "plant_variables", "table_as_dicts", "by_name", "check_table",
+    "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring", "closed_loop_wiring",
+    "element", "state_count", "controller_variables", "plant_variables",
+    "check_table",
 ]
 
-#: Integer codes of the ``surface`` parameter (= :class:`tpsmc.control.Surface`).
-SURFACE_CODES = {0: "conventional", 1: "integral"}
-#: Integer codes of the ``adaptation`` parameter (= :class:`tpsmc.control.Adaptation`).
-ADAPTATION_CODES = {0: "fixed", 1: "linear", 2: "sigma"}
+#: Integer codes of the ``surface`` parameter (the values of :class:`tpsmc.control.Surface`).
+SURFACE_CODES = {int(m): m.name.lower() for m in Surface}
+#: Integer codes of the ``adaptation`` parameter (the values of
+#: :class:`tpsmc.control.Adaptation`).
+ADAPTATION_CODES = {int(m): m.name.lower() for m in Adaptation}
+#: The controller's outputs, in table order: the fields of :class:`tpsmc.control.ControlOutput`.
+CONTROL_OUTPUTS = ControlOutput._fields
 
 #: The log categories of both FMUs (name -> description), in the model description.
 LOG_CATEGORIES = {
@@ -202,6 +210,72 @@ def _code(value, codes: dict, name: str) -> int:
     raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
 
 
+def element(base: str, *index: int) -> str:
+    """FMI structured name of an array element, 1-based: ``element("K", 2, 3) == "K[2,3]"``."""
+    return f"{base}[{','.join(str(i) for i in index)}]"
+
+
+#: Names the closed loop connects: the plant state (plant output, controller input),
+#: the control input (controller output, plant input), the plant's disturbance output.
+STATE, CONTROL, DISTURBANCE = "x", "u", "w"
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """How the controller and plant FMUs of an ``n``-state loop are connected and recorded.
+
+    Attributes
+    ----------
+    connections : tuple of (str, str)
+        ``("plant.x[i]", "controller.x[i]")`` for i = 1..n, then
+        ``("controller.u", "plant.u")``: source output -> destination input.
+    record : dict
+        Result column -> ``"instance.variable"``, in the columns of
+        :func:`tpsmc.simulate.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
+        ``sigma``, ``k``, ``w``; ``xd1..xdn`` are not FMU outputs).
+    """
+
+    n: int
+    connections: tuple
+    record: dict
+
+    @property
+    def outputs(self) -> list[str]:
+        """Every recorded ``"instance.variable"``, in column order."""
+        return list(self.record.values())
+
+
+def closed_loop_wiring(n: int) -> Wiring:
+    """The closed loop of the controller and plant tables with ``n`` states.
+
+    Derived from the names the tables declare (:func:`controller_variables`,
+    :func:`plant_variables`): the plant's state outputs feed the controller's
+    state inputs, the controller's control output feeds the plant's input.
+    """
+    if int(n) != n or n < 1:
+        raise ValueError(f"n = {n!r} states is not allowed: it must be an integer >= 1")
+    n = int(n)
+    xs = [element(STATE, j) for j in range(1, n + 1)]
+    conns = tuple((f"plant.{x}", f"controller.{x}") for x in xs) + \
+        ((f"controller.{CONTROL}", f"plant.{CONTROL}"),)
+    record = {f"x{j}": f"plant.{x}" for j, x in enumerate(xs, 1)}
+    record.update({name: f"controller.{name}" for name in CONTROL_OUTPUTS})
+    record["w"] = f"plant.{DISTURBANCE}"
+    return Wiring(n, conns, record)
+
+
+def state_count(names) -> int:
+    """The number of states ``n`` of a plant table from its variable names: the ``x[j]``
+    present for j = 1..n."""
+    names = set(names)
+    n = 0
+    while element(STATE, n + 1) in names:
+        n += 1
+    if n == 0:
+        raise ValueError(f"no state variables {element(STATE, 1)}, ... among {sorted(names)[:10]}")
+    return n
+
+
 def controller_variables(config: dict) -> tuple[Variable, ...]:
     """The controller FMU's variable table for a design.
 
@@ -230,13 +304,13 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     C = _vec(smc, "C", n)
     t = _Table()
     for j in range(n):
-        t.add(f"x[{j + 1}]", "input", "continuous", "Real", 0.0, "1",
+        t.add(element(STATE, j + 1), "input", "continuous", "Real", 0.0, "1",
               f"plant state x{j + 1} sampled at the communication point", "x", (j,))
     for j in range(n):
         t.add(f"xd[{j + 1}]", "input", "continuous", "Real", 0.0, "1",
               f"reference xd{j + 1}, added to the internal harmonic reference "
               f"(conventional surface only)", "xd", (j,))
-    xs = [f"x[{j + 1}]" for j in range(n)]
+    xs = [element(STATE, j + 1) for j in range(n)]
     xds = [f"xd[{j + 1}]" for j in range(n)]
     refs = ([f"ref_offset[{j + 1}]" for j in range(n)] + [f"ref_sin[{j + 1}]" for j in range(n)]
             + [f"ref_cos[{j + 1}]" for j in range(n)] + ["ref_omega"])
@@ -332,15 +406,15 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     defaults = plant.default_params()
     tunable = PLANT_TUNABLE.get(plant.name, frozenset())
     t = _Table()
-    t.add("u", "input", "continuous", "Real", 0.0, "1",
+    t.add(CONTROL, "input", "continuous", "Real", 0.0, "1",
           "control input u, held over the communication step", "u")
     # the outputs precede the parameters; their initial dependencies are filled
     # in below, once the parameter names are known
     for j, sname in enumerate(plant.state_names):
-        t.add(f"x[{j + 1}]", "output", "continuous", "Real", None, "1",
+        t.add(element(STATE, j + 1), "output", "continuous", "Real", None, "1",
               f"plant state {sname} (no direct feedthrough from u)", "x", (j,),
               dependencies=())
-    t.add("w", "output", "continuous", "Real", None, "1",
+    t.add(DISTURBANCE, "output", "continuous", "Real", None, "1",
           "disturbance applied in the first internal substep after the communication "
           "point (midpoint sample)", "w", dependencies=())
     for f in dataclasses.fields(cls):
@@ -375,23 +449,13 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     x0 = [f"x0[{j + 1}]" for j in range(n)]
     if not all(nm in names for nm in x0):
         raise ValueError(f"plant {plant.name!r}: params_type needs a field x0 with {n} entries")
-    init_deps = {f"x[{j + 1}]": (x0[j],) for j in range(n)}
-    init_deps["w"] = tuple(nm for nm in ("w_offset", "w_amplitude", "w_hold", "w_seed",
+    init_deps = {element(STATE, j + 1): (x0[j],) for j in range(n)}
+    init_deps[DISTURBANCE] = tuple(nm for nm in ("w_offset", "w_amplitude", "w_hold", "w_seed",
                                          "internal_step") if nm in names)
     rows = tuple(dataclasses.replace(v, initial_dependencies=init_deps[v.name])
                  if v.name in init_deps else v for v in t.rows)
     check_table(rows)
     return rows
-
-
-def by_name(table) -> dict[str, Variable]:
-    """``{name: Variable}`` of a table."""
-    return {v.name: v for v in table}
-
-
-def table_as_dicts(table) -> list[dict]:
-    """The table as a list of plain dicts (JSON-able), in value-reference order."""
-    return [v.to_dict() for v in table]
 
 
 def check_table(table) -> None:

@@ -14,17 +14,36 @@ import numpy as np
 
 from .errors import PlantDivergedError
 
-__all__ = ["n_substeps", "rk4_step", "step_plant"]
+__all__ = ["n_substeps", "rk4_step", "step_plant", "SUBSTEP_SLACK", "MAX_SUBSTEPS"]
+
+#: Relative slack of :func:`n_substeps`: ``h = 10 * internal_step`` stays at 10 substeps
+#: despite the rounding of ``h / internal_step``.  (The native FMUs use the same value.)
+SUBSTEP_SLACK = 1e-12
+#: Most substeps one communication step may take (a bound on the work of a step).
+MAX_SUBSTEPS = 1e9
 
 
 def n_substeps(h: float, internal_step: float) -> int:
-    """Number of equal RK4 substeps of length <= ``internal_step`` covering ``h``."""
+    """Number of equal RK4 substeps of length <= ``internal_step`` covering ``h``.
+
+    ``ceil(h / internal_step * (1 - SUBSTEP_SLACK))``, at least 1.
+
+    Raises
+    ------
+    ValueError
+        ``h`` or ``internal_step`` not finite and > 0, or more than
+        :data:`MAX_SUBSTEPS` substeps.
+    """
     if not (h > 0.0 and math.isfinite(h)):
         raise ValueError(f"communication step h must be finite and > 0 s, got {h!r}")
     if not (internal_step > 0.0 and math.isfinite(internal_step)):
         raise ValueError(f"internal_step must be finite and > 0 s, got {internal_step!r}")
-    # the relative slack keeps h = 10 * internal_step at 10 substeps despite rounding
-    return max(1, math.ceil(h / internal_step * (1.0 - 1e-12)))
+    q = math.ceil(h / internal_step * (1.0 - SUBSTEP_SLACK))
+    if not q < MAX_SUBSTEPS:
+        raise ValueError(
+            f"communication step h = {h!r} s needs more than {MAX_SUBSTEPS:.0e} substeps of "
+            f"internal_step = {internal_step!r} s")
+    return max(1, q)
 
 
 def rk4_step(f, t: float, x: np.ndarray, dt: float) -> np.ndarray:

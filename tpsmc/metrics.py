@@ -30,7 +30,7 @@ _trapezoid = getattr(np, "trapezoid", None) or np.trapz  # numpy < 2 has only tr
 __all__ = [
     "ise", "iae", "max_abs", "total_variation", "settling_time", "fraction_within",
     "final_value", "exceeds_bound", "MetricSettings", "METRICS", "run_metrics",
-    "nan_metrics", "table_signals",
+    "nan_metrics", "table_signals", "figure_metrics", "SETTLE_FRACTION",
 ]
 
 
@@ -315,3 +315,57 @@ def run_metrics(table, settings: MetricSettings | None = None) -> dict:
     out["settling_time"] = settling_time(t, sig["e"], s.settle_band)
     out["sliding_fraction"] = fraction_within(t, sig["sigma"], s.sigma_band, s.start_time)
     return out
+
+
+#: Settling band of :func:`figure_metrics`: ``||x - xd||_inf`` within this fraction of
+#: ``||x(0) - xd(0)||_inf``.
+SETTLE_FRACTION = 0.02
+
+
+def figure_metrics(table, *, t0: float | None = None,
+                   settle_fraction: float = SETTLE_FRACTION) -> dict:
+    """The figures of one run that the reproduction report and the CLI summary print.
+
+    Parameters
+    ----------
+    table : structured ndarray or mapping
+        Result table (see :func:`table_signals`), or an object with a ``table``
+        attribute (a :class:`tpsmc.simulate.SimulationResult`).
+    t0 : float, optional
+        The run's start time: when given and the table has no row there (FMPy's
+        SSP simulator records none), ``sigma0`` is nan.
+    settle_fraction : float
+        Settling band as a fraction of the initial error (see Returns).
+
+    Returns
+    -------
+    dict
+        ``rows``, ``t_end``, ``sigma0``, ``max_abs_sigma``, ``u_min``, ``u_max``,
+        ``k0``, ``k_end``, ``k_max``, ``settling_time`` (first time after which
+        ``||x - xd||_inf`` stays within ``settle_fraction * ||x(0) - xd(0)||_inf``;
+        nan if never), ``final_error`` (``||x - xd||_2`` at the end),
+        ``final_abs_x`` (``||x||_2`` at the end), ``x_min``, ``x_max`` (over all
+        states and times) and ``max_abs_sigma_after`` (``max |sigma|`` after the
+        settling time).
+    """
+    table = getattr(table, "table", table)
+    sig = table_signals(table)
+    t, x, e, s, u, k = sig["t"], sig["x"], sig["e"], sig["sigma"], sig["u"], sig["k"]
+    if t.size == 0:
+        raise ValueError("figure_metrics needs a table with at least one row")
+    err0 = float(np.abs(e[0]).max())
+    t_settle = settling_time(t, e, settle_fraction * err0) if err0 > 0.0 else float(t[0])
+    after = s[t >= t_settle] if math.isfinite(t_settle) else s[:0]
+    has_t0 = t0 is None or abs(t[0] - t0) <= 1e-12 * max(1.0, abs(t0))
+    return {
+        "rows": int(t.size), "t_end": float(t[-1]),
+        "sigma0": float(s[0]) if has_t0 else math.nan,
+        "max_abs_sigma": float(np.abs(s).max()),
+        "u_min": float(u.min()), "u_max": float(u.max()),
+        "k0": float(k[0]), "k_end": float(k[-1]), "k_max": float(k.max()),
+        "settling_time": t_settle,
+        "final_error": float(np.linalg.norm(e[-1])),
+        "final_abs_x": float(np.linalg.norm(x[-1])),
+        "x_min": float(x.min()), "x_max": float(x.max()),
+        "max_abs_sigma_after": float(np.abs(after).max()) if after.size else math.nan,
+    }

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["HarmonicReference", "ZeroReference", "reference_from_dict"]
+__all__ = ["HarmonicReference"]
 
 
 @dataclass(frozen=True)
@@ -45,29 +45,3 @@ class HarmonicReference:
     def to_dict(self) -> dict:
         return {"type": "harmonic", "sin": list(self.sin), "cos": list(self.cos),
                 "omega": self.omega, "offset": list(self.offset)}
-
-
-@dataclass(frozen=True)
-class ZeroReference:
-    """``xd = 0`` (regulation)."""
-
-    n: int
-
-    def __call__(self, t: float) -> np.ndarray:
-        return np.zeros(self.n)
-
-    def to_dict(self) -> dict:
-        return {"type": "zero", "n": self.n}
-
-
-def reference_from_dict(d: dict | None, n: int):
-    """Reference from its dict form (``None`` or type 'zero' gives :class:`ZeroReference`)."""
-    if d is None or d.get("type", "zero") == "zero":
-        return ZeroReference(n)
-    if d["type"] == "harmonic":
-        kw = {k: v for k, v in d.items() if k != "type"}
-        ref = HarmonicReference(**kw)
-        if len(ref.sin) != n:
-            raise ValueError(f"reference must have n = {n} components, got {len(ref.sin)}")
-        return ref
-    raise ValueError(f"unknown reference type {d['type']!r}; allowed: 'zero', 'harmonic'")

@@ -39,15 +39,10 @@ Flat override names (also the FMU variable names): ``"plant.<field>"``,
 ``"controller.<field>"``, ``"tp.<key>"``, ``"pdc.<key>"``,
 ``"reference.<key>"``, ``"step"``, ``"stop_time"``; array elements in FMI
 notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``.
-
-Run ``python -m tpsmc.scenario --report`` to print the figure table of
-``docs/reproduction.md`` from a fresh run (``--update PATH`` rewrites it in
-place).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -67,19 +62,13 @@ from plant_models.base import PlantModel
 
 from .control import AdaptiveSMC, SMCParams
 from .errors import TPSMCError
-from .metrics import settling_time
 from .reference import HarmonicReference
 from .simulate import SimulationResult, simulate
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
-    "scenario_path", "figure_metrics", "report_markdown", "update_report",
-    "PAPER_RANGES", "SETTLE_FRACTION", "main",
+    "scenario_path", "main",
 ]
-
-#: Settling band of :func:`figure_metrics`: ``||x - xd||_inf`` within this
-#: fraction of ``||x(0) - xd(0)||_inf``.
-SETTLE_FRACTION = 0.02
 
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step")
 _SECTIONS = ("plant", "controller", "tp", "pdc", "reference")
@@ -606,163 +595,19 @@ class Scenario:
         res.meta["scenario"] = self.name
         return res
 
-    def metrics(self, result: SimulationResult | None = None) -> dict:
-        """:func:`figure_metrics` of ``result`` (default: a fresh :meth:`simulate`)."""
-        return figure_metrics(self.simulate() if result is None else result)
-
-
-# ---------------------------------------------------------------------------
-# figure metrics and the reproduction report
-
-
-def figure_metrics(result: SimulationResult, *, settle_fraction: float = SETTLE_FRACTION) -> dict:
-    """The numbers of the reproduction table for one run.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    settle_fraction : float
-        Settling band as a fraction of the initial error (see Returns).
-
-    Returns
-    -------
-    dict
-        ``sigma0``, ``max_abs_sigma``, ``u_min``, ``u_max``, ``k0``, ``k_end``,
-        ``k_max``, ``t_end``, ``settling_time`` (first time after which
-        ``||x - xd||_inf`` stays within ``settle_fraction * ||x(0) - xd(0)||_inf``;
-        nan if never), ``final_error`` (``||x - xd||_2`` at the end; ``|x|`` for
-        regulation), ``x_min``, ``x_max`` (over all states and times) and
-        ``max_abs_sigma_after`` (``max |sigma|`` after the settling time).
-    """
-    tab = result.table
-    n = sum(1 for c in tab.dtype.names if re.fullmatch(r"x[0-9]+", c))
-    x = np.column_stack([tab[f"x{i + 1}"] for i in range(n)])
-    xd = np.column_stack([tab[f"xd{i + 1}"] for i in range(n)])
-    t, s, u, k = tab["time"], tab["sigma"], tab["u"], tab["k"]
-    err0 = float(np.abs(x[0] - xd[0]).max())
-    t_settle = settling_time(t, x - xd, settle_fraction * err0) if err0 > 0.0 else float(t[0])
-    after = s[t >= t_settle] if math.isfinite(t_settle) else s[:0]
-    return {
-        "sigma0": float(s[0]), "max_abs_sigma": float(np.abs(s).max()),
-        "u_min": float(u.min()), "u_max": float(u.max()),
-        "k0": float(k[0]), "k_end": float(k[-1]), "k_max": float(k.max()),
-        "t_end": float(t[-1]), "settling_time": t_settle,
-        "final_error": float(np.linalg.norm(x[-1] - xd[-1])),
-        "x_min": float(x.min()), "x_max": float(x.max()),
-        "max_abs_sigma_after": float(np.abs(after).max()) if after.size else math.nan,
-    }
-
-
-#: What SPEC section 5 says each figure shows (the reproduction target).
-PAPER_RANGES = {
-    "fig12": {
-        "sigma0": "-7.35 exactly", "max_abs_sigma": "7.35 (reaching phase), then about 0",
-        "u": "about [-6, 3]", "k0": "5", "k_end": "about 15",
-        "settling_time": "a few s (sigma about 0, then tracking)",
-        "final_error": "about 0 (tracks xd)", "x": "-",
-    },
-    "fig34": {
-        "sigma0": "0", "max_abs_sigma": "< 0.1", "u": "abs(u) about 0.5 or less",
-        "k0": "2", "k_end": "about 2.016, still growing",
-        "settling_time": "about 4 s (x3 from -0.35 to 0)", "final_error": "about 0",
-        "x": "[-0.35, 0.1]",
-    },
-    "fig56": {
-        "sigma0": "0", "max_abs_sigma": "about 0.2 or less", "u": "abs(u) about 0.5 or less",
-        "k0": "0.5", "k_end": "bounded in [0.5, about 0.64]",
-        "settling_time": "about 4 s (as Figs 3-4)", "final_error": "about 0",
-        "x": "[-0.35, 0.1]",
-    },
-}
-
-
-def _fmt(v, digits=4) -> str:
-    if isinstance(v, float) and math.isnan(v):
-        return "never"
-    return f"{v:.{digits}g}"
-
-
-def report_markdown(names=None, results: dict | None = None) -> str:
-    """Markdown table: the paper's ranges beside the measured values, one block per scenario.
-
-    Parameters
-    ----------
-    names : list of str, optional
-        Bundled scenario names (default: all).
-    results : dict of name -> SimulationResult, optional
-        Precomputed runs (default: fresh runs).
-    """
-    names = scenario_names() if names is None else list(names)
-    out = []
-    for name in names:
-        sc = load_scenario(name)
-        res = (results or {}).get(name) or sc.simulate()
-        m = figure_metrics(res)
-        paper = PAPER_RANGES.get(name, {})
-        rows = [
-            ("sigma(0)", paper.get("sigma0", "-"), _fmt(m["sigma0"], 6)),
-            ("max abs(sigma)", paper.get("max_abs_sigma", "-"),
-             f"{_fmt(m['max_abs_sigma'])} (after settling: {_fmt(m['max_abs_sigma_after'])})"),
-            ("u range", paper.get("u", "-"), f"[{_fmt(m['u_min'])}, {_fmt(m['u_max'])}]"),
-            ("x range", paper.get("x", "-"), f"[{_fmt(m['x_min'])}, {_fmt(m['x_max'])}]"),
-            ("k(0)", paper.get("k0", "-"), _fmt(m["k0"], 6)),
-            (f"k({_fmt(m['t_end'])})", paper.get("k_end", "-"),
-             f"{_fmt(m['k_end'], 6)} (max {_fmt(m['k_max'], 6)})"),
-            ("settling time (s)", paper.get("settling_time", "-"), _fmt(m["settling_time"])),
-            (f"final abs(x - xd)", paper.get("final_error", "-"), _fmt(m["final_error"], 3)),
-        ]
-        out.append(f"### {name}: {sc.title}\n")
-        out.append(f"kbar = {sc.smc.kbar:g}, h = {sc.step:g} s, seed = "
-                   f"{getattr(sc.plant_params, 'w_seed', '-')}, "
-                   f"PDC gains K = {np.round(sc.design().pdc.K.reshape(-1, sc.plant.n_states), 4).tolist()}\n")
-        out.append("| quantity | paper (SPEC section 5) | measured |")
-        out.append("|---|---|---|")
-        out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
-        out.append("")
-    return "\n".join(out)
-
-
-_BEGIN = "<!-- BEGIN measured (python -m tpsmc.scenario --report --update docs/reproduction.md) -->"
-_END = "<!-- END measured -->"
-
-
-def update_report(path, text: str) -> None:
-    """Replace the measured block of the markdown file ``path`` with ``text``.
-
-    The block lies between the marker lines ``<!-- BEGIN measured ... -->``
-    and ``<!-- END measured -->``; everything else is kept.
-    """
-    path = Path(path)
-    doc = path.read_text(encoding="utf-8")
-    if _BEGIN not in doc or _END not in doc:
-        raise ScenarioError(f"{path} has no block between {_BEGIN!r} and {_END!r}")
-    head, rest = doc.split(_BEGIN, 1)
-    _, tail = rest.split(_END, 1)
-    path.write_text(f"{head}{_BEGIN}\n\n{text.rstrip()}\n\n{_END}{tail}", encoding="utf-8")
-
 
 def main(argv=None) -> int:
-    """``python -m tpsmc.scenario``: list scenarios, print one, or print the report."""
+    """``python -m tpsmc.scenario [NAME]``: list the bundled scenarios, or print one as TOML."""
+    import argparse
     ap = argparse.ArgumentParser(prog="python -m tpsmc.scenario", description=main.__doc__)
-    ap.add_argument("name", nargs="?", help="a scenario to print as TOML")
-    ap.add_argument("--report", action="store_true",
-                    help="run every bundled scenario and print the reproduction table")
-    ap.add_argument("--update", metavar="PATH",
-                    help="with --report: replace the measured block of PATH in place")
+    ap.add_argument("name", nargs="?", help="a scenario (bundled name or TOML file) to print")
     args = ap.parse_args(argv)
-    if args.report:
-        text = report_markdown()
-        if args.update:
-            try:
-                update_report(args.update, text)
-            except ScenarioError as exc:
-                print(exc, file=sys.stderr)
-                return 2
-        else:
-            print(text)
-        return 0
     if args.name:
-        print(load_scenario(args.name).to_toml(), end="")
+        try:
+            print(load_scenario(args.name).to_toml(), end="")
+        except ScenarioError as exc:
+            print(f"python -m tpsmc.scenario: error: {exc}", file=sys.stderr)
+            return 2
         return 0
     for name in scenario_names():
         print(f"{name}: {load_scenario(name).title}")

@@ -12,7 +12,7 @@
 
 :func:`export_closed_loop_ssp` does this for the controller and plant FMUs and
 a scenario (every plant parameter, the sliding-mode constants, the PDC gains
-and the reference: :func:`tpsmc.cosim.closed_loop_start_values`).
+and the reference: :func:`tpsmc.closed_loop.closed_loop_start_values`).
 
 What FMPy 0.3.32's SSP simulator does (``fmpy/ssp/simulation.py``), and what
 :func:`simulate_ssp` does about it:
@@ -54,8 +54,9 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
-from .cosim import (CoSimulation, ConfigurationError, _parse_connections, check_closed_loop_fmus,
-                    closed_loop_connections, closed_loop_layout, closed_loop_start_values)
+from .closed_loop import (check_closed_loop_fmus, closed_loop_layout, closed_loop_start_values,
+                          closed_loop_wiring)
+from .cosim import ConfigurationError, SystemVariables, parse_connections
 from .simulate import SimulationResult
 
 __all__ = ["export_ssp", "export_closed_loop_ssp", "simulate_ssp", "simulate_closed_loop_ssp",
@@ -218,7 +219,7 @@ class _Checker:
         if not isinstance(instances, Mapping) or not instances:
             raise ConfigurationError(
                 f"instances must be a non-empty mapping of name -> FMU path, got {instances!r}")
-        self.models = {}
+        models = {}
         for comp, fmu in instances.items():
             if not isinstance(comp, str) or not _NAME.match(comp):
                 raise ConfigurationError(f"component name {comp!r} is not allowed: use an identifier")
@@ -226,42 +227,23 @@ class _Checker:
             if not p.is_file():
                 raise ConfigurationError(f"FMU of component {comp!r} not found: {str(p)!r}")
             md = read_model_description(str(p), validate=False)
-            self.models[comp] = {v.name: v for v in md.modelVariables}
-        # reuse the master's checks on a lightweight stand-in
-        probe = _Probe(self.models)
-        self.conns = CoSimulation._check_connections(probe, _parse_connections(connections))
-        resolved = CoSimulation._resolve_values(probe, parameters)
+            models[comp] = {v.name: v for v in md.modelVariables}
+        self.models = models
+        system = SystemVariables(models)
+        self.conns = system.check_connections(parse_connections(connections))
         self.params = {}
-        for comp, items in resolved.items():
+        for comp, items in system.resolve_values(parameters).items():
             for v, value in items:
                 kind = "String" if v.type == "String" else _KIND[v.type]
                 self.params[f"{comp}.{v.name}"] = (kind, value)
         if outputs is None:
-            outputs = [f"{c}.{n}" for c, vs in self.models.items() for n, v in vs.items()
-                       if v.causality == "output"]
+            outputs = system.variable_names("output")
         self.outputs = []
         for full in outputs:
-            comp, v = probe.variable(full)
+            comp, v = system.variable(full)
             if v.causality != "output":
                 raise ConfigurationError(f"{full!r} is not an output (causality {v.causality!r})")
             self.outputs.append(full)
-
-
-class _Probe:
-    """Just enough of CoSimulation for its name, connection and value checks."""
-
-    def __init__(self, models):
-        class _I:
-            def __init__(self, name, variables):
-                self.name, self.variables = name, variables
-        self._instances = {c: _I(c, vs) for c, vs in models.items()}
-
-    variable = CoSimulation.variable
-    _coerce = CoSimulation._coerce
-
-    def variable_names(self, causality=None):
-        return [f"{c}.{n}" for c, i in self._instances.items() for n, v in i.variables.items()
-                if causality is None or v.causality == causality]
 
 
 def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None) -> Path:
@@ -282,11 +264,10 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
     """
     design = scenario.design() if design is None else design
     ctrl, plant = check_closed_loop_fmus(build_result_or_paths, scenario, design)
-    n = scenario.plant.n_states
-    outputs = [f"plant.x[{i}]" for i in range(1, n + 1)] + ["plant.w"] + \
-        [f"controller.{v}" for v in ("u", "u_eq", "u_as", "sigma", "k")]
-    return export_ssp(path, {"plant": plant, "controller": ctrl}, closed_loop_connections(n),
-                      parameters=closed_loop_start_values(scenario, design), outputs=outputs,
+    wiring = closed_loop_wiring(scenario.plant.n_states)
+    return export_ssp(path, {"plant": plant, "controller": ctrl}, wiring.connections,
+                      parameters=closed_loop_start_values(scenario, design),
+                      outputs=wiring.outputs,
                       name=f"tpsmc_{scenario.name}", start_time=0.0, stop_time=scenario.stop_time,
                       description=f"tpsmc closed loop, scenario {scenario.name}: "
                                   f"{scenario.title} (communication step {scenario.step!r} s)")
@@ -363,14 +344,16 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
 
 
 def simulate_closed_loop_ssp(path, scenario, *, step: float | None = None,
-                             stop_time: float | None = None) -> SimulationResult:
+                             stop_time: float | None = None,
+                             parameters: Mapping | None = None) -> SimulationResult:
     """:func:`simulate_ssp` of a closed-loop SSP, in the columns of :func:`tpsmc.simulate.simulate`.
 
-    Rows ``t_1 .. t_N`` (FMPy's simulator records no row at ``t0``).
+    Rows ``t_1 .. t_N`` (FMPy's simulator records no row at ``t0``); ``parameters``
+    (``"component.variable"``) override the archive's parameter file.
     """
     h = scenario.step if step is None else step
     stop = scenario.stop_time if stop_time is None else stop_time
-    res = simulate_ssp(path, step=h, stop_time=stop)
+    res = simulate_ssp(path, step=h, stop_time=stop, parameters=parameters)
     res.table = closed_loop_layout(res.table, scenario)
     res.meta["scenario"] = scenario.name
     return res

@@ -815,14 +815,14 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicat
                                 "allowed: it must be finite and > 0", tpsmc_fmt(a, h));
     }
     expected = c->s.time;
-    if (!(isfinite(t) && fabs(t - expected) <= 1e-9 * fmax(1.0, fabs(expected)))) {
+    if (!(isfinite(t) && fabs(t - expected) <= TPSMC_TIME_RTOL * fmax(1.0, fabs(expected)))) {
         return tpsmc_step_error(c, t, h, "refused", "communication point t = %s s does not "
                                 "continue the last step: expected t = %s s (%s)",
                                 tpsmc_fmt(a, t), tpsmc_fmt(b, expected),
                                 c->s.n_steps == 0 ? "the start time" : "the end of the last step");
     }
     if (c->s.stop_time_defined &&
-        t + h > c->s.stop_time + 1e-9 * fmax(1.0, fabs(c->s.stop_time))) {
+        t + h > c->s.stop_time + TPSMC_TIME_RTOL * fmax(1.0, fabs(c->s.stop_time))) {
         return tpsmc_step_error(c, t, h, "refused", "the step ends past the stop time %s s of "
                                 "fmi2SetupExperiment", tpsmc_fmt(a, c->s.stop_time));
     }

@@ -28,12 +28,6 @@
 #pragma STDC FP_CONTRACT OFF
 #endif
 
-#define SURFACE_CONVENTIONAL 0
-#define SURFACE_INTEGRAL 1
-#define ADAPTATION_FIXED 0
-#define ADAPTATION_LINEAR 1
-#define ADAPTATION_SIGMA 2
-
 #define VEC_TEXT 512
 #define ERR_SIZE 768
 
@@ -262,7 +256,7 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
         }
     }
     scale = sumC * maxB;
-    if (!(lo * hi > 0.0 && fmin(fabs(lo), fabs(hi)) > 1e-12 * scale)) {
+    if (!(lo * hi > 0.0 && fmin(fabs(lo), fabs(hi)) > TPSMC_CB_RTOL * scale)) {
         tpsmc_format(err, len, "C = %s is not allowed: C B(p) ranges over [%s, %s] on the TP domain "
                  "and must stay away from 0 (C B(p) invertible, Assumption 2)",
                  tpsmc_fmt_vector(text, sizeof text, C, N_STATES), tpsmc_fmt(num, lo),
@@ -304,7 +298,7 @@ static int law(const ModelInstance *c, const double *x, const double *xd, const 
         sumB += fabs(Bp[j]);
     }
     scale = sumC * sumB;
-    if (!(fabs(CB) > 1e-12 * scale && fabs(CB) > 0.0)) {
+    if (!(fabs(CB) > TPSMC_CB_RTOL * scale && fabs(CB) > 0.0)) {
         char num[TPSMC_FMT_SIZE], ps[VEC_TEXT];
         double p[N_PARAMS];
         scheduling(x, p);
@@ -425,13 +419,13 @@ static int nominal_integral(const ModelInstance *c, const double *x, const doubl
     double xh[N_STATES], x2[N_STATES], x3[N_STATES], x4[N_STATES], w[N_VERTICES];
     double d1[N_STATES], d2[N_STATES], d3[N_STATES], d4[N_STATES];
     double z1[N_STATES], z2[N_STATES], z3[N_STATES], z4[N_STATES];
-    double q = ceil(h / RV(c, CTRL_INTERNAL_STEP) * (1.0 - 1e-12));
+    double q = ceil(h / RV(c, CTRL_INTERNAL_STEP) * (1.0 - TPSMC_SUBSTEP_SLACK));
     long nsub, i;
     double dt;
     int j;
-    if (!(q < 1e9)) {
+    if (!(q < TPSMC_MAX_SUBSTEPS)) {
         char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE];
-        tpsmc_format(err, ERR_SIZE, "communication step h = %s s needs more than 1e9 substeps of "
+        tpsmc_format(err, ERR_SIZE, "communication step h = %s s needs more than 1e+09 substeps of "
                  "internal_step = %s s", tpsmc_fmt(a, h), tpsmc_fmt(b, RV(c, CTRL_INTERNAL_STEP)));
         return 1;
     }

@@ -115,8 +115,8 @@ static void rk4(const Params *p, double t, double *x, double u, double w, double
 /* Number of RK4 substeps (tpsmc.integrate.n_substeps); 0 if absurd. */
 static long n_substeps(double h, double internal_step)
 {
-    double q = ceil(h / internal_step * (1.0 - 1e-12));
-    if (!(q < 1e9)) {
+    double q = ceil(h / internal_step * (1.0 - TPSMC_SUBSTEP_SLACK));
+    if (!(q < TPSMC_MAX_SUBSTEPS)) {
         return 0;
     }
     return q < 1.0 ? 1 : (long)q;
@@ -167,7 +167,7 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
     }
     params(c, &p);
     if (n == 0) {
-        tpsmc_format(err, sizeof err, "step h = %s s needs more than 1e9 substeps",
+        tpsmc_format(err, sizeof err, "step h = %s s needs more than 1e+09 substeps",
                  tpsmc_fmt(ts, h));
     }
     if (n == 0 || disturbance(&p, c->s.time + 0.5 * (h / (double)n), &w, err, sizeof err)) {
@@ -200,7 +200,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     }
     if (n == 0) {
         return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept),
-                                "h needs more than 1e9 substeps of internal_step = %s s",
+                                "h needs more than 1e+09 substeps of internal_step = %s s",
                                 tpsmc_fmt(a, RV(c, PLANT_INTERNAL_STEP)));
     }
     params(c, &p);

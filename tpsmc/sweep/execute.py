@@ -66,7 +66,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     """The runner spec and payload of ``study``.
 
     For engine ``"fmu"`` the FMU files are read (``[fmus]``, or built from
-    the scenario into ``build_dir`` with :func:`tpsmc.native_build.build_preferred`
+    the scenario into ``build_dir`` with :func:`tpsmc.build.build_fmus`
     (``study.fmu_kind``: native by default when a C compiler is available), or
     with ``reuse`` the FMUs already in ``build_dir``) and their bytes become
     the payload; for ``"library"`` the scenario is loaded and its TOML text
@@ -86,8 +86,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             raise StudyError(f"study.scenario: {exc}") from None
     paths = dict(study.fmus)
     if not paths:
-        from ..build import CONTROLLER_FILE, PLANT_FILE
-        from ..native_build import build_preferred
+        from ..build import CONTROLLER_FILE, PLANT_FILE, build_fmus
 
         target = Path(build_dir) if build_dir is not None else default_out_dir(study) / "fmus"
         if reuse:
@@ -95,10 +94,9 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
         else:
             if log:
                 log(f"building the FMUs of scenario {study.scenario!r}")
-            native = {"auto": None, "native": True, "pythonfmu": False}[study.fmu_kind]
-            built = build_preferred(study.scenario, target, native=native)
+            built = build_fmus(study.scenario, target, kind=study.fmu_kind)
             if log:
-                kind = "native" if built.runtime == "native" else "PythonFMU"
+                kind = "native" if built.kind == "native" else "PythonFMU"
                 log(f"built {kind} FMUs into {target}")
             paths = {"controller": str(built.controller_fmu), "plant": str(built.plant_fmu)}
     payload = {}
@@ -109,7 +107,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             raise StudyError(f"fmus.{role}: cannot read {p!r}: {exc.strerror}") from None
     start_values = ()
     if study.scenario is not None:
-        from ..cosim import closed_loop_start_values
+        from ..closed_loop import closed_loop_start_values
         from ..scenario import ScenarioError, load_scenario
 
         try:

@@ -200,7 +200,7 @@ class FMUSpec:
     The FMU bytes travel separately (the payload ``{"controller": bytes,
     "plant": bytes}``), scattered once to each worker.  ``start_values``
     (``(("plant.d1", 0.3), ...)``) are applied before each run's own values;
-    with a scenario they are :func:`tpsmc.cosim.closed_loop_start_values`
+    with a scenario they are :func:`tpsmc.closed_loop.closed_loop_start_values`
     (computed once, where the study is started, so the workers need neither
     the design step nor cvxpy); without one they are empty and the FMUs run
     with the start values they were built with.
@@ -303,12 +303,13 @@ _DIVERGED_WORDS = ("outside the domain", "non-finite", "diverg")
 
 class FMURunner(Runner):
     """The FMU closed loop through :class:`tpsmc.cosim.CoSimulation`, wired as
-    :func:`tpsmc.cosim.closed_loop` (``plant.x[i] -> controller.x[i]``,
+    :func:`tpsmc.closed_loop.closed_loop` (``plant.x[i] -> controller.x[i]``,
     ``controller.u -> plant.u``, Gauss-Seidel); instantiated once, ``reset()``
     between runs (done by :meth:`~tpsmc.cosim.CoSimulation.run`)."""
 
     def __init__(self, spec: FMUSpec, payload: dict):
         from .. import cosim
+        from ..fmu_variables import closed_loop_wiring, state_count
 
         self.spec = spec
         expected = dict(spec.hashes)
@@ -324,15 +325,12 @@ class FMURunner(Runner):
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
                                      if k.startswith("controller.")})
-            plant_vars = read_fmu_variables(payload["plant"])
-            self.n = sum(1 for name in plant_vars if name.startswith("x[")
-                         and name.endswith("]") and name[2:-1].isdigit())
-            record = {f"x{i}": f"plant.x[{i}]" for i in range(1, self.n + 1)}
-            record.update(cosim.CLOSED_LOOP_RECORD)
+            self.n = state_count(read_fmu_variables(payload["plant"]))
+            wiring = closed_loop_wiring(self.n)
             self.loop = cosim.CoSimulation(
                 {"plant": paths["plant"], "controller": paths["controller"]},
-                cosim.closed_loop_connections(self.n), step=spec.step,
-                stop_time=spec.stop_time, parameters=dict(spec.start_values), record=record)
+                wiring.connections, step=spec.step, stop_time=spec.stop_time,
+                parameters=dict(spec.start_values), record=wiring.record)
         except BaseException:
             self.close()
             raise

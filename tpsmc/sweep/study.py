@@ -50,6 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..build.common import FMU_KINDS
+from ..errors import TPSMCError
 from ..metrics import METRICS, MetricSettings
 from . import samplers
 
@@ -60,7 +62,6 @@ METHODS = ("grid", "list", "random", "lhs")
 
 _STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step", "batch_size",
                "fmu_kind"}
-FMU_KINDS = ("auto", "native", "pythonfmu")
 _TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary"}
 _SAMPLING_KEYS = {"method", "n", "seed"}
 _SUMMARY_KEYS = {"objective", "sense"}
@@ -68,7 +69,7 @@ _SPEC_KEYS = {"values", "start", "stop", "num", "scale", "low", "high", "integer
 _FMU_ROLES = ("controller", "plant")
 
 
-class StudyError(ValueError):
+class StudyError(TPSMCError, ValueError):
     """A study file or study definition is invalid (the message says where and why)."""
 
 

@@ -1,4 +1,4 @@
-"""Native (C) builds of the controller and plant FMUs.
+"""The native (C) build of the controller and plant FMUs.
 
 The native FMUs have the interface of the PythonFMU units (the same
 :mod:`tpsmc.fmu_variables` tables: names, value references, causality,
@@ -59,17 +59,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import fmu_variables as fv
-from .build import BuildResult
-from .errors import TPSMCError
+from .. import fmu_variables as fv
+from ..errors import TPSMCError
+from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_scenario,
+                     controller_config, default_experiment, model_texts, plant_config,
+                     write_design_json)
 
 __all__ = [
-    "NativeBuildError", "NativeFMU", "NativeBuildResult", "CFLAGS", "LDFLAGS",
-    "CONTROLLER_IDENTIFIER", "PLANT_IDENTIFIER", "CONTROLLER_FILE", "PLANT_FILE",
-    "CAPABILITIES", "NATIVE_PLANTS", "compiled_sources", "native_available", "fmi_headers_dir",
-    "compiler", "controller_config", "plant_config", "controller_design_data",
-    "generate_sources", "compile_sources", "build_native_fmu", "build_native_fmus",
-    "build_preferred",
+    "NativeBuildError", "NativeFMU", "CFLAGS", "LDFLAGS", "CONTROLLER_IDENTIFIER",
+    "PLANT_IDENTIFIER", "CAPABILITIES", "NATIVE_PLANTS", "compiled_sources", "native_available",
+    "native_unavailable_reason", "fmi_headers_dir", "compiler", "controller_design_data",
+    "shared_constants",
+    "generate_sources", "compile_sources", "build_native_fmu", "build_native",
 ]
 
 #: Compiler flags of the binaries (C99, warnings are errors, no FMA contraction
@@ -84,9 +85,6 @@ LIBS = ("-lm",)
 #: TPSMC_Plant, so both builds can be loaded in one process.
 CONTROLLER_IDENTIFIER = "TPSMC_Controller_native"
 PLANT_IDENTIFIER = "TPSMC_Plant_native"
-#: File names in the output folder: the same as the PythonFMU build's.
-CONTROLLER_FILE = "TPSMC_Controller.fmu"
-PLANT_FILE = "TPSMC_Plant.fmu"
 
 _GLUE_FILES = ("tpsmc_native.h", "fmi2_glue.c")
 _MODEL_FILES = {"controller": ("model_controller.h", "model_controller.c"),
@@ -120,28 +118,6 @@ class NativeFMU:
     guid: str
     table: tuple = field(repr=False)
 
-    def value_references(self) -> dict[str, int]:
-        """``{name: value reference}``."""
-        return {v.name: v.vr for v in self.table}
-
-
-@dataclass(frozen=True)
-class NativeBuildResult(BuildResult):
-    """What :func:`build_native_fmus` wrote: a :class:`tpsmc.build.BuildResult`, so
-    anything that takes a PythonFMU build takes a native one.
-
-    Attributes
-    ----------
-    runtime : str
-        ``"native"`` (a PythonFMU build names its bundled runtime package here).
-    controller_info, plant_info : NativeFMU
-        Model identifiers, GUIDs and variable tables.
-    """
-
-    runtime: str = "native"
-    controller_info: NativeFMU | None = field(default=None, repr=False)
-    plant_info: NativeFMU | None = field(default=None, repr=False)
-
 
 # ---------------------------------------------------------------------------
 # toolchain
@@ -168,41 +144,29 @@ def fmi_headers_dir() -> Path:
     return d
 
 
-def native_available() -> bool:
-    """True when native FMUs can be built here (linux64, a C compiler, the headers)."""
+def native_unavailable_reason() -> str | None:
+    """Why native FMUs cannot be built here (None when they can): they need linux64,
+    a C compiler and fmpy's FMI headers."""
     import platform
     import sys
     if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
-        return False
+        return f"native FMUs are built on x86-64 Linux only, this is {sys.platform} {platform.machine()}"
     if compiler() is None:
-        return False
+        return "no C compiler found ($CC, gcc or cc)"
     try:
         fmi_headers_dir()
-    except NativeBuildError:
-        return False
-    return True
+    except NativeBuildError as exc:
+        return str(exc)
+    return None
+
+
+def native_available() -> bool:
+    """True when native FMUs can be built here (see :func:`native_unavailable_reason`)."""
+    return native_unavailable_reason() is None
 
 
 def _source_text(name: str) -> str:
     return (resources.files("tpsmc") / "native" / name).read_text(encoding="utf-8")
-
-
-# ---------------------------------------------------------------------------
-# configurations (the inputs of the fmu_variables tables)
-
-
-def controller_config(scenario, design=None) -> dict:
-    """The controller configuration of the PythonFMU build
-    (:func:`tpsmc.build.controller_config`): the input of
-    :func:`tpsmc.fmu_variables.controller_variables`."""
-    from .build import controller_config as _config
-    return _config(scenario, scenario.design() if design is None else design)
-
-
-def plant_config(scenario) -> dict:
-    """The plant configuration of the PythonFMU build (:func:`tpsmc.build.plant_config`)."""
-    from .build import plant_config as _config
-    return _config(scenario)
 
 
 def controller_design_data(model, scheduling) -> dict:
@@ -365,6 +329,21 @@ def _array(ctype: str, name: str, values, fmt=str, per_line: int = 4) -> str:
     return f"const {ctype} {name} = {{\n" + "\n".join(lines) + "\n};\n"
 
 
+def shared_constants() -> list[str]:
+    """``#define`` lines of the constants and enumerations the C models share with the
+    Python code, from their Python definitions (so nothing is kept in sync by hand)."""
+    from ..control import CB_RTOL, Adaptation, Surface
+    from ..fmu_runtime import TIME_RTOL
+    from ..integrate import MAX_SUBSTEPS, SUBSTEP_SLACK
+    lines = ["/* Shared with the Python code (tpsmc.integrate, tpsmc.control, tpsmc.fmu_runtime). */"]
+    for name, value in (("TPSMC_SUBSTEP_SLACK", SUBSTEP_SLACK), ("TPSMC_MAX_SUBSTEPS", MAX_SUBSTEPS),
+                        ("TPSMC_TIME_RTOL", TIME_RTOL), ("TPSMC_CB_RTOL", CB_RTOL)):
+        lines.append(f"#define {name} {_hexf(value)} /* {value!r} */")
+    for enum in (Surface, Adaptation):
+        lines += [f"#define {enum.__name__.upper()}_{m.name} {int(m)}" for m in enum]
+    return lines
+
+
 def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
                      plant_name: str | None = None, design_data: dict | None = None,
                      default_step: float = 1e-3) -> dict:
@@ -400,7 +379,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     scalars, vectors = _roles(kind, table, plant_name, n, r)
     by_type = {t: [v for v in table if v.type == t] for t in ("Real", "Integer", "Boolean")}
     max_vr = max(v.vr for v in table)
-    head = "/* Generated by tpsmc.native_build from tpsmc.fmu_variables: do not edit. */\n"
+    head = "/* Generated by tpsmc.build.native from tpsmc.fmu_variables: do not edit. */\n"
     cfg = [head, "#ifndef MODEL_CONFIG_H", "#define MODEL_CONFIG_H", "",
            f"#define MODEL_IDENTIFIER_STRING {_c_string(model_identifier)}",
            f"#define INSTANTIATION_TOKEN {_c_string(guid)}",
@@ -410,7 +389,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
            f"#define N_REALS {len(by_type['Real'])}",
            f"#define N_INTEGERS {len(by_type['Integer'])}",
            f"#define N_BOOLEANS {len(by_type['Boolean'])}",
-           f"#define MAX_VR {max_vr}", "",
+           f"#define MAX_VR {max_vr}", "", *shared_constants(), "",
            "/* Variables (value reference: name, type index):"]
     idx = _type_indices(table)
     for v in table:
@@ -548,7 +527,7 @@ def _with_source_files(md: bytes, files) -> bytes:
 
 
 def _model_description(kind: str, table, guid: str, **kw) -> bytes:
-    from . import fmi_md
+    from .. import fmi_md
     md = fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES,
                                   log_categories=dict(fv.LOG_CATEGORIES), **kw)
     return _with_source_files(md, compiled_sources(kind))
@@ -587,7 +566,7 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     FMU byte for byte (the compiler runs in the sources folder on relative
     paths, so no temporary path enters the binary).
     """
-    from . import fmi_md
+    from .. import fmi_md
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     de = dict(default_experiment or {})
@@ -615,22 +594,23 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     return NativeFMU(out_path, kind, model_identifier, guid, tuple(table))
 
 
-def build_native_fmus(scenario, out_dir, *, design=None) -> NativeBuildResult:
+def build_native(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
     """Build the native controller and plant FMUs of a scenario.
 
     Parameters
     ----------
-    scenario : tpsmc.scenario.Scenario or str
-        A scenario or the name of a bundled one.
-    out_dir : path-like
+    scenario_or_path : tpsmc.scenario.Scenario, str or os.PathLike
+        A scenario, the name of a bundled one or a scenario file.
+    out_dir : path-like, optional
         Where ``TPSMC_Controller.fmu``, ``TPSMC_Plant.fmu`` and ``design.json``
-        are written (created); the layout of :func:`tpsmc.build.build_fmus`.
+        are written (created); default ``build/fmus/<scenario name>``.
     design : tpsmc.scenario.Design, optional
         Default: ``scenario.design()``.
 
     Returns
     -------
-    NativeBuildResult
+    BuildResult
+        ``kind = runtime = "native"``.
 
     Raises
     ------
@@ -638,74 +618,28 @@ def build_native_fmus(scenario, out_dir, *, design=None) -> NativeBuildResult:
         No C compiler, a plant without a C model, or a variable table the C
         models do not know.
     """
-    if isinstance(scenario, str):
-        from .scenario import load_scenario
-        scenario = load_scenario(scenario)
+    scenario = as_scenario(scenario_or_path)
     if scenario.plant.name not in NATIVE_PLANTS:
         raise NativeBuildError(
             f"no native (C) model of plant {scenario.plant.name!r}; native plants: "
             f"{list(NATIVE_PLANTS)}")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
     design = scenario.design() if design is None else design
     ctable = fv.controller_variables(controller_config(scenario, design))
     ptable = fv.plant_variables(scenario.plant, plant_config(scenario))
     data = controller_design_data(design.model, scenario.plant.scheduling)
-    de = {"startTime": 0.0, "stopTime": float(scenario.stop_time),
-          "stepSize": float(scenario.step)}
-    title = f"scenario {scenario.name}" + (f": {scenario.title}" if scenario.title else "")
+    de = default_experiment(scenario)
+    texts = model_texts(scenario, "compiled from C")
     ctrl = build_native_fmu(
-        "controller", ctable, out_dir / CONTROLLER_FILE, model_identifier=CONTROLLER_IDENTIFIER,
+        "controller", ctable, out / CONTROLLER_FILE, model_identifier=CONTROLLER_IDENTIFIER,
         model_name="TPSMC_Controller", design_data=data, default_experiment=de,
-        description="TP-PDC equivalent control + adaptive (integral) sliding-mode control "
-                    f"(Zhao, Sun, Li 2013), compiled from C, {title}")
+        description=texts["controller"])
     plant = build_native_fmu(
-        "plant", ptable, out_dir / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
+        "plant", ptable, out / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
         model_name="TPSMC_Plant", plant_name=scenario.plant.name, default_experiment=de,
-        description=f"{scenario.plant.description or scenario.plant.name}, compiled from C, "
-                    f"{title}")
-    design_path = out_dir / "design.json"
-    ddict = design.to_dict()
-    ddict["pdc"] = {k: v for k, v in ddict["pdc"].items() if k not in ("solve_time", "solver_time")}
-    doc = {"format": "tpsmc-design", "version": 1, "scenario": scenario.to_dict(),
-           "design": ddict, "runtime": "native",
-           "fmus": {CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid}}
-    part = design_path.with_name(design_path.name + ".part")
-    part.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(part, design_path)
-    return NativeBuildResult(scenario.name, out_dir, ctrl.path, plant.path, design_path,
-                             ctrl.guid, plant.guid, "native", ctrl, plant)
-
-
-def build_preferred(scenario, out_dir, *, native=None, design=None):
-    """Build the scenario's FMUs, native when possible.
-
-    Parameters
-    ----------
-    scenario : tpsmc.scenario.Scenario or str
-    out_dir : path-like or None
-        None: ``build/fmus/<scenario>`` (:data:`tpsmc.build.DEFAULT_OUT`).
-    native : bool or None
-        True: native (error if it cannot be built here); False: PythonFMU
-        (:func:`tpsmc.build.build_fmus`); None (default): native when
-        :func:`native_available` and the plant has a C model, else PythonFMU.
-    design : tpsmc.scenario.Design, optional
-
-    Returns
-    -------
-    NativeBuildResult or tpsmc.build.BuildResult
-        Both have ``controller_fmu``, ``plant_fmu``, ``design_json``, the GUIDs and
-        ``runtime`` (``"native"`` for a native build).
-    """
-    if isinstance(scenario, str):
-        from .scenario import load_scenario
-        scenario = load_scenario(scenario)
-    if out_dir is None:
-        from .build import DEFAULT_OUT
-        out_dir = DEFAULT_OUT / scenario.name
-    if native is None:
-        native = native_available() and scenario.plant.name in NATIVE_PLANTS
-    if native:
-        return build_native_fmus(scenario, out_dir, design=design)
-    from .build import build_fmus
-    return build_fmus(scenario, out_dir, design=design)
+        description=texts["plant"])
+    design_path = write_design_json(out, scenario, design, runtime="native",
+                                    guids={CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid})
+    return BuildResult(scenario.name, "native", out, ctrl.path, plant.path, design_path,
+                       ctrl.guid, plant.guid, "native", ctable, ptable)

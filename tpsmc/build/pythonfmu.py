@@ -1,0 +1,219 @@
+"""The PythonFMU build of the controller and plant FMUs.
+
+:func:`build_pythonfmu` runs the design step of a scenario
+(``tpsmc.scenario.load_scenario(...).design()``: TP model + PDC gains), bakes it
+into two FMI 2.0 co-simulation FMUs with PythonFMU, replaces their model
+descriptions (:mod:`tpsmc.fmi_md`) and writes them reproducibly::
+
+    <out>/                          default: build/fmus/<scenario>/ (relative to the cwd)
+        TPSMC_Controller.fmu        TP-PDC + adaptive (integral) SMC
+        TPSMC_Plant.fmu             the plant (27), disturbance included
+        design.json                 scenario, design (TP model, PDC gains; without the
+                                    solver timings), runtime package name, GUIDs
+
+Inside each FMU (``<kind>`` is ``controller`` or ``plant``)::
+
+    modelDescription.xml                       written by tpsmc.fmi_md
+    binaries/linux64/<id>.so, win64/<id>.dll   PythonFMU's FMI wrapper
+    resources/slavemodule.txt                  the script's module name
+    resources/tpsmc_<kind>_<h8>.py             fmu_src/tpsmc_<kind>.py (the Fmi2Slave class)
+    resources/pythonfmu/                       PythonFMU's Python part
+    resources/tpsmc_runtime.txt                the runtime package's name
+    resources/_tpsmc_rt_<d8>/                  private copy of the runtime modules
+    resources/tpsmc_<kind>.json                configuration: design and start values
+
+Bundling.  The FMUs must run where only Python and numpy are installed, and
+next to an installed ``tpsmc`` without shadowing it or being shadowed by it.
+The runtime modules (:data:`RUNTIME_MODULES` of ``tpsmc``, the ``plant_models``
+package nested inside, and ``fmu_src/fmu_glue.py``) are copied into one package
+whose name carries a digest of their content, ``_tpsmc_rt_<d8>``; they import
+each other relatively.  The FMU script's module name carries a digest of the
+script, ``tpsmc_<kind>_<h8>``.  PythonFMU's binary puts ``resources`` first on
+``sys.path`` and imports the script by the name in ``slavemodule.txt``; the
+script loads the runtime package from its instance's ``resources`` folder by
+file location, under its private name.  So an FMU always runs the code it was
+built with, FMUs of different builds coexist in one process (different code,
+different names), and FMUs of the same code share the module objects, which
+hold no mutable state.
+
+Reproducible: the same scenario and the same sources give byte-identical
+FMUs (content-derived GUID, fixed archive metadata).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import tempfile
+from pathlib import Path
+
+import plant_models
+
+from .. import __version__
+from ..fmi_md import finalize_fmu
+from ..fmu_variables import LOG_CATEGORIES, controller_variables, plant_variables
+from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_scenario,
+                     controller_config, json_bytes, model_texts, plant_config,
+                     write_design_json)
+
+__all__ = ["build_pythonfmu", "runtime_package", "RUNTIME_MODULES", "CAPABILITIES"]
+
+#: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
+RUNTIME_MODULES = ("errors", "control", "tp", "integrate", "reference", "fmu_variables",
+                   "fmu_runtime")
+
+_TPSMC = Path(__file__).resolve().parent.parent
+_FMU_SRC = _TPSMC.parent / "fmu_src"
+
+#: CoSimulation capabilities of the PythonFMU units.
+CAPABILITIES = {
+    "needsExecutionTool": True,  # a Python interpreter with numpy
+    "canHandleVariableCommunicationStepSize": True,
+    "canInterpolateInputs": False,
+    "maxOutputDerivativeOrder": 0,
+    "canRunAsynchronuously": False,
+    "canBeInstantiatedOnlyOncePerProcess": False,
+    "canNotUseMemoryManagementFunctions": True,
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+    "providesDirectionalDerivative": False,
+}
+
+
+def _digest(files: dict) -> str:
+    h = hashlib.sha256()
+    for name in sorted(files):
+        h.update(name.encode("utf-8") + b"\0" + len(files[name]).to_bytes(8, "little"))
+        h.update(files[name])
+    return h.hexdigest()
+
+
+def runtime_package() -> tuple[str, dict[str, bytes]]:
+    """The private runtime package: ``(name, {relative path: bytes})``.
+
+    The name is ``_tpsmc_rt_`` + the first 8 hex digits of the SHA-256 of the
+    copied sources; ``__init__.py`` is generated (it imports every submodule
+    eagerly, so nothing is looked up later from a folder that may be gone).
+    """
+    files = {}
+    for mod in RUNTIME_MODULES:
+        files[f"{mod}.py"] = (_TPSMC / f"{mod}.py").read_bytes()
+    glue = _FMU_SRC / "fmu_glue.py"
+    if not glue.is_file():
+        raise FileNotFoundError(
+            f"{glue} not found: the FMU build needs the fmu_src/ folder of the tpsmc source tree")
+    files["fmu_glue.py"] = glue.read_bytes()
+    pm = Path(plant_models.__file__).resolve().parent
+    for src in sorted(pm.glob("*.py")):
+        files[f"plant_models/{src.name}"] = src.read_bytes()
+    digest = _digest(files)
+    name = f"_tpsmc_rt_{digest[:8]}"
+    subs = ", ".join(list(RUNTIME_MODULES) + ["fmu_glue", "plant_models"])
+    files["__init__.py"] = (
+        f'"""Private runtime copy of tpsmc {__version__} for the TPSMC FMUs.\n\n'
+        f"Generated by tpsmc.build.pythonfmu; do not edit.  The modules are copies of tpsmc's\n"
+        f"{', '.join(RUNTIME_MODULES)}, of fmu_src/fmu_glue.py and of the plant_models\n"
+        f'package; the name carries the digest of their content.\n"""\n\n'
+        f'__version__ = "{__version__}"\n'
+        f'DIGEST = "{digest}"\n\n'
+        f"from . import {subs}  # noqa: E402,F401\n\n"
+        f'__all__ = ["__version__", "DIGEST"]\n').encode("utf-8")
+    return name, files
+
+
+def _build_one(kind: str, config: dict, variables, runtime: tuple[str, dict], dest: Path,
+               description: dict) -> str:
+    """Build one FMU with PythonFMU, then replace its model description; returns the GUID."""
+    from pythonfmu.builder import FmuBuilder
+
+    rt_name, rt_files = runtime
+    script_src = _FMU_SRC / f"tpsmc_{kind}.py"
+    script_bytes = script_src.read_bytes()
+    module = f"tpsmc_{kind}_{hashlib.sha256(script_bytes).hexdigest()[:8]}"
+    json_name = f"tpsmc_{kind}.json"
+    with tempfile.TemporaryDirectory(prefix=f"tpsmc_build_{kind}_") as tmp:
+        stage = Path(tmp) / "stage"
+        pkg = stage / rt_name
+        (pkg / "plant_models").mkdir(parents=True)
+        for rel, data in rt_files.items():
+            (pkg / rel).write_bytes(data)
+        script = stage / f"{module}.py"
+        script.write_bytes(script_bytes)
+        (stage / "tpsmc_runtime.txt").write_text(rt_name + "\n", encoding="utf-8")
+        (stage / json_name).write_bytes(json_bytes(config))
+        modules_before = set(sys.modules)
+        path_before = list(sys.path)
+        try:
+            raw = FmuBuilder.build_FMU(
+                script, dest=Path(tmp) / "raw",
+                project_files=[stage / "tpsmc_runtime.txt", stage / json_name, pkg])
+        finally:
+            # PythonFMU imports the script (and, through it, the runtime) from the
+            # temporary folders and leaves them on sys.path; undo both, so that the
+            # FMUs loaded later in this process import their own bundled copies
+            for name in set(sys.modules) - modules_before:
+                if name == module or name == rt_name or name.startswith(rt_name + "."):
+                    del sys.modules[name]
+            sys.path[:] = path_before
+        part = dest.with_name(dest.name + ".part")
+        guid = finalize_fmu(raw, part, variables, **description)
+        part.replace(dest)
+    return guid
+
+
+def build_pythonfmu(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
+    """Run the design step of a scenario and write both PythonFMU units and design.json.
+
+    Parameters
+    ----------
+    scenario_or_path : str, os.PathLike or tpsmc.scenario.Scenario
+        A bundled scenario name (``"fig12"``, ``"fig34"``, ``"fig56"``), the
+        path of a scenario TOML file, or a Scenario object.
+    out_dir : str or os.PathLike, optional
+        Output folder (created); default ``build/fmus/<scenario name>``.
+    design : tpsmc.scenario.Design, optional
+        A design computed before (default: ``scenario.design()``).
+
+    Returns
+    -------
+    BuildResult
+        ``kind = "pythonfmu"``, ``runtime`` the bundled runtime package's name.
+
+    Raises
+    ------
+    tpsmc.scenario.ScenarioError
+        Unknown scenario or invalid file.
+    tpsmc.errors.InfeasibleDesignError
+        The PDC design has no verified solution.
+    ValueError
+        The scenario does not fit the FMUs (not single-input, a seed outside
+        the 32-bit range of an FMI Integer).
+    """
+    import pythonfmu
+
+    scenario = as_scenario(scenario_or_path)
+    design = scenario.design() if design is None else design
+    out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    runtime = runtime_package()
+    ccfg = controller_config(scenario, design)
+    pcfg = plant_config(scenario)
+    ctable = controller_variables(ccfg)
+    ptable = plant_variables(scenario.plant, pcfg)
+    tool = f"tpsmc {__version__} with PythonFMU {pythonfmu.__version__}"
+    common = {"default_experiment": ccfg["default_experiment"], "capabilities": CAPABILITIES,
+              "log_categories": LOG_CATEGORIES, "generation_tool": tool,
+              "version": __version__}
+    texts = model_texts(scenario, "")
+    ctrl_path = out / CONTROLLER_FILE
+    plant_path = out / PLANT_FILE
+    cguid = _build_one("controller", ccfg, ctable, runtime, ctrl_path,
+                       {"model_name": "TPSMC_Controller", "model_identifier": "TPSMC_Controller",
+                        "description": texts["controller"], **common})
+    pguid = _build_one("plant", pcfg, ptable, runtime, plant_path,
+                       {"model_name": "TPSMC_Plant", "model_identifier": "TPSMC_Plant",
+                        "description": texts["plant"], **common})
+    design_path = write_design_json(out, scenario, design, runtime=runtime[0],
+                                    guids={CONTROLLER_FILE: cguid, PLANT_FILE: pguid})
+    return BuildResult(scenario.name, "pythonfmu", out, ctrl_path, plant_path, design_path,
+                       cguid, pguid, runtime[0], ctable, ptable)

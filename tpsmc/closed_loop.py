@@ -1,0 +1,233 @@
+"""The project's closed loop: the controller and plant FMUs of a scenario, wired.
+
+:func:`closed_loop` is a :class:`tpsmc.cosim.CoSimulation` of the two FMUs
+with the connections of :func:`tpsmc.fmu_variables.closed_loop_wiring`
+(``plant.x[i] -> controller.x[i]``, ``controller.u -> plant.u``), the
+scenario's values as start values (:func:`closed_loop_start_values`, read off
+the variable tables) and results in the columns of
+:func:`tpsmc.simulate.simulate`.  The SSP export, the container FMU and the
+studies use the same wiring and start values.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from .build.common import controller_config, plant_config
+from .cosim import ConfigurationError, CoSimulation
+from .fmu_variables import closed_loop_wiring, controller_variables, plant_variables
+from .simulate import SimulationResult, result_columns
+
+__all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
+           "check_closed_loop_fmus", "closed_loop_wiring"]
+
+
+def closed_loop_start_values(scenario, design=None) -> dict:
+    """FMU start values that make the controller and plant FMUs run ``scenario``.
+
+    Parameters
+    ----------
+    scenario : tpsmc.scenario.Scenario
+    design : tpsmc.scenario.Design, optional
+        Default ``scenario.design()``: its PDC gains become ``K[i,j]``.
+
+    Returns
+    -------
+    dict
+        ``"controller.<name>"`` and ``"plant.<name>"`` for every parameter of the
+        two variable tables built for ``scenario`` (:mod:`tpsmc.fmu_variables`),
+        with its start value there: the plant parameters (arrays element-wise,
+        1-based: ``plant.x0[3]``), the sliding-mode constants, the integer codes
+        of ``surface`` and ``adaptation``, the gains ``K[i,j]`` (vertex i, state
+        j) and the reference ``ref_*`` (zero when the scenario has none).
+    """
+    design = scenario.design() if design is None else design
+    out = {}
+    for prefix, table in (
+            ("plant", plant_variables(scenario.plant, plant_config(scenario))),
+            ("controller", controller_variables(controller_config(scenario, design)))):
+        out.update({f"{prefix}.{v.name}": v.start for v in table if v.causality == "parameter"})
+    return out
+
+
+def _same_tp_model(data, model, rtol: float = 1e-9) -> bool:
+    """True if the TP model ``data`` (``TPModel.to_dict()``) equals ``model`` up to round-off."""
+    from .tp import TPModel
+    try:
+        other = TPModel.from_dict(data)
+    except Exception:  # noqa: BLE001 - any unreadable model is "not the same"
+        return False
+    if other.n_vertices != model.n_vertices or len(other.U) != len(model.U):
+        return False
+    scale = max(1.0, float(np.abs(model.core).max()))
+    a, b = other.vertex_matrices(), model.vertex_matrices()
+    if any(x.shape != y.shape or not np.allclose(x, y, rtol=rtol, atol=rtol * scale)
+           for x, y in zip(a, b)):
+        return False
+    for ta, tb in zip(other.weight_tables(), model.weight_tables()):
+        if (ta.U.shape != tb.U.shape or not np.allclose([ta.lo, ta.hi], [tb.lo, tb.hi], rtol=rtol)
+                or not np.allclose(ta.U, tb.U, rtol=rtol, atol=rtol)):
+            return False
+    return True
+
+
+def _paths(build_result_or_paths) -> tuple[Path, Path]:
+    b = build_result_or_paths
+    if isinstance(b, Mapping):
+        return Path(b["controller"]), Path(b["plant"])
+    if isinstance(b, (tuple, list)) and len(b) == 2:
+        return Path(b[0]), Path(b[1])
+    if hasattr(b, "controller_fmu") and hasattr(b, "plant_fmu"):
+        return Path(b.controller_fmu), Path(b.plant_fmu)
+    raise ConfigurationError(
+        f"expected a BuildResult, a (controller, plant) pair of FMU paths or a mapping "
+        f"with 'controller' and 'plant', got {b!r}")
+
+
+def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tuple[Path, Path]:
+    """The ``(controller, plant)`` FMU paths, checked against ``scenario``.
+
+    The TP model (vertex systems and weighting functions) is baked into the
+    controller FMU at build time; everything else is set through start
+    values.  A PythonFMU controller's configuration (``resources/tpsmc_controller.json``)
+    must therefore hold the scenario's TP model, and the plant FMU the
+    scenario's plant model (native FMUs carry no configuration to compare).
+
+    Raises
+    ------
+    ConfigurationError
+        Missing files or FMUs built for a different TP model or plant.
+    """
+    ctrl, plant = _paths(build_result_or_paths)
+    for kind, p in (("controller", ctrl), ("plant", plant)):
+        if not p.is_file():
+            raise ConfigurationError(f"{kind} FMU not found: {str(p)!r}")
+    design = scenario.design() if design is None else design
+
+    def config(path, name):
+        with zipfile.ZipFile(path) as zf:
+            member = f"resources/{name}"
+            return json.loads(zf.read(member)) if member in zf.namelist() else None
+
+    hint = f"build the FMUs for it: tpsmc build --scenario {scenario.name}"
+    ccfg = config(ctrl, "tpsmc_controller.json")
+    if ccfg is not None:
+        same = _same_tp_model(ccfg.get("tp_model"), design.model)
+        sched = np.asarray(ccfg.get("scheduling", []), dtype=float)
+        if not same or sched.shape != np.shape(scenario.plant.scheduling) or \
+                not np.array_equal(sched, scenario.plant.scheduling):
+            raise ConfigurationError(
+                f"the controller FMU {ctrl} was built with another TP model (scenario "
+                f"{ccfg.get('scenario')!r}, settings {ccfg.get('design_settings', {}).get('tp')}) "
+                f"than scenario {scenario.name!r} uses ({scenario.tp}); {hint}")
+    pcfg = config(plant, "tpsmc_plant.json")
+    if pcfg is not None and pcfg.get("plant_model") != scenario.plant.name:
+        raise ConfigurationError(
+            f"the plant FMU {plant} models {pcfg.get('plant_model')!r}, scenario "
+            f"{scenario.name!r} the plant {scenario.plant.name!r}; {hint}")
+    return ctrl, plant
+
+
+def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
+    """A closed-loop table in the columns of :func:`tpsmc.simulate.simulate`.
+
+    Parameters
+    ----------
+    table : structured ndarray
+        With ``time`` and, per quantity, either the column name (``x1``, ``u``,
+        ...) or the FMU variable (``plant.x[1]``, ``controller.u``, ...) of
+        :func:`tpsmc.fmu_variables.closed_loop_wiring`.
+    scenario : tpsmc.scenario.Scenario
+        ``xd1..xdn`` are its reference evaluated at ``time`` (zero without one).
+
+    Returns
+    -------
+    structured ndarray
+        Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w``.
+    """
+    n = scenario.plant.n_states
+    cols = result_columns(n)
+    have = set(table.dtype.names)
+    source = {"time": "time", **closed_loop_wiring(n).record}
+    out = np.empty(len(table), dtype=[(c, float) for c in cols])
+    ref = scenario.reference
+    t = table["time"]
+    xd = np.zeros((len(table), n)) if ref is None else \
+        np.array([ref(ti) for ti in t], dtype=float).reshape(len(table), n)
+    for c in cols:
+        if c.startswith("xd"):
+            out[c] = xd[:, int(c[2:]) - 1]
+        elif c in have:
+            out[c] = table[c]
+        elif source.get(c) in have:
+            out[c] = table[source[c]]
+        else:
+            raise ConfigurationError(
+                f"closed-loop table has neither {c!r} nor {source.get(c)!r}; columns: {sorted(have)}")
+    return out
+
+
+class _ClosedLoop(CoSimulation):
+    """:class:`CoSimulation` of the project's two FMUs with the simulate() table layout."""
+
+    def __init__(self, paths, scenario, **kwargs):
+        self.scenario = scenario
+        self.n_states = scenario.plant.n_states
+        wiring = closed_loop_wiring(self.n_states)
+        design = kwargs.pop("design", None)
+        design = scenario.design() if design is None else design
+        ctrl, plant = check_closed_loop_fmus(paths, scenario, design)
+        params = closed_loop_start_values(scenario, design)
+        params.update(kwargs.pop("parameters", None) or {})
+        meta = {"scenario": scenario.name, **kwargs.pop("meta", {})}
+        super().__init__({"plant": plant, "controller": ctrl}, wiring.connections,
+                         step=kwargs.pop("step", scenario.step),
+                         stop_time=kwargs.pop("stop_time", scenario.stop_time),
+                         parameters=params, record=wiring.record, meta=meta, **kwargs)
+
+    def run(self, **kwargs) -> SimulationResult:
+        """:meth:`CoSimulation.run`, then the columns of :func:`tpsmc.simulate.simulate`."""
+        on_error = kwargs.get("on_error", "raise")
+        kwargs["on_error"] = "return"
+        res = super().run(**kwargs)
+        res.table = closed_loop_layout(res.table, self.scenario)
+        if res.error is not None:
+            res.error.result = res
+            if on_error == "raise":
+                raise res.error
+        return res
+
+
+def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
+    """The project's controller and plant FMUs wired for ``scenario``.
+
+    Parameters
+    ----------
+    build_result_or_paths : tpsmc.build.BuildResult or (controller, plant) or mapping
+        The two FMUs (``tpsmc.build.build_fmus``).
+    scenario : tpsmc.scenario.Scenario
+        Its plant parameters, controller constants, design gains and reference
+        become start values (:func:`closed_loop_start_values`); its ``step``
+        and ``stop_time`` the defaults of ``run()``.
+    **kwargs
+        ``design`` (default ``scenario.design()``), and the arguments of
+        :class:`~tpsmc.cosim.CoSimulation` (``algorithm``, ``order``,
+        ``parameters`` (added to the scenario's), ``initial_inputs``, ...).  The
+        FMUs are checked with :func:`check_closed_loop_fmus`.
+
+    Returns
+    -------
+    CoSimulation
+        Connections ``plant.x[i] -> controller.x[i]``, ``controller.u ->
+        plant.u``; Gauss-Seidel by default (plant outputs read first, then
+        the controller, then the plant's input; see :mod:`tpsmc.cosim`).  Its
+        results have the columns of :func:`tpsmc.simulate.simulate` (time,
+        x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w), ``xd`` evaluated from
+        the scenario's reference at the communication points.
+    """
+    return _ClosedLoop(build_result_or_paths, scenario, **kwargs)
