@@ -76,7 +76,7 @@ def _direct_runtime(build, scenario, n_steps: int, h: float):
     starts = closed_loop_start_values(scenario)
 
     def run():
-        ctrl, plant = ControllerUnit(ccfg), PlantUnit(scenario.plant, pcfg)
+        ctrl, plant = ControllerUnit(ccfg, scenario.plant), PlantUnit(scenario.plant, pcfg)
         for unit, prefix in ((ctrl, "controller."), (plant, "plant.")):
             unit.setup_experiment(0.0, n_steps * h)
             for name, value in starts.items():

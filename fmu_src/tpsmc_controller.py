@@ -47,7 +47,7 @@ class TPSMC_Controller(Fmi2Slave):
         rt = _runtime(self.resources)
         with open(os.path.join(self.resources, "tpsmc_controller.json"), encoding="utf-8") as f:
             config = json.load(f)
-        self._glue = rt.fmu_glue.Glue(self, rt.fmu_runtime.ControllerUnit(config))
+        self._glue = rt.fmu_glue.Glue(self, rt.fmu_runtime.ControllerUnit(config, rt.load_plant()))
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._glue.call("setup_experiment", start_time, stop_time, tolerance)

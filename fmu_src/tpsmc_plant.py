@@ -47,8 +47,7 @@ class TPSMC_Plant(Fmi2Slave):
         rt = _runtime(self.resources)
         with open(os.path.join(self.resources, "tpsmc_plant.json"), encoding="utf-8") as f:
             config = json.load(f)
-        plant = rt.plant_models.get_plant(config["plant_model"])
-        self._glue = rt.fmu_glue.Glue(self, rt.fmu_runtime.PlantUnit(plant, config))
+        self._glue = rt.fmu_glue.Glue(self, rt.fmu_runtime.PlantUnit(rt.load_plant(), config))
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._glue.call("setup_experiment", start_time, stop_time, tolerance)

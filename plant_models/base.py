@@ -1,50 +1,236 @@
-"""The plant descriptor shared by the TP transformation, the reference
-simulation and the plant FMU."""
+"""The plant descriptor shared by the TP transformation, the reference simulation and the
+plant FMU (numpy only: the PythonFMU units bundle this module).
+
+A :class:`PlantModel` is what every layer needs of a plant:
+
+* ``rhs(t, x, u, w, params)``: the plant's right-hand side (the reference
+  simulation and the plant FMU integrate it);
+* ``lpv(P)``: the nominal quasi-LPV form ``S(p) = [A(p) B(p)]`` on its domain
+  (the TP transformation samples it);
+* ``scheduling(x)``: the scheduling variables ``p = p(x)`` (the controller
+  evaluates them at every sample);
+* ``params_type``: a frozen dataclass of the plant's parameters (x0, the plant
+  file's parameters, the disturbance generator's settings, the integrator's
+  step), made by :func:`make_params_type`.
+
+Plants come from plant files (:mod:`plant_models.plant_file`, the usual way) or
+are written in Python (``"package.module:PLANT"``).  A plant file is compiled
+into a small Python module (:func:`plant_from_module` loads it) that the
+PythonFMU units bundle, so they need numpy only.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["PlantModel", "ParamInfo"]
+from .disturbance import Disturbance
+
+__all__ = ["PlantModel", "ParamInfo", "make_params_type", "plant_from_module", "RESERVED",
+           "DISTURBANCE_PARAMETERS"]
+
+#: The parameters every plant has besides its own: the initial state, the disturbance
+#: generator's settings (:class:`plant_models.disturbance.Disturbance`) and the largest
+#: internal RK4 step.  Plant files may not declare parameters of these names.
+DISTURBANCE_PARAMETERS = ("w_offset", "w_amplitude", "w_hold", "w_seed")
+RESERVED = ("x0", *DISTURBANCE_PARAMETERS, "internal_step")
 
 
 @dataclass(frozen=True)
 class ParamInfo:
-    """Metadata of one plant parameter (used for FMU variable tables and CLIs)."""
+    """Metadata of one plant parameter (the FMU variable tables and the checks use it).
+
+    Attributes
+    ----------
+    name, unit, description : str
+    min, max : float or None
+        Allowed range (inclusive); checked when a parameter object is made and by
+        the plant FMUs.
+    tunable : bool
+        May change between communication steps (FMI variability ``tunable``),
+        else ``fixed``.
+    nominal : float or None
+        The value in the nominal model (the LPV form, the design); None for the
+        parameters that have no nominal role.
+    """
 
     name: str
     unit: str
     description: str
+    min: float | None = None
+    max: float | None = None
+    tunable: bool = False
+    nominal: float | None = None
 
 
-@dataclass(frozen=True)
+def _check_range(info: ParamInfo, v: float) -> None:
+    if info.min is not None and not v >= info.min:
+        raise ValueError(f"{info.name} must be >= {info.min!r}, got {v!r}")
+    if info.max is not None and not v <= info.max:
+        raise ValueError(f"{info.name} must be <= {info.max!r}, got {v!r}")
+
+
+def make_params_type(class_name: str, n_states: int, x0, parameters, *,
+                     w_offset: float = 0.0, w_amplitude: float = 0.0, w_hold: float = 1e-3,
+                     w_seed: int = 0, internal_step: float = 1e-3):
+    """A frozen dataclass of a plant's parameters, with its metadata.
+
+    Parameters
+    ----------
+    class_name : str
+        The class name (``"Paper27Params"``); the FMU tables name fields
+        ``<class_name>.<field>``.
+    n_states : int
+    x0 : sequence of n_states floats
+        Default initial state.
+    parameters : sequence of (ParamInfo, default value)
+        The plant's own parameters, in declaration order.
+    w_offset, w_amplitude, w_hold, w_seed, internal_step :
+        Defaults of the disturbance generator and the integrator step.
+
+    Returns
+    -------
+    (type, tuple of ParamInfo)
+        The class (fields ``x0``, the plant's parameters, ``w_offset``,
+        ``w_amplitude``, ``w_hold``, ``w_seed``, ``internal_step``; methods
+        ``nominal()`` and ``disturbance()``) and the metadata of every field in
+        field order.
+
+    Notes
+    -----
+    Constructing an object checks every value (finite, within ``min``/``max``,
+    ``x0`` of ``n_states`` entries, ``w_hold > 0``, ``w_amplitude >= 0``, an
+    integer seed, ``internal_step > 0``) and raises ValueError naming it.
+    """
+    own = tuple(info for info, _ in parameters)
+    names = [i.name for i in own]
+    clash = sorted(set(names) & set(RESERVED))
+    if clash:
+        raise ValueError(f"parameter name(s) {clash} are reserved ({', '.join(RESERVED)})")
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate parameter names in {names}")
+    x0 = tuple(float(v) for v in x0)
+    if len(x0) != n_states:
+        raise ValueError(f"x0 must have {n_states} entries, got {len(x0)}")
+    infos = (
+        ParamInfo("x0", "1", "initial state x(0)"),
+        *own,
+        ParamInfo("w_offset", "1", "disturbance offset: w = w_offset + w_amplitude * eta_j",
+                  tunable=True, nominal=0.0),
+        ParamInfo("w_amplitude", "1", "disturbance amplitude (eta_j uniform on [-1, 1))",
+                  min=0.0, tunable=True, nominal=0.0),
+        ParamInfo("w_hold", "s", "hold time of each disturbance value", min=0.0),
+        ParamInfo("w_seed", "", "seed of the counter-based disturbance generator (SplitMix64)"),
+        ParamInfo("internal_step", "s", "largest internal RK4 step of the plant"),
+    )
+    defaults = {"x0": x0, **{i.name: float(v) for i, v in parameters},
+                "w_offset": float(w_offset), "w_amplitude": float(w_amplitude),
+                "w_hold": float(w_hold), "w_seed": int(w_seed),
+                "internal_step": float(internal_step)}
+    fields = [(i.name, tuple if i.name == "x0" else int if i.name == "w_seed" else float,
+               dataclasses.field(default=defaults[i.name])) for i in infos]
+    by_name = {i.name: i for i in infos}
+    nominal_changes = {i.name: i.nominal for i in infos if i.nominal is not None}
+
+    def __post_init__(self):
+        x = tuple(float(v) for v in np.asarray(self.x0, dtype=float).reshape(-1))
+        if len(x) != n_states:
+            raise ValueError(f"x0 must have {n_states} entries, got {len(x)}: {self.x0!r}")
+        if not all(math.isfinite(v) for v in x):
+            raise ValueError(f"x0 must be finite, got {x!r}")
+        object.__setattr__(self, "x0", x)
+        for info in own:
+            v = getattr(self, info.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
+                raise ValueError(f"{info.name} must be a real number, got {v!r}")
+            v = float(v)
+            if not math.isfinite(v):
+                raise ValueError(f"{info.name} must be finite, got {v!r}")
+            _check_range(info, v)
+            object.__setattr__(self, info.name, v)
+        for name in ("w_offset", "w_amplitude", "w_hold", "internal_step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) \
+                    or not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.internal_step <= 0.0:
+            raise ValueError(f"internal_step must be > 0 s, got {self.internal_step!r}")
+        if self.w_hold <= 0.0:
+            raise ValueError(f"w_hold must be > 0 s, got {self.w_hold!r}")
+        if self.w_amplitude < 0.0:
+            raise ValueError(f"w_amplitude must be >= 0, got {self.w_amplitude!r}")
+        seed = self.w_seed
+        if isinstance(seed, bool) or not isinstance(seed, (int, float, np.number)) \
+                or int(seed) != seed:
+            raise ValueError(f"w_seed must be an integer, got {seed!r}")
+        object.__setattr__(self, "w_seed", int(seed))
+
+    def nominal(self):
+        """The nominal plant: every parameter at its nominal value, no disturbance."""
+        return dataclasses.replace(self, **nominal_changes)
+
+    def disturbance(self) -> Disturbance:
+        """A fresh disturbance generator for these settings."""
+        return Disturbance(self.w_offset, self.w_amplitude, self.w_hold, self.w_seed)
+
+    cls = dataclasses.make_dataclass(
+        class_name, fields, frozen=True,
+        namespace={"__post_init__": __post_init__, "nominal": nominal,
+                   "disturbance": disturbance,
+                   "__doc__": f"Parameters of a plant with {n_states} states: "
+                              + ", ".join(by_name) + "."})
+    return cls, infos
+
+
+@dataclass(frozen=True, eq=False)
 class PlantModel:
-    """A plant ``x' = rhs(t, x, u, w, params)`` and its nominal LPV form.
+    """A plant ``x' = rhs(t, x, u, w, params)`` and its nominal quasi-LPV form.
 
     Attributes
     ----------
     name : str
-        Registry key.
+        Identifier (``[A-Za-z_][A-Za-z0-9_]*``).
     n_states, n_inputs : int
+        ``n >= 1`` states, one input.
     state_names : tuple of str
     rhs : callable
         ``rhs(t, x, u, w, params) -> dx`` (1-D array of length ``n_states``);
-        ``u`` a float for single-input plants, ``w`` the scalar disturbance.
+        ``u`` a float, ``w`` the scalar disturbance.  A domain error inside
+        (``log`` of a negative number, a division by 0) gives NaN entries.
     params_type : type
-        Frozen dataclass of the plant parameters (uncertainty, disturbance, x0).
+        Frozen dataclass of the plant parameters (:func:`make_params_type`).
     lpv : callable
         ``lpv(p) -> S(p) = [A(p) B(p)]`` of the *nominal* plant, shape
-        ``(n, n+m)``; vectorized: ``p`` of shape ``(K, N)`` gives ``(K, n, n+m)``.
+        ``(n, n+1)``; vectorized: ``p`` of shape ``(K, N)`` gives ``(K, n, n+1)``.
     lpv_domain : tuple of (low, high)
-        Domain of the scheduling parameters.
-    scheduling : 2-D array
-        ``p = scheduling @ x`` (shape ``(N, n)``).
+        Domain of the scheduling variables.
+    scheduling : callable
+        ``scheduling(x) -> tuple of N floats``: ``p = p(x)``.
     param_info : tuple of ParamInfo
-        Units and descriptions of the fields of ``params_type``.
+        Metadata of the fields of ``params_type``, in field order.
+    description : str
+    scheduling_names : tuple of str
+        Names of the N scheduling variables.
+    lpv_dep : bool array (n, n+1, N) or None
+        Which entries of ``S`` depend on which scheduling variable (speeds up
+        the TP transformation; None: unknown).
+    digest : str
+        Content hash of the plant's definition: equal digests, equal plants.
+    source : object
+        Where the plant came from: a :class:`plant_models.plant_file.PlantFile`
+        (its expressions also give the C code of the native FMUs), or the
+        ``"package.module:NAME"`` reference of a Python plant.
+    module_source : str or None
+        Python source of a module that :func:`plant_from_module` turns back into
+        this plant (bundled into the PythonFMU units); for a Python plant, the
+        text of its module.
+    reference : str
+        How a scenario names it: a bundled name, a file path or a Python reference.
     """
 
     name: str
@@ -55,16 +241,37 @@ class PlantModel:
     params_type: type
     lpv: Callable[[Any], np.ndarray]
     lpv_domain: tuple[tuple[float, float], ...]
-    scheduling: np.ndarray
+    scheduling: Callable
     param_info: tuple[ParamInfo, ...]
     description: str = ""
+    scheduling_names: tuple[str, ...] = ()
+    lpv_dep: Any = None
+    digest: str = ""
+    source: Any = None
+    module_source: str | None = None
+    reference: str = ""
+
+    def __post_init__(self):
+        if not self.scheduling_names:
+            object.__setattr__(self, "scheduling_names",
+                               tuple(f"p{k + 1}" for k in range(len(self.lpv_domain))))
+
+    @property
+    def n_scheduling(self) -> int:
+        """N, the number of scheduling variables."""
+        return len(self.lpv_domain)
+
+    @property
+    def is_generated(self) -> bool:
+        """True for a plant compiled from a plant file (C code available)."""
+        return hasattr(self.source, "c_rhs")
 
     def default_params(self, **changes):
-        """Parameter object with the defaults of the paper, ``changes`` applied."""
+        """Parameter object with the defaults, ``changes`` applied."""
         return self.params_type(**changes)
 
     def nominal_params(self, params=None):
-        """``params`` with every uncertainty coefficient and the disturbance removed."""
+        """``params`` with every parameter at its nominal value and no disturbance."""
         params = self.params_type() if params is None else params
         return params.nominal()
 
@@ -76,3 +283,35 @@ class PlantModel:
             raise TypeError(
                 f"unknown parameter(s) {unknown} for plant {self.name!r}; allowed: {sorted(names)}")
         return dataclasses.replace(params, **changes)
+
+    def __repr__(self) -> str:
+        return (f"PlantModel(name={self.name!r}, n_states={self.n_states}, "
+                f"scheduling={self.scheduling_names}, reference={self.reference!r})")
+
+
+def plant_from_module(module, *, source=None, reference: str = "", module_source=None):
+    """The :class:`PlantModel` of a generated plant module (:mod:`plant_models.codegen`).
+
+    The module defines ``NAME``, ``DESCRIPTION``, ``STATES``, ``SCHEDULING``
+    (names), ``DOMAIN``, ``X0``, ``PARAMETERS`` (dicts: name, value, unit,
+    description, min, max, tunable, nominal), ``DISTURBANCE_DEFAULTS``,
+    ``DIGEST``, ``rhs(t, x, u, w, p)`` and ``scheduling(x)`` (and ``lpv(P)`` where the
+    design step needs it; the FMUs do not).
+    """
+    params = [(ParamInfo(d["name"], d.get("unit", ""), d.get("description", ""),
+                         d.get("min"), d.get("max"), bool(d.get("tunable", True)),
+                         d.get("nominal")), d["value"]) for d in module.PARAMETERS]
+    cls_name = "".join(part.capitalize() for part in module.NAME.split("_")) + "Params"
+    cls, infos = make_params_type(cls_name, len(module.STATES), module.X0, params,
+                                  **module.DISTURBANCE_DEFAULTS)
+    dep = getattr(module, "LPV_DEP", None)
+    return PlantModel(
+        name=module.NAME, n_states=len(module.STATES), n_inputs=1,
+        state_names=tuple(module.STATES), rhs=module.rhs, params_type=cls,
+        lpv=getattr(module, "lpv", None),
+        lpv_domain=tuple((float(a), float(b)) for a, b in module.DOMAIN),
+        scheduling=module.scheduling, param_info=infos, description=module.DESCRIPTION,
+        scheduling_names=tuple(module.SCHEDULING),
+        lpv_dep=None if dep is None else np.array(dep, dtype=bool),
+        digest=module.DIGEST, source=source, module_source=module_source,
+        reference=reference or module.NAME)

@@ -22,7 +22,12 @@ B1 = np.array([[0.0], [0.0], [2.0]])
 B2 = np.array([[0.0], [0.0], [4.0]])
 K1 = np.array([[2.0, 1.0, 0.5]])
 K2 = np.array([[1.0, 1.5, 0.25]])
-P = np.array([[1.0, 0.0, 0.0]])
+BOUNDS = [(-3.0, 3.0, 0.0)]
+
+
+def P(x):
+    """The scheduling variable p1 = x1."""
+    return (float(x[0]),)
 
 
 def weights(p):
@@ -33,7 +38,7 @@ def weights(p):
 
 
 def make(params, A=(A1, A2), B=(B1, B2), K=(K1, K2), w=weights):
-    return AdaptiveSMC(np.stack(A), np.stack(B), np.stack(K), w, P, params)
+    return AdaptiveSMC(np.stack(A), np.stack(B), np.stack(K), w, P, params, bounds=BOUNDS)
 
 
 def hand_law(x, xd, k, C, psi):
@@ -343,7 +348,7 @@ def test_mismatched_sizes_are_rejected():
         make(_params(), K=(np.zeros((1, 2)), np.zeros((1, 2))))
     with pytest.raises(DimensionError, match=r"A must have shape \(r, n, n\)"):
         make(_params(), A=(np.zeros((3, 2)), np.zeros((3, 2))))
-    with pytest.raises(DimensionError, match=r"scheduling must have shape \(N, n\) with n = 3"):
+    with pytest.raises(TypeError, match=r"scheduling must be a function x -> p, got ndarray"):
         AdaptiveSMC(np.stack([A1, A2]), np.stack([B1, B2]), np.stack([K1, K2]), weights,
                     np.ones((1, 2)), _params())
     ctrl = make(_params())
@@ -362,6 +367,6 @@ def test_bad_communication_step(h):
 
 def test_scheduling_parameter_outside_the_domain_is_a_domain_error():
     ctrl = make(_params())
-    with pytest.raises(DomainError, match=r"scheduling parameter p = \[3.5\] from x = "
-                                          r"\[3.5, 0.0, 0.0\]"):
+    with pytest.raises(DomainError, match=r"scheduling variable p1 = 3.5 is outside the domain "
+                                          r"\[-3.0, 3.0\] at x = \[3.5, 0.0, 0.0\]"):
         ctrl.output(ctrl.initial_state(), [3.5, 0.0, 0.0])

@@ -569,7 +569,7 @@ def test_surface_gain_range_is_exact_on_the_grid(scenario_design):
 def test_unit_reports_instead_of_raising(built_fmus):
     entries = read_fmu(built_fmus("fig34").controller_fmu)
     cfg = json.loads(entries["resources/tpsmc_controller.json"])
-    unit = ControllerUnit(cfg)
+    unit = ControllerUnit(cfg, load_scenario("fig34").plant)
     unit.setup_experiment(0.0)
     unit.enter_initialization_mode()
     assert unit.set_value("psi", -2.0)

@@ -32,6 +32,7 @@ from fmu_cases import (COLS, ERROR, NO_NATIVE, OUT, X, Instance, library, open_p
                        run_interleaved, run_loop, status_of, table)
 from tpsmc import fmu_variables as fv
 from tpsmc.build import native as nb
+from tpsmc.build.common import controller_config, plant_config
 from tpsmc.closed_loop import closed_loop
 from tpsmc.fmi_md import read_fmu, write_fmu
 from tpsmc.scenario import load_scenario
@@ -109,7 +110,8 @@ def test_outputs_and_tp_weights_match_the_library(native_extracted, scenario_des
     # beyond the tolerance of the domain ends: an error, as TPModel.vertex_weights
     c.set({"x[1]": hi + 1e-9})
     assert status_of(c.get, ["u"]) == ERROR
-    assert "outside the domain of parameter 0, [-3.0, 3.0]" in c.errors()[-1]
+    assert ("scheduling variable p1 = 3.000000001 is outside the domain [-3.0, 3.0] at x = "
+            in c.errors()[-1])
     c.close()
 
 
@@ -197,8 +199,8 @@ def test_sources_are_self_contained(native_fmus, tmp_path):
 def test_build_errors_name_the_problem(scenario_design, tmp_path):
     sc = load_scenario("fig34")
     design = scenario_design("fig34")
-    data = nb.controller_design_data(design.model, sc.plant.scheduling)
-    table = fv.controller_variables(nb.controller_config(sc, design))
+    data = nb.controller_design_data(design.model, sc.plant)
+    table = fv.controller_variables(controller_config(sc, design))
     kw = dict(model_identifier="m", guid="{g}", design_data=data)
     import dataclasses
     renamed = tuple(dataclasses.replace(v, field="SMCParams.new") if v.name == "kbar" else v
@@ -213,9 +215,13 @@ def test_build_errors_name_the_problem(scenario_design, tmp_path):
         nb.generate_sources("controller", twice, **kw)
     with pytest.raises(nb.NativeBuildError, match=r"kind = 'observer' is not allowed"):
         nb.generate_sources("observer", table, **kw)
-    ptable = fv.plant_variables(sc.plant, nb.plant_config(sc))
-    with pytest.raises(nb.NativeBuildError, match=r"no native \(C\) model of plant 'other'"):
-        nb.generate_sources("plant", ptable, model_identifier="m", guid="{g}", plant_name="other")
+    ptable = fv.plant_variables(sc.plant, plant_config(sc))
+    python_plant = dataclasses.replace(sc.plant, source="mypkg.plants:PLANT",
+                                       reference="mypkg.plants:PLANT")
+    with pytest.raises(nb.NativeBuildError, match=r"plant 'mypkg.plants:PLANT' is given as "
+                                                  r"Python: it gets PythonFMU units only"):
+        nb.generate_sources("plant", ptable, model_identifier="m", guid="{g}",
+                            plant=python_plant)
     broken = tmp_path / "src"
     broken.mkdir()
     for name in nb.compiled_sources("plant"):
@@ -440,7 +446,7 @@ def test_host_reports_an_fmu_error_and_keeps_the_rows(host, native_extracted, tm
     cfg = host_config(native_extracted, "fig12", 20, extra=[f"set plant real {vr['x0[1]']} 7.0"])
     proc = run_host(host, cfg, tmp_path)
     assert proc.returncode == 1
-    assert "outside the domain of parameter 0" in proc.stderr
+    assert "scheduling variable p1 = 7.0 is outside the domain [-3.0, 3.0]" in proc.stderr
     assert "controller: fmi2GetReal failed with status 3 at t = 0" in proc.stderr
 
 

@@ -1,4 +1,5 @@
-"""Plant (27), its nominal LPV form, the disturbance generator and the RK4 stepper."""
+"""Plant (27) compiled from its bundled plant file, against a hand-written reference; its
+nominal LPV form, the disturbance generator and the RK4 stepper."""
 
 import math
 
@@ -7,11 +8,31 @@ import pytest
 
 import plant_models
 from plant_models.disturbance import Disturbance, eta, splitmix64, uniform01
-from plant_models.paper27 import Paper27Params, lpv, rhs
+from reference_plants import PAPER27_DEFAULTS, paper27_lpv, paper27_rhs
 from tpsmc.errors import PlantDivergedError
 from tpsmc.integrate import n_substeps, rk4_step, step_plant
 
 PLANT = plant_models.get_plant("paper27")
+Paper27Params = PLANT.params_type
+rhs, lpv = PLANT.rhs, PLANT.lpv
+
+
+def test_bundled_paper27_defaults_are_the_papers():
+    p = Paper27Params()
+    assert {k: getattr(p, k) for k in PAPER27_DEFAULTS} == PAPER27_DEFAULTS
+    assert type(p).__name__ == "Paper27Params"
+
+
+def test_generated_rhs_equals_the_hand_written_27_bit_for_bit():
+    """The plant file writes (27) in the reference's operation order: the same bits."""
+    rng = np.random.default_rng(27)
+    p = Paper27Params(d1=0.25, d2=-0.1, d3=0.5, db=0.7)
+    for _ in range(2000):
+        t, x = rng.uniform(0, 20), rng.uniform(-3, 3, 3)
+        u, w = rng.uniform(-8, 8), rng.uniform(-0.1, 0.1)
+        np.testing.assert_array_equal(rhs(t, x, u, w, p), paper27_rhs(t, x, u, w, p))
+    P = rng.uniform(-3, 3, (50, 1))
+    np.testing.assert_array_equal(lpv(P), paper27_lpv(P))
 
 
 def test_rhs_matches_equation_27_by_hand():
@@ -38,7 +59,7 @@ def test_lpv_vectorized_and_shape_errors():
     S = lpv(P)
     assert S.shape == (7, 3, 4)
     np.testing.assert_array_equal(S[:, 2, 0], -P[:, 0])
-    with pytest.raises(ValueError, match="p must have 1 entry"):
+    with pytest.raises(ValueError, match=r"p must have N = 1 entries per point"):
         lpv([1.0, 2.0])
 
 

@@ -2,6 +2,7 @@
 the integral surface without perturbation, long horizons, failures and bad input."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -139,7 +140,9 @@ def test_failure_keeps_every_row_before_it(scenario_design):
     sc = load_scenario("fig34").with_overrides({"plant.x0": [2.9, 3.0, 0.0]})
     res = sc.simulate(design=scenario_design("fig34"))
     assert not res.success and res.status == -1
-    assert "controller failed at t =" in res.message and "scheduling parameter" in res.message
+    assert "controller failed at t =" in res.message
+    assert re.search(r"scheduling variable p1 = 3\.0\d* is outside the domain \[-3\.0, 3\.0\] "
+                     r"at x = \[3\.0", res.message), res.message
     rows = len(res.table)
     assert 1 < rows < 10001
     assert np.all(np.isfinite(res.table.view((float, len(res.columns)))))
@@ -173,7 +176,7 @@ def test_controller_and_plant_sizes_must_match():
     from tpsmc.control import AdaptiveSMC, SMCParams
     sc = load_scenario("fig34")
     ctrl2 = AdaptiveSMC(np.zeros((1, 2, 2)), np.ones((1, 2, 1)), np.zeros((1, 1, 2)),
-                        lambda p: np.ones(1), np.array([[1.0, 0.0]]),
+                        lambda p: np.ones(1), lambda x: (float(x[0]),),
                         SMCParams(C=(1.0, 1.0), k0=1.0))
     with pytest.raises(ValueError, match=r"controller has 2 states, plant 'paper27' has 3"):
         simulate(sc.plant, sc.plant_params, ctrl2, stop_time=0.01)

@@ -28,12 +28,7 @@ from tpsmc.errors import DimensionError, DomainError, ModelError, TPSMCError
 from tpsmc.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform, make_grid,
                       sample_lpv, tp_error, tp_transform)
 
-try:
-    from plant_models.paper27 import lpv as paper27_lpv
-except ImportError:  # pragma: no cover - the plant module is written in parallel
-    def paper27_lpv(p):
-        p = np.asarray(p, dtype=float).reshape(-1)
-        return np.array([[0, 1, 0, 0], [0, 0, 1, 0], [-p[0], -1.5, -1, 3]], dtype=float)
+from reference_plants import paper27_lpv
 
 
 # ---------------------------------------------------------------------------

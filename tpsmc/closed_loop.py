@@ -115,21 +115,24 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
             return json.loads(zf.read(member)) if member in zf.namelist() else None
 
     hint = f"build the FMUs for it: tpsmc build --scenario {scenario.name}"
+    digest = scenario.plant.digest
     ccfg = config(ctrl, "tpsmc_controller.json")
     if ccfg is not None:
-        same = _same_tp_model(ccfg.get("tp_model"), design.model)
-        sched = np.asarray(ccfg.get("scheduling", []), dtype=float)
-        if not same or sched.shape != np.shape(scenario.plant.scheduling) or \
-                not np.array_equal(sched, scenario.plant.scheduling):
+        if ccfg.get("plant_digest") != digest:
+            raise ConfigurationError(
+                f"the controller FMU {ctrl} was built for another plant "
+                f"({ccfg.get('plant_model')!r}) than scenario {scenario.name!r} uses "
+                f"({scenario.plant.name!r}); {hint}")
+        if not _same_tp_model(ccfg.get("tp_model"), design.model):
             raise ConfigurationError(
                 f"the controller FMU {ctrl} was built with another TP model (scenario "
                 f"{ccfg.get('scenario')!r}, settings {ccfg.get('design_settings', {}).get('tp')}) "
                 f"than scenario {scenario.name!r} uses ({scenario.tp}); {hint}")
     pcfg = config(plant, "tpsmc_plant.json")
-    if pcfg is not None and pcfg.get("plant_model") != scenario.plant.name:
+    if pcfg is not None and pcfg.get("plant_digest") != digest:
         raise ConfigurationError(
             f"the plant FMU {plant} models {pcfg.get('plant_model')!r}, scenario "
-            f"{scenario.name!r} the plant {scenario.plant.name!r}; {hint}")
+            f"{scenario.name!r} the plant {scenario.plant.name!r} (another definition); {hint}")
     return ctrl, plant
 
 

@@ -18,8 +18,8 @@ sigma-adaptation (22) after Plestan et al. (2010)::
     k' = mu                                if k <= mu
 
 ``A(p), B(p)`` and the blended gain come from the TP model (vertex systems and
-weighting functions) and the PDC gains ``K_i``; ``p = P x`` with a constant
-scheduling matrix ``P``.
+weighting functions) and the PDC gains ``K_i``; the scheduling variables
+``p = p(x)`` are a function of the state (the plant's ``scheduling``).
 
 Sampled-data semantics (SPEC section 6)
 ---------------------------------------
@@ -39,7 +39,10 @@ Both converge to the continuous-time laws as ``h -> 0``.
 
 The memory (``x(t0)``, the integral term, ``k``, time, step count) is an
 explicit :class:`ControllerState`; :class:`AdaptiveSMC` itself holds only
-constant data, so a state can be copied, saved and restored exactly.
+constant data, so a state can be copied, saved and restored exactly.  A host
+that reads the outputs before it steps (an FMU) passes what
+:meth:`AdaptiveSMC.evaluate` returned to :meth:`AdaptiveSMC.step`, so the law
+is evaluated once per sample.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ from .errors import ControllerError, DimensionError, DomainError, SlidingSurface
 from .integrate import n_substeps
 
 __all__ = [
-    "Surface", "Adaptation", "SMCParams", "ControllerState", "ControlOutput",
+    "Surface", "Adaptation", "SMCParams", "ControllerState", "ControlOutput", "Evaluation",
     "AdaptiveSMC", "sat", "CB_RTOL",
 ]
 
@@ -224,6 +227,15 @@ class ControlOutput(NamedTuple):
     k: float
 
 
+class Evaluation(NamedTuple):
+    """What :meth:`AdaptiveSMC.evaluate` computed at one sample: the outputs, the checked
+    sample ``x`` and the vertex weights there."""
+
+    output: ControlOutput
+    x: np.ndarray
+    weights: np.ndarray
+
+
 class AdaptiveSMC:
     """TP-PDC equivalent control plus adaptive (integral) sliding-mode control.
 
@@ -236,11 +248,16 @@ class AdaptiveSMC:
     K : 3-D array_like, shape (r, 1, n)
         PDC gains, one per vertex.
     weights : callable
-        ``weights(p) -> (r,)`` vertex weights at the scheduling parameter ``p``
+        ``weights(p) -> (r,)`` vertex weights at the scheduling variables ``p``
         (e.g. ``TPModel.vertex_weights``); it raises for ``p`` outside its domain.
-    scheduling : 2-D array_like, shape (N, n)
-        ``p = scheduling @ x``.
+    scheduling : callable
+        ``scheduling(x) -> p``, a sequence of N floats (the plant's ``p = p(x)``).
     params : SMCParams
+    bounds : sequence of N (low, high, tol), optional
+        The domain of ``p`` (the TP model's :meth:`~tpsmc.tp.TPModel.weight_tables`),
+        for the message when ``p`` leaves it.
+    names : sequence of N str, optional
+        The names of the scheduling variables, for messages (default p1..pN).
 
     Notes
     -----
@@ -248,7 +265,8 @@ class AdaptiveSMC:
     :meth:`from_design` to build it from a ``TPModel`` and a ``PDCDesign``.
     """
 
-    def __init__(self, A, B, K, weights: Callable, scheduling, params: SMCParams):
+    def __init__(self, A, B, K, weights: Callable, scheduling: Callable, params: SMCParams, *,
+                 bounds=None, names=None):
         A = np.asarray(A, dtype=float)
         B = np.asarray(B, dtype=float)
         K = np.asarray(K, dtype=float)
@@ -267,9 +285,8 @@ class AdaptiveSMC:
         for name, arr in (("A", A), ("B", B), ("K", K)):
             if not np.all(np.isfinite(arr)):
                 raise ControllerError(f"{name} must be finite; got non-finite entries in {name}")
-        P = np.asarray(scheduling, dtype=float)
-        if P.ndim != 2 or P.shape[1] != n:
-            raise DimensionError(f"scheduling must have shape (N, n) with n = {n}, got {P.shape}")
+        if not callable(scheduling):
+            raise TypeError(f"scheduling must be a function x -> p, got {type(scheduling).__name__}")
         if len(params.C) != n:
             raise DimensionError(f"C must have n = {n} entries, got {len(params.C)}")
         self.params = params
@@ -278,54 +295,64 @@ class AdaptiveSMC:
         self.A = A
         self.B = B
         self.K = K
-        self.scheduling = P
+        self.scheduling = scheduling
+        self.bounds = None if bounds is None else tuple(tuple(map(float, b)) for b in bounds)
+        self.names = tuple(names) if names is not None else tuple(
+            f"p{k + 1}" for k in range(len(self.bounds or ())))
         self._weights = weights
         self._A = A.reshape(r, n * n)
         self._B = B.reshape(r, n)
         self._K = K.reshape(r, n)
         self._C = np.array(params.C)
-        # p = x[idx] when the scheduling matrix only selects states (the common case)
-        rows = []
-        for row in P:
-            nz = np.flatnonzero(row)
-            if len(nz) == 1 and row[nz[0]] == 1.0:
-                rows.append(int(nz[0]))
-            else:
-                rows = None
-                break
-        self._select = rows
-        # (key, ControlOutput, weights) of the last output() call, reused by step()
-        self._memo = None
 
     @classmethod
-    def from_design(cls, model, design, scheduling, params: SMCParams, *, outside: str = "error"):
-        """Build from a ``TPModel`` (``vertex_matrices``, ``vertex_weights``) and a ``PDCDesign``."""
+    def from_design(cls, model, design, scheduling, params: SMCParams, *, outside: str = "error",
+                    names=None):
+        """Build from a ``TPModel`` (``vertex_matrices``, ``vertex_weights``, its domain)
+        and a ``PDCDesign``; ``scheduling`` is ``x -> p`` (a plant's ``scheduling``)."""
         A, B = model.vertex_matrices()
         if outside not in ("error", "clamp"):
             raise ValueError(f"outside must be 'error' or 'clamp', got {outside!r}")
         weights = (lambda p: model.vertex_weights(p, outside=outside))
-        return cls(A, B, design.K, weights, scheduling, params)
+        bounds = [(t.lo, t.hi, t.tol) for t in model.weight_tables()]
+        return cls(A, B, design.K, weights, scheduling, params, bounds=bounds, names=names)
 
     def with_params(self, params: SMCParams) -> "AdaptiveSMC":
         """The same TP model and gains with other surface/adaptation constants."""
-        return AdaptiveSMC(self.A, self.B, self.K, self._weights, self.scheduling, params)
+        return AdaptiveSMC(self.A, self.B, self.K, self._weights, self.scheduling, params,
+                           bounds=self.bounds, names=self.names)
 
     def with_gains(self, K) -> "AdaptiveSMC":
         """The same controller with other PDC gains ``K`` (r, 1, n)."""
-        return AdaptiveSMC(self.A, self.B, K, self._weights, self.scheduling, self.params)
+        return AdaptiveSMC(self.A, self.B, K, self._weights, self.scheduling, self.params,
+                           bounds=self.bounds, names=self.names)
 
     # -- pieces --------------------------------------------------------------
-    def scheduling_parameter(self, x: np.ndarray) -> np.ndarray:
-        if self._select is not None:
-            return x[self._select]
-        return self.scheduling @ x
+    def scheduling_parameter(self, x: np.ndarray) -> tuple:
+        """``p = p(x)``."""
+        return tuple(self.scheduling(x))
+
+    def domain_message(self, p, x) -> str | None:
+        """Why ``p`` (at state ``x``) cannot be weighted: the first scheduling variable that
+        is not finite or lies outside its domain (the native controller says the same)."""
+        xs = [float(v) for v in x]
+        for k, (v, (lo, hi, tol)) in enumerate(zip(p, self.bounds or ())):
+            name = self.names[k] if k < len(self.names) else f"p{k + 1}"
+            if not math.isfinite(v):
+                return f"scheduling variable {name} = {float(v)!r} is not finite at x = {xs}"
+            if not lo - tol <= v <= hi + tol:
+                return (f"scheduling variable {name} = {float(v)!r} is outside the domain "
+                        f"[{lo!r}, {hi!r}] at x = {xs}")
+        return None
 
     def vertex_weights(self, x: np.ndarray) -> np.ndarray:
-        p = self.scheduling_parameter(x)
+        p = self.scheduling(x)
         try:
             return self._weights(p)
         except ValueError as exc:
-            raise DomainError(f"scheduling parameter p = {p.tolist()} from x = {x.tolist()}: {exc}") from exc
+            msg = self.domain_message(p, x)
+            raise DomainError(msg or f"scheduling variables p = {list(p)} at x = "
+                                     f"{[float(v) for v in x]}: {exc}") from exc
 
     def _check_x(self, x, name="x") -> np.ndarray:
         x = np.asarray(x, dtype=float).reshape(-1)
@@ -349,7 +376,7 @@ class AdaptiveSMC:
         if not (abs(CB) > CB_RTOL * scale and abs(CB) > 0.0):
             p = self.scheduling_parameter(x)
             raise SlidingSurfaceError(
-                f"C B(p) = {CB!r} at p = {p.tolist()} is not invertible (Assumption 2); "
+                f"C B(p) = {CB!r} at p = {list(p)} is not invertible (Assumption 2); "
                 f"choose C with C B(p) != 0 over the whole domain")
         u_eq = -float((w @ self._K) @ x)
         if prm.surface is Surface.CONVENTIONAL:
@@ -365,8 +392,9 @@ class AdaptiveSMC:
         u_as = -k * switch / CB
         return ControlOutput(u_eq + u_as, u_eq, u_as, sigma, k), Bp
 
-    def output(self, state: ControllerState, x, xd=None) -> ControlOutput:
-        """The control outputs at sample ``x`` (and reference ``xd``) for ``state``.
+    def evaluate(self, state: ControllerState, x, xd=None) -> "Evaluation":
+        """The control outputs at sample ``x`` (and reference ``xd``) for ``state``, with
+        what :meth:`step` needs to advance from them without evaluating the law again.
 
         ``xd`` only enters the conventional surface; None means 0.
         """
@@ -374,15 +402,12 @@ class AdaptiveSMC:
         if xd is not None:
             xd = self._check_x(xd, "xd")
         w = self.vertex_weights(x)
-        out = self._law(state, x, xd, w)[0]
-        self._memo = (self._memo_key(state, x, xd), out, w)
-        return out
+        return Evaluation(self._law(state, x, xd, w)[0], x, w)
 
-    @staticmethod
-    def _memo_key(state: ControllerState, x: np.ndarray, xd) -> tuple:
-        return (state.t, state.k, state.n_steps, state.integral.tobytes(),
-                None if state.x_init is None else state.x_init.tobytes(),
-                x.tobytes(), None if xd is None else xd.tobytes())
+    def output(self, state: ControllerState, x, xd=None) -> ControlOutput:
+        """The control outputs at sample ``x`` (and reference ``xd``) for ``state``
+        (:meth:`evaluate`'s ``output``)."""
+        return self.evaluate(state, x, xd).output
 
     def k_rate(self, sigma: float, k: float) -> float:
         """``k'`` of the selected adaptation law."""
@@ -397,25 +422,19 @@ class AdaptiveSMC:
             return prm.kbar * a * ((d > 0.0) - (d < 0.0))
         return prm.mu
 
-    def step(self, state: ControllerState, x, xd, h: float) -> tuple[ControlOutput, ControllerState]:
+    def step(self, state: ControllerState, x, xd, h: float, *,
+             evaluated: "Evaluation | None" = None) -> tuple[ControlOutput, ControllerState]:
         """Outputs at ``x`` and the state advanced over the hold interval ``h``.
 
-        Returns ``(output, new_state)``; ``state`` is not modified.
+        Returns ``(output, new_state)``; ``state`` is not modified.  ``evaluated``:
+        what :meth:`evaluate` returned for this very ``state``, ``x`` and ``xd`` (a host
+        that read the outputs first); the law is then not evaluated again.
         """
         if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
             raise ControllerError(f"communication step h must be finite and > 0 s, got {h!r}")
-        memo, self._memo = self._memo, None
-        if (memo is not None and type(x) is np.ndarray and x.dtype == float
-                and (xd is None or (type(xd) is np.ndarray and xd.dtype == float))
-                and memo[0] == self._memo_key(state, x, xd)):
-            # output() computed (and checked) this very sample: a host reads u, then steps
-            out, w = memo[1], memo[2]
-        else:
-            x = self._check_x(x)
-            if xd is not None:
-                xd = self._check_x(xd, "xd")
-            w = self.vertex_weights(x)
-            out = self._law(state, x, xd, w)[0]
+        if evaluated is None:
+            evaluated = self.evaluate(state, x, xd)
+        out, x, w = evaluated
         x_init = x.copy() if state.x_init is None else state.x_init
         integral = state.integral
         if self.params.surface is Surface.INTEGRAL:

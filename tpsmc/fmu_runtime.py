@@ -51,7 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, SMCParams
+from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, Evaluation, SMCParams
 from .errors import TPSMCError
 from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
@@ -313,14 +313,18 @@ class ControllerUnit(_Unit):
     config : dict
         The controller configuration written by the build
         (``tpsmc.build.controller_config``): ``tp_model`` (``TPModel.to_dict()``),
-        ``scheduling``, ``K``, ``smc``, ``reference``, ``n_states``,
-        ``n_vertices``, ``default_experiment``.
+        ``K``, ``smc``, ``reference``, ``n_states``, ``n_vertices``,
+        ``default_experiment``.
+    plant : plant_models.PlantModel
+        The plant the controller was designed for: its ``scheduling`` gives
+        ``p = p(x)`` (the PythonFMU unit bundles the plant's generated module).
     """
 
     kind = "controller"
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, plant):
         self.config = config
+        self.plant = plant
         self.model = TPModel.from_dict(config["tp_model"])
         A, B = self.model.vertex_matrices()
         r, n = A.shape[0], A.shape[1]
@@ -329,9 +333,13 @@ class ControllerUnit(_Unit):
                              f"says {config['n_vertices']} and {config['n_states']}")
         self.n_states, self.n_vertices = n, r
         self._A, self._B = A, B
-        self._P = np.array(config["scheduling"], dtype=float)
+        if plant.n_states != n or plant.n_scheduling != self.model.n_params:
+            raise ValueError(f"the plant {plant.name!r} ({plant.n_states} states, "
+                             f"{plant.n_scheduling} scheduling variables) does not fit the TP "
+                             f"model ({n} states, {self.model.n_params} parameters)")
         model = self.model
         self._weights = lambda p: model.vertex_weights(p, outside="error")
+        self._bounds = [(t.lo, t.hi, t.tol) for t in model.weight_tables()]
         super().__init__(controller_variables(config),
                          config["default_experiment"]["stepSize"])
         vs = self.variables
@@ -357,7 +365,8 @@ class ControllerUnit(_Unit):
         kw = {name: val[vr] for name, vr in self._vr_smc.items()}
         prm = SMCParams(C=tuple(val[vr] for vr in self._vr_C), **kw)
         K = np.array([val[vr] for vr in self._vr_K]).reshape(self.n_vertices, 1, self.n_states)
-        smc = AdaptiveSMC(self._A, self._B, K, self._weights, self._P, prm)
+        smc = AdaptiveSMC(self._A, self._B, K, self._weights, self.plant.scheduling, prm,
+                          bounds=self._bounds, names=self.plant.scheduling_names)
         lo, hi = surface_gain_range(self.model, prm.C)
         scale = float(np.abs(prm.C).sum() * np.abs(self._B).sum(axis=1).max())
         if not (lo * hi > 0.0 and min(abs(lo), abs(hi)) > CB_RTOL * scale):
@@ -400,23 +409,25 @@ class ControllerUnit(_Unit):
                     self._error(f"outputs at t = {self._time!r} s: {inp}")
                 else:
                     try:
-                        self._cache = self._smc.output(self._current_state(), *inp)
+                        self._cache = self._smc.evaluate(self._current_state(), *inp)
                         self._cache_inputs = (self._time, inp)
                     except _ERRORS as exc:
                         self._cache = str(exc)
                         self._error(f"outputs at t = {self._time!r} s: {exc}")
         if isinstance(self._cache, str):
             return math.nan
-        return float(self._cache[self._out_index[var.vr]])
+        return float(self._cache.output[self._out_index[var.vr]])
 
     # -- stepping --------------------------------------------------------------
     def do_step(self, t: float, h: float) -> bool:
         """Advance the controller memory over ``[t, t + h)``; False (with a message) on error."""
         err = self._check_step(t, h)
+        evaluated = None
         if err is None:
             cached = self._cache_inputs
-            if isinstance(self._cache, ControlOutput) and cached is not None and cached[0] == t:
-                inp = cached[1]  # the outputs were read at t: same inputs, no new arrays
+            if isinstance(self._cache, Evaluation) and cached is not None and cached[0] == t:
+                # the outputs were read at t from these inputs and this state: step from them
+                inp, evaluated = cached[1], self._cache
             else:
                 inp = self._inputs(t)
                 if isinstance(inp, str):
@@ -424,7 +435,8 @@ class ControllerUnit(_Unit):
         if err is not None:
             return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
         try:
-            _, state = self._smc.step(self._current_state(), inp[0], inp[1], float(h))
+            _, state = self._smc.step(self._current_state(), inp[0], inp[1], float(h),
+                                      evaluated=evaluated)
         except _ERRORS as exc:
             return self._error(f"do_step(t = {t!r} s, h = {h!r} s) failed: {exc}")
         self._state = state

@@ -63,7 +63,7 @@ from typing import Any
 from .control import Adaptation, ControlOutput, Surface
 
 __all__ = [
-    "Variable", "LOG_CATEGORIES", "SURFACE_CODES", "ADAPTATION_CODES", "PLANT_TUNABLE", "UNITS",
+    "Variable", "LOG_CATEGORIES", "SURFACE_CODES", "ADAPTATION_CODES", "UNITS",
     "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring", "closed_loop_wiring",
     "element", "state_count", "controller_variables", "plant_variables",
     "check_table",
@@ -83,11 +83,6 @@ LOG_CATEGORIES = {
     "logStatusError": "Log messages with fmi2Error status: invalid parameter values, refused "
                       "or failed steps, invalid calls.",
     "logAll": "Log all messages.",
-}
-
-#: Plant parameters that may change between communication steps (the others are fixed).
-PLANT_TUNABLE = {
-    "paper27": frozenset({"d1", "d2", "d3", "db", "w_offset", "w_amplitude"}),
 }
 
 #: Unit definitions used by the tables: name -> SI base-unit exponents (FMI 2.0 BaseUnit).
@@ -386,7 +381,10 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     ----------
     plant : plant_models.PlantModel
         Gives the states, the parameter fields (``params_type``, in dataclass
-        order) and their units and descriptions (``param_info``).
+        order) and their units, descriptions, ranges and variability
+        (``param_info``: a plant file's parameters are tunable unless it says
+        ``tunable = false``; the disturbance offset and amplitude are tunable; x0,
+        w_hold, w_seed and internal_step are fixed).
     config : dict
         ``{"params": {field: value}}``: the start values (missing fields take
         the dataclass defaults).
@@ -404,7 +402,6 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     params = config.get("params", {})
     cls = plant.params_type
     defaults = plant.default_params()
-    tunable = PLANT_TUNABLE.get(plant.name, frozenset())
     t = _Table()
     t.add(CONTROL, "input", "continuous", "Real", 0.0, "1",
           "control input u, held over the communication step", "u")
@@ -422,7 +419,7 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
         pi = info.get(f.name)
         desc = pi.description if pi is not None else f.name
         unit = pi.unit if pi is not None else ""
-        var = "tunable" if f.name in tunable else "fixed"
+        var = "tunable" if pi is not None and pi.tunable else "fixed"
         field = f"{cls.__name__}.{f.name}"
         default = getattr(defaults, f.name)
         if isinstance(default, (tuple, list)):
@@ -443,8 +440,10 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
                     f"Integer [-2147483648, 2147483647]")
             t.add(f.name, "parameter", var, "Integer", int(value), "", desc, field)
         else:
-            lo = 0.0 if f.name in ("w_amplitude", "w_hold") else None
-            t.add(f.name, "parameter", var, "Real", float(value), unit or "1", desc, field, min=lo)
+            lo = None if pi is None else pi.min
+            hi = None if pi is None else pi.max
+            t.add(f.name, "parameter", var, "Real", float(value), unit or "1", desc, field,
+                  min=lo, max=hi)
     names = [v.name for v in t.rows]
     x0 = [f"x0[{j + 1}]" for j in range(n)]
     if not all(nm in names for nm in x0):

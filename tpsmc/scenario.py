@@ -19,7 +19,8 @@ File layout (every section but ``[reference]`` required)::
     name = "fig34"
     title = "..."
     description = "..."
-    plant_model = "paper27"        # plant_models.get_plant(...)
+    plant_model = "paper27"        # a bundled plant, a plant file (relative to this file)
+                                   # or "package.module:NAME" (plant_models.get_plant)
     stop_time = 10.0               # s
     step = 1e-3                    # communication step h (s)
 
@@ -57,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from plant_models import get_plant
+from plant_models import PlantError, bundled_plants, get_plant
 from plant_models.base import PlantModel
 
 from .control import AdaptiveSMC, SMCParams
@@ -329,6 +330,9 @@ def _toml_value(v) -> str:
         return json.dumps(v)  # a valid TOML basic string
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(e) for e in v) + "]"
+    if isinstance(v, dict):  # an inline table (TOML 1.0: one line)
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(e)}"
+                               for k, e in v.items() if e is not None) + "}"
     raise ScenarioError(f"cannot write {v!r} ({type(v).__name__}) to TOML")
 
 
@@ -372,6 +376,54 @@ class Design:
         return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]))
 
 
+def _resolve_plant(where: str, ref, source) -> PlantModel:
+    """The plant of ``plant_model``: a name, a plant file (relative to the scenario file),
+    ``"package.module:NAME"``, or an inline plant definition (a table)."""
+    from plant_models.plant_file import PlantFileError, parse_plant
+    try:
+        if isinstance(ref, dict):
+            return parse_plant(ref, f"{where} plant_model (inline)").plant_model(
+                reference=str(ref.get("plant", {}).get("name", "inline")))
+        if not isinstance(ref, str):
+            raise PlantError(f"must be a plant name, a plant file or 'package.module:NAME', "
+                             f"got {ref!r}")
+        base = Path(source).parent if source else None
+        return get_plant(ref, base_dir=base)
+    except (PlantError, PlantFileError) as exc:
+        raise ScenarioError(f"{where} plant_model: {exc}") from None
+
+
+_GAIN_CHECKS: dict = {}
+
+
+def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
+    """Assumption 2 on the plant's LPV form: ``C B(p)`` away from 0, of one sign, on the
+    grid of the scheduling variables that the TP model samples."""
+    key = (plant.digest or plant.reference, tuple(C), tuple(grid))
+    if key in _GAIN_CHECKS:
+        msg = _GAIN_CHECKS[key]
+    else:
+        from .tp import make_grid
+        axes = make_grid(plant.lpv_domain, tuple(grid))
+        P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+        S = np.asarray(plant.lpv(P), dtype=float).reshape(len(P), plant.n_states, -1)
+        CB = S[:, :, plant.n_states] @ np.asarray(C, dtype=float)
+        scale = np.abs(C).sum() * np.abs(S[:, :, plant.n_states]).sum(axis=1)
+        lo, hi = int(np.argmin(CB)), int(np.argmax(CB))
+        bad = ~(np.abs(CB) > 1e-12 * scale)
+        msg = None
+        if bad.any() or CB[lo] * CB[hi] <= 0.0:
+            q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
+            names = ", ".join(plant.scheduling_names)
+            msg = (f"{where} = {list(C)} is not allowed: C B(p) ranges over "
+                   f"[{CB[lo]!r}, {CB[hi]!r}] on the domain of ({names}) (e.g. "
+                   f"{CB[q]!r} at ({names}) = {P[q].tolist()}); Assumption 2 needs C B(p) "
+                   f"!= 0, of one sign, over the whole domain")
+        _GAIN_CHECKS[key] = msg
+    if msg is not None:
+        raise ScenarioError(msg)
+
+
 class Scenario:
     """A named closed-loop experiment (plant, controller, design, reference, horizon).
 
@@ -397,20 +449,20 @@ class Scenario:
         Horizon and communication step (s).
     """
 
-    def __init__(self, data: dict, *, default_name: str = "scenario", source: str | None = None):
+    def __init__(self, data: dict, *, default_name: str = "scenario", source: str | None = None,
+                 plant: PlantModel | None = None):
         where = f"scenario {data.get('name', default_name)!r}" if isinstance(data, dict) else "scenario"
         if not isinstance(data, dict):
             raise ScenarioError(f"{where} must be a dict, got {type(data).__name__}")
         _check_keys(where, data, _TOP_KEYS + _SECTIONS,
                     required=("plant_model", "controller", "tp", "pdc"))
         name = data.get("name", default_name)
-        for key in ("name", "title", "description", "plant_model"):
+        for key in ("name", "title", "description"):
             if key in data and not isinstance(data[key], str):
                 raise ScenarioError(f"{where} {key} must be a string, got {data[key]!r}")
-        try:
-            plant: PlantModel = get_plant(data["plant_model"])
-        except ValueError as exc:
-            raise ScenarioError(f"{where} plant_model: {exc}") from exc
+        self.plant_ref = data["plant_model"]
+        if plant is None:
+            plant = _resolve_plant(where, self.plant_ref, source)
         self.name: str = name
         self.title: str = data.get("title", "")
         self.description: str = data.get("description", "")
@@ -423,6 +475,7 @@ class Scenario:
                 f"{where} [controller] C must have n = {plant.n_states} entries for plant "
                 f"{plant.name!r}, got {len(self.smc.C)}")
         self.tp: dict = _check_tp(f"{where} [tp]", data["tp"], len(plant.lpv_domain))
+        _check_surface_gain(f"{where} [controller] C", plant, self.smc.C, self.tp["grid"])
         self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
         self.reference = _check_reference(f"{where} [reference]", data.get("reference"),
                                           plant.n_states)
@@ -452,20 +505,34 @@ class Scenario:
             raise ScenarioError(f"scenario {source or default_name!r}: invalid TOML: {exc}") from exc
         return cls(data, default_name=default_name, source=source)
 
-    def to_dict(self) -> dict:
-        """Plain data (lists, floats, strings); ``from_dict(to_dict())`` equals ``self``."""
+    def to_dict(self, *, embed_plant: bool = False) -> dict:
+        """Plain data (lists, floats, strings); ``from_dict(to_dict())`` equals ``self``.
+
+        ``plant_model`` is the reference the scenario was given (a bundled name, a
+        plant file path, ``"package.module:NAME"``); with ``embed_plant`` a plant from
+        a plant file is written inline instead (its checked content), so that the
+        data stand alone (a study's workers have no plant file).
+        """
         params = {f.name: _plain(getattr(self.plant_params, f.name))
                   for f in dataclasses.fields(self.plant_params)}
         ref = None
         if self.reference is not None:
             ref = _plain(self.reference.to_dict())
         d = {"name": self.name, "title": self.title, "description": self.description,
-             "plant_model": self.plant.name, "stop_time": self.stop_time, "step": self.step,
+             "plant_model": self._plant_data(embed_plant), "stop_time": self.stop_time,
+             "step": self.step,
              "plant": params, "controller": _plain(self.smc.to_dict()),
              "tp": _plain(dict(self.tp)), "pdc": dict(self.pdc)}
         if ref is not None:
             d["reference"] = ref
         return d
+
+    def _plant_data(self, embed: bool):
+        ref = self.plant_ref
+        if embed and isinstance(ref, str) and self.plant.is_generated \
+                and ref not in bundled_plants():
+            return self.plant.source.definition
+        return ref
 
     def to_toml(self) -> str:
         """TOML text; ``Scenario.from_toml(to_toml())`` equals ``self``."""
@@ -548,15 +615,16 @@ class Scenario:
                     f"override {name!r}: index {index} out of range; {base} has elements "
                     f"1..{len(cur)} (FMI notation, 1-based)")
             cur[index - 1] = value
-        new = Scenario(d, default_name=self.name, source=self.source)
+        new = Scenario(d, default_name=self.name, source=self.source, plant=self.plant)
         if self._design is not None and new.design_key() == self._design_key:
             new._design, new._design_key = self._design, self._design_key
         return new
 
     # -- design and runs -----------------------------------------------------
     def design_key(self) -> str:
-        """Canonical text of the design inputs (``plant_model``, ``[tp]``, ``[pdc]``)."""
-        return json.dumps({"plant_model": self.plant.name, "tp": self.tp, "pdc": self.pdc},
+        """Canonical text of the design inputs (the plant's content digest, ``[tp]``,
+        ``[pdc]``)."""
+        return json.dumps({"plant": self.plant.digest, "tp": self.tp, "pdc": self.pdc},
                           sort_keys=True)
 
     def design(self) -> Design:
@@ -576,7 +644,7 @@ class Scenario:
         if "keep" in tp_kw:
             tp_kw["keep"] = tuple(tp_kw["keep"])
         model = tp_transform(self.plant.lpv, self.plant.lpv_domain, tuple(self.tp["grid"]),
-                             **tp_kw)
+                             dep=self.plant.lpv_dep, **tp_kw)
         pdc = design_pdc(model, **self.pdc)
         self._design, self._design_key = Design(model, pdc), key
         return self._design
@@ -584,7 +652,8 @@ class Scenario:
     def controller(self, design: Design | None = None) -> AdaptiveSMC:
         """The controller of this scenario (its own design unless ``design`` is given)."""
         design = self.design() if design is None else design
-        return AdaptiveSMC.from_design(design.model, design.pdc, self.plant.scheduling, self.smc)
+        return AdaptiveSMC.from_design(design.model, design.pdc, self.plant.scheduling, self.smc,
+                                       names=self.plant.scheduling_names)
 
     def simulate(self, *, h: float | None = None, stop_time: float | None = None,
                  design: Design | None = None) -> SimulationResult:

@@ -67,7 +67,7 @@ from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_s
 
 __all__ = [
     "NativeBuildError", "NativeFMU", "CFLAGS", "LDFLAGS", "CONTROLLER_IDENTIFIER",
-    "PLANT_IDENTIFIER", "CAPABILITIES", "NATIVE_PLANTS", "compiled_sources", "native_available",
+    "PLANT_IDENTIFIER", "CAPABILITIES", "compiled_sources", "native_available",
     "native_unavailable_reason", "fmi_headers_dir", "compiler", "controller_design_data",
     "shared_constants",
     "generate_sources", "compile_sources", "build_native_fmu", "build_native",
@@ -90,8 +90,6 @@ _GLUE_FILES = ("tpsmc_native.h", "fmi2_glue.c")
 _MODEL_FILES = {"controller": ("model_controller.h", "model_controller.c"),
                 "plant": ("model_plant.h", "model_plant.c")}
 _FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
-#: Plants with a C model (model_plant.c implements this one).
-NATIVE_PLANTS = ("paper27",)
 
 
 class NativeBuildError(TPSMCError, RuntimeError):
@@ -169,39 +167,47 @@ def _source_text(name: str) -> str:
     return (resources.files("tpsmc") / "native" / name).read_text(encoding="utf-8")
 
 
-def controller_design_data(model, scheduling) -> dict:
-    """The TP model numbers baked into the controller binary.
+def controller_design_data(model, plant) -> dict:
+    """The TP model numbers and the plant code baked into the controller binary.
 
     Parameters
     ----------
     model : tpsmc.tp.TPModel
-    scheduling : 2-D array_like, (N, n)
-        ``p = scheduling @ x``.
+    plant : plant_models.PlantModel
+        A plant from a plant file: its scheduling ``p = p(x)`` is compiled in
+        (:meth:`plant_models.plant_file.PlantFile.c_scheduling`).
 
     Returns
     -------
     dict
-        ``A`` (r, n*n), ``B`` (r, n), ``P`` (N, n), ``select`` (N,) and per
-        parameter ``lo, hi, tol, inv, gm1, U`` exactly as
-        :meth:`tpsmc.tp.TPModel.vertex_weights` uses them.
+        ``A`` (r, n*n), ``B`` (r, n), per parameter ``lo, hi, tol, inv, gm1, U``
+        exactly as :meth:`tpsmc.tp.TPModel.vertex_weights` uses them, the names of
+        the scheduling variables and the C code of ``tp_scheduling``.
     """
     A, B = model.vertex_matrices()
     r, n, _ = A.shape
     if B.shape != (r, n, 1):
         raise NativeBuildError(f"the native controller is single-input; B has shape {B.shape}")
-    P = np.asarray(scheduling, dtype=float)
-    if P.ndim != 2 or P.shape != (model.n_params, n):
+    _need_generated(plant)
+    if plant.n_states != n or plant.n_scheduling != model.n_params:
         raise NativeBuildError(
-            f"scheduling must have shape (N, n) = ({model.n_params}, {n}), got {P.shape}")
-    select = []
-    for row in P:
-        nz = np.flatnonzero(row)
-        select.append(int(nz[0]) if len(nz) == 1 and row[nz[0]] == 1.0 else -1)
+            f"plant {plant.name!r} has {plant.n_states} states and {plant.n_scheduling} "
+            f"scheduling variables, the TP model {n} and {model.n_params}")
     params = [{"lo": float(t.lo), "hi": float(t.hi), "tol": float(t.tol), "inv": float(t.inv),
                "gm1": int(t.gm1), "U": np.asarray(t.U, dtype=float)}
               for t in model.weight_tables()]
-    return {"A": A.reshape(r, n * n), "B": B.reshape(r, n), "P": P, "select": select,
-            "params": params, "n_states": n, "n_vertices": r}
+    return {"A": A.reshape(r, n * n), "B": B.reshape(r, n), "params": params,
+            "names": list(plant.scheduling_names), "scheduling_c": plant.source.c_scheduling(),
+            "n_states": n, "n_vertices": r}
+
+
+def _need_generated(plant) -> None:
+    if plant is None or not plant.is_generated:
+        ref = getattr(plant, "reference", plant)
+        raise NativeBuildError(
+            f"plant {ref!r} is given as Python: it gets PythonFMU units only (native FMUs "
+            f"are compiled from a plant file's equations; write it as a plant file, "
+            f"docs/plants.md, or build with --pythonfmu)")
 
 
 # ---------------------------------------------------------------------------
@@ -228,20 +234,24 @@ _CONTROLLER_ROLES = {
 _CONTROLLER_ARRAYS = {"CTRL_X", "CTRL_XD", "CTRL_C", "CTRL_K", "CTRL_REF_OFFSET",
                       "CTRL_REF_SIN", "CTRL_REF_COS"}
 
-_PLANT_ROLES = {
-    "paper27": {
-        "u": ("PLANT_U", "Real"), "x": ("PLANT_X", "Real"), "w": ("PLANT_W", "Real"),
-        "Paper27Params.x0": ("PLANT_X0", "Real"), "Paper27Params.d1": ("PLANT_D1", "Real"),
-        "Paper27Params.d2": ("PLANT_D2", "Real"), "Paper27Params.d3": ("PLANT_D3", "Real"),
-        "Paper27Params.db": ("PLANT_DB", "Real"),
-        "Paper27Params.w_offset": ("PLANT_W_OFFSET", "Real"),
-        "Paper27Params.w_amplitude": ("PLANT_W_AMPLITUDE", "Real"),
-        "Paper27Params.w_hold": ("PLANT_W_HOLD", "Real"),
-        "Paper27Params.w_seed": ("PLANT_W_SEED", "Integer"),
-        "Paper27Params.internal_step": ("PLANT_INTERNAL_STEP", "Real"),
-    },
-}
-_PLANT_ARRAYS = {"PLANT_X", "PLANT_X0"}
+#: Plant roles by what a field is, for any plant (the plant's own parameters are the
+#: vector PLANT_PARAM, in declaration order).
+_PLANT_ROLES = {"u": ("PLANT_U", "Real"), "x": ("PLANT_X", "Real"), "w": ("PLANT_W", "Real"),
+                "x0": ("PLANT_X0", "Real"), "w_offset": ("PLANT_W_OFFSET", "Real"),
+                "w_amplitude": ("PLANT_W_AMPLITUDE", "Real"),
+                "w_hold": ("PLANT_W_HOLD", "Real"), "w_seed": ("PLANT_W_SEED", "Integer"),
+                "internal_step": ("PLANT_INTERNAL_STEP", "Real")}
+_PLANT_ARRAYS = {"PLANT_X", "PLANT_X0", "PLANT_PARAM"}
+
+
+def _plant_roles(plant) -> dict:
+    """field -> (role, C type) of the plant table of ``plant`` (fields ``<Params>.<name>``)."""
+    prefix = plant.params_type.__name__ + "."
+    roles = {k if k in ("u", "x", "w") else prefix + k: v for k, v in _PLANT_ROLES.items()}
+    for k, name in enumerate(plant.source.parameter_names):
+        roles[prefix + name] = ("PLANT_PARAM", "Real", k)
+    return roles
+
 
 _KIND = {("parameter", "fixed"): "KIND_PARAMETER_FIXED",
          ("parameter", "tunable"): "KIND_PARAMETER_TUNABLE",
@@ -268,14 +278,14 @@ def _type_indices(table) -> dict[str, dict[int, int]]:
     return out
 
 
-def _roles(kind: str, table, plant_name: str | None, n: int, r: int | None):
+def _roles(kind: str, table, plant, n: int, r: int | None):
     if kind == "controller":
         roles, arrays = _CONTROLLER_ROLES, _CONTROLLER_ARRAYS
+        n_params = 0
     else:
-        if plant_name not in _PLANT_ROLES:
-            raise NativeBuildError(
-                f"no native (C) model of plant {plant_name!r}; native plants: {list(NATIVE_PLANTS)}")
-        roles, arrays = _PLANT_ROLES[plant_name], _PLANT_ARRAYS
+        _need_generated(plant)
+        roles, arrays = _plant_roles(plant), _PLANT_ARRAYS
+        n_params = len(plant.source.parameter_names)
     idx = _type_indices(table)
     scalars: dict[str, int] = {}
     vectors: dict[str, dict[int, int]] = {}
@@ -284,7 +294,7 @@ def _roles(kind: str, table, plant_name: str | None, n: int, r: int | None):
             raise NativeBuildError(
                 f"variable {v.name!r} (field {v.field!r}) has no role in the native {kind} "
                 f"model; update tpsmc/native/model_{kind}.c and tpsmc.native_build")
-        role, ctype = roles[v.field]
+        role, ctype, *fixed = roles[v.field]
         if v.type != ctype:
             raise NativeBuildError(
                 f"variable {v.name!r} is {v.type}, the native {kind} model expects {ctype}")
@@ -294,6 +304,8 @@ def _roles(kind: str, table, plant_name: str | None, n: int, r: int | None):
                 if len(v.index) != 3 or v.index[1] != 0:
                     raise NativeBuildError(f"gain {v.name!r} index {v.index} is not (i, 0, j)")
                 pos = v.index[0] * n + v.index[2]
+            elif fixed:
+                pos = fixed[0]
             else:
                 if len(v.index) != 1:
                     raise NativeBuildError(f"variable {v.name!r} index {v.index} is not (j,)")
@@ -311,11 +323,11 @@ def _roles(kind: str, table, plant_name: str | None, n: int, r: int | None):
                     f"variable {v.name!r} (field {v.field!r}) has the role {role} of another "
                     f"variable: each model quantity must appear once in the table")
             scalars[role] = i
-    missing = sorted(set(r_ for r_, _ in roles.values()) - set(scalars) - set(vectors))
+    missing = sorted(set(r_[0] for r_ in roles.values()) - set(scalars) - set(vectors))
     if missing:
         raise NativeBuildError(f"the {kind} table lacks variables for {missing}")
     for role, entries in vectors.items():
-        size = n * r if role == "CTRL_K" else n
+        size = n * r if role == "CTRL_K" else n_params if role == "PLANT_PARAM" else n
         if sorted(entries) != list(range(size)):
             raise NativeBuildError(f"{role} needs entries 0..{size - 1}, got {sorted(entries)}")
     return scalars, {k: [e[j] for j in range(len(e))] for k, e in vectors.items()}
@@ -345,7 +357,7 @@ def shared_constants() -> list[str]:
 
 
 def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
-                     plant_name: str | None = None, design_data: dict | None = None,
+                     plant=None, design_data: dict | None = None,
                      default_step: float = 1e-3) -> dict:
     """The generated C files of one FMU.
 
@@ -354,8 +366,9 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     kind : {"controller", "plant"}
     table : tuple of tpsmc.fmu_variables.Variable
     model_identifier, guid : str
-    plant_name : str
-        The plant model (``"paper27"``), for ``kind="plant"``.
+    plant : plant_models.PlantModel
+        A plant from a plant file, for ``kind="plant"``: its equations are compiled
+        in (:meth:`plant_models.plant_file.PlantFile.c_rhs`).
     design_data : dict
         :func:`controller_design_data`, for ``kind="controller"``.
     default_step : float
@@ -376,10 +389,11 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         n, r = design_data["n_states"], design_data["n_vertices"]
     else:
         n, r = sum(1 for v in table if v.field == "x"), None
-    scalars, vectors = _roles(kind, table, plant_name, n, r)
+    scalars, vectors = _roles(kind, table, plant, n, r)
     by_type = {t: [v for v in table if v.type == t] for t in ("Real", "Integer", "Boolean")}
     max_vr = max(v.vr for v in table)
-    head = "/* Generated by tpsmc.build.native from tpsmc.fmu_variables: do not edit. */\n"
+    head = ("/* Generated by tpsmc.build.native from tpsmc.fmu_variables and the plant file: "
+            "do not edit. */\n")
     cfg = [head, "#ifndef MODEL_CONFIG_H", "#define MODEL_CONFIG_H", "",
            f"#define MODEL_IDENTIFIER_STRING {_c_string(model_identifier)}",
            f"#define INSTANTIATION_TOKEN {_c_string(guid)}",
@@ -404,13 +418,16 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
                 f"#define N_PARAMS {len(design_data['params'])}",
                 f"#define TP_U_SIZE {U_size}", "", '#include "model_controller.h"']
     else:
-        cfg += ['#include "model_plant.h"', "",
-                f"#if PLANT_N_STATES != {n}",
-                f'#error "the table has {n} states, model_plant.c has PLANT_N_STATES"',
-                "#endif"]
+        m = len(plant.source.parameter_names)
+        cfg += [f"#define PLANT_N_STATES {n}", f"#define PLANT_N_PARAMS {m}",
+                "#define PLANT_N_PARAMS_ALLOC (PLANT_N_PARAMS > 0 ? PLANT_N_PARAMS : 1)", "",
+                '#include "model_plant.h"']
     cfg += ["", "#endif", ""]
 
-    data = [head, '#include "tpsmc_native.h"', ""]
+    data = [head, "#include <math.h>", "", '#include "tpsmc_native.h"', "",
+            "/* No fused multiply-add: keep the rounding of the Python code (GCC: the build",
+            " * passes -ffp-contract=off; it does not implement this pragma). */",
+            "#if defined(__clang__)", "#pragma STDC FP_CONTRACT OFF", "#endif", ""]
     starts = {"Real": [], "Integer": [], "Boolean": []}
     for t, vs in by_type.items():
         for v in vs:
@@ -436,8 +453,8 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
             lookup[v.vr] = i
         data.append(_array("short", f"VR_TO_{label}[MAX_VR + 1]", lookup, per_line=12))
     for role, entries in sorted(vectors.items()):
-        size = "N_VERTICES * N_STATES" if role == "CTRL_K" else (
-            "N_STATES" if kind == "controller" else "PLANT_N_STATES")
+        size = {"CTRL_K": "N_VERTICES * N_STATES", "PLANT_PARAM": "PLANT_N_PARAMS_ALLOC"}.get(
+            role, "N_STATES" if kind == "controller" else "PLANT_N_STATES")
         data.append(_array("short", f"{role}[{size}]", entries, per_line=12))
     if kind == "controller":
         dd = design_data
@@ -452,14 +469,34 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         Uflat = np.concatenate([p["U"].reshape(-1) for p in dd["params"]])
         data.append(_array("double", "TP_U[TP_U_SIZE]", Uflat, _hexf, per_line=3))
         for name, M, inner in (("TP_A", dd["A"], "N_STATES * N_STATES"),
-                               ("TP_B", dd["B"], "N_STATES"),
-                               ("TP_SCHEDULING", dd["P"], "N_STATES")):
-            outer = "N_PARAMS" if name == "TP_SCHEDULING" else "N_VERTICES"
+                               ("TP_B", dd["B"], "N_STATES")):
             rows = ["    {" + ", ".join(_hexf(x) for x in row) + "}," for row in np.asarray(M)]
-            data.append(f"const double {name}[{outer}][{inner}] = {{\n" + "\n".join(rows)
+            data.append(f"const double {name}[N_VERTICES][{inner}] = {{\n" + "\n".join(rows)
                         + "\n};\n")
-        data.append(_array("int", "TP_SELECT[N_PARAMS]", dd["select"], per_line=12))
+        data.append(_array("char *const", "TP_PARAMETER_NAME[N_PARAMS]",
+                           [_c_string(nm) for nm in dd["names"]], per_line=6))
+        data.append(_with_helpers(dd["scheduling_c"]))
+    else:
+        pf = plant.source
+        params = pf.parameters
+        data.append(_array("char *const", "PLANT_PARAM_NAME[PLANT_N_PARAMS_ALLOC]",
+                           [_c_string(p["name"]) for p in params] or ['""'], per_line=6))
+        for bound in ("min", "max"):
+            data.append(_array("double", f"PLANT_PARAM_{bound.upper()}[PLANT_N_PARAMS_ALLOC]",
+                               [0.0 if p[bound] is None else p[bound] for p in params] or [0.0],
+                               _hexf, per_line=4))
+            data.append(_array("unsigned char", f"PLANT_PARAM_HAS_{bound.upper()}"
+                               f"[PLANT_N_PARAMS_ALLOC]",
+                               [int(p[bound] is not None) for p in params] or [0], per_line=12))
+        data.append(_with_helpers(pf.c_rhs()))
     return {"model_config.h": "\n".join(cfg), "model_data.c": "\n".join(data)}
+
+
+def _with_helpers(code: str) -> str:
+    """Generated code preceded by the helpers it calls (plant_models.expressions)."""
+    from plant_models.expressions import c_helpers
+    helpers = c_helpers(code)
+    return (helpers + "\n" if helpers else "") + code
 
 
 def _all_sources(kind: str, generated: dict) -> dict:
@@ -534,7 +571,7 @@ def _model_description(kind: str, table, guid: str, **kw) -> bytes:
 
 
 def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model_name: str,
-                     description: str = "", plant_name: str | None = None,
+                     description: str = "", plant=None,
                      design_data: dict | None = None,
                      default_experiment: dict | None = None) -> NativeFMU:
     """Generate, compile and package one native FMU.
@@ -546,8 +583,8 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     out_path : path-like
         The ``.fmu`` to write.
     model_identifier, model_name, description : str
-    plant_name : str
-        For ``kind="plant"``.
+    plant : plant_models.PlantModel
+        For ``kind="plant"``: a plant from a plant file.
     design_data : dict
         For ``kind="controller"`` (:func:`controller_design_data`).
     default_experiment : dict, optional
@@ -576,7 +613,7 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
 
     def sources(guid):
         gen = generate_sources(kind, table, model_identifier=model_identifier, guid=guid,
-                               plant_name=plant_name, design_data=design_data,
+                               plant=plant, design_data=design_data,
                                default_step=step)
         return {f"sources/{k}": v.encode("utf-8") for k, v in _all_sources(kind, gen).items()}
 
@@ -619,16 +656,13 @@ def build_native(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
         models do not know.
     """
     scenario = as_scenario(scenario_or_path)
-    if scenario.plant.name not in NATIVE_PLANTS:
-        raise NativeBuildError(
-            f"no native (C) model of plant {scenario.plant.name!r}; native plants: "
-            f"{list(NATIVE_PLANTS)}")
+    _need_generated(scenario.plant)
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / scenario.name
     out.mkdir(parents=True, exist_ok=True)
     design = scenario.design() if design is None else design
     ctable = fv.controller_variables(controller_config(scenario, design))
     ptable = fv.plant_variables(scenario.plant, plant_config(scenario))
-    data = controller_design_data(design.model, scenario.plant.scheduling)
+    data = controller_design_data(design.model, scenario.plant)
     de = default_experiment(scenario)
     texts = model_texts(scenario, "compiled from C")
     ctrl = build_native_fmu(
@@ -637,7 +671,7 @@ def build_native(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
         description=texts["controller"])
     plant = build_native_fmu(
         "plant", ptable, out / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
-        model_name="TPSMC_Plant", plant_name=scenario.plant.name, default_experiment=de,
+        model_name="TPSMC_Plant", plant=scenario.plant, default_experiment=de,
         description=texts["plant"])
     design_path = write_design_json(out, scenario, design, runtime="native",
                                     guids={CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid})

@@ -5,7 +5,7 @@
  * tpsmc.fmu_runtime.ControllerUnit:
  *
  *   u    = u_eq + u_as,  u_eq = -(sum_i w_i(p) K_i) x,
- *   u_as = -k (C B(p))^-1 sat(sigma / psi),          p = P x,
+ *   u_as = -k (C B(p))^-1 sat(sigma / psi),          p = p(x) (tp_scheduling),
  *   sigma = C (x - xd_used)                (surface 0, conventional)
  *   sigma = C (x - x(t0) - integral)       (surface 1, integral (11))
  *   k' = 0 | kbar |sigma| | (22)           (adaptation 0 | 1 | 2)
@@ -33,23 +33,6 @@
 
 /* ---- TP weights (tpsmc.tp.TPModel._weight_lists / vertex_weights) ------- */
 
-/* p = P x (or the selected state) */
-static void scheduling(const double *x, double *p)
-{
-    int k, j;
-    for (k = 0; k < N_PARAMS; k++) {
-        if (TP_SELECT[k] >= 0) {
-            p[k] = x[TP_SELECT[k]];
-        } else {
-            double s = 0.0;
-            for (j = 0; j < N_STATES; j++) {
-                s += TP_SCHEDULING[k][j] * x[j];
-            }
-            p[k] = s;
-        }
-    }
-}
-
 /* Vertex weights w (N_VERTICES) at the state x; 1 (and err) outside the domain. */
 static int vertex_weights(const double *x, double *w, char *err)
 {
@@ -57,27 +40,26 @@ static int vertex_weights(const double *x, double *w, char *err)
     double buf[N_VERTICES];
     int len = 0;
     int k;
-    scheduling(x, p);
+    tp_scheduling(x, p);
     for (k = 0; k < N_PARAMS; k++) {
         const TPParameter *tp = &TP_PARAMETERS[k];
         const double *rows = TP_U + tp->offset;
         double pk = p[k], t, f, e;
         int i, j, m = tp->n_weights;
         if (!(tp->lo <= pk && pk <= tp->hi)) {
+            /* the messages of tpsmc.control.AdaptiveSMC.domain_message */
             char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], d[TPSMC_FMT_SIZE];
-            char ps[VEC_TEXT], xs[VEC_TEXT];
-            tpsmc_fmt_vector(ps, sizeof ps, p, N_PARAMS);
+            char xs[VEC_TEXT];
             tpsmc_fmt_vector(xs, sizeof xs, x, N_STATES);
             if (!isfinite(pk)) {
-                tpsmc_format(err, ERR_SIZE, "scheduling parameter p = %s from x = %s: p[%d] = %s is "
-                         "not finite", ps, xs, k, tpsmc_fmt(a, pk));
+                tpsmc_format(err, ERR_SIZE, "scheduling variable %s = %s is not finite at x = %s",
+                             TP_PARAMETER_NAME[k], tpsmc_fmt(a, pk), xs);
                 return 1;
             }
             if (!(tp->lo - tp->tol <= pk && pk <= tp->hi + tp->tol)) {
-                tpsmc_format(err, ERR_SIZE, "scheduling parameter p = %s from x = %s: p[%d] = %s is "
-                         "outside the domain of parameter %d, [%s, %s] (outside='clamp' clamps)",
-                         ps, xs, k, tpsmc_fmt(a, pk), k, tpsmc_fmt(b, tp->lo),
-                         tpsmc_fmt(d, tp->hi));
+                tpsmc_format(err, ERR_SIZE, "scheduling variable %s = %s is outside the domain "
+                             "[%s, %s] at x = %s", TP_PARAMETER_NAME[k], tpsmc_fmt(a, pk),
+                             tpsmc_fmt(b, tp->lo), tpsmc_fmt(d, tp->hi), xs);
                 return 1;
             }
             pk = pk < tp->lo ? tp->lo : tp->hi;
@@ -301,7 +283,7 @@ static int law(const ModelInstance *c, const double *x, const double *xd, const 
     if (!(fabs(CB) > TPSMC_CB_RTOL * scale && fabs(CB) > 0.0)) {
         char num[TPSMC_FMT_SIZE], ps[VEC_TEXT];
         double p[N_PARAMS];
-        scheduling(x, p);
+        tp_scheduling(x, p);
         tpsmc_format(err, ERR_SIZE, "C B(p) = %s at p = %s is not invertible (Assumption 2); choose "
                  "C with C B(p) != 0 over the whole domain", tpsmc_fmt(num, CB),
                  tpsmc_fmt_vector(ps, sizeof ps, p, N_PARAMS));

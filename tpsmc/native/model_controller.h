@@ -23,8 +23,11 @@ extern const TPParameter TP_PARAMETERS[N_PARAMS];
 extern const double TP_U[TP_U_SIZE];
 extern const double TP_A[N_VERTICES][N_STATES * N_STATES];
 extern const double TP_B[N_VERTICES][N_STATES];
-extern const double TP_SCHEDULING[N_PARAMS][N_STATES];
-extern const int TP_SELECT[N_PARAMS];   /* p_k = x[TP_SELECT[k]], or -1: p = P x */
+extern const char *const TP_PARAMETER_NAME[N_PARAMS];   /* the scheduling variables */
+
+/* The scheduling variables p = p(x) of the plant (nominal parameters), generated from
+ * its plant file in the operation order of the Python code. */
+void tp_scheduling(const double *x, double *p);
 
 /* Indices of the controller's vector variables among the Reals. */
 extern const short CTRL_X[N_STATES];

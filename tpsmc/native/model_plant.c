@@ -1,10 +1,8 @@
-/* Plant model: the uncertain third-order plant (27) of Zhao, Sun, Li (2013),
- * the numerics of plant_models.paper27.rhs, plant_models.disturbance and
+/* Plant model: any plant of a plant file, the numerics of the generated Python plant
+ * module (plant_models.codegen), plant_models.disturbance and
  * tpsmc.integrate.step_plant in the same floating-point operation order:
  *
- *   x1' = x2,  x2' = x3,
- *   x3' = -(1 + d1 sin t) x1^2 - (1.5 + d2 cos t) x2 - (1 + d3 sin t) x3
- *         + (3 + db cos x1) u + w,
+ *   x' = f(t, x, u, w, prm)             (plant_rhs, generated in model_data.c)
  *   w(t) = w_offset + w_amplitude * eta_j,  j = floor(t / w_hold),
  *   eta_j = 2 * (SplitMix64(w_seed, j) >> 11) * 2^-53 - 1,
  *
@@ -29,17 +27,20 @@
 #define VEC_TEXT 512
 
 typedef struct {
-    double d1, d2, d3, db;
+    double prm[PLANT_N_PARAMS_ALLOC];
     double w_offset, w_amplitude, w_hold;
     uint64_t seed;
 } Params;
 
 static void params(const ModelInstance *c, Params *p)
 {
-    p->d1 = RV(c, PLANT_D1);
-    p->d2 = RV(c, PLANT_D2);
-    p->d3 = RV(c, PLANT_D3);
-    p->db = RV(c, PLANT_DB);
+    int k;
+    for (k = 0; k < PLANT_N_PARAMS; k++) {
+        p->prm[k] = RV(c, PLANT_PARAM[k]);
+    }
+    if (PLANT_N_PARAMS == 0) {
+        p->prm[0] = 0.0;
+    }
     p->w_offset = RV(c, PLANT_W_OFFSET);
     p->w_amplitude = RV(c, PLANT_W_AMPLITUDE);
     p->w_hold = RV(c, PLANT_W_HOLD);
@@ -80,14 +81,7 @@ static int disturbance(const Params *p, double t, double *w, char *err, size_t l
 
 static void rhs(const Params *p, double t, const double *x, double u, double w, double *dx)
 {
-    double x1 = x[0], x2 = x[1], x3 = x[2];
-    double st = sin(t);
-    dx[0] = x2;
-    dx[1] = x3;
-    dx[2] = (-(1.0 + p->d1 * st) * x1 * x1
-             - (1.5 + p->d2 * cos(t)) * x2
-             - (1.0 + p->d3 * st) * x3
-             + (3.0 + p->db * cos(x1)) * u + w);
+    plant_rhs(t, x, u, w, p->prm, dx);
 }
 
 static void rk4(const Params *p, double t, double *x, double u, double w, double dt)
@@ -124,8 +118,26 @@ static long n_substeps(double h, double internal_step)
 
 int model_check_parameters(ModelInstance *c, char *err, size_t len)
 {
-    char num[TPSMC_FMT_SIZE];
-    /* every Real parameter is finite here (checked by the glue) */
+    char num[TPSMC_FMT_SIZE], bound[TPSMC_FMT_SIZE];
+    int k;
+    /* every Real parameter is finite here (checked by the glue); then, as the Python
+     * parameter class (plant_models.base.make_params_type): the plant file's ranges in
+     * declaration order, internal_step, w_hold, w_amplitude */
+    for (k = 0; k < PLANT_N_PARAMS; k++) {
+        double v = RV(c, PLANT_PARAM[k]);
+        if (PLANT_PARAM_HAS_MIN[k] && !(v >= PLANT_PARAM_MIN[k])) {
+            tpsmc_format(err, len, "invalid parameters: %s must be >= %s, got %s",
+                         PLANT_PARAM_NAME[k], tpsmc_fmt(bound, PLANT_PARAM_MIN[k]),
+                         tpsmc_fmt(num, v));
+            return 1;
+        }
+        if (PLANT_PARAM_HAS_MAX[k] && !(v <= PLANT_PARAM_MAX[k])) {
+            tpsmc_format(err, len, "invalid parameters: %s must be <= %s, got %s",
+                         PLANT_PARAM_NAME[k], tpsmc_fmt(bound, PLANT_PARAM_MAX[k]),
+                         tpsmc_fmt(num, v));
+            return 1;
+        }
+    }
     if (RV(c, PLANT_INTERNAL_STEP) <= 0.0) {
         tpsmc_format(err, len, "invalid parameters: internal_step must be > 0 s, got %s",
                  tpsmc_fmt(num, RV(c, PLANT_INTERNAL_STEP)));

@@ -1,17 +1,28 @@
-/* Plant model of the tpsmc native FMUs: the uncertain plant (27) of Zhao,
- * Sun, Li (2013), as plant_models.paper27 with tpsmc.integrate.step_plant.
+/* Plant model of the tpsmc native FMUs: any plant of a plant file, integrated as
+ * tpsmc.integrate.step_plant does (RK4 substeps, the SplitMix64 disturbance of
+ * plant_models.disturbance).
  *
- * Included by the generated model_config.h after the variable indices
- * (PLANT_*).
+ * Included by the generated model_config.h after the sizes (PLANT_N_STATES,
+ * PLANT_N_PARAMS) and the variable indices (PLANT_*).
  */
 #ifndef TPSMC_MODEL_PLANT_H
 #define TPSMC_MODEL_PLANT_H
 
-#define PLANT_N_STATES 3
-
-/* Indices of the plant's vector variables among the Reals. */
+/* Indices of the plant's vector variables among the Reals (generated). */
 extern const short PLANT_X[PLANT_N_STATES];
 extern const short PLANT_X0[PLANT_N_STATES];
+extern const short PLANT_PARAM[PLANT_N_PARAMS_ALLOC];     /* the plant file's parameters */
+
+/* The plant file's parameters: names and allowed ranges (generated). */
+extern const char *const PLANT_PARAM_NAME[PLANT_N_PARAMS_ALLOC];
+extern const double PLANT_PARAM_MIN[PLANT_N_PARAMS_ALLOC];
+extern const double PLANT_PARAM_MAX[PLANT_N_PARAMS_ALLOC];
+extern const unsigned char PLANT_PARAM_HAS_MIN[PLANT_N_PARAMS_ALLOC];
+extern const unsigned char PLANT_PARAM_HAS_MAX[PLANT_N_PARAMS_ALLOC];
+
+/* dx/dt = f(t, x, u, w, prm), generated from the plant file's [equations] in their
+ * operation order (prm: the parameters in declaration order). */
+void plant_rhs(double t, const double *x, double u, double w, const double *prm, double *dx);
 
 /* The plant's memory: its state at the current communication point. */
 typedef struct {
