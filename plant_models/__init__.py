@@ -51,11 +51,14 @@ def _python_plant(ref: str):
                          f"{'missing' if plant is None else type(plant).__name__}, "
                          f"not a plant_models.PlantModel")
     import dataclasses
+    import hashlib
     try:
         text = inspect.getsource(module)
     except (OSError, TypeError):
         text = None
-    return dataclasses.replace(plant, source=ref, reference=ref, module_source=text)
+    digest = hashlib.sha256(f"{ref}\n{text}".encode()).hexdigest()
+    return dataclasses.replace(plant, source=ref, reference=ref, module_source=text,
+                               digest=digest)
 
 
 def get_plant(ref: str, base_dir=None) -> PlantModel:

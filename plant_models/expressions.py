@@ -232,7 +232,7 @@ def _num(v: float) -> str:
 #: Python helpers the generated code calls (C's semantics where the math module differs).
 PYTHON_HELPERS = '''\
 def _sign(a):
-    return float((a > 0.0) - (a < 0.0))
+    return float(a > 0.0) - float(a < 0.0)
 
 
 def _sinc(a):

@@ -10,8 +10,8 @@ import pytest
 from tpsmc.control import Adaptation, Surface
 from tpsmc.metrics import figure_metrics
 from tpsmc.report import report_markdown, update_report
-from tpsmc.scenario import (Design, Scenario, ScenarioError, load_scenario, main, scenario_names,
-                            scenario_path)
+from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario, main,
+                            scenario_names, scenario_path)
 
 # The paper's parameters (SPEC section 4 table; paper eqs. (30), (31) and section 4 text).
 PAPER = {
@@ -26,7 +26,8 @@ PAPER = {
 
 
 def test_bundled_names():
-    assert scenario_names() == ["fig12", "fig34", "fig56"]
+    assert scenario_names() == ["duffing", "fig12", "fig34", "fig56", "tora"]
+    assert PAPER_SCENARIOS == ("fig12", "fig34", "fig56")
 
 
 @pytest.mark.parametrize("name", sorted(PAPER))
@@ -345,8 +346,9 @@ def test_zero_reference_means_none_and_pdc_without_input_constraint():
 
 
 def test_load_errors(tmp_path):
-    with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['fig12', "
-                                            r"'fig34', 'fig56'\] nor an existing TOML file"):
+    with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['duffing', "
+                                            r"'fig12', 'fig34', 'fig56', 'tora'\] nor an existing "
+                                            r"TOML file"):
         load_scenario("fig99")
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")
@@ -359,7 +361,7 @@ def test_load_errors(tmp_path):
 # -- report, CLI and plots ------------------------------------------------------
 
 def test_report_and_update(scenario_run, tmp_path):
-    results = {n: scenario_run(n) for n in scenario_names()}
+    results = {n: scenario_run(n) for n in PAPER_SCENARIOS}
     text = report_markdown(results=results)
     m = figure_metrics(results["fig12"])
     assert "### fig12" in text and "### fig56" in text

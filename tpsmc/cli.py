@@ -121,7 +121,7 @@ def _float(text: str, name: str) -> float:
 
 
 def _add_run_options(p, *, single: bool):
-    from .scenario import scenario_names
+    from .scenario import PAPER_SCENARIOS, scenario_names
     if single:
         p.add_argument("--scenario", required=True, metavar="NAME",
                        help=f"bundled scenario ({', '.join(scenario_names())}) or a TOML file")
@@ -130,7 +130,8 @@ def _add_run_options(p, *, single: bool):
                             "--set plant.x0[3]=-0.2")
     else:
         p.add_argument("--scenarios", nargs="+", metavar="NAME",
-                       help=f"scenarios to run (default: all bundled: {', '.join(scenario_names())})")
+                       help=f"scenarios to run (default: the paper's, {', '.join(PAPER_SCENARIOS)}; "
+                            f"bundled: {', '.join(scenario_names())}; or TOML files)")
     p.add_argument("--stop-time", type=lambda s: _float(s, "--stop-time"), metavar="T",
                    help="horizon in s (default: the scenario's, 10 s for the paper's figures)")
     p.add_argument("--step", type=lambda s: _float(s, "--step"), metavar="H",
@@ -347,8 +348,8 @@ def cmd_simulate(args, log=print, err=None) -> int:
 
 def cmd_figures(args, log=print, err=None) -> int:
     err = sys.stderr if err is None else err
-    from .scenario import scenario_names
-    names = args.scenarios or scenario_names()
+    from .scenario import PAPER_SCENARIOS
+    names = args.scenarios or list(PAPER_SCENARIOS)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log(f"tpsmc figures: {len(names)} scenarios through engine {args.engine} into {out.resolve()}")

@@ -9,7 +9,7 @@ PNG of four panels, in the order of the paper's two figures per controller:
 
 Command line (regenerates ``docs/figures``)::
 
-    python -m tpsmc.plotting docs/figures            # every bundled scenario
+    python -m tpsmc.plotting docs/figures            # the paper's scenarios
     python -m tpsmc.plotting docs/figures fig34      # one
 """
 
@@ -108,14 +108,14 @@ def save_scenario_figure(scenario, path, *, result=None, dpi: int = 80) -> Path:
 
 def main(argv=None) -> int:
     """``python -m tpsmc.plotting OUTDIR [NAME ...]``: write ``OUTDIR/<name>.png``."""
-    from .scenario import load_scenario, scenario_names
+    from .scenario import PAPER_SCENARIOS, load_scenario
 
     ap = argparse.ArgumentParser(prog="python -m tpsmc.plotting", description=main.__doc__)
     ap.add_argument("outdir")
-    ap.add_argument("names", nargs="*", help="scenarios (default: every bundled one)")
+    ap.add_argument("names", nargs="*", help="scenarios (default: the paper's, fig12 fig34 fig56)")
     ap.add_argument("--dpi", type=int, default=80)
     args = ap.parse_args(argv)
-    for name in args.names or scenario_names():
+    for name in args.names or PAPER_SCENARIOS:
         path = save_scenario_figure(load_scenario(name), Path(args.outdir) / f"{name}.png",
                                     dpi=args.dpi)
         print(path)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .metrics import figure_metrics
-from .scenario import ScenarioError, load_scenario, scenario_names
+from .scenario import PAPER_SCENARIOS, ScenarioError, load_scenario
 
 __all__ = ["PAPER_RANGES", "report_markdown", "update_report", "main"]
 
@@ -55,11 +55,11 @@ def report_markdown(names=None, results: dict | None = None) -> str:
     Parameters
     ----------
     names : list of str, optional
-        Bundled scenario names (default: all).
+        Bundled scenario names (default: the paper's, :data:`tpsmc.scenario.PAPER_SCENARIOS`).
     results : dict of name -> SimulationResult, optional
         Precomputed runs (default: fresh runs).
     """
-    names = scenario_names() if names is None else list(names)
+    names = list(PAPER_SCENARIOS) if names is None else list(names)
     out = []
     for name in names:
         sc = load_scenario(name)

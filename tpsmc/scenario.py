@@ -68,7 +68,7 @@ from .simulate import SimulationResult, simulate
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
-    "scenario_path", "main",
+    "scenario_path", "main", "PAPER_SCENARIOS",
 ]
 
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step")
@@ -89,6 +89,11 @@ class ScenarioError(TPSMCError, ValueError):
 
 def _bundled_dir():
     return resources.files("tpsmc") / "scenarios"
+
+
+#: The paper's scenarios (Figures 1-6): what ``tpsmc figures`` and the reproduction report
+#: run; the other bundled scenarios are plant-file examples.
+PAPER_SCENARIOS = ("fig12", "fig34", "fig56")
 
 
 def scenario_names() -> list[str]:
@@ -416,9 +421,9 @@ def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
             q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
             names = ", ".join(plant.scheduling_names)
             msg = (f"{where} = {list(C)} is not allowed: C B(p) ranges over "
-                   f"[{CB[lo]!r}, {CB[hi]!r}] on the domain of ({names}) (e.g. "
-                   f"{CB[q]!r} at ({names}) = {P[q].tolist()}); Assumption 2 needs C B(p) "
-                   f"!= 0, of one sign, over the whole domain")
+                   f"[{float(CB[lo])!r}, {float(CB[hi])!r}] on the domain of ({names}) (e.g. "
+                   f"{float(CB[q])!r} at ({names}) = {P[q].tolist()}); Assumption 2 needs "
+                   f"C B(p) != 0, of one sign, over the whole domain")
         _GAIN_CHECKS[key] = msg
     if msg is not None:
         raise ScenarioError(msg)
