@@ -9,6 +9,7 @@ so the columns agree to round-off.
 import csv
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,3 +240,32 @@ def test_study_fmu_kind_is_validated():
     with pytest.raises(StudyError, match=r"study.fmu_kind = 'rust' is not allowed; allowed: "
                                          r"\['auto', 'native', 'pythonfmu'\]"):
         Study.from_dict(base)
+
+
+def test_a_plant_file_scenario_through_the_fmu_engines(tmp_path, capsys):
+    """A user's plant file: simulate through the master and the container agrees with the
+    library run (the summary rows are the same numbers)."""
+    import csv
+    scen = Path(__file__).parent / "plants" / "scalar_scenario.toml"
+    rows = {}
+    for engine in ("library", "master", "container"):
+        out = tmp_path / engine
+        assert main(["simulate", "--scenario", str(scen), "--engine", engine, "--stop-time",
+                     "0.2", "--out", str(out), "--no-plot"]) == 0
+        with open(out / "scalar.csv") as f:
+            rows[engine] = [[float(v) for v in r] for r in list(csv.reader(f))[1:]]
+    capsys.readouterr()
+    for engine in ("master", "container"):
+        np.testing.assert_allclose(rows[engine], rows["library"], rtol=0, atol=1e-12)
+
+
+def test_info_shows_a_plant(capsys):
+    assert main(["info", "--plant", "tora"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("plant tora: translational oscillator with a rotating actuator")
+    assert "[lpv] = [equations]: proved equal (sympy)" in out
+    assert "    eps = 0.2 (nominal 0.2, unit 1, range [0.0, 0.9], tunable)" in out
+    assert "    p1 = x3 on [-0.785398163397448, 0.785398163397448]" in out
+    scalar = Path(__file__).parent / "plants" / "scalar.toml"
+    assert main(["info", str(scalar)]) == 0
+    assert "dx/dt = -a*x + sin(x) + (1 + b*x**2)*u + w" in capsys.readouterr().out

@@ -172,13 +172,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("sweep", help="parameter-variation study on all cores or a Dask cluster "
                                  "(tpsmc.sweep)", add_help=False,
                    description="Delegates to tpsmc.sweep; see `tpsmc sweep --help`.")
-    p = sub.add_parser("info", help="what a scenario, FMU or SSP contains",
-                       description="Print what a scenario (name or TOML file), an FMU or an SSP "
-                                   "archive contains: variables, parameters, design summary.")
+    p = sub.add_parser("info", help="what a scenario, plant, FMU or SSP contains",
+                       description="Print what a scenario (name or TOML file), a plant (bundled "
+                                   "name or plant file), an FMU or an SSP archive contains: "
+                                   "variables, parameters, equations, design summary.")
     p.add_argument("target", metavar="NAME|FILE",
-                   help="bundled scenario name, scenario .toml, .fmu or .ssp file")
+                   help="bundled scenario or plant name, scenario or plant .toml, .fmu or .ssp "
+                        "file")
     p.add_argument("--no-design", action="store_true",
                    help="scenarios: skip the design step (TP model, PDC gains)")
+    p.add_argument("--plant", action="store_true",
+                   help="TARGET names a plant (needed where a plant and a scenario share a "
+                        "name, e.g. tora)")
     return ap
 
 
@@ -467,7 +472,54 @@ def cmd_info(args, log=print) -> int:
         if not p.exists():
             raise CLIError(f"SSP {target!r} not found")
         return _info_ssp(p, log)
+    if getattr(args, "plant", False) or _is_plant(target):
+        return _info_plant(target, log)
     return _info_scenario(target, design=not args.no_design, log=log)
+
+
+def _is_plant(target: str) -> bool:
+    """A bundled plant name (that is no scenario name) or a TOML file with [equations]."""
+    import tomllib
+    from plant_models import bundled_plants
+    from .scenario import scenario_names
+    if target in bundled_plants() and target not in scenario_names():
+        return True
+    p = Path(target)
+    if p.suffix.lower() != ".toml" or not p.is_file():
+        return False
+    try:
+        return "equations" in tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+        return False
+
+
+def _info_plant(target: str, log=print) -> int:
+    from plant_models import get_plant
+    plant = get_plant(target)
+    pf = plant.source
+    d = pf.definition
+    log(f"plant {plant.name}: {plant.description}")
+    log(f"  from {pf.origin}; digest {plant.digest[:16]}; [lpv] = [equations]: {pf.symbolic}")
+    log(f"  states ({plant.n_states}, FMU x[1]..x[{plant.n_states}]): {', '.join(pf.states)}; "
+        f"input {pf.input}, disturbance {pf.disturbance}, time {pf.time}")
+    log("  parameters:")
+    for prm in pf.parameters:
+        rng = "" if prm["min"] is None and prm["max"] is None else \
+            f", range [{prm['min']}, {prm['max']}]"
+        log(f"    {prm['name']} = {prm['value']!r} (nominal {prm['nominal']!r}, unit {prm['unit']}"
+            f"{rng}, {'tunable' if prm['tunable'] else 'fixed'}): {prm['description']}")
+    defaults = plant.default_params()
+    log("  every plant's parameters: " + ", ".join(
+        f"{k} = {getattr(defaults, k)!r}" for k in ("x0", "w_offset", "w_amplitude", "w_hold",
+                                                   "w_seed", "internal_step")))
+    log("  equations:")
+    for s_, text in d["equations"].items():
+        log(f"    d{s_}/dt = {text}")
+    log("  scheduling:")
+    for sch in d["scheduling"]:
+        log(f"    {sch['name']} = {sch['expr']} on {sch['domain']}")
+    log("  LPV form (nominal parameters): A = " + str(d["lpv"]["A"]) + ", B = " + str(d["lpv"]["B"]))
+    return 0
 
 
 # ---------------------------------------------------------------------------
