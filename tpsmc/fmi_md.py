@@ -1,4 +1,4 @@
-"""FMI 2.0 model descriptions and reproducible FMU archives for the TPSMC FMUs.
+"""FMI 2.0 and 3.0 model descriptions and reproducible FMU archives for the TPSMC FMUs.
 
 PythonFMU's own ``modelDescription.xml`` does not pass ``fmpy validate``
 (no InitialUnknowns, no units, no output dependencies) and is not reproducible
@@ -15,6 +15,15 @@ written here from the variable table (:mod:`tpsmc.fmu_variables`):
   with an empty GUID and every other file of the archive (names and bytes),
   formatted as a UUID in braces.
 
+FMI 3.0 (:func:`model_description` with ``fmi_version=3``): the rows of one base
+name (``x[1]``, ``x[2]``, ...; ``K[1,1]`` ... ``K[r,n]``) become one array
+variable with ``<Dimension start=.../>`` (:func:`fmi3_variables`, the one place
+that groups them; the native build generates its C lookups from it); its value
+reference is that of its first row, so scalars keep their FMI 2.0 value
+references; ``time`` is the independent variable (value reference: the table's
+length); Real/Integer/Boolean are Float64/Int32/Boolean; ModelStructure lists
+``Output`` and ``InitialUnknown`` elements by value reference.
+
 :func:`write_fmu` writes the archive deterministically (entries sorted by
 name, fixed time stamps and permissions, fixed compression level), so the same
 inputs give a byte-identical FMU.
@@ -24,15 +33,18 @@ from __future__ import annotations
 
 import hashlib
 import io
+import re
 import uuid
 import zipfile
+from dataclasses import dataclass
 from xml.etree import ElementTree as ET
 from xml.sax.saxutils import quoteattr
 
 from .fmu_variables import UNITS, check_table
 
 __all__ = [
-    "model_description", "content_guid", "write_fmu", "read_fmu", "check_against",
+    "model_description", "fmi3_variables", "Fmi3Variable", "FMI3_TYPES", "FMI_VERSIONS",
+    "content_guid", "write_fmu", "read_fmu", "check_against",
     "finalize_fmu", "ZIP_DATE",
 ]
 
@@ -43,6 +55,23 @@ _CS_ORDER = ("modelIdentifier", "needsExecutionTool", "canHandleVariableCommunic
              "canInterpolateInputs", "maxOutputDerivativeOrder", "canRunAsynchronuously",
              "canBeInstantiatedOnlyOncePerProcess", "canNotUseMemoryManagementFunctions",
              "canGetAndSetFMUstate", "canSerializeFMUstate", "providesDirectionalDerivative")
+
+
+#: The FMI versions the writers support.
+FMI_VERSIONS = (2, 3)
+#: FMI 3.0 type of each table type.  Integer is Int32: the tables keep the FMI 2.0
+#: range (the plant's ``w_seed`` is checked against it) and the C models read
+#: the values as FMI 2.0 Integers, so both versions accept the same values.
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+
+_CS3_ORDER = ("modelIdentifier", "needsExecutionTool", "canBeInstantiatedOnlyOncePerProcess",
+              "canGetAndSetFMUState", "canSerializeFMUState", "providesDirectionalDerivatives",
+              "providesAdjointDerivatives", "providesPerElementDependencies",
+              "canHandleVariableCommunicationStepSize", "fixedInternalStepSize",
+              "maxOutputDerivativeOrder", "recommendedIntermediateInputSmoothness",
+              "providesIntermediateUpdate", "mightReturnEarlyFromDoStep",
+              "canReturnEarlyAfterIntermediateUpdate", "hasEventMode",
+              "providesEvaluateDiscreteStates")
 
 
 def _value(v) -> str:
@@ -59,11 +88,50 @@ def _attrs(pairs) -> str:
     return "".join(f" {k}={quoteattr(_value(v))}" for k, v in pairs if v is not None)
 
 
+def _units_xml(variables) -> list:
+    used = sorted({v.unit for v in variables if v.unit})
+    if not used:
+        return []
+    out = ["  <UnitDefinitions>"]
+    for name in used:
+        base = UNITS[name]
+        if base:
+            out.append(f"    <Unit name={quoteattr(name)}>")
+            out.append("      <BaseUnit" + _attrs(sorted(base.items())) + "/>")
+            out.append("    </Unit>")
+        else:
+            out.append(f"    <Unit name={quoteattr(name)}/>")
+    out.append("  </UnitDefinitions>")
+    return out
+
+
+def _log_categories_xml(log_categories) -> list:
+    if not log_categories:
+        return []
+    out = ["  <LogCategories>"]
+    for name, desc in log_categories.items():
+        out.append("    <Category" + _attrs([("name", name), ("description", desc)]) + "/>")
+    out.append("  </LogCategories>")
+    return out
+
+
+def _default_experiment_xml(default_experiment) -> list:
+    if not default_experiment:
+        return []
+    order = ("startTime", "stopTime", "tolerance", "stepSize")
+    bad = sorted(set(default_experiment) - set(order))
+    if bad:
+        raise ValueError(f"unknown DefaultExperiment attribute(s) {bad}; allowed: {list(order)}")
+    return ["  <DefaultExperiment" + _attrs(
+        [(k, float(default_experiment[k])) for k in order if k in default_experiment]) + "/>"]
+
+
 def model_description(*, model_name: str, model_identifier: str, variables, guid: str,
                       description: str = "", default_experiment: dict | None = None,
                       capabilities: dict | None = None, log_categories: dict | None = None,
                       generation_tool: str = "tpsmc", version: str | None = None,
-                      author: str | None = None, license: str | None = None) -> bytes:
+                      author: str | None = None, license: str | None = None,
+                      fmi_version: int = 2) -> bytes:
     """The ``modelDescription.xml`` of a co-simulation FMU, as UTF-8 bytes.
 
     Parameters
@@ -81,7 +149,19 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
     log_categories : dict, optional
         ``{name: description}``.
     generation_tool, version, author, license : str
+    fmi_version : {2, 3}
+        FMI 3.0: arrays (:func:`fmi3_variables`), ``instantiationToken``, the
+        FMI 3.0 CoSimulation attributes (``canGetAndSetFMUState`` ...).
     """
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"fmi_version = {fmi_version!r} is not allowed; allowed: "
+                         f"{list(FMI_VERSIONS)}")
+    if fmi_version == 3:
+        return _model_description_3(
+            model_name=model_name, model_identifier=model_identifier, variables=variables,
+            guid=guid, description=description, default_experiment=default_experiment,
+            capabilities=capabilities, log_categories=log_categories,
+            generation_tool=generation_tool, version=version, author=author, license=license)
     variables = tuple(variables)
     check_table(variables)
     position = {v.name: i + 1 for i, v in enumerate(variables)}
@@ -97,31 +177,9 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
     if unknown:
         raise ValueError(f"unknown CoSimulation attribute(s) {unknown}; allowed: {list(_CS_ORDER)}")
     out.append("  <CoSimulation" + _attrs([(k, cs[k]) for k in _CS_ORDER if k in cs]) + "/>")
-    used = sorted({v.unit for v in variables if v.unit})
-    if used:
-        out.append("  <UnitDefinitions>")
-        for name in used:
-            base = UNITS[name]
-            if base:
-                out.append(f"    <Unit name={quoteattr(name)}>")
-                out.append("      <BaseUnit" + _attrs(sorted(base.items())) + "/>")
-                out.append("    </Unit>")
-            else:
-                out.append(f"    <Unit name={quoteattr(name)}/>")
-        out.append("  </UnitDefinitions>")
-    if log_categories:
-        out.append("  <LogCategories>")
-        for name, desc in log_categories.items():
-            out.append("    <Category" + _attrs([("name", name), ("description", desc)]) + "/>")
-        out.append("  </LogCategories>")
-    if default_experiment:
-        order = ("startTime", "stopTime", "tolerance", "stepSize")
-        bad = sorted(set(default_experiment) - set(order))
-        if bad:
-            raise ValueError(
-                f"unknown DefaultExperiment attribute(s) {bad}; allowed: {list(order)}")
-        out.append("  <DefaultExperiment" + _attrs(
-            [(k, float(default_experiment[k])) for k in order if k in default_experiment]) + "/>")
+    out += _units_xml(variables)
+    out += _log_categories_xml(log_categories)
+    out += _default_experiment_xml(default_experiment)
     out.append("  <ModelVariables>")
     for v in variables:  # no XML comments here: fmpy iterates every child node
         out.append("    <ScalarVariable" + _attrs([
@@ -142,6 +200,242 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
                 out.append(f"      <Unknown" + _attrs([("index", position[v.name]),
                                                        ("dependencies", deps)]) + "/>")
             out.append(f"    </{tag}>")
+    out.append("  </ModelStructure>")
+    out.append("</fmiModelDescription>")
+    return ("\n".join(out) + "\n").encode("utf-8")
+
+
+_ELEMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[([0-9]+(?:,[0-9]+)*)\]$")
+
+
+@dataclass(frozen=True)
+class Fmi3Variable:
+    """One FMI 3.0 variable: a scalar row of the table, or the rows of one base name
+    as an array.
+
+    Attributes
+    ----------
+    name : str
+        The base name (``"K"``) or the scalar's name.
+    vr : int
+        The value reference: that of the first row.
+    type : {"Float64", "Int32", "Boolean"}
+    dims : tuple of int
+        ``()`` for a scalar, else the extents (``(r, n)`` for ``K``).
+    rows : tuple of tpsmc.fmu_variables.Variable
+        The table rows in row-major (C, FMI 3.0 serialization) order.
+    description : str
+    dependencies, initial_dependencies : tuple of str or None
+        Outputs: the FMI 3.0 variables (names) they depend on.
+    """
+
+    name: str
+    vr: int
+    type: str
+    dims: tuple
+    rows: tuple
+    description: str
+    dependencies: tuple | None
+    initial_dependencies: tuple | None
+
+    @property
+    def first(self):
+        return self.rows[0]
+
+    @property
+    def size(self) -> int:
+        n = 1
+        for d in self.dims:
+            n *= d
+        return n
+
+
+def _split_element(name: str):
+    m = _ELEMENT.match(name)
+    if m is None:
+        return name, ()
+    return m.group(1), tuple(int(i) for i in m.group(2).split(","))
+
+
+def _array_description(base: str, rows, dims) -> str:
+    """One description for the rows of an array.
+
+    All equal: that one.  Equal once every number is replaced by a slot, with the
+    slots that vary taking the row's index in order: the text with those slots as
+    ``i, j, ...`` (a slot right after a letter as ``[i]``), plus the ranges.
+    Otherwise every row's text, ``"; "``-joined.
+    """
+    texts = [v.description for v in rows]
+    if len(set(texts)) == 1:
+        return texts[0]
+    num = re.compile(r"[0-9]+")
+    patterns = {num.sub("#", s) for s in texts}
+    if len(patterns) == 1:
+        values = [num.findall(s) for s in texts]
+        varying = [k for k in range(len(values[0])) if len({v[k] for v in values}) > 1]
+        idx = [_split_element(v.name)[1] for v in rows]
+        letters = "ijklmn"[:len(dims)]
+        if len(varying) == len(dims) and all(
+                [int(vals[k]) for k in varying] == list(ix) for vals, ix in zip(values, idx)):
+            out, pos, slot, d = [], 0, 0, 0
+            for m in num.finditer(texts[0]):
+                out.append(texts[0][pos:m.start()])
+                if slot in varying:
+                    before = texts[0][m.start() - 1] if m.start() > 0 else " "
+                    out.append(f"[{letters[d]}]" if before.isalpha() else letters[d])
+                    d += 1
+                else:
+                    out.append(m.group(0))
+                pos = m.end()
+                slot += 1
+            out.append(texts[0][pos:])
+            ranges = ", ".join(f"{letters[k]} = 1..{dims[k]}" for k in range(len(dims)))
+            return "".join(out) + f" ({ranges})"
+    return "; ".join(f"{v.name}: {v.description}" for v in rows)
+
+
+def fmi3_variables(variables) -> tuple:
+    """The FMI 3.0 variables of a table: its rows grouped by base name into arrays.
+
+    Parameters
+    ----------
+    variables : sequence of tpsmc.fmu_variables.Variable
+        A checked table (value reference = position).
+
+    Returns
+    -------
+    tuple of Fmi3Variable
+        In table order of the first rows.
+
+    Raises
+    ------
+    ValueError
+        The rows of one base name are not contiguous, do not enumerate a full
+        row-major grid from 1, differ in type, causality, variability, unit,
+        initial, min or max, or a scalar has the name of an array.
+    """
+    variables = tuple(variables)
+    check_table(variables)
+    groups: list = []
+    seen: dict = {}
+    for v in variables:
+        base, index = _split_element(v.name)
+        if groups and groups[-1][0] == base and groups[-1][1] and index:
+            groups[-1][2].append((index, v))
+            continue
+        if base in seen:
+            raise ValueError(f"variable {v.name!r}: the rows of {base!r} must be contiguous "
+                             f"in the table to form one FMI 3.0 variable")
+        seen[base] = True
+        groups.append((base, bool(index), [(index, v)]))
+    array_of = {}
+    out = []
+    for base, is_array, members in groups:
+        rows = tuple(v for _, v in members)
+        if not is_array:
+            out.append((base, (), rows))
+            continue
+        ndim = {len(ix) for ix, _ in members}
+        if len(ndim) != 1:
+            raise ValueError(f"array {base!r}: its rows have different numbers of indices")
+        dims = tuple(max(ix[k] for ix, _ in members) for k in range(ndim.pop()))
+        grid = [()]
+        for d in dims:
+            grid = [g + (i,) for g in grid for i in range(1, d + 1)]
+        if [ix for ix, _ in members] != grid:
+            raise ValueError(f"array {base!r}: the rows {[v.name for v in rows]} are not the "
+                             f"full grid {dims} in row-major order")
+        for attr in ("type", "causality", "variability", "unit", "initial", "min", "max"):
+            vals = {getattr(v, attr) for v in rows}
+            if len(vals) != 1:
+                raise ValueError(f"array {base!r}: its rows differ in {attr} ({sorted(map(str, vals))})")
+        for v in rows:
+            array_of[v.name] = base
+        out.append((base, dims, rows))
+
+    def group_names(names):
+        if names is None:
+            return None
+        res = []
+        for nm in sorted(names, key=lambda n: position[n]):
+            g = array_of.get(nm, nm)
+            if g not in res:
+                res.append(g)
+        return tuple(res)
+
+    position = {v.name: i for i, v in enumerate(variables)}
+    result = []
+    for base, dims, rows in out:
+        first = rows[0]
+        if first.causality == "output":
+            deps = set()
+            ideps = set()
+            for v in rows:
+                deps.update(v.dependencies or ())
+                ideps.update(v.initial_dependencies or ())
+            deps, ideps = group_names(deps), group_names(ideps)
+        else:
+            deps = ideps = None
+        desc = _array_description(base, rows, dims) if dims else first.description
+        result.append(Fmi3Variable(base, first.vr, FMI3_TYPES[first.type], dims, rows, desc,
+                                   deps, ideps))
+    return tuple(result)
+
+
+def _model_description_3(*, model_name, model_identifier, variables, guid, description,
+                         default_experiment, capabilities, log_categories, generation_tool,
+                         version, author, license) -> bytes:
+    """The FMI 3.0 ``modelDescription.xml`` (see :func:`model_description`)."""
+    variables = tuple(variables)
+    fvars = fmi3_variables(variables)
+    vr_of = {fv.name: fv.vr for fv in fvars}
+    time_vr = len(variables)
+    out = ['<?xml version="1.0" encoding="UTF-8"?>']
+    out.append("<fmiModelDescription" + _attrs([
+        ("fmiVersion", "3.0"), ("modelName", model_name), ("instantiationToken", guid),
+        ("description", description or None), ("author", author), ("version", version),
+        ("license", license), ("generationTool", generation_tool),
+        ("variableNamingConvention", "structured")]) + ">")
+    cs = dict(capabilities or {})
+    cs["modelIdentifier"] = model_identifier
+    unknown = sorted(set(cs) - set(_CS3_ORDER))
+    if unknown:
+        raise ValueError(f"unknown FMI 3.0 CoSimulation attribute(s) {unknown}; allowed: "
+                         f"{list(_CS3_ORDER)}")
+    out.append("  <CoSimulation" + _attrs([(k, cs[k]) for k in _CS3_ORDER if k in cs]) + "/>")
+    out += _units_xml(variables)
+    out += _log_categories_xml(log_categories)
+    out += _default_experiment_xml(default_experiment)
+    out.append("  <ModelVariables>")
+    out.append("    <Float64" + _attrs([
+        ("name", "time"), ("valueReference", time_vr), ("causality", "independent"),
+        ("variability", "continuous"), ("description", "simulation time")]) + "/>")
+    for fv in fvars:
+        v = fv.first
+        if v.start is None:
+            start = None
+        elif fv.dims:
+            start = " ".join(_value(r.start) for r in fv.rows)
+        else:
+            start = v.start
+        attrs = _attrs([
+            ("name", fv.name), ("valueReference", fv.vr), ("description", fv.description or None),
+            ("causality", v.causality), ("variability", v.variability), ("initial", v.initial),
+            ("unit", v.unit or None), ("min", v.min), ("max", v.max), ("start", start)])
+        if fv.dims:
+            out.append(f"    <{fv.type}{attrs}>")
+            out += [f'      <Dimension start="{d}"/>' for d in fv.dims]
+            out.append(f"    </{fv.type}>")
+        else:
+            out.append(f"    <{fv.type}{attrs}/>")
+    out.append("  </ModelVariables>")
+    out.append("  <ModelStructure>")
+    outputs = [fv for fv in fvars if fv.first.causality == "output"]
+    for tag, key in (("Output", "dependencies"), ("InitialUnknown", "initial_dependencies")):
+        for fv in outputs:
+            deps = " ".join(str(vr_of[d]) for d in getattr(fv, key))
+            out.append(f"    <{tag}" + _attrs([("valueReference", fv.vr),
+                                               ("dependencies", deps)]) + "/>")
     out.append("  </ModelStructure>")
     out.append("</fmiModelDescription>")
     return ("\n".join(out) + "\n").encode("utf-8")

@@ -57,6 +57,13 @@ class BuildResult:
         native: ``"native"``.
     controller_table, plant_table : tuple of tpsmc.fmu_variables.Variable
         The variable tables the FMUs were written from.
+    fmi_version : {2, 3}
+    platforms : tuple of str
+        Native: the platforms of the binaries (``tpsmc.build.toolchain``).
+    notes : tuple of str
+        What the build could not do and why (e.g. no cross compiler).
+    compile_seconds : dict
+        Native: ``{platform: seconds the compiler ran for both FMUs}``.
     """
 
     scenario: str
@@ -70,6 +77,10 @@ class BuildResult:
     runtime: str
     controller_table: tuple = field(default=(), repr=False)
     plant_table: tuple = field(default=(), repr=False)
+    fmi_version: int = 2
+    platforms: tuple = ()
+    notes: tuple = ()
+    compile_seconds: dict = field(default_factory=dict, repr=False)
 
 
 def as_scenario(scenario_or_path):

@@ -11,8 +11,11 @@ What is written by hand and what is generated
 ---------------------------------------------
 Hand-written, shipped as package data in ``tpsmc/native/``:
 
-``fmi2_glue.c``
-    The FMI 2.0 Co-Simulation functions, once for every model.
+``fmi2_glue.c``, ``fmi3_glue.c``
+    The FMI 2.0 and the FMI 3.0 Co-Simulation functions, once for every model
+    (``fmi_version`` chooses which one an FMU is compiled with).
+``glue_common.c``
+    What the two glues share (logging, checks, time bookkeeping, FMU states).
 ``tpsmc_native.h``
     The interface between the glue and a model.
 ``model_controller.[ch]``, ``model_plant.[ch]``
@@ -38,21 +41,25 @@ different FMU.
 
 FMU layout
 ----------
-``modelDescription.xml`` (written by :mod:`tpsmc.fmi_md` from the same table,
-with ``<SourceFiles>`` in ``<CoSimulation>``), ``binaries/linux64/<id>.so``
-and ``sources/`` with every C file and the FMI 2.0 headers (copied from
-fmpy's ``c-code`` directory at build time), so ``fmpy compile`` can rebuild
-the binary elsewhere.  The binary links only libc and libm.
+``modelDescription.xml`` (written by :mod:`tpsmc.fmi_md` from the same table;
+FMI 2.0: with ``<SourceFiles>`` in ``<CoSimulation>``), one binary per platform
+(``binaries/linux64/<id>.so`` by default; the folders and the cross compiler of
+``platforms`` are in :mod:`tpsmc.build.toolchain`) and ``sources/`` with every
+C file and the FMI headers (copied from fmpy's ``c-code`` directory at build
+time; FMI 3.0: declared in ``sources/buildDescription.xml``), so ``fmpy
+compile`` can rebuild the binary elsewhere.  Each binary is checked after the
+build (:mod:`tpsmc.build.binaries`: format and architecture, every FMI function
+of its version exported, only the platform's C runtime imported).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import re
-import shutil
 import subprocess
 import tempfile
+import time
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -61,13 +68,14 @@ import numpy as np
 
 from .. import fmu_variables as fv
 from ..errors import TPSMCError
+from . import toolchain
 from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_scenario,
                      controller_config, default_experiment, model_texts, plant_config,
                      write_design_json)
 
 __all__ = [
     "NativeBuildError", "NativeFMU", "CFLAGS", "LDFLAGS", "CONTROLLER_IDENTIFIER",
-    "PLANT_IDENTIFIER", "CAPABILITIES", "NATIVE_PLANTS", "compiled_sources", "native_available",
+    "PLANT_IDENTIFIER", "CAPABILITIES", "CAPABILITIES3", "FMI_VERSIONS", "NATIVE_PLANTS", "compiled_sources", "native_available",
     "native_unavailable_reason", "fmi_headers_dir", "compiler", "controller_design_data",
     "shared_constants",
     "generate_sources", "compile_sources", "build_native_fmu", "build_native",
@@ -75,21 +83,28 @@ __all__ = [
 
 #: Compiler flags of the binaries (C99, warnings are errors, no FMA contraction
 #: so that the operation order and rounding are the Python ones).
-CFLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-ffp-contract=off",
-          "-fvisibility=hidden")
-#: Linker flags: a shared object that resolves every symbol against libc and libm.
+CFLAGS = toolchain.CFLAGS
+#: Linker flags of the host binary: a shared object that resolves every symbol against
+#: libc and libm.
 LDFLAGS = ("-shared", "-Wl,-Bsymbolic", "-Wl,--no-undefined", "-Wl,--as-needed")
-LIBS = ("-lm",)
+#: The FMI versions the native build writes (2.0 is the default).
+FMI_VERSIONS = (2, 3)
 
 #: Model identifiers (the binaries' names); the PythonFMU units are TPSMC_Controller and
 #: TPSMC_Plant, so both builds can be loaded in one process.
 CONTROLLER_IDENTIFIER = "TPSMC_Controller_native"
 PLANT_IDENTIFIER = "TPSMC_Plant_native"
 
-_GLUE_FILES = ("tpsmc_native.h", "fmi2_glue.c")
+#: Per FMI version: the glue compiled into the FMU (with glue_common.c).
+_GLUE = {2: "fmi2_glue.c", 3: "fmi3_glue.c"}
+_COMMON_FILES = ("tpsmc_native.h", "glue_common.c")
 _MODEL_FILES = {"controller": ("model_controller.h", "model_controller.c"),
                 "plant": ("model_plant.h", "model_plant.c")}
-_FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+#: Per FMI version: the headers copied into sources/.  The model interface uses FMI 2.0's
+#: status and number types (fmi2FunctionTypes.h holds types only), in both versions.
+_FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+                3: ("fmi2FunctionTypes.h", "fmi2TypesPlatform.h", "fmi3Functions.h",
+                    "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 #: Plants with a C model (model_plant.c implements this one).
 NATIVE_PLANTS = ("paper27",)
 
@@ -110,6 +125,7 @@ class NativeFMU:
     model_identifier, guid : str
     table : tuple of tpsmc.fmu_variables.Variable
         The variable table it was generated from.
+    fmi_version : {2, 3}
     """
 
     path: Path
@@ -117,6 +133,11 @@ class NativeFMU:
     model_identifier: str
     guid: str
     table: tuple = field(repr=False)
+    fmi_version: int = 2
+    binaries: dict = field(default_factory=dict)
+    """``{platform: archive path of its binary}``."""
+    compile_seconds: dict = field(default_factory=dict, repr=False)
+    """``{platform: seconds the compiler ran}`` (the build-time benchmark)."""
 
 
 # ---------------------------------------------------------------------------
@@ -124,21 +145,18 @@ class NativeFMU:
 
 
 def compiler() -> str | None:
-    """The C compiler used (``$CC``, else ``gcc``, else ``cc``), or None."""
-    for name in (os.environ.get("CC"), "gcc", "cc"):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    return None
+    """The C compiler of the host platform (``$CC``, else ``gcc``, else ``cc``), or None."""
+    return toolchain.host_compiler()
 
 
 def fmi_headers_dir() -> Path:
-    """fmpy's directory of the FMI 2.0 headers (``fmpy/c-code``)."""
+    """fmpy's directory of the FMI 2.0 and 3.0 headers (``fmpy/c-code``)."""
     try:
         import fmpy
     except ImportError as exc:  # pragma: no cover - fmpy is a dependency
-        raise NativeBuildError("fmpy is needed for the FMI 2.0 headers (fmpy/c-code)") from exc
+        raise NativeBuildError("fmpy is needed for the FMI headers (fmpy/c-code)") from exc
     d = Path(fmpy.__file__).parent / "c-code"
-    missing = [h for h in _FMI_HEADERS if not (d / h).is_file()]
+    missing = sorted({h for hs in _FMI_HEADERS.values() for h in hs if not (d / h).is_file()})
     if missing:
         raise NativeBuildError(f"fmpy's c-code directory {d} lacks {missing}")
     return d
@@ -149,7 +167,7 @@ def native_unavailable_reason() -> str | None:
     a C compiler and fmpy's FMI headers."""
     import platform
     import sys
-    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
+    if not toolchain.host_is_build_platform():
         return f"native FMUs are built on x86-64 Linux only, this is {sys.platform} {platform.machine()}"
     if compiler() is None:
         return "no C compiler found ($CC, gcc or cc)"
@@ -346,7 +364,7 @@ def shared_constants() -> list[str]:
 
 def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
                      plant_name: str | None = None, design_data: dict | None = None,
-                     default_step: float = 1e-3) -> dict:
+                     default_step: float = 1e-3, fmi_version: int = 2) -> dict:
     """The generated C files of one FMU.
 
     Parameters
@@ -361,6 +379,8 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     default_step : float
         The default experiment's step size (the plant's ``w`` output before
         the first step uses it, as :class:`tpsmc.fmu_runtime.PlantUnit`).
+    fmi_version : {2, 3}
+        3 adds the FMI 3.0 variables (:func:`_fmi3_sources`).
 
     Returns
     -------
@@ -459,47 +479,109 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
             data.append(f"const double {name}[{outer}][{inner}] = {{\n" + "\n".join(rows)
                         + "\n};\n")
         data.append(_array("int", "TP_SELECT[N_PARAMS]", dd["select"], per_line=12))
+    if fmi_version == 3:
+        cfg3, data3 = _fmi3_sources(table)
+        cfg[-2:-2] = cfg3
+        data += data3
     return {"model_config.h": "\n".join(cfg), "model_data.c": "\n".join(data)}
 
 
-def _all_sources(kind: str, generated: dict) -> dict:
+_FMI3_TYPE_CODE = {"Float64": "FMI3_TYPE_FLOAT64", "Int32": "FMI3_TYPE_INT32",
+                   "Boolean": "FMI3_TYPE_BOOLEAN"}
+
+
+def _fmi3_sources(table) -> tuple[list, list]:
+    """The FMI 3.0 additions to model_config.h and model_data.c: the variables of
+    :func:`tpsmc.fmi_md.fmi3_variables` (the one grouping of the table's rows into
+    arrays) as ``FMI3_VARIABLES`` (value reference, type, first index among the
+    variables of its type, element count, name) and the lookup ``FMI3_VR_TO_VARIABLE``."""
+    from ..fmi_md import fmi3_variables
+    fvars = fmi3_variables(table)
+    idx = _type_indices(table)
+    time_vr = len(table)
+    cfg = [f"/* FMI 3.0: {len(fvars)} variables (arrays of the rows of one base name), and "
+           f"time */", f"#define FMI3_N_VARIABLES {len(fvars)}", f"#define FMI3_TIME_VR {time_vr}",
+           ""]
+    rows, lookup = [], [-1] * (time_vr + 1)
+    for k, f in enumerate(fvars):
+        first = idx[f.first.type][f.first.vr]
+        if [idx[f.first.type][v.vr] for v in f.rows] != list(range(first, first + f.size)):
+            raise NativeBuildError(f"FMI 3.0 array {f.name!r}: its elements are not consecutive "
+                                   f"variables of type {f.first.type}")
+        rows.append(f"    {{{f.vr}, {_FMI3_TYPE_CODE[f.type]}, {first}, {f.size}, "
+                    f"{_c_string(f.name)}}},")
+        lookup[f.vr] = k
+    data = ["const Fmi3Variable FMI3_VARIABLES[FMI3_N_VARIABLES] = {", *rows, "};\n",
+            _array("short", "FMI3_VR_TO_VARIABLE[FMI3_TIME_VR + 1]", lookup, per_line=12)]
+    return cfg, data
+
+
+def _check_fmi_version(fmi_version) -> int:
+    if fmi_version not in FMI_VERSIONS:
+        raise NativeBuildError(f"fmi_version = {fmi_version!r} is not allowed; allowed: "
+                               f"{', '.join(map(str, FMI_VERSIONS))}")
+    return int(fmi_version)
+
+
+def _build_description(kind: str, model_identifier: str) -> bytes:
+    """FMI 3.0 ``sources/buildDescription.xml``: the compiled files of the FMU."""
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', '<fmiBuildDescription fmiVersion="3.0">',
+             f'  <BuildConfiguration modelIdentifier="{model_identifier}">',
+             '    <SourceFileSet language="C99" compilerOptions="-ffp-contract=off">']
+    lines += [f'      <SourceFile name="{f}"/>' for f in compiled_sources(kind, 3)]
+    lines += ["    </SourceFileSet>", '    <Library name="m"/>', "  </BuildConfiguration>",
+              "</fmiBuildDescription>", ""]
+    return "\n".join(lines).encode("utf-8")
+
+
+def _all_sources(kind: str, generated: dict, fmi_version: int = 2) -> dict:
     """Every file of ``sources/`` (name -> text), FMI headers included."""
-    files = {name: _source_text(name) for name in _GLUE_FILES + _MODEL_FILES[kind]}
+    names = (_GLUE[fmi_version],) + _COMMON_FILES + _MODEL_FILES[kind]
+    files = {name: _source_text(name) for name in names}
     hdr = fmi_headers_dir()
-    for h in _FMI_HEADERS:
+    for h in _FMI_HEADERS[fmi_version]:
         files[h] = (hdr / h).read_text(encoding="utf-8")
     files.update(generated)
     return files
 
 
-def compiled_sources(kind: str) -> list[str]:
-    """The C files compiled into a ``kind`` FMU (the ``<SourceFiles>`` list)."""
-    return ["fmi2_glue.c", _MODEL_FILES[kind][1], "model_data.c"]
+def compiled_sources(kind: str, fmi_version: int = 2) -> list[str]:
+    """The C files compiled into a ``kind`` FMU (the ``<SourceFiles>`` or
+    ``buildDescription.xml`` list)."""
+    return [_GLUE[fmi_version], "glue_common.c", _MODEL_FILES[kind][1], "model_data.c"]
 
 
-def compile_sources(src_dir, kind: str, out_path, *, extra_flags=()) -> Path:
-    """Compile the ``sources/`` of a ``kind`` FMU in ``src_dir`` into ``out_path`` (.so).
+def compile_sources(src_dir, kind: str, out_path, *, extra_flags=(), fmi_version: int = 2,
+                    platform: str = toolchain.HOST_PLATFORM) -> Path:
+    """Compile the ``sources/`` of a ``kind`` FMU in ``src_dir`` into ``out_path`` (the
+    shared library of ``platform``, :mod:`tpsmc.build.toolchain`).
 
     Raises
     ------
     NativeBuildError
-        No compiler, or the compiler failed (its output in the message).
+        No compiler for the platform, or the compiler failed (its output in the message).
     """
-    cc = compiler()
-    if cc is None:
-        raise NativeBuildError("no C compiler found ($CC, gcc or cc): cannot build native FMUs")
     src_dir = Path(src_dir)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path = out_path.resolve()
-    cmd = [cc, *CFLAGS, *extra_flags, "-I", ".", *compiled_sources(kind),
-           "-o", str(out_path), *LDFLAGS, *LIBS]
+    name = f"out{toolchain.PLATFORMS[platform].suffix}"
+    try:
+        cmd = toolchain.compile_command(platform, compiled_sources(kind, fmi_version), name,
+                                        extra_flags=extra_flags)
+    except toolchain.ToolchainError as exc:
+        raise NativeBuildError(str(exc)) from None
     # relative paths in the sources folder: no temporary path enters the binary
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=src_dir)
-    if proc.returncode != 0:
+    built = src_dir / name
+    if proc.returncode != 0 or not built.is_file():
         raise NativeBuildError(
-            f"compiling the native {kind} FMU failed (exit {proc.returncode}):\n"
+            f"compiling the native {kind} FMU failed ({platform}, exit {proc.returncode}):\n"
             f"{' '.join(cmd)}\n{proc.stderr.strip()}")
+    for extra in src_dir.glob("out.*"):  # import libraries, debug files: not shipped
+        if extra != built:
+            extra.unlink()
+    built.replace(out_path)
     return out_path
 
 
@@ -510,6 +592,19 @@ CAPABILITIES = {
     "canRunAsynchronuously": False, "canBeInstantiatedOnlyOncePerProcess": False,
     "canNotUseMemoryManagementFunctions": False, "canGetAndSetFMUstate": True,
     "canSerializeFMUstate": True, "providesDirectionalDerivative": False,
+}
+
+
+#: CoSimulation capabilities of the FMI 3.0 native FMUs: the FMI 2.0 ones under their
+#: FMI 3.0 names; no Event Mode, no early return, no intermediate update.
+CAPABILITIES3 = {
+    "needsExecutionTool": False, "canBeInstantiatedOnlyOncePerProcess": False,
+    "canGetAndSetFMUState": True, "canSerializeFMUState": True,
+    "providesDirectionalDerivatives": False, "providesAdjointDerivatives": False,
+    "providesPerElementDependencies": False, "canHandleVariableCommunicationStepSize": True,
+    "maxOutputDerivativeOrder": 0, "providesIntermediateUpdate": False,
+    "mightReturnEarlyFromDoStep": False, "canReturnEarlyAfterIntermediateUpdate": False,
+    "hasEventMode": False,
 }
 
 
@@ -526,8 +621,12 @@ def _with_source_files(md: bytes, files) -> bytes:
     return (text[:m.start()] + "\n".join(block) + text[m.end():]).encode("utf-8")
 
 
-def _model_description(kind: str, table, guid: str, **kw) -> bytes:
+def _model_description(kind: str, table, guid: str, fmi_version: int = 2, **kw) -> bytes:
     from .. import fmi_md
+    if fmi_version == 3:
+        cats = {k: v.replace("fmi2", "fmi3") for k, v in fv.LOG_CATEGORIES.items()}
+        return fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES3,
+                                        log_categories=cats, fmi_version=3, **kw)
     md = fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES,
                                   log_categories=dict(fv.LOG_CATEGORIES), **kw)
     return _with_source_files(md, compiled_sources(kind))
@@ -536,8 +635,9 @@ def _model_description(kind: str, table, guid: str, **kw) -> bytes:
 def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model_name: str,
                      description: str = "", plant_name: str | None = None,
                      design_data: dict | None = None,
-                     default_experiment: dict | None = None) -> NativeFMU:
-    """Generate, compile and package one native FMU.
+                     default_experiment: dict | None = None, fmi_version: int = 2,
+                     platforms=None) -> NativeFMU:
+    """Generate, compile, check and package one native FMU.
 
     Parameters
     ----------
@@ -553,6 +653,10 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     default_experiment : dict, optional
         ``startTime``, ``stopTime``, ``stepSize`` of the model description
         (``stepSize`` also sets the plant's ``w`` output before the first step).
+    fmi_version : {2, 3}
+    platforms : sequence of str, optional
+        Platform names (:data:`tpsmc.build.toolchain.PLATFORMS`) to compile
+        for; default the host platform.  Every name must be buildable here.
 
     Returns
     -------
@@ -561,40 +665,79 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     Notes
     -----
     The GUID is :func:`tpsmc.fmi_md.content_guid` of the model description and
-    the sources written with an empty GUID; the binary (which embeds the GUID)
-    is compiled from the sources, so the same inputs and compiler give the same
-    FMU byte for byte (the compiler runs in the sources folder on relative
-    paths, so no temporary path enters the binary).
+    the sources written with an empty GUID; the binaries (which embed the GUID)
+    are compiled from the sources, so the same inputs and compilers give the
+    same FMU byte for byte (every compiler runs in the sources folder on
+    relative paths, so no temporary path enters a binary).  Each binary must
+    pass :func:`tpsmc.build.binaries.check_binary`.
     """
     from .. import fmi_md
+    from .binaries import check_binary
+    fmi_version = _check_fmi_version(fmi_version)
+    names = toolchain.parse_platforms(platforms)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     de = dict(default_experiment or {})
     step = float(de.get("stepSize", 1e-3))
     md_kw = dict(model_name=model_name, model_identifier=model_identifier,
-                 description=description, default_experiment=de or None)
+                 description=description, default_experiment=de or None,
+                 fmi_version=fmi_version)
 
     def sources(guid):
         gen = generate_sources(kind, table, model_identifier=model_identifier, guid=guid,
                                plant_name=plant_name, design_data=design_data,
-                               default_step=step)
-        return {f"sources/{k}": v.encode("utf-8") for k, v in _all_sources(kind, gen).items()}
+                               default_step=step, fmi_version=fmi_version)
+        files = {f"sources/{k}": v.encode("utf-8")
+                 for k, v in _all_sources(kind, gen, fmi_version).items()}
+        if fmi_version == 3:
+            files["sources/buildDescription.xml"] = _build_description(kind, model_identifier)
+        return files
 
     guid = fmi_md.content_guid(_model_description(kind, table, "", **md_kw), sources(""))
     entries = sources(guid)
+    binaries, seconds = {}, {}
     with tempfile.TemporaryDirectory(prefix="tpsmc_native_") as tmp:
         src = Path(tmp) / "sources"
         src.mkdir()
         for name, data in entries.items():
             (src / name[len("sources/"):]).write_bytes(data)
-        so = compile_sources(src, kind, Path(tmp) / f"{model_identifier}.so")
-        entries[f"binaries/linux64/{model_identifier}.so"] = so.read_bytes()
+        for plat in names:
+            suffix = toolchain.PLATFORMS[plat].suffix
+            t0 = time.perf_counter()
+            lib = compile_sources(src, kind, Path(tmp) / plat / f"{model_identifier}{suffix}",
+                                  fmi_version=fmi_version, platform=plat)
+            seconds[plat] = time.perf_counter() - t0
+            data = lib.read_bytes()
+            problems = check_binary(data, plat, fmi_version)
+            if problems:
+                raise NativeBuildError(f"the {kind} binary fails its checks: "
+                                       + "; ".join(problems))
+            arc = f"binaries/{toolchain.binary_folder(plat, fmi_version)}/{model_identifier}{suffix}"
+            entries[arc] = data
+            binaries[plat] = arc
     entries["modelDescription.xml"] = _model_description(kind, table, guid, **md_kw)
     fmi_md.write_fmu(out_path, entries)
-    return NativeFMU(out_path, kind, model_identifier, guid, tuple(table))
+    return NativeFMU(out_path, kind, model_identifier, guid, tuple(table), fmi_version,
+                     binaries, seconds)
 
 
-def build_native(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
+def buildable_platforms(platforms) -> tuple[tuple, str | None]:
+    """The platforms of ``platforms`` that can be built here, and a note on the others.
+
+    Without the cross compiler only the host platform is built; the note says what to
+    install.  Raises :class:`tpsmc.build.toolchain.ToolchainError` for unknown names.
+    """
+    names = toolchain.parse_platforms(platforms)
+    cross = [n for n in names if n != toolchain.HOST_PLATFORM]
+    if cross and not toolchain.cross_available():
+        note = (f"not built for {', '.join(cross)}: no cross compiler ({toolchain.CROSS_INSTALL_HINT});"
+                f" built for {toolchain.HOST_PLATFORM} only")
+        return (toolchain.HOST_PLATFORM,), note
+    return names, None
+
+
+def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: int = 2,
+                 platforms=None) -> BuildResult:
     """Build the native controller and plant FMUs of a scenario.
 
     Parameters
@@ -606,18 +749,32 @@ def build_native(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
         are written (created); default ``build/fmus/<scenario name>``.
     design : tpsmc.scenario.Design, optional
         Default: ``scenario.design()``.
+    fmi_version : {2, 3}
+        FMI 2.0 (default) or FMI 3.0 Co-Simulation.
+    platforms : None, "host", "all", str or sequence of str
+        The platforms of the binaries (:func:`tpsmc.build.toolchain.parse_platforms`);
+        default the host's.  Without the cross compiler the host platform is built
+        alone, with a :class:`UserWarning` (and ``notes``) saying what to install.
 
     Returns
     -------
     BuildResult
-        ``kind = runtime = "native"``.
+        ``kind = runtime = "native"``; ``platforms`` built, ``notes``.
 
     Raises
     ------
     NativeBuildError
-        No C compiler, a plant without a C model, or a variable table the C
-        models do not know.
+        No C compiler, a plant without a C model, a variable table the C
+        models do not know, an unknown platform or FMI version, or a binary
+        that fails its checks.
     """
+    fmi_version = _check_fmi_version(fmi_version)
+    try:
+        names, note = buildable_platforms(platforms)
+    except toolchain.ToolchainError as exc:
+        raise NativeBuildError(str(exc)) from None
+    if note:
+        warnings.warn(note, UserWarning, stacklevel=2)
     scenario = as_scenario(scenario_or_path)
     if scenario.plant.name not in NATIVE_PLANTS:
         raise NativeBuildError(
@@ -631,15 +788,19 @@ def build_native(scenario_or_path, out_dir=None, *, design=None) -> BuildResult:
     data = controller_design_data(design.model, scenario.plant.scheduling)
     de = default_experiment(scenario)
     texts = model_texts(scenario, "compiled from C")
+    common = dict(default_experiment=de, fmi_version=fmi_version, platforms=names)
     ctrl = build_native_fmu(
         "controller", ctable, out / CONTROLLER_FILE, model_identifier=CONTROLLER_IDENTIFIER,
-        model_name="TPSMC_Controller", design_data=data, default_experiment=de,
-        description=texts["controller"])
+        model_name="TPSMC_Controller", design_data=data, description=texts["controller"],
+        **common)
     plant = build_native_fmu(
         "plant", ptable, out / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
-        model_name="TPSMC_Plant", plant_name=scenario.plant.name, default_experiment=de,
-        description=texts["plant"])
+        model_name="TPSMC_Plant", plant_name=scenario.plant.name, description=texts["plant"],
+        **common)
     design_path = write_design_json(out, scenario, design, runtime="native",
                                     guids={CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid})
+    seconds = {p: ctrl.compile_seconds[p] + plant.compile_seconds[p] for p in names}
     return BuildResult(scenario.name, "native", out, ctrl.path, plant.path, design_path,
-                       ctrl.guid, plant.guid, "native", ctable, ptable)
+                       ctrl.guid, plant.guid, "native", ctable, ptable,
+                       fmi_version=fmi_version, platforms=names,
+                       notes=(note,) if note else (), compile_seconds=seconds)

@@ -1,242 +1,65 @@
 /* FMI 2.0 Co-Simulation glue of the tpsmc native FMUs, written once for all
- * models (see tpsmc_native.h).  It follows tpsmc.fmu_runtime, the behaviour
- * of the PythonFMU units, but reports failures with FMI status codes:
- *
- *   - instantiate: Co-Simulation only, the instantiation token (GUID) of this
- *     binary, a logger callback;
- *   - get/set: known value references; an output cannot be set, a fixed
- *     parameter not after initialization; Booleans 0/1; Real values are
- *     stored as given and checked where they are used;
- *   - parameters: every Real parameter finite, then the model's checks; done
- *     once after each change (leaving initialization, before a step, before
- *     computing outputs), the reason logged; while they stay invalid, steps
- *     and outputs fail with fmi2Error;
- *   - doStep: after initialization only, a finite step size > 0, a
- *     communication point that continues the last step
- *     (|t - expected| <= 1e-9 max(1, |expected|)), not past a defined stop
- *     time; a failed step leaves the state as it was.  The time after a step
- *     is t0 + n h while every step had the same h (as tpsmc.simulate), else
- *     t + h;
- *   - FMU states: a serialized state must come from the same binary (magic,
- *     size and instantiation token).
+ * models (see tpsmc_native.h); what it shares with the FMI 3.0 glue
+ * (fmi3_glue.c) is in glue_common.c.  Here: the FMI 2.0 entry points,
+ * instantiation (Co-Simulation only, the binary's GUID, a logger, the host's
+ * allocator), get/set of the scalar variables by value reference, and the
+ * delivery of messages to the host's variadic logger.
  */
 #include <math.h>
-#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "fmi2Functions.h"
 #include "tpsmc_native.h"
 
-#define STATE_MAGIC 0x54505343u /* "TPSC" */
-#define STATE_VERSION 1u
+/* An FMI 2.0 instance: the model instance and the host's callbacks. */
+typedef struct {
+    ModelInstance m;   /* first: a ModelInstance * is an Fmi2Instance * */
+    fmi2CallbackFunctions callbacks;
+} Fmi2Instance;
 
-static const char *status_category(fmi2Status status)
+static void host_log(ModelInstance *m, fmi2Status status, const char *category,
+                     const char *message)
 {
-    switch (status) {
-    case fmi2Warning: return "logStatusWarning";
-    case fmi2Discard: return "logStatusDiscard";
-    case fmi2Error: return "logStatusError";
-    case fmi2Fatal: return "logStatusFatal";
-    default: return "logAll";
-    }
-}
-
-static void vlog(ModelInstance *c, fmi2Status status, const char *fmt, va_list ap)
-{
-    char buf[sizeof c->last_message];
-    int w = snprintf(buf, sizeof buf, "%s: ", MODEL_KIND);
-    vsnprintf(buf + w, sizeof buf - (size_t)w, fmt, ap);
-    if (status >= fmi2Warning) {
-        memcpy(c->last_message, buf, sizeof buf);
-    }
-    if (c->callbacks.logger == NULL) {
-        return;
-    }
-    if (status >= fmi2Warning || c->logging_on) {
-        /* The message is the format string (hosts that do not format variadic
-         * messages show it as is); a '%' in it is doubled so that formatting
-         * hosts show it unchanged. */
-        char esc[2 * sizeof c->last_message];
-        size_t i, k = 0;
-        for (i = 0; buf[i] != '\0' && k + 2 < sizeof esc; i++) {
-            if (buf[i] == '%') {
-                esc[k++] = '%';
-            }
-            esc[k++] = buf[i];
+    const Fmi2Instance *c = (const Fmi2Instance *)m;
+    /* The message is the format string (hosts that do not format variadic
+     * messages show it as is); a '%' in it is doubled so that formatting
+     * hosts show it unchanged. */
+    char esc[2 * TPSMC_MESSAGE_SIZE];
+    size_t i, k = 0;
+    for (i = 0; message[i] != '\0' && k + 2 < sizeof esc; i++) {
+        if (message[i] == '%') {
+            esc[k++] = '%';
         }
-        esc[k] = '\0';
-        c->callbacks.logger(c->callbacks.componentEnvironment, c->instance_name, status,
-                            status_category(status), esc);
+        esc[k++] = message[i];
     }
+    esc[k] = '\0';
+    c->callbacks.logger(c->callbacks.componentEnvironment, m->instance_name, status, category,
+                        esc);
 }
 
-fmi2Status tpsmc_step_error(ModelInstance *c, double t, double h, const char *verb,
-                            const char *fmt, ...)
+static void *host_allocate(ModelInstance *m, size_t n)
 {
-    char msg[TPSMC_MESSAGE_SIZE], ts[TPSMC_FMT_SIZE], hs[TPSMC_FMT_SIZE];
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    return tpsmc_error(c, "do_step(t = %s s, h = %s s) %s: %s", tpsmc_fmt(ts, t),
-                       tpsmc_fmt(hs, h), verb, msg);
-}
-
-void tpsmc_format(char *buf, size_t len, const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(buf, len, fmt, ap);
-    va_end(ap);
-}
-
-void tpsmc_log(ModelInstance *c, fmi2Status status, const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    vlog(c, status, fmt, ap);
-    va_end(ap);
-}
-
-fmi2Status tpsmc_error(ModelInstance *c, const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    vlog(c, fmi2Error, fmt, ap);
-    va_end(ap);
-    return fmi2Error;
-}
-
-const char *tpsmc_fmt(char *buf, double v)
-{
-    int prec;
-    if (isnan(v)) {
-        return strcpy(buf, "nan");
-    }
-    if (isinf(v)) {
-        return strcpy(buf, v > 0 ? "inf" : "-inf");
-    }
-    for (prec = 1; prec <= 17; prec++) {
-        snprintf(buf, TPSMC_FMT_SIZE, "%.*g", prec, v);
-        if (strtod(buf, NULL) == v) {
-            break;
-        }
-    }
-    if (strpbrk(buf, ".e") == NULL) {
-        strcat(buf, ".0"); /* 3 -> 3.0, as Python writes a float */
-    }
-    return buf;
-}
-
-const char *tpsmc_fmt_vector(char *buf, size_t len, const double *v, int n)
-{
-    char num[TPSMC_FMT_SIZE];
-    size_t used = 0;
-    int k;
-    if (len == 0) {
-        return buf;
-    }
-    buf[0] = '\0';
-    for (k = 0; k < n && used + 1 < len; k++) {
-        int w = snprintf(buf + used, len - used, "%s%s", k == 0 ? "[" : ", ", tpsmc_fmt(num, v[k]));
-        if (w < 0) {
-            break;
-        }
-        used += (size_t)w;
-    }
-    if (used + 1 < len) {
-        snprintf(buf + used, len - used, "%s", n == 0 ? "[]" : "]");
-    }
-    return buf;
-}
-
-static const char *phase_name(int phase)
-{
-    switch (phase) {
-    case PHASE_INSTANTIATED: return "instantiated";
-    case PHASE_INITIALIZATION: return "initialization mode";
-    case PHASE_STEP_COMPLETE: return "step complete";
-    case PHASE_TERMINATED: return "terminated";
-    default: return "unknown";
-    }
-}
-
-static void *allocate(ModelInstance *c, size_t n)
-{
-    if (c != NULL && c->callbacks.allocateMemory != NULL) {
+    const Fmi2Instance *c = (const Fmi2Instance *)m;
+    if (c->callbacks.allocateMemory != NULL) {
         return c->callbacks.allocateMemory(1, n);
     }
     return calloc(1, n);
 }
 
-static void release(ModelInstance *c, void *p)
+static void host_release(ModelInstance *m, void *p)
 {
-    if (p == NULL) {
-        return;
-    }
-    if (c != NULL && c->callbacks.freeMemory != NULL) {
+    const Fmi2Instance *c = (const Fmi2Instance *)m;
+    if (c->callbacks.freeMemory != NULL) {
         c->callbacks.freeMemory(p);
     } else {
         free(p);
     }
 }
 
-/* The state right after fmi2Instantiate: start values, fresh memory. */
-static void set_start_state(ModelInstance *c)
-{
-    memset(&c->s, 0, sizeof c->s);
-    if (N_REALS > 0) {
-        memcpy(c->s.r, REAL_START, sizeof(fmi2Real) * (size_t)N_REALS);
-    }
-    if (N_INTEGERS > 0) {
-        memcpy(c->s.i, INTEGER_START, sizeof(fmi2Integer) * (size_t)N_INTEGERS);
-    }
-    if (N_BOOLEANS > 0) {
-        memcpy(c->s.b, BOOLEAN_START, sizeof(fmi2Boolean) * (size_t)N_BOOLEANS);
-    }
-    c->s.phase = PHASE_INSTANTIATED;
-    model_initialize_memory(c);
-    c->s.memory_valid = 1;
-    c->s.params_valid = 0;
-    c->s.outputs_valid = 0;
-    c->param_error[0] = '\0';
-}
-
-/* Are the parameters valid?  Checked once after each change; the reason is
- * logged when found and kept in param_error. */
-static int parameters_ok(ModelInstance *c)
-{
-    int k;
-    if (c->s.params_valid == 1) {
-        return 1;
-    }
-    if (c->s.params_valid == 2) {
-        return 0;
-    }
-    c->param_error[0] = '\0';
-    for (k = 0; k < N_REALS; k++) {
-        if ((REAL_KIND[k] == KIND_PARAMETER_FIXED || REAL_KIND[k] == KIND_PARAMETER_TUNABLE) &&
-            !isfinite(c->s.r[k])) {
-            char num[TPSMC_FMT_SIZE];
-            tpsmc_format(c->param_error, sizeof c->param_error,
-                     "parameter %s = %s is not allowed: it must be finite", REAL_NAME[k],
-                     tpsmc_fmt(num, c->s.r[k]));
-            break;
-        }
-    }
-    if (c->param_error[0] == '\0' &&
-        model_check_parameters(c, c->param_error, sizeof c->param_error) == 0) {
-        c->s.params_valid = 1;
-        return 1;
-    }
-    if (c->param_error[0] == '\0') {
-        tpsmc_format(c->param_error, sizeof c->param_error, "invalid parameters");
-    }
-    c->s.params_valid = 2;
-    tpsmc_error(c, "%s", c->param_error);
-    return 0;
-}
+static const GlueHost FMI2_HOST = {host_log, host_allocate, host_release,
+                                   "fmi2SetupExperiment", "fmi2Terminate", "fmi2"};
 
 #define CHECK_INSTANCE(c, fn)                                                   \
     do {                                                                        \
@@ -266,10 +89,7 @@ FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggi
     CHECK_INSTANCE(c, "fmi2SetDebugLogging");
     for (k = 0; k < nCategories; k++) {
         const char *cat = categories == NULL ? NULL : categories[k];
-        if (cat == NULL || (strcmp(cat, "logStatusWarning") != 0 &&
-                            strcmp(cat, "logStatusDiscard") != 0 &&
-                            strcmp(cat, "logStatusError") != 0 &&
-                            strcmp(cat, "logStatusFatal") != 0 && strcmp(cat, "logAll") != 0)) {
+        if (!glue_known_category(cat)) {
             return tpsmc_error(c, "fmi2SetDebugLogging: unknown log category '%s'; allowed: "
                                "logStatusWarning, logStatusDiscard, logStatusError, "
                                "logStatusFatal, logAll", cat == NULL ? "(null)" : cat);
@@ -285,6 +105,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                                           const fmi2CallbackFunctions *functions,
                                           fmi2Boolean visible, fmi2Boolean loggingOn)
 {
+    Fmi2Instance *f;
     ModelInstance *c;
     const char *name = instanceName == NULL ? "" : instanceName;
     size_t len = strlen(name);
@@ -294,59 +115,54 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         return NULL;
     }
     if (functions->allocateMemory != NULL) {
-        c = (ModelInstance *)functions->allocateMemory(1, sizeof(ModelInstance));
+        f = (Fmi2Instance *)functions->allocateMemory(1, sizeof(Fmi2Instance));
     } else {
-        c = (ModelInstance *)calloc(1, sizeof(ModelInstance));
+        f = (Fmi2Instance *)calloc(1, sizeof(Fmi2Instance));
     }
-    if (c == NULL) {
+    if (f == NULL) {
         functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
                           "%s", "fmi2Instantiate: out of memory");
         return NULL;
     }
-    memset(c, 0, sizeof *c);
-    c->callbacks = *functions;
+    memset(f, 0, sizeof *f);
+    f->callbacks = *functions;
+    c = &f->m;
+    c->host = &FMI2_HOST;
     c->logging_on = loggingOn ? 1 : 0;
-    c->instance_name = (char *)allocate(c, len + 1);
+    c->instance_name = (char *)glue_allocate(c, len + 1);
     if (c->instance_name == NULL) {
-        release(c, c);
+        glue_release(c, f);
         return NULL;
     }
     memcpy(c->instance_name, name, len + 1);
     if (fmuType != fmi2CoSimulation) {
         tpsmc_error(c, "fmi2Instantiate: %s supports Co-Simulation only, fmuType = %d "
                     "(Model Exchange) is not allowed", MODEL_IDENTIFIER_STRING, (int)fmuType);
-        release(c, c->instance_name);
-        release(c, c);
+        glue_release(c, c->instance_name);
+        glue_release(c, f);
         return NULL;
     }
     if (fmuGUID == NULL || strcmp(fmuGUID, INSTANTIATION_TOKEN) != 0) {
         tpsmc_error(c, "fmi2Instantiate: GUID '%s' does not match this binary's '%s' "
                     "(model description and binary of different builds)",
                     fmuGUID == NULL ? "(null)" : fmuGUID, INSTANTIATION_TOKEN);
-        release(c, c->instance_name);
-        release(c, c);
+        glue_release(c, c->instance_name);
+        glue_release(c, f);
         return NULL;
     }
-    set_start_state(c);
+    glue_set_start_state(c);
     tpsmc_log(c, fmi2OK, "instantiated %s", MODEL_IDENTIFIER_STRING);
-    return (fmi2Component)c;
+    return (fmi2Component)f;
 }
 
 FMI2_Export void fmi2FreeInstance(fmi2Component comp)
 {
     ModelInstance *c = (ModelInstance *)comp;
-    fmi2CallbackFreeMemory free_memory;
     if (c == NULL) {
         return;
     }
-    free_memory = c->callbacks.freeMemory;
-    if (free_memory != NULL) {
-        free_memory(c->instance_name);
-        free_memory(c);
-    } else {
-        free(c->instance_name);
-        free(c);
-    }
+    glue_release(c, c->instance_name);
+    glue_release(c, c);
 }
 
 FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceDefined,
@@ -354,102 +170,43 @@ FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toler
                                            fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
     ModelInstance *c = (ModelInstance *)comp;
-    char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE];
     CHECK_INSTANCE(c, "fmi2SetupExperiment");
     (void)toleranceDefined;
     (void)tolerance;
-    if (c->s.phase != PHASE_INSTANTIATED || c->s.n_steps > 0) {
-        return tpsmc_error(c, "setup_experiment is only allowed before initialization");
-    }
-    if (!isfinite(startTime)) {
-        return tpsmc_error(c, "start time %s s is not finite", tpsmc_fmt(a, startTime));
-    }
-    if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime)) {
-        return tpsmc_error(c, "stop time %s s is not allowed: it must be finite and >= the "
-                           "start time %s s", tpsmc_fmt(a, stopTime), tpsmc_fmt(b, startTime));
-    }
-    c->s.t_start = startTime;
-    c->s.time = startTime;
-    c->s.stop_time_defined = stopTimeDefined ? 1 : 0;
-    c->s.stop_time = stopTimeDefined ? stopTime : 0.0;
-    c->s.outputs_valid = 0;
-    return fmi2OK;
+    return glue_setup_experiment(c, startTime, stopTimeDefined ? 1 : 0, stopTime);
 }
 
 FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component comp)
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2EnterInitializationMode");
-    if (c->s.phase != PHASE_INSTANTIATED) {
-        return tpsmc_error(c, "enter_initialization_mode is not allowed in phase '%s'",
-                           phase_name(c->s.phase));
-    }
-    c->s.phase = PHASE_INITIALIZATION;
-    return fmi2OK;
+    return glue_enter_initialization(c);
 }
 
 FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component comp)
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2ExitInitializationMode");
-    if (c->s.phase != PHASE_INITIALIZATION) {
-        return tpsmc_error(c, "exit_initialization_mode is not allowed in phase '%s' "
-                           "(call fmi2EnterInitializationMode first)", phase_name(c->s.phase));
-    }
-    if (!parameters_ok(c)) {
-        /* stays in initialization mode: the parameters can still be corrected */
-        return fmi2Error;
-    }
-    model_initialize_memory(c);
-    c->s.memory_valid = 1;
-    c->s.outputs_valid = 0;
-    c->s.phase = PHASE_STEP_COMPLETE;
-    return fmi2OK;
+    return glue_exit_initialization(c, "fmi2EnterInitializationMode");
 }
 
 FMI2_Export fmi2Status fmi2Terminate(fmi2Component comp)
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2Terminate");
-    if (c->s.phase != PHASE_STEP_COMPLETE && c->s.phase != PHASE_INITIALIZATION) {
-        return tpsmc_error(c, "fmi2Terminate is not allowed in phase '%s'", phase_name(c->s.phase));
-    }
-    c->s.phase = PHASE_TERMINATED;
-    return fmi2OK;
+    return glue_terminate(c, "fmi2Terminate");
 }
 
 FMI2_Export fmi2Status fmi2Reset(fmi2Component comp)
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2Reset");
-    set_start_state(c);
+    glue_set_start_state(c);
     return fmi2OK;
 }
 
 /* ------------------------------------------------------------------------ */
 /* get and set                                                               */
-
-/* Make the outputs current (lazily: after a set or a step). */
-static fmi2Status update_outputs(ModelInstance *c)
-{
-    fmi2Status status;
-    if (c->s.outputs_valid) {
-        return fmi2OK;
-    }
-    if (!c->s.memory_valid) {
-        model_initialize_memory(c);
-        c->s.memory_valid = 1;
-    }
-    if (!parameters_ok(c)) {
-        return tpsmc_error(c, "outputs at t = %s s: the parameters are invalid (%s)",
-                           tpsmc_fmt((char[TPSMC_FMT_SIZE]){0}, c->s.time), c->param_error);
-    }
-    status = model_calculate_outputs(c);
-    if (status <= fmi2Warning) {
-        c->s.outputs_valid = 1;
-    }
-    return status;
-}
 
 static int needs_outputs(int kind)
 {
@@ -464,37 +221,6 @@ static fmi2Status check_get(ModelInstance *c, const char *fn, size_t nvr,
                            (unsigned long)nvr);
     }
     return fmi2OK;
-}
-
-/* May the variable idx of this kind be set now?  If not, write why. */
-static int settable(const ModelInstance *c, int kind, const char *name, char *why, size_t len)
-{
-    if (kind == KIND_OUTPUT) {
-        snprintf(why, len, "%s is an output and cannot be set", name);
-        return 0;
-    }
-    if (c->s.phase == PHASE_TERMINATED) {
-        snprintf(why, len, "cannot set %s after fmi2Terminate", name);
-        return 0;
-    }
-    if (kind == KIND_PARAMETER_FIXED && c->s.phase == PHASE_STEP_COMPLETE) {
-        snprintf(why, len, "%s is a fixed parameter: it cannot change after initialization",
-                 name);
-        return 0;
-    }
-    return 1;
-}
-
-static void after_set(ModelInstance *c, int kind)
-{
-    c->s.outputs_valid = 0;
-    if (kind != KIND_INPUT) {
-        c->s.params_valid = 0;
-        if (c->s.phase != PHASE_STEP_COMPLETE) {
-            /* the start memory follows the parameters until initialization ends */
-            c->s.memory_valid = 0;
-        }
-    }
 }
 
 #define DEFINE_GET(FN, TYPE, NTYPE, VR_TO, KIND, STORE, LABEL)                      \
@@ -516,7 +242,7 @@ static void after_set(ModelInstance *c, int kind)
                                    (unsigned)vr[k]);                                  \
             }                                                                         \
             if (needs_outputs(KIND[idx])) {                                           \
-                status = update_outputs(c);                                           \
+                status = glue_update_outputs(c);                                           \
                 if (status > fmi2Warning) {                                           \
                     return status;                                                    \
                 }                                                                     \
@@ -572,7 +298,7 @@ static int boolean_ok(fmi2Boolean v) { return v == fmi2True || v == fmi2False; }
                                      (unsigned)vr[k]);                                \
                 continue;                                                             \
             }                                                                         \
-            if (!settable(c, KIND[idx], NAME[idx], why, sizeof why)) {                \
+            if (!glue_settable(c, KIND[idx], NAME[idx], why, sizeof why)) {                \
                 status = tpsmc_error(c, "%s (value " VFMT " refused, %s stays " VFMT ")", \
                                      why, VCAST(value[k]), NAME[idx], VCAST(STORE[idx])); \
                 continue;                                                             \
@@ -583,7 +309,7 @@ static int boolean_ok(fmi2Boolean v) { return v == fmi2True || v == fmi2False; }
                 continue;                                                             \
             }                                                                         \
             STORE[idx] = value[k];                                                    \
-            after_set(c, KIND[idx]);                                                  \
+            glue_after_set(c, KIND[idx]);                                                  \
         }                                                                             \
         return status;                                                                \
     }
@@ -611,56 +337,25 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReferenc
 /* ------------------------------------------------------------------------ */
 /* FMU states                                                                */
 
-typedef struct {
-    unsigned int magic;
-    unsigned int version;
-    unsigned long long size;
-    char token[sizeof INSTANTIATION_TOKEN];
-} StateHeader;
-
 FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate)
 {
     ModelInstance *c = (ModelInstance *)comp;
-    ModelState *copy;
     CHECK_INSTANCE(c, "fmi2GetFMUstate");
-    if (FMUstate == NULL) {
-        return tpsmc_error(c, "fmi2GetFMUstate: FMUstate must not be NULL");
-    }
-    copy = (ModelState *)*FMUstate;
-    if (copy == NULL) {
-        copy = (ModelState *)allocate(c, sizeof(ModelState));
-        if (copy == NULL) {
-            return tpsmc_error(c, "fmi2GetFMUstate: out of memory");
-        }
-    }
-    memcpy(copy, &c->s, sizeof(ModelState));
-    *FMUstate = (fmi2FMUstate)copy;
-    return fmi2OK;
+    return glue_get_state(c, FMUstate, "fmi2GetFMUstate");
 }
 
 FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate)
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2SetFMUstate");
-    if (FMUstate == NULL) {
-        return tpsmc_error(c, "fmi2SetFMUstate: FMUstate must not be NULL");
-    }
-    memcpy(&c->s, FMUstate, sizeof(ModelState));
-    c->s.params_valid = 0;   /* re-check (and re-report) after a restore */
-    c->s.outputs_valid = 0;
-    return fmi2OK;
+    return glue_set_state(c, FMUstate, "fmi2SetFMUstate");
 }
 
 FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate)
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2FreeFMUstate");
-    if (FMUstate == NULL) {
-        return fmi2OK;
-    }
-    release(c, *FMUstate);
-    *FMUstate = NULL;
-    return fmi2OK;
+    return glue_free_state(c, FMUstate);
 }
 
 FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
@@ -672,7 +367,7 @@ FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUsta
     if (size == NULL) {
         return tpsmc_error(c, "fmi2SerializedFMUstateSize: size must not be NULL");
     }
-    *size = sizeof(StateHeader) + sizeof(ModelState);
+    *size = glue_serialized_size();
     return fmi2OK;
 }
 
@@ -680,25 +375,9 @@ FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FM
                                              fmi2Byte serializedState[], size_t size)
 {
     ModelInstance *c = (ModelInstance *)comp;
-    StateHeader header;
     CHECK_INSTANCE(c, "fmi2SerializeFMUstate");
-    if (FMUstate == NULL || serializedState == NULL) {
-        return tpsmc_error(c, "fmi2SerializeFMUstate: FMUstate and serializedState must not be "
-                           "NULL");
-    }
-    if (size < sizeof header + sizeof(ModelState)) {
-        return tpsmc_error(c, "fmi2SerializeFMUstate: buffer of %lu bytes is too small, %lu "
-                           "needed", (unsigned long)size,
-                           (unsigned long)(sizeof header + sizeof(ModelState)));
-    }
-    memset(&header, 0, sizeof header);
-    header.magic = STATE_MAGIC;
-    header.version = STATE_VERSION;
-    header.size = (unsigned long long)sizeof(ModelState);
-    memcpy(header.token, INSTANTIATION_TOKEN, sizeof INSTANTIATION_TOKEN);
-    memcpy(serializedState, &header, sizeof header);
-    memcpy(serializedState + sizeof header, FMUstate, sizeof(ModelState));
-    return fmi2OK;
+    return glue_serialize(c, FMUstate, (unsigned char *)serializedState, size,
+                          "fmi2SerializeFMUstate");
 }
 
 FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp,
@@ -706,35 +385,9 @@ FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp,
                                                fmi2FMUstate *FMUstate)
 {
     ModelInstance *c = (ModelInstance *)comp;
-    StateHeader header;
-    ModelState *copy;
     CHECK_INSTANCE(c, "fmi2DeSerializeFMUstate");
-    if (serializedState == NULL || FMUstate == NULL) {
-        return tpsmc_error(c, "fmi2DeSerializeFMUstate: serializedState and FMUstate must not "
-                           "be NULL");
-    }
-    if (size != sizeof header + sizeof(ModelState)) {
-        return tpsmc_error(c, "fmi2DeSerializeFMUstate: %lu bytes given, a state of this FMU "
-                           "has %lu", (unsigned long)size,
-                           (unsigned long)(sizeof header + sizeof(ModelState)));
-    }
-    memcpy(&header, serializedState, sizeof header);
-    if (header.magic != STATE_MAGIC || header.version != STATE_VERSION ||
-        header.size != (unsigned long long)sizeof(ModelState) ||
-        memcmp(header.token, INSTANTIATION_TOKEN, sizeof INSTANTIATION_TOKEN) != 0) {
-        return tpsmc_error(c, "fmi2DeSerializeFMUstate: the bytes are not a state of this FMU "
-                           "(%s, GUID %s)", MODEL_IDENTIFIER_STRING, INSTANTIATION_TOKEN);
-    }
-    copy = (ModelState *)*FMUstate;
-    if (copy == NULL) {
-        copy = (ModelState *)allocate(c, sizeof(ModelState));
-        if (copy == NULL) {
-            return tpsmc_error(c, "fmi2DeSerializeFMUstate: out of memory");
-        }
-    }
-    memcpy(copy, serializedState + sizeof header, sizeof(ModelState));
-    *FMUstate = (fmi2FMUstate)copy;
-    return fmi2OK;
+    return glue_deserialize(c, (const unsigned char *)serializedState, size, FMUstate,
+                            "fmi2DeSerializeFMUstate");
 }
 
 FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp,
@@ -798,59 +451,9 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicat
                                   fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
     ModelInstance *c = (ModelInstance *)comp;
-    ModelMemory saved;
-    fmi2Status status;
-    double t = currentCommunicationPoint;
-    double h = communicationStepSize;
-    double expected;
-    char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE];
     CHECK_INSTANCE(c, "fmi2DoStep");
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (c->s.phase != PHASE_STEP_COMPLETE) {
-        return tpsmc_step_error(c, t, h, "refused", "do_step before exit_initialization_mode "
-                                "(phase '%s')", phase_name(c->s.phase));
-    }
-    if (!(isfinite(h) && h > 0.0)) {
-        return tpsmc_step_error(c, t, h, "refused", "communication step size h = %s s is not "
-                                "allowed: it must be finite and > 0", tpsmc_fmt(a, h));
-    }
-    expected = c->s.time;
-    if (!(isfinite(t) && fabs(t - expected) <= TPSMC_TIME_RTOL * fmax(1.0, fabs(expected)))) {
-        return tpsmc_step_error(c, t, h, "refused", "communication point t = %s s does not "
-                                "continue the last step: expected t = %s s (%s)",
-                                tpsmc_fmt(a, t), tpsmc_fmt(b, expected),
-                                c->s.n_steps == 0 ? "the start time" : "the end of the last step");
-    }
-    if (c->s.stop_time_defined &&
-        t + h > c->s.stop_time + TPSMC_TIME_RTOL * fmax(1.0, fabs(c->s.stop_time))) {
-        return tpsmc_step_error(c, t, h, "refused", "the step ends past the stop time %s s of "
-                                "fmi2SetupExperiment", tpsmc_fmt(a, c->s.stop_time));
-    }
-    if (!parameters_ok(c)) {
-        return tpsmc_step_error(c, t, h, "refused", "cannot step while the parameters are "
-                                "invalid (%s)", c->param_error);
-    }
-    saved = c->s.mem; /* a failed step leaves the memory as it was */
-    status = model_do_step(c, t, h);
-    if (status > fmi2Warning) {
-        c->s.mem = saved;
-        return status;
-    }
-    c->s.n_steps++;
-    if (c->s.h_state == 0) {
-        c->s.h_fixed = h;
-        c->s.h_state = 1;
-    } else if (c->s.h_state == 1 && h != c->s.h_fixed) {
-        c->s.h_state = 2;
-    }
-    if (c->s.h_state == 2) {
-        c->s.time = t + h;
-    } else {
-        c->s.time = c->s.t_start + (double)c->s.n_steps * c->s.h_fixed;
-    }
-    c->s.h_last = h;
-    c->s.outputs_valid = 0;
-    return status;
+    return glue_do_step(c, currentCommunicationPoint, communicationStepSize);
 }
 
 FMI2_Export fmi2Status fmi2CancelStep(fmi2Component comp)
