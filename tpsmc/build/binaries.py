@@ -217,6 +217,12 @@ _ALLOWED_IMPORTS = {
 }
 
 
+#: Symbols the linker defines in every library of a format (not the FMU's own): the
+#: Mach-O header and DSO handle of a dylib (``__mh_dylib_header``, ``___dso_handle``).
+LINKER_SYMBOLS = {"elf": frozenset(), "pe": frozenset(),
+                  "macho": frozenset({"_mh_dylib_header", "__dso_handle"})}
+
+
 def allowed_import(fmt: str, name: str) -> bool:
     """Is ``name`` part of the C runtime of a platform of format ``fmt``?"""
     return bool(_ALLOWED_IMPORTS[fmt].match(name))
@@ -238,7 +244,8 @@ def check_binary(data, platform: str, fmi_version: int, *, header_dir=None) -> l
     if not info.shared:
         problems.append(f"{platform}: the binary is not a shared library")
     missing = sorted(fmi_function_names(fmi_version, header_dir) - info.exports)
-    extra = sorted(info.exports - fmi_function_names(fmi_version, header_dir, required=False))
+    extra = sorted(info.exports - fmi_function_names(fmi_version, header_dir, required=False)
+                   - LINKER_SYMBOLS[info.format])
     if missing:
         problems.append(f"{platform}: FMI {fmi_version}.0 functions not exported: {missing}")
     if extra:

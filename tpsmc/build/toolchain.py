@@ -95,13 +95,13 @@ CFLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-ffp-contr
 #: Linker flags of the host (GNU ld) build: a shared object that resolves every symbol
 #: against libc and libm.
 _HOST_LDFLAGS = ("-shared", "-Wl,-Bsymbolic", "-Wl,--no-undefined", "-Wl,--as-needed")
-#: Per target format, the linker flags of the zig builds.  ELF as the host; PE:
-#: no import library, no time stamp (reproducible); Mach-O: a dynamic library.
+#: Per target format, the linker flags of the zig builds: stripped (``-s``: no debug
+#: information, whose object paths and build ids would make the binary depend on the
+#: build folder), a shared library; ELF resolves every symbol like the host build.
 _CROSS_LDFLAGS = {
-    "elf": ("-shared", "-Wl,-Bsymbolic", "-Wl,--no-undefined", "-Wl,--as-needed",
-            "-Wl,--build-id=none"),
-    "pe": ("-shared", "-Wl,--no-insert-timestamp"),
-    "macho": ("-shared",),
+    "elf": ("-shared", "-s", "-Wl,-Bsymbolic", "-Wl,--no-undefined", "-Wl,--as-needed"),
+    "pe": ("-shared", "-s"),
+    "macho": ("-shared", "-s"),
 }
 
 
