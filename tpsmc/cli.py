@@ -421,7 +421,9 @@ def _info_fmu(path: Path, log=print) -> int:
     for key in ("description", "generationTool", "guid"):
         v = getattr(md, key, None)
         if v:
-            log(f"  {key}: {v}")
+            label = "instantiationToken" if key == "guid" and md.fmiVersion.startswith("3.") \
+                else key
+            log(f"  {label}: {v}")
     if md.defaultExperiment is not None:
         de = md.defaultExperiment
         log(f"  default experiment: start {de.startTime}, stop {de.stopTime}, step {de.stepSize}")
@@ -435,7 +437,9 @@ def _info_fmu(path: Path, log=print) -> int:
         for v in vs:
             start = "" if v.start is None else f" = {v.start}"
             unit = f" [{v.unit}]" if v.unit else ""
-            log(f"    {v.name}{start}{unit}  {v.type}, {v.variability}"
+            dims = getattr(v, "dimensions", None) or []
+            shape = ("[" + "x".join(str(d.start) for d in dims) + "]") if dims else ""
+            log(f"    {v.name}{shape}{start}{unit}  {v.type}, {v.variability}"
                 + (f"  {v.description}" if v.description else ""))
     return 0
 

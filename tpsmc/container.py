@@ -106,6 +106,14 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
 
     mds = {"controller": read_model_description(str(ctrl_path), validate=False),
            "plant": read_model_description(str(plant_path), validate=False)}
+    for part, md in mds.items():
+        if md.fmiVersion.startswith("3."):
+            raise ConfigurationError(
+                f"the {part} FMU {ctrl_path if part == 'controller' else plant_path} is an FMI "
+                f"3.0 FMU: the container export does not support FMI 3.0 components; it writes "
+                f"an FMI 2.0 container over FMPy's container FMU, whose FMI 2.0 container "
+                f"loads FMI 2.0 components (and whose FMI 3.0 variant is not tested here); use "
+                f"FMI 2.0 FMUs")
     comps = {"controller": Component(name="controller", filename=ctrl_path,
                                      modelDescription=mds["controller"]),
              "plant": Component(name="plant", filename=plant_path, modelDescription=mds["plant"])}

@@ -656,6 +656,13 @@ class CoSimulation:
                 key = p.resolve()
                 if key not in extracted:
                     md = read_model_description(str(p), validate=False)
+                    if md.fmiVersion.startswith("3."):
+                        raise ConfigurationError(
+                            f"FMU of instance {name!r} ({p}) is an FMI 3.0 FMU: FMI 3.0 is not "
+                            f"supported by this master, which drives FMI 2.0 co-simulation FMUs "
+                            f"through FMPy's FMU2Slave; build FMI 2.0 FMUs (the default) for "
+                            f"it, or run the FMI 3.0 units in an FMI 3.0 host (FMPy's "
+                            f"FMU3Slave, fmusim)")
                     if md.fmiVersion != "2.0" or md.coSimulation is None:
                         raise ConfigurationError(
                             f"FMU of instance {name!r} ({p}) must be an FMI 2.0 co-simulation FMU, "

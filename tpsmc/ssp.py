@@ -227,6 +227,11 @@ class _Checker:
             if not p.is_file():
                 raise ConfigurationError(f"FMU of component {comp!r} not found: {str(p)!r}")
             md = read_model_description(str(p), validate=False)
+            if md.fmiVersion.startswith("3."):
+                raise ConfigurationError(
+                    f"FMU of component {comp!r} ({p}) is an FMI 3.0 FMU: the SSP export does "
+                    f"not support FMI 3.0, because FMPy's SSP simulation (fmpy.ssp) "
+                    f"instantiates every FMU as FMI 1.0 or 2.0 (FMU2Slave); use FMI 2.0 FMUs")
             models[comp] = {v.name: v for v in md.modelVariables}
         self.models = models
         system = SystemVariables(models)
