@@ -54,7 +54,8 @@ def scenario_run(scenario_design):
 #
 # * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.build.pythonfmu);
 # * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.build.native);
-# * ``fmu_build``: parametrized over the build kind ("pythonfmu", "native"), an
+# * ``native3_fmus`` / ``native3_extracted``: the native build as FMI 3.0;
+# * ``fmu_build``: parametrized over the build kind ("pythonfmu", "native", "native3"), an
 #   ``fmu_cases.FMUBuild`` for the tests of the behaviour both builds share.  The
 #   native kind is skipped where no native FMU can be built (no C compiler).
 #
@@ -125,15 +126,37 @@ def native_extracted(tmp_path_factory, native_fmus):
     return _extractor(tmp_path_factory, native_fmus, "nunzip")
 
 
+@pytest.fixture(scope="session")
+def native3_fmus(tmp_path_factory, scenario_design):
+    """``native3_fmus(name) -> tpsmc.build.BuildResult``: the native FMI 3.0 FMUs of the
+    bundled scenario ``name`` (host platform), built once per session."""
+    from tpsmc.build.native import build_native
+
+    def build(scenario, out, design=None):
+        return build_native(scenario, out, design=design, fmi_version=3)
+
+    return _builder(tmp_path_factory, scenario_design, build, "native3")
+
+
+@pytest.fixture(scope="session")
+def native3_extracted(tmp_path_factory, native3_fmus):
+    """``native3_extracted(name)``: as ``extracted_fmus``, of ``native3_fmus(name)``."""
+    return _extractor(tmp_path_factory, native3_fmus, "n3unzip")
+
+
 @pytest.fixture(scope="session", params=[
     "pythonfmu",
     pytest.param("native", marks=pytest.mark.skipif(not native_available(),
                                                     reason=fmu_cases.NO_NATIVE)),
+    pytest.param("native3", marks=pytest.mark.skipif(not native_available(),
+                                                     reason=fmu_cases.NO_NATIVE)),
 ])
 def fmu_build(request):
-    """``fmu_cases.FMUBuild`` of the build kind ("pythonfmu", "native"): the session's
-    builds and unpacked FMUs of that kind, and what its refusals return."""
+    """``fmu_cases.FMUBuild`` of the build kind ("pythonfmu", "native" FMI 2.0,
+    "native3" FMI 3.0): the session's builds and unpacked FMUs of that kind, and what
+    its refusals return."""
     fixtures = {"pythonfmu": ("built_fmus", "extracted_fmus"),
-                "native": ("native_fmus", "native_extracted")}[request.param]
+                "native": ("native_fmus", "native_extracted"),
+                "native3": ("native3_fmus", "native3_extracted")}[request.param]
     return fmu_cases.FMUBuild(fmu_cases.BUILD_KINDS[request.param],
                               *map(request.getfixturevalue, fixtures))

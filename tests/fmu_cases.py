@@ -21,6 +21,7 @@ from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
 
 from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
 from tpsmc.build.native import build_native as build_native_fmus
+from tpsmc.fmi_md import fmi3_variables
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
 
@@ -93,6 +94,133 @@ class Instance:
         self.fmu.freeInstance()
 
 
+class Fmi3Adapter:
+    """FMPy's FMU3Slave behind the FMU2Slave methods the tests call, so that every test
+    written for the FMI 2.0 units runs on the FMI 3.0 ones unchanged.
+
+    Value references are the FMI 2.0 ones (the table rows); an array element is
+    set by setting its whole array (read, change the element, write back: FMI 3.0
+    has no element access), and read from its array.  ``setupExperiment`` keeps
+    the start and stop time for ``enterInitializationMode``, as FMI 3.0 takes them
+    there.
+    """
+
+    def __init__(self, slave, table):
+        self.slave = slave
+        self.vars = fmi3_variables(table)
+        self.element = {}  # FMI 2.0 vr -> (Fmi3Variable, offset)
+        for var in self.vars:
+            for k, row in enumerate(var.rows):
+                self.element[row.vr] = (var, k)
+        self.start = {var.vr: [r.start for r in var.rows] for var in self.vars}
+        self.experiment = (0.0, None)
+        self.phase = "instantiated"
+
+    def setupExperiment(self, startTime=0.0, stopTime=None, **_):
+        self.experiment = (startTime, stopTime)
+
+    def enterInitializationMode(self):
+        t0, stop = self.experiment
+        self.slave.enterInitializationMode(startTime=t0, stopTime=stop)
+        self.phase = "initialization"
+
+    def exitInitializationMode(self):
+        self.slave.exitInitializationMode()
+        self.phase = "step"
+
+    def _current(self, var):
+        if self.phase == "instantiated":  # no get in Instantiated (FMI 3.0)
+            return list(self.start[var.vr])
+        get = self.slave.getInt32 if var.type == "Int32" else self.slave.getFloat64
+        return list(get([var.vr], nValues=var.size))
+
+    def _set(self, vrs, values, setter, getter_type):
+        for vr, value in zip(vrs, values):
+            if vr not in self.element:  # an unknown reference goes to the FMU as it is
+                setter([vr], [value])
+                continue
+            var, k = self.element[vr]
+            vals = self._current(var) if var.dims else [value]
+            vals[k] = value
+            setter([var.vr], vals)
+
+    def setReal(self, vrs, values):
+        self._set(vrs, values, self.slave.setFloat64, "Float64")
+
+    def setInteger(self, vrs, values):
+        self._set(vrs, values, self.slave.setInt32, "Int32")
+
+    def _get(self, vrs, getter):
+        out = []
+        for vr in vrs:
+            var, k = self.element[vr]
+            out.append(getter([var.vr], nValues=var.size)[k])
+        return out
+
+    def getReal(self, vrs):
+        return self._get(vrs, self.slave.getFloat64)
+
+    def getInteger(self, vrs):
+        return self._get(vrs, self.slave.getInt32)
+
+    def doStep(self, t, h):
+        self.slave.doStep(t, h)
+
+    def reset(self):
+        self.slave.reset()
+        self.phase = "instantiated"
+        self.experiment = (0.0, None)
+
+    def getFMUstate(self):
+        return self.slave.getFMUState()
+
+    def setFMUstate(self, state):
+        self.slave.setFMUState(state)
+
+    def freeFMUstate(self, state):
+        self.slave.freeFMUState(state)
+
+    def serializeFMUstate(self, state):
+        return self.slave.serializeFMUState(state)
+
+    def deSerializeFMUstate(self, blob):
+        return self.slave.deserializeFMUState(blob)
+
+    def terminate(self):
+        self.slave.terminate()
+        self.phase = "terminated"
+
+    def freeInstance(self):
+        self.slave.freeInstance()
+
+
+class Instance3(Instance):
+    """An FMI 3.0 instance (FMU3Slave) with the interface of :class:`Instance`: the
+    names and value references of the FMI 2.0 table rows (``x[1]``, ``K[1,2]``)."""
+
+    def __init__(self, unpacked, name, table):
+        from fmpy.fmi3 import FMU3Slave
+        udir, md = unpacked
+        self.md = md
+        self.vars = {v.name: _Row(v.vr, v.type) for v in table}
+        self.log = []
+        slave = FMU3Slave(guid=md.guid, unzipDirectory=udir,
+                          modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        slave.instantiate(loggingOn=True, logMessage=self._logger3)
+        self.fmu = Fmi3Adapter(slave, table)
+
+    def _logger3(self, env, status, category, message):
+        self.log.append((status, (category or b"").decode(), message.decode()))
+
+
+@dataclass(frozen=True)
+class _Row:
+    """What the tests read off a model variable: its (FMI 2.0) value reference, type."""
+
+    valueReference: int
+    type: str
+
+
 def status_of(fn, *args):
     """The FMI status of a call through fmpy (0 when it did not raise)."""
     try:
@@ -100,6 +228,15 @@ def status_of(fn, *args):
     except FMICallException as exc:
         return exc.status
     return 0
+
+
+def make_instance(build, extracted, part, label):
+    """An uninitialized :class:`Instance` (FMI 2.0) or :class:`Instance3` (FMI 3.0) of the
+    ``part`` of a build (``BuildResult``) and its unpacked FMUs."""
+    if build.fmi_version == 3:
+        table = build.controller_table if part == "controller" else build.plant_table
+        return Instance3(extracted[part], label, table)
+    return Instance(extracted[part], label)
 
 
 def open_pair(extracted, name, cstart=None, pstart=None, tag="", prefix=""):
@@ -206,6 +343,13 @@ class BuildKind:
     """``builder(scenario, out_dir, design=None) -> BuildResult``."""
     cli_flag: str
     """The option of ``python -m tpsmc.build`` that selects this build."""
+    fmi_version: int = 2
+    cli_extra: tuple = ()
+    """More options of ``python -m tpsmc.build`` for this build."""
+
+    @property
+    def native(self) -> bool:
+        return self.name.startswith("native")
 
 
 BUILD_KINDS = {
@@ -215,6 +359,11 @@ BUILD_KINDS = {
     "native": BuildKind("native", refused_step=ERROR, refused_setter=ERROR,
                         invalid_at_init=ERROR, outputs_when_invalid="error",
                         instance_prefix="n", builder=build_native_fmus, cli_flag="--native"),
+    "native3": BuildKind("native3", refused_step=ERROR, refused_setter=ERROR,
+                         invalid_at_init=ERROR, outputs_when_invalid="error",
+                         instance_prefix="n3", builder=lambda sc, out, design=None:
+                         build_native_fmus(sc, out, design=design, fmi_version=3),
+                         cli_flag="--native", fmi_version=3, cli_extra=("--fmi-version", "3")),
 }
 
 
@@ -236,11 +385,13 @@ class FMUBuild:
         return self.uninitialized(scenario, part, label).init(start)
 
     def uninitialized(self, scenario, part, label):
-        return Instance(self.extracted(scenario)[part], self.kind.instance_prefix + label)
+        return make_instance(self.fmus(scenario), self.extracted(scenario), part,
+                             self.kind.instance_prefix + label)
 
     def open_pair(self, scenario, cstart=None, pstart=None, tag=""):
-        return open_pair(self.extracted, scenario, cstart, pstart, tag=tag,
-                         prefix=self.kind.instance_prefix)
+        c = self.uninitialized(scenario, "controller", f"ctrl{tag}").init(cstart)
+        p = self.uninitialized(scenario, "plant", f"plant{tag}").init(pstart)
+        return c, p
 
     def assert_outputs_refused(self, inst, names):
         """The outputs ``names`` cannot be had: NaN (PythonFMU) or fmi2Error (native)."""

@@ -90,7 +90,8 @@ def test_model_description_follows_the_variable_tables(built_fmus, extracted_fmu
 # per build: the scenario rebuilt, and a start-value change that must change the
 # controller's GUID (and not the plant's)
 REBUILDS = {"pythonfmu": ("fig12", {"controller.kbar": 2.5}),
-            "native": ("fig34", {"controller.psi": 0.01})}
+            "native": ("fig34", {"controller.psi": 0.01}),
+            "native3": ("fig34", {"controller.psi": 0.01})}
 
 
 def guid_hash_inputs(kind, files, guid):
@@ -98,8 +99,9 @@ def guid_hash_inputs(kind, files, guid):
     written with an empty GUID -- the PythonFMU build hashes all its other files, the
     native build its sources (its binary embeds the GUID, so it is made from them)."""
     md = files["modelDescription.xml"].decode()
-    assert f'guid="{guid}"' in md
-    blank = md.replace(f'guid="{guid}"', 'guid=""').encode()
+    attr = "instantiationToken" if kind == "native3" else "guid"
+    assert f'{attr}="{guid}"' in md
+    blank = md.replace(f'{attr}="{guid}"', f'{attr}=""').encode()
     if kind == "pythonfmu":
         return blank, {k: v for k, v in files.items() if k != "modelDescription.xml"}
     assert blank == files["modelDescription.xml"].replace(guid.encode(), b"")
@@ -111,7 +113,7 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
                                                                 tmp_path, capsys):
     name, change = REBUILDS[fmu_build.name]
     first = fmu_build.fmus(name)
-    assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag,
+    assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag, *fmu_build.kind.cli_extra,
                         "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
     for path in (first.controller_fmu, first.plant_fmu, first.design_json):
@@ -125,13 +127,13 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
                       (first.plant_fmu, first.plant_guid)):
         files = read_fmu(fmu)
         assert content_guid(*guid_hash_inputs(fmu_build.name, files, guid)) == guid, fmu.name
-        if fmu_build.name == "native":
+        if fmu_build.kind.native:
             assert guid.encode() in files["sources/model_config.h"]
     # a different start value gives a different GUID
     sc = load_scenario(name).with_overrides(change)
     other = fmu_build.kind.builder(sc, tmp_path / "other", design=scenario_design(name))
     assert other.controller_guid != first.controller_guid
-    if fmu_build.name == "native":
+    if fmu_build.kind.native:
         assert other.runtime == first.runtime == "native"
     if other.runtime == first.runtime:  # (PythonFMU: unless a source file changed in between)
         assert other.plant_guid == first.plant_guid
@@ -457,12 +459,15 @@ def test_invalid_tunable_values_mid_run_and_recovery(fmu_build):
     vr = c.vars["C[1]"].valueReference
     assert status_of(c.fmu.setReal, [vr], [9.0]) == kind.refused_setter
     assert c.get(["C[1]"]) == [5.0]
-    assert "C[1] is a fixed parameter" in c.errors()[-1]
+    # FMI 3.0 sets the array C as a whole: the refusal names the array
+    fixed = "C is a fixed parameter" if kind.fmi_version == 3 else "C[1] is a fixed parameter"
+    assert fixed in c.errors()[-1]
     assert status_of(c.fmu.setReal, [c.vars["u"].valueReference], [1.0]) == kind.refused_setter
     assert "u is an output and cannot be set" in c.errors()[-1]
-    if fmu_build.name == "native":
+    if kind.native:
         assert status_of(c.fmu.setReal, [999], [1.0]) == ERROR
-        assert "unknown Real value reference 999" in c.errors()[-1]
+        label = "Float64" if kind.fmi_version == 3 else "Real"
+        assert f"unknown {label} value reference 999" in c.errors()[-1]
     c.close()
     p.close()
 
@@ -494,13 +499,15 @@ def test_bad_communication_points_and_step_sizes(fmu_build):
     q.fmu.enterInitializationMode()
     q.fmu.exitInitializationMode()
     assert q.step(0.0, h) == 0 and q.step(h, h) == 0
-    if fmu_build.name == "native":
+    if fmu_build.kind.native:
         assert q.step(2 * h, h) == ERROR and "past the stop time" in q.errors()[-1]
     q.close()
 
 
 # what a step that makes the plant state non-finite reports, besides the kept state
 DIVERGED = {"pythonfmu": ["failed, the plant diverged"],
+            "native3": ["plant state became non-finite",
+                        "the plant state is kept at [0.0, 0.0, -0.35]"],
             "native": ["plant state became non-finite",
                        "the plant state is kept at [0.0, 0.0, -0.35]"]}
 
