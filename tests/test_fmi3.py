@@ -445,3 +445,25 @@ def test_windows_binary_runs_under_wine_as_on_linux(all_platforms, tmp_path_fact
     assert got.shape == want.shape == (n + 1, len(COLS))
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     print(f"wine: {n} steps, max |windows - linux| = {np.abs(got - want).max():.3g}")
+
+
+FMUSIM = Path("/work/fmusim-bin/fmusim")
+
+
+def test_fmusim_runs_the_fmi3_plant_as_the_fmi2_one(native3_fmus, native_fmus, tmp_path):
+    """fmusim (an independent, strict FMI 2.0/3.0 host): the same plant rows from both."""
+    exe = shutil.which("fmusim") or (str(FMUSIM) if FMUSIM.is_file() else None)
+    if exe is None:
+        pytest.skip("fmusim is not installed (shared/tools/fmusim/build.sh)")
+    rows = {}
+    for version, res in ((2, native_fmus("fig34")), (3, native3_fmus("fig34"))):
+        out = tmp_path / f"plant{version}.csv"
+        proc = subprocess.run([exe, "--interface-type", "cs", "--stop-time", "1",
+                               "--output-interval", "1e-3", "--start-value", "u", "0.5",
+                               "--output-file", str(out), "--log-level", "warning",
+                               str(res.plant_fmu)], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        lines = out.read_text().strip().splitlines()[1:]
+        rows[version] = np.array([[float(x) for x in re.split(r"[, ]", ln)] for ln in lines])
+    assert rows[3].shape == rows[2].shape == (1001, 5)
+    np.testing.assert_allclose(rows[3], rows[2], rtol=0, atol=1e-12)
