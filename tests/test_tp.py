@@ -23,6 +23,7 @@ import timeit
 import numpy as np
 import pytest
 
+import tpsmc.lp as lp
 import tpsmc.tp as tp
 from tpsmc.errors import DimensionError, DomainError, ModelError, TPSMCError
 from tpsmc.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform, make_grid,
@@ -386,7 +387,7 @@ def test_cno_on_a_dense_grid():
 
 
 def test_own_lp_solver_matches_highs():
-    """The dense simplex (tp._vertex_lp) returns HiGHS's optimum when it is unique and
+    """The dense simplex (lp._vertex_lp) returns HiGHS's optimum when it is unique and
     declines (None) when it is not."""
     from scipy.optimize import linprog
 
@@ -399,38 +400,38 @@ def test_own_lp_solver_matches_highs():
         b = np.concatenate([b, np.full(2 * n, 3.0)])
         c = rng.normal(size=n)
         ref = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method="highs")
-        r = tp._vertex_lp(c, A, b, np.zeros(n))
+        r = lp._vertex_lp(c, A, b, np.zeros(n))
         assert r is not None
         np.testing.assert_allclose(r[0], ref.x, atol=1e-10)
         # warm starts: the optimum itself, and the previous optimum after a row is added
-        np.testing.assert_array_equal(tp._vertex_lp(c, A, b, np.zeros(n), basis=r[1])[0],
+        np.testing.assert_array_equal(lp._vertex_lp(c, A, b, np.zeros(n), basis=r[1])[0],
                                       r[0])
         cut = np.concatenate([c, [0.5 * float(c @ r[0])]])
         A2, b2 = np.vstack([A, cut[:n]]), np.concatenate([b, cut[n:]])
         ref2 = linprog(-c, A_ub=A2, b_ub=b2, bounds=(None, None), method="highs")
-        r2 = tp._vertex_lp(c, A2, b2, np.zeros(n), basis=r[1])
+        r2 = lp._vertex_lp(c, A2, b2, np.zeros(n), basis=r[1])
         if r2 is not None:       # the new optimum can be a tie along the cut
             np.testing.assert_allclose(r2[0], ref2.x, atol=1e-10)
     # a tie: the objective is the normal of a face of the square
     sq = np.vstack([np.eye(2), -np.eye(2)])
-    assert tp._vertex_lp(np.array([1.0, 0.0]), sq, np.ones(4), np.zeros(2)) is None
-    assert tp._vertex_lp(np.array([1.0, 0.5]), sq, np.ones(4), np.zeros(2)) is not None
+    assert lp._vertex_lp(np.array([1.0, 0.0]), sq, np.ones(4), np.zeros(2)) is None
+    assert lp._vertex_lp(np.array([1.0, 0.5]), sq, np.ones(4), np.zeros(2)) is not None
 
 
 @pytest.mark.parametrize("name", ["tora", "wing"])
 def test_cno_own_lp_solver_gives_the_highs_hull(name, monkeypatch):
-    """The sum-of-peaks LPs run on tp._vertex_lp (no linprog call on these grids); the
+    """The sum-of-peaks LPs run on lp._vertex_lp (no linprog call on these grids); the
     hull is the one of HiGHS alone, to round-off."""
     c = CASES[name]
     for grid in (c["grid"], 25, 60, 129):
         U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], grid)).U[0]
         calls = []
-        real = tp._LP._linprog
-        monkeypatch.setattr(tp._LP, "_linprog",
+        real = lp._LP._linprog
+        monkeypatch.setattr(lp._LP, "_linprog",
                             staticmethod(lambda *a: calls.append(1) or real(*a)))
         W, T = hull_transform(U, "cno")
         assert not calls
-        monkeypatch.setattr(tp._LP, "_sum_vertex", lambda self, targets: None)
+        monkeypatch.setattr(lp._LP, "_sum_vertex", lambda self, targets: None)
         W_h, T_h = hull_transform(U, "cno")
         monkeypatch.undo()
         np.testing.assert_allclose(W, W_h, rtol=0, atol=1e-12)
@@ -592,6 +593,30 @@ def test_to_dict_round_trip_is_exact(name):
     with pytest.raises(TPSMCError, match=r"no lpv .*tp_error\(lpv, model\)"):
         r.error()
     assert tp_error(CASES[name]["lpv"], r, 50) == m.error(50)
+
+
+def test_runtime_module_runs_with_numpy_alone():
+    """tpsmc.tp_model (bundled in the controller FMU instead of tpsmc.tp) needs no scipy
+    and does not import the transformation: a model read from its dict gives the same
+    weights in a process where scipy cannot be imported."""
+    import subprocess
+    import sys
+
+    m = model_of("tora")
+    p = [0.1, -0.2]
+    code = (
+        "import sys, json\n"
+        "sys.modules['scipy'] = None\n"            # any scipy import fails
+        "from tpsmc.tp_model import TPModel\n"
+        "m = TPModel.from_dict(json.loads(sys.stdin.read()))\n"
+        f"print(json.dumps(m.vertex_weights({p!r}).tolist()))\n"
+        "assert 'tpsmc.tp' not in sys.modules and 'tpsmc.lp' not in sys.modules\n")
+    out = subprocess.run([sys.executable, "-c", code], input=json.dumps(m.to_dict()),
+                         capture_output=True, text=True, check=True).stdout
+    assert json.loads(out) == m.vertex_weights(p).tolist()
+    from tpsmc.build import RUNTIME_MODULES
+    assert "tp_model" in RUNTIME_MODULES and "tp" not in RUNTIME_MODULES
+    assert TPModel is __import__("tpsmc.tp_model", fromlist=["TPModel"]).TPModel
 
 
 def test_from_dict_rejects_bad_input():

@@ -5,7 +5,7 @@ Integral-Sliding Mode Controller: Equivalent Control Method", The Scientific
 World Journal 2013, 726963.
 
 The package import is light on purpose (numpy only): the controller and plant
-FMUs bundle the runtime modules (:mod:`tpsmc.tp`, :mod:`tpsmc.control`,
+FMUs bundle the runtime modules (:mod:`tpsmc.tp_model`, :mod:`tpsmc.control`,
 :mod:`tpsmc.integrate`) and run where only numpy is installed.  The design
 modules (:mod:`tpsmc.pdc` needs cvxpy) are imported on use.
 """

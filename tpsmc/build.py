@@ -65,7 +65,7 @@ __all__ = [
 ]
 
 #: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
-RUNTIME_MODULES = ("errors", "control", "tp", "integrate", "reference", "fmu_variables",
+RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "fmu_variables",
                    "fmu_runtime")
 #: Default output root: ``<DEFAULT_OUT>/<scenario>/``.
 DEFAULT_OUT = Path("build") / "fmus"

@@ -56,7 +56,7 @@ from .errors import TPSMCError
 from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
 from .reference import HarmonicReference
-from .tp import TPModel
+from .tp_model import TPModel
 
 __all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
            "STATE_VERSION"]
