@@ -19,7 +19,8 @@ pytest.importorskip("cvxpy")
 
 import tpsmc.pdc as pdc  # noqa: E402
 from tpsmc.errors import DimensionError, DomainError, InfeasibleDesignError  # noqa: E402
-from tpsmc.pdc import PDCDesign, design_pdc, overlapping_pairs, verify_pdc  # noqa: E402
+from tpsmc.pdc import (PDCDesign, design_pdc, max_decay_rate, overlapping_pairs,  # noqa: E402
+                       verify_pdc)
 
 B0 = np.array([[0.0], [0.0], [3.0]])
 
@@ -502,6 +503,75 @@ def test_tp_transform_model():
 
 
 # --------------------------------------------------------------------------
+# the largest feasible decay rate (the design figure)
+
+
+def _design_sup(a, b, gamma, phi):
+    """Supremum of the alpha design_pdc accepts for one scalar vertex x' = a x + b u
+    (b > 0) under ||u|| <= gamma for |x(0)| <= phi.
+
+    The LMIs on the normalized scale: X >= 1 + eps, eta <= (gamma/phi)^2 (1 - eps),
+    M^2 <= eta X and 2 (a + rate) X - 2 b M <= 0, so (a + rate)^2 X <= b^2 eta:
+    rate <= b (gamma/phi) sqrt((1 - eps)/(1 + eps)) - a, with rate = 1.01 alpha + 1e-3.
+    """
+    eps = pdc.INPUT_MARGIN_REL
+    rate = b * gamma / phi * np.sqrt((1 - eps) / (1 + eps)) - a
+    return (rate - pdc.DECAY_MARGIN_ABS) / (1 + pdc.DECAY_MARGIN_REL)
+
+
+@pytest.mark.parametrize("a, b, gamma, phi", [(1.0, 1.0, 2.0, 1.0), (-0.5, 2.0, 0.3, 0.5)])
+def test_max_decay_rate_scalar_input_limit_is_analytic(a, b, gamma, phi):
+    r = max_decay_rate([([[a]], [[b]])], gamma=gamma, phi=phi, tol=1e-3)
+    sup = _design_sup(a, b, gamma, phi)
+    lo, hi = r.bracket
+    assert r.rate == lo and r.limit == "input" and r.feasible
+    assert lo <= sup + 1e-9 and hi >= sup - 1e-6 and hi - lo <= 1e-3 * max(1.0, lo)
+    assert (r.gamma, r.phi, r.damping, r.n_vertices, r.n_pairs) == (gamma, phi, None, 1, 0)
+    # one solve at 0, the doublings, the halvings and one to tell decay from input
+    assert r.n_solves >= 3 + int(np.log2(max(1.0, sup) / 1e-3))
+    json.dumps(r.to_dict(), allow_nan=False)
+
+
+def test_max_decay_rate_bracket_is_what_design_pdc_does():
+    """Paper vertices, Figs 3-6 constraints and a damping floor: design_pdc accepts the
+    reported rate and refuses the upper end for the reported reason."""
+    kw = dict(gamma=5.0, phi=0.5, damping=0.6)
+    r = max_decay_rate(paper_vertices(), tol=2e-2, solver="CLARABEL", **kw)
+    lo, hi = r.bracket
+    d = design_pdc(paper_vertices(), alpha=lo, solver="CLARABEL", **kw)
+    assert d.certified_rate >= lo and r.limit in ("input", "damping")
+    with pytest.raises(InfeasibleDesignError) as exc:
+        design_pdc(paper_vertices(), alpha=hi, solver="CLARABEL", **kw)
+    assert exc.value.family == r.limit
+    assert lo >= 1.0                          # the paper designs at alpha = 1 under these
+    assert hi - lo <= 2e-2 * max(1.0, lo)
+
+
+def test_max_decay_rate_infeasible_and_unbounded():
+    # opposite input signs: the pair LMI fails at alpha = 0 already
+    r = max_decay_rate([([[1.0]], [[1.0]]), ([[1.0]], [[-1.0]])])
+    assert r.rate is None and not r.feasible and r.bracket == (None, 0.0)
+    assert r.limit == "decay" and r.n_solves == 1 and r.n_pairs == 1
+    assert r.to_dict()["rate"] is None
+    # common B, controllable: any rate is reachable without an input constraint
+    r = max_decay_rate(paper_vertices(), alpha_max=8.0)
+    assert (r.rate, r.bracket, r.limit, r.n_solves) == (8.0, (8.0, None), "alpha_max", 5)
+    design_pdc(paper_vertices(), alpha=8.0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(tol=0.0), r"tol must be finite and > 0; got 0.0"),
+    (dict(start=-1.0), r"start must be finite and > 0; got -1.0"),
+    (dict(start=2.0, alpha_max=1.0), r"alpha_max must be >= start = 2.0; got 1.0"),
+    (dict(gamma=1.0), r"needs both gamma and phi; gamma was given but phi is None"),
+    (dict(damping=1.5), r"damping must be a real number in the open interval"),
+])
+def test_max_decay_rate_validation(kwargs, match):
+    with pytest.raises(DomainError, match=match):
+        max_decay_rate(paper_vertices(), **kwargs)
+
+
+# --------------------------------------------------------------------------
 # result object
 
 
@@ -621,3 +691,9 @@ def test_verify_pdc_validation():
         verify_pdc(A, B, d.K, d.X[:2, :2], alpha=1.0)
     with pytest.raises(DomainError, match=r"give both gamma and phi or neither"):
         verify_pdc(A, B, d.K, d.X, alpha=1.0, gamma=5.0)
+
+
+def test_module_doctests():
+    import doctest
+
+    assert doctest.testmod(pdc).failed == 0

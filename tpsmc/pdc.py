@@ -147,7 +147,8 @@ import numpy as np
 from .errors import DimensionError, DomainError, InfeasibleDesignError
 
 __all__ = [
-    "PDCDesign", "design_pdc", "overlapping_pairs", "verify_pdc",
+    "PDCDesign", "DecayRateResult", "design_pdc", "max_decay_rate", "overlapping_pairs",
+    "verify_pdc", "ALPHA_MAX",
     "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS", "INPUT_MARGIN_REL", "DAMPING_MARGIN_REL",
     "VERIFY_RTOL",
     "OVERLAP_TOL", "DEFAULT_SOLVERS", "SCS_SETTINGS",
@@ -946,49 +947,257 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
     >>> d.K.shape, d.margins["decay_vertex"] > 0
     ((2, 1, 3), True)
     """
-    A, B, U = _vertices(model_or_vertices)
-    r = A.shape[0]
+    _vertices(model_or_vertices)           # argument errors in the documented order
     alpha = _check_scalar("alpha", alpha, positive=False)
-    if (gamma is None) != (phi is None):
-        given, missing = ("gamma", "phi") if phi is None else ("phi", "gamma")
-        raise DomainError(
-            f"the input constraint needs both gamma and phi; {given} was given but {missing} "
-            f"is None (give both, or neither for the decay-rate design only)")
-    if gamma is not None:
-        gamma = _check_scalar("gamma", gamma, positive=True)
-        phi = _check_scalar("phi", phi, positive=True)
-    damping = _check_damping(damping)
-    pair_list = _resolve_pairs(pairs, r, U)
-    solvers = _resolve_solvers(solver)
-    sector = None
-    if damping is not None:
-        theta_d = (1.0 - DAMPING_MARGIN_REL) * math.acos(damping)
-        sector = (math.sin(theta_d), math.cos(theta_d))
-
-    delta = DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS
-    rate = alpha + delta
-    has_input = gamma is not None
-    ratio2 = (gamma / phi) ** 2 if has_input else None
-    scale = phi ** 2 if has_input else 1.0
-
-    def check(K, X):
-        return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pair_list,
-                          damping=damping)[2]
-
-    sol, log = _attempt(A, B, rate, pair_list, ratio2, scale, "sum", solvers, check, sector)
+    prob = _Problem(model_or_vertices, gamma=gamma, phi=phi, solver=solver, pairs=pairs,
+                    damping=damping)
+    sol, log = prob.attempt(alpha)
     if sol is None:
-        _diagnose(A, B, alpha, gamma, phi, rate, pair_list, solvers, log, damping, sector)
+        prob.diagnose(alpha, log)
+    return prob.design(alpha, sol)
 
-    K, X = sol["K"], sol["X"]
-    margins, details, _ = verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi,
-                                     pairs=pair_list, damping=damping)
-    return PDCDesign(
-        K=K, X=X, M=K @ X, alpha=alpha, gamma=gamma, phi=phi, solver=sol["solver"],
-        status=sol["status"], objective=sol["value"], margins=margins, pairs=pair_list,
-        details=tuple(details), damping=damping, design_rate=rate,
-        certified_rate=_certified_rate(A, B, K, X, pair_list),
-        input_gain_bound=_input_gain_bound(K, X), solve_time=sol["time"],
-        solver_time=sol["solver_time"])
+
+#: Largest decay rate :func:`max_decay_rate` tries by default (1/s).
+ALPHA_MAX = 1e4
+
+
+@dataclass(frozen=True)
+class DecayRateResult:
+    """The largest decay rate for which :func:`design_pdc` finds verified gains.
+
+    Attributes
+    ----------
+    rate : float or None
+        The largest ``alpha`` found feasible (the lower end of ``bracket``);
+        None when even ``alpha = 0`` has no verified design.
+    bracket : tuple of (float or None, float or None)
+        ``(feasible, infeasible)``: ``design_pdc`` succeeds at the first and fails
+        at the second.  The first is None when ``alpha = 0`` fails; the second is
+        None when ``alpha_max`` itself is feasible (the search stopped there).
+    n_solves : int
+        SDP solves, the ones that identify ``limit`` included.
+    limit : str
+        What stops a higher rate: ``"decay"`` (the decay-rate LMIs of Theorem 2,
+        with one common X), ``"input"`` (the input constraint of Theorem 3 with
+        ``gamma``, ``phi``), ``"damping"`` (the pole region), or ``"alpha_max"``
+        (nothing up to ``alpha_max``).
+    gamma, phi, damping : float or None
+        The constraints the rate was found under.
+    n_vertices, n_pairs : int
+        Vertex systems and vertex pairs of the LMIs.
+    tol : float
+        The bisection's tolerance (see :func:`max_decay_rate`).
+    """
+
+    rate: float | None
+    bracket: tuple
+    n_solves: int
+    limit: str
+    gamma: float | None = None
+    phi: float | None = None
+    damping: float | None = None
+    n_vertices: int = 0
+    n_pairs: int = 0
+    tol: float = math.nan
+
+    @property
+    def feasible(self) -> bool:
+        """A design exists at ``alpha = 0`` (``rate`` is not None)."""
+        return self.rate is not None
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (floats, None, lists)."""
+        return {"rate": self.rate, "bracket": list(self.bracket), "n_solves": self.n_solves,
+                "limit": self.limit, "gamma": self.gamma, "phi": self.phi,
+                "damping": self.damping, "n_vertices": self.n_vertices,
+                "n_pairs": self.n_pairs, "tol": self.tol}
+
+
+def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pairs="overlap",
+                   solver=None, tol: float = 1e-3, start: float = 1.0,
+                   alpha_max: float = ALPHA_MAX) -> DecayRateResult:
+    """Largest decay rate ``alpha`` for which :func:`design_pdc` finds verified gains.
+
+    The design figure of a TP model (of its hull): how fast the PDC loop can be
+    guaranteed to converge, under the same LMIs, margins, objective, solvers and
+    verification as :func:`design_pdc`, so a rate reported here is one
+    ``design_pdc(..., alpha=rate)`` accepts.
+
+    Parameters
+    ----------
+    model_or_vertices : TPModel, sequence of (A_i, B_i), or tuple (A, B)
+        As for :func:`design_pdc`: ``A_i (n, n)``, ``B_i (n, m)``, or stacked
+        ``A (r, n, n)``, ``B (r, n, m)``.
+    gamma, phi : float, optional
+        Input constraint of Theorem 3 (both or neither).
+    damping : float, optional
+        Damping-ratio floor in (0, 1) (the pole region of :func:`design_pdc`).
+    pairs : {"overlap", "all"} or sequence of (int, int)
+        As for :func:`design_pdc`.
+    solver : str, optional
+        As for :func:`design_pdc`.
+    tol : float
+        Bisection tolerance, > 0: the search stops when ``hi - lo <= tol *
+        max(1, lo)`` (absolute below 1, relative above).
+    start : float
+        First upper trial, > 0; doubled while feasible.
+    alpha_max : float
+        Largest rate tried (>= ``start``): a model feasible there reports
+        ``limit = "alpha_max"``.
+
+    Returns
+    -------
+    DecayRateResult
+        ``rate``, ``bracket``, ``n_solves`` and the limiting family ``limit``.
+
+    Notes
+    -----
+    Feasibility is monotone in ``alpha`` (a design at ``alpha`` satisfies the
+    LMIs of every smaller rate), so bisection applies: ``alpha = 0`` first, then
+    ``start, 2 start, ...`` until one fails (or ``alpha_max``), then halving the
+    bracket.  At the infeasible end the subsets of :func:`design_pdc`'s
+    diagnosis (decay only; decay and damping) tell which family limits.  About
+    ``log2(range / tol) + 3`` solves; each is one ``design_pdc`` attempt.
+
+    Examples
+    --------
+    One scalar vertex ``x' = a x + b u`` under ``||u|| <= gamma`` for ``|x(0)| <=
+    phi`` reaches at most ``b gamma / phi - a`` (less the design margins):
+
+    >>> r = max_decay_rate([([[1.0]], [[1.0]])], gamma=2.0, phi=1.0)
+    >>> r.limit, round(r.rate, 2)
+    ('input', 0.99)
+    """
+    _vertices(model_or_vertices)
+    tol = _check_scalar("tol", tol, positive=True)
+    start = _check_scalar("start", start, positive=True)
+    alpha_max = _check_scalar("alpha_max", alpha_max, positive=True)
+    if alpha_max < start:
+        raise DomainError(f"alpha_max must be >= start = {start!r}; got {alpha_max!r}")
+    prob = _Problem(model_or_vertices, gamma=gamma, phi=phi, solver=solver, pairs=pairs,
+                    damping=damping)
+    n = 0
+
+    def ok(alpha):
+        nonlocal n
+        n += 1
+        return prob.attempt(alpha)[0] is not None
+
+    def result(rate, bracket, limit):
+        return DecayRateResult(rate=rate, bracket=bracket, n_solves=n, limit=limit,
+                               gamma=prob.gamma, phi=prob.phi, damping=prob.damping,
+                               n_vertices=int(prob.A.shape[0]), n_pairs=len(prob.pairs),
+                               tol=tol)
+
+    if not ok(0.0):
+        fam, k = prob.limiting_family(0.0)
+        n += k
+        return result(None, (None, 0.0), fam)
+    lo, hi = 0.0, start
+    while ok(hi):
+        if hi >= alpha_max:
+            return result(hi, (hi, None), "alpha_max")
+        lo, hi = hi, min(2.0 * hi, alpha_max)
+    while hi - lo > tol * max(1.0, lo):
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    fam, k = prob.limiting_family(hi)
+    n += k
+    return result(lo, (lo, hi), fam)
+
+
+class _Problem:
+    """The checked inputs of one design (vertices, pairs, input constraint, damping,
+    solvers): :meth:`attempt` solves the SDP of :func:`design_pdc` at one ``alpha``.
+
+    :func:`design_pdc` and :func:`max_decay_rate` both go through it, so the decay
+    rate reported by the search is the one ``design_pdc`` accepts.
+    """
+
+    def __init__(self, model_or_vertices, *, gamma, phi, solver, pairs, damping):
+        A, B, U = _vertices(model_or_vertices)
+        if (gamma is None) != (phi is None):
+            given, missing = ("gamma", "phi") if phi is None else ("phi", "gamma")
+            raise DomainError(
+                f"the input constraint needs both gamma and phi; {given} was given but "
+                f"{missing} is None (give both, or neither for the decay-rate design only)")
+        if gamma is not None:
+            gamma = _check_scalar("gamma", gamma, positive=True)
+            phi = _check_scalar("phi", phi, positive=True)
+        self.A, self.B = A, B
+        self.gamma, self.phi = gamma, phi
+        self.damping = _check_damping(damping)
+        self.pairs = _resolve_pairs(pairs, A.shape[0], U)
+        self.solvers = _resolve_solvers(solver)
+        self.sector = None
+        if self.damping is not None:
+            theta_d = (1.0 - DAMPING_MARGIN_REL) * math.acos(self.damping)
+            self.sector = (math.sin(theta_d), math.cos(theta_d))
+        has_input = gamma is not None
+        self.ratio2 = (gamma / phi) ** 2 if has_input else None
+        self.scale = phi ** 2 if has_input else 1.0
+
+    @staticmethod
+    def rate(alpha: float) -> float:
+        """The rate the LMIs are imposed at: ``alpha + delta``."""
+        return alpha + (DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS)
+
+    def attempt(self, alpha: float, *, decay_only: bool = False, with_damping: bool = True):
+        """Solve at ``alpha``: ``(solution or None, log)`` (see :func:`_attempt`).
+
+        ``decay_only`` drops the input constraint, ``with_damping=False`` the
+        pole region (both as :func:`_diagnose` does to find the failing family).
+        """
+        A, B, pairs = self.A, self.B, self.pairs
+        gamma, phi = (None, None) if decay_only else (self.gamma, self.phi)
+        damping = self.damping if with_damping else None
+        ratio2 = None if decay_only else self.ratio2
+        scale = 1.0 if decay_only else self.scale
+
+        def check(K, X):
+            return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pairs,
+                              damping=damping)[2]
+
+        return _attempt(A, B, self.rate(alpha), pairs, ratio2, scale, "sum", self.solvers,
+                        check, self.sector if with_damping else None)
+
+    def diagnose(self, alpha: float, log):
+        """Raise the :class:`InfeasibleDesignError` of a failed attempt at ``alpha``."""
+        _diagnose(self.A, self.B, alpha, self.gamma, self.phi, self.rate(alpha), self.pairs,
+                  self.solvers, log, self.damping, self.sector)
+
+    def limiting_family(self, alpha: float) -> tuple[str, int]:
+        """The family that fails at an infeasible ``alpha`` (``"decay"``,
+        ``"damping"`` or ``"input"``), and the number of SDP solves it took."""
+        if self.gamma is None and self.damping is None:
+            return "decay", 0
+        n = 1
+        if self.attempt(alpha, decay_only=True, with_damping=False)[0] is None:
+            return "decay", n
+        if self.damping is not None:
+            if self.gamma is None:
+                return "damping", n
+            n += 1
+            if self.attempt(alpha, decay_only=True)[0] is None:
+                return "damping", n
+        return "input", n
+
+    def design(self, alpha: float, sol) -> "PDCDesign":
+        """The :class:`PDCDesign` of an accepted solution at ``alpha``."""
+        A, B, pairs = self.A, self.B, self.pairs
+        K, X = sol["K"], sol["X"]
+        margins, details, _ = verify_pdc(A, B, K, X, alpha=alpha, gamma=self.gamma,
+                                         phi=self.phi, pairs=pairs, damping=self.damping)
+        return PDCDesign(
+            K=K, X=X, M=K @ X, alpha=alpha, gamma=self.gamma, phi=self.phi,
+            solver=sol["solver"], status=sol["status"], objective=sol["value"],
+            margins=margins, pairs=pairs, details=tuple(details), damping=self.damping,
+            design_rate=self.rate(alpha), certified_rate=_certified_rate(A, B, K, X, pairs),
+            input_gain_bound=_input_gain_bound(K, X), solve_time=sol["time"],
+            solver_time=sol["solver_time"])
 
 
 def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log, damping=None, sector=None):
