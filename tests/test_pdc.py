@@ -547,6 +547,27 @@ def test_max_decay_rate_bracket_is_what_design_pdc_does():
     assert hi - lo <= 2e-2 * max(1.0, lo)
 
 
+def test_max_decay_rate_uncontrollable_mode_and_balancing():
+    """An uncontrollable mode at -0.7 caps the decay rate at 0.7 (less the design
+    margins).  The same system in coordinates scaled by 1e3 defeats the solver;
+    balance=True solves it in balanced coordinates, where the LMIs are congruent,
+    and finds the same bracket."""
+    A = np.array([[-0.7, 0.0], [1.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    sup = (0.7 - pdc.DECAY_MARGIN_ABS) / (1 + pdc.DECAY_MARGIN_REL)
+    r = max_decay_rate([(A, B)])
+    assert r.bracket[0] <= sup < r.bracket[1] and r.limit == "decay"
+    assert r.state_scaling is None
+    D = np.diag([1e3, 1.0])
+    As, Bs = np.linalg.inv(D) @ A @ D, np.linalg.inv(D) @ B      # A21 = 1000
+    assert max_decay_rate([(As, Bs)]).rate is None               # numerically, not truly
+    rb = max_decay_rate([(As, Bs)], balance=True)
+    assert rb.bracket == r.bracket and rb.n_solves == r.n_solves
+    assert rb.state_scaling[1] == 1.0 and 5e2 < 1 / rb.state_scaling[0] < 2e3
+    with pytest.raises(DomainError, match=r"balance=True needs gamma = phi = None"):
+        max_decay_rate([(A, B)], balance=True, gamma=1.0, phi=1.0)
+
+
 def test_max_decay_rate_infeasible_and_unbounded():
     # opposite input signs: the pair LMI fails at alpha = 0 already
     r = max_decay_rate([([[1.0]], [[1.0]]), ([[1.0]], [[-1.0]])])

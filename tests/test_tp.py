@@ -19,6 +19,7 @@ import doctest
 import json
 import math
 import timeit
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -287,18 +288,96 @@ def test_keep_below_rank_error_bounded_by_discarded_singular_values():
 # ---------------------------------------------------------------------------
 # hulls: tightness, determinism, equivalence
 # ---------------------------------------------------------------------------
-@pytest.mark.parametrize("name, tptool_mean", [("tora", 0.747), ("wing", 0.855)])
-def test_cno_at_least_as_tight_as_tptool(name, tptool_mean):
-    c = CASES[name]
-    m = tp_transform(c["lpv"], c["domain"], c["grid"], hull="cno")   # first call: timing
-    maxima = m.weight_maxima()
-    assert maxima[0].mean() >= tptool_mean
-    np.testing.assert_allclose(maxima[1], [1.0, 1.0], atol=1e-12)   # two functions: exact
-    snnn = model_of(name, "snnn").weight_maxima()[0].mean()
-    assert snnn < maxima[0].mean()
-    t = min(timeit.repeat(lambda: tp_transform(c["lpv"], c["domain"], c["grid"]),
-                          number=1, repeat=2))
-    assert t < 5.0          # TPtool: 64 s (TORA) and 5.2 s (wing); ours ~20 ms
+# ---------------------------------------------------------------------------
+# hulls judged by the design they allow: the largest decay rate design_pdc accepts
+# (decay-rate LMIs, overlapping pairs, Clarabel, bisection to 1e-3), as measured for
+# TPtool's hulls in shared/reference/tptool_tora_cno/
+# ---------------------------------------------------------------------------
+TPTOOL_TORA = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "tptool_tora_cno"
+TPTOOL_TORA_BEST = 0.279    # seed 1, the best of TPtool's five CNO hulls (its README)
+
+_RATES = {}
+
+
+def decay_rate(key, model_or_vertices, tol=1e-3, **kw):
+    """Cached :func:`tpsmc.pdc.max_decay_rate` (deterministic; Clarabel, as the
+    reference figures were measured)."""
+    pdc = pytest.importorskip("tpsmc.pdc")
+    if key not in _RATES:
+        _RATES[key] = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+    return _RATES[key]
+
+
+def load_tptool_tora(seed):
+    """TPtool's TORA CNO hull of one seed: (A (10, 4, 4), B (10, 4, 1), [U1, U2])."""
+    d = TPTOOL_TORA / f"seed{seed}"
+    U = [np.loadtxt(d / f"U{k}.csv", delimiter=",") for k in (1, 2)]
+    rows = np.loadtxt(d / "core.csv", delimiter=",", comments="#")
+    I2 = U[1].shape[1]
+    S = np.zeros((U[0].shape[1] * I2, 4, 5))
+    for r in rows:
+        S[(int(r[0]) - 1) * I2 + int(r[1]) - 1] = r[2:].reshape(4, 5)
+    return S[:, :, :4], S[:, :, 4:], U
+
+
+def test_cno_decay_rate_at_least_tptools_best_hull():
+    """TPtool's five CNO hulls of TORA (Octave, seeds 0-4, 79-121 s each), their decay
+    rate by the same bisection; ours must reach the best of them."""
+    if not TPTOOL_TORA.is_dir():
+        pytest.skip(f"TPtool's reference hulls are not here ({TPTOOL_TORA}: shared/ absent)")
+    theirs = []
+    for seed in range(5):
+        A, B, U = load_tptool_tora(seed)
+        assert U[0].shape == (23, 5) and U[1].shape == (23, 2)
+        for u in U:                          # SN and NN to Octave's round-off
+            assert u.min() > -1e-12 and np.abs(u.sum(axis=1) - 1).max() < 1e-12
+        # the same LPV model: their vertices reproduce the samples through their weights
+        X = sample_lpv(tora_lpv, TORA_DOMAIN, 23).reshape(-1, 4, 5)
+        W = np.einsum("ia,jb->ijab", U[0], U[1]).reshape(23 * 23, -1)
+        np.testing.assert_allclose(W @ np.concatenate([A, B], 2).reshape(10, -1),
+                                   X.reshape(len(X), -1), atol=1e-9)
+        theirs.append(decay_rate(("tptool", seed), (A, B), pairs=pdc_pairs(U)).rate)
+    assert max(theirs) == pytest.approx(TPTOOL_TORA_BEST, abs=1e-3)     # their README
+    ours = decay_rate(("tora", "cno"), model_of("tora"))
+    assert ours.rate >= max(theirs) and ours.limit == "decay"
+
+
+def pdc_pairs(U):
+    from tpsmc.pdc import overlapping_pairs
+    return overlapping_pairs(U)
+
+
+def test_cno_design_figure_beats_the_sum_of_peaks_hull():
+    """TORA: at least TPtool's best figure (0.279); TORA and the wing: above the
+    sum-of-peaks CNO (the previous default), whose weakest vertex is farther out.
+    The wing's entries (up to ~2e3 next to 1) defeat Clarabel in its own coordinates
+    with every hull, so its figure is taken in balanced coordinates."""
+    ours = decay_rate(("tora", "cno"), model_of("tora"))
+    assert ours.rate >= TPTOOL_TORA_BEST
+    for name, tol in (("tora", 1e-3), ("wing", 1e-2)):
+        c = CASES[name]
+        samples = sample_lpv(c["lpv"], c["domain"], c["grid"])
+        h = hosvd_lpv(samples)
+        Ws = [hull_transform(U, "cno")[0] if U.shape[1] == 2 else sum_of_peaks_hull(U)
+              for U in h.U]
+        old = TPModel(c["domain"], c["grid"], Ws, core_tensor(samples, Ws),
+                      h.singular_values, "cno")
+        new = model_of(name)
+        kw = dict(balance=True) if name == "wing" else {}
+        r_old = decay_rate((name, "sum-of-peaks"), old, tol=tol, **kw)
+        r_new = decay_rate((name, "cno"), new, tol=tol, **kw)
+        assert r_new.rate > r_old.rate
+        np.testing.assert_allclose(new.weight_maxima()[1], [1.0, 1.0], atol=1e-12)
+        np.testing.assert_allclose(new.weight_maxima()[0][[0, -1]], [1.0, 1.0], atol=1e-9)
+
+
+def sum_of_peaks_hull(U):
+    """The sum-of-peaks CNO alone (tp's search, without the end-pinned candidate)."""
+    Y = tp._affine_coords(U)
+    Z = np.column_stack([np.ones(len(Y)), Y])
+    W = tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+    W = np.where(W < 0.0, 0.0, W)
+    return np.ascontiguousarray(W[:, tp._column_order(W)])
 
 
 @pytest.mark.parametrize("hull", HULLS)
@@ -382,7 +461,10 @@ def test_cno_on_a_dense_grid():
     m = tp_transform(tora_x3, TORA_DOMAIN[:1], 400)
     assert m.U[0].shape == (400, 5)
     assert_sn_nn(m.U[0])
-    assert m.weight_maxima()[0].mean() >= 0.75
+    h = hosvd_lpv(sample_lpv(tora_x3, TORA_DOMAIN[:1], 400))
+    assert sum_of_peaks_hull(h.U[0]).max(axis=0).mean() >= 0.75    # the coarse-first search
+    W = m.U[0]                                   # the default: both domain ends are vertices
+    assert W[0, 0] == pytest.approx(1.0, abs=1e-9) and W[-1, -1] == pytest.approx(1.0, abs=1e-9)
     assert tp_error(tora_x3, m, points=grid_rows(m), include_grid=False)[0] < 1e-13
 
 
@@ -429,13 +511,12 @@ def test_cno_own_lp_solver_gives_the_highs_hull(name, monkeypatch):
         real = lp._LP._linprog
         monkeypatch.setattr(lp._LP, "_linprog",
                             staticmethod(lambda *a: calls.append(1) or real(*a)))
-        W, T = hull_transform(U, "cno")
+        W = sum_of_peaks_hull(U)
         assert not calls
         monkeypatch.setattr(lp._LP, "_sum_vertex", lambda self, targets: None)
-        W_h, T_h = hull_transform(U, "cno")
+        W_h = sum_of_peaks_hull(U)
         monkeypatch.undo()
         np.testing.assert_allclose(W, W_h, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(T, T_h, rtol=1e-11, atol=1e-11 * np.abs(T_h).max())
         np.testing.assert_allclose(W.max(axis=0), W_h.max(axis=0), rtol=0, atol=1e-12)
 
 

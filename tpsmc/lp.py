@@ -196,6 +196,97 @@ def _vertex_lp(c: np.ndarray, A: np.ndarray, b: np.ndarray, x0: np.ndarray,
     return x, basis
 
 
+_BACKEND = "simplex"      # "simplex" (own dense simplex + linprog) or "highspy" (one HiGHS model)
+
+
+class _HighsModel:
+    """One persistent HiGHS LP over ``x = [theta_1, ..., theta_q, tau]``.
+
+    Rows: the SN equalities ``sum_j theta_j = e1`` (dd rows), one peak row per
+    function ``Z[t_j] theta_j + a_j tau >= lb_j`` (q rows) and, per active grid row
+    ``i``, the NN rows ``Z_i theta_j >= 0`` (and with ``upper`` also
+    ``Z_i theta_j - tau <= 0``).  Between solves only costs, bounds, the peak rows'
+    coefficients and new NN rows change, so HiGHS starts from the previous basis.
+    """
+
+    def __init__(self, Z: np.ndarray, q: int, upper: bool = False):
+        import highspy
+
+        self.hs = highspy
+        self.Z, self.q, self.upper = Z, q, upper
+        g, dd = Z.shape
+        self.dd = dd
+        self.nth = q * dd
+        self.inf = highspy.kHighsInf
+        h = highspy.Highs()
+        for key, val in (("output_flag", False), ("presolve", "off"), ("threads", 1),
+                         ("primal_feasibility_tolerance", 1e-10),
+                         ("dual_feasibility_tolerance", 1e-10)):
+            h.setOptionValue(key, val)
+        n = self.nth + 1
+        h.addVars(n, np.full(n, -self.inf), np.full(n, self.inf))
+        # SN rows
+        idx = np.concatenate([np.arange(k, self.nth, dd) for k in range(dd)]).astype(np.int32)
+        starts = np.arange(0, dd * q, q, dtype=np.int32)
+        e1 = np.zeros(dd)
+        e1[0] = 1.0
+        h.addRows(dd, e1, e1, dd * q, starts, idx, np.ones(dd * q))
+        # peak rows, coefficients filled by set_targets
+        idx = np.concatenate([np.r_[np.arange(j * dd, (j + 1) * dd), self.nth]
+                              for j in range(q)]).astype(np.int32)
+        starts = np.arange(0, q * (dd + 1), dd + 1, dtype=np.int32)
+        h.addRows(q, np.full(q, -self.inf), np.full(q, self.inf), q * (dd + 1), starts, idx,
+                  np.zeros(q * (dd + 1)))
+        self.h = h
+        self.targets = None
+        self.a = np.zeros(q)
+        self.rows = np.zeros(0, dtype=np.intp)      # grid rows with NN rows, in order
+
+    def add_rows(self, rows) -> None:
+        rows = np.asarray([i for i in rows if i not in set(self.rows.tolist())], dtype=np.intp)
+        if rows.size == 0:
+            return
+        Z, q, dd = self.Z, self.q, self.dd
+        k = rows.size * q
+        idx = np.concatenate([np.arange(j * dd, (j + 1) * dd) for i in rows for j in range(q)])
+        val = np.concatenate([Z[i] for i in rows for j in range(q)])
+        starts = np.arange(0, k * dd, dd, dtype=np.int32)
+        self.h.addRows(k, np.zeros(k), np.full(k, self.inf), k * dd, starts,
+                       idx.astype(np.int32), val)
+        if self.upper:
+            idx2 = np.concatenate([np.r_[np.arange(j * dd, (j + 1) * dd), self.nth]
+                                   for i in rows for j in range(q)])
+            val2 = np.concatenate([np.r_[Z[i], -1.0] for i in rows for j in range(q)])
+            starts2 = np.arange(0, k * (dd + 1), dd + 1, dtype=np.int32)
+            self.h.addRows(k, np.full(k, -self.inf), np.zeros(k), k * (dd + 1), starts2,
+                           idx2.astype(np.int32), val2)
+        self.rows = np.concatenate([self.rows, rows])
+
+    def set_peaks(self, targets, a, lb, ub) -> None:
+        """Peak rows ``lb_j <= Z[t_j] theta_j + a_j tau <= ub_j``."""
+        h, dd = self.h, self.dd
+        for j, t in enumerate(targets):
+            if self.targets is None or self.targets[j] != t:
+                for k in range(dd):
+                    h.changeCoeff(dd + j, j * dd + k, float(self.Z[t, k]))
+            if self.a[j] != a[j]:
+                h.changeCoeff(dd + j, self.nth, float(a[j]))
+        self.targets = tuple(targets)
+        self.a = np.array(a, dtype=float)
+        rows = np.arange(dd, dd + self.q, dtype=np.int32)
+        h.changeRowsBounds(self.q, rows, np.asarray(lb, dtype=float), np.asarray(ub, dtype=float))
+
+    def solve(self, cost: np.ndarray, tau_bounds: tuple) -> np.ndarray | None:
+        h = self.h
+        n = self.nth + 1
+        h.changeColsCost(n, np.arange(n, dtype=np.int32), cost)
+        h.changeColBounds(self.nth, float(tau_bounds[0]), float(tau_bounds[1]))
+        h.run()
+        if h.getModelStatus() != self.hs.HighsModelStatus.kOptimal:
+            return None
+        return np.array(h.getSolution().col_value)
+
+
 class _LP:
     """Linear programs over weight matrices W = Z Theta, Z = [1, Y] (g, dd).
 
@@ -228,6 +319,7 @@ class _LP:
         self.cache: dict = {}
         self.basis = None           # the last own-solver optimum: ((j, grid row), ...)
         self.rows = None            # (active rows, A, b) of the own solver's LP
+        self.models: dict = {}      # highspy models: "main", "equal"
 
     @staticmethod
     def _linprog(c, A_ub, b_ub, A_eq, b_eq):
@@ -299,16 +391,23 @@ class _LP:
         for j, t in enumerate(targets):
             peaks[j, j * dd:(j + 1) * dd] = Z[t]
         c = np.zeros(nth + extra)
-        if extra:
+        if kind == "minimax":
+            c[-1] = 1.0
+        elif extra:
             c[-1] = -1.0
         else:
             c[:nth] = -peaks.sum(axis=0)[:nth]
         A_eq = np.hstack([self.A_eq, np.zeros((dd, extra))])
         b_eq = self.b_eq
         for _ in range(200):
-            x = self._sum_vertex(targets) if kind == "sum" else None
-            if x is None:
-                x = self._highs(kind, targets, level, peaks, c, A_eq, b_eq)
+            if _BACKEND == "highspy":
+                x = self._highspy(kind, targets, level)
+                if x is not None and not extra:
+                    x = x[:nth]
+            else:
+                x = self._sum_vertex(targets) if kind == "sum" else None
+                if x is None:
+                    x = self._highs(kind, targets, level, peaks, c, A_eq, b_eq)
             if x is None:
                 return None
             Th = x[:nth].reshape(q, dd).T
@@ -330,12 +429,49 @@ class _LP:
             self.active = np.union1d(self.active, np.array(sorted(add), dtype=np.intp))
         return None
 
+    def _highspy(self, kind, targets, level):
+        """One LP of :meth:`_solve` on the active rows by the persistent HiGHS model."""
+        name = "equal" if kind == "equal" else "main"
+        mdl = self.models.get(name)
+        if mdl is None:
+            mdl = self.models[name] = _HighsModel(self.Z, self.q, upper=(name == "equal"))
+        mdl.add_rows(self.active)
+        q, nth, dd = self.q, self.q * self.dd, self.dd
+        inf = mdl.inf
+        peak_cost = np.zeros(nth + 1)
+        for j, t in enumerate(targets):
+            peak_cost[j * dd:(j + 1) * dd] = -self.Z[t]
+        if kind == "sum":
+            mdl.set_peaks(targets, np.zeros(q), np.full(q, -inf), np.full(q, inf))
+            return mdl.solve(peak_cost, (0.0, 0.0))
+        if kind == "maxmin2":
+            mdl.set_peaks(targets, np.zeros(q), np.full(q, level), np.full(q, inf))
+            return mdl.solve(peak_cost, (0.0, 0.0))
+        cost = np.zeros(nth + 1)
+        cost[-1] = -1.0
+        if kind == "maxmin1":
+            mdl.set_peaks(targets, -np.ones(q), np.zeros(q), np.full(q, inf))
+            return mdl.solve(cost, (-inf, inf))
+        if kind == "equal":
+            mdl.set_peaks(targets, -np.ones(q), np.zeros(q), np.zeros(q))
+            return mdl.solve(cost, (-inf, inf))
+        if kind == "minimax":       # minimize rho: W[t_j, j] + c_j rho >= 1
+            cost[-1] = 1.0
+            mdl.set_peaks(targets, self.coef, np.ones(q), np.full(q, inf))
+            return mdl.solve(cost, (0.0, inf))
+        if kind == "minimax2":      # then the largest sum with rho <= level
+            mdl.set_peaks(targets, self.coef, np.ones(q), np.full(q, inf))
+            return mdl.solve(peak_cost, (0.0, level))
+        raise ValueError(kind)
+
     def _highs(self, kind, targets, level, peaks, c, A_eq, b_eq):
         """One LP of :meth:`_solve` on the active rows by HiGHS: x or None."""
         from scipy import sparse
 
         Z, q = self.Z, self.q
         extra = 0 if kind in ("sum", "maxmin2") else 1
+        if kind == "minimax2":
+            c = np.concatenate([-peaks.sum(axis=0)[:-1], [0.0]])
         Za = Z[self.active]
         na = Za.shape[0]
         nn = sparse.block_diag([-Za] * q, format="csr")
@@ -350,6 +486,18 @@ class _LP:
         elif kind == "maxmin2":      # W[t_j, j] >= level
             blocks.append(sparse.csr_matrix(-peaks))
             rhs.append(np.full(q, -level))
+        elif kind in ("minimax", "minimax2"):     # W[t_j, j] + c_j rho >= 1, rho >= 0
+            rows = -peaks.copy()
+            rows[:, -1] = -self.coef
+            bound = np.zeros((1, peaks.shape[1]))
+            bound[0, -1] = -1.0
+            blocks += [sparse.csr_matrix(rows), sparse.csr_matrix(bound)]
+            rhs += [-np.ones(q), np.zeros(1)]
+            if kind == "minimax2":
+                cap = np.zeros((1, peaks.shape[1]))
+                cap[0, -1] = 1.0
+                blocks.append(sparse.csr_matrix(cap))
+                rhs.append(np.full(1, level))
         elif kind == "equal":        # W <= mu on the active rows, W[t_j, j] == mu
             up = sparse.hstack([sparse.block_diag([Za] * q),
                                 sparse.csr_matrix(-np.ones((na * q, 1)))], format="csr")
@@ -395,6 +543,23 @@ class _LP:
                 r2 = self._solve("maxmin2", targets, level=frac * r[1][-1])
                 if r2 is not None:
                     W = _repair_nn(r2[0])
+            self.cache[key] = W
+        return self.cache[key]
+
+    def balanced_peaks(self, targets: tuple, coef) -> np.ndarray | None:
+        """Minimize rho with ``W[targets[j], j] >= 1 - coef[j] rho`` (``coef[j] = 0``:
+        function j is 1 at its target), then, keeping rho, maximize the sum of the
+        peaks: the largest ``(1 - W[t_j, j]) / coef[j]`` as small as possible."""
+        coef = tuple(float(c) for c in coef)
+        key = ("balanced", targets, coef)
+        if key not in self.cache:
+            self.coef = np.array(coef)
+            W = None
+            r = self._solve("minimax", targets)
+            if r is not None:
+                rho = float(r[1][-1])
+                r2 = self._solve("minimax2", targets, level=rho * (1.0 + 1e-9) + 1e-12)
+                W = _repair_nn((r2 if r2 is not None else r)[0])
             self.cache[key] = W
         return self.cache[key]
 

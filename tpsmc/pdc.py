@@ -987,6 +987,9 @@ class DecayRateResult:
         Vertex systems and vertex pairs of the LMIs.
     tol : float
         The bisection's tolerance (see :func:`max_decay_rate`).
+    state_scaling : tuple of float or None
+        With ``balance=True``: the diagonal ``D`` of the coordinates
+        ``x = D x'`` the LMIs were solved in; None otherwise.
     """
 
     rate: float | None
@@ -999,6 +1002,7 @@ class DecayRateResult:
     n_vertices: int = 0
     n_pairs: int = 0
     tol: float = math.nan
+    state_scaling: tuple | None = None
 
     @property
     def feasible(self) -> bool:
@@ -1010,12 +1014,13 @@ class DecayRateResult:
         return {"rate": self.rate, "bracket": list(self.bracket), "n_solves": self.n_solves,
                 "limit": self.limit, "gamma": self.gamma, "phi": self.phi,
                 "damping": self.damping, "n_vertices": self.n_vertices,
-                "n_pairs": self.n_pairs, "tol": self.tol}
+                "n_pairs": self.n_pairs, "tol": self.tol,
+                "state_scaling": None if self.state_scaling is None else list(self.state_scaling)}
 
 
 def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pairs="overlap",
                    solver=None, tol: float = 1e-3, start: float = 1.0,
-                   alpha_max: float = ALPHA_MAX) -> DecayRateResult:
+                   alpha_max: float = ALPHA_MAX, balance: bool = False) -> DecayRateResult:
     """Largest decay rate ``alpha`` for which :func:`design_pdc` finds verified gains.
 
     The design figure of a TP model (of its hull): how fast the PDC loop can be
@@ -1035,7 +1040,12 @@ def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pai
     pairs : {"overlap", "all"} or sequence of (int, int)
         As for :func:`design_pdc`.
     solver : str, optional
-        As for :func:`design_pdc`.
+        A cvxpy solver name.  Default: the first installed of
+        :data:`DEFAULT_SOLVERS` (Clarabel), the one :func:`design_pdc` tries
+        first, so a rate found with it is one ``design_pdc`` accepts with its
+        default solvers too.  (``design_pdc``'s fallback, SCS at tight
+        tolerances, can take seconds per solve near the boundary, where Clarabel
+        sometimes stops with a numerical error.)
     tol : float
         Bisection tolerance, > 0: the search stops when ``hi - lo <= tol *
         max(1, lo)`` (absolute below 1, relative above).
@@ -1044,6 +1054,17 @@ def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pai
     alpha_max : float
         Largest rate tried (>= ``start``): a model feasible there reports
         ``limit = "alpha_max"``.
+    balance : bool
+        Solve in balanced state coordinates ``x = D x'`` (``D`` diagonal, powers
+        of two, from ``scipy.linalg.matrix_balance`` of the vertices' largest
+        entries): ``A_i' = D^-1 A_i D``, ``B_i' = D^-1 B_i``.  The decay-rate and
+        damping LMIs are feasible for one set exactly when for the other
+        (``X' = D^-1 X D^-1``, a congruence), so the rate is the model's; the
+        solver sees entries of similar size (a model with entries ~1e3 next to 1,
+        such as the wing section, makes Clarabel fail in the original
+        coordinates).  Not with ``gamma``/``phi``: ``||x(0)|| <= phi`` depends on
+        the coordinates.  The rate is then the one ``design_pdc`` accepts for the
+        balanced vertices.
 
     Returns
     -------
@@ -1074,6 +1095,21 @@ def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pai
     alpha_max = _check_scalar("alpha_max", alpha_max, positive=True)
     if alpha_max < start:
         raise DomainError(f"alpha_max must be >= start = {start!r}; got {alpha_max!r}")
+    if solver is None:
+        solver = _resolve_solvers(None)[0]
+    scaling = None
+    if balance:
+        if gamma is not None or phi is not None:
+            raise DomainError(
+                f"balance=True needs gamma = phi = None (the input constraint depends on the "
+                f"state coordinates); got gamma={gamma!r}, phi={phi!r}")
+        A, B, U = _vertices(model_or_vertices)
+        pairs = _resolve_pairs(pairs, A.shape[0], U)
+        from scipy.linalg import matrix_balance
+
+        _, (d, _) = matrix_balance(np.abs(A).max(axis=0), permute=False, separate=True)
+        scaling = tuple(float(v) for v in d)
+        model_or_vertices = ((A / d[None, :, None]) * d[None, None, :], B / d[None, :, None])
     prob = _Problem(model_or_vertices, gamma=gamma, phi=phi, solver=solver, pairs=pairs,
                     damping=damping)
     n = 0
@@ -1087,7 +1123,7 @@ def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pai
         return DecayRateResult(rate=rate, bracket=bracket, n_solves=n, limit=limit,
                                gamma=prob.gamma, phi=prob.phi, damping=prob.damping,
                                n_vertices=int(prob.A.shape[0]), n_pairs=len(prob.pairs),
-                               tol=tol)
+                               tol=tol, state_scaling=scaling)
 
     if not ok(0.0):
         fam, k = prob.limiting_family(0.0)

@@ -48,29 +48,46 @@ Hull types (:data:`HULLS`); every type gives sum-normalized (SN: each row of
         (the HOSVD functions centred and orthonormalized in order), shrunk just
         enough to be NN.  Fast and loose.
     ``"cno"``
-        Close to normal: the vertices as close to the sampled points as possible.
-        For two functions it is exact and closed form (the two extreme points).  For
-        more it maximizes the sum of the functions' maxima: for a fixed choice of the
-        grid row where function ``j`` should peak, that is a linear program in the
-        transformation (NN and SN are linear constraints); the rows are then moved to
-        where the functions actually peak and the LP is solved again while the sum
-        grows.  Deterministic start: the maximum-volume simplex of grid points
-        (successive projection, then row exchange); grids over 128 points are
-        searched on 64 rows first.  An LP optimum whose functions are linearly
-        dependent (the sum can prefer to drop a function, seen with ``keep`` above
-        the rank) is replaced by the best sum with every peak at least half the
-        best smallest peak; the result always represents the model exactly.
+        Close to normal, judged by the design it allows (the largest decay rate of
+        the PDC LMIs, :func:`tpsmc.pdc.max_decay_rate`; figures and reasons in
+        ``docs/tp.md``).  For two functions it is exact and closed form (the two
+        extreme points).  For more, the domain ends are vertices: the first
+        function is 1 at the low end of the domain, the last at the high end (one
+        function when both ends are the same point), which is TPtool's end-point
+        term made a constraint; the other vertices are placed so that the largest
+        distance between a vertex and the nearest sampled point is as small as
+        possible, in the units of the model (coordinates ``U * singular_values``,
+        the Frobenius norm of the samples' mode-k slices; :func:`tp_transform`
+        passes the singular values).  Each step is a linear program in the
+        transformation (NN and SN are linear constraints, a weighting function's
+        value at a fixed grid row is linear): minimize the largest weighted peak
+        deficit ``(1 - W[t_j, j]) / c_j``, then the sum of the deficits; ``c_j``
+        is updated from the solution so that the weighted deficits are the
+        distances (a fixed-point iteration, about five LPs) and the rows ``t_j``
+        follow the functions' peaks.  When the ends cannot both be vertices, or
+        when pinning them leaves a vertex farther from the points than the
+        sum-of-peaks hull does, the sum-of-peaks hull is kept: for fixed rows
+        where function ``j`` should peak, maximize the sum of the peaks (an LP);
+        the rows are moved to where the functions actually peak and the LP is
+        solved again while the sum grows.  Deterministic start: the
+        maximum-volume simplex of grid points (successive projection, then row
+        exchange); grids over 128 points are searched on 64 rows first.  An LP
+        optimum whose functions are linearly dependent (the sum can prefer to
+        drop a function, seen with ``keep`` above the rank) is replaced by the
+        best sum with every peak at least half the best smallest peak; the
+        result always represents the model exactly.
     ``"ino"``
         Inverted normal: the SNNN simplex with each face pushed onto the point cloud
         (every function's minimum is 0); closed form.
     ``"irno"``
         All functions have the same maximum, as large as possible (an LP per
-        candidate choice of peak rows: those found by the CNO and CLOSE searches).
+        candidate choice of peak rows: those found by the sum-of-peaks and CLOSE
+        searches).
         For two functions it equals CNO.
     ``"close"``
-        Balanced close to normal: the same search as CNO, but each LP maximizes the
-        smallest of the functions' peaks first and then their sum, so that no vertex
-        stays far from the points (TPtool's CLOSE, a QP with rank + 1 vertices, is
+        Balanced close to normal: the sum-of-peaks search of CNO, but each LP
+        maximizes the smallest of the functions' peaks first and then their sum,
+        started from that search's result, so that no peak stays low (TPtool's CLOSE, a QP with rank + 1 vertices, is
         not reproduced: with weights linear in the singular vectors an extra vertex
         does not bring the others closer).  For two functions it equals CNO.
     ``"box"``
@@ -663,15 +680,94 @@ def _cno_starts(Z: np.ndarray, q: int) -> tuple[list, np.ndarray]:
     return [tuple(sorted(spa))], np.zeros(0, dtype=np.intp)
 
 
-def _hull_cno(Y: np.ndarray) -> np.ndarray:
+# most LP pairs of the end-pinned balancing (it converges in about 5 on TORA and the wing)
+_END_ITER = 30
+
+
+def _vertex_distances(W: np.ndarray, Z: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Per function j: the distance from vertex j to the nearest weight point.
+
+    The vertices in the coordinates of Z are the rows of ``V`` with ``W V = Z``
+    (the weights reproduce the points); distances are ``||(v_j - z_i) M||``, i.e.
+    measured in the coordinates ``Z M`` (for M = G diag(sigma) with U = Z G those
+    of the samples' mode-k slices, in which HOSVD coordinates are scaled by their
+    singular values: the Frobenius distance between vertex and sampled systems).
+    """
+    V = np.linalg.lstsq(W, Z, rcond=None)[0]
+    P = Z @ M
+    D = np.linalg.norm((V @ M)[:, None, :] - P[None, :, :], axis=2)
+    return D.min(axis=1)
+
+
+def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray):
+    """The end-pinned, balanced CNO: None when the ends cannot be vertices.
+
+    The first function is 1 at the first grid row, the last at the last (one
+    function, when both ends are the same point); the others peak where ``W0``'s
+    do.  Each LP minimizes the largest ``(1 - W[t_j, j]) / c_j`` over the free
+    functions; ``c_j`` is set from the previous solution so that this ratio is the
+    distance of vertex j from the nearest point (:func:`_vertex_distances`): a
+    fixed-point iteration that balances those distances.  Peak rows follow the
+    functions' actual peaks.  Returns the solution whose largest distance is
+    smallest.
+    """
+    g = Z.shape[0]
+    same_ends = bool(np.allclose(Z[0], Z[-1], rtol=0.0, atol=1e-12 * float(np.abs(Z).max())))
+    pins = [0] if same_ends else [0, q - 1]
+
+    def pinned(peaks):
+        t = list(peaks)
+        t[0] = 0
+        if not same_ends:
+            t[-1] = g - 1
+        return tuple(t) if len(set(t)) == q and t == sorted(t) else None
+
+    targets = pinned(_peaks(W0))
+    coef = np.ones(q)
+    coef[pins] = 0.0
+    best, best_d, scale = None, np.inf, None
+    for _ in range(_END_ITER):
+        if targets is None:
+            break
+        W = lp.balanced_peaks(targets, coef)
+        if not _full_rank(W):
+            break
+        d = _vertex_distances(W, Z, M)
+        if d.max() < best_d * (1.0 - 1e-12):
+            best, best_d = W, float(d.max())
+        gap = 1.0 - W[list(targets), np.arange(q)]
+        free = coef > 0.0
+        new = np.zeros(q)
+        new[free] = d[free] / np.maximum(gap[free], 1e-9)
+        new[free] = np.maximum(new[free], 1e-9 * max(float(new.max()), 1e-300))
+        scale = new if scale is None else np.sqrt(scale * new)   # damped update
+        nxt_coef = np.zeros(q)
+        nxt_coef[free] = 1.0 / scale[free]
+        nxt_coef /= nxt_coef.max()
+        nxt = pinned(_peaks(W))
+        settled = np.max(np.abs(nxt_coef - coef)) <= 1e-4
+        if nxt == targets and settled:
+            break
+        targets, coef = nxt, nxt_coef
+    return best
+
+
+def _hull_cno(Y: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
+    """CNO: the end-pinned balanced hull, unless its vertices lie farther from the
+    points than those of the sum-of-peaks hull (see the module docstring)."""
     g, d = Y.shape
     if d == 1:
         return _closed_form_two(Y)
     Z = np.column_stack([np.ones(g), Y])
     q = d + 1
-    W, _, _ = _cno_search(Z, q, _cno_starts(Z, q))
+    W, _, lp = _cno_search(Z, q, _cno_starts(Z, q))
     if W is None:  # every LP optimum dropped a function (seen for keep > rank)
         W = _close_search(Y)[0]
+    M = np.eye(Z.shape[1]) if M is None else M
+    W_end = _end_search(Z, q, W, lp, M)
+    if W_end is not None and (_vertex_distances(W_end, Z, M).max()
+                              <= _vertex_distances(W, Z, M).max()):
+        return W_end
     return W
 
 
@@ -774,7 +870,7 @@ def _column_order(W: np.ndarray) -> np.ndarray:
     return np.lexsort(keys)
 
 
-def hull_transform(U, hull: str = "cno") -> tuple[np.ndarray, np.ndarray]:
+def hull_transform(U, hull: str = "cno", *, singular_values=None) -> tuple[np.ndarray, np.ndarray]:
     """Convex hull manipulation of one parameter's weighting functions.
 
     Parameters
@@ -784,6 +880,12 @@ def hull_transform(U, hull: str = "cno") -> tuple[np.ndarray, np.ndarray]:
         full column rank.
     hull : str
         One of :data:`HULLS` (see the module docstring for what each does).
+    singular_values : array_like, shape (r,), optional
+        The singular values that belong to U's columns (``hosvd_lpv(...)
+        .raw_singular_values[k][:r]``; :func:`tp_transform` passes them).  ``cno``
+        measures how far its vertices lie from the sampled points in the
+        coordinates ``U * singular_values``, the Frobenius norm of the samples'
+        mode-k slices (the units of the model).  Default: U's own coordinates.
 
     Returns
     -------
@@ -811,12 +913,19 @@ def hull_transform(U, hull: str = "cno") -> tuple[np.ndarray, np.ndarray]:
         raise DimensionError(f"U must be a 2D array (grid_k >= 2, r >= 1), got shape {U.shape}")
     if not np.all(np.isfinite(U)):
         raise ModelError("U contains non-finite values")
-    W, Z, TZ = _hull(U, h)
+    sv = None
+    if singular_values is not None:
+        sv = np.asarray(singular_values, dtype=float)
+        if sv.shape != (U.shape[1],) or not np.all(np.isfinite(sv)) or np.any(sv < 0):
+            raise DomainError(
+                f"singular_values must be {U.shape[1]} finite numbers >= 0 (one per column "
+                f"of U), got {singular_values!r}")
+    W, Z, TZ = _hull(U, h, sv)
     G = np.linalg.lstsq(Z, U, rcond=None)[0]          # U = Z G (span{1, Y} holds U)
     return W, TZ @ G
 
 
-def _hull(U: np.ndarray, h: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _hull(U: np.ndarray, h: str, sv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(W, Z, TZ): the hull, the basis Z = [1, Y] of the weight points and the
     exact back map W @ TZ = Z (for ``box`` the box corners in Y coordinates)."""
     Y = _affine_coords(U)
@@ -830,7 +939,8 @@ def _hull(U: np.ndarray, h: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     elif h == "ino":
         W = _hull_ino(Y)
     elif h == "cno":
-        W = _hull_cno(Y)
+        G = np.linalg.lstsq(Z, U, rcond=None)[0]          # U = Z G
+        W = _hull_cno(Y, G if sv is None else G * sv)
     elif h == "irno":
         W = _hull_irno(Y)
     elif h == "close":
@@ -989,7 +1099,7 @@ def tp_transform(lpv: Callable, domain, grid, *, hull: str = "cno", sv_tol: floa
                 raise DomainError(f"keep[{k}] = {kk} is out of range; allowed 1..{gk} (grid[{k}])")
     samples = sample_lpv(lpv, dom, g, dep)
     hs = hosvd_lpv(samples, dep=dep, sv_tol=sv_tol, keep=keep)
-    hulls = [_hull(U, h) for U in hs.U]
+    hulls = [_hull(U, h, raw[:U.shape[1]]) for U, raw in zip(hs.U, hs.raw_singular_values)]
     Ws = [w for w, _, _ in hulls]
     if h == "box":   # rank-deficient weights: the vertices are the box corners' images
         core = core_tensor(samples, [z for _, z, _ in hulls])
