@@ -1,29 +1,37 @@
-"""Benchmark of the TP model transformation (tpsmc.tp) for growing grids and parameter counts.
+"""Benchmark of the TP model transformation (tpsmc.tp): hulls judged by the design they
+allow, the LP solver behind them, the pipeline's steps, the run-time weights.
 
-For each case it prints the time of each pipeline step, best of ``--repeat`` runs:
+Sections (``--section``, default all):
 
-* ``sample/pt``  -- :func:`sample_lpv` with an LPV function written the plain way,
-  one point at a time (``math`` functions; a vectorized call is tried and fails);
-* ``sample/vec`` -- the same model written with numpy, sampled in one vectorized call;
-* ``hosvd``, ``hull``, ``core`` -- :func:`hosvd_lpv`, :func:`hull_transform` on every
-  parameter and :func:`core_tensor`;
-* ``ratio/pt``, ``ratio/vec`` -- (hosvd + hull + core) / sampling time.  The target is
-  ratio/pt <= 1 for 2-parameter grids up to 100 x 100 with up to 5 weighting
-  functions per parameter;
-* the hull's tightness (mean of each parameter's weight maxima).
-
-Models: ``tora1`` (TORA with x4 = 0.3 fixed: one parameter, 5 weighting functions),
-``tora`` (p = (x3, x4), ranks 5 x 2), ``tora3`` (TORA with the input gain scaled by
-(1 + 0.5 p3): ranks 5 x 2 x 2).  The first LP solve of a process pays scipy's import
-(about half a second); a warm-up run keeps it out of the figures.
+``hulls``
+    Per model and hull type: vertices, the weight maxima of the parameter with the most
+    functions (mean, min), the largest decay rate ``design_pdc`` accepts
+    (:func:`tpsmc.pdc.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
+    bisection to ``--tol``), what limits it, and the hull time (best of ``--repeat``;
+    ``x snnn``: the ratio to the closed-form SNNN hull of the same run).  TPtool's
+    figures beside: its five CNO hulls of TORA from ``shared/reference/tptool_tora_cno``
+    (bisected the same way; their Octave hull times), and its wing figures of
+    ``shared/TP_HULLS.md`` (no hull data, so no decay rate).  The wing's figures are
+    taken in balanced state coordinates (``balance=True``): its entries (~2e3 next to
+    1) make Clarabel fail in its own coordinates with every hull.  Models: the paper's
+    (27) (two vertices: every normal hull is the same exact one), TORA 23 x 23, the wing
+    31 x 31 (tests/test_tp.py).
+``lp``
+    The hull LPs' solver: time per hull and per LP.
+``pipeline``
+    The time of each pipeline step for growing grids and parameter counts (sample one
+    point at a time / vectorized, HOSVD, hull, core; ratio/pt = (hosvd + hull + core) /
+    sampling time, target <= 1 for 2-parameter grids up to 100 x 100).
+``runtime``
+    :meth:`TPModel.vertex_weights` at one point (the controller's per-step cost), and
+    its ratio to one ``numpy.dot`` of two 5-vectors in the same run.
 
 BLAS threads: unless OPENBLAS_NUM_THREADS / OMP_NUM_THREADS are set, the script runs
-BLAS single-threaded (set before numpy is imported).  Every matrix here is small;
-on a shared 2-core machine OpenBLAS's threads waiting for a busy core made single
-100 x 200 SVDs 10 to 100 times slower, and the figures measured the neighbours
-instead of the algorithm.  Pass ``--blas-threads 0`` to keep the library default.
+BLAS single-threaded (set before numpy is imported): on a shared 2-core machine
+OpenBLAS's threads waiting for a busy core made single 100 x 200 SVDs 10 to 100 times
+slower.  ``--blas-threads 0`` keeps the library default.
 
-Run:  python benchmarks/bench_tp.py [--repeat N] [--hull NAME] [--quick] [--blas-threads K]
+Run:  python benchmarks/bench_tp.py [--section NAME ...] [--repeat N] [--tol T] [--quick]
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ import math
 import os
 import sys
 import time
+import timeit
+from pathlib import Path
 
 
 def _blas_threads_from_argv(argv) -> str | None:
@@ -53,8 +63,11 @@ if _THREADS not in (None, "0"):
 
 import numpy as np  # noqa: E402  (after the thread setting)
 
-from tpsmc.tp import core_tensor, hosvd_lpv, hull_transform, sample_lpv, tp_transform  # noqa: E402
+from tpsmc.tp import (HULLS, core_tensor, hosvd_lpv, hull_transform, sample_lpv,  # noqa: E402
+                      tp_transform)
 
+ROOT = Path(__file__).resolve().parents[1]
+TPTOOL_TORA = ROOT.parent / "shared" / "reference" / "tptool_tora_cno"
 EPS = 0.2
 X3 = (-math.pi / 4, math.pi / 4)
 X4 = (-0.5, 0.5)
@@ -122,13 +135,159 @@ def best_of(fn, repeat: int):
     return best, out
 
 
+# ---------------------------------------------------------------------------
+# hulls judged by the design figure
+
+
+def _design_models():
+    """(name, lpv, domain, grid, max_decay_rate keywords) of the hull table."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_tp import WING_DOMAIN, paper27_lpv, tora_lpv, wing_lpv  # the tests' models
+    return [("paper27", paper27_lpv, [(-3.0, 3.0)], 101, {}),
+            ("tora", tora_lpv, [X3, X4], 23, {}),
+            ("wing", wing_lpv, WING_DOMAIN, 31, {"balance": True})]
+
+
+def _maxima(Us):
+    """Mean and min of the weight maxima of the parameter with the most functions."""
+    U = max(Us, key=lambda u: u.shape[1])
+    mx = U.max(axis=0)
+    return float(mx.mean()), float(mx.min())
+
+
+def _rate(pdc, model_or_vertices, tol, **kw):
+    r = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+    return ("infeasible" if r.rate is None else f"{r.rate:.4f}"), r.limit
+
+
+def _tptool_tora_rows(pdc, tol):
+    if not TPTOOL_TORA.is_dir():
+        return [("TPtool cno", "-", "-", "-", "(shared/reference absent)", "", "79-121 s")]
+    rows = []
+    for seed in range(5):
+        d = TPTOOL_TORA / f"seed{seed}"
+        U = [np.loadtxt(d / f"U{k}.csv", delimiter=",") for k in (1, 2)]
+        data = np.loadtxt(d / "core.csv", delimiter=",", comments="#")
+        S = np.zeros((10, 4, 5))
+        for r in data:
+            S[(int(r[0]) - 1) * 2 + int(r[1]) - 1] = r[2:].reshape(4, 5)
+        info = dict(line.split(" ", 1) for line in (d / "info.txt").read_text().splitlines()
+                    if " " in line)
+        mean, mn = _maxima(U)
+        rate, limit = _rate(pdc, (S[:, :, :4], S[:, :, 4:]), tol,
+                            pairs=pdc.overlapping_pairs(U))
+        rows.append((f"TPtool cno s{seed}", 10, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
+                     f"{float(info['t_hull']):.0f} s (Octave)"))
+    return rows
+
+
+def bench_hulls(args) -> None:
+    import tpsmc.pdc as pdc
+
+    print(f"Hulls judged by the design they allow: largest decay rate design_pdc accepts "
+          f"(decay LMIs, overlapping pairs, Clarabel, tol {args.tol:g}); hull time best of "
+          f"{args.repeat}")
+    head = ("model", "hull", "vertices", "max mean", "max min", "decay rate", "limit",
+            "hull time", "x snnn")
+    fmt = "{:<8} {:<18} {:>8} {:>8} {:>8} {:>11} {:>9} {:>16} {:>7}"
+    print(fmt.format(*head))
+    for name, lpv, domain, grid, kw in _design_models():
+        samples = sample_lpv(lpv, domain, grid)
+        h = hosvd_lpv(samples)
+        svs = [raw[:U.shape[1]] for U, raw in zip(h.U, h.raw_singular_values)]
+        t_snnn = None
+        for hull in ("snnn",) + tuple(x for x in HULLS if x != "snnn"):
+            if args.quick and hull not in ("snnn", "cno", "close"):
+                continue
+            t, _ = best_of(lambda: [hull_transform(U, hull, singular_values=sv)
+                                    for U, sv in zip(h.U, svs)], args.repeat)
+            t_snnn = t if hull == "snnn" else t_snnn
+            m = tp_transform(lpv, domain, grid, hull=hull)
+            mean, mn = _maxima(m.U)
+            rate, limit = _rate(pdc, m, args.tol, **kw)
+            print(fmt.format(name, hull, m.n_vertices, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
+                             f"{t * 1e3:.2f} ms", f"{t / t_snnn:.1f}"), flush=True)
+        if name == "tora":
+            for row in _tptool_tora_rows(pdc, args.tol):
+                print(fmt.format(name, *row, "") if len(row) == 7 else row, flush=True)
+        if name == "wing":
+            print(fmt.format(name, "TPtool cno", 6, "0.855", "0.577", "-", "(no data)",
+                             "5.2 s (MATLAB)", ""))
+
+
+# ---------------------------------------------------------------------------
+# the hull LPs
+
+
+def bench_lp(args) -> None:
+    import tpsmc.lp as lp
+
+    import tpsmc.tp as tp
+
+    print(f"Hull LPs: best of {args.repeat}; ms per hull of the parameter with the most "
+          f"functions (LPs solved, each with its constraint-generation rounds, in brackets); "
+          f"'peaks': the sum-of-peaks search alone (the previous default CNO)")
+
+    def peaks(U):
+        Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
+        return tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+
+    models = [(name, lpv, domain, grid) for name, lpv, domain, grid, _ in _design_models()
+              if name != "paper27"]
+    models.append(("tora1", MODELS["tora1"][1], MODELS["tora1"][2], 400))
+    backends = [b for b in ("simplex", "highspy") if hasattr(lp, "_BACKEND")] or ["highspy"]
+    for name, lpv, domain, grid in models:
+        h = hosvd_lpv(sample_lpv(lpv, domain, grid))
+        k = int(np.argmax([U.shape[1] for U in h.U]))
+        U, sv = h.U[k], h.raw_singular_values[k][:h.U[k].shape[1]]
+        cells = []
+        for hull in ("peaks", "cno", "close", "irno"):
+            def run():
+                return peaks(U) if hull == "peaks" else hull_transform(U, hull, singular_values=sv)
+            for be in backends:
+                if hasattr(lp, "_BACKEND"):
+                    lp._BACKEND = be
+                count = _count_lps(lp)
+                run()
+                n = count.stop()
+                t, _ = best_of(run, args.repeat)
+                cells.append(f"{hull}/{be} {t * 1e3:6.2f} ({n:>2})")
+        print(f"{name:<6} {'x'.join(str(U.shape[0]) for U in h.U):>7}  " + "  ".join(cells),
+              flush=True)
+    if hasattr(lp, "_BACKEND"):
+        lp._BACKEND = "highspy"
+
+
+class _count_lps:
+    """Counts _LP._solve calls that reach a solver (constraint-generation rounds)."""
+
+    def __init__(self, lp):
+        self.lp, self.n = lp, 0
+        self.orig = lp._LP._solve
+
+        def wrapped(obj, *a, **kw):
+            self.n += 1
+            return self.orig(obj, *a, **kw)
+        lp._LP._solve = wrapped
+
+    def stop(self) -> int:
+        self.lp._LP._solve = self.orig
+        return self.n
+
+
+# ---------------------------------------------------------------------------
+# the pipeline
+
+
 def run_case(name: str, grid: tuple, hull: str, repeat: int) -> dict:
     point_lpv, vec_lpv, domain = MODELS[name]
     t_pt, X = best_of(lambda: sample_lpv(point_lpv, domain, grid), repeat)
     t_vec, Xv = best_of(lambda: sample_lpv(vec_lpv, domain, grid), repeat)
     assert np.allclose(X, Xv, rtol=1e-13, atol=1e-14)
     t_h, h = best_of(lambda: hosvd_lpv(X), repeat)
-    t_hull, Ws = best_of(lambda: [hull_transform(U, hull)[0] for U in h.U], repeat)
+    svs = [raw[:U.shape[1]] for U, raw in zip(h.U, h.raw_singular_values)]
+    t_hull, Ws = best_of(lambda: [hull_transform(U, hull, singular_values=sv)[0]
+                                  for U, sv in zip(h.U, svs)], repeat)
     t_core, _ = best_of(lambda: core_tensor(X, Ws), repeat)
     work = t_h + t_hull + t_core
     return dict(name=name, grid="x".join(map(str, grid)), points=math.prod(grid),
@@ -138,19 +297,9 @@ def run_case(name: str, grid: tuple, hull: str, repeat: int) -> dict:
                 tight=" ".join(f"{W.max(axis=0).mean():.3f}" for W in Ws))
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--repeat", type=int, default=3, help="runs per step (best is kept)")
-    ap.add_argument("--hull", default="cno", help="hull type (default cno)")
-    ap.add_argument("--quick", action="store_true", help="a few cases only")
-    ap.add_argument("--blas-threads", default=None,
-                    help="BLAS threads (default 1 unless set in the environment; 0 = "
-                         "library default); read before numpy is imported")
-    args = ap.parse_args(argv)
-
-    tp_transform(MODELS["tora"][1], MODELS["tora"][2], 7, hull=args.hull)   # warm-up: imports
+def bench_pipeline(args) -> None:
     cols = ("model", "grid", "points", "I_k", "sample/pt", "sample/vec", "hosvd", "hull",
-            "core", "ratio/pt", "ratio/vec", "tightness")
+            "core", "ratio/pt", "ratio/vec", "mean maxima")
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "library default")
     print(f"TP transformation, hull = {args.hull!r}, best of {args.repeat}, BLAS threads: "
           f"{threads}; times in ms")
@@ -161,6 +310,51 @@ def main(argv=None) -> None:
               f"{1e3 * r['t_pt']:>10.1f} {1e3 * r['t_vec']:>10.2f} {1e3 * r['t_h']:>8.2f} "
               f"{1e3 * r['t_hull']:>8.2f} {1e3 * r['t_core']:>7.2f} {r['ratio_pt']:>8.3f} "
               f"{r['ratio_vec']:>9.2f}  {r['tight']}", flush=True)
+
+
+# ---------------------------------------------------------------------------
+# run-time weights
+
+
+def bench_runtime(args) -> None:
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_tp import paper27_lpv
+
+    a, b = np.ones(5), np.ones(5)
+    base = min(timeit.repeat(lambda: np.dot(a, b), number=20000, repeat=5)) / 20000
+    print(f"Run-time weights, best of 5 x 2000 calls; baseline: one numpy.dot of two "
+          f"5-vectors = {base * 1e6:.2f} us")
+    for name, lpv, domain, grid in (("paper27", paper27_lpv, [(-3.0, 3.0)], 101),
+                                    ("tora", MODELS["tora"][1], [X3, X4], 23)):
+        m = tp_transform(lpv, domain, grid)
+        p = np.array([0.3] * len(domain))
+        t = min(timeit.repeat(lambda: m.vertex_weights(p), number=2000, repeat=5)) / 2000
+        print(f"  {name:<8} vertex_weights ({m.n_vertices} vertices): {t * 1e6:6.2f} us "
+              f"= {t / base:5.1f} x baseline")
+
+
+SECTIONS = {"hulls": bench_hulls, "lp": bench_lp, "pipeline": bench_pipeline,
+            "runtime": bench_runtime}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--section", action="append", choices=sorted(SECTIONS),
+                    help="sections to run (repeatable; default all)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (best is kept)")
+    ap.add_argument("--tol", type=float, default=1e-3, help="decay-rate bisection tolerance")
+    ap.add_argument("--hull", default="cno", help="hull of the pipeline section (default cno)")
+    ap.add_argument("--quick", action="store_true", help="fewer cases and hulls")
+    ap.add_argument("--blas-threads", default=None,
+                    help="BLAS threads (default 1 unless set in the environment; 0 = "
+                         "library default); read before numpy is imported")
+    args = ap.parse_args(argv)
+
+    tp_transform(MODELS["tora"][1], MODELS["tora"][2], 7, hull=args.hull)   # warm-up: imports
+    for i, name in enumerate(args.section or list(SECTIONS)):
+        if i:
+            print()
+        SECTIONS[name](args)
 
 
 if __name__ == "__main__":

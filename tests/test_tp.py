@@ -18,7 +18,6 @@ TPtool's CNO tightness (mean of the p1 weight maxima, TP_HULLS.md): TORA 0.747, 
 import doctest
 import json
 import math
-import timeit
 from pathlib import Path
 
 import numpy as np
@@ -646,13 +645,6 @@ def test_outside_the_domain():
         m2.vertex_weights(np.array([0.1, 0.7]))
     with pytest.raises(DomainError, match=r"P\[1, 1\] = 0\.7 is outside the domain"):
         m2.vertex_weights_many([[0.0, 0.0], [0.1, 0.7]])
-
-
-def test_vertex_weights_single_point_is_fast():
-    m = model_of("paper27")
-    p = np.array([0.3])
-    t = min(timeit.repeat(lambda: m.vertex_weights(p), number=2000, repeat=5)) / 2000
-    assert t < 20e-6        # a few microseconds; generous for a loaded machine
 
 
 # ---------------------------------------------------------------------------
