@@ -17,7 +17,11 @@ Sections (``--section``, default all):
     (27) (two vertices: every normal hull is the same exact one), TORA 23 x 23, the wing
     31 x 31 (tests/test_tp.py).
 ``lp``
-    The hull LPs' solver: time per hull and per LP.
+    The hull LPs (HiGHS through highspy, one persistent model per search): time per
+    hull and the number of LPs.  Until commit f4fdbcb a dense simplex written in numpy
+    solved the sum-of-peaks LPs (linprog the rest); this section measured it there:
+    it won the sum-of-peaks search alone by 1.5-6 ms and lost every other hull by 2-5x
+    (the default CNO on TORA: 39.8 ms against 7.7 ms), so it was removed.
 ``pipeline``
     The time of each pipeline step for growing grids and parameter counts (sample one
     point at a time / vectorized, HOSVD, hull, core; ratio/pt = (hosvd + hull + core) /
@@ -235,7 +239,6 @@ def bench_lp(args) -> None:
     models = [(name, lpv, domain, grid) for name, lpv, domain, grid, _ in _design_models()
               if name != "paper27"]
     models.append(("tora1", MODELS["tora1"][1], MODELS["tora1"][2], 400))
-    backends = [b for b in ("simplex", "highspy") if hasattr(lp, "_BACKEND")] or ["highspy"]
     for name, lpv, domain, grid in models:
         h = hosvd_lpv(sample_lpv(lpv, domain, grid))
         k = int(np.argmax([U.shape[1] for U in h.U]))
@@ -244,18 +247,13 @@ def bench_lp(args) -> None:
         for hull in ("peaks", "cno", "close", "irno"):
             def run():
                 return peaks(U) if hull == "peaks" else hull_transform(U, hull, singular_values=sv)
-            for be in backends:
-                if hasattr(lp, "_BACKEND"):
-                    lp._BACKEND = be
-                count = _count_lps(lp)
-                run()
-                n = count.stop()
-                t, _ = best_of(run, args.repeat)
-                cells.append(f"{hull}/{be} {t * 1e3:6.2f} ({n:>2})")
+            count = _count_lps(lp)
+            run()
+            n = count.stop()
+            t, _ = best_of(run, args.repeat)
+            cells.append(f"{hull} {t * 1e3:6.2f} ms ({n:>2} LPs)")
         print(f"{name:<6} {'x'.join(str(U.shape[0]) for U in h.U):>7}  " + "  ".join(cells),
               flush=True)
-    if hasattr(lp, "_BACKEND"):
-        lp._BACKEND = "highspy"
 
 
 class _count_lps:

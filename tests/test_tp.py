@@ -467,56 +467,64 @@ def test_cno_on_a_dense_grid():
     assert tp_error(tora_x3, m, points=grid_rows(m), include_grid=False)[0] < 1e-13
 
 
-def test_own_lp_solver_matches_highs():
-    """The dense simplex (lp._vertex_lp) returns HiGHS's optimum when it is unique and
-    declines (None) when it is not."""
+@pytest.mark.parametrize("name", ["tora", "wing"])
+def test_hull_lps_match_the_full_lp(name):
+    """tpsmc.lp's LPs (one persistent HiGHS model, NN rows generated lazily, peak rows
+    and bounds changed between solves) reach the optimum of the same LP stated in full
+    and solved from scratch by scipy.optimize.linprog, for every objective and for
+    targets in the order a search visits them."""
     from scipy.optimize import linprog
 
-    rng = np.random.default_rng(3)
-    for trial in range(20):
-        n = int(rng.integers(2, 7))
-        A = rng.normal(size=(4 * n, n))
-        b = 1.0 + rng.random(4 * n)                 # x = 0 strictly feasible
-        A = np.vstack([A, np.eye(n), -np.eye(n)])   # bounded
-        b = np.concatenate([b, np.full(2 * n, 3.0)])
-        c = rng.normal(size=n)
-        ref = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method="highs")
-        r = lp._vertex_lp(c, A, b, np.zeros(n))
-        assert r is not None
-        np.testing.assert_allclose(r[0], ref.x, atol=1e-10)
-        # warm starts: the optimum itself, and the previous optimum after a row is added
-        np.testing.assert_array_equal(lp._vertex_lp(c, A, b, np.zeros(n), basis=r[1])[0],
-                                      r[0])
-        cut = np.concatenate([c, [0.5 * float(c @ r[0])]])
-        A2, b2 = np.vstack([A, cut[:n]]), np.concatenate([b, cut[n:]])
-        ref2 = linprog(-c, A_ub=A2, b_ub=b2, bounds=(None, None), method="highs")
-        r2 = lp._vertex_lp(c, A2, b2, np.zeros(n), basis=r[1])
-        if r2 is not None:       # the new optimum can be a tie along the cut
-            np.testing.assert_allclose(r2[0], ref2.x, atol=1e-10)
-    # a tie: the objective is the normal of a face of the square
-    sq = np.vstack([np.eye(2), -np.eye(2)])
-    assert lp._vertex_lp(np.array([1.0, 0.0]), sq, np.ones(4), np.zeros(2)) is None
-    assert lp._vertex_lp(np.array([1.0, 0.5]), sq, np.ones(4), np.zeros(2)) is not None
-
-
-@pytest.mark.parametrize("name", ["tora", "wing"])
-def test_cno_own_lp_solver_gives_the_highs_hull(name, monkeypatch):
-    """The sum-of-peaks LPs run on lp._vertex_lp (no linprog call on these grids); the
-    hull is the one of HiGHS alone, to round-off."""
     c = CASES[name]
-    for grid in (c["grid"], 25, 60, 129):
-        U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], grid)).U[0]
-        calls = []
-        real = lp._LP._linprog
-        monkeypatch.setattr(lp._LP, "_linprog",
-                            staticmethod(lambda *a: calls.append(1) or real(*a)))
-        W = sum_of_peaks_hull(U)
-        assert not calls
-        monkeypatch.setattr(lp._LP, "_sum_vertex", lambda self, targets: None)
-        W_h = sum_of_peaks_hull(U)
-        monkeypatch.undo()
-        np.testing.assert_allclose(W, W_h, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(W.max(axis=0), W_h.max(axis=0), rtol=0, atol=1e-12)
+    U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], c["grid"])).U[0]
+    Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
+    g, q = Z.shape
+    nth = q * q
+    # full LP in x = [theta_1 .. theta_q, tau]: NN on every row, SN
+    A_nn = np.hstack([np.kron(np.eye(q), -Z), np.zeros((g * q, 1))])
+    A_eq = np.hstack([np.kron(np.ones((1, q)), np.eye(q)), np.zeros((q, 1))])
+    b_eq = np.eye(q)[0]
+
+    def full(cost, rows=(), rhs=(), tau=(None, None)):
+        A = np.vstack([A_nn] + list(rows))
+        b = np.concatenate([np.zeros(g * q)] + list(rhs))
+        res = linprog(cost, A_ub=A, b_ub=b, A_eq=A_eq, b_eq=b_eq,
+                      bounds=[(None, None)] * nth + [tau], method="highs")
+        assert res.status == 0
+        return res.fun
+
+    def peak_rows(targets, tau_coef):
+        P = np.zeros((q, nth + 1))
+        for j, t in enumerate(targets):
+            P[j, j * q:(j + 1) * q] = Z[t]
+        P[:, -1] = tau_coef
+        return P
+
+    lp_ = lp._LP(Z, q)
+    start = tp._cno_starts(Z, q)[0][0]
+    ends = (0,) + tuple(start[1:-1]) + (g - 1,)
+    for targets in (start, ends):
+        P = peak_rows(targets, 0.0)
+        W = lp_.sum_of_peaks(targets)
+        peaks = W[list(targets), np.arange(q)]
+        assert peaks.sum() == pytest.approx(-full(-P.sum(axis=0)), abs=1e-9)
+        W = lp_.max_min_peaks(targets)                     # max t: W[t_j, j] >= t
+        t_ref = -full(np.r_[np.zeros(nth), -1.0], [-peak_rows(targets, -1.0)], [np.zeros(q)])
+        assert W[list(targets), np.arange(q)].min() == pytest.approx(t_ref, abs=1e-9)
+        coef = np.linspace(0.0, 1.0, q)                     # min rho: W[t_j, j] + c_j rho >= 1
+        W = lp_.balanced_peaks(tuple(targets), coef)
+        rho_ref = full(np.r_[np.zeros(nth), 1.0], [-peak_rows(targets, coef)], [-np.ones(q)],
+                       tau=(0.0, None))
+        rho = np.max((1.0 - W[list(targets), np.arange(q)])[1:] / coef[1:])
+        assert rho == pytest.approx(rho_ref, abs=1e-8)
+        np.testing.assert_allclose(W[targets[0], 0], 1.0, atol=1e-9)   # coef 0: pinned
+        W = lp_.equal_peaks(targets)                        # max mu: W <= mu, W[t_j, j] == mu
+        up = np.hstack([np.kron(np.eye(q), Z), -np.ones((g * q, 1))])
+        mu_ref = -full(np.r_[np.zeros(nth), -1.0], [up, peak_rows(targets, -1.0),
+                                                    -peak_rows(targets, -1.0)],
+                       [np.zeros(g * q), np.zeros(q), np.zeros(q)])
+        np.testing.assert_allclose(W.max(axis=0), mu_ref, atol=1e-8)
+        assert W.min() > -1e-12 and np.abs(W.sum(axis=1) - 1.0).max() < 1e-12
 
 
 def test_two_functions_closed_form_extremes():
