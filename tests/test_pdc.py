@@ -19,8 +19,8 @@ pytest.importorskip("cvxpy")
 
 import tpsmc.pdc as pdc  # noqa: E402
 from tpsmc.errors import DimensionError, DomainError, InfeasibleDesignError  # noqa: E402
-from tpsmc.pdc import (PDCDesign, design_pdc, max_decay_rate, overlapping_pairs,  # noqa: E402
-                       verify_pdc)
+from tpsmc.pdc import (PDCDesign, best_hull, design_pdc, max_decay_rate,  # noqa: E402
+                       overlapping_pairs, verify_pdc)
 
 B0 = np.array([[0.0], [0.0], [3.0]])
 
@@ -590,6 +590,77 @@ def test_max_decay_rate_infeasible_and_unbounded():
 def test_max_decay_rate_validation(kwargs, match):
     with pytest.raises(DomainError, match=match):
         max_decay_rate(paper_vertices(), **kwargs)
+
+
+# --------------------------------------------------------------------------
+# the hull chosen by the design figure
+
+
+def quadratic_lpv(p):
+    """A one-parameter model with weights {1, p, p^2} (three functions), where the
+    input gain grows with p^2: under an input constraint CLOSE allows more than CNO."""
+    x = float(p[0])
+    return np.array([[0.0, 1.0, 0.0], [-(1.0 + x), -0.5 - 0.3 * x * x, 1.0 + 0.5 * x * x]])
+
+
+@pytest.fixture(scope="module")
+def quadratic_selection():
+    return best_hull(quadratic_lpv, [(-1.0, 2.0)], 31, hulls=("cno", "close", "box", "snnn"),
+                     keep=4, tol=1e-2, gamma=2.0, phi=1.0)
+
+
+def test_best_hull_picks_the_largest_feasible_rate(quadratic_selection):
+    sel = quadratic_selection
+    recs = sel.candidates
+    assert [(r["hull"], r["keep"]) for r in recs] == [
+        (h, [k]) for k in (3, 4) for h in ("cno", "close", "box", "snnn")]
+    rated = [r for r in recs if r["rate"] is not None]
+    best = max(rated, key=lambda r: r["rate"])
+    assert sel.hull == best["hull"] == sel.model.hull and sel.keep == (best["keep"][0],)
+    assert sel.figure.rate == best["rate"] and sel.model.n_vertices == best["n_vertices"]
+    assert sel.hull != "cno"            # beyond the default: another hull allows more here
+    assert any(r["rate"] is None for r in recs)                  # SNNN: infeasible at 0
+    for r in rated:
+        assert r["limit"] == "input" and r["bracket"][0] == r["rate"]
+    # the figure is one design_pdc accepts for the chosen model
+    d = design_pdc(sel.model, alpha=sel.figure.rate, gamma=2.0, phi=1.0)
+    assert d.certified_rate >= sel.figure.rate
+    data = json.loads(json.dumps(sel.to_dict(), allow_nan=False))
+    assert data["hull"] == sel.hull and data["figure"]["rate"] == sel.figure.rate
+    assert len(data["candidates"]) == 8 and data["rule"].startswith("largest feasible decay rate")
+
+
+def test_best_hull_shares_the_figure_of_identical_models():
+    """Two functions: every normal hull is the same closed form, bisected once; the
+    default hull wins the tie."""
+    verts = paper_vertices()
+
+    def lpv(p):
+        return np.concatenate([verts[0][0] * (3 - p[0]) / 6 + verts[1][0] * (3 + p[0]) / 6,
+                               B0], axis=1)
+
+    sel = best_hull(lpv, [(-3.0, 3.0)], 11, hulls=("cno", "close", "irno"), tol=0.05,
+                    gamma=5.0, phi=0.5)
+    assert sel.hull == "cno" and [r["same_as"] for r in sel.candidates] == [None, 0, 0]
+    assert [r["n_solves"] for r in sel.candidates][1:] == [0, 0]
+    assert len({r["rate"] for r in sel.candidates}) == 1 and sel.figure.rate >= 1.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(hulls=()), r"hulls must name at least one hull type"),
+    (dict(hulls=("cno", "tight")), r"hull = 'tight' is unknown"),
+    (dict(max_vertices=0), r"max_vertices must be an integer >= 1; got 0"),
+    (dict(keep=0), r"keep\[0\] = 0 is too small"),
+])
+def test_best_hull_validation(kwargs, match):
+    with pytest.raises(DomainError, match=match):
+        best_hull(quadratic_lpv, [(-1.0, 2.0)], 7, **kwargs)
+
+
+def test_best_hull_skips_what_it_cannot_design():
+    with pytest.raises(DomainError, match=r"every candidate was skipped.*3 vertices > "
+                                          r"max_vertices = 2"):
+        best_hull(quadratic_lpv, [(-1.0, 2.0)], 7, hulls=("cno",), max_vertices=2)
 
 
 # --------------------------------------------------------------------------

@@ -59,6 +59,35 @@ def test_scenarios_carry_the_papers_parameters(name):
 
 # -- the design step ------------------------------------------------------------
 
+def test_best_hull_scenario_records_the_choice(scenario_design):
+    """[tp] hull = "best" on the paper's model: two weighting functions, every normal
+    hull is the same exact one, so the choice is the default's and so are the gains;
+    the design carries the choice and every candidate's figure (design.json is written
+    from Design.to_dict())."""
+    sc = load_scenario("fig34").with_overrides({"tp.hull": "best"})
+    assert sc.tp["hull"] == "best"
+    d = sc.design()
+    ref = scenario_design("fig34")
+    assert d.model.hull == "cno"
+    np.testing.assert_array_equal(d.model.core, ref.model.core)
+    np.testing.assert_array_equal(d.pdc.K, ref.pdc.K)
+    sel = d.selection
+    assert sel["hull"] == "cno" and sel["keep"] is None and sel["n_vertices"] == 2
+    fig = sel["figure"]
+    assert fig["rate"] >= sc.pdc["alpha"] and fig["limit"] in ("input", "damping")
+    assert (fig["gamma"], fig["phi"], fig["damping"]) == (
+        sc.pdc["gamma"], sc.pdc["phi"], sc.pdc.get("damping"))
+    assert [c["hull"] for c in sel["candidates"]] == ["cno", "snnn", "ino", "irno", "close",
+                                                      "box"]
+    assert all(c["rate"] == fig["rate"] for c in sel["candidates"])
+    data = json.loads(json.dumps(d.to_dict(), allow_nan=False))
+    assert data["selection"] == sel
+    back = Design.from_dict(data)
+    assert back.selection == sel and back.model.hull == "cno"
+    assert "selection" not in ref.to_dict()          # the default hull: nothing chosen
+
+
+
 @pytest.mark.parametrize("name", ["fig12", "fig34"])
 def test_design_is_the_papers_tp_model_and_a_verified_pdc(name, scenario_design):
     sc = load_scenario(name)
@@ -281,7 +310,9 @@ def test_override_names_cover_the_fields():
     ({"step": 0.0}, r"step must be a finite real number > 0, got 0.0"),
     ({"stop_time": 1.0005}, r"stop_time = 1.0005 s is not a whole number of steps"),
     ({"tp.grid": 1}, r"\[tp\] grid must be an integer >= 2"),
-    ({"tp.hull": 3}, r"\[tp\] hull must be a string"),
+    ({"tp.hull": 3}, r"\[tp\] hull = 3 is unknown; allowed: snnn, cno, ino, irno, close, box, "
+                     r"best"),
+    ({"tp.hull": "tight"}, r"\[tp\] hull = 'tight' is unknown"),
     ({"pdc.alpha": -1.0}, r"\[pdc\] alpha must be a finite real number >= 0, got -1.0"),
     ({"pdc.gamma": math.inf}, r"\[pdc\] gamma must be a finite real number > 0, got inf"),
     ({"pdc.damping": 1.0}, r"\[pdc\] damping must be a real number in the open interval "

@@ -25,7 +25,8 @@ File layout (every section but ``[reference]`` required)::
 
     [plant]        # fields of the plant's params_type (e.g. Paper27Params)
     [controller]   # fields of SMCParams
-    [tp]           # grid, hull, sv_tol, keep  (tpsmc.tp.tp_transform)
+    [tp]           # grid, hull, sv_tol, keep  (tpsmc.tp.tp_transform; hull = "best":
+                   #   chosen by the decay rate it allows, see Scenario.design)
     [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.pdc.design_pdc)
     [reference]    # optional: type = "harmonic", sin, cos, omega, offset
 
@@ -70,12 +71,19 @@ from .errors import TPSMCError
 from .metrics import settling_time
 from .reference import HarmonicReference
 from .simulate import SimulationResult, simulate
+from .tp_model import HULLS
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
     "scenario_path", "figure_metrics", "report_markdown", "update_report",
-    "PAPER_RANGES", "SETTLE_FRACTION", "main",
+    "PAPER_RANGES", "SETTLE_FRACTION", "TP_HULLS", "main",
 ]
+
+#: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.tp.tp_transform`, or
+#: ``"best"``: the candidate (hull type and, within ``keep``, number of weighting
+#: functions) with the largest feasible decay rate under the scenario's ``[pdc]``
+#: constraints (:func:`tpsmc.pdc.best_hull`), chosen in :meth:`Scenario.design`.
+TP_HULLS = HULLS + ("best",)
 
 #: Settling band of :func:`figure_metrics`: ``||x - xd||_inf`` within this
 #: fraction of ``||x(0) - xd(0)||_inf``.
@@ -256,8 +264,9 @@ def _check_tp(where: str, tp: dict, n_params: int) -> dict:
             f"{where} grid must be an integer >= 2 or a list of {n_params} such integers "
             f"(one per scheduling parameter), got {tp['grid']!r}")
     out = {"grid": [int(g) for g in grid], "hull": tp.get("hull", "cno")}
-    if not isinstance(out["hull"], str):
-        raise ScenarioError(f"{where} hull must be a string (e.g. 'cno'), got {out['hull']!r}")
+    if not isinstance(out["hull"], str) or out["hull"] not in TP_HULLS:
+        raise ScenarioError(f"{where} hull = {out['hull']!r} is unknown; allowed: "
+                            f"{', '.join(TP_HULLS)}")
     if "sv_tol" in tp:
         out["sv_tol"] = _positive(f"{where} sv_tol", tp["sv_tol"], allow_zero=True)
     if "keep" in tp:
@@ -366,21 +375,31 @@ class Design:
     ----------
     model : tpsmc.tp.TPModel
     pdc : tpsmc.pdc.PDCDesign
+    selection : dict or None
+        With ``[tp] hull = "best"``: how the hull was chosen
+        (:meth:`tpsmc.pdc.HullSelection.to_dict`: the rule, the chosen hull and
+        ``keep``, its decay-rate figure and every candidate's); None otherwise.
     """
 
     model: Any
     pdc: Any
+    selection: dict | None = None
 
     def to_dict(self) -> dict:
-        """JSON-able form (``{"model": ..., "pdc": ...}``)."""
-        return {"model": self.model.to_dict(), "pdc": self.pdc.to_dict()}
+        """JSON-able form (``{"model": ..., "pdc": ...}``, and ``"selection"`` when
+        the hull was chosen by the design)."""
+        d = {"model": self.model.to_dict(), "pdc": self.pdc.to_dict()}
+        if self.selection is not None:
+            d["selection"] = self.selection
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "Design":
         """Inverse of :meth:`to_dict`."""
         from .pdc import PDCDesign
-        from .tp import TPModel
-        return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]))
+        from .tp_model import TPModel
+        return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]),
+                   d.get("selection"))
 
 
 class Scenario:
@@ -398,7 +417,9 @@ class Scenario:
     smc : SMCParams
     tp : dict
         ``grid`` (list of int, one per scheduling parameter), ``hull`` and
-        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.tp.tp_transform``.
+        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.tp.tp_transform``
+        (``hull`` one of :data:`TP_HULLS`; with ``"best"``, ``keep`` bounds the
+        numbers of weighting functions tried, :func:`tpsmc.pdc.best_hull`).
     pdc : dict
         ``alpha`` and optional ``gamma``, ``phi``, ``solver``: arguments of
         ``tpsmc.pdc.design_pdc``.
@@ -573,6 +594,13 @@ class Scenario:
     def design(self) -> Design:
         """TP model of the plant's LPV form and the PDC gains (cached, deterministic).
 
+        With ``[tp] hull = "best"`` the hull is chosen first: every hull type (and
+        every count of weighting functions ``keep`` allows) is judged by its
+        largest feasible decay rate under ``[pdc]``'s gamma, phi, damping and
+        solver (:func:`tpsmc.pdc.best_hull`); the winner is designed at ``[pdc]
+        alpha``, and :attr:`Design.selection` records the choice and every
+        candidate's figure.
+
         Raises
         ------
         tpsmc.errors.InfeasibleDesignError
@@ -581,15 +609,23 @@ class Scenario:
         key = self.design_key()
         if self._design is not None and self._design_key == key:
             return self._design
-        from .pdc import design_pdc  # cvxpy: imported on use
+        from .pdc import best_hull, design_pdc  # cvxpy: imported on use
         from .tp import tp_transform
         tp_kw = {k: v for k, v in self.tp.items() if k != "grid"}
         if "keep" in tp_kw:
             tp_kw["keep"] = tuple(tp_kw["keep"])
-        model = tp_transform(self.plant.lpv, self.plant.lpv_domain, tuple(self.tp["grid"]),
-                             **tp_kw)
+        grid = tuple(self.tp["grid"])
+        selection = None
+        if tp_kw.get("hull") == "best":
+            tp_kw.pop("hull")
+            constraints = {k: v for k, v in self.pdc.items() if k != "alpha"}
+            chosen = best_hull(self.plant.lpv, self.plant.lpv_domain, grid, **tp_kw,
+                               **constraints)
+            model, selection = chosen.model, chosen.to_dict()
+        else:
+            model = tp_transform(self.plant.lpv, self.plant.lpv_domain, grid, **tp_kw)
         pdc = design_pdc(model, **self.pdc)
-        self._design, self._design_key = Design(model, pdc), key
+        self._design, self._design_key = Design(model, pdc, selection), key
         return self._design
 
     def controller(self, design: Design | None = None) -> AdaptiveSMC:
