@@ -188,6 +188,7 @@ def test_info_scenario_fmu_and_ssp(fmu_dir, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "scenario fig12" in out and "vertex 2" in out and "controller.K[1,1]=" in out
     assert "controller.kbar" in out  # the --set names
+    assert "design figure (cno hull): largest feasible decay rate" in out
     assert main(["info", str(fmu_dir / "TPSMC_Plant.fmu")]) == 0
     out = capsys.readouterr().out
     assert "input (1):" in out and "output (4):" in out and "w_seed" in out

@@ -85,6 +85,27 @@ def test_best_hull_scenario_records_the_choice(scenario_design):
     back = Design.from_dict(data)
     assert back.selection == sel and back.model.hull == "cno"
     assert "selection" not in ref.to_dict()          # the default hull: nothing chosen
+    # the design figure of a chosen hull is the one recorded, not bisected again
+    again = sc.design_figure(d)
+    assert again.to_dict() == fig and again.describe().startswith("largest feasible decay rate")
+
+
+def test_design_figure_of_the_papers_settings(scenario_design):
+    """fig12 (alpha = 0.1, gamma = 0.5, phi = 0.1): the design is feasible well above
+    the paper's rate, and the input constraint is what limits it; design_pdc refuses
+    the upper end of the bracket."""
+    from tpsmc.errors import InfeasibleDesignError
+    from tpsmc.pdc import design_pdc
+
+    sc = load_scenario("fig12")
+    d = scenario_design("fig12")
+    fig = sc.design_figure(d, tol=1e-2)
+    assert fig.rate >= sc.pdc["alpha"] and fig.limit == "input"
+    assert (fig.gamma, fig.phi, fig.n_vertices, fig.n_pairs) == (0.5, 0.1, 2, 1)
+    with pytest.raises(InfeasibleDesignError) as exc:
+        design_pdc(d.model, **{**sc.pdc, "alpha": fig.bracket[1]})
+    assert exc.value.family == "input"
+    assert "limited by the input constraint (Theorem 3)" in fig.describe()
 
 
 

@@ -482,6 +482,7 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
         A, B = d.model.vertex_matrices()
         log(f"  design: {d.model.n_vertices} vertex systems; PDC solver {d.pdc.solver} "
             f"({d.pdc.status}), margins {d.pdc.margins}")
+        log(f"  design figure ({d.model.hull} hull): {sc.design_figure(d).describe()}")
         for i in range(A.shape[0]):
             log(f"    vertex {i + 1}: A = {np.round(A[i], 6).tolist()}, B = "
                 f"{np.round(B[i].ravel(), 6).tolist()}, K = {np.round(d.pdc.K[i].ravel(), 6).tolist()}")

@@ -1009,6 +1009,21 @@ class DecayRateResult:
         """A design exists at ``alpha = 0`` (``rate`` is not None)."""
         return self.rate is not None
 
+    def describe(self) -> str:
+        """One line: the rate, its bracket, what limits it and the cost."""
+        what = {"decay": "the decay-rate LMIs (Theorem 2)",
+                "input": "the input constraint (Theorem 3)",
+                "damping": "the damping region",
+                "alpha_max": "nothing up to alpha_max"}.get(self.limit, self.limit)
+        if self.rate is None:
+            head = f"none: infeasible at alpha = 0, in {what}"
+        else:
+            lo, hi = self.bracket
+            head = (f"{self.rate:.6g} (feasible {lo:.6g}, infeasible "
+                    f"{'-' if hi is None else f'{hi:.6g}'}), limited by {what}")
+        return (f"largest feasible decay rate {head}; {self.n_vertices} vertices, "
+                f"{self.n_pairs} pairs, {self.n_solves} SDP solves")
+
     def to_dict(self) -> dict:
         """JSON-able dict (floats, None, lists)."""
         return {"rate": self.rate, "bracket": list(self.bracket), "n_solves": self.n_solves,
@@ -1016,6 +1031,22 @@ class DecayRateResult:
                 "damping": self.damping, "n_vertices": self.n_vertices,
                 "n_pairs": self.n_pairs, "tol": self.tol,
                 "state_scaling": None if self.state_scaling is None else list(self.state_scaling)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "DecayRateResult":
+        """Inverse of :meth:`to_dict`."""
+        if not isinstance(data, dict):
+            raise TypeError(f"from_dict expects a dict, got {type(data).__name__}")
+        missing = [k for k in ("rate", "bracket", "n_solves", "limit") if k not in data]
+        if missing:
+            raise DomainError(f"decay-rate dict lacks the keys {missing}")
+        sc = data.get("state_scaling")
+        return cls(rate=data["rate"], bracket=tuple(data["bracket"]),
+                   n_solves=int(data["n_solves"]), limit=str(data["limit"]),
+                   gamma=data.get("gamma"), phi=data.get("phi"), damping=data.get("damping"),
+                   n_vertices=int(data.get("n_vertices", 0)),
+                   n_pairs=int(data.get("n_pairs", 0)), tol=float(data.get("tol", math.nan)),
+                   state_scaling=None if sc is None else tuple(sc))
 
 
 def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pairs="overlap",

@@ -628,6 +628,29 @@ class Scenario:
         self._design, self._design_key = Design(model, pdc, selection), key
         return self._design
 
+    def design_figure(self, design: Design | None = None, *, tol: float = 1e-3):
+        """The largest decay rate for which the PDC design of this scenario's TP model
+        is feasible under its ``[pdc]`` constraints (gamma, phi, damping, solver).
+
+        Parameters
+        ----------
+        design : Design, optional
+            Default: :meth:`design`.  A design whose hull was chosen (``[tp] hull =
+            "best"``) carries its figure; it is returned without a new bisection.
+        tol : float
+            Bisection tolerance of :func:`tpsmc.pdc.max_decay_rate`.
+
+        Returns
+        -------
+        tpsmc.pdc.DecayRateResult
+        """
+        from .pdc import DecayRateResult, max_decay_rate
+        design = self.design() if design is None else design
+        if design.selection is not None:
+            return DecayRateResult.from_dict(design.selection["figure"])
+        kw = {k: v for k, v in self.pdc.items() if k in ("gamma", "phi", "damping", "solver")}
+        return max_decay_rate(design.model, tol=tol, **kw)
+
     def controller(self, design: Design | None = None) -> AdaptiveSMC:
         """The controller of this scenario (its own design unless ``design`` is given)."""
         design = self.design() if design is None else design
