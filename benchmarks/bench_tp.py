@@ -200,6 +200,7 @@ def bench_hulls(args) -> None:
         h = hosvd_lpv(samples)
         svs = [raw[:U.shape[1]] for U, raw in zip(h.U, h.raw_singular_values)]
         t_snnn = None
+        rows = []
         for hull in ("snnn",) + tuple(x for x in HULLS if x != "snnn"):
             if args.quick and hull not in ("snnn", "cno", "close"):
                 continue
@@ -211,6 +212,14 @@ def bench_hulls(args) -> None:
             rate, limit = _rate(pdc, m, args.tol, **kw)
             print(fmt.format(name, hull, m.n_vertices, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
                              f"{t * 1e3:.2f} ms", f"{t / t_snnn:.1f}"), flush=True)
+            if rate != "infeasible":
+                rows.append((float(rate), m.n_vertices, hull))
+        if rows:    # best_hull's rule over the rows above (cno first on ties)
+            top = max(r for r, _, _ in rows)
+            order = ("cno",) + tuple(x for x in HULLS if x != "cno")
+            near = [r for r in rows if r[0] >= top - args.tol * max(1.0, top)]
+            rate, nv, hull = min(near, key=lambda r: (r[1], order.index(r[2])))
+            print(fmt.format(name, f'"best" -> {hull}', nv, "", "", f"{rate:.4f}", "", "", ""))
         if name == "tora":
             for row in _tptool_tora_rows(pdc, args.tol):
                 print(fmt.format(name, *row, "") if len(row) == 7 else row, flush=True)

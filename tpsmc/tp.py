@@ -652,6 +652,13 @@ def _cno_search(Z: np.ndarray, q: int, starts_seed: tuple, max_iter: int = 50):
 _COARSE_ROWS = 128
 
 
+def _coarse_rows(Z: np.ndarray) -> np.ndarray:
+    """64 evenly spaced rows (both ends included) and each coordinate's extreme rows."""
+    g = Z.shape[0]
+    return np.unique(np.concatenate([np.linspace(0, g - 1, 64).round().astype(np.intp),
+                                     np.argmin(Z[:, 1:], axis=0), np.argmax(Z[:, 1:], axis=0)]))
+
+
 def _cno_starts(Z: np.ndarray, q: int) -> tuple[list, np.ndarray]:
     """Deterministic starting peak rows for the CNO search.
 
@@ -664,9 +671,7 @@ def _cno_starts(Z: np.ndarray, q: int) -> tuple[list, np.ndarray]:
     """
     g = Z.shape[0]
     if g > _COARSE_ROWS:
-        idx = np.unique(np.concatenate([
-            np.linspace(0, g - 1, 64).round().astype(np.intp),
-            np.argmin(Z[:, 1:], axis=0), np.argmax(Z[:, 1:], axis=0)]))
+        idx = _coarse_rows(Z)
         Zs = Z[idx]
         W, peaks, lp = _cno_search(Zs, q, _cno_starts(Zs, q))
         start = _peaks(W) if W is not None else peaks[0]
@@ -699,8 +704,9 @@ def _vertex_distances(W: np.ndarray, Z: np.ndarray, M: np.ndarray) -> np.ndarray
     return D.min(axis=1)
 
 
-def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray):
-    """The end-pinned, balanced CNO: None when the ends cannot be vertices.
+def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray, start=None):
+    """The end-pinned, balanced CNO: ``(W, state)``, W None when the ends cannot be
+    vertices.
 
     The first function is 1 at the first grid row, the last at the last (one
     function, when both ends are the same point); the others peak where ``W0``'s
@@ -709,7 +715,8 @@ def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray):
     distance of vertex j from the nearest point (:func:`_vertex_distances`): a
     fixed-point iteration that balances those distances.  Peak rows follow the
     functions' actual peaks.  Returns the solution whose largest distance is
-    smallest.
+    smallest, and the iteration's last ``(targets, coef, scale)``: ``start`` for a
+    search on a finer grid (targets as rows of that grid).
     """
     g = Z.shape[0]
     same_ends = bool(np.allclose(Z[0], Z[-1], rtol=0.0, atol=1e-12 * float(np.abs(Z).max())))
@@ -722,10 +729,15 @@ def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray):
             t[-1] = g - 1
         return tuple(t) if len(set(t)) == q and t == sorted(t) else None
 
-    targets = pinned(_peaks(W0))
-    coef = np.ones(q)
-    coef[pins] = 0.0
-    best, best_d, scale = None, np.inf, None
+    if start is None:
+        targets = pinned(_peaks(W0))
+        coef = np.ones(q)
+        coef[pins] = 0.0
+        scale = None
+    else:
+        targets, coef, scale = start
+        targets = pinned(targets)
+    best, best_d = None, np.inf
     for _ in range(_END_ITER):
         if targets is None:
             break
@@ -749,7 +761,7 @@ def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray):
         if nxt == targets and settled:
             break
         targets, coef = nxt, nxt_coef
-    return best
+    return best, (targets, coef, scale)
 
 
 def _hull_cno(Y: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
@@ -764,7 +776,12 @@ def _hull_cno(Y: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
     if W is None:  # every LP optimum dropped a function (seen for keep > rank)
         W = _close_search(Y)[0]
     M = np.eye(Z.shape[1]) if M is None else M
-    W_end = _end_search(Z, q, W, lp, M)
+    start = None
+    if g > _COARSE_ROWS:    # iterate on the coarse rows first, finish on all of them
+        idx = _coarse_rows(Z)
+        _, (t, c, sc) = _end_search(Z[idx], q, W[idx], _LP(Z[idx], q), M)
+        start = None if t is None else (tuple(int(idx[i]) for i in t), c, sc)
+    W_end, _ = _end_search(Z, q, W, lp, M, start)
     if W_end is not None and (_vertex_distances(W_end, Z, M).max()
                               <= _vertex_distances(W, Z, M).max()):
         return W_end
