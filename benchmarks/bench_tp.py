@@ -16,6 +16,14 @@ Sections (``--section``, default all):
     1) make Clarabel fail in its own coordinates with every hull.  Models: the paper's
     (27) (two vertices: every normal hull is the same exact one), TORA 23 x 23, the wing
     31 x 31 (tests/test_tp.py).
+``objectives``
+    Why the default CNO's objective: TORA's and the wing's first parameter under the
+    LP objectives the search can use, with the same peak rows (those of the
+    sum-of-peaks search): the sum of the peaks (the previous default), the smallest
+    peak (CLOSE's LP), the domain ends pinned to 1 with the smallest other peak, and
+    the default (ends pinned, the vertices' distances from the sampled points
+    balanced).  Per objective: the maxima, the largest vertex distance (in the
+    model's units) and the decay rate.
 ``lp``
     The hull LPs (HiGHS through highspy, one persistent model per search): time per
     hull and the number of LPs.  Until commit f4fdbcb a dense simplex written in numpy
@@ -229,6 +237,53 @@ def bench_hulls(args) -> None:
 
 
 # ---------------------------------------------------------------------------
+# the objectives behind the default
+
+
+def bench_objectives(args) -> None:
+    import tpsmc.lp as lp
+    import tpsmc.pdc as pdc
+    import tpsmc.tp as tp
+
+    print(f"Objectives of one parameter's hull (the other parameter's two functions are "
+          f"exact): maxima, largest vertex distance from the sampled points (model units), "
+          f"decay rate (tol {args.tol:g})")
+    fmt = "{:<6} {:<44} {:<34} {:>10} {:>11}"
+    print(fmt.format("model", "objective", "maxima", "distance", "decay rate"))
+    for name, lpv, domain, grid, kw in _design_models():
+        if name == "paper27":
+            continue
+        samples = sample_lpv(lpv, domain, grid)
+        h = hosvd_lpv(samples)
+        U, sv = h.U[0], h.raw_singular_values[0][:h.U[0].shape[1]]
+        Y = tp._affine_coords(U)
+        Z = np.column_stack([np.ones(len(Y)), Y])
+        q = Z.shape[1]
+        M = np.linalg.lstsq(Z, U, rcond=None)[0] * sv
+        W_sum, _, _ = tp._cno_search(Z, q, tp._cno_starts(Z, q))
+        rows = tp._peaks(W_sum)
+        ends = (0,) + rows[1:-1] + (len(Z) - 1,)
+        pin = np.ones(q)
+        pin[[0, -1]] = 0.0
+        lp_ = lp._LP(Z, q)
+        cases = [("sum of peaks (the previous default)", W_sum),
+                 ("smallest peak (CLOSE's LP)", lp_.max_min_peaks(rows)),
+                 ("ends pinned, smallest other peak", lp_.balanced_peaks(ends, pin)),
+                 ("ends pinned, distances balanced (default)",
+                  tp.hull_transform(U, "cno", singular_values=sv)[0])]
+        W2 = tp.hull_transform(h.U[1], "cno")[0]
+        for label, W in cases:
+            W = np.where(W < 0.0, 0.0, W)
+            W = W[:, tp._column_order(W)]
+            model = tp.TPModel(domain, grid, [W, W2], core_tensor(samples, [W, W2]),
+                               h.singular_values, "cno")
+            dist = tp._vertex_distances(W, Z, M).max()
+            rate, _ = _rate(pdc, model, args.tol, **kw)
+            print(fmt.format(name, label, " ".join(f"{v:.3f}" for v in W.max(axis=0)),
+                             f"{dist:.4g}", rate), flush=True)
+
+
+# ---------------------------------------------------------------------------
 # the hull LPs
 
 
@@ -340,8 +395,8 @@ def bench_runtime(args) -> None:
               f"= {t / base:5.1f} x baseline")
 
 
-SECTIONS = {"hulls": bench_hulls, "lp": bench_lp, "pipeline": bench_pipeline,
-            "runtime": bench_runtime}
+SECTIONS = {"hulls": bench_hulls, "objectives": bench_objectives, "lp": bench_lp,
+            "pipeline": bench_pipeline, "runtime": bench_runtime}
 
 
 def main(argv=None) -> None:
