@@ -19,7 +19,8 @@ pytest.importorskip("cvxpy")
 
 import tpsmc.pdc as pdc  # noqa: E402
 from tpsmc.errors import DimensionError, DomainError, InfeasibleDesignError  # noqa: E402
-from tpsmc.pdc import PDCDesign, design_pdc, overlapping_pairs, verify_pdc  # noqa: E402
+from tpsmc.pdc import (PDCDesign, best_hull, design_pdc, max_decay_rate,  # noqa: E402
+                       overlapping_pairs, verify_pdc)
 
 B0 = np.array([[0.0], [0.0], [3.0]])
 
@@ -502,6 +503,167 @@ def test_tp_transform_model():
 
 
 # --------------------------------------------------------------------------
+# the largest feasible decay rate (the design figure)
+
+
+def _design_sup(a, b, gamma, phi):
+    """Supremum of the alpha design_pdc accepts for one scalar vertex x' = a x + b u
+    (b > 0) under ||u|| <= gamma for |x(0)| <= phi.
+
+    The LMIs on the normalized scale: X >= 1 + eps, eta <= (gamma/phi)^2 (1 - eps),
+    M^2 <= eta X and 2 (a + rate) X - 2 b M <= 0, so (a + rate)^2 X <= b^2 eta:
+    rate <= b (gamma/phi) sqrt((1 - eps)/(1 + eps)) - a, with rate = 1.01 alpha + 1e-3.
+    """
+    eps = pdc.INPUT_MARGIN_REL
+    rate = b * gamma / phi * np.sqrt((1 - eps) / (1 + eps)) - a
+    return (rate - pdc.DECAY_MARGIN_ABS) / (1 + pdc.DECAY_MARGIN_REL)
+
+
+@pytest.mark.parametrize("a, b, gamma, phi", [(1.0, 1.0, 2.0, 1.0), (-0.5, 2.0, 0.3, 0.5)])
+def test_max_decay_rate_scalar_input_limit_is_analytic(a, b, gamma, phi):
+    r = max_decay_rate([([[a]], [[b]])], gamma=gamma, phi=phi, tol=1e-3)
+    sup = _design_sup(a, b, gamma, phi)
+    lo, hi = r.bracket
+    assert r.rate == lo and r.limit == "input" and r.feasible
+    assert lo <= sup + 1e-9 and hi >= sup - 1e-6 and hi - lo <= 1e-3 * max(1.0, lo)
+    assert (r.gamma, r.phi, r.damping, r.n_vertices, r.n_pairs) == (gamma, phi, None, 1, 0)
+    # one solve at 0, the doublings, the halvings and one to tell decay from input
+    assert r.n_solves >= 3 + int(np.log2(max(1.0, sup) / 1e-3))
+    json.dumps(r.to_dict(), allow_nan=False)
+
+
+def test_max_decay_rate_bracket_is_what_design_pdc_does():
+    """Paper vertices, Figs 3-6 constraints and a damping floor: design_pdc accepts the
+    reported rate and refuses the upper end for the reported reason."""
+    kw = dict(gamma=5.0, phi=0.5, damping=0.6)
+    r = max_decay_rate(paper_vertices(), tol=2e-2, solver="CLARABEL", **kw)
+    lo, hi = r.bracket
+    d = design_pdc(paper_vertices(), alpha=lo, solver="CLARABEL", **kw)
+    assert d.certified_rate >= lo and r.limit in ("input", "damping")
+    with pytest.raises(InfeasibleDesignError) as exc:
+        design_pdc(paper_vertices(), alpha=hi, solver="CLARABEL", **kw)
+    assert exc.value.family == r.limit
+    assert lo >= 1.0                          # the paper designs at alpha = 1 under these
+    assert hi - lo <= 2e-2 * max(1.0, lo)
+
+
+def test_max_decay_rate_uncontrollable_mode_and_balancing():
+    """An uncontrollable mode at -0.7 caps the decay rate at 0.7 (less the design
+    margins).  The same system in coordinates scaled by 1e3 defeats the solver;
+    balance=True solves it in balanced coordinates, where the LMIs are congruent,
+    and finds the same bracket."""
+    A = np.array([[-0.7, 0.0], [1.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    sup = (0.7 - pdc.DECAY_MARGIN_ABS) / (1 + pdc.DECAY_MARGIN_REL)
+    r = max_decay_rate([(A, B)])
+    assert r.bracket[0] <= sup < r.bracket[1] and r.limit == "decay"
+    assert r.state_scaling is None
+    D = np.diag([1e3, 1.0])
+    As, Bs = np.linalg.inv(D) @ A @ D, np.linalg.inv(D) @ B      # A21 = 1000
+    assert max_decay_rate([(As, Bs)]).rate is None               # numerically, not truly
+    rb = max_decay_rate([(As, Bs)], balance=True)
+    assert rb.bracket == r.bracket and rb.n_solves == r.n_solves
+    assert rb.state_scaling[1] == 1.0 and 5e2 < 1 / rb.state_scaling[0] < 2e3
+    with pytest.raises(DomainError, match=r"balance=True needs gamma = phi = None"):
+        max_decay_rate([(A, B)], balance=True, gamma=1.0, phi=1.0)
+
+
+def test_max_decay_rate_infeasible_and_unbounded():
+    # opposite input signs: the pair LMI fails at alpha = 0 already
+    r = max_decay_rate([([[1.0]], [[1.0]]), ([[1.0]], [[-1.0]])])
+    assert r.rate is None and not r.feasible and r.bracket == (None, 0.0)
+    assert r.limit == "decay" and r.n_solves == 1 and r.n_pairs == 1
+    assert r.to_dict()["rate"] is None
+    # common B, controllable: any rate is reachable without an input constraint
+    r = max_decay_rate(paper_vertices(), alpha_max=8.0)
+    assert (r.rate, r.bracket, r.limit, r.n_solves) == (8.0, (8.0, None), "alpha_max", 5)
+    design_pdc(paper_vertices(), alpha=8.0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(tol=0.0), r"tol must be finite and > 0; got 0.0"),
+    (dict(start=-1.0), r"start must be finite and > 0; got -1.0"),
+    (dict(start=2.0, alpha_max=1.0), r"alpha_max must be >= start = 2.0; got 1.0"),
+    (dict(gamma=1.0), r"needs both gamma and phi; gamma was given but phi is None"),
+    (dict(damping=1.5), r"damping must be a real number in the open interval"),
+])
+def test_max_decay_rate_validation(kwargs, match):
+    with pytest.raises(DomainError, match=match):
+        max_decay_rate(paper_vertices(), **kwargs)
+
+
+# --------------------------------------------------------------------------
+# the hull chosen by the design figure
+
+
+def quadratic_lpv(p):
+    """A one-parameter model with weights {1, p, p^2} (three functions), where the
+    input gain grows with p^2: under an input constraint CLOSE allows more than CNO."""
+    x = float(p[0])
+    return np.array([[0.0, 1.0, 0.0], [-(1.0 + x), -0.5 - 0.3 * x * x, 1.0 + 0.5 * x * x]])
+
+
+@pytest.fixture(scope="module")
+def quadratic_selection():
+    return best_hull(quadratic_lpv, [(-1.0, 2.0)], 31, hulls=("cno", "close", "box", "snnn"),
+                     keep=4, tol=1e-2, gamma=2.0, phi=1.0)
+
+
+def test_best_hull_picks_the_largest_feasible_rate(quadratic_selection):
+    sel = quadratic_selection
+    recs = sel.candidates
+    assert [(r["hull"], r["keep"]) for r in recs] == [
+        (h, [k]) for k in (3, 4) for h in ("cno", "close", "box", "snnn")]
+    rated = [r for r in recs if r["rate"] is not None]
+    best = max(rated, key=lambda r: r["rate"])
+    assert sel.hull == best["hull"] == sel.model.hull and sel.keep == (best["keep"][0],)
+    assert sel.figure.rate == best["rate"] and sel.model.n_vertices == best["n_vertices"]
+    assert sel.hull != "cno"            # beyond the default: another hull allows more here
+    assert any(r["rate"] is None for r in recs)                  # SNNN: infeasible at 0
+    for r in rated:
+        assert r["limit"] == "input" and r["bracket"][0] == r["rate"]
+    # the figure is one design_pdc accepts for the chosen model
+    d = design_pdc(sel.model, alpha=sel.figure.rate, gamma=2.0, phi=1.0)
+    assert d.certified_rate >= sel.figure.rate
+    data = json.loads(json.dumps(sel.to_dict(), allow_nan=False))
+    assert data["hull"] == sel.hull and data["figure"]["rate"] == sel.figure.rate
+    assert len(data["candidates"]) == 8 and data["rule"].startswith("largest feasible decay rate")
+
+
+def test_best_hull_shares_the_figure_of_identical_models():
+    """Two functions: every normal hull is the same closed form, bisected once; the
+    default hull wins the tie."""
+    verts = paper_vertices()
+
+    def lpv(p):
+        return np.concatenate([verts[0][0] * (3 - p[0]) / 6 + verts[1][0] * (3 + p[0]) / 6,
+                               B0], axis=1)
+
+    sel = best_hull(lpv, [(-3.0, 3.0)], 11, hulls=("cno", "close", "irno"), tol=0.05,
+                    gamma=5.0, phi=0.5)
+    assert sel.hull == "cno" and [r["same_as"] for r in sel.candidates] == [None, 0, 0]
+    assert [r["n_solves"] for r in sel.candidates][1:] == [0, 0]
+    assert len({r["rate"] for r in sel.candidates}) == 1 and sel.figure.rate >= 1.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(hulls=()), r"hulls must name at least one hull type"),
+    (dict(hulls=("cno", "tight")), r"hull = 'tight' is unknown"),
+    (dict(max_vertices=0), r"max_vertices must be an integer >= 1; got 0"),
+    (dict(keep=0), r"keep\[0\] = 0 is too small"),
+])
+def test_best_hull_validation(kwargs, match):
+    with pytest.raises(DomainError, match=match):
+        best_hull(quadratic_lpv, [(-1.0, 2.0)], 7, **kwargs)
+
+
+def test_best_hull_skips_what_it_cannot_design():
+    with pytest.raises(DomainError, match=r"every candidate was skipped.*3 vertices > "
+                                          r"max_vertices = 2"):
+        best_hull(quadratic_lpv, [(-1.0, 2.0)], 7, hulls=("cno",), max_vertices=2)
+
+
+# --------------------------------------------------------------------------
 # result object
 
 
@@ -621,3 +783,9 @@ def test_verify_pdc_validation():
         verify_pdc(A, B, d.K, d.X[:2, :2], alpha=1.0)
     with pytest.raises(DomainError, match=r"give both gamma and phi or neither"):
         verify_pdc(A, B, d.K, d.X, alpha=1.0, gamma=5.0)
+
+
+def test_module_doctests():
+    import doctest
+
+    assert doctest.testmod(pdc).failed == 0

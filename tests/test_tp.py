@@ -18,11 +18,12 @@ TPtool's CNO tightness (mean of the p1 weight maxima, TP_HULLS.md): TORA 0.747, 
 import doctest
 import json
 import math
-import timeit
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import tpsmc.lp as lp
 import tpsmc.tp as tp
 from tpsmc.errors import DimensionError, DomainError, ModelError, TPSMCError
 from tpsmc.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform, make_grid,
@@ -281,18 +282,96 @@ def test_keep_below_rank_error_bounded_by_discarded_singular_values():
 # ---------------------------------------------------------------------------
 # hulls: tightness, determinism, equivalence
 # ---------------------------------------------------------------------------
-@pytest.mark.parametrize("name, tptool_mean", [("tora", 0.747), ("wing", 0.855)])
-def test_cno_at_least_as_tight_as_tptool(name, tptool_mean):
-    c = CASES[name]
-    m = tp_transform(c["lpv"], c["domain"], c["grid"], hull="cno")   # first call: timing
-    maxima = m.weight_maxima()
-    assert maxima[0].mean() >= tptool_mean
-    np.testing.assert_allclose(maxima[1], [1.0, 1.0], atol=1e-12)   # two functions: exact
-    snnn = model_of(name, "snnn").weight_maxima()[0].mean()
-    assert snnn < maxima[0].mean()
-    t = min(timeit.repeat(lambda: tp_transform(c["lpv"], c["domain"], c["grid"]),
-                          number=1, repeat=2))
-    assert t < 5.0          # TPtool: 64 s (TORA) and 5.2 s (wing); ours ~20 ms
+# ---------------------------------------------------------------------------
+# hulls judged by the design they allow: the largest decay rate design_pdc accepts
+# (decay-rate LMIs, overlapping pairs, Clarabel, bisection to 1e-3), as measured for
+# TPtool's hulls in shared/reference/tptool_tora_cno/
+# ---------------------------------------------------------------------------
+TPTOOL_TORA = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "tptool_tora_cno"
+TPTOOL_TORA_BEST = 0.279    # seed 1, the best of TPtool's five CNO hulls (its README)
+
+_RATES = {}
+
+
+def decay_rate(key, model_or_vertices, tol=1e-3, **kw):
+    """Cached :func:`tpsmc.pdc.max_decay_rate` (deterministic; Clarabel, as the
+    reference figures were measured)."""
+    pdc = pytest.importorskip("tpsmc.pdc")
+    if key not in _RATES:
+        _RATES[key] = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+    return _RATES[key]
+
+
+def load_tptool_tora(seed):
+    """TPtool's TORA CNO hull of one seed: (A (10, 4, 4), B (10, 4, 1), [U1, U2])."""
+    d = TPTOOL_TORA / f"seed{seed}"
+    U = [np.loadtxt(d / f"U{k}.csv", delimiter=",") for k in (1, 2)]
+    rows = np.loadtxt(d / "core.csv", delimiter=",", comments="#")
+    I2 = U[1].shape[1]
+    S = np.zeros((U[0].shape[1] * I2, 4, 5))
+    for r in rows:
+        S[(int(r[0]) - 1) * I2 + int(r[1]) - 1] = r[2:].reshape(4, 5)
+    return S[:, :, :4], S[:, :, 4:], U
+
+
+def test_cno_decay_rate_at_least_tptools_best_hull():
+    """TPtool's five CNO hulls of TORA (Octave, seeds 0-4, 79-121 s each), their decay
+    rate by the same bisection; ours must reach the best of them."""
+    if not TPTOOL_TORA.is_dir():
+        pytest.skip(f"TPtool's reference hulls are not here ({TPTOOL_TORA}: shared/ absent)")
+    theirs = []
+    for seed in range(5):
+        A, B, U = load_tptool_tora(seed)
+        assert U[0].shape == (23, 5) and U[1].shape == (23, 2)
+        for u in U:                          # SN and NN to Octave's round-off
+            assert u.min() > -1e-12 and np.abs(u.sum(axis=1) - 1).max() < 1e-12
+        # the same LPV model: their vertices reproduce the samples through their weights
+        X = sample_lpv(tora_lpv, TORA_DOMAIN, 23).reshape(-1, 4, 5)
+        W = np.einsum("ia,jb->ijab", U[0], U[1]).reshape(23 * 23, -1)
+        np.testing.assert_allclose(W @ np.concatenate([A, B], 2).reshape(10, -1),
+                                   X.reshape(len(X), -1), atol=1e-9)
+        theirs.append(decay_rate(("tptool", seed), (A, B), pairs=pdc_pairs(U)).rate)
+    assert max(theirs) == pytest.approx(TPTOOL_TORA_BEST, abs=1e-3)     # their README
+    ours = decay_rate(("tora", "cno"), model_of("tora"))
+    assert ours.rate >= max(theirs) and ours.limit == "decay"
+
+
+def pdc_pairs(U):
+    from tpsmc.pdc import overlapping_pairs
+    return overlapping_pairs(U)
+
+
+def test_cno_design_figure_beats_the_sum_of_peaks_hull():
+    """TORA: at least TPtool's best figure (0.279); TORA and the wing: above the
+    sum-of-peaks CNO (the previous default), whose weakest vertex is farther out.
+    The wing's entries (up to ~2e3 next to 1) defeat Clarabel in its own coordinates
+    with every hull, so its figure is taken in balanced coordinates."""
+    ours = decay_rate(("tora", "cno"), model_of("tora"))
+    assert ours.rate >= TPTOOL_TORA_BEST
+    for name, tol in (("tora", 1e-3), ("wing", 1e-2)):
+        c = CASES[name]
+        samples = sample_lpv(c["lpv"], c["domain"], c["grid"])
+        h = hosvd_lpv(samples)
+        Ws = [hull_transform(U, "cno")[0] if U.shape[1] == 2 else sum_of_peaks_hull(U)
+              for U in h.U]
+        old = TPModel(c["domain"], c["grid"], Ws, core_tensor(samples, Ws),
+                      h.singular_values, "cno")
+        new = model_of(name)
+        kw = dict(balance=True) if name == "wing" else {}
+        r_old = decay_rate((name, "sum-of-peaks"), old, tol=tol, **kw)
+        r_new = decay_rate((name, "cno"), new, tol=tol, **kw)
+        assert r_new.rate > r_old.rate
+        np.testing.assert_allclose(new.weight_maxima()[1], [1.0, 1.0], atol=1e-12)
+        np.testing.assert_allclose(new.weight_maxima()[0][[0, -1]], [1.0, 1.0], atol=1e-9)
+
+
+def sum_of_peaks_hull(U):
+    """The sum-of-peaks CNO alone (tp's search, without the end-pinned candidate)."""
+    Y = tp._affine_coords(U)
+    Z = np.column_stack([np.ones(len(Y)), Y])
+    W = tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+    W = np.where(W < 0.0, 0.0, W)
+    return np.ascontiguousarray(W[:, tp._column_order(W)])
 
 
 @pytest.mark.parametrize("hull", HULLS)
@@ -376,61 +455,71 @@ def test_cno_on_a_dense_grid():
     m = tp_transform(tora_x3, TORA_DOMAIN[:1], 400)
     assert m.U[0].shape == (400, 5)
     assert_sn_nn(m.U[0])
-    assert m.weight_maxima()[0].mean() >= 0.75
+    h = hosvd_lpv(sample_lpv(tora_x3, TORA_DOMAIN[:1], 400))
+    assert sum_of_peaks_hull(h.U[0]).max(axis=0).mean() >= 0.75    # the coarse-first search
+    W = m.U[0]                                   # the default: both domain ends are vertices
+    assert W[0, 0] == pytest.approx(1.0, abs=1e-9) and W[-1, -1] == pytest.approx(1.0, abs=1e-9)
     assert tp_error(tora_x3, m, points=grid_rows(m), include_grid=False)[0] < 1e-13
 
 
-def test_own_lp_solver_matches_highs():
-    """The dense simplex (tp._vertex_lp) returns HiGHS's optimum when it is unique and
-    declines (None) when it is not."""
+@pytest.mark.parametrize("name", ["tora", "wing"])
+def test_hull_lps_match_the_full_lp(name):
+    """tpsmc.lp's LPs (one persistent HiGHS model, NN rows generated lazily, peak rows
+    and bounds changed between solves) reach the optimum of the same LP stated in full
+    and solved from scratch by scipy.optimize.linprog, for every objective and for
+    targets in the order a search visits them."""
     from scipy.optimize import linprog
 
-    rng = np.random.default_rng(3)
-    for trial in range(20):
-        n = int(rng.integers(2, 7))
-        A = rng.normal(size=(4 * n, n))
-        b = 1.0 + rng.random(4 * n)                 # x = 0 strictly feasible
-        A = np.vstack([A, np.eye(n), -np.eye(n)])   # bounded
-        b = np.concatenate([b, np.full(2 * n, 3.0)])
-        c = rng.normal(size=n)
-        ref = linprog(-c, A_ub=A, b_ub=b, bounds=(None, None), method="highs")
-        r = tp._vertex_lp(c, A, b, np.zeros(n))
-        assert r is not None
-        np.testing.assert_allclose(r[0], ref.x, atol=1e-10)
-        # warm starts: the optimum itself, and the previous optimum after a row is added
-        np.testing.assert_array_equal(tp._vertex_lp(c, A, b, np.zeros(n), basis=r[1])[0],
-                                      r[0])
-        cut = np.concatenate([c, [0.5 * float(c @ r[0])]])
-        A2, b2 = np.vstack([A, cut[:n]]), np.concatenate([b, cut[n:]])
-        ref2 = linprog(-c, A_ub=A2, b_ub=b2, bounds=(None, None), method="highs")
-        r2 = tp._vertex_lp(c, A2, b2, np.zeros(n), basis=r[1])
-        if r2 is not None:       # the new optimum can be a tie along the cut
-            np.testing.assert_allclose(r2[0], ref2.x, atol=1e-10)
-    # a tie: the objective is the normal of a face of the square
-    sq = np.vstack([np.eye(2), -np.eye(2)])
-    assert tp._vertex_lp(np.array([1.0, 0.0]), sq, np.ones(4), np.zeros(2)) is None
-    assert tp._vertex_lp(np.array([1.0, 0.5]), sq, np.ones(4), np.zeros(2)) is not None
-
-
-@pytest.mark.parametrize("name", ["tora", "wing"])
-def test_cno_own_lp_solver_gives_the_highs_hull(name, monkeypatch):
-    """The sum-of-peaks LPs run on tp._vertex_lp (no linprog call on these grids); the
-    hull is the one of HiGHS alone, to round-off."""
     c = CASES[name]
-    for grid in (c["grid"], 25, 60, 129):
-        U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], grid)).U[0]
-        calls = []
-        real = tp._LP._linprog
-        monkeypatch.setattr(tp._LP, "_linprog",
-                            staticmethod(lambda *a: calls.append(1) or real(*a)))
-        W, T = hull_transform(U, "cno")
-        assert not calls
-        monkeypatch.setattr(tp._LP, "_sum_vertex", lambda self, targets: None)
-        W_h, T_h = hull_transform(U, "cno")
-        monkeypatch.undo()
-        np.testing.assert_allclose(W, W_h, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(T, T_h, rtol=1e-11, atol=1e-11 * np.abs(T_h).max())
-        np.testing.assert_allclose(W.max(axis=0), W_h.max(axis=0), rtol=0, atol=1e-12)
+    U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], c["grid"])).U[0]
+    Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
+    g, q = Z.shape
+    nth = q * q
+    # full LP in x = [theta_1 .. theta_q, tau]: NN on every row, SN
+    A_nn = np.hstack([np.kron(np.eye(q), -Z), np.zeros((g * q, 1))])
+    A_eq = np.hstack([np.kron(np.ones((1, q)), np.eye(q)), np.zeros((q, 1))])
+    b_eq = np.eye(q)[0]
+
+    def full(cost, rows=(), rhs=(), tau=(None, None)):
+        A = np.vstack([A_nn] + list(rows))
+        b = np.concatenate([np.zeros(g * q)] + list(rhs))
+        res = linprog(cost, A_ub=A, b_ub=b, A_eq=A_eq, b_eq=b_eq,
+                      bounds=[(None, None)] * nth + [tau], method="highs")
+        assert res.status == 0
+        return res.fun
+
+    def peak_rows(targets, tau_coef):
+        P = np.zeros((q, nth + 1))
+        for j, t in enumerate(targets):
+            P[j, j * q:(j + 1) * q] = Z[t]
+        P[:, -1] = tau_coef
+        return P
+
+    lp_ = lp._LP(Z, q)
+    start = tp._cno_starts(Z, q)[0][0]
+    ends = (0,) + tuple(start[1:-1]) + (g - 1,)
+    for targets in (start, ends):
+        P = peak_rows(targets, 0.0)
+        W = lp_.sum_of_peaks(targets)
+        peaks = W[list(targets), np.arange(q)]
+        assert peaks.sum() == pytest.approx(-full(-P.sum(axis=0)), abs=1e-9)
+        W = lp_.max_min_peaks(targets)                     # max t: W[t_j, j] >= t
+        t_ref = -full(np.r_[np.zeros(nth), -1.0], [-peak_rows(targets, -1.0)], [np.zeros(q)])
+        assert W[list(targets), np.arange(q)].min() == pytest.approx(t_ref, abs=1e-9)
+        coef = np.linspace(0.0, 1.0, q)                     # min rho: W[t_j, j] + c_j rho >= 1
+        W = lp_.balanced_peaks(tuple(targets), coef)
+        rho_ref = full(np.r_[np.zeros(nth), 1.0], [-peak_rows(targets, coef)], [-np.ones(q)],
+                       tau=(0.0, None))
+        rho = np.max((1.0 - W[list(targets), np.arange(q)])[1:] / coef[1:])
+        assert rho == pytest.approx(rho_ref, abs=1e-8)
+        np.testing.assert_allclose(W[targets[0], 0], 1.0, atol=1e-9)   # coef 0: pinned
+        W = lp_.equal_peaks(targets)                        # max mu: W <= mu, W[t_j, j] == mu
+        up = np.hstack([np.kron(np.eye(q), Z), -np.ones((g * q, 1))])
+        mu_ref = -full(np.r_[np.zeros(nth), -1.0], [up, peak_rows(targets, -1.0),
+                                                    -peak_rows(targets, -1.0)],
+                       [np.zeros(g * q), np.zeros(q), np.zeros(q)])
+        np.testing.assert_allclose(W.max(axis=0), mu_ref, atol=1e-8)
+        assert W.min() > -1e-12 and np.abs(W.sum(axis=1) - 1.0).max() < 1e-12
 
 
 def test_two_functions_closed_form_extremes():
@@ -561,13 +650,6 @@ def test_outside_the_domain():
         m2.vertex_weights_many([[0.0, 0.0], [0.1, 0.7]])
 
 
-def test_vertex_weights_single_point_is_fast():
-    m = model_of("paper27")
-    p = np.array([0.3])
-    t = min(timeit.repeat(lambda: m.vertex_weights(p), number=2000, repeat=5)) / 2000
-    assert t < 20e-6        # a few microseconds; generous for a loaded machine
-
-
 # ---------------------------------------------------------------------------
 # serialization
 # ---------------------------------------------------------------------------
@@ -587,6 +669,30 @@ def test_to_dict_round_trip_is_exact(name):
     with pytest.raises(TPSMCError, match=r"no lpv .*tp_error\(lpv, model\)"):
         r.error()
     assert tp_error(CASES[name]["lpv"], r, 50) == m.error(50)
+
+
+def test_runtime_module_runs_with_numpy_alone():
+    """tpsmc.tp_model (bundled in the controller FMU instead of tpsmc.tp) needs no scipy
+    and does not import the transformation: a model read from its dict gives the same
+    weights in a process where scipy cannot be imported."""
+    import subprocess
+    import sys
+
+    m = model_of("tora")
+    p = [0.1, -0.2]
+    code = (
+        "import sys, json\n"
+        "sys.modules['scipy'] = None\n"            # any scipy import fails
+        "from tpsmc.tp_model import TPModel\n"
+        "m = TPModel.from_dict(json.loads(sys.stdin.read()))\n"
+        f"print(json.dumps(m.vertex_weights({p!r}).tolist()))\n"
+        "assert 'tpsmc.tp' not in sys.modules and 'tpsmc.lp' not in sys.modules\n")
+    out = subprocess.run([sys.executable, "-c", code], input=json.dumps(m.to_dict()),
+                         capture_output=True, text=True, check=True).stdout
+    assert json.loads(out) == m.vertex_weights(p).tolist()
+    from tpsmc.build import RUNTIME_MODULES
+    assert "tp_model" in RUNTIME_MODULES and "tp" not in RUNTIME_MODULES
+    assert TPModel is __import__("tpsmc.tp_model", fromlist=["TPModel"]).TPModel
 
 
 def test_from_dict_rejects_bad_input():

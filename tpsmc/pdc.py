@@ -147,7 +147,8 @@ import numpy as np
 from .errors import DimensionError, DomainError, InfeasibleDesignError
 
 __all__ = [
-    "PDCDesign", "design_pdc", "overlapping_pairs", "verify_pdc",
+    "PDCDesign", "DecayRateResult", "design_pdc", "max_decay_rate", "overlapping_pairs",
+    "verify_pdc", "best_hull", "HullSelection", "ALPHA_MAX", "BEST_MAX_VERTICES",
     "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS", "INPUT_MARGIN_REL", "DAMPING_MARGIN_REL",
     "VERIFY_RTOL",
     "OVERLAP_TOL", "DEFAULT_SOLVERS", "SCS_SETTINGS",
@@ -946,49 +947,488 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
     >>> d.K.shape, d.margins["decay_vertex"] > 0
     ((2, 1, 3), True)
     """
-    A, B, U = _vertices(model_or_vertices)
-    r = A.shape[0]
+    _vertices(model_or_vertices)           # argument errors in the documented order
     alpha = _check_scalar("alpha", alpha, positive=False)
-    if (gamma is None) != (phi is None):
-        given, missing = ("gamma", "phi") if phi is None else ("phi", "gamma")
-        raise DomainError(
-            f"the input constraint needs both gamma and phi; {given} was given but {missing} "
-            f"is None (give both, or neither for the decay-rate design only)")
-    if gamma is not None:
-        gamma = _check_scalar("gamma", gamma, positive=True)
-        phi = _check_scalar("phi", phi, positive=True)
-    damping = _check_damping(damping)
-    pair_list = _resolve_pairs(pairs, r, U)
-    solvers = _resolve_solvers(solver)
-    sector = None
-    if damping is not None:
-        theta_d = (1.0 - DAMPING_MARGIN_REL) * math.acos(damping)
-        sector = (math.sin(theta_d), math.cos(theta_d))
-
-    delta = DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS
-    rate = alpha + delta
-    has_input = gamma is not None
-    ratio2 = (gamma / phi) ** 2 if has_input else None
-    scale = phi ** 2 if has_input else 1.0
-
-    def check(K, X):
-        return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pair_list,
-                          damping=damping)[2]
-
-    sol, log = _attempt(A, B, rate, pair_list, ratio2, scale, "sum", solvers, check, sector)
+    prob = _Problem(model_or_vertices, gamma=gamma, phi=phi, solver=solver, pairs=pairs,
+                    damping=damping)
+    sol, log = prob.attempt(alpha)
     if sol is None:
-        _diagnose(A, B, alpha, gamma, phi, rate, pair_list, solvers, log, damping, sector)
+        prob.diagnose(alpha, log)
+    return prob.design(alpha, sol)
 
-    K, X = sol["K"], sol["X"]
-    margins, details, _ = verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi,
-                                     pairs=pair_list, damping=damping)
-    return PDCDesign(
-        K=K, X=X, M=K @ X, alpha=alpha, gamma=gamma, phi=phi, solver=sol["solver"],
-        status=sol["status"], objective=sol["value"], margins=margins, pairs=pair_list,
-        details=tuple(details), damping=damping, design_rate=rate,
-        certified_rate=_certified_rate(A, B, K, X, pair_list),
-        input_gain_bound=_input_gain_bound(K, X), solve_time=sol["time"],
-        solver_time=sol["solver_time"])
+
+#: Largest decay rate :func:`max_decay_rate` tries by default (1/s).
+ALPHA_MAX = 1e4
+
+
+@dataclass(frozen=True)
+class DecayRateResult:
+    """The largest decay rate for which :func:`design_pdc` finds verified gains.
+
+    Attributes
+    ----------
+    rate : float or None
+        The largest ``alpha`` found feasible (the lower end of ``bracket``);
+        None when even ``alpha = 0`` has no verified design.
+    bracket : tuple of (float or None, float or None)
+        ``(feasible, infeasible)``: ``design_pdc`` succeeds at the first and fails
+        at the second.  The first is None when ``alpha = 0`` fails; the second is
+        None when ``alpha_max`` itself is feasible (the search stopped there).
+    n_solves : int
+        SDP solves, the ones that identify ``limit`` included.
+    limit : str
+        What stops a higher rate: ``"decay"`` (the decay-rate LMIs of Theorem 2,
+        with one common X), ``"input"`` (the input constraint of Theorem 3 with
+        ``gamma``, ``phi``), ``"damping"`` (the pole region), or ``"alpha_max"``
+        (nothing up to ``alpha_max``).
+    gamma, phi, damping : float or None
+        The constraints the rate was found under.
+    n_vertices, n_pairs : int
+        Vertex systems and vertex pairs of the LMIs.
+    tol : float
+        The bisection's tolerance (see :func:`max_decay_rate`).
+    state_scaling : tuple of float or None
+        With ``balance=True``: the diagonal ``D`` of the coordinates
+        ``x = D x'`` the LMIs were solved in; None otherwise.
+    """
+
+    rate: float | None
+    bracket: tuple
+    n_solves: int
+    limit: str
+    gamma: float | None = None
+    phi: float | None = None
+    damping: float | None = None
+    n_vertices: int = 0
+    n_pairs: int = 0
+    tol: float = math.nan
+    state_scaling: tuple | None = None
+
+    @property
+    def feasible(self) -> bool:
+        """A design exists at ``alpha = 0`` (``rate`` is not None)."""
+        return self.rate is not None
+
+    def describe(self) -> str:
+        """One line: the rate, its bracket, what limits it and the cost."""
+        what = {"decay": "the decay-rate LMIs (Theorem 2)",
+                "input": "the input constraint (Theorem 3)",
+                "damping": "the damping region",
+                "alpha_max": "nothing up to alpha_max"}.get(self.limit, self.limit)
+        if self.rate is None:
+            head = f"none: infeasible at alpha = 0, in {what}"
+        else:
+            lo, hi = self.bracket
+            head = (f"{self.rate:.6g} (feasible {lo:.6g}, infeasible "
+                    f"{'-' if hi is None else f'{hi:.6g}'}), limited by {what}")
+        return (f"largest feasible decay rate {head}; {self.n_vertices} vertices, "
+                f"{self.n_pairs} pairs, {self.n_solves} SDP solves")
+
+    def to_dict(self) -> dict:
+        """JSON-able dict (floats, None, lists)."""
+        return {"rate": self.rate, "bracket": list(self.bracket), "n_solves": self.n_solves,
+                "limit": self.limit, "gamma": self.gamma, "phi": self.phi,
+                "damping": self.damping, "n_vertices": self.n_vertices,
+                "n_pairs": self.n_pairs, "tol": self.tol,
+                "state_scaling": None if self.state_scaling is None else list(self.state_scaling)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "DecayRateResult":
+        """Inverse of :meth:`to_dict`."""
+        if not isinstance(data, dict):
+            raise TypeError(f"from_dict expects a dict, got {type(data).__name__}")
+        missing = [k for k in ("rate", "bracket", "n_solves", "limit") if k not in data]
+        if missing:
+            raise DomainError(f"decay-rate dict lacks the keys {missing}")
+        sc = data.get("state_scaling")
+        return cls(rate=data["rate"], bracket=tuple(data["bracket"]),
+                   n_solves=int(data["n_solves"]), limit=str(data["limit"]),
+                   gamma=data.get("gamma"), phi=data.get("phi"), damping=data.get("damping"),
+                   n_vertices=int(data.get("n_vertices", 0)),
+                   n_pairs=int(data.get("n_pairs", 0)), tol=float(data.get("tol", math.nan)),
+                   state_scaling=None if sc is None else tuple(sc))
+
+
+def max_decay_rate(model_or_vertices, *, gamma=None, phi=None, damping=None, pairs="overlap",
+                   solver=None, tol: float = 1e-3, start: float = 1.0,
+                   alpha_max: float = ALPHA_MAX, balance: bool = False) -> DecayRateResult:
+    """Largest decay rate ``alpha`` for which :func:`design_pdc` finds verified gains.
+
+    The design figure of a TP model (of its hull): how fast the PDC loop can be
+    guaranteed to converge, under the same LMIs, margins, objective, solvers and
+    verification as :func:`design_pdc`, so a rate reported here is one
+    ``design_pdc(..., alpha=rate)`` accepts.
+
+    Parameters
+    ----------
+    model_or_vertices : TPModel, sequence of (A_i, B_i), or tuple (A, B)
+        As for :func:`design_pdc`: ``A_i (n, n)``, ``B_i (n, m)``, or stacked
+        ``A (r, n, n)``, ``B (r, n, m)``.
+    gamma, phi : float, optional
+        Input constraint of Theorem 3 (both or neither).
+    damping : float, optional
+        Damping-ratio floor in (0, 1) (the pole region of :func:`design_pdc`).
+    pairs : {"overlap", "all"} or sequence of (int, int)
+        As for :func:`design_pdc`.
+    solver : str, optional
+        A cvxpy solver name.  Default: the first installed of
+        :data:`DEFAULT_SOLVERS` (Clarabel), the one :func:`design_pdc` tries
+        first, so a rate found with it is one ``design_pdc`` accepts with its
+        default solvers too.  (``design_pdc``'s fallback, SCS at tight
+        tolerances, can take seconds per solve near the boundary, where Clarabel
+        sometimes stops with a numerical error.)
+    tol : float
+        Bisection tolerance, > 0: the search stops when ``hi - lo <= tol *
+        max(1, lo)`` (absolute below 1, relative above).
+    start : float
+        First upper trial, > 0; doubled while feasible.
+    alpha_max : float
+        Largest rate tried (>= ``start``): a model feasible there reports
+        ``limit = "alpha_max"``.
+    balance : bool
+        Solve in balanced state coordinates ``x = D x'`` (``D`` diagonal, powers
+        of two, from ``scipy.linalg.matrix_balance`` of the vertices' largest
+        entries): ``A_i' = D^-1 A_i D``, ``B_i' = D^-1 B_i``.  The decay-rate and
+        damping LMIs are feasible for one set exactly when for the other
+        (``X' = D^-1 X D^-1``, a congruence), so the rate is the model's; the
+        solver sees entries of similar size (a model with entries ~1e3 next to 1,
+        such as the wing section, makes Clarabel fail in the original
+        coordinates).  Not with ``gamma``/``phi``: ``||x(0)|| <= phi`` depends on
+        the coordinates.  The rate is then the one ``design_pdc`` accepts for the
+        balanced vertices.
+
+    Returns
+    -------
+    DecayRateResult
+        ``rate``, ``bracket``, ``n_solves`` and the limiting family ``limit``.
+
+    Notes
+    -----
+    Feasibility is monotone in ``alpha`` (a design at ``alpha`` satisfies the
+    LMIs of every smaller rate), so bisection applies: ``alpha = 0`` first, then
+    ``start, 2 start, ...`` until one fails (or ``alpha_max``), then halving the
+    bracket.  At the infeasible end the subsets of :func:`design_pdc`'s
+    diagnosis (decay only; decay and damping) tell which family limits.  About
+    ``log2(range / tol) + 3`` solves; each is one ``design_pdc`` attempt.
+
+    Examples
+    --------
+    One scalar vertex ``x' = a x + b u`` under ``||u|| <= gamma`` for ``|x(0)| <=
+    phi`` reaches at most ``b gamma / phi - a`` (less the design margins):
+
+    >>> r = max_decay_rate([([[1.0]], [[1.0]])], gamma=2.0, phi=1.0)
+    >>> r.limit, round(r.rate, 2)
+    ('input', 0.99)
+    """
+    _vertices(model_or_vertices)
+    tol = _check_scalar("tol", tol, positive=True)
+    start = _check_scalar("start", start, positive=True)
+    alpha_max = _check_scalar("alpha_max", alpha_max, positive=True)
+    if alpha_max < start:
+        raise DomainError(f"alpha_max must be >= start = {start!r}; got {alpha_max!r}")
+    if solver is None:
+        solver = _resolve_solvers(None)[0]
+    scaling = None
+    if balance:
+        if gamma is not None or phi is not None:
+            raise DomainError(
+                f"balance=True needs gamma = phi = None (the input constraint depends on the "
+                f"state coordinates); got gamma={gamma!r}, phi={phi!r}")
+        A, B, U = _vertices(model_or_vertices)
+        pairs = _resolve_pairs(pairs, A.shape[0], U)
+        from scipy.linalg import matrix_balance
+
+        _, (d, _) = matrix_balance(np.abs(A).max(axis=0), permute=False, separate=True)
+        scaling = tuple(float(v) for v in d)
+        model_or_vertices = ((A / d[None, :, None]) * d[None, None, :], B / d[None, :, None])
+    prob = _Problem(model_or_vertices, gamma=gamma, phi=phi, solver=solver, pairs=pairs,
+                    damping=damping)
+    n = 0
+
+    def ok(alpha):
+        nonlocal n
+        n += 1
+        return prob.attempt(alpha)[0] is not None
+
+    def result(rate, bracket, limit):
+        return DecayRateResult(rate=rate, bracket=bracket, n_solves=n, limit=limit,
+                               gamma=prob.gamma, phi=prob.phi, damping=prob.damping,
+                               n_vertices=int(prob.A.shape[0]), n_pairs=len(prob.pairs),
+                               tol=tol, state_scaling=scaling)
+
+    if not ok(0.0):
+        fam, k = prob.limiting_family(0.0)
+        n += k
+        return result(None, (None, 0.0), fam)
+    lo, hi = 0.0, start
+    while ok(hi):
+        if hi >= alpha_max:
+            return result(hi, (hi, None), "alpha_max")
+        lo, hi = hi, min(2.0 * hi, alpha_max)
+    while hi - lo > tol * max(1.0, lo):
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    fam, k = prob.limiting_family(hi)
+    n += k
+    return result(lo, (lo, hi), fam)
+
+
+#: Largest vertex count :func:`best_hull` designs for (more are skipped).
+BEST_MAX_VERTICES = 64
+
+
+@dataclass(frozen=True, eq=False)
+class HullSelection:
+    """The hull :func:`best_hull` chose, and every candidate's design figure.
+
+    Attributes
+    ----------
+    hull : str
+        The chosen hull type (one of :data:`tpsmc.tp.HULLS`).
+    keep : tuple of int or None
+        The weighting functions per parameter it was built with (the ``keep`` of
+        :func:`tpsmc.tp.tp_transform`); None: the ranks at ``sv_tol``.
+    model : TPModel
+        The chosen TP model.
+    figure : DecayRateResult
+        Its largest feasible decay rate.
+    candidates : tuple of dict
+        One record per candidate, in the order tried: ``hull``, ``keep`` (list or
+        None), ``n_vertices``, ``rate`` (None: infeasible at alpha = 0),
+        ``bracket``, ``limit``, ``n_solves``, ``same_as`` (index of an earlier
+        candidate with the same weights and vertices, whose figure it shares, or
+        None) and ``skipped`` (why it was not designed, or None).
+    """
+
+    hull: str
+    keep: tuple | None
+    model: Any
+    figure: DecayRateResult
+    candidates: tuple
+
+    def to_dict(self) -> dict:
+        """JSON-able dict: the choice, its figure and the candidates (no timings, so
+        a design file stays reproducible)."""
+        return {"rule": "largest feasible decay rate (tpsmc.pdc.best_hull)",
+                "hull": self.hull, "keep": None if self.keep is None else list(self.keep),
+                "n_vertices": int(self.model.n_vertices), "figure": self.figure.to_dict(),
+                "candidates": [dict(c) for c in self.candidates]}
+
+
+def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None, dep=None,
+              gamma=None, phi=None, damping=None, pairs="overlap", solver=None,
+              tol: float = 1e-3, max_vertices: int = BEST_MAX_VERTICES) -> HullSelection:
+    """The TP model whose hull allows the largest feasible decay rate.
+
+    Every candidate hull type, and every count of weighting functions that
+    ``keep`` allows, is transformed (:func:`tpsmc.tp.tp_transform`) and judged by
+    :func:`max_decay_rate` under the same constraints; the largest rate wins.
+
+    Parameters
+    ----------
+    lpv : callable
+        ``lpv(p) -> (n, n+m)`` for ``p`` of shape (N,), as for ``tp_transform``.
+    domain : sequence of N (low, high) pairs
+    grid : int or sequence of N ints
+    hulls : sequence of str, optional
+        Candidate hull types; default all of :data:`tpsmc.tp.HULLS`, the default
+        ``"cno"`` first.
+    sv_tol : float
+        Relative singular value tolerance: the ranks ``r_k`` of the model.
+    keep : int or sequence of N ints, optional
+        The largest number of weighting functions per parameter: parameter ``k``
+        is tried with every count from ``min(r_k, keep_k)`` to ``keep_k`` (more
+        functions than the rank give more vertices, which can lie closer to the
+        model).  Default: the ranks only.
+    dep : array_like of bool (n, n+m, N), optional
+        Dependency mask, as for ``tp_transform``.
+    gamma, phi, damping, pairs, solver, tol
+        The constraints and settings of :func:`max_decay_rate` (``gamma``, ``phi``:
+        Theorem 3's input constraint; ``damping``: the pole region).
+    max_vertices : int
+        Candidates with more vertices are skipped (recorded as such).
+
+    Returns
+    -------
+    HullSelection
+        The chosen hull, its model and figure, and every candidate's figure.
+
+    Notes
+    -----
+    Ties (rates within ``tol``, as the bisection cannot tell them apart) go to
+    fewer vertices, then to the earlier hull in ``hulls``.  A candidate whose
+    weights and vertices equal an earlier one's to 1e-12 (every normal hull of two
+    weighting functions is the same closed form) shares its figure.  When no
+    candidate is feasible at ``alpha = 0`` the first one is returned (its figure
+    says so; :func:`design_pdc` will then explain the failure).
+    """
+    from .tp import hosvd_lpv, sample_lpv, tp_transform
+    from .tp_model import HULLS, _check_hull, _per_param_ints
+
+    if hulls is None:
+        hulls = ("cno",) + tuple(h for h in HULLS if h != "cno")
+    else:
+        hulls = tuple(_check_hull(h) for h in hulls)
+    if not hulls:
+        raise DomainError("hulls must name at least one hull type; allowed: " + ", ".join(HULLS))
+    if isinstance(max_vertices, bool) or not isinstance(max_vertices, numbers.Integral) \
+            or max_vertices < 1:
+        raise DomainError(f"max_vertices must be an integer >= 1; got {max_vertices!r}")
+    ranks = hosvd_lpv(sample_lpv(lpv, domain, grid, dep), dep=dep, sv_tol=sv_tol).ranks
+    if keep is None:
+        counts = [None]
+    else:
+        keeps = _per_param_ints(keep, len(ranks), "keep", 1)
+        counts = list(itertools.product(*[range(min(r, k), k + 1) for r, k in zip(ranks, keeps)]))
+    records, models, figures = [], [], []
+    for cnt in counts:
+        for hull in hulls:
+            rec = {"hull": hull, "keep": None if cnt is None else list(cnt), "n_vertices": None,
+                   "rate": None, "bracket": None, "limit": None, "n_solves": 0,
+                   "same_as": None, "skipped": None}
+            records.append(rec)
+            models.append(None)
+            figures.append(None)
+            try:
+                m = tp_transform(lpv, domain, grid, hull=hull, sv_tol=sv_tol, keep=cnt, dep=dep)
+            except DomainError as exc:            # e.g. box on too many functions
+                rec["skipped"] = str(exc)
+                continue
+            rec["n_vertices"] = int(m.n_vertices)
+            if m.n_vertices > max_vertices:
+                rec["skipped"] = f"{m.n_vertices} vertices > max_vertices = {max_vertices}"
+                continue
+            models[-1] = m
+            same = next((i for i, o in enumerate(models[:-1]) if o is not None
+                         and figures[i] is not None and _same_model(o, m)), None)
+            if same is not None:
+                fig = figures[same]
+                rec["same_as"] = same
+            else:
+                fig = max_decay_rate(m, gamma=gamma, phi=phi, damping=damping, pairs=pairs,
+                                     solver=solver, tol=tol)
+                rec["n_solves"] = fig.n_solves
+            figures[-1] = fig
+            rec.update(rate=fig.rate, bracket=list(fig.bracket), limit=fig.limit)
+    tried = [i for i, f in enumerate(figures) if f is not None]
+    if not tried:
+        raise DomainError("best_hull: every candidate was skipped: "
+                          + "; ".join(f"{r['hull']} {r['keep']}: {r['skipped']}" for r in records))
+    feasible = [i for i in tried if figures[i].rate is not None]
+    if feasible:
+        top = max(figures[i].rate for i in feasible)
+        near = [i for i in feasible if figures[i].rate >= top - tol * max(1.0, top)]
+        pick = min(near, key=lambda i: (models[i].n_vertices, i))
+    else:
+        pick = tried[0]
+    cnt = counts[pick // len(hulls)]
+    return HullSelection(hull=records[pick]["hull"], keep=None if cnt is None else tuple(cnt),
+                         model=models[pick], figure=figures[pick], candidates=tuple(records))
+
+
+def _same_model(a, b) -> bool:
+    """Same weights and vertex systems, to 1e-12 (relative to the core's largest entry)."""
+    if len(a.U) != len(b.U) or a.core.shape != b.core.shape:
+        return False
+    if any(x.shape != y.shape or not np.allclose(x, y, rtol=0.0, atol=1e-12)
+           for x, y in zip(a.U, b.U)):
+        return False
+    scale = max(1.0, float(np.abs(a.core).max()))
+    return bool(np.allclose(a.core, b.core, rtol=0.0, atol=1e-12 * scale))
+
+
+class _Problem:
+    """The checked inputs of one design (vertices, pairs, input constraint, damping,
+    solvers): :meth:`attempt` solves the SDP of :func:`design_pdc` at one ``alpha``.
+
+    :func:`design_pdc` and :func:`max_decay_rate` both go through it, so the decay
+    rate reported by the search is the one ``design_pdc`` accepts.
+    """
+
+    def __init__(self, model_or_vertices, *, gamma, phi, solver, pairs, damping):
+        A, B, U = _vertices(model_or_vertices)
+        if (gamma is None) != (phi is None):
+            given, missing = ("gamma", "phi") if phi is None else ("phi", "gamma")
+            raise DomainError(
+                f"the input constraint needs both gamma and phi; {given} was given but "
+                f"{missing} is None (give both, or neither for the decay-rate design only)")
+        if gamma is not None:
+            gamma = _check_scalar("gamma", gamma, positive=True)
+            phi = _check_scalar("phi", phi, positive=True)
+        self.A, self.B = A, B
+        self.gamma, self.phi = gamma, phi
+        self.damping = _check_damping(damping)
+        self.pairs = _resolve_pairs(pairs, A.shape[0], U)
+        self.solvers = _resolve_solvers(solver)
+        self.sector = None
+        if self.damping is not None:
+            theta_d = (1.0 - DAMPING_MARGIN_REL) * math.acos(self.damping)
+            self.sector = (math.sin(theta_d), math.cos(theta_d))
+        has_input = gamma is not None
+        self.ratio2 = (gamma / phi) ** 2 if has_input else None
+        self.scale = phi ** 2 if has_input else 1.0
+
+    @staticmethod
+    def rate(alpha: float) -> float:
+        """The rate the LMIs are imposed at: ``alpha + delta``."""
+        return alpha + (DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS)
+
+    def attempt(self, alpha: float, *, decay_only: bool = False, with_damping: bool = True):
+        """Solve at ``alpha``: ``(solution or None, log)`` (see :func:`_attempt`).
+
+        ``decay_only`` drops the input constraint, ``with_damping=False`` the
+        pole region (both as :func:`_diagnose` does to find the failing family).
+        """
+        A, B, pairs = self.A, self.B, self.pairs
+        gamma, phi = (None, None) if decay_only else (self.gamma, self.phi)
+        damping = self.damping if with_damping else None
+        ratio2 = None if decay_only else self.ratio2
+        scale = 1.0 if decay_only else self.scale
+
+        def check(K, X):
+            return verify_pdc(A, B, K, X, alpha=alpha, gamma=gamma, phi=phi, pairs=pairs,
+                              damping=damping)[2]
+
+        return _attempt(A, B, self.rate(alpha), pairs, ratio2, scale, "sum", self.solvers,
+                        check, self.sector if with_damping else None)
+
+    def diagnose(self, alpha: float, log):
+        """Raise the :class:`InfeasibleDesignError` of a failed attempt at ``alpha``."""
+        _diagnose(self.A, self.B, alpha, self.gamma, self.phi, self.rate(alpha), self.pairs,
+                  self.solvers, log, self.damping, self.sector)
+
+    def limiting_family(self, alpha: float) -> tuple[str, int]:
+        """The family that fails at an infeasible ``alpha`` (``"decay"``,
+        ``"damping"`` or ``"input"``), and the number of SDP solves it took."""
+        if self.gamma is None and self.damping is None:
+            return "decay", 0
+        n = 1
+        if self.attempt(alpha, decay_only=True, with_damping=False)[0] is None:
+            return "decay", n
+        if self.damping is not None:
+            if self.gamma is None:
+                return "damping", n
+            n += 1
+            if self.attempt(alpha, decay_only=True)[0] is None:
+                return "damping", n
+        return "input", n
+
+    def design(self, alpha: float, sol) -> "PDCDesign":
+        """The :class:`PDCDesign` of an accepted solution at ``alpha``."""
+        A, B, pairs = self.A, self.B, self.pairs
+        K, X = sol["K"], sol["X"]
+        margins, details, _ = verify_pdc(A, B, K, X, alpha=alpha, gamma=self.gamma,
+                                         phi=self.phi, pairs=pairs, damping=self.damping)
+        return PDCDesign(
+            K=K, X=X, M=K @ X, alpha=alpha, gamma=self.gamma, phi=self.phi,
+            solver=sol["solver"], status=sol["status"], objective=sol["value"],
+            margins=margins, pairs=pairs, details=tuple(details), damping=self.damping,
+            design_rate=self.rate(alpha), certified_rate=_certified_rate(A, B, K, X, pairs),
+            input_gain_bound=_input_gain_bound(K, X), solve_time=sol["time"],
+            solver_time=sol["solver_time"])
 
 
 def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log, damping=None, sector=None):

@@ -18,17 +18,16 @@ functions, each usable on its own:
    transformed weight matrices: the vertex systems;
 5. :func:`tp_error` measures ``max`` and ``mean`` of ``||S(p) - S_TP(p)||_2``.
 
-:func:`tp_transform` runs all of them and returns a :class:`TPModel`, whose
-:meth:`TPModel.vertex_weights` is the cheap run-time part (pure Python, a few
-microseconds for one parameter).
+:func:`tp_transform` runs all of them and returns a :class:`~tpsmc.tp_model.TPModel`,
+whose :meth:`~tpsmc.tp_model.TPModel.vertex_weights` is the cheap run-time part (pure
+Python, a few microseconds for one parameter).
 
-Only numpy is imported by this module: the controller FMU bundles it and runs with
-numpy alone.  The CNO, IRNO and CLOSE hulls solve small linear programs: CNO's
-sum-of-peaks LPs with a dense simplex method written here in numpy (linprog's
-fixed cost of about 1.4 ms a call dominated small grids), accepted only when it
-certifies a unique optimum, i.e. the one any exact solver returns; the other LPs,
-and any the simplex declines, with ``scipy.optimize.linprog`` (HiGHS), imported
-inside the functions that need it.
+Modules.  This module is the transformation (the pipeline above); the model it
+returns lives in :mod:`tpsmc.tp_model` (numpy only: the run-time part that the
+controller FMU bundles) and is re-exported here (``from tpsmc.tp import TPModel``);
+the linear programs of the hulls live in :mod:`tpsmc.lp`.  Imports go one way:
+``tp -> lp``, ``tp -> tp_model``.  The CNO, IRNO and CLOSE hulls solve small
+linear programs (see :mod:`tpsmc.lp`).
 
 Conventions
 -----------
@@ -49,29 +48,46 @@ Hull types (:data:`HULLS`); every type gives sum-normalized (SN: each row of
         (the HOSVD functions centred and orthonormalized in order), shrunk just
         enough to be NN.  Fast and loose.
     ``"cno"``
-        Close to normal: the vertices as close to the sampled points as possible.
-        For two functions it is exact and closed form (the two extreme points).  For
-        more it maximizes the sum of the functions' maxima: for a fixed choice of the
-        grid row where function ``j`` should peak, that is a linear program in the
-        transformation (NN and SN are linear constraints); the rows are then moved to
-        where the functions actually peak and the LP is solved again while the sum
-        grows.  Deterministic start: the maximum-volume simplex of grid points
-        (successive projection, then row exchange); grids over 128 points are
-        searched on 64 rows first.  An LP optimum whose functions are linearly
-        dependent (the sum can prefer to drop a function, seen with ``keep`` above
-        the rank) is replaced by the best sum with every peak at least half the
-        best smallest peak; the result always represents the model exactly.
+        Close to normal, judged by the design it allows (the largest decay rate of
+        the PDC LMIs, :func:`tpsmc.pdc.max_decay_rate`; figures and reasons in
+        ``docs/tp.md``).  For two functions it is exact and closed form (the two
+        extreme points).  For more, the domain ends are vertices: the first
+        function is 1 at the low end of the domain, the last at the high end (one
+        function when both ends are the same point), which is TPtool's end-point
+        term made a constraint; the other vertices are placed so that the largest
+        distance between a vertex and the nearest sampled point is as small as
+        possible, in the units of the model (coordinates ``U * singular_values``,
+        the Frobenius norm of the samples' mode-k slices; :func:`tp_transform`
+        passes the singular values).  Each step is a linear program in the
+        transformation (NN and SN are linear constraints, a weighting function's
+        value at a fixed grid row is linear): minimize the largest weighted peak
+        deficit ``(1 - W[t_j, j]) / c_j``, then the sum of the deficits; ``c_j``
+        is updated from the solution so that the weighted deficits are the
+        distances (a fixed-point iteration, about five LPs) and the rows ``t_j``
+        follow the functions' peaks.  When the ends cannot both be vertices, or
+        when pinning them leaves a vertex farther from the points than the
+        sum-of-peaks hull does, the sum-of-peaks hull is kept: for fixed rows
+        where function ``j`` should peak, maximize the sum of the peaks (an LP);
+        the rows are moved to where the functions actually peak and the LP is
+        solved again while the sum grows.  Deterministic start: the
+        maximum-volume simplex of grid points (successive projection, then row
+        exchange); grids over 128 points are searched on 64 rows first.  An LP
+        optimum whose functions are linearly dependent (the sum can prefer to
+        drop a function, seen with ``keep`` above the rank) is replaced by the
+        best sum with every peak at least half the best smallest peak; the
+        result always represents the model exactly.
     ``"ino"``
         Inverted normal: the SNNN simplex with each face pushed onto the point cloud
         (every function's minimum is 0); closed form.
     ``"irno"``
         All functions have the same maximum, as large as possible (an LP per
-        candidate choice of peak rows: those found by the CNO and CLOSE searches).
+        candidate choice of peak rows: those found by the sum-of-peaks and CLOSE
+        searches).
         For two functions it equals CNO.
     ``"close"``
-        Balanced close to normal: the same search as CNO, but each LP maximizes the
-        smallest of the functions' peaks first and then their sum, so that no vertex
-        stays far from the points (TPtool's CLOSE, a QP with rank + 1 vertices, is
+        Balanced close to normal: the sum-of-peaks search of CNO, but each LP
+        maximizes the smallest of the functions' peaks first and then their sum,
+        started from that search's result, so that no peak stays low (TPtool's CLOSE, a QP with rank + 1 vertices, is
         not reproduced: with weights linear in the singular vectors an extra vertex
         does not bring the others closer).  For two functions it equals CNO.
     ``"box"``
@@ -92,7 +108,10 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from .errors import DimensionError, DomainError, ModelError, TPSMCError
+from .errors import DimensionError, DomainError, ModelError
+from .lp import _LP
+from .tp_model import (HULLS, TPModel, WeightTable, _check_domain, _check_grid, _check_hull,
+                       _is_int, _per_param_ints, make_grid)
 
 __all__ = [
     "HULLS",
@@ -108,11 +127,6 @@ __all__ = [
     "tp_transform",
 ]
 
-HULLS = ("snnn", "cno", "ino", "irno", "close", "box")
-"""Allowed values of the ``hull`` argument."""
-
-_FORMAT = "tpsmc.TPModel"
-_FORMAT_VERSION = 1
 # the constant function counts as lying in span(U) when the centred U has a
 # singular value below this (relative to U's largest)
 _SPAN_TOL = 1e-8
@@ -124,73 +138,6 @@ _PINV_RCOND = 1e-10
 _RANK_TOL = 1e-8
 # largest box hull: 2**_BOX_MAX_DIM weighting functions for one parameter
 _BOX_MAX_DIM = 10
-# clamp without complaint when p is within this many ulps of a domain end
-_END_ULPS = 8
-
-
-# ---------------------------------------------------------------------------
-# argument checking
-# ---------------------------------------------------------------------------
-def _check_domain(domain) -> tuple[tuple[float, float], ...]:
-    try:
-        arr = np.asarray(domain, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise DimensionError(
-            f"domain must be a sequence of N (low, high) pairs, got {domain!r}") from exc
-    if arr.ndim == 1 and arr.shape == (2,):
-        raise DimensionError(
-            f"domain must be a sequence of N (low, high) pairs, got {domain!r}; "
-            f"for one parameter write [({float(arr[0])!r}, {float(arr[1])!r})]")
-    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
-        raise DimensionError(
-            f"domain must be a sequence of N >= 1 (low, high) pairs, got shape "
-            f"{arr.shape}: {domain!r}")
-    out = []
-    for k, (lo, hi) in enumerate(arr.tolist()):
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise DomainError(f"domain[{k}] = ({lo!r}, {hi!r}) is not finite")
-        if not lo < hi:
-            raise DomainError(
-                f"domain[{k}] = ({lo!r}, {hi!r}) is empty or inverted; low < high is required")
-        out.append((float(lo), float(hi)))
-    return tuple(out)
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
-
-
-def _per_param_ints(value, N: int, name: str, low: int) -> tuple[int, ...]:
-    """An int or N ints, each >= low."""
-    if _is_int(value):
-        vals = (int(value),) * N
-    else:
-        try:
-            vals = tuple(value)
-        except TypeError:
-            raise DomainError(
-                f"{name} must be an int or a sequence of {N} ints, got {value!r}") from None
-        if len(vals) != N:
-            raise DimensionError(
-                f"{name} must be an int or a sequence of N = {N} ints, got {len(vals)}: "
-                f"{value!r}")
-        if not all(_is_int(v) for v in vals):
-            raise DomainError(f"{name} must contain ints, got {value!r}")
-        vals = tuple(int(v) for v in vals)
-    for k, v in enumerate(vals):
-        if v < low:
-            raise DomainError(f"{name}[{k}] = {v} is too small; {name} must be >= {low}")
-    return vals
-
-
-def _check_grid(grid, N: int) -> tuple[int, ...]:
-    return _per_param_ints(grid, N, "grid", 2)
-
-
-def _check_hull(hull) -> str:
-    if not isinstance(hull, str) or hull.lower() not in HULLS:
-        raise DomainError(f"hull = {hull!r} is unknown; allowed: {', '.join(HULLS)}")
-    return hull.lower()
 
 
 def _check_sv_tol(sv_tol) -> float:
@@ -201,27 +148,6 @@ def _check_sv_tol(sv_tol) -> float:
     if not (0.0 <= tol < 1.0):
         raise DomainError(f"sv_tol = {sv_tol!r} is out of range; allowed [0, 1)")
     return tol
-
-
-def make_grid(domain, grid) -> tuple[np.ndarray, ...]:
-    """Grid points per parameter, both ends included.
-
-    Parameters
-    ----------
-    domain : sequence of N (low, high) pairs
-        The parameter box; ``low < high``.
-    grid : int or sequence of N ints
-        Number of grid points per parameter, each >= 2.
-
-    Returns
-    -------
-    points : tuple of N 1D arrays
-        ``np.linspace(low, high, grid_k)``: ``low + i * (high - low) / (grid_k - 1)``,
-        the last one exactly ``high``.
-    """
-    dom = _check_domain(domain)
-    g = _check_grid(grid, len(dom))
-    return tuple(np.linspace(lo, hi, gk) for (lo, hi), gk in zip(dom, g))
 
 
 # ---------------------------------------------------------------------------
@@ -638,395 +564,6 @@ def _closed_form_two(Y: np.ndarray) -> np.ndarray:
     return np.column_stack([(hi - y) / span, (y - lo) / span])
 
 
-def _repair_nn(W: np.ndarray) -> np.ndarray:
-    """Shrink towards the uniform weights just enough to remove LP round-off
-    negatives (a linear map that keeps SN)."""
-    m = float(W.min())
-    if m < 0.0:
-        r = W.shape[1]
-        a = 1.0 / (1.0 - r * m)
-        W = a * W + (1.0 - a) / r
-    return W
-
-
-# smallest simplex multiplier (relative to the largest) that certifies a unique optimum:
-# far above HiGHS's dual feasibility tolerance (1e-10), so HiGHS, run on the same LP,
-# cannot stop at another vertex
-_VLP_UNIQUE = 1e-7
-# largest constraint violation (relative to the rows' scale) of an accepted vertex
-_VLP_FEAS = 1e-12
-
-
-def _ratio_test(slack: np.ndarray, Ad: np.ndarray, tol: np.ndarray, inb: np.ndarray,
-                ratio: np.ndarray):
-    """The first row a move along a direction hits: ``(row, step length >= 0)``.
-
-    ``Ad`` is the rate at which each row's ``A_i x`` grows along the direction;
-    rows with ``Ad <= tol`` (parallel or receding) and the rows in the basis
-    (``inb``) cannot block.  Ties go to the first row.  None: nothing blocks
-    (unbounded along the direction).  ``ratio`` is scratch space of length m.
-    """
-    ok = Ad > tol
-    ok[inb] = False
-    ratio.fill(np.inf)
-    np.divide(slack, Ad, out=ratio, where=ok)
-    i = int(np.argmin(ratio))
-    if not ok[i]:
-        return None
-    return i, max(float(ratio[i]), 0.0)
-
-
-def _vertex_lp(c: np.ndarray, A: np.ndarray, b: np.ndarray, x0: np.ndarray,
-               basis=None, max_pivots: int | None = None):
-    """Maximize ``c @ x`` subject to ``A @ x <= b`` (a bounded polytope): a dense
-    simplex method on the constraint rows, in numpy, for LPs too small for
-    linprog's fixed cost (about 1.4 ms a call).
-
-    ``basis`` (n row indices) is a warm start: when its vertex is feasible the
-    primal simplex starts there; when it is not but its multipliers are
-    non-negative (the previous optimum, after rows were added or with the same
-    objective), the dual simplex restores feasibility first.  Else the start is
-    the strictly feasible point ``x0``, moved to a vertex one active row at a time
-    along the objective projected on the active rows' null space (the objective
-    never decreases).  Pivot rules: most negative multiplier / most violated row,
-    first on ties; ratio tests by the smallest ratio, first on ties: the path is
-    deterministic.
-
-    Returns ``(x, basis)`` only when the optimum is certified unique: every
-    multiplier of the final basis is positive (at least ``_VLP_UNIQUE`` of the
-    largest), so no other feasible point reaches the optimum and any exact LP
-    solver returns the same x up to round-off; x is recomputed from the basis rows
-    by one solve.  Otherwise (an optimum that is not unique, cycling, round-off
-    trouble) it returns None and the caller solves the LP another way.
-    """
-    m, n = A.shape
-    if m < n:
-        return None
-    thr = 1e-9 * np.sqrt(np.einsum("ij,ij->i", A, A))    # |A_i d| below: parallel
-    scale = max(1.0, float(np.abs(b).max()))
-    feas = _VLP_FEAS * scale
-    pivots = max_pivots if max_pivots is not None else 10 * n + 50
-    Binv = x = None
-    if basis is not None and len(basis) == n:
-        basis = [int(i) for i in basis]
-        try:
-            Binv = np.linalg.inv(A[basis])
-        except np.linalg.LinAlgError:
-            Binv = None
-        if Binv is not None:
-            x = Binv @ b[basis]
-            lam = c @ Binv
-            if float(lam.min()) < -1e-12 * max(1.0, float(np.abs(lam).max())):
-                if float((A @ x - b).max()) > feas:
-                    Binv = None              # neither primal nor dual feasible: cold
-            else:                            # dual simplex to a feasible vertex
-                rk = np.empty(n)
-                for _ in range(pivots):
-                    viol = A @ x
-                    viol -= b
-                    i = int(np.argmax(viol))
-                    if viol[i] <= feas:
-                        break
-                    alpha = A[i] @ Binv          # A_i in the basis rows
-                    ok = alpha > 1e-9 * float(alpha.max())
-                    rk.fill(np.inf)
-                    np.divide(lam, alpha, out=rk, where=ok)
-                    k = int(np.argmin(rk))
-                    if not ok[k]:
-                        return None
-                    x -= (viol[i] / alpha[k]) * Binv[:, k]
-                    z = alpha / alpha[k]
-                    z[k] -= 1.0 / alpha[k]       # (alpha - e_k) / alpha_k
-                    lam -= lam[k] * z
-                    Binv -= np.outer(Binv[:, k], z)
-                    basis[k] = i
-                else:
-                    return None
-    inb = np.zeros(m, dtype=bool)
-    ratio = np.empty(m)
-    if Binv is None:                         # cold start: crash from x0 to a vertex
-        x = np.array(x0, dtype=float)
-        slack = b - A @ x
-        basis = []
-        Q = np.zeros((n, n))
-        d = np.array(c, dtype=float)         # c projected on the active rows' null space
-        cn = math.sqrt(float(c @ c))
-        for s in range(n):
-            dn = math.sqrt(float(d @ d))
-            if dn <= 1e-9 * cn or cn == 0.0:     # c is (nearly) spanned: any free direction
-                Qs = Q[:, :s]
-                R = np.eye(n) - Qs @ Qs.T
-                d = R[:, int(np.argmax(np.einsum("ij,ij->j", R, R)))]
-                dn = math.sqrt(float(d @ d))
-            Ad = A @ d
-            step = _ratio_test(slack, Ad, thr * dn, inb, ratio)
-            if step is None:
-                return None
-            i, t = step
-            x += t * d
-            slack -= t * Ad
-            Qs = Q[:, :s]
-            a = A[i]
-            v = a - Qs @ (Qs.T @ a)
-            v -= Qs @ (Qs.T @ v)
-            v /= math.sqrt(float(v @ v))
-            Q[:, s] = v
-            d -= (v @ d) * v
-            basis.append(i)
-            inb[i] = True
-        try:
-            Binv = np.linalg.inv(A[basis])
-        except np.linalg.LinAlgError:
-            return None
-    else:
-        slack = b - A @ x
-        inb[basis] = True
-    for _ in range(pivots):                  # primal simplex
-        lam = c @ Binv
-        k = int(np.argmin(lam))
-        if lam[k] >= -1e-12 * max(1.0, float(np.abs(lam).max())):
-            break
-        u = Binv[:, k].copy()                # the step is -t u: off row k, inwards
-        Ad = A @ u
-        Ad *= -1.0
-        step = _ratio_test(slack, Ad, thr * math.sqrt(float(u @ u)), inb, ratio)
-        if step is None:
-            return None
-        i, t = step
-        x -= t * u
-        slack -= t * Ad
-        z = A[i] @ Binv
-        z[k] -= 1.0
-        Binv -= np.outer(u, z / (-Ad[i]))
-        inb[basis[k]] = False
-        inb[i] = True
-        basis[k] = i
-    else:
-        return None
-    B = A[basis]
-    try:
-        x = np.linalg.solve(B, b[basis])
-        lam = np.linalg.solve(B.T, c)
-    except np.linalg.LinAlgError:
-        return None
-    if not float(lam.min()) > _VLP_UNIQUE * float(np.abs(lam).max()):
-        return None
-    if float((A @ x - b).max()) > feas:
-        return None
-    return x, basis
-
-
-class _LP:
-    """Linear programs over weight matrices W = Z Theta, Z = [1, Y] (g, dd).
-
-    ``Theta`` (dd, q) has columns summing to e1 (so W is SN) and ``Z Theta >= 0``
-    (NN).  The per-row constraints are generated lazily: each LP is solved with the
-    rows of an active set (an even subsample, the extreme rows of each coordinate
-    and every row some earlier LP violated), then checked on all rows; violated
-    rows (the 8 worst per column) join the set and the LP is solved again.  The
-    relaxation's optimum that satisfies every row is the full LP's optimum.  The
-    set is shared by all LPs of one search, so later LPs start with the rows that
-    mattered before.  Sum-of-peaks LPs go to :func:`_vertex_lp` first (warm started
-    from the previous optimum's rows), HiGHS when it cannot certify the optimum.
-    """
-
-    _VIOLATION = 1e-11
-
-    def __init__(self, Z: np.ndarray, q: int, seed_rows=()):
-        self.Z = Z
-        self.q = q
-        g, dd = Z.shape
-        self.g, self.dd = g, dd
-        self.A_eq = np.kron(np.ones((1, q)), np.eye(dd))
-        self.b_eq = np.zeros(dd)
-        self.b_eq[0] = 1.0
-        base = set(int(i) for i in seed_rows)
-        base.update(int(i) for i in np.linspace(0, g - 1, min(g, 64)).round())
-        base.update(int(i) for i in np.argmin(Z[:, 1:], axis=0))
-        base.update(int(i) for i in np.argmax(Z[:, 1:], axis=0))
-        self.active = np.array(sorted(base), dtype=np.intp)
-        self.cache: dict = {}
-        self.basis = None           # the last own-solver optimum: ((j, grid row), ...)
-        self.rows = None            # (active rows, A, b) of the own solver's LP
-
-    @staticmethod
-    def _linprog(c, A_ub, b_ub, A_eq, b_eq):
-        from scipy.optimize import linprog
-
-        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=(None, None),
-                      method="highs",
-                      options={"primal_feasibility_tolerance": 1e-10,
-                               "dual_feasibility_tolerance": 1e-10})
-        return res.x if res.status == 0 else None
-
-    def _sum_vertex(self, targets: tuple) -> np.ndarray | None:
-        """The sum-of-peaks LP on the active rows by :func:`_vertex_lp`: x laid out as
-        for HiGHS, or None when that solver cannot certify a unique optimum.
-
-        Variables theta_1..theta_{q-1} (theta_q = e1 - their sum, so SN holds
-        exactly); rows -Z_i theta_j <= 0 (j < q) and sum_j Z_i theta_j <= Z_i e1 (NN of
-        function q).  Started from the previous optimum's rows when they are all
-        active (every sum LP of a search shares the polytope; after rows were added
-        the dual simplex repairs it), else from the rows W[t_k, j] = 0 (k != j) of
-        the target points (dual feasible: the dual simplex), else from uniform
-        weights.  A unique optimum is the one HiGHS finds, to round-off; a 25-row,
-        5-function LP drops from ~2.5 ms (mostly linprog's fixed cost) to ~0.3-1 ms.
-        """
-        q, dd = self.q, self.dd
-        na = self.active.size
-        if self.rows is None or self.rows[0] != na:     # the active set only grows
-            Za = self.Z[self.active]
-            A = np.zeros((na * q, dd * (q - 1)))
-            for j in range(q - 1):
-                A[j * na:(j + 1) * na, j * dd:(j + 1) * dd] = -Za
-            A[(q - 1) * na:] = np.tile(Za, (1, q - 1))
-            b = np.zeros(na * q)
-            b[(q - 1) * na:] = Za[:, 0]
-            self.rows = (na, A, b)
-        _, A, b = self.rows
-        zt = self.Z[list(targets)]
-        c = (zt[:-1] - zt[-1]).reshape(-1)
-        e1 = np.zeros(dd)
-        e1[0] = 1.0
-        x0 = np.tile(e1 / q, q - 1)
-        start = None
-        if self.basis is not None:
-            pos = np.searchsorted(self.active, [gi for _, gi in self.basis])
-            pos = np.minimum(pos, na - 1)
-            if all(self.active[p] == gi for p, (_, gi) in zip(pos, self.basis)):
-                start = [j * na + int(p) for p, (j, _) in zip(pos, self.basis)]
-        if start is None and dd == q:
-            # W[t_k, j] = 0 for k != j (the simplex of the target points): the
-            # objective is q minus the sum of these entries, so every multiplier is 1
-            # and the dual simplex can start there
-            pos = np.minimum(np.searchsorted(self.active, targets), na - 1)
-            if np.array_equal(self.active[pos], targets):
-                start = [j * na + int(pos[k]) for j in range(q) for k in range(q) if k != j]
-        r = _vertex_lp(c, A, b, x0, basis=start)
-        if r is None:
-            return None
-        x, basis = r
-        self.basis = tuple((i // na, int(self.active[i % na])) for i in basis)
-        th = x.reshape(q - 1, dd)
-        return np.concatenate([th.reshape(-1), e1 - th.sum(axis=0)])
-
-    def _solve(self, kind: str, targets: tuple, level: float = 0.0):
-        """Solve one LP with constraint generation; returns (W, x) or None."""
-        Z, q, dd = self.Z, self.q, self.dd
-        nth = q * dd
-        extra = 0 if kind in ("sum", "maxmin2") else 1      # t or mu
-        peaks = np.zeros((q, nth + extra))
-        for j, t in enumerate(targets):
-            peaks[j, j * dd:(j + 1) * dd] = Z[t]
-        c = np.zeros(nth + extra)
-        if extra:
-            c[-1] = -1.0
-        else:
-            c[:nth] = -peaks.sum(axis=0)[:nth]
-        A_eq = np.hstack([self.A_eq, np.zeros((dd, extra))])
-        b_eq = self.b_eq
-        for _ in range(200):
-            x = self._sum_vertex(targets) if kind == "sum" else None
-            if x is None:
-                x = self._highs(kind, targets, level, peaks, c, A_eq, b_eq)
-            if x is None:
-                return None
-            Th = x[:nth].reshape(q, dd).T
-            Th = Th - (Th.sum(axis=1) - self.b_eq)[:, None] / q    # SN to round-off
-            x = np.concatenate([Th.T.reshape(-1), x[nth:]])
-            W = Z @ Th
-            viol = -W
-            if kind == "equal":
-                viol = np.maximum(viol, W - x[-1])
-            worst = viol.max(axis=1)
-            worst[self.active] = -np.inf
-            if not np.any(worst > self._VIOLATION):
-                return W, x
-            add = set()
-            for j in range(q):
-                col = np.where(worst > self._VIOLATION, viol[:, j], -np.inf)
-                top = np.argsort(-col, kind="stable")[:8]
-                add.update(int(i) for i in top if col[i] > self._VIOLATION)
-            self.active = np.union1d(self.active, np.array(sorted(add), dtype=np.intp))
-        return None
-
-    def _highs(self, kind, targets, level, peaks, c, A_eq, b_eq):
-        """One LP of :meth:`_solve` on the active rows by HiGHS: x or None."""
-        from scipy import sparse
-
-        Z, q = self.Z, self.q
-        extra = 0 if kind in ("sum", "maxmin2") else 1
-        Za = Z[self.active]
-        na = Za.shape[0]
-        nn = sparse.block_diag([-Za] * q, format="csr")
-        if extra:
-            nn = sparse.hstack([nn, sparse.csr_matrix((na * q, 1))], format="csr")
-        blocks, rhs = [nn], [np.zeros(na * q)]
-        if kind == "maxmin1":        # t - W[t_j, j] <= 0
-            rows = -peaks.copy()
-            rows[:, -1] = 1.0
-            blocks.append(sparse.csr_matrix(rows))
-            rhs.append(np.zeros(q))
-        elif kind == "maxmin2":      # W[t_j, j] >= level
-            blocks.append(sparse.csr_matrix(-peaks))
-            rhs.append(np.full(q, -level))
-        elif kind == "equal":        # W <= mu on the active rows, W[t_j, j] == mu
-            up = sparse.hstack([sparse.block_diag([Za] * q),
-                                sparse.csr_matrix(-np.ones((na * q, 1)))], format="csr")
-            blocks.append(up)
-            rhs.append(np.zeros(na * q))
-        A_ub = sparse.vstack(blocks, format="csr")
-        b_ub = np.concatenate(rhs)
-        Ae, be = A_eq, b_eq
-        if kind == "equal":
-            rows = peaks.copy()
-            rows[:, -1] = -1.0
-            Ae, be = np.vstack([A_eq, rows]), np.concatenate([b_eq, np.zeros(q)])
-        return self._linprog(c, A_ub, b_ub, Ae, be)
-
-    def sum_of_peaks(self, targets: tuple) -> np.ndarray | None:
-        """Maximize sum_j W[targets[j], j]."""
-        key = ("sum", targets)
-        if key not in self.cache:
-            r = self._solve("sum", targets)
-            self.cache[key] = None if r is None else _repair_nn(r[0])
-        return self.cache[key]
-
-    def max_min_peaks(self, targets: tuple) -> np.ndarray | None:
-        """Maximize min_j W[targets[j], j], then (keeping it) sum_j W[targets[j], j]."""
-        key = ("maxmin", targets)
-        if key not in self.cache:
-            W = None
-            r = self._solve("maxmin1", targets)
-            if r is not None:
-                r2 = self._solve("maxmin2", targets, level=r[1][-1] - 1e-9)
-                W = _repair_nn((r2 if r2 is not None else r)[0])
-            self.cache[key] = W
-        return self.cache[key]
-
-    def floored_sum_of_peaks(self, targets: tuple, frac: float) -> np.ndarray | None:
-        """Maximize sum_j W[targets[j], j] with every W[targets[j], j] >= frac *
-        (the largest possible smallest one): keeps every function alive."""
-        key = ("floor", targets, frac)
-        if key not in self.cache:
-            W = None
-            r = self._solve("maxmin1", targets)
-            if r is not None:
-                r2 = self._solve("maxmin2", targets, level=frac * r[1][-1])
-                if r2 is not None:
-                    W = _repair_nn(r2[0])
-            self.cache[key] = W
-        return self.cache[key]
-
-    def equal_peaks(self, targets: tuple) -> np.ndarray | None:
-        """Maximize mu with W[:, j] <= mu everywhere and W[targets[j], j] == mu."""
-        key = ("equal", targets)
-        if key not in self.cache:
-            r = self._solve("equal", targets)
-            self.cache[key] = None if r is None else _repair_nn(r[0])
-        return self.cache[key]
-
-
 def _spa(Z: np.ndarray, q: int) -> list[int]:
     """Successive projection: q rows of Z spanning a large simplex."""
     R = Z.copy()
@@ -1115,6 +652,13 @@ def _cno_search(Z: np.ndarray, q: int, starts_seed: tuple, max_iter: int = 50):
 _COARSE_ROWS = 128
 
 
+def _coarse_rows(Z: np.ndarray) -> np.ndarray:
+    """64 evenly spaced rows (both ends included) and each coordinate's extreme rows."""
+    g = Z.shape[0]
+    return np.unique(np.concatenate([np.linspace(0, g - 1, 64).round().astype(np.intp),
+                                     np.argmin(Z[:, 1:], axis=0), np.argmax(Z[:, 1:], axis=0)]))
+
+
 def _cno_starts(Z: np.ndarray, q: int) -> tuple[list, np.ndarray]:
     """Deterministic starting peak rows for the CNO search.
 
@@ -1127,9 +671,7 @@ def _cno_starts(Z: np.ndarray, q: int) -> tuple[list, np.ndarray]:
     """
     g = Z.shape[0]
     if g > _COARSE_ROWS:
-        idx = np.unique(np.concatenate([
-            np.linspace(0, g - 1, 64).round().astype(np.intp),
-            np.argmin(Z[:, 1:], axis=0), np.argmax(Z[:, 1:], axis=0)]))
+        idx = _coarse_rows(Z)
         Zs = Z[idx]
         W, peaks, lp = _cno_search(Zs, q, _cno_starts(Zs, q))
         start = _peaks(W) if W is not None else peaks[0]
@@ -1143,15 +685,106 @@ def _cno_starts(Z: np.ndarray, q: int) -> tuple[list, np.ndarray]:
     return [tuple(sorted(spa))], np.zeros(0, dtype=np.intp)
 
 
-def _hull_cno(Y: np.ndarray) -> np.ndarray:
+# most LP pairs of the end-pinned balancing (it converges in about 5 on TORA and the wing)
+_END_ITER = 30
+
+
+def _vertex_distances(W: np.ndarray, Z: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Per function j: the distance from vertex j to the nearest weight point.
+
+    The vertices in the coordinates of Z are the rows of ``V`` with ``W V = Z``
+    (the weights reproduce the points); distances are ``||(v_j - z_i) M||``, i.e.
+    measured in the coordinates ``Z M`` (for M = G diag(sigma) with U = Z G those
+    of the samples' mode-k slices, in which HOSVD coordinates are scaled by their
+    singular values: the Frobenius distance between vertex and sampled systems).
+    """
+    V = np.linalg.lstsq(W, Z, rcond=None)[0]
+    P = Z @ M
+    D = np.linalg.norm((V @ M)[:, None, :] - P[None, :, :], axis=2)
+    return D.min(axis=1)
+
+
+def _end_search(Z: np.ndarray, q: int, W0: np.ndarray, lp, M: np.ndarray, start=None):
+    """The end-pinned, balanced CNO: ``(W, state)``, W None when the ends cannot be
+    vertices.
+
+    The first function is 1 at the first grid row, the last at the last (one
+    function, when both ends are the same point); the others peak where ``W0``'s
+    do.  Each LP minimizes the largest ``(1 - W[t_j, j]) / c_j`` over the free
+    functions; ``c_j`` is set from the previous solution so that this ratio is the
+    distance of vertex j from the nearest point (:func:`_vertex_distances`): a
+    fixed-point iteration that balances those distances.  Peak rows follow the
+    functions' actual peaks.  Returns the solution whose largest distance is
+    smallest, and the iteration's last ``(targets, coef, scale)``: ``start`` for a
+    search on a finer grid (targets as rows of that grid).
+    """
+    g = Z.shape[0]
+    same_ends = bool(np.allclose(Z[0], Z[-1], rtol=0.0, atol=1e-12 * float(np.abs(Z).max())))
+    pins = [0] if same_ends else [0, q - 1]
+
+    def pinned(peaks):
+        t = list(peaks)
+        t[0] = 0
+        if not same_ends:
+            t[-1] = g - 1
+        return tuple(t) if len(set(t)) == q and t == sorted(t) else None
+
+    if start is None:
+        targets = pinned(_peaks(W0))
+        coef = np.ones(q)
+        coef[pins] = 0.0
+        scale = None
+    else:
+        targets, coef, scale = start
+        targets = pinned(targets)
+    best, best_d = None, np.inf
+    for _ in range(_END_ITER):
+        if targets is None:
+            break
+        W = lp.balanced_peaks(targets, coef)
+        if not _full_rank(W):
+            break
+        d = _vertex_distances(W, Z, M)
+        if d.max() < best_d * (1.0 - 1e-12):
+            best, best_d = W, float(d.max())
+        gap = 1.0 - W[list(targets), np.arange(q)]
+        free = coef > 0.0
+        new = np.zeros(q)
+        new[free] = d[free] / np.maximum(gap[free], 1e-9)
+        new[free] = np.maximum(new[free], 1e-9 * max(float(new.max()), 1e-300))
+        scale = new if scale is None else np.sqrt(scale * new)   # damped update
+        nxt_coef = np.zeros(q)
+        nxt_coef[free] = 1.0 / scale[free]
+        nxt_coef /= nxt_coef.max()
+        nxt = pinned(_peaks(W))
+        settled = np.max(np.abs(nxt_coef - coef)) <= 1e-4
+        if nxt == targets and settled:
+            break
+        targets, coef = nxt, nxt_coef
+    return best, (targets, coef, scale)
+
+
+def _hull_cno(Y: np.ndarray, M: np.ndarray | None = None) -> np.ndarray:
+    """CNO: the end-pinned balanced hull, unless its vertices lie farther from the
+    points than those of the sum-of-peaks hull (see the module docstring)."""
     g, d = Y.shape
     if d == 1:
         return _closed_form_two(Y)
     Z = np.column_stack([np.ones(g), Y])
     q = d + 1
-    W, _, _ = _cno_search(Z, q, _cno_starts(Z, q))
+    W, _, lp = _cno_search(Z, q, _cno_starts(Z, q))
     if W is None:  # every LP optimum dropped a function (seen for keep > rank)
         W = _close_search(Y)[0]
+    M = np.eye(Z.shape[1]) if M is None else M
+    start = None
+    if g > _COARSE_ROWS:    # iterate on the coarse rows first, finish on all of them
+        idx = _coarse_rows(Z)
+        _, (t, c, sc) = _end_search(Z[idx], q, W[idx], _LP(Z[idx], q), M)
+        start = None if t is None else (tuple(int(idx[i]) for i in t), c, sc)
+    W_end, _ = _end_search(Z, q, W, lp, M, start)
+    if W_end is not None and (_vertex_distances(W_end, Z, M).max()
+                              <= _vertex_distances(W, Z, M).max()):
+        return W_end
     return W
 
 
@@ -1254,7 +887,7 @@ def _column_order(W: np.ndarray) -> np.ndarray:
     return np.lexsort(keys)
 
 
-def hull_transform(U, hull: str = "cno") -> tuple[np.ndarray, np.ndarray]:
+def hull_transform(U, hull: str = "cno", *, singular_values=None) -> tuple[np.ndarray, np.ndarray]:
     """Convex hull manipulation of one parameter's weighting functions.
 
     Parameters
@@ -1264,6 +897,12 @@ def hull_transform(U, hull: str = "cno") -> tuple[np.ndarray, np.ndarray]:
         full column rank.
     hull : str
         One of :data:`HULLS` (see the module docstring for what each does).
+    singular_values : array_like, shape (r,), optional
+        The singular values that belong to U's columns (``hosvd_lpv(...)
+        .raw_singular_values[k][:r]``; :func:`tp_transform` passes them).  ``cno``
+        measures how far its vertices lie from the sampled points in the
+        coordinates ``U * singular_values``, the Frobenius norm of the samples'
+        mode-k slices (the units of the model).  Default: U's own coordinates.
 
     Returns
     -------
@@ -1291,12 +930,19 @@ def hull_transform(U, hull: str = "cno") -> tuple[np.ndarray, np.ndarray]:
         raise DimensionError(f"U must be a 2D array (grid_k >= 2, r >= 1), got shape {U.shape}")
     if not np.all(np.isfinite(U)):
         raise ModelError("U contains non-finite values")
-    W, Z, TZ = _hull(U, h)
+    sv = None
+    if singular_values is not None:
+        sv = np.asarray(singular_values, dtype=float)
+        if sv.shape != (U.shape[1],) or not np.all(np.isfinite(sv)) or np.any(sv < 0):
+            raise DomainError(
+                f"singular_values must be {U.shape[1]} finite numbers >= 0 (one per column "
+                f"of U), got {singular_values!r}")
+    W, Z, TZ = _hull(U, h, sv)
     G = np.linalg.lstsq(Z, U, rcond=None)[0]          # U = Z G (span{1, Y} holds U)
     return W, TZ @ G
 
 
-def _hull(U: np.ndarray, h: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _hull(U: np.ndarray, h: str, sv=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(W, Z, TZ): the hull, the basis Z = [1, Y] of the weight points and the
     exact back map W @ TZ = Z (for ``box`` the box corners in Y coordinates)."""
     Y = _affine_coords(U)
@@ -1310,7 +956,8 @@ def _hull(U: np.ndarray, h: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     elif h == "ino":
         W = _hull_ino(Y)
     elif h == "cno":
-        W = _hull_cno(Y)
+        G = np.linalg.lstsq(Z, U, rcond=None)[0]          # U = Z G
+        W = _hull_cno(Y, G if sv is None else G * sv)
     elif h == "irno":
         W = _hull_irno(Y)
     elif h == "close":
@@ -1368,311 +1015,6 @@ def core_tensor(samples, U_list) -> np.ndarray:
     for k, U in enumerate(U_list):
         X = np.moveaxis(np.tensordot(np.linalg.pinv(U, rcond=_PINV_RCOND), X, axes=(1, k)), 0, k)
     return np.ascontiguousarray(X)
-
-
-# ---------------------------------------------------------------------------
-# 5. the model
-# ---------------------------------------------------------------------------
-class WeightTable(NamedTuple):
-    """The sampled weighting functions of one parameter, as :meth:`TPModel.vertex_weights`
-    interpolates them.
-
-    Attributes
-    ----------
-    lo, hi : float
-        The parameter's domain.
-    tol : float
-        A ``p`` within ``tol`` beyond an end is clamped to it; farther is outside.
-    inv : float
-        ``(grid - 1) / (hi - lo)``: ``t = (p - lo) * inv`` is the fractional grid index.
-    gm1 : int
-        ``grid - 1``, the last grid index.
-    U : 2D array, (grid, I)
-        The weighting functions on the grid points (read-only).
-    """
-
-    lo: float
-    hi: float
-    tol: float
-    inv: float
-    gm1: int
-    U: np.ndarray
-
-
-class TPModel:
-    """A TP (polytopic) model: weighting functions per parameter and vertex systems.
-
-    Attributes
-    ----------
-    domain : tuple of N (low, high)
-    grid : tuple of N ints
-    grid_points : tuple of N 1D arrays
-    U : tuple of N 2D arrays
-        Sampled weighting functions, (grid_k, I_k); SN and NN.
-    core : ndarray, shape (I_1, ..., I_N, n, n+m)
-        Vertex systems [A_i B_i].
-    singular_values : tuple of N 1D arrays
-        All singular values per parameter, normalized by the largest.
-    hull : str
-    n_states, n_inputs, n_params, n_vertices : int
-        n, m, N and r = prod I_k.
-    lpv : callable or None
-        The model transformed (None after :meth:`from_dict`).
-
-    Notes
-    -----
-    Vertex order: C order of (i_1, ..., i_N), last parameter fastest.  Weights
-    between grid points are linear interpolations of U (which keeps SN and NN).
-    Arrays are read-only.
-    """
-
-    def __init__(self, domain, grid, U, core, singular_values, hull: str, *,
-                 grid_points=None, lpv: Callable | None = None):
-        self.domain = _check_domain(domain)
-        N = len(self.domain)
-        self.grid = _check_grid(grid, N)
-        if grid_points is None:
-            grid_points = make_grid(self.domain, self.grid)
-        self.grid_points = tuple(_readonly(np.array(x, dtype=float)) for x in grid_points)
-        if len(self.grid_points) != N or any(
-                x.shape != (gk,) for x, gk in zip(self.grid_points, self.grid)):
-            raise DimensionError(f"grid_points must be N = {N} arrays of sizes {self.grid}")
-        self.U = tuple(_readonly(np.array(u, dtype=float)) for u in U)
-        if len(self.U) != N:
-            raise DimensionError(f"U must hold N = {N} arrays, got {len(self.U)}")
-        for k, (u, gk) in enumerate(zip(self.U, self.grid)):
-            if u.ndim != 2 or u.shape[0] != gk or u.shape[1] < 1:
-                raise DimensionError(f"U[{k}] must have shape (grid_{k} = {gk}, I_{k}), got {u.shape}")
-        self.core = _readonly(np.array(core, dtype=float))
-        I = tuple(u.shape[1] for u in self.U)
-        if self.core.ndim != N + 2 or self.core.shape[:N] != I:
-            raise DimensionError(f"core must have shape {I} + (n, n+m), got {self.core.shape}")
-        self.n_states = int(self.core.shape[-2])
-        self.n_inputs = int(self.core.shape[-1] - self.n_states)
-        if self.n_states < 1 or self.n_inputs < 0:
-            raise DimensionError(f"core's last two dimensions must be (n, n+m), got {self.core.shape[-2:]}")
-        self.singular_values = tuple(_readonly(np.array(s, dtype=float)) for s in singular_values)
-        if len(self.singular_values) != N:
-            raise DimensionError(f"singular_values must hold N = {N} arrays")
-        self.hull = _check_hull(hull)
-        self.n_params = N
-        self.n_vertices = int(math.prod(I))
-        self.lpv = lpv
-        self._core_flat = self.core.reshape(self.n_vertices, -1)
-        self._tables = tuple(
-            WeightTable(lo, hi, _END_ULPS * float(np.spacing(max(abs(lo), abs(hi)))),
-                        (gk - 1) / (hi - lo), gk - 1, u)
-            for (lo, hi), gk, u in zip(self.domain, self.grid, self.U))
-        # fast path: (lo, hi, tol, inv, grid-1, rows as tuples of floats)
-        self._fast = [(t.lo, t.hi, t.tol, t.inv, t.gm1, tuple(tuple(row) for row in t.U.tolist()))
-                      for t in self._tables]
-
-    def __repr__(self) -> str:
-        I = "x".join(str(u.shape[1]) for u in self.U)
-        return (f"TPModel(hull={self.hull!r}, n_states={self.n_states}, n_inputs={self.n_inputs}, "
-                f"n_params={self.n_params}, vertices={self.n_vertices} ({I}), grid={self.grid})")
-
-    # -- weights -------------------------------------------------------------
-    def _weight_lists(self, p, outside: str) -> list:
-        if outside == "error":
-            clamp = False
-        elif outside == "clamp":
-            clamp = True
-        else:
-            raise DomainError(f"outside = {outside!r} is unknown; allowed: 'error', 'clamp'")
-        if type(p) is np.ndarray:
-            p = p.ravel().tolist()
-        elif not isinstance(p, (list, tuple)):
-            if self.n_params == 1 and isinstance(p, (int, float, np.number)):
-                p = (p,)
-            else:
-                p = list(p)
-        if len(p) != self.n_params:
-            raise DimensionError(
-                f"p must have N = {self.n_params} entries, got {len(p)}: {p!r}")
-        out = []
-        for k, (lo, hi, tol, inv, gm1, rows) in enumerate(self._fast):
-            x = float(p[k])
-            if not lo <= x <= hi:
-                if not math.isfinite(x):
-                    raise DomainError(f"p[{k}] = {x!r} is not finite")
-                if not clamp and not (lo - tol <= x <= hi + tol):
-                    raise DomainError(
-                        f"p[{k}] = {x!r} is outside the domain of parameter {k}, "
-                        f"[{lo!r}, {hi!r}] (outside='clamp' clamps)")
-                x = lo if x < lo else hi
-            t = (x - lo) * inv
-            i = int(t)
-            if i >= gm1:
-                i = gm1 - 1
-            f = t - i
-            e = 1.0 - f
-            out.append([e * a + f * b for a, b in zip(rows[i], rows[i + 1])])
-        return out
-
-    def weight_tables(self) -> tuple["WeightTable", ...]:
-        """Per parameter, the numbers :meth:`vertex_weights` interpolates with.
-
-        A native implementation of the weights (the C controller) reproduces
-        them bit for bit from these tables; see :class:`WeightTable`.
-        """
-        return self._tables
-
-    def weights(self, p, *, outside: str = "error") -> list[np.ndarray]:
-        """Weights of every parameter at p: a list of N arrays, (I_k,).
-
-        Linear interpolation of U between grid points.  ``p`` is a sequence or
-        array of N numbers (a number for N = 1).  ``outside="error"`` raises
-        :class:`DomainError` for a ``p_k`` outside its interval (more than 8 ulps
-        beyond an end; closer ones are clamped); ``outside="clamp"`` clamps each
-        ``p_k`` to its interval.  NaN and infinities always raise.
-        """
-        return [np.array(w) for w in self._weight_lists(p, outside)]
-
-    def vertex_weights(self, p, *, outside: str = "error") -> np.ndarray:
-        """Vertex weights at p, (r,): products of the parameters' weights in the
-        vertex order (C order, last parameter fastest); non-negative, sum 1.
-
-        The fast single-point path (pure Python arithmetic); see :meth:`weights`
-        for ``p`` and ``outside``.  Per parameter, with ``inv = (g - 1) / (hi -
-        lo)`` and ``p_k`` clamped to ``[lo, hi]``: ``t = (p_k - lo) * inv``,
-        ``i = min(int(t), g - 2)``, ``f = t - i``, ``w = (1 - f) * U[i] + f *
-        U[i + 1]``; then products in vertex order.  (Other implementations, e.g. a
-        native controller, reproduce these numbers from :meth:`weight_tables`.)
-        """
-        ws = self._weight_lists(p, outside)
-        v = ws[0]
-        for w in ws[1:]:
-            v = [a * b for a in v for b in w]
-        return np.array(v)
-
-    def weights_many(self, P, *, outside: str = "error") -> list[np.ndarray]:
-        """Weights at many points: P (K, N) -> N arrays (K, I_k).  Same rules as
-        :meth:`weights` (and the same numbers)."""
-        P = self._check_points(P, outside)
-        out = []
-        for k, (lo, hi, tol, inv, gm1, _) in enumerate(self._fast):
-            x = np.clip(P[:, k], lo, hi)
-            t = (x - lo) * inv
-            i = np.minimum(t.astype(np.intp), gm1 - 1)
-            f = (t - i)[:, None]
-            u = self.U[k]
-            out.append((1.0 - f) * u[i] + f * u[i + 1])
-        return out
-
-    def vertex_weights_many(self, P, *, outside: str = "error") -> np.ndarray:
-        """Vertex weights at many points: P (K, N) -> (K, r)."""
-        ws = self.weights_many(P, outside=outside)
-        V = ws[0]
-        for w in ws[1:]:
-            V = (V[:, :, None] * w[:, None, :]).reshape(V.shape[0], -1)
-        return V
-
-    def _check_points(self, P, outside: str) -> np.ndarray:
-        if outside not in ("error", "clamp"):
-            raise DomainError(f"outside = {outside!r} is unknown; allowed: 'error', 'clamp'")
-        P = np.asarray(P, dtype=float)
-        if P.ndim == 1 and self.n_params == 1:
-            P = P[:, None]
-        if P.ndim != 2 or P.shape[1] != self.n_params:
-            raise DimensionError(f"P must have shape (K, N = {self.n_params}), got {P.shape}")
-        if not np.all(np.isfinite(P)):
-            q, k = np.argwhere(~np.isfinite(P))[0]
-            raise DomainError(f"P[{q}, {k}] = {float(P[q, k])!r} is not finite")
-        if outside == "error":
-            for k, (lo, hi, tol, *_rest) in enumerate(self._fast):
-                bad = (P[:, k] < lo - tol) | (P[:, k] > hi + tol)
-                if bad.any():
-                    q = int(np.argmax(bad))
-                    raise DomainError(
-                        f"P[{q}, {k}] = {float(P[q, k])!r} is outside the domain of parameter {k}, "
-                        f"[{lo!r}, {hi!r}] (outside='clamp' clamps)")
-        return P
-
-    # -- systems -------------------------------------------------------------
-    def evaluate(self, p, *, outside: str = "error") -> np.ndarray:
-        """The TP approximation of S(p) = [A(p) B(p)], (n, n+m)."""
-        return (self.vertex_weights(p, outside=outside) @ self._core_flat).reshape(
-            self.core.shape[-2:])
-
-    def evaluate_many(self, P, *, outside: str = "error") -> np.ndarray:
-        """The TP approximation at many points: P (K, N) -> (K, n, n+m)."""
-        V = self.vertex_weights_many(P, outside=outside)
-        return (V @ self._core_flat).reshape((V.shape[0],) + self.core.shape[-2:])
-
-    def vertex_matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """Stacked vertex systems ``(A, B)``: (r, n, n), (r, n, m), in vertex order."""
-        S = self.core.reshape((self.n_vertices,) + self.core.shape[-2:])
-        n = self.n_states
-        return S[:, :, :n].copy(), S[:, :, n:].copy()
-
-    def vertices(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The r vertex systems as ``(A_i, B_i)`` pairs, in vertex order."""
-        A, B = self.vertex_matrices()
-        return [(A[i], B[i]) for i in range(self.n_vertices)]
-
-    def weight_maxima(self) -> tuple[np.ndarray, ...]:
-        """Per parameter, each weighting function's maximum over the grid (1 is
-        perfectly normal): the tightness of the hull."""
-        return tuple(u.max(axis=0) for u in self.U)
-
-    def error(self, n_points: int = 1000, seed: int = 0) -> tuple[float, float]:
-        """``(max, mean)`` of ``||S(p) - S_TP(p)||_2`` over ``n_points`` random points
-        (``numpy.random.default_rng(seed)``, uniform in the domain) and all grid
-        points; see :func:`tp_error`.  Needs :attr:`lpv`."""
-        if self.lpv is None:
-            raise TPSMCError(
-                "this TPModel has no lpv (it was loaded with from_dict); call "
-                "tp_error(lpv, model) with the LPV model instead")
-        return tp_error(self.lpv, self, n_points=n_points, seed=seed)
-
-    # -- serialization -------------------------------------------------------
-    def to_dict(self) -> dict:
-        """JSON-serializable dict (lists of floats); :meth:`from_dict` restores it
-        exactly (json writes floats by repr)."""
-        return {
-            "format": _FORMAT,
-            "version": _FORMAT_VERSION,
-            "hull": self.hull,
-            "domain": [list(d) for d in self.domain],
-            "grid": list(self.grid),
-            "grid_points": [x.tolist() for x in self.grid_points],
-            "U": [u.tolist() for u in self.U],
-            "core_shape": list(self.core.shape),
-            "core": self.core.reshape(-1).tolist(),
-            "singular_values": [s.tolist() for s in self.singular_values],
-            "n_states": self.n_states,
-            "n_inputs": self.n_inputs,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "TPModel":
-        """Rebuild a model written by :meth:`to_dict` (its ``lpv`` is None)."""
-        if not isinstance(d, dict):
-            raise TypeError(f"from_dict expects a dict, got {type(d).__name__}")
-        if d.get("format") != _FORMAT or d.get("version") != _FORMAT_VERSION:
-            raise DomainError(
-                f"not a TPModel dict: format {d.get('format')!r} version {d.get('version')!r}, "
-                f"expected {_FORMAT!r} version {_FORMAT_VERSION}")
-        missing = [k for k in ("hull", "domain", "grid", "U", "core_shape", "core",
-                               "singular_values") if k not in d]
-        if missing:
-            raise DimensionError(f"TPModel dict lacks {', '.join(missing)}")
-        shape = tuple(int(v) for v in d["core_shape"])
-        core = np.array(d["core"], dtype=float)
-        if core.size != math.prod(shape):
-            raise DimensionError(f"core has {core.size} values, core_shape {shape} needs {math.prod(shape)}")
-        model = cls(d["domain"], d["grid"], d["U"], core.reshape(shape), d["singular_values"],
-                    d["hull"], grid_points=d.get("grid_points"))
-        for key, val in (("n_states", model.n_states), ("n_inputs", model.n_inputs)):
-            if key in d and int(d[key]) != val:
-                raise DimensionError(f"{key} = {d[key]} does not match the core's {val}")
-        return model
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
-    return a
 
 
 # ---------------------------------------------------------------------------
@@ -1774,7 +1116,7 @@ def tp_transform(lpv: Callable, domain, grid, *, hull: str = "cno", sv_tol: floa
                 raise DomainError(f"keep[{k}] = {kk} is out of range; allowed 1..{gk} (grid[{k}])")
     samples = sample_lpv(lpv, dom, g, dep)
     hs = hosvd_lpv(samples, dep=dep, sv_tol=sv_tol, keep=keep)
-    hulls = [_hull(U, h) for U in hs.U]
+    hulls = [_hull(U, h, raw[:U.shape[1]]) for U, raw in zip(hs.U, hs.raw_singular_values)]
     Ws = [w for w, _, _ in hulls]
     if h == "box":   # rank-deficient weights: the vertices are the box corners' images
         core = core_tensor(samples, [z for _, z, _ in hulls])

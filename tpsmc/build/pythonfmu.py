@@ -59,7 +59,7 @@ from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_s
 __all__ = ["build_pythonfmu", "runtime_package", "RUNTIME_MODULES", "CAPABILITIES"]
 
 #: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
-RUNTIME_MODULES = ("errors", "control", "tp", "integrate", "reference", "fmu_variables",
+RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "fmu_variables",
                    "fmu_runtime")
 
 _TPSMC = Path(__file__).resolve().parent.parent
