@@ -17,7 +17,7 @@ from tpsmc.scenario import load_scenario
 
 PLANTS = Path(__file__).parent / "plants"
 #: scenario -> the share of |x(0)| left at the end (the closed loop regulates)
-EXAMPLES = {"duffing": 0.05, "tora": 0.2, str(PLANTS / "chain8_scenario.toml"): 0.5}
+EXAMPLES = {"duffing": 0.05, "tora": 0.1, str(PLANTS / "chain8_scenario.toml"): 0.5}
 
 
 @pytest.fixture(scope="module")

@@ -690,7 +690,7 @@ def test_runtime_module_runs_with_numpy_alone():
     out = subprocess.run([sys.executable, "-c", code], input=json.dumps(m.to_dict()),
                          capture_output=True, text=True, check=True).stdout
     assert json.loads(out) == m.vertex_weights(p).tolist()
-    from tpsmc.build import RUNTIME_MODULES
+    from tpsmc.build.pythonfmu import RUNTIME_MODULES
     assert "tp_model" in RUNTIME_MODULES and "tp" not in RUNTIME_MODULES
     assert TPModel is __import__("tpsmc.tp_model", fromlist=["TPModel"]).TPModel
 

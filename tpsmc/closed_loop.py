@@ -57,7 +57,7 @@ def closed_loop_start_values(scenario, design=None) -> dict:
 
 def _same_tp_model(data, model, rtol: float = 1e-9) -> bool:
     """True if the TP model ``data`` (``TPModel.to_dict()``) equals ``model`` up to round-off."""
-    from .tp import TPModel
+    from .tp_model import TPModel
     try:
         other = TPModel.from_dict(data)
     except Exception:  # noqa: BLE001 - any unreadable model is "not the same"
