@@ -370,8 +370,9 @@ def test_state_save_restore_and_serialize(fmu_build):
         assert json.loads(blobs[1])["x"] == first[0, 1:4].tolist()
     else:  # a native state of another FMU, or other bytes, is refused with a message
         assert status_of(c2.fmu.deSerializeFMUstate, blobs[1]) == ERROR
-        assert "are not a state of this FMU" in c2.errors()[-1] or \
-               "a state of this FMU has" in c2.errors()[-1]
+        # the plant's state has another size than the controller's: refused on the size
+        assert (f"DeSerializeFMUstate: {len(blobs[1])} bytes given, a state of this FMU "
+                f"has {len(blobs[0])}").lower() in c2.errors()[-1].lower()
         garbage = bytes(len(blobs[0]))
         assert status_of(c2.fmu.deSerializeFMUstate, garbage) == ERROR
         assert "the bytes are not a state of this FMU" in c2.errors()[-1]

@@ -210,7 +210,9 @@ def test_integral_scenarios_state_ranges(name, scenario_run):
     assert r["x3"][0] == -0.35
     assert m["settling_time"] <= 4.4            # 2 % band: |x| <= 0.007
     assert m["final_error"] < 1e-3
-    assert m["x_min"] >= -0.35 - 0.045 and m["x_max"] <= 0.1 + 0.045
+    # the paper's state axis is [-0.35, 0.1]: with the damping floor of [pdc] x3 stays below
+    # 0.1 (0.088 fig34, 0.086 fig56); the undamped design overshot to 0.1185
+    assert m["x_min"] == -0.35 and m["x_max"] <= 0.1
     assert max(-m["u_min"], m["u_max"]) <= 0.5 + 0.1
     assert m["sigma0"] == 0.0
 
