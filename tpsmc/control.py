@@ -355,10 +355,11 @@ class AdaptiveSMC:
                                      f"{[float(v) for v in x]}: {exc}") from exc
 
     def _check_x(self, x, name="x") -> np.ndarray:
-        x = np.asarray(x, dtype=float).reshape(-1)
+        if type(x) is not np.ndarray or x.dtype != float or x.ndim != 1:
+            x = np.asarray(x, dtype=float).reshape(-1)
         if x.size != self.n_states:
             raise DimensionError(f"{name} must have n = {self.n_states} entries, got {x.size}")
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ControllerError(f"{name} must be finite, got {x.tolist()}")
         return x
 
@@ -440,7 +441,7 @@ class AdaptiveSMC:
         if self.params.surface is Surface.INTEGRAL:
             integral = integral + self._nominal_integral(x, w, out.u_eq, out.u_as, h)
         k = state.k + h * self.k_rate(out.sigma, state.k)
-        if not math.isfinite(k) or not np.all(np.isfinite(integral)):
+        if not math.isfinite(k) or not np.isfinite(integral).all():
             raise ControllerError(
                 f"controller memory became non-finite at t = {state.t!r} s (k = {k!r}, "
                 f"integral = {np.asarray(integral).tolist()})")

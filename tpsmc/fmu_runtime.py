@@ -51,7 +51,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, Evaluation, SMCParams
+from .control import (CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, Evaluation, SMCParams,
+                      Surface)
 from .errors import TPSMCError
 from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
@@ -389,12 +390,15 @@ class ControllerUnit(_Unit):
         return self._smc.initial_state(self._t_start)
 
     def _inputs(self, t: float):
-        """``(x, xd_used(t))`` or an error message."""
+        """``(x, xd_used(t))`` or an error message; ``xd_used`` is None for the integral
+        surface, which does not use it."""
         val = self._values
         for vr in self._vr_x + self._vr_xd:
             if not math.isfinite(val[vr]):
                 return f"input {self.variables[vr].name} = {val[vr]!r} is not finite"
         x = np.array([val[vr] for vr in self._vr_x])
+        if self._smc.params.surface is not Surface.CONVENTIONAL:
+            return x, None
         xd = np.array([val[vr] for vr in self._vr_xd]) + self._ref(t)
         return x, xd
 
@@ -504,9 +508,12 @@ class PlantUnit(_Unit):
         return np.array([self._values[vr] for vr in self._vr_x0])
 
     def _output(self, var):
-        if var.field == "x":
-            return float(self._state_now()[var.index[0]])
-        # w: the disturbance of the first substep after the current time
+        if self._cache is None:  # x and w at the current time (until a set or a step)
+            self._cache = self._state_now().tolist() + [self._disturbance_now()]
+        return self._cache[var.index[0] if var.field == "x" else -1]
+
+    def _disturbance_now(self) -> float:
+        """w: the disturbance of the first substep after the current time."""
         if self._configure() is not None:
             return math.nan
         h = self.default_step if self._h_last is None else self._h_last

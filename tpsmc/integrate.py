@@ -81,7 +81,7 @@ def step_plant(rhs, params, disturbance, t: float, x: np.ndarray, u: float, h: f
             ti = t + i * dt
             w = 0.0 if disturbance is None else disturbance(ti + 0.5 * dt)
             x = rk4_step(lambda tt, xx: rhs(tt, xx, u, w, params), ti, x, dt)
-    if not np.all(np.isfinite(x)):
+    if not np.isfinite(x).all():
         raise PlantDivergedError(
             f"plant state became non-finite in the step from t = {t!r} s to {t + h!r} s "
             f"(u = {u!r}): {x.tolist()}")
