@@ -1,6 +1,6 @@
 """Convergence of the closed loop in the communication step h (table of docs/reproduction.md).
 
-For each bundled scenario, runs h = 2e-3, 1e-3 and 5e-4 against h = 2.5e-4 over the
+For each paper scenario, runs h = 2e-3, 1e-3 and 5e-4 against h = 2.5e-4 over the
 scenario's horizon and prints the largest differences at the common sample times
 (states, sigma, k) and the RMS difference of u, as a markdown table.  About 40 s.
 
@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from tpsmc.scenario import load_scenario, scenario_names
+from tpsmc.scenario import PAPER_SCENARIOS, load_scenario
 
 H_REF = 2.5e-4
 
@@ -32,7 +32,7 @@ def differences(fine, coarse) -> tuple[float, float, float, float]:
 def main() -> None:
     print("| scenario | h | max abs dx | max abs dsigma | max abs dk | rms du |")
     print("|---|---|---|---|---|---|")
-    for name in scenario_names():
+    for name in PAPER_SCENARIOS:
         sc = load_scenario(name)
         sc.design()
         ref = sc.simulate(h=H_REF)

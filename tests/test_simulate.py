@@ -20,12 +20,14 @@ NOMINAL = {"plant.d1": 0.0, "plant.d2": 0.0, "plant.d3": 0.0, "plant.db": 0.0,
 # the states but also sigma, k and u converge; u is compared in RMS because its error
 # concentrates in the few samples of the reaching phase and of the switch of sat.
 # Tolerances: about twice the differences between h = 1e-3 and h = 2.5e-4 measured
-# over 10 s (benchmarks are not tests: these are fixed numbers, stated here).  They are
-# below 1 % of the ranges the figures show (states 0.35 or 1, k increment, u range).
+# over 10 s with the scenarios' designs (the damped gains of fig34/fig56; the table of
+# docs/reproduction.md, `python benchmarks/convergence.py`; benchmarks are not tests:
+# these are fixed numbers, stated here).  They are below 1 % of the ranges the figures
+# show (states 0.35 or 1, k increment, u range).
 TOL = {  # name: (max |dx|, max |dsigma|, max |dk|, rms du)
-    "fig12": (2e-2, 1e-2, 3e-2, 2e-2),
-    "fig34": (1.5e-4, 4e-4, 1e-4, 2e-3),
-    "fig56": (1.5e-4, 6e-4, 3e-4, 3e-4),
+    "fig12": (2e-2, 1e-2, 3e-2, 2e-2),       # measured 9.0e-3, 5.3e-3, 1.6e-2, 1.1e-2
+    "fig34": (1.5e-4, 4e-4, 1e-4, 2e-3),     # measured 8.8e-5, 2.4e-4, 2.9e-5, 8.0e-4
+    "fig56": (3e-4, 8e-4, 3e-4, 3e-4),       # measured 1.4e-4, 3.8e-4, 1.6e-4, 1.3e-4
 }
 
 
