@@ -1,4 +1,4 @@
-"""Build time of the native FMUs per platform (issue 12).
+"""Build time of the native FMUs per platform.
 
 For fig34 (design computed once, not timed), FMI 2.0 and FMI 3.0: the seconds the
 compiler ran per platform for the controller and the plant together

@@ -1,4 +1,4 @@
-"""Benchmark of the native (C) FMUs (issue 7): cost per communication step and a study.
+"""Benchmark of the native (C) FMUs: cost per communication step and a study.
 
 Figures, all measured in this invocation (ratios, so the machine's load cancels):
 

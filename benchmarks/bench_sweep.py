@@ -1,4 +1,4 @@
-"""Benchmark of parameter studies (issue 6): runs per second on 1 and 2 Dask workers,
+"""Benchmark of parameter studies: runs per second on 1 and 2 Dask workers,
 and the per-run overhead of the study machinery.
 
 The study: the FMU closed loop of scenario fig56 (engine "fmu", the default),

@@ -1,6 +1,6 @@
 """Helpers, case lists and per-build expectations shared by the FMU tests.
 
-Both builds of the controller and plant FMUs -- the PythonFMU units of issue 4
+Both builds of the controller and plant FMUs -- the PythonFMU units
 (``tpsmc.build.pythonfmu``) and the native C units (``tpsmc.build.native``) --
 have the same interface, so the tests of their common behaviour are written once
 (in ``tests/test_fmu.py``) and run on both through the ``fmu_build`` fixture of

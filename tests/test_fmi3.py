@@ -1,4 +1,4 @@
-"""The native FMUs as FMI 3.0 (issue 12), and the binaries of every platform.
+"""The native FMUs as FMI 3.0, and the binaries of every platform.
 
 References: the native FMI 2.0 units of the same scenario (the FMI 3.0 units must
 give their trajectories to 1e-12; bit for bit observed), the variable tables

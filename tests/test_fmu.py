@@ -1,4 +1,4 @@
-"""The controller and plant FMUs (issue 4), driven through fmpy's FMU2Slave.
+"""The controller and plant FMUs, driven through fmpy's FMU2Slave.
 
 References: the pure-Python closed loop :func:`tpsmc.simulate.simulate` (same
 sampled-data semantics, so the FMUs must reproduce it to round-off), the
@@ -6,7 +6,7 @@ library objects for changed parameters, and the FMI 2.0 rules checked by
 ``fmpy validate``.  The FMUs are built once per session (``built_fmus``).
 
 The tests that take ``fmu_build`` hold both builds -- these PythonFMU units and
-the native C units of issue 7 (``tests/test_native.py``) -- to the same
+the native C units (``tests/test_native.py``) -- to the same
 behaviour: they run once per build kind ("pythonfmu", "native"; the native kind
 is skipped where no C compiler is available), with the statuses a build returns
 for a refused call from ``fmu_cases.BUILD_KINDS``.  The helpers and case lists

@@ -1,7 +1,7 @@
-"""The native (C) controller and plant FMUs (issue 7).
+"""The native (C) controller and plant FMUs.
 
 References: the pure-Python closed loop :func:`tpsmc.simulate.simulate` and the
-PythonFMU units of issue 4 in the same master (the native FMUs must reproduce
+PythonFMU units in the same master (the native FMUs must reproduce
 both to round-off), the library objects (:class:`tpsmc.control.AdaptiveSMC`,
 :class:`tpsmc.tp.TPModel`) for single outputs, the variable tables of
 :mod:`tpsmc.fmu_variables`, the FMI 2.0 rules checked by ``fmpy validate``,

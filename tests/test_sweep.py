@@ -1,4 +1,4 @@
-"""Parameter studies (issue 6): metrics, samplers, study files, execution on Dask, resume.
+"""Parameter studies: metrics, samplers, study files, execution on Dask, resume.
 
 References are independent of the code under test: closed-form integrals and
 counts for the metrics, the stratification property for the Latin hypercube,
