@@ -581,7 +581,9 @@ def test_unit_reports_instead_of_raising(built_fmus):
     assert not unit.set_value("u", 1.0)
     assert "u is an output and cannot be set" in unit.drain_messages()[-1].text
     assert not unit.set_state({"format": "something else"})
-    assert "not a tpsmc-controller-state" in unit.drain_messages()[-1].text
+    assert unit.drain_messages()[-1].text == (
+        "controller: set_state: not a state of the controller FMU: format 'something else', "
+        "not 'tpsmc-controller-state'")
 
 
 def test_plant_table_rejects_a_seed_outside_the_fmi_integer_range():

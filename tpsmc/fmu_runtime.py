@@ -10,11 +10,13 @@ behaviour.  Nothing here imports an FMI package.
 
 Semantics
 ---------
-* Time.  ``setup_experiment`` sets the start time ``t0``.  A ``do_step(t, h)``
-  must continue the previous step: ``|t - t_expected| <= 1e-9 max(1, |t_expected|)``
-  (else an error); the step is computed at the master's ``t``.  After it, the
-  unit's time is ``t0 + n h`` while every step had the same ``h`` (no drift,
-  the same numbers as :func:`tpsmc.simulate.simulate`), else ``t + h``.
+* Time.  ``setup_experiment`` sets the start time ``t0`` and, optionally, a
+  stop time.  A ``do_step(t, h)`` must continue the previous step:
+  ``|t - t_expected| <= 1e-9 max(1, |t_expected|)``, and must not end past the
+  stop time (by more than the same tolerance), else it is refused; the step is
+  computed at the master's ``t``.  After it, the unit's time is ``t0 + n h``
+  while every step had the same ``h`` (no drift, the same numbers as
+  :func:`tpsmc.simulate.simulate`), else ``t + h``.
 * Controller.  The outputs are a function of the current inputs (direct
   feedthrough), computed when first read after a change and cached:
   ``AdaptiveSMC.output(state, x, xd_used(t))`` with
@@ -38,7 +40,10 @@ Semantics
   refused (error message; the value is kept).
 * State.  :meth:`get_state` returns the complete internal state as plain JSON
   data (variable values, time, step count, the controller memory or the plant
-  state); :meth:`set_state` restores it exactly.  The outputs are recomputed
+  state); :meth:`set_state` restores it exactly and refuses anything else (a
+  state of the other unit, a damaged one) with a message.  :func:`state_to_bytes`
+  and :func:`state_from_bytes` serialize it; the latter says what is wrong with
+  bytes that are not a state of the unit.  The outputs are recomputed
   from the restored state and inputs (they are a pure function of them); the
   disturbance is counter-based (a pure function of seed and time), so it has
   no state of its own.
@@ -46,6 +51,7 @@ Semantics
 
 from __future__ import annotations
 
+import json
 import math
 from typing import NamedTuple
 
@@ -59,7 +65,7 @@ from .reference import HarmonicReference
 from .tp import TPModel
 
 __all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
-           "STATE_VERSION"]
+           "STATE_VERSION", "state_format", "state_to_bytes", "state_from_bytes"]
 
 #: Relative tolerance of the "communication point continues the last step" check (and of
 #: the native FMUs' stop-time check, which use the same value).
@@ -68,6 +74,59 @@ TIME_RTOL = 1e-9
 STATE_VERSION = 1
 
 _ERRORS = (TPSMCError, ValueError, ArithmeticError, TypeError)
+_PHASES = ("instantiated", "initialization", "step")
+
+
+def state_format(kind: str) -> str:
+    """The ``format`` tag of the states of a unit of ``kind`` ("controller", "plant")."""
+    return f"tpsmc-{kind}-state"
+
+
+def state_to_bytes(state: dict) -> bytes:
+    """The serialized form of a :meth:`_Unit.get_state` state: UTF-8 JSON."""
+    return json.dumps(state).encode("utf-8")
+
+
+def state_from_bytes(kind: str, data) -> dict:
+    """The state serialized by :func:`state_to_bytes` for a unit of ``kind``.
+
+    Raises
+    ------
+    ValueError
+        The bytes are not a state of such a unit; the message says why (not
+        UTF-8 text, not JSON, not an object, a state of another unit or of
+        another format version).  The content is checked by ``set_state``.
+    """
+    head = f"the {len(data)} bytes are not a state of the {kind} FMU"
+    try:
+        text = bytes(data).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{head}: not UTF-8 text (byte 0x{data[exc.start]:02x} at position "
+                         f"{exc.start})") from None
+    try:
+        state = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"{head}: not JSON ({exc})") from None
+    err = _state_mismatch(kind, state)
+    if err is not None:
+        raise ValueError(f"{head}: {err}")
+    return state
+
+
+def _state_mismatch(kind: str, state) -> str | None:
+    """Why ``state`` is not a state of a unit of ``kind`` (format and version), or None."""
+    want = state_format(kind)
+    if not isinstance(state, dict):
+        return f"a {type(state).__name__}, not a {want} object"
+    fmt = state.get("format")
+    if fmt != want:
+        other = {state_format(k): k for k in ("controller", "plant")}.get(fmt)
+        if other is not None:
+            return f"it is a state of the {other} FMU ({fmt}), not a {want}"
+        return f"format {fmt!r}, not {want!r}"
+    if state.get("version") != STATE_VERSION:
+        return f"state version {state.get('version')!r}, expected {STATE_VERSION}"
+    return None
 
 
 class Message(NamedTuple):
@@ -117,6 +176,7 @@ class _Unit:
         self.phase = "instantiated"
         self.default_step = float(default_step)
         self._t_start = 0.0
+        self._t_stop = None       # the stop time of setup_experiment, if one was given
         self._time = 0.0
         self._n_steps = 0
         self._h_fixed = None      # the common step size, False once it varied
@@ -210,7 +270,12 @@ class _Unit:
         t0 = float(start_time)
         if not math.isfinite(t0):
             return self._error(f"start time {start_time!r} s is not finite")
+        t1 = None if stop_time is None else float(stop_time)
+        if t1 is not None and not (math.isfinite(t1) and t1 >= t0):
+            return self._error(f"stop time {stop_time!r} s is not allowed: it must be finite "
+                               f"and >= the start time {t0!r} s")
         self._t_start = self._time = t0
+        self._t_stop = t1
         self._cache = None
         return True
 
@@ -242,6 +307,9 @@ class _Unit:
             where = "the start time" if self._n_steps == 0 else "the end of the last step"
             return (f"communication point t = {t!r} s does not continue the last step: "
                     f"expected t = {expected!r} s ({where})")
+        stop = self._t_stop
+        if stop is not None and t + h > stop + TIME_RTOL * max(1.0, abs(stop)):
+            return f"the step ends past the stop time {stop!r} s of fmi2SetupExperiment"
         return None
 
     def _advance_time(self, t: float, h: float) -> None:
@@ -259,20 +327,18 @@ class _Unit:
     # -- state -----------------------------------------------------------------
     def get_state(self) -> dict:
         """The complete internal state as JSON-able plain data."""
-        d = {"format": f"tpsmc-{self.kind}-state", "version": STATE_VERSION,
+        d = {"format": state_format(self.kind), "version": STATE_VERSION,
              "values": list(self._values), "phase": self.phase, "t_start": self._t_start,
-             "time": self._time, "n_steps": self._n_steps, "h_fixed": self._h_fixed}
+             "t_stop": self._t_stop, "time": self._time, "n_steps": self._n_steps,
+             "h_fixed": self._h_fixed}
         d.update(self._extra_state())
         return d
 
     def set_state(self, state) -> bool:
         """Restore a state of :meth:`get_state`; False (with a message) if it is not one."""
-        fmt = f"tpsmc-{self.kind}-state"
-        if not isinstance(state, dict) or state.get("format") != fmt:
-            return self._error(f"set_state: not a {fmt} (got {type(state).__name__})")
-        if state.get("version") != STATE_VERSION:
-            return self._error(f"set_state: state version {state.get('version')!r}, "
-                               f"expected {STATE_VERSION}")
+        err = _state_mismatch(self.kind, state)
+        if err is not None:
+            return self._error(f"set_state: not a state of the {self.kind} FMU: {err}")
         try:
             values = state["values"]
             if len(values) != len(self.variables):
@@ -283,12 +349,16 @@ class _Unit:
             if h_fixed is not None and h_fixed is not False:
                 h_fixed = float(h_fixed)
             extra = self._parse_extra_state(state)
-            scalars = (str(state["phase"]), float(state["t_start"]), float(state["time"]),
+            t_stop = state.get("t_stop")
+            scalars = (str(state["phase"]), float(state["t_start"]),
+                       None if t_stop is None else float(t_stop), float(state["time"]),
                        int(state["n_steps"]))
+            if scalars[0] not in _PHASES:
+                raise ValueError(f"phase {scalars[0]!r}, allowed: {list(_PHASES)}")
         except (KeyError, TypeError, ValueError) as exc:
             return self._error(f"set_state: invalid state: {exc!r}")
         self._values = values
-        self.phase, self._t_start, self._time, self._n_steps = scalars
+        self.phase, self._t_start, self._t_stop, self._time, self._n_steps = scalars
         self._h_fixed = h_fixed
         self._apply_extra_state(extra)
         self._dirty = True
