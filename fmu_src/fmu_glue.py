@@ -16,53 +16,17 @@ status fmi2Error (category ``logStatusError``), visible when the host enables
 logging (``loggingOn``).
 """
 
-import atexit
-import ctypes
 import math
 import os
-import sys
 from functools import partial
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
+from .exit_guard import guard_exit
 from .fmu_variables import LOG_CATEGORIES
 
-__all__ = ["Glue", "guard_exit"]
-
-_GUARDED = set()  # binaries whose exit guard is registered (process-level bookkeeping)
-
-
-def guard_exit(resources, model_identifier):
-    """Work around PythonFMU 0.7.0's exit-time double release (Linux, Python hosts).
-
-    PythonFMU's binary keeps a global ``std::shared_ptr<PyState>``.  At process
-    exit the C runtime first runs that object's destructor (an exit handler) and
-    then the library's ``__attribute__((destructor))``, which assigns
-    ``nullptr`` to the already destroyed pointer: the control block is released
-    twice and the heap may be corrupted ("free(): corrupted unsorted chunks",
-    seen at the exit of a test process).  Calling the binary's exported
-    ``finalizePythonInterpreter()`` from a Python ``atexit`` handler (Python
-    finalizes before the C exit handlers) empties the pointer while it is
-    valid, so both later steps see ``nullptr``.  Only where the process was
-    started by the ``python`` executable (``sys.orig_argv`` set): when
-    PythonFMU itself started the interpreter (a non-Python host), Python
-    finalizes from inside that destructor and the guard must not run.
-    """
-    if not sys.platform.startswith("linux") or not getattr(sys, "orig_argv", None):
-        return
-    path = os.path.realpath(os.path.join(resources, os.pardir, "binaries", "linux64",
-                                         f"{model_identifier}.so"))
-    if path in _GUARDED or not os.path.isfile(path):
-        return
-    try:
-        release = ctypes.CDLL(path).finalizePythonInterpreter
-    except (OSError, AttributeError):
-        return
-    release.restype = None
-    release.argtypes = []
-    _GUARDED.add(path)
-    atexit.register(release)
+__all__ = ["Glue"]
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _BAD = {"Real": math.nan, "Integer": 0, "Boolean": False}
@@ -85,8 +49,9 @@ class Glue:
         self.slave = slave
         self.unit = unit
         slave.log_categories = dict(LOG_CATEGORIES)
-        if slave.resources:
-            guard_exit(slave.resources, type(slave).__name__)
+        if slave.resources:  # PythonFMU 0.7.0's double release at exit (exit_guard.py)
+            guard_exit(os.path.join(slave.resources, os.pardir, "binaries", "linux64",
+                                    f"{type(slave).__name__}.so"))
         for v in unit.variables:
             kw = {"causality": Fmi2Causality[v.causality],
                   "variability": Fmi2Variability[v.variability],

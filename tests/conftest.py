@@ -137,3 +137,12 @@ def fmu_build(request):
                 "native": ("native_fmus", "native_extracted")}[request.param]
     return fmu_cases.FMUBuild(fmu_cases.BUILD_KINDS[request.param],
                               *map(request.getfixturevalue, fixtures))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Guard every PythonFMU binary this process loaded against PythonFMU 0.7.0's double
+    release at exit (``fmu_src/exit_guard.py``): the TPSMC units guard themselves, the
+    test units of ``tests/fmus`` do not, and the crash would come after all tests passed."""
+    from fmu_src.exit_guard import guard_loaded_binaries
+
+    guard_loaded_binaries()

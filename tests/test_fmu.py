@@ -317,7 +317,7 @@ def test_fmus_import_their_own_bundled_runtime(built_fmus, extracted_fmus):
     # the exit guard against PythonFMU's double release at process exit is registered
     so = Path(extracted_fmus("fig34")["controller"][0]) / "binaries" / "linux64" / \
         "TPSMC_Controller.so"
-    assert os.path.realpath(so) in rt.fmu_glue._GUARDED
+    assert os.path.realpath(so) in rt.exit_guard._GUARDED
     for u in more + [c, p]:
         u.close()
 
