@@ -5,12 +5,14 @@ Both builds of the controller and plant FMUs -- the PythonFMU units of issue 4
 have the same interface, so the tests of their common behaviour are written once
 (in ``tests/test_fmu.py``) and run on both through the ``fmu_build`` fixture of
 ``tests/conftest.py``.  Where the builds differ, it is in :class:`BuildKind`:
-PythonFMU's binary can only return fmi2Discard from a refused doStep and fmi2OK
-from a refused setter (it logs the error), the native FMUs return fmi2Error.
+the native FMUs refuse a call with fmi2Error; PythonFMU's binary passes no
+fmi2Error on from Python, so the PythonFMU units fail it with fmi2Fatal (and
+stay usable after it, although FMI 2.0 lets a host call nothing more).
 ``tests/test_native.py`` imports the helpers from here as well.
 """
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Callable
 
@@ -192,26 +194,31 @@ class BuildKind:
 
     name: str
     refused_step: int
-    """Status of a refused fmi2DoStep (PythonFMU's binary can only give fmi2Discard)."""
+    """Status of a refused fmi2DoStep (PythonFMU's units: fmi2Fatal, their binary turns a
+    refusal reported with fmi2Discard into "terminated")."""
     refused_setter: int
-    """Status of a refused fmi2Set* -- a fixed parameter, an output (PythonFMU: fmi2OK,
-    the refusal is only logged)."""
+    """Status of a refused fmi2Set* -- a fixed parameter, an output."""
     invalid_at_init: int
-    """Status of fmi2ExitInitializationMode with invalid parameters (PythonFMU: fmi2OK,
-    logged; the instance then refuses to step)."""
+    """Status of fmi2ExitInitializationMode with invalid parameters."""
     outputs_when_invalid: str
-    """``"nan"``: fmi2Get* gives NaN with fmi2OK; ``"error"``: fmi2Get* fails with fmi2Error."""
+    """Reading an output after the invalid parameters were reported: ``"nan"``: NaN with
+    fmi2OK (nothing new to report); ``"error"``: fmi2Get* fails with fmi2Error."""
     instance_prefix: str
     builder: Callable
     """``builder(scenario, out_dir, design=None) -> BuildResult``."""
     cli_flag: str
     """The option of ``python -m tpsmc.build`` that selects this build."""
+    refused_read: int = ERROR
+    """Status of an fmi2Get* that finds an output cannot be computed."""
+    leaves_init_when_invalid: bool = False
+    """fmi2ExitInitializationMode with invalid parameters leaves initialization mode."""
 
 
 BUILD_KINDS = {
-    "pythonfmu": BuildKind("pythonfmu", refused_step=DISCARD, refused_setter=OK,
-                           invalid_at_init=OK, outputs_when_invalid="nan", instance_prefix="",
-                           builder=build_fmus, cli_flag="--pythonfmu"),
+    "pythonfmu": BuildKind("pythonfmu", refused_step=FATAL, refused_setter=FATAL,
+                           invalid_at_init=FATAL, outputs_when_invalid="nan", instance_prefix="",
+                           builder=build_fmus, cli_flag="--pythonfmu", refused_read=FATAL,
+                           leaves_init_when_invalid=True),
     "native": BuildKind("native", refused_step=ERROR, refused_setter=ERROR,
                         invalid_at_init=ERROR, outputs_when_invalid="error",
                         instance_prefix="n", builder=build_native_fmus, cli_flag="--native"),
@@ -242,8 +249,19 @@ class FMUBuild:
         return open_pair(self.extracted, scenario, cstart, pstart, tag=tag,
                          prefix=self.kind.instance_prefix)
 
+    def assert_fatal_only_for_refusals(self, inst, pattern):
+        """fmi2Fatal only where a unit of this kind refuses with it: then each Fatal message
+        (PythonFMU's, logged with logging on) carries the refusal matching ``pattern``."""
+        fatal = [m for s, _, m in inst.log if s == FATAL]
+        if self.kind.refused_step != FATAL:
+            assert fatal == [], fatal
+        else:
+            assert fatal and all("FMUFailure(" in m and re.search(pattern, m)
+                                 for m in fatal), fatal
+
     def assert_outputs_refused(self, inst, names):
-        """The outputs ``names`` cannot be had: NaN (PythonFMU) or fmi2Error (native)."""
+        """The outputs ``names`` cannot be had once the invalid parameters were reported:
+        NaN (PythonFMU) or fmi2Error (native)."""
         if self.kind.outputs_when_invalid == "nan":
             assert all(math.isnan(v) for v in inst.get(names))
         else:

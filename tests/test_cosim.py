@@ -308,7 +308,8 @@ def test_closed_loop_failure_mid_run_keeps_the_rows_before(loop_fmus, scenario_d
         with pytest.raises(FMUCallError) as info:
             cl.run()
     err = info.value
-    assert err.instance == "controller" and err.call == "fmi2DoStep" and err.status == 2
+    # fmi2Fatal: a PythonFMU unit's only failure status a host cannot take for the end
+    assert err.instance == "controller" and err.call == "fmi2DoStep" and err.status == 4
     assert err.time == pytest.approx(0.885, abs=1e-12)
     assert any("outside the domain" in m for m in err.messages)
     part = err.result

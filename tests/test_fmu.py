@@ -401,8 +401,9 @@ def test_reset_returns_to_the_initial_state(fmu_build, scenario_run):
 
 
 # ---------------------------------------------------------------------------
-# invalid input: a refused call (fmi2Discard from PythonFMU, fmi2Error from the native
-# FMUs), a logged message, the host carries on
+# invalid input: a refused call (fmi2Fatal from the PythonFMU units, fmi2Error from the
+# native FMUs), a logged message, the unit unchanged (a host may carry on; after fmi2Fatal
+# FMI 2.0 lets it call nothing more, but the PythonFMU units stay usable)
 
 
 @pytest.mark.parametrize("label,bad,pattern", CONTROLLER_ERRORS,
@@ -419,11 +420,11 @@ def test_invalid_controller_parameters_are_reported_and_refused(fmu_build, label
     fmu_build.assert_outputs_refused(c, ["u", "sigma"])  # outputs: NaN or an error
     assert re.search(pattern, c.errors()[-1])              # with the message
     assert c.step(0.0, 1e-3) == kind.refused_step
-    if kind.invalid_at_init == OK:  # initialized: the step is refused for the parameters
+    if kind.leaves_init_when_invalid:  # initialized: the step is refused for the parameters
         assert any("refused" in m and re.search(pattern, m) for m in c.errors())
-    else:                           # still in initialization mode
+    else:                              # still in initialization mode
         assert "refused: do_step before exit_initialization_mode" in c.errors()[-1]
-    assert not any(s == FATAL for s, _, _ in c.log)
+    fmu_build.assert_fatal_only_for_refusals(c, pattern)
     # the host carries on: after a reset the start values work again
     c.fmu.reset()
     c.init()
@@ -482,11 +483,11 @@ def test_bad_communication_points_and_step_sizes(fmu_build):
     # the loop carries on where it was
     rows = run_loop(c, p, h, 3, 6)
     assert np.all(np.isfinite(rows))
-    assert not any(s == FATAL for u in (c, p) for s, _, _ in u.log)
+    for u in (c, p):
+        fmu_build.assert_fatal_only_for_refusals(u, "not allowed|does not continue")
     c.close()
     p.close()
-    # a step before initialization ends, and (native) past a stop time given to
-    # setupExperiment
+    # a step before initialization ends, and past a stop time given to setupExperiment
     q = fmu_build.uninitialized("fig34", "plant", "early")
     assert q.step(0.0, h) == kind.refused_step
     assert "do_step before exit_initialization_mode" in q.errors()[-1]
@@ -494,8 +495,9 @@ def test_bad_communication_points_and_step_sizes(fmu_build):
     q.fmu.enterInitializationMode()
     q.fmu.exitInitializationMode()
     assert q.step(0.0, h) == 0 and q.step(h, h) == 0
-    if fmu_build.name == "native":
-        assert q.step(2 * h, h) == ERROR and "past the stop time" in q.errors()[-1]
+    assert q.step(2 * h, h) == kind.refused_step
+    assert q.errors()[-1] == ("plant: do_step(t = 0.002 s, h = 0.001 s) refused: the step "
+                              "ends past the stop time 0.002 s of fmi2SetupExperiment")
     q.close()
 
 
@@ -531,7 +533,7 @@ def test_plant_divergence_and_bad_inputs_are_reported(fmu_build):
         assert status_of(q.fmu.exitInitializationMode) == kind.invalid_at_init
         assert q.step(0.0, h) == kind.refused_step
         assert any(text in m for m in q.errors()), q.log
-        if kind.invalid_at_init == OK:
+        if kind.leaves_init_when_invalid:
             q.close()
         else:
             q.fmu.freeInstance()
@@ -541,7 +543,7 @@ def test_controller_outside_the_tp_domain_and_bad_inputs_are_reported(fmu_build)
     kind = fmu_build.kind
     c = fmu_build.instance("fig34", "controller", "dom")
     c.set({"x[1]": 5.0})
-    fmu_build.assert_outputs_refused(c, ["u"])
+    assert status_of(c.get, ["u"]) == kind.refused_read
     assert "outside the domain" in c.errors()[-1]
     assert c.step(0.0, 1e-3) == kind.refused_step
     c.set({"x[1]": 0.5, "xd[2]": math.inf})

@@ -11,8 +11,8 @@ in a process without Python.
 The behaviour both builds share -- start values, reproducible builds and the
 content GUID, state save/restore, reset, every invalid-input case -- is tested
 once for both in ``tests/test_fmu.py`` (the tests that take ``fmu_build``; the
-native FMUs report a refused call with fmi2Error where PythonFMU's binary can
-only return fmi2Discard or fmi2OK).  This file holds what only the native build
+native FMUs report a refused call with fmi2Error where the PythonFMU units, whose
+binary passes no fmi2Error on from Python, return fmi2Fatal).  This file holds what only the native build
 has.  Helpers and fixtures: ``tests/fmu_cases.py``, ``tests/conftest.py``.
 """
 

@@ -112,4 +112,7 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
                        (res.design_json, None)):
         extra = f"  guid {guid}" if guid else ""
         print(f"  {path}  ({path.stat().st_size} bytes){extra}")
+    if res.kind == "pythonfmu":
+        from .pythonfmu import NOTICE
+        print(NOTICE)
     return 0

@@ -16,9 +16,9 @@ Inside each FMU (``<kind>`` is ``controller`` or ``plant``)::
     modelDescription.xml                       written by tpsmc.fmi_md
     binaries/linux64/<id>.so, win64/<id>.dll   PythonFMU's FMI wrapper
     resources/slavemodule.txt                  the script's module name
-    resources/tpsmc_<kind>_<h8>.py             fmu_src/tpsmc_<kind>.py (the Fmi2Slave class)
+    resources/tpsmc_<kind>_<h8>.py             the script: fmu_src/fmu_script.py.tmpl
+                                               rendered for the kind (the Fmi2Slave class)
     resources/pythonfmu/                       PythonFMU's Python part
-    resources/tpsmc_runtime.txt                the runtime package's name
     resources/_tpsmc_rt_<d8>/                  private copy of the runtime modules
     resources/tpsmc_<kind>.json                configuration: design and start values
 
@@ -28,14 +28,20 @@ The runtime modules (:data:`RUNTIME_MODULES` of ``tpsmc``, the ``plant_models``
 package nested inside, ``fmu_src/fmu_glue.py`` and ``fmu_src/exit_guard.py``) are
 copied into one package
 whose name carries a digest of their content, ``_tpsmc_rt_<d8>``; they import
-each other relatively.  The FMU script's module name carries a digest of the
-script, ``tpsmc_<kind>_<h8>``.  PythonFMU's binary puts ``resources`` first on
-``sys.path`` and imports the script by the name in ``slavemodule.txt``; the
-script loads the runtime package from its instance's ``resources`` folder by
-file location, under its private name.  So an FMU always runs the code it was
-built with, FMUs of different builds coexist in one process (different code,
+each other relatively.  Both FMU scripts are rendered from one template
+(:func:`render_script`: the model identifier as class name, the unit's kind and
+the runtime package's name) and the module name carries a digest of the
+script, ``tpsmc_<kind>_<h8>``, so it names the runtime too.  PythonFMU's binary
+puts ``resources`` first on ``sys.path`` and imports the script by the name in
+``slavemodule.txt``; the script loads the runtime package from its
+``resources`` folder by file location, under its private name, and defines its
+class over ``fmu_glue.Slave``.  So an FMU always runs the code it was built
+with, FMUs of different builds coexist in one process (different code,
 different names), and FMUs of the same code share the module objects, which
 hold no mutable state.
+
+What the PythonFMU units cannot report, because of PythonFMU's binary, is
+:data:`NOTICE` (``tpsmc build --pythonfmu`` prints it; docs/fmus.md).
 
 Reproducible: the same scenario and the same sources give byte-identical
 FMUs (content-derived GUID, fixed archive metadata).
@@ -44,6 +50,7 @@ FMUs (content-derived GUID, fixed archive metadata).
 from __future__ import annotations
 
 import hashlib
+import string
 import sys
 import tempfile
 from pathlib import Path
@@ -57,7 +64,8 @@ from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_s
                      controller_config, json_bytes, model_texts, plant_config,
                      write_design_json)
 
-__all__ = ["build_pythonfmu", "runtime_package", "RUNTIME_MODULES", "CAPABILITIES"]
+__all__ = ["build_pythonfmu", "runtime_package", "render_script", "RUNTIME_MODULES",
+           "CAPABILITIES", "NOTICE"]
 
 #: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
 RUNTIME_MODULES = ("errors", "control", "tp", "integrate", "reference", "fmu_variables",
@@ -65,6 +73,18 @@ RUNTIME_MODULES = ("errors", "control", "tp", "integrate", "reference", "fmu_var
 
 _TPSMC = Path(__file__).resolve().parent.parent
 _FMU_SRC = _TPSMC.parent / "fmu_src"
+
+#: The template of both FMU scripts.
+SCRIPT_TEMPLATE = _FMU_SRC / "fmu_script.py.tmpl"
+
+#: What the PythonFMU units cannot make visible to a host (PythonFMU 0.7.0's binary).
+NOTICE = """\
+PythonFMU units: what their binary (PythonFMU 0.7.0) lets them report (docs/fmus.md, Errors):
+  * every failure makes the call return fmi2Fatal (the only failure status the binary
+    passes on from Python), with the reason sent to the host's logger, also when logging
+    is off (linux64 only; on win64 the reason is logged only with logging on);
+  * a refused fmi2DeSerializeFMUstate is logged with logging off only while one instance
+    of the FMU lives in the process (else only with logging on)."""
 
 #: CoSimulation capabilities of the PythonFMU units.
 CAPABILITIES = {
@@ -123,14 +143,21 @@ def runtime_package() -> tuple[str, dict[str, bytes]]:
     return name, files
 
 
+def render_script(kind: str, class_name: str, runtime_name: str) -> bytes:
+    """The FMU script of a unit of ``kind``: :data:`SCRIPT_TEMPLATE` with the class name
+    (the model identifier), the kind and the runtime package's name filled in."""
+    template = string.Template(SCRIPT_TEMPLATE.read_text(encoding="utf-8"))
+    return template.substitute(kind=kind, class_name=class_name,
+                               runtime=runtime_name).encode("utf-8")
+
+
 def _build_one(kind: str, config: dict, variables, runtime: tuple[str, dict], dest: Path,
                description: dict) -> str:
     """Build one FMU with PythonFMU, then replace its model description; returns the GUID."""
     from pythonfmu.builder import FmuBuilder
 
     rt_name, rt_files = runtime
-    script_src = _FMU_SRC / f"tpsmc_{kind}.py"
-    script_bytes = script_src.read_bytes()
+    script_bytes = render_script(kind, description["model_identifier"], rt_name)
     module = f"tpsmc_{kind}_{hashlib.sha256(script_bytes).hexdigest()[:8]}"
     json_name = f"tpsmc_{kind}.json"
     with tempfile.TemporaryDirectory(prefix=f"tpsmc_build_{kind}_") as tmp:
@@ -141,14 +168,13 @@ def _build_one(kind: str, config: dict, variables, runtime: tuple[str, dict], de
             (pkg / rel).write_bytes(data)
         script = stage / f"{module}.py"
         script.write_bytes(script_bytes)
-        (stage / "tpsmc_runtime.txt").write_text(rt_name + "\n", encoding="utf-8")
         (stage / json_name).write_bytes(json_bytes(config))
         modules_before = set(sys.modules)
         path_before = list(sys.path)
         try:
             raw = FmuBuilder.build_FMU(
                 script, dest=Path(tmp) / "raw",
-                project_files=[stage / "tpsmc_runtime.txt", stage / json_name, pkg])
+                project_files=[stage / json_name, pkg])
         finally:
             # PythonFMU imports the script (and, through it, the runtime) from the
             # temporary folders and leaves them on sys.path; undo both, so that the
