@@ -32,10 +32,27 @@ current inputs when read (direct feedthrough), so ``u`` is read after the new
 round-off.  The initial exchange happens in initialization mode, where the
 components already hold their start values.
 
-FMPy 0.3.32 quirk worked around here: the configuration writer copies a
-component variable's type ("Real") into ``container.json`` for connections,
-which the container binary refuses ("unknown variant `Real`"); connections
-are therefore built from copies of the variables typed "Float64".
+FMPy 0.3.32 quirks worked around here:
+
+* the configuration writer copies a component variable's type ("Real") into
+  ``container.json`` for connections, which the container binary refuses
+  ("unknown variant `Real`"); connections are therefore built from copies of
+  the variables typed "Float64";
+* its model description gives every variable
+  ``canHandleMultipleSetPerTimeInstant``, an attribute FMI 2.0 allows only in
+  Model Exchange (this container is Co-Simulation only), and its archive holds
+  a truncated copy of itself (``Container.zip``, zipped inside the folder being
+  zipped).  :func:`build_container` rewrites the archive: the attribute
+  removed, the stray file and the directory entries left out, the container
+  binaries only for platforms every component has a binary for, reproducibly
+  (sorted entries, fixed time stamps: :func:`tpsmc.fmi_md.write_fmu`).
+
+The archive (:func:`container_entries`)::
+
+    modelDescription.xml
+    binaries/<platform>/container_fmu.{so,dll,dylib}   the platforms of all components
+    resources/container.json                           FMPy's configuration
+    resources/<component file stem>/...                every file of the component FMU
 """
 
 from __future__ import annotations
@@ -45,21 +62,81 @@ import hashlib
 import json
 import tempfile
 import uuid
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
 from .cosim import ConfigurationError
 from .fmu_variables import closed_loop_wiring
 
-__all__ = ["build_container", "container_variables", "CONTAINER_FILE"]
+__all__ = ["build_container", "container_variables", "container_entries", "CONTAINER_FILE",
+           "MODEL_EXCHANGE_ONLY"]
 
 #: Default file name of the container FMU.
 CONTAINER_FILE = "closed_loop.fmu"
+
+#: ScalarVariable attributes FMI 2.0 defines for Model Exchange only.
+MODEL_EXCHANGE_ONLY = ("canHandleMultipleSetPerTimeInstant",)
+
+# FMI 2.0 platform folder -> file of FMPy's container binary
+_CONTAINER_BINARIES = {"darwin64": "container_fmu.dylib", "linux64": "container_fmu.so",
+                       "win64": "container_fmu.dll"}
 
 
 def container_variables(scenario) -> tuple[list[str], dict]:
     """``(outputs, parameters)`` of the container for ``scenario``: FMU variable names."""
     return closed_loop_wiring(scenario.plant.n_states).outputs, closed_loop_start_values(scenario)
+
+
+def _platforms(files: dict) -> set:
+    """The FMI 2.0 platforms an FMU's archive has a binary for."""
+    return {name.split("/")[1] for name in files
+            if name.startswith("binaries/") and name.count("/") == 2}
+
+
+def container_entries(components: dict, platforms=None) -> list[str]:
+    """The files of the container archive, sorted.
+
+    Parameters
+    ----------
+    components : dict
+        ``{file stem: {entry name: bytes}}`` of the component FMUs.
+    platforms : iterable of str, optional
+        Default: the platforms of :data:`_CONTAINER_BINARIES` that every
+        component has a binary for.
+    """
+    if platforms is None:
+        platforms = set(_CONTAINER_BINARIES)
+        for files in components.values():
+            platforms &= _platforms(files)
+    names = ["modelDescription.xml", "resources/container.json"]
+    names += [f"binaries/{p}/{_CONTAINER_BINARIES[p]}" for p in platforms]
+    for stem, files in components.items():
+        names += [f"resources/{stem}/{name}" for name in files]
+    return sorted(names)
+
+
+def _co_simulation_description(xml: bytes) -> bytes:
+    """FMPy's model description without the Model-Exchange-only attributes."""
+    root = ET.fromstring(xml)
+    for var in root.iter("ScalarVariable"):
+        for attr in MODEL_EXCHANGE_ONLY:
+            var.attrib.pop(attr, None)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _rewrite_archive(raw: Path, dest: Path, components: dict) -> None:
+    """Write FMPy's container archive ``raw`` again at ``dest``, cleaned (module docstring)."""
+    from .fmi_md import read_fmu, write_fmu
+
+    files = read_fmu(raw)
+    wanted = container_entries(components)
+    missing = sorted(set(wanted) - set(files))
+    if missing:
+        raise RuntimeError(f"FMPy's container archive lacks {missing}")
+    entries = {name: files[name] for name in wanted}
+    entries["modelDescription.xml"] = _co_simulation_description(entries["modelDescription.xml"])
+    write_fmu(dest, entries)
 
 
 def _literal(v) -> str:
@@ -186,8 +263,12 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
                            connections=connections, variableMappings=mappings)
     path.parent.mkdir(parents=True, exist_ok=True)
     part = path.with_name(path.name + ".part")
+    from .fmi_md import read_fmu
+    components = {Path(p).stem: read_fmu(p) for p in (plant_path, ctrl_path)}
     with tempfile.TemporaryDirectory(prefix="tpsmc_container_") as tmp:
         (Path(tmp) / "unzip").mkdir()
-        create_container_fmu(config, Path(tmp) / "unzip", part.resolve())
+        raw = Path(tmp) / "raw.fmu"
+        create_container_fmu(config, Path(tmp) / "unzip", raw)
+        _rewrite_archive(raw, part, components)
     part.replace(path)
     return path
