@@ -42,7 +42,7 @@ OUT = ["u", "u_eq", "u_as", "sigma", "k"]
 class Instance:
     """An FMU2Slave with a message-capturing logger and name-based access."""
 
-    def __init__(self, unpacked, name):
+    def __init__(self, unpacked, name, logging_on=True):
         udir, md = unpacked
         self.md = md
         self.vars = {v.name: v for v in md.modelVariables}
@@ -53,7 +53,7 @@ class Instance:
         self._cb.freeMemory = defaultCallbacks.freeMemory
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=udir,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(callbacks=self._cb, loggingOn=True)
+        self.fmu.instantiate(callbacks=self._cb, loggingOn=logging_on)
 
     def _logger(self, env, instance, status, category, message):
         self.log.append((status, (category or b"").decode(), message.decode()))

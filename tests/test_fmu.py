@@ -31,6 +31,7 @@ from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, FATAL, OK, X, Inst
                        library, open_pair, run_interleaved, run_loop, status_of,
                        table)
 from tpsmc import build as tbuild
+from tpsmc.build.pythonfmu import NOTICE as PYTHONFMU_NOTICE
 from tpsmc.fmi_md import content_guid, read_fmu
 from tpsmc.fmu_runtime import ControllerUnit, surface_gain_range
 from tpsmc.fmu_variables import controller_variables, plant_variables
@@ -114,6 +115,8 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
     assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag,
                         "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
+    # what the PythonFMU units cannot report is said at build time (docs/fmus.md)
+    assert (PYTHONFMU_NOTICE in printed) == (fmu_build.name == "pythonfmu")
     for path in (first.controller_fmu, first.plant_fmu, first.design_json):
         again = tmp_path / "again" / path.name
         assert str(again) in printed

@@ -5,6 +5,7 @@ The units (sources in this folder) are test helpers, not part of the package:
 * ``tpsmc_test_gain.py``        ``y = k u`` (direct feedthrough)
 * ``tpsmc_test_integrator.py``  ``x' = u`` with a held input (no feedthrough),
   can be told to fail from a given time on
+* ``tpsmc_test_probe.py``       fails on demand in any call (PythonFMU's status mapping)
 * :func:`idle_source`           a do-nothing unit with given variable counts
   (the benchmark's baseline for the master's own per-step cost)
 
@@ -21,7 +22,7 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-__all__ = ["HERE", "build_unit", "build_gain", "build_integrator", "build_idle",
+__all__ = ["HERE", "build_unit", "build_gain", "build_integrator", "build_probe", "build_idle",
            "idle_source", "fix_model_structure"]
 
 HERE = Path(__file__).resolve().parent
@@ -86,6 +87,11 @@ def build_gain(dest: Path) -> Path:
 def build_integrator(dest: Path) -> Path:
     """``TpsmcTestIntegrator.fmu``: ``x' = u``."""
     return build_unit(HERE / "tpsmc_test_integrator.py", dest, {"x": []})
+
+
+def build_probe(dest: Path) -> Path:
+    """``TpsmcTestProbe.fmu``: fails on demand (``tpsmc_test_probe.FAIL``)."""
+    return build_unit(HERE / "tpsmc_test_probe.py", dest, {"x": []})
 
 
 _IDLE = '''\
