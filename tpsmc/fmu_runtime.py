@@ -4,9 +4,11 @@
 variables of :mod:`tpsmc.fmu_variables` (indexed by value reference) and
 implement the co-simulation semantics of SPEC section 6 on top of the library
 (:class:`tpsmc.control.AdaptiveSMC`, :func:`tpsmc.integrate.step_plant`).  The
-PythonFMU classes in ``fmu_src/`` only forward FMI calls to them and pass
-their messages to the FMI logger; a native build implements the same
-behaviour.  Nothing here imports an FMI package.
+PythonFMU class (``fmu_src/fmu_glue.py``) only forwards FMI calls to them and
+reports their messages (an error fails the call); the native build implements
+the same behaviour in C (its glue refuses the same things, with fmi2Error where
+PythonFMU can only give fmi2Fatal).
+Nothing here imports an FMI package.
 
 Semantics
 ---------

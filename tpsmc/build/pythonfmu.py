@@ -80,11 +80,12 @@ SCRIPT_TEMPLATE = _FMU_SRC / "fmu_script.py.tmpl"
 #: What the PythonFMU units cannot make visible to a host (PythonFMU 0.7.0's binary).
 NOTICE = """\
 PythonFMU units: what their binary (PythonFMU 0.7.0) lets them report (docs/fmus.md, Errors):
-  * every failure makes the call return fmi2Fatal (the only failure status the binary
-    passes on from Python), with the reason sent to the host's logger, also when logging
-    is off (linux64 only; on win64 the reason is logged only with logging on);
-  * a refused fmi2DeSerializeFMUstate is logged with logging off only while one instance
-    of the FMU lives in the process (else only with logging on)."""
+  * every failure makes the call return fmi2Fatal, the only failure status the binary
+    passes on from Python (its fmi2Discard reads to a host as the end of the run);
+  * the reason reaches the host's logger with logging off on linux64 with PythonFMU 0.7.0
+    only; on win64 or with another PythonFMU version only with logging on;
+  * the reason of a refused fmi2DeSerializeFMUstate reaches it with logging off only while
+    one instance of that FMU lives in the process (else only with logging on)."""
 
 #: CoSimulation capabilities of the PythonFMU units.
 CAPABILITIES = {
