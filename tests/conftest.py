@@ -155,8 +155,32 @@ def fmu_build(request):
     """``fmu_cases.FMUBuild`` of the build kind ("pythonfmu", "native" FMI 2.0,
     "native3" FMI 3.0): the session's builds and unpacked FMUs of that kind, and what
     its refusals return."""
+    return _fmu_build(request)
+
+
+def _fmu_build(request):
     fixtures = {"pythonfmu": ("built_fmus", "extracted_fmus"),
                 "native": ("native_fmus", "native_extracted"),
                 "native3": ("native3_fmus", "native3_extracted")}[request.param]
     return fmu_cases.FMUBuild(fmu_cases.BUILD_KINDS[request.param],
                               *map(request.getfixturevalue, fixtures))
+
+
+@pytest.fixture(scope="session", params=[
+    "pythonfmu",
+    pytest.param("native", marks=pytest.mark.skipif(not native_available(),
+                                                    reason=fmu_cases.NO_NATIVE)),
+])
+def fmu_build2(request):
+    """As ``fmu_build``, the FMI 2.0 kinds only (for FMI 2.0 hosts: fmuCheck, the
+    container, the FMI 2.0 C test host)."""
+    return _fmu_build(request)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Guard every PythonFMU binary this process loaded against PythonFMU 0.7.0's double
+    release at exit (``fmu_src/exit_guard.py``): the TPSMC units guard themselves, the
+    test units of ``tests/fmus`` do not, and the crash would come after all tests passed."""
+    from fmu_src.exit_guard import guard_loaded_binaries
+
+    guard_loaded_binaries()

@@ -31,6 +31,7 @@ from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, FATAL, OK, X, Inst
                        library, open_pair, run_interleaved, run_loop, status_of,
                        table)
 from tpsmc import build as tbuild
+from tpsmc.build.pythonfmu import NOTICE as PYTHONFMU_NOTICE
 from tpsmc.fmi_md import content_guid, read_fmu
 from tpsmc.fmu_runtime import ControllerUnit, surface_gain_range
 from tpsmc.fmu_variables import controller_variables, plant_variables
@@ -116,6 +117,8 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
     assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag, *fmu_build.kind.cli_extra,
                         "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
+    # what the PythonFMU units cannot report is said at build time (docs/fmus.md)
+    assert (PYTHONFMU_NOTICE in printed) == (fmu_build.name == "pythonfmu")
     for path in (first.controller_fmu, first.plant_fmu, first.design_json):
         again = tmp_path / "again" / path.name
         assert str(again) in printed
@@ -319,7 +322,7 @@ def test_fmus_import_their_own_bundled_runtime(built_fmus, extracted_fmus):
     # the exit guard against PythonFMU's double release at process exit is registered
     so = Path(extracted_fmus("fig34")["controller"][0]) / "binaries" / "linux64" / \
         "TPSMC_Controller.so"
-    assert os.path.realpath(so) in rt.fmu_glue._GUARDED
+    assert os.path.realpath(so) in rt.exit_guard._GUARDED
     for u in more + [c, p]:
         u.close()
 
@@ -404,8 +407,9 @@ def test_reset_returns_to_the_initial_state(fmu_build, scenario_run):
 
 
 # ---------------------------------------------------------------------------
-# invalid input: a refused call (fmi2Discard from PythonFMU, fmi2Error from the native
-# FMUs), a logged message, the host carries on
+# invalid input: a refused call (fmi2Fatal from the PythonFMU units, fmi2Error from the
+# native FMUs), a logged message, the unit unchanged (a host may carry on; after fmi2Fatal
+# FMI 2.0 lets it call nothing more, but the PythonFMU units stay usable)
 
 
 @pytest.mark.parametrize("label,bad,pattern", CONTROLLER_ERRORS,
@@ -422,11 +426,11 @@ def test_invalid_controller_parameters_are_reported_and_refused(fmu_build, label
     fmu_build.assert_outputs_refused(c, ["u", "sigma"])  # outputs: NaN or an error
     assert re.search(pattern, c.errors()[-1])              # with the message
     assert c.step(0.0, 1e-3) == kind.refused_step
-    if kind.invalid_at_init == OK:  # initialized: the step is refused for the parameters
+    if kind.leaves_init_when_invalid:  # initialized: the step is refused for the parameters
         assert any("refused" in m and re.search(pattern, m) for m in c.errors())
-    else:                           # still in initialization mode
+    else:                              # still in initialization mode
         assert "refused: do_step before exit_initialization_mode" in c.errors()[-1]
-    assert not any(s == FATAL for s, _, _ in c.log)
+    fmu_build.assert_fatal_only_for_refusals(c, pattern)
     # the host carries on: after a reset the start values work again
     c.fmu.reset()
     c.init()
@@ -488,11 +492,11 @@ def test_bad_communication_points_and_step_sizes(fmu_build):
     # the loop carries on where it was
     rows = run_loop(c, p, h, 3, 6)
     assert np.all(np.isfinite(rows))
-    assert not any(s == FATAL for u in (c, p) for s, _, _ in u.log)
+    for u in (c, p):
+        fmu_build.assert_fatal_only_for_refusals(u, "not allowed|does not continue")
     c.close()
     p.close()
-    # a step before initialization ends, and (native) past a stop time given to
-    # setupExperiment
+    # a step before initialization ends, and past a stop time given to setupExperiment
     q = fmu_build.uninitialized("fig34", "plant", "early")
     assert q.step(0.0, h) == kind.refused_step
     assert "do_step before exit_initialization_mode" in q.errors()[-1]
@@ -500,8 +504,10 @@ def test_bad_communication_points_and_step_sizes(fmu_build):
     q.fmu.enterInitializationMode()
     q.fmu.exitInitializationMode()
     assert q.step(0.0, h) == 0 and q.step(h, h) == 0
-    if fmu_build.kind.native:
-        assert q.step(2 * h, h) == ERROR and "past the stop time" in q.errors()[-1]
+    assert q.step(2 * h, h) == kind.refused_step
+    call = "fmi3EnterInitializationMode" if kind.fmi_version == 3 else "fmi2SetupExperiment"
+    assert q.errors()[-1] == ("plant: do_step(t = 0.002 s, h = 0.001 s) refused: the step "
+                              f"ends past the stop time 0.002 s of {call}")
     q.close()
 
 
@@ -539,7 +545,7 @@ def test_plant_divergence_and_bad_inputs_are_reported(fmu_build):
         assert status_of(q.fmu.exitInitializationMode) == kind.invalid_at_init
         assert q.step(0.0, h) == kind.refused_step
         assert any(text in m for m in q.errors()), q.log
-        if kind.invalid_at_init == OK:
+        if kind.leaves_init_when_invalid:
             q.close()
         else:
             q.fmu.freeInstance()
@@ -549,7 +555,7 @@ def test_controller_outside_the_tp_domain_and_bad_inputs_are_reported(fmu_build)
     kind = fmu_build.kind
     c = fmu_build.instance("fig34", "controller", "dom")
     c.set({"x[1]": 5.0})
-    fmu_build.assert_outputs_refused(c, ["u"])
+    assert status_of(c.get, ["u"]) == kind.refused_read
     assert "outside the domain" in c.errors()[-1]
     assert c.step(0.0, 1e-3) == kind.refused_step
     c.set({"x[1]": 0.5, "xd[2]": math.inf})
@@ -589,7 +595,9 @@ def test_unit_reports_instead_of_raising(built_fmus):
     assert not unit.set_value("u", 1.0)
     assert "u is an output and cannot be set" in unit.drain_messages()[-1].text
     assert not unit.set_state({"format": "something else"})
-    assert "not a tpsmc-controller-state" in unit.drain_messages()[-1].text
+    assert unit.drain_messages()[-1].text == (
+        "controller: set_state: not a state of the controller FMU: format 'something else', "
+        "not 'tpsmc-controller-state'")
 
 
 def test_plant_table_rejects_a_seed_outside_the_fmi_integer_range():

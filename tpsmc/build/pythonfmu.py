@@ -16,25 +16,32 @@ Inside each FMU (``<kind>`` is ``controller`` or ``plant``)::
     modelDescription.xml                       written by tpsmc.fmi_md
     binaries/linux64/<id>.so, win64/<id>.dll   PythonFMU's FMI wrapper
     resources/slavemodule.txt                  the script's module name
-    resources/tpsmc_<kind>_<h8>.py             fmu_src/tpsmc_<kind>.py (the Fmi2Slave class)
+    resources/tpsmc_<kind>_<h8>.py             the script: fmu_src/fmu_script.py.tmpl
+                                               rendered for the kind (the Fmi2Slave class)
     resources/pythonfmu/                       PythonFMU's Python part
-    resources/tpsmc_runtime.txt                the runtime package's name
     resources/_tpsmc_rt_<d8>/                  private copy of the runtime modules
     resources/tpsmc_<kind>.json                configuration: design and start values
 
 Bundling.  The FMUs must run where only Python and numpy are installed, and
 next to an installed ``tpsmc`` without shadowing it or being shadowed by it.
 The runtime modules (:data:`RUNTIME_MODULES` of ``tpsmc``, the ``plant_models``
-package nested inside, and ``fmu_src/fmu_glue.py``) are copied into one package
+package nested inside, ``fmu_src/fmu_glue.py`` and ``fmu_src/exit_guard.py``) are
+copied into one package
 whose name carries a digest of their content, ``_tpsmc_rt_<d8>``; they import
-each other relatively.  The FMU script's module name carries a digest of the
-script, ``tpsmc_<kind>_<h8>``.  PythonFMU's binary puts ``resources`` first on
-``sys.path`` and imports the script by the name in ``slavemodule.txt``; the
-script loads the runtime package from its instance's ``resources`` folder by
-file location, under its private name.  So an FMU always runs the code it was
-built with, FMUs of different builds coexist in one process (different code,
+each other relatively.  Both FMU scripts are rendered from one template
+(:func:`render_script`: the model identifier as class name, the unit's kind and
+the runtime package's name) and the module name carries a digest of the
+script, ``tpsmc_<kind>_<h8>``, so it names the runtime too.  PythonFMU's binary
+puts ``resources`` first on ``sys.path`` and imports the script by the name in
+``slavemodule.txt``; the script loads the runtime package from its
+``resources`` folder by file location, under its private name, and defines its
+class over ``fmu_glue.Slave``.  So an FMU always runs the code it was built
+with, FMUs of different builds coexist in one process (different code,
 different names), and FMUs of the same code share the module objects, which
 hold no mutable state.
+
+What the PythonFMU units cannot report, because of PythonFMU's binary, is
+:data:`NOTICE` (``tpsmc build --pythonfmu`` prints it; docs/fmus.md).
 
 Reproducible: the same scenario and the same sources give byte-identical
 FMUs (content-derived GUID, fixed archive metadata).
@@ -43,6 +50,7 @@ FMUs (content-derived GUID, fixed archive metadata).
 from __future__ import annotations
 
 import hashlib
+import string
 import sys
 import tempfile
 from pathlib import Path
@@ -56,7 +64,8 @@ from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_s
                      controller_config, json_bytes, model_texts, plant_config,
                      write_design_json)
 
-__all__ = ["build_pythonfmu", "runtime_package", "RUNTIME_MODULES", "CAPABILITIES"]
+__all__ = ["build_pythonfmu", "runtime_package", "render_script", "RUNTIME_MODULES",
+           "CAPABILITIES", "NOTICE"]
 
 #: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
 RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "fmu_variables",
@@ -64,6 +73,19 @@ RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "f
 
 _TPSMC = Path(__file__).resolve().parent.parent
 _FMU_SRC = _TPSMC.parent / "fmu_src"
+
+#: The template of both FMU scripts.
+SCRIPT_TEMPLATE = _FMU_SRC / "fmu_script.py.tmpl"
+
+#: What the PythonFMU units cannot make visible to a host (PythonFMU 0.7.0's binary).
+NOTICE = """\
+PythonFMU units: what their binary (PythonFMU 0.7.0) lets them report (docs/fmus.md, Errors):
+  * every failure makes the call return fmi2Fatal, the only failure status the binary
+    passes on from Python (its fmi2Discard reads to a host as the end of the run);
+  * the reason reaches the host's logger with logging off on linux64 with PythonFMU 0.7.0
+    only; on win64 or with another PythonFMU version only with logging on;
+  * the reason of a refused fmi2DeSerializeFMUstate reaches it with logging off only while
+    one instance of that FMU lives in the process (else only with logging on)."""
 
 #: CoSimulation capabilities of the PythonFMU units.
 CAPABILITIES = {
@@ -155,6 +177,7 @@ def runtime_package(plant) -> tuple[str, dict[str, bytes]]:
         raise FileNotFoundError(
             f"{glue} not found: the FMU build needs the fmu_src/ folder of the tpsmc source tree")
     files["fmu_glue.py"] = glue.read_bytes()
+    files["exit_guard.py"] = (_FMU_SRC / "exit_guard.py").read_bytes()
     pm = Path(plant_models.__file__).resolve().parent
     for mod in PLANT_RUNTIME_MODULES:
         files[f"plant_models/{mod}.py"] = (pm / f"{mod}.py").read_bytes()
@@ -163,13 +186,13 @@ def runtime_package(plant) -> tuple[str, dict[str, bytes]]:
     attr = None if plant.is_generated else str(plant.reference).rpartition(":")[2]
     digest = _digest(files)
     name = f"_tpsmc_rt_{digest[:8]}"
-    subs = ", ".join(list(RUNTIME_MODULES) + ["fmu_glue", "plant_models"])
+    subs = ", ".join(list(RUNTIME_MODULES) + ["exit_guard", "fmu_glue", "plant_models"])
     files["__init__.py"] = (
         f'"""Private runtime copy of tpsmc {__version__} for the TPSMC FMUs.\n\n'
         f"Generated by tpsmc.build.pythonfmu; do not edit.  The modules are copies of tpsmc's\n"
-        f"{', '.join(RUNTIME_MODULES)}, of fmu_src/fmu_glue.py, of plant_models'\n"
-        f"{', '.join(PLANT_RUNTIME_MODULES)}, and the module of plant {plant.name!r}; the name\n"
-        f'carries the digest of their content.\n"""\n\n'
+        f"{', '.join(RUNTIME_MODULES)}, of fmu_src/fmu_glue.py and exit_guard.py, of\n"
+        f"plant_models' {', '.join(PLANT_RUNTIME_MODULES)}, and the module of plant\n"
+        f'{plant.name!r}; the name carries the digest of their content.\n"""\n\n'
         f'__version__ = "{__version__}"\n'
         f'DIGEST = "{digest}"\n'
         f"PLANT_ATTRIBUTE = {attr!r}\n\n"
@@ -179,14 +202,21 @@ def runtime_package(plant) -> tuple[str, dict[str, bytes]]:
     return name, files
 
 
+def render_script(kind: str, class_name: str, runtime_name: str) -> bytes:
+    """The FMU script of a unit of ``kind``: :data:`SCRIPT_TEMPLATE` with the class name
+    (the model identifier), the kind and the runtime package's name filled in."""
+    template = string.Template(SCRIPT_TEMPLATE.read_text(encoding="utf-8"))
+    return template.substitute(kind=kind, class_name=class_name,
+                               runtime=runtime_name).encode("utf-8")
+
+
 def _build_one(kind: str, config: dict, variables, runtime: tuple[str, dict], dest: Path,
                description: dict) -> str:
     """Build one FMU with PythonFMU, then replace its model description; returns the GUID."""
     from pythonfmu.builder import FmuBuilder
 
     rt_name, rt_files = runtime
-    script_src = _FMU_SRC / f"tpsmc_{kind}.py"
-    script_bytes = script_src.read_bytes()
+    script_bytes = render_script(kind, description["model_identifier"], rt_name)
     module = f"tpsmc_{kind}_{hashlib.sha256(script_bytes).hexdigest()[:8]}"
     json_name = f"tpsmc_{kind}.json"
     with tempfile.TemporaryDirectory(prefix=f"tpsmc_build_{kind}_") as tmp:
@@ -197,14 +227,13 @@ def _build_one(kind: str, config: dict, variables, runtime: tuple[str, dict], de
             (pkg / rel).write_bytes(data)
         script = stage / f"{module}.py"
         script.write_bytes(script_bytes)
-        (stage / "tpsmc_runtime.txt").write_text(rt_name + "\n", encoding="utf-8")
         (stage / json_name).write_bytes(json_bytes(config))
         modules_before = set(sys.modules)
         path_before = list(sys.path)
         try:
             raw = FmuBuilder.build_FMU(
                 script, dest=Path(tmp) / "raw",
-                project_files=[stage / "tpsmc_runtime.txt", stage / json_name, pkg])
+                project_files=[stage / json_name, pkg])
         finally:
             # PythonFMU imports the script (and, through it, the runtime) from the
             # temporary folders and leaves them on sys.path; undo both, so that the
