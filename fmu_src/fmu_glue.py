@@ -207,6 +207,9 @@ class Slave(Fmi2Slave):
                 config = json.load(f)
             self.unit = UNITS[self.kind](config)
             self._register()
+            # value references per FMI type, for the type check of every get and set
+            self._vrs = {t: frozenset(v.vr for v in self.unit.variables if v.type == t)
+                         for t in _TYPES}
         except Exception as exc:
             self._emit("error", f"{self.kind}: fmi2Instantiate: cannot create the unit: {exc!r}")
             raise
@@ -241,6 +244,8 @@ class Slave(Fmi2Slave):
 
     def _finish(self, failure=None):
         """Pass the unit's messages on; fail the call if one of them is an error."""
+        if failure is None and not self.unit.messages:  # the common case: nothing to say
+            return
         for m in self.unit.drain_messages():
             self._emit(m.status, m.text)
             if m.status == "error":
@@ -276,15 +281,22 @@ class Slave(Fmi2Slave):
         return True
 
     # -- variables -------------------------------------------------------------
+    def _type_error(self, vr, type_):
+        """Why ``vr`` is not a variable of FMI type ``type_``."""
+        variables = self.unit.variables
+        if not (isinstance(vr, int) and 0 <= vr < len(variables)):
+            return f"unknown value reference {vr!r}"
+        v = variables[vr]
+        return f"variable {v.name} (value reference {vr}) is of type {v.type}, not {type_}"
+
     def _get(self, vrs, type_):
         out, failure = [], None
+        of_type, get, convert = self._vrs[type_], self.unit.get, _CONVERT[type_]
         for vr in vrs:
             try:
-                v = self.unit.variables[vr]
-                if v.type != type_:
-                    raise TypeError(f"variable {v.name} (value reference {vr}) is of type "
-                                    f"{v.type}, not {type_}")
-                out.append(_CONVERT[type_](self.unit.get(vr)))
+                if vr not in of_type:
+                    raise TypeError(self._type_error(vr, type_))
+                out.append(convert(get(vr)))
             except Exception as exc:
                 failure = self._problem(f"get{type_}(value reference {vr!r}): {exc}")
         self._finish(failure)
@@ -292,13 +304,12 @@ class Slave(Fmi2Slave):
 
     def _set(self, vrs, values, type_):
         failure = None
+        of_type, set_ = self._vrs[type_], self.unit.set
         for vr, value in zip(vrs, values):
             try:
-                v = self.unit.variables[vr]
-                if v.type != type_:
-                    raise TypeError(f"variable {v.name} (value reference {vr}) is of type "
-                                    f"{v.type}, not {type_}")
-                self.unit.set(vr, value)
+                if vr not in of_type:
+                    raise TypeError(self._type_error(vr, type_))
+                set_(vr, value)
             except Exception as exc:
                 failure = self._problem(f"set{type_}(value reference {vr!r}, {value!r}): {exc}")
         self._finish(failure)
