@@ -162,3 +162,24 @@ def test_step_plant_reports_divergence():
     blow = lambda t, x, u, w, p: x * 1e200
     with pytest.raises(PlantDivergedError, match="plant state became non-finite"):
         step_plant(blow, None, None, 0.0, np.ones(3), 0.0, 1.0, 0.1)
+
+
+@pytest.mark.parametrize("name", ["fig12", "fig34", "fig56"])
+def test_paper_figures_through_the_plant_file_equal_the_hand_written_plant(name, scenario_run,
+                                                                           scenario_design):
+    """The reproduction figures (docs/reproduction.md) of the plant-file path equal those of
+    the hand-written (27) it replaced, to 1e-12 (observed: the same bits)."""
+    import dataclasses
+
+    from tpsmc.metrics import figure_metrics
+    from tpsmc.scenario import load_scenario
+    from tpsmc.simulate import simulate
+    sc = load_scenario(name)
+    hand = dataclasses.replace(sc.plant, rhs=paper27_rhs)
+    ref = simulate(hand, sc.plant_params, sc.controller(scenario_design(name)),
+                   stop_time=sc.stop_time, h=sc.step, reference=sc.reference)
+    got, want = figure_metrics(scenario_run(name)), figure_metrics(ref)
+    assert got.keys() == want.keys()
+    for key in got:
+        assert got[key] == pytest.approx(want[key], rel=1e-12, abs=1e-12, nan_ok=True), key
+    np.testing.assert_array_equal(scenario_run(name).table.tolist(), ref.table.tolist())
