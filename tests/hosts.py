@@ -115,3 +115,34 @@ def fmusim_run(fmu, out_csv, *options, stop=0.1, step=1e-3, preload=True):
     return run([need("fmusim"), "--interface-type", "cs", "--stop-time", repr(stop),
                 "--output-interval", repr(step), "--output-file", out_csv, *options, fmu],
                preload=preload)
+
+
+def host_config(extracted, name, n_steps, *, extra=(), record_all=True):
+    """The configuration of tests/native_host/host.c for the closed loop of the bundled
+    scenario ``name``, from ``extracted(name) -> {"controller": (dir, md), "plant": ...}``:
+    ``(text, {kind: {variable: value reference}})``.  Recorded columns: those of
+    :data:`fmu_cases.COLS` (``record_all``)."""
+    from fmu_cases import COLS
+    from tpsmc.fmu_variables import closed_loop_wiring
+    from tpsmc.scenario import load_scenario
+    sc = load_scenario(name)
+    fm = extracted(name)
+    lines, vrs = [], {}
+    for kind in ("plant", "controller"):
+        udir, md = fm[kind]
+        so = Path(udir) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+        lines.append(f"fmu {kind} {so} {md.guid} {Path(udir, 'resources').as_uri()}")
+        vrs[kind] = {v.name: v.valueReference for v in md.modelVariables}
+    wiring = closed_loop_wiring(sc.plant.n_states)
+    for src, dst in wiring.connections:
+        (si, sv), (di, dv) = src.split(".", 1), dst.split(".", 1)
+        lines.append(f"connect {si} {vrs[si][sv]} {di} {vrs[di][dv]}")
+    lines.append("order controller plant")
+    if record_all:
+        for col in COLS[1:]:
+            kind, var = wiring.record[col].split(".", 1)
+            lines.append(f"record {kind} {vrs[kind][var]} {col}")
+    lines.append(f"run 0 {sc.step!r} {n_steps}")
+    lines += list(extra)
+    return "\n".join(lines) + "\n", vrs
+

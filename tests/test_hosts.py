@@ -106,28 +106,6 @@ def test_host(tmp_path_factory):
     return exe
 
 
-def host_config(extracted, name, n_steps, extra=()):
-    """tests/native_host/host.c's configuration: the closed loop of ``extracted(name)``."""
-    fm = extracted(name)
-    lines, vrs = [], {}
-    for kind in ("plant", "controller"):
-        udir, md = fm[kind]
-        so = Path(udir) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-        lines.append(f"fmu {kind} {so} {md.guid} {Path(udir, 'resources').as_uri()}")
-        vrs[kind] = {v.name: v.valueReference for v in md.modelVariables}
-    for j in (1, 2, 3):
-        lines.append(f"connect plant {vrs['plant'][f'x[{j}]']} controller "
-                     f"{vrs['controller'][f'x[{j}]']}")
-    lines.append(f"connect controller {vrs['controller']['u']} plant {vrs['plant']['u']}")
-    lines.append("order controller plant")
-    for col in COLS[1:]:
-        kind, var = (("plant", f"x[{col[1]}]") if col in ("x1", "x2", "x3") else
-                     ("plant", "w") if col == "w" else ("controller", col))
-        lines.append(f"record {kind} {vrs[kind][var]} {col}")
-    lines.append(f"run 0 {load_scenario(name).step!r} {n_steps}")
-    return "\n".join(lines + list(extra)) + "\n", vrs
-
-
 def assert_clean_fmucheck(proc, warnings, errors):
     text = proc.stdout + proc.stderr
     assert proc.returncode == 0 and errors == 0, text[-3000:]
@@ -227,7 +205,7 @@ def test_pythonfmu_units_run_in_the_test_host_every_time(test_host, extracted_fm
                                                          scenario_run, tmp_path):
     """Both units in one C process (tests/native_host/host.c), the closed loop."""
     cfg = tmp_path / "loop.cfg"
-    cfg.write_text(host_config(extracted_fmus, "fig34", N)[0])
+    cfg.write_text(hosts.host_config(extracted_fmus, "fig34", N)[0])
     ref = table(scenario_run("fig34", stop_time=T))
     for run in range(RUNS):
         proc = hosts.run([test_host, cfg])
@@ -292,7 +270,7 @@ def test_fmusim_refuses_a_foreign_or_corrupt_state_file(fmu_build2, tmp_path, la
 def test_a_failure_in_the_test_host_names_its_reason(test_host, extracted_fmus, tmp_path):
     """fig12 with x(0) far outside the TP domain: the controller refuses its outputs at
     t = 0 (the host instantiates with logging off)."""
-    text, vrs = host_config(extracted_fmus, "fig12", 20)
+    text, vrs = hosts.host_config(extracted_fmus, "fig12", 20)
     cfg = tmp_path / "loop.cfg"
     cfg.write_text(text + f"set plant real {vrs['plant']['x0[1]']} 7.0\n")
     proc = hosts.run([test_host, cfg])

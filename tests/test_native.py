@@ -23,6 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import hosts
 import numpy as np
 import pytest
 from fmpy import read_model_description
@@ -387,28 +388,8 @@ def host(tmp_path_factory):
 
 def host_config(native_extracted, name, n_steps, *, extra=(), record_all=True):
     """The host's configuration text for the closed loop of scenario ``name``."""
-    sc = load_scenario(name)
-    fm = native_extracted(name)
-    lines = []
-    vrs = {}
-    for kind in ("plant", "controller"):
-        udir, md = fm[kind]
-        so = Path(udir) / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-        lines.append(f"fmu {kind} {so} {md.guid} {Path(udir, 'resources').as_uri()}")
-        vrs[kind] = {v.name: v.valueReference for v in md.modelVariables}
-    for j in (1, 2, 3):
-        lines.append(f"connect plant {vrs['plant'][f'x[{j}]']} controller "
-                     f"{vrs['controller'][f'x[{j}]']}")
-    lines.append(f"connect controller {vrs['controller']['u']} plant {vrs['plant']['u']}")
-    lines.append("order controller plant")
-    if record_all:
-        for col in COLS[1:]:
-            kind, var = ("plant", f"x[{col[1]}]") if col in ("x1", "x2", "x3") else (
-                ("plant", "w") if col == "w" else ("controller", col))
-            lines.append(f"record {kind} {vrs[kind][var]} {col}")
-    lines.append(f"run 0 {sc.step!r} {n_steps}")
-    lines += list(extra)
-    return "\n".join(lines) + "\n"
+    return hosts.host_config(native_extracted, name, n_steps, extra=extra,
+                             record_all=record_all)[0]
 
 
 def run_host(host, config_text, tmp_path, *, prefix=()):
