@@ -420,8 +420,8 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
 
 
 def _info_fmu(path: Path, log=print) -> int:
-    from fmpy import read_model_description
-    md = read_model_description(str(path), validate=False)
+    from .archive import read_model_description
+    md = read_model_description(path)
     log(f"FMU {path}: {md.modelName} (FMI {md.fmiVersion}"
         + (", co-simulation" if md.coSimulation else "")
         + (", model exchange" if md.modelExchange else "") + ")")
@@ -452,9 +452,11 @@ def _info_fmu(path: Path, log=print) -> int:
 
 
 def _info_ssp(path: Path, log=print) -> int:
-    from fmpy.ssp.ssd import find_components, get_connections, read_ssd
+    from fmpy.ssp.ssd import find_components, get_connections
+
+    from .archive import read_ssd
     from .ssp import read_parameters
-    ssd = read_ssd(str(path))
+    ssd = read_ssd(path)
     log(f"SSP {path}: system {ssd.system.name!r} (SSD {ssd.version})")
     for c in find_components(ssd.system):
         log(f"  component {c.name}: {c.source} ({len(c.connectors)} connectors)")
@@ -470,12 +472,8 @@ def cmd_info(args, log=print) -> int:
     target = args.target
     p = Path(target)
     if p.suffix.lower() == ".fmu":
-        if not p.exists():
-            raise CLIError(f"FMU {target!r} not found")
         return _info_fmu(p, log)
     if p.suffix.lower() == ".ssp":
-        if not p.exists():
-            raise CLIError(f"SSP {target!r} not found")
         return _info_ssp(p, log)
     if getattr(args, "plant", False) or _is_plant(target):
         return _info_plant(target, log)

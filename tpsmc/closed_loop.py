@@ -12,7 +12,6 @@ studies use the same wiring and start values.
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 from typing import Mapping
 
@@ -103,6 +102,8 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
     ConfigurationError
         Missing files or FMUs built for a different TP model or plant.
     """
+    from .archive import ArchiveError, open_archive, read_member
+
     ctrl, plant = _paths(build_result_or_paths)
     for kind, p in (("controller", ctrl), ("plant", plant)):
         if not p.is_file():
@@ -110,9 +111,18 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
     design = scenario.design() if design is None else design
 
     def config(path, name):
-        with zipfile.ZipFile(path) as zf:
-            member = f"resources/{name}"
-            return json.loads(zf.read(member)) if member in zf.namelist() else None
+        where = f"FMU {str(path)!r}"
+        with open_archive(path) as zf:
+            data = read_member(zf, f"resources/{name}", where, required=False)
+        if data is None:
+            return None
+        try:
+            cfg = json.loads(data)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ArchiveError(f"{where}: resources/{name} is not valid JSON ({exc})") from None
+        if not isinstance(cfg, dict):
+            raise ArchiveError(f"{where}: resources/{name} is not a JSON object")
+        return cfg
 
     hint = f"build the FMUs for it: tpsmc build --scenario {scenario.name}"
     digest = scenario.plant.digest

@@ -47,6 +47,7 @@ import tempfile
 import uuid
 from pathlib import Path
 
+from .archive import read_model_description
 from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
 from .cosim import ConfigurationError
 from .fmu_variables import closed_loop_wiring
@@ -89,7 +90,6 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
     Path
         The container FMU.  It passes ``fmpy validate``.
     """
-    from fmpy import read_model_description
     from fmpy.container_fmu.cli import create_container_fmu
     from fmpy.container_fmu.config import Component, Configuration, Connection
     from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
@@ -104,8 +104,8 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
     outputs = wiring.outputs
     params = closed_loop_start_values(scenario, design)
 
-    mds = {"controller": read_model_description(str(ctrl_path), validate=False),
-           "plant": read_model_description(str(plant_path), validate=False)}
+    mds = {"controller": read_model_description(ctrl_path),
+           "plant": read_model_description(plant_path)}
     for part, md in mds.items():
         if md.fmiVersion.startswith("3."):
             raise ConfigurationError(

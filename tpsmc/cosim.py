@@ -623,7 +623,7 @@ class CoSimulation:
                  order: Iterable[str] | None = None, parameters: Mapping | None = None,
                  record=None, initial_inputs: str = "exchange", logging_on: bool = True,
                  meta: dict | None = None):
-        from fmpy import extract, read_model_description
+        from .archive import extract, read_model_description
 
         if algorithm not in _ALGORITHMS:
             raise ConfigurationError(f"algorithm = {algorithm!r} is not allowed; allowed: {list(_ALGORITHMS)}")
@@ -655,7 +655,7 @@ class CoSimulation:
                     raise ConfigurationError(f"FMU of instance {name!r} not found: {str(p)!r}")
                 key = p.resolve()
                 if key not in extracted:
-                    md = read_model_description(str(p), validate=False)
+                    md = read_model_description(p)
                     if md.fmiVersion.startswith("3."):
                         raise ConfigurationError(
                             f"FMU of instance {name!r} ({p}) is an FMI 3.0 FMU: FMI 3.0 is not "
@@ -671,7 +671,7 @@ class CoSimulation:
                     if p.is_dir():
                         unzip = str(p)
                     else:
-                        unzip = extract(str(p), unzipdir=Path(self._tmp) / f"{len(extracted)}_{p.stem}")
+                        unzip = extract(p, Path(self._tmp) / f"{len(extracted)}_{p.stem}")
                     extracted[key] = (md, str(unzip))
                 md, unzip = extracted[key]
                 self._instances[name] = _Instance(name, p, md, unzip, logging_on)

@@ -212,8 +212,7 @@ class _Checker:
     """Validate an SSP export against the FMUs' model descriptions (no instantiation)."""
 
     def __init__(self, instances, connections, parameters, outputs):
-        from fmpy import read_model_description
-
+        from .archive import read_model_description
         from .cosim import _KIND, _NAME
 
         if not isinstance(instances, Mapping) or not instances:
@@ -226,7 +225,7 @@ class _Checker:
             p = Path(fmu)
             if not p.is_file():
                 raise ConfigurationError(f"FMU of component {comp!r} not found: {str(p)!r}")
-            md = read_model_description(str(p), validate=False)
+            md = read_model_description(p)
             if md.fmiVersion.startswith("3."):
                 raise ConfigurationError(
                     f"FMU of component {comp!r} ({p}) is an FMI 3.0 FMU: the SSP export does "
@@ -280,10 +279,17 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
 
 def read_parameters(path) -> dict:
     """``{"component.variable": value}`` of the archive's parameter file."""
-    with zipfile.ZipFile(path) as zf:
-        if PARAMETER_FILE not in zf.namelist():
-            return {}
-        root = ET.fromstring(zf.read(PARAMETER_FILE))
+    from .archive import ArchiveError, open_archive, read_member
+
+    where = f"SSP {str(path)!r}"
+    with open_archive(path, "SSP") as zf:
+        data = read_member(zf, PARAMETER_FILE, where, required=False)
+    if data is None:
+        return {}
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise ArchiveError(f"{where}: {PARAMETER_FILE} is not well-formed XML ({exc})") from None
     out = {}
     for p in root.iter(_q("ssv", "Parameter")):
         for child in p:
