@@ -187,9 +187,9 @@ def test_bad_configuration(units, tmp_path):
         CoSimulation(units, LOOP, order=["gain"])
     with pytest.raises(ConfigurationError, match="cannot set 'integ.x'.*causality 'output'"):
         CoSimulation(units, LOOP, parameters={"integ.x": 1.0})
-    with pytest.raises(ConfigurationError, match="integ.fail_mode must be an integer, got 0.5"):
+    with pytest.raises(ConfigurationError, match="integ.fail_mode = 0.5 must be an integer$"):
         CoSimulation(units, LOOP, parameters={"integ.fail_mode": 0.5})
-    with pytest.raises(ConfigurationError, match="gain.k must be a real number, got 'abc'"):
+    with pytest.raises(ConfigurationError, match="gain.k = 'abc' must be a finite real number$"):
         CoSimulation(units, LOOP, parameters={"gain.k": "abc"})
 
 

@@ -57,6 +57,108 @@ def fig34_toml(tmp_path, **replace) -> Path:
 
 
 # ---------------------------------------------------------------------------
+# 1. values are checked against their FMI type where they enter: one function
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("plant.w_seed", 99999999999, "plant.w_seed = 99999999999 " + INT32),
+    ("controller.adaptation", 2**32, "controller.adaptation = 4294967296 " + INT32),
+    ("plant.w_seed", -2**31 - 1, "plant.w_seed = -2147483649 " + INT32),
+    ("plant.w_seed", 1e10, "plant.w_seed = 10000000000.0 " + INT32),
+    ("plant.w_seed", "99999999999", "plant.w_seed = '99999999999' " + INT32),
+    ("plant.w_seed", True, "plant.w_seed = True must be an integer, not a boolean"),
+    ("controller.kbar", float("inf"), "controller.kbar = inf must be a finite real number"),
+    ("controller.kbar", 10**400, r"controller.kbar = 1000000000000000000000000000\.\.\."
+                                 r"0000000000000000000000000000 \(401 characters\) must be a "
+                                 r"finite real number"),
+    ("controller.kbar", -1.0, r"controller.kbar = -1.0 is outside the range \[0.0, inf\] "
+                              r"the variable declares"),
+    ("controller.adaptation", 3, r"controller.adaptation = 3 is outside the range \[0, 2\]"),
+])
+def test_the_master_refuses_values_outside_their_fmi_type(fmu_dir, name, value, match):
+    sc = load_scenario("fig34")
+    from tpsmc.closed_loop import closed_loop
+    with pytest.raises(ConfigurationError, match="^" + match):
+        closed_loop((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"), sc,
+                    parameters={name: value})
+
+
+def test_the_largest_fmi_integer_is_accepted_and_reaches_the_fmu_unwrapped(fmu_dir):
+    from tpsmc.closed_loop import closed_loop
+    sc = load_scenario("fig34").with_overrides({"stop_time": 0.002})
+    with closed_loop((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"), sc,
+                     parameters={"plant.w_seed": 2**31 - 1}) as cl:
+        res = cl.run()
+        seed = cl._instances["plant"].fmu.getInteger([cl.variable("plant.w_seed")[1]
+                                                       .valueReference])
+    assert res.success and seed == [2**31 - 1]
+
+
+def test_simulate_set_and_the_master_give_the_same_message(fmu_dir, tmp_path, capsys):
+    """--set checks through the variable table, the master through coerce: one function."""
+    from tpsmc.fmu_variables import check_value
+    code, err = run_cli(["simulate", "--scenario", "fig34", "--fmus", fmu_dir, "--out",
+                         tmp_path / "o", "--set", "plant.w_seed=99999999999", "--stop-time",
+                         "0.01"], capsys)
+    assert code == 2
+    assert "w_seed = 99999999999 " + INT32.replace("\\", "") in err
+    with pytest.raises(ValueError, match="^w_seed = 99999999999 " + INT32):
+        check_value("w_seed", "Integer", 99999999999)
+    with pytest.raises(ConfigurationError, match="^w_seed = 99999999999 " + INT32):
+        SystemVariables({}).coerce("w_seed", _var("Integer"), 99999999999)
+    assert not (tmp_path / "o" / "fig34.csv").exists()
+
+
+class _var:
+    def __init__(self, type_, min=None, max=None):
+        self.type, self.min, self.max = type_, min, max
+
+
+@pytest.mark.parametrize("fmi_type, ok, bad", [
+    ("Int8", -128, 128), ("UInt8", 255, -1), ("Int16", 32767, 32768),
+    ("UInt16", 65535, 65536), ("Int32", -2**31, 2**31), ("UInt32", 2**32 - 1, 2**32),
+    ("Int64", 2**63 - 1, 2**63), ("UInt64", 2**64 - 1, 2**64),
+])
+def test_fmi3_integer_types_have_their_ranges(fmi_type, ok, bad):
+    sv = SystemVariables({})
+    assert sv.coerce("a.b", _var(fmi_type), ok) == ok
+    bits = re.sub(r"\D", "", fmi_type)
+    with pytest.raises(ConfigurationError, match=rf"must be an integer in the {bits}-bit range "
+                                                 rf"of an FMI {fmi_type}"):
+        sv.coerce("a.b", _var(fmi_type), bad)
+    with pytest.raises(ConfigurationError, match="must be a finite real number in the range of "
+                                                 "an FMI Float32"):
+        sv.coerce("a.b", _var("Float32"), 1e39)
+
+
+def test_ssp_and_container_check_their_values(fmu_dir, tmp_path):
+    from tpsmc.container import build_container
+    from tpsmc.ssp import export_closed_loop_ssp, read_parameters, simulate_closed_loop_ssp
+    sc = load_scenario("fig34").with_overrides({"stop_time": 0.01})
+    fmus = (fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu")
+    path = export_closed_loop_ssp(fmus, sc, tmp_path / "a.ssp")
+    # a value given to the SSP simulation goes through the master's check
+    with pytest.raises(ConfigurationError, match="^plant.w_seed = 4294967296 " + INT32):
+        simulate_closed_loop_ssp(path, sc, parameters={"plant.w_seed": 2**32})
+    # an SSP whose parameter file holds a wrapped-to-be Integer is refused when read
+    bad = tmp_path / "b.ssp"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(bad, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "resources/parameters.ssv":
+                data = re.sub(rb'(name="plant.w_seed">\s*<ssv:Integer value=")0"',
+                              rb'\g<1>99999999999"', data)
+                assert b"99999999999" in data
+            dst.writestr(item, data)
+    with pytest.raises(ValueError, match=r"resources/parameters.ssv: plant.w_seed = "
+                                         r"'99999999999' " + INT32):
+        read_parameters(bad)
+    # the container FMU's start values go through the same check
+    container = build_container(fmus, sc, tmp_path / "c.fmu")
+    assert container.is_file()
+
+
+# ---------------------------------------------------------------------------
 # 5. every FMU and SSP reader: one clear error, exit 2
 
 

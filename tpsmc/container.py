@@ -49,7 +49,7 @@ from pathlib import Path
 
 from .archive import read_model_description
 from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
-from .cosim import ConfigurationError
+from .cosim import ConfigurationError, SystemVariables
 from .fmu_variables import closed_loop_wiring
 
 __all__ = ["build_container", "container_variables", "CONTAINER_FILE"]
@@ -121,6 +121,10 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
         raise ConfigurationError("the controller and plant FMU files must have different names "
                                  "(the container extracts each into resources/<file stem>/)")
     cvars = {k: {v.name: v for v in md.modelVariables} for k, md in mds.items()}
+    # every start value through the master's check (FMI type and range, declared bounds)
+    coerced = {f"{inst}.{v.name}": value for inst, items in
+               SystemVariables(cvars).resolve_values(params).items() for v, value in items}
+    params = {name: coerced[name] for name in params}
 
     def comp_var(full):
         inst, name = full.split(".", 1)

@@ -517,36 +517,29 @@ class SystemVariables:
         return columns, resolved
 
     def coerce(self, name: str, v, value):
-        """``value`` as the Python value of the FMI type of variable ``v`` (named ``name``)."""
-        kind = "String" if v.type == "String" else _KIND.get(v.type)
-        if kind is None:
-            raise ConfigurationError(f"{name}: variables of type {v.type} cannot be set")
-        if kind == "Real":
-            if isinstance(value, bool):
-                raise ConfigurationError(f"{name} must be a real number, got the boolean {value!r}")
-            try:
-                return float(value)
-            except (TypeError, ValueError):
-                raise ConfigurationError(f"{name} must be a real number, got {value!r}") from None
-        if kind == "Integer":
-            if isinstance(value, str):
-                try:
-                    value = float(value.strip())
-                except ValueError:
-                    raise ConfigurationError(f"{name} must be an integer, got {value!r}") from None
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not float(value).is_integer():
-                raise ConfigurationError(f"{name} must be an integer, got {value!r}")
-            return int(value)
-        if kind == "Boolean":
-            if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
-                return value.strip().lower() in ("true", "1")
-            if isinstance(value, (bool, np.bool_)) or value in (0, 1):
-                return bool(value)
-            raise ConfigurationError(f"{name} must be a boolean (true/false, 1/0), got {value!r}")
-        if not isinstance(value, str):
-            raise ConfigurationError(f"{name} must be a string, got {value!r}")
-        return value
+        """``value`` as the Python value of the FMI type of variable ``v`` (named ``name``).
+
+        The entry point of every value that goes to an FMU: the master's start
+        values, the SSP export and simulation, the container FMU's parameters and
+        the studies call it.  The check itself is
+        :func:`tpsmc.fmu_variables.check_value` (the one the variable tables use,
+        so ``tpsmc simulate --set`` gives the same message): the value must have
+        the variable's type, lie in that type's range (an FMI 2.0 Integer is 32
+        bits; nothing is wrapped) and in the ``min``/``max`` the variable
+        declares; reals must be finite.
+
+        Raises
+        ------
+        ConfigurationError
+            E.g. ``"plant.w_seed = 99999999999 must be an integer in the 32-bit range
+            of an FMI Integer [-2147483648, 2147483647]"``.
+        """
+        from .fmu_variables import check_value
+        try:
+            return check_value(name, v.type, value, min=getattr(v, "min", None),
+                               max=getattr(v, "max", None))
+        except ValueError as exc:
+            raise ConfigurationError(str(exc)) from None
 
     def resolve_values(self, values: Mapping) -> dict[str, list]:
         """``{instance: [(ModelVariable, value), ...]}``, validated."""

@@ -66,7 +66,7 @@ __all__ = [
     "Variable", "LOG_CATEGORIES", "SURFACE_CODES", "ADAPTATION_CODES", "UNITS",
     "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring", "closed_loop_wiring",
     "element", "state_count", "controller_variables", "plant_variables",
-    "check_table",
+    "check_table", "check_value", "INTEGER_RANGES", "REAL_RANGES",
 ]
 
 #: Integer codes of the ``surface`` parameter (the values of :class:`tpsmc.control.Surface`).
@@ -96,6 +96,129 @@ UNITS = {
 _CAUSALITIES = ("parameter", "input", "output")
 _VARIABILITIES = ("fixed", "tunable", "discrete", "continuous")
 _TYPES = ("Real", "Integer", "Boolean")
+
+# ---------------------------------------------------------------------------
+# FMI types: the one check of a value given to a variable
+
+#: Range of each FMI integer type, ``(lowest, highest)``: FMI 2.0's Integer and
+#: Enumeration are 32-bit ``int``; FMI 3.0 names the width (an FMI 3.0 Enumeration is
+#: an Int64).
+INTEGER_RANGES = {
+    "Integer": (-2**31, 2**31 - 1), "Enumeration": (-2**31, 2**31 - 1),
+    "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1),
+    "Int16": (-2**15, 2**15 - 1), "UInt16": (0, 2**16 - 1),
+    "Int32": (-2**31, 2**31 - 1), "UInt32": (0, 2**32 - 1),
+    "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1),
+}
+#: Largest magnitude of each FMI real type (values must be finite).
+REAL_RANGES = {"Real": 1.7976931348623157e308, "Float64": 1.7976931348623157e308,
+               "Float32": 3.4028234663852886e38}
+_BITS = {"Integer": 32, "Enumeration": 32}
+
+
+def _bound(text, convert):
+    if text is None or text == "":
+        return None
+    try:
+        return convert(text)
+    except (TypeError, ValueError, OverflowError):
+        return None
+
+
+def _shown(value) -> str:
+    """``repr(value)``, shortened in the middle beyond 60 characters (a message stays short)."""
+    text = repr(value)
+    return text if len(text) <= 60 else f"{text[:28]}...{text[-28:]} ({len(text)} characters)"
+
+
+def check_value(name: str, fmi_type: str, value, *, min=None, max=None):
+    """``value`` as the Python value of FMI type ``fmi_type``, or a ValueError.
+
+    The one check of a value that goes to an FMU variable: the master
+    (:meth:`tpsmc.cosim.SystemVariables.coerce`, which the SSP export, the
+    container FMU and the studies call) and the variable tables' start values
+    all use it, so a value out of its type's range is refused with the same
+    message everywhere, never wrapped or clamped.
+
+    Parameters
+    ----------
+    name : str
+        The variable's name in the message (``"plant.w_seed"``, ``"w_seed"``).
+    fmi_type : str
+        ``"Real"``, ``"Integer"``, ``"Enumeration"``, ``"Boolean"``, ``"String"``
+        (FMI 2.0) or an FMI 3.0 type (``"Float64"``, ``"Float32"``, ``"Int8"`` ..
+        ``"UInt64"``).
+    value : number, bool or str
+        Numbers may come as strings (``"2"``, ``"0.5"``); an integer type takes an
+        integral float (``2.0``).
+    min, max : number, str or None
+        The variable's declared bounds (model-description attributes, strings).
+
+    Returns
+    -------
+    float, int, bool or str
+
+    Raises
+    ------
+    ValueError
+        ``"w_seed = 4294967296 must be an integer in the 32-bit range of an FMI
+        Integer [-2147483648, 2147483647]"``, ``"... must be a finite real
+        number"``, ``"... is outside the range [0.0, 0.9] the variable
+        declares"``, ...
+    """
+    if fmi_type in REAL_RANGES:
+        if isinstance(value, bool) or type(value).__name__ == "bool_":
+            raise ValueError(f"{name} = {_shown(value)} must be a real number, not a boolean")
+        try:
+            v = float(value.strip() if isinstance(value, str) else value)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"{name} = {_shown(value)} must be a finite real number") from None
+        if not math.isfinite(v) or abs(v) > REAL_RANGES[fmi_type]:
+            what = "" if fmi_type in ("Real", "Float64") else \
+                f" in the range of an FMI {fmi_type} (|v| <= {REAL_RANGES[fmi_type]!r})"
+            raise ValueError(f"{name} = {_shown(value)} must be a finite real number{what}")
+        lo, hi = _bound(min, float), _bound(max, float)
+    elif fmi_type in INTEGER_RANGES:
+        v = value
+        if isinstance(v, str):
+            try:
+                v = float(v.strip()) if not v.strip().lstrip("+-").isdigit() else int(v.strip())
+            except ValueError:
+                raise ValueError(f"{name} = {_shown(value)} must be an integer") from None
+        if isinstance(v, bool) or type(v).__name__ == "bool_":
+            raise ValueError(f"{name} = {_shown(value)} must be an integer, not a boolean")
+        if hasattr(v, "dtype") and hasattr(v, "item"):  # numpy scalars
+            v = v.item()
+        if isinstance(v, float):
+            if not v.is_integer():
+                raise ValueError(f"{name} = {_shown(value)} must be an integer")
+            v = int(v)
+        if not isinstance(v, int):
+            raise ValueError(f"{name} = {_shown(value)} must be an integer")
+        lo_t, hi_t = INTEGER_RANGES[fmi_type]
+        if not lo_t <= v <= hi_t:
+            bits = _BITS.get(fmi_type) or int(fmi_type.lstrip("UInt"))
+            raise ValueError(f"{name} = {_shown(value)} must be an integer in the {bits}-bit range "
+                             f"of an FMI {fmi_type} [{lo_t}, {hi_t}]")
+        lo, hi = _bound(min, int), _bound(max, int)
+    elif fmi_type == "Boolean":
+        if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
+            return value.strip().lower() in ("true", "1")
+        if isinstance(value, bool) or type(value).__name__ == "bool_" or (
+                not isinstance(value, str) and value in (0, 1)):
+            return bool(value)
+        raise ValueError(f"{name} = {_shown(value)} must be a boolean (true/false, 1/0)")
+    elif fmi_type == "String":
+        if not isinstance(value, str):
+            raise ValueError(f"{name} = {_shown(value)} must be a string")
+        return value
+    else:
+        raise ValueError(f"{name}: variables of type {fmi_type} cannot be set")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ValueError(f"{name} = {_shown(value)} is outside the range "
+                         f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}] "
+                         f"the variable declares")
+    return v
 
 
 @dataclass(frozen=True)
@@ -434,11 +557,8 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
         elif isinstance(default, bool):
             t.add(f.name, "parameter", var, "Boolean", bool(value), "", desc, field)
         elif isinstance(default, int):
-            if int(value) != value or not -2**31 <= int(value) < 2**31:
-                raise ValueError(
-                    f"{f.name} = {value!r} must be an integer in the 32-bit range of an FMI "
-                    f"Integer [-2147483648, 2147483647]")
-            t.add(f.name, "parameter", var, "Integer", int(value), "", desc, field)
+            t.add(f.name, "parameter", var, "Integer", check_value(f.name, "Integer", value),
+                  "", desc, field)
         else:
             lo = None if pi is None else pi.min
             hi = None if pi is None else pi.max

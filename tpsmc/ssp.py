@@ -70,6 +70,10 @@ NS = {
 }
 #: Path of the parameter file inside the archive.
 PARAMETER_FILE = "resources/parameters.ssv"
+#: Why FMI 3.0 components are refused (export and simulation).
+_FMI3_REFUSAL = ("it is an FMI 3.0 FMU: the SSP export does not support FMI 3.0, because "
+                 "FMPy's SSP simulation (fmpy.ssp) instantiates every FMU as FMI 1.0 or 2.0 "
+                 "(FMU2Slave); use FMI 2.0 FMUs")
 
 for _p, _u in NS.items():
     ET.register_namespace(_p, _u)
@@ -227,10 +231,7 @@ class _Checker:
                 raise ConfigurationError(f"FMU of component {comp!r} not found: {str(p)!r}")
             md = read_model_description(p)
             if md.fmiVersion.startswith("3."):
-                raise ConfigurationError(
-                    f"FMU of component {comp!r} ({p}) is an FMI 3.0 FMU: the SSP export does "
-                    f"not support FMI 3.0, because FMPy's SSP simulation (fmpy.ssp) "
-                    f"instantiates every FMU as FMI 1.0 or 2.0 (FMU2Slave); use FMI 2.0 FMUs")
+                raise ConfigurationError(f"FMU of component {comp!r} ({p}): {_FMI3_REFUSAL}")
             models[comp] = {v.name: v for v in md.modelVariables}
         self.models = models
         system = SystemVariables(models)
@@ -278,8 +279,21 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
 
 
 def read_parameters(path) -> dict:
-    """``{"component.variable": value}`` of the archive's parameter file."""
+    """``{"component.variable": value}`` of the archive's parameter file.
+
+    Each value is read with its SSV type (Real, Integer, Boolean, String,
+    Enumeration) through :func:`tpsmc.fmu_variables.check_value`, the master's
+    check: an Integer beyond 32 bits or a non-finite Real is an error here, not a
+    wrapped value later.
+
+    Raises
+    ------
+    tpsmc.archive.ArchiveError
+        Not an SSP archive, a bad entry name, a parameter file that is not
+        well-formed XML or holds a value that is not of its type.
+    """
     from .archive import ArchiveError, open_archive, read_member
+    from .fmu_variables import check_value
 
     where = f"SSP {str(path)!r}"
     with open_archive(path, "SSP") as zf:
@@ -292,11 +306,19 @@ def read_parameters(path) -> dict:
         raise ArchiveError(f"{where}: {PARAMETER_FILE} is not well-formed XML ({exc})") from None
     out = {}
     for p in root.iter(_q("ssv", "Parameter")):
+        name = p.get("name")
+        if not name:
+            raise ArchiveError(f"{where}: {PARAMETER_FILE} has a Parameter without a name")
         for child in p:
-            kind = child.tag.split("}", 1)[1]
+            kind = child.tag.split("}", 1)[-1]
             raw = child.get("value")
-            out[p.get("name")] = (float(raw) if kind == "Real" else int(raw) if kind == "Integer"
-                                  else raw == "true" if kind == "Boolean" else raw)
+            if raw is None or kind not in ("Real", "Integer", "Boolean", "String", "Enumeration"):
+                raise ArchiveError(f"{where}: {PARAMETER_FILE}: parameter {name!r} has no value "
+                                   f"of a type Real, Integer, Boolean, String or Enumeration")
+            try:
+                out[name] = check_value(name, kind, raw)
+            except ValueError as exc:
+                raise ArchiveError(f"{where}: {PARAMETER_FILE}: {exc}") from None
     return out
 
 
@@ -311,7 +333,9 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
     step, stop_time, start_time : float
         ``stop_time - start_time`` must be a whole number ``N`` of steps.
     parameters : mapping, optional
-        Values over the archive's parameter file (``"component.variable"``).
+        Values over the archive's parameter file (``"component.variable"``); every
+        value is checked with :meth:`tpsmc.cosim.SystemVariables.coerce` against the
+        components' variables.
 
     Returns
     -------
@@ -332,8 +356,19 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
         raise ConfigurationError(
             f"stop_time - start_time = {stop_time - start_time!r} s is not a whole number of "
             f"steps step = {h!r} s")
+    from .archive import ssp_model_descriptions
+
+    mds = ssp_model_descriptions(path)
+    for comp, md in mds.items():
+        if md.fmiVersion.startswith("3."):
+            raise ConfigurationError(f"SSP {str(path)!r}, component {comp!r}: {_FMI3_REFUSAL}")
+    system = SystemVariables({c: {v.name: v for v in md.modelVariables} for c, md in mds.items()})
     values = read_parameters(path)
     values.update(parameters or {})
+    # every value through the master's check, against the components' variables
+    checked = {f"{c}.{v.name}": value for c, items in system.resolve_values(values).items()
+               for v, value in items}
+    values = {name: checked[name] for name in values}
     pset = ParameterSet(name="tpsmc")
     for name, value in values.items():
         pset.parameters.append(Parameter(name=name, value=repr(value) if isinstance(value, float)
