@@ -21,6 +21,8 @@ from tpsmc import archive
 from tpsmc.cli import main
 from tpsmc.cosim import CoSimulation, ConfigurationError, SystemVariables
 from tpsmc.scenario import ScenarioError, load_scenario
+from tpsmc.simulate import MAX_STEPS, step_count
+from tpsmc.tp import MAX_GRID_POINTS
 
 INT32 = r"must be an integer in the 32-bit range of an FMI Integer \[-2147483648, 2147483647\]"
 
@@ -156,6 +158,109 @@ def test_ssp_and_container_check_their_values(fmu_dir, tmp_path):
     # the container FMU's start values go through the same check
     container = build_container(fmus, sc, tmp_path / "c.fmu")
     assert container.is_file()
+
+
+# ---------------------------------------------------------------------------
+# 2-4. bounded work, checked before anything is allocated
+
+
+def test_a_huge_tp_grid_is_refused_before_sampling(tmp_path, capsys):
+    before = listing(tmp_path)
+    for argv in (["simulate", "--scenario", "fig34", "--set", "tp.grid=100000000", "--out",
+                  tmp_path / "o"],
+                 ["build", "--config", fig34_toml(tmp_path, grid="100000000"), "--out",
+                  tmp_path / "b"]):
+        before = listing(tmp_path)
+        code, err = run_cli(argv, capsys)
+        assert code == 2
+        assert re.search(r"grid \[100000000\] has 100000000 points, more than the limit "
+                         rf"max_grid_points = {MAX_GRID_POINTS} .*--max-grid-points 100000000",
+                         err)
+        assert listing(tmp_path) == before or set(listing(tmp_path)) - set(before) <= {"o"}
+    assert not (tmp_path / "b").exists()
+
+
+def test_the_grid_limit_can_be_raised_and_lowered(tmp_path, capsys):
+    from tpsmc.tp import tp_transform
+    from plant_models import get_plant
+    plant = get_plant("paper27")
+    with pytest.raises(ValueError, match=r"grid \[101\] has 101 points, more than the limit "
+                                         r"max_grid_points = 100"):
+        tp_transform(plant.lpv, plant.lpv_domain, 101, max_grid_points=100)
+    assert tp_transform(plant.lpv, plant.lpv_domain, 101, max_grid_points=101).grid == (101,)
+    with pytest.raises(ScenarioError, match=r"\[tp\]: grid \[101\] has 101 points"):
+        load_scenario("fig34", settings={"max_grid_points": 100})
+    sc = load_scenario("fig34", settings={"max_grid_points": 101})
+    assert sc.tp["max_grid_points"] == 101
+    assert sc.design_key() == load_scenario("fig34").design_key()  # a limit, not a design input
+    code, err = run_cli(["simulate", "--scenario", "fig34", "--engine", "library", "--out",
+                         tmp_path, "--max-grid-points", "100", "--stop-time", "0.01"], capsys)
+    assert code == 2 and "--max-grid-points 101" in err
+
+
+@pytest.mark.parametrize("option, value, steps", [
+    ("--stop-time", "1e308", "more than 1e308"),
+    ("--step", "1e-300", "1e\\+301"),
+])
+def test_a_huge_step_count_is_refused_with_the_limit_named(tmp_path, capsys, option, value,
+                                                          steps):
+    before = listing(tmp_path)
+    code, err = run_cli(["simulate", "--scenario", "fig34", option, value, "--out",
+                         tmp_path / "o", "--engine", "library"], capsys)
+    assert code == 2
+    assert re.search(rf"is {steps} communication steps, more than the limit max_steps = "
+                     rf"{MAX_STEPS} .*--max-steps N", err), err
+    assert set(listing(tmp_path)) == set(before)
+
+
+def test_build_config_with_a_huge_horizon_is_refused(tmp_path, capsys):
+    path = fig34_toml(tmp_path, stop_time="1e308")
+    before = listing(tmp_path)
+    code, err = run_cli(["build", "--config", path, "--out", tmp_path / "b"], capsys)
+    assert code == 2
+    assert "stop_time = 1e+308 s with step = 0.001 s is more than 1e308 communication " \
+           "steps, more than the limit max_steps" in err
+    assert listing(tmp_path) == before
+
+
+def test_the_step_limit_can_be_raised(tmp_path, capsys):
+    argv = ["simulate", "--scenario", "fig34", "--engine", "library", "--stop-time", "0.02",
+            "--out", tmp_path, "--no-plot"]
+    code, err = run_cli(argv + ["--max-steps", "19"], capsys)
+    assert code == 2 and "is 20 communication steps, more than the limit max_steps = 19" in err
+    assert not (tmp_path / "fig34.csv").exists()
+    code, _ = run_cli(argv + ["--max-steps", "20"], capsys)
+    assert code == 0 and len((tmp_path / "fig34.csv").read_text().splitlines()) == 22
+
+
+def test_step_count_is_computed_without_overflow():
+    assert step_count(10.0, 1e-3) == 10_000
+    with pytest.raises(ValueError, match="more than 1e308 communication steps"):
+        step_count(1e308, 1e-3)
+    with pytest.raises(ValueError, match="more than the limit max_steps = 1000000"):
+        step_count(1.0, 5e-324)  # the smallest double: 1 / 5e-324 = inf
+    with pytest.raises(ValueError, match="stop_time must be finite"):
+        step_count(float("nan"), 1e-3)
+    with pytest.raises(ValueError, match="max_steps = 10"):
+        step_count(1.0, 0.01, max_steps=10)
+
+
+def test_the_master_and_the_library_bound_their_steps(fmu_dir, scenario_design):
+    from tpsmc.closed_loop import closed_loop
+    from tpsmc.simulate import simulate
+    sc = load_scenario("fig34")
+    with closed_loop((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"), sc,
+                     max_steps=5) as cl:
+        with pytest.raises(ConfigurationError, match=r"is 10 communication steps, more than "
+                                                     r"the limit max_steps = 5.*"
+                                                     r"CoSimulation\(..., max_steps=N\)"):
+            cl.run(stop_time=0.01)
+        with pytest.raises(ConfigurationError, match="more than 1e308 communication steps"):
+            cl.run(stop_time=1e308)
+        assert len(cl.run(stop_time=0.005).table) == 6
+    ctrl = sc.controller(scenario_design("fig34"))
+    with pytest.raises(ValueError, match=r"simulate\(..., max_steps=N\)"):
+        simulate(sc.plant, sc.plant_params, ctrl, stop_time=1e308)
 
 
 # ---------------------------------------------------------------------------

@@ -145,7 +145,9 @@ def _add_run_options(p, *, single: bool):
                         "building them into <out>/fmus/<scenario>")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG figures")
     from .build import add_fmu_kind_options
+    from .scenario import add_limit_options
     add_fmu_kind_options(p)
+    add_limit_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -191,15 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
 # running
 
 
-def _scenario(name_or_path, overrides, stop_time, step):
-    from .scenario import load_scenario
-    sc = load_scenario(name_or_path)
-    ov = dict(overrides)
-    if stop_time is not None:
-        ov["stop_time"] = stop_time
-    if step is not None:
-        ov["step"] = step
-    return sc.with_overrides(ov) if ov else sc
+def _scenario(name_or_path, overrides, args):
+    """The scenario with the command's --stop-time, --step and limits (applied when it is
+    loaded, so that the file is judged with them) and the --set overrides."""
+    from .scenario import load_scenario, settings_of
+    sc = load_scenario(name_or_path, settings=settings_of(args))
+    return sc.with_overrides(dict(overrides)) if overrides else sc
 
 
 def _fmus_for(scenario, args, out: Path, log):
@@ -335,10 +334,9 @@ def _simulate_one(scenario, engine, out, args, fmu_values, log, err):
 
 def cmd_simulate(args, log=print, err=None) -> int:
     err = sys.stderr if err is None else err
-    from .scenario import load_scenario
-    base = load_scenario(args.scenario)
+    base = _scenario(args.scenario, {}, args)
     overrides, fmu_values = _split_sets(base, args.set)
-    sc = _scenario(args.scenario, overrides, args.stop_time, args.step)
+    sc = base.with_overrides(overrides) if overrides else base
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log(f"scenario {sc.name}: {sc.title}")
@@ -360,7 +358,7 @@ def cmd_figures(args, log=print, err=None) -> int:
     log(f"tpsmc figures: {len(names)} scenarios through engine {args.engine} into {out.resolve()}")
     rows, failed = [], []
     for name in names:
-        sc = _scenario(name, {}, args.stop_time, args.step)
+        sc = _scenario(name, {}, args)
         log(f"scenario {sc.name}: {sc.title}")
         row, code = _simulate_one(sc, args.engine, out, args, {}, log, err)
         if row is None:

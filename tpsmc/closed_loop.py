@@ -201,6 +201,7 @@ class _ClosedLoop(CoSimulation):
         super().__init__({"plant": plant, "controller": ctrl}, wiring.connections,
                          step=kwargs.pop("step", scenario.step),
                          stop_time=kwargs.pop("stop_time", scenario.stop_time),
+                         max_steps=kwargs.pop("max_steps", scenario.max_steps),
                          parameters=params, record=wiring.record, meta=meta, **kwargs)
 
     def run(self, **kwargs) -> SimulationResult:

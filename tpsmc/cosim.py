@@ -84,7 +84,7 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from .errors import TPSMCError
-from .simulate import SimulationResult
+from .simulate import MAX_STEPS, SimulationResult, step_count
 
 __all__ = [
     "CoSimulation", "CoSimulationError", "ConfigurationError", "UnknownVariableError",
@@ -599,6 +599,9 @@ class CoSimulation:
         logger callback (needed for the error reports).
     meta : dict, optional
         Copied into every result's ``meta``.
+    max_steps : int
+        Most communication steps of a run (default :data:`tpsmc.simulate.MAX_STEPS`),
+        checked before anything is allocated (:func:`tpsmc.simulate.step_count`).
 
     Examples
     --------
@@ -615,7 +618,7 @@ class CoSimulation:
                  start_time: float = 0.0, algorithm: str = "gauss-seidel",
                  order: Iterable[str] | None = None, parameters: Mapping | None = None,
                  record=None, initial_inputs: str = "exchange", logging_on: bool = True,
-                 meta: dict | None = None):
+                 meta: dict | None = None, max_steps: int = MAX_STEPS):
         from .archive import extract, read_model_description
 
         if algorithm not in _ALGORITHMS:
@@ -631,6 +634,10 @@ class CoSimulation:
         self.default_step = None if step is None else self._check_step(step)
         self.default_stop_time = stop_time
         self.default_start_time = float(start_time)
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+                or max_steps < 1:
+            raise ConfigurationError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        self.max_steps = int(max_steps)
         self.meta = dict(meta or {})
         self._tmp = tempfile.mkdtemp(prefix="tpsmc_cosim_")
         self._instances: dict[str, _Instance] = {}
@@ -898,16 +905,15 @@ class CoSimulation:
         h = self.default_step if step is None else self._check_step(step)
         if h is None:
             raise ConfigurationError("step is required (no default step was given)")
-        t0 = self.default_start_time if start_time is None else float(start_time)
+        t0 = self.default_start_time if start_time is None else start_time
         stop = self.default_stop_time if stop_time is None else stop_time
         if stop is None:
             raise ConfigurationError("stop_time is required (no default stop time was given)")
-        if isinstance(stop, bool) or not math.isfinite(stop) or stop <= t0:
-            raise ConfigurationError(f"stop_time must be finite and > start_time = {t0!r}, got {stop!r}")
-        n_steps = round((stop - t0) / h)
-        if n_steps < 1 or abs(n_steps * h - (stop - t0)) > 1e-9 * max(1.0, abs(stop)):
-            raise ConfigurationError(
-                f"stop_time - start_time = {stop - t0!r} s is not a whole number of steps step = {h!r} s")
+        n_steps = step_count(stop, h, start_time=t0, max_steps=self.max_steps,
+                             error=ConfigurationError,
+                             how_to_raise="CoSimulation(..., max_steps=N) (closed_loop passes "
+                                          "the scenario's max_steps)")
+        t0 = float(t0)
         values = dict(self.parameters)
         values.update(start_values or {})
         resolved = self.system.resolve_values(values)

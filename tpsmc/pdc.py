@@ -1220,7 +1220,8 @@ class HullSelection:
 
 def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None, dep=None,
               gamma=None, phi=None, damping=None, pairs="overlap", solver=None,
-              tol: float = 1e-3, max_vertices: int = BEST_MAX_VERTICES) -> HullSelection:
+              tol: float = 1e-3, max_vertices: int = BEST_MAX_VERTICES,
+              max_grid_points: int | None = None) -> HullSelection:
     """The TP model whose hull allows the largest feasible decay rate.
 
     Every candidate hull type, and every count of weighting functions that
@@ -1250,6 +1251,9 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
         Theorem 3's input constraint; ``damping``: the pole region).
     max_vertices : int
         Candidates with more vertices are skipped (recorded as such).
+    max_grid_points : int, optional
+        Most grid points sampled (default :data:`tpsmc.tp.MAX_GRID_POINTS`); more is
+        a DomainError before anything is sampled.
 
     Returns
     -------
@@ -1265,9 +1269,11 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
     candidate is feasible at ``alpha = 0`` the first one is returned (its figure
     says so; :func:`design_pdc` will then explain the failure).
     """
-    from .tp import hosvd_lpv, sample_lpv, tp_transform
+    from .tp import MAX_GRID_POINTS, hosvd_lpv, sample_lpv, tp_transform
     from .tp_model import HULLS, _check_hull, _per_param_ints
 
+    if max_grid_points is None:
+        max_grid_points = MAX_GRID_POINTS
     if hulls is None:
         hulls = ("cno",) + tuple(h for h in HULLS if h != "cno")
     else:
@@ -1277,7 +1283,8 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
     if isinstance(max_vertices, bool) or not isinstance(max_vertices, numbers.Integral) \
             or max_vertices < 1:
         raise DomainError(f"max_vertices must be an integer >= 1; got {max_vertices!r}")
-    ranks = hosvd_lpv(sample_lpv(lpv, domain, grid, dep), dep=dep, sv_tol=sv_tol).ranks
+    ranks = hosvd_lpv(sample_lpv(lpv, domain, grid, dep, max_grid_points=max_grid_points),
+                      dep=dep, sv_tol=sv_tol).ranks
     if keep is None:
         counts = [None]
     else:
@@ -1293,7 +1300,8 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
             models.append(None)
             figures.append(None)
             try:
-                m = tp_transform(lpv, domain, grid, hull=hull, sv_tol=sv_tol, keep=cnt, dep=dep)
+                m = tp_transform(lpv, domain, grid, hull=hull, sv_tol=sv_tol, keep=cnt, dep=dep,
+                                 max_grid_points=max_grid_points)
             except DomainError as exc:            # e.g. box on too many functions
                 rec["skipped"] = str(exc)
                 continue

@@ -65,12 +65,13 @@ from plant_models.base import PlantModel
 from .control import AdaptiveSMC, SMCParams
 from .errors import TPSMCError
 from .reference import HarmonicReference
-from .simulate import SimulationResult, simulate
+from .simulate import MAX_STEPS, SimulationResult, simulate, step_count
 from .tp_model import HULLS
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
     "scenario_path", "main", "PAPER_SCENARIOS", "TP_HULLS",
+    "add_limit_options", "settings_of",
 ]
 
 #: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.tp.tp_transform`, or
@@ -79,9 +80,9 @@ __all__ = [
 #: constraints (:func:`tpsmc.pdc.best_hull`), chosen in :meth:`Scenario.design`.
 TP_HULLS = HULLS + ("best",)
 
-_TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step")
+_TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step", "max_steps")
 _SECTIONS = ("plant", "controller", "tp", "pdc", "reference")
-_TP_KEYS = ("grid", "hull", "sv_tol", "keep")
+_TP_KEYS = ("grid", "hull", "sv_tol", "keep", "max_grid_points")
 _PDC_KEYS = ("alpha", "gamma", "phi", "damping", "solver")
 _REF_KEYS = ("type", "sin", "cos", "omega", "offset")
 _INDEXED = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]$")
@@ -117,13 +118,19 @@ def scenario_path(name: str):
     return _bundled_dir() / f"{name}.toml"
 
 
-def load_scenario(name_or_path) -> "Scenario":
+def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
     """Load a bundled scenario by name (``"fig12"``, ...) or a TOML file by path.
 
     Parameters
     ----------
     name_or_path : str or os.PathLike
         A bundled name (see :func:`scenario_names`) or the path of a TOML file.
+    settings : dict, optional
+        ``{"stop_time": T, "step": H, "max_steps": N, "max_grid_points": M}`` (None
+        entries ignored): the horizon, the step and the limits on work, over the
+        file's (``max_steps``, ``[tp] max_grid_points``), applied before the
+        scenario is checked, so that a file is judged with them (the command line's
+        ``--stop-time``, ``--step``, ``--max-steps``, ``--max-grid-points``).
 
     Returns
     -------
@@ -136,14 +143,14 @@ def load_scenario(name_or_path) -> "Scenario":
     """
     if isinstance(name_or_path, str) and name_or_path in scenario_names():
         text = scenario_path(name_or_path).read_text(encoding="utf-8")
-        return Scenario.from_toml(text, default_name=name_or_path)
+        return Scenario.from_toml(text, default_name=name_or_path, settings=settings)
     path = Path(name_or_path)
     if not path.is_file():
         raise ScenarioError(
             f"scenario {str(name_or_path)!r} is neither a bundled name {scenario_names()} "
             f"nor an existing TOML file")
     return Scenario.from_toml(path.read_text(encoding="utf-8"), default_name=path.stem,
-                              source=str(path))
+                              source=str(path), settings=settings)
 
 
 # ---------------------------------------------------------------------------
@@ -250,6 +257,8 @@ def _positive(where: str, v, *, allow_zero=False) -> float:
 
 
 def _check_tp(where: str, tp: dict, n_params: int) -> dict:
+    from .errors import DomainError
+    from .tp import MAX_GRID_POINTS, check_grid_points
     _check_keys(where, tp, _TP_KEYS, required=("grid",))
     grid = tp["grid"]
     grid = [grid] * n_params if _is_int(grid) else grid
@@ -259,6 +268,15 @@ def _check_tp(where: str, tp: dict, n_params: int) -> dict:
             f"{where} grid must be an integer >= 2 or a list of {n_params} such integers "
             f"(one per scheduling parameter), got {tp['grid']!r}")
     out = {"grid": [int(g) for g in grid], "hull": tp.get("hull", "cno")}
+    limit = tp.get("max_grid_points", MAX_GRID_POINTS)
+    if not _is_int(limit) or limit < 1:
+        raise ScenarioError(f"{where} max_grid_points must be an integer >= 1, got {limit!r}")
+    try:  # before anything is sampled (the C B(p) check below samples the grid)
+        check_grid_points(out["grid"], n_params, int(limit))
+    except DomainError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    if "max_grid_points" in tp:
+        out["max_grid_points"] = int(limit)
     if not isinstance(out["hull"], str) or out["hull"] not in TP_HULLS:
         raise ScenarioError(f"{where} hull = {out['hull']!r} is unknown; allowed: "
                             f"{', '.join(TP_HULLS)}")
@@ -324,6 +342,27 @@ def _check_reference(where: str, ref, n: int):
         return HarmonicReference(**kw)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{where}: {exc}") from exc
+
+
+_SETTINGS = ("stop_time", "step", "max_steps", "max_grid_points")
+
+
+def _with_settings(data, settings):
+    """``data`` with the settings of :func:`load_scenario` applied (None entries kept)."""
+    if not settings:
+        return data
+    unknown = sorted(set(settings) - set(_SETTINGS))
+    if unknown:
+        raise ScenarioError(f"settings: unknown key(s) {unknown}; allowed: {list(_SETTINGS)}")
+    if not isinstance(data, dict):
+        return data
+    data = dict(data)
+    for key in ("stop_time", "step", "max_steps"):
+        if settings.get(key) is not None:
+            data[key] = settings[key]
+    if settings.get("max_grid_points") is not None and isinstance(data.get("tp"), dict):
+        data["tp"] = {**data["tp"], "max_grid_points": settings["max_grid_points"]}
+    return data
 
 
 # ---------------------------------------------------------------------------
@@ -507,11 +546,17 @@ class Scenario:
                                           plant.n_states)
         self.stop_time = _positive(f"{where} stop_time", data.get("stop_time", 10.0))
         self.step = _positive(f"{where} step", data.get("step", 1e-3))
-        n_steps = round(self.stop_time / self.step)
-        if abs(n_steps * self.step - self.stop_time) > 1e-9 * max(1.0, self.stop_time):
-            raise ScenarioError(
-                f"{where}: stop_time = {self.stop_time!r} s is not a whole number of steps "
-                f"step = {self.step!r} s")
+        max_steps = data.get("max_steps", MAX_STEPS)
+        if not _is_int(max_steps) or max_steps < 1:
+            raise ScenarioError(f"{where} max_steps must be an integer >= 1, got {max_steps!r}")
+        self.max_steps = int(max_steps)
+        try:
+            self.n_steps = step_count(
+                self.stop_time, self.step, max_steps=self.max_steps,
+                how_to_raise=f"max_steps = N in the scenario file, or the option --max-steps N "
+                             f"of tpsmc simulate, figures and build")
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
         self._design: Design | None = None
         self._design_key: str | None = None
 
@@ -523,13 +568,13 @@ class Scenario:
 
     @classmethod
     def from_toml(cls, text: str, *, default_name: str = "scenario",
-                  source: str | None = None) -> "Scenario":
-        """Scenario from TOML text."""
+                  source: str | None = None, settings: dict | None = None) -> "Scenario":
+        """Scenario from TOML text (``settings``: see :func:`load_scenario`)."""
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"scenario {source or default_name!r}: invalid TOML: {exc}") from exc
-        return cls(data, default_name=default_name, source=source)
+            raise ScenarioError(f"scenario {source or default_name!r}: invalid TOML: {exc}") from None
+        return cls(_with_settings(data, settings), default_name=default_name, source=source)
 
     def to_dict(self, *, embed_plant: bool = False) -> dict:
         """Plain data (lists, floats, strings); ``from_dict(to_dict())`` equals ``self``.
@@ -549,6 +594,8 @@ class Scenario:
              "step": self.step,
              "plant": params, "controller": _plain(self.smc.to_dict()),
              "tp": _plain(dict(self.tp)), "pdc": dict(self.pdc)}
+        if self.max_steps != MAX_STEPS:
+            d["max_steps"] = self.max_steps
         if ref is not None:
             d["reference"] = ref
         return d
@@ -588,6 +635,7 @@ class Scenario:
                 cur = d[sec].get(key) if sec in d else None
                 if isinstance(cur, list):
                     names += [f"{sec}.{key}[{i + 1}]" for i in range(len(cur))]
+        names.append("max_steps")
         return names
 
     def with_overrides(self, overrides: dict) -> "Scenario":
@@ -650,7 +698,8 @@ class Scenario:
     def design_key(self) -> str:
         """Canonical text of the design inputs (the plant's content digest, ``[tp]``,
         ``[pdc]``)."""
-        return json.dumps({"plant": self.plant.digest, "tp": self.tp, "pdc": self.pdc},
+        tp = {k: v for k, v in self.tp.items() if k != "max_grid_points"}  # a limit only
+        return json.dumps({"plant": self.plant.digest, "tp": tp, "pdc": self.pdc},
                           sort_keys=True)
 
     def design(self) -> Design:
@@ -672,8 +721,9 @@ class Scenario:
         if self._design is not None and self._design_key == key:
             return self._design
         from .pdc import best_hull, design_pdc  # cvxpy: imported on use
-        from .tp import tp_transform
-        tp_kw = {k: v for k, v in self.tp.items() if k != "grid"}
+        from .tp import MAX_GRID_POINTS, tp_transform
+        tp_kw = {k: v for k, v in self.tp.items() if k not in ("grid", "max_grid_points")}
+        tp_kw["max_grid_points"] = self.tp.get("max_grid_points", MAX_GRID_POINTS)
         if "keep" in tp_kw:
             tp_kw["keep"] = tuple(tp_kw["keep"])
         grid = tuple(self.tp["grid"])
@@ -725,9 +775,41 @@ class Scenario:
         """Closed-loop run with :func:`tpsmc.simulate.simulate` (defaults: ``step``, ``stop_time``)."""
         res = simulate(self.plant, self.plant_params, self.controller(design),
                        stop_time=self.stop_time if stop_time is None else stop_time,
-                       h=self.step if h is None else h, reference=self.reference)
+                       h=self.step if h is None else h, reference=self.reference,
+                       max_steps=self.max_steps)
         res.meta["scenario"] = self.name
         return res
+
+
+def add_limit_options(ap) -> None:
+    """``--max-steps N`` and ``--max-grid-points N`` of an argparse parser (dest
+    ``max_steps``, ``max_grid_points``; default: the scenario's, else
+    :data:`tpsmc.simulate.MAX_STEPS` and :data:`tpsmc.tp.MAX_GRID_POINTS`)."""
+    from .simulate import MAX_STEPS as steps
+    from .tp import MAX_GRID_POINTS as points
+
+    def count(text):
+        import argparse
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+        return v
+
+    ap.add_argument("--max-steps", type=count, metavar="N",
+                    help=f"most communication steps of a run (default: the scenario's "
+                         f"max_steps, else {steps}); a bound on the work, checked first")
+    ap.add_argument("--max-grid-points", type=count, metavar="N",
+                    help=f"most grid points of the TP transformation (default: the scenario's "
+                         f"[tp] max_grid_points, else {points}); checked before sampling")
+
+
+def settings_of(args) -> dict:
+    """The ``settings`` of :func:`load_scenario` from parsed options (``--stop-time``,
+    ``--step`` where the command has them, and those of :func:`add_limit_options`)."""
+    return {k: getattr(args, k, None) for k in _SETTINGS}
 
 
 def main(argv=None) -> int:

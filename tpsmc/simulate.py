@@ -23,7 +23,71 @@ from .control import AdaptiveSMC, ControllerState
 from .errors import TPSMCError
 from .integrate import n_substeps, step_plant
 
-__all__ = ["SimulationResult", "simulate", "result_columns", "read_csv"]
+__all__ = ["SimulationResult", "simulate", "result_columns", "read_csv", "step_count",
+           "MAX_STEPS"]
+
+#: Most communication steps of one run: a bound on the work and on the result table
+#: (``steps + 1`` rows), checked before anything is allocated.  At the limit a
+#: closed-loop table of the paper's plant takes about 0.1 GB and a run through the
+#: PythonFMU units about 5 minutes here.  Raise it with ``max_steps`` (of
+#: :func:`simulate` and :class:`tpsmc.cosim.CoSimulation`), ``max_steps`` in a scenario
+#: or ``--max-steps`` on the command line.
+MAX_STEPS = 1_000_000
+
+
+def step_count(stop_time, step, *, start_time=0.0, max_steps: int = MAX_STEPS,
+               names=("stop_time", "step", "start_time"), error=ValueError,
+               how_to_raise: str = "") -> int:
+    """The number ``N`` of communication steps ``h`` from ``start_time`` to ``stop_time``.
+
+    The one check of a horizon and a step (library, master, SSP, scenarios): all
+    finite, ``h > 0``, ``stop_time > start_time``, ``N`` whole (to 1e-9 relative)
+    and at most ``max_steps``.  ``N`` is computed without overflow: a ratio that
+    exceeds the limit (or is infinite, ``1e308 / 1e-3``) is refused before it is
+    rounded.
+
+    Parameters
+    ----------
+    names : (str, str, str)
+        How the messages call the horizon, the step and the start time.
+    error : exception class
+        Raised on a problem (the caller's error type).
+    how_to_raise : str
+        Appended to the limit's message: how the caller's user raises it.
+    """
+    stop_name, step_name, start_name = names
+
+    def real(v):
+        return not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) \
+            and math.isfinite(v)
+
+    if not real(start_time):
+        raise error(f"{start_name} must be a finite number, got {start_time!r}")
+    if not (real(step) and step > 0.0):
+        raise error(f"{step_name} must be finite and > 0 s, got {step!r}")
+    h, t0 = float(step), float(start_time)
+    if not (real(stop_time) and stop_time > t0):
+        raise error(f"{stop_name} must be finite and > {start_name} = {t0!r}, got {stop_time!r}")
+    stop = float(stop_time)
+    span = stop - t0
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+            or max_steps < 1:
+        raise error(f"max_steps must be an integer >= 1, got {max_steps!r}")
+    ratio = span / h
+    if not ratio <= max_steps + 0.5:  # also an infinite ratio (1e308 / 1e-3)
+        count = "more than 1e308" if not math.isfinite(ratio) else f"{ratio:.6g}"
+        raise error(
+            f"{stop_name} = {stop_time!r} s with {step_name} = {step!r} s is {count} "
+            f"communication steps, more than the limit max_steps = {max_steps} "
+            f"(tpsmc.simulate.MAX_STEPS = {MAX_STEPS} by default: a run's work and its table "
+            f"grow with the steps); use a larger step or a shorter horizon, or raise the "
+            f"limit" + (f": {how_to_raise}" if how_to_raise else ""))
+    n = round(ratio)
+    if n < 1 or abs(n * h - span) > 1e-9 * max(1.0, abs(stop)):
+        head = f"{stop_name} = {stop!r} s" if t0 == 0.0 else \
+            f"{stop_name} - {start_name} = {span!r} s"
+        raise error(f"{head} is not a whole number of steps {step_name} = {step!r} s")
+    return n
 
 
 def result_columns(n: int) -> list[str]:
@@ -106,7 +170,8 @@ def read_csv(path) -> np.ndarray:
 
 def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float = 10.0,
              h: float = 1e-3, reference=None, t0: float = 0.0,
-             controller_state: ControllerState | None = None) -> SimulationResult:
+             controller_state: ControllerState | None = None,
+             max_steps: int = MAX_STEPS) -> SimulationResult:
     """Simulate the sampled-data closed loop of ``plant`` and ``controller``.
 
     Parameters
@@ -124,6 +189,9 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
         ``xd(t)``; None means ``xd = 0``.
     controller_state : ControllerState, optional
         Initial controller memory (default ``controller.initial_state(t0)``).
+    max_steps : int
+        Most steps allowed (default :data:`MAX_STEPS`), checked before anything is
+        allocated (:func:`step_count`).
 
     Returns
     -------
@@ -131,14 +199,9 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
         With ``success=False`` and every row before the failure when the plant
         diverges or the controller fails (e.g. ``p`` leaves the TP domain).
     """
-    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
-        raise ValueError(f"h must be finite and > 0 s, got {h!r}")
-    if not (math.isfinite(stop_time) and stop_time > t0):
-        raise ValueError(f"stop_time must be finite and > t0 = {t0!r}, got {stop_time!r}")
-    n_steps = round((stop_time - t0) / h)
-    if abs(n_steps * h - (stop_time - t0)) > 1e-9 * max(1.0, abs(stop_time)):
-        raise ValueError(
-            f"stop_time - t0 = {stop_time - t0!r} s is not a whole number of steps h = {h!r} s")
+    n_steps = step_count(stop_time, h, start_time=t0, max_steps=max_steps,
+                         names=("stop_time", "h", "t0"),
+                         how_to_raise="simulate(..., max_steps=N)")
     n = plant.n_states
     if controller.n_states != n:
         raise ValueError(f"controller has {controller.n_states} states, plant {plant.name!r} has {n}")

@@ -57,7 +57,7 @@ import numpy as np
 from .closed_loop import (check_closed_loop_fmus, closed_loop_layout, closed_loop_start_values,
                           closed_loop_wiring)
 from .cosim import ConfigurationError, SystemVariables, parse_connections
-from .simulate import SimulationResult
+from .simulate import MAX_STEPS, SimulationResult, step_count
 
 __all__ = ["export_ssp", "export_closed_loop_ssp", "simulate_ssp", "simulate_closed_loop_ssp",
            "read_parameters", "PARAMETER_FILE", "NS"]
@@ -323,7 +323,8 @@ def read_parameters(path) -> dict:
 
 
 def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0,
-                 parameters: Mapping | None = None) -> SimulationResult:
+                 parameters: Mapping | None = None,
+                 max_steps: int = MAX_STEPS) -> SimulationResult:
     """Run an SSP with ``fmpy.ssp.simulation.simulate_ssp`` (fixed-step Jacobi).
 
     Parameters
@@ -336,6 +337,8 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
         Values over the archive's parameter file (``"component.variable"``); every
         value is checked with :meth:`tpsmc.cosim.SystemVariables.coerce` against the
         components' variables.
+    max_steps : int
+        Most steps (default :data:`tpsmc.simulate.MAX_STEPS`).
 
     Returns
     -------
@@ -348,14 +351,9 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
     from fmpy.ssp.simulation import simulate_ssp as _fmpy_simulate_ssp
     from fmpy.ssp.ssd import Parameter, ParameterSet
 
+    n_steps = step_count(stop_time, step, start_time=start_time, max_steps=max_steps,
+                         error=ConfigurationError, how_to_raise="simulate_ssp(..., max_steps=N)")
     h = float(step)
-    if not (math.isfinite(h) and h > 0.0):
-        raise ConfigurationError(f"step must be a finite number > 0 s, got {step!r}")
-    n_steps = round((stop_time - start_time) / h)
-    if n_steps < 1 or abs(n_steps * h - (stop_time - start_time)) > 1e-9 * max(1.0, abs(stop_time)):
-        raise ConfigurationError(
-            f"stop_time - start_time = {stop_time - start_time!r} s is not a whole number of "
-            f"steps step = {h!r} s")
     from .archive import ssp_model_descriptions
 
     mds = ssp_model_descriptions(path)
@@ -399,7 +397,8 @@ def simulate_closed_loop_ssp(path, scenario, *, step: float | None = None,
     """
     h = scenario.step if step is None else step
     stop = scenario.stop_time if stop_time is None else stop_time
-    res = simulate_ssp(path, step=h, stop_time=stop, parameters=parameters)
+    res = simulate_ssp(path, step=h, stop_time=stop, parameters=parameters,
+                       max_steps=scenario.max_steps)
     res.table = closed_loop_layout(res.table, scenario)
     res.meta["scenario"] = scenario.name
     return res

@@ -122,6 +122,8 @@ __all__ = [
     "hosvd_lpv",
     "hull_transform",
     "make_grid",
+    "MAX_GRID_POINTS",
+    "check_grid_points",
     "sample_lpv",
     "tp_error",
     "tp_transform",
@@ -138,6 +140,38 @@ _PINV_RCOND = 1e-10
 _RANK_TOL = 1e-8
 # largest box hull: 2**_BOX_MAX_DIM weighting functions for one parameter
 _BOX_MAX_DIM = 10
+
+#: Most grid points (the product of the grid sizes) the TP transformation samples: a
+#: bound on its work and memory, checked before anything is sampled.  Measured on this
+#: project's 2-core machine with the paper's plant (27): 1e5 points take 0.7 s and about
+#: 0.3 GB, 1e6 points 6 s and 3 GB.  Raise it with ``max_grid_points`` (of
+#: :func:`sample_lpv`, :func:`tp_transform`, :func:`tpsmc.pdc.best_hull`), ``[tp]
+#: max_grid_points`` in a scenario or ``--max-grid-points`` on the command line.
+MAX_GRID_POINTS = 100_000
+
+
+def check_grid_points(grid, N: int, max_grid_points: int = MAX_GRID_POINTS) -> int:
+    """The number of grid points of ``grid`` (N parameters), checked against the limit.
+
+    Raises
+    ------
+    DomainError
+        A bad ``grid`` or ``max_grid_points``, or more points than ``max_grid_points``;
+        the message names the limit and how to raise it.
+    """
+    g = _check_grid(grid, N)
+    if not _is_int(max_grid_points) or max_grid_points < 1:
+        raise DomainError(f"max_grid_points must be an integer >= 1, got {max_grid_points!r}")
+    total = math.prod(g)  # Python ints: no overflow
+    if total > max_grid_points:
+        raise DomainError(
+            f"grid {list(g)} has {total} points, more than the limit max_grid_points = "
+            f"{max_grid_points} (tpsmc.tp.MAX_GRID_POINTS = {MAX_GRID_POINTS} by default: the "
+            f"work and memory of the TP transformation grow with the points, about 3 kB "
+            f"each); use a coarser grid, or raise the limit: max_grid_points = {total} "
+            f"(tp_transform, best_hull), `[tp] max_grid_points = {total}` in the scenario, "
+            f"or --max-grid-points {total} on the command line")
+    return total
 
 
 def _check_sv_tol(sv_tol) -> float:
@@ -254,7 +288,8 @@ def _check_dep_consistent(samples: np.ndarray, dep: np.ndarray) -> None:
                     f"parameter {k} (by up to {dev:.3g} over the grid)")
 
 
-def sample_lpv(lpv: Callable, domain, grid, dep=None) -> np.ndarray:
+def sample_lpv(lpv: Callable, domain, grid, dep=None, *,
+               max_grid_points: int = MAX_GRID_POINTS) -> np.ndarray:
     """Sample an LPV system matrix on a rectangular grid.
 
     Parameters
@@ -290,8 +325,10 @@ def sample_lpv(lpv: Callable, domain, grid, dep=None) -> np.ndarray:
         A sample is not finite (the message names the entry and the point), or an
         entry contradicts ``dep``.
     DomainError
-        Bad ``domain`` or ``grid``.
+        Bad ``domain`` or ``grid``, or more grid points than ``max_grid_points``
+        (default :data:`MAX_GRID_POINTS`), checked before anything is sampled.
     """
+    check_grid_points(grid, len(_check_domain(domain)), max_grid_points)
     points = make_grid(domain, grid)
     g = tuple(len(x) for x in points)
     P = _grid_matrix(points)
@@ -1066,7 +1103,7 @@ def tp_error(lpv: Callable, model: TPModel, n_points: int = 1000, seed: int = 0,
 
 
 def tp_transform(lpv: Callable, domain, grid, *, hull: str = "cno", sv_tol: float = 1e-10,
-                 keep=None, dep=None) -> TPModel:
+                 keep=None, dep=None, max_grid_points: int = MAX_GRID_POINTS) -> TPModel:
     """TP model transformation of an LPV model S(p) = [A(p) B(p)].
 
     Parameters
@@ -1086,6 +1123,9 @@ def tp_transform(lpv: Callable, domain, grid, *, hull: str = "cno", sv_tol: floa
     dep : array_like of bool (n, n+m, N), optional
         Dependency mask, checked against the samples and used for smaller
         unfoldings (same result).
+    max_grid_points : int
+        Most grid points allowed (default :data:`MAX_GRID_POINTS`); more is a
+        DomainError before anything is sampled.
 
     Returns
     -------
@@ -1107,6 +1147,7 @@ def tp_transform(lpv: Callable, domain, grid, *, hull: str = "cno", sv_tol: floa
     """
     dom = _check_domain(domain)
     g = _check_grid(grid, len(dom))
+    check_grid_points(g, len(dom), max_grid_points)
     h = _check_hull(hull)
     _check_sv_tol(sv_tol)
     if keep is not None:
@@ -1114,7 +1155,7 @@ def tp_transform(lpv: Callable, domain, grid, *, hull: str = "cno", sv_tol: floa
         for k, (kk, gk) in enumerate(zip(keeps, g)):
             if kk > gk:
                 raise DomainError(f"keep[{k}] = {kk} is out of range; allowed 1..{gk} (grid[{k}])")
-    samples = sample_lpv(lpv, dom, g, dep)
+    samples = sample_lpv(lpv, dom, g, dep, max_grid_points=max_grid_points)
     hs = hosvd_lpv(samples, dep=dep, sv_tol=sv_tol, keep=keep)
     hulls = [_hull(U, h, raw[:U.shape[1]]) for U, raw in zip(hs.U, hs.raw_singular_values)]
     Ws = [w for w, _, _ in hulls]

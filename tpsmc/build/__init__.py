@@ -125,7 +125,7 @@ def add_fmi_options(ap: argparse.ArgumentParser) -> None:
 def main(argv=None, prog: str = "tpsmc build") -> int:
     """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
     from ..errors import TPSMCError
-    from ..scenario import scenario_names
+    from ..scenario import add_limit_options, load_scenario, scenario_names, settings_of
 
     ap = argparse.ArgumentParser(
         prog=prog,
@@ -143,14 +143,16 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
                     help=f"output folder (default {DEFAULT_OUT}/<scenario name>)")
     add_fmu_kind_options(ap)
     add_fmi_options(ap)
+    add_limit_options(ap)
     args = ap.parse_args(argv)
     which = args.config if args.config is not None else (args.scenario or DEFAULT_SCENARIO)
     try:
         import warnings
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # printed below, from res.notes
-            res = build_fmus(which, args.out, kind=args.fmu_kind, fmi_version=args.fmi_version,
-                             platforms=args.platforms)
+            scenario = load_scenario(which, settings=settings_of(args))
+            res = build_fmus(scenario, args.out, kind=args.fmu_kind,
+                             fmi_version=args.fmi_version, platforms=args.platforms)
     except (TPSMCError, ValueError, OSError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
