@@ -357,3 +357,41 @@ def test_check_entry_name(name, ok):
     else:
         with pytest.raises(archive.ArchiveError, match="is not allowed"):
             archive.check_entry_name(name, "FMU 'x'")
+
+
+def test_a_scenario_or_plant_file_that_is_not_text_is_a_clear_error(tmp_path, capsys):
+    (tmp_path / "bin.toml").write_bytes(bytes(range(256)))
+    code, err = run_cli(["info", tmp_path / "bin.toml"], capsys)
+    assert code == 2 and "scenario file" in err and "is not UTF-8 text" in err
+    path = fig34_toml(tmp_path, plant_model='"bin.toml"')
+    code, err = run_cli(["info", path, "--no-design"], capsys)
+    assert code == 2 and "plant file bin.toml: not UTF-8 text" in err
+
+
+# ---------------------------------------------------------------------------
+# 8. a scenario name is a file name under --out: nothing escapes
+
+
+def test_a_scenario_name_cannot_leave_the_output_folder(tmp_path, capsys):
+    path = fig34_toml(tmp_path, name='"../escaped_scen"')
+    out = tmp_path / "out"
+    before = listing(tmp_path)
+    code, err = run_cli(["simulate", "--scenario", path, "--engine", "library", "--out", out,
+                         "--stop-time", "0.01"], capsys)
+    assert code == 2
+    assert "name = '../escaped_scen' is not allowed: the name is used as a file name" in err
+    assert listing(tmp_path) == before
+    code, err = run_cli(["build", "--config", path], capsys)
+    assert code == 2 and "is not allowed" in err
+    assert listing(tmp_path) == before
+
+
+def test_a_scenario_file_name_becomes_a_safe_name(tmp_path, capsys):
+    text = re.sub(r'(?m)^name = .*\n', "", load_scenario("fig34").to_toml())
+    path = tmp_path / "my scen;$(x).toml"
+    path.write_text(text)
+    assert load_scenario(path).name == "my_scen___x_"
+    out = tmp_path / "out"
+    code, _ = run_cli(["simulate", "--scenario", path, "--engine", "library", "--out", out,
+                       "--stop-time", "0.01", "--no-plot"], capsys)
+    assert code == 0 and sorted(p.name for p in out.iterdir()) == ["my_scen___x_.csv"]

@@ -70,7 +70,7 @@ from .tp_model import HULLS
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
-    "scenario_path", "main", "PAPER_SCENARIOS", "TP_HULLS",
+    "scenario_path", "main", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name",
     "add_limit_options", "settings_of",
 ]
 
@@ -83,6 +83,10 @@ TP_HULLS = HULLS + ("best",)
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step", "max_steps")
 _SECTIONS = ("plant", "controller", "tp", "pdc", "reference")
 _TP_KEYS = ("grid", "hull", "sv_tol", "keep", "max_grid_points")
+#: What a scenario name may be: it names files (``<out>/<name>.csv``, the build folder
+#: ``build/fmus/<name>``), so a single plain file name: letters, digits, ``_``, ``-``,
+#: ``+`` and ``.``, not starting with ``.`` or ``-``, at most 100 characters.
+SCENARIO_NAME = re.compile(r"^[A-Za-z0-9_+][A-Za-z0-9_.+-]{0,99}$")
 _PDC_KEYS = ("alpha", "gamma", "phi", "damping", "solver")
 _REF_KEYS = ("type", "sin", "cos", "omega", "offset")
 _INDEXED = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]$")
@@ -149,8 +153,23 @@ def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
         raise ScenarioError(
             f"scenario {str(name_or_path)!r} is neither a bundled name {scenario_names()} "
             f"nor an existing TOML file")
-    return Scenario.from_toml(path.read_text(encoding="utf-8"), default_name=path.stem,
-                              source=str(path), settings=settings)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError(f"scenario file {str(path)!r} is not UTF-8 text (a scenario is a "
+                            f"TOML file)") from None
+    except OSError as exc:
+        raise ScenarioError(f"scenario file {str(path)!r} cannot be read: "
+                            f"{exc.strerror or exc}") from None
+    return Scenario.from_toml(text, default_name=path.stem, source=str(path),
+                              settings=settings)
+
+
+def safe_name(text: str) -> str:
+    """``text`` made a scenario name (:data:`SCENARIO_NAME`): every other character
+    becomes ``_`` (the default name of a scenario file is its stem, made safe)."""
+    out = re.sub(r"[^A-Za-z0-9_.+-]", "_", str(text))[:100]
+    return out if SCENARIO_NAME.match(out) else ("_" + out)[:100]
 
 
 # ---------------------------------------------------------------------------
@@ -521,10 +540,16 @@ class Scenario:
             raise ScenarioError(f"{where} must be a dict, got {type(data).__name__}")
         _check_keys(where, data, _TOP_KEYS + _SECTIONS,
                     required=("plant_model", "controller", "tp", "pdc"))
-        name = data.get("name", default_name)
         for key in ("name", "title", "description"):
             if key in data and not isinstance(data[key], str):
                 raise ScenarioError(f"{where} {key} must be a string, got {data[key]!r}")
+        name = data["name"] if "name" in data else safe_name(default_name)
+        if not SCENARIO_NAME.match(name):
+            raise ScenarioError(
+                f"{where} name = {name!r} is not allowed: the name is used as a file name "
+                f"(<out>/<name>.csv, build/fmus/<name>/), so it must be one plain file name "
+                f"of letters, digits, '_', '-', '+' and '.', not starting with '.' or '-', "
+                f"at most 100 characters")
         self.plant_ref = data["plant_model"]
         if plant is None:
             plant = _resolve_plant(where, self.plant_ref, source)
