@@ -40,6 +40,7 @@ from dataclasses import dataclass
 __all__ = [
     "ExpressionError", "FUNCTIONS", "Num", "Name", "Neg", "Bin", "Call", "parse", "names",
     "substitute", "to_python", "to_c", "evaluate", "PYTHON_HELPERS", "C_HELPERS", "c_helpers",
+    "MAX_LENGTH", "MAX_DEPTH", "SYMPY_MAX_EXPONENT",
 ]
 
 #: The functions a plant file may call: name -> number of arguments.
@@ -48,6 +49,15 @@ FUNCTIONS = {
     "tanh": 1, "atan": 1, "atan2": 2, "sinh": 1, "cosh": 1, "min": 2, "max": 2, "sinc": 1,
 }
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+#: Longest expression text (characters): a bound on the work of parsing one.
+MAX_LENGTH = 10_000
+#: Deepest nesting of operations and calls in one expression.  The printers write every
+#: operation in parentheses, and Python's parser refuses more than 200 nested
+#: parentheses in the generated module (clang's default bracket depth is 256).
+MAX_DEPTH = 50
+#: Largest literal exponent the optional SymPy proof expands (``x**1000000`` or
+#: ``9**9**9`` would not finish); beyond it the numeric check alone decides.
+SYMPY_MAX_EXPONENT = 64
 _ALLOWED = "numbers, the declared names, + - * / ** ( ) and the functions " + \
     ", ".join(FUNCTIONS)
 
@@ -119,8 +129,14 @@ def parse(text, where: str, allowed_names) -> object:
                               f"{type(text).__name__} {text!r}")
     if not text.strip():
         raise ExpressionError(f"{where}: the expression is empty")
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"{where}: the expression has {len(text)} characters, more than "
+                              f"the {MAX_LENGTH} allowed (plant_models.expressions.MAX_LENGTH)")
     try:
         tree = ast.parse(text.strip(), mode="eval")
+    except (RecursionError, MemoryError):
+        raise ExpressionError(f"{where}: the expression nests operations too deeply to be "
+                              f"parsed; at most {MAX_DEPTH} levels are allowed") from None
     except SyntaxError as exc:
         col = (exc.offset or 1) - 1
         token = text.strip()[max(0, col):max(0, col) + 10] or text.strip()
@@ -129,9 +145,16 @@ def parse(text, where: str, allowed_names) -> object:
     src = text.strip()
     allowed = set(allowed_names)
 
-    def walk(node):
+    def walk(node, depth=0):
         if isinstance(node, ast.Expression):
             return walk(node.body)
+        if depth > MAX_DEPTH:
+            raise ExpressionError(
+                f"{where}: the expression nests operations more than {MAX_DEPTH} levels deep "
+                f"(plant_models.expressions.MAX_DEPTH: the generated Python and C write every "
+                f"operation in parentheses); split it, e.g. with a parameter or a sum of "
+                f"shorter terms in another state")
+        depth += 1
         if isinstance(node, ast.Constant):
             v = node.value
             if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -152,9 +175,9 @@ def parse(text, where: str, allowed_names) -> object:
             return Name(node.id)
         if isinstance(node, ast.UnaryOp):
             if isinstance(node.op, ast.USub):
-                return Neg(walk(node.operand))
+                return Neg(walk(node.operand, depth))
             if isinstance(node.op, ast.UAdd):
-                return walk(node.operand)
+                return walk(node.operand, depth)
             raise ExpressionError(f"{where}: the operator in {_segment(src, node)!r} is not "
                                   f"allowed; allowed: {_ALLOWED}")
         if isinstance(node, ast.BinOp):
@@ -165,7 +188,7 @@ def parse(text, where: str, allowed_names) -> object:
                        ast.RShift: ">>"}.get(type(node.op), type(node.op).__name__)
                 raise ExpressionError(f"{where}: operator {sym!r} in {_segment(src, node)!r} "
                                       f"is not allowed; allowed: {_ALLOWED}")
-            return Bin(op, walk(node.left), walk(node.right))
+            return Bin(op, walk(node.left, depth), walk(node.right, depth))
         if isinstance(node, ast.Call):
             fn = node.func.id if isinstance(node.func, ast.Name) else None
             if fn not in FUNCTIONS:
@@ -179,7 +202,7 @@ def parse(text, where: str, allowed_names) -> object:
                 raise ExpressionError(
                     f"{where}: {fn}() takes {FUNCTIONS[fn]} argument(s), got {len(node.args)} "
                     f"in {_segment(src, node)!r}")
-            return Call(fn, tuple(walk(a) for a in node.args))
+            return Call(fn, tuple(walk(a, depth) for a in node.args))
         raise ExpressionError(f"{where}: {_segment(src, node)!r} is not allowed; "
                               f"allowed: {_ALLOWED}")
 
@@ -390,7 +413,11 @@ def to_sympy(tree, symbols: dict):
             return -cv(t.operand)
         if isinstance(t, Bin):
             a, b = cv(t.left), cv(t.right)
-            return {"+": a + b, "-": a - b, "*": a * b, "/": a / b, "**": a ** b}[t.op]
+            if t.op == "**":
+                if b.is_Number and abs(b) > SYMPY_MAX_EXPONENT:
+                    raise ExpressionError(f"exponent {b} is too large to expand")
+                return a ** b
+            return {"+": a + b, "-": a - b, "*": a * b, "/": a / b}[t.op]
         return funcs[t.fn](*(cv(a) for a in t.args))
 
     return cv(tree)

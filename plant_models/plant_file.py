@@ -495,7 +495,8 @@ def _check_lpv(pf: PlantFile) -> str:
         terms = S[:, i, :n] * X
         g = terms.sum(axis=1) + S[:, i, n] * u
         scale = np.abs(terms).sum(axis=1) + np.abs(S[:, i, n] * u) + np.abs(f)
-        bad = ~(np.abs(f - g) <= CHECK_RTOL * scale + 1e-12)
+        # an infinite value on one side only (9**9**9 = inf) is a mismatch, not "inf <= inf"
+        bad = ~(np.isfinite(f) & np.isfinite(g) & (np.abs(f - g) <= CHECK_RTOL * scale + 1e-12))
         if bad.any():
             q = int(np.argmax(bad))
             fmt = lambda a: "[" + ", ".join(f"{v:.6g}" for v in np.atleast_1d(a)) + "]"  # noqa: E731

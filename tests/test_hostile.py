@@ -368,6 +368,19 @@ def test_a_scenario_or_plant_file_that_is_not_text_is_a_clear_error(tmp_path, ca
     assert code == 2 and "plant file bin.toml: not UTF-8 text" in err
 
 
+@pytest.mark.parametrize("expr, match", [
+    ("9**9**9**9", r"\[equations\] gives inf"),               # would not finish in SymPy
+    ("x2" + "+0*x1" * 60, r"more than 50 levels deep"),       # Python refuses > 200 parens
+    ("x2" + "+0*x1" * 3000, r"more than the 10000 allowed"),  # ast: RecursionError
+])
+def test_plant_file_expressions_are_bounded(tmp_path, capsys, expr, match):
+    text = (Path(__file__).parents[1] / "plant_models" / "plants" / "duffing.toml").read_text()
+    text = text.replace('x1 = "x2"', f'x1 = "{expr}"')
+    (tmp_path / "p.toml").write_text(text)
+    code, err = run_cli(["info", "--plant", tmp_path / "p.toml"], capsys)
+    assert code == 2 and re.search(match, err), err
+
+
 # ---------------------------------------------------------------------------
 # 8. a scenario name is a file name under --out: nothing escapes
 
