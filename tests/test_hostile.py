@@ -408,3 +408,44 @@ def test_a_scenario_file_name_becomes_a_safe_name(tmp_path, capsys):
     code, _ = run_cli(["simulate", "--scenario", path, "--engine", "library", "--out", out,
                        "--stop-time", "0.01", "--no-plot"], capsys)
     assert code == 0 and sorted(p.name for p in out.iterdir()) == ["my_scen___x_.csv"]
+
+
+# ---------------------------------------------------------------------------
+# the command line into a closed pipe
+
+
+def test_output_into_a_closed_pipe_ends_quietly(tmp_path):
+    """``tpsmc info fig12 | head -0`` and a simulation whose reader is gone: no error
+    message, exit 0, and the simulation still writes its result.  The pipe's read end is
+    closed before the process starts, so its first write fails (no race)."""
+    import os
+    for argv, result in ((["info", "fig12"], None),
+                         (["simulate", "--scenario", "fig12", "--engine", "library",
+                           "--stop-time", "0.5", "--out", str(tmp_path), "--no-plot"],
+                          tmp_path / "fig12.csv")):
+        r, w = os.pipe()
+        os.close(r)
+        try:
+            proc = subprocess.run([sys.executable, "-m", "tpsmc", *argv], stdout=w,
+                                  stderr=subprocess.PIPE)
+        finally:
+            os.close(w)
+        assert proc.returncode == 0 and proc.stderr.decode() == ""
+        if result is not None:
+            assert len(result.read_text().splitlines()) == 502
+
+
+def test_an_unexpected_error_is_one_line_not_a_traceback(monkeypatch, capsys):
+    import tpsmc.cli as cli
+
+    def boom(args, log=print):
+        raise RuntimeError("something nobody expected")
+
+    monkeypatch.setattr(cli, "cmd_info", boom)
+    code, err = run_cli(["info", "fig12"], capsys)
+    assert code == 1
+    assert err == ("tpsmc: internal error: RuntimeError: something nobody expected (this is a "
+                   "bug in tpsmc; TPSMC_TRACEBACK=1 shows the traceback)\n")
+    monkeypatch.setenv("TPSMC_TRACEBACK", "1")
+    with pytest.raises(RuntimeError, match="something nobody expected"):
+        main(["info", "fig12"])

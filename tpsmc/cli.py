@@ -526,8 +526,80 @@ def _info_plant(target: str, log=print) -> int:
 # ---------------------------------------------------------------------------
 
 
+class _QuietStdout:
+    """``sys.stdout`` that goes quiet when its reader goes away (``tpsmc ... | head``).
+
+    A closed pipe is no error of the command: the first ``BrokenPipeError``
+    points the stream's file descriptor at ``os.devnull`` (so that nothing fails
+    when Python flushes it at exit) and every later write is dropped; the command
+    runs to its end and writes its files as usual.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.broken = False
+
+    def _silence(self):
+        self.broken = True
+        try:
+            import os
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self._stream.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError):  # no real file descriptor
+            pass
+
+    def write(self, text):
+        if not self.broken:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._silence()
+        return len(text)
+
+    def flush(self):
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._silence()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv=None) -> int:
-    """Entry point of the ``tpsmc`` console script; returns the exit status."""
+    """Entry point of the ``tpsmc`` console script; returns the exit status.
+
+    No traceback reaches the user: bad input exits 2 with a message, a run that
+    failed part-way 1; an unexpected exception is reported in one line (exit 1;
+    ``TPSMC_TRACEBACK=1`` prints the traceback).  Output into a closed pipe is
+    dropped quietly (:class:`_QuietStdout`).
+    """
+    stdout = sys.stdout
+    if not isinstance(stdout, _QuietStdout):
+        sys.stdout = _QuietStdout(stdout)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print(f"{_PROG}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the last line of defence, see the docstring
+        import os
+        if os.environ.get("TPSMC_TRACEBACK"):
+            raise
+        print(f"{_PROG}: internal error: {type(exc).__name__}: {exc} (this is a bug in "
+              f"tpsmc; TPSMC_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 1
+    finally:
+        try:
+            sys.stdout.flush()
+        except Exception:  # noqa: BLE001
+            pass
+        sys.stdout = stdout
+
+
+def _main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "build":
         from .build import main as build_main
