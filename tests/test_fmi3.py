@@ -337,21 +337,106 @@ def test_platform_and_version_options_are_validated(capsys, tmp_path):
     assert exc.value.code == 2
 
 
-def test_master_ssp_and_container_refuse_fmi3_units_plainly(native3_fmus, scenario_design,
-                                                            tmp_path):
-    from tpsmc.closed_loop import closed_loop
+def test_ssp_and_container_refuse_fmi3_units_plainly(native3_fmus, scenario_design,
+                                                     tmp_path):
+    """FMPy's SSP simulator is FMI 2.0 only; FMPy's container maps a container variable to a
+    whole component variable, so the container's element-wise interface (plant.x[1],
+    controller.K[1,2]) cannot be built over FMI 3.0 arrays (docs/cosimulation.md)."""
     from tpsmc.container import build_container
     from tpsmc.ssp import export_ssp
     res = native3_fmus("fig34")
     sc = load_scenario("fig34")
-    with pytest.raises(ConfigurationError, match="FMI 3.0 is not supported by this master"):
-        closed_loop(res, sc)
     with pytest.raises(ConfigurationError, match="container export does not support FMI 3.0"):
         build_container(res, sc, tmp_path / "c.fmu", design=scenario_design("fig34"))
     with pytest.raises(ConfigurationError, match="SSP export does not support FMI 3.0"):
         export_ssp(tmp_path / "loop.ssp", {"controller": res.controller_fmu,
                                            "plant": res.plant_fmu},
                    connections=fv.closed_loop_wiring(3).connections)
+
+
+# ---------------------------------------------------------------------------
+# the master over FMI 3.0 units (its per-version adapter): the FMI 2.0 closed loop
+
+
+def _table(res):
+    return np.column_stack([res.table[c] for c in res.table.dtype.names])
+
+
+@pytest.mark.parametrize("name", TRAJECTORY_SCENARIOS)
+def test_the_master_runs_the_fmi3_closed_loop_as_the_fmi2_one(native3_fmus, native_fmus,
+                                                              scenario_design, name):
+    """closed_loop over the FMI 3.0 units equals closed_loop over the FMI 2.0 units bit for
+    bit, with array elements set as start values (controller.K[1,2], plant.x0[2]: FMI 3.0
+    writes the whole array, the other elements at their start values), and again after
+    fmi3Reset."""
+    from tpsmc.closed_loop import closed_loop
+    sc = load_scenario(name).with_overrides({"stop_time": 2.0})
+    extra = {"controller.K[1,2]": 0.9, "plant.x0[2]": 0.05}
+    runs = {}
+    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
+        with closed_loop(fmus(name), sc, design=scenario_design(name),
+                         parameters=extra) as cl:
+            first, second = cl.run(), cl.run()
+        assert first.success and np.array_equal(_table(first), _table(second))
+        runs[kind] = first
+    assert runs["fmi3"].table.dtype == runs["fmi2"].table.dtype
+    assert np.array_equal(_table(runs["fmi3"]), _table(runs["fmi2"]))
+    assert np.ptp(runs["fmi3"]["x1"]) > 0 and len(runs["fmi3"].table) == 2001
+    # the start values arrived: a different K[1,2] gives a different trajectory
+    with closed_loop(native3_fmus(name), sc, design=scenario_design(name)) as cl:
+        assert not np.array_equal(_table(cl.run()), _table(runs["fmi3"]))
+
+
+def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fmus,
+                                                                      native_fmus):
+    """Only x[1] and x[2] of the controller are connected; x[3] is a start value of the
+    run (0.2).  FMI 3.0 writes x whole each step: x[3] must stay 0.2 as in FMI 2.0."""
+    from tpsmc.cosim import CoSimulation
+    conns = [("plant.x[1]", "controller.x[1]"), ("plant.x[2]", "controller.x[2]"),
+             ("controller.u", "plant.u")]
+    out = {}
+    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
+        res = fmus("fig34")
+        with CoSimulation({"plant": res.plant_fmu, "controller": res.controller_fmu}, conns,
+                          step=1e-3, stop_time=0.5,
+                          record={"x3": "plant.x[3]", "u": "controller.u",
+                                  "sigma": "controller.sigma"}) as cs:
+            out[kind] = cs.run(start_values={"controller.x[3]": 0.2})
+    assert np.array_equal(_table(out["fmi3"]), _table(out["fmi2"]))
+    full = {}
+    res = native3_fmus("fig34")
+    with CoSimulation({"plant": res.plant_fmu, "controller": res.controller_fmu},
+                      conns + [("plant.x[3]", "controller.x[3]")], step=1e-3, stop_time=0.5,
+                      record={"u": "controller.u"}) as cs:
+        full = cs.run()
+    assert not np.array_equal(full["u"], out["fmi3"]["u"])  # x[3] = 0.2 mattered
+
+
+def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3_fmus, scenario_design):
+    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim import FMUCallError
+    sc = load_scenario("fig34").with_overrides({"stop_time": 1.0, "plant.x0[3]": -30.0})
+    with closed_loop(native3_fmus("fig34"), sc, design=scenario_design("fig34")) as cl:
+        with pytest.raises(FMUCallError) as info:
+            cl.run()
+        err = info.value
+        assert (err.instance, err.call, err.status) == ("controller", "fmi3DoStep", 3)
+        assert err.time == pytest.approx(0.885)
+        assert any("is outside the domain [-3.0, 3.0]" in m for m in err.messages)
+        assert len(err.result.table) == 886
+        assert cl.run(start_values={"plant.x0[3]": -0.35}).success  # instantiated anew
+
+
+def test_simulate_fmus_runs_fmi3_units(native3_fmus, native_fmus, tmp_path, capsys):
+    from tpsmc.cli import main
+    from tpsmc.simulate import read_csv
+    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
+        assert main(["simulate", "--scenario", "fig12", "--fmus", str(fmus("fig12").out_dir),
+                     "--stop-time", "0.5", "--out", str(tmp_path / kind), "--no-plot",
+                     "--set", "controller.ref_sin[1]=0.5"]) == 0
+    capsys.readouterr()
+    a, b = (read_csv(tmp_path / k / "fig12.csv") for k in ("fmi2", "fmi3"))
+    assert len(a) == 501 and all(np.array_equal(a[c], b[c]) for c in a.dtype.names)
 
 
 # ---------------------------------------------------------------------------

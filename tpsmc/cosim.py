@@ -1,10 +1,21 @@
-"""A fixed-step co-simulation master over FMPy's ``FMU2Slave``.
+"""A fixed-step co-simulation master over FMPy's ``FMU2Slave`` and ``FMU3Slave``.
 
-:class:`CoSimulation` connects any set of FMI 2.0 co-simulation FMUs, runs
-them with a fixed communication step and records chosen variables into a
-result table.  It is generic: nothing in it knows the controller and plant of
-this project; :func:`tpsmc.closed_loop.closed_loop` is the thin layer that wires
-those two.
+:class:`CoSimulation` connects any set of FMI 2.0 and FMI 3.0 co-simulation
+FMUs, runs them with a fixed communication step and records chosen variables
+into a result table.  It is generic: nothing in it knows the controller and
+plant of this project; :func:`tpsmc.closed_loop.closed_loop` is the thin layer
+that wires those two.
+
+FMI versions
+------------
+One master; what differs per version is a small adapter (:class:`_Fmi2`,
+:class:`_Fmi3`: instantiation and logger, the experiment setup, the raw get,
+set and doStep functions).  An FMI 3.0 array variable is seen element by
+element under its FMI 2.0 structured names (``x[1]``, ``K[1,2]``, 1-based,
+row-major), so connections, start values and records are named as for the FMI
+2.0 units; the master reads and writes each array whole (FMI 3.0 has no element
+access), and the elements of a partly connected input array keep their start
+values.  FMI 3.0 units must not need Event Mode or intermediate updates.
 
 Stepping (communication points ``t_k = t0 + k h``, ``k = 0..N``)
 -----------------------------------------------------------------
@@ -76,7 +87,8 @@ import tempfile
 import time as _time
 import weakref
 from collections import deque
-from ctypes import byref, c_double, c_int, c_uint
+from ctypes import (byref, c_bool, c_double, c_float, c_int, c_int8, c_int16, c_int32, c_int64,
+                    c_uint, c_uint8, c_uint16, c_uint32, c_uint64)
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -94,7 +106,7 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-#: Names of the FMI 2.0 status codes.
+#: Names of the FMI status codes (FMI 2.0; FMI 3.0 has the first five).
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -247,31 +259,278 @@ def _register(inst) -> int:
     return env_id
 
 
+class _Element:
+    """One scalar of an FMI 3.0 variable, as the master sees it: a scalar variable, or
+    an element of an array variable named in FMI structured notation (``K[1,2]``, 1-based,
+    row-major), so that the names are those of the FMI 2.0 units.
+
+    It has the attributes of FMPy's ``ModelVariable`` that the master and
+    :class:`SystemVariables` read (``name``, ``type``, ``causality``, ...) and
+    ``offset``: its position in the array (0 for a scalar).  ``type`` is the FMI 3.0
+    type (``Float64``, ``Int32``, ...; an Enumeration is read as its Int64).
+    """
+
+    __slots__ = ("name", "type", "causality", "variability", "initial", "valueReference",
+                 "min", "max", "unit", "description", "declaredType", "start", "offset",
+                 "size", "variable")
+
+    def __init__(self, name, v, offset, size, start):
+        self.name = name
+        self.type = "Int64" if v.type == "Enumeration" else v.type
+        self.causality = v.causality
+        self.variability = v.variability
+        self.initial = v.initial
+        self.valueReference = v.valueReference
+        self.min, self.max = v.min, v.max
+        self.unit = getattr(v, "unit", None)
+        self.description = v.description
+        self.declaredType = v.declaredType
+        self.start = start
+        self.offset = offset
+        self.size = size
+        self.variable = v
+
+    def __repr__(self):
+        return f"<FMI 3.0 {self.type} {self.name} (value reference {self.valueReference})>"
+
+
+def _fmi3_elements(md, where: str) -> dict:
+    """``{name: _Element}`` of every scalar of an FMI 3.0 model description."""
+    by_vr = {v.valueReference: v for v in md.modelVariables}
+    out = {}
+    for v in md.modelVariables:
+        shape = []
+        for d in v.dimensions or ():
+            size = d.start
+            if size is None and d.valueReference is not None:  # a structural parameter
+                sp = by_vr.get(d.valueReference)
+                size = None if sp is None else sp.start
+            try:
+                size = int(size)
+            except (TypeError, ValueError):
+                raise ConfigurationError(
+                    f"{where}: the size of array {v.name!r} is not a fixed number ({size!r}); "
+                    f"arrays sized in Configuration Mode are not supported") from None
+            shape.append(size)
+        starts = v.start.split() if isinstance(v.start, str) else \
+            ([] if v.start is None else [str(s) for s in np.ravel(v.start)])
+        if not shape:
+            out[v.name] = _Element(v.name, v, 0, 1, starts[0] if starts else None)
+            continue
+        size = math.prod(shape)
+        if starts and len(starts) != size:
+            raise ConfigurationError(f"{where}: array {v.name!r} of {size} elements has "
+                                     f"{len(starts)} start values")
+        for k, index in enumerate(itertools.product(*(range(1, s + 1) for s in shape))):
+            name = f"{v.name}[{','.join(map(str, index))}]"
+            out[name] = _Element(name, v, k, size, starts[k] if starts else None)
+    return out
+
+
+_FMI3_CTYPES = {"Float64": c_double, "Float32": c_float, "Int8": c_int8, "UInt8": c_uint8,
+                "Int16": c_int16, "UInt16": c_uint16, "Int32": c_int32, "UInt32": c_uint32,
+                "Int64": c_int64, "UInt64": c_uint64, "Boolean": c_bool}
+
+
+class _Fmi2:
+    """FMI 2.0 through FMPy's ``FMU2Slave``: the per-version part of the master."""
+
+    version = "2.0"
+    ctypes = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
+
+    @staticmethod
+    def variables(md, where):
+        return {v.name: v for v in md.modelVariables}
+
+    @staticmethod
+    def io_type(v) -> str:
+        """The FMI type whose get/set functions carry ``v`` (the buffer's type)."""
+        return _KIND[v.type]
+
+    @staticmethod
+    def instantiate(inst):
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
+                               fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions)
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = _dispatcher()
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        inst.env_id = _register(inst)
+        cb.componentEnvironment = inst.env_id
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(cb))
+        except Exception:  # pragma: no cover - the proxy only formats variadic messages
+            pass
+        inst._callbacks = cb
+        fmu = inst.load(FMU2Slave)
+        inst.guard("fmi2Instantiate", fmu, lambda: fmu.instantiate(callbacks=cb,
+                                                                    loggingOn=inst.logging_on))
+        return fmu, ()
+
+    @staticmethod
+    def functions(dll, io_type):
+        return (getattr(dll, f"fmi2Get{io_type}"), getattr(dll, f"fmi2Set{io_type}"),
+                f"fmi2Get{io_type}", f"fmi2Set{io_type}")
+
+    @staticmethod
+    def do_step(dll):
+        return dll.fmi2DoStep, "fmi2DoStep"
+
+    @staticmethod
+    def setup(inst, t0, stop):
+        inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment, None, t0, stop)
+
+    @staticmethod
+    def enter_initialization(inst, t0, stop):
+        inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
+
+    @staticmethod
+    def exit_initialization(inst, t0):
+        inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
+
+    @staticmethod
+    def set_values(inst, pairs, t0):
+        """Start values ``[(variable, value)]`` before initialization."""
+        from fmpy.fmi1 import FMICallException
+        for v, value in pairs:
+            kind = "String" if v.type == "String" else _KIND[v.type]
+            fn = {"Real": inst.fmu.setReal, "Integer": inst.fmu.setInteger,
+                  "Boolean": inst.fmu.setBoolean, "String": inst.fmu.setString}[kind]
+            try:
+                fn([v.valueReference], [value])
+            except FMICallException as exc:
+                raise inst.fail(f"fmi2Set{kind}", exc.status, t0,
+                                f"start value {v.name} = {value!r}") from None
+
+
+class _Fmi3:
+    """FMI 3.0 through FMPy's ``FMU3Slave``: the per-version part of the master.
+
+    Arrays are exposed element by element (:class:`_Element`); an array is read
+    and written as a whole (FMI 3.0 has no element access), the elements of a
+    partly connected input array that no connection feeds keep their start values
+    (or the run's start values).  ``fmi3EnterInitializationMode`` takes the start
+    and stop time (FMI 2.0's ``fmi2SetupExperiment``); the log callback gets plain
+    messages, so each instance has its own.
+    """
+
+    version = "3.0"
+    ctypes = _FMI3_CTYPES
+
+    @staticmethod
+    def variables(md, where):
+        return _fmi3_elements(md, where)
+
+    @staticmethod
+    def io_type(v) -> str:
+        return v.type
+
+    @staticmethod
+    def instantiate(inst):
+        from fmpy.fmi3 import FMU3Slave
+
+        def log_message(env, status, category, message):
+            try:
+                inst.log(status, category.decode("utf-8", "replace") if category else "",
+                         message.decode("utf-8", "replace") if message else "")
+            except Exception:  # noqa: BLE001 - never let an exception cross the C boundary
+                pass
+
+        fmu = inst.load(FMU3Slave)
+        inst.guard("fmi3InstantiateCoSimulation", fmu,
+                   lambda: fmu.instantiate(loggingOn=inst.logging_on, logMessage=log_message))
+        flags = (c_bool(), c_bool(), c_bool(), c_double())  # event, terminate, early, last time
+        inst.step_flags = flags
+        return fmu, (True,) + tuple(byref(f) for f in flags)
+
+    @staticmethod
+    def functions(dll, io_type):
+        return (getattr(dll, f"fmi3Get{io_type}"), getattr(dll, f"fmi3Set{io_type}"),
+                f"fmi3Get{io_type}", f"fmi3Set{io_type}")
+
+    @staticmethod
+    def do_step(dll):
+        return dll.fmi3DoStep, "fmi3DoStep"
+
+    @staticmethod
+    def setup(inst, t0, stop):
+        pass  # FMI 3.0 takes the experiment in fmi3EnterInitializationMode
+
+    @staticmethod
+    def enter_initialization(inst, t0, stop):
+        inst.call("fmi3EnterInitializationMode", t0, inst.fmu.enterInitializationMode,
+                  None, t0, stop)
+
+    @staticmethod
+    def exit_initialization(inst, t0):
+        inst.call("fmi3ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
+
+    @staticmethod
+    def set_values(inst, pairs, t0):
+        """Start values ``[(element, value)]``: each array written once, whole, its other
+        elements at their start values."""
+        from fmpy.fmi1 import FMICallException
+        arrays: dict[int, tuple] = {}
+        for e, value in pairs:
+            if e.valueReference not in arrays:
+                arrays[e.valueReference] = (e, inst.start_array(e.valueReference))
+            arrays[e.valueReference][1][e.offset] = value
+        for vr, (e, values) in arrays.items():
+            fn = getattr(inst.fmu, f"set{e.type}")
+            try:
+                fn([vr], values)
+            except FMICallException as exc:
+                raise inst.fail(f"fmi3Set{e.type}", exc.status, t0,
+                                f"start value of {e.variable.name} = {values!r}") from None
+
+
+_APIS = {"2.0": _Fmi2, "3.0": _Fmi3}
+
+
 class _Instance:
-    """One FMU instance: model description, FMU2Slave, logger, buffers."""
+    """One FMU instance: model description, FMPy slave (through the per-version
+    :class:`_Fmi2` / :class:`_Fmi3`), logger, buffers."""
 
     def __init__(self, name: str, path: Path, md, unzip_dir: str, logging_on: bool):
         self.name = name
         self.path = path
         self.md = md
+        self.api = _APIS["3.0" if md.fmiVersion.startswith("3.") else "2.0"]
         self.unzip_dir = unzip_dir
         self.logging_on = logging_on
-        self.variables = {v.name: v for v in md.modelVariables}
+        self.variables = self.api.variables(md, f"FMU of instance {name!r} ({path})")
         # PythonFMU units release their slave on fmi2Fatal (see free())
         self.pythonfmu = (Path(unzip_dir) / "resources" / "slavemodule.txt").is_file()
-        self.inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+        self.inputs = [n for n, v in self.variables.items() if v.causality == "input"]
         self.messages: deque[str] = deque(maxlen=_MAX_MESSAGES)
         self.fmu = None
         self.component = None
+        self.step_args = ()
         self.state = "none"      # none, instantiated, initialized, terminated, error, fatal
         self._deps = {}
         input_names = set(self.inputs)
+        elements: dict[str, list[str]] = {}
+        for n, v in self.variables.items():
+            elements.setdefault(getattr(v, "variable", v).name, []).append(n)
         for unknown in md.outputs:
             deps = unknown.dependencies
-            if deps is None:
-                self._deps[unknown.variable.name] = set(input_names)
-            else:
-                self._deps[unknown.variable.name] = {d.name for d in deps if d.name in input_names}
+            dep_names = set(input_names) if deps is None else \
+                {e for d in deps for e in elements.get(d.name, ()) if e in input_names}
+            for e in elements.get(unknown.variable.name, ()):
+                self._deps[e] = dep_names
+
+    def start_array(self, vr: int) -> list:
+        """The start values of the (FMI 3.0) variable ``vr``, element by element, as the
+        Python values of its type."""
+        from .fmu_variables import check_value
+        out = []
+        for e in self.variables.values():
+            if e.valueReference == vr:
+                out.append(None if e.start is None else check_value(e.name, e.type, e.start))
+        return out
 
     # -- model structure -------------------------------------------------------
     def depends_on_inputs(self, var_name: str) -> bool:
@@ -283,6 +542,9 @@ class _Instance:
             return bool(self.inputs) if v.causality == "local" else True
         return False
 
+    def io_type(self, v) -> str:
+        return self.api.io_type(v)
+
     # -- FMI -------------------------------------------------------------------
     def log(self, status: int, category: str, message: str) -> None:
         text = f"[{_status_text(status)}] {category + ': ' if category else ''}{message}"
@@ -290,50 +552,38 @@ class _Instance:
         if status >= 1:
             _log.debug("FMU %s: %s", self.name, text)
 
-    def instantiate(self) -> None:
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
-                               fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions)
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = _dispatcher()
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.env_id = _register(self)
-        cb.componentEnvironment = self.env_id
+    def load(self, slave_class):
+        """FMPy's slave object (loads the shared library)."""
         try:
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(byref(cb))
-        except Exception:  # pragma: no cover - the proxy only formats variadic messages
-            pass
-        self._callbacks = cb
-        try:
-            fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                            modelIdentifier=self.md.coSimulation.modelIdentifier,
-                            instanceName=self.name)
+            return slave_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=self.name)
         except Exception as exc:
             raise FMUCallError(self.name, math.nan, "load shared library", -1, self.messages,
                                str(exc)) from exc
+
+    def guard(self, call: str, fmu, fn) -> None:
+        """Instantiate through ``fn``; on failure unload the library and raise."""
         try:
-            fmu.instantiate(callbacks=cb, loggingOn=self.logging_on)
+            fn()
         except Exception as exc:
             try:
                 fmu.freeLibrary()
             except Exception:
                 pass
-            raise FMUCallError(self.name, math.nan, "fmi2Instantiate", -1, self.messages,
-                               str(exc)) from exc
+            raise FMUCallError(self.name, math.nan, call, -1, self.messages, str(exc)) from exc
+
+    def instantiate(self) -> None:
+        fmu, self.step_args = self.api.instantiate(self)
         self.fmu = fmu
         self.component = fmu.component
-        dll = fmu.dll
-        self.f_set_real = dll.fmi2SetReal
-        self.f_get_real = dll.fmi2GetReal
-        self.f_set_int = dll.fmi2SetInteger
-        self.f_get_int = dll.fmi2GetInteger
-        self.f_set_bool = dll.fmi2SetBoolean
-        self.f_get_bool = dll.fmi2GetBoolean
-        self.f_do_step = dll.fmi2DoStep
+        self.dll = fmu.dll
+        self.f_do_step, self.do_step_name = self.api.do_step(fmu.dll)
         self.state = "instantiated"
+
+    def functions(self, io_type: str):
+        """``(get, set, get name, set name)``: the raw FMI functions of ``io_type``."""
+        return self.api.functions(self.dll, io_type)
 
     def fail(self, call: str, status: int, t: float, detail: str = "") -> FMUCallError:
         if status >= 4:
@@ -364,7 +614,8 @@ class _Instance:
             self.instantiate()
 
     def terminate(self) -> None:
-        """fmi2Terminate unless the instance is not running or failed fatally."""
+        """fmi2Terminate / fmi3Terminate unless the instance is not running or failed
+        fatally."""
         if self.state in ("initialized", "error"):
             try:
                 self.fmu.terminate()
@@ -373,7 +624,8 @@ class _Instance:
                 self.state = "fatal"
 
     def free(self) -> None:
-        """fmi2FreeInstance and unload the library (terminating first if needed).
+        """fmi2FreeInstance / fmi3FreeInstance and unload the library (terminating first if
+        needed).
 
         After fmi2Fatal a PythonFMU 0.7 unit has already released its slave and
         a later fmi2FreeInstance crashed the host intermittently, so such an
@@ -402,18 +654,49 @@ class _Instance:
 
 
 class _TypedIO:
-    """Value references and a buffer for one FMI type of one instance."""
+    """Value references and a value buffer for one FMI type of one instance.
 
-    __slots__ = ("vr", "n", "buf")
+    ``n`` value references; ``nvalues`` values (FMI 3.0 arrays: the sum of their
+    sizes; FMI 2.0: ``n``, and the raw calls take no ``nValues``).
+    """
 
-    def __init__(self, vrs: list[int], ctype):
+    __slots__ = ("vr", "n", "nvalues", "buf", "fmi3")
+
+    def __init__(self, vrs: list[int], ctype, sizes=None):
         self.n = len(vrs)
+        self.fmi3 = sizes is not None
+        self.nvalues = self.n if sizes is None else int(sum(sizes))
         self.vr = (c_uint * max(1, self.n))(*vrs)
-        self.buf = (ctype * max(1, self.n))()
+        self.buf = (ctype * max(1, self.nvalues))()
+
+    def args(self, component) -> tuple:
+        """The raw get/set call's arguments."""
+        return (component, self.vr, self.n, self.buf) + ((self.nvalues,) if self.fmi3 else ())
+
+    @classmethod
+    def of(cls, inst, io_type: str, variables) -> tuple["_TypedIO", dict]:
+        """The buffer that carries ``variables`` (of one ``io_type``) of ``inst``, and
+        ``{variable name: position in the buffer}``.  FMI 3.0: every array that holds one
+        of them, whole."""
+        ctype = inst.api.ctypes[io_type]
+        if inst.api is _Fmi2:
+            return cls([v.valueReference for v in variables], ctype), \
+                {v.name: j for j, v in enumerate(variables)}
+        base, vrs, sizes = {}, [], []
+        for v in variables:
+            if v.valueReference not in base:
+                base[v.valueReference] = sum(sizes)
+                vrs.append(v.valueReference)
+                sizes.append(v.size)
+        return cls(vrs, ctype, sizes), \
+            {v.name: base[v.valueReference] + v.offset for v in variables}
 
 
-_CTYPES = {"Real": c_double, "Integer": c_int, "Enumeration": c_int, "Boolean": c_int}
-_KIND = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
+#: FMI types -> the kind a connection matches on (both ends of a kind).
+_KIND = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
+         "Float64": "Real", "Float32": "Real", "Int8": "Integer", "UInt8": "Integer",
+         "Int16": "Integer", "UInt16": "Integer", "Int32": "Integer", "UInt32": "Integer",
+         "Int64": "Integer", "UInt64": "Integer"}
 
 
 class SystemVariables:
@@ -559,7 +842,7 @@ class SystemVariables:
 
 
 class CoSimulation:
-    """Fixed-step co-simulation of connected FMI 2.0 co-simulation FMUs.
+    """Fixed-step co-simulation of connected FMI 2.0 and FMI 3.0 co-simulation FMUs.
 
     Parameters
     ----------
@@ -656,17 +939,11 @@ class CoSimulation:
                 key = p.resolve()
                 if key not in extracted:
                     md = read_model_description(p)
-                    if md.fmiVersion.startswith("3."):
+                    if not (md.fmiVersion == "2.0" or md.fmiVersion.startswith("3.")) \
+                            or md.coSimulation is None:
                         raise ConfigurationError(
-                            f"FMU of instance {name!r} ({p}) is an FMI 3.0 FMU: FMI 3.0 is not "
-                            f"supported by this master, which drives FMI 2.0 co-simulation FMUs "
-                            f"through FMPy's FMU2Slave; build FMI 2.0 FMUs (the default) for "
-                            f"it, or run the FMI 3.0 units in an FMI 3.0 host (FMPy's "
-                            f"FMU3Slave, fmusim)")
-                    if md.fmiVersion != "2.0" or md.coSimulation is None:
-                        raise ConfigurationError(
-                            f"FMU of instance {name!r} ({p}) must be an FMI 2.0 co-simulation FMU, "
-                            f"got fmiVersion {md.fmiVersion!r}"
+                            f"FMU of instance {name!r} ({p}) must be an FMI 2.0 or 3.0 "
+                            f"co-simulation FMU, got fmiVersion {md.fmiVersion!r}"
                             + ("" if md.coSimulation is not None else " without CoSimulation"))
                     if p.is_dir():
                         unzip = str(p)
@@ -751,27 +1028,28 @@ class CoSimulation:
     # -- schedule ----------------------------------------------------------------
     def _build_schedule(self) -> None:
         pos = {n: i for i, n in enumerate(self.order)}
-        # what every instance must read: connected sources and recorded variables
-        reads: dict[str, dict[str, list]] = {n: {"Real": [], "Integer": [], "Boolean": []}
-                                            for n in self._instances}
+        # what every instance must read: connected sources and recorded variables, by the
+        # FMI type of their get function (FMI 2.0: Real, Integer, Boolean; FMI 3.0: Float64 ...)
+        reads: dict[str, dict[str, list]] = {n: {} for n in self._instances}
         for c in self.connections:
             si, sv = self.system.variable(c.source)
-            lst = reads[si][_KIND[sv.type]]
+            lst = reads[si].setdefault(self._instances[si].io_type(sv), [])
             if sv not in lst:
                 lst.append(sv)
         for _, inst, v in self._record:
-            lst = reads[inst][_KIND[v.type]]
+            lst = reads[inst].setdefault(self._instances[inst].io_type(v), [])
             if v not in lst:
                 lst.append(v)
         self._plan = {}
         self.delayed_connections: list[Connection] = []
         for name in self.order:
             inst = self._instances[name]
-            io = {k: _TypedIO([v.valueReference for v in vs], _CTYPES[k]) for k, vs in reads[name].items()}
-            index = {(k, v.name): j for k, vs in reads[name].items() for j, v in enumerate(vs)}
+            inst.read_io, inst.read_index = {}, {}
+            for io_type, vs in reads[name].items():
+                io, index = _TypedIO.of(inst, io_type, vs)
+                inst.read_io[io_type] = io
+                inst.read_index.update(index)
             inst.read_vars = reads[name]
-            inst.read_io = io
-            inst.read_index = index
             all_read = [v for vs in reads[name].values() for v in vs]
             feed = any(inst.depends_on_inputs(v.name) for v in all_read)
             backward = False
@@ -785,35 +1063,44 @@ class CoSimulation:
             else:
                 inst.read_in_exchange = bool(all_read) and feed
                 inst.read_after_step = bool(all_read) and (not feed or backward)
-        # inputs: per instance and kind, destination vrs and (source buffer, index)
+        # inputs: per instance and FMI type, the destinations and (source buffer, index);
+        # an FMI 3.0 input array is written whole: its elements without a connection are
+        # "fill" positions, set once per run (start values)
         for name in self.order:
             inst = self._instances[name]
-            by_kind: dict[str, list] = {"Real": [], "Integer": [], "Boolean": []}
+            by_type: dict[str, list] = {}
             for c in self.connections:
                 di, dv_name = _split(c.destination)
                 if di != name:
                     continue
                 si, sv_name = _split(c.source)
                 dv = inst.variables[dv_name]
-                kind = _KIND[dv.type]
                 src = self._instances[si]
-                by_kind[kind].append((dv.valueReference, src.read_io[kind].buf,
-                                      src.read_index[(kind, sv_name)]))
+                sv = src.variables[sv_name]
+                by_type.setdefault(inst.io_type(dv), []).append(
+                    (dv, src.read_io[src.io_type(sv)].buf, src.read_index[sv_name]))
                 if (self.algorithm == "jacobi" or pos[si] >= pos[name]) and \
                         src.depends_on_inputs(sv_name):
                     self.delayed_connections.append(c)
-            inst.input_io = {}
-            inst.input_map = {}
-            for kind, items in by_kind.items():
-                if items:
-                    inst.input_io[kind] = _TypedIO([vr for vr, _, _ in items], _CTYPES[kind])
-                    inst.input_map[kind] = [(j, buf, idx) for j, (_, buf, idx) in enumerate(items)]
+            inst.input_io, inst.input_map, inst.input_fill = {}, {}, {}
+            for io_type, items in by_type.items():
+                targets = [dv for dv, _, _ in items]
+                if inst.api is _Fmi3:  # every element of the arrays concerned
+                    vrs = {dv.valueReference for dv in targets}
+                    covered = [e for e in inst.variables.values() if e.valueReference in vrs]
+                else:
+                    covered = targets
+                io, index = _TypedIO.of(inst, io_type, covered)
+                inst.input_io[io_type] = io
+                inst.input_map[io_type] = [(index[dv.name], buf, idx) for dv, buf, idx in items]
+                fed = {dv.name for dv in targets}
+                inst.input_fill[io_type] = [(index[e.name], e) for e in covered
+                                            if e.name not in fed]
         # recording: column -> (buffer, index)
         self._rec_map = []
         for col, inst_name, v in self._record:
             inst = self._instances[inst_name]
-            kind = _KIND[v.type]
-            self._rec_map.append((inst.read_io[kind].buf, inst.read_index[(kind, v.name)]))
+            self._rec_map.append((inst.read_io[inst.io_type(v)].buf, inst.read_index[v.name]))
 
     def schedule(self) -> list[str]:
         """Human-readable description of one communication step."""
@@ -837,40 +1124,52 @@ class CoSimulation:
 
     # -- hot path ----------------------------------------------------------------
     # Every FMI call of the stepping loop is one precomputed tuple
-    # (pairs, inst, fn, component, vr array, n, value buffer, call name): pairs is
-    # None for a read (fmi2Get*) and the (j, source buffer, index) list that fills
-    # the buffer for a write (fmi2Set*).  The raw ctypes functions of FMPy are
-    # called directly; no Python object is allocated per step but the floats.
+    # (pairs, inst, fn, args, value buffer, call name): pairs is None for a read
+    # (fmi2Get* / fmi3Get*) and the (j, source buffer, index) list that fills the
+    # buffer for a write (fmi2Set* / fmi3Set*); args are the raw call's arguments.
+    # The raw ctypes functions of FMPy are called directly; no Python object is
+    # allocated per step but the floats.
     @staticmethod
     def _set_ops(inst: _Instance) -> list:
-        fns = {"Real": inst.f_set_real, "Integer": inst.f_set_int, "Boolean": inst.f_set_bool}
-        return [(inst.input_map[kind], inst, fns[kind], inst.component, io.vr, io.n, io.buf,
-                 f"fmi2Set{kind}") for kind, io in inst.input_io.items()]
+        return [(inst.input_map[t], inst, inst.functions(t)[1], io.args(inst.component), io.buf,
+                 inst.functions(t)[3]) for t, io in inst.input_io.items()]
 
     @staticmethod
     def _read_ops(inst: _Instance) -> list:
-        fns = {"Real": inst.f_get_real, "Integer": inst.f_get_int, "Boolean": inst.f_get_bool}
-        return [(None, inst, fns[kind], inst.component, io.vr, io.n, io.buf, f"fmi2Get{kind}")
-                for kind, io in inst.read_io.items() if io.n]
+        return [(None, inst, inst.functions(t)[0], io.args(inst.component), io.buf,
+                 inst.functions(t)[2]) for t, io in inst.read_io.items() if io.n]
 
     @staticmethod
     def _execute(ops, t: float) -> None:
-        for pairs, inst, fn, comp, vr, n, buf, call in ops:
+        for pairs, inst, fn, args, buf, call in ops:
             if pairs is not None:
                 for j, src, idx in pairs:
                     buf[j] = src[idx]
-            s = fn(comp, vr, n, buf)
+            s = fn(*args)
             if s > 1:
                 raise inst.fail(call, s, t)
 
     @staticmethod
     def _zero(ops, t: float) -> None:
-        for pairs, inst, fn, comp, vr, n, buf, call in ops:
-            for j in range(n):
+        for pairs, inst, fn, args, buf, call in ops:
+            for j, _, _ in pairs:
                 buf[j] = 0
-            s = fn(comp, vr, n, buf)
+            s = fn(*args)
             if s > 1:
                 raise inst.fail(call, s, t)
+
+    @staticmethod
+    def _fill_inputs(inst: _Instance, values: dict) -> None:
+        """The unconnected elements of an FMI 3.0 input array: this run's start value,
+        else the model description's."""
+        from .fmu_variables import check_value
+        for io_type, fill in inst.input_fill.items():
+            buf = inst.input_io[io_type].buf
+            for j, e in fill:
+                if e.name in values:
+                    buf[j] = values[e.name]
+                elif e.start is not None:
+                    buf[j] = check_value(e.name, e.type, e.start)
 
     # -- runs --------------------------------------------------------------------
     def run(self, *, stop_time: float | None = None, step: float | None = None,
@@ -934,16 +1233,17 @@ class CoSimulation:
         started = _time.perf_counter()
         try:
             for inst in insts:
-                inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment, None, t0, float(stop))
-                for v, value in resolved.get(inst.name, []):
-                    self._set_start(inst, v, value, t0)
-                inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
+                inst.api.setup(inst, t0, float(stop))
+                inst.api.set_values(inst, resolved.get(inst.name, []), t0)
+                self._fill_inputs(inst, {v.name: value for v, value in
+                                         resolved.get(inst.name, [])})
+                inst.api.enter_initialization(inst, t0, float(stop))
                 inst.state = "initialized"
             for inst in insts:
-                inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
+                inst.api.exit_initialization(inst, t0)
             execute = self._execute
             execute([op for inst in insts for op in self._read_ops(inst)], t0)
-            steps = [(inst, inst.f_do_step, inst.component) for inst in insts]
+            steps = [(inst, inst.f_do_step, inst.component, inst.step_args) for inst in insts]
             gs = self.algorithm == "gauss-seidel"
             if gs:
                 before = [op for inst in insts for op in
@@ -970,10 +1270,13 @@ class CoSimulation:
                         self._zero(before, t)
                     else:
                         execute(before, t)
-                for inst, do_step, comp in steps:
-                    s = do_step(comp, t, h, 1)
+                for inst, do_step, comp, extra in steps:
+                    s = do_step(comp, t, h, *extra) if extra else do_step(comp, t, h, 1)
                     if s > 1:
-                        raise inst.fail("fmi2DoStep", s, t, f"step size {h!r} s")
+                        raise inst.fail(inst.do_step_name, s, t, f"step size {h!r} s")
+                    if extra and inst.step_flags[1].value:
+                        raise inst.fail(inst.do_step_name, s, t, "the FMU asked to terminate "
+                                        "the simulation (terminateSimulation)")
                 execute(after, t + h)
         except FMUCallError as exc:
             error = exc
@@ -996,17 +1299,6 @@ class CoSimulation:
         if on_error == "raise":
             raise error
         return res
-
-    def _set_start(self, inst: _Instance, v, value, t0: float) -> None:
-        from fmpy.fmi1 import FMICallException
-        vr = [v.valueReference]
-        kind = "String" if v.type == "String" else _KIND[v.type]
-        fn = {"Real": inst.fmu.setReal, "Integer": inst.fmu.setInteger,
-              "Boolean": inst.fmu.setBoolean, "String": inst.fmu.setString}[kind]
-        try:
-            fn(vr, [value])
-        except FMICallException as exc:
-            raise inst.fail(f"fmi2Set{kind}", exc.status, t0, f"start value {v.name} = {value!r}") from None
 
     # -- lifecycle ---------------------------------------------------------------
     @property
