@@ -75,6 +75,28 @@ def test_closed_loop_native_matches_pythonfmu_and_library(native_fmus, built_fmu
         assert nat[0, COLS.index("sigma")] == 0.0
 
 
+PLANTS = Path(__file__).parent / "plants"
+
+
+@pytest.mark.parametrize("name", ["fig12", "fig34", "fig56", "tora", "duffing",
+                                  str(PLANTS / "scalar_scenario.toml"),
+                                  str(PLANTS / "chain8_scenario.toml")])
+def test_native_closed_loop_equals_the_library_bit_for_bit(tmp_path, name):
+    """Every bundled scenario (and the 1- and 8-state test plants) over its whole horizon:
+    the native FMUs in the master give the library's numbers exactly.  The library sums
+    the control law term by term in index order, as model_controller.c does (numpy's @
+    went through BLAS: up to 1.7e-13 apart on fig12 before, docs/native.md)."""
+    sc = load_scenario(name)
+    design = sc.design()
+    ref = sc.simulate(design=design)
+    with closed_loop(nb.build_native(sc, tmp_path, design=design), sc, design=design) as cl:
+        got = cl.run()
+    assert ref.success and got.success and len(got.table) == sc.n_steps + 1
+    for c in ref.table.dtype.names:
+        np.testing.assert_array_equal(got.table[c], ref.table[c], err_msg=c)
+    assert np.ptp(ref.table["u"]) > 0
+
+
 @pytest.mark.parametrize("h", [5e-4, 2.5e-3])
 def test_other_communication_steps_match_the_library(native_extracted, scenario_design, h):
     """h below and above the internal step (1 and 3 RK4 substeps: ceil(2.5))."""

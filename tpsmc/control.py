@@ -99,6 +99,43 @@ def sat(s: float) -> float:
     return s if -1.0 <= s <= 1.0 else (1.0 if s > 0.0 else -1.0)
 
 
+# The sums of the control law in one written order: from 0.0, term by term, in index
+# order, every product rounded before it is added.  numpy's ``@`` hands these small
+# products to BLAS, whose order (unrolled, several accumulators) and fused
+# multiply-adds depend on the machine; the native controller (model_controller.c,
+# compiled with -ffp-contract=off) writes these loops, so with them the library, the
+# PythonFMU units and the native units compute the same bits.  ``np.add.accumulate``
+# is sequential by definition (``out[i] = out[i-1] + a[i]``); the final ``+ 0.0`` turns
+# the one result that can differ from a sum started at 0.0, a zero of sign -, into +0.0.
+
+def _dot(a, b) -> float:
+    """``sum_j a_j b_j``, term by term from 0.0 (model_controller.c ``dot``)."""
+    s = 0.0
+    for x, y in zip(a.tolist(), b.tolist()):
+        s += x * y
+    return s
+
+
+def _abs_sum(a) -> float:
+    """``sum_j |a_j|``, term by term from 0.0."""
+    s = 0.0
+    for x in a.tolist():
+        s += abs(x)
+    return s
+
+
+def _blend(w, table) -> np.ndarray:
+    """``sum_i w_i table[i]`` (table (r, m)), vertex by vertex from 0.0
+    (model_controller.c ``blend``)."""
+    return np.add.accumulate(w[:, None] * table, axis=0)[-1] + 0.0
+
+
+def _matvec(M, v) -> np.ndarray:
+    """``M v`` (M (n, n)), each row's sum column by column from 0.0
+    (model_controller.c ``nominal_rhs``)."""
+    return np.add.accumulate(M * v, axis=1)[:, -1] + 0.0
+
+
 @dataclass(frozen=True)
 class SMCParams:
     """Sliding-surface and adaptation constants.
@@ -303,6 +340,7 @@ class AdaptiveSMC:
         self._A = A.reshape(r, n * n)
         self._B = B.reshape(r, n)
         self._K = K.reshape(r, n)
+        self._AB = np.hstack([self._A, self._B])
         self._C = np.array(params.C)
 
     @classmethod
@@ -370,20 +408,20 @@ class AdaptiveSMC:
         """Outputs and the blended B(p) at sample x with vertex weights w (pure)."""
         prm = self.params
         C = self._C
-        Bp = w @ self._B
-        CB = float(C @ Bp)
-        scale = float(np.abs(C).sum() * np.abs(Bp).sum())
+        Bp = _blend(w, self._B)
+        CB = _dot(C, Bp)
+        scale = _abs_sum(C) * _abs_sum(Bp)
         if not (abs(CB) > CB_RTOL * scale and abs(CB) > 0.0):
             p = self.scheduling_parameter(x)
             raise SlidingSurfaceError(
                 f"C B(p) = {CB!r} at p = {list(p)} is not invertible (Assumption 2); "
                 f"choose C with C B(p) != 0 over the whole domain")
-        u_eq = -float((w @ self._K) @ x)
+        u_eq = -_dot(_blend(w, self._K), x)
         if prm.surface is Surface.CONVENTIONAL:
-            sigma = float(C @ x) if xd is None else float(C @ (x - xd))
+            sigma = _dot(C, x) if xd is None else _dot(C, x - xd)
         else:
             x_init = x if state.x_init is None else state.x_init
-            sigma = float(C @ (x - x_init - state.integral))
+            sigma = _dot(C, x - x_init - state.integral)
         k = state.k
         if prm.psi > 0.0:
             switch = sat(sigma / prm.psi)
@@ -460,12 +498,13 @@ class AdaptiveSMC:
         except ValueError as exc:
             raise ControllerError(str(exc)) from None
         dt = h / nsub
-        Am, Bm = self._A, self._B
+        AB, nn = self._AB, n * n
 
         def f(xh, w):
-            Ap = (w @ Am).reshape(n, n)
-            Bp = w @ Bm
-            z = Ap @ xh + Bp * u_eq
+            ab = _blend(w, AB)  # A(p) and B(p) at once (each entry its own sum)
+            Ap = ab[:nn].reshape(n, n)
+            Bp = ab[nn:]
+            z = _matvec(Ap, xh) + Bp * u_eq
             return z + Bp * u_as, z
 
         xh = x
