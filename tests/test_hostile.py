@@ -133,6 +133,19 @@ def test_fmi3_integer_types_have_their_ranges(fmi_type, ok, bad):
         sv.coerce("a.b", _var("Float32"), 1e39)
 
 
+@pytest.mark.parametrize("engine", ["master", "ssp", "container"])
+def test_an_fmu_only_value_is_checked_on_every_fmu_engine(fmu_dir, tmp_path, capsys, engine):
+    """--set controller.K[1,2]=1e400 (JSON: inf) goes to the FMUs, not the scenario: every
+    engine refuses it with the master's message before anything is written."""
+    out = tmp_path / "o"
+    code, err = run_cli(["simulate", "--scenario", "fig12", "--fmus", fmu_dir, "--engine",
+                         engine, "--set", "controller.K[1,2]=1e400", "--stop-time", "0.01",
+                         "--out", out, "--no-plot"], capsys)
+    assert code == 2
+    assert err == "tpsmc simulate: error: controller.K[1,2] = inf must be a finite real number\n"
+    assert not list(out.iterdir())
+
+
 def test_ssp_and_container_check_their_values(fmu_dir, tmp_path):
     from tpsmc.container import build_container
     from tpsmc.ssp import export_closed_loop_ssp, read_parameters, simulate_closed_loop_ssp

@@ -23,7 +23,7 @@ from .fmu_variables import closed_loop_wiring, controller_variables, plant_varia
 from .simulate import SimulationResult, result_columns
 
 __all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
-           "check_closed_loop_fmus", "closed_loop_wiring"]
+           "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring"]
 
 
 def closed_loop_start_values(scenario, design=None) -> dict:
@@ -86,6 +86,27 @@ def _paths(build_result_or_paths) -> tuple[Path, Path]:
     raise ConfigurationError(
         f"expected a BuildResult, a (controller, plant) pair of FMU paths or a mapping "
         f"with 'controller' and 'plant', got {b!r}")
+
+
+def check_start_values(build_result_or_paths, values) -> dict:
+    """``values`` (``{"controller.K[1,2]": ..., "plant.w_seed": ...}``) checked against the
+    variables of the controller and plant FMUs with the master's check
+    (:meth:`tpsmc.cosim.SystemVariables.coerce`), for hosts other than the master (the
+    container FMU run by ``fmpy.simulate_fmu``).
+
+    Returns
+    -------
+    dict
+        The same names, the values as the Python values of their FMI types.
+    """
+    from .archive import read_model_description
+    from .cosim import SystemVariables
+    ctrl, plant = _paths(build_result_or_paths)
+    system = SystemVariables({name: {v.name: v for v in read_model_description(path).modelVariables}
+                              for name, path in (("controller", ctrl), ("plant", plant))})
+    checked = {f"{inst}.{v.name}": value for inst, items in system.resolve_values(values).items()
+               for v, value in items}
+    return {name: checked[name] for name in values}
 
 
 def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tuple[Path, Path]:

@@ -79,12 +79,16 @@ def _master(scenario, fmus, out, fmu_values, log):
 
 
 def _ssp(scenario, fmus, out, fmu_values, log):
+    from .closed_loop import check_start_values
     from .ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
+    fmu_values = check_start_values(fmus, fmu_values)  # bad input: before anything is written
     path = export_closed_loop_ssp(fmus, scenario, Path(out) / f"{scenario.name}.ssp")
     log(f"  wrote {path}; FMPy's SSP simulator is Jacobi and starts every connector at 0 "
         f"(no row at t = 0)")
     try:
         res = simulate_closed_loop_ssp(path, scenario, parameters=fmu_values)
+    except TPSMCError:  # our own checks: bad input, not a failed run
+        raise
     except Exception as exc:  # FMPy's SSP loop raises plain exceptions and keeps no rows
         raise RunFailed(f"FMPy's SSP simulator failed: {type(exc).__name__}: {exc}") from None
     return res, {"ssp": path}
@@ -93,9 +97,10 @@ def _ssp(scenario, fmus, out, fmu_values, log):
 def _container(scenario, fmus, out, fmu_values, log):
     from fmpy import simulate_fmu
 
-    from .closed_loop import closed_loop_layout
+    from .closed_loop import check_start_values, closed_loop_layout
     from .container import build_container
     from .simulate import SimulationResult
+    fmu_values = check_start_values(fmus, fmu_values)  # fmpy would wrap or refuse them late
     path = build_container(fmus, scenario, Path(out) / f"{scenario.name}_closed_loop.fmu")
     log(f"  wrote {path}")
     msgs = []
