@@ -246,6 +246,15 @@ def test_the_step_limit_can_be_raised(tmp_path, capsys):
     assert code == 0 and len((tmp_path / "fig34.csv").read_text().splitlines()) == 22
 
 
+def test_a_subnormal_internal_step_is_a_clear_error(tmp_path, capsys):
+    """h / 5e-324 is inf: compared with the substep limit before ceil (no OverflowError)."""
+    code, err = run_cli(["simulate", "--scenario", "fig34", "--engine", "library", "--set",
+                         "plant.internal_step=5e-324", "--stop-time", "0.01", "--out",
+                         tmp_path, "--no-plot"], capsys)
+    assert code == 2
+    assert "needs more than 1e+09 substeps of internal_step = 5e-324 s" in err
+
+
 def test_step_count_is_computed_without_overflow():
     assert step_count(10.0, 1e-3) == 10_000
     with pytest.raises(ValueError, match="more than 1e308 communication steps"):

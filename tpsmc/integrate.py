@@ -38,12 +38,12 @@ def n_substeps(h: float, internal_step: float) -> int:
         raise ValueError(f"communication step h must be finite and > 0 s, got {h!r}")
     if not (internal_step > 0.0 and math.isfinite(internal_step)):
         raise ValueError(f"internal_step must be finite and > 0 s, got {internal_step!r}")
-    q = math.ceil(h / internal_step * (1.0 - SUBSTEP_SLACK))
-    if not q < MAX_SUBSTEPS:
+    r = h / internal_step * (1.0 - SUBSTEP_SLACK)  # inf for a subnormal internal_step
+    if not r < MAX_SUBSTEPS:                        # compared before ceil (no OverflowError)
         raise ValueError(
             f"communication step h = {h!r} s needs more than {MAX_SUBSTEPS:.0e} substeps of "
             f"internal_step = {internal_step!r} s")
-    return max(1, q)
+    return max(1, math.ceil(r))
 
 
 def rk4_step(f, t: float, x: np.ndarray, dt: float) -> np.ndarray:
