@@ -424,7 +424,11 @@ def test_failure_isolation_on_local_cluster(tmp_path, local_client, fmus, engine
                     progress=False, plots=False)
     st = [r["status"] for r in res.rows]
     assert st == ["ok", "failed", "diverged", "ok"]
-    assert "psi must be finite and >= 0, got -1.0" in res.rows[1]["message"]
+    # the FMU engine: refused by the master's value check (the FMUs declare min = 0) before
+    # it reaches the FMU; the library: by SMCParams
+    assert ("controller.psi = -1.0 is outside the range [0.0, inf] the variable declares"
+            if engine == "fmu" else "psi must be finite and >= 0, got -1.0") \
+        in res.rows[1]["message"]
     assert "outside the domain" in res.rows[2]["message"]
     assert res.rows[2]["diverged"] == 1.0 and 0.1 < res.rows[2]["t_end"] < 0.5
     assert all(math.isnan(res.rows[i]["ise_e"]) for i in (1, 2))
