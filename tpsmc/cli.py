@@ -145,7 +145,9 @@ def _add_run_options(p, *, single: bool):
                         "building them into <out>/fmus/<scenario>")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG figures")
     from .build import add_fmu_kind_options
+    from .scenario import add_limit_options
     add_fmu_kind_options(p)
+    add_limit_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -191,15 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
 # running
 
 
-def _scenario(name_or_path, overrides, stop_time, step):
-    from .scenario import load_scenario
-    sc = load_scenario(name_or_path)
-    ov = dict(overrides)
-    if stop_time is not None:
-        ov["stop_time"] = stop_time
-    if step is not None:
-        ov["step"] = step
-    return sc.with_overrides(ov) if ov else sc
+def _scenario(name_or_path, overrides, args):
+    """The scenario with the command's --stop-time, --step and limits (applied when it is
+    loaded, so that the file is judged with them) and the --set overrides."""
+    from .scenario import load_scenario, settings_of
+    sc = load_scenario(name_or_path, settings=settings_of(args))
+    return sc.with_overrides(dict(overrides)) if overrides else sc
 
 
 def _fmus_for(scenario, args, out: Path, log):
@@ -335,10 +334,9 @@ def _simulate_one(scenario, engine, out, args, fmu_values, log, err):
 
 def cmd_simulate(args, log=print, err=None) -> int:
     err = sys.stderr if err is None else err
-    from .scenario import load_scenario
-    base = load_scenario(args.scenario)
+    base = _scenario(args.scenario, {}, args)
     overrides, fmu_values = _split_sets(base, args.set)
-    sc = _scenario(args.scenario, overrides, args.stop_time, args.step)
+    sc = base.with_overrides(overrides) if overrides else base
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log(f"scenario {sc.name}: {sc.title}")
@@ -360,7 +358,7 @@ def cmd_figures(args, log=print, err=None) -> int:
     log(f"tpsmc figures: {len(names)} scenarios through engine {args.engine} into {out.resolve()}")
     rows, failed = [], []
     for name in names:
-        sc = _scenario(name, {}, args.stop_time, args.step)
+        sc = _scenario(name, {}, args)
         log(f"scenario {sc.name}: {sc.title}")
         row, code = _simulate_one(sc, args.engine, out, args, {}, log, err)
         if row is None:
@@ -420,8 +418,8 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
 
 
 def _info_fmu(path: Path, log=print) -> int:
-    from fmpy import read_model_description
-    md = read_model_description(str(path), validate=False)
+    from .archive import read_model_description
+    md = read_model_description(path)
     log(f"FMU {path}: {md.modelName} (FMI {md.fmiVersion}"
         + (", co-simulation" if md.coSimulation else "")
         + (", model exchange" if md.modelExchange else "") + ")")
@@ -452,9 +450,11 @@ def _info_fmu(path: Path, log=print) -> int:
 
 
 def _info_ssp(path: Path, log=print) -> int:
-    from fmpy.ssp.ssd import find_components, get_connections, read_ssd
+    from fmpy.ssp.ssd import find_components, get_connections
+
+    from .archive import read_ssd
     from .ssp import read_parameters
-    ssd = read_ssd(str(path))
+    ssd = read_ssd(path)
     log(f"SSP {path}: system {ssd.system.name!r} (SSD {ssd.version})")
     for c in find_components(ssd.system):
         log(f"  component {c.name}: {c.source} ({len(c.connectors)} connectors)")
@@ -470,12 +470,8 @@ def cmd_info(args, log=print) -> int:
     target = args.target
     p = Path(target)
     if p.suffix.lower() == ".fmu":
-        if not p.exists():
-            raise CLIError(f"FMU {target!r} not found")
         return _info_fmu(p, log)
     if p.suffix.lower() == ".ssp":
-        if not p.exists():
-            raise CLIError(f"SSP {target!r} not found")
         return _info_ssp(p, log)
     if getattr(args, "plant", False) or _is_plant(target):
         return _info_plant(target, log)
@@ -530,8 +526,80 @@ def _info_plant(target: str, log=print) -> int:
 # ---------------------------------------------------------------------------
 
 
+class _QuietStdout:
+    """``sys.stdout`` that goes quiet when its reader goes away (``tpsmc ... | head``).
+
+    A closed pipe is no error of the command: the first ``BrokenPipeError``
+    points the stream's file descriptor at ``os.devnull`` (so that nothing fails
+    when Python flushes it at exit) and every later write is dropped; the command
+    runs to its end and writes its files as usual.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.broken = False
+
+    def _silence(self):
+        self.broken = True
+        try:
+            import os
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self._stream.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError):  # no real file descriptor
+            pass
+
+    def write(self, text):
+        if not self.broken:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._silence()
+        return len(text)
+
+    def flush(self):
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._silence()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv=None) -> int:
-    """Entry point of the ``tpsmc`` console script; returns the exit status."""
+    """Entry point of the ``tpsmc`` console script; returns the exit status.
+
+    No traceback reaches the user: bad input exits 2 with a message, a run that
+    failed part-way 1; an unexpected exception is reported in one line (exit 1;
+    ``TPSMC_TRACEBACK=1`` prints the traceback).  Output into a closed pipe is
+    dropped quietly (:class:`_QuietStdout`).
+    """
+    stdout = sys.stdout
+    if not isinstance(stdout, _QuietStdout):
+        sys.stdout = _QuietStdout(stdout)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print(f"{_PROG}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the last line of defence, see the docstring
+        import os
+        if os.environ.get("TPSMC_TRACEBACK"):
+            raise
+        print(f"{_PROG}: internal error: {type(exc).__name__}: {exc} (this is a bug in "
+              f"tpsmc; TPSMC_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 1
+    finally:
+        try:
+            sys.stdout.flush()
+        except Exception:  # noqa: BLE001
+            pass
+        sys.stdout = stdout
+
+
+def _main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "build":
         from .build import main as build_main

@@ -12,7 +12,6 @@ studies use the same wiring and start values.
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 from typing import Mapping
 
@@ -24,7 +23,7 @@ from .fmu_variables import closed_loop_wiring, controller_variables, plant_varia
 from .simulate import SimulationResult, result_columns
 
 __all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
-           "check_closed_loop_fmus", "closed_loop_wiring"]
+           "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring"]
 
 
 def closed_loop_start_values(scenario, design=None) -> dict:
@@ -89,6 +88,27 @@ def _paths(build_result_or_paths) -> tuple[Path, Path]:
         f"with 'controller' and 'plant', got {b!r}")
 
 
+def check_start_values(build_result_or_paths, values) -> dict:
+    """``values`` (``{"controller.K[1,2]": ..., "plant.w_seed": ...}``) checked against the
+    variables of the controller and plant FMUs with the master's check
+    (:meth:`tpsmc.cosim.SystemVariables.coerce`), for hosts other than the master (the
+    container FMU run by ``fmpy.simulate_fmu``).
+
+    Returns
+    -------
+    dict
+        The same names, the values as the Python values of their FMI types.
+    """
+    from .archive import read_model_description
+    from .cosim import SystemVariables
+    ctrl, plant = _paths(build_result_or_paths)
+    system = SystemVariables({name: {v.name: v for v in read_model_description(path).modelVariables}
+                              for name, path in (("controller", ctrl), ("plant", plant))})
+    checked = {f"{inst}.{v.name}": value for inst, items in system.resolve_values(values).items()
+               for v, value in items}
+    return {name: checked[name] for name in values}
+
+
 def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tuple[Path, Path]:
     """The ``(controller, plant)`` FMU paths, checked against ``scenario``.
 
@@ -103,6 +123,8 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
     ConfigurationError
         Missing files or FMUs built for a different TP model or plant.
     """
+    from .archive import ArchiveError, open_archive, read_member
+
     ctrl, plant = _paths(build_result_or_paths)
     for kind, p in (("controller", ctrl), ("plant", plant)):
         if not p.is_file():
@@ -110,9 +132,18 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
     design = scenario.design() if design is None else design
 
     def config(path, name):
-        with zipfile.ZipFile(path) as zf:
-            member = f"resources/{name}"
-            return json.loads(zf.read(member)) if member in zf.namelist() else None
+        where = f"FMU {str(path)!r}"
+        with open_archive(path) as zf:
+            data = read_member(zf, f"resources/{name}", where, required=False)
+        if data is None:
+            return None
+        try:
+            cfg = json.loads(data)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ArchiveError(f"{where}: resources/{name} is not valid JSON ({exc})") from None
+        if not isinstance(cfg, dict):
+            raise ArchiveError(f"{where}: resources/{name} is not a JSON object")
+        return cfg
 
     hint = f"build the FMUs for it: tpsmc build --scenario {scenario.name}"
     digest = scenario.plant.digest
@@ -191,6 +222,7 @@ class _ClosedLoop(CoSimulation):
         super().__init__({"plant": plant, "controller": ctrl}, wiring.connections,
                          step=kwargs.pop("step", scenario.step),
                          stop_time=kwargs.pop("stop_time", scenario.stop_time),
+                         max_steps=kwargs.pop("max_steps", scenario.max_steps),
                          parameters=params, record=wiring.record, meta=meta, **kwargs)
 
     def run(self, **kwargs) -> SimulationResult:

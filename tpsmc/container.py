@@ -65,8 +65,9 @@ import uuid
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from .archive import read_model_description
 from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
-from .cosim import ConfigurationError
+from .cosim import ConfigurationError, SystemVariables
 from .fmu_variables import closed_loop_wiring
 
 __all__ = ["build_container", "container_variables", "container_entries", "CONTAINER_FILE",
@@ -166,7 +167,6 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
     Path
         The container FMU.  It passes ``fmpy validate``.
     """
-    from fmpy import read_model_description
     from fmpy.container_fmu.cli import create_container_fmu
     from fmpy.container_fmu.config import Component, Configuration, Connection
     from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
@@ -181,8 +181,8 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
     outputs = wiring.outputs
     params = closed_loop_start_values(scenario, design)
 
-    mds = {"controller": read_model_description(str(ctrl_path), validate=False),
-           "plant": read_model_description(str(plant_path), validate=False)}
+    mds = {"controller": read_model_description(ctrl_path),
+           "plant": read_model_description(plant_path)}
     for part, md in mds.items():
         if md.fmiVersion.startswith("3."):
             raise ConfigurationError(
@@ -198,6 +198,10 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
         raise ConfigurationError("the controller and plant FMU files must have different names "
                                  "(the container extracts each into resources/<file stem>/)")
     cvars = {k: {v.name: v for v in md.modelVariables} for k, md in mds.items()}
+    # every start value through the master's check (FMI type and range, declared bounds)
+    coerced = {f"{inst}.{v.name}": value for inst, items in
+               SystemVariables(cvars).resolve_values(params).items() for v, value in items}
+    params = {name: coerced[name] for name in params}
 
     def comp_var(full):
         inst, name = full.split(".", 1)
