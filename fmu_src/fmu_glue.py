@@ -26,7 +26,7 @@ from functools import partial
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from .fmu_variables import LOG_CATEGORIES
+from .fmu_variables import LOG_CATEGORIES, LOG_DIVERGED
 
 __all__ = ["Glue", "guard_exit"]
 
@@ -68,6 +68,7 @@ _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _BAD = {"Real": math.nan, "Integer": 0, "Boolean": False}
 _CONVERT = {"Real": float, "Integer": int, "Boolean": bool}
 _STATUS = {"error": (Fmi2Status.error, "logStatusError"),
+           "diverged": (Fmi2Status.error, LOG_DIVERGED),
            "warning": (Fmi2Status.warning, "logStatusWarning"),
            "info": (Fmi2Status.ok, "logAll")}
 

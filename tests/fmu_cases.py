@@ -22,6 +22,11 @@ from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
 from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
 from tpsmc.build.native import build_native as build_native_fmus
 from tpsmc.fmi_md import fmi3_variables
+from tpsmc.fmu_variables import LOG_DIVERGED
+
+#: The categories of the errors the units log: failures, and failures that mean the loop
+#: diverged (the typed cause a study reads).
+ERROR_CATEGORIES = ("logStatusError", LOG_DIVERGED)
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
 
@@ -58,7 +63,11 @@ class Instance:
         self.log.append((status, (category or b"").decode(), message.decode()))
 
     def errors(self):
-        return [m for s, c, m in self.log if s == ERROR and c == "logStatusError"]
+        return [m for s, c, m in self.log if s == ERROR and c in ERROR_CATEGORIES]
+
+    def diverged(self):
+        """The errors logged in the category of a diverging loop (the typed cause)."""
+        return [m for s, c, m in self.log if s == ERROR and c == LOG_DIVERGED]
 
     def init(self, start=None, t0=0.0):
         self.fmu.setupExperiment(startTime=t0)

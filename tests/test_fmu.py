@@ -523,6 +523,8 @@ def test_plant_divergence_and_bad_inputs_are_reported(fmu_build):
     assert "state is kept at [0.0, 0.0, -0.35]" in p.errors()[-1]
     for text in DIVERGED[fmu_build.name]:
         assert text in p.errors()[-1]
+    # the typed cause: logged in the category of a diverging loop, the bad input was not
+    assert p.diverged() == [p.errors()[-1]]
     assert p.get(X) == [0.0, 0.0, -0.35]  # the state is kept, never NaN
     p.set({"u": 0.0})
     assert p.step(0.0, h) == 0

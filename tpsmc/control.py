@@ -54,7 +54,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .errors import ControllerError, DimensionError, DomainError, SlidingSurfaceError
+from .errors import (ControllerDivergedError, ControllerError, DimensionError, DomainError,
+                     SlidingSurfaceError)
 from .integrate import n_substeps
 
 __all__ = [
@@ -441,7 +442,7 @@ class AdaptiveSMC:
             integral = integral + self._nominal_integral(x, w, out.u_eq, out.u_as, h)
         k = state.k + h * self.k_rate(out.sigma, state.k)
         if not math.isfinite(k) or not np.all(np.isfinite(integral)):
-            raise ControllerError(
+            raise ControllerDivergedError(
                 f"controller memory became non-finite at t = {state.t!r} s (k = {k!r}, "
                 f"integral = {np.asarray(integral).tolist()})")
         n_steps = state.n_steps + 1

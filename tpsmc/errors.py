@@ -26,6 +26,10 @@ class SlidingSurfaceError(ControllerError):
     """C B(p) is not invertible (Assumption 2 of the paper is violated)."""
 
 
+class ControllerDivergedError(ControllerError):
+    """The controller's memory (the adaptive gain, the integral term) became non-finite."""
+
+
 class PlantDivergedError(TPSMCError, ArithmeticError):
     """The plant state became non-finite or left the admissible range."""
 
@@ -55,3 +59,17 @@ class ModelError(TPSMCError, ValueError):
 
 
 __all__.append("ModelError")
+
+
+def is_divergence(exc: BaseException | None) -> bool:
+    """True for the errors that mean the closed loop diverged: it left the region where it
+    is defined (a scheduling variable outside the TP domain: :class:`DomainError`), the
+    plant state or the controller memory became non-finite (:class:`PlantDivergedError`,
+    :class:`ControllerDivergedError`, any ``ArithmeticError``).  The one classification of
+    the library's errors; the FMUs log such errors in the category
+    :data:`tpsmc.fmu_variables.LOG_DIVERGED`."""
+    return isinstance(exc, (DomainError, PlantDivergedError, ControllerDivergedError,
+                            ArithmeticError))
+
+
+__all__ += ["ControllerDivergedError", "is_divergence"]

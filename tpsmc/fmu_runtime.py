@@ -52,9 +52,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, Evaluation, SMCParams
-from .errors import TPSMCError
+from .errors import TPSMCError, is_divergence
 from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
+from .metrics import MetricAccumulator, MetricSettings
 from .reference import HarmonicReference
 from .tp_model import TPModel
 
@@ -102,6 +103,21 @@ def _coerce(var, value):
             raise ValueError(f"{var.name} is an Integer, got {value!r}")
         return int(value)
     return bool(value)
+
+
+def _failed(unit, exc: BaseException, text: str) -> bool:
+    """Report a failure of ``unit`` caused by ``exc``: status "diverged" for the errors that
+    mean the loop diverged (:func:`tpsmc.errors.is_divergence`; the FMUs log them in the
+    category :data:`tpsmc.fmu_variables.LOG_DIVERGED`), else "error".  Returns False."""
+    status = "diverged" if is_divergence(exc) else "error"
+    unit.messages.append(Message(status, f"{unit.kind}: {text}"))
+    return False
+
+
+def _metric_names(exc: ValueError) -> str:
+    """A MetricSettings error in the names of the controller's parameters."""
+    text = str(exc).replace("metrics.start_time", "metrics_start_time")
+    return text.replace("metrics.", "")
 
 
 class _Unit:
@@ -348,16 +364,26 @@ class ControllerUnit(_Unit):
         self._vr_x, self._vr_xd = pick("x"), pick("xd")
         # output vr -> position in ControlOutput (field "ControlOutput.<name>")
         self._out_index = {v.vr: ControlOutput._fields.index(v.field.split(".", 1)[1])
-                           for v in vs if v.causality == "output"}
+                           for v in vs if v.field.startswith("ControlOutput.")}
         self._vr_C = pick("SMCParams.C")
         self._vr_K = pick("PDCDesign.K")
         self._vr_ref = {k: pick(f"HarmonicReference.{k}")
                         for k in ("offset", "sin", "cos", "omega")}
         self._vr_smc = {v.field.split(".", 1)[1]: v.vr for v in vs
                         if v.field.startswith("SMCParams.") and v.field != "SMCParams.C"}
+        self._vr_msettings = {v.field.split(".", 1)[1]: v.vr for v in vs
+                              if v.field.startswith("MetricSettings.")}
+        # metric output vr -> name (field "RunMetrics.<name>")
+        self._metric_index = {v.vr: v.field.split(".", 1)[1] for v in vs
+                              if v.field.startswith("RunMetrics.")}
+        self._out_index = {vr: i for vr, i in self._out_index.items()
+                           if vr not in self._metric_index}
         self._state: ControllerState | None = None
         self._smc: AdaptiveSMC | None = None
         self._ref: HarmonicReference | None = None
+        self._acc: MetricAccumulator | None = None   # the completed steps' samples
+        self._restored_acc: list | None = None       # from set_state, applied by _build
+        self._metric_cache = None                     # (evaluation, metric values)
 
     # -- configuration ---------------------------------------------------------
     def _build(self) -> str | None:
@@ -376,7 +402,17 @@ class ControllerUnit(_Unit):
                                 cos=[val[vr] for vr in self._vr_ref["cos"]],
                                 omega=val[self._vr_ref["omega"][0]],
                                 offset=[val[vr] for vr in self._vr_ref["offset"]])
+        try:
+            msettings = MetricSettings(**{key: val[vr] for key, vr in self._vr_msettings.items()})
+        except ValueError as exc:
+            return f"invalid parameters: {_metric_names(exc)}"
         self._smc, self._ref = smc, ref
+        restored, self._restored_acc = self._restored_acc, None
+        if restored is not None:
+            self._acc = MetricAccumulator.from_list(msettings, restored)
+        elif self._acc is None or self._acc.settings != msettings:
+            # the settings are fixed parameters: they change only before the first step
+            self._acc = MetricAccumulator(msettings)
         return None
 
     def controller(self) -> AdaptiveSMC | None:
@@ -413,10 +449,23 @@ class ControllerUnit(_Unit):
                         self._cache_inputs = (self._time, inp)
                     except _ERRORS as exc:
                         self._cache = str(exc)
-                        self._error(f"outputs at t = {self._time!r} s: {exc}")
+                        _failed(self, exc, f"outputs at t = {self._time!r} s: {exc}")
         if isinstance(self._cache, str):
             return math.nan
+        name = self._metric_index.get(var.vr)
+        if name is not None:
+            if self._metric_cache is None or self._metric_cache[0] is not self._cache:
+                values = self._sample(self._acc, self._time, self._cache_inputs[1],
+                                      self._cache.output).values()
+                self._metric_cache = (self._cache, values)
+            return float(self._metric_cache[1][name])
         return float(self._cache.output[self._out_index[var.vr]])
+
+    @staticmethod
+    def _sample(acc: MetricAccumulator, t: float, inp, out: ControlOutput) -> MetricAccumulator:
+        """``acc`` with the sample at ``t``: inputs ``(x, xd_used)``, outputs ``out``."""
+        x, xd = inp
+        return acc.advanced(t, x, x - xd, out.u, out.sigma, out.k)
 
     # -- stepping --------------------------------------------------------------
     def do_step(self, t: float, h: float) -> bool:
@@ -435,24 +484,31 @@ class ControllerUnit(_Unit):
         if err is not None:
             return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
         try:
-            _, state = self._smc.step(self._current_state(), inp[0], inp[1], float(h),
-                                      evaluated=evaluated)
+            out, state = self._smc.step(self._current_state(), inp[0], inp[1], float(h),
+                                        evaluated=evaluated)
         except _ERRORS as exc:
-            return self._error(f"do_step(t = {t!r} s, h = {h!r} s) failed: {exc}")
+            return _failed(self, exc, f"do_step(t = {t!r} s, h = {h!r} s) failed: {exc}")
+        self._acc = self._sample(self._acc, float(t), inp, out)
         self._state = state
         self._advance_time(float(t), float(h))
         return True
 
     # -- state -----------------------------------------------------------------
     def _extra_state(self) -> dict:
-        return {"controller_state": None if self._state is None else self._state.to_dict()}
+        return {"controller_state": None if self._state is None else self._state.to_dict(),
+                "metrics": self._restored_acc if self._acc is None else self._acc.to_list()}
 
     def _parse_extra_state(self, state: dict):
         cs = state["controller_state"]
-        return None if cs is None else ControllerState.from_dict(cs)
+        acc = state["metrics"]
+        return (None if cs is None else ControllerState.from_dict(cs),
+                None if acc is None else list(acc))
 
     def _apply_extra_state(self, extra) -> None:
-        self._state = extra
+        self._state, acc = extra
+        # the settings are rebuilt from the restored values when the unit is next configured
+        self._restored_acc = acc
+        self._acc = None
 
 
 class PlantUnit(_Unit):
@@ -530,9 +586,9 @@ class PlantUnit(_Unit):
             x = step_plant(self.plant.rhs, prm, self._dist, float(t), self._state_now(), u,
                            float(h), prm.internal_step)
         except _ERRORS as exc:
-            return self._error(
-                f"do_step(t = {t!r} s, h = {h!r} s) failed, the plant diverged ({exc}); "
-                f"the state is kept at {self._state_now().tolist()}")
+            return _failed(
+                self, exc, f"do_step(t = {t!r} s, h = {h!r} s) failed, the plant diverged "
+                           f"({exc}); the state is kept at {self._state_now().tolist()}")
         self._x = x
         self._h_last = float(h)
         self._advance_time(float(t), float(h))

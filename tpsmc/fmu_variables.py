@@ -61,12 +61,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from .control import Adaptation, ControlOutput, Surface
+from .metrics import ONLINE_METRICS, MetricSettings
 
 __all__ = [
-    "Variable", "LOG_CATEGORIES", "SURFACE_CODES", "ADAPTATION_CODES", "UNITS",
+    "Variable", "LOG_CATEGORIES", "LOG_DIVERGED", "SURFACE_CODES", "ADAPTATION_CODES", "UNITS",
     "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring", "closed_loop_wiring",
     "element", "state_count", "controller_variables", "plant_variables",
-    "check_table",
+    "check_table", "METRIC_OUTPUTS",
 ]
 
 #: Integer codes of the ``surface`` parameter (the values of :class:`tpsmc.control.Surface`).
@@ -77,11 +78,19 @@ ADAPTATION_CODES = {int(m): m.name.lower() for m in Adaptation}
 #: The controller's outputs, in table order: the fields of :class:`tpsmc.control.ControlOutput`.
 CONTROL_OUTPUTS = ControlOutput._fields
 
+#: The log category of the errors that mean the closed loop diverged (a scheduling variable
+#: left the TP domain, the plant state or the controller memory became non-finite): the
+#: FMUs' typed failure cause (status fmi2Error), read by hosts such as the studies.
+LOG_DIVERGED = "logDiverged"
+
 #: The log categories of both FMUs (name -> description), in the model description.
 LOG_CATEGORIES = {
     "logStatusWarning": "Log messages with fmi2Warning status.",
     "logStatusError": "Log messages with fmi2Error status: invalid parameter values, refused "
                       "or failed steps, invalid calls.",
+    LOG_DIVERGED: "Log messages with fmi2Error status that mean the closed loop diverged: a "
+                  "scheduling variable outside the TP domain, a non-finite plant state or "
+                  "controller memory.",
     "logAll": "Log all messages.",
 }
 
@@ -369,9 +378,49 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
                   f"HarmonicReference.{key}", (j,))
     t.add("ref_omega", "parameter", "tunable", "Real", ref.get("omega", 1.0), "rad/s",
           "internal reference angular frequency", "HarmonicReference.omega")
+    # appended (the table order is the interface): the online study metrics
+    ms = {**MetricSettings().to_dict(), **(config.get("metrics") or {})}
+    for name, key, unit, desc in _METRIC_PARAMETERS:
+        t.add(name, "parameter", "fixed", "Real", ms[key], unit, desc, f"MetricSettings.{key}",
+              min=None if key == "start_time" else 0.0)
+    metric_init = xs + xds + uas_init + Ks + [m[0] for m in _METRIC_PARAMETERS]
+    for name, unit, desc in _METRIC_OUTPUTS:
+        t.add(name, "output", "discrete", "Real", None, unit, desc, f"RunMetrics.{name}",
+              dependencies=xs + xds, initial_dependencies=metric_init)
     rows = tuple(t.rows)
     check_table(rows)
     return rows
+
+
+#: The controller's metric parameters: (FMI name, MetricSettings field, unit, description).
+_METRIC_PARAMETERS = (
+    ("metrics_start_time", "start_time", "s",
+     "start of the windows of max_abs_sigma and sliding_fraction (samples t >= it)"),
+    ("sigma_band", "sigma_band", "1",
+     "band >= 0 of sliding_fraction: the sliding mode counts as kept while |sigma| <= it"),
+    ("settle_band", "settle_band", "1",
+     "band > 0 of settling_time and last_outside_time on max_i |x_i - xd_i|"),
+    ("divergence_bound", "divergence_bound", "1",
+     "bound > 0 of diverged: the run diverged once max_i |x_i| > it or x is not finite"),
+)
+
+#: The controller's metric outputs (tpsmc.metrics.ONLINE_METRICS): the metrics of the samples
+#: t_0..t_now (the communication points so far and the current one), trapezoid rule.
+_METRIC_OUTPUTS = (
+    ("ise_x", "s", "int ||x||^2 dt over the samples so far (trapezoid rule)"),
+    ("ise_e", "s", "int ||x - xd_used||^2 dt over the samples so far (trapezoid rule)"),
+    ("max_abs_u", "1", "max |u| over the samples so far"),
+    ("max_abs_sigma", "1", "max |sigma| over the samples with t >= metrics_start_time "
+                           "(nan before the first)"),
+    ("tv_u", "1", "total variation sum |u[k+1] - u[k]| over the samples so far (chattering)"),
+    ("settling_time", "s", "first sample time after which max_i |x_i - xd_used_i| <= "
+                           "settle_band up to now (nan while the current sample is outside)"),
+    ("sliding_fraction", "1", "share of the samples with t >= metrics_start_time where "
+                              "|sigma| <= sigma_band (nan before the first)"),
+    ("diverged", "1", "1 once max_i |x_i| > divergence_bound or x was not finite, else 0"),
+    ("last_outside_time", "s", "last sample time with max_i |x_i - xd_used_i| > settle_band "
+                               "(nan if none)"),
+)
 
 
 def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
@@ -455,6 +504,13 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
                  if v.name in init_deps else v for v in t.rows)
     check_table(rows)
     return rows
+
+
+#: The names of the controller's metric outputs, in table order.
+METRIC_OUTPUTS = tuple(m[0] for m in _METRIC_OUTPUTS)
+if METRIC_OUTPUTS != ONLINE_METRICS:  # pragma: no cover - a table edit that forgot the library
+    raise RuntimeError(f"the controller's metric outputs {METRIC_OUTPUTS} are not "
+                       f"tpsmc.metrics.ONLINE_METRICS {ONLINE_METRICS}")
 
 
 def check_table(table) -> None:

@@ -30,7 +30,8 @@ _trapezoid = getattr(np, "trapezoid", None) or np.trapz  # numpy < 2 has only tr
 __all__ = [
     "ise", "iae", "max_abs", "total_variation", "settling_time", "fraction_within",
     "final_value", "exceeds_bound", "MetricSettings", "METRICS", "run_metrics",
-    "nan_metrics", "table_signals", "figure_metrics", "SETTLE_FRACTION",
+    "nan_metrics", "table_signals", "figure_metrics", "SETTLE_FRACTION", "ONLINE_METRICS",
+    "MetricAccumulator", "online_metrics",
 ]
 
 
@@ -369,3 +370,181 @@ def figure_metrics(table, *, t0: float | None = None,
         "x_min": float(x.min()), "x_max": float(x.max()),
         "max_abs_sigma_after": float(np.abs(after).max()) if after.size else math.nan,
     }
+
+
+# ---------------------------------------------------------------------------
+# online metrics: the same numbers, one sample at a time
+
+#: The metrics the controller FMU computes online, in the order of its outputs: the names
+#: of :data:`METRICS` (``k_final`` is the FMU's ``k`` output at the end) and
+#: ``last_outside_time``, the last sample time with ``max_i |x_i - xd_i| > settle_band``
+#: (nan while there was none).
+ONLINE_METRICS = ("ise_x", "ise_e", "max_abs_u", "max_abs_sigma", "tv_u", "settling_time",
+                  "sliding_fraction", "diverged", "last_outside_time")
+
+
+def _nsum(s: float, c: float, v: float) -> tuple[float, float]:
+    """One step of Neumaier's compensated summation: ``(s, c)`` with ``v`` added."""
+    t = s + v
+    if abs(s) >= abs(v):
+        c += (s - t) + v
+    else:
+        c += (v - t) + s
+    return t, c
+
+
+def _sum_squares(v) -> float:
+    s = 0.0
+    for a in v:
+        s += a * a
+    return s
+
+
+def _max_abs(v) -> float:
+    m = 0.0
+    for a in v:
+        b = abs(a)
+        if b > m:
+            m = b
+    return m
+
+
+class MetricAccumulator:
+    """The standard metrics of a run (:func:`run_metrics`), one sample at a time.
+
+    The samples are the communication points ``t_0..t_N`` of a run with their
+    state ``x``, tracking error ``e = x - xd``, ``u``, ``sigma`` and ``k``.
+    :meth:`advanced` returns the accumulator with one more sample (the object
+    itself is never changed); :meth:`values` the metrics of the samples so far,
+    equal to :func:`run_metrics` on the table of those samples up to round-off
+    (the sums are compensated: about 1e-15 relative where :func:`run_metrics`'
+    pairwise sums differ from the exact ones by a few ulps; the maxima, counts,
+    times and the flag are exact).
+
+    The controller FMU keeps one over its completed steps and reports
+    ``acc.advanced(current sample).values()`` as its outputs, so the outputs
+    read at ``t_N`` are the metrics of the whole run (``tpsmc.fmu_runtime``,
+    ``tpsmc/native/model_controller.c`` in the same operation order).
+
+    Parameters
+    ----------
+    settings : MetricSettings
+    """
+
+    __slots__ = ("settings", "_s")
+    #: Names of the state fields (the FMU state and the C struct hold the same fields).
+    FIELDS = ("n", "n_after", "n_inside", "t_first", "t_last", "fx_last", "fe_last", "u_last",
+              "ise_x", "ise_x_c", "ise_e", "ise_e_c", "tv_u", "tv_u_c", "max_abs_u",
+              "max_abs_sigma", "settle_time", "last_outside", "outside_last", "diverged",
+              "nonfinite")
+
+    def __init__(self, settings: MetricSettings | None = None, state=None):
+        self.settings = MetricSettings() if settings is None else settings
+        if state is None:
+            nan = math.nan
+            state = (0, 0, 0, nan, nan, nan, nan, nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                     0.0, nan, nan, False, False, False)
+        if len(state) != len(self.FIELDS):
+            raise ValueError(f"a metric accumulator state has {len(self.FIELDS)} fields, "
+                             f"got {len(state)}")
+        self._s = tuple(state)
+
+    @property
+    def n(self) -> int:
+        """Samples accumulated."""
+        return self._s[0]
+
+    def advanced(self, t: float, x, e, u: float, sigma: float, k: float) -> "MetricAccumulator":
+        """The accumulator with the sample at time ``t`` added (``t`` after the last one)."""
+        (n, n_after, n_inside, t_first, t_last, fx_last, fe_last, u_last, ise_x, ise_x_c,
+         ise_e, ise_e_c, tv, tv_c, max_u, max_sigma, settle, last_out, out_last, diverged,
+         nonfinite) = self._s
+        s = self.settings
+        t, u, sigma, k = float(t), float(u), float(sigma), float(k)
+        finite_x = all(math.isfinite(a) for a in x)
+        finite_e = all(math.isfinite(a) for a in e)
+        if not (finite_x and finite_e and math.isfinite(u) and math.isfinite(sigma)
+                and math.isfinite(k)):
+            nonfinite = True
+        if not finite_x or _max_abs(x) > s.divergence_bound:
+            diverged = True
+        fx, fe = _sum_squares(x), _sum_squares(e)
+        if n == 0:
+            t_first = t
+        else:
+            d = t - t_last
+            ise_x, ise_x_c = _nsum(ise_x, ise_x_c, d * (fx + fx_last) / 2.0)
+            ise_e, ise_e_c = _nsum(ise_e, ise_e_c, d * (fe + fe_last) / 2.0)
+            tv, tv_c = _nsum(tv, tv_c, abs(u - u_last))
+        au = abs(u)
+        if n == 0 or au > max_u:
+            max_u = au
+        if t >= s.start_time:
+            a_sigma = abs(sigma)
+            if n_after == 0 or a_sigma > max_sigma:
+                max_sigma = a_sigma
+            n_after += 1
+            if a_sigma <= s.sigma_band:
+                n_inside += 1
+        if not finite_e or _max_abs(e) > s.settle_band:
+            out_last, last_out = True, t
+        else:
+            if out_last or n == 0:
+                settle = t
+            out_last = False
+        return MetricAccumulator(s, (n + 1, n_after, n_inside, t_first, t, fx, fe, u, ise_x,
+                                     ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u, max_sigma,
+                                     settle, last_out, out_last, diverged, nonfinite))
+
+    def values(self) -> dict:
+        """``{name: float}`` of :data:`ONLINE_METRICS` for the samples so far: the values of
+        :func:`run_metrics` (nan but ``diverged`` when a sample was not finite; nan before
+        the first sample and, for the windowed metrics, before ``start_time``)."""
+        (n, n_after, n_inside, _, _, _, _, _, ise_x, ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u,
+         max_sigma, settle, last_out, out_last, diverged, nonfinite) = self._s
+        nan = math.nan
+        out = dict.fromkeys(ONLINE_METRICS, nan)
+        out["diverged"] = 1.0 if diverged else 0.0
+        if n == 0 or nonfinite:
+            return out
+        out.update(ise_x=ise_x + ise_x_c, ise_e=ise_e + ise_e_c, max_abs_u=max_u,
+                   tv_u=tv + tv_c, settling_time=nan if out_last else settle,
+                   last_outside_time=last_out)
+        if n_after:
+            out["max_abs_sigma"] = max_sigma
+            out["sliding_fraction"] = n_inside / n_after
+        return out
+
+    def to_list(self) -> list:
+        """The state as JSON-able data (:meth:`from_list` restores it)."""
+        return [bool(v) if isinstance(v, bool) else v for v in self._s]
+
+    @classmethod
+    def from_list(cls, settings: MetricSettings, data) -> "MetricAccumulator":
+        data = list(data)
+        if len(data) != len(cls.FIELDS):
+            raise ValueError(f"a metric accumulator state has {len(cls.FIELDS)} fields, "
+                             f"got {len(data)}")
+        ints = [int(v) for v in data[:3]]
+        floats = [float(v) for v in data[3:18]]
+        flags = [bool(v) for v in data[18:]]
+        return cls(settings, ints + floats + flags)
+
+    def __eq__(self, other):
+        """Same settings and state (nan equal to nan)."""
+        if not isinstance(other, MetricAccumulator) or self.settings != other.settings:
+            return NotImplemented if not isinstance(other, MetricAccumulator) else False
+        return all(a == b or (a != a and b != b) for a, b in zip(self._s, other._s))
+
+    __hash__ = None
+
+
+def online_metrics(table, settings: MetricSettings | None = None) -> dict:
+    """:class:`MetricAccumulator` over every row of a result table (see
+    :func:`table_signals`): the online counterpart of :func:`run_metrics`."""
+    sig = table_signals(table)
+    acc = MetricAccumulator(settings)
+    for i in range(sig["t"].size):
+        acc = acc.advanced(sig["t"][i], sig["x"][i], sig["e"][i], sig["u"][i],
+                           sig["sigma"][i], sig["k"][i])
+    return acc.values()

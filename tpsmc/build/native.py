@@ -249,6 +249,10 @@ _CONTROLLER_ROLES = {
     "HarmonicReference.sin": ("CTRL_REF_SIN", "Real"),
     "HarmonicReference.cos": ("CTRL_REF_COS", "Real"),
     "HarmonicReference.omega": ("CTRL_REF_OMEGA", "Real"),
+    # the online study metrics (tpsmc.metrics.MetricAccumulator)
+    **{f"MetricSettings.{k}": (f"CTRL_M_{k.upper()}", "Real")
+       for k in ("start_time", "sigma_band", "settle_band", "divergence_bound")},
+    **{f"RunMetrics.{k}": (f"CTRL_OUT_{k.upper()}", "Real") for k in fv.METRIC_OUTPUTS},
 }
 _CONTROLLER_ARRAYS = {"CTRL_X", "CTRL_XD", "CTRL_C", "CTRL_K", "CTRL_REF_OFFSET",
                       "CTRL_REF_SIN", "CTRL_REF_COS"}
@@ -372,6 +376,7 @@ def shared_constants() -> list[str]:
         lines.append(f"#define {name} {_hexf(value)} /* {value!r} */")
     for enum in (Surface, Adaptation):
         lines += [f"#define {enum.__name__.upper()}_{m.name} {int(m)}" for m in enum]
+    lines.append(f"#define TPSMC_LOG_DIVERGED {_c_string(fv.LOG_DIVERGED)}")
     return lines
 
 

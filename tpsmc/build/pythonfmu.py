@@ -59,8 +59,8 @@ from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_s
 __all__ = ["build_pythonfmu", "runtime_package", "RUNTIME_MODULES", "CAPABILITIES"]
 
 #: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
-RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "fmu_variables",
-                   "fmu_runtime")
+RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "metrics",
+                   "fmu_variables", "fmu_runtime")
 
 _TPSMC = Path(__file__).resolve().parent.parent
 _FMU_SRC = _TPSMC.parent / "fmu_src"

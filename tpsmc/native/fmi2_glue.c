@@ -92,7 +92,8 @@ FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggi
         if (!glue_known_category(cat)) {
             return tpsmc_error(c, "fmi2SetDebugLogging: unknown log category '%s'; allowed: "
                                "logStatusWarning, logStatusDiscard, logStatusError, "
-                               "logStatusFatal, logAll", cat == NULL ? "(null)" : cat);
+                               "logStatusFatal, " TPSMC_LOG_DIVERGED ", logAll",
+                               cat == NULL ? "(null)" : cat);
         }
     }
     c->logging_on = loggingOn ? 1 : 0;

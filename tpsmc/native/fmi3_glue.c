@@ -99,7 +99,8 @@ FMI3_Export fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean lo
         if (!glue_known_category(cat)) {
             return (fmi3Status)tpsmc_error(c, "fmi3SetDebugLogging: unknown log category '%s'; "
                                            "allowed: logStatusWarning, logStatusDiscard, "
-                                           "logStatusError, logStatusFatal, logAll",
+                                           "logStatusError, logStatusFatal, "
+                                           TPSMC_LOG_DIVERGED ", logAll",
                                            cat == NULL ? "(null)" : cat);
         }
     }

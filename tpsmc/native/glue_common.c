@@ -52,7 +52,8 @@ const char *glue_status_category(fmi2Status status)
 int glue_known_category(const char *cat)
 {
     static const char *const known[] = {"logStatusWarning", "logStatusDiscard",
-                                        "logStatusError", "logStatusFatal", "logAll"};
+                                        "logStatusError", "logStatusFatal",
+                                        TPSMC_LOG_DIVERGED, "logAll"};
     size_t k;
     if (cat == NULL) {
         return 0;
@@ -65,7 +66,9 @@ int glue_known_category(const char *cat)
     return 0;
 }
 
-static void vlog(ModelInstance *c, fmi2Status status, const char *fmt, va_list ap)
+/* category NULL: the category of the status */
+static void vlog(ModelInstance *c, fmi2Status status, const char *category, const char *fmt,
+                 va_list ap)
 {
     char buf[sizeof c->last_message];
     int w = snprintf(buf, sizeof buf, "%s: ", MODEL_KIND);
@@ -77,20 +80,59 @@ static void vlog(ModelInstance *c, fmi2Status status, const char *fmt, va_list a
         return;
     }
     if (status >= fmi2Warning || c->logging_on) {
-        c->host->log(c, status, glue_status_category(status), buf);
+        c->host->log(c, status, category != NULL ? category : glue_status_category(status),
+                     buf);
     }
+}
+
+static fmi2Status vstep_error(ModelInstance *c, const char *category, double t, double h,
+                              const char *verb, const char *fmt, va_list ap)
+{
+    char msg[TPSMC_MESSAGE_SIZE], ts[TPSMC_FMT_SIZE], hs[TPSMC_FMT_SIZE];
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    tpsmc_log_category(c, fmi2Error, category, "do_step(t = %s s, h = %s s) %s: %s",
+                       tpsmc_fmt(ts, t), tpsmc_fmt(hs, h), verb, msg);
+    return fmi2Error;
 }
 
 fmi2Status tpsmc_step_error(ModelInstance *c, double t, double h, const char *verb,
                             const char *fmt, ...)
 {
-    char msg[TPSMC_MESSAGE_SIZE], ts[TPSMC_FMT_SIZE], hs[TPSMC_FMT_SIZE];
+    fmi2Status status;
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
+    status = vstep_error(c, NULL, t, h, verb, fmt, ap);
     va_end(ap);
-    return tpsmc_error(c, "do_step(t = %s s, h = %s s) %s: %s", tpsmc_fmt(ts, t),
-                       tpsmc_fmt(hs, h), verb, msg);
+    return status;
+}
+
+fmi2Status tpsmc_step_diverged(ModelInstance *c, double t, double h, const char *verb,
+                               const char *fmt, ...)
+{
+    fmi2Status status;
+    va_list ap;
+    va_start(ap, fmt);
+    status = vstep_error(c, TPSMC_LOG_DIVERGED, t, h, verb, fmt, ap);
+    va_end(ap);
+    return status;
+}
+
+void tpsmc_log_category(ModelInstance *c, fmi2Status status, const char *category,
+                        const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(c, status, category, fmt, ap);
+    va_end(ap);
+}
+
+fmi2Status tpsmc_diverged(ModelInstance *c, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(c, fmi2Error, TPSMC_LOG_DIVERGED, fmt, ap);
+    va_end(ap);
+    return fmi2Error;
 }
 
 void tpsmc_format(char *buf, size_t len, const char *fmt, ...)
@@ -105,7 +147,7 @@ void tpsmc_log(ModelInstance *c, fmi2Status status, const char *fmt, ...)
 {
     va_list ap;
     va_start(ap, fmt);
-    vlog(c, status, fmt, ap);
+    vlog(c, status, NULL, fmt, ap);
     va_end(ap);
 }
 
@@ -113,7 +155,7 @@ fmi2Status tpsmc_error(ModelInstance *c, const char *fmt, ...)
 {
     va_list ap;
     va_start(ap, fmt);
-    vlog(c, fmi2Error, fmt, ap);
+    vlog(c, fmi2Error, NULL, fmt, ap);
     va_end(ap);
     return fmi2Error;
 }

@@ -245,7 +245,163 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
                  tpsmc_fmt(num2, hi));
         return 1;
     }
+    /* the metric settings (tpsmc.metrics.MetricSettings, in the names of the FMU) */
+    if (RV(c, CTRL_M_START_TIME) < 0.0) {
+        tpsmc_format(err, len, "invalid parameters: metrics_start_time must be >= 0 s, got %s",
+                     tpsmc_fmt(num, RV(c, CTRL_M_START_TIME)));
+        return 1;
+    }
+    if (RV(c, CTRL_M_SIGMA_BAND) < 0.0) {
+        tpsmc_format(err, len, "invalid parameters: sigma_band must be >= 0, got %s",
+                     tpsmc_fmt(num, RV(c, CTRL_M_SIGMA_BAND)));
+        return 1;
+    }
+    if (RV(c, CTRL_M_SETTLE_BAND) <= 0.0) {
+        tpsmc_format(err, len, "invalid parameters: settle_band must be > 0, got %s",
+                     tpsmc_fmt(num, RV(c, CTRL_M_SETTLE_BAND)));
+        return 1;
+    }
+    if (RV(c, CTRL_M_DIVERGENCE_BOUND) <= 0.0) {
+        tpsmc_format(err, len, "invalid parameters: divergence_bound must be > 0, got %s",
+                     tpsmc_fmt(num, RV(c, CTRL_M_DIVERGENCE_BOUND)));
+        return 1;
+    }
     return 0;
+}
+
+/* ---- online metrics (tpsmc.metrics.MetricAccumulator) -------------------- */
+
+static void metric_reset(MetricAcc *a)
+{
+    memset(a, 0, sizeof *a);
+    a->t_first = a->t_last = a->fx_last = a->fe_last = a->u_last = NAN;
+    a->settle_time = a->last_outside = NAN;
+}
+
+/* one step of Neumaier's compensated summation (tpsmc.metrics._nsum) */
+static void nsum(double *s, double *comp, double v)
+{
+    double t = *s + v;
+    if (fabs(*s) >= fabs(v)) {
+        *comp += (*s - t) + v;
+    } else {
+        *comp += (v - t) + *s;
+    }
+    *s = t;
+}
+
+static double sum_squares(const double *v)
+{
+    double s = 0.0;
+    int j;
+    for (j = 0; j < N_STATES; j++) {
+        s += v[j] * v[j];
+    }
+    return s;
+}
+
+static double max_abs(const double *v)
+{
+    double m = 0.0;
+    int j;
+    for (j = 0; j < N_STATES; j++) {
+        double b = fabs(v[j]);
+        if (b > m) {
+            m = b;
+        }
+    }
+    return m;
+}
+
+static int all_finite(const double *v)
+{
+    int j;
+    for (j = 0; j < N_STATES; j++) {
+        if (!isfinite(v[j])) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* MetricAccumulator.advanced: the sample at t (state x, error e, u, sigma, k) */
+static void metric_advance(const ModelInstance *c, MetricAcc *a, double t, const double *x,
+                           const double *e, double u, double sigma, double k)
+{
+    int finite_x = all_finite(x), finite_e = all_finite(e);
+    double fx, fe, au;
+    if (!(finite_x && finite_e && isfinite(u) && isfinite(sigma) && isfinite(k))) {
+        a->nonfinite = 1;
+    }
+    if (!finite_x || max_abs(x) > RV(c, CTRL_M_DIVERGENCE_BOUND)) {
+        a->diverged = 1;
+    }
+    fx = sum_squares(x);
+    fe = sum_squares(e);
+    if (a->n == 0) {
+        a->t_first = t;
+    } else {
+        double d = t - a->t_last;
+        nsum(&a->ise_x, &a->ise_x_c, d * (fx + a->fx_last) / 2.0);
+        nsum(&a->ise_e, &a->ise_e_c, d * (fe + a->fe_last) / 2.0);
+        nsum(&a->tv_u, &a->tv_u_c, fabs(u - a->u_last));
+    }
+    au = fabs(u);
+    if (a->n == 0 || au > a->max_abs_u) {
+        a->max_abs_u = au;
+    }
+    if (t >= RV(c, CTRL_M_START_TIME)) {
+        double as = fabs(sigma);
+        if (a->n_after == 0 || as > a->max_abs_sigma) {
+            a->max_abs_sigma = as;
+        }
+        a->n_after++;
+        if (as <= RV(c, CTRL_M_SIGMA_BAND)) {
+            a->n_inside++;
+        }
+    }
+    if (!finite_e || max_abs(e) > RV(c, CTRL_M_SETTLE_BAND)) {
+        a->outside_last = 1;
+        a->last_outside = t;
+    } else {
+        if (a->outside_last || a->n == 0) {
+            a->settle_time = t;
+        }
+        a->outside_last = 0;
+    }
+    a->n++;
+    a->t_last = t;
+    a->fx_last = fx;
+    a->fe_last = fe;
+    a->u_last = u;
+}
+
+/* MetricAccumulator.values into the metric outputs */
+static void metric_outputs(ModelInstance *c, const MetricAcc *a)
+{
+    int ok = a->n > 0 && !a->nonfinite;
+    RV(c, CTRL_OUT_ISE_X) = ok ? a->ise_x + a->ise_x_c : NAN;
+    RV(c, CTRL_OUT_ISE_E) = ok ? a->ise_e + a->ise_e_c : NAN;
+    RV(c, CTRL_OUT_MAX_ABS_U) = ok ? a->max_abs_u : NAN;
+    RV(c, CTRL_OUT_MAX_ABS_SIGMA) = ok && a->n_after ? a->max_abs_sigma : NAN;
+    RV(c, CTRL_OUT_TV_U) = ok ? a->tv_u + a->tv_u_c : NAN;
+    RV(c, CTRL_OUT_SETTLING_TIME) = ok && !a->outside_last ? a->settle_time : NAN;
+    RV(c, CTRL_OUT_SLIDING_FRACTION) =
+        ok && a->n_after ? (double)a->n_inside / (double)a->n_after : NAN;
+    RV(c, CTRL_OUT_DIVERGED) = a->diverged ? 1.0 : 0.0;
+    RV(c, CTRL_OUT_LAST_OUTSIDE_TIME) = ok ? a->last_outside : NAN;
+}
+
+static void metric_nan_outputs(ModelInstance *c)
+{
+    const int idx[] = {CTRL_OUT_ISE_X, CTRL_OUT_ISE_E, CTRL_OUT_MAX_ABS_U,
+                       CTRL_OUT_MAX_ABS_SIGMA, CTRL_OUT_TV_U, CTRL_OUT_SETTLING_TIME,
+                       CTRL_OUT_SLIDING_FRACTION, CTRL_OUT_DIVERGED,
+                       CTRL_OUT_LAST_OUTSIDE_TIME};
+    size_t j;
+    for (j = 0; j < sizeof idx / sizeof idx[0]; j++) {
+        RV(c, idx[j]) = NAN;
+    }
 }
 
 void model_initialize_memory(ModelInstance *c)
@@ -257,6 +413,7 @@ void model_initialize_memory(ModelInstance *c)
         c->s.mem.x_init[j] = 0.0;
     }
     c->s.mem.has_x_init = 0;
+    metric_reset(&c->s.mem.acc);
 }
 
 /* ---- the control law (AdaptiveSMC._law) ---------------------------------- */
@@ -335,18 +492,33 @@ static int inputs(const ModelInstance *c, double t, double *x, double *xd, char 
     return 0;
 }
 
+static void nan_outputs(ModelInstance *c)
+{
+    int j;
+    for (j = 0; j < 5; j++) {
+        const int idx[] = {CTRL_U, CTRL_U_EQ, CTRL_U_AS, CTRL_SIGMA, CTRL_K_OUT};
+        RV(c, idx[j]) = NAN;
+    }
+    metric_nan_outputs(c);
+}
+
 fmi2Status model_calculate_outputs(ModelInstance *c)
 {
-    double x[N_STATES], xd[N_STATES], w[N_VERTICES];
+    double x[N_STATES], xd[N_STATES], w[N_VERTICES], e[N_STATES];
     char err[ERR_SIZE], ts[TPSMC_FMT_SIZE];
+    MetricAcc acc;
     Output o;
-    if (inputs(c, c->s.time, x, xd, err) || vertex_weights(x, w, err) ||
-        law(c, x, xd, w, &o, err)) {
-        int j;
-        for (j = 0; j < 5; j++) {
-            const int idx[] = {CTRL_U, CTRL_U_EQ, CTRL_U_AS, CTRL_SIGMA, CTRL_K_OUT};
-            RV(c, idx[j]) = NAN;
-        }
+    int j;
+    if (inputs(c, c->s.time, x, xd, err)) {
+        nan_outputs(c);
+        return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
+    }
+    if (vertex_weights(x, w, err)) {
+        nan_outputs(c);
+        return tpsmc_diverged(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
+    }
+    if (law(c, x, xd, w, &o, err)) {
+        nan_outputs(c);
         return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
     RV(c, CTRL_U) = o.u;
@@ -354,6 +526,13 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
     RV(c, CTRL_U_AS) = o.u_as;
     RV(c, CTRL_SIGMA) = o.sigma;
     RV(c, CTRL_K_OUT) = o.k;
+    /* the metrics of the completed steps and of this sample */
+    for (j = 0; j < N_STATES; j++) {
+        e[j] = x[j] - xd[j];
+    }
+    acc = c->s.mem.acc;
+    metric_advance(c, &acc, c->s.time, x, e, o.u, o.sigma, o.k);
+    metric_outputs(c, &acc);
     return fmi2OK;
 }
 
@@ -394,7 +573,8 @@ static void nominal_rhs(const double *xh, const double *w, double u_eq, double u
     }
 }
 
-/* The increment of the integral term over [t, t + h] (AdaptiveSMC._nominal_integral). */
+/* The increment of the integral term over [t, t + h] (AdaptiveSMC._nominal_integral);
+ * 1 on a bad step, 2 when the prediction leaves the TP domain (err says why). */
 static int nominal_integral(const ModelInstance *c, const double *x, const double *w0,
                             double u_eq, double u_as, double h, double *acc, char *err)
 {
@@ -420,28 +600,28 @@ static int nominal_integral(const ModelInstance *c, const double *x, const doubl
     }
     for (i = 0; i < nsub; i++) {
         if (i > 0 && vertex_weights(xh, w, err)) {
-            return 1;
+            return 2;
         }
         nominal_rhs(xh, w, u_eq, u_as, d1, z1);
         for (j = 0; j < N_STATES; j++) {
             x2[j] = xh[j] + (0.5 * dt) * d1[j];
         }
         if (vertex_weights(x2, w, err)) {
-            return 1;
+            return 2;
         }
         nominal_rhs(x2, w, u_eq, u_as, d2, z2);
         for (j = 0; j < N_STATES; j++) {
             x3[j] = xh[j] + (0.5 * dt) * d2[j];
         }
         if (vertex_weights(x3, w, err)) {
-            return 1;
+            return 2;
         }
         nominal_rhs(x3, w, u_eq, u_as, d3, z3);
         for (j = 0; j < N_STATES; j++) {
             x4[j] = xh[j] + dt * d3[j];
         }
         if (vertex_weights(x4, w, err)) {
-            return 1;
+            return 2;
         }
         nominal_rhs(x4, w, u_eq, u_as, d4, z4);
         for (j = 0; j < N_STATES; j++) {
@@ -455,18 +635,26 @@ static int nominal_integral(const ModelInstance *c, const double *x, const doubl
 fmi2Status model_do_step(ModelInstance *c, double t, double h)
 {
     double x[N_STATES], xd[N_STATES], w[N_VERTICES], acc[N_STATES], integral[N_STATES], k;
+    double e[N_STATES];
     char err[ERR_SIZE];
     Output o;
     int j, finite = 1;
     if (inputs(c, t, x, xd, err)) {
         return tpsmc_step_error(c, t, h, "refused", "%s", err);
     }
-    if (vertex_weights(x, w, err) || law(c, x, xd, w, &o, err)) {
+    if (vertex_weights(x, w, err)) {
+        return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
+    }
+    if (law(c, x, xd, w, &o, err)) {
         return tpsmc_step_error(c, t, h, "failed", "%s", err);
     }
     memcpy(integral, c->s.mem.integral, sizeof integral);
     if (IV(c, CTRL_SURFACE) == SURFACE_INTEGRAL) {
-        if (nominal_integral(c, x, w, o.u_eq, o.u_as, h, acc, err)) {
+        int status = nominal_integral(c, x, w, o.u_eq, o.u_as, h, acc, err);
+        if (status == 2) {
+            return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
+        }
+        if (status) {
             return tpsmc_step_error(c, t, h, "failed", "%s", err);
         }
         for (j = 0; j < N_STATES; j++) {
@@ -479,7 +667,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     }
     if (!isfinite(k) || !finite) {
         char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], v[VEC_TEXT];
-        return tpsmc_step_error(c, t, h, "failed", "controller memory became non-finite at "
+        return tpsmc_step_diverged(c, t, h, "failed", "controller memory became non-finite at "
                                 "t = %s s (k = %s, integral = %s)", tpsmc_fmt(a, t),
                                 tpsmc_fmt(b, k), tpsmc_fmt_vector(v, sizeof v, integral, N_STATES));
     }
@@ -489,5 +677,9 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     }
     memcpy(c->s.mem.integral, integral, sizeof integral);
     c->s.mem.k = k;
+    for (j = 0; j < N_STATES; j++) {
+        e[j] = x[j] - xd[j];
+    }
+    metric_advance(c, &c->s.mem.acc, t, x, e, o.u, o.sigma, o.k);
     return fmi2OK;
 }

@@ -38,13 +38,24 @@ extern const short CTRL_REF_OFFSET[N_STATES];
 extern const short CTRL_REF_SIN[N_STATES];
 extern const short CTRL_REF_COS[N_STATES];
 
+/* The online study metrics over the completed steps' samples: the fields of
+ * tpsmc.metrics.MetricAccumulator (FIELDS), in its operation order. */
+typedef struct {
+    long long n, n_after, n_inside;
+    double t_first, t_last, fx_last, fe_last, u_last;
+    double ise_x, ise_x_c, ise_e, ise_e_c, tv_u, tv_u_c;   /* Neumaier sums */
+    double max_abs_u, max_abs_sigma, settle_time, last_outside;
+    int outside_last, diverged, nonfinite;
+} MetricAcc;
+
 /* The controller's memory (tpsmc.control.ControllerState without t and
- * n_steps, which the glue keeps). */
+ * n_steps, which the glue keeps), and the metrics of the completed steps. */
 typedef struct {
     double k;                    /* adaptive switching gain */
     double integral[N_STATES];   /* int (A(p) x + B(p) u_eq) dt of (11) */
     double x_init[N_STATES];     /* x(t0), taken at the first step */
     int has_x_init;
+    MetricAcc acc;
 } ModelMemory;
 
 #endif

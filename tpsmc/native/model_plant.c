@@ -229,7 +229,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
         finite &= isfinite(x[j]) != 0;
     }
     if (!finite) {
-        return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept),
+        return tpsmc_step_diverged(c, t, h, kept_text(c, kept, sizeof kept),
                                 "plant state became non-finite in the step from t = %s s "
                                 "to %s s (u = %s): %s", tpsmc_fmt(a, t), tpsmc_fmt(b, t + h), tpsmc_fmt(text, u),
                                 tpsmc_fmt_vector(err, sizeof err, x, N));

@@ -166,6 +166,28 @@ fmi2Status tpsmc_step_error(ModelInstance *c, double t, double h, const char *ve
 #endif
     ;
 
+/* The same, logged in the category TPSMC_LOG_DIVERGED (tpsmc.fmu_variables.LOG_DIVERGED):
+ * errors that mean the closed loop diverged (a scheduling variable outside the TP domain,
+ * a non-finite plant state or controller memory), the typed cause hosts read. */
+fmi2Status tpsmc_step_diverged(ModelInstance *c, double t, double h, const char *verb,
+                               const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 5, 6)))
+#endif
+    ;
+fmi2Status tpsmc_diverged(ModelInstance *c, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+/* A message with an explicit category (NULL: the category of the status). */
+void tpsmc_log_category(ModelInstance *c, fmi2Status status, const char *category,
+                        const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 4, 5)))
+#endif
+    ;
+
 /* vsnprintf into buf (size len): messages are truncated to fit. */
 void tpsmc_format(char *buf, size_t len, const char *fmt, ...)
 #if defined(__GNUC__)
