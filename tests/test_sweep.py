@@ -554,29 +554,69 @@ def test_killed_study_resumes_with_every_run_once(tmp_path):
     assert again.n_new == 0 and len(_read_jsonl(runs)) == 40
 
 
+def _full_row(study, index, status="ok"):
+    """A complete row of ``study`` (every column of row_columns)."""
+    from tpsmc.sweep.execute import failed_row
+
+    row = failed_row(index, study.sample(index), "", cause="")
+    row["status"] = status
+    return row
+
+
 def test_resume_refuses_a_corrupt_row_in_the_middle(tmp_path):
     from tpsmc.sweep.results import ResultStore
 
     study = Study.from_toml(_write(tmp_path, LIB_HEAD + "[parameters]\nplant.d1 = [0, 0.1, 0.2]\n"))
     store = ResultStore(tmp_path / "o", study, {"engine": "test"})
-    assert store.open() == {}
+    assert store.open() == 0
     samples = study.samples()
-    store.append([{"index": 0, "param_hash": param_hash(samples[0]), "status": "ok"}])
+    store.append([_full_row(study, 0)])
     store.close()
     with open(store.runs_path, "a") as f:
         f.write("garbage\n")
-        f.write(json.dumps({"index": 1, "param_hash": param_hash(samples[1]),
-                            "status": "ok"}) + "\n")
+        f.write(json.dumps(_full_row(study, 1)) + "\n")
     with pytest.raises(StudyError, match="line 2 is corrupt"):
         ResultStore(tmp_path / "o", study, {"engine": "test"}).open(resume=True)
     # a row of another study (wrong parameter hash) is refused too
-    store.runs_path.write_text(json.dumps({"index": 2, "param_hash": param_hash(samples[0]),
-                                           "status": "ok"}) + "\n")
+    row = _full_row(study, 2)
+    row["param_hash"] = param_hash(samples[0])
+    store.runs_path.write_text(json.dumps(row) + "\n")
     with pytest.raises(StudyError, match="run 2 with parameter hash .* is not a run of this study"):
         ResultStore(tmp_path / "o", study, {"engine": "test"}).open(resume=True)
     # other engine content (e.g. rebuilt FMUs that differ) is a changed study
     with pytest.raises(StudyError, match=r"differs in: engine.engine"):
         ResultStore(tmp_path / "o", study, {"engine": "other"}).open(resume=True)
+
+
+def test_resume_rejects_an_incomplete_row(tmp_path):
+    """issue 14.6: a row holding only index and param_hash is corrupt, not a run done."""
+    from tpsmc.sweep.results import ResultStore
+
+    study = Study.from_toml(_write(tmp_path, LIB_HEAD + "[parameters]\nplant.d1 = [0, 0.1, 0.2]\n"))
+    store = ResultStore(tmp_path / "o", study, {"engine": "test"})
+    store.open()
+    store.append([_full_row(study, 0)])
+    store.close()
+    with open(store.runs_path, "a") as f:
+        f.write(json.dumps({"index": 1, "param_hash": param_hash(study.sample(1))}) + "\n")
+        f.write(json.dumps(_full_row(study, 2)) + "\n")
+    with pytest.raises(StudyError, match=r"line 2 is corrupt \(an incomplete run row \(missing "
+                                         r"\['status'"):
+        ResultStore(tmp_path / "o", study, {"engine": "test"}).open(resume=True)
+    # a bad status is corrupt too
+    bad = _full_row(study, 1)
+    bad["status"] = ""
+    store.runs_path.write_text(json.dumps(bad) + "\n" + json.dumps(_full_row(study, 2)) + "\n")
+    with pytest.raises(StudyError, match=r"line 1 is corrupt \(status '' is not one of"):
+        ResultStore(tmp_path / "o", study, {"engine": "test"}).open(resume=True)
+    # the same incomplete row as the last line is a write cut short: dropped, rerun
+    store.runs_path.write_text(json.dumps(_full_row(study, 0)) + "\n" + json.dumps(
+        {"index": 1, "param_hash": param_hash(study.sample(1))}) + "\n")
+    again = ResultStore(tmp_path / "o", study, {"engine": "test"})
+    assert again.open(resume=True) == 1
+    assert list(again.pending()) == [1, 2]
+    again.close()
+    assert len(_read_jsonl(store.runs_path)) == 1
 
 
 def test_progress_bar_text_and_log_lines():

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .study import Limits
+
 __all__ = ["main", "build_parser"]
 
 _EPILOG = """\
 examples:
-  tpsmc sweep studies/gain_sweep.toml                  # local cluster, all cores
+  tpsmc sweep studies/gain_sweep.toml                  # local pool, all cores
   tpsmc sweep studies/gain_sweep.toml --workers 2 --out runs/gains
   tpsmc sweep studies/gain_sweep.toml --out runs/gains --resume
   dask scheduler --scheduler-file sched.json &         # an existing cluster:
@@ -17,7 +19,9 @@ examples:
   tpsmc sweep studies/monte_carlo.toml --scheduler tcp://HOST:8786
 
 Results go to OUT (default ./sweeps/NAME): runs.jsonl (appended as runs
-finish), results.csv, summary.txt/json and plots/.  The study file format is
+finish), results.csv (and results.parquet with pyarrow), summary.txt/json,
+plots/ and records/ (with [record]).  Without --scheduler the runs go to a local
+pool of worker processes; native FMUs run in the compiled driver.  The study file format is
 documented in docs/studies.md.  Exit status: 0 done (failed or diverged runs
 included), 2 invalid study or options, 130 interrupted (complete it with
 --resume).
@@ -36,8 +40,8 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
                        help="address of a running Dask scheduler (e.g. tcp://10.0.0.5:8786); "
                             "default: start a local cluster")
     where.add_argument("--workers", metavar="N", type=int,
-                       help="worker processes of the local cluster (default: all cores; "
-                            "0: run in this process without Dask)")
+                       help="worker processes of the local pool (default: all cores; "
+                            "0: run in this process)")
     again = ap.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="complete the interrupted study in --out (refused if the study "
@@ -46,7 +50,12 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
                        help="discard earlier results in --out")
     ap.add_argument("--out", metavar="DIR", help="output folder (default ./sweeps/NAME)")
     ap.add_argument("--batch-size", metavar="N", type=int,
-                    help="runs per Dask task (default: automatic)")
+                    help="runs per task (default: automatic)")
+    ap.add_argument("--max-runs", metavar="N", type=int, default=None,
+                    help=f"refuse a study of more than N runs (default {Limits().max_runs})")
+    ap.add_argument("--max-steps", metavar="N", type=int, default=None,
+                    help=f"refuse runs of more than N communication steps (default "
+                         f"{Limits().max_steps})")
     ap.add_argument("--no-plots", action="store_true", help="do not write plots")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
@@ -54,17 +63,22 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
 
 def main(argv=None, *, prog: str = "tpsmc sweep") -> int:
     """Run the study named in ``argv``; return the exit status."""
+    from ..cache import CacheError
     from .execute import run_study
     from .study import Study, StudyError
 
     args = build_parser(prog).parse_args(argv)
     try:
-        study = Study.from_toml(args.study)
+        defaults = Limits()
+        limits = Limits(max_runs=defaults.max_runs if args.max_runs is None else args.max_runs,
+                        max_steps=defaults.max_steps if args.max_steps is None
+                        else args.max_steps)
+        study = Study.from_toml(args.study, limits=limits)
         result = run_study(study, args.out, scheduler=args.scheduler, workers=args.workers,
                            resume=args.resume, overwrite=args.overwrite,
                            batch_size=args.batch_size, progress=not args.no_progress,
                            plots=not args.no_plots)
-    except StudyError as exc:
+    except (StudyError, CacheError) as exc:
         print(f"tpsmc sweep: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,40 +1,59 @@
-"""Execution of a study: in-process, on a local Dask cluster or on an existing one.
+"""Execution of a study: in-process, on a local pool of worker processes or on a Dask cluster.
 
-:func:`run_study` is the entry point.  The runs are grouped into batches
-(one Dask task each, to keep the per-run overhead low when runs are short);
-a worker process builds its runner once (:func:`tpsmc.sweep.runners.get_runner`)
-and reuses it for every batch it gets.  Finished batches are appended to
-``runs.jsonl`` at once, so an interrupted study loses at most the batches in
-flight, and ``resume=True`` completes it.
+:func:`run_study` is the entry point.  The runs are grouped into batches of run
+indices (one task each, to keep the per-run overhead low when runs are short); a
+worker computes the samples of its batch from the study (nothing per run travels but
+the index), builds its runner once (:func:`tpsmc.sweep.runners.get_runner`) and
+reuses it for every batch it gets.  Finished batches are appended to ``runs.jsonl``
+at once, so an interrupted study loses at most the batches in flight, and
+``resume=True`` completes it.  The client keeps one byte and one file offset per run,
+never the rows.
 
-Dask is imported only when a cluster is used (``workers != 0``).
+Where the runs go:
+
+* no ``client``/``scheduler``: a local pool of ``workers`` processes
+  (:class:`concurrent.futures.ProcessPoolExecutor`, forked: the workers start in a few
+  milliseconds with the client's imports), all cores by default; ``workers=0`` runs in
+  this process;
+* ``client`` or ``scheduler``: a Dask cluster (Dask is imported only then).
+
+How a run goes (engine "fmu"): native FMUs with the metric outputs take the compiled
+driver (:mod:`tpsmc.sweep.fast`); other FMUs the master (:mod:`tpsmc.cosim`).  The
+design step and the FMU build of a scenario are cached on disk by content hash
+(:func:`prepare_engine`), so a second study of the same scenario starts at once.
 """
 
 from __future__ import annotations
 
-import logging
+import hashlib
+import json
 import math
 import os
 import shutil
 import socket
 import sys
-import tempfile
 import time
+from collections import deque
+from importlib import metadata
 from pathlib import Path
 
 from ..metrics import MetricSettings, nan_metrics, run_metrics
 from .progress import ProgressBar
-from .results import ResultStore, StudyResult
+from .results import ResultStore, StudyResult, write_record
 from .runners import FMUSpec, LibrarySpec, content_hash, get_runner, read_fmu_variables
-from .study import Study, StudyError, param_hash
+from .study import Limits, Study, StudyError, param_hash
 
 __all__ = ["run_study", "prepare_engine", "run_batch", "run_one", "default_out_dir",
-           "make_batches"]
+           "make_batches", "iter_batches", "code_digest"]
 
 
 def default_out_dir(study: Study) -> Path:
-    """``./sweeps/<study name>``."""
+    """``./sweeps/<study name>`` (the name is a safe folder name, :class:`Study` checks it)."""
     return Path.cwd() / "sweeps" / study.name
+
+
+def _batch_size(remaining: int, n_workers: int, max_size: int) -> int:
+    return max(1, min(max_size, math.ceil(remaining / (4 * max(1, n_workers)))))
 
 
 def make_batches(items: list, n_workers: int, batch_size: int | None = None,
@@ -47,80 +66,220 @@ def make_batches(items: list, n_workers: int, batch_size: int | None = None,
     (little per-task overhead) and the last ones single runs (the workers
     finish together).
     """
-    if batch_size:
-        return [items[i:i + batch_size] for i in range(0, len(items), batch_size)]
-    out, i, n = [], 0, len(items)
-    while i < n:
-        size = max(1, min(max_size, math.ceil((n - i) / (4 * max(1, n_workers)))))
-        out.append(items[i:i + size])
-        i += size
-    return out
+    return list(iter_batches(iter(items), len(items), n_workers, batch_size, max_size))
+
+
+def iter_batches(items, total: int, n_workers: int, batch_size: int | None = None,
+                 max_size: int = 25):
+    """:func:`make_batches` as a generator over an iterator of ``total`` items."""
+    remaining = total
+    while remaining > 0:
+        size = batch_size or _batch_size(remaining, n_workers, max_size)
+        batch = []
+        for item in items:
+            batch.append(item)
+            if len(batch) == size:
+                break
+        if not batch:
+            return
+        remaining -= len(batch)
+        yield batch
 
 
 # ---------------------------------------------------------------------------
-# engine
+# engine: what the runs need, cached by content
+
+
+_CODE_PACKAGES = ("tpsmc", "plant_models", "fmu_src")
+_VERSIONED = ("numpy", "scipy", "cvxpy", "clarabel", "scs", "highspy", "fmpy", "pythonfmu")
+
+
+def code_digest() -> str:
+    """SHA-256 of what a design and an FMU build are made by: the sources of ``tpsmc``,
+    ``plant_models`` and ``fmu_src`` (Python, C, TOML), the versions of the numerical
+    and FMI packages, and the C compiler."""
+    import importlib.util
+
+    from ..build.native import compiler
+
+    h = hashlib.sha256()
+    for pkg in _CODE_PACKAGES:
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            continue
+        root = Path(list(spec.submodule_search_locations)[0])
+        for p in sorted(root.rglob("*")):
+            if p.suffix in (".py", ".c", ".h", ".toml") and "__pycache__" not in p.parts:
+                h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    for name in _VERSIONED:
+        try:
+            h.update(f"{name}={metadata.version(name)}\n".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{name}=-\n".encode())
+    h.update(f"cc={compiler()}\n".encode())
+    return h.hexdigest()
+
+
+def _scenario_data(scenario) -> str:
+    """The scenario as canonical JSON, its plant file embedded (it stands alone)."""
+    return json.dumps(scenario.to_dict(embed_plant=True), sort_keys=True)
+
+
+def _cached_build(scenario, fmu_kind: str, log):
+    """``(payload, start_values)`` of the scenario's FMUs, from the per-user cache
+    (:mod:`tpsmc.cache`, ``builds/<key>``) or built and stored there.  The key hashes the
+    scenario (plant embedded), the kind and :func:`code_digest`; the FMU bytes are checked
+    against the hashes stored with them."""
+    from .. import cache
+    from ..build import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    from ..closed_loop import closed_loop_start_values
+
+    key = hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
+                         ).hexdigest()[:40]
+    folder = cache.cache_dir("builds", key)
+    index = folder / "build.json"
+    try:
+        meta = json.loads(index.read_text(encoding="utf-8"))
+        payload = {}
+        for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
+            data = cache.read_verified(folder / name, meta["sha256"][role])
+            if data is None:
+                raise ValueError(f"{name} does not match its hash")
+            payload[role] = data
+        if log:
+            log(f"FMUs of scenario {scenario.name!r} from the cache ({folder})")
+        return payload, {k: v for k, v in meta["start_values"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    if log:
+        log(f"building the FMUs of scenario {scenario.name!r} (design step and build; cached "
+            f"for the next study)")
+    tmp = cache.private_tempdir("build-")
+    try:
+        design = scenario.design()
+        built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
+        if log:
+            kind = "native" if built.kind == "native" else "PythonFMU"
+            log(f"built {kind} FMUs")
+        payload = {"controller": Path(built.controller_fmu).read_bytes(),
+                   "plant": Path(built.plant_fmu).read_bytes()}
+        start = closed_loop_start_values(scenario, design)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
+        cache.write_atomic(folder / name, payload[role])
+    cache.write_atomic(index, json.dumps({
+        "scenario": scenario.name, "kind": fmu_kind,
+        "sha256": {r: content_hash(b) for r, b in payload.items()},
+        "start_values": sorted(start.items())}).encode("utf-8"))
+    return payload, start
+
+
+def _cached_start_values(scenario, log) -> dict:
+    """:func:`tpsmc.closed_loop.closed_loop_start_values` of ``scenario`` (design step),
+    cached by the scenario's content and :func:`code_digest`."""
+    from .. import cache
+    from ..closed_loop import closed_loop_start_values
+
+    key = hashlib.sha256(f"{_scenario_data(scenario)}\n{code_digest()}".encode()).hexdigest()[:40]
+    path = cache.cache_dir("designs") / f"{key}.json"
+    try:
+        return {k: v for k, v in json.loads(path.read_text(encoding="utf-8"))}
+    except (OSError, ValueError, TypeError):
+        pass
+    if log:
+        log(f"design step of scenario {scenario.name!r} (cached for the next study)")
+    start = closed_loop_start_values(scenario)
+    cache.write_atomic(path, json.dumps(sorted(start.items())).encode("utf-8"))
+    return start
 
 
 def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool = False,
                    log=None):
     """The runner spec and payload of ``study``.
 
-    For engine ``"fmu"`` the FMU files are read (``[fmus]``, or built from
-    the scenario into ``build_dir`` with :func:`tpsmc.build.build_fmus`
-    (``study.fmu_kind``: native by default when a C compiler is available), or
-    with ``reuse`` the FMUs already in ``build_dir``) and their bytes become
-    the payload; for ``"library"`` the scenario is loaded and its TOML text
-    travels in the spec.
+    For engine ``"fmu"`` the FMU files are read (``[fmus]``, with ``reuse`` the FMUs in
+    ``build_dir`` (a resumed study's), or the scenario's FMUs from the per-user cache,
+    built with :func:`tpsmc.build.build_fmus` on the first use: ``study.fmu_kind``) and
+    their bytes become the payload; the start values (the scenario's design, cached
+    too) and the metric settings travel in the spec.  The runner is the compiled
+    driver (:class:`tpsmc.sweep.fast.FastSpec`) for FMUs that can take it and
+    ``study.runner`` "auto" or "compiled", else the master (:class:`FMUSpec`).  For
+    ``"library"`` the scenario travels in the spec (plant file embedded).
 
     Returns
     -------
-    spec : LibrarySpec or FMUSpec
+    spec : LibrarySpec, FMUSpec or FastSpec
     payload : dict of bytes or None
     """
-    if study.engine == "library":
-        from ..scenario import ScenarioError
+    from ..scenario import ScenarioError, load_scenario
 
-        try:
-            return LibrarySpec.from_scenario(study.scenario, study.stop_time, study.step), None
-        except ScenarioError as exc:
-            raise StudyError(f"study.scenario: {exc}") from None
-    paths = dict(study.fmus)
-    if not paths:
-        from ..build import CONTROLLER_FILE, PLANT_FILE, build_fmus
-
-        target = Path(build_dir) if build_dir is not None else default_out_dir(study) / "fmus"
-        if reuse:
-            paths = {"controller": str(target / CONTROLLER_FILE), "plant": str(target / PLANT_FILE)}
-        else:
-            if log:
-                log(f"building the FMUs of scenario {study.scenario!r}")
-            built = build_fmus(study.scenario, target, kind=study.fmu_kind)
-            if log:
-                kind = "native" if built.kind == "native" else "PythonFMU"
-                log(f"built {kind} FMUs into {target}")
-            paths = {"controller": str(built.controller_fmu), "plant": str(built.plant_fmu)}
-    payload = {}
-    for role, p in paths.items():
-        try:
-            payload[role] = Path(p).read_bytes()
-        except OSError as exc:
-            raise StudyError(f"fmus.{role}: cannot read {p!r}: {exc.strerror}") from None
-    start_values = ()
+    scenario = None
     if study.scenario is not None:
-        from ..closed_loop import closed_loop_start_values
-        from ..scenario import ScenarioError, load_scenario
-
         try:
             scenario = load_scenario(study.scenario)
         except ScenarioError as exc:
             raise StudyError(f"study.scenario: {exc}") from None
+    if study.engine == "library":
+        return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step), None
+    from ..build import CONTROLLER_FILE, PLANT_FILE
+
+    start = None
+    payload = {}
+    if study.fmus or reuse:
+        paths = dict(study.fmus) if study.fmus else {
+            "controller": str(Path(build_dir) / CONTROLLER_FILE),
+            "plant": str(Path(build_dir) / PLANT_FILE)}
+        for role, p in paths.items():
+            try:
+                payload[role] = Path(p).read_bytes()
+            except OSError as exc:
+                raise StudyError(f"fmus.{role}: cannot read {p!r}: {exc.strerror}") from None
+    else:
+        try:
+            payload, start = _cached_build(scenario, study.fmu_kind, log)
+        except Exception as exc:
+            from ..cache import CacheError
+
+            if isinstance(exc, CacheError):
+                raise StudyError(str(exc)) from None
+            raise
+    start_values = ()
+    built = {role: read_fmu_variables(data) for role, data in payload.items()}
+    if scenario is not None:
+        if start is None:
+            start = _cached_start_values(scenario, log)
         # only the values the FMUs do not already start with (fewer FMI calls per run)
-        built = {role: read_fmu_variables(data) for role, data in payload.items()}
-        start_values = tuple(sorted(
-            (name, value) for name, value in closed_loop_start_values(scenario).items()
-            if not _same_start(built, name, value)))
+        start_values = tuple(sorted((name, value) for name, value in start.items()
+                                    if not _same_start(built, name, value)))
+    metrics = _metric_start_values(study.metrics, built.get("controller", {}))
+    start_values = tuple(sorted(dict(start_values, **metrics).items()))
     hashes = tuple(sorted((role, content_hash(b)) for role, b in payload.items()))
-    return FMUSpec(hashes, study.stop_time, study.step, start_values), payload
+    spec = FMUSpec(hashes, study.stop_time, study.step, start_values)
+    if study.runner != "master":
+        from .fast import FastSpec, fast_path_problem
+
+        problem = fast_path_problem(payload)
+        if problem is None:
+            spec = FastSpec(hashes, study.stop_time, study.step, start_values)
+        elif study.runner == "compiled":
+            raise StudyError(f"study.runner = 'compiled': {problem}; use runner 'auto' or "
+                             f"'master'")
+    return spec, payload
+
+
+def _metric_start_values(settings: MetricSettings, controller_vars: dict) -> dict:
+    """The study's metric settings as start values of the controller's metric parameters
+    (when it has them: FMUs built by an older tpsmc have none)."""
+    from ..fmu_variables import controller_variables  # noqa: F401 - the table names them
+
+    names = {"start_time": "metrics_start_time", "sigma_band": "sigma_band",
+             "settle_band": "settle_band", "divergence_bound": "divergence_bound"}
+    out = {}
+    for key, var in names.items():
+        if var in controller_vars:
+            out[f"controller.{var}"] = getattr(settings, key)
+    return out
 
 
 def _same_start(built: dict, name: str, value) -> bool:
@@ -143,6 +302,63 @@ def _check_names(study: Study, spec, payload) -> None:
         raise StudyError(str(exc)) from None
 
 
+def _spec_values(p) -> list:
+    """The values a parameter specification can give, at its ends (ranges are monotone)."""
+    if p.values is not None:
+        return list(p.values)
+    if p.num is not None:
+        return [p.start, p.stop]
+    return [p.low, p.high]
+
+
+def _check_values(study: Study, payload) -> None:
+    """Every value the study sets (``[fixed]``, the ends of every ``[parameters]``
+    specification) checked against its FMU variable's type and range where it enters,
+    by :meth:`tpsmc.cosim.SystemVariables.resolve_values`: the master's check and message
+    (``tpsmc simulate --set`` gives the same)."""
+    import io
+
+    from fmpy.model_description import read_model_description
+
+    from ..cosim import ConfigurationError, SystemVariables
+
+    models = {}
+    for role, data in payload.items():
+        md = read_model_description(io.BytesIO(data), validate=False)
+        models[role] = {v.name: v for v in md.modelVariables}
+    system = SystemVariables(models)
+    for name, value in study.fixed.items():
+        try:
+            system.resolve_values({name: value})
+        except ConfigurationError as exc:
+            raise StudyError(f"[fixed] {name} = {value!r}: {exc}") from None
+    for p in study.parameters:
+        for value in _spec_values(p):
+            try:
+                system.resolve_values({p.name: value})
+            except ConfigurationError as exc:
+                raise StudyError(f"[parameters] {p.name} = {value!r}: {exc}") from None
+
+
+def _check_record(study: Study, payload) -> None:
+    if not study.record:
+        return
+    from ..fmu_variables import state_count
+    from .fast import record_columns
+
+    if payload:
+        n = state_count(read_fmu_variables(payload["plant"]))
+    else:
+        from ..scenario import load_scenario
+
+        n = load_scenario(study.scenario).plant.n_states
+    allowed = record_columns(n)
+    bad = [c for c in study.record if c not in allowed]
+    if bad:
+        raise StudyError(f"record.columns {bad} are not columns of the closed loop; allowed: "
+                         f"{allowed}")
+
+
 # ---------------------------------------------------------------------------
 # one run, one batch (these run on the workers)
 
@@ -151,58 +367,197 @@ def _worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def run_one(runner, index: int, sample: dict, fixed: dict, settings: MetricSettings) -> dict:
-    """Run one parameter set and compute its row (never raises)."""
+def _decimate(table, every: int, complete: bool):
+    """Rows ``k % every == 0`` of a full table, and its last row when the run completed
+    (the rows the compiled driver records)."""
+    n = len(table)
+    keep = list(range(0, n, every))
+    if complete and n and keep[-1] != n - 1:
+        keep.append(n - 1)
+    return table[keep]
+
+
+def run_one(runner, index: int, sample: dict, fixed: dict, settings: MetricSettings,
+            record: tuple = (), every: int = 0):
+    """Run one parameter set and compute its row (never raises).
+
+    Returns the row, or ``(row, recorded table)`` when ``record`` names columns."""
     started = time.perf_counter()
     metrics = nan_metrics()
     sim_time = math.nan
     t_end = math.nan
+    cause = ""
+    table = None
     try:
-        out = runner.run({**fixed, **sample})
-        status, message, sim_time = out.status, out.message, out.sim_time
+        out = runner.run({**fixed, **sample}, record_every=every) if record else \
+            runner.run({**fixed, **sample})
+        status, message, sim_time, cause = out.status, out.message, out.sim_time, out.cause
         table = out.table
-        if table is not None and len(table):
+        if out.t_end is not None:
+            t_end = out.t_end
+        elif table is not None and len(table):
             t_end = float(table["time"][-1])
         if status == "ok":
-            metrics = run_metrics(table, settings)
+            metrics = dict(out.metrics) if out.metrics is not None else \
+                run_metrics(table, settings)
             if metrics["diverged"]:
-                status = "diverged"
+                status, cause = "diverged", "bound"
                 message = (f"state left max_i |x_i| <= divergence_bound = "
                            f"{settings.divergence_bound:g} or became non-finite")
         else:
             metrics["diverged"] = 1.0 if status == "diverged" else 0.0
+            if not cause:
+                cause = "diverged" if status == "diverged" else "error"
     except Exception as exc:  # noqa: BLE001 - a run never stops the study
-        status, message = "failed", f"{type(exc).__name__}: {exc}"
-    return {"index": index, "param_hash": param_hash(sample), "status": status,
-            "message": message, **sample, **metrics,
-            "elapsed": time.perf_counter() - started, "sim_time": sim_time, "t_end": t_end,
+        status, message, cause = "failed", f"{type(exc).__name__}: {exc}", "error"
+    row = {"index": index, "param_hash": param_hash(sample), "status": status,
+           "cause": cause, "message": message, **sample, **{k: metrics[k] for k in
+                                                            nan_metrics()},
+           "elapsed": time.perf_counter() - started, "sim_time": sim_time, "t_end": t_end,
+           "worker": _worker_name()}
+    if not record:
+        return row
+    rec = None
+    if table is not None and len(table):
+        if getattr(runner, "records_decimated", False):
+            rec = table
+        else:
+            n_steps = round(runner.spec.stop_time / runner.spec.step)
+            rec = _decimate(table, every, len(table) == n_steps + 1)
+        rec = {c: rec[c].copy() for c in ("time", *record)}
+    return row, rec
+
+
+def failed_row(index: int, sample: dict, message: str, cause: str = "worker") -> dict:
+    """Row of a run that could not be executed at all."""
+    return {"index": index, "param_hash": param_hash(sample), "status": "failed",
+            "cause": cause, "message": message, **sample, **nan_metrics(),
+            "elapsed": math.nan, "sim_time": math.nan, "t_end": math.nan,
             "worker": _worker_name()}
 
 
-def failed_row(index: int, sample: dict, message: str) -> dict:
-    """Row of a run that could not be executed at all."""
-    return {"index": index, "param_hash": param_hash(sample), "status": "failed",
-            "message": message, **sample, **nan_metrics(), "elapsed": math.nan,
-            "sim_time": math.nan, "t_end": math.nan, "worker": _worker_name()}
+def _items(study: Study, batch: list) -> list:
+    """``(index, sample)`` of a batch of run indices (or of pairs already)."""
+    if batch and not isinstance(batch[0], (int,)):
+        return list(batch)
+    out = []
+    start = 0
+    while start < len(batch):  # consecutive indices: one chunk of samples
+        stop = start + 1
+        while stop < len(batch) and batch[stop] == batch[stop - 1] + 1:
+            stop += 1
+        for i, s in zip(batch[start:stop], study.samples_range(batch[start], batch[stop - 1] + 1)):
+            out.append((i, s))
+        start = stop
+    return out
 
 
-def run_batch(spec, payload, fixed: dict, settings: MetricSettings, batch: list) -> list:
-    """Run ``batch`` (a list of ``(index, sample)``) with this process's cached runner."""
+def run_batch(spec, payload, study, batch: list) -> list:
+    """Run ``batch`` (run indices, or ``(index, sample)`` pairs) with this process's cached
+    runner; a list of rows, or of ``(row, record)`` when the study records."""
+    items = _items(study, batch)
+    record, every = tuple(study.record), study.record_every
     try:
         runner = get_runner(spec, payload)
     except Exception as exc:  # noqa: BLE001
         msg = f"runner setup failed on {_worker_name()}: {type(exc).__name__}: {exc}"
-        return [failed_row(i, s, msg) for i, s in batch]
-    return [run_one(runner, i, s, fixed, settings) for i, s in batch]
+        rows = [failed_row(i, s, msg, "setup") for i, s in items]
+        return [(r, None) for r in rows] if record else rows
+    return [run_one(runner, i, s, study.fixed, study.metrics, record, every) for i, s in items]
 
 
 # ---------------------------------------------------------------------------
-# executors
+# executors: each gets an iterator of batches and calls on_rows for each finished one
 
 
 def _execute_serial(spec, payload, study, batches, on_rows):
     for batch in batches:
-        on_rows(run_batch(spec, payload, study.fixed, study.metrics, batch))
+        on_rows(run_batch(spec, payload, study, batch))
+
+
+_WORKER_ARGS = None
+
+
+def _pool_init(spec, payload, study):
+    global _WORKER_ARGS
+    _WORKER_ARGS = (spec, payload, study)
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the client handles Ctrl-C
+
+
+def _pool_batch(batch):
+    return run_batch(*_WORKER_ARGS, batch)
+
+
+def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None):
+    """The batches on a local pool of ``workers`` forked processes.
+
+    At most ``4 * workers`` tasks are in flight.  A worker that dies breaks the pool:
+    the tasks in flight then are put aside, a new pool runs the others, and the ones put
+    aside run again one run per task at the end; a run that kills its worker again is
+    recorded as failed with the reason, the others complete.
+    """
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = multiprocessing.get_context("fork")
+
+    def new_pool(n):
+        return ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_pool_init,
+                                   initargs=(spec, payload, study))
+
+    batches = iter(batches)
+    suspects: deque = deque()
+    limit = 4 * workers
+    pool = new_pool(workers)
+    try:
+        in_flight = {}
+        exhausted = False
+        while True:
+            while not exhausted and len(in_flight) < limit:
+                batch = next(batches, None)
+                if batch is None:
+                    exhausted = True
+                    break
+                in_flight[pool.submit(_pool_batch, batch)] = batch
+            if not in_flight:
+                break
+            done, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
+            broken = False
+            for fut in done:
+                batch = in_flight.pop(fut)
+                try:
+                    rows = fut.result()
+                except BrokenProcessPool:
+                    broken = True
+                    suspects.append(batch)
+                    continue
+                on_rows(rows)
+            if broken:
+                suspects.extend(in_flight.values())
+                in_flight.clear()
+                pool.shutdown(wait=True, cancel_futures=True)
+                if log:
+                    log("a worker process died; its runs are retried one at a time at the end")
+                pool = new_pool(workers)
+        # the runs that were in flight when a worker died: one run per task
+        for batch in suspects:
+            for item in batch:
+                fut = pool.submit(_pool_batch, [item])
+                try:
+                    rows = fut.result()
+                except BrokenProcessPool as exc:
+                    i, s = _items(study, [item])[0]
+                    row = failed_row(i, s, f"the worker process died in this run: "
+                                           f"{type(exc).__name__}: {exc}")
+                    rows = [(row, None)] if study.record else [row]
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    pool = new_pool(workers)
+                on_rows(rows)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _execute_dask(client, spec, payload, study, batches, on_rows):
@@ -216,32 +571,47 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
     """
     from distributed import as_completed
 
+    import dataclasses
+
     payload_ref = client.scatter([payload], broadcast=True)[0] if payload else None
-    args = (spec, payload_ref, study.fixed, study.metrics)
+    # the definition only (a copy without the cached axes or hypercube): small per task
+    args = (spec, payload_ref, dataclasses.replace(study))
     futures = {}
     suspects = []
+    n = max(1, sum(client.nthreads().values()))
+    batches = iter(batches)
     try:
         for batch in batches:
             futures[client.submit(run_batch, *args, batch, pure=False)] = batch
-        for fut in as_completed(list(futures)):
+            if len(futures) >= 4 * n:
+                break
+        ac = as_completed(list(futures))
+        for fut in ac:
             batch = futures.pop(fut)
             try:
                 rows = fut.result()
             except Exception:  # noqa: BLE001 - e.g. KilledWorker
                 suspects.extend(batch)
-                continue
+                rows = None
             finally:
                 fut.release()
-            on_rows(rows)
+            if rows is not None:
+                on_rows(rows)
+            nxt = next(batches, None)
+            if nxt is not None:
+                f = client.submit(run_batch, *args, nxt, pure=False)
+                futures[f] = nxt
+                ac.add(f)
         for item in suspects:  # one at a time
             fut = client.submit(run_batch, *args, [item], pure=False)
             futures[fut] = [item]
             try:
                 rows = fut.result()
             except Exception as exc:  # noqa: BLE001
-                i, s = item
-                rows = [failed_row(i, s, f"task failed on the cluster: "
-                                         f"{type(exc).__name__}: {exc}")]
+                i, s = _items(study, [item])[0]
+                row = failed_row(i, s, f"task failed on the cluster: "
+                                       f"{type(exc).__name__}: {exc}")
+                rows = [(row, None)] if study.record else [row]
             futures.pop(fut)
             fut.release()
             on_rows(rows)
@@ -250,22 +620,14 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
             client.cancel(list(futures))
 
 
-def _make_client(scheduler: str | None, workers: int | None, log):
-    from distributed import Client, LocalCluster
+def _connect(scheduler: str):
+    from distributed import Client
 
-    if scheduler is not None:
-        try:
-            client = Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise StudyError(f"cannot connect to the Dask scheduler at {scheduler!r}: "
-                             f"{exc}") from None
-        return client, None
-    n = (os.cpu_count() or 1) if workers is None else workers
-    if log:
-        log(f"starting a local Dask cluster of {n} worker process(es)")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+    try:
+        return Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError) as exc:
+        raise StudyError(f"cannot connect to the Dask scheduler at {scheduler!r}: "
+                         f"{exc}") from None
 
 
 def _n_workers(client, timeout: float = 60.0) -> int:
@@ -284,24 +646,24 @@ def _n_workers(client, timeout: float = 60.0) -> int:
 def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
               workers: int | None = None, resume: bool = False, overwrite: bool = False,
               batch_size: int | None = None, progress: bool = True, plots: bool = True,
-              log=None) -> StudyResult:
+              log=None, limits: Limits | None = None) -> StudyResult:
     """Run (or complete) a parameter study and write its results.
 
     Parameters
     ----------
     study : Study or path
-        A :class:`Study` or a study file.
+        A :class:`Study` or a study file (read with ``limits``).
     out_dir : path, optional
         Output folder (default ``./sweeps/<name>``); see
-        :mod:`tpsmc.sweep.results` for its content.
+        :mod:`tpsmc.sweep.results` for its content.  Nothing is written outside it
+        but the per-user cache (:mod:`tpsmc.cache`).
     client : distributed.Client, optional
         Run on this client's cluster (it is not closed).
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:port``) to connect to.
     workers : int, optional
-        Size of the local cluster started when neither ``client`` nor
-        ``scheduler`` is given: default all cores; ``0`` runs in this process
-        without Dask.
+        Size of the local pool of worker processes used when neither ``client`` nor
+        ``scheduler`` is given: default all cores; ``0`` runs in this process.
     resume : bool
         Complete the study in ``out_dir``: runs already recorded are kept and
         not repeated; refused if the study changed.
@@ -315,6 +677,8 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
         Write the plots of :func:`tpsmc.sweep.plots.plot_study` at the end.
     log : callable, optional
         ``log(message)`` for status messages (default: print to stderr).
+    limits : Limits, optional
+        Bounds on the work of a study given as a path.
 
     Returns
     -------
@@ -323,20 +687,22 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
     Raises
     ------
     StudyError
-        Invalid study, unknown parameter names, a folder that holds other
-        results, a changed study on resume, an unreachable scheduler.
+        Invalid study, unknown parameter names or values, a folder that holds other
+        results or is in use by another process, a changed study on resume, an
+        unreachable scheduler.
     KeyboardInterrupt
         Re-raised after the rows finished so far are safely written.
     """
+    t_start = time.perf_counter()
     if log is None:
         log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     if not isinstance(study, Study):
-        study = Study.from_toml(study)
+        study = Study.from_toml(study, limits=limits)
     if sum(x is not None for x in (client, scheduler)) > 1:
         raise StudyError("give either client or scheduler, not both")
     if (client is not None or scheduler is not None) and workers is not None:
-        raise StudyError("workers sets the size of a local cluster; it cannot be combined "
-                         "with an existing cluster (client or scheduler)")
+        raise StudyError("workers sets the size of the local pool; it cannot be combined "
+                         "with a cluster (client or scheduler)")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 0):
         raise StudyError(f"workers must be an integer >= 0 (0: in this process), got {workers!r}")
@@ -346,95 +712,113 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(study)
 
     timings = {}
-    t_prep = time.perf_counter()
-    samples = study.samples()
+    n_runs = len(study)
+    study.samples_range(0, 1)  # the axes or the hypercube, once here (forked workers inherit)
     fmu_dir = out_dir / "fmus"
     build = study.engine == "fmu" and not study.fmus
-    # resume with the FMUs the study was started with; a new study builds them aside and
-    # moves them into OUT/fmus only once the folder is accepted
+    # resume with the FMUs the study was started with
     reuse = False
     if build and resume:
         from ..build import CONTROLLER_FILE, PLANT_FILE
 
         reuse = all((fmu_dir / f).is_file() for f in (CONTROLLER_FILE, PLANT_FILE))
-    with tempfile.TemporaryDirectory(prefix="tpsmc-sweep-build-") as tmp:
-        spec, payload = prepare_engine(study, fmu_dir if reuse else Path(tmp), reuse=reuse,
-                                       log=log)
-        _check_names(study, spec, payload)
-        store = ResultStore(out_dir, study, spec.info())
-        done = store.open(resume=resume, overwrite=overwrite)
-        if build and not reuse:
-            fmu_dir.mkdir(parents=True, exist_ok=True)
-            for f in Path(tmp).iterdir():
-                shutil.copy2(f, fmu_dir / f.name)
-    if resume:
-        log(f"resuming {out_dir}: {len(done)} of {len(samples)} runs already recorded")
-    pending = [(i, s) for i, s in enumerate(samples) if i not in done]
-    rows = dict(done)
-    bar = ProgressBar(len(samples), len(done), enabled=progress)
-
-    def on_rows(new_rows):
-        store.append(new_rows)
-        for r in new_rows:
-            rows[r["index"]] = r
-        bar.update(r["status"] for r in new_rows)
-
-    started = time.perf_counter()
-    timings["prepare"] = started - t_prep
-    own_client = cluster = None
-    n_workers = 1
-    t_exec = started
+    spec, payload = prepare_engine(study, fmu_dir if reuse else None, reuse=reuse, log=log)
+    _check_names(study, spec, payload)
+    if payload:
+        _check_values(study, payload)
+    _check_record(study, payload)
+    store = ResultStore(out_dir, study, spec.info())
+    done = store.open(resume=resume, overwrite=overwrite)
     try:
-        if pending:
-            if client is None and workers == 0:
-                bar.start()
-                _execute_serial(spec, payload, study,
-                                make_batches(pending, 1, batch_size or study.batch_size or 1),
-                                on_rows)
-            else:
-                if client is None:
-                    own_client, cluster = _make_client(scheduler, workers, log)
-                    active = own_client
+        if build and not reuse:
+            from ..build import CONTROLLER_FILE, PLANT_FILE
+
+            fmu_dir.mkdir(parents=True, exist_ok=True)
+            for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
+                (fmu_dir / name).write_bytes(payload[role])
+        if resume:
+            log(f"resuming {out_dir}: {done} of {n_runs} runs already recorded")
+        n_pending = n_runs - done
+        bar = ProgressBar(n_runs, done, enabled=progress)
+        first = []
+
+        def on_rows(new):
+            if study.record:
+                for row, rec in new:
+                    if rec is not None:
+                        write_record(out_dir, row["index"], rec, study.record)
+                new = [row for row, _ in new]
+            store.append(new)
+            if not first:
+                first.append(time.perf_counter())
+            bar.update(r["status"] for r in new)
+
+        started = time.perf_counter()
+        timings["prepare"] = started - t_start
+        own_client = None
+        n_workers = 1
+        t_exec = started
+        try:
+            if n_pending:
+                size = batch_size or study.batch_size or None
+                if client is None and scheduler is None:
+                    n_workers = (os.cpu_count() or 1) if workers is None else workers
+                    n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
+                    batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
+                                           size or (1 if n_workers == 0 else None))
+                    t_exec = time.perf_counter()
+                    timings["cluster"] = t_exec - started
+                    bar.start()
+                    if n_workers == 0:
+                        _execute_serial(spec, payload, study, batches, on_rows)
+                        n_workers = 1
+                    else:
+                        _execute_pool(n_workers, spec, payload, study, batches, on_rows, log)
                 else:
-                    active = client
-                n_workers = _n_workers(active)
-                batches = make_batches(pending, n_workers, batch_size or study.batch_size or None)
-                t_exec = time.perf_counter()
-                timings["cluster"] = t_exec - started
-                bar.start()
-                _execute_dask(active, spec, payload, study, batches, on_rows)
-        timings["execute"] = time.perf_counter() - t_exec
-        bar.close()
-    except KeyboardInterrupt:
-        bar.close()
-        log(f"interrupted: {len(rows)} of {len(samples)} runs are recorded in "
-            f"{store.runs_path}; complete the study with --resume")
-        raise
+                    if client is None:
+                        own_client = _connect(scheduler)
+                    active = client if client is not None else own_client
+                    n_workers = _n_workers(active)
+                    batches = iter_batches(store.pending(), n_pending, n_workers, size)
+                    t_exec = time.perf_counter()
+                    timings["cluster"] = t_exec - started
+                    bar.start()
+                    _execute_dask(active, spec, payload, study, batches, on_rows)
+            timings["execute"] = time.perf_counter() - t_exec
+            if first:
+                timings["first_row"] = first[0] - t_start
+            bar.close()
+        except KeyboardInterrupt:
+            bar.close()
+            log(f"interrupted: {store.n_done} of {n_runs} runs are recorded in "
+                f"{store.runs_path}; complete the study with --resume")
+            raise
+        finally:
+            if own_client is not None:
+                own_client.close()
+        t_fin = time.perf_counter()
+        wall = t_fin - started
+        if store.n_done != n_runs:  # pragma: no cover - every submitted run returns a row
+            raise RuntimeError(f"{n_runs - store.n_done} runs returned no row")
+        store._file.flush()
+        result = StudyResult(study, store.rows(), out_dir, wall,
+                             n_workers if n_pending else 0, n_pending)
+        result._counts = store.counts()
+        result.files["csv"] = store.write_csv()
+        parquet = store.write_parquet()
+        if parquet is not None:
+            result.files["parquet"] = parquet
+        summary = result.summary()
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True)
+                                              + "\n", encoding="utf-8")
+        (out_dir / "summary.txt").write_text(result.summary_text() + "\n", encoding="utf-8")
+        result.files["summary"] = out_dir / "summary.txt"
+        if plots:
+            from .plots import plot_study
+
+            result.files["plots"] = plot_study(result, out_dir / "plots")
+        timings["finalize"] = time.perf_counter() - t_fin
+        result.timings = timings
+        return result
     finally:
         store.close()
-        if own_client is not None:
-            own_client.close()
-        if cluster is not None:
-            cluster.close()
-    t_fin = time.perf_counter()
-    wall = t_fin - started
-    missing = [i for i in range(len(samples)) if i not in rows]
-    if missing:  # pragma: no cover - every submitted run returns a row
-        raise RuntimeError(f"runs {missing[:10]} returned no row")
-    result = StudyResult(study, [rows[i] for i in range(len(samples))], out_dir, wall,
-                         n_workers if pending else 0, len(pending))
-    result.files["csv"] = store.write_csv(result.rows)
-    import json
-
-    summary = result.summary()
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n",
-                                          encoding="utf-8")
-    (out_dir / "summary.txt").write_text(result.summary_text() + "\n", encoding="utf-8")
-    result.files["summary"] = out_dir / "summary.txt"
-    if plots:
-        from .plots import plot_study
-
-        result.files["plots"] = plot_study(result, out_dir / "plots")
-    timings["finalize"] = time.perf_counter() - t_fin
-    result.timings = timings
-    return result

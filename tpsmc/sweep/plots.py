@@ -27,12 +27,11 @@ def _figure(**kw):
     return Figure(**kw)
 
 
-def _values(rows, name):
-    out = []
-    for r in rows:
-        v = r.get(name)
-        out.append(float(v) if isinstance(v, (int, float)) and r["status"] == "ok" else math.nan)
-    return np.array(out, dtype=float)
+def _values(result, name):
+    """``name`` of every run (nan where the run is not ok), read once as an array."""
+    z = result.array(name).copy()
+    z[result.array("status") != "ok"] = math.nan
+    return z
 
 
 def _fmt(v) -> str:
@@ -47,8 +46,8 @@ def heatmap_figure(result, metric: str | None = None):
     metric = metric or study.objective
     py, px = study.parameters  # grid order: the last parameter varies fastest -> columns
     ys, xs = py.axis(), px.axis()
-    z = _values(result.rows, metric).reshape(len(ys), len(xs))
-    status = np.array([r["status"] for r in result.rows]).reshape(len(ys), len(xs))
+    z = _values(result, metric).reshape(len(ys), len(xs))
+    status = result.array("status").reshape(len(ys), len(xs))
     fig = _figure(figsize=(1.2 + 0.75 * max(len(xs), 4), 1.0 + 0.55 * max(len(ys), 4)),
                   layout="constrained")
     ax = fig.add_subplot()
@@ -86,15 +85,15 @@ def scatter_figure(result, metric: str | None = None):
     ncols = min(3, len(names))
     nrows = math.ceil(len(names) / ncols)
     fig = _figure(figsize=(4.0 * ncols, 3.2 * nrows), layout="constrained")
-    z = _values(result.rows, metric)
+    z = _values(result, metric)
     finite = z[np.isfinite(z)]
     floor = finite.min() if finite.size else 0.0
-    status = [r["status"] for r in result.rows]
+    status = result.array("status")
     for k, name in enumerate(names):
         ax = fig.add_subplot(nrows, ncols, k + 1)
-        x = np.array([float(r[name]) for r in result.rows])
+        x = result.array(name)
         for s, color in _STATUS_COLORS.items():
-            sel = np.array([st == s for st in status])
+            sel = status == s
             if not sel.any():
                 continue
             y = z[sel] if s == "ok" else np.full(sel.sum(), floor)
@@ -111,7 +110,7 @@ def scatter_figure(result, metric: str | None = None):
 def histogram_figure(result, metric: str | None = None):
     """Histogram of ``metric`` over the ok runs."""
     metric = metric or result.study.objective
-    z = _values(result.rows, metric)
+    z = _values(result, metric)
     z = z[np.isfinite(z)]
     fig = _figure(figsize=(5.0, 3.5), layout="constrained")
     ax = fig.add_subplot()

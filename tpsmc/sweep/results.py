@@ -1,47 +1,70 @@
-"""Result rows of a study: the incremental store, resume, CSV and the summary.
+"""Result rows of a study: the incremental store, resume, the results files and the summary.
 
 Layout of a study's output folder::
 
     OUT/
+      .lock           held (an exclusive lock) by the one process writing the folder
       manifest.json   the study definition, its digest, the engine's content
                       hashes, the number of runs (written first)
       study.toml      a copy of the study file
       runs.jsonl      one JSON object per finished run, appended (flushed and
                       fsync'ed) as runs finish: the source of truth
-      results.csv     every run once, sorted by index (written at the end)
+      results.csv     every run once, sorted by index (written at the end, streamed
+                      from runs.jsonl); results.parquet too when pyarrow is installed
+      records/        the recorded trajectories (``[record]``), one CSV per run
       summary.json, summary.txt
       plots/*.png
 
 A row holds ``index``, ``param_hash`` (hash of the run's varied values),
-``status`` (ok / failed / diverged), ``message``, the varied parameters,
-the metrics (:data:`tpsmc.metrics.METRICS`), ``elapsed`` (wall time of the
-run on its worker, s), ``sim_time`` (of the stepping alone), ``t_end``
-(time reached) and ``worker``.
+``status`` (ok / failed / diverged), ``cause`` (why it is not ok, :data:`CAUSES`),
+``message``, the varied parameters, the metrics (:data:`tpsmc.metrics.METRICS`),
+``elapsed`` (wall time of the run on its worker, s), ``sim_time`` (of the stepping
+alone), ``t_end`` (time reached) and ``worker``.
 
-Resume reads ``runs.jsonl``, drops a truncated last line (a run that was
-being written when the process died), checks that every row belongs to the
-same study (manifest digest, index and parameter hash) and returns the rows
-done; the study then runs only the others.
+Nothing here holds all rows in memory: the store keeps one byte per run (done or not)
+and the file offset of its row; the results files, the summary and the plots read the
+rows back from ``runs.jsonl`` in index order.
+
+Resume reads ``runs.jsonl``, drops a truncated last line (a run that was being written
+when the process died), checks that every row is a complete row of the same study
+(manifest digest, index, parameter hash, every column, a known status) and marks those
+runs done; the study then runs only the others.
 """
 
 from __future__ import annotations
 
 import csv
 import datetime as _dt
+import heapq
 import json
 import math
 import os
+import socket
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from ..metrics import METRICS
 from .study import Study, StudyError, param_hash
 
-__all__ = ["ResultStore", "StudyResult", "row_columns", "STATUSES", "FORMAT_VERSION"]
+__all__ = ["ResultStore", "StudyResult", "StudyLock", "RowSequence", "row_columns",
+           "write_record", "STATUSES", "CAUSES", "FORMAT_VERSION"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 STATUSES = ("ok", "failed", "diverged")
-_INFO_COLUMNS = ["elapsed", "sim_time", "t_end", "worker", "param_hash", "message"]
+#: Why a run is not ok (its ``cause``) -> the status it gives; "" for an ok run.
+CAUSES = {
+    "": "ok",
+    "diverged": "diverged",   # the FMUs (log category logDiverged) or the library (typed
+                              # errors) report that the loop diverged
+    "bound": "diverged",      # the state left |x_i| <= divergence_bound (or became non-finite)
+    "setup": "failed",        # the run could not be set up: start values, initialization
+    "error": "failed",        # another failure during the run (e.g. a refused step)
+    "worker": "failed",       # the worker process died in the run, or its task failed
+}
+_INFO_COLUMNS = ["elapsed", "sim_time", "t_end", "worker", "param_hash", "cause", "message"]
 
 
 def row_columns(study: Study) -> list[str]:
@@ -68,6 +91,65 @@ def _diff_keys(old: dict, new: dict, prefix="") -> list[str]:
     return out
 
 
+# ---------------------------------------------------------------------------
+# one writer per folder
+
+_LOCKED: set = set()
+
+
+class StudyLock:
+    """An exclusive lock on a study folder, held for the life of the study.
+
+    A POSIX record lock (``fcntl.lockf``) on ``OUT/.lock``: released when the holder
+    exits, however it exits, and not inherited by the worker processes it forks.  The
+    file holds the holder's pid, host and start time, which a refused process reports.
+    """
+
+    def __init__(self, out_dir):
+        self.path = Path(out_dir) / ".lock"
+        self._f = None
+
+    def acquire(self) -> "StudyLock":
+        import fcntl
+
+        key = str(self.path.resolve())
+        f = open(self.path, "a+", encoding="utf-8")
+        try:
+            if key in _LOCKED:
+                raise BlockingIOError
+            fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except (BlockingIOError, PermissionError):
+            f.seek(0)
+            text = f.read()
+            f.close()
+            try:
+                info = json.loads(text)
+                who = (f"process {info['pid']} on {info['host']} (started {info['started']})")
+            except (ValueError, KeyError, TypeError):
+                who = "another process"
+            raise StudyError(f"the study folder {str(self.path.parent)!r} is in use by {who}: "
+                             f"one process writes a study folder at a time; wait for it to "
+                             f"finish (or stop it), then --resume") from None
+        f.seek(0)
+        f.truncate()
+        f.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                            "started": _dt.datetime.now().isoformat(timespec="seconds")}))
+        f.flush()
+        self._f = f
+        _LOCKED.add(key)
+        return self
+
+    def release(self) -> None:
+        if self._f is not None:
+            _LOCKED.discard(str(self.path.resolve()))
+            self._f.close()  # closing releases the record lock
+            self._f = None
+
+
+# ---------------------------------------------------------------------------
+# the store
+
+
 class ResultStore:
     """The output folder of one study (see the module docstring).
 
@@ -86,42 +168,53 @@ class ResultStore:
         self.manifest = _manifest(study, engine_info)
         self.runs_path = self.out_dir / "runs.jsonl"
         self.manifest_path = self.out_dir / "manifest.json"
+        self.n_runs = len(study)
         self._file = None
-        self._hashes = [param_hash(s) for s in study.samples()]
+        self._offsets = array("q", [-1]) * self.n_runs   # byte offset of each run's row
+        self._counts = {s: 0 for s in STATUSES}
+        self._lock = None
 
     # -- opening -------------------------------------------------------------
-    def open(self, *, resume: bool = False, overwrite: bool = False) -> dict:
-        """Create (or, with ``resume``, reopen) the folder; return the rows done ``{index: row}``.
+    def open(self, *, resume: bool = False, overwrite: bool = False) -> int:
+        """Create (or, with ``resume``, reopen) the folder and take its lock; return the
+        number of runs already done.
 
         Raises
         ------
         StudyError
-            The folder holds another study or results without ``resume``, or
-            the study changed since it was started.
+            The folder is in use by another process, holds another study or results
+            without ``resume``, or the study changed since it was started.
         """
         if resume and overwrite:
             raise StudyError("resume and overwrite exclude each other")
-        exists = self.manifest_path.exists() or self.runs_path.exists()
-        if resume:
-            if not self.manifest_path.exists():
-                raise StudyError(f"nothing to resume in {str(self.out_dir)!r}: it has no "
-                                 f"manifest.json (start the study without --resume)")
-            done = self._check_and_load()
-        else:
-            if exists and not overwrite:
-                raise StudyError(f"{str(self.out_dir)!r} already holds study results; use "
-                                 f"--resume to complete them, --overwrite to start over, or "
-                                 f"another --out folder")
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            stale = [self.out_dir / n for n in ("runs.jsonl", "results.csv", "summary.json",
-                                                 "summary.txt")]
-            stale += sorted((self.out_dir / "plots").glob("*.png"))
-            for p in stale:
-                if p.exists():
-                    p.unlink()
-            self._write_manifest()
-            done = {}
-        self._file = open(self.runs_path, "a", encoding="utf-8")
+        if resume and not self.manifest_path.exists():
+            raise StudyError(f"nothing to resume in {str(self.out_dir)!r}: it has no "
+                             f"manifest.json (start the study without --resume)")
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = StudyLock(self.out_dir).acquire()
+        try:
+            exists = self.manifest_path.exists() or self.runs_path.exists()
+            if resume:
+                done = self._check_and_load()
+            else:
+                if exists and not overwrite:
+                    raise StudyError(f"{str(self.out_dir)!r} already holds study results; use "
+                                     f"--resume to complete them, --overwrite to start over, "
+                                     f"or another --out folder")
+                stale = [self.out_dir / n for n in ("runs.jsonl", "results.csv",
+                                                     "results.parquet", "summary.json",
+                                                     "summary.txt")]
+                stale += sorted((self.out_dir / "plots").glob("*.png"))
+                stale += sorted((self.out_dir / "records").glob("run_*.csv"))
+                for p in stale:
+                    if p.exists():
+                        p.unlink()
+                self._write_manifest()
+                done = 0
+            self._file = open(self.runs_path, "ab")
+        except BaseException:
+            self._lock.release()
+            raise
         return done
 
     def _write_manifest(self):
@@ -134,7 +227,18 @@ class ResultStore:
         if src is not None and Path(src).is_file():
             (self.out_dir / "study.toml").write_bytes(Path(src).read_bytes())
 
-    def _check_and_load(self) -> dict:
+    def _check_row(self, row, lineno: int) -> str | None:
+        """Why ``row`` (parsed JSON) is not a complete row of this study, or None."""
+        if not isinstance(row, dict):
+            return "not a JSON object"
+        missing = [c for c in row_columns(self.study) if c not in row]
+        if missing:
+            return f"an incomplete run row (missing {missing[:6]})"
+        if row["status"] not in STATUSES:
+            return f"status {row['status']!r} is not one of {list(STATUSES)}"
+        return None
+
+    def _check_and_load(self) -> int:
         try:
             old = json.loads(self.manifest_path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
@@ -151,38 +255,78 @@ class ResultStore:
                 f"(differs in: {', '.join(changed) or 'digest'}); restore the original study "
                 f"file and FMUs, or start a new study with another --out folder")
         if not self.runs_path.exists():
-            return {}
-        raw = self.runs_path.read_text(encoding="utf-8")
-        lines = raw.split("\n")
-        done, kept, dropped = {}, [], 0
-        n = len(self._hashes)
-        for lineno, line in enumerate(lines, 1):
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-                index = row["index"]
-                phash = row["param_hash"]
-            except (ValueError, KeyError, TypeError):
-                last = all(not rest.strip() for rest in lines[lineno:])
-                if last:  # a write cut short when the process died
-                    dropped += 1
+            return 0
+        n = self.n_runs
+        done = dropped = 0
+        needs_rewrite = False
+        size = self.runs_path.stat().st_size
+        with open(self.runs_path, "rb") as f:
+            lineno, pos = 0, 0
+            for raw in f:
+                lineno += 1
+                start, pos = pos, pos + len(raw)
+                if not raw.strip():
+                    needs_rewrite = True
                     continue
-                raise StudyError(f"{str(self.runs_path)!r} line {lineno} is corrupt "
-                                 f"(not a run row): {line[:80]!r}") from None
-            if not (isinstance(index, int) and 0 <= index < n) or phash != self._hashes[index]:
-                raise StudyError(f"{str(self.runs_path)!r} line {lineno}: run {index!r} with "
-                                 f"parameter hash {phash!r} is not a run of this study")
-            if index in done:
-                dropped += 1
-                continue
-            done[index] = row
-            kept.append(line)
-        if dropped or not raw.endswith("\n") and raw:
-            tmp = self.runs_path.with_suffix(".tmp")
-            tmp.write_text("".join(k + "\n" for k in kept), encoding="utf-8")
-            os.replace(tmp, self.runs_path)
+                complete = raw.endswith(b"\n")
+                try:
+                    row = json.loads(raw)
+                    problem = self._check_row(row, lineno)
+                except ValueError:
+                    row, problem = None, "not a run row"
+                if problem is not None or not complete:
+                    if pos >= size:  # the last line: a write cut short when the process died
+                        dropped += 1
+                        needs_rewrite = True
+                        continue
+                    raise StudyError(f"{str(self.runs_path)!r} line {lineno} is corrupt "
+                                     f"({problem or 'cut short'}): {raw[:80]!r}; restore it, "
+                                     f"or start the study again with --overwrite")
+                index, phash = row["index"], row["param_hash"]
+                if not (isinstance(index, int) and not isinstance(index, bool)
+                        and 0 <= index < n) or phash != param_hash(self.study.sample(index)):
+                    raise StudyError(f"{str(self.runs_path)!r} line {lineno}: run {index!r} "
+                                     f"with parameter hash {phash!r} is not a run of this study")
+                if self._offsets[index] >= 0:
+                    dropped += 1
+                    needs_rewrite = True
+                    continue
+                self._offsets[index] = start
+                self._counts[row["status"]] += 1
+                done += 1
+        if needs_rewrite:
+            self._rewrite()
         return done
+
+    def _rewrite(self) -> None:
+        """runs.jsonl again with only the kept rows (offsets updated), streamed."""
+        tmp = self.runs_path.with_suffix(".tmp")
+        with open(self.runs_path, "rb") as src, open(tmp, "wb") as dst:
+            order = sorted((off, i) for i, off in enumerate(self._offsets) if off >= 0)
+            for off, i in order:
+                src.seek(off)
+                line = src.readline()
+                self._offsets[i] = dst.tell()
+                dst.write(line if line.endswith(b"\n") else line + b"\n")
+            dst.flush()
+            os.fsync(dst.fileno())
+        os.replace(tmp, self.runs_path)
+
+    # -- state -----------------------------------------------------------------
+    def is_done(self, index: int) -> bool:
+        return self._offsets[index] >= 0
+
+    def pending(self):
+        """The indices of the runs not done, in order (a generator)."""
+        offsets = self._offsets
+        return (i for i in range(self.n_runs) if offsets[i] < 0)
+
+    @property
+    def n_done(self) -> int:
+        return sum(self._counts.values())
+
+    def counts(self) -> dict:
+        return dict(self._counts)
 
     # -- writing -------------------------------------------------------------
     def append(self, rows) -> None:
@@ -190,7 +334,12 @@ class ResultStore:
         if self._file is None:
             raise RuntimeError("ResultStore.append before open()")
         for row in rows:
-            self._file.write(json.dumps(row, allow_nan=True) + "\n")
+            i = row["index"]
+            if self._offsets[i] >= 0:  # pragma: no cover - a run is submitted once
+                continue
+            self._offsets[i] = self._file.tell()
+            self._file.write((json.dumps(row, allow_nan=True) + "\n").encode("utf-8"))
+            self._counts[row["status"]] += 1
         self._file.flush()
         os.fsync(self._file.fileno())
 
@@ -198,25 +347,100 @@ class ResultStore:
         if self._file is not None:
             self._file.close()
             self._file = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
-    def write_csv(self, rows: list[dict], path=None) -> Path:
-        """Every row once, sorted by index, in :func:`row_columns` order."""
+    # -- reading ---------------------------------------------------------------
+    def rows(self):
+        """A :class:`RowSequence` over the rows done (by index)."""
+        return RowSequence(self.runs_path, self._offsets)
+
+    def write_csv(self, path=None) -> Path:
+        """Every row once, sorted by index, in :func:`row_columns` order (streamed)."""
         path = self.out_dir / "results.csv" if path is None else Path(path)
         cols = row_columns(self.study)
         tmp = path.with_suffix(".tmp")
         with open(tmp, "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
             w.writerow(cols)
-            for row in sorted(rows, key=lambda r: r["index"]):
+            for row in self.rows():
                 w.writerow([_csv_value(row.get(c, "")) for c in cols])
         os.replace(tmp, path)
         return path
+
+    def write_parquet(self, path=None, batch: int = 8192) -> Path | None:
+        """``results.parquet`` (the columns of the CSV) when pyarrow is importable, written
+        in batches of ``batch`` rows; None without pyarrow."""
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            return None
+        path = self.out_dir / "results.parquet" if path is None else Path(path)
+        cols = row_columns(self.study)
+        text = {"status", "worker", "param_hash", "cause", "message"}
+        ints = {"index"} | {p.name for p in self.study.parameters
+                            if p.integer or (p.values is not None
+                                             and all(isinstance(v, int) for v in p.values))}
+        schema = pa.schema([(c, pa.string() if c in text else
+                             pa.int64() if c in ints else pa.float64()) for c in cols])
+        tmp = path.with_suffix(".tmp")
+        with pq.ParquetWriter(tmp, schema) as writer:
+            chunk = []
+            for row in self.rows():
+                chunk.append(row)
+                if len(chunk) >= batch:
+                    writer.write_table(_arrow_table(pa, schema, cols, chunk))
+                    chunk = []
+            if chunk:
+                writer.write_table(_arrow_table(pa, schema, cols, chunk))
+        os.replace(tmp, path)
+        return path
+
+
+def _arrow_table(pa, schema, cols, rows):
+    data = {c: [r.get(c) for r in rows] for c in cols}
+    return pa.Table.from_pydict(data, schema=schema)
 
 
 def _csv_value(v):
     if isinstance(v, float):
         return repr(v)
     return v
+
+
+class RowSequence:
+    """The rows of a study folder by run index, read from ``runs.jsonl`` on demand (a
+    sequence: ``len``, indexing, iteration in index order); only the runs done."""
+
+    def __init__(self, runs_path, offsets):
+        self.runs_path = Path(runs_path)
+        self._index = array("q", (i for i, off in enumerate(offsets) if off >= 0))
+        self._offsets = array("q", (offsets[i] for i in self._index))
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[j] for j in range(*k.indices(len(self)))]
+        if k < 0:
+            k += len(self)
+        if not 0 <= k < len(self):
+            raise IndexError("row index out of range")
+        with open(self.runs_path, "rb") as f:
+            f.seek(self._offsets[k])
+            return json.loads(f.readline())
+
+    def __iter__(self):
+        with open(self.runs_path, "rb") as f:
+            for off in self._offsets:
+                f.seek(off)
+                yield json.loads(f.readline())
+
+    def __eq__(self, other):
+        return list(self) == list(other)
 
 
 @dataclass
@@ -226,8 +450,9 @@ class StudyResult:
     Attributes
     ----------
     study : Study
-    rows : list of dict
-        One per run, sorted by index.
+    rows : sequence of dict
+        One per run, sorted by index (a :class:`RowSequence` reading ``runs.jsonl`` on
+        demand, or a list).
     out_dir : Path or None
     wall_time : float
         Wall time (s) of this invocation (excluding runs done before a resume).
@@ -235,55 +460,92 @@ class StudyResult:
     n_new : int
         Runs executed by this invocation.
     files : dict
-        Paths written (csv, summary, plots).
+        Paths written (csv, parquet, summary, plots).
     timings : dict
-        Wall times (s) of this invocation: ``prepare`` (study, FMUs or
-        scenario, output folder), ``cluster`` (start or connect, wait for a
-        worker), ``execute`` (first task submitted to last row written),
-        ``finalize`` (CSV, summary, plots).
+        Wall times (s) of this invocation: ``prepare`` (study, FMUs or scenario,
+        output folder), ``cluster`` (start or connect, wait for a worker),
+        ``first_row`` (from the start of :func:`~tpsmc.sweep.run_study` to the first
+        row written), ``execute`` (first task submitted to last row written),
+        ``finalize`` (results files, summary, plots).
     """
 
     study: Study
-    rows: list
+    rows: object
     out_dir: Path | None = None
     wall_time: float = 0.0
     n_workers: int = 0
     n_new: int = 0
     files: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    _columns: dict = field(default_factory=dict, repr=False)
+    _counts: dict | None = field(default=None, repr=False)
 
     def counts(self) -> dict:
-        c = {s: 0 for s in STATUSES}
-        for r in self.rows:
-            c[r["status"]] = c.get(r["status"], 0) + 1
-        return c
+        if self._counts is None:
+            c = {s: 0 for s in STATUSES}
+            for s in self.array("status"):
+                c[s] = c.get(s, 0) + 1
+            self._counts = c
+        return dict(self._counts)
 
     def column(self, name: str) -> list:
         return [r.get(name) for r in self.rows]
+
+    def array(self, name: str) -> np.ndarray:
+        """Column ``name`` of every row as an array (floats; "status" and other text as
+        an object array), read once and kept."""
+        if name not in self._columns:
+            values = [r.get(name) for r in self.rows]
+            if name in ("status", "cause", "message", "worker", "param_hash"):
+                self._columns[name] = np.array(values, dtype=object)
+            else:
+                self._columns[name] = np.array(
+                    [float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
+                     else math.nan for v in values], dtype=float)
+        return self._columns[name]
 
     def ranked(self, metric: str | None = None, sense: str | None = None) -> list[dict]:
         """The ok rows with a finite ``metric``, best first."""
         metric = metric or self.study.objective
         sense = sense or self.study.sense
-        ok = [r for r in self.rows if r["status"] == "ok"
-              and isinstance(r.get(metric), (int, float)) and math.isfinite(r[metric])]
-        return sorted(ok, key=lambda r: (r[metric] if sense == "min" else -r[metric], r["index"]))
+        order = self._ranked_indices(metric, sense)
+        rows = self.rows
+        return [rows[int(k)] for k in order]
+
+    def _ranked_indices(self, metric, sense, limit=None) -> list:
+        z = self.array(metric)
+        ok = (self.array("status") == "ok") & np.isfinite(z)
+        idx = np.flatnonzero(ok)
+        key = z[idx] if sense == "min" else -z[idx]
+        if limit is not None:
+            best = heapq.nsmallest(limit, zip(key.tolist(), idx.tolist()))
+            return [i for _, i in best]
+        order = np.lexsort((idx, key))
+        return idx[order].tolist()
 
     def summary(self, n_best: int = 3) -> dict:
-        """Counts, and the best and worst runs by the study's objective."""
-        ranked = self.ranked()
-        n_best = min(n_best, max(1, len(ranked) // 2))
+        """Counts, and the best and worst runs by the study's objective (streamed: the
+        objective and the status are read as arrays, the rows shown one by one)."""
+        objective, sense = self.study.objective, self.study.sense
+        n_ok = int(((self.array("status") == "ok") & np.isfinite(self.array(objective))).sum())
+        n_best = min(n_best, max(1, n_ok // 2))
         names = self.study.parameter_names
-        brief = lambda r: {"index": r["index"], "value": r[self.study.objective],  # noqa: E731
+        rows = self.rows
+        brief = lambda r: {"index": r["index"], "value": r[objective],  # noqa: E731
                            "parameters": {k: r[k] for k in names}}
+        best = [brief(rows[k]) for k in self._ranked_indices(objective, sense, n_best)]
+        worst = [brief(rows[k]) for k in self._ranked_indices(
+            objective, "max" if sense == "min" else "min", n_best)] if n_ok else []
+        failures = []
+        for k in np.flatnonzero(self.array("status") != "ok")[:10]:
+            r = rows[int(k)]
+            failures.append({"index": r["index"], "status": r["status"],
+                             "cause": r.get("cause", ""), "message": r["message"]})
         return {
             "study": self.study.name, "n_runs": len(self.rows), "counts": self.counts(),
-            "objective": self.study.objective, "sense": self.study.sense,
-            "best": [brief(r) for r in ranked[:n_best]],
-            "worst": [brief(r) for r in ranked[::-1][:n_best]],
+            "objective": objective, "sense": sense, "best": best, "worst": worst,
             "wall_time": self.wall_time, "n_workers": self.n_workers, "n_new": self.n_new,
-            "failures": [{"index": r["index"], "status": r["status"], "message": r["message"]}
-                         for r in self.rows if r["status"] != "ok"][:10],
+            "failures": failures,
         }
 
     def summary_text(self, n_best: int = 3) -> str:
@@ -318,3 +580,21 @@ def _one_line(message: str, limit: int = 400) -> str:
 def _params_text(p: dict) -> str:
     return ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}"
                      for k, v in p.items())
+
+
+def write_record(out_dir: Path, index: int, table, columns) -> Path:
+    """``OUT/records/run_<index>.csv``: the recorded trajectory of run ``index`` (``time``
+    and ``columns``), written atomically."""
+    folder = Path(out_dir) / "records"
+    folder.mkdir(exist_ok=True)
+    path = folder / f"run_{int(index):07d}.csv"
+    tmp = path.with_suffix(".tmp")
+    cols = ["time", *columns]
+    with open(tmp, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for row in zip(*(np.asarray(table[c]).tolist() for c in cols)):
+            w.writerow([repr(v) for v in row])
+    os.replace(tmp, path)
+    return path
+

@@ -39,7 +39,8 @@ import numpy as np
 
 __all__ = [
     "RunOutput", "Runner", "LibrarySpec", "LibraryRunner", "FMUSpec", "FMURunner",
-    "get_runner", "clear_runner_cache", "content_hash", "read_fmu_variables",
+    "get_runner", "clear_runner_cache", "content_hash", "read_fmu_variables", "describe",
+    "failure_message", "failure_cause", "library_cause", "harmonic_xd",
 ]
 
 _CACHE_SIZE = 2
@@ -74,6 +75,15 @@ class RunOutput:
     table: np.ndarray | None = None
     sim_time: float = 0.0
     setup_time: float = 0.0
+    t_end: float | None = None
+    """Time reached (None: the last row of ``table``)."""
+    metrics: dict | None = None
+    """The run's metrics when the runner computed them (the FMUs' online metrics); None:
+    computed from ``table``."""
+    cause: str = ""
+    """Why the run is not ok (:data:`tpsmc.sweep.results.CAUSES`); "" when ok."""
+    failed_at: float | None = None
+    """The time of the failed call (FMU runs)."""
 
 
 class Runner:
@@ -86,20 +96,54 @@ class Runner:
         """Release instances and temporary files (the default has none)."""
 
 
-def _describe(exc: BaseException) -> str:
+def describe(exc: BaseException) -> str:
+    """``"ExceptionType: message"``: the ``message`` of a failed run."""
     text = str(exc).strip() or repr(exc)
     return f"{type(exc).__name__}: {text}"
 
 
-def _diverged_error(exc: BaseException | None) -> bool:
-    """True for errors that mean the trajectory left the admissible region."""
-    if exc is None:
-        return False
-    from ..errors import ControllerError, DomainError, PlantDivergedError
+_describe = describe
 
-    if isinstance(exc, (PlantDivergedError, DomainError, ArithmeticError)):
-        return True
-    return isinstance(exc, ControllerError) and "non-finite" in str(exc)
+
+def failure_message(instance: str, t: float, call: str, status: int, logged: dict,
+                    detail: str = "", *, text: str | None = None) -> str:
+    """The ``message`` of an FMU run that failed in ``call`` of ``instance`` at ``t``: the
+    master's :class:`tpsmc.cosim.FMUCallError` text (``text``, or built from the arguments
+    with what ``instance`` logged), then the errors the other instances logged
+    (``logged``: instance -> the messages of the run, ``"[Error] category: text"``; the
+    last five)."""
+    from ..cosim import FMUCallError
+
+    if text is None:
+        text = describe(FMUCallError(instance, t, call, status, logged.get(instance, ()),
+                                     detail))
+    for inst in ("controller", "plant"):
+        errors = [m for m in logged.get(inst, ()) if m.startswith(("[Error]", "[Fatal]"))]
+        extra = [m for m in errors if m not in text]
+        if extra:
+            text += f"\n{inst} FMU log:\n" + "\n".join(f"  {m}" for m in extra[-5:])
+    return text
+
+
+def failure_cause(logged: dict, *, setup: bool) -> str:
+    """The typed cause of a failed FMU run (:data:`tpsmc.sweep.results.CAUSES`):
+    "diverged" when a unit logged an error in the category
+    :data:`tpsmc.fmu_variables.LOG_DIVERGED`, else "setup" (the run failed before its
+    loop: start values, initialization) or "error"."""
+    from ..fmu_variables import LOG_DIVERGED
+
+    tag = f"] {LOG_DIVERGED}: "
+    if any(tag in m for ms in logged.values() for m in ms):
+        return "diverged"
+    return "setup" if setup else "error"
+
+
+def library_cause(exc: BaseException | None) -> str:
+    """The typed cause of a failed library run: "diverged" for
+    :func:`tpsmc.errors.is_divergence`, else "error"."""
+    from ..errors import is_divergence
+
+    return "diverged" if is_divergence(exc) else "error"
 
 
 # ---------------------------------------------------------------------------
@@ -108,22 +152,32 @@ def _diverged_error(exc: BaseException | None) -> bool:
 
 @dataclass(frozen=True)
 class LibrarySpec:
-    """Engine ``"library"``: the scenario (as TOML text, so no file needs to be shared),
-    horizon and step."""
+    """Engine ``"library"``: the scenario (as JSON text of ``Scenario.to_dict(embed_plant=True)``,
+    so no file needs to be shared, a plant file included), horizon and step."""
 
-    scenario_toml: str
+    scenario_data: str
     stop_time: float
     step: float
 
     @classmethod
     def from_scenario(cls, name_or_path: str, stop_time: float, step: float) -> "LibrarySpec":
+        import json
+
         from ..scenario import load_scenario
 
-        return cls(load_scenario(name_or_path).to_toml(), float(stop_time), float(step))
+        data = json.dumps(load_scenario(name_or_path).to_dict(embed_plant=True), sort_keys=True)
+        return cls(data, float(stop_time), float(step))
+
+    def scenario(self):
+        import json
+
+        from ..scenario import Scenario
+
+        return Scenario.from_dict(json.loads(self.scenario_data))
 
     @property
     def key(self) -> str:
-        text = f"library\n{self.stop_time!r}\n{self.step!r}\n{self.scenario_toml}"
+        text = f"library\n{self.stop_time!r}\n{self.step!r}\n{self.scenario_data}"
         return content_hash(text.encode())
 
     def make_runner(self, payload=None) -> "LibraryRunner":
@@ -131,16 +185,14 @@ class LibrarySpec:
 
     def check_names(self, names) -> None:
         """Raise ValueError naming the parameters the scenario does not know."""
-        from ..scenario import Scenario
-
-        allowed = Scenario.from_toml(self.scenario_toml).override_names()
+        allowed = self.scenario().override_names()
         bad = [n for n in names if _strip_index(n) not in allowed]
         if bad:
             raise ValueError(f"unknown parameter name(s) {bad} for the library engine; "
                              f"allowed: {', '.join(allowed)}")
 
     def info(self) -> dict:
-        return {"engine": "library", "scenario_sha256": content_hash(self.scenario_toml.encode())}
+        return {"engine": "library", "scenario_sha256": content_hash(self.scenario_data.encode())}
 
 
 def _strip_index(name: str) -> str:
@@ -151,10 +203,8 @@ class LibraryRunner(Runner):
     """Runs :meth:`Scenario.simulate` of the spec's scenario with per-run overrides."""
 
     def __init__(self, spec: LibrarySpec):
-        from ..scenario import Scenario
-
         self.spec = spec
-        self.base = Scenario.from_toml(spec.scenario_toml)
+        self.base = spec.scenario()
         self._designs: dict = {}
         self._design(self.base)  # the design step belongs to the setup, not to a run
 
@@ -166,26 +216,29 @@ class LibraryRunner(Runner):
                 self._designs.pop(next(iter(self._designs)))
         return self._designs[key]
 
-    def run(self, params: dict) -> RunOutput:
+    def run(self, params: dict, *, record_every: int = 0) -> RunOutput:
         started = time.perf_counter()
         try:
             scenario = self.base.with_overrides(dict(params))
             design = self._design(scenario)
         except Exception as exc:  # noqa: BLE001 - a run never raises
-            return RunOutput("failed", _describe(exc), None, 0.0, time.perf_counter() - started)
+            return RunOutput("failed", _describe(exc), None, 0.0, time.perf_counter() - started,
+                             cause="setup")
         setup = time.perf_counter() - started
         t0 = time.perf_counter()
         try:
             res = scenario.simulate(h=self.spec.step, stop_time=self.spec.stop_time, design=design)
         except Exception as exc:  # noqa: BLE001
-            status = "diverged" if _diverged_error(exc) else "failed"
-            return RunOutput(status, _describe(exc), None, time.perf_counter() - t0, setup)
+            cause = library_cause(exc)
+            return RunOutput("diverged" if cause == "diverged" else "failed", _describe(exc),
+                             None, time.perf_counter() - t0, setup, cause=cause)
         sim = time.perf_counter() - t0
         if res.success:
             return RunOutput("ok", "", res.table, sim, setup)
-        status = "diverged" if _diverged_error(res.error) else "failed"
+        cause = library_cause(res.error)
         msg = res.message if res.error is None else f"{type(res.error).__name__}: {res.message}"
-        return RunOutput(status, msg, res.table, sim, setup)
+        return RunOutput("diverged" if cause == "diverged" else "failed", msg, res.table, sim,
+                         setup, cause=cause)
 
 
 # ---------------------------------------------------------------------------
@@ -259,7 +312,7 @@ def read_fmu_variables(fmu_bytes: bytes) -> dict:
     return out
 
 
-def _harmonic_xd(values: dict, times: np.ndarray, n: int) -> np.ndarray | None:
+def harmonic_xd(values: dict, times: np.ndarray, n: int) -> np.ndarray | None:
     """The controller FMU's internal reference (``ref_offset``, ``ref_sin``, ``ref_cos``,
     ``ref_omega``) at ``times``, or None if the FMU has none."""
     try:
@@ -296,9 +349,6 @@ def _fmu_file(digest: str, data: bytes) -> str:
             os.unlink(tmp)
         raise
     return path
-
-
-_DIVERGED_WORDS = ("outside the domain", "non-finite", "diverg")
 
 
 class FMURunner(Runner):
@@ -340,7 +390,7 @@ class FMURunner(Runner):
         values = dict(self._ctrl_start)
         values.update({k.split(".", 1)[1]: v for k, v in params.items()
                        if k.startswith("controller.")})
-        xd = _harmonic_xd(values, table["time"], self.n)
+        xd = harmonic_xd(values, table["time"], self.n)
         names = list(table.dtype.names)
         extra = [f"xd{i}" for i in range(1, self.n + 1) if f"xd{i}" not in names]
         if extra:
@@ -352,33 +402,28 @@ class FMURunner(Runner):
             table[f"xd{i}"] = 0.0 if xd is None else xd[:, i - 1]
         return table
 
-    def _message(self, error) -> str:
-        text = _describe(error)
-        for inst in ("controller", "plant"):
-            try:
-                logged = [m for m in self.loop.messages(inst) if "rror" in m]
-            except Exception:  # noqa: BLE001
-                logged = []
-            extra = [m for m in logged if m not in text]
-            if extra:
-                text += f"\n{inst} FMU log:\n" + "\n".join(f"  {m}" for m in extra[-5:])
-        return text
-
-    def run(self, params: dict) -> RunOutput:
+    def run(self, params: dict, *, record_every: int = 0) -> RunOutput:
         started = time.perf_counter()
         try:
             res = self.loop.run(start_values=dict(params), on_error="return")
         except Exception as exc:  # noqa: BLE001 - e.g. an unknown name or a bad value type
-            return RunOutput("failed", _describe(exc), None, time.perf_counter() - started, 0.0)
+            return RunOutput("failed", _describe(exc), None, time.perf_counter() - started, 0.0,
+                             cause="setup")
         sim = res.elapsed  # initialization and stepping, without the reset
         setup = time.perf_counter() - started - sim
         table = self._with_reference(res.table, params)
         if res.success:
             return RunOutput("ok", "", table, sim, setup)
-        message = self._message(res.error if res.error is not None else res.message)
-        failed_at = res.meta.get("failed_at", 0.0)
-        diverged = failed_at > 0.0 and any(w in message for w in _DIVERGED_WORDS)
-        return RunOutput("diverged" if diverged else "failed", message, table, sim, setup)
+        error = res.error
+        if error is None:  # pragma: no cover - the master reports failures as FMUCallError
+            return RunOutput("failed", res.message, table, sim, setup, cause="error")
+        logged = {inst: self.loop.messages(inst) for inst in ("controller", "plant")}
+        message = failure_message(error.instance, error.time, error.call, error.status, logged,
+                                  text=_describe(error))
+        cause = failure_cause(logged, setup=len(table) == 0 and error.call not in
+                              ("fmi2GetReal", "fmi2DoStep"))
+        return RunOutput("diverged" if cause == "diverged" else "failed", message, table, sim,
+                         setup, cause=cause, failed_at=error.time)
 
     def close(self) -> None:
         if self.loop is not None:

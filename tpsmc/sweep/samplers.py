@@ -3,9 +3,10 @@
 Two layers:
 
 * unit samplers give points in the unit hypercube ``[0, 1)^d``:
-  :func:`uniform_unit` (independent uniform, numpy's PCG64 seeded) and
-  :func:`latin_hypercube_unit` (``scipy.stats.qmc.LatinHypercube``, seeded:
-  each of the ``n`` equal strata of every coordinate holds exactly one point);
+  :func:`uniform_unit` (independent uniform, numpy's PCG64 seeded; any rows of it by
+  :func:`uniform_unit_rows`) and :func:`latin_hypercube_unit` (the algorithm of
+  ``scipy.stats.qmc.LatinHypercube``, seeded: each of the ``n`` equal strata of every
+  coordinate holds exactly one point);
 * :func:`grid_points` (Cartesian product, last axis fastest) and
   :func:`zip_points` (explicit lists of equal length) combine value lists.
 
@@ -22,7 +23,8 @@ import math
 import numpy as np
 
 __all__ = [
-    "uniform_unit", "latin_hypercube_unit", "grid_points", "zip_points", "scale_unit",
+    "uniform_unit", "uniform_unit_rows", "latin_hypercube_unit", "grid_points", "zip_points",
+    "scale_unit",
 ]
 
 
@@ -50,11 +52,29 @@ def uniform_unit(n: int, d: int, seed: int) -> np.ndarray:
     return np.random.default_rng(int(seed)).random((int(n), int(d)))
 
 
+def uniform_unit_rows(start: int, stop: int, d: int, seed: int) -> np.ndarray:
+    """Rows ``start..stop-1`` of :func:`uniform_unit` ``(n, d, seed)`` for any ``n >= stop``,
+    without drawing the rows before them: the generator (PCG64) is advanced to the first
+    draw of row ``start`` (each float consumes one 64-bit draw, rows in C order).
+
+    Returns
+    -------
+    ndarray, shape (stop - start, d)
+    """
+    _check_n_d(max(1, stop - start), d)
+    _check_seed(seed)
+    bg = np.random.PCG64(int(seed))
+    bg.advance(int(start) * int(d))
+    return np.random.Generator(bg).random((int(stop) - int(start), int(d)))
+
+
 def latin_hypercube_unit(n: int, d: int, seed: int) -> np.ndarray:
     """A Latin hypercube of ``n`` points in ``[0, 1)^d``, reproducible from ``seed``.
 
-    Every coordinate has exactly one point in each stratum ``[j/n, (j+1)/n)``
-    (scrambled LHS of ``scipy.stats.qmc.LatinHypercube``).
+    Every coordinate has exactly one point in each stratum ``[j/n, (j+1)/n)``: the
+    scrambled LHS of ``scipy.stats.qmc.LatinHypercube(d, rng=default_rng(seed))``, the same
+    numbers (the tests compare), computed here so that a study does not import
+    ``scipy.stats`` (about half a second) before its first run.
 
     Returns
     -------
@@ -62,9 +82,15 @@ def latin_hypercube_unit(n: int, d: int, seed: int) -> np.ndarray:
     """
     _check_n_d(n, d)
     _check_seed(seed)
-    from scipy.stats import qmc
-
-    return qmc.LatinHypercube(d=int(d), rng=np.random.default_rng(int(seed))).random(int(n))
+    n, d = int(n), int(d)
+    # scipy's engine owns the first child of the seed's SeedSequence (_rng_spawn)
+    child = np.random.SeedSequence(int(seed)).spawn(1)[0]
+    rng = np.random.Generator(np.random.PCG64(child))
+    jitter = rng.uniform(size=(n, d))
+    perms = np.tile(np.arange(1, n + 1), (d, 1))
+    for i in range(d):
+        rng.shuffle(perms[i, :])
+    return (perms.T - jitter) / n
 
 
 def grid_points(axes) -> list[tuple]:

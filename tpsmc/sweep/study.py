@@ -41,9 +41,11 @@ Parameters are named ``"instance.variable"`` (``controller.kbar``,
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,14 +57,43 @@ from ..errors import TPSMCError
 from ..metrics import METRICS, MetricSettings
 from . import samplers
 
-__all__ = ["StudyError", "ParameterSpec", "Study", "ENGINES", "METHODS", "param_hash"]
+__all__ = ["StudyError", "ParameterSpec", "Study", "Limits", "ENGINES", "METHODS", "RUNNERS",
+           "param_hash", "safe_name"]
 
 ENGINES = ("fmu", "library")
 METHODS = ("grid", "list", "random", "lhs")
+#: How engine "fmu" steps the loop: "auto" (the compiled driver for native FMUs, else the
+#: master), "compiled" (the driver; refused when the FMUs cannot take it), "master".
+RUNNERS = ("auto", "compiled", "master")
 
 _STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step", "batch_size",
-               "fmu_kind"}
-_TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary"}
+               "fmu_kind", "runner"}
+_TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary",
+             "record"}
+_RECORD_KEYS = {"columns", "every"}
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on the work of a study, checked when it is defined, before anything is
+    allocated or run (``--max-runs``, ``--max-steps`` raise them)."""
+
+    max_runs: int = 1_000_000
+    max_steps: int = 10_000_000
+
+    def __post_init__(self):
+        for name in ("max_runs", "max_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise StudyError(f"{name} must be an integer >= 1, got {v!r}")
+
+
+def safe_name(name: str) -> str:
+    """``name`` as a single safe folder name (the default output folder of a study):
+    characters other than letters, digits, ``_ . -`` become ``_``; no leading dot."""
+    out = re.sub(r"[^A-Za-z0-9_.-]", "_", name).lstrip(".")
+    return out or "study"
 _SAMPLING_KEYS = {"method", "n", "seed"}
 _SUMMARY_KEYS = {"objective", "sense"}
 _SPEC_KEYS = {"values", "start", "stop", "num", "scale", "low", "high", "integer"}
@@ -273,6 +304,12 @@ class Study:
         Runs per Dask task; 0 chooses automatically.
     source : Path or None
         The study file.
+    runner : {"auto", "compiled", "master"}
+        How engine "fmu" steps the loop (:data:`RUNNERS`); not part of the digest (both
+        give the same rows).
+    record, record_every : tuple of str, int
+        ``[record]``: the trajectory columns written per run (``OUT/records/``) and every
+        how many communication points; empty / 0: none.
     """
 
     name: str
@@ -293,10 +330,13 @@ class Study:
     fmu_kind: str = "auto"
     description: str = ""
     source: Path | None = None
+    runner: str = "auto"
+    record: tuple = ()
+    record_every: int = 0
 
     # -- construction --------------------------------------------------------
     @classmethod
-    def from_toml(cls, path) -> "Study":
+    def from_toml(cls, path, *, limits: Limits | None = None) -> "Study":
         """Read a study file; relative paths in it are relative to its folder."""
         path = Path(path)
         try:
@@ -308,12 +348,16 @@ class Study:
         except tomllib.TOMLDecodeError as exc:
             raise StudyError(f"study file {str(path)!r} is not valid TOML: {exc}") from None
         return cls.from_dict(data, base_dir=path.resolve().parent, source=path.resolve(),
-                             default_name=path.stem)
+                             default_name=safe_name(path.stem), limits=limits)
 
     @classmethod
     def from_dict(cls, data: dict, *, base_dir=None, source=None,
-                  default_name: str = "study") -> "Study":
-        """Build from the parsed TOML structure (the same tables and keys)."""
+                  default_name: str = "study", limits: Limits | None = None) -> "Study":
+        """Build from the parsed TOML structure (the same tables and keys).
+
+        ``limits`` (default :class:`Limits`) bound the runs of the study and the steps of
+        a run; both are checked here, before anything is allocated."""
+        limits = Limits() if limits is None else limits
         base = Path.cwd() if base_dir is None else Path(base_dir)
         _check_keys("top level", data, _TOP_KEYS)
         st = data.get("study", {})
@@ -321,6 +365,11 @@ class Study:
         name = st.get("name", default_name)
         if not isinstance(name, str) or not name:
             raise StudyError(f"study.name must be a non-empty string, got {name!r}")
+        if not _NAME.match(name) or ".." in name:
+            raise StudyError(f"study.name = {name!r} is not allowed: it names the default "
+                             f"output folder ./sweeps/NAME, so it may hold only letters, "
+                             f"digits, '_', '.' and '-' (not starting with '.' or '-', no "
+                             f"'..'); or give the output folder with --out")
         description = st.get("description", "")
         engine = st.get("engine", "fmu")
         if engine not in ENGINES:
@@ -329,8 +378,14 @@ class Study:
             raise StudyError("study.stop_time is required (the horizon of every run, in s)")
         stop_time = float(_number("study.stop_time", st["stop_time"], positive=True))
         step = float(_number("study.step", st.get("step", 1e-3), positive=True))
-        n_steps = round(stop_time / step)
-        if abs(n_steps * step - stop_time) > 1e-9 * max(1.0, stop_time):
+        ratio = stop_time / step  # inf when it overflows: refused, never rounded
+        if not (ratio <= limits.max_steps + 0.5):
+            raise StudyError(
+                f"study.stop_time / study.step = {stop_time!r} s / {step!r} s = {ratio:.6g} "
+                f"steps per run is more than the limit of {limits.max_steps} steps per run "
+                f"(raise it with --max-steps N, or run_study(..., limits=Limits(max_steps=N)))")
+        n_steps = round(ratio)
+        if n_steps < 1 or abs(n_steps * step - stop_time) > 1e-9 * max(1.0, stop_time):
             raise StudyError(f"study.stop_time = {stop_time!r} s is not a whole number of "
                              f"steps study.step = {step!r} s")
         batch_size = st.get("batch_size", 0)
@@ -358,6 +413,11 @@ class Study:
                 if not isinstance(p, str):
                     raise StudyError(f"fmus.{role} must be a path, got {p!r}")
                 fmus[role] = str((base / p).resolve())
+        runner = st.get("runner", "auto")
+        if runner not in RUNNERS:
+            raise StudyError(f"study.runner = {runner!r} is not allowed; allowed: {list(RUNNERS)}")
+        if runner != "auto" and engine != "fmu":
+            raise StudyError("study.runner applies to study.engine = 'fmu'")
         fmu_kind = st.get("fmu_kind", "auto")
         if fmu_kind not in FMU_KINDS:
             raise StudyError(f"study.fmu_kind = {fmu_kind!r} is not allowed; "
@@ -423,12 +483,30 @@ class Study:
         sense = su.get("sense", "max" if objective == "sliding_fraction" else "min")
         if sense not in ("min", "max"):
             raise StudyError(f"summary.sense = {sense!r} is not allowed; allowed: 'min', 'max'")
+        rec = data.get("record", {})
+        _check_keys("record", rec, _RECORD_KEYS)
+        columns = rec.get("columns", [])
+        if not isinstance(columns, list) or not all(isinstance(c, str) and c for c in columns):
+            raise StudyError(f"record.columns must be a list of column names, got {columns!r}")
+        if len(set(columns)) != len(columns):
+            raise StudyError(f"record.columns names a column twice: {columns}")
+        every = rec.get("every", 1)
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise StudyError(f"record.every must be an integer >= 1 (record every that many "
+                             f"communication points), got {every!r}")
+        if rec and not columns:
+            raise StudyError("[record] needs columns = [...] (e.g. ['x1', 'u', 'sigma'])")
         study = cls(name=name, engine=engine, stop_time=stop_time, step=step, method=method,
                     parameters=tuple(specs), scenario=scenario, fmus=fmus, fixed=fixed,
                     n=n, seed=seed, metrics=metrics, objective=objective, sense=sense,
                     batch_size=batch_size, fmu_kind=fmu_kind, description=str(description),
-                    source=None if source is None else Path(source))
-        study.samples()  # validate list lengths etc. now
+                    source=None if source is None else Path(source), runner=runner,
+                    record=tuple(columns), record_every=every if columns else 0)
+        runs = study._count()
+        if runs > limits.max_runs:
+            raise StudyError(f"the study has {runs} runs, more than the limit of "
+                             f"{limits.max_runs} runs per study (raise it with --max-runs N, "
+                             f"or run_study(..., limits=Limits(max_runs=N)))")
         return study
 
     # -- the runs ------------------------------------------------------------
@@ -436,29 +514,80 @@ class Study:
     def parameter_names(self) -> list[str]:
         return [p.name for p in self.parameters]
 
-    def samples(self) -> list[dict]:
-        """The varied parameter values of every run, in run-index order."""
+    def _count(self) -> int:
+        """The number of runs, from the specifications alone (exact integers, nothing
+        allocated)."""
+        if self.method in ("random", "lhs"):
+            return int(self.n)
+        lengths = [len(p.values) if p.values is not None else int(p.num)
+                   for p in self.parameters]
+        if self.method == "list":
+            if len(set(lengths)) != 1:
+                raise StudyError(f"[parameters] of a 'list' study: the value lists of a 'list' "
+                                 f"study must have equal lengths, got lengths {lengths}")
+            return lengths[0]
+        return math.prod(lengths)
+
+    @functools.cached_property
+    def _axes(self) -> list:
+        return [p.axis() for p in self.parameters]
+
+    @functools.cached_property
+    def _lhs_unit(self):
+        return samplers.latin_hypercube_unit(self.n, len(self.parameters), self.seed)
+
+    def sample(self, index: int) -> dict:
+        """The varied values of run ``index`` (computed from the index alone)."""
+        return self.samples_range(index, index + 1)[0]
+
+    def samples_range(self, start: int, stop: int) -> list[dict]:
+        """The varied values of the runs ``start..stop-1``, computed for those runs only
+        (grid: mixed-radix decoding of the index; random: the generator advanced to the
+        first draw of ``start``; LHS: rows of the seeded hypercube, computed once); the
+        same values as :meth:`samples`."""
+        n = len(self)
+        start, stop = max(0, int(start)), min(n, int(stop))
+        if start >= stop:
+            return []
         names = self.parameter_names
         if self.method == "grid":
-            points = samplers.grid_points([p.axis() for p in self.parameters])
-        elif self.method == "list":
-            try:
-                points = samplers.zip_points([p.axis() for p in self.parameters])
-            except ValueError as exc:
-                raise StudyError(f"[parameters] of a 'list' study: {exc}") from None
+            axes = self._axes
+            out = []
+            for i in range(start, stop):
+                point, rest = [], i
+                for a in reversed(axes):
+                    rest, r = divmod(rest, len(a))
+                    point.append(a[r])
+                out.append(dict(zip(names, reversed(point))))
+            return out
+        if self.method == "list":
+            axes = self._axes
+            return [dict(zip(names, (a[i] for a in axes))) for i in range(start, stop)]
+        if self.method == "random":
+            unit = samplers.uniform_unit_rows(start, stop, len(names), self.seed)
         else:
-            unit = (samplers.uniform_unit if self.method == "random"
-                    else samplers.latin_hypercube_unit)(self.n, len(names), self.seed)
-            columns = [p.from_unit(unit[:, j]) for j, p in enumerate(self.parameters)]
-            points = list(zip(*columns))
-        return [dict(zip(names, pt)) for pt in points]
+            unit = self._lhs_unit[start:stop]
+        columns = [p.from_unit(unit[:, j]) for j, p in enumerate(self.parameters)]
+        return [dict(zip(names, pt)) for pt in zip(*columns)]
+
+    def iter_samples(self, start: int = 0, chunk: int = 4096):
+        """``(index, sample)`` of every run from ``start`` on, computed chunk by chunk."""
+        n = len(self)
+        for a in range(start, n, chunk):
+            for j, s in enumerate(self.samples_range(a, a + chunk)):
+                yield a + j, s
+
+    def samples(self) -> list[dict]:
+        """The varied parameter values of every run, in run-index order (a list: for large
+        studies use :meth:`iter_samples` or :meth:`sample`)."""
+        return self.samples_range(0, len(self))
 
     def run_parameters(self, sample: dict) -> dict:
         """All values set in a run: the fixed ones and the sample."""
         return {**self.fixed, **sample}
 
     def __len__(self) -> int:
-        return len(self.samples())
+        return self._count()
 
     # -- identity ------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -470,11 +599,12 @@ class Study:
             "seed": self.seed,
             "parameters": {p.name: p.to_dict() for p in self.parameters},
             "metrics": self.metrics.to_dict(), "objective": self.objective, "sense": self.sense,
+            "record": list(self.record), "record_every": self.record_every,
         }
 
     def digest(self) -> str:
-        """Hash of :meth:`to_dict` (comments, formatting, batch size and description do not
-        count)."""
+        """Hash of :meth:`to_dict` (comments, formatting, batch size, runner and description
+        do not count)."""
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 

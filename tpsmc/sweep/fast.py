@@ -1,0 +1,469 @@
+"""The fast path of a study: native FMUs stepped by a compiled driver, no Python per step.
+
+:class:`FastRunner` runs the controller and plant FMUs of a study through their own FMI
+2.0 functions, called by a small C library (``tpsmc/native/driver.c``, compiled on first
+use into the per-user cache, :mod:`tpsmc.cache`) once per run through ctypes: fmi2Reset,
+the start values, initialization, the Gauss-Seidel loop of :mod:`tpsmc.cosim` for the
+wiring of :func:`tpsmc.fmu_variables.closed_loop_wiring` (value references read from the
+model descriptions), optional decimated recording into a buffer, and the controller's
+metric outputs read at the end (the online metrics, equal to :func:`tpsmc.metrics.run_metrics`
+on the recorded trajectory).
+
+Only native FMI 2.0 units that have the metric outputs take this path
+(:func:`fast_path_problem` says why a pair does not); PythonFMU units keep the master
+(:class:`tpsmc.sweep.runners.FMURunner`).  Both give the same rows: the same start
+values (checked by :meth:`tpsmc.cosim.SystemVariables.resolve_values`, the master's own
+check), the same loop, the same messages and typed causes.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import io
+import math
+import shutil
+import subprocess
+import time
+import zipfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .. import cache
+from ..fmu_variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
+from .runners import (FMUSpec, Runner, RunOutput, content_hash, describe, failure_cause,
+                      failure_message, harmonic_xd, read_fmu_variables)
+
+__all__ = ["FastSpec", "FastRunner", "fast_path_problem", "driver_library", "CALLS",
+           "record_columns"]
+
+#: The FMI calls a run can fail in (the driver's CALL_* codes, in order).
+CALLS = ("", "fmi2Reset", "fmi2SetupExperiment", "fmi2SetReal", "fmi2SetInteger",
+         "fmi2SetBoolean", "fmi2EnterInitializationMode", "fmi2ExitInitializationMode",
+         "fmi2GetReal", "fmi2DoStep", "fmi2Instantiate")
+_LOOP_CALLS = ("fmi2GetReal", "fmi2DoStep")
+_UNITS = ("controller", "plant")
+_STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+_DRIVER_FLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared",
+                 "-fvisibility=hidden")
+
+
+# ---------------------------------------------------------------------------
+# the compiled driver
+
+
+class _RunSpec(ctypes.Structure):
+    _fields_ = [
+        ("t0", ctypes.c_double), ("h", ctypes.c_double), ("stop_time", ctypes.c_double),
+        ("n_steps", ctypes.c_longlong),
+        ("n_real", ctypes.c_int * 2), ("real_vr", ctypes.POINTER(ctypes.c_uint) * 2),
+        ("real_value", ctypes.POINTER(ctypes.c_double) * 2),
+        ("n_integer", ctypes.c_int * 2), ("integer_vr", ctypes.POINTER(ctypes.c_uint) * 2),
+        ("integer_value", ctypes.POINTER(ctypes.c_int) * 2),
+        ("n_boolean", ctypes.c_int * 2), ("boolean_vr", ctypes.POINTER(ctypes.c_uint) * 2),
+        ("boolean_value", ctypes.POINTER(ctypes.c_int) * 2),
+        ("n_x", ctypes.c_int), ("plant_x_vr", ctypes.POINTER(ctypes.c_uint)),
+        ("ctrl_x_vr", ctypes.POINTER(ctypes.c_uint)), ("plant_u_vr", ctypes.c_uint),
+        ("n_ctrl_read", ctypes.c_int), ("ctrl_read_vr", ctypes.POINTER(ctypes.c_uint)),
+        ("n_plant_read", ctypes.c_int), ("plant_read_vr", ctypes.POINTER(ctypes.c_uint)),
+        ("n_final", ctypes.c_int), ("final_vr", ctypes.POINTER(ctypes.c_uint)),
+        ("final_value", ctypes.POINTER(ctypes.c_double)),
+        ("every", ctypes.c_longlong), ("record", ctypes.POINTER(ctypes.c_double)),
+        ("record_capacity", ctypes.c_longlong),
+    ]
+
+
+class _RunResult(ctypes.Structure):
+    _fields_ = [("status", ctypes.c_int), ("unit", ctypes.c_int), ("call", ctypes.c_int),
+                ("time", ctypes.c_double), ("rows", ctypes.c_longlong),
+                ("recorded", ctypes.c_longlong), ("elapsed", ctypes.c_double)]
+
+
+_LIBRARY = None
+
+
+def driver_library() -> Path:
+    """The compiled driver (``driver.c``) in the per-user cache, compiled on first use.
+
+    Keyed by the SHA-256 of the source, the FMI headers, the compiler and its flags; the
+    library's own hash is kept beside it and checked before it is loaded.
+
+    Raises
+    ------
+    tpsmc.build.native.NativeBuildError
+        No C compiler, or the compilation failed.
+    """
+    from ..build.native import NativeBuildError, compiler, fmi_headers_dir
+
+    source = (resources.files("tpsmc") / "native" / "driver.c").read_bytes()
+    cc = compiler()
+    if cc is None:
+        raise NativeBuildError("the study driver needs a C compiler ($CC, gcc or cc)")
+    hdr = fmi_headers_dir()
+    headers = b"".join((hdr / h).read_bytes() for h in
+                       ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"))
+    key = cache.sha256(source + headers + repr((cc, _DRIVER_FLAGS)).encode())[:32]
+    folder = cache.cache_dir("driver")
+    lib = folder / f"driver-{key}.so"
+    digest_file = folder / f"driver-{key}.sha256"
+    try:
+        digest = digest_file.read_text().strip()
+    except OSError:
+        digest = ""
+    if digest and cache.read_verified(lib, digest) is not None:
+        return lib
+    tmp = cache.private_tempdir("driver-")
+    try:
+        (tmp / "driver.c").write_bytes(source)
+        out = tmp / "driver.so"
+        cmd = [cc, *_DRIVER_FLAGS, "-I", str(hdr), "driver.c", "-o", out.name, "-ldl"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+        if proc.returncode != 0 or not out.is_file():
+            raise NativeBuildError(f"compiling the study driver failed (exit {proc.returncode}):"
+                                   f"\n{' '.join(cmd)}\n{proc.stderr.strip()}")
+        data = out.read_bytes()
+        cache.write_atomic(lib, data)
+        cache.write_atomic(digest_file, cache.sha256(data).encode())
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return lib
+
+
+def _load_driver():
+    global _LIBRARY
+    if _LIBRARY is None:
+        lib = ctypes.CDLL(str(driver_library()))
+        lib.tpsmc_driver_open.restype = ctypes.c_void_p
+        lib.tpsmc_driver_open.argtypes = [ctypes.POINTER(ctypes.c_char_p)] * 3 + [
+            ctypes.c_char_p, ctypes.c_int]
+        lib.tpsmc_driver_close.restype = None
+        lib.tpsmc_driver_close.argtypes = [ctypes.c_void_p]
+        lib.tpsmc_driver_run.restype = ctypes.c_int
+        lib.tpsmc_driver_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(_RunSpec),
+                                         ctypes.POINTER(_RunResult),
+                                         ctypes.POINTER(ctypes.c_double),
+                                         ctypes.POINTER(ctypes.c_double)]
+        lib.tpsmc_driver_message_count.restype = ctypes.c_long
+        lib.tpsmc_driver_message_count.argtypes = [ctypes.c_void_p, ctypes.c_int]
+        lib.tpsmc_driver_message.restype = ctypes.c_int
+        lib.tpsmc_driver_message.argtypes = [
+            ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.POINTER(ctypes.c_int),
+            ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_int]
+        _LIBRARY = lib
+    return _LIBRARY
+
+
+# ---------------------------------------------------------------------------
+# which FMUs can take the fast path
+
+
+def _model_description(data: bytes):
+    from fmpy.model_description import read_model_description
+
+    return read_model_description(io.BytesIO(data), validate=False)
+
+
+def _binary(md) -> str:
+    return f"binaries/linux64/{md.coSimulation.modelIdentifier}.so"
+
+
+def fast_path_problem(payload: dict) -> str | None:
+    """Why the FMUs ``{"controller": bytes, "plant": bytes}`` cannot take the fast path
+    (None when they can): both must be native FMI 2.0 Co-Simulation units with a linux64
+    binary, the controller with the metric outputs, on an x86-64 Linux host with a C
+    compiler."""
+    from ..build import toolchain
+    from ..build.native import native_unavailable_reason
+
+    if not toolchain.host_is_build_platform():
+        return "the compiled driver runs on x86-64 Linux only"
+    reason = native_unavailable_reason()
+    if reason:
+        return reason
+    for role in _UNITS:
+        data = payload.get(role)
+        if data is None:
+            return f"no {role} FMU"
+        try:
+            md = _model_description(data)
+        except Exception as exc:  # noqa: BLE001 - any unreadable FMU keeps the master
+            return f"the {role} FMU cannot be read: {exc}"
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            return f"the {role} FMU is not an FMI 2.0 Co-Simulation FMU"
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            names = set(zf.namelist())
+        if "resources/slavemodule.txt" in names:
+            return f"the {role} FMU is a PythonFMU unit (they run in the master)"
+        if _binary(md) not in names:
+            return f"the {role} FMU has no linux64 binary"
+        variables = {v.name for v in md.modelVariables}
+        if role == "controller":
+            missing = [m for m in METRIC_OUTPUTS if m not in variables]
+            if missing:
+                return (f"the controller FMU has no metric outputs {missing} (built by an "
+                        f"older tpsmc)")
+    return None
+
+
+# ---------------------------------------------------------------------------
+# the runner
+
+
+#: Columns a study can record (``[record] columns``): the closed loop's table columns.
+def record_columns(n: int) -> list[str]:
+    """The columns of a recorded trajectory of an ``n``-state loop (besides ``time``)."""
+    from ..simulate import result_columns
+
+    return [c for c in result_columns(n) if c != "time"]
+
+
+@dataclass(frozen=True)
+class FastSpec(FMUSpec):
+    """:class:`FMUSpec` of the fast path (the same FMUs, start values, horizon and step)."""
+
+    @property
+    def key(self) -> str:
+        return "fast-" + super().key
+
+    def make_runner(self, payload) -> "FastRunner":
+        return FastRunner(self, payload)
+
+
+def _u32(values):
+    return (ctypes.c_uint * max(1, len(values)))(*values)
+
+
+class FastRunner(Runner):
+    """One instance of each FMU in the compiled driver, ``fmi2Reset`` between runs.
+
+    ``run(..., record_every=k)`` returns the recorded rows already decimated
+    (``records_decimated``).
+
+    Parameters
+    ----------
+    spec : FastSpec
+    payload : dict of bytes
+        The FMU bytes; checked against the spec's hashes, extracted from these very bytes
+        into a private folder of the cache.
+    """
+
+    records_decimated = True
+
+    def __init__(self, spec: FMUSpec, payload: dict):
+        from ..cosim import SystemVariables
+
+        self.spec = spec
+        self._driver = None
+        self._tmp = None
+        expected = dict(spec.hashes)
+        for role, digest in expected.items():
+            if role not in payload:
+                raise ValueError(f"FMU payload lacks the {role!r} FMU")
+            if content_hash(payload[role]) != digest:
+                raise ValueError(f"{role} FMU bytes do not match their content hash {digest[:12]}")
+        problem = fast_path_problem(payload)
+        if problem:
+            raise ValueError(f"the FMUs cannot take the compiled driver: {problem}")
+        lib = _load_driver()
+        self._lib = lib
+        try:
+            self._tmp = cache.private_tempdir("fmus-")
+            mds, libs, guids, uris = {}, [], [], []
+            for role in _UNITS:
+                data = payload[role]
+                md = _model_description(data)
+                folder = self._tmp / role
+                with zipfile.ZipFile(io.BytesIO(data)) as zf:  # from the verified bytes
+                    zf.extractall(folder)
+                mds[role] = md
+                libs.append(str(folder / _binary(md)).encode())
+                guids.append(md.guid.encode())
+                uris.append((folder / "resources").as_uri().encode())
+            self.system = SystemVariables({r: {v.name: v for v in md.modelVariables}
+                                           for r, md in mds.items()})
+            self.n = state_count(read_fmu_variables(payload["plant"]))
+            self._ctrl_start = {k: v for k, (_, v) in read_fmu_variables(
+                payload["controller"]).items()}
+            self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
+                                     if k.startswith("controller.")})
+            self._base = dict(spec.start_values)
+            self.system.resolve_values(self._base)  # checked once, as the master does
+            self._wire(mds)
+            err = ctypes.create_string_buffer(2048)
+            arr = lambda xs: (ctypes.c_char_p * 2)(*xs)  # noqa: E731
+            handle = lib.tpsmc_driver_open(arr(libs), arr(guids), arr(uris), err, len(err))
+            if not handle:
+                raise RuntimeError(f"the study driver cannot load the FMUs: "
+                                   f"{err.value.decode(errors='replace')}")
+            self._driver = handle
+        except BaseException:
+            self.close()
+            raise
+
+    # -- set-up ----------------------------------------------------------------
+    def _wire(self, mds) -> None:
+        wiring = closed_loop_wiring(self.n)
+        vr = {role: {v.name: v.valueReference for v in md.modelVariables}
+              for role, md in mds.items()}
+
+        def ref(name):
+            inst, var = name.split(".", 1)
+            return vr[inst][var]
+
+        to_ctrl = [(s, d) for s, d in wiring.connections if s.startswith("plant.")]
+        to_plant = [(s, d) for s, d in wiring.connections if s.startswith("controller.")]
+        if len(to_plant) != 1:
+            raise ValueError(f"the closed loop must feed one controller output to the plant, "
+                             f"got {to_plant}")
+        # controller reads: u first (fed to the plant), then the other outputs of the table
+        self._ctrl_names = [to_plant[0][0].split(".", 1)[1]] + [
+            c for c in CONTROL_OUTPUTS if c != to_plant[0][0].split(".", 1)[1]]
+        self._plant_names = [s.split(".", 1)[1] for s, _ in to_ctrl] + [
+            v.split(".", 1)[1] for v in wiring.record.values()
+            if v.startswith("plant.") and v not in dict(to_ctrl)]
+        self._record_map = {}   # table column -> ("controller" | "plant", position)
+        for col, name in wiring.record.items():
+            inst, var = name.split(".", 1)
+            names = self._ctrl_names if inst == "controller" else self._plant_names
+            self._record_map[col] = (inst, names.index(var))
+        self._n_x = len(to_ctrl)
+        self._plant_x_vr = _u32([ref(s) for s, _ in to_ctrl])
+        self._ctrl_x_vr = _u32([ref(d) for _, d in to_ctrl])
+        self._plant_u_vr = ref(to_plant[0][1])
+        self._ctrl_read_all = _u32([vr["controller"][c] for c in self._ctrl_names])
+        self._ctrl_read_u = _u32([vr["controller"][self._ctrl_names[0]]])
+        self._plant_read = _u32([vr["plant"][p] for p in self._plant_names])
+        self._final_names = list(METRIC_OUTPUTS) + ["k"]
+        self._final_vr = _u32([vr["controller"][m] for m in self._final_names])
+        self._final = (ctypes.c_double * len(self._final_names))()
+        self._cvals = (ctypes.c_double * len(self._ctrl_names))()
+        self._pvals = (ctypes.c_double * len(self._plant_names))()
+
+    def _arrays(self, resolved: dict):
+        """ctypes arrays of the start values ``{instance: [(variable, value), ...]}``."""
+        out = []
+        for role in _UNITS:
+            kinds = {"Real": ([], []), "Integer": ([], []), "Boolean": ([], [])}
+            for v, value in resolved.get(role, []):
+                kind = "Integer" if v.type == "Enumeration" else v.type
+                if kind not in kinds:
+                    raise ValueError(f"{role}.{v.name}: a {v.type} cannot be set by the driver")
+                kinds[kind][0].append(v.valueReference)
+                kinds[kind][1].append(value)
+            out.append(kinds)
+        return out
+
+    # -- a run -----------------------------------------------------------------
+    def run(self, params: dict, *, record_every: int = 0) -> RunOutput:
+        """One run with the start values ``params`` (over the spec's); ``record_every`` > 0
+        records every that many communication points (and the last) in ``table``."""
+        started = time.perf_counter()
+        spec = self.spec
+        values = dict(self._base)
+        values.update(params)
+        try:
+            resolved = self.system.resolve_values(values)
+            arrays = self._arrays(resolved)
+        except Exception as exc:  # noqa: BLE001 - the master's check, the master's message
+            return RunOutput("failed", describe(exc), None, 0.0, time.perf_counter() - started,
+                             cause="setup")
+        n_steps = round(spec.stop_time / spec.step)
+        rs = _RunSpec()
+        rs.t0, rs.h, rs.stop_time, rs.n_steps = 0.0, spec.step, spec.stop_time, n_steps
+        keep = []
+        for i, kinds in enumerate(arrays):
+            for kind, (vrs, vals) in kinds.items():
+                vr_arr = _u32(vrs)
+                if kind == "Real":
+                    val_arr = (ctypes.c_double * max(1, len(vals)))(*vals)
+                    rs.n_real[i], rs.real_vr[i], rs.real_value[i] = len(vrs), vr_arr, val_arr
+                elif kind == "Integer":
+                    val_arr = (ctypes.c_int * max(1, len(vals)))(*vals)
+                    rs.n_integer[i], rs.integer_vr[i] = len(vrs), vr_arr
+                    rs.integer_value[i] = val_arr
+                else:
+                    val_arr = (ctypes.c_int * max(1, len(vals)))(*[int(bool(v)) for v in vals])
+                    rs.n_boolean[i], rs.boolean_vr[i] = len(vrs), vr_arr
+                    rs.boolean_value[i] = val_arr
+                keep += [vr_arr, val_arr]
+        rs.n_x, rs.plant_x_vr, rs.ctrl_x_vr = self._n_x, self._plant_x_vr, self._ctrl_x_vr
+        rs.plant_u_vr = self._plant_u_vr
+        ctrl_read = self._ctrl_read_all if record_every else self._ctrl_read_u
+        rs.n_ctrl_read = len(self._ctrl_names) if record_every else 1
+        rs.ctrl_read_vr = ctrl_read
+        rs.n_plant_read, rs.plant_read_vr = len(self._plant_names), self._plant_read
+        rs.n_final, rs.final_vr, rs.final_value = len(self._final_names), self._final_vr, \
+            self._final
+        buf = None
+        if record_every:
+            rows = n_steps // record_every + 2
+            width = 1 + rs.n_ctrl_read + rs.n_plant_read
+            buf = np.empty((rows, width))
+            rs.every = record_every
+            rs.record = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+            rs.record_capacity = rows
+        res = _RunResult()
+        setup = time.perf_counter() - started
+        self._lib.tpsmc_driver_run(self._driver, ctypes.byref(rs), ctypes.byref(res),
+                                   self._cvals, self._pvals)
+        table = None if buf is None else self._table(buf[:res.recorded], params)
+        t_end = spec.step * (res.rows - 1) if res.rows else math.nan
+        if res.status == 0:
+            vals = dict(zip(self._final_names, self._final))
+            metrics = {m: float(vals[m]) for m in METRIC_OUTPUTS if m != "last_outside_time"}
+            metrics["k_final"] = float(vals["k"])
+            return RunOutput("ok", "", table, res.elapsed, setup, t_end=t_end, metrics=metrics)
+        unit = _UNITS[res.unit] if 0 <= res.unit < 2 else "driver"
+        call = CALLS[res.call] if 0 <= res.call < len(CALLS) else str(res.call)
+        logged = {u: self._messages(i) for i, u in enumerate(_UNITS)}
+        detail = f"step size {spec.step!r} s" if call == "fmi2DoStep" else ""
+        message = failure_message(unit, res.time, call, res.status, logged, detail)
+        cause = failure_cause(logged, setup=res.rows == 0 and call not in _LOOP_CALLS)
+        status = "diverged" if cause == "diverged" else "failed"
+        return RunOutput(status, message, table, res.elapsed, setup, t_end=t_end, cause=cause,
+                         failed_at=res.time)
+
+    def _messages(self, unit: int) -> list[str]:
+        """The messages unit logged in the last run, as the master keeps them
+        (``"[Error] category: text"``)."""
+        lib, out = self._lib, []
+        st = ctypes.c_int()
+        cat = ctypes.create_string_buffer(64)
+        text = ctypes.create_string_buffer(2048)
+        count = lib.tpsmc_driver_message_count(self._driver, unit)
+        for j in range(min(count, 32)):
+            if lib.tpsmc_driver_message(self._driver, unit, j, ctypes.byref(st), cat, len(cat),
+                                        text, len(text)):
+                label = _STATUS_NAMES[st.value] if 0 <= st.value < 6 else str(st.value)
+                c = cat.value.decode(errors="replace")
+                out.append(f"[{label}] {c + ': ' if c else ''}"
+                           f"{text.value.decode(errors='replace')}")
+        return out
+
+    def _table(self, buf: np.ndarray, params: dict) -> np.ndarray:
+        """The recorded rows in the columns of :func:`tpsmc.simulate.result_columns`."""
+        from ..simulate import result_columns
+
+        cols = result_columns(self.n)
+        table = np.empty(len(buf), dtype=[(c, float) for c in cols])
+        table["time"] = buf[:, 0]
+        nc = len(self._ctrl_names)
+        for col, (inst, pos) in self._record_map.items():
+            table[col] = buf[:, 1 + pos] if inst == "controller" else buf[:, 1 + nc + pos]
+        values = dict(self._ctrl_start)
+        values.update({k.split(".", 1)[1]: v for k, v in params.items()
+                       if k.startswith("controller.")})
+        xd = harmonic_xd(values, table["time"], self.n)
+        for i in range(1, self.n + 1):
+            table[f"xd{i}"] = 0.0 if xd is None else xd[:, i - 1]
+        return table
+
+    def close(self) -> None:
+        if self._driver is not None:
+            self._lib.tpsmc_driver_close(self._driver)
+            self._driver = None
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
