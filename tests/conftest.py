@@ -160,3 +160,25 @@ def fmu_build(request):
                 "native3": ("native3_fmus", "native3_extracted")}[request.param]
     return fmu_cases.FMUBuild(fmu_cases.BUILD_KINDS[request.param],
                               *map(request.getfixturevalue, fixtures))
+
+
+# ---------------------------------------------------------------------------
+# the per-user cache (tpsmc.cache): a private folder for the test session, so the tests
+# neither read nor fill the user's ~/.cache/tpsmc
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_cache(tmp_path_factory):
+    """``TPSMC_CACHE_DIR`` set to a fresh folder for the whole session (subprocesses
+    inherit it)."""
+    import os
+
+    path = tmp_path_factory.mktemp("tpsmc-cache")
+    path.chmod(0o700)
+    old = os.environ.get("TPSMC_CACHE_DIR")
+    os.environ["TPSMC_CACHE_DIR"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("TPSMC_CACHE_DIR", None)
+    else:
+        os.environ["TPSMC_CACHE_DIR"] = old

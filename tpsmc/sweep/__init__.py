@@ -14,14 +14,15 @@ From the command line: ``tpsmc sweep STUDY.toml [--scheduler ADDRESS]
 
 Modules: :mod:`~tpsmc.sweep.study` (definition), :mod:`~tpsmc.sweep.samplers`,
 :mod:`~tpsmc.sweep.runners` (FMU and library engines, per-worker cache),
-:mod:`~tpsmc.sweep.execute` (Dask), :mod:`~tpsmc.sweep.results` (rows, resume,
-summary), :mod:`~tpsmc.sweep.progress`, :mod:`~tpsmc.sweep.plots`.  The metrics
+:mod:`~tpsmc.sweep.fast` (the compiled driver of native FMUs),
+:mod:`~tpsmc.sweep.execute` (local pool, Dask, the caches), :mod:`~tpsmc.sweep.results`
+(rows streamed to disk, resume, the folder lock, summary), :mod:`~tpsmc.sweep.progress`, :mod:`~tpsmc.sweep.plots`.  The metrics
 are pure functions in :mod:`tpsmc.metrics`.
 """
 
 from .cli import main
 from .execute import run_study
 from .results import StudyResult
-from .study import ParameterSpec, Study, StudyError
+from .study import Limits, ParameterSpec, Study, StudyError
 
-__all__ = ["Study", "ParameterSpec", "StudyError", "StudyResult", "run_study", "main"]
+__all__ = ["Study", "ParameterSpec", "StudyError", "StudyResult", "Limits", "run_study", "main"]

@@ -761,11 +761,13 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
         try:
             if n_pending:
                 size = batch_size or study.batch_size or None
+                # short runs in larger tasks: at most about 2e5 steps per task, 25..1000 runs
+                cap = max(25, min(1000, 200_000 // max(1, round(study.stop_time / study.step))))
                 if client is None and scheduler is None:
                     n_workers = (os.cpu_count() or 1) if workers is None else workers
                     n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
                     batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
-                                           size or (1 if n_workers == 0 else None))
+                                           size or (1 if n_workers == 0 else None), cap)
                     t_exec = time.perf_counter()
                     timings["cluster"] = t_exec - started
                     bar.start()
@@ -779,7 +781,7 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
                         own_client = _connect(scheduler)
                     active = client if client is not None else own_client
                     n_workers = _n_workers(active)
-                    batches = iter_batches(store.pending(), n_pending, n_workers, size)
+                    batches = iter_batches(store.pending(), n_pending, n_workers, size, cap)
                     t_exec = time.perf_counter()
                     timings["cluster"] = t_exec - started
                     bar.start()

@@ -289,7 +289,8 @@ class FastRunner(Runner):
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
                                      if k.startswith("controller.")})
             self._base = dict(spec.start_values)
-            self.system.resolve_values(self._base)  # checked once, as the master does
+            self._prepare_base()
+            self._n_steps = round(spec.stop_time / spec.step)
             self._wire(mds)
             err = ctypes.create_string_buffer(2048)
             arr = lambda xs: (ctypes.c_char_p * 2)(*xs)  # noqa: E731
@@ -356,35 +357,69 @@ class FastRunner(Runner):
         return out
 
     # -- a run -----------------------------------------------------------------
+    def _prepare_base(self) -> None:
+        """The spec's start values as per-unit arrays, once (a run patches its own)."""
+        resolved = self.system.resolve_values(self._base)  # checked once, as the master does
+        self._slots = {}   # (unit, kind) -> {vr: position}
+        self._base_arrays = {}
+        for i, kinds in enumerate(self._arrays(resolved)):
+            for kind, (vrs, vals) in kinds.items():
+                self._slots[(i, kind)] = {vr: j for j, vr in enumerate(vrs)}
+                self._base_arrays[(i, kind)] = (list(vrs), list(vals))
+
+    def _start_arrays(self, params: dict):
+        """ctypes arrays of the start values of a run: the spec's, then ``params`` (checked by
+        :meth:`tpsmc.cosim.SystemVariables.resolve_values`, the master's check)."""
+        resolved = self.system.resolve_values(params)
+        patch = self._arrays(resolved)
+        out = []
+        for i in range(2):
+            kinds = {}
+            for kind in ("Real", "Integer", "Boolean"):
+                vrs, vals = self._base_arrays[(i, kind)]
+                extra_vrs, extra_vals = patch[i][kind]
+                if extra_vrs:
+                    vrs, vals = list(vrs), list(vals)
+                    slots = self._slots[(i, kind)]
+                    for vr, v in zip(extra_vrs, extra_vals):
+                        j = slots.get(vr)
+                        if j is None:
+                            vrs.append(vr)
+                            vals.append(v)
+                        else:
+                            vals[j] = v
+                kinds[kind] = (vrs, vals)
+            out.append(kinds)
+        return out
+
     def run(self, params: dict, *, record_every: int = 0) -> RunOutput:
         """One run with the start values ``params`` (over the spec's); ``record_every`` > 0
         records every that many communication points (and the last) in ``table``."""
         started = time.perf_counter()
         spec = self.spec
-        values = dict(self._base)
-        values.update(params)
         try:
-            resolved = self.system.resolve_values(values)
-            arrays = self._arrays(resolved)
+            arrays = self._start_arrays(params)
         except Exception as exc:  # noqa: BLE001 - the master's check, the master's message
             return RunOutput("failed", describe(exc), None, 0.0, time.perf_counter() - started,
                              cause="setup")
-        n_steps = round(spec.stop_time / spec.step)
+        n_steps = self._n_steps
         rs = _RunSpec()
         rs.t0, rs.h, rs.stop_time, rs.n_steps = 0.0, spec.step, spec.stop_time, n_steps
         keep = []
         for i, kinds in enumerate(arrays):
             for kind, (vrs, vals) in kinds.items():
+                if not vrs:
+                    continue
                 vr_arr = _u32(vrs)
                 if kind == "Real":
-                    val_arr = (ctypes.c_double * max(1, len(vals)))(*vals)
+                    val_arr = (ctypes.c_double * len(vals))(*vals)
                     rs.n_real[i], rs.real_vr[i], rs.real_value[i] = len(vrs), vr_arr, val_arr
                 elif kind == "Integer":
-                    val_arr = (ctypes.c_int * max(1, len(vals)))(*vals)
+                    val_arr = (ctypes.c_int * len(vals))(*vals)
                     rs.n_integer[i], rs.integer_vr[i] = len(vrs), vr_arr
                     rs.integer_value[i] = val_arr
                 else:
-                    val_arr = (ctypes.c_int * max(1, len(vals)))(*[int(bool(v)) for v in vals])
+                    val_arr = (ctypes.c_int * len(vals))(*[int(bool(v)) for v in vals])
                     rs.n_boolean[i], rs.boolean_vr[i] = len(vrs), vr_arr
                     rs.boolean_value[i] = val_arr
                 keep += [vr_arr, val_arr]
