@@ -287,7 +287,7 @@ def test_values_are_checked_against_their_fmi_type_where_they_enter(tmp_path, na
             return str(exc)
         return None
 
-    cases = [("plant.w_seed", 2.5), ("controller.adaptation", "two"),
+    cases = [("plant.w_seed", 2.5), ("controller.adaptation", 1.5),
              ("plant.w_seed", 99999999999), ("controller.adaptation", 2**32)]
     for name, value in cases:
         msg = expected(name, value)
