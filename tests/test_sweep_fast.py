@@ -414,3 +414,80 @@ def test_library_engine_labels_a_start_outside_the_domain_diverged(tmp_path):
     assert [r["status"] for r in rows] == ["ok", "diverged"]
     assert rows[1]["cause"] == "diverged" and "outside the domain" in rows[1]["message"]
     assert set(METRICS) <= set(rows[1])
+
+
+# ---------------------------------------------------------------------------
+# scale: 100,000 short runs on 2 local workers
+
+
+_SCALE = r"""
+import json, resource, sys
+from tpsmc.sweep import run_study
+res = run_study(sys.argv[1], sys.argv[2], workers=2, progress=False, plots=False,
+                resume=len(sys.argv) > 3, overwrite=len(sys.argv) <= 3, log=lambda m: None)
+print(json.dumps({"maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "counts": res.counts(), "n_new": res.n_new,
+                  "files": sorted(res.files)}))
+"""
+
+
+@pytest.mark.slow
+def test_100000_short_runs_with_flat_client_memory(tmp_path):
+    """100,000 runs of 0.01 s on 2 workers: the client's peak memory is that of a study of
+    2,000 runs (no list of rows: they are streamed to disk), every run is in runs.jsonl
+    and results.csv exactly once, a truncated study resumes."""
+    script = tmp_path / "scale.py"
+    script.write_text(_SCALE)
+
+    def study(n):
+        return _write(tmp_path / f"s{n}.toml", f"""
+        [study]
+        name = "scale"
+        scenario = "fig56"
+        stop_time = 0.01
+        [sampling]
+        method = "random"
+        n = {n}
+        seed = 1
+        [parameters]
+        controller.kbar = {{ low = 0.01, high = 1.0, scale = "log" }}
+        plant.d1 = {{ low = 0.0, high = 0.6 }}
+        plant.w_seed = {{ low = 0, high = 9999, integer = true }}
+        """)
+
+    def run(n, *extra):
+        proc = subprocess.run([PY, str(script), str(study(n)), str(tmp_path / f"o{n}"), *extra],
+                              capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return json.loads(proc.stdout.splitlines()[-1])
+
+    run(2000)  # fills the cache (design step and build), so both measured runs start from it
+    small = run(2000)
+    big = run(100_000)
+    assert big["counts"] == {"ok": 100_000, "failed": 0, "diverged": 0}
+    assert big["maxrss_mb"] - small["maxrss_mb"] < 40, (small, big)
+    out = tmp_path / "o100000"
+    with open(out / "runs.jsonl", "rb") as f:
+        indices = sorted(json.loads(line)["index"] for line in f)
+    assert indices == list(range(100_000))
+    try:
+        import pandas
+    except ImportError:
+        pandas = None
+    if pandas is not None:
+        table = pandas.read_csv(out / "results.csv")
+        assert list(table["index"]) == list(range(100_000))
+    else:
+        with open(out / "results.csv", newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader)
+            assert header == row_columns(Study.from_toml(study(100_000)))
+            assert [int(r[0]) for r in reader] == list(range(100_000))
+    # cut the study short (as a kill would) and resume: only the missing runs run again
+    lines = (out / "runs.jsonl").read_bytes().splitlines(keepends=True)
+    (out / "runs.jsonl").write_bytes(b"".join(lines[:60_000]) + lines[60_000][:40])
+    (out / "results.csv").unlink()
+    again = run(100_000, "--resume")
+    assert again["n_new"] == 40_000 and again["counts"]["ok"] == 100_000
+    with open(out / "runs.jsonl", "rb") as f:
+        assert sorted(json.loads(line)["index"] for line in f) == list(range(100_000))
