@@ -15,7 +15,8 @@ Figures, all measured in this invocation (ratios, so the machine's load cancels)
    native FMUs through FMI calls, no Python.
 3. A study of N runs (default 1000 runs of 0.05 s = 50 steps, fig56, random
    kbar, psi, d1, seed) with :func:`tpsmc.sweep.run_study` in this process
-   (``workers=0``): wall time with the native FMUs vs the PythonFMU units.
+   (``workers=0``): wall time with the native FMUs (the compiled driver) vs the
+   PythonFMU units (the master), and the native per-run cost against the C host.
 
 Run: ``python benchmarks/bench_native.py [--runs 1000] [--run-time 0.05]
 [--loop-time 1] [--container-time 60]``.
@@ -350,6 +351,11 @@ def main(argv=None) -> int:
         print(f"   ratio PythonFMU / native = {walls['PythonFMU'] / walls['native']:.1f}x wall, "
               f"{stepping['PythonFMU'] / stepping['native']:.1f}x initialization + stepping "
               f"(the rest: per-run reset, start values, metrics, rows)")
+        per_run = walls["native"] / args.runs
+        print(f"   native runs take the compiled driver (tpsmc.sweep.fast): per run "
+              f"{per_run * 1e6:.0f} us = {per_run / (n_steps * t_host):.1f}x (steps x the C "
+              f"host's per-step cost of part 2); the study figures on 10 s runs, 1 and 2 "
+              f"workers and the time to the first run: benchmarks/bench_sweep.py")
     print(f"\nload average after: {load_average()}")
     return 0
 

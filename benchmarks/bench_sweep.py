@@ -1,46 +1,41 @@
-"""Benchmark of parameter studies (issue 6): runs per second on 1 and 2 Dask workers,
-and the per-run overhead of the study machinery.
+"""Benchmark of parameter studies: throughput against the compiled bound, scaling, fixed costs.
 
-The study: the FMU closed loop of scenario fig56 (engine "fmu", the default),
-a Latin hypercube of N runs (default 200) over kbar, psi, d1 and the
-disturbance seed, each run a short horizon (default 0.1 s = 100 steps).
+Everything is measured in this invocation, on the FMUs of scenario fig56 (native, so
+the study runs take the compiled driver, :mod:`tpsmc.sweep.fast`), in a fresh private
+cache folder (``TPSMC_CACHE_DIR``):
 
-Figures (all measured in this invocation):
+1. the bound: the C test host (``tests/native_host/host.c``: dlopen, FMI calls, the
+   Gauss-Seidel loop, no Python) driving the same closed loop: seconds per step;
+2. a study of N runs of 10 s (10,000 steps; default N = 300) on 1 and 2 local
+   workers: runs per second; the per-run cost on one worker divided by
+   (steps x the host's per-step cost) (target: within 2x); 2 workers / 1 worker
+   (target >= 1.8x); for comparison the same runs through the Python master
+   (``runner = "master"``, a few runs);
+3. 0.1 s runs (100 steps): the per-run overhead of the study machinery on one
+   worker, ``(wall - sum of stepping times) / sum of stepping times`` (target <= 10 %),
+   and the per-run cost against the host bound;
+4. the time to the first run of ``tpsmc sweep`` (a subprocess, from its start to the
+   first row in runs.jsonl, polled every 2 ms): the first study of a scenario (design
+   step and FMU build, which fill the cache) and a second study of it (target < 1.5 s).
 
-* ``in-process run``: a tight loop over the runner of one process
-  (``FMURunner.run``: reset, start values, initialization, stepping), no
-  Dask, no metrics, no writing: the cost of a run itself;
-* ``stepping``: the part of that spent in initialization and ``doStep``
-  (the master's own timing, without the reset);
-* for 1 and 2 workers (a LocalCluster started before the clock starts; its
-  start-up and the study's one-time preparation -- scenario design step,
-  reading and hashing the FMUs -- are printed separately): wall time of
-  ``run_study`` from the first submission to the last row written, runs per
-  second, and the overhead share
-  ``(workers * wall - sum of stepping times) / sum of stepping times``: every
-  cost beyond the simulation proper (FMU transfer, runner set-up on the
-  worker, reset, start values, metrics, task scheduling, result transfer,
-  writing rows, load imbalance at the end);
-* targets: 2 workers >= 1.8x the runs per second of 1 worker; overhead
-  <= 10 % of a run.
-
-Run: ``python benchmarks/bench_sweep.py [--runs 200] [--stop-time 0.1]``.
-On a shared machine the figures vary from run to run; the load average is
-printed with them.
+Run: ``python benchmarks/bench_sweep.py [--runs 300] [--short-runs 2000]``.  On a
+shared machine the figures vary from run to run; the load average is printed with them.
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
 import os
-import statistics
+import subprocess
+import sys
 import tempfile
 import textwrap
 import time
 from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "load_average", "study_text"]
+
+HERE = Path(__file__).resolve().parent
 
 
 def load_average() -> str:
@@ -51,11 +46,16 @@ def load_average() -> str:
 
 
 def study_text(fmus, n: int, stop_time: float, *, name: str = "bench", method: str = "lhs",
-               metrics_start: float | None = 0.05) -> str:
-    """The benchmark study over the fig56 FMUs ``fmus = (controller, plant)``:
-    ``n`` runs of kbar, psi, d1 and the disturbance seed, ``method`` sampling."""
-    ctrl, plant = fmus
+               metrics_start: float | None = 0.05, runner: str = "auto") -> str:
+    """The benchmark study over the fig56 FMUs ``fmus = (controller, plant)`` (None: built
+    from the scenario): ``n`` runs of kbar, psi, d1 and the disturbance seed, ``method``
+    sampling."""
     metrics = "" if metrics_start is None else f"\n[metrics]\nstart_time = {metrics_start!r}"
+    fmu_table = "" if fmus is None else textwrap.dedent(f"""
+    [fmus]
+    controller = "{fmus[0]}"
+    plant = "{fmus[1]}"
+    """)
     return textwrap.dedent(f"""
     [study]
     name = "{name}"
@@ -63,9 +63,8 @@ def study_text(fmus, n: int, stop_time: float, *, name: str = "bench", method: s
     scenario = "fig56"
     stop_time = {stop_time!r}
     step = 1e-3
-    [fmus]
-    controller = "{ctrl}"
-    plant = "{plant}"
+    runner = "{runner}"
+    """) + fmu_table + textwrap.dedent(f"""
     [sampling]
     method = "{method}"
     n = {n}
@@ -78,94 +77,112 @@ def study_text(fmus, n: int, stop_time: float, *, name: str = "bench", method: s
     """) + metrics + "\n"
 
 
-def _in_process(study, n_runs: int):
-    from tpsmc.sweep.execute import prepare_engine
-    from tpsmc.sweep.runners import get_runner
-
-    spec, payload = prepare_engine(study)
-    t0 = time.perf_counter()
-    runner = get_runner(spec, payload)
-    setup = time.perf_counter() - t0
-    samples = study.samples()[:n_runs]
-    runner.run(study.run_parameters(samples[0]))  # warm-up
-    total, stepping = [], []
-    for s in samples:
-        t = time.perf_counter()
-        out = runner.run(study.run_parameters(s))
-        total.append(time.perf_counter() - t)
-        stepping.append(out.sim_time)
-        assert out.status == "ok", out.message
-    return setup, statistics.mean(total), statistics.mean(stepping)
-
-
-def _on_cluster(study, workers: int, out_dir: Path):
-    from distributed import Client, LocalCluster
-
+def _study(tmp: Path, text: str, name: str, workers: int):
     from tpsmc.sweep import run_study
 
-    t0 = time.perf_counter()
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
-    client = Client(cluster)
-    client.wait_for_workers(workers)
-    startup = time.perf_counter() - t0
-    try:
-        res = run_study(study, out_dir, client=client, progress=False, plots=False,
-                        log=lambda m: None)
-        wall = res.timings["execute"]
-    finally:
-        client.close()
-        cluster.close()
+    path = tmp / f"{name}.toml"
+    path.write_text(text)
+    res = run_study(path, tmp / name, workers=workers, progress=False, plots=False,
+                    log=lambda m: None)
     counts = res.counts()
-    assert counts["ok"] == len(res.rows), counts
+    if counts["ok"] != len(res.rows):
+        raise RuntimeError(f"study {name}: {counts}")
     stepping = sum(r["sim_time"] for r in res.rows)
-    on_worker = sum(r["elapsed"] for r in res.rows)
-    return startup, res.timings["prepare"], wall, stepping, on_worker, len(res.rows)
+    return res, res.timings["execute"], stepping
+
+
+def _first_run(tmp: Path, text: str, name: str) -> float:
+    """Seconds from starting ``tpsmc sweep`` to its first row in runs.jsonl."""
+    path = tmp / f"{name}.toml"
+    path.write_text(text)
+    out = tmp / name
+    runs = out / "runs.jsonl"
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "tpsmc", "sweep", str(path), "--out",
+                             str(out), "--no-plots", "--no-progress", "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = None
+    while proc.poll() is None:
+        if first is None and runs.exists() and runs.stat().st_size > 0:
+            first = time.perf_counter() - t0
+        time.sleep(0.002)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr.read().decode()[-2000:])
+    return first if first is not None else time.perf_counter() - t0
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=200, help="runs of the study (default 200)")
-    ap.add_argument("--stop-time", type=float, default=0.1,
-                    help="horizon of each run in s (default 0.1 = 100 steps)")
-    ap.add_argument("--baseline-runs", type=int, default=40,
-                    help="runs of the in-process baseline (default 40)")
+    ap.add_argument("--runs", type=int, default=300, help="runs of 10 s (default 300)")
+    ap.add_argument("--short-runs", type=int, default=2000, help="runs of 0.1 s (default 2000)")
+    ap.add_argument("--master-runs", type=int, default=10,
+                    help="runs of 10 s through the Python master (default 10)")
     args = ap.parse_args(argv)
 
-    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
-    from tpsmc.sweep import Study
+    sys.path.insert(0, str(HERE))
+    from bench_native import _host_loop
 
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
         tmp = Path(tmp)
-        built = build_fmus("fig56", tmp / "fmus")
-        path = tmp / "bench.toml"
-        path.write_text(study_text((built.controller_fmu, built.plant_fmu), args.runs,
-                                    args.stop_time))
-        study = Study.from_toml(path)
-        print(f"study: {len(study)} runs of {args.stop_time:g} s "
-              f"({round(args.stop_time / study.step)} steps), FMU closed loop of fig56; "
-              f"machine: {os.cpu_count()} cores, load average "
-              f"{load_average()} (shared machine)")
-        setup, run_s, step_s = _in_process(study, min(args.baseline_runs, len(study)))
-        print(f"in-process (no Dask): runner set-up {setup * 1e3:.0f} ms once; a run "
-              f"{run_s * 1e3:.1f} ms, of which stepping {step_s * 1e3:.1f} ms "
-              f"(reset + start values {100 * (run_s - step_s) / step_s:.1f} % of stepping); "
-              f"{1 / run_s:.1f} runs/s")
+        cache = tmp / "cache"
+        cache.mkdir(mode=0o700)
+        os.environ["TPSMC_CACHE_DIR"] = str(cache)
+        print(f"machine: {os.cpu_count()} cores, load average {load_average()} (shared)")
+
+        # 4a first: the first study of the scenario fills the cache (design step, build)
+        t_cold = _first_run(tmp, study_text(None, 20, 1.0, name="cold"), "cold")
+        t_warm = _first_run(tmp, study_text(None, 20, 1.0, name="warm"), "warm")
+
+        from tpsmc.build import CONTROLLER_FILE, PLANT_FILE
+        from tpsmc.scenario import load_scenario
+
+        built = tmp / "warm" / "fmus"  # the study's copy of the cached FMUs (native)
+        fmus = (built / CONTROLLER_FILE, built / PLANT_FILE)
+
+        class _Build:
+            controller_fmu, plant_fmu = fmus
+
+        sc = load_scenario("fig56")
+        t_host = _host_loop(_Build, tmp, sc, 60_000)
+        print(f"\n1. C host (FMI calls through dlopen, no Python), fig56 closed loop: "
+              f"{t_host * 1e6:.3f} us/step")
+
+        steps = 10_000
         rates = {}
         for workers in (1, 2):
-            startup, prep, wall, stepping, on_worker, n = _on_cluster(study, workers,
-                                                                     tmp / f"out{workers}")
-            rates[workers] = n / wall
-            overhead = (workers * wall - stepping) / stepping
-            print(f"{workers} worker(s): cluster start-up {startup:.1f} s and study preparation "
-                  f"{prep:.1f} s (design step, FMU hashes; once per study; not counted); "
-                  f"{n} runs in {wall:.2f} s = {rates[workers]:.1f} runs/s; overhead "
-                  f"{100 * overhead:.1f} % of the stepping time (on the workers "
-                  f"{100 * (on_worker - stepping) / stepping:.1f} %: reset, start values, "
-                  f"metrics; the rest: transfer, scheduling, writing, idle at the end)")
-        speedup = rates[2] / rates[1]
-        print(f"speed-up 2 workers / 1 worker: {speedup:.2f}x (target >= 1.8x)")
-        print(f"load average after: {load_average()}")
+            res, wall, stepping = _study(tmp, study_text(fmus, args.runs, 10.0,
+                                                         name=f"long{workers}"),
+                                         f"long{workers}", workers)
+            rates[workers] = len(res.rows) / wall
+        per_run = 1.0 / rates[1]
+        bound = steps * t_host
+        _, mwall, _ = _study(tmp, study_text(fmus, args.master_runs, 10.0, name="master",
+                                             runner="master"), "master", 1)
+        master_per_run = mwall / args.master_runs
+        print(f"\n2. {args.runs} runs of 10 s ({steps} steps), compiled driver:")
+        print(f"   1 worker : {rates[1]:8.2f} runs/s = {per_run * 1e3:7.2f} ms per run")
+        print(f"   2 workers: {rates[2]:8.2f} runs/s; 2 workers / 1 worker = "
+              f"{rates[2] / rates[1]:.2f}x (target >= 1.8x)")
+        print(f"   per-run cost / (steps x C host per step) = {per_run / bound:.2f}x "
+              f"(target <= 2x; the bound {bound * 1e3:.2f} ms)")
+        print(f"   Python master, 1 worker: {master_per_run * 1e3:7.1f} ms per run = "
+              f"{master_per_run / bound:.1f}x the bound ({args.master_runs} runs)")
+
+        res, wall, stepping = _study(tmp, study_text(fmus, args.short_runs, 0.1,
+                                                     name="short"), "short", 1)
+        n = len(res.rows)
+        print(f"\n3. {n} runs of 0.1 s (100 steps), 1 worker: {n / wall:.0f} runs/s; "
+              f"per run {wall / n * 1e6:.1f} us, of it reset + initialization + stepping "
+              f"{stepping / n * 1e6:.1f} us")
+        print(f"   per-run overhead (wall - stepping) / stepping = "
+              f"{100 * (wall - stepping) / stepping:.0f} % (target <= 10 %); per-run cost / "
+              f"(100 x C host per step) = {wall / n / (100 * t_host):.1f}x")
+
+        print(f"\n4. time to the first run of 'tpsmc sweep' (process start to the first row):")
+        print(f"   first study of the scenario (design step + FMU build, filling the cache): "
+              f"{t_cold:.2f} s")
+        print(f"   second study of it (cached): {t_warm:.2f} s (target < 1.5 s)")
+    print(f"\nload average after: {load_average()}")
     return 0
 
 

@@ -363,8 +363,16 @@ def _check_record(study: Study, payload) -> None:
 # one run, one batch (these run on the workers)
 
 
+_NAME_CACHE = {}
+
+
 def _worker_name() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
+    """``host:pid`` of this process (computed once per process)."""
+    pid = os.getpid()
+    name = _NAME_CACHE.get(pid)
+    if name is None:
+        name = _NAME_CACHE[pid] = f"{socket.gethostname()}:{pid}"
+    return name
 
 
 def _decimate(table, every: int, complete: bool):

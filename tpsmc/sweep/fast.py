@@ -341,6 +341,16 @@ class FastRunner(Runner):
         self._final = (ctypes.c_double * len(self._final_names))()
         self._cvals = (ctypes.c_double * len(self._ctrl_names))()
         self._pvals = (ctypes.c_double * len(self._plant_names))()
+        t = self._template = _RunSpec()
+        spec = self.spec
+        t.t0, t.h, t.stop_time = 0.0, spec.step, spec.stop_time
+        t.n_steps = round(spec.stop_time / spec.step)
+        t.n_x, t.plant_x_vr, t.ctrl_x_vr = self._n_x, self._plant_x_vr, self._ctrl_x_vr
+        t.plant_u_vr = self._plant_u_vr
+        t.n_ctrl_read, t.ctrl_read_vr = 1, self._ctrl_read_u
+        t.n_plant_read, t.plant_read_vr = len(self._plant_names), self._plant_read
+        t.n_final, t.final_vr, t.final_value = len(self._final_names), self._final_vr, \
+            self._final
 
     def _arrays(self, resolved: dict):
         """ctypes arrays of the start values ``{instance: [(variable, value), ...]}``."""
@@ -404,7 +414,7 @@ class FastRunner(Runner):
                              cause="setup")
         n_steps = self._n_steps
         rs = _RunSpec()
-        rs.t0, rs.h, rs.stop_time, rs.n_steps = 0.0, spec.step, spec.stop_time, n_steps
+        ctypes.pointer(rs)[0] = self._template  # the fields every run shares
         keep = []
         for i, kinds in enumerate(arrays):
             for kind, (vrs, vals) in kinds.items():
@@ -423,14 +433,8 @@ class FastRunner(Runner):
                     rs.n_boolean[i], rs.boolean_vr[i] = len(vrs), vr_arr
                     rs.boolean_value[i] = val_arr
                 keep += [vr_arr, val_arr]
-        rs.n_x, rs.plant_x_vr, rs.ctrl_x_vr = self._n_x, self._plant_x_vr, self._ctrl_x_vr
-        rs.plant_u_vr = self._plant_u_vr
-        ctrl_read = self._ctrl_read_all if record_every else self._ctrl_read_u
-        rs.n_ctrl_read = len(self._ctrl_names) if record_every else 1
-        rs.ctrl_read_vr = ctrl_read
-        rs.n_plant_read, rs.plant_read_vr = len(self._plant_names), self._plant_read
-        rs.n_final, rs.final_vr, rs.final_value = len(self._final_names), self._final_vr, \
-            self._final
+        if record_every:
+            rs.n_ctrl_read, rs.ctrl_read_vr = len(self._ctrl_names), self._ctrl_read_all
         buf = None
         if record_every:
             rows = n_steps // record_every + 2
