@@ -491,3 +491,23 @@ def test_100000_short_runs_with_flat_client_memory(tmp_path):
     assert again["n_new"] == 40_000 and again["counts"]["ok"] == 100_000
     with open(out / "runs.jsonl", "rb") as f:
         assert sorted(json.loads(line)["index"] for line in f) == list(range(100_000))
+
+
+def test_a_dask_cluster_gives_the_rows_of_the_local_pool(tmp_path, native_fmus):
+    """--scheduler works the same way: the compiled driver on Dask workers."""
+    distributed = pytest.importorskip("distributed")
+    import logging
+
+    path = _study(tmp_path, native_fmus("fig56"), "fig56", RUNS)
+    local = list(run_study(path, tmp_path / "local", workers=2, progress=False, plots=False,
+                           log=lambda m: None).rows)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address="127.0.0.1:0",
+                                  silence_logs=logging.ERROR) as cluster, \
+            distributed.Client(cluster) as client:
+        dask_rows = list(run_study(path, tmp_path / "dask", client=client, progress=False,
+                                   plots=False, log=lambda m: None).rows)
+    assert [r["status"] for r in dask_rows] == STATUS
+    for a, b in zip(dask_rows, local):
+        assert all(_same(a[c], b[c]) for c in a if c not in _TIMING), a["index"]
+    assert {r["worker"] for r in dask_rows}.isdisjoint({r["worker"] for r in local})

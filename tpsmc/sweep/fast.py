@@ -227,8 +227,20 @@ class FastSpec(FMUSpec):
     def key(self) -> str:
         return "fast-" + super().key
 
-    def make_runner(self, payload) -> "FastRunner":
-        return FastRunner(self, payload)
+    def make_runner(self, payload) -> Runner:
+        """The compiled driver; where it cannot be compiled or loaded (a worker without a C
+        compiler), the master over the same FMUs, which gives the same rows."""
+        from ..build.native import NativeBuildError
+        from .runners import FMURunner
+
+        try:
+            return FastRunner(self, payload)
+        except (NativeBuildError, OSError) as exc:
+            import warnings
+
+            warnings.warn(f"the study driver is not available here ({exc}); this worker runs "
+                          f"the FMUs in the Python master", RuntimeWarning, stacklevel=2)
+            return FMURunner(self, payload)
 
 
 def _u32(values):
