@@ -33,8 +33,8 @@ import numpy as np
 
 from .. import cache
 from ..fmu_variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
-from .runners import (FMUSpec, Runner, RunOutput, content_hash, describe, failure_cause,
-                      failure_message, harmonic_xd, read_fmu_variables)
+from .runners import (FMUSpec, Runner, RunOutput, content_hash, describe, extract_fmu,
+                      failure_cause, failure_message, harmonic_xd, read_fmu_variables)
 
 __all__ = ["FastSpec", "FastRunner", "fast_path_problem", "driver_library", "CALLS",
            "record_columns"]
@@ -287,8 +287,7 @@ class FastRunner(Runner):
                 data = payload[role]
                 md = _model_description(data)
                 folder = self._tmp / role
-                with zipfile.ZipFile(io.BytesIO(data)) as zf:  # from the verified bytes
-                    zf.extractall(folder)
+                extract_fmu(data, folder)  # from the verified bytes, into a private folder
                 mds[role] = md
                 libs.append(str(folder / _binary(md)).encode())
                 guids.append(md.guid.encode())

@@ -26,10 +26,7 @@ the controller is defined), and the reason.
 from __future__ import annotations
 
 import atexit
-import contextlib
 import hashlib
-import os
-import tempfile
 import time
 import traceback
 from collections import OrderedDict
@@ -40,6 +37,7 @@ import numpy as np
 __all__ = [
     "RunOutput", "Runner", "LibrarySpec", "LibraryRunner", "FMUSpec", "FMURunner",
     "get_runner", "clear_runner_cache", "content_hash", "read_fmu_variables", "describe",
+    "extract_fmu",
     "failure_message", "failure_cause", "library_cause", "harmonic_xd",
 ]
 
@@ -326,29 +324,16 @@ def harmonic_xd(values: dict, times: np.ndarray, n: int) -> np.ndarray | None:
     return off + sin * np.sin(omega * t) + cos * np.cos(omega * t)
 
 
-def _fmu_file(digest: str, data: bytes) -> str:
-    """A local file holding ``data``, named by its content hash (shared by the runners of
-    this machine, written atomically; the master extracts it to its own folder)."""
-    uid = getattr(os, "getuid", lambda: "user")()
-    root = os.path.join(tempfile.gettempdir(), f"tpsmc-sweep-fmus-{uid}")
-    os.makedirs(root, exist_ok=True)
-    path = os.path.join(root, f"{digest}.fmu")
-    try:
-        with open(path, "rb") as f:
-            if content_hash(f.read()) == digest:
-                return path
-    except OSError:
-        pass
-    fd, tmp = tempfile.mkstemp(dir=root, suffix=".part")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return path
+def extract_fmu(data: bytes, folder) -> str:
+    """Extract the FMU ``data`` (bytes already checked against their hash) into ``folder``,
+    a private folder of the cache (:func:`tpsmc.cache.private_tempdir`): what is loaded is
+    what was checked, never a file another process could replace."""
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        zf.extractall(folder)
+    return str(folder)
 
 
 class FMURunner(Runner):
@@ -369,8 +354,12 @@ class FMURunner(Runner):
             if content_hash(payload[role]) != digest:
                 raise ValueError(f"{role} FMU bytes do not match their content hash {digest[:12]}")
         self.loop = None
+        self._tmp = None
         try:
-            paths = {role: _fmu_file(expected[role], data) for role, data in payload.items()}
+            from .. import cache
+
+            self._tmp = cache.private_tempdir("fmus-")
+            paths = {role: extract_fmu(data, self._tmp / role) for role, data in payload.items()}
             ctrl_vars = read_fmu_variables(payload["controller"])
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
@@ -429,6 +418,11 @@ class FMURunner(Runner):
         if self.loop is not None:
             self.loop.close()
             self.loop = None
+        if getattr(self, "_tmp", None) is not None:
+            import shutil
+
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
 
 
 # ---------------------------------------------------------------------------
