@@ -189,7 +189,7 @@ def _compiled_loop(build, tmp: Path):
     exe = tmp / "loop"
     _run([cc, "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", str(tmp / "loop.c"), *objs,
           "-o", str(exe), "-lm"])
-    ct, pt = build.controller_info.table, build.plant_info.table
+    ct, pt = build.controller_table, build.plant_table
     idx = [_real_index(ct, f"x[{j}]") for j in (1, 2, 3)] + [_real_index(ct, "u")] + \
           [_real_index(pt, f"x[{j}]") for j in (1, 2, 3)] + [_real_index(pt, "u")]
 

@@ -143,26 +143,31 @@ def main(argv=None) -> int:
             controller_fmu, plant_fmu = fmus
 
         sc = load_scenario("fig56")
-        t_host = _host_loop(_Build, tmp, sc, 60_000)
-        print(f"\n1. C host (FMI calls through dlopen, no Python), fig56 closed loop: "
-              f"{t_host * 1e6:.3f} us/step")
+        hosts = [_host_loop(_Build, tmp, sc, 60_000)]
 
         steps = 10_000
-        rates = {}
+        rates, loads = {}, {}
         for workers in (1, 2):
+            loads[workers] = load_average()
             res, wall, stepping = _study(tmp, study_text(fmus, args.runs, 10.0,
                                                          name=f"long{workers}"),
                                          f"long{workers}", workers)
             rates[workers] = len(res.rows) / wall
+            hosts.append(_host_loop(_Build, tmp, sc, 60_000))
+        # the host measured before, between and after the studies: its least disturbed figure
+        t_host = min(hosts)
+        print(f"\n1. C host (FMI calls through dlopen, no Python), fig56 closed loop: "
+              f"{t_host * 1e6:.3f} us/step (min of {', '.join(f'{h * 1e6:.3f}' for h in hosts)})")
         per_run = 1.0 / rates[1]
         bound = steps * t_host
         _, mwall, _ = _study(tmp, study_text(fmus, args.master_runs, 10.0, name="master",
                                              runner="master"), "master", 1)
         master_per_run = mwall / args.master_runs
         print(f"\n2. {args.runs} runs of 10 s ({steps} steps), compiled driver:")
-        print(f"   1 worker : {rates[1]:8.2f} runs/s = {per_run * 1e3:7.2f} ms per run")
+        print(f"   1 worker : {rates[1]:8.2f} runs/s = {per_run * 1e3:7.2f} ms per run "
+              f"(load average before: {loads[1]})")
         print(f"   2 workers: {rates[2]:8.2f} runs/s; 2 workers / 1 worker = "
-              f"{rates[2] / rates[1]:.2f}x (target >= 1.8x)")
+              f"{rates[2] / rates[1]:.2f}x (target >= 1.8x; load average before: {loads[2]})")
         print(f"   per-run cost / (steps x C host per step) = {per_run / bound:.2f}x "
               f"(target <= 2x; the bound {bound * 1e3:.2f} ms)")
         print(f"   Python master, 1 worker: {master_per_run * 1e3:7.1f} ms per run = "

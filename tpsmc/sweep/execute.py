@@ -774,8 +774,9 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
                 if client is None and scheduler is None:
                     n_workers = (os.cpu_count() or 1) if workers is None else workers
                     n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
+                    # in this process too: rows written (and fsync'ed) per task, not per run
                     batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
-                                           size or (1 if n_workers == 0 else None), cap)
+                                           size, cap)
                     t_exec = time.perf_counter()
                     timings["cluster"] = t_exec - started
                     bar.start()
