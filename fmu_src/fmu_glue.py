@@ -46,7 +46,7 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from . import fmu_runtime
 from .exit_guard import guard_exit
-from .fmu_variables import LOG_CATEGORIES
+from .fmu_variables import LOG_CATEGORIES, LOG_DIVERGED
 
 __all__ = ["Slave", "FMUFailure", "HostLogger", "guard_exit", "hold_script_globals", "UNITS"]
 
@@ -167,7 +167,11 @@ class HostLogger:
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _CONVERT = {"Real": float, "Integer": int, "Boolean": bool}
+#: Message statuses that fail the call (fmi2Fatal): errors, and errors that mean the closed
+#: loop diverged (logged in their own category, the cause a study reads).
+_FAILURES = ("error", "diverged")
 _STATUS = {"error": (Fmi2Status.error, "logStatusError"),
+           "diverged": (Fmi2Status.error, LOG_DIVERGED),
            "warning": (Fmi2Status.warning, "logStatusWarning"),
            "info": (Fmi2Status.ok, "logAll")}
 
@@ -248,7 +252,7 @@ class Slave(Fmi2Slave):
             return
         for m in self.unit.drain_messages():
             self._emit(m.status, m.text)
-            if m.status == "error":
+            if m.status in _FAILURES:
                 failure = m.text
         if failure is not None:
             _before_failure(self)

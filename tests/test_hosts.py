@@ -188,8 +188,9 @@ def test_pythonfmu_units_run_in_fmusim_every_time(built_fmus, scenario_design, t
     fmu = getattr(built_fmus("fig34"), f"{part}_fmu")
     ref = plant_reference() if part == "plant" else controller_reference(
         scenario_design("fig34"))
-    want = (["time", "x[1]", "x[2]", "x[3]", "w"] if part == "plant"
-            else ["time", "u", "u_eq", "u_as", "sigma", "k"])
+    table = getattr(built_fmus("fig34"), f"{part}_table")
+    want = ["time"] + [v.name for v in table if v.causality == "output"]  # fmusim's columns
+    compared = 5 if part == "plant" else 6  # time and the plant's x, w / the ControlOutput
     hosts.need("libpython")
     for run in range(RUNS):
         out = tmp_path / f"out{run}.csv"
@@ -197,7 +198,7 @@ def test_pythonfmu_units_run_in_fmusim_every_time(built_fmus, scenario_design, t
         assert proc.returncode == 0, (run, proc.stdout + proc.stderr)
         header, rows = read_csv(out)
         assert header == want
-        np.testing.assert_allclose(rows, ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(rows)[:, :compared], ref, rtol=0, atol=1e-12)
 
 
 @pytest.mark.slow

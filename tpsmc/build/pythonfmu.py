@@ -68,8 +68,8 @@ __all__ = ["build_pythonfmu", "runtime_package", "render_script", "RUNTIME_MODUL
            "CAPABILITIES", "NOTICE"]
 
 #: Modules of ``tpsmc`` copied into the FMUs (``__init__`` is generated).
-RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "fmu_variables",
-                   "fmu_runtime")
+RUNTIME_MODULES = ("errors", "control", "tp_model", "integrate", "reference", "metrics",
+                   "fmu_variables", "fmu_runtime")
 
 _TPSMC = Path(__file__).resolve().parent.parent
 _FMU_SRC = _TPSMC.parent / "fmu_src"
