@@ -303,6 +303,26 @@ def test_unknown_parameter_name_is_refused_before_running(tmp_path):
     assert not (tmp_path / "out" / "runs.jsonl").exists()
 
 
+def test_runs_are_allowed_the_steps_the_study_was_allowed(tmp_path):
+    """One bound on a run's steps: the study's (Limits, --max-steps), not the scenario's
+    max_steps on top of it."""
+    import tpsmc
+    from tpsmc.simulate import MAX_STEPS
+    from tpsmc.sweep import Limits
+
+    assert Limits().max_steps == MAX_STEPS
+    text = (Path(tpsmc.__file__).parent / "scenarios" / "fig56.toml").read_text()
+    text = text.replace("stop_time = 10.0", "stop_time = 0.1\nmax_steps = 100")
+    (tmp_path / "short.toml").write_text(text)
+    p = _write(tmp_path, LIB_HEAD.replace('scenario = "fig56"', 'scenario = "short.toml"')
+               .replace("stop_time = 0.5", "stop_time = 0.2")
+               + "[parameters]\ncontroller.kbar = [1.0]\n")
+    res = run_study(p, tmp_path / "out", workers=0, progress=False, plots=False)
+    assert [r["status"] for r in res.rows] == ["ok"], res.rows
+    with pytest.raises(StudyError, match="more than the limit of 150 steps per run"):
+        Study.from_toml(p, limits=Limits(max_steps=150))
+
+
 # ---------------------------------------------------------------------------
 # execution: local cluster, remote cluster, failure isolation, resume
 

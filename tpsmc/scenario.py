@@ -796,12 +796,13 @@ class Scenario:
                                        names=self.plant.scheduling_names)
 
     def simulate(self, *, h: float | None = None, stop_time: float | None = None,
-                 design: Design | None = None) -> SimulationResult:
-        """Closed-loop run with :func:`tpsmc.simulate.simulate` (defaults: ``step``, ``stop_time``)."""
+                 design: Design | None = None, max_steps: int | None = None) -> SimulationResult:
+        """Closed-loop run with :func:`tpsmc.simulate.simulate` (defaults: ``step``,
+        ``stop_time``, ``max_steps``)."""
         res = simulate(self.plant, self.plant_params, self.controller(design),
                        stop_time=self.stop_time if stop_time is None else stop_time,
                        h=self.step if h is None else h, reference=self.reference,
-                       max_steps=self.max_steps)
+                       max_steps=self.max_steps if max_steps is None else max_steps)
         res.meta["scenario"] = self.name
         return res
 

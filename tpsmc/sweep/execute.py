@@ -120,6 +120,14 @@ def code_digest() -> str:
     return h.hexdigest()
 
 
+def _run_max_steps(study: Study) -> int:
+    """The step bound of each run: the library's, or the study's steps where the study
+    was allowed more (its own check, against :class:`Limits`, came first)."""
+    from ..simulate import MAX_STEPS
+
+    return max(MAX_STEPS, round(study.stop_time / study.step))
+
+
 def _scenario_data(scenario) -> str:
     """The scenario as canonical JSON, its plant file embedded (it stands alone)."""
     return json.dumps(scenario.to_dict(embed_plant=True), sort_keys=True)
@@ -221,7 +229,8 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
         except ScenarioError as exc:
             raise StudyError(f"study.scenario: {exc}") from None
     if study.engine == "library":
-        return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step), None
+        return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
+                           _run_max_steps(study)), None
     from ..build import CONTROLLER_FILE, PLANT_FILE
 
     start = None
@@ -255,7 +264,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     metrics = _metric_start_values(study.metrics, built.get("controller", {}))
     start_values = tuple(sorted(dict(start_values, **metrics).items()))
     hashes = tuple(sorted((role, content_hash(b)) for role, b in payload.items()))
-    spec = FMUSpec(hashes, study.stop_time, study.step, start_values)
+    spec = FMUSpec(hashes, study.stop_time, study.step, start_values, _run_max_steps(study))
     if study.runner != "master":
         from .fast import FastSpec, fast_path_problem
 

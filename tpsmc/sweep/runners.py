@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..simulate import MAX_STEPS
+
 __all__ = [
     "RunOutput", "Runner", "LibrarySpec", "LibraryRunner", "FMUSpec", "FMURunner",
     "get_runner", "clear_runner_cache", "content_hash", "read_fmu_variables", "describe",
@@ -156,6 +158,7 @@ class LibrarySpec:
     scenario_data: str
     stop_time: float
     step: float
+    max_steps: int = MAX_STEPS  # the bound of one run (the study's steps passed its own)
 
     @classmethod
     def from_scenario(cls, name_or_path: str, stop_time: float, step: float) -> "LibrarySpec":
@@ -175,7 +178,8 @@ class LibrarySpec:
 
     @property
     def key(self) -> str:
-        text = f"library\n{self.stop_time!r}\n{self.step!r}\n{self.scenario_data}"
+        text = (f"library\n{self.stop_time!r}\n{self.step!r}\n{self.max_steps!r}\n"
+                f"{self.scenario_data}")
         return content_hash(text.encode())
 
     def make_runner(self, payload=None) -> "LibraryRunner":
@@ -225,7 +229,8 @@ class LibraryRunner(Runner):
         setup = time.perf_counter() - started
         t0 = time.perf_counter()
         try:
-            res = scenario.simulate(h=self.spec.step, stop_time=self.spec.stop_time, design=design)
+            res = scenario.simulate(h=self.spec.step, stop_time=self.spec.stop_time, design=design,
+                                    max_steps=self.spec.max_steps)
         except Exception as exc:  # noqa: BLE001
             cause = library_cause(exc)
             return RunOutput("diverged" if cause == "diverged" else "failed", _describe(exc),
@@ -261,10 +266,12 @@ class FMUSpec:
     stop_time: float
     step: float
     start_values: tuple = ()
+    max_steps: int = MAX_STEPS  # the bound of one run (the study's steps passed its own)
 
     @property
     def key(self) -> str:
-        text = f"fmu\n{self.hashes!r}\n{self.stop_time!r}\n{self.step!r}\n{self.start_values!r}"
+        text = (f"fmu\n{self.hashes!r}\n{self.stop_time!r}\n{self.step!r}\n"
+                f"{self.start_values!r}\n{self.max_steps!r}")
         return content_hash(text.encode())
 
     def make_runner(self, payload) -> "FMURunner":
@@ -369,7 +376,8 @@ class FMURunner(Runner):
             self.loop = cosim.CoSimulation(
                 {"plant": paths["plant"], "controller": paths["controller"]},
                 wiring.connections, step=spec.step, stop_time=spec.stop_time,
-                parameters=dict(spec.start_values), record=wiring.record)
+                parameters=dict(spec.start_values), record=wiring.record,
+                max_steps=spec.max_steps)
         except BaseException:
             self.close()
             raise

@@ -55,6 +55,7 @@ import numpy as np
 from ..build.common import FMU_KINDS
 from ..errors import TPSMCError
 from ..metrics import METRICS, MetricSettings
+from ..simulate import MAX_STEPS
 from . import samplers
 
 __all__ = ["StudyError", "ParameterSpec", "Study", "Limits", "ENGINES", "METHODS", "RUNNERS",
@@ -77,10 +78,12 @@ _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 @dataclass(frozen=True)
 class Limits:
     """Bounds on the work of a study, checked when it is defined, before anything is
-    allocated or run (``--max-runs``, ``--max-steps`` raise them)."""
+    allocated or run (``--max-runs``, ``--max-steps`` raise them).  ``max_steps`` is the
+    bound of one run, by default the library's (:data:`tpsmc.simulate.MAX_STEPS`); the
+    runs of a study that passed it are allowed its steps."""
 
     max_runs: int = 1_000_000
-    max_steps: int = 10_000_000
+    max_steps: int = MAX_STEPS
 
     def __post_init__(self):
         for name in ("max_runs", "max_steps"):
