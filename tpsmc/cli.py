@@ -3,10 +3,19 @@
 Commands (``tpsmc COMMAND --help`` for each)::
 
     tpsmc build     [--scenario NAME | --config FILE.toml] [--out DIR]
+                    [--native | --pythonfmu] [--fmi-version {2,3}] [--platforms LIST]
     tpsmc simulate  --scenario NAME [--set name=value ...] [--stop-time T] [--step H]
                     [--out DIR] [--engine {master,ssp,container,library}] [--fmus DIR]
+                    [--native | --pythonfmu]
     tpsmc figures   [--out DIR] [--scenarios NAME ...] [--stop-time T] [--engine ...]
-    tpsmc info      NAME | FILE.toml | FILE.fmu | FILE.ssp
+    tpsmc sweep     STUDY.toml [--workers N | --scheduler ADDRESS] [--out DIR]
+                    [--resume | --overwrite]
+    tpsmc info      [--plant] NAME | FILE.toml | FILE.fmu | FILE.ssp
+
+``build``, ``simulate`` and ``figures`` also take ``--max-steps N`` and
+``--max-grid-points N`` (bounds on the work, checked before anything is
+allocated).  ``figures`` runs the paper's scenarios (fig12, fig34, fig56) unless
+``--scenarios`` names others (bundled ``duffing``, ``tora``, or TOML files).
 
 ``simulate`` and ``figures`` build the controller and plant FMUs of each
 scenario (``<out>/fmus/<scenario>/``, or use ``--fmus DIR``), co-simulate them
@@ -154,8 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=_PROG,
         description="TP-model-based adaptive (integral) sliding-mode control (Zhao, Sun, Li 2013) "
-                    "as FMI 2.0 co-simulation units: build the FMUs, co-simulate the paper's "
-                    "scenarios, reproduce the figures.",
+                    "as FMI co-simulation units (FMI 2.0; native also FMI 3.0), for the paper's plant "
+                    "or a plant file: build the FMUs, co-simulate the scenarios, reproduce the "
+                    "figures, run parameter-variation studies.",
         epilog=f"Run `{_PROG} COMMAND --help` for the options of a command.")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -184,7 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-design", action="store_true",
                    help="scenarios: skip the design step (TP model, PDC gains)")
     p.add_argument("--plant", action="store_true",
-                   help="TARGET names a plant (needed where a plant and a scenario share a "
+                   help="NAME|FILE names a plant (needed where a plant and a scenario share a "
                         "name, e.g. tora)")
     return ap
 

@@ -20,9 +20,9 @@ examples:
 
 Results go to OUT (default ./sweeps/NAME): runs.jsonl (appended as runs
 finish), results.csv (and results.parquet with pyarrow), summary.txt/json,
-plots/ and records/ (with [record]).  Without --scheduler the runs go to a local
-pool of worker processes; native FMUs run in the compiled driver.  The study file format is
-documented in docs/studies.md.  Exit status: 0 done (failed or diverged runs
+plots/ and records/ (with [record]).  Without --scheduler the runs go to a
+local pool of worker processes; native FMUs run in the compiled driver.  The
+study file format is documented in docs/studies.md.  Exit status: 0 done (failed or diverged runs
 included), 2 invalid study or options, 130 interrupted (complete it with
 --resume).
 """
@@ -31,14 +31,14 @@ included), 2 invalid study or options, 130 interrupted (complete it with
 def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog=prog, formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Run a parameter-variation study (grid, list, random or Latin hypercube) "
-                    "of the closed loop on all local cores or on a Dask cluster.",
+        description="Run a parameter-variation study (grid, list, random or Latin\n"
+                    "hypercube) of the closed loop on all local cores or on a Dask cluster.",
         epilog=_EPILOG)
     ap.add_argument("study", metavar="STUDY.toml", help="the study file")
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="address of a running Dask scheduler (e.g. tcp://10.0.0.5:8786); "
-                            "default: start a local cluster")
+                            "default: a local pool of worker processes (--workers)")
     where.add_argument("--workers", metavar="N", type=int,
                        help="worker processes of the local pool (default: all cores; "
                             "0: run in this process)")
