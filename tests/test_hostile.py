@@ -1,4 +1,4 @@
-"""Hostile input (issue 14): no silent wrong result, no traceback, no runaway.
+"""Hostile input: no silent wrong result, no traceback, no runaway.
 
 Each case feeds the tool what a hostile or careless user would and asserts the
 exit status (2 for bad input), the message, and that nothing was written outside

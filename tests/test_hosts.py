@@ -1,4 +1,4 @@
-"""The FMUs in hosts other than fmpy, and what a host sees of a failure (issue 15).
+"""The FMUs in hosts other than fmpy, and what a host sees of a failure.
 
 Hosts: the FMU Compliance Checker and fmusim (two independent C hosts, libpython
 preloaded for the PythonFMU units, see ``tests/hosts.py`` for where they are looked

@@ -613,7 +613,7 @@ def test_resume_refuses_a_corrupt_row_in_the_middle(tmp_path):
 
 
 def test_resume_rejects_an_incomplete_row(tmp_path):
-    """issue 14.6: a row holding only index and param_hash is corrupt, not a run done."""
+    """A row holding only index and param_hash is corrupt, not a run done."""
     from tpsmc.sweep.results import ResultStore
 
     study = Study.from_toml(_write(tmp_path, LIB_HEAD + "[parameters]\nplant.d1 = [0, 0.1, 0.2]\n"))

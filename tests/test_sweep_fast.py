@@ -1,4 +1,4 @@
-"""Studies at compiled speed (issue 11) and the studies' side of hostile input (issue 14):
+"""Studies at compiled speed and the studies' side of hostile input:
 the compiled driver against the master, records, kill and resume, limits, the folder
 lock, output names, the cache folders, typed failure causes.
 
@@ -24,6 +24,7 @@ import pytest
 import fmu_cases
 from tpsmc.build.native import native_available
 from tpsmc.metrics import METRICS
+from tpsmc.simulate import MAX_STEPS
 from tpsmc.sweep import Study, StudyError, run_study
 from tpsmc.sweep.results import row_columns
 
@@ -182,7 +183,7 @@ def test_killed_study_on_the_fast_path_resumes_with_every_run_once(tmp_path, nat
 
 
 # ---------------------------------------------------------------------------
-# hostile input (issue 14, the studies' items): exit status, message, nothing written
+# hostile input, the studies' side: exit status, message, nothing written
 # outside the output folder
 
 
@@ -218,13 +219,12 @@ controller.kbar = [0.1, 1.0]
 
 @pytest.mark.parametrize("stop_time, step, match", [
     ("1e308", "1e-3", r"study.stop_time / study.step = 1e\+308 s / 0.001 s = inf steps per run "
-                      r"is more than the limit of 10000000 steps per run \(raise it with "
+                      rf"is more than the limit of {MAX_STEPS} steps per run \(raise it with "
                       r"--max-steps N"),
-    ("4.0", "1e-300", r"= 4e\+300 steps per run is more than the limit of 10000000 steps"),
+    ("4.0", "1e-300", rf"= 4e\+300 steps per run is more than the limit of {MAX_STEPS} steps"),
 ])
 def test_unbounded_horizons_are_refused_up_front(tmp_path, stop_time, step, match):
-    """issue 14.3 (stop_time = 1e308: an OverflowError before) and 14.4 (step = 1e-300:
-    every run failed before)."""
+    """stop_time = 1e308 (an OverflowError once) and step = 1e-300 (every run failed once)."""
     path = _write(tmp_path / "s.toml", LIB.format(name="h", stop_time=stop_time, step=step))
     before = _snapshot(tmp_path)
     code, err = _cli(tmp_path, [path, "--out", tmp_path / "o", "--workers", "0"])
@@ -233,7 +233,7 @@ def test_unbounded_horizons_are_refused_up_front(tmp_path, stop_time, step, matc
 
 
 def test_study_size_is_bounded_before_anything_is_allocated(tmp_path):
-    """issue 14.2: num = 100000000 on one axis was killed for memory at 24 GiB."""
+    """num = 100000000 on one axis was killed for memory at 24 GiB."""
     path = _write(tmp_path / "s.toml", LIB.format(name="big", stop_time=0.5, step=1e-3)
                   + 'controller.psi = { start = 0.001, stop = 0.1, num = 100000000 }\n')
     before = _snapshot(tmp_path)
@@ -255,7 +255,7 @@ def test_study_size_is_bounded_before_anything_is_allocated(tmp_path):
 
 
 def test_a_study_name_cannot_leave_the_sweeps_folder(tmp_path):
-    """issue 14.8: a study named ../../x created its folder outside ./sweeps."""
+    """A study named ../../x once created its folder outside ./sweeps; now refused."""
     work = tmp_path / "a" / "b"
     work.mkdir(parents=True)
     path = _write(work / "s.toml", LIB.format(name="../../x", stop_time=0.01, step=1e-3))
@@ -307,7 +307,7 @@ def test_values_are_checked_against_their_fmi_type_where_they_enter(tmp_path, na
 
 
 def test_one_writer_per_study_folder(tmp_path):
-    """issue 14.7: a --resume started while the study still ran re-ran runs; now the
+    """A --resume started while the study still ran once re-ran runs; now the
     second process is refused with the holder's pid and start time."""
     path = _write(tmp_path / "s.toml", LIB.format(name="lock", stop_time=0.5, step=1e-3)
                   .replace("controller.kbar = [0.1, 1.0]",
@@ -339,7 +339,7 @@ def test_one_writer_per_study_folder(tmp_path):
 
 
 def test_resume_with_an_incomplete_row_is_refused(tmp_path):
-    """issue 14.6 from the command line."""
+    """A row holding only index and param_hash is corrupt (from the command line)."""
     path = _write(tmp_path / "s.toml", LIB.format(name="inc", stop_time=0.05, step=1e-3)
                   .replace("[0.1, 1.0]", "[0.1, 0.5, 1.0]"))
     out = tmp_path / "o"
@@ -356,7 +356,7 @@ def test_resume_with_an_incomplete_row_is_refused(tmp_path):
 
 
 def test_cache_folders_are_private_and_checked(tmp_path, monkeypatch):
-    """issue 14.9: one helper makes every cache folder (0700, owned by the user), and what
+    """One helper makes every cache folder (0700, owned by the user), and what
     is loaded is checked against its hash."""
     from tpsmc import cache
 
@@ -403,7 +403,8 @@ def test_cache_folders_are_private_and_checked(tmp_path, monkeypatch):
 
 
 def test_library_engine_labels_a_start_outside_the_domain_diverged(tmp_path):
-    """issue 14.11 for the library engine (the FMU paths: the test above)."""
+    """A start outside the domain is "diverged" in the library engine too (the FMU
+    paths: the test above)."""
     path = _write(tmp_path / "s.toml", LIB.format(name="d", stop_time=0.05, step=1e-3)
                   .replace("controller.kbar = [0.1, 1.0]", '"plant.x0[1]" = [0.3, 50.0]'))
     res = run_study(path, tmp_path / "o", workers=0, progress=False, plots=False,

@@ -33,7 +33,7 @@ import numpy as np
 
 from .. import cache
 from ..fmu_variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
-from .runners import (FMUSpec, Runner, RunOutput, content_hash, describe, extract_fmu,
+from .runners import (FMUSpec, Runner, RunOutput, check_payload, describe, extract_fmu,
                       failure_cause, failure_message, harmonic_xd, read_fmu_variables)
 
 __all__ = ["FastSpec", "FastRunner", "fast_path_problem", "driver_library", "CALLS",
@@ -269,12 +269,7 @@ class FastRunner(Runner):
         self.spec = spec
         self._driver = None
         self._tmp = None
-        expected = dict(spec.hashes)
-        for role, digest in expected.items():
-            if role not in payload:
-                raise ValueError(f"FMU payload lacks the {role!r} FMU")
-            if content_hash(payload[role]) != digest:
-                raise ValueError(f"{role} FMU bytes do not match their content hash {digest[:12]}")
+        check_payload(spec.hashes, payload)
         problem = fast_path_problem(payload)
         if problem:
             raise ValueError(f"the FMUs cannot take the compiled driver: {problem}")

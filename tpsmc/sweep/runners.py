@@ -96,6 +96,16 @@ class Runner:
         """Release instances and temporary files (the default has none)."""
 
 
+def check_payload(hashes, payload: dict) -> None:
+    """Raise ValueError unless ``payload`` holds the FMU bytes of every role in ``hashes``
+    (``(("controller", sha256), ...)``) with those content hashes."""
+    for role, digest in dict(hashes).items():
+        if role not in payload:
+            raise ValueError(f"FMU payload lacks the {role!r} FMU")
+        if content_hash(payload[role]) != digest:
+            raise ValueError(f"{role} FMU bytes do not match their content hash {digest[:12]}")
+
+
 def describe(exc: BaseException) -> str:
     """``"ExceptionType: message"``: the ``message`` of a failed run."""
     text = str(exc).strip() or repr(exc)
@@ -354,12 +364,7 @@ class FMURunner(Runner):
         from ..fmu_variables import closed_loop_wiring, state_count
 
         self.spec = spec
-        expected = dict(spec.hashes)
-        for role, digest in expected.items():
-            if role not in payload:
-                raise ValueError(f"FMU payload lacks the {role!r} FMU")
-            if content_hash(payload[role]) != digest:
-                raise ValueError(f"{role} FMU bytes do not match their content hash {digest[:12]}")
+        check_payload(spec.hashes, payload)
         self.loop = None
         self._tmp = None
         try:
