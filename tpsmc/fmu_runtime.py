@@ -538,7 +538,8 @@ class ControllerUnit(_Unit):
     def _sample(acc: MetricAccumulator, t: float, inp, out: ControlOutput) -> MetricAccumulator:
         """``acc`` with the sample at ``t``: inputs ``(x, xd_used)``, outputs ``out``."""
         x, xd = inp
-        return acc.advanced(t, x, x - xd, out.u, out.sigma, out.k)
+        # Python floats: the accumulator's scalar loop costs half as much as over numpy items
+        return acc.advanced(t, x.tolist(), (x - xd).tolist(), out.u, out.sigma, out.k)
 
     # -- stepping --------------------------------------------------------------
     def do_step(self, t: float, h: float) -> bool:
