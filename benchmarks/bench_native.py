@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from timing import best_time
 from bench_sweep import load_average, study_text  # the same study as the sweep benchmark
 
 HERE = Path(__file__).resolve().parent
@@ -135,15 +136,6 @@ int main(int argc, char **argv)
 """
 
 
-def _best(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
-
-
 def _run(cmd, **kw):
     proc = subprocess.run(cmd, capture_output=True, text=True, **kw)
     if proc.returncode != 0:
@@ -224,7 +216,7 @@ def _host_loop(build, tmp: Path, scenario, n_steps: int):
               f"run 0 {scenario.step!r} {n_steps}", "quiet"]
     cfg = tmp / "host.cfg"
     cfg.write_text("\n".join(lines) + "\n")
-    t = _best(lambda: _run([str(exe), str(cfg)], env={}), 3)
+    t = best_time(lambda: _run([str(exe), str(cfg)], env={}), 3)
     return t / n_steps
 
 
@@ -286,7 +278,7 @@ def main(argv=None) -> int:
         for label, build in (("PythonFMU", py), ("native", nat)):
             with closed_loop(build, sc) as cl:
                 tables[label] = cl.run(stop_time=args.loop_time)
-                per[label] = _best(lambda: cl.run(stop_time=args.loop_time), args.repeat) / n1
+                per[label] = best_time(lambda: cl.run(stop_time=args.loop_time), args.repeat) / n1
         dev = max(float(np.abs(tables["native"][c] - tables["PythonFMU"][c]).max())
                   for c in tables["native"].columns)
         ratio1 = per["PythonFMU"] / per["native"]
@@ -313,7 +305,7 @@ def main(argv=None) -> int:
                 rows[label] = simulate_fmu(cdir, stop_time=args.container_time,
                                            output_interval=interval,
                                            output=["plant.x[1]", "plant.x[2]", "plant.x[3]"])
-            per_c[label] = _best(go, args.repeat) / n2
+            per_c[label] = best_time(go, args.repeat) / n2
         res_c = rows["recorded every 1 s"]
         dev_c = max(abs(float(res_c[f"plant.x[{j + 1}]"][-1]) - x_loop[j]) for j in range(3))
         t_host = _host_loop(nat, tmp, sc, n2)

@@ -18,22 +18,13 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import plant_models
 from tpsmc.build.native import build_native, native_available
 from tpsmc.build.pythonfmu import build_pythonfmu
 from tpsmc.scenario import load_scenario
-
-
-def _best(fn, repeat):
-    best = float("inf")
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+from timing import best_time
 
 
 def measure(name: str, overrides: dict, repeat: int) -> dict:
@@ -47,12 +38,12 @@ def measure(name: str, overrides: dict, repeat: int) -> dict:
         s = load_scenario(name).with_overrides(overrides)
         s.design()
 
-    out = {"load": _best(load, repeat), "design": _best(design, repeat)}
+    out = {"load": best_time(load, repeat), "design": best_time(design, repeat)}
     d = sc.design()
     with tempfile.TemporaryDirectory() as tmp:
         if native_available():
-            out["native build"] = _best(lambda: build_native(sc, Path(tmp) / "n", design=d), repeat)
-        out["PythonFMU build"] = _best(lambda: build_pythonfmu(sc, Path(tmp) / "p", design=d),
+            out["native build"] = best_time(lambda: build_native(sc, Path(tmp) / "n", design=d), repeat)
+        out["PythonFMU build"] = best_time(lambda: build_pythonfmu(sc, Path(tmp) / "p", design=d),
                                        repeat)
     out["vertices"] = d.model.n_vertices
     return out

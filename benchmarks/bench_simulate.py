@@ -23,15 +23,7 @@ import time
 
 from tpsmc.integrate import step_plant
 from tpsmc.scenario import load_scenario, scenario_names
-
-
-def best_of(fn, repeat):
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+from timing import best_time
 
 
 def bench(name: str, repeat: int, stop_time: float | None) -> dict:
@@ -47,7 +39,7 @@ def bench(name: str, repeat: int, stop_time: float | None) -> dict:
     def run():
         result["r"] = sc.simulate(stop_time=T, design=design)
 
-    t_loop = best_of(run, repeat)
+    t_loop = best_time(run, repeat)
     r = result["r"]
     assert r.success, r.message
     X = r.states()
@@ -73,9 +65,9 @@ def bench(name: str, repeat: int, stop_time: float | None) -> dict:
         for i in range(n):
             _, state = ctrl.step(state, X[i], None if ref is None else ref(ts[i]), h)
 
-    t_rhs = best_of(rhs_only, repeat)
-    t_plant = best_of(plant_only, repeat)
-    t_ctrl = best_of(ctrl_only, repeat)
+    t_rhs = best_time(rhs_only, repeat)
+    t_plant = best_time(plant_only, repeat)
+    t_ctrl = best_time(ctrl_only, repeat)
     return {"name": name, "n": n, "design": t_design, "loop": t_loop, "rhs": t_rhs,
             "plant": t_plant, "ctrl": t_ctrl}
 

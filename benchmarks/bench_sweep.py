@@ -183,7 +183,7 @@ def main(argv=None) -> int:
               f"{100 * (wall - stepping) / stepping:.0f} % (target <= 10 %); per-run cost / "
               f"(100 x C host per step) = {wall / n / (100 * t_host):.1f}x")
 
-        print(f"\n4. time to the first run of 'tpsmc sweep' (process start to the first row):")
+        print("\n4. time to the first run of 'tpsmc sweep' (process start to the first row):")
         print(f"   first study of the scenario (design step + FMU build, filling the cache): "
               f"{t_cold:.2f} s")
         print(f"   second study of it (cached): {t_warm:.2f} s (target < 1.5 s)")

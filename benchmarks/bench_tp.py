@@ -52,7 +52,6 @@ import argparse
 import math
 import os
 import sys
-import time
 import timeit
 from pathlib import Path
 
@@ -75,6 +74,7 @@ if _THREADS not in (None, "0"):
 
 import numpy as np  # noqa: E402  (after the thread setting)
 
+from timing import best_of  # noqa: E402
 from tpsmc.tp import (HULLS, core_tensor, hosvd_lpv, hull_transform, sample_lpv,  # noqa: E402
                       tp_transform)
 
@@ -136,15 +136,6 @@ CASES = [("tora1", (100,)), ("tora1", (1000,)), ("tora1", (10000,)),
          ("tora", (25, 25)), ("tora", (50, 50)), ("tora", (100, 100)),
          ("tora3", (10, 10, 10)), ("tora3", (20, 20, 20)), ("tora3", (30, 30, 30))]
 QUICK = [("tora1", (100,)), ("tora", (25, 25)), ("tora", (100, 100)), ("tora3", (10, 10, 10))]
-
-
-def best_of(fn, repeat: int):
-    best, out = math.inf, None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
 
 
 # ---------------------------------------------------------------------------

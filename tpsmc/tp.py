@@ -32,10 +32,8 @@ linear programs (see :mod:`tpsmc.lp`).
 Conventions
 -----------
 Vertex order
-    Vertex ``(i1, ..., iN)`` has linear index ``np.ravel_multi_index((i1, ..., iN),
-    (I1, ..., IN))``: C order, the last parameter's index varies fastest.
-    :meth:`TPModel.vertices`, :meth:`TPModel.vertex_matrices` and
-    :meth:`TPModel.vertex_weights` all use it.
+    As the model defines it (:mod:`tpsmc.tp_model`, Conventions): C order of the
+    vertex multi-indices ``(i1, ..., iN)``, the first N axes of :func:`core_tensor`.
 Order of the weighting functions of one parameter
     By the grid index where each function reaches its maximum (first occurrence),
     ascending; ties by the function's values from the low end of the domain on,
