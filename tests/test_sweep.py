@@ -9,7 +9,6 @@ directly) for the studies.
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from study_process import kill_study_after_rows, read_jsonl
 from tpsmc import metrics as M
 from tpsmc.scenario import load_scenario
 from tpsmc.sweep import Study, StudyError, run_study
@@ -335,10 +335,6 @@ def _single_run_metrics(params: dict, stop_time: float, settings: M.MetricSettin
     return M.run_metrics(res.table, settings)
 
 
-def _read_jsonl(path) -> list[dict]:
-    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
-
-
 @pytest.fixture(scope="module")
 def local_client():
     """A local Dask cluster of 2 worker processes (1 thread each), shared by the tests here."""
@@ -415,7 +411,7 @@ def test_grid_study_on_local_cluster_matches_single_runs(tmp_path, local_client,
     assert list(table[0]) == row_columns(study)
     assert [float(t["ise_e"]) for t in table] == [r["ise_e"] for r in res.rows]
     # runs.jsonl holds every run exactly once
-    assert sorted(r["index"] for r in _read_jsonl(tmp_path / "out" / "runs.jsonl")) == [0, 1, 2, 3]
+    assert sorted(r["index"] for r in read_jsonl(tmp_path / "out" / "runs.jsonl")) == [0, 1, 2, 3]
     # a heat map for the 2-D grid
     assert [p.name for p in res.files["plots"]] == ["heatmap_ise_e.png",
                                                      "heatmap_sliding_fraction.png"]
@@ -532,22 +528,7 @@ def test_killed_study_resumes_with_every_run_once(tmp_path):
     path = _write(tmp_path, RESUME_STUDY)
     out = tmp_path / "out"
     runs = out / "runs.jsonl"
-    proc = subprocess.Popen(
-        [PY, "-m", "tpsmc.sweep", str(path), "--workers", "1", "--batch-size", "1",
-         "--out", str(out), "--no-plots", "--no-progress"],
-        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "study.log", "w"),
-        start_new_session=True)
-    try:
-        _wait_for(lambda: runs.exists() and len(runs.read_text().splitlines()) >= 3
-                  or proc.poll() is not None, 120, "3 rows")
-        assert proc.poll() is None, "the study ended before it could be killed"
-        os.killpg(proc.pid, signal.SIGKILL)  # the study process and its Dask workers
-        proc.wait(10)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-    before = _read_jsonl(runs)
+    before = kill_study_after_rows(path, out, workers=1, rows=3)
     assert 3 <= len(before) < 40
     assert not (out / "results.csv").exists()  # no result presented as complete
     with open(runs, "a") as f:  # a row cut short by the kill
@@ -562,7 +543,7 @@ def test_killed_study_resumes_with_every_run_once(tmp_path):
         run_study(path, out, workers=0, progress=False, plots=False)
     res = run_study(path, out, workers=0, resume=True, progress=False, plots=False)
     assert res.n_new == 40 - len(before)
-    after = _read_jsonl(runs)
+    after = read_jsonl(runs)
     assert sorted(r["index"] for r in after) == list(range(40))  # every run exactly once
     assert after[:len(before)] == before  # the rows written before the kill are kept as they were
     samples = Study.from_toml(path).samples()
@@ -575,7 +556,7 @@ def test_killed_study_resumes_with_every_run_once(tmp_path):
     assert after[-1]["ise_e"] == pytest.approx(ref["ise_e"], rel=1e-12)
     # resuming a complete study runs nothing
     again = run_study(path, out, workers=0, resume=True, progress=False, plots=False)
-    assert again.n_new == 0 and len(_read_jsonl(runs)) == 40
+    assert again.n_new == 0 and len(read_jsonl(runs)) == 40
 
 
 def _full_row(study, index, status="ok"):
@@ -640,7 +621,7 @@ def test_resume_rejects_an_incomplete_row(tmp_path):
     assert again.open(resume=True) == 1
     assert list(again.pending()) == [1, 2]
     again.close()
-    assert len(_read_jsonl(store.runs_path)) == 1
+    assert len(read_jsonl(store.runs_path)) == 1
 
 
 def test_progress_bar_text_and_log_lines():
@@ -696,7 +677,7 @@ def test_cli_runs_a_study_in_process(tmp_path, capsys):
     assert main([str(p), "--workers", "0", "--out", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "3 runs: 3 ok, 0 failed, 0 diverged" in text
-    rows = _read_jsonl(out / "runs.jsonl")
+    rows = read_jsonl(out / "runs.jsonl")
     ref = _single_run_metrics({"controller.kbar": 5.0}, 0.5, M.MetricSettings())
     assert rows[2]["k_final"] == pytest.approx(ref["k_final"], rel=1e-12)
     assert [p.name for p in sorted((out / "plots").iterdir())] == [

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 import fmu_cases
+from study_process import kill_study_after_rows, read_jsonl
 from tpsmc.build.native import native_available
 from tpsmc.metrics import METRICS
 from tpsmc.simulate import MAX_STEPS
@@ -35,10 +36,6 @@ pytestmark = pytest.mark.skipif(not native_available(), reason=fmu_cases.NO_NATI
 def _write(path: Path, text: str) -> Path:
     path.write_text(textwrap.dedent(text))
     return path
-
-
-def _read_jsonl(path) -> list[dict]:
-    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
 def _study(tmp_path, fmus, scenario, body, *, runner="auto", name="fast", stop_time=0.5,
@@ -94,7 +91,6 @@ def test_compiled_driver_rows_equal_the_master_rows(tmp_path, native_fmus, name)
         out = tmp_path / runner
         res = run_study(path, out, workers=0, progress=False, plots=False, log=lambda m: None)
         rows[runner] = list(res.rows)
-        from tpsmc.sweep.runners import get_runner  # noqa: F401 - the runner kinds
     master, fast = rows["master"], rows["compiled"]
     assert [r["status"] for r in fast] == STATUS, [r["message"] for r in fast]
     assert [r["cause"] for r in fast] == CAUSE
@@ -150,31 +146,12 @@ def test_killed_study_on_the_fast_path_resumes_with_every_run_once(tmp_path, nat
     """, stop_time=8.0)
     out = tmp_path / "out"
     runs = out / "runs.jsonl"
-    proc = subprocess.Popen(
-        [PY, "-m", "tpsmc.sweep", str(path), "--workers", "2", "--batch-size", "1",
-         "--out", str(out), "--no-plots", "--no-progress"],
-        stdout=subprocess.DEVNULL, stderr=open(tmp_path / "study.log", "w"),
-        start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if runs.exists() and len(runs.read_text().splitlines()) >= 20:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, "the study ended before it could be killed"
-        os.killpg(proc.pid, signal.SIGKILL)  # the study process and its worker processes
-        proc.wait(10)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(10)
-    before = _read_jsonl(runs) if runs.read_text().endswith("\n") else \
-        [json.loads(x) for x in runs.read_text().splitlines()[:-1]]
+    before = kill_study_after_rows(path, out, workers=2, rows=20)
     assert 20 <= len(before) < 600
     assert not (out / "results.csv").exists()
     res = run_study(path, out, workers=2, resume=True, progress=False, plots=False,
                     log=lambda m: None)
-    after = _read_jsonl(runs)
+    after = read_jsonl(runs)
     assert sorted(r["index"] for r in after) == list(range(600))  # every run exactly once
     assert after[:len(before)] == before
     assert res.n_new == 600 - len(before) and res.counts()["ok"] == 600
@@ -334,7 +311,7 @@ def test_one_writer_per_study_folder(tmp_path):
     # the holder is gone: the lock went with it, the study resumes
     res = run_study(path, out, workers=2, resume=True, progress=False, plots=False,
                     log=lambda m: None)
-    assert sorted(r["index"] for r in _read_jsonl(out / "runs.jsonl")) == list(range(400))
+    assert sorted(r["index"] for r in read_jsonl(out / "runs.jsonl")) == list(range(400))
     assert res.counts()["ok"] == 400
 
 

@@ -1,0 +1,49 @@
+"""What the study tests share: reading runs.jsonl, and a `tpsmc sweep` process killed
+part-way (the study process and its worker processes, as a user's kill -9 would)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["read_jsonl", "kill_study_after_rows"]
+
+
+def read_jsonl(path) -> list[dict]:
+    """Every row of a runs.jsonl (each line must be complete JSON)."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
+                          timeout: float = 120.0) -> list[dict]:
+    """Start ``tpsmc sweep study --out out`` (one run per task), SIGKILL its process group
+    once ``out/runs.jsonl`` holds ``rows`` lines, and return the complete rows written by
+    then (a line the kill cut short is left in the file, not returned)."""
+    runs = out / "runs.jsonl"
+    with open(out.parent / f"{out.name}.log", "w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tpsmc.sweep", str(study), "--workers", str(workers),
+             "--batch-size", "1", "--out", str(out), "--no-plots", "--no-progress"],
+            stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+        try:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline and proc.poll() is None:
+                if runs.exists() and len(runs.read_text().splitlines()) >= rows:
+                    break
+                time.sleep(0.01)
+            assert proc.poll() is None, (
+                f"the study ended before it could be killed: "
+                f"{(out.parent / f'{out.name}.log').read_text()[-2000:]}")
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+    lines = runs.read_text().splitlines(keepends=True)
+    return [json.loads(line) for line in lines if line.endswith("\n") and line.strip()]
