@@ -1,12 +1,12 @@
 """Build the TPSMC controller and plant FMUs: ``python build_fmu.py --help``.
 
-A thin wrapper of :func:`tpsmc.build.main` (the same as ``tpsmc build``).
+A thin wrapper of :func:`tpsmc.export.main` (the same as ``tpsmc build``).
 Default: scenario fig34, written to build/fmus/fig34/.  See docs/fmus.md.
 """
 
 import sys
 
-from tpsmc.build import main
+from tpsmc.export import main
 
 __all__ = ["main"]
 

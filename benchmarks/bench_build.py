@@ -13,8 +13,8 @@ import argparse
 import tempfile
 import time
 
-from tpsmc.build import toolchain
-from tpsmc.build.native import build_native
+from tpsmc.export import toolchain
+from tpsmc.export.native import build_native
 from tpsmc.scenario import load_scenario
 
 

@@ -7,8 +7,8 @@ Printed beside, in the same run (ratios, so the machine's load cancels out):
 (b) two do-nothing PythonFMU units with the same variable counts as the
     controller and the plant, in the same master with the same connections
     and recorded columns: the cost of the master plus PythonFMU's FMI layer;
-(c) the closed loop through the two FMUs with :func:`tpsmc.closed_loop.closed_loop`;
-(d) the FMUs' own Python logic (``tpsmc.fmu_runtime`` units) driven directly
+(c) the closed loop through the two FMUs with :func:`tpsmc.cosim.closed_loop.closed_loop`;
+(d) the FMUs' own Python logic (``tpsmc.runtime.units`` units) driven directly
     with the master's call sequence, no FMI: what the FMUs compute per step.
 
 Roughly (c) = (b) + (d).  Usage::
@@ -29,9 +29,9 @@ sys.path.insert(0, str(HERE.parent / "tests" / "fmus"))
 
 import testunits  # noqa: E402
 
-from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus  # noqa: E402
-from tpsmc.closed_loop import closed_loop  # noqa: E402
-from tpsmc.cosim import CoSimulation  # noqa: E402
+from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus  # noqa: E402
+from tpsmc.cosim.closed_loop import closed_loop  # noqa: E402
+from tpsmc.cosim.master import CoSimulation  # noqa: E402
 from tpsmc.scenario import load_scenario  # noqa: E402
 
 __all__ = ["main"]
@@ -64,8 +64,8 @@ def _direct_runtime(build, scenario, n_steps: int, h: float):
     import json
     import zipfile
 
-    from tpsmc.closed_loop import closed_loop_start_values
-    from tpsmc.fmu_runtime import ControllerUnit, PlantUnit
+    from tpsmc.cosim.closed_loop import closed_loop_start_values
+    from tpsmc.runtime.units import ControllerUnit, PlantUnit
 
     def config(fmu, name):
         with zipfile.ZipFile(fmu) as zf:

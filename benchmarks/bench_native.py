@@ -2,10 +2,10 @@
 
 Figures, all measured in this invocation (ratios, so the machine's load cancels):
 
-1. Same master (:func:`tpsmc.closed_loop.closed_loop`, Gauss-Seidel, fig34, the
+1. Same master (:func:`tpsmc.cosim.closed_loop.closed_loop`, Gauss-Seidel, fig34, the
    scenario's step): seconds per communication step with the PythonFMU units
    vs the native FMUs.  Target: native >= 50x fewer seconds per step.
-2. The native closed-loop container FMU (:func:`tpsmc.container.build_container`)
+2. The native closed-loop container FMU (:func:`tpsmc.cosim.container.build_container`)
    under ``fmpy simulate`` (the same call, :func:`fmpy.simulate_fmu`, on the
    extracted FMU, so unzipping is not timed) vs a plain compiled loop of the
    same equations: a small C program that links the two models' code
@@ -152,8 +152,8 @@ def _real_index(table, name):
 def _compiled_loop(build, tmp: Path):
     """Build the direct C loop of the two native models; returns a callable
     ``(n_steps, h, repeat) -> (seconds per step, final x)``."""
-    from tpsmc.build import native as nb
-    from tpsmc.fmi_md import read_fmu
+    from tpsmc.export import native as nb
+    from tpsmc.export.model_description import read_fmu
 
     cc = nb.compiler()
     objs = []
@@ -196,7 +196,7 @@ def _host_loop(build, tmp: Path, scenario, n_steps: int):
     """Seconds per step of the C test host (FMI calls through dlopen, no Python)."""
     from fmpy import extract, read_model_description
 
-    from tpsmc.build import native as nb
+    from tpsmc.export import native as nb
 
     exe = tmp / "host"
     _run([nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I",
@@ -249,10 +249,10 @@ def main(argv=None) -> int:
 
     from fmpy import extract, simulate_fmu
 
-    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
-    from tpsmc.container import build_container
-    from tpsmc.closed_loop import closed_loop
-    from tpsmc.build.native import build_native as build_native_fmus
+    from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus
+    from tpsmc.cosim.container import build_container
+    from tpsmc.cosim.closed_loop import closed_loop
+    from tpsmc.export.native import build_native as build_native_fmus
     from tpsmc.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
@@ -282,7 +282,7 @@ def main(argv=None) -> int:
         dev = max(float(np.abs(tables["native"][c] - tables["PythonFMU"][c]).max())
                   for c in tables["native"].columns)
         ratio1 = per["PythonFMU"] / per["native"]
-        print(f"\n1. same master (tpsmc.cosim, Gauss-Seidel), {n1} steps of {h:g} s:")
+        print(f"\n1. same master (tpsmc.cosim.master, Gauss-Seidel), {n1} steps of {h:g} s:")
         print(f"   PythonFMU units  {per['PythonFMU'] * 1e6:9.2f} us/step")
         print(f"   native FMUs      {per['native'] * 1e6:9.2f} us/step   "
               f"(max |native - PythonFMU| = {dev:.1e})")

@@ -1,4 +1,4 @@
-"""Benchmark of the PDC design (tpsmc.pdc.design_pdc) for growing vertex counts.
+"""Benchmark of the PDC design (tpsmc.design.pdc.design_pdc) for growing vertex counts.
 
 Vertex sets are random but reproducible (numpy Generator seeded per case): a
 controllable pair (A0, B0) with A0 unstable, perturbed per vertex,
@@ -26,7 +26,7 @@ import warnings
 
 import numpy as np
 
-from tpsmc.pdc import design_pdc
+from tpsmc.design.pdc import design_pdc
 
 
 def random_vertices(r: int, n: int, m: int, seed: int):

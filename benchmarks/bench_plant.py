@@ -21,8 +21,8 @@ import tempfile
 from pathlib import Path
 
 import plant_models
-from tpsmc.build.native import build_native, native_available
-from tpsmc.build.pythonfmu import build_pythonfmu
+from tpsmc.export.native import build_native, native_available
+from tpsmc.export.pythonfmu import build_pythonfmu
 from tpsmc.scenario import load_scenario
 from timing import best_time
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from tpsmc.integrate import step_plant
+from tpsmc.runtime.integrate import step_plant
 from tpsmc.scenario import load_scenario, scenario_names
 from timing import best_time
 

@@ -133,7 +133,7 @@ def main(argv=None) -> int:
         t_cold = _first_run(tmp, study_text(None, 20, 1.0, name="cold"), "cold")
         t_warm = _first_run(tmp, study_text(None, 20, 1.0, name="warm"), "warm")
 
-        from tpsmc.build import CONTROLLER_FILE, PLANT_FILE
+        from tpsmc.export import CONTROLLER_FILE, PLANT_FILE
         from tpsmc.scenario import load_scenario
 
         built = tmp / "warm" / "fmus"  # the study's copy of the cached FMUs (native)

@@ -1,4 +1,4 @@
-"""Benchmark of the TP model transformation (tpsmc.tp): hulls judged by the design they
+"""Benchmark of the TP model transformation (tpsmc.design.tp): hulls judged by the design they
 allow, the LP solver behind them, the pipeline's steps, the run-time weights.
 
 Sections (``--section``, default all):
@@ -6,7 +6,7 @@ Sections (``--section``, default all):
 ``hulls``
     Per model and hull type: vertices, the weight maxima of the parameter with the most
     functions (mean, min), the largest decay rate ``design_pdc`` accepts
-    (:func:`tpsmc.pdc.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
+    (:func:`tpsmc.design.pdc.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
     bisection to ``--tol``), what limits it, and the hull time (best of ``--repeat``;
     ``x snnn``: the ratio to the closed-form SNNN hull of the same run).  TPtool's
     figures beside: its five CNO hulls of TORA from ``shared/reference/tptool_tora_cno``
@@ -75,8 +75,7 @@ if _THREADS not in (None, "0"):
 import numpy as np  # noqa: E402  (after the thread setting)
 
 from timing import best_of  # noqa: E402
-from tpsmc.tp import (HULLS, core_tensor, hosvd_lpv, hull_transform, sample_lpv,  # noqa: E402
-                      tp_transform)
+from tpsmc.design.tp import HULLS, core_tensor, hosvd_lpv, hull_transform, sample_lpv, tp_transform
 
 ROOT = Path(__file__).resolve().parents[1]
 TPTOOL_TORA = ROOT.parent / "shared" / "reference" / "tptool_tora_cno"
@@ -185,7 +184,7 @@ def _tptool_tora_rows(pdc, tol):
 
 
 def bench_hulls(args) -> None:
-    import tpsmc.pdc as pdc
+    import tpsmc.design.pdc as pdc
 
     print(f"Hulls judged by the design they allow: largest decay rate design_pdc accepts "
           f"(decay LMIs, overlapping pairs, Clarabel, tol {args.tol:g}); hull time best of "
@@ -232,9 +231,9 @@ def bench_hulls(args) -> None:
 
 
 def bench_objectives(args) -> None:
-    import tpsmc.lp as lp
-    import tpsmc.pdc as pdc
-    import tpsmc.tp as tp
+    import tpsmc.design.lp as lp
+    import tpsmc.design.pdc as pdc
+    import tpsmc.design.tp as tp
 
     print(f"Objectives of one parameter's hull (the other parameter's two functions are "
           f"exact): maxima, largest vertex distance from the sampled points (model units), "
@@ -279,9 +278,9 @@ def bench_objectives(args) -> None:
 
 
 def bench_lp(args) -> None:
-    import tpsmc.lp as lp
+    import tpsmc.design.lp as lp
 
-    import tpsmc.tp as tp
+    import tpsmc.design.tp as tp
 
     print(f"Hull LPs: best of {args.repeat}; ms per hull of the parameter with the most "
           f"functions (LPs solved, each with its constraint-generation rounds, in brackets); "

@@ -4,10 +4,10 @@ The build copies this file into the FMU's private runtime package
 (``resources/_tpsmc_rt_<digest>/fmu_glue.py``), next to the bundled
 ``fmu_runtime`` and ``fmu_variables``; it is only importable from there (it
 imports them relatively).  The FMU script, rendered by
-``tpsmc.build.pythonfmu`` from ``fmu_src/fmu_script.py.tmpl``, loads that
+``tpsmc.export.pythonfmu`` from ``fmu_src/fmu_script.py.tmpl``, loads that
 package and subclasses :class:`Slave` with the model identifier as class name
 and the unit's ``kind``.  :class:`Slave` registers the variables of the unit
-(:class:`tpsmc.fmu_runtime.ControllerUnit` or ``PlantUnit``) in table order
+(:class:`tpsmc.runtime.units.ControllerUnit` or ``PlantUnit``) in table order
 (value reference = position), forwards the FMI calls to it and hands its
 messages to the host.
 
@@ -44,9 +44,9 @@ import pythonfmu
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from . import fmu_runtime
+from . import units
 from .exit_guard import guard_exit
-from .fmu_variables import LOG_CATEGORIES, LOG_DIVERGED
+from .variables import LOG_CATEGORIES, LOG_DIVERGED
 
 __all__ = ["Slave", "FMUFailure", "HostLogger", "guard_exit", "hold_script_globals", "UNITS"]
 
@@ -67,11 +67,11 @@ def _plant_model():
 
 
 def _controller(config):
-    return fmu_runtime.ControllerUnit(config, _plant_model())
+    return units.ControllerUnit(config, _plant_model())
 
 
 def _plant(config):
-    return fmu_runtime.PlantUnit(_plant_model(), config)
+    return units.PlantUnit(_plant_model(), config)
 
 
 #: ``kind -> unit factory(config)``; the configuration is ``resources/tpsmc_<kind>.json``.
@@ -360,7 +360,7 @@ class Slave(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return fmu_runtime.state_to_bytes(state)
+        return units.state_to_bytes(state)
 
     @classmethod
     def _fmu_state_from_bytes(cls, data):
@@ -373,7 +373,7 @@ class Slave(Fmi2Slave):
         which PythonFMU logs when logging is on.
         """
         try:
-            return fmu_runtime.state_from_bytes(cls.kind, data)
+            return units.state_from_bytes(cls.kind, data)
         except Exception as exc:
             text = f"{cls.kind}: fmi2DeSerializeFMUstate: {exc}"
         gc.collect()  # instances the host has freed

@@ -14,7 +14,7 @@ Treat the returned objects as read-only.
 import fmu_cases
 import pytest
 
-from tpsmc.build.native import native_available
+from tpsmc.export.native import native_available
 from tpsmc.scenario import load_scenario
 
 
@@ -52,8 +52,8 @@ def scenario_run(scenario_design):
 # FMU builds, both kinds (issues 4 and 7; used by tests/test_fmu.py and
 # tests/test_native.py; helpers and per-kind expectations in tests/fmu_cases.py)
 #
-# * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.build.pythonfmu);
-# * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.build.native);
+# * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.export.pythonfmu);
+# * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.export.native);
 # * ``native3_fmus`` / ``native3_extracted``: the native build as FMI 3.0;
 # * ``fmu_build``: parametrized over the build kind ("pythonfmu", "native", "native3"), an
 #   ``fmu_cases.FMUBuild`` for the tests of the behaviour both builds share.  The
@@ -78,9 +78,9 @@ def _builder(tmp_path_factory, scenario_design, build, prefix):
 
 @pytest.fixture(scope="session")
 def built_fmus(tmp_path_factory, scenario_design):
-    """``built_fmus(name) -> tpsmc.build.BuildResult``: the controller and plant FMUs
+    """``built_fmus(name) -> tpsmc.export.BuildResult``: the controller and plant FMUs
     of the bundled scenario ``name``, built once per session into a temporary folder."""
-    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
+    from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus
 
     return _builder(tmp_path_factory, scenario_design, build_fmus, "fmus")
 
@@ -113,9 +113,9 @@ def extracted_fmus(tmp_path_factory, built_fmus):
 
 @pytest.fixture(scope="session")
 def native_fmus(tmp_path_factory, scenario_design):
-    """``native_fmus(name) -> tpsmc.build.BuildResult``: the native (C)
+    """``native_fmus(name) -> tpsmc.export.BuildResult``: the native (C)
     FMUs of the bundled scenario ``name``, built once per session."""
-    from tpsmc.build.native import build_native as build_native_fmus
+    from tpsmc.export.native import build_native as build_native_fmus
 
     return _builder(tmp_path_factory, scenario_design, build_native_fmus, "native")
 
@@ -128,9 +128,9 @@ def native_extracted(tmp_path_factory, native_fmus):
 
 @pytest.fixture(scope="session")
 def native3_fmus(tmp_path_factory, scenario_design):
-    """``native3_fmus(name) -> tpsmc.build.BuildResult``: the native FMI 3.0 FMUs of the
+    """``native3_fmus(name) -> tpsmc.export.BuildResult``: the native FMI 3.0 FMUs of the
     bundled scenario ``name`` (host platform), built once per session."""
-    from tpsmc.build.native import build_native
+    from tpsmc.export.native import build_native
 
     def build(scenario, out, design=None):
         return build_native(scenario, out, design=design, fmi_version=3)

@@ -1,7 +1,7 @@
 """Helpers, case lists and per-build expectations shared by the FMU tests.
 
 Both builds of the controller and plant FMUs -- the PythonFMU units
-(``tpsmc.build.pythonfmu``) and the native C units (``tpsmc.build.native``) --
+(``tpsmc.export.pythonfmu``) and the native C units (``tpsmc.export.native``) --
 have the same interface, so the tests of their common behaviour are written once
 (in ``tests/test_fmu.py``) and run on both through the ``fmu_build`` fixture of
 ``tests/conftest.py``.  Where the builds differ, it is in :class:`BuildKind`:
@@ -21,10 +21,10 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, defaultCallbacks, fmi2CallbackFunctions,
                        fmi2CallbackLoggerTYPE)
 
-from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
-from tpsmc.build.native import build_native as build_native_fmus
-from tpsmc.fmi_md import fmi3_variables
-from tpsmc.fmu_variables import LOG_DIVERGED
+from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus
+from tpsmc.export.native import build_native as build_native_fmus
+from tpsmc.export.model_description import fmi3_variables
+from tpsmc.runtime.variables import LOG_DIVERGED
 
 #: The categories of the errors the units log: failures, and failures that mean the loop
 #: diverged (the typed cause a study reads).
@@ -32,7 +32,7 @@ ERROR_CATEGORIES = ("logStatusError", LOG_DIVERGED)
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
 
-NO_NATIVE = ("no native FMUs here: tpsmc.build.native.native_available() is False "
+NO_NATIVE = ("no native FMUs here: tpsmc.export.native.native_available() is False "
              "(they need a C compiler, on linux64, and fmpy's FMI headers)")
 
 COLS = ["time", "x1", "x2", "x3", "u", "u_eq", "u_as", "sigma", "k", "w"]
@@ -260,7 +260,7 @@ def open_pair(extracted, name, cstart=None, pstart=None, tag="", prefix=""):
 
 def state_names(plant) -> list:
     """The plant instance's state outputs ``x[1]..x[n]``."""
-    from tpsmc.fmu_variables import element, state_count
+    from tpsmc.runtime.variables import element, state_count
     return [element("x", j) for j in range(1, state_count(plant.vars) + 1)]
 
 
@@ -361,10 +361,10 @@ class BuildKind:
     builder: Callable
     """``builder(scenario, out_dir, design=None) -> BuildResult``."""
     cli_flag: str
-    """The option of ``python -m tpsmc.build`` that selects this build."""
+    """The option of ``python -m tpsmc.export`` that selects this build."""
     fmi_version: int = 2
     cli_extra: tuple = ()
-    """More options of ``python -m tpsmc.build`` for this build."""
+    """More options of ``python -m tpsmc.export`` for this build."""
 
     @property
     def native(self) -> bool:

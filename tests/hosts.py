@@ -123,7 +123,7 @@ def host_config(extracted, name, n_steps, *, extra=(), record_all=True):
     ``(text, {kind: {variable: value reference}})``.  Recorded columns: those of
     :data:`fmu_cases.COLS` (``record_all``)."""
     from fmu_cases import COLS
-    from tpsmc.fmu_variables import closed_loop_wiring
+    from tpsmc.runtime.variables import closed_loop_wiring
     from tpsmc.scenario import load_scenario
     sc = load_scenario(name)
     fm = extracted(name)

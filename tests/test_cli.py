@@ -172,7 +172,7 @@ def test_figures_short_horizon(tmp_path, capsys):
 @pytest.mark.slow
 def test_figures_full_horizon_reproduce_the_paper_ranges(tmp_path):
     # the README's main job: every paper scenario over 10 s through the FMUs
-    from tpsmc.metrics import figure_metrics
+    from tpsmc.runtime.metrics import figure_metrics
     assert main(["figures", "--out", str(tmp_path)]) == 0
     for name in ("fig12", "fig34", "fig56"):
         sc = load_scenario(name)
@@ -194,7 +194,7 @@ def test_info_scenario_fmu_and_ssp(fmu_dir, tmp_path, capsys):
     assert main(["info", str(fmu_dir / "TPSMC_Plant.fmu")]) == 0
     out = capsys.readouterr().out
     assert "input (1):" in out and "output (4):" in out and "w_seed" in out
-    from tpsmc.ssp import export_closed_loop_ssp
+    from tpsmc.cosim.ssp import export_closed_loop_ssp
     path = export_closed_loop_ssp((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"),
                                   load_scenario("fig34"), tmp_path / "x.ssp")
     assert main(["info", str(path)]) == 0
@@ -208,8 +208,8 @@ def test_info_scenario_fmu_and_ssp(fmu_dir, tmp_path, capsys):
 def test_build_defaults_to_native_and_pythonfmu_can_be_forced(tmp_path, capsys):
     from fmpy import read_model_description
 
-    from tpsmc.build import main as build_main
-    from tpsmc.build.native import native_available
+    from tpsmc.export import main as build_main
+    from tpsmc.export.native import native_available
 
     assert build_main(["--scenario", "fig34", "--out", str(tmp_path / "auto")]) == 0
     assert build_main(["--scenario", "fig34", "--pythonfmu", "--out", str(tmp_path / "py")]) == 0

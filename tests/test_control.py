@@ -1,4 +1,4 @@
-"""The controller law of tpsmc.control against hand computation and analytic results."""
+"""The controller law of tpsmc.runtime.control against hand computation and analytic results."""
 
 import json
 import math
@@ -8,13 +8,13 @@ import pytest
 import scipy.linalg
 
 from plant_models.disturbance import Disturbance
-from tpsmc.control import AdaptiveSMC, ControllerState, SMCParams, sat
-from tpsmc.errors import ControllerError, DimensionError, DomainError, SlidingSurfaceError
-from tpsmc.integrate import step_plant
+from tpsmc.runtime.control import AdaptiveSMC, ControllerState, SMCParams, sat
+from tpsmc.runtime.errors import ControllerError, DimensionError, DomainError, SlidingSurfaceError
+from tpsmc.runtime.integrate import step_plant
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
 
-# A hand-made two-vertex model (independent of tpsmc.tp): A(p) has A[2, 0] = -p on
+# A hand-made two-vertex model (independent of tpsmc.design.tp): A(p) has A[2, 0] = -p on
 # [-3, 3], B(p) varies too, so that C B(p) depends on p.
 A1 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [3.0, -1.5, -1.0]])
 A2 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-3.0, -1.5, -1.0]])

@@ -1,4 +1,4 @@
-"""Tests of the co-simulation master :mod:`tpsmc.cosim`, the SSP export and the container FMU.
+"""Tests of the co-simulation master :mod:`tpsmc.cosim.master`, the SSP export and the container FMU.
 
 The generic master is checked against tiny PythonFMU units with closed-form
 discrete results (``tests/fmus``): an integrator ``x' = u`` (exact for a held
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tpsmc.cosim import (CoSimulation, ConfigurationError, CoSimulationError, FMUCallError,
-                         UnknownVariableError, simulate_fmus)
+from tpsmc.cosim.master import (CoSimulation, ConfigurationError, CoSimulationError,
+                                FMUCallError, UnknownVariableError, simulate_fmus)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "fmus"))
 import testunits  # noqa: E402
@@ -252,7 +252,7 @@ T_SHORT = 1.0
 def loop_fmus(tmp_path_factory, scenario_design):
     """The controller and plant FMUs, built once (the TP model is the same for every
     bundled scenario; the gains and all other parameters are start values)."""
-    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
+    from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus
     from tpsmc.scenario import load_scenario
     out = tmp_path_factory.mktemp("loop_fmus")
     return build_fmus(load_scenario("fig34"), out, design=scenario_design("fig34"))
@@ -271,7 +271,7 @@ def assert_tables_close(a, b, columns, atol):
 
 @pytest.mark.parametrize("name", ["fig12", "fig34", "fig56"])
 def test_closed_loop_matches_library_simulation(loop_fmus, scenario_design, name):
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     sc = short(name)
     design = scenario_design(name)
     ref = sc.simulate(design=design)
@@ -287,7 +287,7 @@ def test_closed_loop_matches_library_simulation(loop_fmus, scenario_design, name
 
 def test_closed_loop_reuse_matches_library_for_each_parameter(loop_fmus, scenario_design):
     # one instantiation, several runs with different start values (the sweep pattern)
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     design = scenario_design("fig56")
     sc = short("fig56")
     with closed_loop(loop_fmus, sc, design=design) as cl:
@@ -300,7 +300,7 @@ def test_closed_loop_reuse_matches_library_for_each_parameter(loop_fmus, scenari
 
 def test_closed_loop_failure_mid_run_keeps_the_rows_before(loop_fmus, scenario_design):
     # x3(0) = -30 drives x1 out of the TP domain [-3, 3] at t = 0.885 s
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     sc = short("fig34", **{"plant.x0[3]": -30.0})
     ref = sc.simulate(design=scenario_design("fig34"))
     assert not ref.success
@@ -319,7 +319,7 @@ def test_closed_loop_failure_mid_run_keeps_the_rows_before(loop_fmus, scenario_d
 
 
 def test_closed_loop_rejects_fmus_of_another_tp_model(loop_fmus):
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     with pytest.raises(ConfigurationError, match="built with another TP model.*grid.*11"):
         closed_loop(loop_fmus, short("fig34", **{"tp.grid": 11}))
 
@@ -328,7 +328,7 @@ def test_closed_loop_rejects_fmus_of_another_tp_model(loop_fmus):
 
 @pytest.fixture(scope="session")
 def ssp_files(loop_fmus, scenario_design, tmp_path_factory):
-    from tpsmc.ssp import export_closed_loop_ssp
+    from tpsmc.cosim.ssp import export_closed_loop_ssp
     out = tmp_path_factory.mktemp("ssp")
     return {name: export_closed_loop_ssp(loop_fmus, short(name), out / f"{name}.ssp",
                                          design=scenario_design(name))
@@ -337,8 +337,8 @@ def ssp_files(loop_fmus, scenario_design, tmp_path_factory):
 
 def test_ssp_archive_content(ssp_files, scenario_design):
     from fmpy.ssp.ssd import find_components, get_connections, read_ssd
-    from tpsmc.closed_loop import closed_loop_start_values
-    from tpsmc.ssp import read_parameters
+    from tpsmc.cosim.closed_loop import closed_loop_start_values
+    from tpsmc.cosim.ssp import read_parameters
     path = ssp_files["fig12"]
     ssd = read_ssd(str(path))  # validated against the SSP 1.0 schema
     assert [c.name for c in find_components(ssd.system)] == ["plant", "controller"]
@@ -352,8 +352,8 @@ def test_ssp_archive_content(ssp_files, scenario_design):
 
 @pytest.mark.parametrize("name", ["fig12", "fig34"])
 def test_ssp_run_equals_master_jacobi_with_zero_start(ssp_files, loop_fmus, scenario_design, name):
-    from tpsmc.closed_loop import closed_loop
-    from tpsmc.ssp import simulate_closed_loop_ssp
+    from tpsmc.cosim.closed_loop import closed_loop
+    from tpsmc.cosim.ssp import simulate_closed_loop_ssp
     sc = short(name)
     ssp = simulate_closed_loop_ssp(ssp_files[name], sc)
     with closed_loop(loop_fmus, sc, design=scenario_design(name), algorithm="jacobi",
@@ -368,8 +368,8 @@ def test_ssp_run_equals_master_jacobi_with_zero_start(ssp_files, loop_fmus, scen
 def test_ssp_versus_gauss_seidel_is_a_first_order_delay_effect(loop_fmus, scenario_design):
     # conventional surface (fig12): Jacobi delays u by one step; the deviation from the
     # Gauss-Seidel master is O(h): it halves with the step and stays below 60 h in x
-    from tpsmc.closed_loop import closed_loop
-    from tpsmc.ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
+    from tpsmc.cosim.closed_loop import closed_loop
+    from tpsmc.cosim.ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
     design = scenario_design("fig12")
     devs = []
     for h in (1e-3, 5e-4):
@@ -390,8 +390,8 @@ def test_ssp_integral_surface_takes_x0_as_zero(ssp_files, loop_fmus, scenario_de
     # integral surface (11) takes x(t0) = 0: from the second sample on sigma carries the
     # offset C x(0) (the Jacobi output of the first step still saw x = 0), i.e. a
     # reaching phase that the integral surface exists to avoid
-    from tpsmc.closed_loop import closed_loop
-    from tpsmc.ssp import simulate_closed_loop_ssp
+    from tpsmc.cosim.closed_loop import closed_loop
+    from tpsmc.cosim.ssp import simulate_closed_loop_ssp
     sc = short("fig34")
     ssp = simulate_closed_loop_ssp(ssp_files["fig34"], sc)
     with closed_loop(loop_fmus, sc, design=scenario_design("fig34")) as cl:
@@ -406,7 +406,7 @@ def test_ssp_integral_surface_takes_x0_as_zero(ssp_files, loop_fmus, scenario_de
 
 @pytest.fixture(scope="session")
 def container(loop_fmus, scenario_design, tmp_path_factory):
-    from tpsmc.container import build_container
+    from tpsmc.cosim.container import build_container
     from tpsmc.scenario import load_scenario
     out = tmp_path_factory.mktemp("container")
     return build_container(loop_fmus, load_scenario("fig12"), out / "closed_loop.fmu",
@@ -435,7 +435,7 @@ def test_container_run_by_fmpy_simulate_equals_master(container, loop_fmus, scen
                                                       tmp_path):
     # after each step the container copies x to the controller, then the controller's u
     # (computed from the new x when read) to the plant: the Gauss-Seidel exchange
-    from tpsmc.closed_loop import closed_loop, closed_loop_layout
+    from tpsmc.cosim.closed_loop import closed_loop, closed_loop_layout
     sc = short("fig12")
     raw = _fmpy_simulate(container, tmp_path, "--output-interval", str(sc.step))
     tab = closed_loop_layout(raw, sc)
@@ -448,7 +448,7 @@ def test_container_run_by_fmpy_simulate_equals_master(container, loop_fmus, scen
 def test_container_start_values_and_coarse_output_interval(container, loop_fmus,
                                                            scenario_design, tmp_path):
     # --start-values reach the components; a 10 h output interval is 10 internal steps
-    from tpsmc.closed_loop import closed_loop, closed_loop_layout
+    from tpsmc.cosim.closed_loop import closed_loop, closed_loop_layout
     sc = short("fig12")
     raw = _fmpy_simulate(container, tmp_path, "--output-interval", str(10 * sc.step),
                          "--start-values", "controller.kbar", "1.5", "plant.d2", "0.0")

@@ -26,12 +26,12 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from fmu_cases import COLS, ERROR, NO_NATIVE, OUT, Instance, run_loop, status_of
-from tpsmc import fmi_md
-from tpsmc import fmu_variables as fv
-from tpsmc.build import binaries, toolchain
-from tpsmc.build import main as build_main
-from tpsmc.build import native as nb
-from tpsmc.cosim import ConfigurationError
+from tpsmc.export import model_description as fmi_md
+from tpsmc.runtime import variables as fv
+from tpsmc.export import binaries, toolchain
+from tpsmc.export import main as build_main
+from tpsmc.export import native as nb
+from tpsmc.cosim.master import ConfigurationError
 from tpsmc.scenario import PAPER_SCENARIOS, load_scenario
 
 pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
@@ -342,8 +342,8 @@ def test_ssp_and_container_refuse_fmi3_units_plainly(native3_fmus, scenario_desi
     """FMPy's SSP simulator is FMI 2.0 only; FMPy's container maps a container variable to a
     whole component variable, so the container's element-wise interface (plant.x[1],
     controller.K[1,2]) cannot be built over FMI 3.0 arrays (docs/cosimulation.md)."""
-    from tpsmc.container import build_container
-    from tpsmc.ssp import export_ssp
+    from tpsmc.cosim.container import build_container
+    from tpsmc.cosim.ssp import export_ssp
     res = native3_fmus("fig34")
     sc = load_scenario("fig34")
     with pytest.raises(ConfigurationError, match="container export does not support FMI 3.0"):
@@ -369,7 +369,7 @@ def test_the_master_runs_the_fmi3_closed_loop_as_the_fmi2_one(native3_fmus, nati
     bit, with array elements set as start values (controller.K[1,2], plant.x0[2]: FMI 3.0
     writes the whole array, the other elements at their start values), and again after
     fmi3Reset."""
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     sc = load_scenario(name).with_overrides({"stop_time": 2.0})
     extra = {"controller.K[1,2]": 0.9, "plant.x0[2]": 0.05}
     runs = {}
@@ -391,7 +391,7 @@ def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fm
                                                                       native_fmus):
     """Only x[1] and x[2] of the controller are connected; x[3] is a start value of the
     run (0.2).  FMI 3.0 writes x whole each step: x[3] must stay 0.2 as in FMI 2.0."""
-    from tpsmc.cosim import CoSimulation
+    from tpsmc.cosim.master import CoSimulation
     conns = [("plant.x[1]", "controller.x[1]"), ("plant.x[2]", "controller.x[2]"),
              ("controller.u", "plant.u")]
     out = {}
@@ -413,8 +413,8 @@ def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fm
 
 
 def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3_fmus, scenario_design):
-    from tpsmc.closed_loop import closed_loop
-    from tpsmc.cosim import FMUCallError
+    from tpsmc.cosim.closed_loop import closed_loop
+    from tpsmc.cosim.master import FMUCallError
     sc = load_scenario("fig34").with_overrides({"stop_time": 1.0, "plant.x0[3]": -30.0})
     with closed_loop(native3_fmus("fig34"), sc, design=scenario_design("fig34")) as cl:
         with pytest.raises(FMUCallError) as info:

@@ -30,11 +30,11 @@ from fmpy.validation import validate_fmu
 from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, FATAL, OK, X, Instance,
                        library, open_pair, run_interleaved, run_loop, status_of,
                        table)
-from tpsmc import build as tbuild
-from tpsmc.build.pythonfmu import NOTICE as PYTHONFMU_NOTICE
-from tpsmc.fmi_md import content_guid, read_fmu
-from tpsmc.fmu_runtime import ControllerUnit, surface_gain_range
-from tpsmc.fmu_variables import controller_variables, plant_variables
+from tpsmc import export as tbuild
+from tpsmc.export.pythonfmu import NOTICE as PYTHONFMU_NOTICE
+from tpsmc.export.model_description import content_guid, read_fmu
+from tpsmc.runtime.units import ControllerUnit, surface_gain_range
+from tpsmc.runtime.variables import controller_variables, plant_variables
 from tpsmc.scenario import load_scenario
 from tpsmc.simulate import simulate
 
@@ -202,7 +202,7 @@ def test_internal_reference_adds_to_the_xd_input(extracted_fmus, scenario_design
     conv = {"surface": 0, "ref_sin[1]": 1.0, "ref_cos[2]": 1.0, "ref_sin[3]": -1.0}
     c, p = open_pair(extracted_fmus, name, conv)
     got = run_loop(c, p, h, 0, round(T / h))
-    from tpsmc.reference import HarmonicReference
+    from tpsmc.runtime.reference import HarmonicReference
     xd = HarmonicReference(sin=(1, 0, -1), cos=(0, 1, 0))
     ctrl = sc.controller(scenario_design(name)).with_params(sc.smc.replace(surface="conventional"))
     ref = table(simulate(sc.plant, sc.plant_params, ctrl, stop_time=T, h=h, reference=xd))
@@ -305,12 +305,12 @@ def test_fmus_run_where_tpsmc_cannot_be_imported(built_fmus, scenario_run, tmp_p
 def test_fmus_import_their_own_bundled_runtime(built_fmus, extracted_fmus):
     """In a process where tpsmc is installed, the FMUs neither shadow it nor use it."""
     import tpsmc
-    import tpsmc.control
+    import tpsmc.runtime.control
 
     c, p = open_pair(extracted_fmus, "fig34")
     rt = sys.modules[built_fmus("fig34").runtime]
-    assert rt.control is not tpsmc.control
-    assert rt.control.AdaptiveSMC is not tpsmc.control.AdaptiveSMC
+    assert rt.control is not tpsmc.runtime.control
+    assert rt.control.AdaptiveSMC is not tpsmc.runtime.control.AdaptiveSMC
     here = Path(rt.__file__).resolve()
     assert here.name == "__init__.py" and here.parent.parent.name == "resources"
     assert Path(tpsmc.__file__).resolve().parent not in here.parents
@@ -612,7 +612,7 @@ def test_closed_loop_wiring_follows_the_tables(built_fmus):
     """The connections and records of the closed loop join variables the tables declare:
     plant state outputs to controller state inputs (same field, same index), the control
     output to the plant input, and every recorded name is an output."""
-    from tpsmc.fmu_variables import closed_loop_wiring
+    from tpsmc.runtime.variables import closed_loop_wiring
     res = built_fmus("fig12")
     tables = {"controller": {v.name: v for v in res.controller_table},
               "plant": {v.name: v for v in res.plant_table}}

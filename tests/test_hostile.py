@@ -5,7 +5,7 @@ exit status (2 for bad input), the message, and that nothing was written outside
 the output folder (a listing of the parent folder, with sizes and modification
 times, compared before and after).  The references are the FMI types' ranges
 (FMI 2.0: an Integer is a 32-bit ``int``), the limits the modules declare
-(:data:`tpsmc.simulate.MAX_STEPS`, :data:`tpsmc.tp.MAX_GRID_POINTS`) and the zip
+(:data:`tpsmc.simulate.MAX_STEPS`, :data:`tpsmc.design.tp.MAX_GRID_POINTS`) and the zip
 format.
 """
 
@@ -17,12 +17,12 @@ from pathlib import Path
 
 import pytest
 
-from tpsmc import archive
+from tpsmc.cosim import archive
 from tpsmc.cli import main
-from tpsmc.cosim import CoSimulation, ConfigurationError, SystemVariables
+from tpsmc.cosim.master import CoSimulation, ConfigurationError, SystemVariables
 from tpsmc.scenario import ScenarioError, load_scenario
 from tpsmc.simulate import MAX_STEPS, step_count
-from tpsmc.tp import MAX_GRID_POINTS
+from tpsmc.design.tp import MAX_GRID_POINTS
 
 INT32 = r"must be an integer in the 32-bit range of an FMI Integer \[-2147483648, 2147483647\]"
 
@@ -79,14 +79,14 @@ def fig34_toml(tmp_path, **replace) -> Path:
 ])
 def test_the_master_refuses_values_outside_their_fmi_type(fmu_dir, name, value, match):
     sc = load_scenario("fig34")
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     with pytest.raises(ConfigurationError, match="^" + match):
         closed_loop((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"), sc,
                     parameters={name: value})
 
 
 def test_the_largest_fmi_integer_is_accepted_and_reaches_the_fmu_unwrapped(fmu_dir):
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     sc = load_scenario("fig34").with_overrides({"stop_time": 0.002})
     with closed_loop((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"), sc,
                      parameters={"plant.w_seed": 2**31 - 1}) as cl:
@@ -98,7 +98,7 @@ def test_the_largest_fmi_integer_is_accepted_and_reaches_the_fmu_unwrapped(fmu_d
 
 def test_simulate_set_and_the_master_give_the_same_message(fmu_dir, tmp_path, capsys):
     """--set checks through the variable table, the master through coerce: one function."""
-    from tpsmc.fmu_variables import check_value
+    from tpsmc.runtime.variables import check_value
     code, err = run_cli(["simulate", "--scenario", "fig34", "--fmus", fmu_dir, "--out",
                          tmp_path / "o", "--set", "plant.w_seed=99999999999", "--stop-time",
                          "0.01"], capsys)
@@ -147,8 +147,8 @@ def test_an_fmu_only_value_is_checked_on_every_fmu_engine(fmu_dir, tmp_path, cap
 
 
 def test_ssp_and_container_check_their_values(fmu_dir, tmp_path):
-    from tpsmc.container import build_container
-    from tpsmc.ssp import export_closed_loop_ssp, read_parameters, simulate_closed_loop_ssp
+    from tpsmc.cosim.container import build_container
+    from tpsmc.cosim.ssp import export_closed_loop_ssp, read_parameters, simulate_closed_loop_ssp
     sc = load_scenario("fig34").with_overrides({"stop_time": 0.01})
     fmus = (fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu")
     path = export_closed_loop_ssp(fmus, sc, tmp_path / "a.ssp")
@@ -194,7 +194,7 @@ def test_a_huge_tp_grid_is_refused_before_sampling(tmp_path, capsys):
 
 
 def test_the_grid_limit_can_be_raised_and_lowered(tmp_path, capsys):
-    from tpsmc.tp import tp_transform
+    from tpsmc.design.tp import tp_transform
     from plant_models import get_plant
     plant = get_plant("paper27")
     with pytest.raises(ValueError, match=r"grid \[101\] has 101 points, more than the limit "
@@ -268,7 +268,7 @@ def test_step_count_is_computed_without_overflow():
 
 
 def test_the_master_and_the_library_bound_their_steps(fmu_dir, scenario_design):
-    from tpsmc.closed_loop import closed_loop
+    from tpsmc.cosim.closed_loop import closed_loop
     from tpsmc.simulate import simulate
     sc = load_scenario("fig34")
     with closed_loop((fmu_dir / "TPSMC_Controller.fmu", fmu_dir / "TPSMC_Plant.fmu"), sc,

@@ -33,8 +33,8 @@ from fmpy.fmi2 import FMU2Slave
 
 import hosts
 from fmu_cases import COLS, DISCARD, ERROR, FATAL, NO_NATIVE, OK, Instance, status_of, table
-from tpsmc.build import native as nb
-from tpsmc.integrate import n_substeps, step_plant
+from tpsmc.export import native as nb
+from tpsmc.runtime.integrate import n_substeps, step_plant
 from tpsmc.scenario import load_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "fmus"))
@@ -89,7 +89,7 @@ def read_csv(path):
 
 @pytest.fixture(scope="module")
 def container_fmu(built_fmus, scenario_design, tmp_path_factory):
-    from tpsmc.container import build_container
+    from tpsmc.cosim.container import build_container
     out = tmp_path_factory.mktemp("hosts_container") / "closed_loop.fmu"
     return build_container(built_fmus("fig34"), load_scenario("fig34"), out,
                            design=scenario_design("fig34"))
@@ -148,7 +148,7 @@ def test_container_is_co_simulation_only_and_holds_only_what_it_needs(fmu_build2
                                                                       scenario_design,
                                                                       tmp_path):
     from fmpy.validation import validate_fmu
-    from tpsmc.container import build_container
+    from tpsmc.cosim.container import build_container
     res = fmu_build2.fmus("fig34")
     fmu = build_container(res, load_scenario("fig34"), tmp_path / "closed_loop.fmu",
                           design=scenario_design("fig34"))

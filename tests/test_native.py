@@ -2,9 +2,9 @@
 
 References: the pure-Python closed loop :func:`tpsmc.simulate.simulate` and the
 PythonFMU units in the same master (the native FMUs must reproduce
-both to round-off), the library objects (:class:`tpsmc.control.AdaptiveSMC`,
-:class:`tpsmc.tp.TPModel`) for single outputs, the variable tables of
-:mod:`tpsmc.fmu_variables`, the FMI 2.0 rules checked by ``fmpy validate``,
+both to round-off), the library objects (:class:`tpsmc.runtime.control.AdaptiveSMC`,
+:class:`tpsmc.design.tp.TPModel`) for single outputs, the variable tables of
+:mod:`tpsmc.runtime.variables`, the FMI 2.0 rules checked by ``fmpy validate``,
 and a C test host of our own (``tests/native_host/host.c``) that runs the FMUs
 in a process without Python.
 
@@ -31,11 +31,11 @@ from fmpy.validation import validate_fmu
 
 from fmu_cases import (COLS, ERROR, NO_NATIVE, OUT, X, Instance, library, open_pair,
                        run_interleaved, run_loop, status_of, table)
-from tpsmc import fmu_variables as fv
-from tpsmc.build import native as nb
-from tpsmc.build.common import controller_config, plant_config
-from tpsmc.closed_loop import closed_loop
-from tpsmc.fmi_md import read_fmu, write_fmu
+from tpsmc.runtime import variables as fv
+from tpsmc.export import native as nb
+from tpsmc.export.common import controller_config, plant_config
+from tpsmc.cosim.closed_loop import closed_loop
+from tpsmc.export.model_description import read_fmu, write_fmu
 from tpsmc.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
@@ -59,7 +59,7 @@ def open_native_pair(native_extracted, name, cstart=None, pstart=None, tag=""):
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_closed_loop_native_matches_pythonfmu_and_library(native_fmus, built_fmus, scenario_run,
                                                           name):
-    """Both builds in the same master (tpsmc.cosim, Gauss-Seidel) at the scenario's step."""
+    """Both builds in the same master (tpsmc.cosim.master, Gauss-Seidel) at the scenario's step."""
     T = 1.0
     sc = load_scenario(name)
     with closed_loop(native_fmus(name), sc) as cs:
@@ -254,7 +254,7 @@ def test_build_errors_name_the_problem(scenario_design, tmp_path):
 
 
 def test_build_fmus_is_native_when_available(scenario_design, tmp_path):
-    from tpsmc.build import build_fmus
+    from tpsmc.export import build_fmus
     design = scenario_design("fig34")
     res = build_fmus("fig34", tmp_path / "auto", design=design)
     assert res.kind == res.runtime == "native"
@@ -317,7 +317,7 @@ def test_wrong_guid_is_refused_with_a_message(native_extracted):
 def test_native_fmus_drop_into_the_ssp_export(native_fmus, built_fmus, scenario_design,
                                                tmp_path):
     """The same SSP export and FMPy's SSP simulator, with either build inside."""
-    from tpsmc.ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
+    from tpsmc.cosim.ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
 
     name, T = "fig12", 0.5
     sc = load_scenario(name)
@@ -372,8 +372,8 @@ method = "list"
 @pytest.mark.parametrize("name", ["fig12", "fig56"])
 def test_container_fmu_of_native_components_runs_under_fmpy_simulate(native_fmus, scenario_run,
                                                                      tmp_path, name):
-    """tpsmc.container around the native FMUs; the fmpy command line runs it."""
-    from tpsmc.container import build_container
+    """tpsmc.cosim.container around the native FMUs; the fmpy command line runs it."""
+    from tpsmc.cosim.container import build_container
     from tpsmc.simulate import read_csv
 
     sc = load_scenario(name)

@@ -1,5 +1,5 @@
-"""The study metrics computed online: tpsmc.metrics.MetricAccumulator and the controller
-FMUs' metric outputs (PythonFMU and native), against tpsmc.metrics.run_metrics on the
+"""The study metrics computed online: tpsmc.runtime.metrics.MetricAccumulator and the controller
+FMUs' metric outputs (PythonFMU and native), against tpsmc.runtime.metrics.run_metrics on the
 recorded trajectory (the independent reference: the offline functions on the table)."""
 
 import json
@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from tpsmc import metrics as M
-from tpsmc.closed_loop import closed_loop_layout, closed_loop_start_values
-from tpsmc.cosim import CoSimulation
-from tpsmc.fmu_variables import METRIC_OUTPUTS, closed_loop_wiring
-from tpsmc.build.native import native_available
+from tpsmc.runtime import metrics as M
+from tpsmc.cosim.closed_loop import closed_loop_layout, closed_loop_start_values
+from tpsmc.cosim.master import CoSimulation
+from tpsmc.runtime.variables import METRIC_OUTPUTS, closed_loop_wiring
+from tpsmc.export.native import native_available
 from tpsmc.scenario import load_scenario
 
 import fmu_cases

@@ -1,4 +1,4 @@
-"""Tests of tpsmc.pdc: PDC design by the decay-rate and input-constraint LMIs.
+"""Tests of tpsmc.design.pdc: PDC design by the decay-rate and input-constraint LMIs.
 
 Reference case: the TP vertices (28) of the paper's plant (SPEC section 1),
 A_i = [[0, 1, 0], [0, 0, 1], [a, -1.5, -1]] with a = +3 (vertex 0, weight
@@ -17,10 +17,10 @@ import pytest
 
 pytest.importorskip("cvxpy")
 
-import tpsmc.pdc as pdc  # noqa: E402
-from tpsmc.errors import DimensionError, DomainError, InfeasibleDesignError  # noqa: E402
-from tpsmc.pdc import (PDCDesign, best_hull, design_pdc, max_decay_rate,  # noqa: E402
-                       overlapping_pairs, verify_pdc)
+import tpsmc.design.pdc as pdc
+from tpsmc.runtime.errors import DimensionError, DomainError, InfeasibleDesignError  # noqa: E402
+from tpsmc.design.pdc import (PDCDesign, best_hull, design_pdc, max_decay_rate,
+                              overlapping_pairs, verify_pdc)
 
 B0 = np.array([[0.0], [0.0], [3.0]])
 
@@ -483,9 +483,9 @@ def test_tp_model_overlap_prunes_pairs():
 
 def test_tp_transform_model():
     """With the real TP transformation of the paper's LPV model, if available."""
-    tp = pytest.importorskip("tpsmc.tp")
+    tp = pytest.importorskip("tpsmc.design.tp")
     if not hasattr(tp, "tp_transform"):
-        pytest.skip("tpsmc.tp has no tp_transform yet")
+        pytest.skip("tpsmc.design.tp has no tp_transform yet")
 
     def lpv(p):
         return np.array([[0, 1, 0, 0], [0, 0, 1, 0], [-p[0], -1.5, -1, 3]], dtype=float)

@@ -9,8 +9,8 @@ import pytest
 import plant_models
 from plant_models.disturbance import Disturbance, eta, splitmix64, uniform01
 from reference_plants import PAPER27_DEFAULTS, paper27_lpv, paper27_rhs
-from tpsmc.errors import PlantDivergedError
-from tpsmc.integrate import n_substeps, rk4_step, step_plant
+from tpsmc.runtime.errors import PlantDivergedError
+from tpsmc.runtime.integrate import n_substeps, rk4_step, step_plant
 
 PLANT = plant_models.get_plant("paper27")
 Paper27Params = PLANT.params_type
@@ -171,7 +171,7 @@ def test_paper_figures_through_the_plant_file_equal_the_hand_written_plant(name,
     the hand-written (27) it replaced, to 1e-12 (observed: the same bits)."""
     import dataclasses
 
-    from tpsmc.metrics import figure_metrics
+    from tpsmc.runtime.metrics import figure_metrics
     from tpsmc.scenario import load_scenario
     from tpsmc.simulate import simulate
     sc = load_scenario(name)

@@ -10,9 +10,9 @@ import pytest
 from fmpy.validation import validate_fmu
 
 from fmu_cases import NO_NATIVE
-from tpsmc.build import build_fmus
-from tpsmc.build.native import NativeBuildError, native_available
-from tpsmc.closed_loop import closed_loop
+from tpsmc.export import build_fmus
+from tpsmc.export.native import NativeBuildError, native_available
+from tpsmc.cosim.closed_loop import closed_loop
 from tpsmc.scenario import load_scenario
 
 PLANTS = Path(__file__).parent / "plants"
@@ -75,7 +75,7 @@ def test_every_fmu_of_a_plant_file_validates(runs, name):
 @pytest.mark.skipif(not native_available(), reason=NO_NATIVE)
 def test_the_native_plant_is_compiled_from_the_plant_file(runs):
     from fmpy import read_model_description
-    from tpsmc.fmi_md import read_fmu
+    from tpsmc.export.model_description import read_fmu
     build = runs("tora")["builds"]["native"]
     src = read_fmu(build.plant_fmu)["sources/model_data.c"].decode()
     assert "void plant_rhs(double t, const double *x, double u, double w, const double *prm" in src
@@ -104,7 +104,7 @@ def test_a_study_varies_a_plant_file_parameter(tmp_path):
     sc = load_scenario("duffing")
     for r in rows:
         lib = sc.with_overrides({"plant.k3": r["plant.k3"], "stop_time": 0.5}).simulate()
-        from tpsmc.metrics import run_metrics
+        from tpsmc.runtime.metrics import run_metrics
         want = run_metrics(lib.table)
         assert r["ise_x"] == pytest.approx(want["ise_x"], rel=1e-9)
 

@@ -159,7 +159,7 @@ def test_python_printer_computes_the_expression_tree():
 def test_generated_c_equals_generated_python_bit_for_bit(tmp_path):
     """The C and the Python printers give the same bits for every function of a plant file
     (compiled here with the native FMUs' flags)."""
-    from tpsmc.build.native import CFLAGS, compiler
+    from tpsmc.export.native import CFLAGS, compiler
     cc = compiler()
     if cc is None:
         pytest.skip("no C compiler")

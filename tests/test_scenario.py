@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from tpsmc.control import Adaptation, Surface
-from tpsmc.metrics import figure_metrics
+from tpsmc.runtime.control import Adaptation, Surface
+from tpsmc.runtime.metrics import figure_metrics
 from tpsmc.report import report_markdown, update_report
 from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario, main,
                             scenario_names, scenario_path)
@@ -96,8 +96,8 @@ def test_design_figure_of_the_papers_settings(scenario_design):
     """fig12 (alpha = 0.1, gamma = 0.5, phi = 0.1): the design is feasible well above
     the paper's rate, and the input constraint is what limits it; design_pdc refuses
     the upper end of the bracket."""
-    from tpsmc.errors import InfeasibleDesignError
-    from tpsmc.pdc import design_pdc
+    from tpsmc.runtime.errors import InfeasibleDesignError
+    from tpsmc.design.pdc import design_pdc
 
     sc = load_scenario("fig12")
     d = scenario_design("fig12")
@@ -158,7 +158,7 @@ def test_design_is_deterministic_and_cached(scenario_design):
                                rtol=0, atol=1e-12)
     # ... so the same gains, up to the solver's precision: with the damping sector Clarabel
     # stops at a relative gap of about 1e-7 ("optimal_inaccurate"), which leaves the gains
-    # reproducible to about 1e-5 under round-off changes of the vertices (tpsmc.pdc notes)
+    # reproducible to about 1e-5 under round-off changes of the vertices (tpsmc.design.pdc notes)
     np.testing.assert_allclose(d51.pdc.K, da.pdc.K, atol=1e-4)
     assert a.with_overrides({"pdc.alpha": 0.5}).design().pdc.alpha == 0.5
 

@@ -175,7 +175,7 @@ def test_bad_simulation_arguments(scenario_design):
 
 
 def test_controller_and_plant_sizes_must_match():
-    from tpsmc.control import AdaptiveSMC, SMCParams
+    from tpsmc.runtime.control import AdaptiveSMC, SMCParams
     sc = load_scenario("fig34")
     ctrl2 = AdaptiveSMC(np.zeros((1, 2, 2)), np.ones((1, 2, 1)), np.zeros((1, 1, 2)),
                         lambda p: np.ones(1), lambda x: (float(x[0]),),

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from study_process import kill_study_after_rows, read_jsonl
-from tpsmc import metrics as M
+from tpsmc.runtime import metrics as M
 from tpsmc.scenario import load_scenario
 from tpsmc.sweep import Study, StudyError, run_study
 from tpsmc.sweep import samplers as S
@@ -352,7 +352,7 @@ def local_client():
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     """The controller and plant FMUs of scenario fig56 (built once for this module)."""
-    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
+    from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus
 
     built = build_fmus("fig56", tmp_path_factory.mktemp("fmus"))
     return built.controller_fmu, built.plant_fmu

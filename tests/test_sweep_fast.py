@@ -2,9 +2,9 @@
 the compiled driver against the master, records, kill and resume, limits, the folder
 lock, output names, the cache folders, typed failure causes.
 
-The references: the master path (tpsmc.cosim over the same FMUs, metrics from the
-recorded table by tpsmc.metrics) for the rows of the compiled driver; the master's own
-value check (tpsmc.cosim.SystemVariables) for the messages of refused values.
+The references: the master path (tpsmc.cosim.master over the same FMUs, metrics from the
+recorded table by tpsmc.runtime.metrics) for the rows of the compiled driver; the master's own
+value check (tpsmc.cosim.master.SystemVariables) for the messages of refused values.
 """
 
 import csv
@@ -23,8 +23,8 @@ import pytest
 
 import fmu_cases
 from study_process import kill_study_after_rows, read_jsonl
-from tpsmc.build.native import native_available
-from tpsmc.metrics import METRICS
+from tpsmc.export.native import native_available
+from tpsmc.runtime.metrics import METRICS
 from tpsmc.simulate import MAX_STEPS
 from tpsmc.sweep import Study, StudyError, run_study
 from tpsmc.sweep.results import row_columns
@@ -252,7 +252,7 @@ def test_values_are_checked_against_their_fmi_type_where_they_enter(tmp_path, na
     (SystemVariables.resolve_values) before any run, with its message."""
     from fmpy import read_model_description
 
-    from tpsmc.cosim import ConfigurationError, SystemVariables
+    from tpsmc.cosim.master import ConfigurationError, SystemVariables
 
     fmus = native_fmus("fig56")
     system = SystemVariables({

@@ -1,4 +1,4 @@
-"""TP model transformation (tpsmc.tp) against reference LPV models with known results.
+"""TP model transformation (tpsmc.design.tp) against reference LPV models with known results.
 
 The catalogue:
 
@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import tpsmc.lp as lp
-import tpsmc.tp as tp
-from tpsmc.errors import DimensionError, DomainError, ModelError, TPSMCError
-from tpsmc.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform, make_grid,
-                      sample_lpv, tp_error, tp_transform)
+import tpsmc.design.lp as lp
+import tpsmc.design.tp as tp
+from tpsmc.runtime.errors import DimensionError, DomainError, ModelError
+from tpsmc.design.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform,
+                             make_grid, sample_lpv, tp_error, tp_transform)
 
 from reference_plants import paper27_lpv
 
@@ -187,7 +187,7 @@ def test_paper27_two_vertices_and_affine_weights(hull):
                                    rtol=0, atol=1e-12)
     assert_sn_nn(m.U[0])
     np.testing.assert_array_equal(m.vertex_weights(0.5), m.vertex_weights(np.array([0.5])))
-    err_max, err_mean = m.error(n_points=200)
+    err_max, err_mean = tp_error(m.lpv, m, n_points=200)
     assert err_max <= 1e-10 and err_mean <= err_max
 
 
@@ -195,7 +195,7 @@ def test_paper27_snnn_is_a_valid_exact_representation():
     m = model_of("paper27", "snnn")
     assert m.n_vertices == 2
     assert_sn_nn(m.U[0])
-    assert m.error(n_points=200)[0] <= 1e-10
+    assert tp_error(m.lpv, m, n_points=200)[0] <= 1e-10
 
 
 def test_vertex_order_on_an_asymmetric_domain():
@@ -256,7 +256,7 @@ def test_tora_between_grid_error_is_the_interpolation_error():
     m45 = tp_transform(tora_lpv, TORA_DOMAIN, 45)
     e45 = tp_error(tora_lpv, m45, 400, include_grid=False)[0]
     assert 2.5 < e23 / e45 < 6.0       # step halves: error / ~4
-    emax, emean = m23.error(n_points=400)
+    emax, emean = tp_error(m23.lpv, m23, n_points=400)
     assert emax >= e23 * (1 - 1e-12) and 0 < emean <= emax
 
 
@@ -276,7 +276,7 @@ def test_keep_below_rank_error_bounded_by_discarded_singular_values():
     # the reported error is nonzero and consistent with that bound
     grid_max, _ = tp_error(c["lpv"], m, points=grid_rows(m), include_grid=False)
     assert 1e-6 * discarded < grid_max <= discarded
-    assert m.error(n_points=100)[0] >= grid_max * (1 - 1e-12)
+    assert tp_error(m.lpv, m, n_points=100)[0] >= grid_max * (1 - 1e-12)
 
 
 # ---------------------------------------------------------------------------
@@ -294,9 +294,9 @@ _RATES = {}
 
 
 def decay_rate(key, model_or_vertices, tol=1e-3, **kw):
-    """Cached :func:`tpsmc.pdc.max_decay_rate` (deterministic; Clarabel, as the
+    """Cached :func:`tpsmc.design.pdc.max_decay_rate` (deterministic; Clarabel, as the
     reference figures were measured)."""
-    pdc = pytest.importorskip("tpsmc.pdc")
+    pdc = pytest.importorskip("tpsmc.design.pdc")
     if key not in _RATES:
         _RATES[key] = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
     return _RATES[key]
@@ -337,7 +337,7 @@ def test_cno_decay_rate_at_least_tptools_best_hull():
 
 
 def pdc_pairs(U):
-    from tpsmc.pdc import overlapping_pairs
+    from tpsmc.design.pdc import overlapping_pairs
     return overlapping_pairs(U)
 
 
@@ -464,7 +464,7 @@ def test_cno_on_a_dense_grid():
 
 @pytest.mark.parametrize("name", ["tora", "wing"])
 def test_hull_lps_match_the_full_lp(name):
-    """tpsmc.lp's LPs (one persistent HiGHS model, NN rows generated lazily, peak rows
+    """tpsmc.design.lp's LPs (one persistent HiGHS model, NN rows generated lazily, peak rows
     and bounds changed between solves) reach the optimum of the same LP stated in full
     and solved from scratch by scipy.optimize.linprog, for every objective and for
     targets in the order a search visits them."""
@@ -666,15 +666,13 @@ def test_to_dict_round_trip_is_exact(name):
     for p in P:
         np.testing.assert_array_equal(m.vertex_weights(p), r.vertex_weights(p))
     assert r.lpv is None
-    with pytest.raises(TPSMCError, match=r"no lpv .*tp_error\(lpv, model\)"):
-        r.error()
-    assert tp_error(CASES[name]["lpv"], r, 50) == m.error(50)
+    assert tp_error(CASES[name]["lpv"], r, 50) == tp_error(m.lpv, m, 50)
 
 
 def test_runtime_module_runs_with_numpy_alone():
-    """tpsmc.tp_model (bundled in the controller FMU instead of tpsmc.tp) needs no scipy
-    and does not import the transformation: a model read from its dict gives the same
-    weights in a process where scipy cannot be imported."""
+    """tpsmc.runtime.tp_model (bundled in the controller FMU, unlike tpsmc.design.tp) needs
+    no scipy and does not import the transformation: a model read from its dict gives the
+    same weights in a process where scipy cannot be imported."""
     import subprocess
     import sys
 
@@ -683,16 +681,14 @@ def test_runtime_module_runs_with_numpy_alone():
     code = (
         "import sys, json\n"
         "sys.modules['scipy'] = None\n"            # any scipy import fails
-        "from tpsmc.tp_model import TPModel\n"
+        "from tpsmc.runtime.tp_model import TPModel\n"
         "m = TPModel.from_dict(json.loads(sys.stdin.read()))\n"
         f"print(json.dumps(m.vertex_weights({p!r}).tolist()))\n"
-        "assert 'tpsmc.tp' not in sys.modules and 'tpsmc.lp' not in sys.modules\n")
+        "assert 'tpsmc.design.tp' not in sys.modules and 'tpsmc.design.lp' not in sys.modules\n")
     out = subprocess.run([sys.executable, "-c", code], input=json.dumps(m.to_dict()),
                          capture_output=True, text=True, check=True).stdout
     assert json.loads(out) == m.vertex_weights(p).tolist()
-    from tpsmc.build.pythonfmu import RUNTIME_MODULES
-    assert "tp_model" in RUNTIME_MODULES and "tp" not in RUNTIME_MODULES
-    assert TPModel is __import__("tpsmc.tp_model", fromlist=["TPModel"]).TPModel
+    assert TPModel is __import__("tpsmc.runtime.tp_model", fromlist=["TPModel"]).TPModel
 
 
 def test_from_dict_rejects_bad_input():

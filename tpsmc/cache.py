@@ -26,7 +26,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from .errors import TPSMCError
+from .runtime.errors import TPSMCError
 
 __all__ = ["CacheError", "ENV", "cache_root", "cache_dir", "sha256", "write_atomic",
            "read_verified", "private_tempdir"]

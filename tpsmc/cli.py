@@ -19,13 +19,13 @@ allocated).  ``figures`` runs the paper's scenarios (fig12, fig34, fig56) unless
 
 ``simulate`` and ``figures`` build the controller and plant FMUs of each
 scenario (``<out>/fmus/<scenario>/``, or use ``--fmus DIR``), co-simulate them
-(default engine ``master``: :func:`tpsmc.closed_loop.closed_loop`, Gauss-Seidel)
+(default engine ``master``: :func:`tpsmc.cosim.closed_loop.closed_loop`, Gauss-Seidel)
 and write, per scenario, ``<out>/<scenario>.csv`` (FMI cross-check format:
 quoted header, one row per communication point, the columns of
 :func:`tpsmc.simulate.simulate`) and ``<out>/<scenario>.png`` (the paper's
 figure layout), then print a summary table (``<out>/summary.csv``).
 
-Engines: ``master`` (tpsmc.cosim, Gauss-Seidel), ``ssp`` (the SSP archive
+Engines: ``master`` (tpsmc.cosim.master, Gauss-Seidel), ``ssp`` (the SSP archive
 ``<out>/<scenario>.ssp`` run by FMPy's SSP simulator: Jacobi, every connector
 starting at 0, no row at t = 0), ``container`` (``<out>/<scenario>_closed_loop.fmu``
 run by ``fmpy.simulate_fmu``), ``library`` (:func:`tpsmc.simulate.simulate`,
@@ -56,7 +56,7 @@ import sys
 import time
 from pathlib import Path
 
-from .engines import ENGINES, RunFailed, engine
+from .cosim.engines import ENGINES, RunFailed, engine
 
 __all__ = ["main", "build_parser", "parse_assignment", "summary_row"]
 
@@ -108,7 +108,7 @@ def _split_sets(scenario, assignments):
 
 def _fmu_only_names(scenario) -> set[str]:
     """FMU start-value names of the closed loop that are no scenario override name."""
-    from .closed_loop import closed_loop_start_values
+    from .cosim.closed_loop import closed_loop_start_values
     n = scenario.plant.n_states
     names = {f"controller.ref_{k}[{j}]" for k in ("offset", "sin", "cos") for j in range(1, n + 1)}
     names.add("controller.ref_omega")
@@ -153,7 +153,7 @@ def _add_run_options(p, *, single: bool):
                    help="use the controller and plant FMUs in DIR (from `tpsmc build`) instead of "
                         "building them into <out>/fmus/<scenario>")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG figures")
-    from .build import add_fmu_kind_options
+    from .export import add_fmu_kind_options
     from .scenario import add_limit_options
     add_fmu_kind_options(p)
     add_limit_options(p)
@@ -169,9 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=f"Run `{_PROG} COMMAND --help` for the options of a command.")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    sub.add_parser("build", help="design step + controller and plant FMUs (tpsmc.build)",
+    sub.add_parser("build", help="design step + controller and plant FMUs (tpsmc.export)",
                    add_help=False,
-                   description="Delegates to tpsmc.build; see `tpsmc build --help`.")
+                   description="Delegates to tpsmc.export; see `tpsmc build --help`.")
     p = sub.add_parser("simulate", help="co-simulate one scenario, write CSV + PNG",
                        description="Co-simulate one scenario through the FMUs (or another engine) "
                                    "and write <out>/<scenario>.csv and .png.")
@@ -212,7 +212,7 @@ def _scenario(name_or_path, overrides, args):
 
 
 def _fmus_for(scenario, args, out: Path, log):
-    from .build import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    from .export import CONTROLLER_FILE, PLANT_FILE, build_fmus
     fmus_dir = getattr(args, "fmus", None)
     if fmus_dir:
         d = Path(fmus_dir)
@@ -249,9 +249,9 @@ def run_scenario(scenario, engine_name: str, out: Path, *, fmu_values=None, args
 
 
 def summary_row(name: str, engine_name: str, res) -> dict:
-    """The summary numbers of one run (:func:`tpsmc.metrics.figure_metrics`; ``nan`` where a
+    """The summary numbers of one run (:func:`tpsmc.runtime.metrics.figure_metrics`; ``nan`` where a
     quantity is not available, e.g. ``sigma(0)`` without a row at t0)."""
-    from .metrics import figure_metrics
+    from .runtime.metrics import figure_metrics
     m = figure_metrics(res.table, t0=res.meta.get("t0", 0.0))
     return {"scenario": name, "engine": engine_name,
             **{k: m[k] for k in ("rows", "t_end", "sigma0", "max_abs_sigma", "u_min", "u_max",
@@ -396,7 +396,7 @@ def cmd_figures(args, log=print, err=None) -> int:
 
 def _info_scenario(target, *, design: bool, log=print) -> int:
     import numpy as np
-    from .closed_loop import closed_loop_start_values
+    from .cosim.closed_loop import closed_loop_start_values
     from .scenario import load_scenario
     sc = load_scenario(target)
     log(f"scenario {sc.name}: {sc.title}")
@@ -428,7 +428,7 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
 
 
 def _info_fmu(path: Path, log=print) -> int:
-    from .archive import read_model_description
+    from .cosim.archive import read_model_description
     md = read_model_description(path)
     log(f"FMU {path}: {md.modelName} (FMI {md.fmiVersion}"
         + (", co-simulation" if md.coSimulation else "")
@@ -462,8 +462,8 @@ def _info_fmu(path: Path, log=print) -> int:
 def _info_ssp(path: Path, log=print) -> int:
     from fmpy.ssp.ssd import find_components, get_connections
 
-    from .archive import read_ssd
-    from .ssp import read_parameters
+    from .cosim.archive import read_ssd
+    from .cosim.ssp import read_parameters
     ssd = read_ssd(path)
     log(f"SSP {path}: system {ssd.system.name!r} (SSD {ssd.version})")
     for c in find_components(ssd.system):
@@ -612,14 +612,14 @@ def main(argv=None) -> int:
 def _main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "build":
-        from .build import main as build_main
+        from .export import main as build_main
         return build_main(argv[1:], prog=f"{_PROG} build")
     if argv and argv[0] == "sweep":
         from .sweep import main as sweep_main
         return sweep_main(argv[1:], prog=f"{_PROG} sweep")
     ap = build_parser()
     args = ap.parse_args(argv)
-    from .errors import TPSMCError
+    from .runtime.errors import TPSMCError
     try:
         if args.command == "simulate":
             return cmd_simulate(args)

@@ -2,7 +2,7 @@
 
 ``python -m tpsmc.report`` runs every bundled scenario and prints the tables of
 ``docs/reproduction.md``; ``--update PATH`` rewrites the measured block of that
-file in place.  The figures are :func:`tpsmc.metrics.figure_metrics`.
+file in place.  The figures are :func:`tpsmc.runtime.metrics.figure_metrics`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics import figure_metrics
+from .runtime.metrics import figure_metrics
 from .scenario import PAPER_SCENARIOS, ScenarioError, load_scenario
 
 __all__ = ["PAPER_RANGES", "report_markdown", "update_report", "main"]

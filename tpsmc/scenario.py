@@ -26,9 +26,9 @@ File layout (every section but ``[reference]`` required)::
 
     [plant]        # fields of the plant's params_type (e.g. Paper27Params)
     [controller]   # fields of SMCParams
-    [tp]           # grid, hull, sv_tol, keep  (tpsmc.tp.tp_transform; hull = "best":
+    [tp]           # grid, hull, sv_tol, keep  (tpsmc.design.tp.tp_transform; hull = "best":
                    #   chosen by the decay rate it allows, see Scenario.design)
-    [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.pdc.design_pdc)
+    [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.design.pdc.design_pdc)
     [reference]    # optional: type = "harmonic", sin, cos, omega, offset
 
 Omitted plant/controller fields take their dataclass defaults; unknown keys
@@ -62,11 +62,11 @@ import numpy as np
 from plant_models import PlantError, bundled_plants, get_plant
 from plant_models.base import PlantModel
 
-from .control import AdaptiveSMC, SMCParams
-from .errors import TPSMCError
-from .reference import HarmonicReference
+from .runtime.control import AdaptiveSMC, SMCParams
+from .runtime.errors import TPSMCError
+from .runtime.reference import HarmonicReference
+from .runtime.tp_model import HULLS
 from .simulate import MAX_STEPS, SimulationResult, simulate, step_count
-from .tp_model import HULLS
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
@@ -74,10 +74,10 @@ __all__ = [
     "add_limit_options", "settings_of",
 ]
 
-#: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.tp.tp_transform`, or
+#: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
 #: ``"best"``: the candidate (hull type and, within ``keep``, number of weighting
 #: functions) with the largest feasible decay rate under the scenario's ``[pdc]``
-#: constraints (:func:`tpsmc.pdc.best_hull`), chosen in :meth:`Scenario.design`.
+#: constraints (:func:`tpsmc.design.pdc.best_hull`), chosen in :meth:`Scenario.design`.
 TP_HULLS = HULLS + ("best",)
 
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step", "max_steps")
@@ -276,8 +276,8 @@ def _positive(where: str, v, *, allow_zero=False) -> float:
 
 
 def _check_tp(where: str, tp: dict, n_params: int) -> dict:
-    from .errors import DomainError
-    from .tp import MAX_GRID_POINTS, check_grid_points
+    from .runtime.errors import DomainError
+    from .design.tp import MAX_GRID_POINTS, check_grid_points
     _check_keys(where, tp, _TP_KEYS, required=("grid",))
     grid = tp["grid"]
     grid = [grid] * n_params if _is_int(grid) else grid
@@ -429,11 +429,11 @@ class Design:
 
     Attributes
     ----------
-    model : tpsmc.tp.TPModel
-    pdc : tpsmc.pdc.PDCDesign
+    model : tpsmc.design.tp.TPModel
+    pdc : tpsmc.design.pdc.PDCDesign
     selection : dict or None
         With ``[tp] hull = "best"``: how the hull was chosen
-        (:meth:`tpsmc.pdc.HullSelection.to_dict`: the rule, the chosen hull and
+        (:meth:`tpsmc.design.pdc.HullSelection.to_dict`: the rule, the chosen hull and
         ``keep``, its decay-rate figure and every candidate's); None otherwise.
     """
 
@@ -452,8 +452,8 @@ class Design:
     @classmethod
     def from_dict(cls, d: dict) -> "Design":
         """Inverse of :meth:`to_dict`."""
-        from .pdc import PDCDesign
-        from .tp_model import TPModel
+        from .design.pdc import PDCDesign
+        from .runtime.tp_model import TPModel
         return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]),
                    d.get("selection"))
 
@@ -485,7 +485,7 @@ def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
     if key in _GAIN_CHECKS:
         msg = _GAIN_CHECKS[key]
     else:
-        from .tp import make_grid
+        from .design.tp import make_grid
         axes = make_grid(plant.lpv_domain, tuple(grid))
         P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
         S = np.asarray(plant.lpv(P), dtype=float).reshape(len(P), plant.n_states, -1)
@@ -521,12 +521,12 @@ class Scenario:
     smc : SMCParams
     tp : dict
         ``grid`` (list of int, one per scheduling parameter), ``hull`` and
-        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.tp.tp_transform``
+        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.design.tp.tp_transform``
         (``hull`` one of :data:`TP_HULLS`; with ``"best"``, ``keep`` bounds the
-        numbers of weighting functions tried, :func:`tpsmc.pdc.best_hull`).
+        numbers of weighting functions tried, :func:`tpsmc.design.pdc.best_hull`).
     pdc : dict
         ``alpha`` and optional ``gamma``, ``phi``, ``solver``: arguments of
-        ``tpsmc.pdc.design_pdc``.
+        ``tpsmc.design.pdc.design_pdc``.
     reference : HarmonicReference or None
         ``xd(t)``; None means regulation to 0.
     stop_time, step : float
@@ -733,20 +733,20 @@ class Scenario:
         With ``[tp] hull = "best"`` the hull is chosen first: every hull type (and
         every count of weighting functions ``keep`` allows) is judged by its
         largest feasible decay rate under ``[pdc]``'s gamma, phi, damping and
-        solver (:func:`tpsmc.pdc.best_hull`); the winner is designed at ``[pdc]
+        solver (:func:`tpsmc.design.pdc.best_hull`); the winner is designed at ``[pdc]
         alpha``, and :attr:`Design.selection` records the choice and every
         candidate's figure.
 
         Raises
         ------
-        tpsmc.errors.InfeasibleDesignError
+        tpsmc.runtime.errors.InfeasibleDesignError
             The PDC LMIs have no verified solution for ``[pdc]``.
         """
         key = self.design_key()
         if self._design is not None and self._design_key == key:
             return self._design
-        from .pdc import best_hull, design_pdc  # cvxpy: imported on use
-        from .tp import MAX_GRID_POINTS, tp_transform
+        from .design.pdc import best_hull, design_pdc  # cvxpy: imported on use
+        from .design.tp import MAX_GRID_POINTS, tp_transform
         tp_kw = {k: v for k, v in self.tp.items() if k not in ("grid", "max_grid_points")}
         tp_kw["max_grid_points"] = self.tp.get("max_grid_points", MAX_GRID_POINTS)
         if "keep" in tp_kw:
@@ -776,13 +776,13 @@ class Scenario:
             Default: :meth:`design`.  A design whose hull was chosen (``[tp] hull =
             "best"``) carries its figure; it is returned without a new bisection.
         tol : float
-            Bisection tolerance of :func:`tpsmc.pdc.max_decay_rate`.
+            Bisection tolerance of :func:`tpsmc.design.pdc.max_decay_rate`.
 
         Returns
         -------
-        tpsmc.pdc.DecayRateResult
+        tpsmc.design.pdc.DecayRateResult
         """
-        from .pdc import DecayRateResult, max_decay_rate
+        from .design.pdc import DecayRateResult, max_decay_rate
         design = self.design() if design is None else design
         if design.selection is not None:
             return DecayRateResult.from_dict(design.selection["figure"])
@@ -810,9 +810,9 @@ class Scenario:
 def add_limit_options(ap) -> None:
     """``--max-steps N`` and ``--max-grid-points N`` of an argparse parser (dest
     ``max_steps``, ``max_grid_points``; default: the scenario's, else
-    :data:`tpsmc.simulate.MAX_STEPS` and :data:`tpsmc.tp.MAX_GRID_POINTS`)."""
+    :data:`tpsmc.simulate.MAX_STEPS` and :data:`tpsmc.design.tp.MAX_GRID_POINTS`)."""
     from .simulate import MAX_STEPS as steps
-    from .tp import MAX_GRID_POINTS as points
+    from .design.tp import MAX_GRID_POINTS as points
 
     def count(text):
         import argparse

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .control import AdaptiveSMC, ControllerState
-from .errors import TPSMCError
-from .integrate import n_substeps, step_plant
+from .runtime.control import AdaptiveSMC, ControllerState
+from .runtime.errors import TPSMCError
+from .runtime.integrate import n_substeps, step_plant
 
 __all__ = ["SimulationResult", "simulate", "result_columns", "read_csv", "step_count",
            "MAX_STEPS"]
@@ -30,7 +30,7 @@ __all__ = ["SimulationResult", "simulate", "result_columns", "read_csv", "step_c
 #: (``steps + 1`` rows), checked before anything is allocated.  At the limit a
 #: closed-loop table of the paper's plant takes about 0.1 GB and a run through the
 #: PythonFMU units about 5 minutes here.  Raise it with ``max_steps`` (of
-#: :func:`simulate` and :class:`tpsmc.cosim.CoSimulation`), ``max_steps`` in a scenario
+#: :func:`simulate` and :class:`tpsmc.cosim.master.CoSimulation`), ``max_steps`` in a scenario
 #: or ``--max-steps`` on the command line.
 MAX_STEPS = 1_000_000
 

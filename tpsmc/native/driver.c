@@ -1,11 +1,11 @@
 /* The compiled closed-loop driver of the studies (tpsmc.sweep.fast): the
- * controller and plant FMUs of tpsmc.closed_loop driven through their own FMI
+ * controller and plant FMUs of tpsmc.cosim.closed_loop driven through their own FMI
  * 2.0 functions, with no Python in the step loop.
  *
  * It dlopens the two FMU binaries (extracted by the caller), instantiates each
  * once, and runs one closed loop per call of tpsmc_driver_run: fmi2Reset, the
  * start values, fmi2SetupExperiment, initialization, then the Gauss-Seidel loop
- * of tpsmc.cosim for the wiring of tpsmc.fmu_variables.closed_loop_wiring (the
+ * of tpsmc.cosim.master for the wiring of tpsmc.runtime.variables.closed_loop_wiring (the
  * value references are given by the caller, read from the model descriptions):
  *
  *   after initialization: read the plant's outputs (x(t0), ...)
@@ -18,7 +18,7 @@
  *       read the plant's outputs (x(t_k+1), ...)
  *   fmi2Terminate both
  *
- * which is what tpsmc.cosim.CoSimulation does for this loop (the controller,
+ * which is what tpsmc.cosim.master.CoSimulation does for this loop (the controller,
  * whose u feeds through, is exchanged first; the plant's outputs are read after
  * its step).  A failing call stops the run: its unit, call, time and status are
  * returned, and the messages the units logged (status, category, text) are kept

@@ -2,7 +2,7 @@
  * tpsmc_native.h), written once: logging, Python-like number formatting, the
  * parameter checks, the lifecycle checks, the doStep checks and time
  * bookkeeping, and FMU state copy and serialization.  It follows
- * tpsmc.fmu_runtime, the behaviour of the PythonFMU units, but reports
+ * tpsmc.runtime.units, the behaviour of the PythonFMU units, but reports
  * failures with status codes:
  *
  *   - get/set: an output cannot be set, a fixed parameter not after

@@ -1,8 +1,8 @@
 /* Controller model: TP-PDC equivalent control plus adaptive (integral)
  * sliding-mode control (Zhao, Sun, Li 2013), the numerics of
- * tpsmc.control.AdaptiveSMC and tpsmc.tp.TPModel.vertex_weights in the same
+ * tpsmc.runtime.control.AdaptiveSMC and tpsmc.design.tp.TPModel.vertex_weights in the same
  * floating-point operation order, with the behaviour of
- * tpsmc.fmu_runtime.ControllerUnit:
+ * tpsmc.runtime.units.ControllerUnit:
  *
  *   u    = u_eq + u_as,  u_eq = -(sum_i w_i(p) K_i) x,
  *   u_as = -k (C B(p))^-1 sat(sigma / psi),          p = p(x) (tp_scheduling),
@@ -31,7 +31,7 @@
 #define VEC_TEXT 512
 #define ERR_SIZE 768
 
-/* ---- TP weights (tpsmc.tp.TPModel._weight_lists / vertex_weights) ------- */
+/* ---- TP weights (tpsmc.design.tp.TPModel._weight_lists / vertex_weights) ------- */
 
 /* Vertex weights w (N_VERTICES) at the state x; 1 (and err) outside the domain. */
 static int vertex_weights(const double *x, double *w, char *err)
@@ -47,7 +47,7 @@ static int vertex_weights(const double *x, double *w, char *err)
         double pk = p[k], t, f, e;
         int i, j, m = tp->n_weights;
         if (!(tp->lo <= pk && pk <= tp->hi)) {
-            /* the messages of tpsmc.control.AdaptiveSMC.domain_message */
+            /* the messages of tpsmc.runtime.control.AdaptiveSMC.domain_message */
             char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], d[TPSMC_FMT_SIZE];
             char xs[VEC_TEXT];
             tpsmc_fmt_vector(xs, sizeof xs, x, N_STATES);
@@ -138,7 +138,7 @@ static void gather(const ModelInstance *c, const short *idx, int n, double *out)
 
 /* ---- parameters (SMCParams, AdaptiveSMC, ControllerUnit._build) ---------- */
 
-/* min and max of C B(p) over the grid points (tpsmc.fmu_runtime.surface_gain_range:
+/* min and max of C B(p) over the grid points (tpsmc.runtime.units.surface_gain_range:
  * C B(p) is multilinear on every grid cell, so the grid holds its extremes). */
 static void surface_gain_range(const double *C, double *lo, double *hi)
 {
@@ -245,7 +245,7 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
                  tpsmc_fmt(num2, hi));
         return 1;
     }
-    /* the metric settings (tpsmc.metrics.MetricSettings, in the names of the FMU) */
+    /* the metric settings (tpsmc.runtime.metrics.MetricSettings, in the names of the FMU) */
     if (RV(c, CTRL_M_START_TIME) < 0.0) {
         tpsmc_format(err, len, "invalid parameters: metrics_start_time must be >= 0 s, got %s",
                      tpsmc_fmt(num, RV(c, CTRL_M_START_TIME)));
@@ -269,7 +269,7 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
     return 0;
 }
 
-/* ---- online metrics (tpsmc.metrics.MetricAccumulator) -------------------- */
+/* ---- online metrics (tpsmc.runtime.metrics.MetricAccumulator) -------------------- */
 
 static void metric_reset(MetricAcc *a)
 {
@@ -278,7 +278,7 @@ static void metric_reset(MetricAcc *a)
     a->settle_time = a->last_outside = NAN;
 }
 
-/* one step of Neumaier's compensated summation (tpsmc.metrics._nsum) */
+/* one step of Neumaier's compensated summation (tpsmc.runtime.metrics._nsum) */
 static void nsum(double *s, double *comp, double v)
 {
     double t = *s + v;

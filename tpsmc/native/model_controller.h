@@ -1,5 +1,5 @@
 /* Controller model of the tpsmc native FMUs: TP-PDC equivalent control plus
- * adaptive (integral) sliding-mode control, as tpsmc.control.AdaptiveSMC.
+ * adaptive (integral) sliding-mode control, as tpsmc.runtime.control.AdaptiveSMC.
  *
  * Included by the generated model_config.h after the sizes (N_STATES,
  * N_VERTICES, N_PARAMS, TP_U_SIZE) and the variable indices (CTRL_*).
@@ -8,7 +8,7 @@
 #define TPSMC_MODEL_CONTROLLER_H
 
 /* Per scheduling parameter k: the TP weighting functions sampled on a
- * uniform grid; exactly the numbers tpsmc.tp.TPModel interpolates with. */
+ * uniform grid; exactly the numbers tpsmc.design.tp.TPModel interpolates with. */
 typedef struct {
     double lo, hi;   /* domain */
     double tol;      /* ends: |p - end| <= tol is clamped, beyond is an error */
@@ -39,7 +39,7 @@ extern const short CTRL_REF_SIN[N_STATES];
 extern const short CTRL_REF_COS[N_STATES];
 
 /* The online study metrics over the completed steps' samples: the fields of
- * tpsmc.metrics.MetricAccumulator (FIELDS), in its operation order. */
+ * tpsmc.runtime.metrics.MetricAccumulator (FIELDS), in its operation order. */
 typedef struct {
     long long n, n_after, n_inside;
     double t_first, t_last, fx_last, fe_last, u_last;
@@ -48,7 +48,7 @@ typedef struct {
     int outside_last, diverged, nonfinite;
 } MetricAcc;
 
-/* The controller's memory (tpsmc.control.ControllerState without t and
+/* The controller's memory (tpsmc.runtime.control.ControllerState without t and
  * n_steps, which the glue keeps), and the metrics of the completed steps. */
 typedef struct {
     double k;                    /* adaptive switching gain */

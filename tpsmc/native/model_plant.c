@@ -1,6 +1,6 @@
 /* Plant model: any plant of a plant file, the numerics of the generated Python plant
  * module (plant_models.codegen), plant_models.disturbance and
- * tpsmc.integrate.step_plant in the same floating-point operation order:
+ * tpsmc.runtime.integrate.step_plant in the same floating-point operation order:
  *
  *   x' = f(t, x, u, w, prm)             (plant_rhs, generated in model_data.c)
  *   w(t) = w_offset + w_amplitude * eta_j,  j = floor(t / w_hold),
@@ -106,7 +106,7 @@ static void rk4(const Params *p, double t, double *x, double u, double w, double
     }
 }
 
-/* Number of RK4 substeps (tpsmc.integrate.n_substeps); 0 if absurd. */
+/* Number of RK4 substeps (tpsmc.runtime.integrate.n_substeps); 0 if absurd. */
 static long n_substeps(double h, double internal_step)
 {
     double q = ceil(h / internal_step * (1.0 - TPSMC_SUBSTEP_SLACK));

@@ -1,5 +1,5 @@
 /* Plant model of the tpsmc native FMUs: any plant of a plant file, integrated as
- * tpsmc.integrate.step_plant does (RK4 substeps, the SplitMix64 disturbance of
+ * tpsmc.runtime.integrate.step_plant does (RK4 substeps, the SplitMix64 disturbance of
  * plant_models.disturbance).
  *
  * Included by the generated model_config.h after the sizes (PLANT_N_STATES,

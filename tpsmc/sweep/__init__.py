@@ -17,7 +17,7 @@ Modules: :mod:`~tpsmc.sweep.study` (definition), :mod:`~tpsmc.sweep.samplers`,
 :mod:`~tpsmc.sweep.fast` (the compiled driver of native FMUs),
 :mod:`~tpsmc.sweep.execute` (local pool, Dask, the caches), :mod:`~tpsmc.sweep.results`
 (rows streamed to disk, resume, the folder lock, summary), :mod:`~tpsmc.sweep.progress`, :mod:`~tpsmc.sweep.plots`.  The metrics
-are pure functions in :mod:`tpsmc.metrics`.
+are pure functions in :mod:`tpsmc.runtime.metrics`.
 """
 
 from .cli import main

@@ -18,7 +18,7 @@ Where the runs go:
 * ``client`` or ``scheduler``: a Dask cluster (Dask is imported only then).
 
 How a run goes (engine "fmu"): native FMUs with the metric outputs take the compiled
-driver (:mod:`tpsmc.sweep.fast`); other FMUs the master (:mod:`tpsmc.cosim`).  The
+driver (:mod:`tpsmc.sweep.fast`); other FMUs the master (:mod:`tpsmc.cosim.master`).  The
 design step and the FMU build of a scenario are cached on disk by content hash
 (:func:`prepare_engine`), so a second study of the same scenario starts at once.
 """
@@ -37,7 +37,7 @@ from collections import deque
 from importlib import metadata
 from pathlib import Path
 
-from ..metrics import MetricSettings, nan_metrics, run_metrics
+from ..runtime.metrics import MetricSettings, nan_metrics, run_metrics
 from .progress import ProgressBar
 from .results import ResultStore, StudyResult, write_record
 from .runners import FMUSpec, LibrarySpec, content_hash, get_runner, read_fmu_variables
@@ -100,7 +100,7 @@ def code_digest() -> str:
     and FMI packages, and the C compiler."""
     import importlib.util
 
-    from ..build.native import compiler
+    from ..export.native import compiler
 
     h = hashlib.sha256()
     for pkg in _CODE_PACKAGES:
@@ -139,8 +139,8 @@ def _cached_build(scenario, fmu_kind: str, log):
     scenario (plant embedded), the kind and :func:`code_digest`; the FMU bytes are checked
     against the hashes stored with them."""
     from .. import cache
-    from ..build import CONTROLLER_FILE, PLANT_FILE, build_fmus
-    from ..closed_loop import closed_loop_start_values
+    from ..export import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    from ..cosim.closed_loop import closed_loop_start_values
 
     key = hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
                          ).hexdigest()[:40]
@@ -184,10 +184,10 @@ def _cached_build(scenario, fmu_kind: str, log):
 
 
 def _cached_start_values(scenario, log) -> dict:
-    """:func:`tpsmc.closed_loop.closed_loop_start_values` of ``scenario`` (design step),
+    """:func:`tpsmc.cosim.closed_loop.closed_loop_start_values` of ``scenario`` (design step),
     cached by the scenario's content and :func:`code_digest`."""
     from .. import cache
-    from ..closed_loop import closed_loop_start_values
+    from ..cosim.closed_loop import closed_loop_start_values
 
     key = hashlib.sha256(f"{_scenario_data(scenario)}\n{code_digest()}".encode()).hexdigest()[:40]
     path = cache.cache_dir("designs") / f"{key}.json"
@@ -208,7 +208,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
 
     For engine ``"fmu"`` the FMU files are read (``[fmus]``, with ``reuse`` the FMUs in
     ``build_dir`` (a resumed study's), or the scenario's FMUs from the per-user cache,
-    built with :func:`tpsmc.build.build_fmus` on the first use: ``study.fmu_kind``) and
+    built with :func:`tpsmc.export.build_fmus` on the first use: ``study.fmu_kind``) and
     their bytes become the payload; the start values (the scenario's design, cached
     too) and the metric settings travel in the spec.  The runner is the compiled
     driver (:class:`tpsmc.sweep.fast.FastSpec`) for FMUs that can take it and
@@ -231,7 +231,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     if study.engine == "library":
         return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
                            _run_max_steps(study)), None
-    from ..build import CONTROLLER_FILE, PLANT_FILE
+    from ..export import CONTROLLER_FILE, PLANT_FILE
 
     start = None
     payload = {}
@@ -280,7 +280,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
 def _metric_start_values(settings: MetricSettings, controller_vars: dict) -> dict:
     """The study's metric settings as start values of the controller's metric parameters
     (when it has them: FMUs built by an older tpsmc have none)."""
-    from ..fmu_variables import controller_variables  # noqa: F401 - the table names them
+    from ..runtime.variables import controller_variables  # noqa: F401 - the table names them
 
     names = {"start_time": "metrics_start_time", "sigma_band": "sigma_band",
              "settle_band": "settle_band", "divergence_bound": "divergence_bound"}
@@ -324,7 +324,7 @@ def _check_values(study: Study, payload) -> None:
     """Every value the study sets (``[fixed]``, the ends of every ``[parameters]``
     specification) checked against its FMU variable's FMI type before any run: a value
     the type cannot hold (an Integer beyond 32 bits, a non-finite Real, a string) is
-    refused up front with the message of :func:`tpsmc.fmu_variables.check_value`, the
+    refused up front with the message of :func:`tpsmc.runtime.variables.check_value`, the
     master's and ``tpsmc simulate --set``'s; it would be refused in every run.  A value
     outside the range the variable declares (``psi = -1``) is a run of its own that the
     master refuses (status "failed", the study goes on), as the library engine does."""
@@ -332,8 +332,8 @@ def _check_values(study: Study, payload) -> None:
 
     from fmpy.model_description import read_model_description
 
-    from ..cosim import ConfigurationError, SystemVariables
-    from ..fmu_variables import check_value
+    from ..cosim.master import ConfigurationError, SystemVariables
+    from ..runtime.variables import check_value
 
     models = {}
     for role, data in payload.items():
@@ -358,7 +358,7 @@ def _check_values(study: Study, payload) -> None:
 def _check_record(study: Study, payload) -> None:
     if not study.record:
         return
-    from ..fmu_variables import state_count
+    from ..runtime.variables import state_count
     from .fast import record_columns
 
     if payload:
@@ -742,7 +742,7 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
     # resume with the FMUs the study was started with
     reuse = False
     if build and resume:
-        from ..build import CONTROLLER_FILE, PLANT_FILE
+        from ..export import CONTROLLER_FILE, PLANT_FILE
 
         reuse = all((fmu_dir / f).is_file() for f in (CONTROLLER_FILE, PLANT_FILE))
     spec, payload = prepare_engine(study, fmu_dir if reuse else None, reuse=reuse, log=log)
@@ -754,7 +754,7 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
     done = store.open(resume=resume, overwrite=overwrite)
     try:
         if build and not reuse:
-            from ..build import CONTROLLER_FILE, PLANT_FILE
+            from ..export import CONTROLLER_FILE, PLANT_FILE
 
             fmu_dir.mkdir(parents=True, exist_ok=True)
             for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):

@@ -3,16 +3,16 @@
 :class:`FastRunner` runs the controller and plant FMUs of a study through their own FMI
 2.0 functions, called by a small C library (``tpsmc/native/driver.c``, compiled on first
 use into the per-user cache, :mod:`tpsmc.cache`) once per run through ctypes: fmi2Reset,
-the start values, initialization, the Gauss-Seidel loop of :mod:`tpsmc.cosim` for the
-wiring of :func:`tpsmc.fmu_variables.closed_loop_wiring` (value references read from the
+the start values, initialization, the Gauss-Seidel loop of :mod:`tpsmc.cosim.master` for the
+wiring of :func:`tpsmc.runtime.variables.closed_loop_wiring` (value references read from the
 model descriptions), optional decimated recording into a buffer, and the controller's
-metric outputs read at the end (the online metrics, equal to :func:`tpsmc.metrics.run_metrics`
+metric outputs read at the end (the online metrics, equal to :func:`tpsmc.runtime.metrics.run_metrics`
 on the recorded trajectory).
 
 Only native FMI 2.0 units that have the metric outputs take this path
 (:func:`fast_path_problem` says why a pair does not); PythonFMU units keep the master
 (:class:`tpsmc.sweep.runners.FMURunner`).  Both give the same rows: the same start
-values (checked by :meth:`tpsmc.cosim.SystemVariables.resolve_values`, the master's own
+values (checked by :meth:`tpsmc.cosim.master.SystemVariables.resolve_values`, the master's own
 check), the same loop, the same messages and typed causes.
 """
 
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import cache
-from ..fmu_variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
+from ..runtime.variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
 from .runners import (FMUSpec, Runner, RunOutput, check_payload, describe, extract_fmu,
                       failure_cause, failure_message, harmonic_xd, read_fmu_variables)
 
@@ -92,10 +92,10 @@ def driver_library() -> Path:
 
     Raises
     ------
-    tpsmc.build.native.NativeBuildError
+    tpsmc.export.native.NativeBuildError
         No C compiler, or the compilation failed.
     """
-    from ..build.native import NativeBuildError, compiler, fmi_headers_dir
+    from ..export.native import NativeBuildError, compiler, fmi_headers_dir
 
     source = (resources.files("tpsmc") / "native" / "driver.c").read_bytes()
     cc = compiler()
@@ -174,8 +174,8 @@ def fast_path_problem(payload: dict) -> str | None:
     (None when they can): both must be native FMI 2.0 Co-Simulation units with a linux64
     binary, the controller with the metric outputs, on an x86-64 Linux host with a C
     compiler."""
-    from ..build import toolchain
-    from ..build.native import native_unavailable_reason
+    from ..export import toolchain
+    from ..export.native import native_unavailable_reason
 
     if not toolchain.host_is_build_platform():
         return "the compiled driver runs on x86-64 Linux only"
@@ -230,7 +230,7 @@ class FastSpec(FMUSpec):
     def make_runner(self, payload) -> Runner:
         """The compiled driver; where it cannot be compiled or loaded (a worker without a C
         compiler), the master over the same FMUs, which gives the same rows."""
-        from ..build.native import NativeBuildError
+        from ..export.native import NativeBuildError
         from .runners import FMURunner
 
         try:
@@ -264,7 +264,7 @@ class FastRunner(Runner):
     records_decimated = True
 
     def __init__(self, spec: FMUSpec, payload: dict):
-        from ..cosim import SystemVariables
+        from ..cosim.master import SystemVariables
 
         self.spec = spec
         self._driver = None
@@ -385,7 +385,7 @@ class FastRunner(Runner):
 
     def _start_arrays(self, params: dict):
         """ctypes arrays of the start values of a run: the spec's, then ``params`` (checked by
-        :meth:`tpsmc.cosim.SystemVariables.resolve_values`, the master's check)."""
+        :meth:`tpsmc.cosim.master.SystemVariables.resolve_values`, the master's check)."""
         resolved = self.system.resolve_values(params)
         patch = self._arrays(resolved)
         out = []

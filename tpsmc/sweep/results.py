@@ -17,7 +17,7 @@ Layout of a study's output folder::
 
 A row holds ``index``, ``param_hash`` (hash of the run's varied values),
 ``status`` (ok / failed / diverged), ``cause`` (why it is not ok, :data:`CAUSES`),
-``message``, the varied parameters, the metrics (:data:`tpsmc.metrics.METRICS`),
+``message``, the varied parameters, the metrics (:data:`tpsmc.runtime.metrics.METRICS`),
 ``elapsed`` (wall time of the run on its worker, s), ``sim_time`` (of the stepping
 alone), ``t_end`` (time reached) and ``worker``.
 
@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..metrics import METRICS
+from ..runtime.metrics import METRICS
 from .study import Study, StudyError, param_hash
 
 __all__ = ["ResultStore", "StudyResult", "StudyLock", "RowSequence", "row_columns",

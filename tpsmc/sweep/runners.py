@@ -4,7 +4,7 @@ Two implementations behind one small interface (:class:`Runner`):
 
 * :class:`FMURunner` (engine ``"fmu"``, the default of a study): the
   controller and plant FMUs in closed loop through the co-simulation master
-  :mod:`tpsmc.cosim`; the FMUs are extracted and instantiated once, and
+  :mod:`tpsmc.cosim.master`; the FMUs are extracted and instantiated once, and
   ``reset()`` between runs;
 * :class:`LibraryRunner` (engine ``"library"``): the scenario's pure-Python
   reference loop :meth:`tpsmc.scenario.Scenario.simulate`; the design step
@@ -118,11 +118,11 @@ _describe = describe
 def failure_message(instance: str, t: float, call: str, status: int, logged: dict,
                     detail: str = "", *, text: str | None = None) -> str:
     """The ``message`` of an FMU run that failed in ``call`` of ``instance`` at ``t``: the
-    master's :class:`tpsmc.cosim.FMUCallError` text (``text``, or built from the arguments
+    master's :class:`tpsmc.cosim.master.FMUCallError` text (``text``, or built from the arguments
     with what ``instance`` logged), then the errors the other instances logged
     (``logged``: instance -> the messages of the run, ``"[Error] category: text"``; the
     last five)."""
-    from ..cosim import FMUCallError
+    from ..cosim.master import FMUCallError
 
     if text is None:
         text = describe(FMUCallError(instance, t, call, status, logged.get(instance, ()),
@@ -138,9 +138,9 @@ def failure_message(instance: str, t: float, call: str, status: int, logged: dic
 def failure_cause(logged: dict, *, setup: bool) -> str:
     """The typed cause of a failed FMU run (:data:`tpsmc.sweep.results.CAUSES`):
     "diverged" when a unit logged an error in the category
-    :data:`tpsmc.fmu_variables.LOG_DIVERGED`, else "setup" (the run failed before its
+    :data:`tpsmc.runtime.variables.LOG_DIVERGED`, else "setup" (the run failed before its
     loop: start values, initialization) or "error"."""
-    from ..fmu_variables import LOG_DIVERGED
+    from ..runtime.variables import LOG_DIVERGED
 
     tag = f"] {LOG_DIVERGED}: "
     if any(tag in m for ms in logged.values() for m in ms):
@@ -150,8 +150,8 @@ def failure_cause(logged: dict, *, setup: bool) -> str:
 
 def library_cause(exc: BaseException | None) -> str:
     """The typed cause of a failed library run: "diverged" for
-    :func:`tpsmc.errors.is_divergence`, else "error"."""
-    from ..errors import is_divergence
+    :func:`tpsmc.runtime.errors.is_divergence`, else "error"."""
+    from ..runtime.errors import is_divergence
 
     return "diverged" if is_divergence(exc) else "error"
 
@@ -266,7 +266,7 @@ class FMUSpec:
     The FMU bytes travel separately (the payload ``{"controller": bytes,
     "plant": bytes}``), scattered once to each worker.  ``start_values``
     (``(("plant.d1", 0.3), ...)``) are applied before each run's own values;
-    with a scenario they are :func:`tpsmc.closed_loop.closed_loop_start_values`
+    with a scenario they are :func:`tpsmc.cosim.closed_loop.closed_loop_start_values`
     (computed once, where the study is started, so the workers need neither
     the design step nor cvxpy); without one they are empty and the FMUs run
     with the start values they were built with.
@@ -354,14 +354,14 @@ def extract_fmu(data: bytes, folder) -> str:
 
 
 class FMURunner(Runner):
-    """The FMU closed loop through :class:`tpsmc.cosim.CoSimulation`, wired as
-    :func:`tpsmc.closed_loop.closed_loop` (``plant.x[i] -> controller.x[i]``,
+    """The FMU closed loop through :class:`tpsmc.cosim.master.CoSimulation`, wired as
+    :func:`tpsmc.cosim.closed_loop.closed_loop` (``plant.x[i] -> controller.x[i]``,
     ``controller.u -> plant.u``, Gauss-Seidel); instantiated once, ``reset()``
-    between runs (done by :meth:`~tpsmc.cosim.CoSimulation.run`)."""
+    between runs (done by :meth:`~tpsmc.cosim.master.CoSimulation.run`)."""
 
     def __init__(self, spec: FMUSpec, payload: dict):
-        from .. import cosim
-        from ..fmu_variables import closed_loop_wiring, state_count
+        from ..cosim import master as cosim
+        from ..runtime.variables import closed_loop_wiring, state_count
 
         self.spec = spec
         check_payload(spec.hashes, payload)

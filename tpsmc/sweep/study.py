@@ -52,9 +52,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build.common import FMU_KINDS
-from ..errors import TPSMCError
-from ..metrics import METRICS, MetricSettings
+from ..export.common import FMU_KINDS
+from ..runtime.errors import TPSMCError
+from ..runtime.metrics import METRICS, MetricSettings
 from ..simulate import MAX_STEPS
 from . import samplers
 

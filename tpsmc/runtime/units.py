@@ -1,9 +1,9 @@
 """What the controller and plant FMUs do, independent of any FMI binding.
 
 :class:`ControllerUnit` and :class:`PlantUnit` hold the values of the
-variables of :mod:`tpsmc.fmu_variables` (indexed by value reference) and
+variables of :mod:`tpsmc.runtime.variables` (indexed by value reference) and
 implement the co-simulation semantics of SPEC section 6 on top of the library
-(:class:`tpsmc.control.AdaptiveSMC`, :func:`tpsmc.integrate.step_plant`).  The
+(:class:`tpsmc.runtime.control.AdaptiveSMC`, :func:`tpsmc.runtime.integrate.step_plant`).  The
 PythonFMU class (``fmu_src/fmu_glue.py``) only forwards FMI calls to them and
 reports their messages (an error fails the call); the native build implements
 the same behaviour in C (its glue refuses the same things, with fmi2Error where
@@ -23,9 +23,9 @@ Semantics
   feedthrough), computed when first read after a change and cached:
   ``AdaptiveSMC.output(state, x, xd_used(t))`` with
   ``xd_used(t) = xd + HarmonicReference(ref_*)(t)`` at the unit's time.
-  ``do_step(t, h)`` advances the :class:`~tpsmc.control.ControllerState` with
+  ``do_step(t, h)`` advances the :class:`~tpsmc.runtime.control.ControllerState` with
   ``AdaptiveSMC.step`` using the inputs set for the communication point ``t``.
-* Plant.  ``do_step(t, h)`` calls :func:`tpsmc.integrate.step_plant` with the
+* Plant.  ``do_step(t, h)`` calls :func:`tpsmc.runtime.integrate.step_plant` with the
   plant's ``rhs`` and the held input ``u``; the outputs ``x`` are the state at
   the communication point (no direct feedthrough).  ``w`` is the disturbance
   sampled at ``t + dt/2``, the midpoint of the first internal substep after
@@ -61,11 +61,11 @@ import numpy as np
 
 from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, Evaluation, SMCParams
 from .errors import TPSMCError, is_divergence
-from .fmu_variables import controller_variables, plant_variables
 from .integrate import n_substeps, step_plant
 from .metrics import MetricAccumulator, MetricSettings
 from .reference import HarmonicReference
 from .tp_model import TPModel
+from .variables import controller_variables, plant_variables
 
 __all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
            "STATE_VERSION", "state_format", "state_to_bytes", "state_from_bytes"]
@@ -168,8 +168,8 @@ def _coerce(var, value):
 
 def _failed(unit, exc: BaseException, text: str) -> bool:
     """Report a failure of ``unit`` caused by ``exc``: status "diverged" for the errors that
-    mean the loop diverged (:func:`tpsmc.errors.is_divergence`; the FMUs log them in the
-    category :data:`tpsmc.fmu_variables.LOG_DIVERGED`), else "error".  Returns False."""
+    mean the loop diverged (:func:`tpsmc.runtime.errors.is_divergence`; the FMUs log them in the
+    category :data:`tpsmc.runtime.variables.LOG_DIVERGED`), else "error".  Returns False."""
     status = "diverged" if is_divergence(exc) else "error"
     unit.messages.append(Message(status, f"{unit.kind}: {text}"))
     return False
@@ -400,7 +400,7 @@ class ControllerUnit(_Unit):
     ----------
     config : dict
         The controller configuration written by the build
-        (``tpsmc.build.controller_config``): ``tp_model`` (``TPModel.to_dict()``),
+        (``tpsmc.export.controller_config``): ``tp_model`` (``TPModel.to_dict()``),
         ``K``, ``smc``, ``reference``, ``n_states``, ``n_vertices``,
         ``default_experiment``.
     plant : plant_models.PlantModel
@@ -593,7 +593,7 @@ class PlantUnit(_Unit):
     plant : plant_models.PlantModel
     config : dict
         ``{"params": {...}, "default_experiment": {"stepSize": ...}}``
-        (``tpsmc.build.plant_config``).
+        (``tpsmc.export.plant_config``).
     """
 
     kind = "plant"

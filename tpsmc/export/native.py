@@ -1,10 +1,10 @@
 """The native (C) build of the controller and plant FMUs.
 
 The native FMUs have the interface of the PythonFMU units (the same
-:mod:`tpsmc.fmu_variables` tables: names, value references, causality,
+:mod:`tpsmc.runtime.variables` tables: names, value references, causality,
 variability, start values, units) and the numerics of the library
-(:class:`tpsmc.control.AdaptiveSMC`, :class:`tpsmc.tp.TPModel` weights,
-:mod:`plant_models.paper27`, :func:`tpsmc.integrate.step_plant`), compiled from
+(:class:`tpsmc.runtime.control.AdaptiveSMC`, :class:`tpsmc.design.tp.TPModel` weights,
+:mod:`plant_models.paper27`, :func:`tpsmc.runtime.integrate.step_plant`), compiled from
 C with the system compiler.  They need no Python on the target.
 
 What is written by hand and what is generated
@@ -41,14 +41,14 @@ different FMU.
 
 FMU layout
 ----------
-``modelDescription.xml`` (written by :mod:`tpsmc.fmi_md` from the same table;
+``modelDescription.xml`` (written by :mod:`tpsmc.export.model_description` from the same table;
 FMI 2.0: with ``<SourceFiles>`` in ``<CoSimulation>``), one binary per platform
 (``binaries/linux64/<id>.so`` by default; the folders and the cross compiler of
-``platforms`` are in :mod:`tpsmc.build.toolchain`) and ``sources/`` with every
+``platforms`` are in :mod:`tpsmc.export.toolchain`) and ``sources/`` with every
 C file and the FMI headers (copied from fmpy's ``c-code`` directory at build
 time; FMI 3.0: declared in ``sources/buildDescription.xml``), so ``fmpy
 compile`` can rebuild the binary elsewhere.  Each binary is checked after the
-build (:mod:`tpsmc.build.binaries`: format and architecture, every FMI function
+build (:mod:`tpsmc.export.binaries`: format and architecture, every FMI function
 of its version exported, only the platform's C runtime imported).
 """
 
@@ -66,8 +66,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import fmu_variables as fv
-from ..errors import TPSMCError
+from ..runtime import variables as fv
+from ..runtime.errors import TPSMCError
 from . import toolchain
 from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_scenario,
                      controller_config, default_experiment, model_texts, plant_config,
@@ -122,7 +122,7 @@ class NativeFMU:
         The ``.fmu`` file.
     kind : {"controller", "plant"}
     model_identifier, guid : str
-    table : tuple of tpsmc.fmu_variables.Variable
+    table : tuple of tpsmc.runtime.variables.Variable
         The variable table it was generated from.
     fmi_version : {2, 3}
     """
@@ -191,7 +191,7 @@ def controller_design_data(model, plant) -> dict:
 
     Parameters
     ----------
-    model : tpsmc.tp.TPModel
+    model : tpsmc.design.tp.TPModel
     plant : plant_models.PlantModel
         A plant from a plant file: its scheduling ``p = p(x)`` is compiled in
         (:meth:`plant_models.plant_file.PlantFile.c_scheduling`).
@@ -200,7 +200,7 @@ def controller_design_data(model, plant) -> dict:
     -------
     dict
         ``A`` (r, n*n), ``B`` (r, n), per parameter ``lo, hi, tol, inv, gm1, U``
-        exactly as :meth:`tpsmc.tp.TPModel.vertex_weights` uses them, the names of
+        exactly as :meth:`tpsmc.design.tp.TPModel.vertex_weights` uses them, the names of
         the scheduling variables and the C code of ``tp_scheduling``.
     """
     A, B = model.vertex_matrices()
@@ -249,7 +249,7 @@ _CONTROLLER_ROLES = {
     "HarmonicReference.sin": ("CTRL_REF_SIN", "Real"),
     "HarmonicReference.cos": ("CTRL_REF_COS", "Real"),
     "HarmonicReference.omega": ("CTRL_REF_OMEGA", "Real"),
-    # the online study metrics (tpsmc.metrics.MetricAccumulator)
+    # the online study metrics (tpsmc.runtime.metrics.MetricAccumulator)
     **{f"MetricSettings.{k}": (f"CTRL_M_{k.upper()}", "Real")
        for k in ("start_time", "sigma_band", "settle_band", "divergence_bound")},
     **{f"RunMetrics.{k}": (f"CTRL_OUT_{k.upper()}", "Real") for k in fv.METRIC_OUTPUTS},
@@ -367,10 +367,10 @@ def _array(ctype: str, name: str, values, fmt=str, per_line: int = 4) -> str:
 def shared_constants() -> list[str]:
     """``#define`` lines of the constants and enumerations the C models share with the
     Python code, from their Python definitions (so nothing is kept in sync by hand)."""
-    from ..control import CB_RTOL, Adaptation, Surface
-    from ..fmu_runtime import TIME_RTOL
-    from ..integrate import MAX_SUBSTEPS, SUBSTEP_SLACK
-    lines = ["/* Shared with the Python code (tpsmc.integrate, tpsmc.control, tpsmc.fmu_runtime). */"]
+    from ..runtime.control import CB_RTOL, Adaptation, Surface
+    from ..runtime.units import TIME_RTOL
+    from ..runtime.integrate import MAX_SUBSTEPS, SUBSTEP_SLACK
+    lines = ["/* Shared with the Python code (tpsmc.runtime.integrate, tpsmc.runtime.control, tpsmc.runtime.units). */"]
     for name, value in (("TPSMC_SUBSTEP_SLACK", SUBSTEP_SLACK), ("TPSMC_MAX_SUBSTEPS", MAX_SUBSTEPS),
                         ("TPSMC_TIME_RTOL", TIME_RTOL), ("TPSMC_CB_RTOL", CB_RTOL)):
         lines.append(f"#define {name} {_hexf(value)} /* {value!r} */")
@@ -388,7 +388,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     Parameters
     ----------
     kind : {"controller", "plant"}
-    table : tuple of tpsmc.fmu_variables.Variable
+    table : tuple of tpsmc.runtime.variables.Variable
     model_identifier, guid : str
     plant : plant_models.PlantModel
         A plant from a plant file, for ``kind="plant"``: its equations are compiled
@@ -397,7 +397,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         :func:`controller_design_data`, for ``kind="controller"``.
     default_step : float
         The default experiment's step size (the plant's ``w`` output before
-        the first step uses it, as :class:`tpsmc.fmu_runtime.PlantUnit`).
+        the first step uses it, as :class:`tpsmc.runtime.units.PlantUnit`).
     fmi_version : {2, 3}
         3 adds the FMI 3.0 variables (:func:`_fmi3_sources`).
 
@@ -418,7 +418,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     scalars, vectors = _roles(kind, table, plant, n, r)
     by_type = {t: [v for v in table if v.type == t] for t in ("Real", "Integer", "Boolean")}
     max_vr = max(v.vr for v in table)
-    head = ("/* Generated by tpsmc.build.native from tpsmc.fmu_variables and the plant file: "
+    head = ("/* Generated by tpsmc.export.native from tpsmc.runtime.variables and the plant file: "
             "do not edit. */\n")
     cfg = [head, "#ifndef MODEL_CONFIG_H", "#define MODEL_CONFIG_H", "",
            f"#define MODEL_IDENTIFIER_STRING {_c_string(model_identifier)}",
@@ -528,10 +528,10 @@ _FMI3_TYPE_CODE = {"Float64": "FMI3_TYPE_FLOAT64", "Int32": "FMI3_TYPE_INT32",
 
 def _fmi3_sources(table) -> tuple[list, list]:
     """The FMI 3.0 additions to model_config.h and model_data.c: the variables of
-    :func:`tpsmc.fmi_md.fmi3_variables` (the one grouping of the table's rows into
+    :func:`tpsmc.export.model_description.fmi3_variables` (the one grouping of the table's rows into
     arrays) as ``FMI3_VARIABLES`` (value reference, type, first index among the
     variables of its type, element count, name) and the lookup ``FMI3_VR_TO_VARIABLE``."""
-    from ..fmi_md import fmi3_variables
+    from .model_description import fmi3_variables
     fvars = fmi3_variables(table)
     idx = _type_indices(table)
     time_vr = len(table)
@@ -597,7 +597,7 @@ def compiled_sources(kind: str, fmi_version: int = 2) -> list[str]:
 def compile_sources(src_dir, kind: str, out_path, *, extra_flags=(), fmi_version: int = 2,
                     platform: str = toolchain.HOST_PLATFORM) -> Path:
     """Compile the ``sources/`` of a ``kind`` FMU in ``src_dir`` into ``out_path`` (the
-    shared library of ``platform``, :mod:`tpsmc.build.toolchain`).
+    shared library of ``platform``, :mod:`tpsmc.export.toolchain`).
 
     Raises
     ------
@@ -665,7 +665,7 @@ def _with_source_files(md: bytes, files) -> bytes:
 
 
 def _model_description(kind: str, table, guid: str, fmi_version: int = 2, **kw) -> bytes:
-    from .. import fmi_md
+    from . import model_description as fmi_md
     if fmi_version == 3:
         cats = {k: v.replace("fmi2", "fmi3") for k, v in fv.LOG_CATEGORIES.items()}
         return fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES3,
@@ -685,7 +685,7 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     Parameters
     ----------
     kind : {"controller", "plant"}
-    table : tuple of tpsmc.fmu_variables.Variable
+    table : tuple of tpsmc.runtime.variables.Variable
     out_path : path-like
         The ``.fmu`` to write.
     model_identifier, model_name, description : str
@@ -698,7 +698,7 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
         (``stepSize`` also sets the plant's ``w`` output before the first step).
     fmi_version : {2, 3}
     platforms : sequence of str, optional
-        Platform names (:data:`tpsmc.build.toolchain.PLATFORMS`) to compile
+        Platform names (:data:`tpsmc.export.toolchain.PLATFORMS`) to compile
         for; default the host platform.  Every name must be buildable here.
 
     Returns
@@ -707,14 +707,14 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
 
     Notes
     -----
-    The GUID is :func:`tpsmc.fmi_md.content_guid` of the model description and
+    The GUID is :func:`tpsmc.export.model_description.content_guid` of the model description and
     the sources written with an empty GUID; the binaries (which embed the GUID)
     are compiled from the sources, so the same inputs and compilers give the
     same FMU byte for byte (every compiler runs in the sources folder on
     relative paths, so no temporary path enters a binary).  Each binary must
-    pass :func:`tpsmc.build.binaries.check_binary`.
+    pass :func:`tpsmc.export.binaries.check_binary`.
     """
-    from .. import fmi_md
+    from . import model_description as fmi_md
     from .binaries import check_binary
     fmi_version = _check_fmi_version(fmi_version)
     names = toolchain.parse_platforms(platforms)
@@ -768,7 +768,7 @@ def buildable_platforms(platforms) -> tuple[tuple, str | None]:
     """The platforms of ``platforms`` that can be built here, and a note on the others.
 
     Without the cross compiler only the host platform is built; the note says what to
-    install.  Raises :class:`tpsmc.build.toolchain.ToolchainError` for unknown names.
+    install.  Raises :class:`tpsmc.export.toolchain.ToolchainError` for unknown names.
     """
     names = toolchain.parse_platforms(platforms)
     cross = [n for n in names if n != toolchain.HOST_PLATFORM]
@@ -795,7 +795,7 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
     fmi_version : {2, 3}
         FMI 2.0 (default) or FMI 3.0 Co-Simulation.
     platforms : None, "host", "all", str or sequence of str
-        The platforms of the binaries (:func:`tpsmc.build.toolchain.parse_platforms`);
+        The platforms of the binaries (:func:`tpsmc.export.toolchain.parse_platforms`);
         default the host's.  Without the cross compiler the host platform is built
         alone, with a :class:`UserWarning` (and ``notes``) saying what to install.
 

@@ -14,7 +14,7 @@ Container variables (value references in this order):
   for it);
 * outputs ``plant.x[1..n]``, ``plant.w``, ``controller.u``, ``controller.u_eq``,
   ``controller.u_as``, ``controller.sigma``, ``controller.k``;
-* parameters: every start value of :func:`tpsmc.closed_loop.closed_loop_start_values`
+* parameters: every start value of :func:`tpsmc.cosim.closed_loop.closed_loop_start_values`
   (``plant.d1``, ``controller.kbar``, ``controller.K[1,2]``, ``controller.ref_sin[1]``
   ...), each mapped to the component variable of that name, with the
   scenario's value as its start value.  The container sets these start
@@ -28,7 +28,7 @@ their listed order: ``plant.x[i] -> controller.x[i]`` first, then
 ``controller.u -> plant.u``.  The controller's outputs are computed from its
 current inputs when read (direct feedthrough), so ``u`` is read after the new
 ``x`` is set: the exchange is the Gauss-Seidel exchange of
-:class:`tpsmc.cosim.CoSimulation` and the container reproduces the master to
+:class:`tpsmc.cosim.master.CoSimulation` and the container reproduces the master to
 round-off.  The initial exchange happens in initialization mode, where the
 components already hold their start values.
 
@@ -45,7 +45,7 @@ FMPy 0.3.32 quirks worked around here:
   zipped).  :func:`build_container` rewrites the archive: the attribute
   removed, the stray file and the directory entries left out, the container
   binaries only for platforms every component has a binary for, reproducibly
-  (sorted entries, fixed time stamps: :func:`tpsmc.fmi_md.write_fmu`).
+  (sorted entries, fixed time stamps: :func:`tpsmc.export.model_description.write_fmu`).
 
 The archive (:func:`container_entries`)::
 
@@ -65,10 +65,10 @@ import uuid
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from ..runtime.variables import closed_loop_wiring
 from .archive import read_model_description
 from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
-from .cosim import ConfigurationError, SystemVariables
-from .fmu_variables import closed_loop_wiring
+from .master import ConfigurationError, SystemVariables
 
 __all__ = ["build_container", "container_variables", "container_entries", "CONTAINER_FILE",
            "MODEL_EXCHANGE_ONLY"]
@@ -128,7 +128,7 @@ def _co_simulation_description(xml: bytes) -> bytes:
 
 def _rewrite_archive(raw: Path, dest: Path, components: dict) -> None:
     """Write FMPy's container archive ``raw`` again at ``dest``, cleaned (module docstring)."""
-    from .fmi_md import read_fmu, write_fmu
+    from ..export.model_description import read_fmu, write_fmu
 
     files = read_fmu(raw)
     wanted = container_entries(components)
@@ -153,7 +153,7 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
 
     Parameters
     ----------
-    build_result_or_paths : tpsmc.build.BuildResult or (controller, plant)
+    build_result_or_paths : tpsmc.export.BuildResult or (controller, plant)
         The two FMUs (their TP model must be the scenario's; the PDC gains and
         all other parameters are set from the scenario).
     scenario : tpsmc.scenario.Scenario
@@ -261,7 +261,7 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
         instantiationToken=token,
         description=f"tpsmc closed loop (controller + plant FMUs in FMPy's container), scenario "
                     f"{scenario.name}: {scenario.title}",
-        generationTool="tpsmc.container (fmpy.container_fmu)",
+        generationTool="tpsmc.cosim.container (fmpy.container_fmu)",
         variableNamingConvention="structured",
         unitDefinitions=[units[u] for u in sorted(used) if u in units],
         defaultExperiment=DefaultExperiment(startTime="0.0", stopTime=repr(float(scenario.stop_time)),
@@ -275,7 +275,7 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
                            connections=connections, variableMappings=mappings)
     path.parent.mkdir(parents=True, exist_ok=True)
     part = path.with_name(path.name + ".part")
-    from .fmi_md import read_fmu
+    from ..export.model_description import read_fmu
     components = {Path(p).stem: read_fmu(p) for p in (plant_path, ctrl_path)}
     with tempfile.TemporaryDirectory(prefix="tpsmc_container_") as tmp:
         (Path(tmp) / "unzip").mkdir()

@@ -1,7 +1,7 @@
 """The project's closed loop: the controller and plant FMUs of a scenario, wired.
 
-:func:`closed_loop` is a :class:`tpsmc.cosim.CoSimulation` of the two FMUs
-with the connections of :func:`tpsmc.fmu_variables.closed_loop_wiring`
+:func:`closed_loop` is a :class:`tpsmc.cosim.master.CoSimulation` of the two FMUs
+with the connections of :func:`tpsmc.runtime.variables.closed_loop_wiring`
 (``plant.x[i] -> controller.x[i]``, ``controller.u -> plant.u``), the
 scenario's values as start values (:func:`closed_loop_start_values`, read off
 the variable tables) and results in the columns of
@@ -17,10 +17,10 @@ from typing import Mapping
 
 import numpy as np
 
-from .build.common import controller_config, plant_config
-from .cosim import ConfigurationError, CoSimulation
-from .fmu_variables import closed_loop_wiring, controller_variables, plant_variables
-from .simulate import SimulationResult, result_columns
+from ..export.common import controller_config, plant_config
+from ..runtime.variables import closed_loop_wiring, controller_variables, plant_variables
+from ..simulate import SimulationResult, result_columns
+from .master import ConfigurationError, CoSimulation
 
 __all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
            "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring"]
@@ -39,7 +39,7 @@ def closed_loop_start_values(scenario, design=None) -> dict:
     -------
     dict
         ``"controller.<name>"`` and ``"plant.<name>"`` for every parameter of the
-        two variable tables built for ``scenario`` (:mod:`tpsmc.fmu_variables`),
+        two variable tables built for ``scenario`` (:mod:`tpsmc.runtime.variables`),
         with its start value there: the plant parameters (arrays element-wise,
         1-based: ``plant.x0[3]``), the sliding-mode constants, the integer codes
         of ``surface`` and ``adaptation``, the gains ``K[i,j]`` (vertex i, state
@@ -56,7 +56,7 @@ def closed_loop_start_values(scenario, design=None) -> dict:
 
 def _same_tp_model(data, model, rtol: float = 1e-9) -> bool:
     """True if the TP model ``data`` (``TPModel.to_dict()``) equals ``model`` up to round-off."""
-    from .tp_model import TPModel
+    from ..runtime.tp_model import TPModel
     try:
         other = TPModel.from_dict(data)
     except Exception:  # noqa: BLE001 - any unreadable model is "not the same"
@@ -91,7 +91,7 @@ def _paths(build_result_or_paths) -> tuple[Path, Path]:
 def check_start_values(build_result_or_paths, values) -> dict:
     """``values`` (``{"controller.K[1,2]": ..., "plant.w_seed": ...}``) checked against the
     variables of the controller and plant FMUs with the master's check
-    (:meth:`tpsmc.cosim.SystemVariables.coerce`), for hosts other than the master (the
+    (:meth:`tpsmc.cosim.master.SystemVariables.coerce`), for hosts other than the master (the
     container FMU run by ``fmpy.simulate_fmu``).
 
     Returns
@@ -100,7 +100,7 @@ def check_start_values(build_result_or_paths, values) -> dict:
         The same names, the values as the Python values of their FMI types.
     """
     from .archive import read_model_description
-    from .cosim import SystemVariables
+    from .master import SystemVariables
     ctrl, plant = _paths(build_result_or_paths)
     system = SystemVariables({name: {v.name: v for v in read_model_description(path).modelVariables}
                               for name, path in (("controller", ctrl), ("plant", plant))})
@@ -175,7 +175,7 @@ def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
     table : structured ndarray
         With ``time`` and, per quantity, either the column name (``x1``, ``u``,
         ...) or the FMU variable (``plant.x[1]``, ``controller.u``, ...) of
-        :func:`tpsmc.fmu_variables.closed_loop_wiring`.
+        :func:`tpsmc.runtime.variables.closed_loop_wiring`.
     scenario : tpsmc.scenario.Scenario
         ``xd1..xdn`` are its reference evaluated at ``time`` (zero without one).
 
@@ -243,15 +243,15 @@ def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
 
     Parameters
     ----------
-    build_result_or_paths : tpsmc.build.BuildResult or (controller, plant) or mapping
-        The two FMUs (``tpsmc.build.build_fmus``).
+    build_result_or_paths : tpsmc.export.BuildResult or (controller, plant) or mapping
+        The two FMUs (``tpsmc.export.build_fmus``).
     scenario : tpsmc.scenario.Scenario
         Its plant parameters, controller constants, design gains and reference
         become start values (:func:`closed_loop_start_values`); its ``step``
         and ``stop_time`` the defaults of ``run()``.
     **kwargs
         ``design`` (default ``scenario.design()``), and the arguments of
-        :class:`~tpsmc.cosim.CoSimulation` (``algorithm``, ``order``,
+        :class:`~tpsmc.cosim.master.CoSimulation` (``algorithm``, ``order``,
         ``parameters`` (added to the scenario's), ``initial_inputs``, ...).  The
         FMUs are checked with :func:`check_closed_loop_fmus`.
 
@@ -260,7 +260,7 @@ def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
     CoSimulation
         Connections ``plant.x[i] -> controller.x[i]``, ``controller.u ->
         plant.u``; Gauss-Seidel by default (plant outputs read first, then
-        the controller, then the plant's input; see :mod:`tpsmc.cosim`).  Its
+        the controller, then the plant's input; see :mod:`tpsmc.cosim.master`).  Its
         results have the columns of :func:`tpsmc.simulate.simulate` (time,
         x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w), ``xd`` evaluated from
         the scenario's reference at the communication points.

@@ -1,7 +1,7 @@
 """Reading the FMU and SSP archives a user gives: each file checked once, one clear error.
 
 Every reader of an FMU or SSP file in tpsmc (``tpsmc info``, the master
-:class:`tpsmc.cosim.CoSimulation`, ``tpsmc simulate --fmus``, the closed-loop
+:class:`tpsmc.cosim.master.CoSimulation`, ``tpsmc simulate --fmus``, the closed-loop
 checks, the SSP export and simulation, the container FMU) opens it through
 this module, so that a file that is not what it claims to be gives one
 :class:`ArchiveError` (a ``ValueError``: exit status 2 from the command line)
@@ -28,7 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 from xml.etree import ElementTree as ET
 
-from .errors import TPSMCError
+from ..runtime.errors import TPSMCError
 
 __all__ = ["ArchiveError", "check_entry_name", "open_archive", "read_member",
            "read_model_description", "extract", "read_ssd", "ssp_model_descriptions",
@@ -110,7 +110,7 @@ def read_member(zf: zipfile.ZipFile, member: str, where: str, *, required: bool 
         raise ArchiveError(f"{where} has no {member}{what}") from None
     if info.file_size > MAX_XML_BYTES:
         raise ArchiveError(f"{where}: {member} is {info.file_size} bytes, more than the "
-                           f"{MAX_XML_BYTES} bytes tpsmc reads (tpsmc.archive.MAX_XML_BYTES)")
+                           f"{MAX_XML_BYTES} bytes tpsmc reads (tpsmc.cosim.archive.MAX_XML_BYTES)")
     try:
         return zf.read(member)
     except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError,
@@ -165,7 +165,7 @@ def read_model_description(path, kind: str = "FMU"):
             raise ArchiveError(f"{where} (an extracted FMU folder) has no {MODEL_DESCRIPTION}")
         if md_file.stat().st_size > MAX_XML_BYTES:
             raise ArchiveError(f"{where}: {MODEL_DESCRIPTION} is larger than {MAX_XML_BYTES} "
-                               f"bytes (tpsmc.archive.MAX_XML_BYTES)")
+                               f"bytes (tpsmc.cosim.archive.MAX_XML_BYTES)")
         return _parse_md(md_file.read_bytes(), where, str(path))
     with open_archive(path, kind) as zf:
         data = read_member(zf, MODEL_DESCRIPTION, where,

@@ -12,7 +12,7 @@
 
 :func:`export_closed_loop_ssp` does this for the controller and plant FMUs and
 a scenario (every plant parameter, the sliding-mode constants, the PDC gains
-and the reference: :func:`tpsmc.closed_loop.closed_loop_start_values`).
+and the reference: :func:`tpsmc.cosim.closed_loop.closed_loop_start_values`).
 
 What FMPy 0.3.32's SSP simulator does (``fmpy/ssp/simulation.py``), and what
 :func:`simulate_ssp` does about it:
@@ -24,7 +24,7 @@ What FMPy 0.3.32's SSP simulator does (``fmpy/ssp/simulation.py``), and what
 * It is a fixed-step Jacobi loop: every component steps with the values its
   input connectors received after the previous step; **every connector
   starts at 0.0**, so the first step of every component sees zero inputs (not
-  the initial outputs of its sources).  :class:`tpsmc.cosim.CoSimulation`
+  the initial outputs of its sources).  :class:`tpsmc.cosim.master.CoSimulation`
   with ``algorithm="jacobi", initial_inputs="zero"`` reproduces this loop.
 * It records every connector after each step but labels the row with the
   step's start time, and its time is a running sum (``time += step``).
@@ -54,10 +54,10 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
+from ..simulate import MAX_STEPS, SimulationResult, step_count
 from .closed_loop import (check_closed_loop_fmus, closed_loop_layout, closed_loop_start_values,
                           closed_loop_wiring)
-from .cosim import ConfigurationError, SystemVariables, parse_connections
-from .simulate import MAX_STEPS, SimulationResult, step_count
+from .master import ConfigurationError, SystemVariables, parse_connections
 
 __all__ = ["export_ssp", "export_closed_loop_ssp", "simulate_ssp", "simulate_closed_loop_ssp",
            "read_parameters", "PARAMETER_FILE", "NS"]
@@ -109,7 +109,7 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
     instances : mapping of str -> path
         Component name -> FMU file.
     connections : iterable or mapping
-        As for :class:`tpsmc.cosim.CoSimulation` (``("a.y", "b.u")`` pairs ...).
+        As for :class:`tpsmc.cosim.master.CoSimulation` (``("a.y", "b.u")`` pairs ...).
     parameters : mapping, optional
         ``{"component.variable": value}``, written to ``resources/parameters.ssv``
         and bound to the system.
@@ -130,7 +130,7 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
 
     Raises
     ------
-    tpsmc.cosim.ConfigurationError
+    tpsmc.cosim.master.ConfigurationError
         Unknown names (with close matches), bad connections or values.
     """
     path = Path(path)
@@ -217,7 +217,7 @@ class _Checker:
 
     def __init__(self, instances, connections, parameters, outputs):
         from .archive import read_model_description
-        from .cosim import _KIND, _NAME
+        from .master import _KIND, _NAME
 
         if not isinstance(instances, Mapping) or not instances:
             raise ConfigurationError(
@@ -256,7 +256,7 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
 
     Parameters
     ----------
-    build_result_or_paths : tpsmc.build.BuildResult or (controller, plant)
+    build_result_or_paths : tpsmc.export.BuildResult or (controller, plant)
     scenario : tpsmc.scenario.Scenario
     path : path
         The ``.ssp`` to write.
@@ -282,18 +282,18 @@ def read_parameters(path) -> dict:
     """``{"component.variable": value}`` of the archive's parameter file.
 
     Each value is read with its SSV type (Real, Integer, Boolean, String,
-    Enumeration) through :func:`tpsmc.fmu_variables.check_value`, the master's
+    Enumeration) through :func:`tpsmc.runtime.variables.check_value`, the master's
     check: an Integer beyond 32 bits or a non-finite Real is an error here, not a
     wrapped value later.
 
     Raises
     ------
-    tpsmc.archive.ArchiveError
+    tpsmc.cosim.archive.ArchiveError
         Not an SSP archive, a bad entry name, a parameter file that is not
         well-formed XML or holds a value that is not of its type.
     """
     from .archive import ArchiveError, open_archive, read_member
-    from .fmu_variables import check_value
+    from ..runtime.variables import check_value
 
     where = f"SSP {str(path)!r}"
     with open_archive(path, "SSP") as zf:
@@ -335,7 +335,7 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
         ``stop_time - start_time`` must be a whole number ``N`` of steps.
     parameters : mapping, optional
         Values over the archive's parameter file (``"component.variable"``); every
-        value is checked with :meth:`tpsmc.cosim.SystemVariables.coerce` against the
+        value is checked with :meth:`tpsmc.cosim.master.SystemVariables.coerce` against the
         components' variables.
     max_steps : int
         Most steps (default :data:`tpsmc.simulate.MAX_STEPS`).

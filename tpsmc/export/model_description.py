@@ -3,7 +3,7 @@
 PythonFMU's own ``modelDescription.xml`` does not pass ``fmpy validate``
 (no InitialUnknowns, no units, no output dependencies) and is not reproducible
 (a time-based GUID and a time stamp).  The build therefore replaces it with one
-written here from the variable table (:mod:`tpsmc.fmu_variables`):
+written here from the variable table (:mod:`tpsmc.runtime.variables`):
 
 * ModelVariables in table order (value reference = position), with units,
   descriptions, min/max and exact start values (``repr`` of the float);
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from xml.etree import ElementTree as ET
 from xml.sax.saxutils import quoteattr
 
-from .fmu_variables import UNITS, check_table
+from ..runtime.variables import UNITS, check_table
 
 __all__ = [
     "model_description", "fmi3_variables", "Fmi3Variable", "FMI3_TYPES", "FMI_VERSIONS",
@@ -137,7 +137,7 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
     Parameters
     ----------
     model_name, model_identifier : str
-    variables : sequence of tpsmc.fmu_variables.Variable
+    variables : sequence of tpsmc.runtime.variables.Variable
         In value-reference order.
     guid : str
     description : str
@@ -222,7 +222,7 @@ class Fmi3Variable:
     type : {"Float64", "Int32", "Boolean"}
     dims : tuple of int
         ``()`` for a scalar, else the extents (``(r, n)`` for ``K``).
-    rows : tuple of tpsmc.fmu_variables.Variable
+    rows : tuple of tpsmc.runtime.variables.Variable
         The table rows in row-major (C, FMI 3.0 serialization) order.
     description : str
     dependencies, initial_dependencies : tuple of str or None
@@ -299,7 +299,7 @@ def fmi3_variables(variables) -> tuple:
 
     Parameters
     ----------
-    variables : sequence of tpsmc.fmu_variables.Variable
+    variables : sequence of tpsmc.runtime.variables.Variable
         A checked table (value reference = position).
 
     Returns

@@ -1,6 +1,6 @@
-"""Linear programs of the hull manipulation (:mod:`tpsmc.tp`).
+"""Linear programs of the hull manipulation (:mod:`tpsmc.design.tp`).
 
-The CNO, CLOSE and IRNO hulls of :func:`tpsmc.tp.hull_transform` solve small
+The CNO, CLOSE and IRNO hulls of :func:`tpsmc.design.tp.hull_transform` solve small
 linear programs over the weight matrices ``W = Z Theta`` (``Z = [1, Y]``, the
 weight points in affine coordinates; SN and NN are linear constraints on
 ``Theta``).  :class:`_LP` states them, one method per objective, and generates
@@ -14,7 +14,7 @@ faster solver by 2-5x over every hull: ``benchmarks/bench_tp.py --section lp``.)
 HiGHS is run single-threaded, without presolve and with feasibility tolerances of
 1e-10; the same LPs in the same order give the same solution bits.
 
-This module does not import :mod:`tpsmc.tp`.
+This module does not import :mod:`tpsmc.design.tp`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-__all__: list = []      # private helpers of tpsmc.tp
+__all__: list = []      # private helpers of tpsmc.design.tp
 
 _QUIET = False          # the first HiGHS instance of the process has been made
 

@@ -3,7 +3,7 @@
 :class:`CoSimulation` connects any set of FMI 2.0 and FMI 3.0 co-simulation
 FMUs, runs them with a fixed communication step and records chosen variables
 into a result table.  It is generic: nothing in it knows the controller and
-plant of this project; :func:`tpsmc.closed_loop.closed_loop` is the thin layer
+plant of this project; :func:`tpsmc.cosim.closed_loop.closed_loop` is the thin layer
 that wires those two.
 
 FMI versions
@@ -95,8 +95,8 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from .errors import TPSMCError
-from .simulate import MAX_STEPS, SimulationResult, step_count
+from ..runtime.errors import TPSMCError
+from ..simulate import MAX_STEPS, SimulationResult, step_count
 
 __all__ = [
     "CoSimulation", "CoSimulationError", "ConfigurationError", "UnknownVariableError",
@@ -525,7 +525,7 @@ class _Instance:
     def start_array(self, vr: int) -> list:
         """The start values of the (FMI 3.0) variable ``vr``, element by element, as the
         Python values of its type."""
-        from .fmu_variables import check_value
+        from ..runtime.variables import check_value
         out = []
         for e in self.variables.values():
             if e.valueReference == vr:
@@ -702,7 +702,7 @@ _KIND = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolea
 class SystemVariables:
     """The variables of a system of FMU instances, and the checks of names and values.
 
-    The master (:class:`CoSimulation`) and the SSP export (:mod:`tpsmc.ssp`)
+    The master (:class:`CoSimulation`) and the SSP export (:mod:`tpsmc.cosim.ssp`)
     validate connections, start values and recorded variables with it, so
     both give the same messages.
 
@@ -805,7 +805,7 @@ class SystemVariables:
         The entry point of every value that goes to an FMU: the master's start
         values, the SSP export and simulation, the container FMU's parameters and
         the studies call it.  The check itself is
-        :func:`tpsmc.fmu_variables.check_value` (the one the variable tables use,
+        :func:`tpsmc.runtime.variables.check_value` (the one the variable tables use,
         so ``tpsmc simulate --set`` gives the same message): the value must have
         the variable's type, lie in that type's range (an FMI 2.0 Integer is 32
         bits; nothing is wrapped) and in the ``min``/``max`` the variable
@@ -817,7 +817,7 @@ class SystemVariables:
             E.g. ``"plant.w_seed = 99999999999 must be an integer in the 32-bit range
             of an FMI Integer [-2147483648, 2147483647]"``.
         """
-        from .fmu_variables import check_value
+        from ..runtime.variables import check_value
         try:
             return check_value(name, v.type, value, min=getattr(v, "min", None),
                                max=getattr(v, "max", None))
@@ -1162,7 +1162,7 @@ class CoSimulation:
     def _fill_inputs(inst: _Instance, values: dict) -> None:
         """The unconnected elements of an FMI 3.0 input array: this run's start value,
         else the model description's."""
-        from .fmu_variables import check_value
+        from ..runtime.variables import check_value
         for io_type, fill in inst.input_fill.items():
             buf = inst.input_io[io_type].buf
             for j, e in fill:

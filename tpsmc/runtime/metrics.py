@@ -423,7 +423,7 @@ class MetricAccumulator:
 
     The controller FMU keeps one over its completed steps and reports
     ``acc.advanced(current sample).values()`` as its outputs, so the outputs
-    read at ``t_N`` are the metrics of the whole run (``tpsmc.fmu_runtime``,
+    read at ``t_N`` are the metrics of the whole run (``tpsmc.runtime.units``,
     ``tpsmc/native/model_controller.c`` in the same operation order).
 
     Parameters

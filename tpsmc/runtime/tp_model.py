@@ -1,18 +1,17 @@
 """The run-time part of a TP model: weighting functions, vertex systems, interpolation.
 
-A :class:`TPModel` is what :func:`tpsmc.tp.tp_transform` returns and what the
+A :class:`TPModel` is what :func:`tpsmc.design.tp.tp_transform` returns and what the
 controller uses at run time: the sampled weighting functions of every parameter,
 the vertex systems (the core tensor), the weights at a point by linear
 interpolation (:meth:`TPModel.vertex_weights`, pure Python, a few microseconds
 for one parameter) and the JSON form (:meth:`TPModel.to_dict` /
 :meth:`TPModel.from_dict`).
 
-This module imports numpy and :mod:`tpsmc.errors` only: the controller FMU
-bundles it instead of the transformation (:mod:`tpsmc.tp`, which needs scipy),
+This module imports numpy and :mod:`tpsmc.runtime.errors` only: the controller FMU
+bundles it instead of the transformation (:mod:`tpsmc.design.tp`, which needs scipy),
 so an FMU runs where only numpy is installed.  Nothing here imports
-:mod:`tpsmc.tp`; :meth:`TPModel.error` calls :func:`tpsmc.tp.tp_error`
-(imported when called, and only for models that carry their LPV function, i.e.
-built by the transformation).
+:mod:`tpsmc.design.tp`; the approximation error of a model is
+:func:`tpsmc.design.tp.tp_error`.
 
 Conventions
 -----------
@@ -33,12 +32,12 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .errors import DimensionError, DomainError, TPSMCError
+from .errors import DimensionError, DomainError
 
 __all__ = ["HULLS", "TPModel", "WeightTable", "make_grid"]
 
 HULLS = ("snnn", "cno", "ino", "irno", "close", "box")
-"""Hull types a model can carry (the ``hull`` argument of :func:`tpsmc.tp.tp_transform`)."""
+"""Hull types a model can carry (the ``hull`` argument of :func:`tpsmc.design.tp.tp_transform`)."""
 
 _FORMAT = "tpsmc.TPModel"
 _FORMAT_VERSION = 1
@@ -377,17 +376,6 @@ class TPModel:
         """Per parameter, each weighting function's maximum over the grid (1 is
         perfectly normal): the tightness of the hull."""
         return tuple(u.max(axis=0) for u in self.U)
-
-    def error(self, n_points: int = 1000, seed: int = 0) -> tuple[float, float]:
-        """``(max, mean)`` of ``||S(p) - S_TP(p)||_2`` over ``n_points`` random points
-        (``numpy.random.default_rng(seed)``, uniform in the domain) and all grid
-        points; see :func:`tp_error`.  Needs :attr:`lpv`."""
-        if self.lpv is None:
-            raise TPSMCError(
-                "this TPModel has no lpv (it was loaded with from_dict); call "
-                "tp_error(lpv, model) with the LPV model instead")
-        from .tp import tp_error   # the transformation module; not bundled in FMUs
-        return tp_error(self.lpv, self, n_points=n_points, seed=seed)
 
     # -- serialization -------------------------------------------------------
     def to_dict(self) -> dict:

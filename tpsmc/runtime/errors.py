@@ -67,7 +67,7 @@ def is_divergence(exc: BaseException | None) -> bool:
     plant state or the controller memory became non-finite (:class:`PlantDivergedError`,
     :class:`ControllerDivergedError`, any ``ArithmeticError``).  The one classification of
     the library's errors; the FMUs log such errors in the category
-    :data:`tpsmc.fmu_variables.LOG_DIVERGED`."""
+    :data:`tpsmc.runtime.variables.LOG_DIVERGED`."""
     return isinstance(exc, (DomainError, PlantDivergedError, ControllerDivergedError,
                             ArithmeticError))
 

@@ -18,7 +18,7 @@ binary of a platform and FMI version must be:
   in particular no Python.
 
 The native build runs the checks on every binary it writes and refuses a
-binary that fails one (:class:`tpsmc.build.native.NativeBuildError`).
+binary that fails one (:class:`tpsmc.export.native.NativeBuildError`).
 """
 
 from __future__ import annotations
@@ -229,7 +229,7 @@ def allowed_import(fmt: str, name: str) -> bool:
 
 
 def check_binary(data, platform: str, fmi_version: int, *, header_dir=None) -> list[str]:
-    """The problems of a binary for ``platform`` (a :data:`tpsmc.build.toolchain.PLATFORMS`
+    """The problems of a binary for ``platform`` (a :data:`tpsmc.export.toolchain.PLATFORMS`
     name) and FMI ``fmi_version``; empty when it passes every check."""
     from .toolchain import PLATFORMS
     want = PLATFORMS[platform]

@@ -8,14 +8,14 @@ Two builds write the same interface into the same folder layout::
         design.json                 scenario, design (TP model, PDC gains; without the
                                     solver timings), runtime, GUIDs
 
-* :func:`tpsmc.build.native.build_native`: compiled from C, no Python where
+* :func:`tpsmc.export.native.build_native`: compiled from C, no Python where
   they run (docs/native.md);
-* :func:`tpsmc.build.pythonfmu.build_pythonfmu`: PythonFMU units, which need
+* :func:`tpsmc.export.pythonfmu.build_pythonfmu`: PythonFMU units, which need
   Python and numpy in the host (docs/fmus.md).
 
 :func:`build_fmus` picks one (``kind="auto"``: native where it can be built
 here, else PythonFMU).  What both share (file names, configurations, the
-result, design.json) is in :mod:`tpsmc.build.common`.
+result, design.json) is in :mod:`tpsmc.export.common`.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "
     kind : {"auto", "native", "pythonfmu"}
         ``"native"``: compiled from C (an error where that cannot be built);
         ``"pythonfmu"``: PythonFMU units; ``"auto"`` (default): native when
-        :func:`tpsmc.build.native.native_available` and the plant comes from a plant
+        :func:`tpsmc.export.native.native_available` and the plant comes from a plant
         file (a Python plant gets PythonFMU units), else PythonFMU.
     design : tpsmc.scenario.Design, optional
         Default ``scenario.design()``.
@@ -61,7 +61,7 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "
         FMI 2.0 (default) or FMI 3.0 Co-Simulation; FMI 3.0 is native only
         (``kind="auto"`` then means native).
     platforms : None, "host", "all", str or sequence of str
-        Native: the platforms of the binaries (:mod:`tpsmc.build.toolchain`);
+        Native: the platforms of the binaries (:mod:`tpsmc.export.toolchain`);
         default the host's.
 
     Returns
@@ -124,7 +124,7 @@ def add_fmi_options(ap: argparse.ArgumentParser) -> None:
 
 def main(argv=None, prog: str = "tpsmc build") -> int:
     """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
-    from ..errors import TPSMCError
+    from ..runtime.errors import TPSMCError
     from ..scenario import add_limit_options, load_scenario, scenario_names, settings_of
 
     ap = argparse.ArgumentParser(

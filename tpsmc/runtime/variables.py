@@ -8,10 +8,10 @@ the model-structure dependencies).  Everything else reads these tables:
 * the PythonFMU glue (``fmu_src/``) registers the variables in table order,
   so the value reference of a variable is its position in the table
   (PythonFMU numbers variables in registration order);
-* :mod:`tpsmc.fmi_md` writes ``modelDescription.xml`` from them;
-* :mod:`tpsmc.fmu_runtime` maps values to the library's objects through
+* :mod:`tpsmc.export.model_description` writes ``modelDescription.xml`` from them;
+* :mod:`tpsmc.runtime.units` maps values to the library's objects through
   :attr:`Variable.field` and :attr:`Variable.index`;
-* the native (C) build generates its tables from them (:mod:`tpsmc.build.native`);
+* the native (C) build generates its tables from them (:mod:`tpsmc.export.native`);
 * :func:`closed_loop_wiring` derives the closed loop's connections from them.
 
 **The order of a table is part of the FMU interface** (value references);
@@ -38,7 +38,7 @@ value references in this order::
 
 The reference used by the controller at time ``t`` is
 ``xd_used(t) = xd + ref_offset + ref_sin sin(ref_omega t) + ref_cos cos(ref_omega t)``
-(:class:`tpsmc.reference.HarmonicReference`); it enters the conventional
+(:class:`tpsmc.runtime.reference.HarmonicReference`); it enters the conventional
 surface only.
 
 Plant (``plant_models`` plant with ``n`` states), value references in this order::
@@ -70,12 +70,12 @@ __all__ = [
     "check_table", "check_value", "INTEGER_RANGES", "REAL_RANGES", "METRIC_OUTPUTS",
 ]
 
-#: Integer codes of the ``surface`` parameter (the values of :class:`tpsmc.control.Surface`).
+#: Integer codes of the ``surface`` parameter (the values of :class:`tpsmc.runtime.control.Surface`).
 SURFACE_CODES = {int(m): m.name.lower() for m in Surface}
 #: Integer codes of the ``adaptation`` parameter (the values of
-#: :class:`tpsmc.control.Adaptation`).
+#: :class:`tpsmc.runtime.control.Adaptation`).
 ADAPTATION_CODES = {int(m): m.name.lower() for m in Adaptation}
-#: The controller's outputs, in table order: the fields of :class:`tpsmc.control.ControlOutput`.
+#: The controller's outputs, in table order: the fields of :class:`tpsmc.runtime.control.ControlOutput`.
 CONTROL_OUTPUTS = ControlOutput._fields
 
 #: The log category of the errors that mean the closed loop diverged (a scheduling variable
@@ -144,7 +144,7 @@ def check_value(name: str, fmi_type: str, value, *, min=None, max=None):
     """``value`` as the Python value of FMI type ``fmi_type``, or a ValueError.
 
     The one check of a value that goes to an FMU variable: the master
-    (:meth:`tpsmc.cosim.SystemVariables.coerce`, which the SSP export, the
+    (:meth:`tpsmc.cosim.master.SystemVariables.coerce`, which the SSP export, the
     container FMU and the studies call) and the variable tables' start values
     all use it, so a value out of its type's range is refused with the same
     message everywhere, never wrapped or clamped.
@@ -409,7 +409,7 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     Parameters
     ----------
     config : dict
-        The controller configuration (``tpsmc.build.controller_config``): keys
+        The controller configuration (``tpsmc.export.controller_config``): keys
         ``n_states``, ``n_vertices``, ``smc`` (``SMCParams.to_dict()``), ``K``
         (nested list, shape ``(r, 1, n)``) and ``reference`` (a
         ``HarmonicReference.to_dict()`` or None); these give the start values.
@@ -527,7 +527,7 @@ _METRIC_PARAMETERS = (
      "bound > 0 of diverged: the run diverged once max_i |x_i| > it or x is not finite"),
 )
 
-#: The controller's metric outputs (tpsmc.metrics.ONLINE_METRICS): the metrics of the samples
+#: The controller's metric outputs (tpsmc.runtime.metrics.ONLINE_METRICS): the metrics of the samples
 #: t_0..t_now (the communication points so far and the current one), trapezoid rule.
 _METRIC_OUTPUTS = (
     ("ise_x", "s", "int ||x||^2 dt over the samples so far (trapezoid rule)"),
@@ -630,7 +630,7 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
 METRIC_OUTPUTS = tuple(m[0] for m in _METRIC_OUTPUTS)
 if METRIC_OUTPUTS != ONLINE_METRICS:  # pragma: no cover - a table edit that forgot the library
     raise RuntimeError(f"the controller's metric outputs {METRIC_OUTPUTS} are not "
-                       f"tpsmc.metrics.ONLINE_METRICS {ONLINE_METRICS}")
+                       f"tpsmc.runtime.metrics.ONLINE_METRICS {ONLINE_METRICS}")
 
 
 def check_table(table) -> None:

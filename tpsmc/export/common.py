@@ -1,7 +1,7 @@
 """What both FMU builds share: file names, configurations, the result, design.json.
 
-The PythonFMU build (:mod:`tpsmc.build.pythonfmu`) and the native build
-(:mod:`tpsmc.build.native`) write the same files into the same folder layout
+The PythonFMU build (:mod:`tpsmc.export.pythonfmu`) and the native build
+(:mod:`tpsmc.export.native`) write the same files into the same folder layout
 from the same inputs; everything they have in common is declared here once:
 
 * the file names (:data:`CONTROLLER_FILE`, :data:`PLANT_FILE`,
@@ -33,7 +33,7 @@ DESIGN_FILE = "design.json"
 DEFAULT_OUT = Path("build") / "fmus"
 #: Scenario built when neither ``--scenario`` nor ``--config`` is given.
 DEFAULT_SCENARIO = "fig34"
-#: What ``kind`` of build :func:`tpsmc.build.build_fmus` makes: ``"auto"`` is native
+#: What ``kind`` of build :func:`tpsmc.export.build_fmus` makes: ``"auto"`` is native
 #: where it can be built here, else PythonFMU.
 FMU_KINDS = ("auto", "native", "pythonfmu")
 
@@ -55,11 +55,11 @@ class BuildResult:
     runtime : str
         PythonFMU: the name of the bundled runtime package (``_tpsmc_rt_<d8>``);
         native: ``"native"``.
-    controller_table, plant_table : tuple of tpsmc.fmu_variables.Variable
+    controller_table, plant_table : tuple of tpsmc.runtime.variables.Variable
         The variable tables the FMUs were written from.
     fmi_version : {2, 3}
     platforms : tuple of str
-        Native: the platforms of the binaries (``tpsmc.build.toolchain``).
+        Native: the platforms of the binaries (``tpsmc.export.toolchain``).
     notes : tuple of str
         What the build could not do and why (e.g. no cross compiler).
     compile_seconds : dict
@@ -99,7 +99,7 @@ def default_experiment(scenario) -> dict:
 
 def controller_config(scenario, design) -> dict:
     """The controller configuration: the input of
-    :func:`tpsmc.fmu_variables.controller_variables` (and, in the PythonFMU build,
+    :func:`tpsmc.runtime.variables.controller_variables` (and, in the PythonFMU build,
     ``resources/tpsmc_controller.json``).
 
     Everything the controller needs and the start values of its variables:

@@ -9,7 +9,7 @@ engine up here; the results have the columns of
 ========== =============================================================== =====
 name       what runs the loop                                              FMUs
 ========== =============================================================== =====
-master     :func:`tpsmc.closed_loop.closed_loop` (our master, Gauss-Seidel) yes
+master     :func:`tpsmc.cosim.closed_loop.closed_loop` (our master, Gauss-Seidel) yes
 container  FMPy's container FMU of both FMUs in ``fmpy.simulate_fmu``      yes
 ssp        an SSP 1.0 archive in FMPy's SSP simulator (Jacobi, zero start) yes
 library    :meth:`tpsmc.scenario.Scenario.simulate` (no FMU)               no
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from .errors import TPSMCError
+from ..runtime.errors import TPSMCError
 
 __all__ = ["Engine", "ENGINES", "RunFailed", "engine"]
 
@@ -69,7 +69,7 @@ def _library(scenario, fmus, out, fmu_values, log):
 
 def _master(scenario, fmus, out, fmu_values, log):
     from .closed_loop import closed_loop
-    from .cosim import FMUCallError
+    from .master import FMUCallError
     with closed_loop(fmus, scenario, parameters=fmu_values) as cl:
         try:
             res = cl.run()
@@ -99,7 +99,7 @@ def _container(scenario, fmus, out, fmu_values, log):
 
     from .closed_loop import check_start_values, closed_loop_layout
     from .container import build_container
-    from .simulate import SimulationResult
+    from ..simulate import SimulationResult
     fmu_values = check_start_values(fmus, fmu_values)  # fmpy would wrap or refuse them late
     path = build_container(fmus, scenario, Path(out) / f"{scenario.name}_closed_loop.fmu")
     log(f"  wrote {path}")
@@ -126,7 +126,7 @@ def _container(scenario, fmus, out, fmu_values, log):
 
 #: The engines by name (the ``--engine`` choices, in this order).
 ENGINES = {e.name: e for e in (
-    Engine("master", "tpsmc.closed_loop over the FMUs, Gauss-Seidel (default)", True, _master),
+    Engine("master", "tpsmc.cosim.closed_loop over the FMUs, Gauss-Seidel (default)", True, _master),
     Engine("ssp", "an SSP archive in FMPy's SSP simulator (Jacobi, every connector from 0)",
            True, _ssp),
     Engine("container", "the closed-loop container FMU in fmpy.simulate_fmu", True, _container),

@@ -292,7 +292,7 @@ class AdaptiveSMC:
         ``scheduling(x) -> p``, a sequence of N floats (the plant's ``p = p(x)``).
     params : SMCParams
     bounds : sequence of N (low, high, tol), optional
-        The domain of ``p`` (the TP model's :meth:`~tpsmc.tp.TPModel.weight_tables`),
+        The domain of ``p`` (the TP model's :meth:`~tpsmc.design.tp.TPModel.weight_tables`),
         for the message when ``p`` leaves it.
     names : sequence of N str, optional
         The names of the scheduling variables, for messages (default p1..pN).

@@ -1,7 +1,0 @@
-"""``python -m tpsmc.build``: the same as ``tpsmc build``."""
-
-import sys
-
-from . import main
-
-sys.exit(main(prog="python -m tpsmc.build"))
