@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tpsmc.cosim.master import (CoSimulation, ConfigurationError, CoSimulationError,
-                                FMUCallError, UnknownVariableError, simulate_fmus)
+from tpsmc.cosim.master import CoSimulation, simulate_fmus
+from tpsmc.cosim.fmi import (ConfigurationError, CoSimulationError, FMUCallError,
+                             UnknownVariableError)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "fmus"))
 import testunits  # noqa: E402

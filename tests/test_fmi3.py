@@ -31,7 +31,7 @@ from tpsmc.runtime import variables as fv
 from tpsmc.export import binaries, toolchain
 from tpsmc.export import main as build_main
 from tpsmc.export import native as nb
-from tpsmc.cosim.master import ConfigurationError
+from tpsmc.cosim.fmi import ConfigurationError
 from tpsmc.scenario import PAPER_SCENARIOS, load_scenario
 
 pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
@@ -414,7 +414,7 @@ def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fm
 
 def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3_fmus, scenario_design):
     from tpsmc.cosim.closed_loop import closed_loop
-    from tpsmc.cosim.master import FMUCallError
+    from tpsmc.cosim.fmi import FMUCallError
     sc = load_scenario("fig34").with_overrides({"stop_time": 1.0, "plant.x0[3]": -30.0})
     with closed_loop(native3_fmus("fig34"), sc, design=scenario_design("fig34")) as cl:
         with pytest.raises(FMUCallError) as info:

@@ -19,7 +19,9 @@ import pytest
 
 from tpsmc.cosim import archive
 from tpsmc.cli import main
-from tpsmc.cosim.master import CoSimulation, ConfigurationError, SystemVariables
+from tpsmc.cosim.master import CoSimulation
+from tpsmc.cosim.fmi import ConfigurationError
+from tpsmc.cosim.system import SystemVariables
 from tpsmc.scenario import ScenarioError, load_scenario
 from tpsmc.simulate import MAX_STEPS, step_count
 from tpsmc.design.tp import MAX_GRID_POINTS

@@ -252,7 +252,8 @@ def test_values_are_checked_against_their_fmi_type_where_they_enter(tmp_path, na
     (SystemVariables.resolve_values) before any run, with its message."""
     from fmpy import read_model_description
 
-    from tpsmc.cosim.master import ConfigurationError, SystemVariables
+    from tpsmc.cosim.fmi import ConfigurationError
+    from tpsmc.cosim.system import SystemVariables
 
     fmus = native_fmus("fig56")
     system = SystemVariables({

@@ -20,7 +20,8 @@ import numpy as np
 from ..export.common import controller_config, plant_config
 from ..runtime.variables import closed_loop_wiring, controller_variables, plant_variables
 from ..simulate import SimulationResult, result_columns
-from .master import ConfigurationError, CoSimulation
+from .fmi import ConfigurationError
+from .master import CoSimulation
 
 __all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
            "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring"]
@@ -100,7 +101,7 @@ def check_start_values(build_result_or_paths, values) -> dict:
         The same names, the values as the Python values of their FMI types.
     """
     from .archive import read_model_description
-    from .master import SystemVariables
+    from .system import SystemVariables
     ctrl, plant = _paths(build_result_or_paths)
     system = SystemVariables({name: {v.name: v for v in read_model_description(path).modelVariables}
                               for name, path in (("controller", ctrl), ("plant", plant))})

@@ -68,7 +68,8 @@ from pathlib import Path
 from ..runtime.variables import closed_loop_wiring
 from .archive import read_model_description
 from .closed_loop import check_closed_loop_fmus, closed_loop_start_values
-from .master import ConfigurationError, SystemVariables
+from .fmi import ConfigurationError
+from .system import SystemVariables
 
 __all__ = ["build_container", "container_variables", "container_entries", "CONTAINER_FILE",
            "MODEL_EXCHANGE_ONLY"]

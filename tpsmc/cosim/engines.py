@@ -69,7 +69,7 @@ def _library(scenario, fmus, out, fmu_values, log):
 
 def _master(scenario, fmus, out, fmu_values, log):
     from .closed_loop import closed_loop
-    from .master import FMUCallError
+    from .fmi import FMUCallError
     with closed_loop(fmus, scenario, parameters=fmu_values) as cl:
         try:
             res = cl.run()

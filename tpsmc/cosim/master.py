@@ -8,9 +8,9 @@ that wires those two.
 
 FMI versions
 ------------
-One master; what differs per version is a small adapter (:class:`_Fmi2`,
-:class:`_Fmi3`: instantiation and logger, the experiment setup, the raw get,
-set and doStep functions).  An FMI 3.0 array variable is seen element by
+One master; what differs per version is a small adapter
+(:class:`~tpsmc.cosim.fmi.Fmi2Api`, :class:`~tpsmc.cosim.fmi.Fmi3Api`: instantiation and
+logger, the experiment setup, the raw get, set and doStep functions).  An FMI 3.0 array variable is seen element by
 element under its FMI 2.0 structured names (``x[1]``, ``K[1,2]``, 1-based,
 row-major), so connections, start values and records are named as for the FMI
 2.0 units; the master reads and writes each array whole (FMI 3.0 has no element
@@ -77,768 +77,26 @@ matches.
 
 from __future__ import annotations
 
-import difflib
-import itertools
-import logging
 import math
-import re
 import shutil
 import tempfile
 import time as _time
-import weakref
-from collections import deque
-from ctypes import (byref, c_bool, c_double, c_float, c_int, c_int8, c_int16, c_int32, c_int64,
-                    c_uint, c_uint8, c_uint16, c_uint32, c_uint64)
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping
 
 import numpy as np
 
-from ..runtime.errors import TPSMCError
 from ..simulate import MAX_STEPS, SimulationResult, step_count
+from .fmi import (ConfigurationError, CoSimulationError, Fmi3Api, FMUCallError, FMUInstance,
+                  TypedIO, UnknownVariableError)
+from .system import (Connection, SystemVariables, is_instance_name, parse_connections,
+                     split_name)
 
-__all__ = [
-    "CoSimulation", "CoSimulationError", "ConfigurationError", "UnknownVariableError",
-    "FMUCallError", "Connection", "SystemVariables", "parse_connections", "simulate_fmus",
-    "STATUS_NAMES",
-]
+__all__ = ["CoSimulation", "simulate_fmus"]
 
-_log = logging.getLogger(__name__)
-
-#: Names of the FMI status codes (FMI 2.0; FMI 3.0 has the first five).
-STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _ALGORITHMS = ("gauss-seidel", "jacobi")
 _INITIAL_INPUTS = ("exchange", "zero")
 _ON_ERROR = ("raise", "return")
-_MAX_MESSAGES = 200
-
-
-class CoSimulationError(TPSMCError, RuntimeError):
-    """A co-simulation run failed."""
-
-
-class ConfigurationError(TPSMCError, ValueError):
-    """The instances, connections, names or values given to the master are invalid."""
-
-
-class UnknownVariableError(ConfigurationError):
-    """A variable name does not exist in the system; the message lists close matches."""
-
-
-class FMUCallError(CoSimulationError):
-    """An FMI call returned fmi2Discard, fmi2Error or fmi2Fatal (or the FMU could not be loaded).
-
-    Attributes
-    ----------
-    instance : str
-        Name of the FMU instance.
-    time : float
-        Simulation time of the call (the communication point of ``doStep``).
-    call : str
-        FMI function, e.g. ``"fmi2DoStep"``.
-    status : int
-        FMI status code (see :data:`STATUS_NAMES`); -1 when the call raised.
-    messages : list of str
-        What the FMU logged (``"[Error] category: text"``).
-    result : SimulationResult or None
-        The rows recorded before the failure (``success=False``).
-    """
-
-    def __init__(self, instance: str, time: float, call: str, status: int,
-                 messages: Iterable[str] = (), detail: str = ""):
-        self.instance = instance
-        self.time = time
-        self.call = call
-        self.status = status
-        self.messages = list(messages)
-        self.result: SimulationResult | None = None
-        label = STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else "no status"
-        text = (f"FMU instance {instance!r}: {call} failed at t = {time!r} s "
-                f"with status {status} ({label})")
-        if detail:
-            text += f": {detail}"
-        if self.messages:
-            text += "\nFMU log:\n" + "\n".join(f"  {m}" for m in self.messages)
-        else:
-            text += "\n(the FMU logged no message)"
-        super().__init__(text)
-
-
-@dataclass(frozen=True)
-class Connection:
-    """``source`` output -> ``destination`` input, both ``"instance.variable"``."""
-
-    source: str
-    destination: str
-
-    def __str__(self):
-        return f"{self.source} -> {self.destination}"
-
-
-def _split(name: str) -> tuple[str, str]:
-    if not isinstance(name, str) or "." not in name:
-        raise ConfigurationError(
-            f"variable name {name!r} must have the form 'instance.variable'")
-    inst, var = name.split(".", 1)
-    return inst, var
-
-
-def _status_text(status: int) -> str:
-    return STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) else str(status)
-
-
-def parse_connections(connections) -> list[Connection]:
-    """:class:`Connection` objects of the ``connections`` argument of :class:`CoSimulation`
-    (pairs, ``"a.y -> b.u"`` strings, Connections or a mapping source -> input(s))."""
-    if connections is None:
-        return []
-    if isinstance(connections, Mapping):
-        pairs = []
-        for src, dst in connections.items():
-            if isinstance(dst, (list, tuple)):
-                pairs += [(src, d) for d in dst]
-            else:
-                pairs.append((src, dst))
-    else:
-        pairs = list(connections)
-    out = []
-    for item in pairs:
-        if isinstance(item, Connection):
-            out.append(item)
-            continue
-        if isinstance(item, str) and "->" in item:
-            item = tuple(s.strip() for s in item.split("->"))
-        if not (isinstance(item, (tuple, list)) and len(item) == 2
-                and all(isinstance(s, str) for s in item)):
-            raise ConfigurationError(
-                f"a connection must be a pair ('a.y', 'b.u') or the string 'a.y -> b.u', "
-                f"got {item!r}")
-        out.append(Connection(item[0], item[1]))
-    return out
-
-
-# FMPy's native logger proxy (it formats the variadic message) keeps ONE Python
-# target per process, so every instance shares one dispatcher; the instance is
-# found from the componentEnvironment pointer, a per-instance id.  Messages of
-# FMUs this module did not instantiate go to FMPy's default printer.
-_LOG_TARGETS: dict[int, "weakref.ref"] = {}
-_NEXT_ID = itertools.count(1)
-_DISPATCH = None
-_LEAKED: list = []  # PythonFMU instances dropped after fmi2Fatal (see _Instance.free)
-
-
-def _dispatch(env, instance_name, status, category, message):
-    try:
-        ref = _LOG_TARGETS.get(env or 0)
-        inst = ref() if ref is not None else None
-        msg = message.decode("utf-8", "replace") if message else ""
-        cat = category.decode("utf-8", "replace") if category else ""
-        if inst is not None:
-            inst.log(status, cat, msg)
-        else:
-            from fmpy.fmi1 import printLogMessage
-            printLogMessage(env, instance_name or b"", status, category or b"", message or b"")
-    except Exception:  # never let an exception cross the C boundary
-        pass
-
-
-def _dispatcher():
-    global _DISPATCH
-    if _DISPATCH is None:
-        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
-        _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
-    return _DISPATCH
-
-
-def _register(inst) -> int:
-    env_id = next(_NEXT_ID)
-    _LOG_TARGETS[env_id] = weakref.ref(inst)
-    return env_id
-
-
-class _Element:
-    """One scalar of an FMI 3.0 variable, as the master sees it: a scalar variable, or
-    an element of an array variable named in FMI structured notation (``K[1,2]``, 1-based,
-    row-major), so that the names are those of the FMI 2.0 units.
-
-    It has the attributes of FMPy's ``ModelVariable`` that the master and
-    :class:`SystemVariables` read (``name``, ``type``, ``causality``, ...) and
-    ``offset``: its position in the array (0 for a scalar).  ``type`` is the FMI 3.0
-    type (``Float64``, ``Int32``, ...; an Enumeration is read as its Int64).
-    """
-
-    __slots__ = ("name", "type", "causality", "variability", "initial", "valueReference",
-                 "min", "max", "unit", "description", "declaredType", "start", "offset",
-                 "size", "variable")
-
-    def __init__(self, name, v, offset, size, start):
-        self.name = name
-        self.type = "Int64" if v.type == "Enumeration" else v.type
-        self.causality = v.causality
-        self.variability = v.variability
-        self.initial = v.initial
-        self.valueReference = v.valueReference
-        self.min, self.max = v.min, v.max
-        self.unit = getattr(v, "unit", None)
-        self.description = v.description
-        self.declaredType = v.declaredType
-        self.start = start
-        self.offset = offset
-        self.size = size
-        self.variable = v
-
-    def __repr__(self):
-        return f"<FMI 3.0 {self.type} {self.name} (value reference {self.valueReference})>"
-
-
-def _fmi3_elements(md, where: str) -> dict:
-    """``{name: _Element}`` of every scalar of an FMI 3.0 model description."""
-    by_vr = {v.valueReference: v for v in md.modelVariables}
-    out = {}
-    for v in md.modelVariables:
-        shape = []
-        for d in v.dimensions or ():
-            size = d.start
-            if size is None and d.valueReference is not None:  # a structural parameter
-                sp = by_vr.get(d.valueReference)
-                size = None if sp is None else sp.start
-            try:
-                size = int(size)
-            except (TypeError, ValueError):
-                raise ConfigurationError(
-                    f"{where}: the size of array {v.name!r} is not a fixed number ({size!r}); "
-                    f"arrays sized in Configuration Mode are not supported") from None
-            shape.append(size)
-        starts = v.start.split() if isinstance(v.start, str) else \
-            ([] if v.start is None else [str(s) for s in np.ravel(v.start)])
-        if not shape:
-            out[v.name] = _Element(v.name, v, 0, 1, starts[0] if starts else None)
-            continue
-        size = math.prod(shape)
-        if starts and len(starts) != size:
-            raise ConfigurationError(f"{where}: array {v.name!r} of {size} elements has "
-                                     f"{len(starts)} start values")
-        for k, index in enumerate(itertools.product(*(range(1, s + 1) for s in shape))):
-            name = f"{v.name}[{','.join(map(str, index))}]"
-            out[name] = _Element(name, v, k, size, starts[k] if starts else None)
-    return out
-
-
-_FMI3_CTYPES = {"Float64": c_double, "Float32": c_float, "Int8": c_int8, "UInt8": c_uint8,
-                "Int16": c_int16, "UInt16": c_uint16, "Int32": c_int32, "UInt32": c_uint32,
-                "Int64": c_int64, "UInt64": c_uint64, "Boolean": c_bool}
-
-
-class _Fmi2:
-    """FMI 2.0 through FMPy's ``FMU2Slave``: the per-version part of the master."""
-
-    version = "2.0"
-    ctypes = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
-
-    @staticmethod
-    def variables(md, where):
-        return {v.name: v for v in md.modelVariables}
-
-    @staticmethod
-    def io_type(v) -> str:
-        """The FMI type whose get/set functions carry ``v`` (the buffer's type)."""
-        return _KIND[v.type]
-
-    @staticmethod
-    def instantiate(inst):
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
-                               fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions)
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = _dispatcher()
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        inst.env_id = _register(inst)
-        cb.componentEnvironment = inst.env_id
-        try:
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(byref(cb))
-        except Exception:  # pragma: no cover - the proxy only formats variadic messages
-            pass
-        inst._callbacks = cb
-        fmu = inst.load(FMU2Slave)
-        inst.guard("fmi2Instantiate", fmu, lambda: fmu.instantiate(callbacks=cb,
-                                                                    loggingOn=inst.logging_on))
-        return fmu, ()
-
-    @staticmethod
-    def functions(dll, io_type):
-        return (getattr(dll, f"fmi2Get{io_type}"), getattr(dll, f"fmi2Set{io_type}"),
-                f"fmi2Get{io_type}", f"fmi2Set{io_type}")
-
-    @staticmethod
-    def do_step(dll):
-        return dll.fmi2DoStep, "fmi2DoStep"
-
-    @staticmethod
-    def setup(inst, t0, stop):
-        inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment, None, t0, stop)
-
-    @staticmethod
-    def enter_initialization(inst, t0, stop):
-        inst.call("fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
-
-    @staticmethod
-    def exit_initialization(inst, t0):
-        inst.call("fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
-
-    @staticmethod
-    def set_values(inst, pairs, t0):
-        """Start values ``[(variable, value)]`` before initialization."""
-        from fmpy.fmi1 import FMICallException
-        for v, value in pairs:
-            kind = "String" if v.type == "String" else _KIND[v.type]
-            fn = {"Real": inst.fmu.setReal, "Integer": inst.fmu.setInteger,
-                  "Boolean": inst.fmu.setBoolean, "String": inst.fmu.setString}[kind]
-            try:
-                fn([v.valueReference], [value])
-            except FMICallException as exc:
-                raise inst.fail(f"fmi2Set{kind}", exc.status, t0,
-                                f"start value {v.name} = {value!r}") from None
-
-
-class _Fmi3:
-    """FMI 3.0 through FMPy's ``FMU3Slave``: the per-version part of the master.
-
-    Arrays are exposed element by element (:class:`_Element`); an array is read
-    and written as a whole (FMI 3.0 has no element access), the elements of a
-    partly connected input array that no connection feeds keep their start values
-    (or the run's start values).  ``fmi3EnterInitializationMode`` takes the start
-    and stop time (FMI 2.0's ``fmi2SetupExperiment``); the log callback gets plain
-    messages, so each instance has its own.
-    """
-
-    version = "3.0"
-    ctypes = _FMI3_CTYPES
-
-    @staticmethod
-    def variables(md, where):
-        return _fmi3_elements(md, where)
-
-    @staticmethod
-    def io_type(v) -> str:
-        return v.type
-
-    @staticmethod
-    def instantiate(inst):
-        from fmpy.fmi3 import FMU3Slave
-
-        def log_message(env, status, category, message):
-            try:
-                inst.log(status, category.decode("utf-8", "replace") if category else "",
-                         message.decode("utf-8", "replace") if message else "")
-            except Exception:  # noqa: BLE001 - never let an exception cross the C boundary
-                pass
-
-        fmu = inst.load(FMU3Slave)
-        inst.guard("fmi3InstantiateCoSimulation", fmu,
-                   lambda: fmu.instantiate(loggingOn=inst.logging_on, logMessage=log_message))
-        flags = (c_bool(), c_bool(), c_bool(), c_double())  # event, terminate, early, last time
-        inst.step_flags = flags
-        return fmu, (True,) + tuple(byref(f) for f in flags)
-
-    @staticmethod
-    def functions(dll, io_type):
-        return (getattr(dll, f"fmi3Get{io_type}"), getattr(dll, f"fmi3Set{io_type}"),
-                f"fmi3Get{io_type}", f"fmi3Set{io_type}")
-
-    @staticmethod
-    def do_step(dll):
-        return dll.fmi3DoStep, "fmi3DoStep"
-
-    @staticmethod
-    def setup(inst, t0, stop):
-        pass  # FMI 3.0 takes the experiment in fmi3EnterInitializationMode
-
-    @staticmethod
-    def enter_initialization(inst, t0, stop):
-        inst.call("fmi3EnterInitializationMode", t0, inst.fmu.enterInitializationMode,
-                  None, t0, stop)
-
-    @staticmethod
-    def exit_initialization(inst, t0):
-        inst.call("fmi3ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
-
-    @staticmethod
-    def set_values(inst, pairs, t0):
-        """Start values ``[(element, value)]``: each array written once, whole, its other
-        elements at their start values."""
-        from fmpy.fmi1 import FMICallException
-        arrays: dict[int, tuple] = {}
-        for e, value in pairs:
-            if e.valueReference not in arrays:
-                arrays[e.valueReference] = (e, inst.start_array(e.valueReference))
-            arrays[e.valueReference][1][e.offset] = value
-        for vr, (e, values) in arrays.items():
-            fn = getattr(inst.fmu, f"set{e.type}")
-            try:
-                fn([vr], values)
-            except FMICallException as exc:
-                raise inst.fail(f"fmi3Set{e.type}", exc.status, t0,
-                                f"start value of {e.variable.name} = {values!r}") from None
-
-
-_APIS = {"2.0": _Fmi2, "3.0": _Fmi3}
-
-
-class _Instance:
-    """One FMU instance: model description, FMPy slave (through the per-version
-    :class:`_Fmi2` / :class:`_Fmi3`), logger, buffers."""
-
-    def __init__(self, name: str, path: Path, md, unzip_dir: str, logging_on: bool):
-        self.name = name
-        self.path = path
-        self.md = md
-        self.api = _APIS["3.0" if md.fmiVersion.startswith("3.") else "2.0"]
-        self.unzip_dir = unzip_dir
-        self.logging_on = logging_on
-        self.variables = self.api.variables(md, f"FMU of instance {name!r} ({path})")
-        # PythonFMU units release their slave on fmi2Fatal (see free())
-        self.pythonfmu = (Path(unzip_dir) / "resources" / "slavemodule.txt").is_file()
-        self.inputs = [n for n, v in self.variables.items() if v.causality == "input"]
-        self.messages: deque[str] = deque(maxlen=_MAX_MESSAGES)
-        self.fmu = None
-        self.component = None
-        self.step_args = ()
-        self.state = "none"      # none, instantiated, initialized, terminated, error, fatal
-        self._deps = {}
-        input_names = set(self.inputs)
-        elements: dict[str, list[str]] = {}
-        for n, v in self.variables.items():
-            elements.setdefault(getattr(v, "variable", v).name, []).append(n)
-        for unknown in md.outputs:
-            deps = unknown.dependencies
-            dep_names = set(input_names) if deps is None else \
-                {e for d in deps for e in elements.get(d.name, ()) if e in input_names}
-            for e in elements.get(unknown.variable.name, ()):
-                self._deps[e] = dep_names
-
-    def start_array(self, vr: int) -> list:
-        """The start values of the (FMI 3.0) variable ``vr``, element by element, as the
-        Python values of its type."""
-        from ..runtime.variables import check_value
-        out = []
-        for e in self.variables.values():
-            if e.valueReference == vr:
-                out.append(None if e.start is None else check_value(e.name, e.type, e.start))
-        return out
-
-    # -- model structure -------------------------------------------------------
-    def depends_on_inputs(self, var_name: str) -> bool:
-        """True if reading ``var_name`` may change when an input is set."""
-        v = self.variables[var_name]
-        if v.causality == "output":
-            return bool(self._deps.get(var_name, set(self.inputs)))
-        if v.causality in ("input", "local"):
-            return bool(self.inputs) if v.causality == "local" else True
-        return False
-
-    def io_type(self, v) -> str:
-        return self.api.io_type(v)
-
-    # -- FMI -------------------------------------------------------------------
-    def log(self, status: int, category: str, message: str) -> None:
-        text = f"[{_status_text(status)}] {category + ': ' if category else ''}{message}"
-        self.messages.append(text)
-        if status >= 1:
-            _log.debug("FMU %s: %s", self.name, text)
-
-    def load(self, slave_class):
-        """FMPy's slave object (loads the shared library)."""
-        try:
-            return slave_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName=self.name)
-        except Exception as exc:
-            raise FMUCallError(self.name, math.nan, "load shared library", -1, self.messages,
-                               str(exc)) from exc
-
-    def guard(self, call: str, fmu, fn) -> None:
-        """Instantiate through ``fn``; on failure unload the library and raise."""
-        try:
-            fn()
-        except Exception as exc:
-            try:
-                fmu.freeLibrary()
-            except Exception:
-                pass
-            raise FMUCallError(self.name, math.nan, call, -1, self.messages, str(exc)) from exc
-
-    def instantiate(self) -> None:
-        fmu, self.step_args = self.api.instantiate(self)
-        self.fmu = fmu
-        self.component = fmu.component
-        self.dll = fmu.dll
-        self.f_do_step, self.do_step_name = self.api.do_step(fmu.dll)
-        self.state = "instantiated"
-
-    def functions(self, io_type: str):
-        """``(get, set, get name, set name)``: the raw FMI functions of ``io_type``."""
-        return self.api.functions(self.dll, io_type)
-
-    def fail(self, call: str, status: int, t: float, detail: str = "") -> FMUCallError:
-        if status >= 4:
-            self.state = "fatal"
-        elif status >= 2:
-            self.state = "error"
-        return FMUCallError(self.name, t, call, status, self.messages, detail)
-
-    def call(self, call: str, t: float, fn, *args) -> None:
-        """A non-hot FMI call through FMPy's Python layer, failures as FMUCallError."""
-        from fmpy.fmi1 import FMICallException
-        try:
-            fn(*args)
-        except FMICallException as exc:
-            raise self.fail(call, exc.status, t) from None
-
-    def reset(self) -> None:
-        if self.state in ("fatal", "none"):
-            self.free()
-            self.instantiate()
-            return
-        from fmpy.fmi1 import FMICallException
-        try:
-            self.fmu.reset()
-            self.state = "instantiated"
-        except FMICallException:
-            self.free()
-            self.instantiate()
-
-    def terminate(self) -> None:
-        """fmi2Terminate / fmi3Terminate unless the instance is not running or failed
-        fatally."""
-        if self.state in ("initialized", "error"):
-            try:
-                self.fmu.terminate()
-                self.state = "terminated"
-            except Exception:
-                self.state = "fatal"
-
-    def free(self) -> None:
-        """fmi2FreeInstance / fmi3FreeInstance and unload the library (terminating first if
-        needed).
-
-        After fmi2Fatal a PythonFMU 0.7 unit has already released its slave and
-        a later fmi2FreeInstance crashed the host intermittently, so such an
-        instance is dropped without any further call (it and its callbacks are
-        kept referenced for the life of the process: a small leak per fatal
-        failure, instead of a crash).
-        """
-        if self.fmu is None:
-            return
-        fmu, self.fmu = self.fmu, None
-        if self.state == "fatal" and self.pythonfmu:
-            _LEAKED.append((fmu, getattr(self, "_callbacks", None)))
-        else:
-            try:
-                if self.state == "initialized":
-                    try:
-                        fmu.terminate()
-                    except Exception:
-                        pass
-                fmu.freeInstance()
-            except Exception as exc:  # pragma: no cover - nothing more can be done
-                _log.warning("freeing FMU instance %s failed: %s", self.name, exc)
-        self.state = "none"
-        self.component = None
-        _LOG_TARGETS.pop(getattr(self, "env_id", None), None)
-
-
-class _TypedIO:
-    """Value references and a value buffer for one FMI type of one instance.
-
-    ``n`` value references; ``nvalues`` values (FMI 3.0 arrays: the sum of their
-    sizes; FMI 2.0: ``n``, and the raw calls take no ``nValues``).
-    """
-
-    __slots__ = ("vr", "n", "nvalues", "buf", "fmi3")
-
-    def __init__(self, vrs: list[int], ctype, sizes=None):
-        self.n = len(vrs)
-        self.fmi3 = sizes is not None
-        self.nvalues = self.n if sizes is None else int(sum(sizes))
-        self.vr = (c_uint * max(1, self.n))(*vrs)
-        self.buf = (ctype * max(1, self.nvalues))()
-
-    def args(self, component) -> tuple:
-        """The raw get/set call's arguments."""
-        return (component, self.vr, self.n, self.buf) + ((self.nvalues,) if self.fmi3 else ())
-
-    @classmethod
-    def of(cls, inst, io_type: str, variables) -> tuple["_TypedIO", dict]:
-        """The buffer that carries ``variables`` (of one ``io_type``) of ``inst``, and
-        ``{variable name: position in the buffer}``.  FMI 3.0: every array that holds one
-        of them, whole."""
-        ctype = inst.api.ctypes[io_type]
-        if inst.api is _Fmi2:
-            return cls([v.valueReference for v in variables], ctype), \
-                {v.name: j for j, v in enumerate(variables)}
-        base, vrs, sizes = {}, [], []
-        for v in variables:
-            if v.valueReference not in base:
-                base[v.valueReference] = sum(sizes)
-                vrs.append(v.valueReference)
-                sizes.append(v.size)
-        return cls(vrs, ctype, sizes), \
-            {v.name: base[v.valueReference] + v.offset for v in variables}
-
-
-#: FMI types -> the kind a connection matches on (both ends of a kind).
-_KIND = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean",
-         "Float64": "Real", "Float32": "Real", "Int8": "Integer", "UInt8": "Integer",
-         "Int16": "Integer", "UInt16": "Integer", "Int32": "Integer", "UInt32": "Integer",
-         "Int64": "Integer", "UInt64": "Integer"}
-
-
-class SystemVariables:
-    """The variables of a system of FMU instances, and the checks of names and values.
-
-    The master (:class:`CoSimulation`) and the SSP export (:mod:`tpsmc.cosim.ssp`)
-    validate connections, start values and recorded variables with it, so
-    both give the same messages.
-
-    Parameters
-    ----------
-    models : mapping of str -> mapping of str -> fmpy ModelVariable
-        Instance name -> {variable name: variable} (from the model descriptions).
-    """
-
-    def __init__(self, models: Mapping[str, Mapping]):
-        self.models = {name: dict(vs) for name, vs in models.items()}
-
-    def variable_names(self, causality: str | None = None) -> list[str]:
-        """Every ``"instance.variable"`` name (optionally of one causality)."""
-        return [f"{i}.{n}" for i, vs in self.models.items() for n, v in vs.items()
-                if causality is None or v.causality == causality]
-
-    def variable(self, name: str):
-        """``(instance name, fmpy ModelVariable)`` of ``"instance.variable"``.
-
-        Raises
-        ------
-        UnknownVariableError
-            With the closest existing names.
-        """
-        inst_name, var_name = _split(name)
-        variables = self.models.get(inst_name)
-        if variables is None:
-            close = difflib.get_close_matches(inst_name, list(self.models), n=3)
-            raise UnknownVariableError(
-                f"unknown instance {inst_name!r} in {name!r}; instances: {list(self.models)}"
-                + (f"; did you mean {close}?" if close else ""))
-        v = variables.get(var_name)
-        if v is None:
-            close = difflib.get_close_matches(name, self.variable_names(), n=5, cutoff=0.6)
-            if not close:
-                close = difflib.get_close_matches(var_name, list(variables), n=5, cutoff=0.4)
-                close = [f"{inst_name}.{c}" for c in close]
-            raise UnknownVariableError(
-                f"unknown variable {name!r}: instance {inst_name!r} has no variable {var_name!r}"
-                + (f"; close matches: {close}" if close else
-                   f"; its variables: {sorted(variables)[:20]}"))
-        return inst_name, v
-
-    def check_connections(self, conns: list[Connection]) -> list[Connection]:
-        """``conns`` checked: known names, output -> input, matching types, one source per input."""
-        seen: dict[str, Connection] = {}
-        for c in conns:
-            si, sv = self.variable(c.source)
-            di, dv = self.variable(c.destination)
-            if sv.causality != "output":
-                raise ConfigurationError(
-                    f"connection {c}: the source must be an output, {c.source!r} has "
-                    f"causality {sv.causality!r}")
-            if dv.causality != "input":
-                raise ConfigurationError(
-                    f"connection {c}: the destination must be an input, {c.destination!r} has "
-                    f"causality {dv.causality!r}")
-            if sv.type not in _KIND or dv.type not in _KIND or _KIND[sv.type] != _KIND[dv.type]:
-                raise ConfigurationError(
-                    f"connection {c}: types {sv.type} -> {dv.type} are not allowed; both ends must "
-                    f"be Real, Integer/Enumeration or Boolean")
-            if c.destination in seen:
-                raise ConfigurationError(
-                    f"input {c.destination!r} has two sources: {seen[c.destination]} and {c}")
-            seen[c.destination] = c
-        return conns
-
-    def check_record(self, record):
-        """``(columns, [(column, instance, variable), ...])`` of a ``record`` argument
-        (see :class:`CoSimulation`)."""
-        if record is None:
-            pairs = [(n, n) for n in self.variable_names("output")]
-        elif isinstance(record, Mapping):
-            pairs = list(record.items())
-        elif isinstance(record, str):
-            raise ConfigurationError(
-                f"record must be a list of names or a mapping, got the string {record!r}")
-        else:
-            pairs = [(n, n) for n in record]
-        columns, seen = ["time"], {"time"}
-        resolved = []
-        for col, name in pairs:
-            if not isinstance(col, str) or not col:
-                raise ConfigurationError(f"record column names must be non-empty strings, got {col!r}")
-            if col in seen:
-                raise ConfigurationError(f"record column {col!r} appears twice (or is the reserved 'time')")
-            inst, v = self.variable(name)
-            if v.type not in _KIND:
-                raise ConfigurationError(
-                    f"cannot record {name!r} of type {v.type}; allowed: Real, Integer, Enumeration, Boolean")
-            seen.add(col)
-            columns.append(col)
-            resolved.append((col, inst, v))
-        return columns, resolved
-
-    def coerce(self, name: str, v, value):
-        """``value`` as the Python value of the FMI type of variable ``v`` (named ``name``).
-
-        The entry point of every value that goes to an FMU: the master's start
-        values, the SSP export and simulation, the container FMU's parameters and
-        the studies call it.  The check itself is
-        :func:`tpsmc.runtime.variables.check_value` (the one the variable tables use,
-        so ``tpsmc simulate --set`` gives the same message): the value must have
-        the variable's type, lie in that type's range (an FMI 2.0 Integer is 32
-        bits; nothing is wrapped) and in the ``min``/``max`` the variable
-        declares; reals must be finite.
-
-        Raises
-        ------
-        ConfigurationError
-            E.g. ``"plant.w_seed = 99999999999 must be an integer in the 32-bit range
-            of an FMI Integer [-2147483648, 2147483647]"``.
-        """
-        from ..runtime.variables import check_value
-        try:
-            return check_value(name, v.type, value, min=getattr(v, "min", None),
-                               max=getattr(v, "max", None))
-        except ValueError as exc:
-            raise ConfigurationError(str(exc)) from None
-
-    def resolve_values(self, values: Mapping) -> dict[str, list]:
-        """``{instance: [(ModelVariable, value), ...]}``, validated."""
-        if not isinstance(values, Mapping):
-            raise ConfigurationError(f"start values must be a mapping name -> value, got {values!r}")
-        out: dict[str, list] = {}
-        for name, value in values.items():
-            inst, v = self.variable(name)
-            if v.variability == "constant":
-                raise ConfigurationError(f"cannot set {name!r}: it is a constant")
-            if not (v.causality in ("parameter", "input") or v.initial in ("exact", "approx")):
-                raise ConfigurationError(
-                    f"cannot set {name!r} (causality {v.causality!r}, initial {v.initial!r}); "
-                    f"allowed: parameters, inputs and variables with initial 'exact' or 'approx'")
-            out.setdefault(inst, []).append((v, self.coerce(name, v, value)))
-        return out
 
 
 class CoSimulation:
@@ -923,13 +181,13 @@ class CoSimulation:
         self.max_steps = int(max_steps)
         self.meta = dict(meta or {})
         self._tmp = tempfile.mkdtemp(prefix="tpsmc_cosim_")
-        self._instances: dict[str, _Instance] = {}
+        self._instances: dict[str, FMUInstance] = {}
         self._closed = False
         self._runs = 0
         try:
             extracted: dict[Path, tuple] = {}
             for name, path in instances.items():
-                if not isinstance(name, str) or not _NAME.match(name):
+                if not is_instance_name(name):
                     raise ConfigurationError(
                         f"instance name {name!r} is not allowed: use an identifier "
                         f"(letters, digits, '_'; no '.')")
@@ -951,7 +209,7 @@ class CoSimulation:
                         unzip = extract(p, Path(self._tmp) / f"{len(extracted)}_{p.stem}")
                     extracted[key] = (md, str(unzip))
                 md, unzip = extracted[key]
-                self._instances[name] = _Instance(name, p, md, unzip, logging_on)
+                self._instances[name] = FMUInstance(name, p, md, unzip, logging_on)
             self.system = SystemVariables({n: i.variables for n, i in self._instances.items()})
             self.connections = self.system.check_connections(parse_connections(connections))
             self.order = self._check_order(order)
@@ -985,8 +243,8 @@ class CoSimulation:
     def _feedthrough_edges(self) -> list[tuple[str, str, Connection]]:
         edges = []
         for c in self.connections:
-            si, sv = _split(c.source)
-            di, _ = _split(c.destination)
+            si, sv = split_name(c.source)
+            di, _ = split_name(c.destination)
             if self._instances[si].depends_on_inputs(sv):
                 edges.append((si, di, c))
         return edges
@@ -1046,7 +304,7 @@ class CoSimulation:
             inst = self._instances[name]
             inst.read_io, inst.read_index = {}, {}
             for io_type, vs in reads[name].items():
-                io, index = _TypedIO.of(inst, io_type, vs)
+                io, index = TypedIO.of(inst, io_type, vs)
                 inst.read_io[io_type] = io
                 inst.read_index.update(index)
             inst.read_vars = reads[name]
@@ -1054,8 +312,8 @@ class CoSimulation:
             feed = any(inst.depends_on_inputs(v.name) for v in all_read)
             backward = False
             for c in self.connections:
-                si, _ = _split(c.source)
-                di, _ = _split(c.destination)
+                si, _ = split_name(c.source)
+                di, _ = split_name(c.destination)
                 if si == name and pos[di] <= pos[si]:
                     backward = True
             if self.algorithm == "jacobi":
@@ -1070,10 +328,10 @@ class CoSimulation:
             inst = self._instances[name]
             by_type: dict[str, list] = {}
             for c in self.connections:
-                di, dv_name = _split(c.destination)
+                di, dv_name = split_name(c.destination)
                 if di != name:
                     continue
-                si, sv_name = _split(c.source)
+                si, sv_name = split_name(c.source)
                 dv = inst.variables[dv_name]
                 src = self._instances[si]
                 sv = src.variables[sv_name]
@@ -1085,12 +343,12 @@ class CoSimulation:
             inst.input_io, inst.input_map, inst.input_fill = {}, {}, {}
             for io_type, items in by_type.items():
                 targets = [dv for dv, _, _ in items]
-                if inst.api is _Fmi3:  # every element of the arrays concerned
+                if inst.api is Fmi3Api:  # every element of the arrays concerned
                     vrs = {dv.valueReference for dv in targets}
                     covered = [e for e in inst.variables.values() if e.valueReference in vrs]
                 else:
                     covered = targets
-                io, index = _TypedIO.of(inst, io_type, covered)
+                io, index = TypedIO.of(inst, io_type, covered)
                 inst.input_io[io_type] = io
                 inst.input_map[io_type] = [(index[dv.name], buf, idx) for dv, buf, idx in items]
                 fed = {dv.name for dv in targets}
@@ -1108,7 +366,7 @@ class CoSimulation:
         for name in self.order:
             inst = self._instances[name]
             ins = [c.source + " -> " + c.destination for c in self.connections
-                   if _split(c.destination)[0] == name]
+                   if split_name(c.destination)[0] == name]
             what = []
             if ins:
                 what.append("set " + ", ".join(ins))
@@ -1130,12 +388,12 @@ class CoSimulation:
     # The raw ctypes functions of FMPy are called directly; no Python object is
     # allocated per step but the floats.
     @staticmethod
-    def _set_ops(inst: _Instance) -> list:
+    def _set_ops(inst: FMUInstance) -> list:
         return [(inst.input_map[t], inst, inst.functions(t)[1], io.args(inst.component), io.buf,
                  inst.functions(t)[3]) for t, io in inst.input_io.items()]
 
     @staticmethod
-    def _read_ops(inst: _Instance) -> list:
+    def _read_ops(inst: FMUInstance) -> list:
         return [(None, inst, inst.functions(t)[0], io.args(inst.component), io.buf,
                  inst.functions(t)[2]) for t, io in inst.read_io.items() if io.n]
 
@@ -1159,7 +417,7 @@ class CoSimulation:
                 raise inst.fail(call, s, t)
 
     @staticmethod
-    def _fill_inputs(inst: _Instance, values: dict) -> None:
+    def _fill_inputs(inst: FMUInstance, values: dict) -> None:
         """The unconnected elements of an FMI 3.0 input array: this run's start value,
         else the model description's."""
         from ..runtime.variables import check_value

@@ -57,7 +57,8 @@ import numpy as np
 from ..simulate import MAX_STEPS, SimulationResult, step_count
 from .closed_loop import (check_closed_loop_fmus, closed_loop_layout, closed_loop_start_values,
                           closed_loop_wiring)
-from .master import ConfigurationError, SystemVariables, parse_connections
+from .fmi import ConfigurationError
+from .system import SystemVariables, parse_connections
 
 __all__ = ["export_ssp", "export_closed_loop_ssp", "simulate_ssp", "simulate_closed_loop_ssp",
            "read_parameters", "PARAMETER_FILE", "NS"]
@@ -217,14 +218,15 @@ class _Checker:
 
     def __init__(self, instances, connections, parameters, outputs):
         from .archive import read_model_description
-        from .master import _KIND, _NAME
+        from .fmi import CONNECTION_KIND
+        from .system import is_instance_name
 
         if not isinstance(instances, Mapping) or not instances:
             raise ConfigurationError(
                 f"instances must be a non-empty mapping of name -> FMU path, got {instances!r}")
         models = {}
         for comp, fmu in instances.items():
-            if not isinstance(comp, str) or not _NAME.match(comp):
+            if not is_instance_name(comp):
                 raise ConfigurationError(f"component name {comp!r} is not allowed: use an identifier")
             p = Path(fmu)
             if not p.is_file():
@@ -239,7 +241,7 @@ class _Checker:
         self.params = {}
         for comp, items in system.resolve_values(parameters).items():
             for v, value in items:
-                kind = "String" if v.type == "String" else _KIND[v.type]
+                kind = "String" if v.type == "String" else CONNECTION_KIND[v.type]
                 self.params[f"{comp}.{v.name}"] = (kind, value)
         if outputs is None:
             outputs = system.variable_names("output")

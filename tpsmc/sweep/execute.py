@@ -332,7 +332,8 @@ def _check_values(study: Study, payload) -> None:
 
     from fmpy.model_description import read_model_description
 
-    from ..cosim.master import ConfigurationError, SystemVariables
+    from ..cosim.fmi import ConfigurationError
+    from ..cosim.system import SystemVariables
     from ..runtime.variables import check_value
 
     models = {}

@@ -264,7 +264,7 @@ class FastRunner(Runner):
     records_decimated = True
 
     def __init__(self, spec: FMUSpec, payload: dict):
-        from ..cosim.master import SystemVariables
+        from ..cosim.system import SystemVariables
 
         self.spec = spec
         self._driver = None

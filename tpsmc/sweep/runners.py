@@ -122,7 +122,7 @@ def failure_message(instance: str, t: float, call: str, status: int, logged: dic
     with what ``instance`` logged), then the errors the other instances logged
     (``logged``: instance -> the messages of the run, ``"[Error] category: text"``; the
     last five)."""
-    from ..cosim.master import FMUCallError
+    from ..cosim.fmi import FMUCallError
 
     if text is None:
         text = describe(FMUCallError(instance, t, call, status, logged.get(instance, ()),
