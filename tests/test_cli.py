@@ -16,7 +16,7 @@ import pytest
 
 from tpsmc.cli import main
 from tpsmc.scenario import load_scenario
-from tpsmc.simulate import read_csv
+from tpsmc.result import read_csv
 
 COLUMNS = ["time", "x1", "x2", "x3", "xd1", "xd2", "xd3", "u", "u_eq", "u_as", "sigma", "k", "w"]
 

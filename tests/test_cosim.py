@@ -423,7 +423,7 @@ def test_container_passes_fmpy_validate(container):
 
 
 def _fmpy_simulate(container, tmp_path, *extra):
-    from tpsmc.simulate import read_csv
+    from tpsmc.result import read_csv
     csv = tmp_path / "out.csv"
     cmd = [sys.executable, "-m", "fmpy.cli", "simulate", str(container), "--stop-time",
            str(T_SHORT), "--output-file", str(csv), *extra]

@@ -429,7 +429,7 @@ def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3_fmus, scenario_d
 
 def test_simulate_fmus_runs_fmi3_units(native3_fmus, native_fmus, tmp_path, capsys):
     from tpsmc.cli import main
-    from tpsmc.simulate import read_csv
+    from tpsmc.result import read_csv
     for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
         assert main(["simulate", "--scenario", "fig12", "--fmus", str(fmus("fig12").out_dir),
                      "--stop-time", "0.5", "--out", str(tmp_path / kind), "--no-plot",

@@ -5,7 +5,7 @@ exit status (2 for bad input), the message, and that nothing was written outside
 the output folder (a listing of the parent folder, with sizes and modification
 times, compared before and after).  The references are the FMI types' ranges
 (FMI 2.0: an Integer is a 32-bit ``int``), the limits the modules declare
-(:data:`tpsmc.simulate.MAX_STEPS`, :data:`tpsmc.design.tp.MAX_GRID_POINTS`) and the zip
+(:data:`tpsmc.result.MAX_STEPS`, :data:`tpsmc.design.tp.MAX_GRID_POINTS`) and the zip
 format.
 """
 
@@ -23,7 +23,7 @@ from tpsmc.cosim.master import CoSimulation
 from tpsmc.cosim.fmi import ConfigurationError
 from tpsmc.cosim.system import SystemVariables
 from tpsmc.scenario import ScenarioError, load_scenario
-from tpsmc.simulate import MAX_STEPS, step_count
+from tpsmc.result import MAX_STEPS, step_count
 from tpsmc.design.tp import MAX_GRID_POINTS
 
 INT32 = r"must be an integer in the 32-bit range of an FMI Integer \[-2147483648, 2147483647\]"

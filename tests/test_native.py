@@ -374,7 +374,7 @@ def test_container_fmu_of_native_components_runs_under_fmpy_simulate(native_fmus
                                                                      tmp_path, name):
     """tpsmc.cosim.container around the native FMUs; the fmpy command line runs it."""
     from tpsmc.cosim.container import build_container
-    from tpsmc.simulate import read_csv
+    from tpsmc.result import read_csv
 
     sc = load_scenario(name)
     fmu = build_container(native_fmus(name), sc, tmp_path / "closed_loop.fmu")

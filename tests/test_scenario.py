@@ -245,7 +245,7 @@ def test_fig56_ranges(scenario_run):
 # -- metrics ------------------------------------------------------------------
 
 def test_figure_metrics_by_hand():
-    from tpsmc.simulate import SimulationResult, result_columns
+    from tpsmc.result import SimulationResult, result_columns
     t = np.arange(6) * 0.5
     cols = result_columns(2)
     data = {c: np.zeros(6) for c in cols}

@@ -9,7 +9,8 @@ import pytest
 
 from plant_models.disturbance import Disturbance
 from tpsmc.scenario import load_scenario
-from tpsmc.simulate import read_csv, result_columns, simulate
+from tpsmc.result import read_csv, result_columns
+from tpsmc.simulate import simulate
 
 NOMINAL = {"plant.d1": 0.0, "plant.d2": 0.0, "plant.d3": 0.0, "plant.db": 0.0,
            "plant.w_offset": 0.0, "plant.w_amplitude": 0.0}

@@ -307,7 +307,7 @@ def test_runs_are_allowed_the_steps_the_study_was_allowed(tmp_path):
     """One bound on a run's steps: the study's (Limits, --max-steps), not the scenario's
     max_steps on top of it."""
     import tpsmc
-    from tpsmc.simulate import MAX_STEPS
+    from tpsmc.result import MAX_STEPS
     from tpsmc.sweep import Limits
 
     assert Limits().max_steps == MAX_STEPS

@@ -25,7 +25,7 @@ import fmu_cases
 from study_process import kill_study_after_rows, read_jsonl
 from tpsmc.export.native import native_available
 from tpsmc.runtime.metrics import METRICS
-from tpsmc.simulate import MAX_STEPS
+from tpsmc.result import MAX_STEPS
 from tpsmc.sweep import Study, StudyError, run_study
 from tpsmc.sweep.results import row_columns
 

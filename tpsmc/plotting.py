@@ -52,7 +52,7 @@ def plot_result(result, *, name: str | None = None, title: str | None = None,
 
     Parameters
     ----------
-    result : tpsmc.simulate.SimulationResult
+    result : tpsmc.result.SimulationResult
     name : str, optional
         Scenario name choosing the panel order (:data:`PANELS`); default
         ``result.meta["scenario"]``.

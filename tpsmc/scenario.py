@@ -66,7 +66,8 @@ from .runtime.control import AdaptiveSMC, SMCParams
 from .runtime.errors import TPSMCError
 from .runtime.reference import HarmonicReference
 from .runtime.tp_model import HULLS
-from .simulate import MAX_STEPS, SimulationResult, simulate, step_count
+from .result import MAX_STEPS, SimulationResult, step_count
+from .simulate import simulate
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
@@ -810,8 +811,8 @@ class Scenario:
 def add_limit_options(ap) -> None:
     """``--max-steps N`` and ``--max-grid-points N`` of an argparse parser (dest
     ``max_steps``, ``max_grid_points``; default: the scenario's, else
-    :data:`tpsmc.simulate.MAX_STEPS` and :data:`tpsmc.design.tp.MAX_GRID_POINTS`)."""
-    from .simulate import MAX_STEPS as steps
+    :data:`tpsmc.result.MAX_STEPS` and :data:`tpsmc.design.tp.MAX_GRID_POINTS`)."""
+    from .result import MAX_STEPS as steps
     from .design.tp import MAX_GRID_POINTS as points
 
     def count(text):

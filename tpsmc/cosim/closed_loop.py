@@ -19,7 +19,7 @@ import numpy as np
 
 from ..export.common import controller_config, plant_config
 from ..runtime.variables import closed_loop_wiring, controller_variables, plant_variables
-from ..simulate import SimulationResult, result_columns
+from ..result import SimulationResult, result_columns
 from .fmi import ConfigurationError
 from .master import CoSimulation
 

@@ -99,7 +99,7 @@ def _container(scenario, fmus, out, fmu_values, log):
 
     from .closed_loop import check_start_values, closed_loop_layout
     from .container import build_container
-    from ..simulate import SimulationResult
+    from ..result import SimulationResult
     fmu_values = check_start_values(fmus, fmu_values)  # fmpy would wrap or refuse them late
     path = build_container(fmus, scenario, Path(out) / f"{scenario.name}_closed_loop.fmu")
     log(f"  wrote {path}")

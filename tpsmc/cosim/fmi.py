@@ -31,7 +31,7 @@ import numpy as np
 from ..runtime.errors import TPSMCError
 
 if TYPE_CHECKING:
-    from ..simulate import SimulationResult
+    from ..result import SimulationResult
 
 __all__ = [
     "CoSimulationError", "ConfigurationError", "UnknownVariableError", "FMUCallError",

@@ -86,7 +86,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from ..simulate import MAX_STEPS, SimulationResult, step_count
+from ..result import MAX_STEPS, SimulationResult, step_count
 from .fmi import (ConfigurationError, CoSimulationError, Fmi3Api, FMUCallError, FMUInstance,
                   TypedIO, UnknownVariableError)
 from .system import (Connection, SystemVariables, is_instance_name, parse_connections,
@@ -141,8 +141,8 @@ class CoSimulation:
     meta : dict, optional
         Copied into every result's ``meta``.
     max_steps : int
-        Most communication steps of a run (default :data:`tpsmc.simulate.MAX_STEPS`),
-        checked before anything is allocated (:func:`tpsmc.simulate.step_count`).
+        Most communication steps of a run (default :data:`tpsmc.result.MAX_STEPS`),
+        checked before anything is allocated (:func:`tpsmc.result.step_count`).
 
     Examples
     --------

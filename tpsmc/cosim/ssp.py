@@ -54,7 +54,7 @@ from xml.etree import ElementTree as ET
 
 import numpy as np
 
-from ..simulate import MAX_STEPS, SimulationResult, step_count
+from ..result import MAX_STEPS, SimulationResult, step_count
 from .closed_loop import (check_closed_loop_fmus, closed_loop_layout, closed_loop_start_values,
                           closed_loop_wiring)
 from .fmi import ConfigurationError
@@ -340,7 +340,7 @@ def simulate_ssp(path, *, step: float, stop_time: float, start_time: float = 0.0
         value is checked with :meth:`tpsmc.cosim.master.SystemVariables.coerce` against the
         components' variables.
     max_steps : int
-        Most steps (default :data:`tpsmc.simulate.MAX_STEPS`).
+        Most steps (default :data:`tpsmc.result.MAX_STEPS`).
 
     Returns
     -------

@@ -3,7 +3,7 @@
 Every function takes plain arrays (sample times and signal values) and
 returns a float; :func:`run_metrics` applies the standard set of a
 parameter study to a result table with the columns of
-:func:`tpsmc.simulate.result_columns` (``time``, ``x1..xn``, optionally
+:func:`tpsmc.result.result_columns` (``time``, ``x1..xn``, optionally
 ``xd1..xdn``, ``u``, ``sigma``, ``k``).
 
 Conventions
@@ -331,7 +331,7 @@ def figure_metrics(table, *, t0: float | None = None,
     ----------
     table : structured ndarray or mapping
         Result table (see :func:`table_signals`), or an object with a ``table``
-        attribute (a :class:`tpsmc.simulate.SimulationResult`).
+        attribute (a :class:`tpsmc.result.SimulationResult`).
     t0 : float, optional
         The run's start time: when given and the table has no row there (FMPy's
         SSP simulator records none), ``sigma0`` is nan.

@@ -358,7 +358,7 @@ class Wiring:
         ``("controller.u", "plant.u")``: source output -> destination input.
     record : dict
         Result column -> ``"instance.variable"``, in the columns of
-        :func:`tpsmc.simulate.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
+        :func:`tpsmc.result.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
         ``sigma``, ``k``, ``w``; ``xd1..xdn`` are not FMU outputs).
     """
 

@@ -123,7 +123,7 @@ def code_digest() -> str:
 def _run_max_steps(study: Study) -> int:
     """The step bound of each run: the library's, or the study's steps where the study
     was allowed more (its own check, against :class:`Limits`, came first)."""
-    from ..simulate import MAX_STEPS
+    from ..result import MAX_STEPS
 
     return max(MAX_STEPS, round(study.stop_time / study.step))
 

@@ -214,7 +214,7 @@ def fast_path_problem(payload: dict) -> str | None:
 #: Columns a study can record (``[record] columns``): the closed loop's table columns.
 def record_columns(n: int) -> list[str]:
     """The columns of a recorded trajectory of an ``n``-state loop (besides ``time``)."""
-    from ..simulate import result_columns
+    from ..result import result_columns
 
     return [c for c in result_columns(n) if c != "time"]
 
@@ -488,8 +488,8 @@ class FastRunner(Runner):
         return out
 
     def _table(self, buf: np.ndarray, params: dict) -> np.ndarray:
-        """The recorded rows in the columns of :func:`tpsmc.simulate.result_columns`."""
-        from ..simulate import result_columns
+        """The recorded rows in the columns of :func:`tpsmc.result.result_columns`."""
+        from ..result import result_columns
 
         cols = result_columns(self.n)
         table = np.empty(len(buf), dtype=[(c, float) for c in cols])

@@ -55,7 +55,7 @@ import numpy as np
 from ..export.common import FMU_KINDS
 from ..runtime.errors import TPSMCError
 from ..runtime.metrics import METRICS, MetricSettings
-from ..simulate import MAX_STEPS
+from ..result import MAX_STEPS
 from . import samplers
 
 __all__ = ["StudyError", "ParameterSpec", "Study", "Limits", "ENGINES", "METHODS", "RUNNERS",
@@ -79,7 +79,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 class Limits:
     """Bounds on the work of a study, checked when it is defined, before anything is
     allocated or run (``--max-runs``, ``--max-steps`` raise them).  ``max_steps`` is the
-    bound of one run, by default the library's (:data:`tpsmc.simulate.MAX_STEPS`); the
+    bound of one run, by default the library's (:data:`tpsmc.result.MAX_STEPS`); the
     runs of a study that passed it are allowed its steps."""
 
     max_runs: int = 1_000_000
