@@ -75,7 +75,8 @@ if _THREADS not in (None, "0"):
 import numpy as np  # noqa: E402  (after the thread setting)
 
 from timing import best_of  # noqa: E402
-from tpsmc.design.tp import HULLS, core_tensor, hosvd_lpv, hull_transform, sample_lpv, tp_transform
+from tpsmc.design.tp import HULLS, core_tensor, hosvd_lpv, sample_lpv, tp_transform
+from tpsmc.design.hulls import hull_transform
 
 ROOT = Path(__file__).resolve().parents[1]
 TPTOOL_TORA = ROOT.parent / "shared" / "reference" / "tptool_tora_cno"
@@ -231,6 +232,7 @@ def bench_hulls(args) -> None:
 
 
 def bench_objectives(args) -> None:
+    import tpsmc.design.hulls as hulls
     import tpsmc.design.lp as lp
     import tpsmc.design.pdc as pdc
     import tpsmc.design.tp as tp
@@ -246,28 +248,28 @@ def bench_objectives(args) -> None:
         samples = sample_lpv(lpv, domain, grid)
         h = hosvd_lpv(samples)
         U, sv = h.U[0], h.raw_singular_values[0][:h.U[0].shape[1]]
-        Y = tp._affine_coords(U)
+        Y = hulls._affine_coords(U)
         Z = np.column_stack([np.ones(len(Y)), Y])
         q = Z.shape[1]
         M = np.linalg.lstsq(Z, U, rcond=None)[0] * sv
-        W_sum, _, _ = tp._cno_search(Z, q, tp._cno_starts(Z, q))
-        rows = tp._peaks(W_sum)
+        W_sum, _, _ = hulls._cno_search(Z, q, hulls._cno_starts(Z, q))
+        rows = hulls._peaks(W_sum)
         ends = (0,) + rows[1:-1] + (len(Z) - 1,)
         pin = np.ones(q)
         pin[[0, -1]] = 0.0
-        lp_ = lp._LP(Z, q)
+        lp_ = lp.HullLP(Z, q)
         cases = [("sum of peaks (the previous default)", W_sum),
                  ("smallest peak (CLOSE's LP)", lp_.max_min_peaks(rows)),
                  ("ends pinned, smallest other peak", lp_.balanced_peaks(ends, pin)),
                  ("ends pinned, distances balanced (default)",
-                  tp.hull_transform(U, "cno", singular_values=sv)[0])]
-        W2 = tp.hull_transform(h.U[1], "cno")[0]
+                  hulls.hull_transform(U, "cno", singular_values=sv)[0])]
+        W2 = hulls.hull_transform(h.U[1], "cno")[0]
         for label, W in cases:
             W = np.where(W < 0.0, 0.0, W)
-            W = W[:, tp._column_order(W)]
+            W = W[:, hulls._column_order(W)]
             model = tp.TPModel(domain, grid, [W, W2], core_tensor(samples, [W, W2]),
                                h.singular_values, "cno")
-            dist = tp._vertex_distances(W, Z, M).max()
+            dist = hulls._vertex_distances(W, Z, M).max()
             rate, _ = _rate(pdc, model, args.tol, **kw)
             print(fmt.format(name, label, " ".join(f"{v:.3f}" for v in W.max(axis=0)),
                              f"{dist:.4g}", rate), flush=True)
@@ -278,17 +280,16 @@ def bench_objectives(args) -> None:
 
 
 def bench_lp(args) -> None:
+    import tpsmc.design.hulls as hulls
     import tpsmc.design.lp as lp
-
-    import tpsmc.design.tp as tp
 
     print(f"Hull LPs: best of {args.repeat}; ms per hull of the parameter with the most "
           f"functions (LPs solved, each with its constraint-generation rounds, in brackets); "
           f"'peaks': the sum-of-peaks search alone (the previous default CNO)")
 
     def peaks(U):
-        Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
-        return tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+        Z = np.column_stack([np.ones(U.shape[0]), hulls._affine_coords(U)])
+        return hulls._cno_search(Z, Z.shape[1], hulls._cno_starts(Z, Z.shape[1]))[0]
 
     models = [(name, lpv, domain, grid) for name, lpv, domain, grid, _ in _design_models()
               if name != "paper27"]
@@ -315,15 +316,15 @@ class _count_lps:
 
     def __init__(self, lp):
         self.lp, self.n = lp, 0
-        self.orig = lp._LP._solve
+        self.orig = lp.HullLP._solve
 
         def wrapped(obj, *a, **kw):
             self.n += 1
             return self.orig(obj, *a, **kw)
-        lp._LP._solve = wrapped
+        lp.HullLP._solve = wrapped
 
     def stop(self) -> int:
-        self.lp._LP._solve = self.orig
+        self.lp.HullLP._solve = self.orig
         return self.n
 
 

@@ -24,10 +24,12 @@ import numpy as np
 import pytest
 
 import tpsmc.design.lp as lp
+import tpsmc.design.hulls as hulls
 import tpsmc.design.tp as tp
 from tpsmc.runtime.errors import DimensionError, DomainError, ModelError
-from tpsmc.design.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform,
-                             make_grid, sample_lpv, tp_error, tp_transform)
+from tpsmc.design.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, make_grid, sample_lpv,
+                             tp_error, tp_transform)
+from tpsmc.design.hulls import hull_transform
 
 from reference_plants import paper27_lpv
 
@@ -367,11 +369,11 @@ def test_cno_design_figure_beats_the_sum_of_peaks_hull():
 
 def sum_of_peaks_hull(U):
     """The sum-of-peaks CNO alone (tp's search, without the end-pinned candidate)."""
-    Y = tp._affine_coords(U)
+    Y = hulls._affine_coords(U)
     Z = np.column_stack([np.ones(len(Y)), Y])
-    W = tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+    W = hulls._cno_search(Z, Z.shape[1], hulls._cno_starts(Z, Z.shape[1]))[0]
     W = np.where(W < 0.0, 0.0, W)
-    return np.ascontiguousarray(W[:, tp._column_order(W)])
+    return np.ascontiguousarray(W[:, hulls._column_order(W)])
 
 
 @pytest.mark.parametrize("hull", HULLS)
@@ -472,7 +474,7 @@ def test_hull_lps_match_the_full_lp(name):
 
     c = CASES[name]
     U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], c["grid"])).U[0]
-    Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
+    Z = np.column_stack([np.ones(U.shape[0]), hulls._affine_coords(U)])
     g, q = Z.shape
     nth = q * q
     # full LP in x = [theta_1 .. theta_q, tau]: NN on every row, SN
@@ -495,8 +497,8 @@ def test_hull_lps_match_the_full_lp(name):
         P[:, -1] = tau_coef
         return P
 
-    lp_ = lp._LP(Z, q)
-    start = tp._cno_starts(Z, q)[0][0]
+    lp_ = lp.HullLP(Z, q)
+    start = hulls._cno_starts(Z, q)[0][0]
     ends = (0,) + tuple(start[1:-1]) + (g - 1,)
     for targets in (start, ends):
         P = peak_rows(targets, 0.0)

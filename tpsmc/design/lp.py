@@ -1,9 +1,9 @@
-"""Linear programs of the hull manipulation (:mod:`tpsmc.design.tp`).
+"""Linear programs of the hull manipulation (:mod:`tpsmc.design.hulls`).
 
-The CNO, CLOSE and IRNO hulls of :func:`tpsmc.design.tp.hull_transform` solve small
+The CNO, CLOSE and IRNO hulls of :func:`tpsmc.design.hulls.hull_transform` solve small
 linear programs over the weight matrices ``W = Z Theta`` (``Z = [1, Y]``, the
 weight points in affine coordinates; SN and NN are linear constraints on
-``Theta``).  :class:`_LP` states them, one method per objective, and generates
+``Theta``).  :class:`HullLP` states them, one method per objective, and generates
 the NN rows lazily; they are solved by HiGHS through its own Python API
 (``highspy``), on one persistent model per search (:class:`_HighsModel`) whose
 costs, bounds and peak rows change between solves, so each LP starts from the
@@ -14,7 +14,7 @@ faster solver by 2-5x over every hull: ``benchmarks/bench_tp.py --section lp``.)
 HiGHS is run single-threaded, without presolve and with feasibility tolerances of
 1e-10; the same LPs in the same order give the same solution bits.
 
-This module does not import :mod:`tpsmc.design.tp`.
+This module imports neither :mod:`tpsmc.design.hulls` nor :mod:`tpsmc.design.tp`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-__all__: list = []      # private helpers of tpsmc.design.tp
+__all__ = ["HullLP"]
 
 _QUIET = False          # the first HiGHS instance of the process has been made
 
@@ -166,7 +166,7 @@ class _HighsModel:
         return np.array(h.getSolution().col_value)
 
 
-class _LP:
+class HullLP:
     """Linear programs over weight matrices W = Z Theta, Z = [1, Y] (g, dd).
 
     ``Theta`` (dd, q) has columns summing to e1 (so W is SN) and ``Z Theta >= 0``

@@ -1270,14 +1270,14 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
     says so; :func:`design_pdc` will then explain the failure).
     """
     from .tp import MAX_GRID_POINTS, hosvd_lpv, sample_lpv, tp_transform
-    from ..runtime.tp_model import HULLS, _check_hull, _per_param_ints
+    from ..runtime.tp_model import HULLS, check_hull, per_param_ints
 
     if max_grid_points is None:
         max_grid_points = MAX_GRID_POINTS
     if hulls is None:
         hulls = ("cno",) + tuple(h for h in HULLS if h != "cno")
     else:
-        hulls = tuple(_check_hull(h) for h in hulls)
+        hulls = tuple(check_hull(h) for h in hulls)
     if not hulls:
         raise DomainError("hulls must name at least one hull type; allowed: " + ", ".join(HULLS))
     if isinstance(max_vertices, bool) or not isinstance(max_vertices, numbers.Integral) \
@@ -1288,7 +1288,7 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
     if keep is None:
         counts = [None]
     else:
-        keeps = _per_param_ints(keep, len(ranks), "keep", 1)
+        keeps = per_param_ints(keep, len(ranks), "keep", 1)
         counts = list(itertools.product(*[range(min(r, k), k + 1) for r, k in zip(ranks, keeps)]))
     records, models, figures = [], [], []
     for cnt in counts:

@@ -48,7 +48,7 @@ _END_ULPS = 8
 # ---------------------------------------------------------------------------
 # argument checking
 # ---------------------------------------------------------------------------
-def _check_domain(domain) -> tuple[tuple[float, float], ...]:
+def check_domain(domain) -> tuple[tuple[float, float], ...]:
     try:
         arr = np.asarray(domain, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -73,13 +73,13 @@ def _check_domain(domain) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def _is_int(v) -> bool:
+def is_int(v) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
-def _per_param_ints(value, N: int, name: str, low: int) -> tuple[int, ...]:
+def per_param_ints(value, N: int, name: str, low: int) -> tuple[int, ...]:
     """An int or N ints, each >= low."""
-    if _is_int(value):
+    if is_int(value):
         vals = (int(value),) * N
     else:
         try:
@@ -91,7 +91,7 @@ def _per_param_ints(value, N: int, name: str, low: int) -> tuple[int, ...]:
             raise DimensionError(
                 f"{name} must be an int or a sequence of N = {N} ints, got {len(vals)}: "
                 f"{value!r}")
-        if not all(_is_int(v) for v in vals):
+        if not all(is_int(v) for v in vals):
             raise DomainError(f"{name} must contain ints, got {value!r}")
         vals = tuple(int(v) for v in vals)
     for k, v in enumerate(vals):
@@ -100,11 +100,11 @@ def _per_param_ints(value, N: int, name: str, low: int) -> tuple[int, ...]:
     return vals
 
 
-def _check_grid(grid, N: int) -> tuple[int, ...]:
-    return _per_param_ints(grid, N, "grid", 2)
+def check_grid(grid, N: int) -> tuple[int, ...]:
+    return per_param_ints(grid, N, "grid", 2)
 
 
-def _check_hull(hull) -> str:
+def check_hull(hull) -> str:
     if not isinstance(hull, str) or hull.lower() not in HULLS:
         raise DomainError(f"hull = {hull!r} is unknown; allowed: {', '.join(HULLS)}")
     return hull.lower()
@@ -126,8 +126,8 @@ def make_grid(domain, grid) -> tuple[np.ndarray, ...]:
         ``np.linspace(low, high, grid_k)``: ``low + i * (high - low) / (grid_k - 1)``,
         the last one exactly ``high``.
     """
-    dom = _check_domain(domain)
-    g = _check_grid(grid, len(dom))
+    dom = check_domain(domain)
+    g = check_grid(grid, len(dom))
     return tuple(np.linspace(lo, hi, gk) for (lo, hi), gk in zip(dom, g))
 
 
@@ -189,9 +189,9 @@ class TPModel:
 
     def __init__(self, domain, grid, U, core, singular_values, hull: str, *,
                  grid_points=None, lpv: Callable | None = None):
-        self.domain = _check_domain(domain)
+        self.domain = check_domain(domain)
         N = len(self.domain)
-        self.grid = _check_grid(grid, N)
+        self.grid = check_grid(grid, N)
         if grid_points is None:
             grid_points = make_grid(self.domain, self.grid)
         self.grid_points = tuple(_readonly(np.array(x, dtype=float)) for x in grid_points)
@@ -215,7 +215,7 @@ class TPModel:
         self.singular_values = tuple(_readonly(np.array(s, dtype=float)) for s in singular_values)
         if len(self.singular_values) != N:
             raise DimensionError(f"singular_values must hold N = {N} arrays")
-        self.hull = _check_hull(hull)
+        self.hull = check_hull(hull)
         self.n_params = N
         self.n_vertices = int(math.prod(I))
         self.lpv = lpv
