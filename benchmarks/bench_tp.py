@@ -6,7 +6,7 @@ Sections (``--section``, default all):
 ``hulls``
     Per model and hull type: vertices, the weight maxima of the parameter with the most
     functions (mean, min), the largest decay rate ``design_pdc`` accepts
-    (:func:`tpsmc.design.pdc.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
+    (:func:`tpsmc.design.decay.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
     bisection to ``--tol``), what limits it, and the hull time (best of ``--repeat``;
     ``x snnn``: the ratio to the closed-form SNNN hull of the same run).  TPtool's
     figures beside: its five CNO hulls of TORA from ``shared/reference/tptool_tora_cno``
@@ -158,12 +158,15 @@ def _maxima(Us):
     return float(mx.mean()), float(mx.min())
 
 
-def _rate(pdc, model_or_vertices, tol, **kw):
-    r = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+def _rate(decay, model_or_vertices, tol, **kw):
+    r = decay.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
     return ("infeasible" if r.rate is None else f"{r.rate:.4f}"), r.limit
 
 
-def _tptool_tora_rows(pdc, tol):
+def _tptool_tora_rows(tol):
+    import tpsmc.design.decay as decay
+    from tpsmc.design.pdc import overlapping_pairs
+
     if not TPTOOL_TORA.is_dir():
         return [("TPtool cno", "-", "-", "-", "(shared/reference absent)", "", "79-121 s")]
     rows = []
@@ -177,15 +180,15 @@ def _tptool_tora_rows(pdc, tol):
         info = dict(line.split(" ", 1) for line in (d / "info.txt").read_text().splitlines()
                     if " " in line)
         mean, mn = _maxima(U)
-        rate, limit = _rate(pdc, (S[:, :, :4], S[:, :, 4:]), tol,
-                            pairs=pdc.overlapping_pairs(U))
+        rate, limit = _rate(decay, (S[:, :, :4], S[:, :, 4:]), tol,
+                            pairs=overlapping_pairs(U))
         rows.append((f"TPtool cno s{seed}", 10, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
                      f"{float(info['t_hull']):.0f} s (Octave)"))
     return rows
 
 
 def bench_hulls(args) -> None:
-    import tpsmc.design.pdc as pdc
+    import tpsmc.design.decay as decay
 
     print(f"Hulls judged by the design they allow: largest decay rate design_pdc accepts "
           f"(decay LMIs, overlapping pairs, Clarabel, tol {args.tol:g}); hull time best of "
@@ -208,7 +211,7 @@ def bench_hulls(args) -> None:
             t_snnn = t if hull == "snnn" else t_snnn
             m = tp_transform(lpv, domain, grid, hull=hull)
             mean, mn = _maxima(m.U)
-            rate, limit = _rate(pdc, m, args.tol, **kw)
+            rate, limit = _rate(decay, m, args.tol, **kw)
             print(fmt.format(name, hull, m.n_vertices, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
                              f"{t * 1e3:.2f} ms", f"{t / t_snnn:.1f}"), flush=True)
             if rate != "infeasible":
@@ -220,7 +223,7 @@ def bench_hulls(args) -> None:
             rate, nv, hull = min(near, key=lambda r: (r[1], order.index(r[2])))
             print(fmt.format(name, f'"best" -> {hull}', nv, "", "", f"{rate:.4f}", "", "", ""))
         if name == "tora":
-            for row in _tptool_tora_rows(pdc, args.tol):
+            for row in _tptool_tora_rows(args.tol):
                 print(fmt.format(name, *row, "") if len(row) == 7 else row, flush=True)
         if name == "wing":
             print(fmt.format(name, "TPtool cno", 6, "0.855", "0.577", "-", "(no data)",
@@ -234,7 +237,7 @@ def bench_hulls(args) -> None:
 def bench_objectives(args) -> None:
     import tpsmc.design.hulls as hulls
     import tpsmc.design.lp as lp
-    import tpsmc.design.pdc as pdc
+    import tpsmc.design.decay as decay
     import tpsmc.design.tp as tp
 
     print(f"Objectives of one parameter's hull (the other parameter's two functions are "
@@ -270,7 +273,7 @@ def bench_objectives(args) -> None:
             model = tp.TPModel(domain, grid, [W, W2], core_tensor(samples, [W, W2]),
                                h.singular_values, "cno")
             dist = hulls._vertex_distances(W, Z, M).max()
-            rate, _ = _rate(pdc, model, args.tol, **kw)
+            rate, _ = _rate(decay, model, args.tol, **kw)
             print(fmt.format(name, label, " ".join(f"{v:.3f}" for v in W.max(axis=0)),
                              f"{dist:.4g}", rate), flush=True)
 

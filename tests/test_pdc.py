@@ -17,10 +17,13 @@ import pytest
 
 pytest.importorskip("cvxpy")
 
+import tpsmc.design.lmis as lmis
 import tpsmc.design.pdc as pdc
 from tpsmc.runtime.errors import DimensionError, DomainError, InfeasibleDesignError  # noqa: E402
-from tpsmc.design.pdc import (PDCDesign, best_hull, design_pdc, max_decay_rate,
-                              overlapping_pairs, verify_pdc)
+from tpsmc.design.pdc import PDCDesign, design_pdc, overlapping_pairs
+from tpsmc.design.hull_choice import best_hull
+from tpsmc.design.decay import max_decay_rate
+from tpsmc.design.lmis import INPUT_MARGIN_REL, verify_pdc
 
 B0 = np.array([[0.0], [0.0], [3.0]])
 
@@ -376,7 +379,7 @@ def test_infeasible_decay_pair_lmi():
 
 def test_inaccurate_solution_rejected(monkeypatch):
     """A solution that does not verify is never returned (here: tolerance forced huge)."""
-    monkeypatch.setattr(pdc, "VERIFY_RTOL", 10.0)
+    monkeypatch.setattr(lmis, "VERIFY_RTOL", 10.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with pytest.raises(InfeasibleDesignError,
@@ -400,14 +403,14 @@ def test_scs_solver_verified():
 
 
 def test_fallback_to_scs(monkeypatch):
-    real = pdc._solve
+    real = pdc.solve_sdp
 
     def broken_clarabel(problem, name):
         if name == "CLARABEL":
             return "solver_error", 0.0, "simulated failure"
         return real(problem, name)
 
-    monkeypatch.setattr(pdc, "_solve", broken_clarabel)
+    monkeypatch.setattr(pdc, "solve_sdp", broken_clarabel)
     d = design_pdc(paper_vertices(), **SETTINGS["figs1-2"])
     assert d.solver == "SCS"
     assert d.margins["decay_vertex"] > 0.0 and d.margins["input_M"] >= 0.0
@@ -514,7 +517,7 @@ def _design_sup(a, b, gamma, phi):
     M^2 <= eta X and 2 (a + rate) X - 2 b M <= 0, so (a + rate)^2 X <= b^2 eta:
     rate <= b (gamma/phi) sqrt((1 - eps)/(1 + eps)) - a, with rate = 1.01 alpha + 1e-3.
     """
-    eps = pdc.INPUT_MARGIN_REL
+    eps = INPUT_MARGIN_REL
     rate = b * gamma / phi * np.sqrt((1 - eps) / (1 + eps)) - a
     return (rate - pdc.DECAY_MARGIN_ABS) / (1 + pdc.DECAY_MARGIN_REL)
 

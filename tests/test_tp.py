@@ -296,11 +296,11 @@ _RATES = {}
 
 
 def decay_rate(key, model_or_vertices, tol=1e-3, **kw):
-    """Cached :func:`tpsmc.design.pdc.max_decay_rate` (deterministic; Clarabel, as the
+    """Cached :func:`tpsmc.design.decay.max_decay_rate` (deterministic; Clarabel, as the
     reference figures were measured)."""
-    pdc = pytest.importorskip("tpsmc.design.pdc")
+    decay = pytest.importorskip("tpsmc.design.decay")
     if key not in _RATES:
-        _RATES[key] = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+        _RATES[key] = decay.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
     return _RATES[key]
 
 

@@ -78,7 +78,7 @@ __all__ = [
 #: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
 #: ``"best"``: the candidate (hull type and, within ``keep``, number of weighting
 #: functions) with the largest feasible decay rate under the scenario's ``[pdc]``
-#: constraints (:func:`tpsmc.design.pdc.best_hull`), chosen in :meth:`Scenario.design`.
+#: constraints (:func:`tpsmc.design.hull_choice.best_hull`), chosen in :meth:`Scenario.design`.
 TP_HULLS = HULLS + ("best",)
 
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step", "max_steps")
@@ -434,7 +434,7 @@ class Design:
     pdc : tpsmc.design.pdc.PDCDesign
     selection : dict or None
         With ``[tp] hull = "best"``: how the hull was chosen
-        (:meth:`tpsmc.design.pdc.HullSelection.to_dict`: the rule, the chosen hull and
+        (:meth:`tpsmc.design.hull_choice.HullSelection.to_dict`: the rule, the chosen hull and
         ``keep``, its decay-rate figure and every candidate's); None otherwise.
     """
 
@@ -524,7 +524,7 @@ class Scenario:
         ``grid`` (list of int, one per scheduling parameter), ``hull`` and
         optional ``sv_tol``, ``keep``: arguments of ``tpsmc.design.tp.tp_transform``
         (``hull`` one of :data:`TP_HULLS`; with ``"best"``, ``keep`` bounds the
-        numbers of weighting functions tried, :func:`tpsmc.design.pdc.best_hull`).
+        numbers of weighting functions tried, :func:`tpsmc.design.hull_choice.best_hull`).
     pdc : dict
         ``alpha`` and optional ``gamma``, ``phi``, ``solver``: arguments of
         ``tpsmc.design.pdc.design_pdc``.
@@ -734,7 +734,7 @@ class Scenario:
         With ``[tp] hull = "best"`` the hull is chosen first: every hull type (and
         every count of weighting functions ``keep`` allows) is judged by its
         largest feasible decay rate under ``[pdc]``'s gamma, phi, damping and
-        solver (:func:`tpsmc.design.pdc.best_hull`); the winner is designed at ``[pdc]
+        solver (:func:`tpsmc.design.hull_choice.best_hull`); the winner is designed at ``[pdc]
         alpha``, and :attr:`Design.selection` records the choice and every
         candidate's figure.
 
@@ -746,7 +746,8 @@ class Scenario:
         key = self.design_key()
         if self._design is not None and self._design_key == key:
             return self._design
-        from .design.pdc import best_hull, design_pdc  # cvxpy: imported on use
+        from .design.hull_choice import best_hull
+        from .design.pdc import design_pdc  # cvxpy: imported on use
         from .design.tp import MAX_GRID_POINTS, tp_transform
         tp_kw = {k: v for k, v in self.tp.items() if k not in ("grid", "max_grid_points")}
         tp_kw["max_grid_points"] = self.tp.get("max_grid_points", MAX_GRID_POINTS)
@@ -777,13 +778,13 @@ class Scenario:
             Default: :meth:`design`.  A design whose hull was chosen (``[tp] hull =
             "best"``) carries its figure; it is returned without a new bisection.
         tol : float
-            Bisection tolerance of :func:`tpsmc.design.pdc.max_decay_rate`.
+            Bisection tolerance of :func:`tpsmc.design.decay.max_decay_rate`.
 
         Returns
         -------
-        tpsmc.design.pdc.DecayRateResult
+        tpsmc.design.decay.DecayRateResult
         """
-        from .design.pdc import DecayRateResult, max_decay_rate
+        from .design.decay import DecayRateResult, max_decay_rate
         design = self.design() if design is None else design
         if design.selection is not None:
             return DecayRateResult.from_dict(design.selection["figure"])

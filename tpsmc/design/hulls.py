@@ -21,7 +21,7 @@ Hull types (:data:`HULLS`); every type gives sum-normalized (SN: each row of
         enough to be NN.  Fast and loose.
     ``"cno"``
         Close to normal, judged by the design it allows (the largest decay rate of
-        the PDC LMIs, :func:`tpsmc.design.pdc.max_decay_rate`; figures and reasons in
+        the PDC LMIs, :func:`tpsmc.design.decay.max_decay_rate`; figures and reasons in
         ``docs/tp.md``).  For two functions it is exact and closed form (the two
         extreme points).  For more, the domain ends are vertices: the first
         function is 1 at the low end of the domain, the last at the high end (one

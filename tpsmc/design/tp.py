@@ -78,7 +78,7 @@ _PINV_RCOND = 1e-10
 #: bound on its work and memory, checked before anything is sampled.  Measured on this
 #: project's 2-core machine with the paper's plant (27): 1e5 points take 0.7 s and about
 #: 0.3 GB, 1e6 points 6 s and 3 GB.  Raise it with ``max_grid_points`` (of
-#: :func:`sample_lpv`, :func:`tp_transform`, :func:`tpsmc.design.pdc.best_hull`), ``[tp]
+#: :func:`sample_lpv`, :func:`tp_transform`, :func:`tpsmc.design.hull_choice.best_hull`), ``[tp]
 #: max_grid_points`` in a scenario or ``--max-grid-points`` on the command line.
 MAX_GRID_POINTS = 100_000
 
