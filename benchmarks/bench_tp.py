@@ -9,9 +9,10 @@ Sections (``--section``, default all):
     (:func:`tpsmc.design.decay.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
     bisection to ``--tol``), what limits it, and the hull time (best of ``--repeat``;
     ``x snnn``: the ratio to the closed-form SNNN hull of the same run).  TPtool's
-    figures beside: its five CNO hulls of TORA from ``shared/reference/tptool_tora_cno``
-    (bisected the same way; their Octave hull times), and its wing figures of
-    ``shared/TP_HULLS.md`` (no hull data, so no decay rate).  The wing's figures are
+    figures beside where its reference hulls are at hand (``TPTOOL_TORA``: its five CNO
+    hulls of TORA computed in GNU Octave, bisected the same way, with their hull times;
+    not shipped, the rows say so when absent), and its published wing figures (no hull
+    data, so no decay rate).  The wing's figures are
     taken in balanced state coordinates (``balance=True``): its entries (~2e3 next to
     1) make Clarabel fail in its own coordinates with every hull.  Models: the paper's
     (27) (two vertices: every normal hull is the same exact one), TORA 23 x 23, the wing
@@ -168,7 +169,7 @@ def _tptool_tora_rows(tol):
     from tpsmc.design.pdc import overlapping_pairs
 
     if not TPTOOL_TORA.is_dir():
-        return [("TPtool cno", "-", "-", "-", "(shared/reference absent)", "", "79-121 s")]
+        return [("TPtool cno", "-", "-", "-", "(reference hulls absent)", "", "79-121 s")]
     rows = []
     for seed in range(5):
         d = TPTOOL_TORA / f"seed{seed}"

@@ -1,6 +1,6 @@
 """Reproduce the choice of the adaptation rate kbar where the paper gives none.
 
-The paper prints no kbar for Figs 1-4; SPEC section 5 gives the visible k(t):
+The paper prints no kbar for Figs 1-4; docs/method.md, section 5 gives the visible k(t):
 TPASMC (fig12) k rises from 5 to about 15 over 10 s, TPAISMC (fig34) from 2 to
 about 2.016.  For each, this script solves k(10; kbar) = target by the secant
 method on full closed-loop runs of the bundled scenario (everything else as in

@@ -1,4 +1,4 @@
-"""Counter-based disturbance generator (SPEC section 1).
+"""Counter-based disturbance generator (docs/method.md, section 1).
 
 The disturbance of the paper's plant is
 

@@ -3,7 +3,7 @@ compiler (plant_models.plant_file / codegen): the tests compare the generated co
 
 ``paper27_rhs`` is the plant (27) of Zhao, Sun, Li (2013) exactly as tpsmc implemented it by
 hand before plant files existed (same operation order), ``paper27_lpv`` its nominal LPV form
-(SPEC section 1).
+(docs/method.md, section 1).
 """
 
 import math

@@ -1,9 +1,9 @@
 """Tests of tpsmc.design.pdc: PDC design by the decay-rate and input-constraint LMIs.
 
-Reference case: the TP vertices (28) of the paper's plant (SPEC section 1),
+Reference case: the TP vertices (28) of the paper's plant (docs/method.md, section 1),
 A_i = [[0, 1, 0], [0, 0, 1], [a, -1.5, -1]] with a = +3 (vertex 0, weight
 (3 - p)/6) and a = -3 (vertex 1, weight (3 + p)/6), B = [0, 0, 3]^T, p = x1 on
-[-3, 3]; the paper's settings (SPEC section 3): Figs 1-2 gamma = 0.5,
+[-3, 3]; the paper's settings (docs/method.md, section 3): Figs 1-2 gamma = 0.5,
 phi = 0.1, alpha = 0.1; Figs 3-6 gamma = 5, phi = 0.5, alpha = 1.
 """
 

@@ -45,7 +45,7 @@ def test_rhs_matches_equation_27_by_hand():
 
 @pytest.mark.parametrize("x1", [-3.0, -1.2, 0.0, 0.5, 3.0])
 def test_nominal_rhs_equals_lpv_form(x1):
-    """f0(x) + b0 u = A(x1) x + B u exactly (the LPV form is exact, SPEC section 1)."""
+    """f0(x) + b0 u = A(x1) x + B u exactly (the LPV form is exact, docs/method.md, section 1)."""
     nominal = Paper27Params().nominal()
     x = np.array([x1, 0.3, -0.7])
     u = -0.4
@@ -103,7 +103,7 @@ def test_uniform_and_eta_ranges_and_moments():
 
 
 def test_paper_disturbance_is_bounded_with_mean_005():
-    """Default w = 0.05 + 0.05 eta = 0.1 xi: |w| <= 0.1, mean 0.05 (SPEC section 1)."""
+    """Default w = 0.05 + 0.05 eta = 0.1 xi: |w| <= 0.1, mean 0.05 (docs/method.md, section 1)."""
     d = Paper27Params().disturbance()
     w = np.array([d(j * 1e-3 + 5e-4) for j in range(20000)])
     assert w.min() >= 0.0 and w.max() < 0.1

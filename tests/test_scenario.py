@@ -1,5 +1,5 @@
 """Scenarios fig12/fig34/fig56: the paper's parameters, the design step, the figure
-ranges of SPEC section 5, the override names, file validation, report and plots."""
+ranges of docs/method.md, section 5, the override names, file validation, report and plots."""
 
 import json
 import math
@@ -13,7 +13,7 @@ from tpsmc.report import report_markdown, update_report
 from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario, main,
                             scenario_names, scenario_path)
 
-# The paper's parameters (SPEC section 4 table; paper eqs. (30), (31) and section 4 text).
+# The paper's parameters (docs/method.md, section 4 table; paper eqs. (30), (31) and section 4 text).
 PAPER = {
     "fig12": dict(C=(12.0, 7.0, 1.0), k0=5.0, psi=0.05, gamma=0.5, phi=0.1, alpha=0.1,
                   surface=Surface.CONVENTIONAL, adaptation=Adaptation.LINEAR),
@@ -46,7 +46,7 @@ def test_scenarios_carry_the_papers_parameters(name):
     p = sc.plant_params
     assert p.x0 == (0.0, 0.0, -0.35)
     assert (p.d1, p.d2, p.d3, p.db) == (0.3, 0.2, 0.4, 1.0)
-    assert (p.w_offset, p.w_amplitude) == (0.05, 0.05)       # w = 0.1 xi (SPEC section 1)
+    assert (p.w_offset, p.w_amplitude) == (0.05, 0.05)       # w = 0.1 xi (docs/method.md, section 1)
     assert sc.plant.name == "paper27"
     assert sc.stop_time == 10.0 and sc.step == 1e-3
     assert sc.tp == {"grid": [101], "hull": "cno", "sv_tol": 1e-10}
@@ -172,7 +172,7 @@ def test_design_round_trips_through_json(scenario_design):
     np.testing.assert_array_equal(a.table, b.table)
 
 
-# -- the figures (SPEC section 5) -------------------------------------------------
+# -- the figures (docs/method.md, section 5) -------------------------------------------------
 # The paper's ranges are axis limits read from its plots: "about" values are checked
 # with a reading tolerance of 10 % of the plotted axis span; exact statements exactly.
 

@@ -7,12 +7,13 @@ The catalogue:
 * ``tora`` -- the translational oscillator with a rotating actuator (RTAC benchmark:
   R. T. Bupp, D. S. Bernstein, V. T. Coppola, "A benchmark problem for nonlinear
   control design", Int. J. Robust Nonlinear Control 8:307-310, 1998), p = (x3, x4)
-  on [-pi/4, pi/4] x [-0.5, 0.5]; exact ranks 5 and 2 (TPtool example, SPEC/TP_HULLS).
+  on [-pi/4, pi/4] x [-0.5, 0.5]; exact ranks 5 and 2 (TPtool's example).
 * ``wing`` -- the prototypical aeroelastic wing section (T. W. Strganac, J. Ko,
   A. J. Kurdila, 1997-2000; TP form of P. Baranyi, IEEE TIE 51(2) 2004),
   p = (U, alpha) on [15, 45] x [-0.1, 0.1]; exact ranks 3 and 2.
 
-TPtool's CNO tightness (mean of the p1 weight maxima, TP_HULLS.md): TORA 0.747, wing 0.855.
+TPtool's CNO tightness (mean of the p1 weight maxima, measured in GNU Octave; docs/tp.md):
+TORA 0.747, wing 0.855.
 """
 
 import doctest
@@ -251,7 +252,7 @@ def test_known_ranks_and_round_off_on_the_grid(name):
 
 def test_tora_between_grid_error_is_the_interpolation_error():
     """Linear interpolation of non-polynomial weights limits accuracy between grid
-    points (TP_HULLS: about 2e-4 for TORA at 23 x 23); it is O(step^2)."""
+    points (TPtool reports about 2e-4 for TORA at 23 x 23); it is O(step^2)."""
     m23 = model_of("tora")
     e23 = tp_error(tora_lpv, m23, 400, include_grid=False)[0]
     assert 1e-5 < e23 < 1e-3

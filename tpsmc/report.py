@@ -1,4 +1,4 @@
-"""The reproduction report: the paper's visible ranges (SPEC section 5) beside our runs.
+"""The reproduction report: the paper's visible ranges (docs/method.md, section 5) beside our runs.
 
 ``python -m tpsmc.report`` runs every bundled scenario and prints the tables of
 ``docs/reproduction.md``; ``--update PATH`` rewrites the measured block of that
@@ -20,7 +20,7 @@ from .scenario import PAPER_SCENARIOS, ScenarioError, load_scenario
 __all__ = ["PAPER_RANGES", "report_markdown", "update_report", "main"]
 
 
-#: What SPEC section 5 says each figure shows (the reproduction target).
+#: What docs/method.md, section 5 says each figure shows (the reproduction target).
 PAPER_RANGES = {
     "fig12": {
         "sigma0": "-7.35 exactly", "max_abs_sigma": "7.35 (reaching phase), then about 0",
@@ -82,7 +82,7 @@ def report_markdown(names=None, results: dict | None = None) -> str:
         out.append(f"kbar = {sc.smc.kbar:g}, h = {sc.step:g} s, seed = "
                    f"{getattr(sc.plant_params, 'w_seed', '-')}, "
                    f"PDC gains K = {np.round(sc.design().pdc.K.reshape(-1, sc.plant.n_states), 4).tolist()}\n")
-        out.append("| quantity | paper (SPEC section 5) | measured |")
+        out.append("| quantity | paper (docs/method.md, section 5) | measured |")
         out.append("|---|---|---|")
         out += [f"| {a} | {b} | {c} |" for a, b, c in rows]
         out.append("")

@@ -1,5 +1,5 @@
 """Reference closed-loop simulation: plant + controller with the sampled-data
-semantics of SPEC section 6.
+semantics of docs/method.md, section 6.
 
 At each communication point ``t_k = t0 + k h`` the controller samples the
 plant state ``x(t_k)`` and the reference ``xd(t_k)``, outputs ``u_k`` (held

@@ -326,7 +326,7 @@ def _lmin(S) -> float:
 
 def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=(),
                damping=None) -> tuple:
-    """Evaluate every LMI of SPEC section 3 at ``(X, M_i = K_i X)``.
+    """Evaluate every LMI of docs/method.md, section 3 at ``(X, M_i = K_i X)``.
 
     Parameters
     ----------

@@ -7,7 +7,7 @@ infeasible design) and holds it (:class:`PDCDesign`).  The largest decay rate a
 model allows is :mod:`tpsmc.design.decay`, the choice of the hull by that figure
 :mod:`tpsmc.design.hull_choice`.
 
-Objective (our decision, SPEC section 3 leaves it open)
+Objective (our decision, docs/method.md, section 3 leaves it open)
 -------------------------------------------------------
 The LMIs alone do not fix a solution, and the obvious objective, the largest
 common margin ``t`` with every LMI ``<= -t I``, is ill-posed here: the decay
@@ -352,7 +352,7 @@ def overlapping_pairs(U, tol: float = OVERLAP_TOL) -> list[tuple[int, int]]:
     Notes
     -----
     The weights are evaluated between the grid points by linear interpolation
-    (SPEC section 2), so two weighting functions overlap on a grid segment
+    (docs/method.md, section 2), so two weighting functions overlap on a grid segment
     ``[g, g+1]`` when each is positive at one of its ends, even if they are
     never positive at the same grid point.  We count those pairs too: that is
     a superset of "``w_i w_s > 0`` at some grid point" and the right set for the

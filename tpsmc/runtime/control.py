@@ -21,7 +21,7 @@ sigma-adaptation (22) after Plestan et al. (2010)::
 weighting functions) and the PDC gains ``K_i``; the scheduling variables
 ``p = p(x)`` are a function of the state (the plant's ``scheduling``).
 
-Sampled-data semantics (SPEC section 6)
+Sampled-data semantics (docs/method.md, section 6)
 ---------------------------------------
 The controller samples ``x(t_k)`` (and ``xd(t_k)``) at each communication
 point, outputs ``u_k`` held over ``[t_k, t_k + h)``, then advances its memory:

@@ -1,4 +1,4 @@
-"""Fixed-step integration of a plant over one communication step (SPEC section 6).
+"""Fixed-step integration of a plant over one communication step (docs/method.md, section 6).
 
 The plant is integrated with the classical 4th-order Runge-Kutta method on
 ``n_sub = ceil(h / internal_step)`` equal substeps of the communication step

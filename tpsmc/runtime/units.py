@@ -2,7 +2,7 @@
 
 :class:`ControllerUnit` and :class:`PlantUnit` hold the values of the
 variables of :mod:`tpsmc.runtime.variables` (indexed by value reference) and
-implement the co-simulation semantics of SPEC section 6 on top of the library
+implement the co-simulation semantics of docs/method.md, section 6 on top of the library
 (:class:`tpsmc.runtime.control.AdaptiveSMC`, :func:`tpsmc.runtime.integrate.step_plant`).  The
 PythonFMU class (``fmu_src/fmu_glue.py``) only forwards FMI calls to them and
 reports their messages (an error fails the call); the native build implements
