@@ -102,3 +102,34 @@ def test_repository_path_exists(doc, path):
 @pytest.mark.parametrize("doc,target", links())
 def test_link_resolves(doc, target):
     assert ((ROOT / doc).parent / target).exists(), f"{doc} links to {target}: not found"
+
+
+def readme_snippets():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
+
+
+def test_readme_python_snippets_run(tmp_path, monkeypatch):
+    """Each ```python block of the README runs as written (in a scratch folder), and the
+    names it prints are real objects."""
+    snippets = readme_snippets()
+    assert len(snippets) >= 2
+    monkeypatch.chdir(tmp_path)
+    for code in snippets:
+        env = {}
+        exec(compile(code, "README.md", "exec"), env)  # noqa: S102 - our own README
+    assert (tmp_path / "fig34.csv").is_file()
+
+
+def test_the_short_module_names_keep_working():
+    """The names the README's snippets used before the layers were folders."""
+    from tpsmc.cosim import CoSimulation, closed_loop  # noqa: F401
+    from tpsmc.design.decay import max_decay_rate
+    from tpsmc.design.pdc import design_pdc
+    from tpsmc.design.tp import tp_transform
+    from tpsmc.pdc import design_pdc as short_design_pdc
+    from tpsmc.pdc import max_decay_rate as short_max_decay_rate
+    from tpsmc.tp import tp_transform as short_tp_transform
+
+    assert (short_tp_transform, short_design_pdc, short_max_decay_rate) == \
+        (tp_transform, design_pdc, max_decay_rate)
