@@ -22,9 +22,8 @@ __all__ = ["SimulationResult", "result_columns", "write_csv", "read_csv", "step_
            "MAX_STEPS"]
 
 #: Most communication steps of one run: a bound on the work and on the result table
-#: (``steps + 1`` rows), checked before anything is allocated.  At the limit a
-#: closed-loop table of the paper's plant takes about 0.1 GB and a run through the
-#: PythonFMU units about 5 minutes here.  Raise it with ``max_steps`` (of
+#: (``steps + 1`` rows), checked before anything is allocated (docs/cosimulation.md,
+#: "Limits on work").  Raise it with ``max_steps`` (of
 #: :func:`simulate` and :class:`tpsmc.cosim.master.CoSimulation`), ``max_steps`` in a scenario
 #: or ``--max-steps`` on the command line.
 MAX_STEPS = 1_000_000

@@ -75,9 +75,8 @@ __all__ = [
 _PINV_RCOND = 1e-10
 
 #: Most grid points (the product of the grid sizes) the TP transformation samples: a
-#: bound on its work and memory, checked before anything is sampled.  Measured on this
-#: project's 2-core machine with the paper's plant (27): 1e5 points take 0.7 s and about
-#: 0.3 GB, 1e6 points 6 s and 3 GB.  Raise it with ``max_grid_points`` (of
+#: bound on its work and memory (both grow with the points; docs/cosimulation.md, "Limits
+#: on work"), checked before anything is sampled.  Raise it with ``max_grid_points`` (of
 #: :func:`sample_lpv`, :func:`tp_transform`, :func:`tpsmc.design.hull_choice.best_hull`), ``[tp]
 #: max_grid_points`` in a scenario or ``--max-grid-points`` on the command line.
 MAX_GRID_POINTS = 100_000
