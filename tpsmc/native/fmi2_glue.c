@@ -59,7 +59,8 @@ static void host_release(ModelInstance *m, void *p)
 }
 
 static const GlueHost FMI2_HOST = {host_log, host_allocate, host_release,
-                                   "fmi2SetupExperiment", "fmi2Terminate", "fmi2"};
+                                   "fmi2SetupExperiment", "fmi2Terminate", "fmi2GetFMUstate",
+                                   "fmi2DeSerializeFMUstate", "FMUstate", "fmi2"};
 
 #define CHECK_INSTANCE(c, fn)                                                   \
     do {                                                                        \
@@ -162,6 +163,7 @@ FMI2_Export void fmi2FreeInstance(fmi2Component comp)
     if (c == NULL) {
         return;
     }
+    glue_free_all_states(c);
     glue_release(c, c->instance_name);
     glue_release(c, c);
 }
@@ -356,7 +358,7 @@ FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUsta
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2FreeFMUstate");
-    return glue_free_state(c, FMUstate);
+    return glue_free_state(c, FMUstate, "fmi2FreeFMUstate");
 }
 
 FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
@@ -364,12 +366,7 @@ FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUsta
 {
     ModelInstance *c = (ModelInstance *)comp;
     CHECK_INSTANCE(c, "fmi2SerializedFMUstateSize");
-    (void)FMUstate;
-    if (size == NULL) {
-        return tpsmc_error(c, "fmi2SerializedFMUstateSize: size must not be NULL");
-    }
-    *size = glue_serialized_size();
-    return fmi2OK;
+    return glue_serialized_state_size(c, FMUstate, size, "fmi2SerializedFMUstateSize");
 }
 
 FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate,

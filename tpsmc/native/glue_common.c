@@ -18,8 +18,11 @@
  *     time; a failed step leaves the state as it was.  The time after a step
  *     is t0 + n h while every step had the same h (as tpsmc.simulate), else
  *     t + h;
- *   - FMU states: a serialized state must come from the same binary (magic,
- *     size and instantiation token).
+ *   - FMU states: a handle the host passes must be a live one of this
+ *     instance (its registry, by pointer equality, before the handle is read)
+ *     with an intact header (magic number, size, GUID); a serialized state
+ *     must come from the same binary (size, magic, version, GUID), match its
+ *     checksum and hold a state an instance can be in.
  *
  * The glue gives the host's logger and allocator (GlueHost); the messages name
  * the glue's functions (prefix "fmi2" or "fmi3").
@@ -32,8 +35,9 @@
 
 #include "tpsmc_native.h"
 
-#define STATE_MAGIC 0x54505343u /* "TPSC" */
-#define STATE_VERSION 1u
+#define STATE_MAGIC 0x54505343u        /* "TPSC": a serialized state */
+#define STATE_VERSION 2u
+#define STATE_HANDLE_MAGIC 0x54505348u /* "TPSH": a live state handle */
 
 /* ------------------------------------------------------------------------ */
 /* logging and messages                                                      */
@@ -457,76 +461,270 @@ fmi2Status glue_do_step(ModelInstance *c, double t, double h)
 /* ------------------------------------------------------------------------ */
 /* FMU states                                                                */
 
+/* An FMU state handle, what GetFMUstate and DeSerializeFMUstate give the host: a
+ * header (the magic number, the size of the copy, the build's GUID) and the copy. */
 typedef struct {
-    unsigned int magic;
-    unsigned int version;
-    unsigned long long size;
+    unsigned int magic;                      /* STATE_HANDLE_MAGIC while the handle is live */
+    unsigned int size;                       /* sizeof(ModelState) */
+    char token[sizeof INSTANTIATION_TOKEN];  /* the GUID of the build that wrote it */
+    ModelState s;
+} StateHandle;
+
+/* The serialized form: this header, then the ModelState bytes. */
+typedef struct {
+    unsigned int magic;                      /* STATE_MAGIC */
+    unsigned int version;                    /* STATE_VERSION */
+    unsigned long long size;                 /* sizeof(ModelState) */
+    unsigned long long checksum;             /* FNV-1a of the ModelState bytes */
     char token[sizeof INSTANTIATION_TOKEN];
 } StateHeader;
 
-fmi2Status glue_get_state(ModelInstance *c, void **state, const char *fn)
+/* 64-bit FNV-1a of n bytes. */
+static unsigned long long fnv1a(const unsigned char *p, size_t n)
 {
-    ModelState *copy;
-    if (state == NULL) {
-        return tpsmc_error(c, "%s: FMUstate must not be NULL", fn);
+    unsigned long long h = 0xcbf29ce484222325ull;
+    size_t k;
+    for (k = 0; k < n; k++) {
+        h = (h ^ p[k]) * 0x100000001b3ull;
     }
-    copy = (ModelState *)*state;
-    if (copy == NULL) {
-        copy = (ModelState *)glue_allocate(c, sizeof(ModelState));
-        if (copy == NULL) {
-            return tpsmc_error(c, "%s: out of memory", fn);
+    return h;
+}
+
+/* The registry of live handles: its index of p (compared as pointers, p is not read),
+ * or c->n_states if p is not one of them. */
+static size_t find_state(const ModelInstance *c, const void *p)
+{
+    size_t k;
+    for (k = 0; k < c->n_states; k++) {
+        if (c->states[k] == p) {
+            return k;
         }
     }
-    memcpy(copy, &c->s, sizeof(ModelState));
-    *state = copy;
+    return c->n_states;
+}
+
+static int register_state(ModelInstance *c, void *p)
+{
+    if (c->n_states == c->states_capacity) {
+        size_t cap = c->states_capacity == 0 ? 4 : 2 * c->states_capacity;
+        void **grown;
+        if (cap > ((size_t)-1) / sizeof(void *)) {
+            return 0;
+        }
+        grown = (void **)glue_allocate(c, cap * sizeof(void *));
+        if (grown == NULL) {
+            return 0;
+        }
+        if (c->n_states > 0) {
+            memcpy(grown, c->states, c->n_states * sizeof(void *));
+        }
+        glue_release(c, c->states);
+        c->states = grown;
+        c->states_capacity = cap;
+    }
+    c->states[c->n_states++] = p;
+    return 1;
+}
+
+/* Kill and release the live handle k of the registry. */
+static void release_state(ModelInstance *c, size_t k)
+{
+    StateHandle *h = (StateHandle *)c->states[k];
+    c->states[k] = c->states[--c->n_states];
+    h->magic = 0u; /* recognizably dead, should the memory be read again */
+    glue_release(c, h);
+}
+
+void glue_free_all_states(ModelInstance *c)
+{
+    while (c->n_states > 0) {
+        release_state(c, c->n_states - 1);
+    }
+    glue_release(c, c->states);
+    c->states = NULL;
+    c->states_capacity = 0;
+}
+
+/* Logs why the pointer p is refused: it is no live handle of this instance.  reuse: p
+ * is *FMUstate of GetFMUstate, DeSerializeFMUstate or FreeFMUstate. */
+static fmi2Status not_live(ModelInstance *c, const void *p, const char *fn, int reuse,
+                           const char *outcome)
+{
+    return tpsmc_error(c, "%s: %s%s = %p is not a live FMU state of instance '%s': %s or %s "
+                       "of this instance did not return it, or it was freed (a state of "
+                       "another instance or FMU, or no state at all); %s", fn,
+                       reuse ? "*" : "", c->host->state_argument, p, c->instance_name,
+                       c->host->get_state_function, c->host->deserialize_function, outcome);
+}
+
+/* The live handle p of this instance, its header checked; NULL with the reason
+ * logged (reuse as for not_live). */
+static StateHandle *live_state(ModelInstance *c, const void *p, const char *fn, int reuse)
+{
+    StateHandle *h;
+    size_t k;
+    if (p == NULL) {
+        tpsmc_error(c, "%s: %s must not be NULL", fn, c->host->state_argument);
+        return NULL;
+    }
+    k = find_state(c, p);
+    if (k == c->n_states) {
+        not_live(c, p, fn, reuse, reuse ? "refused unread (a pointer to NULL asks for a new "
+                                          "state)" : "refused unread");
+        return NULL;
+    }
+    h = (StateHandle *)c->states[k];
+    if (h->magic != STATE_HANDLE_MAGIC || h->size != (unsigned int)sizeof(ModelState) ||
+        memcmp(h->token, INSTANTIATION_TOKEN, sizeof INSTANTIATION_TOKEN) != 0) {
+        tpsmc_error(c, "%s: %s%s = %p of instance '%s' was overwritten: its header (magic "
+                    "number, size, GUID) is not that of a state of %s, GUID %s", fn,
+                    reuse ? "*" : "", c->host->state_argument, p, c->instance_name,
+                    MODEL_IDENTIFIER_STRING, INSTANTIATION_TOKEN);
+        return NULL;
+    }
+    return h;
+}
+
+/* Are the contents of s a state an instance can be in?  (The flags and the phase
+ * select code paths; a serialized state's bytes are checked before they are used.) */
+static int state_contents_ok(ModelInstance *c, const ModelState *s, const char *fn)
+{
+    const char *bad = NULL;
+    int value = 0, k;
+    if (s->phase < PHASE_INSTANTIATED || s->phase > PHASE_TERMINATED) {
+        bad = "phase", value = s->phase;
+    } else if (s->h_state < 0 || s->h_state > 2) {
+        bad = "h_state", value = s->h_state;
+    } else if (s->params_valid < 0 || s->params_valid > 2) {
+        bad = "params_valid", value = s->params_valid;
+    } else if (s->stop_time_defined != 0 && s->stop_time_defined != 1) {
+        bad = "stop_time_defined", value = s->stop_time_defined;
+    } else if (s->memory_valid != 0 && s->memory_valid != 1) {
+        bad = "memory_valid", value = s->memory_valid;
+    } else if (s->outputs_valid != 0 && s->outputs_valid != 1) {
+        bad = "outputs_valid", value = s->outputs_valid;
+    }
+    for (k = 0; bad == NULL && k < N_BOOLEANS; k++) {
+        if (s->b[k] != fmi2True && s->b[k] != fmi2False) {
+            bad = BOOLEAN_NAME[k], value = (int)s->b[k];
+        }
+    }
+    if (bad != NULL) {
+        tpsmc_error(c, "%s: the state is not one an instance can be in: %s = %d", fn, bad,
+                    value);
+        return 0;
+    }
+    return 1;
+}
+
+/* A new handle holding s, registered; NULL (logged) when out of memory. */
+static StateHandle *new_state(ModelInstance *c, const char *fn)
+{
+    StateHandle *h = (StateHandle *)glue_allocate(c, sizeof(StateHandle));
+    if (h == NULL || !register_state(c, h)) {
+        glue_release(c, h);
+        tpsmc_error(c, "%s: out of memory", fn);
+        return NULL;
+    }
+    h->magic = STATE_HANDLE_MAGIC;
+    h->size = (unsigned int)sizeof(ModelState);
+    memcpy(h->token, INSTANTIATION_TOKEN, sizeof INSTANTIATION_TOKEN);
+    return h;
+}
+
+/* The handle *state refers to: a live one to re-use, or (*state NULL) a new one. */
+static StateHandle *target_state(ModelInstance *c, void **state, const char *fn)
+{
+    if (state == NULL) {
+        tpsmc_error(c, "%s: %s must not be NULL", fn, c->host->state_argument);
+        return NULL;
+    }
+    if (*state != NULL) {
+        return live_state(c, *state, fn, 1);
+    }
+    return new_state(c, fn);
+}
+
+fmi2Status glue_get_state(ModelInstance *c, void **state, const char *fn)
+{
+    StateHandle *h = target_state(c, state, fn);
+    if (h == NULL) {
+        return fmi2Error;
+    }
+    memcpy(&h->s, &c->s, sizeof(ModelState));
+    *state = h;
     return fmi2OK;
 }
 
 fmi2Status glue_set_state(ModelInstance *c, const void *state, const char *fn)
 {
-    if (state == NULL) {
-        return tpsmc_error(c, "%s: FMUstate must not be NULL", fn);
+    const StateHandle *h = live_state(c, state, fn, 0);
+    if (h == NULL || !state_contents_ok(c, &h->s, fn)) {
+        return fmi2Error;
     }
-    memcpy(&c->s, state, sizeof(ModelState));
+    memcpy(&c->s, &h->s, sizeof(ModelState));
     c->s.params_valid = 0;   /* re-check (and re-report) after a restore */
     c->s.outputs_valid = 0;
     return fmi2OK;
 }
 
-fmi2Status glue_free_state(ModelInstance *c, void **state)
+fmi2Status glue_free_state(ModelInstance *c, void **state, const char *fn)
 {
-    if (state == NULL) {
-        return fmi2OK;
+    size_t k;
+    if (state == NULL || *state == NULL) {
+        return fmi2OK; /* nothing to free */
     }
-    glue_release(c, *state);
+    k = find_state(c, *state);
+    if (k == c->n_states) {
+        return not_live(c, *state, fn, 1, "nothing was freed");
+    }
+    release_state(c, k);
     *state = NULL;
     return fmi2OK;
 }
 
-size_t glue_serialized_size(void)
+static size_t serialized_size(void)
 {
     return sizeof(StateHeader) + sizeof(ModelState);
+}
+
+fmi2Status glue_serialized_state_size(ModelInstance *c, const void *state, size_t *size,
+                                      const char *fn)
+{
+    if (size == NULL) {
+        return tpsmc_error(c, "%s: size must not be NULL", fn);
+    }
+    if (live_state(c, state, fn, 0) == NULL) {
+        return fmi2Error;
+    }
+    *size = serialized_size();
+    return fmi2OK;
 }
 
 fmi2Status glue_serialize(ModelInstance *c, const void *state, unsigned char *out, size_t size,
                           const char *fn)
 {
     StateHeader header;
-    if (state == NULL || out == NULL) {
-        return tpsmc_error(c, "%s: FMUstate and serializedState must not be NULL", fn);
+    const StateHandle *h;
+    if (out == NULL) {
+        return tpsmc_error(c, "%s: serializedState must not be NULL", fn);
     }
-    if (size < sizeof header + sizeof(ModelState)) {
+    h = live_state(c, state, fn, 0);
+    if (h == NULL) {
+        return fmi2Error;
+    }
+    if (size < serialized_size()) {
         return tpsmc_error(c, "%s: buffer of %lu bytes is too small, %lu needed", fn,
-                           (unsigned long)size,
-                           (unsigned long)(sizeof header + sizeof(ModelState)));
+                           (unsigned long)size, (unsigned long)serialized_size());
     }
     memset(&header, 0, sizeof header);
     header.magic = STATE_MAGIC;
     header.version = STATE_VERSION;
     header.size = (unsigned long long)sizeof(ModelState);
+    header.checksum = fnv1a((const unsigned char *)&h->s, sizeof(ModelState));
     memcpy(header.token, INSTANTIATION_TOKEN, sizeof INSTANTIATION_TOKEN);
     memcpy(out, &header, sizeof header);
-    memcpy(out + sizeof header, state, sizeof(ModelState));
+    memcpy(out + sizeof header, &h->s, sizeof(ModelState));
     return fmi2OK;
 }
 
@@ -534,14 +732,16 @@ fmi2Status glue_deserialize(ModelInstance *c, const unsigned char *in, size_t si
                             void **state, const char *fn)
 {
     StateHeader header;
-    ModelState *copy;
+    ModelState copy;
+    StateHandle *h;
+    unsigned long long sum;
     if (in == NULL || state == NULL) {
-        return tpsmc_error(c, "%s: serializedState and FMUstate must not be NULL", fn);
+        return tpsmc_error(c, "%s: serializedState and %s must not be NULL", fn,
+                           c->host->state_argument);
     }
-    if (size != sizeof header + sizeof(ModelState)) {
+    if (size != serialized_size()) {
         return tpsmc_error(c, "%s: %lu bytes given, a state of this FMU has %lu", fn,
-                           (unsigned long)size,
-                           (unsigned long)(sizeof header + sizeof(ModelState)));
+                           (unsigned long)size, (unsigned long)serialized_size());
     }
     memcpy(&header, in, sizeof header);
     if (header.magic != STATE_MAGIC || header.version != STATE_VERSION ||
@@ -550,14 +750,21 @@ fmi2Status glue_deserialize(ModelInstance *c, const unsigned char *in, size_t si
         return tpsmc_error(c, "%s: the bytes are not a state of this FMU (%s, GUID %s)", fn,
                            MODEL_IDENTIFIER_STRING, INSTANTIATION_TOKEN);
     }
-    copy = (ModelState *)*state;
-    if (copy == NULL) {
-        copy = (ModelState *)glue_allocate(c, sizeof(ModelState));
-        if (copy == NULL) {
-            return tpsmc_error(c, "%s: out of memory", fn);
-        }
+    memcpy(&copy, in + sizeof header, sizeof(ModelState));
+    sum = fnv1a((const unsigned char *)&copy, sizeof(ModelState));
+    if (sum != header.checksum) {
+        return tpsmc_error(c, "%s: the bytes are a state of this FMU, but corrupt: their "
+                           "checksum is %016llx, the header says %016llx", fn, sum,
+                           header.checksum);
     }
-    memcpy(copy, in + sizeof header, sizeof(ModelState));
-    *state = copy;
+    if (!state_contents_ok(c, &copy, fn)) {
+        return fmi2Error;
+    }
+    h = target_state(c, state, fn);
+    if (h == NULL) {
+        return fmi2Error;
+    }
+    h->s = copy;
+    *state = h;
     return fmi2OK;
 }

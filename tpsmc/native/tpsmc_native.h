@@ -20,8 +20,8 @@
  *
  * No global mutable state: everything lives in the ModelInstance, so many
  * instances run in one process.  The complete simulation state is the plain
- * struct ModelState, which GetFMUstate copies and SerializeFMUstate writes
- * out byte for byte.
+ * struct ModelState, which GetFMUstate copies into a state handle and
+ * SerializeFMUstate writes out byte for byte.
  *
  * The behaviour follows tpsmc.fmu_runtime (the PythonFMU units): the same
  * time bookkeeping, the same checks in the same order, the same messages.
@@ -125,6 +125,9 @@ typedef struct {
     void (*release)(ModelInstance *c, void *p);
     const char *setup_function;      /* where the start and stop time are given */
     const char *terminate_function;
+    const char *get_state_function;  /* where FMU state handles come from */
+    const char *deserialize_function;
+    const char *state_argument;      /* "FMUstate" (FMI 2.0) or "FMUState" (FMI 3.0) */
     const char *prefix;              /* "fmi2" or "fmi3": function names in messages */
 } GlueHost;
 
@@ -135,6 +138,10 @@ struct ModelInstance {
     int logging_on;
     char last_message[TPSMC_MESSAGE_SIZE];  /* the last error or warning */
     char param_error[TPSMC_MESSAGE_SIZE];   /* why the parameters are invalid */
+    /* The FMU state handles this instance gave out and has not freed (glue_common.c):
+     * a handle is found here by pointer equality before it is read. */
+    void **states;
+    size_t n_states, states_capacity;
 };
 
 /* Variable access by generated index, e.g. RV(c, CTRL_PSI). */
@@ -232,12 +239,22 @@ fmi2Status glue_terminate(ModelInstance *c, const char *fn);
  * units, the model's step, the time bookkeeping; a failed step leaves the
  * state as it was. */
 fmi2Status glue_do_step(ModelInstance *c, double t, double h);
-/* FMU states: copies of ModelState; serialized behind a header (magic,
- * version, size, instantiation token).  fn names the calling function. */
+/* FMU states: handles holding a copy of ModelState behind a header (magic
+ * number, size, instantiation token), serialized behind a header (magic,
+ * version, size, checksum, instantiation token).  Every handle an instance
+ * gives out is kept in its registry until freed; a pointer the host passes is
+ * looked up there (by pointer equality, without reading it) and its header
+ * checked before anything is copied, so a state of another instance or FMU, a
+ * freed one or any other pointer is refused with fmi2Error and a message.
+ * Serialized bytes are checked for their size, header, checksum and contents
+ * before they become a state.  fn names the calling function. */
 fmi2Status glue_get_state(ModelInstance *c, void **state, const char *fn);
 fmi2Status glue_set_state(ModelInstance *c, const void *state, const char *fn);
-fmi2Status glue_free_state(ModelInstance *c, void **state);
-size_t glue_serialized_size(void);
+fmi2Status glue_free_state(ModelInstance *c, void **state, const char *fn);
+/* Release every live handle and the registry (FreeInstance). */
+void glue_free_all_states(ModelInstance *c);
+fmi2Status glue_serialized_state_size(ModelInstance *c, const void *state, size_t *size,
+                                      const char *fn);
 fmi2Status glue_serialize(ModelInstance *c, const void *state, unsigned char *out, size_t size,
                           const char *fn);
 fmi2Status glue_deserialize(ModelInstance *c, const unsigned char *in, size_t size,
