@@ -50,7 +50,8 @@ static void host_log(ModelInstance *m, fmi2Status status, const char *category,
 }
 
 static const GlueHost FMI3_HOST = {host_log, NULL, NULL, "fmi3EnterInitializationMode",
-                                   "fmi3Terminate", "fmi3"};
+                                   "fmi3Terminate", "fmi3GetFMUState",
+                                   "fmi3DeserializeFMUState", "FMUState", "fmi3"};
 
 /* Allowed states, as masks of Phase. */
 #define IN(p) (1 << (p))
@@ -213,6 +214,7 @@ FMI3_Export void fmi3FreeInstance(fmi3Instance instance)
     if (c == NULL) {
         return;
     }
+    glue_free_all_states(c);
     free(c->instance_name);
     free(c);
 }
@@ -329,168 +331,123 @@ static int settable_var(ModelInstance *c, int type, const Fmi3Variable *v)
     return 1;
 }
 
-FMI3_Export fmi3Status fmi3GetFloat64(fmi3Instance instance,
-                                      const fmi3ValueReference valueReferences[],
-                                      size_t nValueReferences, fmi3Float64 values[],
-                                      size_t nValues)
-{
-    size_t k, pos = 0;
-    fmi2Status status = fmi2OK;
-    BEGIN("fmi3GetFloat64", GET_STATES)
-    if (lookup(c, "fmi3GetFloat64", FMI3_TYPE_FLOAT64, valueReferences, nValueReferences,
-               values, nValues, 1)) {
-        return fmi3Error;
-    }
-    for (k = 0; k < nValueReferences; k++) {
-        const Fmi3Variable *v;
-        if (valueReferences[k] == (fmi3ValueReference)FMI3_TIME_VR) {
-            values[pos++] = c->s.time;
-            continue;
-        }
-        v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];
-        status = before_get(c, FMI3_TYPE_FLOAT64, v);
-        if (status > fmi2Warning) {
-            return (fmi3Status)status;
-        }
-        memcpy(values + pos, c->s.r + v->first, sizeof(double) * v->count);
-        pos += v->count;
-    }
-    return (fmi3Status)status;
-}
+/* The Get and Set functions of every FMI 3.0 numeric type and Boolean, written once:
+ * FMI3_VALUE_TYPES lists each type with the store of its variables (FMI3_TYPE_*), or
+ * NO_VARIABLES for the types this FMU has none of.  Float64 variables live in the
+ * Reals, Int32 in the Integers, Boolean in the Booleans; the independent variable
+ * time is a Float64 that can be read but not set. */
+#define NO_VARIABLES (-1)
+#define FMI3_VALUE_TYPES(X)                        \
+    X(Float32, fmi3Float32, NO_VARIABLES)          \
+    X(Float64, fmi3Float64, FMI3_TYPE_FLOAT64)     \
+    X(Int8, fmi3Int8, NO_VARIABLES)                \
+    X(UInt8, fmi3UInt8, NO_VARIABLES)              \
+    X(Int16, fmi3Int16, NO_VARIABLES)              \
+    X(UInt16, fmi3UInt16, NO_VARIABLES)            \
+    X(Int32, fmi3Int32, FMI3_TYPE_INT32)           \
+    X(UInt32, fmi3UInt32, NO_VARIABLES)            \
+    X(Int64, fmi3Int64, NO_VARIABLES)              \
+    X(UInt64, fmi3UInt64, NO_VARIABLES)            \
+    X(Boolean, fmi3Boolean, FMI3_TYPE_BOOLEAN)
 
-FMI3_Export fmi3Status fmi3GetInt32(fmi3Instance instance,
-                                    const fmi3ValueReference valueReferences[],
-                                    size_t nValueReferences, fmi3Int32 values[], size_t nValues)
-{
-    size_t k, j, pos = 0;
-    fmi2Status status = fmi2OK;
-    BEGIN("fmi3GetInt32", GET_STATES)
-    if (lookup(c, "fmi3GetInt32", FMI3_TYPE_INT32, valueReferences, nValueReferences, values,
-               nValues, 0)) {
-        return fmi3Error;
-    }
-    for (k = 0; k < nValueReferences; k++) {
-        const Fmi3Variable *v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];
-        status = before_get(c, FMI3_TYPE_INT32, v);
-        if (status > fmi2Warning) {
-            return (fmi3Status)status;
-        }
-        for (j = 0; j < v->count; j++) {
-            values[pos++] = (fmi3Int32)c->s.i[v->first + j];
-        }
-    }
-    return (fmi3Status)status;
-}
+/* Element idx of the store STORE of instance m, as CTYPE (a Boolean as
+ * fmi3True/fmi3False). */
+#define READ_VALUE(STORE, CTYPE, m, idx)                                                 \
+    ((STORE) == FMI3_TYPE_FLOAT64 ? (CTYPE)(m)->s.r[idx]                                 \
+     : (STORE) == FMI3_TYPE_INT32 ? (CTYPE)(m)->s.i[idx]                                 \
+                                  : (CTYPE)((m)->s.b[idx] != fmi2False))
 
-FMI3_Export fmi3Status fmi3GetBoolean(fmi3Instance instance,
-                                      const fmi3ValueReference valueReferences[],
-                                      size_t nValueReferences, fmi3Boolean values[],
-                                      size_t nValues)
-{
-    size_t k, j, pos = 0;
-    fmi2Status status = fmi2OK;
-    BEGIN("fmi3GetBoolean", GET_STATES)
-    if (lookup(c, "fmi3GetBoolean", FMI3_TYPE_BOOLEAN, valueReferences, nValueReferences,
-               values, nValues, 0)) {
-        return fmi3Error;
-    }
-    for (k = 0; k < nValueReferences; k++) {
-        const Fmi3Variable *v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];
-        status = before_get(c, FMI3_TYPE_BOOLEAN, v);
-        if (status > fmi2Warning) {
-            return (fmi3Status)status;
-        }
-        for (j = 0; j < v->count; j++) {
-            values[pos++] = c->s.b[v->first + j] ? fmi3True : fmi3False;
-        }
-    }
-    return (fmi3Status)status;
-}
+/* Store value (of the FMI 3.0 type) as element idx of the store STORE of instance m. */
+#define WRITE_VALUE(STORE, m, idx, value)                                                \
+    do {                                                                                 \
+        if ((STORE) == FMI3_TYPE_FLOAT64) {                                              \
+            (m)->s.r[idx] = (fmi2Real)(value);                                           \
+        } else if ((STORE) == FMI3_TYPE_INT32) {                                         \
+            (m)->s.i[idx] = (fmi2Integer)(value);                                        \
+        } else {                                                                         \
+            (m)->s.b[idx] = (value) ? fmi2True : fmi2False;                              \
+        }                                                                                \
+    } while (0)
 
-FMI3_Export fmi3Status fmi3SetFloat64(fmi3Instance instance,
-                                      const fmi3ValueReference valueReferences[],
-                                      size_t nValueReferences, const fmi3Float64 values[],
-                                      size_t nValues)
-{
-    size_t k, pos = 0;
-    fmi3Status status = fmi3OK;
-    BEGIN("fmi3SetFloat64", SET_STATES)
-    if (nValueReferences > 0 && valueReferences != NULL &&
-        valueReferences[0] == (fmi3ValueReference)FMI3_TIME_VR) {
-        return (fmi3Status)tpsmc_error(c, "fmi3SetFloat64: time (value reference %u) is the "
-                                       "independent variable and cannot be set",
-                                       (unsigned)FMI3_TIME_VR);
+#define DEFINE_GET(NAME, CTYPE, STORE)                                                     \
+    FMI3_Export fmi3Status fmi3Get##NAME(fmi3Instance instance,                            \
+                                         const fmi3ValueReference valueReferences[],       \
+                                         size_t nValueReferences, CTYPE values[],          \
+                                         size_t nValues)                                   \
+    {                                                                                      \
+        size_t k, j, pos = 0;                                                              \
+        fmi2Status status = fmi2OK;                                                        \
+        if ((STORE) == NO_VARIABLES) {                                                     \
+            return no_such_type(instance, "fmi3Get" #NAME, #NAME, valueReferences,         \
+                                nValueReferences);                                         \
+        }                                                                                  \
+        {                                                                                  \
+            BEGIN("fmi3Get" #NAME, GET_STATES)                                             \
+            if (lookup(c, "fmi3Get" #NAME, (STORE), valueReferences, nValueReferences,     \
+                       values, nValues, (STORE) == FMI3_TYPE_FLOAT64)) {                   \
+                return fmi3Error;                                                          \
+            }                                                                              \
+            for (k = 0; k < nValueReferences; k++) {                                       \
+                const Fmi3Variable *v;                                                     \
+                if ((STORE) == FMI3_TYPE_FLOAT64 &&                                        \
+                    valueReferences[k] == (fmi3ValueReference)FMI3_TIME_VR) {              \
+                    values[pos++] = (CTYPE)c->s.time;                                      \
+                    continue;                                                              \
+                }                                                                          \
+                v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];              \
+                status = before_get(c, (STORE), v);                                        \
+                if (status > fmi2Warning) {                                                \
+                    return (fmi3Status)status;                                             \
+                }                                                                          \
+                for (j = 0; j < v->count; j++) {                                           \
+                    values[pos++] = READ_VALUE((STORE), CTYPE, c, v->first + j);           \
+                }                                                                          \
+            }                                                                              \
+            return (fmi3Status)status;                                                     \
+        }                                                                                  \
     }
-    if (lookup(c, "fmi3SetFloat64", FMI3_TYPE_FLOAT64, valueReferences, nValueReferences,
-               values, nValues, 0)) {
-        return fmi3Error;
-    }
-    for (k = 0; k < nValueReferences; k++) {
-        const Fmi3Variable *v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];
-        if (settable_var(c, FMI3_TYPE_FLOAT64, v)) {
-            memcpy(c->s.r + v->first, values + pos, sizeof(double) * v->count);
-            glue_after_set(c, REAL_KIND[v->first]);
-        } else {
-            status = fmi3Error;
-        }
-        pos += v->count;
-    }
-    return status;
-}
 
-FMI3_Export fmi3Status fmi3SetInt32(fmi3Instance instance,
-                                    const fmi3ValueReference valueReferences[],
-                                    size_t nValueReferences, const fmi3Int32 values[],
-                                    size_t nValues)
-{
-    size_t k, j, pos = 0;
-    fmi3Status status = fmi3OK;
-    BEGIN("fmi3SetInt32", SET_STATES)
-    if (lookup(c, "fmi3SetInt32", FMI3_TYPE_INT32, valueReferences, nValueReferences, values,
-               nValues, 0)) {
-        return fmi3Error;
+#define DEFINE_SET(NAME, CTYPE, STORE)                                                     \
+    FMI3_Export fmi3Status fmi3Set##NAME(fmi3Instance instance,                            \
+                                         const fmi3ValueReference valueReferences[],       \
+                                         size_t nValueReferences, const CTYPE values[],    \
+                                         size_t nValues)                                   \
+    {                                                                                      \
+        size_t k, j, pos = 0;                                                              \
+        fmi3Status status = fmi3OK;                                                        \
+        if ((STORE) == NO_VARIABLES) {                                                     \
+            return no_such_type(instance, "fmi3Set" #NAME, #NAME, valueReferences,         \
+                                nValueReferences);                                         \
+        }                                                                                  \
+        {                                                                                  \
+            BEGIN("fmi3Set" #NAME, SET_STATES)                                             \
+            if ((STORE) == FMI3_TYPE_FLOAT64 && nValueReferences > 0 &&                    \
+                valueReferences != NULL &&                                                 \
+                valueReferences[0] == (fmi3ValueReference)FMI3_TIME_VR) {                  \
+                return (fmi3Status)tpsmc_error(c, "fmi3Set" #NAME ": time (value "         \
+                                               "reference %u) is the independent "         \
+                                               "variable and cannot be set",               \
+                                               (unsigned)FMI3_TIME_VR);                    \
+            }                                                                              \
+            if (lookup(c, "fmi3Set" #NAME, (STORE), valueReferences, nValueReferences,     \
+                       values, nValues, 0)) {                                              \
+                return fmi3Error;                                                          \
+            }                                                                              \
+            for (k = 0; k < nValueReferences; k++) {                                       \
+                const Fmi3Variable *v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]]; \
+                if (settable_var(c, (STORE), v)) {                                         \
+                    for (j = 0; j < v->count; j++) {                                       \
+                        WRITE_VALUE((STORE), c, v->first + j, values[pos + j]);            \
+                    }                                                                      \
+                    glue_after_set(c, kinds_of(STORE)[v->first]);                          \
+                } else {                                                                   \
+                    status = fmi3Error;                                                    \
+                }                                                                          \
+                pos += v->count;                                                           \
+            }                                                                              \
+            return status;                                                                 \
+        }                                                                                  \
     }
-    for (k = 0; k < nValueReferences; k++) {
-        const Fmi3Variable *v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];
-        if (settable_var(c, FMI3_TYPE_INT32, v)) {
-            for (j = 0; j < v->count; j++) {
-                c->s.i[v->first + j] = (fmi2Integer)values[pos + j];
-            }
-            glue_after_set(c, INTEGER_KIND[v->first]);
-        } else {
-            status = fmi3Error;
-        }
-        pos += v->count;
-    }
-    return status;
-}
-
-FMI3_Export fmi3Status fmi3SetBoolean(fmi3Instance instance,
-                                      const fmi3ValueReference valueReferences[],
-                                      size_t nValueReferences, const fmi3Boolean values[],
-                                      size_t nValues)
-{
-    size_t k, j, pos = 0;
-    fmi3Status status = fmi3OK;
-    BEGIN("fmi3SetBoolean", SET_STATES)
-    if (lookup(c, "fmi3SetBoolean", FMI3_TYPE_BOOLEAN, valueReferences, nValueReferences,
-               values, nValues, 0)) {
-        return fmi3Error;
-    }
-    for (k = 0; k < nValueReferences; k++) {
-        const Fmi3Variable *v = &FMI3_VARIABLES[FMI3_VR_TO_VARIABLE[valueReferences[k]]];
-        if (settable_var(c, FMI3_TYPE_BOOLEAN, v)) {
-            for (j = 0; j < v->count; j++) {
-                c->s.b[v->first + j] = values[pos + j] ? fmi2True : fmi2False;
-            }
-            glue_after_set(c, BOOLEAN_KIND[v->first]);
-        } else {
-            status = fmi3Error;
-        }
-        pos += v->count;
-    }
-    return status;
-}
 
 /* The types this FMU has no variables of: any value reference is unknown. */
 static fmi3Status no_such_type(fmi3Instance instance, const char *fn, const char *type,
@@ -508,47 +465,28 @@ static fmi3Status no_such_type(fmi3Instance instance, const char *fn, const char
                                    type);
 }
 
-#define NO_GET(NAME, TYPE)                                                              \
-    FMI3_Export fmi3Status fmi3Get##NAME(fmi3Instance instance,                         \
-                                         const fmi3ValueReference valueReferences[],    \
-                                         size_t nValueReferences, TYPE values[],        \
-                                         size_t nValues)                                \
-    {                                                                                   \
-        (void)values;                                                                   \
-        (void)nValues;                                                                  \
-        return no_such_type(instance, "fmi3Get" #NAME, #NAME, valueReferences,          \
-                            nValueReferences);                                          \
-    }
-#define NO_SET(NAME, TYPE)                                                              \
-    FMI3_Export fmi3Status fmi3Set##NAME(fmi3Instance instance,                         \
-                                         const fmi3ValueReference valueReferences[],    \
-                                         size_t nValueReferences, const TYPE values[],  \
-                                         size_t nValues)                                \
-    {                                                                                   \
-        (void)values;                                                                   \
-        (void)nValues;                                                                  \
-        return no_such_type(instance, "fmi3Set" #NAME, #NAME, valueReferences,          \
-                            nValueReferences);                                          \
-    }
+FMI3_VALUE_TYPES(DEFINE_GET)
+FMI3_VALUE_TYPES(DEFINE_SET)
 
-NO_GET(Float32, fmi3Float32)
-NO_GET(Int8, fmi3Int8)
-NO_GET(UInt8, fmi3UInt8)
-NO_GET(Int16, fmi3Int16)
-NO_GET(UInt16, fmi3UInt16)
-NO_GET(UInt32, fmi3UInt32)
-NO_GET(Int64, fmi3Int64)
-NO_GET(UInt64, fmi3UInt64)
-NO_GET(String, fmi3String)
-NO_SET(Float32, fmi3Float32)
-NO_SET(Int8, fmi3Int8)
-NO_SET(UInt8, fmi3UInt8)
-NO_SET(Int16, fmi3Int16)
-NO_SET(UInt16, fmi3UInt16)
-NO_SET(UInt32, fmi3UInt32)
-NO_SET(Int64, fmi3Int64)
-NO_SET(UInt64, fmi3UInt64)
-NO_SET(String, fmi3String)
+FMI3_Export fmi3Status fmi3GetString(fmi3Instance instance,
+                                     const fmi3ValueReference valueReferences[],
+                                     size_t nValueReferences, fmi3String values[],
+                                     size_t nValues)
+{
+    (void)values;
+    (void)nValues;
+    return no_such_type(instance, "fmi3GetString", "String", valueReferences, nValueReferences);
+}
+
+FMI3_Export fmi3Status fmi3SetString(fmi3Instance instance,
+                                     const fmi3ValueReference valueReferences[],
+                                     size_t nValueReferences, const fmi3String values[],
+                                     size_t nValues)
+{
+    (void)values;
+    (void)nValues;
+    return no_such_type(instance, "fmi3SetString", "String", valueReferences, nValueReferences);
+}
 
 FMI3_Export fmi3Status fmi3GetBinary(fmi3Instance instance,
                                      const fmi3ValueReference valueReferences[],
@@ -646,19 +584,15 @@ FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUSt
 FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 {
     BEGIN("fmi3FreeFMUState", ANY_STATE)
-    return (fmi3Status)glue_free_state(c, FMUState);
+    return (fmi3Status)glue_free_state(c, FMUState, "fmi3FreeFMUState");
 }
 
 FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState,
                                                   size_t *size)
 {
     BEGIN("fmi3SerializedFMUStateSize", ANY_STATE)
-    (void)FMUState;
-    if (size == NULL) {
-        return (fmi3Status)tpsmc_error(c, "fmi3SerializedFMUStateSize: size must not be NULL");
-    }
-    *size = glue_serialized_size();
-    return fmi3OK;
+    return (fmi3Status)glue_serialized_state_size(c, FMUState, size,
+                                                  "fmi3SerializedFMUStateSize");
 }
 
 FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState,
