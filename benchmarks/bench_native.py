@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import os
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -37,7 +38,6 @@ from timing import best_time
 from bench_sweep import load_average, study_text  # the same study as the sweep benchmark
 
 HERE = Path(__file__).resolve().parent
-HOST_SRC = HERE.parent / "tests" / "native_host" / "host.c"
 
 __all__ = ["main"]
 
@@ -196,11 +196,10 @@ def _host_loop(build, tmp: Path, scenario, n_steps: int):
     """Seconds per step of the C test host (FMI calls through dlopen, no Python)."""
     from fmpy import extract, read_model_description
 
-    from tpsmc.build import native as nb
+    sys.path.insert(0, str(HERE.parent / "tests"))
+    from hosts import compile_c_host
 
-    exe = tmp / "host"
-    _run([nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I",
-          str(nb.fmi_headers_dir()), str(HOST_SRC), "-o", str(exe), "-ldl", "-lm"])
+    exe = compile_c_host("host.c", tmp / "host")
     lines, vrs = [], {}
     for kind, fmu in (("plant", build.plant_fmu), ("controller", build.controller_fmu)):
         udir = extract(str(fmu), unzipdir=tmp / f"host_{kind}")

@@ -11,6 +11,7 @@
 Each lookup returns None where the tool is missing; :func:`need` turns that into a
 skip with the reason.  :func:`c_host_env` is the environment of a C host that runs
 PythonFMU units: libpython preloaded and this Python's numpy on ``PYTHONPATH``.
+:func:`compile_c_host` compiles our own C hosts (``tests/native_host/``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+#: Our own C hosts (host.c: FMI 2.0, host3.c: FMI 3.0, states.c: the FMU state checks).
+NATIVE_HOST = REPO / "tests" / "native_host"
 FMUSIM_ENV = "TPSMC_FMUSIM"
 FMUCHECK_ENV = "TPSMC_FMUCHECK"
 
@@ -146,3 +149,22 @@ def host_config(extracted, name, n_steps, *, extra=(), record_all=True):
     lines += list(extra)
     return "\n".join(lines) + "\n", vrs
 
+
+
+def compile_c_host(source, out, *, target=None, defines=()) -> Path:
+    """Compile the C host ``source`` (a file of :data:`NATIVE_HOST`) into ``out``: C99,
+    warnings as errors, against fmpy's FMI headers and the FMI function table of
+    ``tpsmc/native/fmi_host.h``.  ``target``: a zig target (``"x86_64-windows-gnu"``) to
+    cross-compile with zig, default the system compiler; ``defines``: ``-D`` macros."""
+    from tpsmc.build import native as nb
+    from tpsmc.build import toolchain
+
+    flags = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I", str(nb.fmi_headers_dir()),
+             "-I", str(REPO / "tpsmc" / "native"), *(f"-D{d}" for d in defines)]
+    src = str(NATIVE_HOST / source)
+    if target is None:
+        cmd = [nb.compiler(), *flags, src, "-o", str(out), "-ldl", "-lm"]
+    else:
+        cmd = [*toolchain.zig_command(), "cc", "-target", target, *flags, src, "-o", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return Path(out)

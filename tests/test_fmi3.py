@@ -19,6 +19,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import hosts
 import numpy as np
 import pytest
 from fmpy import read_model_description
@@ -36,7 +37,6 @@ from tpsmc.scenario import PAPER_SCENARIOS, load_scenario
 
 pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
 
-HOST3_SRC = Path(__file__).parent / "native_host" / "host3.c"
 #: Scenarios whose FMI 3.0 trajectories are compared with the FMI 2.0 ones; a plant
 #: file's scenario can be appended here.
 #: FMI 3.0 against FMI 2.0 through FMPy's FMU3Slave: the paper's scenarios and a plant file
@@ -471,15 +471,7 @@ def host3_config(extracted, name, n, platform="x86_64-linux", lib_dir=None):
 
 
 def _compile_host3(out, target=None):
-    hdr = nb.fmi_headers_dir()
-    if target is None:
-        cmd = [nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I", str(hdr),
-               str(HOST3_SRC), "-o", str(out), "-ldl", "-lm"]
-    else:
-        cmd = [*toolchain.zig_command(), "cc", "-target", target, "-O2", "-std=c99", "-Wall",
-               "-Wextra", "-Werror", "-I", str(hdr), str(HOST3_SRC), "-o", str(out)]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return out
+    return hosts.compile_c_host("host3.c", out, target=target)
 
 
 def _rows(stdout):

@@ -43,7 +43,6 @@ import testunits  # noqa: E402
 RUNS = 20        # runs of each PythonFMU unit in each C host
 T, H = 0.1, 1e-3  # a short horizon: the runs are about starting and ending the process
 N = round(T / H)
-HOST_SRC = Path(__file__).parent / "native_host" / "host.c"
 needs_native = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
 
 
@@ -99,11 +98,7 @@ def container_fmu(built_fmus, scenario_design, tmp_path_factory):
 def test_host(tmp_path_factory):
     if not nb.native_available():
         pytest.skip("no C compiler to build tests/native_host/host.c")
-    exe = tmp_path_factory.mktemp("hosts_host") / "host"
-    subprocess.run([nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I",
-                    str(nb.fmi_headers_dir()), str(HOST_SRC), "-o", str(exe), "-ldl", "-lm"],
-                   check=True, capture_output=True, text=True)
-    return exe
+    return hosts.compile_c_host("host.c", tmp_path_factory.mktemp("hosts_host") / "host")
 
 
 def assert_clean_fmucheck(proc, warnings, errors):

@@ -40,7 +40,6 @@ from tpsmc.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
 
-HOST_SRC = Path(__file__).parent / "native_host" / "host.c"
 SCENARIOS = ["fig12", "fig34", "fig56"]
 
 
@@ -401,11 +400,7 @@ def test_container_fmu_of_native_components_runs_under_fmpy_simulate(native_fmus
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory):
-    exe = tmp_path_factory.mktemp("host") / "host"
-    cmd = [nb.compiler(), "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror",
-           "-I", str(nb.fmi_headers_dir()), str(HOST_SRC), "-o", str(exe), "-ldl", "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return exe
+    return hosts.compile_c_host("host.c", tmp_path_factory.mktemp("host") / "host")
 
 
 def host_config(native_extracted, name, n_steps, *, extra=(), record_all=True):

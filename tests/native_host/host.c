@@ -1,6 +1,7 @@
 /* A minimal FMI 2.0 Co-Simulation host with no Python: it dlopens the shared
  * libraries of FMUs (extracted beforehand), drives them through the FMI 2.0
- * functions and prints the recorded outputs as CSV on stdout.
+ * functions (the function table of tpsmc/native/fmi_host.h) and prints the
+ * recorded outputs as CSV on stdout.
  *
  * Usage: host CONFIG
  *
@@ -40,7 +41,6 @@
  * 2 on a bad configuration, 3 when a checkpoint or reset replay differs.
  */
 #define _GNU_SOURCE /* dl_iterate_phdr */
-#include <dlfcn.h>
 #include <link.h>
 #include <math.h>
 #include <stdarg.h>
@@ -49,6 +49,7 @@
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "fmi_host.h"
 
 #define MAX_FMUS 8
 #define MAX_LINKS 64
@@ -57,26 +58,8 @@
 
 typedef struct {
     char name[64];
-    void *lib;
+    Fmi2Functions fn;
     fmi2Component c;
-    fmi2InstantiateTYPE *instantiate;
-    fmi2FreeInstanceTYPE *free_instance;
-    fmi2SetupExperimentTYPE *setup;
-    fmi2EnterInitializationModeTYPE *enter_init;
-    fmi2ExitInitializationModeTYPE *exit_init;
-    fmi2TerminateTYPE *terminate;
-    fmi2ResetTYPE *reset;
-    fmi2GetRealTYPE *get_real;
-    fmi2SetRealTYPE *set_real;
-    fmi2SetIntegerTYPE *set_integer;
-    fmi2SetBooleanTYPE *set_boolean;
-    fmi2DoStepTYPE *do_step;
-    fmi2GetFMUstateTYPE *get_state;
-    fmi2SetFMUstateTYPE *set_state;
-    fmi2FreeFMUstateTYPE *free_state;
-    fmi2SerializedFMUstateSizeTYPE *state_size;
-    fmi2SerializeFMUstateTYPE *serialize;
-    fmi2DeSerializeFMUstateTYPE *deserialize;
     fmi2Byte *saved;
     size_t saved_size;
 } Fmu;
@@ -142,19 +125,10 @@ static int find_fmu(const char *name)
     exit(2);
 }
 
-static void *symbol(Fmu *f, const char *name)
-{
-    void *p = dlsym(f->lib, name);
-    if (p == NULL) {
-        fprintf(stderr, "%s: the library does not export %s\n", f->name, name);
-        exit(2);
-    }
-    return p;
-}
-
 static void load(const char *name, const char *library, const char *guid, const char *uri)
 {
     Fmu *f;
+    char err[1024];
     if (n_fmus == MAX_FMUS) {
         fprintf(stderr, "config: too many FMUs\n");
         exit(2);
@@ -165,30 +139,11 @@ static void load(const char *name, const char *library, const char *guid, const 
         exit(2);
     }
     memcpy(f->name, name, strlen(name) + 1);
-    f->lib = dlopen(library, RTLD_NOW | RTLD_LOCAL);
-    if (f->lib == NULL) {
-        fprintf(stderr, "%s: cannot load %s: %s\n", name, library, dlerror());
+    if (fmi2_load(&f->fn, library, 1, err, sizeof err) != 0) {
+        fprintf(stderr, "%s: %s\n", name, err);
         exit(2);
     }
-    f->instantiate = (fmi2InstantiateTYPE *)symbol(f, "fmi2Instantiate");
-    f->free_instance = (fmi2FreeInstanceTYPE *)symbol(f, "fmi2FreeInstance");
-    f->setup = (fmi2SetupExperimentTYPE *)symbol(f, "fmi2SetupExperiment");
-    f->enter_init = (fmi2EnterInitializationModeTYPE *)symbol(f, "fmi2EnterInitializationMode");
-    f->exit_init = (fmi2ExitInitializationModeTYPE *)symbol(f, "fmi2ExitInitializationMode");
-    f->terminate = (fmi2TerminateTYPE *)symbol(f, "fmi2Terminate");
-    f->reset = (fmi2ResetTYPE *)symbol(f, "fmi2Reset");
-    f->get_real = (fmi2GetRealTYPE *)symbol(f, "fmi2GetReal");
-    f->set_real = (fmi2SetRealTYPE *)symbol(f, "fmi2SetReal");
-    f->set_integer = (fmi2SetIntegerTYPE *)symbol(f, "fmi2SetInteger");
-    f->set_boolean = (fmi2SetBooleanTYPE *)symbol(f, "fmi2SetBoolean");
-    f->do_step = (fmi2DoStepTYPE *)symbol(f, "fmi2DoStep");
-    f->get_state = (fmi2GetFMUstateTYPE *)symbol(f, "fmi2GetFMUstate");
-    f->set_state = (fmi2SetFMUstateTYPE *)symbol(f, "fmi2SetFMUstate");
-    f->free_state = (fmi2FreeFMUstateTYPE *)symbol(f, "fmi2FreeFMUstate");
-    f->state_size = (fmi2SerializedFMUstateSizeTYPE *)symbol(f, "fmi2SerializedFMUstateSize");
-    f->serialize = (fmi2SerializeFMUstateTYPE *)symbol(f, "fmi2SerializeFMUstate");
-    f->deserialize = (fmi2DeSerializeFMUstateTYPE *)symbol(f, "fmi2DeSerializeFMUstate");
-    f->c = f->instantiate(name, fmi2CoSimulation, guid, uri, &callbacks, fmi2False, fmi2False);
+    f->c = f->fn.instantiate(name, fmi2CoSimulation, guid, uri, &callbacks, fmi2False, fmi2False);
     if (f->c == NULL) {
         fprintf(stderr, "%s: fmi2Instantiate failed\n", name);
         exit(1);
@@ -293,27 +248,27 @@ static void initialize(void)
     int i, s;
     for (i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
-        check(f, "fmi2SetupExperiment", f->setup(f->c, fmi2False, 0.0, start_time, fmi2False, 0.0),
+        check(f, "fmi2SetupExperiment", f->fn.setup(f->c, fmi2False, 0.0, start_time, fmi2False, 0.0),
               start_time);
         for (s = 0; s < n_sets; s++) {
             if (sets[s].fmu != i) {
                 continue;
             }
             if (sets[s].type == 'r') {
-                check(f, "fmi2SetReal", f->set_real(f->c, &sets[s].vr, 1, &sets[s].value),
+                check(f, "fmi2SetReal", f->fn.set_real(f->c, &sets[s].vr, 1, &sets[s].value),
                       start_time);
             } else if (sets[s].type == 'i') {
                 fmi2Integer v = (fmi2Integer)sets[s].value;
-                check(f, "fmi2SetInteger", f->set_integer(f->c, &sets[s].vr, 1, &v), start_time);
+                check(f, "fmi2SetInteger", f->fn.set_integer(f->c, &sets[s].vr, 1, &v), start_time);
             } else {
                 fmi2Boolean v = sets[s].value != 0.0;
-                check(f, "fmi2SetBoolean", f->set_boolean(f->c, &sets[s].vr, 1, &v), start_time);
+                check(f, "fmi2SetBoolean", f->fn.set_boolean(f->c, &sets[s].vr, 1, &v), start_time);
             }
         }
-        check(f, "fmi2EnterInitializationMode", f->enter_init(f->c), start_time);
+        check(f, "fmi2EnterInitializationMode", f->fn.enter_init(f->c), start_time);
     }
     for (i = 0; i < n_fmus; i++) {
-        check(&fmus[i], "fmi2ExitInitializationMode", fmus[i].exit_init(fmus[i].c), start_time);
+        check(&fmus[i], "fmi2ExitInitializationMode", fmus[i].fn.exit_init(fmus[i].c), start_time);
     }
 }
 
@@ -333,9 +288,9 @@ static void propagate(double t)
                 v = k->offset + k->sin_c * sin(k->omega * t) + k->cos_c * cos(k->omega * t);
             } else {
                 Fmu *src = &fmus[k->from];
-                check(src, "fmi2GetReal", src->get_real(src->c, &k->from_vr, 1, &v), t);
+                check(src, "fmi2GetReal", src->fn.get_real(src->c, &k->from_vr, 1, &v), t);
             }
-            check(&fmus[i], "fmi2SetReal", fmus[i].set_real(fmus[i].c, &k->to_vr, 1, &v), t);
+            check(&fmus[i], "fmi2SetReal", fmus[i].fn.set_real(fmus[i].c, &k->to_vr, 1, &v), t);
         }
     }
 }
@@ -346,7 +301,7 @@ static void record_row(double t, double *row)
     row[0] = t;
     for (r = 0; r < n_records; r++) {
         Fmu *f = &fmus[records[r].fmu];
-        check(f, "fmi2GetReal", f->get_real(f->c, &records[r].vr, 1, &row[1 + r]), t);
+        check(f, "fmi2GetReal", f->fn.get_real(f->c, &records[r].vr, 1, &row[1 + r]), t);
     }
 }
 
@@ -356,12 +311,12 @@ static void save_states(double t)
     for (i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
         fmi2FMUstate st = NULL;
-        check(f, "fmi2GetFMUstate", f->get_state(f->c, &st), t);
-        check(f, "fmi2SerializedFMUstateSize", f->state_size(f->c, st, &f->saved_size), t);
+        check(f, "fmi2GetFMUstate", f->fn.get_state(f->c, &st), t);
+        check(f, "fmi2SerializedFMUstateSize", f->fn.state_size(f->c, st, &f->saved_size), t);
         free(f->saved);
         f->saved = (fmi2Byte *)malloc(f->saved_size);
-        check(f, "fmi2SerializeFMUstate", f->serialize(f->c, st, f->saved, f->saved_size), t);
-        check(f, "fmi2FreeFMUstate", f->free_state(f->c, &st), t);
+        check(f, "fmi2SerializeFMUstate", f->fn.serialize(f->c, st, f->saved, f->saved_size), t);
+        check(f, "fmi2FreeFMUstate", f->fn.free_state(f->c, &st), t);
     }
 }
 
@@ -371,9 +326,9 @@ static void restore_states(double t)
     for (i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
         fmi2FMUstate st = NULL;
-        check(f, "fmi2DeSerializeFMUstate", f->deserialize(f->c, f->saved, f->saved_size, &st), t);
-        check(f, "fmi2SetFMUstate", f->set_state(f->c, st), t);
-        check(f, "fmi2FreeFMUstate", f->free_state(f->c, &st), t);
+        check(f, "fmi2DeSerializeFMUstate", f->fn.deserialize(f->c, f->saved, f->saved_size, &st), t);
+        check(f, "fmi2SetFMUstate", f->fn.set_state(f->c, st), t);
+        check(f, "fmi2FreeFMUstate", f->fn.free_state(f->c, &st), t);
     }
 }
 
@@ -400,7 +355,7 @@ static void run(long first, double *table, int width, int print)
             break;
         }
         for (i = 0; i < n_fmus; i++) {
-            check(&fmus[i], "fmi2DoStep", fmus[i].do_step(fmus[i].c, t, step_size, fmi2True), t);
+            check(&fmus[i], "fmi2DoStep", fmus[i].fn.do_step(fmus[i].c, t, step_size, fmi2True), t);
         }
     }
 }
@@ -464,7 +419,7 @@ int main(int argc, char **argv)
     }
     if (do_reset_replay) {
         for (i = 0; i < n_fmus; i++) {
-            check(&fmus[i], "fmi2Reset", fmus[i].reset(fmus[i].c), start_time);
+            check(&fmus[i], "fmi2Reset", fmus[i].fn.reset(fmus[i].c), start_time);
         }
         initialize();
         run(0, again, width, 0);
@@ -472,10 +427,10 @@ int main(int argc, char **argv)
     }
     dl_iterate_phdr(list_object, NULL);
     for (i = 0; i < n_fmus; i++) {
-        check(&fmus[i], "fmi2Terminate", fmus[i].terminate(fmus[i].c), start_time);
-        fmus[i].free_instance(fmus[i].c);
+        check(&fmus[i], "fmi2Terminate", fmus[i].fn.terminate(fmus[i].c), start_time);
+        fmus[i].fn.free_instance(fmus[i].c);
         free(fmus[i].saved);
-        dlclose(fmus[i].lib);
+        fmi_unload(&fmus[i].fn.lib);
     }
     free(table);
     free(again);

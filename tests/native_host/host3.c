@@ -2,7 +2,9 @@
  * (FMI 2.0) with the same configuration format and output.  It loads the
  * shared libraries of FMUs (extracted beforehand; dlopen, or LoadLibrary on
  * Windows, so that it also runs cross-compiled under wine), drives them
- * through the FMI 3.0 functions and prints the recorded outputs as CSV.
+ * through the FMI 3.0 functions (the function table of tpsmc/native/fmi_host.h)
+ * and prints the recorded outputs as CSV.  On Linux it lists the shared objects
+ * it loaded on stderr, as host.c does.
  *
  * Usage: host3 CONFIG
  *
@@ -27,18 +29,16 @@
  * Exit status: 0 on success, 1 on an FMI error, 2 on a bad configuration,
  * 3 when a replay differs.
  */
-#ifndef _WIN32
+#ifdef __linux__
 #define _GNU_SOURCE /* dl_iterate_phdr */
-#include <dlfcn.h>
 #include <link.h>
-#else
-#include <windows.h>
 #endif
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi3Functions.h"
+#include "fmi_host.h"
 
 #define MAX_FMUS 8
 #define MAX_ITEMS 256
@@ -46,24 +46,8 @@
 
 typedef struct {
     char name[64];
-    void *lib;
+    Fmi3Functions fn;
     fmi3Instance c;
-    fmi3InstantiateCoSimulationTYPE *instantiate;
-    fmi3FreeInstanceTYPE *free_instance;
-    fmi3EnterInitializationModeTYPE *enter_init;
-    fmi3ExitInitializationModeTYPE *exit_init;
-    fmi3TerminateTYPE *terminate;
-    fmi3ResetTYPE *reset;
-    fmi3GetFloat64TYPE *get_float64;
-    fmi3SetFloat64TYPE *set_float64;
-    fmi3SetInt32TYPE *set_int32;
-    fmi3DoStepTYPE *do_step;
-    fmi3GetFMUStateTYPE *get_state;
-    fmi3SetFMUStateTYPE *set_state;
-    fmi3FreeFMUStateTYPE *free_state;
-    fmi3SerializedFMUStateSizeTYPE *state_size;
-    fmi3SerializeFMUStateTYPE *serialize;
-    fmi3DeserializeFMUStateTYPE *deserialize;
     fmi3Byte *saved;
     size_t saved_size;
     unsigned int array_vr[MAX_ITEMS];
@@ -110,23 +94,10 @@ static int find_fmu(const char *name)
     exit(2);
 }
 
-static void *symbol(Fmu *f, const char *name)
-{
-#ifdef _WIN32
-    void *p = (void *)GetProcAddress((HMODULE)f->lib, name);
-#else
-    void *p = dlsym(f->lib, name);
-#endif
-    if (p == NULL) {
-        fprintf(stderr, "%s: %s not exported\n", f->name, name);
-        exit(2);
-    }
-    return p;
-}
-
 static void load(const char *name, const char *library, const char *token)
 {
     Fmu *f;
+    char err[1024];
     if (n_fmus == MAX_FMUS) {
         fprintf(stderr, "too many FMUs\n");
         exit(2);
@@ -137,32 +108,11 @@ static void load(const char *name, const char *library, const char *token)
         memcpy(f->name, name, len);
         f->name[len] = '\0';
     }
-#ifdef _WIN32
-    f->lib = (void *)LoadLibraryA(library);
-#else
-    f->lib = dlopen(library, RTLD_NOW | RTLD_LOCAL);
-#endif
-    if (f->lib == NULL) {
-        fprintf(stderr, "cannot load %s\n", library);
+    if (fmi3_load(&f->fn, library, 1, err, sizeof err) != 0) {
+        fprintf(stderr, "%s: %s\n", name, err);
         exit(2);
     }
-    f->instantiate = (fmi3InstantiateCoSimulationTYPE *)symbol(f, "fmi3InstantiateCoSimulation");
-    f->free_instance = (fmi3FreeInstanceTYPE *)symbol(f, "fmi3FreeInstance");
-    f->enter_init = (fmi3EnterInitializationModeTYPE *)symbol(f, "fmi3EnterInitializationMode");
-    f->exit_init = (fmi3ExitInitializationModeTYPE *)symbol(f, "fmi3ExitInitializationMode");
-    f->terminate = (fmi3TerminateTYPE *)symbol(f, "fmi3Terminate");
-    f->reset = (fmi3ResetTYPE *)symbol(f, "fmi3Reset");
-    f->get_float64 = (fmi3GetFloat64TYPE *)symbol(f, "fmi3GetFloat64");
-    f->set_float64 = (fmi3SetFloat64TYPE *)symbol(f, "fmi3SetFloat64");
-    f->set_int32 = (fmi3SetInt32TYPE *)symbol(f, "fmi3SetInt32");
-    f->do_step = (fmi3DoStepTYPE *)symbol(f, "fmi3DoStep");
-    f->get_state = (fmi3GetFMUStateTYPE *)symbol(f, "fmi3GetFMUState");
-    f->set_state = (fmi3SetFMUStateTYPE *)symbol(f, "fmi3SetFMUState");
-    f->free_state = (fmi3FreeFMUStateTYPE *)symbol(f, "fmi3FreeFMUState");
-    f->state_size = (fmi3SerializedFMUStateSizeTYPE *)symbol(f, "fmi3SerializedFMUStateSize");
-    f->serialize = (fmi3SerializeFMUStateTYPE *)symbol(f, "fmi3SerializeFMUState");
-    f->deserialize = (fmi3DeserializeFMUStateTYPE *)symbol(f, "fmi3DeserializeFMUState");
-    f->c = f->instantiate(name, token, NULL, fmi3False, fmi3False, fmi3False, fmi3False, NULL, 0,
+    f->c = f->fn.instantiate(name, token, NULL, fmi3False, fmi3False, fmi3False, fmi3False, NULL, 0,
                           (fmi3InstanceEnvironment)f->name, logger, NULL);
     if (f->c == NULL) {
         fprintf(stderr, "%s: fmi3InstantiateCoSimulation failed\n", name);
@@ -211,7 +161,7 @@ static double get(Ref r, double t)
     Fmu *f = &fmus[r.fmu];
     double v[MAX_ARRAY];
     size_t n = size_of(f, r.vr);
-    check(f, "fmi3GetFloat64", f->get_float64(f->c, &r.vr, 1, v, n), t);
+    check(f, "fmi3GetFloat64", f->fn.get_float64(f->c, &r.vr, 1, v, n), t);
     return v[r.index];
 }
 
@@ -221,10 +171,10 @@ static void set(Ref r, double value, double t, int read_first)
     double v[MAX_ARRAY];
     size_t n = size_of(f, r.vr);
     if (n > 1 && read_first) {
-        check(f, "fmi3GetFloat64", f->get_float64(f->c, &r.vr, 1, v, n), t);
+        check(f, "fmi3GetFloat64", f->fn.get_float64(f->c, &r.vr, 1, v, n), t);
     }
     v[r.index] = value;
-    check(f, "fmi3SetFloat64", f->set_float64(f->c, &r.vr, 1, v, n), t);
+    check(f, "fmi3SetFloat64", f->fn.set_float64(f->c, &r.vr, 1, v, n), t);
 }
 
 static void parse(const char *path)
@@ -310,7 +260,7 @@ static void initialize(void)
     for (i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
         check(f, "fmi3EnterInitializationMode",
-              f->enter_init(f->c, fmi3False, 0.0, start_time, fmi3False, 0.0), start_time);
+              f->fn.enter_init(f->c, fmi3False, 0.0, start_time, fmi3False, 0.0), start_time);
         for (s = 0; s < n_sets; s++) {
             if (sets[s].ref.fmu != i) {
                 continue;
@@ -319,12 +269,12 @@ static void initialize(void)
                 set(sets[s].ref, sets[s].value, start_time, 1);
             } else {
                 fmi3Int32 v = (fmi3Int32)sets[s].value;
-                check(f, "fmi3SetInt32", f->set_int32(f->c, &sets[s].ref.vr, 1, &v, 1), start_time);
+                check(f, "fmi3SetInt32", f->fn.set_int32(f->c, &sets[s].ref.vr, 1, &v, 1), start_time);
             }
         }
     }
     for (i = 0; i < n_fmus; i++) {
-        check(&fmus[i], "fmi3ExitInitializationMode", fmus[i].exit_init(fmus[i].c), start_time);
+        check(&fmus[i], "fmi3ExitInitializationMode", fmus[i].fn.exit_init(fmus[i].c), start_time);
     }
 }
 
@@ -346,12 +296,12 @@ static void save_states(double t)
     for (i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
         fmi3FMUState st = NULL;
-        check(f, "fmi3GetFMUState", f->get_state(f->c, &st), t);
-        check(f, "fmi3SerializedFMUStateSize", f->state_size(f->c, st, &f->saved_size), t);
+        check(f, "fmi3GetFMUState", f->fn.get_state(f->c, &st), t);
+        check(f, "fmi3SerializedFMUStateSize", f->fn.state_size(f->c, st, &f->saved_size), t);
         free(f->saved);
         f->saved = (fmi3Byte *)malloc(f->saved_size);
-        check(f, "fmi3SerializeFMUState", f->serialize(f->c, st, f->saved, f->saved_size), t);
-        check(f, "fmi3FreeFMUState", f->free_state(f->c, &st), t);
+        check(f, "fmi3SerializeFMUState", f->fn.serialize(f->c, st, f->saved, f->saved_size), t);
+        check(f, "fmi3FreeFMUState", f->fn.free_state(f->c, &st), t);
     }
 }
 
@@ -361,9 +311,9 @@ static void restore_states(double t)
     for (i = 0; i < n_fmus; i++) {
         Fmu *f = &fmus[i];
         fmi3FMUState st = NULL;
-        check(f, "fmi3DeserializeFMUState", f->deserialize(f->c, f->saved, f->saved_size, &st), t);
-        check(f, "fmi3SetFMUState", f->set_state(f->c, st), t);
-        check(f, "fmi3FreeFMUState", f->free_state(f->c, &st), t);
+        check(f, "fmi3DeserializeFMUState", f->fn.deserialize(f->c, f->saved, f->saved_size, &st), t);
+        check(f, "fmi3SetFMUState", f->fn.set_state(f->c, st), t);
+        check(f, "fmi3FreeFMUState", f->fn.free_state(f->c, &st), t);
     }
 }
 
@@ -394,7 +344,7 @@ static void run(long first, double *table, int width, int print)
         for (i = 0; i < n_fmus; i++) {
             fmi3Boolean event = fmi3True, terminate = fmi3True, early = fmi3True;
             fmi3Float64 last = -1.0;
-            check(&fmus[i], "fmi3DoStep", fmus[i].do_step(fmus[i].c, t, step_size, fmi3True,
+            check(&fmus[i], "fmi3DoStep", fmus[i].fn.do_step(fmus[i].c, t, step_size, fmi3True,
                                                            &event, &terminate, &early, &last), t);
             if (event || terminate || early) {
                 fprintf(stderr, "%s: fmi3DoStep at t = %.17g s set a flag (event %d, terminate %d, "
@@ -423,7 +373,7 @@ static int compare(const double *a, const double *b, long first, int width, cons
     return 1;
 }
 
-#ifndef _WIN32
+#ifdef __linux__
 static int list_object(struct dl_phdr_info *info, size_t size, void *data)
 {
     (void)size;
@@ -466,24 +416,20 @@ int main(int argc, char **argv)
     }
     if (do_reset_replay) {
         for (i = 0; i < n_fmus; i++) {
-            check(&fmus[i], "fmi3Reset", fmus[i].reset(fmus[i].c), start_time);
+            check(&fmus[i], "fmi3Reset", fmus[i].fn.reset(fmus[i].c), start_time);
         }
         initialize();
         run(0, again, width, 0);
         ok &= compare(table, again, 0, width, "reset replay");
     }
-#ifndef _WIN32
+#ifdef __linux__
     dl_iterate_phdr(list_object, NULL);
 #endif
     for (i = 0; i < n_fmus; i++) {
-        check(&fmus[i], "fmi3Terminate", fmus[i].terminate(fmus[i].c), start_time);
-        fmus[i].free_instance(fmus[i].c);
+        check(&fmus[i], "fmi3Terminate", fmus[i].fn.terminate(fmus[i].c), start_time);
+        fmus[i].fn.free_instance(fmus[i].c);
         free(fmus[i].saved);
-#ifdef _WIN32
-        FreeLibrary((HMODULE)fmus[i].lib);
-#else
-        dlclose(fmus[i].lib);
-#endif
+        fmi_unload(&fmus[i].fn.lib);
     }
     free(table);
     free(again);

@@ -26,10 +26,10 @@
  * after initialization, before any input is set; the driver does not (it could
  * only fail, e.g. for a plant whose domain excludes x = 0).
  *
- * Plain C99 + POSIX dlopen; no global mutable state (many drivers per process).
+ * Plain C99 + POSIX dlopen (the FMI function table of fmi_host.h, shared with the C
+ * test hosts); no global mutable state (many drivers per process).
  */
 #define _POSIX_C_SOURCE 199309L
-#include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -37,6 +37,7 @@
 #include <time.h>
 
 #include "fmi2Functions.h"
+#include "fmi_host.h"
 
 #if defined(__GNUC__)
 #define EXPORT __attribute__((visibility("default")))
@@ -70,22 +71,10 @@ typedef struct {
     char name[32];
     char guid[128];
     char resources[1024];
-    void *lib;
+    Fmi2Functions fn;
     fmi2Component c;
     int initialized;        /* between EnterInitializationMode and Terminate */
     fmi2CallbackFunctions callbacks;
-    fmi2InstantiateTYPE *instantiate;
-    fmi2FreeInstanceTYPE *free_instance;
-    fmi2SetupExperimentTYPE *setup;
-    fmi2EnterInitializationModeTYPE *enter_init;
-    fmi2ExitInitializationModeTYPE *exit_init;
-    fmi2TerminateTYPE *terminate;
-    fmi2ResetTYPE *reset;
-    fmi2GetRealTYPE *get_real;
-    fmi2SetRealTYPE *set_real;
-    fmi2SetIntegerTYPE *set_integer;
-    fmi2SetBooleanTYPE *set_boolean;
-    fmi2DoStepTYPE *do_step;
     Message messages[MAX_MESSAGES];
     long n_messages;        /* logged in this run (the last MAX_MESSAGES are kept) */
 } Unit;
@@ -171,18 +160,9 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
     va_end(ap);
 }
 
-static void *symbol(Unit *u, const char *name, char *err, int errlen)
-{
-    void *p = dlsym(u->lib, name);
-    if (p == NULL && err != NULL && err[0] == '\0') {
-        snprintf(err, (size_t)errlen, "%s FMU: the library does not export %s", u->name, name);
-    }
-    return p;
-}
-
 static int instantiate(Unit *u)
 {
-    u->c = u->instantiate(u->name, fmi2CoSimulation, u->guid, u->resources, &u->callbacks,
+    u->c = u->fn.instantiate(u->name, fmi2CoSimulation, u->guid, u->resources, &u->callbacks,
                           fmi2False, fmi2True);
     u->initialized = 0;
     return u->c != NULL;
@@ -190,17 +170,14 @@ static int instantiate(Unit *u)
 
 static void close_unit(Unit *u)
 {
-    if (u->c != NULL && u->free_instance != NULL) {
-        if (u->initialized && u->terminate != NULL) {
-            u->terminate(u->c);
+    if (u->c != NULL) {
+        if (u->initialized) {
+            u->fn.terminate(u->c);
         }
-        u->free_instance(u->c);
+        u->fn.free_instance(u->c);
     }
     u->c = NULL;
-    if (u->lib != NULL) {
-        dlclose(u->lib);
-    }
-    u->lib = NULL;
+    fmi_unload(&u->fn.lib);
 }
 
 EXPORT void tpsmc_driver_close(Driver *d)
@@ -221,6 +198,7 @@ EXPORT Driver *tpsmc_driver_open(const char *const *libraries, const char *const
 {
     static const char *const names[N_UNITS] = {"controller", "plant"};
     Driver *d = (Driver *)calloc(1, sizeof(Driver));
+    char load_err[1024];
     int i;
     err[0] = '\0';
     if (d == NULL) {
@@ -234,28 +212,8 @@ EXPORT Driver *tpsmc_driver_open(const char *const *libraries, const char *const
         snprintf(u->name, sizeof u->name, "%s", names[i]);
         snprintf(u->guid, sizeof u->guid, "%s", guids[i]);
         snprintf(u->resources, sizeof u->resources, "%s", resources[i]);
-        u->lib = dlopen(libraries[i], RTLD_NOW | RTLD_LOCAL);
-        if (u->lib == NULL) {
-            snprintf(err, (size_t)errlen, "%s FMU: cannot load %s: %s", u->name, libraries[i],
-                     dlerror());
-            tpsmc_driver_close(d);
-            return NULL;
-        }
-        u->instantiate = (fmi2InstantiateTYPE *)symbol(u, "fmi2Instantiate", err, errlen);
-        u->free_instance = (fmi2FreeInstanceTYPE *)symbol(u, "fmi2FreeInstance", err, errlen);
-        u->setup = (fmi2SetupExperimentTYPE *)symbol(u, "fmi2SetupExperiment", err, errlen);
-        u->enter_init = (fmi2EnterInitializationModeTYPE *)symbol(
-            u, "fmi2EnterInitializationMode", err, errlen);
-        u->exit_init = (fmi2ExitInitializationModeTYPE *)symbol(
-            u, "fmi2ExitInitializationMode", err, errlen);
-        u->terminate = (fmi2TerminateTYPE *)symbol(u, "fmi2Terminate", err, errlen);
-        u->reset = (fmi2ResetTYPE *)symbol(u, "fmi2Reset", err, errlen);
-        u->get_real = (fmi2GetRealTYPE *)symbol(u, "fmi2GetReal", err, errlen);
-        u->set_real = (fmi2SetRealTYPE *)symbol(u, "fmi2SetReal", err, errlen);
-        u->set_integer = (fmi2SetIntegerTYPE *)symbol(u, "fmi2SetInteger", err, errlen);
-        u->set_boolean = (fmi2SetBooleanTYPE *)symbol(u, "fmi2SetBoolean", err, errlen);
-        u->do_step = (fmi2DoStepTYPE *)symbol(u, "fmi2DoStep", err, errlen);
-        if (err[0] != '\0') {
+        if (fmi2_load(&u->fn, libraries[i], 0, load_err, sizeof load_err) != 0) {
+            snprintf(err, (size_t)errlen, "%s FMU: %s", u->name, load_err);
             tpsmc_driver_close(d);
             return NULL;
         }
@@ -344,10 +302,10 @@ EXPORT int tpsmc_driver_run(Driver *d, const RunSpec *s, RunResult *res, double 
             }
         }
         if (u->initialized) {
-            u->terminate(u->c);
+            u->fn.terminate(u->c);
             u->initialized = 0;
         }
-        st = u->reset(u->c);
+        st = u->fn.reset(u->c);
         if (st > fmi2Warning) {
             FAIL(i, CALL_RESET, s->t0, st);
         }
@@ -356,31 +314,31 @@ EXPORT int tpsmc_driver_run(Driver *d, const RunSpec *s, RunResult *res, double 
     started = now();
     for (i = 0; i < N_UNITS; i++) {
         Unit *u = &d->units[i];
-        st = u->setup(u->c, fmi2False, 0.0, s->t0, fmi2True, s->stop_time);
+        st = u->fn.setup(u->c, fmi2False, 0.0, s->t0, fmi2True, s->stop_time);
         if (st > fmi2Warning) {
             FAIL(i, CALL_SETUP, s->t0, st);
         }
         if (s->n_real[i] > 0) {
-            st = u->set_real(u->c, s->real_vr[i], (size_t)s->n_real[i], s->real_value[i]);
+            st = u->fn.set_real(u->c, s->real_vr[i], (size_t)s->n_real[i], s->real_value[i]);
             if (st > fmi2Warning) {
                 FAIL(i, CALL_SET_REAL, s->t0, st);
             }
         }
         if (s->n_integer[i] > 0) {
-            st = u->set_integer(u->c, s->integer_vr[i], (size_t)s->n_integer[i],
+            st = u->fn.set_integer(u->c, s->integer_vr[i], (size_t)s->n_integer[i],
                                 s->integer_value[i]);
             if (st > fmi2Warning) {
                 FAIL(i, CALL_SET_INTEGER, s->t0, st);
             }
         }
         if (s->n_boolean[i] > 0) {
-            st = u->set_boolean(u->c, s->boolean_vr[i], (size_t)s->n_boolean[i],
+            st = u->fn.set_boolean(u->c, s->boolean_vr[i], (size_t)s->n_boolean[i],
                                 s->boolean_value[i]);
             if (st > fmi2Warning) {
                 FAIL(i, CALL_SET_BOOLEAN, s->t0, st);
             }
         }
-        st = u->enter_init(u->c);
+        st = u->fn.enter_init(u->c);
         if (st > fmi2Warning) {
             FAIL(i, CALL_ENTER_INIT, s->t0, st);
         }
@@ -388,26 +346,26 @@ EXPORT int tpsmc_driver_run(Driver *d, const RunSpec *s, RunResult *res, double 
     }
     for (i = 0; i < N_UNITS; i++) {
         Unit *u = &d->units[i];
-        st = u->exit_init(u->c);
+        st = u->fn.exit_init(u->c);
         if (st > fmi2Warning) {
             FAIL(i, CALL_EXIT_INIT, s->t0, st);
         }
     }
-    st = plant->get_real(plant->c, s->plant_read_vr, (size_t)s->n_plant_read, pr);
+    st = plant->fn.get_real(plant->c, s->plant_read_vr, (size_t)s->n_plant_read, pr);
     if (st > fmi2Warning) {
         FAIL(1, CALL_GET_REAL, s->t0, st);
     }
     for (k = 0; k <= s->n_steps; k++) {
         t = s->t0 + (double)k * s->h;
-        st = ctrl->set_real(ctrl->c, s->ctrl_x_vr, (size_t)s->n_x, pr);
+        st = ctrl->fn.set_real(ctrl->c, s->ctrl_x_vr, (size_t)s->n_x, pr);
         if (st > fmi2Warning) {
             FAIL(0, CALL_SET_REAL, t, st);
         }
-        st = ctrl->get_real(ctrl->c, s->ctrl_read_vr, (size_t)s->n_ctrl_read, cr);
+        st = ctrl->fn.get_real(ctrl->c, s->ctrl_read_vr, (size_t)s->n_ctrl_read, cr);
         if (st > fmi2Warning) {
             FAIL(0, CALL_GET_REAL, t, st);
         }
-        st = plant->set_real(plant->c, &s->plant_u_vr, 1, cr);
+        st = plant->fn.set_real(plant->c, &s->plant_u_vr, 1, cr);
         if (st > fmi2Warning) {
             FAIL(1, CALL_SET_REAL, t, st);
         }
@@ -418,21 +376,21 @@ EXPORT int tpsmc_driver_run(Driver *d, const RunSpec *s, RunResult *res, double 
         if (k == s->n_steps) {
             break;
         }
-        st = ctrl->do_step(ctrl->c, t, s->h, fmi2True);
+        st = ctrl->fn.do_step(ctrl->c, t, s->h, fmi2True);
         if (st > fmi2Warning) {
             FAIL(0, CALL_DO_STEP, t, st);
         }
-        st = plant->do_step(plant->c, t, s->h, fmi2True);
+        st = plant->fn.do_step(plant->c, t, s->h, fmi2True);
         if (st > fmi2Warning) {
             FAIL(1, CALL_DO_STEP, t, st);
         }
-        st = plant->get_real(plant->c, s->plant_read_vr, (size_t)s->n_plant_read, pr);
+        st = plant->fn.get_real(plant->c, s->plant_read_vr, (size_t)s->n_plant_read, pr);
         if (st > fmi2Warning) {
             FAIL(1, CALL_GET_REAL, t + s->h, st);
         }
     }
     if (s->n_final > 0) {
-        st = ctrl->get_real(ctrl->c, s->final_vr, (size_t)s->n_final, s->final_value);
+        st = ctrl->fn.get_real(ctrl->c, s->final_vr, (size_t)s->n_final, s->final_value);
         if (st > fmi2Warning) {
             FAIL(0, CALL_GET_REAL, t, st);
         }
@@ -441,11 +399,11 @@ done:
     for (j = 0; j < N_UNITS; j++) {
         Unit *u = &d->units[j];
         if (u->c != NULL && u->initialized) {
-            u->terminate(u->c);
+            u->fn.terminate(u->c);
             u->initialized = 0;
         }
         if (res->status >= fmi2Fatal && res->unit == j && u->c != NULL) {
-            u->free_instance(u->c);  /* a fatal error: instantiated again next run */
+            u->fn.free_instance(u->c);  /* a fatal error: instantiated again next run */
             u->c = NULL;
         }
     }

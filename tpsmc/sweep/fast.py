@@ -46,6 +46,9 @@ CALLS = ("", "fmi2Reset", "fmi2SetupExperiment", "fmi2SetReal", "fmi2SetInteger"
 _LOOP_CALLS = ("fmi2GetReal", "fmi2DoStep")
 _UNITS = ("controller", "plant")
 _STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+#: The driver's sources (tpsmc/native/): the driver and the FMI function table it shares
+#: with the C test hosts.
+_DRIVER_FILES = ("driver.c", "fmi_host.h")
 _DRIVER_FLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared",
                  "-fvisibility=hidden")
 
@@ -87,8 +90,9 @@ _LIBRARY = None
 def driver_library() -> Path:
     """The compiled driver (``driver.c``) in the per-user cache, compiled on first use.
 
-    Keyed by the SHA-256 of the source, the FMI headers, the compiler and its flags; the
-    library's own hash is kept beside it and checked before it is loaded.
+    Keyed by the SHA-256 of its sources (:data:`_DRIVER_FILES`), the FMI headers, the
+    compiler and its flags; the library's own hash is kept beside it and checked before it
+    is loaded.
 
     Raises
     ------
@@ -97,14 +101,16 @@ def driver_library() -> Path:
     """
     from ..build.native import NativeBuildError, compiler, fmi_headers_dir
 
-    source = (resources.files("tpsmc") / "native" / "driver.c").read_bytes()
+    native = resources.files("tpsmc") / "native"
+    files = {name: (native / name).read_bytes() for name in _DRIVER_FILES}
     cc = compiler()
     if cc is None:
         raise NativeBuildError("the study driver needs a C compiler ($CC, gcc or cc)")
     hdr = fmi_headers_dir()
     headers = b"".join((hdr / h).read_bytes() for h in
                        ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"))
-    key = cache.sha256(source + headers + repr((cc, _DRIVER_FLAGS)).encode())[:32]
+    key = cache.sha256(b"".join(files.values()) + headers
+                       + repr((cc, _DRIVER_FLAGS)).encode())[:32]
     folder = cache.cache_dir("driver")
     lib = folder / f"driver-{key}.so"
     digest_file = folder / f"driver-{key}.sha256"
@@ -116,7 +122,8 @@ def driver_library() -> Path:
         return lib
     tmp = cache.private_tempdir("driver-")
     try:
-        (tmp / "driver.c").write_bytes(source)
+        for name, data in files.items():
+            (tmp / name).write_bytes(data)
         out = tmp / "driver.so"
         cmd = [cc, *_DRIVER_FLAGS, "-I", str(hdr), "driver.c", "-o", out.name, "-ldl"]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
