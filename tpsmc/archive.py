@@ -15,13 +15,28 @@ naming the file and what is wrong, never a traceback:
 * an XML file that is not well formed, has another root element or no
   ``fmiVersion``, or that FMPy cannot read;
 * an entry that cannot be decompressed (a CRC error, an unknown method), or
-  one that would decompress to more than :data:`MAX_XML_BYTES`.
+  one that would decompress to more than :data:`MAX_XML_BYTES`;
+* a zip bomb: more than :data:`MAX_ENTRIES` entries (counted in the archive's
+  end record before its listing is read), entries that declare more than
+  :data:`MAX_ARCHIVE_BYTES` decompressed bytes in all (refused before anything
+  is read or extracted), or entries whose data decompresses to more than they
+  declare.  Every opened archive is read through once, its bytes counted
+  against these bounds and their CRCs checked (:func:`open_archive`);
+  :func:`extract` counts the bytes it writes again, since declared sizes can
+  lie, and removes what it wrote when it stops.
+
+The other modules do not unzip a user's archive themselves: they extract with
+:func:`extract`, read entries with :func:`read_member` or :func:`read_entries`,
+and hand an archive to FMPy (which extracts it again) only after it passed
+:func:`open_archive` (an SSP's FMUs: :func:`ssp_model_descriptions`).
 """
 
 from __future__ import annotations
 
 import io
+import os
 import re
+import struct
 import zipfile
 import zlib
 from contextlib import contextmanager
@@ -30,9 +45,9 @@ from xml.etree import ElementTree as ET
 
 from .errors import TPSMCError
 
-__all__ = ["ArchiveError", "check_entry_name", "open_archive", "read_member",
+__all__ = ["ArchiveError", "check_entry_name", "open_archive", "read_member", "read_entries",
            "read_model_description", "extract", "read_ssd", "ssp_model_descriptions",
-           "MAX_XML_BYTES", "MODEL_DESCRIPTION", "SSD"]
+           "MAX_XML_BYTES", "MAX_ARCHIVE_BYTES", "MAX_ENTRIES", "MODEL_DESCRIPTION", "SSD"]
 
 #: The model description at the root of an FMU.
 MODEL_DESCRIPTION = "modelDescription.xml"
@@ -41,6 +56,16 @@ SSD = "SystemStructure.ssd"
 #: Largest XML (or JSON) entry read into memory, by its declared size: a bound on the
 #: work of reading a model description (a few hundred kB for this project's FMUs).
 MAX_XML_BYTES = 64 * 2**20
+#: Most bytes the entries of one FMU or SSP archive may decompress to, in all: the bound
+#: on the disk one extraction fills and on the work of reading an archive through (this
+#: project's FMUs hold well under 1 MB).
+MAX_ARCHIVE_BYTES = 2**30
+#: Most entries (files and folders) of one archive.
+MAX_ENTRIES = 10_000
+
+_CHUNK = 2**20  # bytes decompressed at a time
+_ZIP_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError,
+               NotImplementedError, RuntimeError, ValueError, OSError)
 
 _DRIVE = re.compile(r"^[A-Za-z]:")
 
@@ -76,9 +101,127 @@ def _is_file(path: Path, kind: str) -> None:
         raise ArchiveError(f"{kind} {str(path)!r} is not a file")
 
 
+def _end_record_count(fp) -> int | None:
+    """The number of entries the end-of-central-directory record of the zip file ``fp``
+    declares (the ZIP64 one where the classic record says so), or None when there is
+    none: read from the last bytes of the file, before the listing is."""
+    fp.seek(0, os.SEEK_END)
+    size = fp.tell()
+    tail_len = min(size, 22 + 0xFFFF)  # the record and the longest comment
+    fp.seek(size - tail_len)
+    tail = fp.read(tail_len)
+    at = tail.rfind(b"PK\x05\x06")
+    if at < 0 or len(tail) < at + 22:
+        return None
+    count = struct.unpack("<H", tail[at + 10:at + 12])[0]
+    locator = at - 20  # the ZIP64 end-of-central-directory locator, if any
+    if count == 0xFFFF and locator >= 0 and tail[locator:locator + 4] == b"PK\x06\x07":
+        offset = struct.unpack("<Q", tail[locator + 8:locator + 16])[0]
+        if offset < size:
+            fp.seek(offset)
+            record = fp.read(56)
+            if len(record) == 56 and record[:4] == b"PK\x06\x06":
+                count = struct.unpack("<Q", record[32:40])[0]
+    return count
+
+
+def _too_many(n: int, where: str) -> ArchiveError:
+    return ArchiveError(f"{where} has {n} entries, more than the {MAX_ENTRIES} tpsmc opens in "
+                        f"one archive (tpsmc.archive.MAX_ENTRIES); refused before anything is "
+                        f"extracted")
+
+
+def _check_listing(zf: zipfile.ZipFile, where: str) -> None:
+    """The names, the number of entries and their declared sizes, before any is read."""
+    infos = zf.infolist()
+    if len(infos) > MAX_ENTRIES:
+        raise _too_many(len(infos), where)
+    total = 0
+    for info in infos:
+        check_entry_name(info.filename, where)
+        total += info.file_size
+    if total > MAX_ARCHIVE_BYTES:
+        raise ArchiveError(
+            f"{where}: its entries declare {total} bytes decompressed, more than the "
+            f"{MAX_ARCHIVE_BYTES} bytes tpsmc reads or extracts from one archive "
+            f"(tpsmc.archive.MAX_ARCHIVE_BYTES); refused before anything is extracted")
+
+
+@contextmanager
+def _zip(source, where: str, kind: str):
+    """The zip archive of a path or of bytes, its listing checked (:func:`_check_listing`);
+    the number of entries is checked in the end record before the listing is read."""
+    try:
+        fp = io.BytesIO(source) if isinstance(source, (bytes, bytearray)) else open(source, "rb")
+    except OSError as exc:
+        raise ArchiveError(f"{where} cannot be read ({exc})") from None
+    with fp:
+        try:
+            count = _end_record_count(fp)
+            if count is not None and count > MAX_ENTRIES:
+                raise _too_many(count, where)
+            fp.seek(0)
+            zf = zipfile.ZipFile(fp)
+        except ArchiveError:
+            raise
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError, OSError,
+                struct.error) as exc:
+            empty = fp.seek(0, os.SEEK_END) == 0
+            raise ArchiveError(f"{where} is not a zip archive "
+                               f"({'an empty file' if empty else exc}); an {kind} is a zip "
+                               f"file") from None
+        with zf:
+            _check_listing(zf, where)
+            yield zf
+
+
+def _copy_entry(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str, total: int,
+                out=None) -> int:
+    """Decompress the entry ``info`` (into the file ``out``, or nowhere), counting its bytes
+    against its declared size and the archive's bound; the new total."""
+    written = 0
+    try:
+        with zf.open(info) as src:
+            while True:
+                chunk = src.read(_CHUNK)
+                if not chunk:
+                    break
+                written += len(chunk)
+                total += len(chunk)
+                if written > info.file_size:
+                    raise ArchiveError(
+                        f"{where}: the entry {info.filename!r} decompresses to more than the "
+                        f"{info.file_size} bytes it declares (a corrupt archive or a zip bomb)")
+                if total > MAX_ARCHIVE_BYTES:
+                    raise ArchiveError(
+                        f"{where} decompresses to more than the {MAX_ARCHIVE_BYTES} bytes "
+                        f"tpsmc reads or extracts from one archive "
+                        f"(tpsmc.archive.MAX_ARCHIVE_BYTES), at the entry {info.filename!r}")
+                if out is not None:
+                    out.write(chunk)
+    except ArchiveError:
+        raise
+    except _ZIP_ERRORS as exc:
+        raise ArchiveError(f"{where}: the entry {info.filename!r} cannot be read "
+                           f"({type(exc).__name__}: {exc}): its data does not match its "
+                           f"declared size ({info.file_size} bytes) and checksum") from None
+    return total
+
+
+def _read_through(zf: zipfile.ZipFile, where: str) -> None:
+    """Every entry decompressed once and counted (:func:`_copy_entry`), nothing kept."""
+    total = 0
+    for info in zf.infolist():
+        if not info.is_dir():
+            total = _copy_entry(zf, info, where, total)
+
+
 @contextmanager
 def open_archive(path, kind: str = "FMU"):
-    """The zip archive ``path`` (an FMU or SSP), every entry name checked.
+    """The zip archive ``path`` (an FMU or SSP), checked whole before it is used: its entry
+    names (:func:`check_entry_name`), the number of entries (:data:`MAX_ENTRIES`), their
+    declared sizes, then every entry read through, its bytes counted against its declared
+    size and :data:`MAX_ARCHIVE_BYTES` and its CRC checked.
 
     Yields
     ------
@@ -87,15 +230,8 @@ def open_archive(path, kind: str = "FMU"):
     path = Path(path)
     _is_file(path, kind)
     where = f"{kind} {str(path)!r}"
-    try:
-        zf = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, ValueError, OSError) as exc:
-        size = path.stat().st_size
-        raise ArchiveError(f"{where} is not a zip archive ({'an empty file' if size == 0 else exc}); "
-                           f"an {kind} is a zip file") from None
-    with zf:
-        for name in zf.namelist():
-            check_entry_name(name, where)
+    with _zip(path, where, kind) as zf:
+        _read_through(zf, where)
         yield zf
 
 
@@ -112,11 +248,31 @@ def read_member(zf: zipfile.ZipFile, member: str, where: str, *, required: bool 
         raise ArchiveError(f"{where}: {member} is {info.file_size} bytes, more than the "
                            f"{MAX_XML_BYTES} bytes tpsmc reads (tpsmc.archive.MAX_XML_BYTES)")
     try:
-        return zf.read(member)
-    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError,
-            ValueError, OSError) as exc:
+        with zf.open(info) as f:
+            data = f.read(MAX_XML_BYTES + 1)
+    except _ZIP_ERRORS as exc:
         raise ArchiveError(f"{where}: {member} cannot be read ({type(exc).__name__}: {exc})") \
             from None
+    if len(data) > MAX_XML_BYTES:
+        raise ArchiveError(f"{where}: {member} decompresses to more than the {MAX_XML_BYTES} "
+                           f"bytes tpsmc reads (tpsmc.archive.MAX_XML_BYTES)")
+    return data
+
+
+def read_entries(path, kind: str = "FMU") -> dict[str, bytes]:
+    """``{name: bytes}`` of every file of the archive ``path`` (folders skipped), with the
+    checks of :func:`open_archive`: at most :data:`MAX_ARCHIVE_BYTES` in all."""
+    path = Path(path)
+    _is_file(path, kind)
+    where = f"{kind} {str(path)!r}"
+    out, total = {}, 0
+    with _zip(path, where, kind) as zf:
+        for info in zf.infolist():
+            if not info.is_dir():
+                buf = io.BytesIO()
+                total = _copy_entry(zf, info, where, total, buf)
+                out[info.filename] = buf.getvalue()
+    return out
 
 
 def _check_xml(data: bytes, where: str, member: str, root_tag: str):
@@ -173,47 +329,85 @@ def read_model_description(path, kind: str = "FMU"):
     return _parse_md(data, where, str(path))
 
 
-def extract(path, unzip_dir, kind: str = "FMU") -> Path:
-    """Extract the archive ``path`` into ``unzip_dir`` after the entry names are checked."""
-    path = Path(path)
-    where = f"{kind} {str(path)!r}"
-    with open_archive(path, kind) as zf:
+def extract(source, unzip_dir, kind: str = "FMU") -> Path:
+    """Extract the archive ``source`` (a path, or the bytes of an archive) into
+    ``unzip_dir`` (created), within the bounds of this module.
+
+    The listing is checked first (entry names, :data:`MAX_ENTRIES`, declared sizes against
+    :data:`MAX_ARCHIVE_BYTES`); while extracting, the bytes written are counted against each
+    entry's declared size and the archive's bound.  When the extraction stops, the files
+    and folders it made are removed again.
+
+    Raises
+    ------
+    ArchiveError
+    """
+    unzip_dir = Path(unzip_dir)
+    if isinstance(source, (bytes, bytearray)):
+        where = f"the {kind} ({len(source)} bytes)"
+    else:
+        source = Path(source)
+        _is_file(source, kind)
+        where = f"{kind} {str(source)!r}"
+    made: list[Path] = []  # what this extraction created, in order
+
+    def folder(d: Path) -> None:
+        missing = []
+        while not d.exists():
+            missing.append(d)
+            d = d.parent
+        for m in reversed(missing):
+            m.mkdir()
+            made.append(m)
+
+    with _zip(source, where, kind) as zf:
         try:
-            zf.extractall(unzip_dir)
-        except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError,
-                ValueError) as exc:
-            raise ArchiveError(f"{where} cannot be extracted ({type(exc).__name__}: {exc})") \
-                from None
-    return Path(unzip_dir)
+            folder(unzip_dir)
+            total = 0
+            for info in zf.infolist():
+                target = unzip_dir.joinpath(*PurePosixPath(info.filename).parts)
+                if info.is_dir():
+                    folder(target)
+                    continue
+                folder(target.parent)
+                if not target.exists():
+                    made.append(target)
+                with open(target, "wb") as out:
+                    total = _copy_entry(zf, info, where, total, out)
+        except BaseException as exc:
+            for p in reversed(made):  # files before their folders
+                try:
+                    if p.is_dir():
+                        p.rmdir()
+                    else:
+                        p.unlink()
+                except OSError:
+                    pass
+            if isinstance(exc, OSError):
+                raise ArchiveError(f"{where} cannot be extracted into {str(unzip_dir)!r} "
+                                   f"({type(exc).__name__}: {exc})") from None
+            raise
+    return unzip_dir
 
 
-def read_ssd(path):
-    """FMPy's reading of the SSP archive ``path`` (``fmpy.ssp.ssd.read_ssd``), after the
-    archive, its entry names and its ``SystemStructure.ssd`` are checked."""
+def _read_ssp(path):
+    """The SSD (FMPy's reading) of the SSP archive ``path`` and its components' FMUs, each
+    checked whole like a file (FMPy extracts them): ``(ssd, {component: (where, FMU bytes,
+    model description bytes)})``."""
+    from fmpy.ssp.ssd import find_components
     from fmpy.ssp.ssd import read_ssd as _fmpy_read_ssd
 
     path = Path(path)
     where = f"SSP {str(path)!r}"
     with open_archive(path, "SSP") as zf:
         data = read_member(zf, SSD, where, what=" (an SSP archive has it at the root)")
-    _check_xml(data, where, SSD, "SystemStructureDescription")
-    try:
-        return _fmpy_read_ssd(str(path))
-    except Exception as exc:  # noqa: BLE001 - FMPy raises plain exceptions on bad content
-        raise ArchiveError(f"{where}: {SSD} is not a valid SSP system structure "
-                           f"({type(exc).__name__}: {exc})") from None
-
-
-def ssp_model_descriptions(path) -> dict:
-    """``{component name: model description}`` of the FMUs an SSP archive holds, each
-    nested FMU checked like a file (entry names, model description)."""
-    from fmpy.ssp.ssd import find_components
-
-    path = Path(path)
-    ssd = read_ssd(path)
-    where = f"SSP {str(path)!r}"
-    out = {}
-    with open_archive(path, "SSP") as zf:
+        _check_xml(data, where, SSD, "SystemStructureDescription")
+        try:
+            ssd = _fmpy_read_ssd(str(path))
+        except Exception as exc:  # noqa: BLE001 - FMPy raises plain exceptions on bad content
+            raise ArchiveError(f"{where}: {SSD} is not a valid SSP system structure "
+                               f"({type(exc).__name__}: {exc})") from None
+        fmus = {}
         for comp in find_components(ssd.system):
             source = comp.source or ""
             check_entry_name(source, where)
@@ -221,19 +415,27 @@ def ssp_model_descriptions(path) -> dict:
             if source not in zf.NameToInfo:
                 raise ArchiveError(f"{where} has no {source} (the FMU of component "
                                    f"{comp.name!r})")
-            try:
-                data = zf.read(source)
-            except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError,
-                    RuntimeError, ValueError, OSError) as exc:
-                raise ArchiveError(f"{inner_where} cannot be read ({type(exc).__name__}: "
-                                   f"{exc})") from None
-            try:
-                inner = zipfile.ZipFile(io.BytesIO(data))
-            except zipfile.BadZipFile as exc:
-                raise ArchiveError(f"{inner_where} is not a zip archive ({exc})") from None
-            with inner:
-                for name in inner.namelist():
-                    check_entry_name(name, inner_where)
+            buf = io.BytesIO()
+            _copy_entry(zf, zf.getinfo(source), where, 0, buf)
+            fmu = buf.getvalue()
+            with _zip(fmu, inner_where, "FMU") as inner:
+                _read_through(inner, inner_where)
                 md_data = read_member(inner, MODEL_DESCRIPTION, inner_where)
-            out[comp.name] = _parse_md(md_data, inner_where, io.BytesIO(data))
-    return out
+            fmus[comp.name] = (inner_where, fmu, md_data)
+    return ssd, fmus
+
+
+def read_ssd(path):
+    """FMPy's reading of the SSP archive ``path`` (``fmpy.ssp.ssd.read_ssd``), after the
+    archive, its entry names, its ``SystemStructure.ssd`` and the FMUs of its components
+    are checked (each as :func:`open_archive` checks a file)."""
+    return _read_ssp(path)[0]
+
+
+def ssp_model_descriptions(path) -> dict:
+    """``{component name: model description}`` of the FMUs an SSP archive holds, each
+    nested FMU checked like a file (entry names, the bounds of :func:`open_archive`, model
+    description)."""
+    _, fmus = _read_ssp(path)
+    return {name: _parse_md(md_data, where, io.BytesIO(fmu))
+            for name, (where, fmu, md_data) in fmus.items()}

@@ -275,8 +275,8 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
                            connections=connections, variableMappings=mappings)
     path.parent.mkdir(parents=True, exist_ok=True)
     part = path.with_name(path.name + ".part")
-    from .fmi_md import read_fmu
-    components = {Path(p).stem: read_fmu(p) for p in (plant_path, ctrl_path)}
+    from .archive import read_entries
+    components = {Path(p).stem: read_entries(p) for p in (plant_path, ctrl_path)}
     with tempfile.TemporaryDirectory(prefix="tpsmc_container_") as tmp:
         (Path(tmp) / "unzip").mkdir()
         raw = Path(tmp) / "raw.fmu"

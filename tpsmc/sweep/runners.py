@@ -344,13 +344,11 @@ def harmonic_xd(values: dict, times: np.ndarray, n: int) -> np.ndarray | None:
 def extract_fmu(data: bytes, folder) -> str:
     """Extract the FMU ``data`` (bytes already checked against their hash) into ``folder``,
     a private folder of the cache (:func:`tpsmc.cache.private_tempdir`): what is loaded is
-    what was checked, never a file another process could replace."""
-    import io
-    import zipfile
+    what was checked, never a file another process could replace; within the bounds of
+    :func:`tpsmc.archive.extract`."""
+    from ..archive import extract
 
-    with zipfile.ZipFile(io.BytesIO(data)) as zf:
-        zf.extractall(folder)
-    return str(folder)
+    return str(extract(data, folder))
 
 
 class FMURunner(Runner):
