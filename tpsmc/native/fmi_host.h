@@ -94,112 +94,77 @@ static inline int fmi_load_result(void **lib, const char *missing, char *err, si
         }                                                                             \
     } while (0)
 
-/* ---- FMI 2.0 ------------------------------------------------------------ */
+/* The table of a function list (rows X(PREFIX, REQUIRED, member, NAME)): the struct
+ * TYPE of its function pointers and its loader PREFIX_load(f, path, need_states, err,
+ * len), 0 or 1 with the reason in err (nothing stays loaded).  REQUIRED 0 marks the
+ * FMU state functions, looked up always and required only with need_states. */
+#define FMI_MEMBER(PREFIX, REQUIRED, member, NAME) PREFIX##NAME##TYPE *member;
+#define FMI_LOAD(PREFIX, REQUIRED, member, NAME)                                      \
+    FMI_LOAD_SYMBOL(f, PREFIX, member, NAME, (REQUIRED) || need_states, missing);
+#define FMI_DEFINE_TABLE(PREFIX, TYPE, LIST)                                          \
+    typedef struct {                                                                  \
+        void *lib;                                                                    \
+        LIST(FMI_MEMBER)                                                              \
+    } TYPE;                                                                           \
+    static inline int PREFIX##_load(TYPE *f, const char *path, int need_states,       \
+                                    char *err, size_t len)                            \
+    {                                                                                 \
+        const char *missing = NULL;                                                   \
+        memset(f, 0, sizeof *f);                                                      \
+        f->lib = fmi_library_open(path, err, len);                                    \
+        if (f->lib == NULL) {                                                         \
+            return 1;                                                                 \
+        }                                                                             \
+        LIST(FMI_LOAD)                                                                \
+        return fmi_load_result(&f->lib, missing, err, len);                           \
+    }
+
+/* ---- FMI 2.0: Fmi2Functions, fmi2_load ------------------------------------ */
 
 #ifdef fmi2Functions_h
+#define FMI2_FUNCTIONS(X)                                                             \
+    X(fmi2, 1, instantiate, Instantiate)                                              \
+    X(fmi2, 1, free_instance, FreeInstance)                                           \
+    X(fmi2, 1, setup, SetupExperiment)                                                \
+    X(fmi2, 1, enter_init, EnterInitializationMode)                                   \
+    X(fmi2, 1, exit_init, ExitInitializationMode)                                     \
+    X(fmi2, 1, terminate, Terminate)                                                  \
+    X(fmi2, 1, reset, Reset)                                                          \
+    X(fmi2, 1, get_real, GetReal)                                                     \
+    X(fmi2, 1, set_real, SetReal)                                                     \
+    X(fmi2, 1, set_integer, SetInteger)                                               \
+    X(fmi2, 1, set_boolean, SetBoolean)                                               \
+    X(fmi2, 1, do_step, DoStep)                                                       \
+    X(fmi2, 0, get_state, GetFMUstate)                                                \
+    X(fmi2, 0, set_state, SetFMUstate)                                                \
+    X(fmi2, 0, free_state, FreeFMUstate)                                              \
+    X(fmi2, 0, state_size, SerializedFMUstateSize)                                    \
+    X(fmi2, 0, serialize, SerializeFMUstate)                                          \
+    X(fmi2, 0, deserialize, DeSerializeFMUstate)
+FMI_DEFINE_TABLE(fmi2, Fmi2Functions, FMI2_FUNCTIONS)
+#endif
 
-/* X(member, function name without "fmi2") */
-#define FMI2_REQUIRED_FUNCTIONS(X)                                                    \
-    X(instantiate, Instantiate)                                                       \
-    X(free_instance, FreeInstance)                                                    \
-    X(setup, SetupExperiment)                                                         \
-    X(enter_init, EnterInitializationMode)                                            \
-    X(exit_init, ExitInitializationMode)                                              \
-    X(terminate, Terminate)                                                           \
-    X(reset, Reset)                                                                   \
-    X(get_real, GetReal)                                                              \
-    X(set_real, SetReal)                                                              \
-    X(set_integer, SetInteger)                                                        \
-    X(set_boolean, SetBoolean)                                                        \
-    X(do_step, DoStep)
-#define FMI2_STATE_FUNCTIONS(X)                                                       \
-    X(get_state, GetFMUstate)                                                         \
-    X(set_state, SetFMUstate)                                                         \
-    X(free_state, FreeFMUstate)                                                       \
-    X(state_size, SerializedFMUstateSize)                                             \
-    X(serialize, SerializeFMUstate)                                                   \
-    X(deserialize, DeSerializeFMUstate)
-
-typedef struct {
-    void *lib;
-#define FMI2_MEMBER(member, NAME) fmi2##NAME##TYPE *member;
-    FMI2_REQUIRED_FUNCTIONS(FMI2_MEMBER)
-    FMI2_STATE_FUNCTIONS(FMI2_MEMBER)
-#undef FMI2_MEMBER
-} Fmi2Functions;
-
-/* Load the FMI 2.0 functions of the library at path into f: 0, or 1 with the
- * reason in err (nothing stays loaded). */
-static inline int fmi2_load(Fmi2Functions *f, const char *path, int need_states, char *err,
-                            size_t len)
-{
-    const char *missing = NULL;
-    memset(f, 0, sizeof *f);
-    f->lib = fmi_library_open(path, err, len);
-    if (f->lib == NULL) {
-        return 1;
-    }
-#define FMI2_REQUIRED(member, NAME) FMI_LOAD_SYMBOL(f, fmi2, member, NAME, 1, missing);
-#define FMI2_STATES(member, NAME) FMI_LOAD_SYMBOL(f, fmi2, member, NAME, need_states, missing);
-    FMI2_REQUIRED_FUNCTIONS(FMI2_REQUIRED)
-    FMI2_STATE_FUNCTIONS(FMI2_STATES)
-#undef FMI2_REQUIRED
-#undef FMI2_STATES
-    return fmi_load_result(&f->lib, missing, err, len);
-}
-
-#endif /* fmi2Functions_h */
-
-/* ---- FMI 3.0 ------------------------------------------------------------ */
+/* ---- FMI 3.0: Fmi3Functions, fmi3_load ------------------------------------ */
 
 #ifdef fmi3Functions_h
-
-#define FMI3_REQUIRED_FUNCTIONS(X)                                                    \
-    X(instantiate, InstantiateCoSimulation)                                           \
-    X(free_instance, FreeInstance)                                                    \
-    X(enter_init, EnterInitializationMode)                                            \
-    X(exit_init, ExitInitializationMode)                                              \
-    X(terminate, Terminate)                                                           \
-    X(reset, Reset)                                                                   \
-    X(get_float64, GetFloat64)                                                        \
-    X(set_float64, SetFloat64)                                                        \
-    X(set_int32, SetInt32)                                                            \
-    X(do_step, DoStep)
-#define FMI3_STATE_FUNCTIONS(X)                                                       \
-    X(get_state, GetFMUState)                                                         \
-    X(set_state, SetFMUState)                                                         \
-    X(free_state, FreeFMUState)                                                       \
-    X(state_size, SerializedFMUStateSize)                                             \
-    X(serialize, SerializeFMUState)                                                   \
-    X(deserialize, DeserializeFMUState)
-
-typedef struct {
-    void *lib;
-#define FMI3_MEMBER(member, NAME) fmi3##NAME##TYPE *member;
-    FMI3_REQUIRED_FUNCTIONS(FMI3_MEMBER)
-    FMI3_STATE_FUNCTIONS(FMI3_MEMBER)
-#undef FMI3_MEMBER
-} Fmi3Functions;
-
-/* Load the FMI 3.0 functions of the library at path into f (as fmi2_load). */
-static inline int fmi3_load(Fmi3Functions *f, const char *path, int need_states, char *err,
-                            size_t len)
-{
-    const char *missing = NULL;
-    memset(f, 0, sizeof *f);
-    f->lib = fmi_library_open(path, err, len);
-    if (f->lib == NULL) {
-        return 1;
-    }
-#define FMI3_REQUIRED(member, NAME) FMI_LOAD_SYMBOL(f, fmi3, member, NAME, 1, missing);
-#define FMI3_STATES(member, NAME) FMI_LOAD_SYMBOL(f, fmi3, member, NAME, need_states, missing);
-    FMI3_REQUIRED_FUNCTIONS(FMI3_REQUIRED)
-    FMI3_STATE_FUNCTIONS(FMI3_STATES)
-#undef FMI3_REQUIRED
-#undef FMI3_STATES
-    return fmi_load_result(&f->lib, missing, err, len);
-}
-
-#endif /* fmi3Functions_h */
+#define FMI3_FUNCTIONS(X)                                                             \
+    X(fmi3, 1, instantiate, InstantiateCoSimulation)                                  \
+    X(fmi3, 1, free_instance, FreeInstance)                                           \
+    X(fmi3, 1, enter_init, EnterInitializationMode)                                   \
+    X(fmi3, 1, exit_init, ExitInitializationMode)                                     \
+    X(fmi3, 1, terminate, Terminate)                                                  \
+    X(fmi3, 1, reset, Reset)                                                          \
+    X(fmi3, 1, get_float64, GetFloat64)                                               \
+    X(fmi3, 1, set_float64, SetFloat64)                                               \
+    X(fmi3, 1, set_int32, SetInt32)                                                   \
+    X(fmi3, 1, do_step, DoStep)                                                       \
+    X(fmi3, 0, get_state, GetFMUState)                                                \
+    X(fmi3, 0, set_state, SetFMUState)                                                \
+    X(fmi3, 0, free_state, FreeFMUState)                                              \
+    X(fmi3, 0, state_size, SerializedFMUStateSize)                                    \
+    X(fmi3, 0, serialize, SerializeFMUState)                                          \
+    X(fmi3, 0, deserialize, DeserializeFMUState)
+FMI_DEFINE_TABLE(fmi3, Fmi3Functions, FMI3_FUNCTIONS)
+#endif
 
 #endif /* TPSMC_FMI_HOST_H */
