@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from xml.etree import ElementTree as ET
 from xml.sax.saxutils import quoteattr
 
-from .fmu_variables import UNITS, check_table
+from .fmu_variables import TIME, UNITS, _shown, check_table, xml_text_problem
 
 __all__ = [
     "model_description", "fmi3_variables", "Fmi3Variable", "FMI3_TYPES", "FMI_VERSIONS",
@@ -85,7 +85,16 @@ def _value(v) -> str:
 
 
 def _attrs(pairs) -> str:
-    return "".join(f" {k}={quoteattr(_value(v))}" for k, v in pairs if v is not None)
+    out = []
+    for k, v in pairs:
+        if v is None:
+            continue
+        text = _value(v)
+        problem = xml_text_problem(text)
+        if problem is not None:
+            raise ValueError(f"cannot write the attribute {k} = {_shown(text)}: {problem}")
+        out.append(f" {k}={quoteattr(text)}")
+    return "".join(out)
 
 
 def _units_xml(variables) -> list:
@@ -94,7 +103,7 @@ def _units_xml(variables) -> list:
         return []
     out = ["  <UnitDefinitions>"]
     for name in used:
-        base = UNITS[name]
+        base = UNITS.get(name)  # other units: declared without base units
         if base:
             out.append(f"    <Unit name={quoteattr(name)}>")
             out.append("      <BaseUnit" + _attrs(sorted(base.items())) + "/>")
@@ -205,7 +214,7 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
     return ("\n".join(out) + "\n").encode("utf-8")
 
 
-_ELEMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[([0-9]+(?:,[0-9]+)*)\]$")
+_ELEMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\[([0-9]+(?:,[0-9]+)*)\]")
 
 
 @dataclass(frozen=True)
@@ -251,7 +260,7 @@ class Fmi3Variable:
 
 
 def _split_element(name: str):
-    m = _ELEMENT.match(name)
+    m = _ELEMENT.fullmatch(name)
     if m is None:
         return name, ()
     return m.group(1), tuple(int(i) for i in m.group(2).split(","))
@@ -408,7 +417,7 @@ def _model_description_3(*, model_name, model_identifier, variables, guid, descr
     out += _default_experiment_xml(default_experiment)
     out.append("  <ModelVariables>")
     out.append("    <Float64" + _attrs([
-        ("name", "time"), ("valueReference", time_vr), ("causality", "independent"),
+        ("name", TIME), ("valueReference", time_vr), ("causality", "independent"),
         ("variability", "continuous"), ("description", "simulation time")]) + "/>")
     for fv in fvars:
         v = fv.first

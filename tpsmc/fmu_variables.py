@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,6 +69,7 @@ __all__ = [
     "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring", "closed_loop_wiring",
     "element", "state_count", "controller_variables", "plant_variables",
     "check_table", "check_value", "INTEGER_RANGES", "REAL_RANGES", "METRIC_OUTPUTS",
+    "TIME", "PLANT_OWN_NAMES", "unit_problem", "MAX_UNIT_LENGTH", "xml_text_problem",
 ]
 
 #: Integer codes of the ``surface`` parameter (the values of :class:`tpsmc.control.Surface`).
@@ -94,13 +96,55 @@ LOG_CATEGORIES = {
     "logAll": "Log all messages.",
 }
 
-#: Unit definitions used by the tables: name -> SI base-unit exponents (FMI 2.0 BaseUnit).
+#: Units with known SI base-unit exponents (FMI 2.0 BaseUnit): name -> exponents.  Any
+#: other well-formed unit name (:func:`unit_problem`: a plant file's ``"N/m3"``,
+#: ``"rad"``) is declared in the model description's UnitDefinitions without base units,
+#: which FMI allows.
 UNITS = {
     "1": {},
     "s": {"s": 1},
     "1/s": {"s": -1},
     "rad/s": {"s": -1, "rad": 1},
 }
+#: Longest unit name (characters).
+MAX_UNIT_LENGTH = 64
+_UNIT_SYMBOLS = "./*^-+()%°_"
+
+
+#: Characters XML 1.0 cannot hold, not even as character references (its ``Char``
+#: production): the C0 controls but tab, newline and carriage return, the surrogates,
+#: U+FFFE and U+FFFF.
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
+
+
+def xml_text_problem(text: str) -> str | None:
+    """Why ``text`` cannot be written into an XML 1.0 document (None: it can): the first
+    character XML does not allow, named by its code point (tab, newline and carriage
+    return are written as character references)."""
+    m = _NOT_XML.search(text)
+    if m is None:
+        return None
+    return (f"character U+{ord(m.group()):04X} at position {m.start() + 1} is not allowed "
+            f"in XML 1.0 (a model description cannot hold it)")
+
+
+def unit_problem(unit) -> str | None:
+    """Why ``unit`` cannot be a unit name (None: it can).
+
+    A unit name is 1 to :data:`MAX_UNIT_LENGTH` characters, each a letter or digit (of
+    any script: ``"µm"``, ``"m²"``) or one of ``. / * ^ - + ( ) % ° _``:
+    ``"N/m3"``, ``"kg.m2"``, ``"m/s^2"``, ``"rad"``, ``"1"``.  No spaces, quotes or
+    control characters.
+    """
+    if not isinstance(unit, str) or not unit:
+        return "a unit is a non-empty string"
+    if len(unit) > MAX_UNIT_LENGTH:
+        return f"a unit has at most {MAX_UNIT_LENGTH} characters, this one {len(unit)}"
+    bad = next((c for c in unit if not (c.isalnum() or c in _UNIT_SYMBOLS)), None)
+    if bad is not None:
+        return (f"the character {bad!r} is not allowed in a unit (letters, digits and "
+                f"{' '.join(_UNIT_SYMBOLS)})")
+    return None
 
 _CAUSALITIES = ("parameter", "input", "output")
 _VARIABILITIES = ("fixed", "tunable", "discrete", "continuous")
@@ -246,7 +290,8 @@ class Variable:
     start : float, int, bool or None
         Start value (None for calculated outputs).
     unit : str
-        Unit name (a key of :data:`UNITS`), ``""`` for none (Integer, Boolean).
+        Unit name (:func:`unit_problem`; base units known for those of :data:`UNITS`),
+        ``""`` for none (Integer, Boolean).
     description : str
     initial : {"exact", "calculated"} or None
         Written to the model description only when not None (FMI default otherwise).
@@ -345,6 +390,10 @@ def element(base: str, *index: int) -> str:
 #: Names the closed loop connects: the plant state (plant output, controller input),
 #: the control input (controller output, plant input), the plant's disturbance output.
 STATE, CONTROL, DISTURBANCE = "x", "u", "w"
+#: The FMI 3.0 independent variable of every FMU (:mod:`tpsmc.fmi_md`).
+TIME = "time"
+#: The plant FMU's own variables (base names): a plant's parameter may not be named so.
+PLANT_OWN_NAMES = (CONTROL, STATE, DISTURBANCE, TIME)
 
 
 @dataclass(frozen=True)
@@ -570,6 +619,10 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     if plant.n_inputs != 1:
         raise ValueError(f"the plant FMU supports single-input plants, {plant.name!r} has "
                          f"{plant.n_inputs} inputs")
+    clash = [f.name for f in dataclasses.fields(plant.params_type) if f.name in PLANT_OWN_NAMES]
+    if clash:
+        raise ValueError(f"plant {plant.name!r}: parameter {clash[0]!r} has the name of a "
+                         f"variable of the plant FMU ({', '.join(PLANT_OWN_NAMES)}); rename it")
     info = {p.name: p for p in plant.param_info}
     params = config.get("params", {})
     cls = plant.params_type
@@ -633,11 +686,17 @@ if METRIC_OUTPUTS != ONLINE_METRICS:  # pragma: no cover - a table edit that for
                        f"tpsmc.metrics.ONLINE_METRICS {ONLINE_METRICS}")
 
 
+_STRUCTURED_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+(,[0-9]+)*\])?")
+
+
 def check_table(table) -> None:
     """Raise ValueError if ``table`` is inconsistent (order, kinds, units, dependencies)."""
     names = set()
     for i, v in enumerate(table):
-        where = f"variable {v.name!r}"
+        where = f"variable {_shown(v.name)}"
+        if not isinstance(v.name, str) or not _STRUCTURED_NAME.fullmatch(v.name):
+            raise ValueError(f"{where}: not an FMI structured name (an identifier, optionally "
+                             f"with 1-based indices: x[1], K[2,3])")
         if v.vr != i:
             raise ValueError(f"{where}: value reference {v.vr} is not its position {i}")
         if v.name in names:
@@ -651,8 +710,13 @@ def check_table(table) -> None:
             raise ValueError(f"{where}: a {v.type} cannot be continuous")
         if v.type != "Real" and v.unit:
             raise ValueError(f"{where}: only Real variables carry a unit")
-        if v.unit and v.unit not in UNITS:
-            raise ValueError(f"{where}: unit {v.unit!r} not in UNITS")
+        problem = xml_text_problem(v.description) if isinstance(v.description, str) else \
+            "a description is a string"
+        if problem is not None:
+            raise ValueError(f"{where}: description {_shown(v.description)}: {problem}")
+        if v.unit and unit_problem(v.unit):
+            raise ValueError(f"{where}: unit {_shown(v.unit)} is not allowed: "
+                             f"{unit_problem(v.unit)}")
         if v.causality == "parameter" and v.variability not in ("fixed", "tunable"):
             raise ValueError(f"{where}: a parameter must be fixed or tunable")
         if v.causality in ("parameter", "input"):

@@ -54,7 +54,6 @@ of its version exported, only the platform's C runtime imported).
 
 from __future__ import annotations
 
-import json
 import re
 import subprocess
 import tempfile
@@ -290,7 +289,17 @@ def _hexf(v: float) -> str:
 
 
 def _c_string(s: str) -> str:
-    return json.dumps(s)  # a valid C string literal for printable ASCII and escapes
+    """``s`` as a C string literal that means exactly its UTF-8 bytes: printable ASCII as
+    itself (but ``"``, ``\\`` and ``?``, which could start a trigraph), every other byte
+    as a three-digit octal escape (so no following character extends it)."""
+    out = []
+    for b in s.encode("utf-8"):
+        c = chr(b)
+        if 0x20 <= b < 0x7f and c not in '"\\?':
+            out.append(c)
+        else:
+            out.append(f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
 
 
 def _type_indices(table) -> dict[str, dict[int, int]]:
