@@ -22,7 +22,9 @@ PythonFMU units bundle, so they need numpy only.
 from __future__ import annotations
 
 import dataclasses
+import keyword
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -31,13 +33,59 @@ import numpy as np
 from .disturbance import Disturbance
 
 __all__ = ["PlantModel", "ParamInfo", "make_params_type", "plant_from_module", "RESERVED",
-           "DISTURBANCE_PARAMETERS"]
+           "DISTURBANCE_PARAMETERS", "PARAMS_METHODS", "MAX_NAME_LENGTH", "name_problem",
+           "parameter_name_problem"]
 
 #: The parameters every plant has besides its own: the initial state, the disturbance
 #: generator's settings (:class:`plant_models.disturbance.Disturbance`) and the largest
 #: internal RK4 step.  Plant files may not declare parameters of these names.
 DISTURBANCE_PARAMETERS = ("w_offset", "w_amplitude", "w_hold", "w_seed")
 RESERVED = ("x0", *DISTURBANCE_PARAMETERS, "internal_step")
+#: The methods of every parameter class (:func:`make_params_type`) that the library calls;
+#: a parameter of such a name would hide the method.
+PARAMS_METHODS = ("nominal", "disturbance")
+
+#: Longest name (characters): C compilers need tell apart only the first 63 characters
+#: of an identifier, and the generated C prefixes the names (``p_<name>``).
+MAX_NAME_LENGTH = 60
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def name_problem(name) -> str | None:
+    """Why ``name`` cannot name a state, parameter or plant (None: it can).
+
+    A name is an ASCII identifier ``[A-Za-z_][A-Za-z0-9_]*`` (the whole string: no
+    trailing newline) of at most :data:`MAX_NAME_LENGTH` characters, not a Python
+    keyword (``class``, ``None``) and not starting with ``__`` (Python's own names,
+    ``__init__``): it becomes a field, an attribute and a variable of generated
+    Python and C code.
+    """
+    if not isinstance(name, str) or not _IDENTIFIER.fullmatch(name):
+        return "a name must match [A-Za-z_][A-Za-z0-9_]*"
+    if len(name) > MAX_NAME_LENGTH:
+        return (f"a name has at most {MAX_NAME_LENGTH} characters (C compilers need tell "
+                f"apart only the first 63 of an identifier), this one {len(name)}")
+    if keyword.iskeyword(name):
+        return "it is a Python keyword"
+    if name.startswith("__"):
+        return "names starting with '__' are Python's own"
+    return None
+
+
+def parameter_name_problem(name) -> str | None:
+    """Why ``name`` cannot name a plant's own parameter (None: it can): a
+    :func:`name_problem`, a parameter every plant has (:data:`RESERVED`) or a method
+    of the parameter class (:data:`PARAMS_METHODS`)."""
+    problem = name_problem(name)
+    if problem is not None:
+        return problem
+    if name in RESERVED:
+        return (f"it is reserved (every plant has {', '.join(RESERVED)}; set them in [plant] "
+                f"or the scenario)")
+    if name in PARAMS_METHODS:
+        return (f"it is the name of a method of every parameter object "
+                f"({', '.join(PARAMS_METHODS)})")
+    return None
 
 
 @dataclass(frozen=True)
@@ -104,13 +152,15 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
     -----
     Constructing an object checks every value (finite, within ``min``/``max``,
     ``x0`` of ``n_states`` entries, ``w_hold > 0``, ``w_amplitude >= 0``, an
-    integer seed, ``internal_step > 0``) and raises ValueError naming it.
+    integer seed, ``internal_step > 0``) and raises ValueError naming it.  A name of
+    ``parameters`` that :func:`parameter_name_problem` refuses is a ValueError here.
     """
     own = tuple(info for info, _ in parameters)
     names = [i.name for i in own]
-    clash = sorted(set(names) & set(RESERVED))
-    if clash:
-        raise ValueError(f"parameter name(s) {clash} are reserved ({', '.join(RESERVED)})")
+    for nm in names:
+        problem = parameter_name_problem(nm)
+        if problem is not None:
+            raise ValueError(f"parameter name {nm!r} is not allowed: {problem}")
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate parameter names in {names}")
     x0 = tuple(float(v) for v in x0)
