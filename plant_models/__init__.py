@@ -84,7 +84,7 @@ def get_plant(ref: str, base_dir=None) -> PlantModel:
     """
     from pathlib import Path
 
-    from .plant_file import load_plant_file, parse_plant_text
+    from .plant_file import parse_plant_text, read_plant_text
 
     if not isinstance(ref, str) or not ref.strip():
         raise PlantError(f"a plant is named by a string (a bundled name "
@@ -102,13 +102,13 @@ def get_plant(ref: str, base_dir=None) -> PlantModel:
     path = Path(ref)
     if not path.is_absolute() and base_dir is not None:
         path = Path(base_dir) / path
-    if not path.is_file():
+    if not path.exists():  # a folder or a FIFO is refused as such when it is read
         raise PlantError(f"unknown plant {ref!r}: neither a bundled plant {bundled_plants()} nor "
                          f"an existing plant file ({str(path)!r} not found) nor "
                          f"'package.module:NAME'")
-    data = path.read_bytes()
+    text = read_plant_text(path, origin=ref)
     import hashlib
-    key = ("file", str(path.resolve()), hashlib.sha256(data).hexdigest())
+    key = ("file", str(path.resolve()), hashlib.sha256(text.encode("utf-8")).hexdigest())
     if key not in _CACHE:
-        _CACHE[key] = load_plant_file(path, origin=ref).plant_model(reference=ref)
+        _CACHE[key] = parse_plant_text(text, ref).plant_model(reference=ref)
     return _CACHE[key]

@@ -35,12 +35,16 @@ from __future__ import annotations
 
 import ast
 import math
+import sys
 from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
 
 __all__ = [
     "ExpressionError", "FUNCTIONS", "Num", "Name", "Neg", "Bin", "Call", "parse", "names",
     "substitute", "to_python", "to_c", "evaluate", "PYTHON_HELPERS", "C_HELPERS", "c_helpers",
-    "MAX_LENGTH", "MAX_DEPTH", "SYMPY_MAX_EXPONENT",
+    "MAX_LENGTH", "MAX_DEPTH", "SHOWN_LENGTH", "shown", "expansion_size", "to_sympy",
 ]
 
 #: The functions a plant file may call: name -> number of arguments.
@@ -55,15 +59,38 @@ MAX_LENGTH = 10_000
 #: operation in parentheses, and Python's parser refuses more than 200 nested
 #: parentheses in the generated module (clang's default bracket depth is 256).
 MAX_DEPTH = 50
-#: Largest literal exponent the optional SymPy proof expands (``x**1000000`` or
-#: ``9**9**9`` would not finish); beyond it the numeric check alone decides.
-SYMPY_MAX_EXPONENT = 64
+#: Longest echo of a user's value in a message (characters, :func:`shown`).
+SHOWN_LENGTH = 80
 _ALLOWED = "numbers, the declared names, + - * / ** ( ) and the functions " + \
     ", ".join(FUNCTIONS)
 
 
 class ExpressionError(ValueError):
     """An expression of a plant file is not allowed (the message says where and why)."""
+
+
+def shown(value, limit: int = SHOWN_LENGTH) -> str:
+    """``repr(value)`` for a message: cut in the middle beyond ``limit`` characters, with
+    an ellipsis and the length of the whole (a 10 000-character expression is not
+    echoed whole); the one echo of user input in plant_models' messages."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    keep = max(8, (limit - 5) // 2)
+    length = len(value) if isinstance(value, str) else len(text)
+    return f"{text[:keep]}...{text[-keep:]} ({length} characters)"
+
+
+def _number(where: str, v, text) -> float:
+    """``v`` (an int or float literal) as a finite double, or an ExpressionError."""
+    try:
+        f = float(v)
+    except OverflowError:
+        f = math.inf
+    if not math.isfinite(f):
+        raise ExpressionError(f"{where}: the number {shown(text)} is not a finite double "
+                              f"(at most {sys.float_info.max!r} in magnitude)")
+    return f
 
 
 @dataclass(frozen=True)
@@ -117,16 +144,13 @@ def parse(text, where: str, allowed_names) -> object:
         Naming ``where``, the offending token and what is allowed.
     """
     if isinstance(text, bool):
-        raise ExpressionError(f"{where}: {text!r} is not an expression (a boolean); "
+        raise ExpressionError(f"{where}: {text} is not an expression (a boolean); "
                               f"write a number or a string")
     if isinstance(text, (int, float)):
-        v = float(text)
-        if not math.isfinite(v):
-            raise ExpressionError(f"{where}: the number {text!r} is not finite")
-        return Num(v)
+        return Num(_number(where, text, text))
     if not isinstance(text, str):
         raise ExpressionError(f"{where}: expected an expression (a string), got "
-                              f"{type(text).__name__} {text!r}")
+                              f"{type(text).__name__} {shown(text)}")
     if not text.strip():
         raise ExpressionError(f"{where}: the expression is empty")
     if len(text) > MAX_LENGTH:
@@ -140,8 +164,14 @@ def parse(text, where: str, allowed_names) -> object:
     except SyntaxError as exc:
         col = (exc.offset or 1) - 1
         token = text.strip()[max(0, col):max(0, col) + 10] or text.strip()
-        raise ExpressionError(f"{where}: {text!r} is not a valid expression near {token!r} "
-                              f"({exc.msg}); allowed: {_ALLOWED}") from None
+        if "integer string conversion" in str(exc.msg):  # a literal of > 4300 digits
+            raise ExpressionError(f"{where}: {shown(text)} holds a number of thousands of "
+                                  f"digits, not a finite double") from None
+        raise ExpressionError(f"{where}: {shown(text)} is not a valid expression near "
+                              f"{shown(token)} ({exc.msg}); allowed: {_ALLOWED}") from None
+    except ValueError:  # a lone surrogate (from Python data; TOML has none)
+        raise ExpressionError(f"{where}: {shown(text)} is not a valid expression (a character "
+                              f"that is no Unicode scalar value)") from None
     src = text.strip()
     allowed = set(allowed_names)
 
@@ -158,19 +188,16 @@ def parse(text, where: str, allowed_names) -> object:
         if isinstance(node, ast.Constant):
             v = node.value
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ExpressionError(f"{where}: {_segment(src, node)!r} is not allowed "
+                raise ExpressionError(f"{where}: {shown(_segment(src, node))} is not allowed "
                                       f"(only numbers are constants); allowed: {_ALLOWED}")
-            v = float(v)
-            if not math.isfinite(v):
-                raise ExpressionError(f"{where}: the number {_segment(src, node)!r} is not finite")
-            return Num(v)
+            return Num(_number(where, v, _segment(src, node)))
         if isinstance(node, ast.Name):
             if node.id not in allowed:
                 if node.id in FUNCTIONS:
                     raise ExpressionError(f"{where}: {node.id!r} is a function: call it, "
                                           f"e.g. {node.id}(x)")
                 raise ExpressionError(
-                    f"{where}: unknown name {node.id!r} in {src!r}; allowed names: "
+                    f"{where}: unknown name {shown(node.id)} in {shown(src)}; allowed names: "
                     f"{', '.join(sorted(allowed))}")
             return Name(node.id)
         if isinstance(node, ast.UnaryOp):
@@ -178,32 +205,33 @@ def parse(text, where: str, allowed_names) -> object:
                 return Neg(walk(node.operand, depth))
             if isinstance(node.op, ast.UAdd):
                 return walk(node.operand, depth)
-            raise ExpressionError(f"{where}: the operator in {_segment(src, node)!r} is not "
-                                  f"allowed; allowed: {_ALLOWED}")
+            raise ExpressionError(f"{where}: the operator in {shown(_segment(src, node))} is "
+                                  f"not allowed; allowed: {_ALLOWED}")
         if isinstance(node, ast.BinOp):
             op = _BINOPS.get(type(node.op))
             if op is None:
                 sym = {ast.MatMult: "@", ast.Mod: "%", ast.FloorDiv: "//", ast.BitAnd: "&",
                        ast.BitOr: "|", ast.BitXor: "^", ast.LShift: "<<",
                        ast.RShift: ">>"}.get(type(node.op), type(node.op).__name__)
-                raise ExpressionError(f"{where}: operator {sym!r} in {_segment(src, node)!r} "
-                                      f"is not allowed; allowed: {_ALLOWED}")
+                raise ExpressionError(f"{where}: operator {sym!r} in "
+                                      f"{shown(_segment(src, node))} is not allowed; allowed: "
+                                      f"{_ALLOWED}")
             return Bin(op, walk(node.left, depth), walk(node.right, depth))
         if isinstance(node, ast.Call):
             fn = node.func.id if isinstance(node.func, ast.Name) else None
             if fn not in FUNCTIONS:
                 raise ExpressionError(
-                    f"{where}: {_segment(src, node.func)!r} is not an allowed function; "
+                    f"{where}: {shown(_segment(src, node.func))} is not an allowed function; "
                     f"allowed: {', '.join(FUNCTIONS)}")
             if node.keywords or any(isinstance(a, ast.Starred) for a in node.args):
-                raise ExpressionError(f"{where}: {_segment(src, node)!r}: functions take "
+                raise ExpressionError(f"{where}: {shown(_segment(src, node))}: functions take "
                                       f"plain arguments only")
             if len(node.args) != FUNCTIONS[fn]:
                 raise ExpressionError(
                     f"{where}: {fn}() takes {FUNCTIONS[fn]} argument(s), got {len(node.args)} "
-                    f"in {_segment(src, node)!r}")
+                    f"in {shown(_segment(src, node))}")
             return Call(fn, tuple(walk(a, depth) for a in node.args))
-        raise ExpressionError(f"{where}: {_segment(src, node)!r} is not allowed; "
+        raise ExpressionError(f"{where}: {shown(_segment(src, node))} is not allowed; "
                               f"allowed: {_ALLOWED}")
 
     return walk(tree)
@@ -347,7 +375,6 @@ def to_c(tree, rename=lambda s: s) -> str:
 def evaluate(tree, env: dict):
     """The tree on numpy arrays: ``env`` maps every name to a number or an array
     (broadcast together); domain errors give NaN or infinities, silently."""
-    import numpy as np
 
     def ev(t):
         if isinstance(t, Num):
@@ -394,9 +421,90 @@ def evaluate(tree, env: dict):
         return ev(tree)
 
 
+#: Where :func:`expansion_size` stops counting (its figures saturate there).
+_SATURATED = 10 ** 18
+
+
+def _multinomial(k: int, n: int) -> int:
+    """Terms of ``(a_1 + ... + a_k)**n`` expanded: C(n + k - 1, k - 1), saturated."""
+    if k <= 1 or n == 0:
+        return 1
+    if n == 1:
+        return k
+    log_terms = math.lgamma(n + k) - math.lgamma(n + 1) - math.lgamma(k)
+    if log_terms > math.log(_SATURATED) + 1.0:
+        return _SATURATED
+    return min(_SATURATED, math.comb(n + k - 1, k - 1))
+
+
+def _bits(v: float) -> int:
+    """Bits of the rational number a float literal stands for (numerator and denominator
+    of its shortest decimal form, as SymPy's ``nsimplify(v, rational=True)`` makes it)."""
+    q = Fraction(repr(v))
+    return q.numerator.bit_length() + q.denominator.bit_length()
+
+
+def _constant(tree):
+    """The value of a tree without names, as a float (inf on overflow, nan on a domain
+    error), or None when it has names."""
+    return None if names(tree) else float(evaluate(tree, {}))
+
+
+def expansion_size(tree) -> tuple[int, int]:
+    """An estimate, before anything is expanded, of the work of SymPy's ``expand`` on a
+    tree: ``(terms, bits)``.
+
+    ``terms`` sums, over every subexpression, the number of terms it expands to: a
+    sum adds its operands' terms, a product multiplies them, ``a / b`` has the terms
+    of ``a`` (``b`` is expanded on its own), ``a**n`` with a constant ``n`` (``3``,
+    ``9**9``) has the C(|n| + k - 1, k - 1) terms of a k-term ``a`` to the n-th (in the
+    denominator when ``n < 0``), other powers and function calls are one term over their
+    expanded arguments.  ``bits`` bounds the size of the exact rational numbers on the
+    way (SymPy computes ``9**9**9`` exactly): numbers as written (a name: 0), sums one
+    bit more than their largest operand, products the sum, ``a**n`` |n| times ``a``'s
+    plus the multinomial coefficients'.  Both saturate at 10**18.
+    """
+    def size(t):  # -> (terms of the expansion, work so far, bits)
+        if isinstance(t, Num):
+            return 1, 1, _bits(t.value)
+        if isinstance(t, Name):
+            return 1, 1, 0
+        if isinstance(t, Neg):
+            return size(t.operand)
+        if isinstance(t, Call):
+            parts = [size(a) for a in t.args]
+            return 1, min(_SATURATED, 1 + sum(w for _, w, _ in parts)), max(b for _, _, b in parts)
+        (ka, wa, ba), (kb, wb, bb) = size(t.left), size(t.right)
+        work = wa + wb
+        if t.op in "+-":
+            terms, bits = ka + kb, max(ba, bb) + 1
+        elif t.op == "*":
+            terms, bits = ka * kb, ba + bb
+        elif t.op == "/":
+            terms, bits = ka, ba + bb
+        else:
+            n = _constant(t.right)
+            if n is None:
+                terms, bits = 1, ba + bb
+            else:
+                m = abs(n) if math.isfinite(n) else float(_SATURATED)
+                m = _SATURATED if m >= _SATURATED else math.ceil(m)
+                expanded = _multinomial(ka, m) if float(n).is_integer() else 1
+                terms = expanded if n >= 0 else 1
+                work += expanded
+                bits = m * ba + math.ceil(m * math.log2(max(ka, 1))) + bb
+        terms = min(terms, _SATURATED)
+        return terms, min(_SATURATED, work + terms), min(bits, _SATURATED)
+
+    _, work, bits = size(tree)
+    return work, bits
+
+
 def to_sympy(tree, symbols: dict):
     """The tree as a SymPy expression (``symbols``: name -> SymPy symbol); SymPy must
-    be installed.  Used only for the optional symbolic check of a plant file."""
+    be installed.  Used only for the optional symbolic check of a plant file, which
+    bounds the tree's :func:`expansion_size` first (SymPy computes powers of numbers
+    exactly while it builds the expression)."""
     import sympy as sp
     funcs = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log,
              "sqrt": sp.sqrt, "abs": sp.Abs, "sign": sp.sign, "tanh": sp.tanh,
@@ -413,11 +521,13 @@ def to_sympy(tree, symbols: dict):
             return -cv(t.operand)
         if isinstance(t, Bin):
             a, b = cv(t.left), cv(t.right)
-            if t.op == "**":
-                if b.is_Number and abs(b) > SYMPY_MAX_EXPONENT:
-                    raise ExpressionError(f"exponent {b} is too large to expand")
-                return a ** b
-            return {"+": a + b, "-": a - b, "*": a * b, "/": a / b}[t.op]
+            if t.op == "+":
+                return a + b
+            if t.op == "-":
+                return a - b
+            if t.op == "*":
+                return a * b
+            return a / b if t.op == "/" else a ** b
         return funcs[t.fn](*(cv(a) for a in t.args))
 
     return cv(tree)

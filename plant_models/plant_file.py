@@ -30,16 +30,24 @@
     A = [["0", "1"], ["-1 - k3*p1", "-c"]]
     B = ["0", "1"]
 
-:func:`load_plant_file` reads, checks and compiles it (:class:`PlantFile`, then a
-:class:`plant_models.base.PlantModel`).  Everything is checked when the file is
-loaded, each failure a :class:`PlantFileError` naming the file, the key and what
-is allowed: unknown or duplicate names and keys, expressions outside the allowed
-grammar (:mod:`plant_models.expressions`), states missing from ``[equations]``,
-``A``/``B`` that use anything but scheduling variables and parameters, an empty or
-reversed domain, and an LPV form that does not equal the equations with nominal
-parameters and zero disturbance (compared at many points of the state region
-where the scheduling variables lie in their domain, and symbolically when SymPy is
-installed and ``expand`` proves it).
+:func:`load_plant_file` reads (at most :data:`MAX_FILE_BYTES`), checks and compiles
+it (:class:`PlantFile`, then a :class:`plant_models.base.PlantModel`).  Everything
+is checked when the file is loaded, each failure a :class:`PlantFileError` of one
+line naming the file, the key and what is allowed (a long value is cut,
+:func:`plant_models.expressions.shown`): unknown or duplicate names and keys;
+names that are no identifiers (the whole string), Python keywords, start with
+``__``, or, for parameters, are reserved, a method of the parameter objects
+(``nominal``, ``disturbance``) or a variable of the plant FMU (``u``, ``x``,
+``w``, ``time``); numbers that are no finite doubles; texts (descriptions) with
+characters XML cannot hold; units that are not unit names
+(:func:`tpsmc.fmu_variables.unit_problem`); expressions outside the allowed
+grammar (:mod:`plant_models.expressions`); states missing from ``[equations]``;
+``A``/``B`` that use anything but scheduling variables and parameters; an empty or
+reversed domain; and an LPV form that does not equal the equations with nominal
+parameters and zero disturbance (compared at up to :data:`CHECK_POINTS` points
+spread over the whole scheduling domain, :func:`_state_points`, the worst
+mismatch reported; and symbolically when SymPy is installed and ``expand`` proves
+it within its bounds, :func:`_symbolic_proof`).
 """
 
 from __future__ import annotations
@@ -47,36 +55,97 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
+from tpsmc.fmu_variables import PLANT_OWN_NAMES, check_value, unit_problem, xml_text_problem
+
 from . import expressions as ex
-from .base import RESERVED, plant_from_module
+from .base import name_problem, parameter_name_problem, plant_from_module
+from .expressions import shown
 
 __all__ = ["PlantFileError", "PlantFile", "Scheduling", "load_plant_file", "parse_plant",
-           "parse_plant_text", "FORMAT_VERSION"]
+           "parse_plant_text", "read_plant_text", "read_text_file", "parse_toml",
+           "TextFileError", "FORMAT_VERSION",
+           "MAX_FILE_BYTES", "CHECK_POINTS", "CHECK_STRATA", "CHECK_RTOL",
+           "SYMPY_MAX_TERMS", "SYMPY_MAX_BITS", "SYMPY_TIME_LIMIT"]
 
 #: Version of the plant-file semantics (part of every plant's digest).
 FORMAT_VERSION = 1
 
-_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+#: Largest plant (or scenario) file, in bytes: a file is read with this bound
+#: (:func:`read_text_file`), never whole whatever its size.
+MAX_FILE_BYTES = 1 << 20
 _PLANT_KEYS = ("name", "description", "states", "input", "disturbance", "time", "x0",
                "w_offset", "w_amplitude", "w_hold", "w_seed", "internal_step")
 _TOP_KEYS = ("plant", "parameters", "equations", "scheduling", "lpv", "format", "version")
 _PARAM_KEYS = ("value", "unit", "description", "min", "max", "nominal", "tunable")
 _SCHED_KEYS = ("name", "expr", "domain", "description")
-#: Points of the state region where the LPV form is compared with the equations.
-CHECK_POINTS = 400
+#: Points of the state region where the LPV form is compared with the equations (at
+#: most; fewer when the states can reach only part of the scheduling domain).
+CHECK_POINTS = 1000
+#: Strata of each scheduling variable's domain: the points cover every stratum the
+#: states can put the variable into (:func:`_state_points`).
+CHECK_STRATA = 16
 #: Relative tolerance of that comparison (of the sum of the terms' magnitudes).
 CHECK_RTOL = 1e-9
+#: Largest expansion the SymPy proof attempts, estimated before anything is expanded
+#: (:func:`plant_models.expressions.expansion_size`, per equation): terms, and bits of
+#: the exact numbers on the way; beyond either the proof is skipped and says why.
+SYMPY_MAX_TERMS = 2000
+SYMPY_MAX_BITS = 100_000
+#: Seconds the SymPy proof may run (all equations together) before it gives up.
+SYMPY_TIME_LIMIT = 2.0
 
 
 class PlantFileError(ValueError):
     """A plant file is invalid (the message names the file, the key and what is allowed)."""
+
+
+class TextFileError(ValueError):
+    """A text file cannot be read; the message is what it is, without its name (the
+    caller adds it): ``"unreadable (No such file or directory)"``, ``"not a regular
+    file"``, ``"larger than 1048576 bytes, ..."``, ``"not UTF-8 text"``."""
+
+
+def read_text_file(path, limit: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of the regular file ``path``, read with a bound of ``limit`` bytes.
+
+    Raises
+    ------
+    TextFileError
+    """
+    try:  # O_NONBLOCK: a FIFO is refused below instead of waiting for a writer
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+    except OSError as exc:
+        raise TextFileError(f"unreadable ({exc.strerror or exc})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise TextFileError("not a regular file")
+        chunks, size = [], 0
+        while size <= limit:
+            chunk = os.read(fd, limit + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise TextFileError(f"unreadable ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > limit:
+        raise TextFileError(f"larger than {limit} bytes, the most a plant or scenario file "
+                            f"may have (plant_models.plant_file.MAX_FILE_BYTES)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise TextFileError("not UTF-8 text") from None
 
 
 @dataclass(frozen=True)
@@ -115,8 +184,10 @@ class PlantFile:
         The normalized content (what the digest hashes; a scenario can embed it).
     digest : str
     symbolic : str
-        How the LPV form was checked: ``"proved equal (sympy)"`` or ``"numerically at
-        N points"``.
+        How the LPV form was checked: ``"proved equal (sympy)"``, or ``"numerically at
+        N points"`` followed by why the SymPy proof was skipped or gave up (``"; the
+        symbolic proof was skipped: equation x2 expands to about 8e+05 terms, more than
+        the 2000 it attempts (plant_models.plant_file.SYMPY_MAX_TERMS)"``).
     """
 
     name: str
@@ -210,38 +281,87 @@ def _where(origin: str, key: str) -> str:
     return f"plant file {origin}: {key}"
 
 
+def _origin_text(origin) -> str:
+    """``origin`` (a path) as it appears in messages: as it is when it is printable and
+    at most 1000 characters, else its :func:`~plant_models.expressions.shown` form (one
+    line, cut; shown again, it stays the same)."""
+    origin = str(origin)
+    return origin if origin.isprintable() and len(origin) <= 1000 \
+        else shown(origin, 2 * ex.SHOWN_LENGTH)
+
+
+def _key_name(name) -> str:
+    """A user's name as part of a key in messages (an identifier as it is, else shown)."""
+    return name if isinstance(name, str) and name_problem(name) is None else shown(name)
+
+
 def _check_keys(origin, key, table, allowed, required=()):
     if not isinstance(table, dict):
         raise PlantFileError(f"{_where(origin, key)} must be a table, got {type(table).__name__}")
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        raise PlantFileError(f"{_where(origin, key)}: unknown key(s) {unknown}; allowed: "
-                             f"{', '.join(allowed)}")
+        raise PlantFileError(f"{_where(origin, key)}: unknown key(s) {shown(unknown)}; "
+                             f"allowed: {', '.join(allowed)}")
     missing = [k for k in required if k not in table]
     if missing:
         raise PlantFileError(f"{_where(origin, key)}: missing required key(s) {missing}")
 
 
+def _name_problem(value, check=name_problem) -> str | None:
+    """``check(value)`` (:func:`plant_models.base.name_problem`), or that it names one of
+    the expressions' functions."""
+    problem = check(value)
+    if problem is None and value in ex.FUNCTIONS:
+        problem = f"it is the name of a function ({', '.join(ex.FUNCTIONS)})"
+    return problem
+
+
 def _ident(origin, key, value) -> str:
-    if not isinstance(value, str) or not _IDENT.match(value):
-        raise PlantFileError(f"{_where(origin, key)} = {value!r} is not allowed: a name must "
-                             f"match [A-Za-z_][A-Za-z0-9_]*")
-    if value in ex.FUNCTIONS:
-        raise PlantFileError(f"{_where(origin, key)} = {value!r} is not allowed: it is the name "
-                             f"of a function ({', '.join(ex.FUNCTIONS)})")
+    problem = _name_problem(value)
+    if problem is not None:
+        raise PlantFileError(f"{_where(origin, key)} = {shown(value)} is not allowed: {problem}")
     return value
 
 
 def _real(origin, key, value, *, positive=False, nonneg=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise PlantFileError(f"{_where(origin, key)} = {value!r} is not allowed: it must be a "
-                             f"finite number")
-    v = float(value)
+    v = math.nan
+    if not isinstance(value, bool) and isinstance(value, (int, float)):
+        try:
+            v = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            v = math.inf
+    if not math.isfinite(v):
+        raise PlantFileError(f"{_where(origin, key)} = {shown(value)} is not allowed: it must "
+                             f"be a finite number (a double: at most 1.7976931348623157e+308 "
+                             f"in magnitude)")
     if positive and not v > 0.0:
-        raise PlantFileError(f"{_where(origin, key)} = {value!r} is not allowed: it must be > 0")
+        raise PlantFileError(f"{_where(origin, key)} = {shown(value)} is not allowed: it must "
+                             f"be > 0")
     if nonneg and not v >= 0.0:
-        raise PlantFileError(f"{_where(origin, key)} = {value!r} is not allowed: it must be >= 0")
+        raise PlantFileError(f"{_where(origin, key)} = {shown(value)} is not allowed: it must "
+                             f"be >= 0")
     return v
+
+
+def _text(origin, key, value, default: str = "") -> str:
+    """A text of the file (a description) that the FMUs' model descriptions carry."""
+    if value is None:
+        return default
+    if not isinstance(value, str):
+        raise PlantFileError(f"{_where(origin, key)} must be a string, got {shown(value)}")
+    problem = xml_text_problem(value)
+    if problem is not None:
+        raise PlantFileError(f"{_where(origin, key)} = {shown(value)} is not allowed: {problem}")
+    return value
+
+
+def _unit(origin, key, value) -> str:
+    if value is None or value == "":
+        return "1"
+    problem = unit_problem(value)
+    if problem is not None:
+        raise PlantFileError(f"{_where(origin, key)} = {shown(value)} is not allowed: {problem}")
+    return value
 
 
 def parse_plant(data: dict, origin: str) -> PlantFile:
@@ -252,6 +372,7 @@ def parse_plant(data: dict, origin: str) -> PlantFile:
     ------
     PlantFileError
     """
+    origin = _origin_text(origin)
     try:
         return _parse_plant(data, origin)
     except ex.ExpressionError as exc:
@@ -263,19 +384,17 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
                                                                "scheduling", "lpv"))
     if data.get("format", "tpsmc-plant") != "tpsmc-plant" or \
             data.get("version", FORMAT_VERSION) != FORMAT_VERSION:
-        raise PlantFileError(f"{_where(origin, 'format/version')}: {data.get('format')!r} "
-                             f"version {data.get('version')!r} is not a tpsmc plant (format "
+        raise PlantFileError(f"{_where(origin, 'format/version')}: {shown(data.get('format'))} "
+                             f"version {shown(data.get('version'))} is not a tpsmc plant (format "
                              f"'tpsmc-plant', version {FORMAT_VERSION})")
     plant = data["plant"]
     _check_keys(origin, "[plant]", plant, _PLANT_KEYS, required=("name", "states"))
     name = _ident(origin, "[plant] name", plant["name"])
-    description = plant.get("description", "")
-    if not isinstance(description, str):
-        raise PlantFileError(f"{_where(origin, '[plant] description')} must be a string")
+    description = _text(origin, "[plant] description", plant.get("description"))
     states = plant["states"]
     if not isinstance(states, list) or not states:
         raise PlantFileError(f"{_where(origin, '[plant] states')} must be a non-empty list of "
-                             f"names, got {states!r}")
+                             f"names, got {shown(states)}")
     states = tuple(_ident(origin, f"[plant] states[{j + 1}]", s) for j, s in enumerate(states))
     special = {}
     for key, default in (("input", "u"), ("disturbance", "w"), ("time", "t")):
@@ -284,7 +403,7 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
     x0 = plant.get("x0", [0.0] * n)
     if not isinstance(x0, list) or len(x0) != n:
         raise PlantFileError(f"{_where(origin, '[plant] x0')} must be a list of n = {n} numbers, "
-                             f"got {x0!r}")
+                             f"got {shown(x0)}")
     x0 = tuple(_real(origin, f"[plant] x0[{j + 1}]", v) for j, v in enumerate(x0))
     dist = {"w_offset": _real(origin, "[plant] w_offset", plant.get("w_offset", 0.0)),
             "w_amplitude": _real(origin, "[plant] w_amplitude", plant.get("w_amplitude", 0.0),
@@ -294,18 +413,25 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
                                    plant.get("internal_step", 1e-3), positive=True)}
     seed = plant.get("w_seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int):
-        raise PlantFileError(f"{_where(origin, '[plant] w_seed')} = {seed!r} must be an integer")
-    dist["w_seed"] = seed
+        raise PlantFileError(f"{_where(origin, '[plant] w_seed')} = {shown(seed)} must be an "
+                             f"integer")
+    try:  # the plant FMUs' w_seed is an FMI Integer
+        dist["w_seed"] = check_value(_where(origin, "[plant] w_seed"), "Integer", seed)
+    except ValueError as exc:
+        raise PlantFileError(str(exc)) from None
     # parameters
     raw = data.get("parameters", {})
     _check_keys(origin, "[parameters]", raw, list(raw))
     params = []
     for pname, spec in raw.items():
-        key = f"[parameters] {pname}"
-        _ident(origin, key, pname)
-        if pname in RESERVED:
-            raise PlantFileError(f"{_where(origin, key)}: {pname!r} is reserved (every plant has "
-                                 f"{', '.join(RESERVED)}; set them in [plant] or the scenario)")
+        key = f"[parameters] {_key_name(pname)}"
+        problem = _name_problem(pname, parameter_name_problem)
+        if problem is None and pname in PLANT_OWN_NAMES:
+            problem = (f"it is the name of a variable of the plant FMU "
+                       f"({', '.join(PLANT_OWN_NAMES)})")
+        if problem is not None:
+            raise PlantFileError(f"{_where(origin, key)}: the name {shown(pname)} is not "
+                                 f"allowed: {problem}")
         if not isinstance(spec, dict):
             spec = {"value": spec}
         _check_keys(origin, key, spec, _PARAM_KEYS, required=("value",))
@@ -319,16 +445,13 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 raise PlantFileError(f"{_where(origin, key)}: {label} = {v!r} is outside "
                                      f"[min, max] = [{lo!r}, {hi!r}]")
-        for label in ("unit", "description"):
-            if not isinstance(spec.get(label, ""), str):
-                raise PlantFileError(f"{_where(origin, key)} {label} must be a string")
+        unit = _unit(origin, f"{key} unit", spec.get("unit"))
+        desc = _text(origin, f"{key} description", spec.get("description")) or pname
         tunable = spec.get("tunable", True)
         if not isinstance(tunable, bool):
             raise PlantFileError(f"{_where(origin, key)} tunable must be true or false")
-        params.append({"name": pname, "value": value, "nominal": nominal,
-                       "unit": spec.get("unit", "1") or "1",
-                       "description": spec.get("description", "") or pname,
-                       "min": lo, "max": hi, "tunable": tunable})
+        params.append({"name": pname, "value": value, "nominal": nominal, "unit": unit,
+                       "description": desc, "min": lo, "max": hi, "tunable": tunable})
     pnames = tuple(p["name"] for p in params)
     # scheduling
     sched_raw = data["scheduling"]
@@ -358,20 +481,19 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
         key = f"[[scheduling]] {sname}"
         tree = ex.parse(s["expr"], _where(origin, f"{key} expr"), set(states) | set(pnames))
         if not ex.names(tree) & set(states):
-            raise PlantFileError(f"{_where(origin, f'{key} expr')} = {s['expr']!r} does not "
+            raise PlantFileError(f"{_where(origin, f'{key} expr')} = {shown(s['expr'])} does not "
                                  f"depend on the states; a scheduling variable is p = p(x)")
         dom = s["domain"]
         if not isinstance(dom, list) or len(dom) != 2:
-            raise PlantFileError(f"{_where(origin, f'{key} domain')} must be [low, high], got {dom!r}")
+            raise PlantFileError(f"{_where(origin, f'{key} domain')} must be [low, high], got "
+                                 f"{shown(dom)}")
         lo = _real(origin, f"{key} domain[1]", dom[0])
         hi = _real(origin, f"{key} domain[2]", dom[1])
         if not lo < hi:
-            raise PlantFileError(f"{_where(origin, f'{key} domain')} = {dom!r} is empty or "
+            raise PlantFileError(f"{_where(origin, f'{key} domain')} = {shown(dom)} is empty or "
                                  f"reversed: it must be [low, high] with low < high")
-        if not isinstance(s.get("description", ""), str):
-            raise PlantFileError(f"{_where(origin, key)} description must be a string")
-        scheds.append(Scheduling(sname, tree, (lo, hi), s.get("description", ""),
-                                 ex.substitute(tree, nominal)))
+        sdesc = _text(origin, f"{key} description", s.get("description"))
+        scheds.append(Scheduling(sname, tree, (lo, hi), sdesc, ex.substitute(tree, nominal)))
     # equations
     eqs_raw = data["equations"]
     _check_keys(origin, "[equations]", eqs_raw, states)
@@ -417,8 +539,8 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
             bad = sorted(ex.names(tree) - lpv_names)
             if bad:
                 raise PlantFileError(
-                    f"{where} = {text!r} uses {', '.join(bad)}: A and B may depend only on the "
-                    f"scheduling variables ({', '.join(snames)}) and the parameters"
+                    f"{where} = {shown(text)} uses {', '.join(bad)}: A and B may depend only on "
+                    f"the scheduling variables ({', '.join(snames)}) and the parameters"
                     + (f" ({', '.join(pnames)})" if pnames else ""))
         return ex.substitute(ex.parse(text, where, lpv_names), nominal)
 
@@ -451,113 +573,302 @@ def _canonical(text):
     return text.strip() if isinstance(text, str) else repr(float(text))
 
 
-def _state_points(pf: PlantFile, rng) -> np.ndarray:
-    """States where every scheduling variable lies in its domain (CHECK_POINTS of them)."""
-    n = len(pf.states)
-    reach = max([1.0] + [abs(v) for s in pf.scheduling for v in s.domain])
-    nominal = pf.nominal_values()
-    found = []
-    for radius in (0.1, 1.0, reach, 3.0 * reach):
-        X = rng.uniform(-radius, radius, size=(20 * CHECK_POINTS, n))
-        env = {s: X[:, j] for j, s in enumerate(pf.states)}
-        env.update(nominal)
-        ok = np.ones(len(X), dtype=bool)
-        for s in pf.scheduling:
-            p = np.broadcast_to(ex.evaluate(s.expr, env), (len(X),))
-            ok &= np.isfinite(p) & (p >= s.domain[0]) & (p <= s.domain[1])
-        found.append(X[ok])
-        if sum(len(f) for f in found) >= CHECK_POINTS:
-            break
-    X = np.concatenate(found)[:CHECK_POINTS]
-    if len(X) < 10:
+#: Candidate states drawn per scale of the search (at most _SCALES scales), and in the
+#: box the found ones span.
+_SCALES = 12
+_SEARCH = 1000
+_DENSE = 6000
+#: Largest number of corner directions of the scheduling domain the points include.
+_CORNERS = 256
+
+
+def _state_points(pf: PlantFile, rng) -> tuple:
+    """States where every scheduling variable lies in its domain, spread over it.
+
+    The states that enter a scheduling variable are searched in boxes of every scale
+    around the origin (half-widths ``10**-3`` to ``10**2`` times the largest bound of
+    the domains, at least 1: ``p1 = 100*x1`` on [-1, 1] needs |x1| <= 0.01,
+    ``p1 = x1/100`` reaches |x1| = 100),
+    then drawn densely in the box the found ones span; ``p(x)`` may be nonlinear
+    (``p1 = x1**2`` on [0, 4]: x1 in [-2, 2]), and only the values it takes count.
+    Among these candidates the points are chosen so that they hold
+
+    * the candidates farthest towards each face and each corner of the domain box
+      (the least and the largest value of every variable, and of their combinations;
+      at most :data:`_CORNERS` corners),
+    * candidates in each of :data:`CHECK_STRATA` equal strata of every variable's
+      domain that the states reach (half of the points),
+    * then candidates drawn uniformly in the box the found states span, at random,
+      :data:`CHECK_POINTS` in all.
+
+    States that enter no scheduling variable (the LPV form must hold for any value of
+    them) take values of every magnitude, ``10**-2`` to ``10**2`` times that bound, of
+    either sign.
+
+    Returns
+    -------
+    (X, P) : arrays (K, n) and (K, N)
+        The states and their scheduling variables.
+    """
+    n, N = len(pf.states), len(pf.scheduling)
+    used = set().union(*(ex.names(s.nominal_expr) for s in pf.scheduling))
+    sched = [j for j, nm in enumerate(pf.states) if nm in used]
+    free = [j for j in range(n) if j not in sched]
+    lo = np.array([s.domain[0] for s in pf.scheduling])
+    hi = np.array([s.domain[1] for s in pf.scheduling])
+    reach = float(max(1.0, np.abs(lo).max(), np.abs(hi).max()))
+
+    def scheduling(Xs):
+        env = {pf.states[j]: Xs[:, c] for c, j in enumerate(sched)}
+        P = np.column_stack([np.broadcast_to(np.asarray(ex.evaluate(s.nominal_expr, env),
+                                                        dtype=float), (len(Xs),))
+                             for s in pf.scheduling])
+        with np.errstate(invalid="ignore"):
+            ok = np.all(np.isfinite(P) & (P >= lo) & (P <= hi), axis=1)
+        return Xs[ok], P[ok]
+
+    top = math.log10(reach) + 2.0  # scales 10**-3 .. 100 * reach, at most _SCALES of them
+    found = [scheduling(rng.uniform(-r, r, size=(_SEARCH, len(sched))))
+             for r in 10.0 ** np.linspace(-3.0, top, min(_SCALES, int(top) + 4))]
+    Xs = np.concatenate([f[0] for f in found])
+    if len(Xs) < 10:
         raise PlantFileError(
             f"plant file {pf.origin}: found no states where the scheduling variables lie in "
             f"their domains ({', '.join(f'{s.name} in {list(s.domain)}' for s in pf.scheduling)}); "
             f"check the [[scheduling]] expressions and domains")
-    return X
+    a, b = Xs.min(axis=0), Xs.max(axis=0)
+    pad = 0.05 * (b - a) + 1e-12 * reach
+    dense = scheduling(rng.uniform(a - pad, b + pad, size=(_DENSE, len(sched))))
+    Xs = np.concatenate([Xs, dense[0]])
+    P = np.concatenate([f[1] for f in found] + [dense[1]])
+    U = (P - lo) / (hi - lo)  # in [0, 1]
+    key = rng.random(len(Xs))  # a random order of the candidates
+    chosen = np.zeros(len(Xs), dtype=bool)
+    # faces and corners: the candidates farthest towards each (centred coordinates)
+    faces = np.concatenate([np.eye(N), -np.eye(N)])
+    if 2 ** N <= _CORNERS:
+        corners = ((np.arange(2 ** N)[:, None] >> np.arange(N)) & 1) * 2.0 - 1.0
+    else:
+        corners = rng.choice([-1.0, 1.0], size=(_CORNERS, N))
+    chosen[np.argmax((U - 0.5) @ np.concatenate([faces, corners]).T, axis=0)] = True
+    # strata of every variable's domain (half of the points): the first ones in random order
+    per = max(1, CHECK_POINTS // (2 * N * CHECK_STRATA))
+    for k in range(N):
+        strata = np.minimum((U[:, k] * CHECK_STRATA).astype(int), CHECK_STRATA - 1)
+        order = np.lexsort((key, strata))
+        ranked = strata[order]
+        rank = np.arange(len(order)) - np.searchsorted(ranked, ranked, side="left")
+        chosen[order[rank < per]] = True
+    # the rest at random among the dense candidates (uniform over the box of the states
+    # found; the search's small scales would crowd the origin)
+    rest = np.flatnonzero(~chosen[len(Xs) - len(dense[0]):]) + len(Xs) - len(dense[0])
+    if rest.size < CHECK_POINTS:
+        rest = np.flatnonzero(~chosen)
+    more = max(0, CHECK_POINTS - int(chosen.sum()))
+    chosen[rest[np.argsort(key[rest])[:more]]] = True
+    picks = np.flatnonzero(chosen)
+    K = len(picks)
+    X = np.zeros((K, n))
+    X[:, sched] = Xs[picks]
+    if free:
+        X[:, free] = rng.choice([-1.0, 1.0], size=(K, len(free))) * reach * \
+            10.0 ** rng.uniform(-2.0, 2.0, size=(K, len(free)))
+    return X, P[picks]
+
+
+def _fmt(a) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in np.atleast_1d(a)) + "]"
 
 
 def _check_lpv(pf: PlantFile) -> str:
-    """Compare the LPV form with the equations (nominal parameters, zero disturbance)."""
+    """Compare the LPV form with the equations (nominal parameters, zero disturbance) at
+    the points of :func:`_state_points`, with inputs of every magnitude and times up to
+    1000; a mismatch reports the worst point (the largest difference relative to the
+    tolerance).  Returns how the form was checked (:attr:`PlantFile.symbolic`)."""
     rng = np.random.default_rng(20130726)
-    X = _state_points(pf, rng)
+    X, P = _state_points(pf, rng)
     K, n = X.shape
-    nominal = pf.nominal_values()
-    t = rng.uniform(0.0, 10.0, size=K)
-    u = rng.uniform(-1.0, 1.0, size=K) * (1.0 + np.abs(X).max(axis=1))
+    t = np.where(rng.uniform(size=K) < 0.1, 0.0, 10.0 ** rng.uniform(-2.0, 3.0, size=K))
+    u = rng.choice([-1.0, 1.0], size=K) * 10.0 ** rng.uniform(-2.0, 1.0, size=K) * \
+        (1.0 + np.abs(X).max(axis=1))
     env = {s: X[:, j] for j, s in enumerate(pf.states)}
-    env.update(nominal)
+    env.update(pf.nominal_values())
     env.update({pf.time: t, pf.input: u, pf.disturbance: 0.0})
-    P = np.column_stack([np.broadcast_to(ex.evaluate(s.expr, env), (K,)) for s in pf.scheduling])
     S = pf.lpv(P)
-    for i, s in enumerate(pf.states):
-        f = np.broadcast_to(ex.evaluate(pf.equations[s], env), (K,))
-        terms = S[:, i, :n] * X
-        g = terms.sum(axis=1) + S[:, i, n] * u
-        scale = np.abs(terms).sum(axis=1) + np.abs(S[:, i, n] * u) + np.abs(f)
-        # an infinite value on one side only (9**9**9 = inf) is a mismatch, not "inf <= inf"
-        bad = ~(np.isfinite(f) & np.isfinite(g) & (np.abs(f - g) <= CHECK_RTOL * scale + 1e-12))
-        if bad.any():
-            q = int(np.argmax(bad))
-            fmt = lambda a: "[" + ", ".join(f"{v:.6g}" for v in np.atleast_1d(a)) + "]"  # noqa: E731
-            raise PlantFileError(
-                f"plant file {pf.origin}: [lpv] does not equal [equations] with nominal "
-                f"parameters and zero disturbance: equation {s} at x = {fmt(X[q])}, "
-                f"{pf.input} = {u[q]:.6g}, {pf.time} = {t[q]:.6g} "
-                f"({', '.join(sc.name for sc in pf.scheduling)} = {fmt(P[q])}): [equations] "
-                f"gives {f[q]:.10g}, A(p) x + B(p) u gives {g[q]:.10g} (difference "
-                f"{f[q] - g[q]:.3g})")
-    return _symbolic_check(pf) or f"numerically at {K} points"
+    F, G = np.empty((n, K)), np.empty((n, K))
+    excess = np.zeros((n, K))  # |f - g| / tolerance where they differ; inf: one is not finite
+    with np.errstate(all="ignore"):
+        for i, s in enumerate(pf.states):
+            f = np.broadcast_to(ex.evaluate(pf.equations[s], env), (K,))
+            terms = S[:, i, :n] * X
+            g = terms.sum(axis=1) + S[:, i, n] * u
+            tol = CHECK_RTOL * (np.abs(terms).sum(axis=1) + np.abs(S[:, i, n] * u) + np.abs(f)) \
+                + 1e-12
+            finite = np.isfinite(f) & np.isfinite(g)
+            # an infinite value on one side only (9**9**9 = inf) is a mismatch, not "inf <= inf"
+            bad = ~(finite & (np.abs(f - g) <= tol))
+            excess[i] = np.where(bad, np.where(finite, np.abs(f - g) / tol, np.inf), 0.0)
+            F[i], G[i] = f, g
+    if excess.any():
+        i, q = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        s = pf.states[i]
+        n_bad = int(np.count_nonzero(excess.any(axis=0)))
+        raise PlantFileError(
+            f"plant file {pf.origin}: [lpv] does not equal [equations] with nominal "
+            f"parameters and zero disturbance: equation {s} at x = {_fmt(X[q])}, "
+            f"{pf.input} = {u[q]:.6g}, {pf.time} = {t[q]:.6g} "
+            f"({', '.join(sc.name for sc in pf.scheduling)} = {_fmt(P[q])}): [equations] "
+            f"gives {F[i, q]:.10g}, A(p) x + B(p) u gives {G[i, q]:.10g} (difference "
+            f"{F[i, q] - G[i, q]:.3g}; the largest relative difference, at one of the {n_bad} "
+            f"of {K} points checked where they differ)")
+    proved, why = _symbolic_proof(pf)
+    return "proved equal (sympy)" if proved else f"numerically at {K} points; {why}"
 
 
-def _symbolic_check(pf: PlantFile) -> str | None:
-    """"proved equal (sympy)" when SymPy's expand shows [lpv] equals [equations], else None."""
+class _OutOfTime(BaseException):
+    """Raised in a thread whose SymPy proof ran out of time: a BaseException, so that no
+    ``except Exception`` on the way (SymPy has none catching more) holds it up."""
+
+
+def _raise_in(thread_id: int, exc) -> None:
+    """Make ``exc`` (an exception class; None: the pending one is dropped) be raised in the
+    thread ``thread_id`` the next time it runs Python code (CPython's
+    ``PyThreadState_SetAsyncExc``)."""
+    import ctypes
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(
+        ctypes.c_ulong(thread_id), None if exc is None else ctypes.py_object(exc))
+
+
+def _within(seconds: float, fn):
+    """``fn()`` in this thread, or :class:`_OutOfTime` raised in it once ``seconds`` have
+    passed (by a watchdog thread, once; a thread cannot be stopped from outside, but it
+    can be made to raise).  A C call in progress finishes first: the work has to be
+    bounded in size as well."""
+    import threading
+    target = threading.get_ident()
+    lock = threading.Lock()
+    done = []
+    stop = threading.Event()
+
+    def watchdog():
+        if not stop.wait(seconds):
+            with lock:
+                if not done:
+                    _raise_in(target, _OutOfTime)
+
+    threading.Thread(target=watchdog, name="tpsmc-sympy-time-limit", daemon=True).start()
+    try:
+        return fn()
+    finally:
+        # the one timeout may arrive during this hand-over: caught here, and none after it
+        while True:
+            try:
+                with lock:
+                    done.append(True)
+                    _raise_in(target, None)
+                break
+            except _OutOfTime:
+                pass
+        stop.set()
+
+
+def _symbolic_proof(pf: PlantFile) -> tuple[bool, str]:
+    """``(True, "")`` when SymPy's ``expand`` shows that [lpv] equals [equations] (nominal
+    parameters, zero disturbance), else ``(False, why not)``.
+
+    Bounded: each equation's :func:`~plant_models.expressions.expansion_size` is
+    estimated before SymPy sees it (at most :data:`SYMPY_MAX_BITS` bits before the
+    difference is built, at most :data:`SYMPY_MAX_TERMS` terms before it is expanded;
+    a difference that cancels as it is built needs no expansion), and the proof runs
+    at most :data:`SYMPY_TIME_LIMIT` seconds."""
     try:
         import sympy as sp
     except ImportError:
-        return None
-    try:
-        sym = {nm: sp.Symbol(nm, real=True) for nm in
+        return False, 'no symbolic proof: SymPy is not installed (pip install "tpsmc[symbolic]")'
+    pvals = {s.name: s.nominal_expr for s in pf.scheduling}
+    nominal = pf.nominal_values()
+    differences = []
+    for i, s in enumerate(pf.states):
+        f = ex.substitute(ex.substitute(pf.equations[s], nominal), {pf.disturbance: 0.0})
+        g = ex.Bin("*", ex.substitute(pf.B[i], pvals), ex.Name(pf.input))
+        for j in reversed(range(len(pf.states))):
+            g = ex.Bin("+", ex.Bin("*", ex.substitute(pf.A[i][j], pvals),
+                                   ex.Name(pf.states[j])), g)
+        diff = ex.Bin("-", f, g)
+        terms, bits = ex.expansion_size(diff)
+        if bits > SYMPY_MAX_BITS:
+            return False, (f"the symbolic proof was skipped: equation {s} computes numbers of "
+                           f"about {bits:.2g} bits, more than the {SYMPY_MAX_BITS} it "
+                           f"attempts (plant_models.plant_file.SYMPY_MAX_BITS)")
+        differences.append((s, diff, terms))
+    symbols = {nm: sp.Symbol(nm, real=True) for nm in
                (*pf.states, pf.input, pf.disturbance, pf.time, *pf.parameter_names)}
-        nominal = {nm: v for nm, v in pf.nominal_values().items()}
-        pvals = {s.name: ex.to_sympy(ex.substitute(s.expr, nominal), sym) for s in pf.scheduling}
-        sym_p = dict(sym)
-        sym_p.update(pvals)
-        for i, s in enumerate(pf.states):
-            f = ex.to_sympy(ex.substitute(ex.substitute(pf.equations[s], nominal),
-                                          {pf.disturbance: 0.0}), sym)
-            g = sum(ex.to_sympy(pf.A[i][j], sym_p) * sym[pf.states[j]] for j in range(len(pf.states)))
-            g = g + ex.to_sympy(pf.B[i], sym_p) * sym[pf.input]
-            if sp.expand(f - g) != 0:
-                return None
-    except Exception:  # noqa: BLE001 - the numeric check stands; SymPy only adds a proof
+
+    def prove():  # -> None (equal) or (equation, why not)
+        for s, diff, terms in differences:
+            d = ex.to_sympy(diff, symbols)  # equal terms cancel as SymPy builds it
+            if d == 0:
+                continue
+            if terms > SYMPY_MAX_TERMS:
+                return s, (f"the symbolic proof was skipped: equation {s} expands to about "
+                           f"{terms:.2g} terms, more than the {SYMPY_MAX_TERMS} it attempts "
+                           f"(plant_models.plant_file.SYMPY_MAX_TERMS)")
+            if sp.expand(d) != 0:
+                return s, (f"no symbolic proof: SymPy's expand does not reduce equation {s} "
+                           f"minus its LPV form to 0")
         return None
-    return "proved equal (sympy)"
+
+    try:
+        unequal = _within(SYMPY_TIME_LIMIT, prove)
+    except _OutOfTime:
+        sp.core.cache.clear_cache()  # nothing half-computed stays for later proofs
+        return False, (f"the symbolic proof gave up after {SYMPY_TIME_LIMIT:g} s "
+                       f"(plant_models.plant_file.SYMPY_TIME_LIMIT)")
+    except Exception as exc:  # noqa: BLE001 - the numeric check stands; SymPy only adds a proof
+        return False, f"no symbolic proof: SymPy failed ({type(exc).__name__})"
+    if unequal is not None:
+        return False, unequal[1]
+    return True, ""
 
 
 def load_plant_file(path, *, origin: str | None = None) -> PlantFile:
-    """Read and check the plant file at ``path``.
+    """Read and check the plant file at ``path`` (at most :data:`MAX_FILE_BYTES`).
 
     Raises
     ------
     PlantFileError
-        The file is missing, not TOML, or invalid (see the module documentation).
+        The file is missing, too large, not TOML, or invalid (see the module
+        documentation).
     """
-    path = Path(path)
-    origin = origin or str(path)
+    return parse_plant_text(read_plant_text(path, origin=origin), origin or str(path))
+
+
+def read_plant_text(path, *, origin: str | None = None) -> str:
+    """The text of the plant file at ``path`` (:func:`read_text_file`), or a
+    PlantFileError naming it (``origin``, default the path)."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlantFileError(f"plant file {origin}: cannot read it ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise PlantFileError(f"plant file {origin}: not UTF-8 text") from None
-    return parse_plant_text(text, origin)
+        return read_text_file(path)
+    except TextFileError as exc:
+        raise PlantFileError(f"plant file {_origin_text(origin or str(path))}: {exc}") from None
+
+
+def parse_toml(text: str) -> dict:
+    """The TOML text as data, or a ValueError that says why in one line."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"invalid TOML: {exc}") from None
+    except ValueError:  # tomllib: an integer of more than 4300 digits
+        raise ValueError("invalid TOML: a number of more than 4300 digits") from None
+    except RecursionError:
+        raise ValueError("invalid TOML: arrays or tables nested too deeply") from None
 
 
 def parse_plant_text(text: str, origin: str) -> PlantFile:
     """Check the TOML text of a plant file (see :func:`load_plant_file`)."""
+    origin = _origin_text(origin)
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise PlantFileError(f"plant file {origin}: invalid TOML: {exc}") from None
+        data = parse_toml(text)
+    except ValueError as exc:
+        raise PlantFileError(f"plant file {origin}: {exc}") from None
     return parse_plant(data, origin)

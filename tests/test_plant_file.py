@@ -77,7 +77,8 @@ def test_bundled_plants_load_and_are_proved_equal():
     ({"scheduling": [{"name": "p1", "expr": "x1**2", "domain": [-2.0, -1.0]}]},
      r"found no states where the scheduling variables lie in their domains \(p1 in \[-2.0, -1.0\]\)"),
     ({"parameters.x1": 1.0}, r"the name 'x1' is used twice \(as state and as parameter\)"),
-    ({"parameters.w_seed": 1.0}, r"\[parameters\] w_seed: 'w_seed' is reserved"),
+    ({"parameters.w_seed": 1.0}, r"\[parameters\] w_seed: the name 'w_seed' is not allowed: it is "
+                                   r"reserved"),
     ({"parameters.k3": {"value": 1.0, "unit": "N", "colour": "red"}},
      r"\[parameters\] k3: unknown key\(s\) \['colour'\]; allowed: value, unit, description"),
     ({"parameters.k3": {"value": -1.0, "min": 0.0}},
@@ -119,7 +120,7 @@ def test_a_nominal_time_dependence_cannot_match_the_lpv_form():
 
 
 def test_files_that_cannot_be_read(tmp_path):
-    with pytest.raises(PlantFileError, match=r"plant file .*nope.toml: cannot read it"):
+    with pytest.raises(PlantFileError, match=r"plant file .*nope.toml: unreadable \(No such file"):
         load_plant_file(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[plant\nname = 1")
