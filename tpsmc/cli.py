@@ -490,17 +490,17 @@ def cmd_info(args, log=print) -> int:
 
 def _is_plant(target: str) -> bool:
     """A bundled plant name (that is no scenario name) or a TOML file with [equations]."""
-    import tomllib
     from plant_models import bundled_plants
+    from plant_models.plant_file import parse_toml, read_text_file
     from .scenario import scenario_names
     if target in bundled_plants() and target not in scenario_names():
         return True
     p = Path(target)
     if p.suffix.lower() != ".toml" or not p.is_file():
         return False
-    try:
-        return "equations" in tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError):
+    try:  # a file that cannot be read or parsed is reported by the scenario loader
+        return "equations" in parse_toml(read_text_file(p))
+    except ValueError:
         return False
 
 

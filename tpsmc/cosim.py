@@ -109,7 +109,7 @@ _log = logging.getLogger(__name__)
 #: Names of the FMI status codes (FMI 2.0; FMI 3.0 has the first five).
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _ALGORITHMS = ("gauss-seidel", "jacobi")
 _INITIAL_INPUTS = ("exchange", "zero")
 _ON_ERROR = ("raise", "return")
@@ -929,7 +929,7 @@ class CoSimulation:
         try:
             extracted: dict[Path, tuple] = {}
             for name, path in instances.items():
-                if not isinstance(name, str) or not _NAME.match(name):
+                if not isinstance(name, str) or not _NAME.fullmatch(name):
                     raise ConfigurationError(
                         f"instance name {name!r} is not allowed: use an identifier "
                         f"(letters, digits, '_'; no '.')")

@@ -51,7 +51,6 @@ import math
 import numbers
 import re
 import sys
-import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -61,9 +60,12 @@ import numpy as np
 
 from plant_models import PlantError, bundled_plants, get_plant
 from plant_models.base import PlantModel
+from plant_models.expressions import shown
+from plant_models.plant_file import TextFileError, parse_toml, read_text_file
 
 from .control import AdaptiveSMC, SMCParams
 from .errors import TPSMCError
+from .fmu_variables import xml_text_problem
 from .reference import HarmonicReference
 from .simulate import MAX_STEPS, SimulationResult, simulate, step_count
 from .tp_model import HULLS
@@ -86,10 +88,10 @@ _TP_KEYS = ("grid", "hull", "sv_tol", "keep", "max_grid_points")
 #: What a scenario name may be: it names files (``<out>/<name>.csv``, the build folder
 #: ``build/fmus/<name>``), so a single plain file name: letters, digits, ``_``, ``-``,
 #: ``+`` and ``.``, not starting with ``.`` or ``-``, at most 100 characters.
-SCENARIO_NAME = re.compile(r"^[A-Za-z0-9_+][A-Za-z0-9_.+-]{0,99}$")
+SCENARIO_NAME = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9_.+-]{0,99}")
 _PDC_KEYS = ("alpha", "gamma", "phi", "damping", "solver")
 _REF_KEYS = ("type", "sin", "cos", "omega", "offset")
-_INDEXED = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]$")
+_INDEXED = re.compile(r"(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]")
 
 
 class ScenarioError(TPSMCError, ValueError):
@@ -149,18 +151,14 @@ def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
         text = scenario_path(name_or_path).read_text(encoding="utf-8")
         return Scenario.from_toml(text, default_name=name_or_path, settings=settings)
     path = Path(name_or_path)
-    if not path.is_file():
+    if not path.exists():  # a folder or a FIFO is refused as such when it is read
         raise ScenarioError(
-            f"scenario {str(name_or_path)!r} is neither a bundled name {scenario_names()} "
+            f"scenario {shown(str(name_or_path))} is neither a bundled name {scenario_names()} "
             f"nor an existing TOML file")
     try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ScenarioError(f"scenario file {str(path)!r} is not UTF-8 text (a scenario is a "
-                            f"TOML file)") from None
-    except OSError as exc:
-        raise ScenarioError(f"scenario file {str(path)!r} cannot be read: "
-                            f"{exc.strerror or exc}") from None
+        text = read_text_file(path)
+    except TextFileError as exc:
+        raise ScenarioError(f"scenario file {shown(str(path))} is {exc}") from None
     return Scenario.from_toml(text, default_name=path.stem, source=str(path),
                               settings=settings)
 
@@ -169,7 +167,7 @@ def safe_name(text: str) -> str:
     """``text`` made a scenario name (:data:`SCENARIO_NAME`): every other character
     becomes ``_`` (the default name of a scenario file is its stem, made safe)."""
     out = re.sub(r"[^A-Za-z0-9_.+-]", "_", str(text))[:100]
-    return out if SCENARIO_NAME.match(out) else ("_" + out)[:100]
+    return out if SCENARIO_NAME.fullmatch(out) else ("_" + out)[:100]
 
 
 # ---------------------------------------------------------------------------
@@ -535,16 +533,21 @@ class Scenario:
 
     def __init__(self, data: dict, *, default_name: str = "scenario", source: str | None = None,
                  plant: PlantModel | None = None):
-        where = f"scenario {data.get('name', default_name)!r}" if isinstance(data, dict) else "scenario"
+        where = f"scenario {shown(data.get('name', default_name))}" if isinstance(data, dict) \
+            else "scenario"
         if not isinstance(data, dict):
             raise ScenarioError(f"{where} must be a dict, got {type(data).__name__}")
         _check_keys(where, data, _TOP_KEYS + _SECTIONS,
                     required=("plant_model", "controller", "tp", "pdc"))
         for key in ("name", "title", "description"):
             if key in data and not isinstance(data[key], str):
-                raise ScenarioError(f"{where} {key} must be a string, got {data[key]!r}")
+                raise ScenarioError(f"{where} {key} must be a string, got {shown(data[key])}")
+            problem = xml_text_problem(data[key]) if key in data else None
+            if problem is not None:  # the FMUs' model descriptions carry title and name
+                raise ScenarioError(f"{where} {key} = {shown(data[key])} is not allowed: "
+                                    f"{problem}")
         name = data["name"] if "name" in data else safe_name(default_name)
-        if not SCENARIO_NAME.match(name):
+        if not SCENARIO_NAME.fullmatch(name):
             raise ScenarioError(
                 f"{where} name = {name!r} is not allowed: the name is used as a file name "
                 f"(<out>/<name>.csv, build/fmus/<name>/), so it must be one plain file name "
@@ -596,9 +599,9 @@ class Scenario:
                   source: str | None = None, settings: dict | None = None) -> "Scenario":
         """Scenario from TOML text (``settings``: see :func:`load_scenario`)."""
         try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"scenario {source or default_name!r}: invalid TOML: {exc}") from None
+            data = parse_toml(text)
+        except ValueError as exc:
+            raise ScenarioError(f"scenario {shown(source or default_name)}: {exc}") from None
         return cls(_with_settings(data, settings), default_name=default_name, source=source)
 
     def to_dict(self, *, embed_plant: bool = False) -> dict:
@@ -692,7 +695,7 @@ class Scenario:
             value = _plain(value)
             if not isinstance(name, str):
                 raise ScenarioError(f"override name must be a string, got {name!r}")
-            m = _INDEXED.match(name)
+            m = _INDEXED.fullmatch(name)
             base, index = (m["base"], int(m["index"])) if m else (name, None)
             if base not in allowed:
                 raise ScenarioError(

@@ -224,7 +224,7 @@ class _Checker:
                 f"instances must be a non-empty mapping of name -> FMU path, got {instances!r}")
         models = {}
         for comp, fmu in instances.items():
-            if not isinstance(comp, str) or not _NAME.match(comp):
+            if not isinstance(comp, str) or not _NAME.fullmatch(comp):
                 raise ConfigurationError(f"component name {comp!r} is not allowed: use an identifier")
             p = Path(fmu)
             if not p.is_file():

@@ -72,7 +72,7 @@ _STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step",
 _TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary",
              "record"}
 _RECORD_KEYS = {"columns", "every"}
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*\Z")
 
 
 @dataclass(frozen=True)
