@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ast
 import math
+import operator
 import sys
 from dataclasses import dataclass
 from fractions import Fraction
@@ -53,6 +54,9 @@ FUNCTIONS = {
     "tanh": 1, "atan": 1, "atan2": 2, "sinh": 1, "cosh": 1, "min": 2, "max": 2, "sinc": 1,
 }
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
+#: The operators as functions (of numbers, arrays or SymPy expressions).
+_ARITHMETIC = {"+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv,
+               "**": operator.pow}
 #: Longest expression text (characters): a bound on the work of parsing one.
 MAX_LENGTH = 10_000
 #: Deepest nesting of operations and calls in one expression.  The printers write every
@@ -392,15 +396,9 @@ def evaluate(tree, env: dict):
             return out
         if isinstance(t, Bin):
             a, b = ev(t.left), ev(t.right)
-            if t.op == "+":
-                return a + b
-            if t.op == "-":
-                return a - b
-            if t.op == "*":
-                return a * b
-            if t.op == "/":
-                return np.divide(a, b)
-            return np.power(np.asarray(a, dtype=float), b)
+            if t.op == "**":
+                return np.power(np.asarray(a, dtype=float), b)
+            return np.divide(a, b) if t.op == "/" else _ARITHMETIC[t.op](a, b)
         args = [np.asarray(ev(a), dtype=float) for a in t.args]
         fn = t.fn
         if fn == "sinc":
@@ -520,14 +518,7 @@ def to_sympy(tree, symbols: dict):
         if isinstance(t, Neg):
             return -cv(t.operand)
         if isinstance(t, Bin):
-            a, b = cv(t.left), cv(t.right)
-            if t.op == "+":
-                return a + b
-            if t.op == "-":
-                return a - b
-            if t.op == "*":
-                return a * b
-            return a / b if t.op == "/" else a ** b
+            return _ARITHMETIC[t.op](cv(t.left), cv(t.right))
         return funcs[t.fn](*(cv(a) for a in t.args))
 
     return cv(tree)
