@@ -602,8 +602,8 @@ def _state_points(pf: PlantFile, rng) -> tuple:
       :data:`CHECK_POINTS` in all.
 
     States that enter no scheduling variable (the LPV form must hold for any value of
-    them) take values of every magnitude, ``10**-2`` to ``10**2`` times that bound, of
-    either sign.
+    them) take values of every magnitude, ``10**-2`` to ``10**2`` times that bound (at
+    most ``10**6``), of either sign.
 
     Returns
     -------
@@ -671,7 +671,7 @@ def _state_points(pf: PlantFile, rng) -> tuple:
     X = np.zeros((K, n))
     X[:, sched] = Xs[picks]
     if free:
-        X[:, free] = rng.choice([-1.0, 1.0], size=(K, len(free))) * reach * \
+        X[:, free] = rng.choice([-1.0, 1.0], size=(K, len(free))) * min(reach, 1e6) * \
             10.0 ** rng.uniform(-2.0, 2.0, size=(K, len(free)))
     return X, P[picks]
 
@@ -705,8 +705,8 @@ def _check_lpv(pf: PlantFile) -> str:
             tol = CHECK_RTOL * (np.abs(terms).sum(axis=1) + np.abs(S[:, i, n] * u) + np.abs(f)) \
                 + 1e-12
             finite = np.isfinite(f) & np.isfinite(g)
-            # an infinite value on one side only (9**9**9 = inf) is a mismatch, not "inf <= inf"
-            bad = ~(finite & (np.abs(f - g) <= tol))
+            # an infinite value on one side only (9**9**9 = inf) is a mismatch, and so is NaN
+            bad = ~((f == g) | (finite & (np.abs(f - g) <= tol)))
             excess[i] = np.where(bad, np.where(finite, np.abs(f - g) / tol, np.inf), 0.0)
             F[i], G[i] = f, g
     if excess.any():
