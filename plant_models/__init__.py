@@ -14,6 +14,8 @@ Plant files are described in :mod:`plant_models.plant_file` and docs/plants.md.
 
 from __future__ import annotations
 
+from tpsmc.runtime.errors import TPSMCError
+
 from .base import ParamInfo, PlantModel, make_params_type
 from .disturbance import Disturbance
 
@@ -23,7 +25,7 @@ __all__ = ["PlantModel", "ParamInfo", "Disturbance", "make_params_type", "get_pl
 _CACHE: dict = {}
 
 
-class PlantError(ValueError):
+class PlantError(TPSMCError, ValueError):
     """A plant reference cannot be resolved (unknown name, missing file, bad Python plant)."""
 
 

@@ -42,6 +42,8 @@ from fractions import Fraction
 
 import numpy as np
 
+from tpsmc.runtime.errors import TPSMCError
+
 __all__ = [
     "ExpressionError", "FUNCTIONS", "Num", "Name", "Neg", "Bin", "Call", "parse", "names",
     "substitute", "to_python", "to_c", "evaluate", "PYTHON_HELPERS", "C_HELPERS", "c_helpers",
@@ -69,7 +71,7 @@ _ALLOWED = "numbers, the declared names, + - * / ** ( ) and the functions " + \
     ", ".join(FUNCTIONS)
 
 
-class ExpressionError(ValueError):
+class ExpressionError(TPSMCError, ValueError):
     """An expression of a plant file is not allowed (the message says where and why)."""
 
 

@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tpsmc.runtime.errors import TPSMCError
 from tpsmc.runtime.variables import PLANT_OWN_NAMES, check_value, unit_problem, xml_text_problem
 
 from . import expressions as ex
@@ -103,11 +104,11 @@ SYMPY_MAX_BITS = 100_000
 SYMPY_TIME_LIMIT = 2.0
 
 
-class PlantFileError(ValueError):
+class PlantFileError(TPSMCError, ValueError):
     """A plant file is invalid (the message names the file, the key and what is allowed)."""
 
 
-class TextFileError(ValueError):
+class TextFileError(TPSMCError, ValueError):
     """A text file cannot be read; the message is what it is, without its name (the
     caller adds it): ``"unreadable (No such file or directory)"``, ``"not a regular
     file"``, ``"larger than 1048576 bytes, ..."``, ``"not UTF-8 text"``."""

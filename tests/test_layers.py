@@ -172,3 +172,23 @@ def test_the_pythonfmu_units_bundle_the_runtime_folder():
                     if p.name != "__init__.py")
     assert RUNTIME_DIR == ROOT / "tpsmc" / "runtime"
     assert list(runtime_modules()) == folder and "control" in folder and "tp" not in folder
+
+
+def test_every_error_a_user_can_meet_is_a_tpsmc_error():
+    """Each exception class the package defines derives from TPSMCError (one ``except``
+    catches them all), but for private ones that never leave their module."""
+    import importlib
+    import inspect
+
+    from tpsmc.runtime.errors import TPSMCError
+
+    bad = []
+    for name in MODULES:
+        if name.endswith("__main__"):
+            continue
+        module = importlib.import_module(name)
+        for cname, cls in inspect.getmembers(module, inspect.isclass):
+            if (cls.__module__ == name and issubclass(cls, BaseException)
+                    and not cname.startswith("_") and not issubclass(cls, TPSMCError)):
+                bad.append(f"{name}.{cname}")
+    assert bad == []

@@ -57,13 +57,14 @@ import time
 from pathlib import Path
 
 from .cosim.engines import ENGINES, RunFailed, engine
+from .runtime.errors import TPSMCError
 
 __all__ = ["main", "build_parser", "parse_assignment", "summary_row"]
 
 _PROG = "tpsmc"
 
 
-class CLIError(Exception):
+class CLIError(TPSMCError):
     """Bad command-line input (exit status 2)."""
 
 
@@ -619,7 +620,6 @@ def _main(argv=None) -> int:
         return sweep_main(argv[1:], prog=f"{_PROG} sweep")
     ap = build_parser()
     args = ap.parse_args(argv)
-    from .runtime.errors import TPSMCError
     try:
         if args.command == "simulate":
             return cmd_simulate(args)

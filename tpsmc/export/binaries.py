@@ -28,11 +28,13 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..runtime.errors import TPSMCError
+
 __all__ = ["BinaryInfo", "BinaryFormatError", "inspect_binary", "fmi_function_names",
            "allowed_import", "check_binary"]
 
 
-class BinaryFormatError(ValueError):
+class BinaryFormatError(TPSMCError, ValueError):
     """The bytes are not a shared library this module can read."""
 
 

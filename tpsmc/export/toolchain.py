@@ -37,6 +37,8 @@ import shutil
 import sys
 from dataclasses import dataclass
 
+from ..runtime.errors import TPSMCError
+
 __all__ = [
     "Platform", "PLATFORMS", "HOST_PLATFORM", "ToolchainError", "parse_platforms",
     "binary_folder", "host_compiler", "zig_command", "cross_available", "compile_command",
@@ -44,7 +46,7 @@ __all__ = [
 ]
 
 
-class ToolchainError(ValueError):
+class ToolchainError(TPSMCError, ValueError):
     """A platform list that cannot be built (unknown names, no cross compiler)."""
 
 
