@@ -73,3 +73,31 @@ def is_divergence(exc: BaseException | None) -> bool:
 
 
 __all__ += ["ControllerDivergedError", "is_divergence"]
+
+
+#: Longest echo of user input in a message (:func:`shown`, :func:`clipped`).
+SHOWN_LIMIT = 60
+
+
+def clipped(text: str, limit: int = SHOWN_LIMIT) -> str:
+    """``text`` cut in the middle when it is longer than ``limit`` characters:
+    ``"first...last (N characters)"``, so that a message that echoes an input stays one
+    short line however long the input is."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    half = max(1, (limit - 4) // 2)
+    return f"{text[:half]}...{text[-half:]} ({len(text)} characters)"
+
+
+def shown(value, limit: int = SHOWN_LIMIT) -> str:
+    """``repr(value)`` as a message shows it: :func:`clipped` (control characters and
+    newlines are escaped by ``repr``)."""
+    try:
+        text = repr(value)
+    except RecursionError:  # a structure nested too deeply to print
+        text = f"<{type(value).__name__} nested too deeply to show>"
+    return clipped(text, limit)
+
+
+__all__ += ["SHOWN_LIMIT", "clipped", "shown"]

@@ -61,6 +61,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .control import Adaptation, ControlOutput, Surface
+from .errors import shown as _shown
 from .metrics import ONLINE_METRICS, MetricSettings
 
 __all__ = [
@@ -132,12 +133,6 @@ def _bound(text, convert):
         return convert(text)
     except (TypeError, ValueError, OverflowError):
         return None
-
-
-def _shown(value) -> str:
-    """``repr(value)``, shortened in the middle beyond 60 characters (a message stays short)."""
-    text = repr(value)
-    return text if len(text) <= 60 else f"{text[:28]}...{text[-28:]} ({len(text)} characters)"
 
 
 def check_value(name: str, fmi_type: str, value, *, min=None, max=None):
