@@ -274,13 +274,11 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
                            components=[comps["plant"], comps["controller"]],
                            connections=connections, variableMappings=mappings)
     path.parent.mkdir(parents=True, exist_ok=True)
-    part = path.with_name(path.name + ".part")
     from .fmi_md import read_fmu
     components = {Path(p).stem: read_fmu(p) for p in (plant_path, ctrl_path)}
     with tempfile.TemporaryDirectory(prefix="tpsmc_container_") as tmp:
         (Path(tmp) / "unzip").mkdir()
         raw = Path(tmp) / "raw.fmu"
         create_container_fmu(config, Path(tmp) / "unzip", raw)
-        _rewrite_archive(raw, part, components)
-    part.replace(path)
+        _rewrite_archive(raw, path, components)  # written atomically (fmi_md.write_fmu)
     return path

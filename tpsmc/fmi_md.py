@@ -473,8 +473,9 @@ def write_fmu(path, entries: dict) -> None:
             mode = 0o755 if name.startswith("binaries/") else 0o644
             info.external_attr = (0o100000 | mode) << 16
             zf.writestr(info, entries[name], compress_type=zipfile.ZIP_DEFLATED, compresslevel=9)
-    with open(path, "wb") as f:
-        f.write(buf.getvalue())
+    from .output import write_file  # atomically, no link followed
+
+    write_file(path, buf.getvalue())
 
 
 def check_against(xml_bytes: bytes, variables) -> None:

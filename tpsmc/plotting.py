@@ -26,7 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_result", "save_scenario_figure", "PANELS", "main"]
+__all__ = ["plot_result", "scenario_png", "save_scenario_figure", "PANELS", "main"]
 
 #: Panel order and captions per bundled scenario (the paper's figure layout).
 PANELS = {
@@ -95,15 +95,24 @@ def plot_result(result, *, name: str | None = None, title: str | None = None,
     return fig
 
 
-def save_scenario_figure(scenario, path, *, result=None, dpi: int = 80) -> Path:
-    """Simulate ``scenario`` (unless ``result`` is given) and write its PNG to ``path``."""
-    result = scenario.simulate() if result is None else result
+def scenario_png(scenario, result, *, dpi: int = 80) -> bytes:
+    """The figure of ``result`` (a run of ``scenario``) as PNG bytes."""
+    from .output import png_bytes
+
     fig = plot_result(result, name=scenario.name, title=f"{scenario.name}: {scenario.title}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    try:
+        return png_bytes(fig, dpi=dpi)
+    finally:
+        plt.close(fig)
+
+
+def save_scenario_figure(scenario, path, *, result=None, dpi: int = 80) -> Path:
+    """Simulate ``scenario`` (unless ``result`` is given) and write its PNG to ``path``
+    (by the rules of :mod:`tpsmc.output`: atomically, no link followed)."""
+    from .output import write_file
+
+    result = scenario.simulate() if result is None else result
+    return write_file(Path(path), scenario_png(scenario, result, dpi=dpi))
 
 
 def main(argv=None) -> int:

@@ -152,11 +152,18 @@ class SimulationResult:
 
 
 def write_csv(path, table: np.ndarray) -> None:
-    names = table.dtype.names
-    with open(path, "w", newline="") as f:
-        f.write(",".join(f'"{n}"' for n in names) + "\n")
+    """``table`` in the FMI cross-check CSV format, to the file ``path`` (written
+    atomically, no link followed: :mod:`tpsmc.output`) or to an open text file."""
+    if hasattr(path, "write"):
+        names = table.dtype.names
+        path.write(",".join(f'"{n}"' for n in names) + "\n")
         for row in table:
-            f.write(",".join(repr(float(v)) for v in row) + "\n")
+            path.write(",".join(repr(float(v)) for v in row) + "\n")
+        return
+    from .output import atomic_file
+
+    with atomic_file(path, "w", newline="") as f:
+        write_csv(f, table)
 
 
 def read_csv(path) -> np.ndarray:

@@ -197,9 +197,9 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
             ET.SubElement(p, _q("ssv", kind), {"value": _literal(kind, value)})
         ssv = ET.tostring(ps, encoding="UTF-8", xml_declaration=True)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    part = path.with_name(path.name + ".part")
-    with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+    from .output import atomic_file
+
+    with atomic_file(path) as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("SystemStructure.ssd", ssd)
         if ssv is not None:
             zf.writestr(PARAMETER_FILE, ssv)
@@ -208,7 +208,6 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
             if sources[comp] not in written:
                 zf.write(Path(fmu), f"resources/{sources[comp]}.fmu")
                 written.add(sources[comp])
-    part.replace(path)
     return path
 
 

@@ -15,7 +15,6 @@ from the same inputs; everything they have in common is declared here once:
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -165,10 +164,11 @@ def json_bytes(data, allow_nan: bool = False) -> bytes:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a ``.part`` file and a rename."""
-    part = path.with_name(path.name + ".part")
-    part.write_bytes(data)
-    os.replace(part, path)
+    """Write ``data`` to ``path`` by the rules of :mod:`tpsmc.output` (a temporary file in
+    its folder and a rename; a link at ``path`` is refused, none is followed)."""
+    from ..output import write_file
+
+    write_file(path, data)
 
 
 def write_design_json(out_dir: Path, scenario, design, *, runtime: str, guids: dict) -> Path:

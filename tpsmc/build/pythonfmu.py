@@ -242,9 +242,7 @@ def _build_one(kind: str, config: dict, variables, runtime: tuple[str, dict], de
                 if name == module or name == rt_name or name.startswith(rt_name + "."):
                     del sys.modules[name]
             sys.path[:] = path_before
-        part = dest.with_name(dest.name + ".part")
-        guid = finalize_fmu(raw, part, variables, **description)
-        part.replace(dest)
+        guid = finalize_fmu(raw, dest, variables, **description)  # written atomically
     return guid
 
 

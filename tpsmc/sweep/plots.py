@@ -130,8 +130,9 @@ def plot_study(result, out_dir, metrics=None) -> list[Path]:
     Parameters
     ----------
     result : tpsmc.sweep.StudyResult
-    out_dir : path
-        Created if needed.
+    out_dir : path or tpsmc.output.OutputFolder
+        Created if needed; written by the rules of :mod:`tpsmc.output` (no link inside
+        it followed).
     metrics : list of str, optional
         Metrics to plot (default: the study's objective, and
         ``sliding_fraction`` if it is not the objective).
@@ -140,8 +141,11 @@ def plot_study(result, out_dir, metrics=None) -> list[Path]:
     -------
     list of Path
     """
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from ..output import OutputFolder, png_bytes
+
+    if not isinstance(out_dir, OutputFolder):
+        with OutputFolder(out_dir) as folder:
+            return plot_study(result, folder, metrics)
     study = result.study
     if metrics is None:
         metrics = [study.objective] + (["sliding_fraction"]
@@ -156,7 +160,5 @@ def plot_study(result, out_dir, metrics=None) -> list[Path]:
             figs = [("scatter", scatter_figure(result, metric)),
                     ("hist", histogram_figure(result, metric))]
         for kind, fig in figs:
-            path = out_dir / f"{kind}_{metric}.png"
-            fig.savefig(path, dpi=110)
-            paths.append(path)
+            paths.append(out_dir.write_bytes(f"{kind}_{metric}.png", png_bytes(fig, dpi=110)))
     return paths

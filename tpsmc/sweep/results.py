@@ -25,6 +25,13 @@ Nothing here holds all rows in memory: the store keeps one byte per run (done or
 and the file offset of its row; the results files, the summary and the plots read the
 rows back from ``runs.jsonl`` in index order.
 
+Every file is written by the rules of :mod:`tpsmc.output`: no symbolic link inside the
+folder is followed (a link where a file or subfolder is to be written is refused, naming
+it), files appear by a rename of a temporary file, and a write that fails (no space left)
+is an :class:`tpsmc.output.OutputError` naming the file.  ``runs.jsonl`` is cut back to its
+last complete row when an append fails, so the study can be completed with resume once the
+disk has room: every run exactly once, no row lost.
+
 Resume reads ``runs.jsonl``, drops a truncated last line (a run that was being written
 when the process died), checks that every row is a complete row of the same study
 (manifest digest, index, parameter hash, every column, a known status) and marks those
@@ -33,20 +40,25 @@ runs done; the study then runs only the others.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as _dt
+import errno
 import heapq
 import json
 import math
 import os
 import socket
+import stat
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..errors import shown
 from ..metrics import METRICS
+from ..output import OutputError, OutputFolder, atomic_file, output_error
 from .study import Study, StudyError, param_hash
 
 __all__ = ["ResultStore", "StudyResult", "StudyLock", "RowSequence", "row_columns",
@@ -65,6 +77,10 @@ CAUSES = {
     "worker": "failed",       # the worker process died in the run, or its task failed
 }
 _INFO_COLUMNS = ["elapsed", "sim_time", "t_end", "worker", "param_hash", "cause", "message"]
+#: The files and subfolders of a study folder (checked when the folder is opened).
+_FOLDERS = ("fmus", "plots", "records")
+_WRITTEN = ("manifest.json", "study.toml", "runs.jsonl", "results.csv", "results.parquet",
+            "summary.json", "summary.txt") + _FOLDERS
 
 
 def row_columns(study: Study) -> list[str]:
@@ -103,17 +119,24 @@ class StudyLock:
     A POSIX record lock (``fcntl.lockf``) on ``OUT/.lock``: released when the holder
     exits, however it exits, and not inherited by the worker processes it forks.  The
     file holds the holder's pid, host and start time, which a refused process reports.
+    ``folder`` is the study folder (an :class:`tpsmc.output.OutputFolder` or a path); the
+    lock file is opened without following a link.
     """
 
-    def __init__(self, out_dir):
-        self.path = Path(out_dir) / ".lock"
+    def __init__(self, folder):
+        self._folder = folder if isinstance(folder, OutputFolder) else None
+        self.path = (folder.path if self._folder is not None else Path(folder)) / ".lock"
         self._f = None
 
     def acquire(self) -> "StudyLock":
         import fcntl
 
         key = str(self.path.resolve())
-        f = open(self.path, "a+", encoding="utf-8")
+        if self._folder is not None:
+            f = self._folder.open_update(".lock")
+        else:
+            with OutputFolder(self.path.parent, create=False) as folder:
+                f = folder.open_update(".lock")
         try:
             if key in _LOCKED:
                 raise BlockingIOError
@@ -127,14 +150,19 @@ class StudyLock:
                 who = (f"process {info['pid']} on {info['host']} (started {info['started']})")
             except (ValueError, KeyError, TypeError):
                 who = "another process"
-            raise StudyError(f"the study folder {str(self.path.parent)!r} is in use by {who}: "
+            raise StudyError(f"the study folder {shown(str(self.path.parent), 200)} is in use "
+                             f"by {who}: "
                              f"one process writes a study folder at a time; wait for it to "
                              f"finish (or stop it), then --resume") from None
-        f.seek(0)
-        f.truncate()
-        f.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                            "started": _dt.datetime.now().isoformat(timespec="seconds")}))
-        f.flush()
+        try:
+            f.seek(0)
+            f.truncate()
+            f.write(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                "started": _dt.datetime.now().isoformat(timespec="seconds")}))
+            f.flush()
+        except OSError as exc:
+            f.close()
+            raise output_error(self.path, exc) from None
         self._f = f
         _LOCKED.add(key)
         return self
@@ -169,7 +197,9 @@ class ResultStore:
         self.runs_path = self.out_dir / "runs.jsonl"
         self.manifest_path = self.out_dir / "manifest.json"
         self.n_runs = len(study)
+        self.folder: OutputFolder | None = None
         self._file = None
+        self._end = 0                                       # size of runs.jsonl
         self._offsets = array("q", [-1]) * self.n_runs   # byte offset of each run's row
         self._counts = {s: 0 for s in STATUSES}
         self._lock = None
@@ -184,48 +214,72 @@ class ResultStore:
         StudyError
             The folder is in use by another process, holds another study or results
             without ``resume``, or the study changed since it was started.
+        tpsmc.output.OutputError
+            A symbolic link inside the folder where tpsmc writes, a folder that cannot be
+            written.
         """
         if resume and overwrite:
             raise StudyError("resume and overwrite exclude each other")
-        if resume and not self.manifest_path.exists():
-            raise StudyError(f"nothing to resume in {str(self.out_dir)!r}: it has no "
-                             f"manifest.json (start the study without --resume)")
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._lock = StudyLock(self.out_dir).acquire()
+        where = shown(str(self.out_dir), 200)
+        if resume and not self.out_dir.is_dir():
+            raise StudyError(f"nothing to resume in {where}: no such folder (start the "
+                             f"study without --resume)")
+        self.folder = OutputFolder(self.out_dir)
         try:
-            exists = self.manifest_path.exists() or self.runs_path.exists()
+            if resume and not self._present("manifest.json"):
+                raise StudyError(f"nothing to resume in {where}: it has no manifest.json "
+                                 f"(start the study without --resume)")
+            self._lock = StudyLock(self.folder).acquire()
+            for name in _WRITTEN:  # refused up front, not after the runs
+                self._present(name, folder=name in _FOLDERS)
+            exists = self._present("manifest.json") or self._present("runs.jsonl")
             if resume:
                 done = self._check_and_load()
             else:
                 if exists and not overwrite:
-                    raise StudyError(f"{str(self.out_dir)!r} already holds study results; use "
-                                     f"--resume to complete them, --overwrite to start over, "
-                                     f"or another --out folder")
-                stale = [self.out_dir / n for n in ("runs.jsonl", "results.csv",
-                                                     "results.parquet", "summary.json",
-                                                     "summary.txt")]
-                stale += sorted((self.out_dir / "plots").glob("*.png"))
-                stale += sorted((self.out_dir / "records").glob("run_*.csv"))
-                for p in stale:
-                    if p.exists():
-                        p.unlink()
+                    raise StudyError(f"{where} already holds study results; use --resume "
+                                     f"to complete them, --overwrite to start over, or "
+                                     f"another --out folder")
+                for name in ("runs.jsonl", "results.csv", "results.parquet", "summary.json",
+                             "summary.txt"):
+                    self.folder.unlink(name)
+                for sub, pattern in (("plots", ".png"), ("records", ".csv")):
+                    if self.folder.exists(sub):
+                        with self.folder.folder(sub) as d:
+                            for name in d.names():
+                                if name.endswith(pattern):
+                                    d.unlink(name)
                 self._write_manifest()
                 done = 0
-            self._file = open(self.runs_path, "ab")
+            self._file = self.folder.open_append("runs.jsonl")
+            self._end = os.fstat(self._file.fileno()).st_size
         except BaseException:
-            self._lock.release()
+            self.close()
             raise
         return done
+
+    def _present(self, name: str, *, folder: bool = False) -> bool:
+        """Whether the study folder holds the file (or the subfolder) ``name``; a link
+        there, or a file of the other kind, is refused."""
+        st = self.folder.lstat(name)
+        if st is None:
+            return False
+        if stat.S_ISLNK(st.st_mode):
+            raise output_error(self.out_dir / name, OSError(errno.ELOOP, "symbolic link"))
+        if stat.S_ISDIR(st.st_mode) != folder or not (folder or stat.S_ISREG(st.st_mode)):
+            kind = "folder" if folder else "regular file"
+            raise OutputError(f"{shown(str(self.out_dir / name), 200)} is not a {kind}: the "
+                              f"study writes its {name} there; remove it or choose another "
+                              f"output folder")
+        return True
 
     def _write_manifest(self):
         m = dict(self.manifest)
         m["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        tmp = self.manifest_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(m, indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, self.manifest_path)
+        self.folder.write_text("manifest.json", json.dumps(m, indent=2) + "\n")
         src = self.study.source
         if src is not None and Path(src).is_file():
-            (self.out_dir / "study.toml").write_bytes(Path(src).read_bytes())
+            self.folder.write_bytes("study.toml", Path(src).read_bytes())
 
     def _check_row(self, row, lineno: int) -> str | None:
         """Why ``row`` (parsed JSON) is not a complete row of this study, or None."""
@@ -240,9 +294,14 @@ class ResultStore:
 
     def _check_and_load(self) -> int:
         try:
-            old = json.loads(self.manifest_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise StudyError(f"cannot read {str(self.manifest_path)!r}: {exc}") from None
+            old = json.loads(self.folder.read_bytes("manifest.json").decode("utf-8"))
+        except (OSError, ValueError, RecursionError) as exc:
+            if isinstance(exc, OutputError):
+                raise
+            raise StudyError(f"cannot read {shown(str(self.manifest_path), 200)}: "
+                             f"{shown(str(exc), 200)}") from None
+        if not isinstance(old, dict):
+            raise StudyError(f"{shown(str(self.manifest_path), 200)} is not a study manifest")
         if old.get("format") != FORMAT_VERSION:
             raise StudyError(f"{str(self.manifest_path)!r} has format {old.get('format')!r}, "
                              f"this version writes {FORMAT_VERSION}")
@@ -254,13 +313,13 @@ class ResultStore:
                 f"cannot resume {str(self.out_dir)!r}: the study changed since it was started "
                 f"(differs in: {', '.join(changed) or 'digest'}); restore the original study "
                 f"file and FMUs, or start a new study with another --out folder")
-        if not self.runs_path.exists():
+        if not self._present("runs.jsonl"):
             return 0
         n = self.n_runs
         done = dropped = 0
         needs_rewrite = False
-        size = self.runs_path.stat().st_size
-        with open(self.runs_path, "rb") as f:
+        with self.folder.open_read("runs.jsonl") as f:
+            size = os.fstat(f.fileno()).st_size
             lineno, pos = 0, 0
             for raw in f:
                 lineno += 1
@@ -272,21 +331,22 @@ class ResultStore:
                 try:
                     row = json.loads(raw)
                     problem = self._check_row(row, lineno)
-                except ValueError:
+                except (ValueError, RecursionError):
                     row, problem = None, "not a run row"
                 if problem is not None or not complete:
                     if pos >= size:  # the last line: a write cut short when the process died
                         dropped += 1
                         needs_rewrite = True
                         continue
-                    raise StudyError(f"{str(self.runs_path)!r} line {lineno} is corrupt "
-                                     f"({problem or 'cut short'}): {raw[:80]!r}; restore it, "
-                                     f"or start the study again with --overwrite")
+                    raise StudyError(f"{shown(str(self.runs_path), 200)} line {lineno} is "
+                                     f"corrupt ({problem or 'cut short'}): {shown(raw)}; "
+                                     f"restore it, or start the study again with --overwrite")
                 index, phash = row["index"], row["param_hash"]
                 if not (isinstance(index, int) and not isinstance(index, bool)
                         and 0 <= index < n) or phash != param_hash(self.study.sample(index)):
-                    raise StudyError(f"{str(self.runs_path)!r} line {lineno}: run {index!r} "
-                                     f"with parameter hash {phash!r} is not a run of this study")
+                    raise StudyError(f"{shown(str(self.runs_path), 200)} line {lineno}: run "
+                                     f"{shown(index)} with parameter hash {shown(phash)} is "
+                                     f"not a run of this study")
                 if self._offsets[index] >= 0:
                     dropped += 1
                     needs_rewrite = True
@@ -300,17 +360,18 @@ class ResultStore:
 
     def _rewrite(self) -> None:
         """runs.jsonl again with only the kept rows (offsets updated), streamed."""
-        tmp = self.runs_path.with_suffix(".tmp")
-        with open(self.runs_path, "rb") as src, open(tmp, "wb") as dst:
+        offsets = array("q", self._offsets)
+        with self.folder.open_read("runs.jsonl") as src, \
+                self.folder.atomic("runs.jsonl") as dst:
             order = sorted((off, i) for i, off in enumerate(self._offsets) if off >= 0)
             for off, i in order:
                 src.seek(off)
                 line = src.readline()
-                self._offsets[i] = dst.tell()
+                offsets[i] = dst.tell()
                 dst.write(line if line.endswith(b"\n") else line + b"\n")
             dst.flush()
             os.fsync(dst.fileno())
-        os.replace(tmp, self.runs_path)
+        self._offsets = offsets  # only once the new file is in place
 
     # -- state -----------------------------------------------------------------
     def is_done(self, index: int) -> bool:
@@ -330,18 +391,41 @@ class ResultStore:
 
     # -- writing -------------------------------------------------------------
     def append(self, rows) -> None:
-        """Append finished rows and make them durable (flush + fsync)."""
+        """Append finished rows and make them durable (write + fsync).
+
+        All or nothing: when a write or the fsync fails (no space left), the file is cut
+        back to its last complete row and the rows count as not done (resume runs them
+        again); the error is an :class:`tpsmc.output.OutputError` naming the file."""
         if self._file is None:
             raise RuntimeError("ResultStore.append before open()")
+        lines, placed = [], []
+        pos = self._end
         for row in rows:
             i = row["index"]
             if self._offsets[i] >= 0:  # pragma: no cover - a run is submitted once
                 continue
-            self._offsets[i] = self._file.tell()
-            self._file.write((json.dumps(row, allow_nan=True) + "\n").encode("utf-8"))
-            self._counts[row["status"]] += 1
-        self._file.flush()
-        os.fsync(self._file.fileno())
+            line = (json.dumps(row, allow_nan=True) + "\n").encode("utf-8")
+            placed.append((i, pos, row["status"]))
+            lines.append(line)
+            pos += len(line)
+        if not lines:
+            return
+        data = memoryview(b"".join(lines))
+        fd = self._file.fileno()
+        try:
+            while data:
+                data = data[os.write(fd, data):]
+            os.fsync(fd)
+        except OSError as exc:
+            try:
+                os.ftruncate(fd, self._end)
+            except OSError:  # resume drops a last line cut short
+                pass
+            raise output_error(self.runs_path, exc) from None
+        self._end = pos
+        for i, off, status in placed:
+            self._offsets[i] = off
+            self._counts[status] += 1
 
     def close(self) -> None:
         if self._file is not None:
@@ -350,6 +434,9 @@ class ResultStore:
         if self._lock is not None:
             self._lock.release()
             self._lock = None
+        if self.folder is not None:
+            self.folder.close()
+            self.folder = None
 
     # -- reading ---------------------------------------------------------------
     def rows(self):
@@ -358,16 +445,24 @@ class ResultStore:
 
     def write_csv(self, path=None) -> Path:
         """Every row once, sorted by index, in :func:`row_columns` order (streamed)."""
-        path = self.out_dir / "results.csv" if path is None else Path(path)
         cols = row_columns(self.study)
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "w", newline="", encoding="utf-8") as f:
+        with self._atomic(path, "results.csv", "w", newline="", encoding="utf-8") as (f, path):
             w = csv.writer(f)
             w.writerow(cols)
             for row in self.rows():
                 w.writerow([_csv_value(row.get(c, "")) for c in cols])
-        os.replace(tmp, path)
         return path
+
+    @contextlib.contextmanager
+    def _atomic(self, path, default: str, mode: str, **kw):
+        """``(file, path)``: the results file ``default`` of the folder, or ``path``,
+        written atomically (:mod:`tpsmc.output`)."""
+        if path is None:
+            with self.folder.atomic(default, mode, **kw) as f:
+                yield f, self.out_dir / default
+        else:
+            with atomic_file(path, mode, **kw) as f:
+                yield f, Path(path)
 
     def write_parquet(self, path=None, batch: int = 8192) -> Path | None:
         """``results.parquet`` (the columns of the CSV) when pyarrow is importable, written
@@ -377,7 +472,6 @@ class ResultStore:
             import pyarrow.parquet as pq
         except ImportError:
             return None
-        path = self.out_dir / "results.parquet" if path is None else Path(path)
         cols = row_columns(self.study)
         text = {"status", "worker", "param_hash", "cause", "message"}
         ints = {"index"} | {p.name for p in self.study.parameters
@@ -385,8 +479,8 @@ class ResultStore:
                                              and all(isinstance(v, int) for v in p.values))}
         schema = pa.schema([(c, pa.string() if c in text else
                              pa.int64() if c in ints else pa.float64()) for c in cols])
-        tmp = path.with_suffix(".tmp")
-        with pq.ParquetWriter(tmp, schema) as writer:
+        with self._atomic(path, "results.parquet", "wb") as (f, path), \
+                pq.ParquetWriter(f, schema) as writer:
             chunk = []
             for row in self.rows():
                 chunk.append(row)
@@ -395,7 +489,6 @@ class ResultStore:
                     chunk = []
             if chunk:
                 writer.write_table(_arrow_table(pa, schema, cols, chunk))
-        os.replace(tmp, path)
         return path
 
 
@@ -582,19 +675,20 @@ def _params_text(p: dict) -> str:
                      for k, v in p.items())
 
 
-def write_record(out_dir: Path, index: int, table, columns) -> Path:
-    """``OUT/records/run_<index>.csv``: the recorded trajectory of run ``index`` (``time``
-    and ``columns``), written atomically."""
-    folder = Path(out_dir) / "records"
-    folder.mkdir(exist_ok=True)
-    path = folder / f"run_{int(index):07d}.csv"
-    tmp = path.with_suffix(".tmp")
+def write_record(records, index: int, table, columns) -> Path:
+    """``records/run_<index>.csv``: the recorded trajectory of run ``index`` (``time`` and
+    ``columns``), written atomically.  ``records`` is the folder (an
+    :class:`tpsmc.output.OutputFolder`, e.g. ``OutputFolder(OUT).folder("records")``, or
+    the study folder ``OUT`` as a path)."""
+    if not isinstance(records, OutputFolder):
+        with OutputFolder(records) as out, out.folder("records") as folder:
+            return write_record(folder, index, table, columns)
+    name = f"run_{int(index):07d}.csv"
     cols = ["time", *columns]
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+    with records.atomic(name, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(cols)
         for row in zip(*(np.asarray(table[c]).tolist() for c in cols)):
             w.writerow([repr(v) for v in row])
-    os.replace(tmp, path)
-    return path
+    return records.path / name
 
