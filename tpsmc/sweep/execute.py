@@ -37,14 +37,23 @@ from collections import deque
 from importlib import metadata
 from pathlib import Path
 
+from ..cache import CacheError
+from ..errors import shown
 from ..metrics import MetricSettings, nan_metrics, run_metrics
+from ..output import OutputError
 from .progress import ProgressBar
 from .results import ResultStore, StudyResult, write_record
 from .runners import FMUSpec, LibrarySpec, content_hash, get_runner, read_fmu_variables
 from .study import Limits, Study, StudyError, param_hash
 
 __all__ = ["run_study", "prepare_engine", "run_batch", "run_one", "default_out_dir",
-           "make_batches", "iter_batches", "code_digest"]
+           "make_batches", "iter_batches", "code_digest", "max_workers"]
+
+
+def max_workers() -> int:
+    """The largest local pool: 4 worker processes per core (more only slow the runs down
+    and multiply the memory)."""
+    return 4 * (os.cpu_count() or 1)
 
 
 def default_out_dir(study: Study) -> Path:
@@ -136,8 +145,10 @@ def _scenario_data(scenario) -> str:
 def _cached_build(scenario, fmu_kind: str, log):
     """``(payload, start_values)`` of the scenario's FMUs, from the per-user cache
     (:mod:`tpsmc.cache`, ``builds/<key>``) or built and stored there.  The key hashes the
-    scenario (plant embedded), the kind and :func:`code_digest`; the FMU bytes are checked
-    against the hashes stored with them."""
+    scenario (plant embedded), the kind and :func:`code_digest`; the index ``build.json``
+    (the start values, the hashes of the FMU bytes) carries its own digest
+    (:func:`tpsmc.cache.read_record`) and the FMU bytes are checked against their hashes:
+    an entry that does not match is built again, never used."""
     from .. import cache
     from ..build import CONTROLLER_FILE, PLANT_FILE, build_fmus
     from ..closed_loop import closed_loop_start_values
@@ -147,7 +158,8 @@ def _cached_build(scenario, fmu_kind: str, log):
     folder = cache.cache_dir("builds", key)
     index = folder / "build.json"
     try:
-        meta = json.loads(index.read_text(encoding="utf-8"))
+        meta = cache.read_record(index)
+        start = _start_values_of(meta["start_values"])
         payload = {}
         for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
             data = cache.read_verified(folder / name, meta["sha256"][role])
@@ -156,8 +168,8 @@ def _cached_build(scenario, fmu_kind: str, log):
             payload[role] = data
         if log:
             log(f"FMUs of scenario {scenario.name!r} from the cache ({folder})")
-        return payload, {k: v for k, v in meta["start_values"]}
-    except (OSError, ValueError, KeyError, TypeError):
+        return payload, start
+    except (ValueError, KeyError, TypeError):
         pass
     if log:
         log(f"building the FMUs of scenario {scenario.name!r} (design step and build; cached "
@@ -165,7 +177,8 @@ def _cached_build(scenario, fmu_kind: str, log):
     tmp = cache.private_tempdir("build-")
     try:
         design = scenario.design()
-        built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
+        with cache.writing(tmp):
+            built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
         if log:
             kind = "native" if built.kind == "native" else "PythonFMU"
             log(f"built {kind} FMUs")
@@ -176,29 +189,49 @@ def _cached_build(scenario, fmu_kind: str, log):
         shutil.rmtree(tmp, ignore_errors=True)
     for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
         cache.write_atomic(folder / name, payload[role])
-    cache.write_atomic(index, json.dumps({
+    cache.write_record(index, {
         "scenario": scenario.name, "kind": fmu_kind,
         "sha256": {r: content_hash(b) for r, b in payload.items()},
-        "start_values": sorted(start.items())}).encode("utf-8"))
+        "start_values": _start_values_record(start)})
     return payload, start
+
+
+def _start_values_record(start: dict) -> list:
+    """Start values ``{"plant.d1": 0.3, ...}`` as a cache record: ``[[name, value], ...]``."""
+    return [[k, v] for k, v in sorted(start.items())]
+
+
+def _start_values_of(record) -> dict:
+    """The start values of :func:`_start_values_record` (ValueError unless it is one)."""
+    if not isinstance(record, list):
+        raise ValueError("start values: not a list")
+    out = {}
+    for item in record:
+        if not (isinstance(item, list) and len(item) == 2 and isinstance(item[0], str)
+                and isinstance(item[1], (int, float, bool, str))):
+            raise ValueError(f"start values: {shown(item)} is not a [name, value] pair")
+        out[item[0]] = item[1]
+    return out
 
 
 def _cached_start_values(scenario, log) -> dict:
     """:func:`tpsmc.closed_loop.closed_loop_start_values` of ``scenario`` (design step),
-    cached by the scenario's content and :func:`code_digest`."""
+    cached by the scenario's content and :func:`code_digest` in a record that carries its
+    own digest (:func:`tpsmc.cache.read_record`): a record that does not match is computed
+    again, never used."""
     from .. import cache
     from ..closed_loop import closed_loop_start_values
 
     key = hashlib.sha256(f"{_scenario_data(scenario)}\n{code_digest()}".encode()).hexdigest()[:40]
     path = cache.cache_dir("designs") / f"{key}.json"
     try:
-        return {k: v for k, v in json.loads(path.read_text(encoding="utf-8"))}
-    except (OSError, ValueError, TypeError):
+        return _start_values_of(cache.read_record(path))
+    except ValueError:
         pass
     if log:
         log(f"design step of scenario {scenario.name!r} (cached for the next study)")
     start = closed_loop_start_values(scenario)
-    cache.write_atomic(path, json.dumps(sorted(start.items())).encode("utf-8"))
+    cache.write_record(path, _start_values_record(start))
     return start
 
 
@@ -220,14 +253,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     spec : LibrarySpec, FMUSpec or FastSpec
     payload : dict of bytes or None
     """
-    from ..scenario import ScenarioError, load_scenario
-
-    scenario = None
-    if study.scenario is not None:
-        try:
-            scenario = load_scenario(study.scenario)
-        except ScenarioError as exc:
-            raise StudyError(f"study.scenario: {exc}") from None
+    scenario = None if study.scenario is None else _load_scenario(study)
     if study.engine == "library":
         return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
                            _run_max_steps(study)), None
@@ -275,6 +301,16 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             raise StudyError(f"study.runner = 'compiled': {problem}; use runner 'auto' or "
                              f"'master'")
     return spec, payload
+
+
+def _load_scenario(study: Study):
+    """The study's scenario (a StudyError naming study.scenario when it cannot be read)."""
+    from ..scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(study.scenario)
+    except ScenarioError as exc:
+        raise StudyError(f"study.scenario: {exc}") from None
 
 
 def _metric_start_values(settings: MetricSettings, controller_vars: dict) -> dict:
@@ -332,21 +368,47 @@ def _check_values(study: Study, payload) -> None:
 
     from fmpy.model_description import read_model_description
 
-    from ..cosim import ConfigurationError, SystemVariables
-    from ..fmu_variables import check_value
+    from ..cosim import SystemVariables
 
     models = {}
     for role, data in payload.items():
         md = read_model_description(io.BytesIO(data), validate=False)
         models[role] = {v.name: v for v in md.modelVariables}
     system = SystemVariables(models)
+    _check_types(study, lambda name: system.variable(name)[1].type)
+
+
+def _check_library_values(study: Study) -> None:
+    """:func:`_check_values` for engine "library": the values of the plant's FMU variables
+    (``plant.w_seed``, an FMI Integer) checked against the types of the plant FMU's
+    variable table, with the same message; the library would refuse them in every run.
+    Other names are the scenario's, which checks them in the run."""
+    from ..build.common import plant_config
+    from ..fmu_variables import plant_variables
+
+    scenario = _load_scenario(study)
+    try:
+        table = plant_variables(scenario.plant, plant_config(scenario))
+    except ValueError:  # a plant that has no plant FMU: the scenario checks every value
+        table = ()
+    types = {f"plant.{v.name}": v.type for v in table}
+    _check_types(study, types.get)
+
+
+def _check_types(study: Study, fmi_type) -> None:
+    """Every value of ``[fixed]`` and the ends of every ``[parameters]`` specification
+    checked with :func:`tpsmc.fmu_variables.check_value` against ``fmi_type(name)`` (an
+    FMI type, or None: no FMU variable)."""
+    from ..cosim import ConfigurationError
+    from ..fmu_variables import check_value
 
     def check(where, name, value):
         try:
-            _, v = system.variable(name)
-            check_value(name, v.type, value)
+            t = fmi_type(name)
+            if t is not None:
+                check_value(name, t, value)
         except (ConfigurationError, ValueError) as exc:
-            raise StudyError(f"{where} {name} = {value!r}: {exc}") from None
+            raise StudyError(f"{where} {name} = {shown(value)}: {exc}") from None
 
     for name, value in study.fixed.items():
         check("[fixed]", name, value)
@@ -364,9 +426,7 @@ def _check_record(study: Study, payload) -> None:
     if payload:
         n = state_count(read_fmu_variables(payload["plant"]))
     else:
-        from ..scenario import load_scenario
-
-        n = load_scenario(study.scenario).plant.n_states
+        n = _load_scenario(study).plant.n_states
     allowed = record_columns(n)
     bad = [c for c in study.record if c not in allowed]
     if bad:
@@ -477,11 +537,19 @@ def _items(study: Study, batch: list) -> list:
 
 def run_batch(spec, payload, study, batch: list) -> list:
     """Run ``batch`` (run indices, or ``(index, sample)`` pairs) with this process's cached
-    runner; a list of rows, or of ``(row, record)`` when the study records."""
+    runner; a list of rows, or of ``(row, record)`` when the study records.
+
+    Raises
+    ------
+    tpsmc.cache.CacheError
+        The runner cannot be set up because the cache cannot be written (no space left):
+        that is no result of the runs, so none is recorded."""
     items = _items(study, batch)
     record, every = tuple(study.record), study.record_every
     try:
         runner = get_runner(spec, payload)
+    except CacheError:  # no run's result: the study stops with it (resume runs them)
+        raise
     except Exception as exc:  # noqa: BLE001
         msg = f"runner setup failed on {_worker_name()}: {type(exc).__name__}: {exc}"
         rows = [failed_row(i, s, msg, "setup") for i, s in items]
@@ -499,17 +567,58 @@ def _execute_serial(spec, payload, study, batches, on_rows):
 
 
 _WORKER_ARGS = None
+_PARENT = None
 
 
-def _pool_init(spec, payload, study):
-    global _WORKER_ARGS
+def _pool_init(spec, payload, study, parent: int):
+    """Set up a worker of the local pool: it dies with the study process ``parent``
+    (:func:`_die_with_parent`), leaves Ctrl-C to it, and closes its runners (their
+    temporary folders in the cache) when it ends normally (the pool's workers end through
+    ``os._exit``, which skips ``atexit``)."""
+    global _WORKER_ARGS, _PARENT
     _WORKER_ARGS = (spec, payload, study)
+    _PARENT = parent
     import signal
+    from multiprocessing import util
+
+    from .runners import clear_runner_cache
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the client handles Ctrl-C
+    util.Finalize(None, clear_runner_cache, exitpriority=10)
+    _die_with_parent(parent)
+
+
+def _die_with_parent(parent: int, poll: float = 1.0) -> None:
+    """End this process when ``parent`` ends (a ``kill -9`` of the study leaves no worker
+    running): on Linux the kernel sends SIGKILL (``prctl(PR_SET_PDEATHSIG)``); elsewhere a
+    daemon thread checks every ``poll`` s that the parent is still there.  Either way a
+    parent that is already gone ends the worker at once."""
+    import threading
+
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    if not armed:
+        def watch():
+            while os.getppid() == parent:
+                time.sleep(poll)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="tpsmc-parent-watch", daemon=True).start()
 
 
 def _pool_batch(batch):
+    if os.getppid() != _PARENT:  # the study process is gone: nobody takes the rows
+        os._exit(1)
     return run_batch(*_WORKER_ARGS, batch)
 
 
@@ -529,7 +638,7 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
 
     def new_pool(n):
         return ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_pool_init,
-                                   initargs=(spec, payload, study))
+                                   initargs=(spec, payload, study, os.getpid()))
 
     batches = iter(batches)
     suspects: deque = deque()
@@ -590,7 +699,8 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
     ``KilledWorker``; or an error outside the runs) does not stop the study: its
     runs are put aside and, once every other task is done, run again one at a
     time, so that a run that kills its worker implicates only itself and is
-    recorded as failed with the reason, and the innocent ones complete.
+    recorded as failed with the reason, and the innocent ones complete.  A worker whose
+    cache cannot be written (:class:`tpsmc.cache.CacheError`) stops the study.
     """
     from distributed import as_completed
 
@@ -613,6 +723,8 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
             batch = futures.pop(fut)
             try:
                 rows = fut.result()
+            except CacheError:  # a worker's cache cannot be written: stop the study
+                raise
             except Exception:  # noqa: BLE001 - e.g. KilledWorker
                 suspects.extend(batch)
                 rows = None
@@ -630,6 +742,8 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
             futures[fut] = [item]
             try:
                 rows = fut.result()
+            except CacheError:
+                raise
             except Exception as exc:  # noqa: BLE001
                 i, s = _items(study, [item])[0]
                 row = failed_row(i, s, f"task failed on the cluster: "
@@ -648,9 +762,9 @@ def _connect(scheduler: str):
 
     try:
         return Client(scheduler, timeout="20s")
-    except (OSError, TimeoutError) as exc:
-        raise StudyError(f"cannot connect to the Dask scheduler at {scheduler!r}: "
-                         f"{exc}") from None
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:  # ValueError: an address
+        raise StudyError(f"cannot connect to the Dask scheduler at {shown(scheduler)}: "
+                         f"{shown(str(exc), 200)}") from None
 
 
 def _n_workers(client, timeout: float = 60.0) -> int:
@@ -727,124 +841,166 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
         raise StudyError("workers sets the size of the local pool; it cannot be combined "
                          "with a cluster (client or scheduler)")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 0):
-        raise StudyError(f"workers must be an integer >= 0 (0: in this process), got {workers!r}")
+                                or not 0 <= workers <= max_workers()):
+        raise StudyError(f"workers must be an integer >= 0 (0: in this process) and <= "
+                         f"{max_workers()} (4 per core), got {shown(workers)}")
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
                                    or batch_size < 1):
-        raise StudyError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+        raise StudyError(f"batch_size must be an integer >= 1, got {shown(batch_size)}")
+    if out_dir is not None and os.fspath(out_dir) == "":
+        raise StudyError("the output folder is an empty path; name a folder (--out DIR)")
     out_dir = Path(out_dir) if out_dir is not None else default_out_dir(study)
 
-    timings = {}
+    from .. import cache
+
+    cache.remove_stale_tempdirs()  # of studies killed before they could remove them
     n_runs = len(study)
     study.samples_range(0, 1)  # the axes or the hypercube, once here (forked workers inherit)
     fmu_dir = out_dir / "fmus"
     build = study.engine == "fmu" and not study.fmus
     # resume with the FMUs the study was started with
-    reuse = False
-    if build and resume:
-        from ..build import CONTROLLER_FILE, PLANT_FILE
-
-        reuse = all((fmu_dir / f).is_file() for f in (CONTROLLER_FILE, PLANT_FILE))
+    reuse = build and resume and _has_fmus(out_dir)
+    if not study.fmus:  # the scenario decides it: before the design step and the FMU build
+        _check_record(study, None)
     spec, payload = prepare_engine(study, fmu_dir if reuse else None, reuse=reuse, log=log)
     _check_names(study, spec, payload)
     if payload:
         _check_values(study, payload)
-    _check_record(study, payload)
+    else:
+        _check_library_values(study)
+    if study.fmus:
+        _check_record(study, payload)
     store = ResultStore(out_dir, study, spec.info())
     done = store.open(resume=resume, overwrite=overwrite)
     try:
-        if build and not reuse:
-            from ..build import CONTROLLER_FILE, PLANT_FILE
-
-            fmu_dir.mkdir(parents=True, exist_ok=True)
-            for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
-                (fmu_dir / name).write_bytes(payload[role])
-        if resume:
-            log(f"resuming {out_dir}: {done} of {n_runs} runs already recorded")
-        n_pending = n_runs - done
-        bar = ProgressBar(n_runs, done, enabled=progress)
-        first = []
-
-        def on_rows(new):
-            if study.record:
-                for row, rec in new:
-                    if rec is not None:
-                        write_record(out_dir, row["index"], rec, study.record)
-                new = [row for row, _ in new]
-            store.append(new)
-            if not first:
-                first.append(time.perf_counter())
-            bar.update(r["status"] for r in new)
-
-        started = time.perf_counter()
-        timings["prepare"] = started - t_start
-        own_client = None
-        n_workers = 1
-        t_exec = started
-        try:
-            if n_pending:
-                size = batch_size or study.batch_size or None
-                # short runs in larger tasks: at most about 2e5 steps per task, 25..1000 runs
-                cap = max(25, min(1000, 200_000 // max(1, round(study.stop_time / study.step))))
-                if client is None and scheduler is None:
-                    n_workers = (os.cpu_count() or 1) if workers is None else workers
-                    n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
-                    # in this process too: rows written (and fsync'ed) per task, not per run
-                    batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
-                                           size, cap)
-                    t_exec = time.perf_counter()
-                    timings["cluster"] = t_exec - started
-                    bar.start()
-                    if n_workers == 0:
-                        _execute_serial(spec, payload, study, batches, on_rows)
-                        n_workers = 1
-                    else:
-                        _execute_pool(n_workers, spec, payload, study, batches, on_rows, log)
-                else:
-                    if client is None:
-                        own_client = _connect(scheduler)
-                    active = client if client is not None else own_client
-                    n_workers = _n_workers(active)
-                    batches = iter_batches(store.pending(), n_pending, n_workers, size, cap)
-                    t_exec = time.perf_counter()
-                    timings["cluster"] = t_exec - started
-                    bar.start()
-                    _execute_dask(active, spec, payload, study, batches, on_rows)
-            timings["execute"] = time.perf_counter() - t_exec
-            if first:
-                timings["first_row"] = first[0] - t_start
-            bar.close()
-        except KeyboardInterrupt:
-            bar.close()
-            log(f"interrupted: {store.n_done} of {n_runs} runs are recorded in "
-                f"{store.runs_path}; complete the study with --resume")
-            raise
-        finally:
-            if own_client is not None:
-                own_client.close()
-        t_fin = time.perf_counter()
-        wall = t_fin - started
-        if store.n_done != n_runs:  # pragma: no cover - every submitted run returns a row
-            raise RuntimeError(f"{n_runs - store.n_done} runs returned no row")
-        store._file.flush()
-        result = StudyResult(study, store.rows(), out_dir, wall,
-                             n_workers if n_pending else 0, n_pending)
-        result._counts = store.counts()
-        result.files["csv"] = store.write_csv()
-        parquet = store.write_parquet()
-        if parquet is not None:
-            result.files["parquet"] = parquet
-        summary = result.summary()
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True)
-                                              + "\n", encoding="utf-8")
-        (out_dir / "summary.txt").write_text(result.summary_text() + "\n", encoding="utf-8")
-        result.files["summary"] = out_dir / "summary.txt"
-        if plots:
-            from .plots import plot_study
-
-            result.files["plots"] = plot_study(result, out_dir / "plots")
-        timings["finalize"] = time.perf_counter() - t_fin
-        result.timings = timings
-        return result
+        return _run_and_finish(study, store, spec, payload, build and not reuse, done,
+                               t_start, client=client, scheduler=scheduler, workers=workers,
+                               resume=resume, batch_size=batch_size, progress=progress,
+                               plots=plots, log=log)
+    except (CacheError, OutputError) as exc:
+        raise type(exc)(f"{exc}; {store.n_done} of {n_runs} runs are recorded in "
+                        f"{shown(str(store.runs_path), 200)}: complete the study with "
+                        f"--resume once this is fixed") from None
     finally:
         store.close()
+
+
+def _has_fmus(out_dir: Path) -> bool:
+    """Whether the study folder holds the FMUs of a study started before (``fmus/``, no
+    link followed)."""
+    from ..build import CONTROLLER_FILE, PLANT_FILE
+    from ..output import OutputFolder
+
+    if not out_dir.is_dir():
+        return False
+    with OutputFolder(out_dir, create=False) as folder:
+        if not folder.exists("fmus"):
+            return False
+        with folder.folder("fmus") as fmus:
+            return all(fmus.is_file(f) for f in (CONTROLLER_FILE, PLANT_FILE))
+
+
+def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_start,
+                    *, client, scheduler, workers, resume, batch_size, progress, plots, log):
+    """The runs not done, then the results files, the summary and the plots."""
+    out_dir = store.out_dir
+    n_runs = len(study)
+    timings = {}
+    if write_fmus:
+        from ..build import CONTROLLER_FILE, PLANT_FILE
+
+        with store.folder.folder("fmus") as fmus:
+            for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
+                fmus.write_bytes(name, payload[role])
+    if resume:
+        log(f"resuming {out_dir}: {done} of {n_runs} runs already recorded")
+    n_pending = n_runs - done
+    bar = ProgressBar(n_runs, done, enabled=progress)
+    first = []
+    records = []
+
+    def on_rows(new):
+        if study.record:
+            if not records:
+                records.append(store.folder.folder("records"))
+            for row, rec in new:
+                if rec is not None:
+                    write_record(records[0], row["index"], rec, study.record)
+            new = [row for row, _ in new]
+        store.append(new)
+        if not first:
+            first.append(time.perf_counter())
+        bar.update(r["status"] for r in new)
+
+    started = time.perf_counter()
+    timings["prepare"] = started - t_start
+    own_client = None
+    n_workers = 1
+    t_exec = started
+    try:
+        if n_pending:
+            size = batch_size or study.batch_size or None
+            # short runs in larger tasks: at most about 2e5 steps per task, 25..1000 runs
+            cap = max(25, min(1000, 200_000 // max(1, round(study.stop_time / study.step))))
+            if client is None and scheduler is None:
+                n_workers = (os.cpu_count() or 1) if workers is None else workers
+                n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
+                # in this process too: rows written (and fsync'ed) per task, not per run
+                batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
+                                       size, cap)
+                t_exec = time.perf_counter()
+                timings["cluster"] = t_exec - started
+                bar.start()
+                if n_workers == 0:
+                    _execute_serial(spec, payload, study, batches, on_rows)
+                    n_workers = 1
+                else:
+                    _execute_pool(n_workers, spec, payload, study, batches, on_rows, log)
+            else:
+                if client is None:
+                    own_client = _connect(scheduler)
+                active = client if client is not None else own_client
+                n_workers = _n_workers(active)
+                batches = iter_batches(store.pending(), n_pending, n_workers, size, cap)
+                t_exec = time.perf_counter()
+                timings["cluster"] = t_exec - started
+                bar.start()
+                _execute_dask(active, spec, payload, study, batches, on_rows)
+        timings["execute"] = time.perf_counter() - t_exec
+        if first:
+            timings["first_row"] = first[0] - t_start
+        bar.close()
+    except KeyboardInterrupt:
+        bar.close()
+        log(f"interrupted: {store.n_done} of {n_runs} runs are recorded in "
+            f"{store.runs_path}; complete the study with --resume")
+        raise
+    finally:
+        if own_client is not None:
+            own_client.close()
+        for folder in records:
+            folder.close()
+    t_fin = time.perf_counter()
+    wall = t_fin - started
+    if store.n_done != n_runs:  # pragma: no cover - every submitted run returns a row
+        raise RuntimeError(f"{n_runs - store.n_done} runs returned no row")
+    result = StudyResult(study, store.rows(), out_dir, wall,
+                         n_workers if n_pending else 0, n_pending)
+    result._counts = store.counts()
+    result.files["csv"] = store.write_csv()
+    parquet = store.write_parquet()
+    if parquet is not None:
+        result.files["parquet"] = parquet
+    summary = result.summary()
+    store.folder.write_text("summary.json", json.dumps(summary, indent=2, allow_nan=True)
+                            + "\n")
+    result.files["summary"] = store.folder.write_text("summary.txt",
+                                                      result.summary_text() + "\n")
+    if plots:
+        from .plots import plot_study
+
+        with store.folder.folder("plots") as folder:
+            result.files["plots"] = plot_study(result, folder)
+    timings["finalize"] = time.perf_counter() - t_fin
+    result.timings = timings
+    return result

@@ -116,7 +116,8 @@ def driver_library() -> Path:
         return lib
     tmp = cache.private_tempdir("driver-")
     try:
-        (tmp / "driver.c").write_bytes(source)
+        with cache.writing(tmp):
+            (tmp / "driver.c").write_bytes(source)
         out = tmp / "driver.so"
         cmd = [cc, *_DRIVER_FLAGS, "-I", str(hdr), "driver.c", "-o", out.name, "-ldl"]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
@@ -235,6 +236,8 @@ class FastSpec(FMUSpec):
 
         try:
             return FastRunner(self, payload)
+        except cache.CacheError:  # the cache cannot be written: no other runner can run
+            raise
         except (NativeBuildError, OSError) as exc:
             import warnings
 
@@ -282,7 +285,8 @@ class FastRunner(Runner):
                 data = payload[role]
                 md = _model_description(data)
                 folder = self._tmp / role
-                extract_fmu(data, folder)  # from the verified bytes, into a private folder
+                with cache.writing(self._tmp):  # from the verified bytes, into a private folder
+                    extract_fmu(data, folder)
                 mds[role] = md
                 libs.append(str(folder / _binary(md)).encode())
                 guids.append(md.guid.encode())

@@ -371,7 +371,9 @@ class FMURunner(Runner):
             from .. import cache
 
             self._tmp = cache.private_tempdir("fmus-")
-            paths = {role: extract_fmu(data, self._tmp / role) for role, data in payload.items()}
+            with cache.writing(self._tmp):
+                paths = {role: extract_fmu(data, self._tmp / role)
+                         for role, data in payload.items()}
             ctrl_vars = read_fmu_variables(payload["controller"])
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
