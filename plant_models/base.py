@@ -74,6 +74,17 @@ def _check_range(info: ParamInfo, v: float) -> None:
         raise ValueError(f"{info.name} must be <= {info.max!r}, got {v!r}")
 
 
+def _check_integer(name: str, value) -> int:
+    """``value`` checked as the plant FMU carries it, an FMI Integer (32-bit), with the
+    one check of a value against an FMI type (``tpsmc.fmu_variables.check_value``): the
+    library refuses what the FMUs refuse, with their message, and never wraps it."""
+    try:  # inside an FMU: the bundled runtime's copy, beside this package
+        from ..fmu_variables import check_value
+    except ImportError:  # the source tree: plant_models is a top-level package
+        from tpsmc.fmu_variables import check_value
+    return check_value(name, "Integer", value)
+
+
 def make_params_type(class_name: str, n_states: int, x0, parameters, *,
                      w_offset: float = 0.0, w_amplitude: float = 0.0, w_hold: float = 1e-3,
                      w_seed: int = 0, internal_step: float = 1e-3):
@@ -104,7 +115,8 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
     -----
     Constructing an object checks every value (finite, within ``min``/``max``,
     ``x0`` of ``n_states`` entries, ``w_hold > 0``, ``w_amplitude >= 0``, an
-    integer seed, ``internal_step > 0``) and raises ValueError naming it.
+    integer seed in the 32-bit range of the plant FMU's FMI Integer ``w_seed``,
+    ``internal_step > 0``) and raises ValueError naming it.
     """
     own = tuple(info for info, _ in parameters)
     names = [i.name for i in own]
@@ -165,10 +177,11 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
         if self.w_amplitude < 0.0:
             raise ValueError(f"w_amplitude must be >= 0, got {self.w_amplitude!r}")
         seed = self.w_seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, float, np.number)) \
-                or int(seed) != seed:
+        if isinstance(seed, bool) or not isinstance(seed, (int, float, np.number)) or (
+                isinstance(seed, (float, np.floating))
+                and not (math.isfinite(seed) and float(seed).is_integer())):
             raise ValueError(f"w_seed must be an integer, got {seed!r}")
-        object.__setattr__(self, "w_seed", int(seed))
+        object.__setattr__(self, "w_seed", int(_check_integer("w_seed", seed)))
 
     def nominal(self):
         """The nominal plant: every parameter at its nominal value, no disturbance."""

@@ -18,7 +18,10 @@ Exact formula (reproducible bit for bit in C with ``uint64_t`` arithmetic)::
     eta = 2 * xi - 1                                   in [-1, 1)
 
 i.e. ``xi`` is the ``(j+1)``-th output of Vigna's SplitMix64 generator started
-from state ``seed``; ``seed`` is taken modulo 2**64 and ``j`` must be >= 0.
+from state ``seed``; ``seed`` is a 64-bit integer (signed or unsigned: a negative seed is
+its two's complement, as C's conversion to ``uint64_t`` takes it; others are refused, not
+wrapped) and ``j`` must be >= 0.  A plant's ``w_seed`` is narrower: the plant FMU carries
+it as a 32-bit FMI Integer, and the plant parameters refuse what the FMU refuses.
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ class Disturbance:
     hold : float
         Hold time of each random value in seconds (> 0).
     seed : int
-        Generator key (any integer, taken modulo 2**64).
+        Generator key, ``-2**63 <= seed < 2**64`` (a negative seed is its two's
+        complement).
 
     Notes
     -----
@@ -85,8 +89,12 @@ class Disturbance:
             raise ValueError(f"w_hold must be > 0 s, got {hold!r}")
         if amplitude < 0.0:
             raise ValueError(f"w_amplitude must be >= 0, got {amplitude!r}")
-        if int(seed) != seed:
+        if isinstance(seed, bool) or (isinstance(seed, float) and not (
+                math.isfinite(seed) and seed.is_integer())) or int(seed) != seed:
             raise ValueError(f"w_seed must be an integer, got {seed!r}")
+        if not -2**63 <= int(seed) <= _MASK:
+            raise ValueError(f"w_seed (an integer of {int(seed).bit_length()} bits) must be a "
+                             f"64-bit integer, -2**63 <= w_seed < 2**64 (the generator's state)")
         self.offset = float(offset)
         self.amplitude = float(amplitude)
         self.hold = float(hold)

@@ -45,7 +45,9 @@ import functools
 import hashlib
 import json
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from ..build.common import FMU_KINDS
-from ..errors import TPSMCError
+from ..errors import TPSMCError, clipped, shown
 from ..metrics import METRICS, MetricSettings
 from ..simulate import MAX_STEPS
 from . import samplers
@@ -73,6 +75,11 @@ _TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "sum
              "record"}
 _RECORD_KEYS = {"columns", "every"}
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+#: Largest study file read (bytes): a 'list' study of a million short runs fits.
+MAX_FILE_BYTES = 64 * 2**20
+#: The range of a TOML integer (64-bit signed): larger ones are refused where a study
+#: file is read, as the TOML standard asks.
+INT64 = (-2**63, 2**63 - 1)
 
 
 @dataclass(frozen=True)
@@ -89,7 +96,9 @@ class Limits:
         for name in ("max_runs", "max_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise StudyError(f"{name} must be an integer >= 1, got {v!r}")
+                raise StudyError(f"{name} must be an integer >= 1, got {shown(v)}")
+            if v > INT64[1]:  # the runs and steps are counted in 64-bit integers
+                raise StudyError(f"{name} must be at most {INT64[1]}, got {shown(v)}")
 
 
 def safe_name(name: str) -> str:
@@ -119,40 +128,94 @@ def _is_number(v) -> bool:
 
 def _number(where: str, v, *, positive=False, nonneg=False) -> float:
     if not _is_number(v) or not math.isfinite(v):
-        raise StudyError(f"{where} must be a finite number, got {v!r}")
+        raise StudyError(f"{where} must be a finite number, got {shown(v)}")
     if positive and v <= 0:
-        raise StudyError(f"{where} must be > 0, got {v!r}")
+        raise StudyError(f"{where} must be > 0, got {shown(v)}")
     if nonneg and v < 0:
-        raise StudyError(f"{where} must be >= 0, got {v!r}")
+        raise StudyError(f"{where} must be >= 0, got {shown(v)}")
     return v
 
 
 def _check_keys(where: str, d: dict, allowed: set):
+    where = clipped(where)
     if not isinstance(d, dict):
         raise StudyError(f"[{where}] must be a table, got {type(d).__name__}")
     unknown = sorted(set(d) - allowed)
     if unknown:
-        raise StudyError(f"unknown key(s) {unknown} in [{where}]; allowed: {sorted(allowed)}")
+        raise StudyError(f"unknown key(s) {shown(unknown)} in [{where}]; "
+                         f"allowed: {sorted(allowed)}")
+
+
+def _integer(where: str, v, lo: int, hi: int, what: str = "") -> int:
+    """``v`` if it is an integer ``lo <= v <= hi``; else a StudyError naming ``where``."""
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise StudyError(f"{clipped(where)} must be an integer >= {lo} and <= {hi}"
+                         f"{what}, got {shown(v)}")
+    return v
+
+
+
+
+def _check_toml_integers(path, data) -> None:
+    """Refuse an integer of the parsed study file outside :data:`INT64` (iteratively: any
+    nesting depth)."""
+    stack = [((), data)]
+    while stack:
+        keys, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend((keys + (k,), v) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((keys, v) for v in value)
+        elif isinstance(value, int) and not isinstance(value, bool) and \
+                not INT64[0] <= value <= INT64[1]:
+            raise StudyError(f"study file {shown(str(path), 200)}: {clipped(_toml_key(keys))} "
+                             f"holds the integer {shown(value)}, outside the 64-bit range of a "
+                             f"TOML integer [{INT64[0]}, {INT64[1]}]")
 
 
 def _check_name(where: str, name: str) -> str:
     inst, dot, var = name.partition(".")
     if not dot or not inst or not var:
-        raise StudyError(f"{where} name {name!r} must have the form 'instance.variable', "
+        raise StudyError(f"{where} name {shown(name)} must have the form 'instance.variable', "
                          f"e.g. 'controller.kbar' or 'plant.d1'")
     return name
 
 
-def _flatten(where: str, d: dict, prefix: str = "", *, specs: bool) -> dict:
-    """Flatten nested TOML tables ``{controller: {kbar: v}}`` to ``{"controller.kbar": v}``."""
-    out = {}
-    for key, value in d.items():
-        name = f"{prefix}.{key}" if prefix else key
-        nested = isinstance(value, dict) and not (specs and set(value) & _SPEC_KEYS)
-        if nested:
-            out.update(_flatten(where, value, name, specs=specs))
-        else:
-            out[name] = value
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _toml_key(parts) -> str:
+    """The TOML spelling of the key path ``parts``: bare keys joined by dots, other keys
+    quoted (``"controller.kbar"`` is one key, ``controller.kbar`` two)."""
+    return ".".join(p if _BARE_KEY.match(p) else json.dumps(p) for p in parts)
+
+
+def _flatten(where: str, d: dict, *, specs: bool) -> dict:
+    """Flatten nested TOML tables ``{controller: {kbar: v}}`` to ``{"controller.kbar": v}``
+    (in the file's order, iteratively).  A name spelled twice (the quoted key
+    ``"controller.kbar"`` and the dotted key ``controller.kbar`` or the table
+    ``[where.controller]``) is refused naming both spellings: one would silently win."""
+    out, spelled = {}, {}
+    stack = [((), iter(d.items()))]
+    while stack:
+        path, items = stack[-1]
+        item = next(items, None)
+        if item is None:
+            stack.pop()
+            continue
+        key, value = item
+        parts = path + (key,)
+        if isinstance(value, dict) and not (specs and set(value) & _SPEC_KEYS):
+            stack.append((parts, iter(value.items())))
+            continue
+        name = ".".join(parts)
+        if name in out:
+            raise StudyError(
+                f"[{where}] gives {shown(name)} twice: as {clipped(_toml_key(spelled[name]))} "
+                f"and as {clipped(_toml_key(parts))} (a quoted key with dots is one name, "
+                f"dotted keys and [{where}.instance] tables spell the same name); keep one")
+        out[name] = value
+        spelled[name] = parts
     return out
 
 
@@ -183,67 +246,67 @@ class ParameterSpec:
 
     @classmethod
     def parse(cls, name: str, raw, method: str) -> "ParameterSpec":
-        where = f"parameter {name!r}"
+        where = f"parameter {shown(name)}"
         if isinstance(raw, list):
             raw = {"values": raw}
         elif _is_number(raw):
-            raise StudyError(f"{where} has the single value {raw!r}: put constant values in "
+            raise StudyError(f"{where} has the single value {shown(raw)}: put constant values in "
                              f"[fixed], or give a list of values")
         if not isinstance(raw, dict):
-            raise StudyError(f"{where} must be a list of values or a table, got {raw!r}")
+            raise StudyError(f"{where} must be a list of values or a table, got {shown(raw)}")
         _check_keys(f"parameters.{name}", raw, _SPEC_KEYS)
         scale = raw.get("scale", "linear")
         if scale not in ("linear", "log"):
-            raise StudyError(f"{where}: scale = {scale!r} is not allowed; allowed: 'linear', 'log'")
+            raise StudyError(f"{where}: scale = {shown(scale)} is not allowed; allowed: 'linear', 'log'")
         integer = raw.get("integer", False)
         if not isinstance(integer, bool):
-            raise StudyError(f"{where}: integer must be true or false, got {integer!r}")
+            raise StudyError(f"{where}: integer must be true or false, got {shown(integer)}")
         keys = set(raw) - {"scale", "integer"}
         if keys == {"values"}:
             values = raw["values"]
             if not isinstance(values, list) or not values:
-                raise StudyError(f"{where}: values must be a non-empty list, got {values!r}")
+                raise StudyError(f"{where}: values must be a non-empty list, got {shown(values)}")
             for v in values:
                 if not _is_number(v) or not math.isfinite(v):
-                    raise StudyError(f"{where}: values must be finite numbers, got {v!r}")
+                    raise StudyError(f"{where}: values must be finite numbers, got {shown(v)}")
             if "scale" in raw or "integer" in raw:
                 raise StudyError(f"{where}: scale and integer apply to ranges, not to values")
             return cls(name, values=tuple(values))
         if keys == {"start", "stop", "num"}:
             if method != "grid":
                 raise StudyError(f"{where}: start/stop/num defines a grid axis, but the sampling "
-                                 f"method is {method!r}; use low/high for random or lhs")
+                                 f"method is {shown(method)}; use low/high for random or lhs")
             start = _number(f"{where}: start", raw["start"])
             stop = _number(f"{where}: stop", raw["stop"])
             num = raw["num"]
             if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-                raise StudyError(f"{where}: num must be an integer >= 1, got {num!r}")
+                raise StudyError(f"{where}: num must be an integer >= 1, got {shown(num)}")
             if scale == "log" and (start <= 0 or stop <= 0):
                 raise StudyError(f"{where}: scale 'log' needs start > 0 and stop > 0, got "
-                                 f"start = {start!r}, stop = {stop!r}")
+                                 f"start = {shown(start)}, stop = {shown(stop)}")
             if integer:
                 raise StudyError(f"{where}: integer applies to low/high ranges")
             return cls(name, start=float(start), stop=float(stop), num=num, scale=scale)
         if keys == {"low", "high"}:
             if method not in ("random", "lhs"):
                 raise StudyError(f"{where}: low/high defines a random range, but the sampling "
-                                 f"method is {method!r}; use values or start/stop/num for a grid")
+                                 f"method is {shown(method)}; use values or start/stop/num for a grid")
             low = _number(f"{where}: low", raw["low"])
             high = _number(f"{where}: high", raw["high"])
             if integer:
                 if int(low) != low or int(high) != high or high < low:
                     raise StudyError(f"{where}: an integer range needs integers low <= high, "
-                                     f"got low = {low!r}, high = {high!r}")
+                                     f"got low = {shown(low)}, high = {shown(high)}")
                 if scale != "linear":
                     raise StudyError(f"{where}: an integer range must have scale 'linear'")
                 return cls(name, low=int(low), high=int(high), integer=True)
             if not high > low:
-                raise StudyError(f"{where}: needs low < high, got low = {low!r}, high = {high!r}")
+                raise StudyError(f"{where}: needs low < high, got low = {shown(low)}, high = {shown(high)}")
             if scale == "log" and low <= 0:
-                raise StudyError(f"{where}: scale 'log' needs low > 0, got low = {low!r}")
+                raise StudyError(f"{where}: scale 'log' needs low > 0, got low = {shown(low)}")
             return cls(name, low=float(low), high=float(high), scale=scale)
         raise StudyError(f"{where}: give exactly one of 'values', 'start/stop/num' (grid) or "
-                         f"'low/high' (random, lhs); got the keys {sorted(raw)}")
+                         f"'low/high' (random, lhs); got the keys {shown(sorted(raw))}")
 
     def axis(self) -> list:
         """Values of a grid axis or a list column."""
@@ -253,7 +316,7 @@ class ParameterSpec:
             if self.scale == "log":
                 return [float(v) for v in np.geomspace(self.start, self.stop, self.num)]
             return [float(v) for v in np.linspace(self.start, self.stop, self.num)]
-        raise StudyError(f"parameter {self.name!r} is a random range, not a grid axis")
+        raise StudyError(f"parameter {shown(self.name)} is a random range, not a grid axis")
 
     def from_unit(self, u) -> list:
         """Values for unit coordinates ``u`` (random and LHS sampling)."""
@@ -340,16 +403,33 @@ class Study:
     # -- construction --------------------------------------------------------
     @classmethod
     def from_toml(cls, path, *, limits: Limits | None = None) -> "Study":
-        """Read a study file; relative paths in it are relative to its folder."""
+        """Read a study file; relative paths in it are relative to its folder.
+
+        The file must be a regular file of at most :data:`MAX_FILE_BYTES` bytes of UTF-8
+        TOML; its integers must be TOML's (64-bit)."""
         path = Path(path)
+        where = shown(str(path), 200)
         try:
-            text = path.read_text()
+            with open(path, "rb") as f:
+                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                    raise StudyError(f"study file {where} is not a regular file")
+                raw = f.read(MAX_FILE_BYTES + 1)
         except OSError as exc:
-            raise StudyError(f"cannot read study file {str(path)!r}: {exc.strerror}") from None
+            raise StudyError(f"cannot read study file {where}: "
+                             f"{exc.strerror or exc}") from None
+        if len(raw) > MAX_FILE_BYTES:
+            raise StudyError(f"study file {where} is larger than {MAX_FILE_BYTES} bytes, the "
+                             f"limit of a study file")
         try:
-            data = tomllib.loads(text)
+            data = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise StudyError(f"study file {where} is not UTF-8 text (byte {exc.start}: "
+                             f"{exc.reason})") from None
         except tomllib.TOMLDecodeError as exc:
-            raise StudyError(f"study file {str(path)!r} is not valid TOML: {exc}") from None
+            raise StudyError(f"study file {where} is not valid TOML: {exc}") from None
+        except RecursionError:
+            raise StudyError(f"study file {where}: arrays or tables nested too deeply") from None
+        _check_toml_integers(path, data)
         return cls.from_dict(data, base_dir=path.resolve().parent, source=path.resolve(),
                              default_name=safe_name(path.stem), limits=limits)
 
@@ -361,22 +441,29 @@ class Study:
         ``limits`` (default :class:`Limits`) bound the runs of the study and the steps of
         a run; both are checked here, before anything is allocated."""
         limits = Limits() if limits is None else limits
+        try:
+            return cls._from_dict(data, base_dir, source, default_name, limits)
+        except RecursionError:
+            raise StudyError("the study definition nests arrays or tables too deeply") from None
+
+    @classmethod
+    def _from_dict(cls, data, base_dir, source, default_name, limits) -> "Study":
         base = Path.cwd() if base_dir is None else Path(base_dir)
         _check_keys("top level", data, _TOP_KEYS)
         st = data.get("study", {})
         _check_keys("study", st, _STUDY_KEYS)
         name = st.get("name", default_name)
         if not isinstance(name, str) or not name:
-            raise StudyError(f"study.name must be a non-empty string, got {name!r}")
+            raise StudyError(f"study.name must be a non-empty string, got {shown(name)}")
         if not _NAME.match(name) or ".." in name:
-            raise StudyError(f"study.name = {name!r} is not allowed: it names the default "
+            raise StudyError(f"study.name = {shown(name)} is not allowed: it names the default "
                              f"output folder ./sweeps/NAME, so it may hold only letters, "
                              f"digits, '_', '.' and '-' (not starting with '.' or '-', no "
                              f"'..'); or give the output folder with --out")
         description = st.get("description", "")
         engine = st.get("engine", "fmu")
         if engine not in ENGINES:
-            raise StudyError(f"study.engine = {engine!r} is not allowed; allowed: {list(ENGINES)}")
+            raise StudyError(f"study.engine = {shown(engine)} is not allowed; allowed: {list(ENGINES)}")
         if "stop_time" not in st:
             raise StudyError("study.stop_time is required (the horizon of every run, in s)")
         stop_time = float(_number("study.stop_time", st["stop_time"], positive=True))
@@ -384,22 +471,20 @@ class Study:
         ratio = stop_time / step  # inf when it overflows: refused, never rounded
         if not (ratio <= limits.max_steps + 0.5):
             raise StudyError(
-                f"study.stop_time / study.step = {stop_time!r} s / {step!r} s = {ratio:.6g} "
+                f"study.stop_time / study.step = {shown(stop_time)} s / {shown(step)} s = {ratio:.6g} "
                 f"steps per run is more than the limit of {limits.max_steps} steps per run "
                 f"(raise it with --max-steps N, or run_study(..., limits=Limits(max_steps=N)))")
         n_steps = round(ratio)
         if n_steps < 1 or abs(n_steps * step - stop_time) > 1e-9 * max(1.0, stop_time):
-            raise StudyError(f"study.stop_time = {stop_time!r} s is not a whole number of "
-                             f"steps study.step = {step!r} s")
-        batch_size = st.get("batch_size", 0)
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 0:
-            raise StudyError(f"study.batch_size must be an integer >= 0 (0: automatic), "
-                             f"got {batch_size!r}")
+            raise StudyError(f"study.stop_time = {shown(stop_time)} s is not a whole number of "
+                             f"steps study.step = {shown(step)} s")
+        batch_size = _integer("study.batch_size", st.get("batch_size", 0), 0, limits.max_runs,
+                              " (0: automatic; at most the limit of runs per study)")
         scenario = st.get("scenario")
         if scenario is not None:
             if not isinstance(scenario, str) or not scenario:
                 raise StudyError(f"study.scenario must be a scenario name or file, "
-                                 f"got {scenario!r}")
+                                 f"got {shown(scenario)}")
             if scenario.endswith(".toml") or "/" in scenario:
                 scenario = str((base / scenario).resolve())
         fmus_raw = data.get("fmus", {})
@@ -414,16 +499,16 @@ class Study:
             for role in _FMU_ROLES:
                 p = fmus_raw[role]
                 if not isinstance(p, str):
-                    raise StudyError(f"fmus.{role} must be a path, got {p!r}")
+                    raise StudyError(f"fmus.{role} must be a path, got {shown(p)}")
                 fmus[role] = str((base / p).resolve())
         runner = st.get("runner", "auto")
         if runner not in RUNNERS:
-            raise StudyError(f"study.runner = {runner!r} is not allowed; allowed: {list(RUNNERS)}")
+            raise StudyError(f"study.runner = {shown(runner)} is not allowed; allowed: {list(RUNNERS)}")
         if runner != "auto" and engine != "fmu":
             raise StudyError("study.runner applies to study.engine = 'fmu'")
         fmu_kind = st.get("fmu_kind", "auto")
         if fmu_kind not in FMU_KINDS:
-            raise StudyError(f"study.fmu_kind = {fmu_kind!r} is not allowed; "
+            raise StudyError(f"study.fmu_kind = {shown(fmu_kind)} is not allowed; "
                              f"allowed: {list(FMU_KINDS)}")
         if engine == "library" and scenario is None:
             raise StudyError("study.engine = 'library' needs study.scenario")
@@ -431,30 +516,31 @@ class Study:
             raise StudyError("study.engine = 'fmu' needs [fmus] (controller and plant) or "
                              "study.scenario to build them from")
 
-        fixed = _flatten("fixed", data.get("fixed", {}), specs=False)
+        fixed_raw = data.get("fixed", {})
+        _check_keys("fixed", fixed_raw, set(fixed_raw) if isinstance(fixed_raw, dict) else set())
+        fixed = _flatten("fixed", fixed_raw, specs=False)
         for k, v in fixed.items():
             _check_name("fixed", k)
             if not _is_number(v) or not math.isfinite(v):
-                raise StudyError(f"fixed value {k!r} = {v!r} must be a finite number")
+                raise StudyError(f"fixed value {shown(k)} = {shown(v)} must be a finite number")
 
         sm = data.get("sampling", {})
         _check_keys("sampling", sm, _SAMPLING_KEYS)
         method = sm.get("method", "grid")
         if method not in METHODS:
-            raise StudyError(f"sampling.method = {method!r} is not allowed; "
+            raise StudyError(f"sampling.method = {shown(method)} is not allowed; "
                              f"allowed: {list(METHODS)}")
         n = sm.get("n")
         seed = sm.get("seed")
         if method in ("random", "lhs"):
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise StudyError(f"sampling.n must be an integer >= 1 for method {method!r}, "
-                                 f"got {n!r}")
-            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-                raise StudyError(f"sampling.seed must be an integer >= 0 for method {method!r} "
-                                 f"(studies are reproducible), got {seed!r}")
+                raise StudyError(f"sampling.n must be an integer >= 1 for method {shown(method)}, "
+                                 f"got {shown(n)}")
+            _integer("sampling.seed", seed, 0, INT64[1],
+                     f" for method {shown(method)} (studies are reproducible)")
         elif n is not None or seed is not None:
             raise StudyError(f"sampling.n and sampling.seed apply to 'random' and 'lhs', "
-                             f"not to {method!r}")
+                             f"not to {shown(method)}")
 
         raw_params = data.get("parameters", {})
         if not isinstance(raw_params, dict) or not raw_params:
@@ -464,7 +550,7 @@ class Study:
         for pname, raw in raw_params.items():
             _check_name("parameter", pname)
             if pname in fixed:
-                raise StudyError(f"parameter {pname!r} is both varied and in [fixed]")
+                raise StudyError(f"parameter {shown(pname)} is both varied and in [fixed]")
             specs.append(ParameterSpec.parse(pname, raw, method))
 
         mt = data.get("metrics", {})
@@ -474,29 +560,28 @@ class Study:
         except ValueError as exc:
             raise StudyError(str(exc)) from None
         if metrics.start_time >= stop_time:
-            raise StudyError(f"metrics.start_time = {metrics.start_time!r} s must be before "
-                             f"study.stop_time = {stop_time!r} s")
+            raise StudyError(f"metrics.start_time = {shown(metrics.start_time)} s must be before "
+                             f"study.stop_time = {shown(stop_time)} s")
         su = data.get("summary", {})
         _check_keys("summary", su, _SUMMARY_KEYS)
         objective = su.get("objective", "ise_e")
         allowed = [m for m in METRICS if m != "diverged"] + ["elapsed"]
         if objective not in allowed:
-            raise StudyError(f"summary.objective = {objective!r} is not a metric; "
+            raise StudyError(f"summary.objective = {shown(objective)} is not a metric; "
                              f"allowed: {allowed}")
         sense = su.get("sense", "max" if objective == "sliding_fraction" else "min")
         if sense not in ("min", "max"):
-            raise StudyError(f"summary.sense = {sense!r} is not allowed; allowed: 'min', 'max'")
+            raise StudyError(f"summary.sense = {shown(sense)} is not allowed; allowed: 'min', 'max'")
         rec = data.get("record", {})
         _check_keys("record", rec, _RECORD_KEYS)
         columns = rec.get("columns", [])
         if not isinstance(columns, list) or not all(isinstance(c, str) and c for c in columns):
-            raise StudyError(f"record.columns must be a list of column names, got {columns!r}")
+            raise StudyError(f"record.columns must be a list of column names, got {shown(columns)}")
         if len(set(columns)) != len(columns):
-            raise StudyError(f"record.columns names a column twice: {columns}")
-        every = rec.get("every", 1)
-        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
-            raise StudyError(f"record.every must be an integer >= 1 (record every that many "
-                             f"communication points), got {every!r}")
+            raise StudyError(f"record.columns names a column twice: {shown(columns)}")
+        every = _integer("record.every", rec.get("every", 1), 1, n_steps,
+                         " (record every that many communication points; at most the "
+                         "steps of a run)")
         if rec and not columns:
             raise StudyError("[record] needs columns = [...] (e.g. ['x1', 'u', 'sigma'])")
         study = cls(name=name, engine=engine, stop_time=stop_time, step=step, method=method,
