@@ -52,13 +52,16 @@ import csv
 import difflib
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
 
 from .engines import ENGINES, RunFailed, engine
+from .errors import clipped, shown
 
-__all__ = ["main", "build_parser", "parse_assignment", "summary_row"]
+__all__ = ["main", "build_parser", "parse_assignment", "summary_row", "Parser",
+           "error_message", "int_option"]
 
 _PROG = "tpsmc"
 
@@ -67,23 +70,94 @@ class CLIError(Exception):
     """Bad command-line input (exit status 2)."""
 
 
+_LONG_QUOTED = re.compile(r"'(?:[^'\\\n]|\\.){61,}'")
+
+
+def error_message(prefix: str, exc: BaseException) -> str:
+    """``prefix`` and the message of ``exc`` as the command lines print it: an OSError's
+    file names cut (:func:`tpsmc.errors.shown`: the system's messages echo them whole),
+    and, as a last bound, every line cut beyond 1000 characters (the messages of tpsmc cut
+    the inputs they echo themselves)."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror and \
+            type(exc).__str__ is OSError.__str__:
+        text = f"{exc.strerror}: {shown(exc.filename, 200)}"
+    else:
+        text = str(exc)
+    lines = f"{prefix}{text}".splitlines() or [""]
+    return "\n".join(clipped(line, 1000) for line in lines)
+
+
+class Parser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose messages cut the inputs they echo (argparse
+    quotes the value it refuses whole)."""
+
+    def error(self, message):
+        super().error(clipped(_LONG_QUOTED.sub(lambda m: clipped(m.group(0)), message), 1000))
+
+
+def int_option(name: str, lo: int, hi: int):
+    """An argparse ``type``: an integer ``lo <= v <= hi`` (the message names ``name``)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text.strip()) if len(text) <= 30 else None
+        except ValueError:
+            v = None
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {lo} and <= {hi}, "
+                                             f"got {shown(text)}")
+        return v
+    return parse
+
+
 # ---------------------------------------------------------------------------
 # parsing
 
 
 def parse_assignment(text: str) -> tuple[str, object]:
-    """``"name=value"`` -> ``(name, value)``; the value is a JSON literal or a plain string."""
+    """``"name=value"`` -> ``(name, value)``; the value is a JSON literal or a plain string
+    (a JSON value nested more than :data:`MAX_SET_DEPTH` deep is refused)."""
     if "=" not in text:
-        raise CLIError(f"--set expects name=value, got {text!r}")
+        raise CLIError(f"--set expects name=value, got {shown(text)}")
     name, raw = text.split("=", 1)
     name, raw = name.strip(), raw.strip()
     if not name:
-        raise CLIError(f"--set expects name=value, got {text!r}")
+        raise CLIError(f"--set expects name=value, got {shown(text)}")
+    depth = _nesting(raw)
+    if depth > MAX_SET_DEPTH:
+        raise CLIError(f"--set {clipped(name)}: the value nests arrays or objects {depth} deep, "
+                       f"more than the {MAX_SET_DEPTH} levels a value may have")
     try:
         value = json.loads(raw)
-    except ValueError:
+    except (ValueError, RecursionError):
         value = raw
     return name, value
+
+
+#: Deepest nesting of a ``--set`` JSON value (a vector or matrix needs 2).
+MAX_SET_DEPTH = 8
+
+
+def _nesting(raw: str) -> int:
+    """How deep the brackets of ``raw`` nest (outside strings; an upper bound of the
+    JSON value's depth), counted without parsing."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in raw:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def _split_sets(scenario, assignments):
@@ -98,9 +172,10 @@ def _split_sets(scenario, assignments):
         elif name in fmu_names:
             fmu_values[name] = value
         else:
-            close = difflib.get_close_matches(name, sorted(allowed | fmu_names), n=5, cutoff=0.5)
+            close = difflib.get_close_matches(name, sorted(allowed | fmu_names), n=5,
+                                              cutoff=0.5) if len(name) <= 200 else []
             raise CLIError(
-                f"--set {name}: unknown name for scenario {scenario.name!r}"
+                f"--set {shown(name)}: unknown name for scenario {scenario.name!r}"
                 + (f"; close matches: {close}" if close else "")
                 + f" (see `{_PROG} info {scenario.name}` for every name)")
     return overrides, fmu_values
@@ -160,7 +235,7 @@ def _add_run_options(p, *, single: bool):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = Parser(
         prog=_PROG,
         description="TP-model-based adaptive (integral) sliding-mode control (Zhao, Sun, Li 2013) "
                     "as FMI co-simulation units (FMI 2.0; native also FMI 3.0), for the paper's plant "
@@ -219,11 +294,14 @@ def _fmus_for(scenario, args, out: Path, log):
         ctrl, plant = d / CONTROLLER_FILE, d / PLANT_FILE
         missing = [str(p) for p in (ctrl, plant) if not p.is_file()]
         if missing:
-            raise CLIError(f"--fmus {d}: missing {missing} (build them with `{_PROG} build --out {d}`)")
+            raise CLIError(f"--fmus {shown(str(d), 200)}: missing {shown(missing, 200)} (build "
+                           f"them with `{_PROG} build --out DIR`)")
         return ctrl, plant
     t = time.perf_counter()
-    res = build_fmus(scenario, out / "fmus" / scenario.name,
-                     kind=getattr(args, "fmu_kind", "auto"), design=scenario.design())
+    with out.folder("fmus") as fmus, fmus.folder(scenario.name) as folder:
+        where = folder.path  # the build writes its files by the rules of tpsmc.output
+    res = build_fmus(scenario, where, kind=getattr(args, "fmu_kind", "auto"),
+                     design=scenario.design())
     kind = "native" if res.kind == "native" else "PythonFMU"
     log(f"  built {kind} FMUs {res.controller_fmu} and {res.plant_fmu} "
         f"({time.perf_counter() - t:.1f} s)")
@@ -239,13 +317,19 @@ def run_scenario(scenario, engine_name: str, out: Path, *, fmu_values=None, args
     RunFailed
         The run stopped part-way (``.result`` holds the rows before the failure).
     """
+    from .output import OutputFolder
+
     eng = engine(engine_name)
     fmu_values = dict(fmu_values or {})
     if fmu_values and not eng.uses_fmus:
-        raise CLIError(f"--set {sorted(fmu_values)}: FMU variables need an FMU engine "
+        raise CLIError(f"--set {shown(sorted(fmu_values))}: FMU variables need an FMU engine "
                        f"(--engine {' or '.join(e.name for e in ENGINES.values() if e.uses_fmus)})")
+    if not isinstance(out, OutputFolder):
+        with OutputFolder(out) as folder:
+            return run_scenario(scenario, engine_name, folder, fmu_values=fmu_values,
+                                args=args, log=log)
     fmus = _fmus_for(scenario, args, out, log) if eng.uses_fmus else None
-    return eng.run(scenario, fmus, out, fmu_values, log)
+    return eng.run(scenario, fmus, out.path, fmu_values, log)
 
 
 def summary_row(name: str, engine_name: str, res) -> dict:
@@ -285,34 +369,33 @@ def print_summary(rows, file=None) -> None:
 
 
 def write_summary(rows, path: Path) -> None:
-    with open(path, "w", newline="") as f:
+    from .output import atomic_file
+    with atomic_file(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         for r in rows:
             w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
 
 
-def _write_outputs(scenario, res, out: Path, *, plot: bool, log) -> dict:
-    paths = {}
-    part = out / f"{scenario.name}.csv.part"
-    res.to_csv(part)
-    csv_path = out / f"{scenario.name}.csv"
-    part.replace(csv_path)
-    paths["csv"] = csv_path
+def _write_table(out, name: str, res) -> Path:
+    """``res``'s table as ``out/name`` (FMI cross-check CSV), written atomically."""
+    from .simulate import write_csv
+    with out.atomic(name, "w", newline="") as f:
+        write_csv(f, res.table)
+    return out.path / name
+
+
+def _write_outputs(scenario, res, out, *, plot: bool, log) -> dict:
+    paths = {"csv": _write_table(out, f"{scenario.name}.csv", res)}
     if plot:
-        from .plotting import save_scenario_figure
-        paths["png"] = save_scenario_figure(scenario, out / f"{scenario.name}.png", result=res)
+        from .plotting import scenario_png
+        paths["png"] = out.write_bytes(f"{scenario.name}.png", scenario_png(scenario, res))
     return paths
 
 
-def _clear_outputs(name: str, out: Path) -> list[Path]:
-    removed = []
-    for suffix in (".csv", ".png", ".partial.csv"):
-        p = out / f"{name}{suffix}"
-        if p.exists():
-            p.unlink()
-            removed.append(p)
-    return removed
+def _clear_outputs(name: str, out) -> list[Path]:
+    return [out.path / f"{name}{suffix}" for suffix in (".csv", ".png", ".partial.csv")
+            if out.unlink(f"{name}{suffix}")]
 
 
 def _simulate_one(scenario, engine, out, args, fmu_values, log, err):
@@ -325,8 +408,7 @@ def _simulate_one(scenario, engine, out, args, fmu_values, log, err):
         print(f"{_PROG}: error: scenario {scenario.name} ({engine}) failed:\n{exc}", file=err)
         part = exc.result
         if part is not None and len(part.table):
-            p = out / f"{scenario.name}.partial.csv"
-            part.to_csv(p)
+            p = _write_table(out, f"{scenario.name}.partial.csv", part)
             print(f"{_PROG}: the run is INCOMPLETE: the {len(part.table)} rows computed before "
                   f"the failure (t = {part.table['time'][0]:g} .. {part.table['time'][-1]:g} s "
                   f"of {scenario.stop_time:g} s) are in {p}; no {scenario.name}.csv or .png "
@@ -347,12 +429,12 @@ def cmd_simulate(args, log=print, err=None) -> int:
     base = _scenario(args.scenario, {}, args)
     overrides, fmu_values = _split_sets(base, args.set)
     sc = base.with_overrides(overrides) if overrides else base
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    log(f"scenario {sc.name}: {sc.title}")
-    log(f"  engine {args.engine}, h = {sc.step:g} s, stop time {sc.stop_time:g} s"
-        + (f", set {dict(**overrides, **fmu_values)}" if overrides or fmu_values else ""))
-    row, code = _simulate_one(sc, args.engine, out, args, fmu_values, log, err)
+    from .output import OutputFolder
+    with OutputFolder(args.out) as out:
+        log(f"scenario {sc.name}: {sc.title}")
+        log(f"  engine {args.engine}, h = {sc.step:g} s, stop time {sc.stop_time:g} s"
+            + (f", set {dict(**overrides, **fmu_values)}" if overrides or fmu_values else ""))
+        row, code = _simulate_one(sc, args.engine, out, args, fmu_values, log, err)
     if row is not None:
         log("")
         print_summary([row])
@@ -362,10 +444,15 @@ def cmd_simulate(args, log=print, err=None) -> int:
 def cmd_figures(args, log=print, err=None) -> int:
     err = sys.stderr if err is None else err
     from .scenario import PAPER_SCENARIOS
+    from .output import OutputFolder
     names = args.scenarios or list(PAPER_SCENARIOS)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    log(f"tpsmc figures: {len(names)} scenarios through engine {args.engine} into {out.resolve()}")
+    with OutputFolder(args.out) as out:
+        return _figures(args, names, out, log, err)
+
+
+def _figures(args, names, out, log, err) -> int:
+    log(f"tpsmc figures: {len(names)} scenarios through engine {args.engine} into "
+        f"{out.path.resolve()}")
     rows, failed = [], []
     for name in names:
         sc = _scenario(name, {}, args)
@@ -378,10 +465,9 @@ def cmd_figures(args, log=print, err=None) -> int:
     log("")
     if rows:
         print_summary(rows)
-        summary = out / "summary.csv"
-        write_summary(rows, summary)
+        write_summary(rows, out.path / "summary.csv")
         log("")
-        log(f"results in {out.resolve()}: " + ", ".join(f"{r['scenario']}.csv" for r in rows)
+        log(f"results in {out.path.resolve()}: " + ", ".join(f"{r['scenario']}.csv" for r in rows)
             + ("" if args.no_plot else ", " + ", ".join(f"{r['scenario']}.png" for r in rows))
             + ", summary.csv")
     if failed:
@@ -598,8 +684,9 @@ def main(argv=None) -> int:
         import os
         if os.environ.get("TPSMC_TRACEBACK"):
             raise
-        print(f"{_PROG}: internal error: {type(exc).__name__}: {exc} (this is a bug in "
-              f"tpsmc; TPSMC_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        print(clipped(f"{_PROG}: internal error: {type(exc).__name__}: {exc} (this is a bug "
+                      f"in tpsmc; TPSMC_TRACEBACK=1 shows the traceback)", 1000),
+              file=sys.stderr)
         return 1
     finally:
         try:
@@ -627,11 +714,8 @@ def _main(argv=None) -> int:
             return cmd_figures(args)
         if args.command == "info":
             return cmd_info(args)
-    except CLIError as exc:
-        print(f"{_PROG} {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except (TPSMCError, ValueError, OSError) as exc:
-        print(f"{_PROG} {args.command}: error: {exc}", file=sys.stderr)
+    except (CLIError, TPSMCError, ValueError, OSError) as exc:
+        print(error_message(f"{_PROG} {args.command}: error: ", exc), file=sys.stderr)
         return 2
     ap.error(f"unknown command {args.command!r}")  # pragma: no cover
     return 2

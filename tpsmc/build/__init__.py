@@ -124,10 +124,11 @@ def add_fmi_options(ap: argparse.ArgumentParser) -> None:
 
 def main(argv=None, prog: str = "tpsmc build") -> int:
     """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
+    from ..cli import Parser, error_message
     from ..errors import TPSMCError
     from ..scenario import add_limit_options, load_scenario, scenario_names, settings_of
 
-    ap = argparse.ArgumentParser(
+    ap = Parser(
         prog=prog,
         description="Run the design step of a scenario (TP model, PDC gains) and write the "
                     "controller and plant FMUs (FMI 2.0 or 3.0 co-simulation) and "
@@ -148,13 +149,17 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
     which = args.config if args.config is not None else (args.scenario or DEFAULT_SCENARIO)
     try:
         import warnings
+
+        from ..output import OutputFolder
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # printed below, from res.notes
             scenario = load_scenario(which, settings=settings_of(args))
+            if args.out is not None:
+                OutputFolder(args.out).close()  # the chosen folder: created, checked
             res = build_fmus(scenario, args.out, kind=args.fmu_kind,
                              fmi_version=args.fmi_version, platforms=args.platforms)
     except (TPSMCError, ValueError, OSError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(error_message(f"{prog}: error: ", exc), file=sys.stderr)
         return 2
     label = "native (C)" if res.kind == "native" else "PythonFMU"
     print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0")

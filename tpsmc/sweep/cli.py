@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .study import Limits
+from .study import INT64, Limits
 
 __all__ = ["main", "build_parser"]
 
@@ -22,14 +22,20 @@ Results go to OUT (default ./sweeps/NAME): runs.jsonl (appended as runs
 finish), results.csv (and results.parquet with pyarrow), summary.txt/json,
 plots/ and records/ (with [record]).  Without --scheduler the runs go to a
 local pool of worker processes; native FMUs run in the compiled driver.  The
-study file format is documented in docs/studies.md.  Exit status: 0 done (failed or diverged runs
-included), 2 invalid study or options, 130 interrupted (complete it with
---resume).
+study file format is documented in docs/studies.md.  Exit status: 0 done
+(failed or diverged runs included); 2 invalid study or options, or a folder
+that cannot be used (a symbolic link inside OUT, no space left in OUT or in
+the cache: complete the study with --resume once it is fixed); 130
+interrupted (complete it with --resume).
 """
 
 
 def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    from ..cli import Parser, int_option
+    from .execute import max_workers
+
+    defaults = Limits()
+    ap = Parser(
         prog=prog, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Run a parameter-variation study (grid, list, random or Latin\n"
                     "hypercube) of the closed loop on all local cores or on a Dask cluster.",
@@ -39,7 +45,7 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="address of a running Dask scheduler (e.g. tcp://10.0.0.5:8786); "
                             "default: a local pool of worker processes (--workers)")
-    where.add_argument("--workers", metavar="N", type=int,
+    where.add_argument("--workers", metavar="N", type=int_option("--workers", 0, max_workers()),
                        help="worker processes of the local pool (default: all cores; "
                             "0: run in this process)")
     again = ap.add_mutually_exclusive_group()
@@ -49,13 +55,15 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
     again.add_argument("--overwrite", action="store_true",
                        help="discard earlier results in --out")
     ap.add_argument("--out", metavar="DIR", help="output folder (default ./sweeps/NAME)")
-    ap.add_argument("--batch-size", metavar="N", type=int,
+    ap.add_argument("--batch-size", metavar="N", type=int_option("--batch-size", 1, INT64[1]),
                     help="runs per task (default: automatic)")
-    ap.add_argument("--max-runs", metavar="N", type=int, default=None,
-                    help=f"refuse a study of more than N runs (default {Limits().max_runs})")
-    ap.add_argument("--max-steps", metavar="N", type=int, default=None,
+    ap.add_argument("--max-runs", metavar="N", type=int_option("--max-runs", INT64[0], INT64[1]),
+                    default=None,
+                    help=f"refuse a study of more than N runs (default {defaults.max_runs})")
+    ap.add_argument("--max-steps", metavar="N", type=int_option("--max-steps", INT64[0], INT64[1]),
+                    default=None,
                     help=f"refuse runs of more than N communication steps (default "
-                         f"{Limits().max_steps})")
+                         f"{defaults.max_steps})")
     ap.add_argument("--no-plots", action="store_true", help="do not write plots")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
@@ -63,9 +71,10 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
 
 def main(argv=None, *, prog: str = "tpsmc sweep") -> int:
     """Run the study named in ``argv``; return the exit status."""
-    from ..cache import CacheError
+    from ..cli import error_message
+    from ..errors import TPSMCError
     from .execute import run_study
-    from .study import Study, StudyError
+    from .study import Study
 
     args = build_parser(prog).parse_args(argv)
     try:
@@ -78,8 +87,8 @@ def main(argv=None, *, prog: str = "tpsmc sweep") -> int:
                            resume=args.resume, overwrite=args.overwrite,
                            batch_size=args.batch_size, progress=not args.no_progress,
                            plots=not args.no_plots)
-    except (StudyError, CacheError) as exc:
-        print(f"tpsmc sweep: error: {exc}", file=sys.stderr)
+    except TPSMCError as exc:  # the study, the cache, the output folder
+        print(error_message(f"{prog}: error: ", exc), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
