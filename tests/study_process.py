@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["read_jsonl", "kill_study_after_rows"]
+__all__ = ["read_jsonl", "kill_study_after_rows", "child_pids"]
 
 
 def read_jsonl(path) -> list[dict]:
@@ -19,17 +19,33 @@ def read_jsonl(path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
+def child_pids(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux: ``/proc``)."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
 def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
-                          timeout: float = 120.0) -> list[dict]:
+                          timeout: float = 120.0, group: bool = True, env=None,
+                          killed: list | None = None) -> list[dict]:
     """Start ``tpsmc sweep study --out out`` (one run per task), SIGKILL its process group
     once ``out/runs.jsonl`` holds ``rows`` lines, and return the complete rows written by
-    then (a line the kill cut short is left in the file, not returned)."""
+    then (a line the kill cut short is left in the file, not returned).
+
+    ``group=False`` kills the study process alone, as ``kill -9 PID`` of a user does, and
+    appends the pids of its worker processes to ``killed`` (they must die with it);
+    ``env`` is the environment of the study process."""
     runs = out / "runs.jsonl"
     with open(out.parent / f"{out.name}.log", "w") as log:
         proc = subprocess.Popen(
             [sys.executable, "-m", "tpsmc.sweep", str(study), "--workers", str(workers),
              "--batch-size", "1", "--out", str(out), "--no-plots", "--no-progress"],
-            stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+            stdout=subprocess.DEVNULL, stderr=log, start_new_session=True, env=env)
         try:
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline and proc.poll() is None:
@@ -39,7 +55,12 @@ def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
             assert proc.poll() is None, (
                 f"the study ended before it could be killed: "
                 f"{(out.parent / f'{out.name}.log').read_text()[-2000:]}")
-            os.killpg(proc.pid, signal.SIGKILL)
+            if group:
+                os.killpg(proc.pid, signal.SIGKILL)
+            else:
+                if killed is not None:
+                    killed += child_pids(proc.pid)
+                os.kill(proc.pid, signal.SIGKILL)
             proc.wait(10)
         finally:
             if proc.poll() is None:

@@ -59,7 +59,7 @@ def cache_failure(path, exc: OSError) -> CacheError:
     code = exc.errno
     name = _errno.errorcode.get(code, "") if code is not None else ""
     reason = exc.strerror or str(exc)
-    err = CacheError(f"the cache folder {shown(str(path), 200)} cannot be written: {reason}"
+    err = CacheError(f"the cache folder {shown(str(path), 120)} cannot be written: {reason}"
                      + (f" ({name})" if name else "")
                      + f"; free space there, or set {ENV} to another folder of your own")
     err.errno = code

@@ -70,21 +70,27 @@ class CLIError(Exception):
     """Bad command-line input (exit status 2)."""
 
 
-_LONG_QUOTED = re.compile(r"'(?:[^'\\\n]|\\.){61,}'")
+#: A quoted echo (``repr`` of a string) of more than 200 characters in a message: a
+#: message that echoes an input whole (tpsmc's own messages cut theirs to 60, paths to 120).
+_LONG_QUOTED = re.compile(r"(?<![\w'])'(?:[^'\\\n]|\\.){201,}'(?!\w)")
+
+
+def _cut_echoes(line: str) -> str:
+    return _LONG_QUOTED.sub(lambda m: clipped(m.group(0), 120), line)
 
 
 def error_message(prefix: str, exc: BaseException) -> str:
     """``prefix`` and the message of ``exc`` as the command lines print it: an OSError's
     file names cut (:func:`tpsmc.errors.shown`: the system's messages echo them whole),
-    and, as a last bound, every line cut beyond 1000 characters (the messages of tpsmc cut
-    the inputs they echo themselves)."""
+    and, as a last bound where a message echoes an input whole, every quoted echo longer
+    than 200 characters cut and every line cut beyond 1000 characters."""
     if isinstance(exc, OSError) and exc.filename is not None and exc.strerror and \
             type(exc).__str__ is OSError.__str__:
-        text = f"{exc.strerror}: {shown(exc.filename, 200)}"
+        text = f"{exc.strerror}: {shown(exc.filename, 120)}"
     else:
         text = str(exc)
     lines = f"{prefix}{text}".splitlines() or [""]
-    return "\n".join(clipped(line, 1000) for line in lines)
+    return "\n".join(clipped(_cut_echoes(line), 1000) for line in lines)
 
 
 class Parser(argparse.ArgumentParser):
@@ -92,7 +98,7 @@ class Parser(argparse.ArgumentParser):
     quotes the value it refuses whole)."""
 
     def error(self, message):
-        super().error(clipped(_LONG_QUOTED.sub(lambda m: clipped(m.group(0)), message), 1000))
+        super().error(clipped(_cut_echoes(message), 300))
 
 
 def int_option(name: str, lo: int, hi: int):
@@ -294,7 +300,7 @@ def _fmus_for(scenario, args, out: Path, log):
         ctrl, plant = d / CONTROLLER_FILE, d / PLANT_FILE
         missing = [str(p) for p in (ctrl, plant) if not p.is_file()]
         if missing:
-            raise CLIError(f"--fmus {shown(str(d), 200)}: missing {shown(missing, 200)} (build "
+            raise CLIError(f"--fmus {shown(str(d), 120)}: missing {shown(missing, 120)} (build "
                            f"them with `{_PROG} build --out DIR`)")
         return ctrl, plant
     t = time.perf_counter()
@@ -394,8 +400,11 @@ def _write_outputs(scenario, res, out, *, plot: bool, log) -> dict:
 
 
 def _clear_outputs(name: str, out) -> list[Path]:
-    return [out.path / f"{name}{suffix}" for suffix in (".csv", ".png", ".partial.csv")
-            if out.unlink(f"{name}{suffix}")]
+    """Remove the outputs of an earlier run of ``name``; a link among them is refused."""
+    names = [f"{name}{suffix}" for suffix in (".csv", ".png", ".partial.csv")]
+    for n in names:
+        out.refuse_link(n)
+    return [out.path / n for n in names if out.unlink(n)]
 
 
 def _simulate_one(scenario, engine, out, args, fmu_values, log, err):

@@ -25,6 +25,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from .errors import shown
+
 _trapezoid = getattr(np, "trapezoid", None) or np.trapz  # numpy < 2 has only trapz
 
 __all__ = [
@@ -223,7 +225,7 @@ class MetricSettings:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"metrics.{f.name} must be a finite number, got {v!r}")
+                raise ValueError(f"metrics.{f.name} must be a finite number, got {shown(v)}")
             object.__setattr__(self, f.name, float(v))
         if self.start_time < 0.0:
             raise ValueError(f"metrics.start_time must be >= 0 s, got {self.start_time!r}")

@@ -52,7 +52,7 @@ class OutputError(TPSMCError, OSError):
 
 def output_error(path, exc: OSError, doing: str = "write") -> OutputError:
     """The :class:`OutputError` of ``exc`` raised while ``doing`` ``path``."""
-    where = shown(str(path), 200)
+    where = shown(str(path), 120)
     code = exc.errno
     if code == _errno.ELOOP:
         text = (f"{where} is a symbolic link: tpsmc does not follow links inside the output "
@@ -99,7 +99,10 @@ class OutputFolder:
         self._fd = None
         try:
             if create:
-                self.path.mkdir(parents=True, exist_ok=True)
+                try:
+                    self.path.mkdir(parents=True, exist_ok=True)
+                except FileExistsError:  # a file of that name
+                    raise NotADirectoryError(_errno.ENOTDIR, "not a folder") from None
             if _DIR_FD:
                 self._fd = os.open(self.path, os.O_RDONLY | _DIRECTORY | _CLOEXEC)
             elif not self.path.is_dir():
@@ -128,7 +131,7 @@ class OutputFolder:
     def _name(self, name: str) -> str:
         if not name or name in (".", "..") or "/" in name or os.sep in name or "\0" in name:
             raise OutputError(f"{shown(name)} is not a file name inside the output folder "
-                              f"{shown(str(self.path), 200)}")
+                              f"{shown(str(self.path), 120)}")
         return name
 
     def _kw(self) -> dict:
@@ -156,7 +159,8 @@ class OutputFolder:
     def exists(self, name: str) -> bool:
         return self.lstat(name) is not None
 
-    def _refuse_link(self, name: str) -> None:
+    def refuse_link(self, name: str) -> None:
+        """Raise :class:`OutputError` if ``name`` is a symbolic link."""
         st = self.lstat(name)
         if st is not None and stat.S_ISLNK(st.st_mode):
             raise _link_error(self.path / name)
@@ -183,12 +187,13 @@ class OutputFolder:
                 sub._fd = os.open(name, os.O_RDONLY | _DIRECTORY | _NOFOLLOW | _CLOEXEC,
                                   dir_fd=self._fd)
             else:
-                self._refuse_link(name)
+                self.refuse_link(name)
                 if not path.is_dir():
                     raise NotADirectoryError(_errno.ENOTDIR, "not a folder")
         except OSError as exc:
             if isinstance(exc, OutputError):
                 raise
+            self.refuse_link(name)  # O_NOFOLLOW | O_DIRECTORY on a link: ENOTDIR or ELOOP
             raise output_error(path, exc, "create the folder") from None
         return sub
 
@@ -209,7 +214,7 @@ class OutputFolder:
 
     def replace(self, src: str, dst: str) -> None:
         """Rename ``src`` over ``dst`` (both in this folder; a link at ``dst`` is refused)."""
-        self._refuse_link(dst)
+        self.refuse_link(dst)
         try:
             if self._fd is not None:
                 os.replace(self._name(src), self._name(dst), src_dir_fd=self._fd,
@@ -225,7 +230,7 @@ class OutputFolder:
         that becomes ``name`` when the block ends without an error: a temporary file in
         this folder, renamed over ``name``; removed when the block fails.  A link at
         ``name`` is refused.  OSErrors of the writes become :class:`OutputError`."""
-        self._refuse_link(self._name(name))
+        self.refuse_link(self._name(name))
         tmp = f".{name[:64]}.{secrets.token_hex(4)}.tmp"
         path = self.path / name
         try:

@@ -38,7 +38,7 @@ from importlib import metadata
 from pathlib import Path
 
 from ..cache import CacheError
-from ..errors import shown
+from ..errors import clipped, shown
 from ..metrics import MetricSettings, nan_metrics, run_metrics
 from ..output import OutputError
 from .progress import ProgressBar
@@ -269,7 +269,8 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             try:
                 payload[role] = Path(p).read_bytes()
             except OSError as exc:
-                raise StudyError(f"fmus.{role}: cannot read {p!r}: {exc.strerror}") from None
+                raise StudyError(f"fmus.{role}: cannot read {shown(p, 120)}: "
+                                 f"{exc.strerror}") from None
     else:
         try:
             payload, start = _cached_build(scenario, study.fmu_kind, log)
@@ -430,8 +431,8 @@ def _check_record(study: Study, payload) -> None:
     allowed = record_columns(n)
     bad = [c for c in study.record if c not in allowed]
     if bad:
-        raise StudyError(f"record.columns {bad} are not columns of the closed loop; allowed: "
-                         f"{allowed}")
+        raise StudyError(f"record.columns {shown(bad, 120)} are not columns of the closed loop; "
+                         f"allowed: {allowed}")
 
 
 # ---------------------------------------------------------------------------
@@ -764,7 +765,7 @@ def _connect(scheduler: str):
         return Client(scheduler, timeout="20s")
     except (OSError, TimeoutError, ValueError, TypeError) as exc:  # ValueError: an address
         raise StudyError(f"cannot connect to the Dask scheduler at {shown(scheduler)}: "
-                         f"{shown(str(exc), 200)}") from None
+                         f"{clipped(str(exc), 120)}") from None
 
 
 def _n_workers(client, timeout: float = 60.0) -> int:
@@ -870,19 +871,24 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
         _check_library_values(study)
     if study.fmus:
         _check_record(study, payload)
-    store = ResultStore(out_dir, study, spec.info())
-    done = store.open(resume=resume, overwrite=overwrite)
+    own_client = _connect(scheduler) if scheduler is not None else None  # before any write
     try:
-        return _run_and_finish(study, store, spec, payload, build and not reuse, done,
-                               t_start, client=client, scheduler=scheduler, workers=workers,
-                               resume=resume, batch_size=batch_size, progress=progress,
-                               plots=plots, log=log)
-    except (CacheError, OutputError) as exc:
-        raise type(exc)(f"{exc}; {store.n_done} of {n_runs} runs are recorded in "
-                        f"{shown(str(store.runs_path), 200)}: complete the study with "
-                        f"--resume once this is fixed") from None
+        store = ResultStore(out_dir, study, spec.info())
+        done = store.open(resume=resume, overwrite=overwrite)
+        try:
+            return _run_and_finish(study, store, spec, payload, build and not reuse, done,
+                                   t_start, client=client or own_client, workers=workers,
+                                   resume=resume, batch_size=batch_size, progress=progress,
+                                   plots=plots, log=log)
+        except (CacheError, OutputError) as exc:
+            raise type(exc)(f"{exc}; {store.n_done} of {n_runs} runs are recorded in "
+                            f"{shown(str(store.runs_path), 120)}: complete the study with "
+                            f"--resume once this is fixed") from None
+        finally:
+            store.close()
     finally:
-        store.close()
+        if own_client is not None:
+            own_client.close()
 
 
 def _has_fmus(out_dir: Path) -> bool:
@@ -901,7 +907,7 @@ def _has_fmus(out_dir: Path) -> bool:
 
 
 def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_start,
-                    *, client, scheduler, workers, resume, batch_size, progress, plots, log):
+                    *, client, workers, resume, batch_size, progress, plots, log):
     """The runs not done, then the results files, the summary and the plots."""
     out_dir = store.out_dir
     n_runs = len(study)
@@ -934,7 +940,6 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
 
     started = time.perf_counter()
     timings["prepare"] = started - t_start
-    own_client = None
     n_workers = 1
     t_exec = started
     try:
@@ -942,7 +947,7 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
             size = batch_size or study.batch_size or None
             # short runs in larger tasks: at most about 2e5 steps per task, 25..1000 runs
             cap = max(25, min(1000, 200_000 // max(1, round(study.stop_time / study.step))))
-            if client is None and scheduler is None:
+            if client is None:
                 n_workers = (os.cpu_count() or 1) if workers is None else workers
                 n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
                 # in this process too: rows written (and fsync'ed) per task, not per run
@@ -957,15 +962,12 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
                 else:
                     _execute_pool(n_workers, spec, payload, study, batches, on_rows, log)
             else:
-                if client is None:
-                    own_client = _connect(scheduler)
-                active = client if client is not None else own_client
-                n_workers = _n_workers(active)
+                n_workers = _n_workers(client)
                 batches = iter_batches(store.pending(), n_pending, n_workers, size, cap)
                 t_exec = time.perf_counter()
                 timings["cluster"] = t_exec - started
                 bar.start()
-                _execute_dask(active, spec, payload, study, batches, on_rows)
+                _execute_dask(client, spec, payload, study, batches, on_rows)
         timings["execute"] = time.perf_counter() - t_exec
         if first:
             timings["first_row"] = first[0] - t_start
@@ -976,8 +978,6 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
             f"{store.runs_path}; complete the study with --resume")
         raise
     finally:
-        if own_client is not None:
-            own_client.close()
         for folder in records:
             folder.close()
     t_fin = time.perf_counter()

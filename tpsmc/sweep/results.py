@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import shown
+from ..errors import clipped, shown
 from ..metrics import METRICS
 from ..output import OutputError, OutputFolder, atomic_file, output_error
 from .study import Study, StudyError, param_hash
@@ -150,7 +150,7 @@ class StudyLock:
                 who = (f"process {info['pid']} on {info['host']} (started {info['started']})")
             except (ValueError, KeyError, TypeError):
                 who = "another process"
-            raise StudyError(f"the study folder {shown(str(self.path.parent), 200)} is in use "
+            raise StudyError(f"the study folder {shown(str(self.path.parent), 120)} is in use "
                              f"by {who}: "
                              f"one process writes a study folder at a time; wait for it to "
                              f"finish (or stop it), then --resume") from None
@@ -220,7 +220,7 @@ class ResultStore:
         """
         if resume and overwrite:
             raise StudyError("resume and overwrite exclude each other")
-        where = shown(str(self.out_dir), 200)
+        where = shown(str(self.out_dir), 120)
         if resume and not self.out_dir.is_dir():
             raise StudyError(f"nothing to resume in {where}: no such folder (start the "
                              f"study without --resume)")
@@ -268,7 +268,7 @@ class ResultStore:
             raise output_error(self.out_dir / name, OSError(errno.ELOOP, "symbolic link"))
         if stat.S_ISDIR(st.st_mode) != folder or not (folder or stat.S_ISREG(st.st_mode)):
             kind = "folder" if folder else "regular file"
-            raise OutputError(f"{shown(str(self.out_dir / name), 200)} is not a {kind}: the "
+            raise OutputError(f"{shown(str(self.out_dir / name), 120)} is not a {kind}: the "
                               f"study writes its {name} there; remove it or choose another "
                               f"output folder")
         return True
@@ -298,10 +298,10 @@ class ResultStore:
         except (OSError, ValueError, RecursionError) as exc:
             if isinstance(exc, OutputError):
                 raise
-            raise StudyError(f"cannot read {shown(str(self.manifest_path), 200)}: "
-                             f"{shown(str(exc), 200)}") from None
+            raise StudyError(f"cannot read {shown(str(self.manifest_path), 120)}: "
+                             f"{clipped(str(exc), 120)}") from None
         if not isinstance(old, dict):
-            raise StudyError(f"{shown(str(self.manifest_path), 200)} is not a study manifest")
+            raise StudyError(f"{shown(str(self.manifest_path), 120)} is not a study manifest")
         if old.get("format") != FORMAT_VERSION:
             raise StudyError(f"{str(self.manifest_path)!r} has format {old.get('format')!r}, "
                              f"this version writes {FORMAT_VERSION}")
@@ -338,13 +338,13 @@ class ResultStore:
                         dropped += 1
                         needs_rewrite = True
                         continue
-                    raise StudyError(f"{shown(str(self.runs_path), 200)} line {lineno} is "
+                    raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno} is "
                                      f"corrupt ({problem or 'cut short'}): {shown(raw)}; "
                                      f"restore it, or start the study again with --overwrite")
                 index, phash = row["index"], row["param_hash"]
                 if not (isinstance(index, int) and not isinstance(index, bool)
                         and 0 <= index < n) or phash != param_hash(self.study.sample(index)):
-                    raise StudyError(f"{shown(str(self.runs_path), 200)} line {lineno}: run "
+                    raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno}: run "
                                      f"{shown(index)} with parameter hash {shown(phash)} is "
                                      f"not a run of this study")
                 if self._offsets[index] >= 0:

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import shown
 from ..simulate import MAX_STEPS
 
 __all__ = [
@@ -200,7 +201,7 @@ class LibrarySpec:
         allowed = self.scenario().override_names()
         bad = [n for n in names if _strip_index(n) not in allowed]
         if bad:
-            raise ValueError(f"unknown parameter name(s) {bad} for the library engine; "
+            raise ValueError(f"unknown parameter name(s) {shown(bad, 120)} for the library engine; "
                              f"allowed: {', '.join(allowed)}")
 
     def info(self) -> dict:
@@ -299,7 +300,8 @@ class FMUSpec:
                 bad.append(n)
         if bad:
             hint = "; ".join(f"{r}: {', '.join(sorted(v))}" for r, v in sorted(known.items()))
-            raise ValueError(f"unknown parameter name(s) {bad} for the FMU engine: names are "
+            raise ValueError(f"unknown parameter name(s) {shown(bad, 120)} for the FMU engine: "
+                             f"names are "
                              f"'instance.variable' with a parameter or input of that FMU "
                              f"({hint})")
 

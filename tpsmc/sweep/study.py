@@ -74,7 +74,7 @@ _STUDY_KEYS = {"name", "description", "engine", "scenario", "stop_time", "step",
 _TOP_KEYS = {"study", "fmus", "fixed", "sampling", "parameters", "metrics", "summary",
              "record"}
 _RECORD_KEYS = {"columns", "every"}
-_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}$")
 #: Largest study file read (bytes): a 'list' study of a million short runs fits.
 MAX_FILE_BYTES = 64 * 2**20
 #: The range of a TOML integer (64-bit signed): larger ones are refused where a study
@@ -103,9 +103,12 @@ class Limits:
 
 def safe_name(name: str) -> str:
     """``name`` as a single safe folder name (the default output folder of a study):
-    characters other than letters, digits, ``_ . -`` become ``_``; no leading dot."""
-    out = re.sub(r"[^A-Za-z0-9_.-]", "_", name).lstrip(".")
+    characters other than letters, digits, ``_ . -`` become ``_``; no leading dot or dash,
+    no ``..``, at most 100 characters."""
+    out = re.sub(r"[^A-Za-z0-9_.-]", "_", name).replace("..", "_").lstrip(".-")[:100]
     return out or "study"
+
+
 _SAMPLING_KEYS = {"method", "n", "seed"}
 _SUMMARY_KEYS = {"objective", "sense"}
 _SPEC_KEYS = {"values", "start", "stop", "num", "scale", "low", "high", "integer"}
@@ -168,7 +171,7 @@ def _check_toml_integers(path, data) -> None:
             stack.extend((keys, v) for v in value)
         elif isinstance(value, int) and not isinstance(value, bool) and \
                 not INT64[0] <= value <= INT64[1]:
-            raise StudyError(f"study file {shown(str(path), 200)}: {clipped(_toml_key(keys))} "
+            raise StudyError(f"study file {shown(str(path), 120)}: {clipped(_toml_key(keys))} "
                              f"holds the integer {shown(value)}, outside the 64-bit range of a "
                              f"TOML integer [{INT64[0]}, {INT64[1]}]")
 
@@ -257,7 +260,8 @@ class ParameterSpec:
         _check_keys(f"parameters.{name}", raw, _SPEC_KEYS)
         scale = raw.get("scale", "linear")
         if scale not in ("linear", "log"):
-            raise StudyError(f"{where}: scale = {shown(scale)} is not allowed; allowed: 'linear', 'log'")
+            raise StudyError(f"{where}: scale = {shown(scale)} is not allowed; allowed: "
+                             f"'linear', 'log'")
         integer = raw.get("integer", False)
         if not isinstance(integer, bool):
             raise StudyError(f"{where}: integer must be true or false, got {shown(integer)}")
@@ -290,7 +294,8 @@ class ParameterSpec:
         if keys == {"low", "high"}:
             if method not in ("random", "lhs"):
                 raise StudyError(f"{where}: low/high defines a random range, but the sampling "
-                                 f"method is {shown(method)}; use values or start/stop/num for a grid")
+                                 f"method is {shown(method)}; use values or start/stop/num for "
+                                 f"a grid")
             low = _number(f"{where}: low", raw["low"])
             high = _number(f"{where}: high", raw["high"])
             if integer:
@@ -301,7 +306,7 @@ class ParameterSpec:
                     raise StudyError(f"{where}: an integer range must have scale 'linear'")
                 return cls(name, low=int(low), high=int(high), integer=True)
             if not high > low:
-                raise StudyError(f"{where}: needs low < high, got low = {shown(low)}, high = {shown(high)}")
+                raise StudyError(f"{where}: needs low < high, got low = {low!r}, high = {high!r}")
             if scale == "log" and low <= 0:
                 raise StudyError(f"{where}: scale 'log' needs low > 0, got low = {shown(low)}")
             return cls(name, low=float(low), high=float(high), scale=scale)
@@ -408,7 +413,7 @@ class Study:
         The file must be a regular file of at most :data:`MAX_FILE_BYTES` bytes of UTF-8
         TOML; its integers must be TOML's (64-bit)."""
         path = Path(path)
-        where = shown(str(path), 200)
+        where = shown(str(path), 120)
         try:
             with open(path, "rb") as f:
                 if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
@@ -459,11 +464,13 @@ class Study:
             raise StudyError(f"study.name = {shown(name)} is not allowed: it names the default "
                              f"output folder ./sweeps/NAME, so it may hold only letters, "
                              f"digits, '_', '.' and '-' (not starting with '.' or '-', no "
-                             f"'..'); or give the output folder with --out")
+                             f"'..', at most 100 characters); or give the output folder with "
+                             f"--out")
         description = st.get("description", "")
         engine = st.get("engine", "fmu")
         if engine not in ENGINES:
-            raise StudyError(f"study.engine = {shown(engine)} is not allowed; allowed: {list(ENGINES)}")
+            raise StudyError(f"study.engine = {shown(engine)} is not allowed; allowed: "
+                             f"{list(ENGINES)}")
         if "stop_time" not in st:
             raise StudyError("study.stop_time is required (the horizon of every run, in s)")
         stop_time = float(_number("study.stop_time", st["stop_time"], positive=True))
@@ -471,7 +478,7 @@ class Study:
         ratio = stop_time / step  # inf when it overflows: refused, never rounded
         if not (ratio <= limits.max_steps + 0.5):
             raise StudyError(
-                f"study.stop_time / study.step = {shown(stop_time)} s / {shown(step)} s = {ratio:.6g} "
+                f"study.stop_time / study.step = {stop_time!r} s / {step!r} s = {ratio:.6g} "
                 f"steps per run is more than the limit of {limits.max_steps} steps per run "
                 f"(raise it with --max-steps N, or run_study(..., limits=Limits(max_steps=N)))")
         n_steps = round(ratio)
@@ -503,7 +510,8 @@ class Study:
                 fmus[role] = str((base / p).resolve())
         runner = st.get("runner", "auto")
         if runner not in RUNNERS:
-            raise StudyError(f"study.runner = {shown(runner)} is not allowed; allowed: {list(RUNNERS)}")
+            raise StudyError(f"study.runner = {shown(runner)} is not allowed; allowed: "
+                             f"{list(RUNNERS)}")
         if runner != "auto" and engine != "fmu":
             raise StudyError("study.runner applies to study.engine = 'fmu'")
         fmu_kind = st.get("fmu_kind", "auto")
@@ -571,7 +579,8 @@ class Study:
                              f"allowed: {allowed}")
         sense = su.get("sense", "max" if objective == "sliding_fraction" else "min")
         if sense not in ("min", "max"):
-            raise StudyError(f"summary.sense = {shown(sense)} is not allowed; allowed: 'min', 'max'")
+            raise StudyError(f"summary.sense = {shown(sense)} is not allowed; allowed: "
+                             f"'min', 'max'")
         rec = data.get("record", {})
         _check_keys("record", rec, _RECORD_KEYS)
         columns = rec.get("columns", [])
