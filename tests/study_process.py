@@ -1,5 +1,6 @@
-"""What the study tests share: reading runs.jsonl, and a `tpsmc sweep` process killed
-part-way (the study process and its worker processes, as a user's kill -9 would)."""
+"""What the study tests share: a study file of engine "fmu" over given FMUs, reading
+runs.jsonl, and a `tpsmc sweep` process killed part-way (the study process and its worker
+processes, as a user's kill -9 would)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,30 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
-__all__ = ["read_jsonl", "kill_study_after_rows", "child_pids"]
+__all__ = ["fmu_study_file", "read_jsonl", "kill_study_after_rows", "child_pids"]
+
+
+def fmu_study_file(path: Path, fmus, body: str, *, scenario: str = "fig56",
+                   stop_time: float = 0.5, runner: str = "auto", name: str = "fast") -> Path:
+    """Write a study file of engine "fmu" over ``fmus`` (a ``BuildResult``: its controller
+    and plant FMUs) with ``body`` (the tables after ``[fmus]``, dedented) at ``path``."""
+    path.write_text(textwrap.dedent(f"""
+    [study]
+    name = "{name}"
+    engine = "fmu"
+    scenario = "{scenario}"
+    stop_time = {stop_time!r}
+    step = 1e-3
+    runner = "{runner}"
+    [fmus]
+    controller = "{fmus.controller_fmu}"
+    plant = "{fmus.plant_fmu}"
+    """) + textwrap.dedent(body))
+    return path
 
 
 def read_jsonl(path) -> list[dict]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from study_process import kill_study_after_rows, read_jsonl
+from study_process import fmu_study_file, kill_study_after_rows, read_jsonl
 from tpsmc import cache, output
 from tpsmc.cache import CacheError
 from tpsmc.cli import main
@@ -61,17 +61,7 @@ def _write(path: Path, text: str) -> Path:
 
 
 def _fmu_study(path: Path, fmus, body: str, *, stop_time: float = 0.1) -> Path:
-    return _write(path, f"""
-    [study]
-    name = "f"
-    engine = "fmu"
-    scenario = "fig56"
-    stop_time = {stop_time!r}
-    step = 1e-3
-    [fmus]
-    controller = "{fmus.controller_fmu}"
-    plant = "{fmus.plant_fmu}"
-    """ + textwrap.dedent(body))
+    return fmu_study_file(path, fmus, body, stop_time=stop_time, name="f")
 
 
 def listing(root: Path) -> dict:
@@ -136,6 +126,29 @@ def test_a_link_in_a_study_folder_is_refused_by_name(tmp_path, outside, name, is
     assert str(err.value).startswith(f"{str(entry)!r} {LINK}")
     assert listing(outside) == before
     assert entry.is_symlink()  # the user's link is left as it was
+
+
+@pytest.mark.parametrize("name, is_dir", [("runs.jsonl", False), (".lock", False),
+                                          ("summary.json", False), ("plots", True)])
+def test_without_dir_fd_a_link_is_refused_too(tmp_path, outside, monkeypatch, name, is_dir):
+    """The path-based fallback of platforms without dir_fd and O_NOFOLLOW (Windows)."""
+    monkeypatch.setattr(output, "_DIR_FD", False)
+    monkeypatch.setattr(output, "_NOFOLLOW", 0)
+    path = _write(tmp_path / "s.toml", LIB + KBAR)
+    out = tmp_path / "out"
+    _run(path, out, plots=True)
+    entry = out / name
+    if is_dir:
+        for p in entry.iterdir():
+            p.unlink()
+        entry.rmdir()
+    else:
+        entry.unlink()
+    entry.symlink_to(outside / ("dir" if is_dir else "victim.txt"))
+    before = listing(outside)
+    with pytest.raises(OutputError, match=re.escape(f"{str(entry)!r} {LINK}")):
+        _run(path, out, plots=True, resume=True)
+    assert listing(outside) == before
 
 
 def test_the_command_line_refuses_a_link_in_a_study_folder(tmp_path, outside, capsys):

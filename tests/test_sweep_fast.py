@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 import fmu_cases
-from study_process import kill_study_after_rows, read_jsonl
+from study_process import fmu_study_file, kill_study_after_rows, read_jsonl
 from tpsmc.build.native import native_available
 from tpsmc.metrics import METRICS
 from tpsmc.simulate import MAX_STEPS
@@ -40,18 +40,8 @@ def _write(path: Path, text: str) -> Path:
 
 def _study(tmp_path, fmus, scenario, body, *, runner="auto", name="fast", stop_time=0.5,
            file="study.toml"):
-    return _write(tmp_path / file, f"""
-    [study]
-    name = "{name}"
-    engine = "fmu"
-    scenario = "{scenario}"
-    stop_time = {stop_time!r}
-    step = 1e-3
-    runner = "{runner}"
-    [fmus]
-    controller = "{fmus.controller_fmu}"
-    plant = "{fmus.plant_fmu}"
-    """ + textwrap.dedent(body))
+    return fmu_study_file(tmp_path / file, fmus, body, scenario=scenario, stop_time=stop_time,
+                          runner=runner, name=name)
 
 
 # the runs of every scenario: ok ones, an invalid value (failed), a huge disturbance (the

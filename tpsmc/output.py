@@ -199,6 +199,8 @@ class OutputFolder:
 
     # -- files -------------------------------------------------------------------
     def _open(self, name: str, flags: int, mode: int = 0o666) -> int:
+        if self._fd is None or not _NOFOLLOW:  # no O_NOFOLLOW to rely on: look first
+            self.refuse_link(name)
         return os.open(self._target(name), flags | _NOFOLLOW | _CLOEXEC | _BINARY, mode,
                        **self._kw())
 

@@ -265,9 +265,14 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
         paths = dict(study.fmus) if study.fmus else {
             "controller": str(Path(build_dir) / CONTROLLER_FILE),
             "plant": str(Path(build_dir) / PLANT_FILE)}
+        from ..archive import ArchiveError, read_model_description
+
         for role, p in paths.items():
             try:
+                read_model_description(p)  # a file, a zip archive, an FMI model description
                 payload[role] = Path(p).read_bytes()
+            except ArchiveError as exc:
+                raise StudyError(f"fmus.{role}: {exc}") from None
             except OSError as exc:
                 raise StudyError(f"fmus.{role}: cannot read {shown(p, 120)}: "
                                  f"{exc.strerror}") from None
