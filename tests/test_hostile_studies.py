@@ -255,6 +255,21 @@ def test_the_library_refuses_the_seeds_the_plant_fmu_refuses():
         assert p.w_seed == seed and p.disturbance().seed == seed % 2**64
 
 
+def test_the_fmi_3_plant_carries_w_seed_in_32_bits_too(native3_fmus):
+    """So one bound holds in every engine: FMI 2.0 Integer, FMI 3.0 Int32, the library."""
+    from fmpy import read_model_description
+
+    from tpsmc.build.native import native_available
+    from tpsmc.fmu_variables import INTEGER_RANGES
+
+    if not native_available():
+        pytest.skip("no C compiler: no native FMI 3.0 plant")
+    md = read_model_description(str(native3_fmus("fig56").plant_fmu))
+    [seed] = [v for v in md.modelVariables if v.name == "w_seed"]
+    assert seed.type == "Int32" and INTEGER_RANGES["Int32"] == INTEGER_RANGES["Integer"] == \
+        (-2**31, 2**31 - 1)
+
+
 def test_the_disturbance_takes_a_64_bit_seed_and_nothing_wider():
     from plant_models.disturbance import Disturbance
 
