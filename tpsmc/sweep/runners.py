@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import shown
 from ..simulate import MAX_STEPS
 
 __all__ = [
@@ -200,7 +201,7 @@ class LibrarySpec:
         allowed = self.scenario().override_names()
         bad = [n for n in names if _strip_index(n) not in allowed]
         if bad:
-            raise ValueError(f"unknown parameter name(s) {bad} for the library engine; "
+            raise ValueError(f"unknown parameter name(s) {shown(bad, 120)} for the library engine; "
                              f"allowed: {', '.join(allowed)}")
 
     def info(self) -> dict:
@@ -299,7 +300,8 @@ class FMUSpec:
                 bad.append(n)
         if bad:
             hint = "; ".join(f"{r}: {', '.join(sorted(v))}" for r, v in sorted(known.items()))
-            raise ValueError(f"unknown parameter name(s) {bad} for the FMU engine: names are "
+            raise ValueError(f"unknown parameter name(s) {shown(bad, 120)} for the FMU engine: "
+                             f"names are "
                              f"'instance.variable' with a parameter or input of that FMU "
                              f"({hint})")
 
@@ -369,7 +371,9 @@ class FMURunner(Runner):
             from .. import cache
 
             self._tmp = cache.private_tempdir("fmus-")
-            paths = {role: extract_fmu(data, self._tmp / role) for role, data in payload.items()}
+            with cache.writing(self._tmp):
+                paths = {role: extract_fmu(data, self._tmp / role)
+                         for role, data in payload.items()}
             ctrl_vars = read_fmu_variables(payload["controller"])
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
