@@ -361,10 +361,10 @@ class BuildKind:
     builder: Callable
     """``builder(scenario, out_dir, design=None) -> BuildResult``."""
     cli_flag: str
-    """The option of ``python -m tpsmc.export`` that selects this build."""
+    """The option of ``tpsmc build`` that selects this build."""
     fmi_version: int = 2
     cli_extra: tuple = ()
-    """More options of ``python -m tpsmc.export`` for this build."""
+    """More options of ``tpsmc build`` for this build."""
 
     @property
     def native(self) -> bool:

@@ -208,7 +208,7 @@ def test_info_scenario_fmu_and_ssp(fmu_dir, tmp_path, capsys):
 def test_build_defaults_to_native_and_pythonfmu_can_be_forced(tmp_path, capsys):
     from fmpy import read_model_description
 
-    from tpsmc.export import main as build_main
+    from tpsmc.cli.build import main as build_main
     from tpsmc.export.native import native_available
 
     assert build_main(["--scenario", "fig34", "--out", str(tmp_path / "auto")]) == 0

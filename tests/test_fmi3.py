@@ -30,7 +30,7 @@ from fmu_cases import COLS, ERROR, NO_NATIVE, OUT, Instance, run_loop, status_of
 from tpsmc.export import model_description as fmi_md
 from tpsmc.runtime import variables as fv
 from tpsmc.export import binaries, toolchain
-from tpsmc.export import main as build_main
+from tpsmc.cli.build import main as build_main
 from tpsmc.export import native as nb
 from tpsmc.cosim.fmi import ConfigurationError
 from tpsmc.scenario import PAPER_SCENARIOS, load_scenario

@@ -30,7 +30,7 @@ from fmpy.validation import validate_fmu
 from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, FATAL, OK, X, Instance,
                        library, open_pair, run_interleaved, run_loop, status_of,
                        table)
-from tpsmc import export as tbuild
+from tpsmc.cli.build import main as build_main
 from tpsmc.export.pythonfmu import NOTICE as PYTHONFMU_NOTICE
 from tpsmc.export.model_description import content_guid, read_fmu
 from tpsmc.runtime.units import ControllerUnit, surface_gain_range
@@ -114,7 +114,7 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
                                                                 tmp_path, capsys):
     name, change = REBUILDS[fmu_build.name]
     first = fmu_build.fmus(name)
-    assert tbuild.main(["--scenario", name, fmu_build.kind.cli_flag, *fmu_build.kind.cli_extra,
+    assert build_main(["--scenario", name, fmu_build.kind.cli_flag, *fmu_build.kind.cli_extra,
                         "--out", str(tmp_path / "again")]) == 0
     printed = capsys.readouterr().out
     # what the PythonFMU units cannot report is said at build time (docs/fmus.md)
@@ -143,11 +143,11 @@ def test_build_is_reproducible_and_the_guid_follows_the_content(fmu_build, scena
 
 
 def test_cli_errors_and_help(capsys):
-    assert tbuild.main(["--scenario", "nope"]) == 2
+    assert build_main(["--scenario", "nope"]) == 2
     err = capsys.readouterr().err
     assert "nope" in err and "fig34" in err
     with pytest.raises(SystemExit) as exc:
-        tbuild.main(["--help"])
+        build_main(["--help"])
     assert exc.value.code == 0
     assert "--scenario" in capsys.readouterr().out
 

@@ -503,7 +503,7 @@ def test_names_outside_plant_files_are_whole_matches(name, tmp_path):
     with pytest.raises(ConfigurationError, match="instance name .* is not allowed"):
         CoSimulation({name: tmp_path / "none.fmu"}, [])
     from tpsmc.sweep.study import _NAME
-    assert not _NAME.match(name)
+    assert not _NAME.fullmatch(name)
 
 
 # ---------------------------------------------------------------------------

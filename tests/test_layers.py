@@ -20,11 +20,12 @@ ROOT = Path(__file__).resolve().parent.parent
 #: The layers, lowest first: module-name prefixes (a module belongs to the longest prefix).
 LAYERS = (
     ("runtime", ("tpsmc.runtime", "plant_models.base", "plant_models.disturbance")),
+    ("files", ("tpsmc.output", "tpsmc.cache")),
     ("plants", ("plant_models",)),
     ("design", ("tpsmc.design", "tpsmc.tp", "tpsmc.pdc")),
     ("simulation", ("tpsmc.result", "tpsmc.simulate")),
     ("scenarios", ("tpsmc.scenario",)),
-    ("export", ("tpsmc.export", "tpsmc.cache")),
+    ("export", ("tpsmc.export",)),
     ("cosim", ("tpsmc.cosim",)),
     ("studies", ("tpsmc.sweep", "tpsmc.plotting", "tpsmc.report")),
     ("cli", ("tpsmc.cli", "tpsmc.__main__")),
@@ -59,7 +60,11 @@ def imports_of(name, is_pkg, path):
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name, ()) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
+            if node.level and node.level > len(base):
+                # above plant_models: the bundle, where plant_models sits inside the copy
+                # of the run-time layer and this names a module of that layer
+                target = ".".join(["tpsmc", "runtime"] + ([node.module] if node.module else []))
+            elif node.level:
                 up = base[:len(base) - node.level + 1]
                 target = ".".join(up + ([node.module] if node.module else []))
             else:
@@ -128,7 +133,8 @@ def test_no_import_cycle():
     assert cycles == []
 
 
-@pytest.mark.parametrize("layer", ["runtime", "plants", "design", "simulation", "scenarios"])
+@pytest.mark.parametrize("layer", ["runtime", "files", "plants", "design", "simulation",
+                                   "scenarios"])
 def test_numerical_core_imports_no_fmi_code(layer):
     rank = [n for n, _ in LAYERS].index(layer)
     bad = []
@@ -146,10 +152,9 @@ def test_runtime_imports_only_the_standard_library_numpy_and_itself():
     for name, (is_pkg, path) in MODULES.items():
         if layer_of(name) != 0:
             continue
-        own = "tpsmc.runtime" if name.startswith("tpsmc.") else "plant_models"
         for line, target, _ in imports_of(name, is_pkg, path):
             top = target.split(".")[0]
-            if not (top in RUNTIME_ALLOWED or target == own or target.startswith(own + ".")):
+            if not (top in RUNTIME_ALLOWED or (target in MODULES and layer_of(target) == 0)):
                 bad.append(f"{name}:{line} imports {target}")
     assert bad == []
 

@@ -10,7 +10,7 @@ import pytest
 from tpsmc.runtime.control import Adaptation, Surface
 from tpsmc.runtime.metrics import figure_metrics
 from tpsmc.report import report_markdown, update_report
-from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario, main,
+from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario,
                             scenario_names, scenario_path)
 
 # The paper's parameters (docs/method.md, section 4 table; paper eqs. (30), (31) and section 4 text).
@@ -437,11 +437,17 @@ def test_report_and_update(scenario_run, tmp_path):
 
 
 def test_cli_prints_a_scenario_and_the_list(capsys):
-    assert main(["fig56"]) == 0
+    from plant_models import bundled_plants
+    from tpsmc.cli import main
+
+    assert main(["info", "fig56", "--toml"]) == 0
     assert Scenario.from_toml(capsys.readouterr().out) == load_scenario("fig56")
-    assert main([]) == 0
-    out = capsys.readouterr().out
-    assert [line.split(":")[0] for line in out.splitlines()] == scenario_names()
+    assert main(["info"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    k = lines.index("bundled plants:")
+    assert lines[0] == "bundled scenarios:"
+    assert [line.split(":")[0].strip() for line in lines[1:k]] == scenario_names()
+    assert [line.split(":")[0].strip() for line in lines[k + 1:]] == bundled_plants()
 
 
 @pytest.mark.parametrize("name", ["fig12", "fig56"])

@@ -648,7 +648,7 @@ def test_progress_bar_text_and_log_lines():
 
 
 def test_cli_help_and_errors(tmp_path, capsys):
-    from tpsmc.sweep import main
+    from tpsmc.cli.sweep import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--help"])
@@ -665,7 +665,7 @@ def test_cli_help_and_errors(tmp_path, capsys):
 
 
 def test_cli_runs_a_study_in_process(tmp_path, capsys):
-    from tpsmc.sweep import main
+    from tpsmc.cli.sweep import main
 
     p = _write(tmp_path, LIB_HEAD + """
     [sampling]

@@ -2,9 +2,9 @@
 the compiled driver against the master, records, kill and resume, limits, the folder
 lock, output names, the cache folders, typed failure causes.
 
-The references: the master path (tpsmc.cosim.master over the same FMUs, metrics from the
+The references: the master path (tpsmc.cosim over the same FMUs, metrics from the
 recorded table by tpsmc.runtime.metrics) for the rows of the compiled driver; the master's own
-value check (tpsmc.cosim.master.SystemVariables) for the messages of refused values.
+value check (tpsmc.cosim.SystemVariables) for the messages of refused values.
 """
 
 import csv
@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 import fmu_cases
-from study_process import kill_study_after_rows, read_jsonl
+from study_process import fmu_study_file, kill_study_after_rows, read_jsonl
 from tpsmc.export.native import native_available
 from tpsmc.runtime.metrics import METRICS
 from tpsmc.result import MAX_STEPS
@@ -40,18 +40,8 @@ def _write(path: Path, text: str) -> Path:
 
 def _study(tmp_path, fmus, scenario, body, *, runner="auto", name="fast", stop_time=0.5,
            file="study.toml"):
-    return _write(tmp_path / file, f"""
-    [study]
-    name = "{name}"
-    engine = "fmu"
-    scenario = "{scenario}"
-    stop_time = {stop_time!r}
-    step = 1e-3
-    runner = "{runner}"
-    [fmus]
-    controller = "{fmus.controller_fmu}"
-    plant = "{fmus.plant_fmu}"
-    """ + textwrap.dedent(body))
+    return fmu_study_file(tmp_path / file, fmus, body, scenario=scenario, stop_time=stop_time,
+                          runner=runner, name=name)
 
 
 # the runs of every scenario: ok ones, an invalid value (failed), a huge disturbance (the
@@ -252,8 +242,7 @@ def test_values_are_checked_against_their_fmi_type_where_they_enter(tmp_path, na
     (SystemVariables.resolve_values) before any run, with its message."""
     from fmpy import read_model_description
 
-    from tpsmc.cosim.fmi import ConfigurationError
-    from tpsmc.cosim.system import SystemVariables
+    from tpsmc.cosim import ConfigurationError, SystemVariables
 
     fmus = native_fmus("fig56")
     system = SystemVariables({
@@ -291,7 +280,7 @@ def test_one_writer_per_study_folder(tmp_path):
                   .replace("controller.kbar = [0.1, 1.0]",
                            "controller.kbar = { start = 0.01, stop = 1.0, num = 400 }"))
     out = tmp_path / "o"
-    first = subprocess.Popen([PY, "-m", "tpsmc.sweep", str(path), "--workers", "1",
+    first = subprocess.Popen([PY, "-m", "tpsmc", "sweep", str(path), "--workers", "1",
                               "--batch-size", "1", "--out", str(out), "--no-plots",
                               "--no-progress"], stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL, start_new_session=True)

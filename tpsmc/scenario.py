@@ -50,7 +50,6 @@ import json
 import math
 import numbers
 import re
-import sys
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -73,8 +72,7 @@ from .simulate import simulate
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
-    "scenario_path", "main", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name",
-    "add_limit_options", "settings_of",
+    "scenario_path", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name", "SETTINGS",
 ]
 
 #: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
@@ -362,16 +360,17 @@ def _check_reference(where: str, ref, n: int):
         raise ScenarioError(f"{where}: {exc}") from exc
 
 
-_SETTINGS = ("stop_time", "step", "max_steps", "max_grid_points")
+#: The settings a command line gives a scenario when it is loaded (:func:`load_scenario`).
+SETTINGS = ("stop_time", "step", "max_steps", "max_grid_points")
 
 
 def _with_settings(data, settings):
     """``data`` with the settings of :func:`load_scenario` applied (None entries kept)."""
     if not settings:
         return data
-    unknown = sorted(set(settings) - set(_SETTINGS))
+    unknown = sorted(set(settings) - set(SETTINGS))
     if unknown:
-        raise ScenarioError(f"settings: unknown key(s) {unknown}; allowed: {list(_SETTINGS)}")
+        raise ScenarioError(f"settings: unknown key(s) {unknown}; allowed: {list(SETTINGS)}")
     if not isinstance(data, dict):
         return data
     data = dict(data)
@@ -810,56 +809,3 @@ class Scenario:
                        max_steps=self.max_steps if max_steps is None else max_steps)
         res.meta["scenario"] = self.name
         return res
-
-
-def add_limit_options(ap) -> None:
-    """``--max-steps N`` and ``--max-grid-points N`` of an argparse parser (dest
-    ``max_steps``, ``max_grid_points``; default: the scenario's, else
-    :data:`tpsmc.result.MAX_STEPS` and :data:`tpsmc.design.tp.MAX_GRID_POINTS`)."""
-    from .result import MAX_STEPS as steps
-    from .design.tp import MAX_GRID_POINTS as points
-
-    def count(text):
-        import argparse
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-        return v
-
-    ap.add_argument("--max-steps", type=count, metavar="N",
-                    help=f"most communication steps of a run (default: the scenario's "
-                         f"max_steps, else {steps}); a bound on the work, checked first")
-    ap.add_argument("--max-grid-points", type=count, metavar="N",
-                    help=f"most grid points of the TP transformation (default: the scenario's "
-                         f"[tp] max_grid_points, else {points}); checked before sampling")
-
-
-def settings_of(args) -> dict:
-    """The ``settings`` of :func:`load_scenario` from parsed options (``--stop-time``,
-    ``--step`` where the command has them, and those of :func:`add_limit_options`)."""
-    return {k: getattr(args, k, None) for k in _SETTINGS}
-
-
-def main(argv=None) -> int:
-    """``python -m tpsmc.scenario [NAME]``: list the bundled scenarios, or print one as TOML."""
-    import argparse
-    ap = argparse.ArgumentParser(prog="python -m tpsmc.scenario", description=main.__doc__)
-    ap.add_argument("name", nargs="?", help="a scenario (bundled name or TOML file) to print")
-    args = ap.parse_args(argv)
-    if args.name:
-        try:
-            print(load_scenario(args.name).to_toml(), end="")
-        except ScenarioError as exc:
-            print(f"python -m tpsmc.scenario: error: {exc}", file=sys.stderr)
-            return 2
-        return 0
-    for name in scenario_names():
-        print(f"{name}: {load_scenario(name).title}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

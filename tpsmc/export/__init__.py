@@ -1,4 +1,4 @@
-"""Build the controller and plant FMUs of a scenario (``tpsmc build``, ``build_fmu.py``).
+"""Build the controller and plant FMUs of a scenario (the library of ``tpsmc build``).
 
 Two builds write the same interface into the same folder layout::
 
@@ -20,16 +20,13 @@ result, design.json) is in :mod:`tpsmc.export.common`.
 
 from __future__ import annotations
 
-import argparse
-import sys
-
 from .common import (CONTROLLER_FILE, DEFAULT_OUT, DEFAULT_SCENARIO, DESIGN_FILE, FMU_KINDS,
                      PLANT_FILE, BuildResult, as_scenario, controller_config, plant_config)
 
 __all__ = [
     "build_fmus", "BuildResult", "CONTROLLER_FILE", "PLANT_FILE", "DESIGN_FILE", "DEFAULT_OUT",
     "DEFAULT_SCENARIO", "FMU_KINDS", "controller_config", "plant_config",
-    "add_fmu_kind_options", "add_fmi_options", "PYTHONFMU_FMI3", "main",
+    "PYTHONFMU_FMI3",
 ]
 
 
@@ -98,75 +95,3 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "
         return build_pythonfmu(scenario, out_dir, design=design)
     return build_native(scenario, out_dir, design=design, fmi_version=fmi_version,
                         platforms=names)
-
-
-def add_fmu_kind_options(ap: argparse.ArgumentParser) -> None:
-    """``--native`` / ``--pythonfmu`` (dest ``fmu_kind``: "native", "pythonfmu" or "auto")."""
-    kind = ap.add_mutually_exclusive_group()
-    kind.add_argument("--native", dest="fmu_kind", action="store_const", const="native",
-                      default="auto",
-                      help="native FMUs compiled from C (error if no C compiler); default: "
-                           "native when a C compiler is available, else PythonFMU")
-    kind.add_argument("--pythonfmu", dest="fmu_kind", action="store_const", const="pythonfmu",
-                      help="PythonFMU units (need Python and numpy in the host)")
-
-
-def add_fmi_options(ap: argparse.ArgumentParser) -> None:
-    """``--fmi-version {2,3}`` (dest ``fmi_version``) and ``--platforms`` (dest ``platforms``)."""
-    from .toolchain import PLATFORMS
-    ap.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
-                    help="FMI version of the FMUs (default 2; 3 is native only)")
-    ap.add_argument("--platforms", metavar="LIST", default=None,
-                    help=f"native binaries for: host (default), all, or a comma-separated "
-                         f"list of {', '.join(PLATFORMS)} (other than the host: needs "
-                         f"pip install ziglang)")
-
-
-def main(argv=None, prog: str = "tpsmc build") -> int:
-    """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
-    from ..runtime.errors import TPSMCError
-    from ..scenario import add_limit_options, load_scenario, scenario_names, settings_of
-
-    ap = argparse.ArgumentParser(
-        prog=prog,
-        description="Run the design step of a scenario (TP model, PDC gains) and write the "
-                    "controller and plant FMUs (FMI 2.0 or 3.0 co-simulation) and "
-                    "design.json: native FMUs compiled from C when a C compiler is "
-                    "available, else PythonFMU units (force either with --native / "
-                    "--pythonfmu; FMI 3.0 and --platforms are native only).")
-    src = ap.add_mutually_exclusive_group()
-    src.add_argument("--scenario", metavar="NAME",
-                     help=f"a bundled scenario: {', '.join(scenario_names())} "
-                          f"(default {DEFAULT_SCENARIO})")
-    src.add_argument("--config", metavar="FILE.toml", help="a scenario TOML file")
-    ap.add_argument("--out", metavar="DIR",
-                    help=f"output folder (default {DEFAULT_OUT}/<scenario name>)")
-    add_fmu_kind_options(ap)
-    add_fmi_options(ap)
-    add_limit_options(ap)
-    args = ap.parse_args(argv)
-    which = args.config if args.config is not None else (args.scenario or DEFAULT_SCENARIO)
-    try:
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # printed below, from res.notes
-            scenario = load_scenario(which, settings=settings_of(args))
-            res = build_fmus(scenario, args.out, kind=args.fmu_kind,
-                             fmi_version=args.fmi_version, platforms=args.platforms)
-    except (TPSMCError, ValueError, OSError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
-    label = "native (C)" if res.kind == "native" else "PythonFMU"
-    print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0")
-    for note in res.notes:
-        print(f"{prog}: note: {note}", file=sys.stderr)
-    for plat in res.platforms:
-        print(f"  binaries for {plat}: compiled in {res.compile_seconds[plat]:.2f} s")
-    for path, guid in ((res.controller_fmu, res.controller_guid), (res.plant_fmu, res.plant_guid),
-                       (res.design_json, None)):
-        extra = f"  guid {guid}" if guid else ""
-        print(f"  {path}  ({path.stat().st_size} bytes){extra}")
-    if res.kind == "pythonfmu":
-        from .pythonfmu import NOTICE
-        print(NOTICE)
-    return 0

@@ -40,7 +40,8 @@ from dataclasses import dataclass
 from xml.etree import ElementTree as ET
 from xml.sax.saxutils import quoteattr
 
-from ..runtime.variables import TIME, UNITS, shown, check_table, xml_text_problem
+from ..runtime.errors import shown
+from ..runtime.variables import TIME, UNITS, check_table, xml_text_problem
 
 __all__ = [
     "model_description", "fmi3_variables", "Fmi3Variable", "FMI3_TYPES", "FMI_VERSIONS",
@@ -482,8 +483,9 @@ def write_fmu(path, entries: dict) -> None:
             mode = 0o755 if name.startswith("binaries/") else 0o644
             info.external_attr = (0o100000 | mode) << 16
             zf.writestr(info, entries[name], compress_type=zipfile.ZIP_DEFLATED, compresslevel=9)
-    with open(path, "wb") as f:
-        f.write(buf.getvalue())
+    from ..output import write_file  # atomically, no link followed
+
+    write_file(path, buf.getvalue())
 
 
 def check_against(xml_bytes: bytes, variables) -> None:

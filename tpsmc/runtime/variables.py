@@ -62,6 +62,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .control import Adaptation, ControlOutput, Surface
+from .errors import shown
 from .metrics import ONLINE_METRICS, MetricSettings
 
 __all__ = [
@@ -178,17 +179,11 @@ def _bound(text, convert):
         return None
 
 
-def shown(value) -> str:
-    """``repr(value)``, shortened in the middle beyond 60 characters (a message stays short)."""
-    text = repr(value)
-    return text if len(text) <= 60 else f"{text[:28]}...{text[-28:]} ({len(text)} characters)"
-
-
 def check_value(name: str, fmi_type: str, value, *, min=None, max=None):
     """``value`` as the Python value of FMI type ``fmi_type``, or a ValueError.
 
     The one check of a value that goes to an FMU variable: the master
-    (:meth:`tpsmc.cosim.master.SystemVariables.coerce`, which the SSP export, the
+    (:meth:`tpsmc.cosim.SystemVariables.coerce`, which the SSP export, the
     container FMU and the studies call) and the variable tables' start values
     all use it, so a value out of its type's range is refused with the same
     message everywhere, never wrapped or clamped.
@@ -407,7 +402,7 @@ class Wiring:
         ``("controller.u", "plant.u")``: source output -> destination input.
     record : dict
         Result column -> ``"instance.variable"``, in the columns of
-        :func:`tpsmc.result.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
+        :func:`tpsmc.simulate.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
         ``sigma``, ``k``, ``w``; ``xd1..xdn`` are not FMU outputs).
     """
 

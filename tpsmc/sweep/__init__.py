@@ -10,7 +10,7 @@ horizon and step, and the metric settings.  From Python::
     print(result.summary_text())
 
 From the command line: ``tpsmc sweep STUDY.toml [--scheduler ADDRESS]
-[--workers N] [--resume] [--out DIR]`` (:func:`main`).
+[--workers N] [--resume] [--out DIR]`` (:mod:`tpsmc.cli.sweep`).
 
 Modules: :mod:`~tpsmc.sweep.study` (definition), :mod:`~tpsmc.sweep.samplers`,
 :mod:`~tpsmc.sweep.runners` (FMU and library engines, per-worker cache),
@@ -20,9 +20,8 @@ Modules: :mod:`~tpsmc.sweep.study` (definition), :mod:`~tpsmc.sweep.samplers`,
 are pure functions in :mod:`tpsmc.runtime.metrics`.
 """
 
-from .cli import main
 from .execute import run_study
 from .results import StudyResult
 from .study import Limits, ParameterSpec, Study, StudyError
 
-__all__ = ["Study", "ParameterSpec", "StudyError", "StudyResult", "Limits", "run_study", "main"]
+__all__ = ["Study", "ParameterSpec", "StudyError", "StudyResult", "Limits", "run_study"]

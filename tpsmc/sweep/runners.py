@@ -4,7 +4,7 @@ Two implementations behind one small interface (:class:`Runner`):
 
 * :class:`FMURunner` (engine ``"fmu"``, the default of a study): the
   controller and plant FMUs in closed loop through the co-simulation master
-  :mod:`tpsmc.cosim.master`; the FMUs are extracted and instantiated once, and
+  :mod:`tpsmc.cosim`; the FMUs are extracted and instantiated once, and
   ``reset()`` between runs;
 * :class:`LibraryRunner` (engine ``"library"``): the scenario's pure-Python
   reference loop :meth:`tpsmc.scenario.Scenario.simulate`; the design step
@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..runtime.errors import shown
 from ..result import MAX_STEPS
 
 __all__ = [
@@ -118,11 +119,11 @@ _describe = describe
 def failure_message(instance: str, t: float, call: str, status: int, logged: dict,
                     detail: str = "", *, text: str | None = None) -> str:
     """The ``message`` of an FMU run that failed in ``call`` of ``instance`` at ``t``: the
-    master's :class:`tpsmc.cosim.master.FMUCallError` text (``text``, or built from the arguments
+    master's :class:`tpsmc.cosim.FMUCallError` text (``text``, or built from the arguments
     with what ``instance`` logged), then the errors the other instances logged
     (``logged``: instance -> the messages of the run, ``"[Error] category: text"``; the
     last five)."""
-    from ..cosim.fmi import FMUCallError
+    from ..cosim import FMUCallError
 
     if text is None:
         text = describe(FMUCallError(instance, t, call, status, logged.get(instance, ()),
@@ -200,7 +201,7 @@ class LibrarySpec:
         allowed = self.scenario().override_names()
         bad = [n for n in names if _strip_index(n) not in allowed]
         if bad:
-            raise ValueError(f"unknown parameter name(s) {bad} for the library engine; "
+            raise ValueError(f"unknown parameter name(s) {shown(bad, 120)} for the library engine; "
                              f"allowed: {', '.join(allowed)}")
 
     def info(self) -> dict:
@@ -299,7 +300,8 @@ class FMUSpec:
                 bad.append(n)
         if bad:
             hint = "; ".join(f"{r}: {', '.join(sorted(v))}" for r, v in sorted(known.items()))
-            raise ValueError(f"unknown parameter name(s) {bad} for the FMU engine: names are "
+            raise ValueError(f"unknown parameter name(s) {shown(bad, 120)} for the FMU engine: "
+                             f"names are "
                              f"'instance.variable' with a parameter or input of that FMU "
                              f"({hint})")
 
@@ -352,13 +354,13 @@ def extract_fmu(data: bytes, folder) -> str:
 
 
 class FMURunner(Runner):
-    """The FMU closed loop through :class:`tpsmc.cosim.master.CoSimulation`, wired as
+    """The FMU closed loop through :class:`tpsmc.cosim.CoSimulation`, wired as
     :func:`tpsmc.cosim.closed_loop.closed_loop` (``plant.x[i] -> controller.x[i]``,
     ``controller.u -> plant.u``, Gauss-Seidel); instantiated once, ``reset()``
-    between runs (done by :meth:`~tpsmc.cosim.master.CoSimulation.run`)."""
+    between runs (done by :meth:`~tpsmc.cosim.CoSimulation.run`)."""
 
     def __init__(self, spec: FMUSpec, payload: dict):
-        from ..cosim import master as cosim
+        from .. import cosim
         from ..runtime.variables import closed_loop_wiring, state_count
 
         self.spec = spec
@@ -369,7 +371,9 @@ class FMURunner(Runner):
             from .. import cache
 
             self._tmp = cache.private_tempdir("fmus-")
-            paths = {role: extract_fmu(data, self._tmp / role) for role, data in payload.items()}
+            with cache.writing(self._tmp):
+                paths = {role: extract_fmu(data, self._tmp / role)
+                         for role, data in payload.items()}
             ctrl_vars = read_fmu_variables(payload["controller"])
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
