@@ -1,4 +1,4 @@
-"""Benchmark of the TP model transformation (tpsmc.tp): hulls judged by the design they
+"""Benchmark of the TP model transformation (tpsmc.design.tp): hulls judged by the design they
 allow, the LP solver behind them, the pipeline's steps, the run-time weights.
 
 Sections (``--section``, default all):
@@ -6,12 +6,13 @@ Sections (``--section``, default all):
 ``hulls``
     Per model and hull type: vertices, the weight maxima of the parameter with the most
     functions (mean, min), the largest decay rate ``design_pdc`` accepts
-    (:func:`tpsmc.pdc.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
+    (:func:`tpsmc.design.decay.max_decay_rate`: decay-rate LMIs, overlapping pairs, Clarabel,
     bisection to ``--tol``), what limits it, and the hull time (best of ``--repeat``;
     ``x snnn``: the ratio to the closed-form SNNN hull of the same run).  TPtool's
-    figures beside: its five CNO hulls of TORA from ``shared/reference/tptool_tora_cno``
-    (bisected the same way; their Octave hull times), and its wing figures of
-    ``shared/TP_HULLS.md`` (no hull data, so no decay rate).  The wing's figures are
+    figures beside where its reference hulls are at hand (``TPTOOL_TORA``: its five CNO
+    hulls of TORA computed in GNU Octave, bisected the same way, with their hull times;
+    not shipped, the rows say so when absent), and its published wing figures (no hull
+    data, so no decay rate).  The wing's figures are
     taken in balanced state coordinates (``balance=True``): its entries (~2e3 next to
     1) make Clarabel fail in its own coordinates with every hull.  Models: the paper's
     (27) (two vertices: every normal hull is the same exact one), TORA 23 x 23, the wing
@@ -75,8 +76,8 @@ if _THREADS not in (None, "0"):
 import numpy as np  # noqa: E402  (after the thread setting)
 
 from timing import best_of  # noqa: E402
-from tpsmc.tp import (HULLS, core_tensor, hosvd_lpv, hull_transform, sample_lpv,  # noqa: E402
-                      tp_transform)
+from tpsmc.design.tp import HULLS, core_tensor, hosvd_lpv, sample_lpv, tp_transform
+from tpsmc.design.hulls import hull_transform
 
 ROOT = Path(__file__).resolve().parents[1]
 TPTOOL_TORA = ROOT.parent / "shared" / "reference" / "tptool_tora_cno"
@@ -158,14 +159,17 @@ def _maxima(Us):
     return float(mx.mean()), float(mx.min())
 
 
-def _rate(pdc, model_or_vertices, tol, **kw):
-    r = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+def _rate(decay, model_or_vertices, tol, **kw):
+    r = decay.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
     return ("infeasible" if r.rate is None else f"{r.rate:.4f}"), r.limit
 
 
-def _tptool_tora_rows(pdc, tol):
+def _tptool_tora_rows(tol):
+    import tpsmc.design.decay as decay
+    from tpsmc.design.pdc import overlapping_pairs
+
     if not TPTOOL_TORA.is_dir():
-        return [("TPtool cno", "-", "-", "-", "(shared/reference absent)", "", "79-121 s")]
+        return [("TPtool cno", "-", "-", "-", "(reference hulls absent)", "", "79-121 s")]
     rows = []
     for seed in range(5):
         d = TPTOOL_TORA / f"seed{seed}"
@@ -177,15 +181,15 @@ def _tptool_tora_rows(pdc, tol):
         info = dict(line.split(" ", 1) for line in (d / "info.txt").read_text().splitlines()
                     if " " in line)
         mean, mn = _maxima(U)
-        rate, limit = _rate(pdc, (S[:, :, :4], S[:, :, 4:]), tol,
-                            pairs=pdc.overlapping_pairs(U))
+        rate, limit = _rate(decay, (S[:, :, :4], S[:, :, 4:]), tol,
+                            pairs=overlapping_pairs(U))
         rows.append((f"TPtool cno s{seed}", 10, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
                      f"{float(info['t_hull']):.0f} s (Octave)"))
     return rows
 
 
 def bench_hulls(args) -> None:
-    import tpsmc.pdc as pdc
+    import tpsmc.design.decay as decay
 
     print(f"Hulls judged by the design they allow: largest decay rate design_pdc accepts "
           f"(decay LMIs, overlapping pairs, Clarabel, tol {args.tol:g}); hull time best of "
@@ -208,7 +212,7 @@ def bench_hulls(args) -> None:
             t_snnn = t if hull == "snnn" else t_snnn
             m = tp_transform(lpv, domain, grid, hull=hull)
             mean, mn = _maxima(m.U)
-            rate, limit = _rate(pdc, m, args.tol, **kw)
+            rate, limit = _rate(decay, m, args.tol, **kw)
             print(fmt.format(name, hull, m.n_vertices, f"{mean:.3f}", f"{mn:.3f}", rate, limit,
                              f"{t * 1e3:.2f} ms", f"{t / t_snnn:.1f}"), flush=True)
             if rate != "infeasible":
@@ -220,7 +224,7 @@ def bench_hulls(args) -> None:
             rate, nv, hull = min(near, key=lambda r: (r[1], order.index(r[2])))
             print(fmt.format(name, f'"best" -> {hull}', nv, "", "", f"{rate:.4f}", "", "", ""))
         if name == "tora":
-            for row in _tptool_tora_rows(pdc, args.tol):
+            for row in _tptool_tora_rows(args.tol):
                 print(fmt.format(name, *row, "") if len(row) == 7 else row, flush=True)
         if name == "wing":
             print(fmt.format(name, "TPtool cno", 6, "0.855", "0.577", "-", "(no data)",
@@ -232,9 +236,10 @@ def bench_hulls(args) -> None:
 
 
 def bench_objectives(args) -> None:
-    import tpsmc.lp as lp
-    import tpsmc.pdc as pdc
-    import tpsmc.tp as tp
+    import tpsmc.design.hulls as hulls
+    import tpsmc.design.lp as lp
+    import tpsmc.design.decay as decay
+    import tpsmc.design.tp as tp
 
     print(f"Objectives of one parameter's hull (the other parameter's two functions are "
           f"exact): maxima, largest vertex distance from the sampled points (model units), "
@@ -247,29 +252,29 @@ def bench_objectives(args) -> None:
         samples = sample_lpv(lpv, domain, grid)
         h = hosvd_lpv(samples)
         U, sv = h.U[0], h.raw_singular_values[0][:h.U[0].shape[1]]
-        Y = tp._affine_coords(U)
+        Y = hulls._affine_coords(U)
         Z = np.column_stack([np.ones(len(Y)), Y])
         q = Z.shape[1]
         M = np.linalg.lstsq(Z, U, rcond=None)[0] * sv
-        W_sum, _, _ = tp._cno_search(Z, q, tp._cno_starts(Z, q))
-        rows = tp._peaks(W_sum)
+        W_sum, _, _ = hulls._cno_search(Z, q, hulls._cno_starts(Z, q))
+        rows = hulls._peaks(W_sum)
         ends = (0,) + rows[1:-1] + (len(Z) - 1,)
         pin = np.ones(q)
         pin[[0, -1]] = 0.0
-        lp_ = lp._LP(Z, q)
+        lp_ = lp.HullLP(Z, q)
         cases = [("sum of peaks (the previous default)", W_sum),
                  ("smallest peak (CLOSE's LP)", lp_.max_min_peaks(rows)),
                  ("ends pinned, smallest other peak", lp_.balanced_peaks(ends, pin)),
                  ("ends pinned, distances balanced (default)",
-                  tp.hull_transform(U, "cno", singular_values=sv)[0])]
-        W2 = tp.hull_transform(h.U[1], "cno")[0]
+                  hulls.hull_transform(U, "cno", singular_values=sv)[0])]
+        W2 = hulls.hull_transform(h.U[1], "cno")[0]
         for label, W in cases:
             W = np.where(W < 0.0, 0.0, W)
-            W = W[:, tp._column_order(W)]
+            W = W[:, hulls._column_order(W)]
             model = tp.TPModel(domain, grid, [W, W2], core_tensor(samples, [W, W2]),
                                h.singular_values, "cno")
-            dist = tp._vertex_distances(W, Z, M).max()
-            rate, _ = _rate(pdc, model, args.tol, **kw)
+            dist = hulls._vertex_distances(W, Z, M).max()
+            rate, _ = _rate(decay, model, args.tol, **kw)
             print(fmt.format(name, label, " ".join(f"{v:.3f}" for v in W.max(axis=0)),
                              f"{dist:.4g}", rate), flush=True)
 
@@ -279,17 +284,16 @@ def bench_objectives(args) -> None:
 
 
 def bench_lp(args) -> None:
-    import tpsmc.lp as lp
-
-    import tpsmc.tp as tp
+    import tpsmc.design.hulls as hulls
+    import tpsmc.design.lp as lp
 
     print(f"Hull LPs: best of {args.repeat}; ms per hull of the parameter with the most "
           f"functions (LPs solved, each with its constraint-generation rounds, in brackets); "
           f"'peaks': the sum-of-peaks search alone (the previous default CNO)")
 
     def peaks(U):
-        Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
-        return tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+        Z = np.column_stack([np.ones(U.shape[0]), hulls._affine_coords(U)])
+        return hulls._cno_search(Z, Z.shape[1], hulls._cno_starts(Z, Z.shape[1]))[0]
 
     models = [(name, lpv, domain, grid) for name, lpv, domain, grid, _ in _design_models()
               if name != "paper27"]
@@ -316,15 +320,15 @@ class _count_lps:
 
     def __init__(self, lp):
         self.lp, self.n = lp, 0
-        self.orig = lp._LP._solve
+        self.orig = lp.HullLP._solve
 
         def wrapped(obj, *a, **kw):
             self.n += 1
             return self.orig(obj, *a, **kw)
-        lp._LP._solve = wrapped
+        lp.HullLP._solve = wrapped
 
     def stop(self) -> int:
-        self.lp._LP._solve = self.orig
+        self.lp.HullLP._solve = self.orig
         return self.n
 
 

@@ -124,12 +124,12 @@ def _check_range(info: ParamInfo, v: float) -> None:
 
 def _check_integer(name: str, value) -> int:
     """``value`` checked as the plant FMU carries it, an FMI Integer (32-bit), with the
-    one check of a value against an FMI type (``tpsmc.fmu_variables.check_value``): the
+    one check of a value against an FMI type (``tpsmc.runtime.variables.check_value``): the
     library refuses what the FMUs refuse, with their message, and never wraps it."""
     try:  # inside an FMU: the bundled runtime's copy, beside this package
-        from ..fmu_variables import check_value
+        from ..variables import check_value
     except ImportError:  # the source tree: plant_models is a top-level package
-        from tpsmc.fmu_variables import check_value
+        from tpsmc.runtime.variables import check_value
     return check_value(name, "Integer", value)
 
 

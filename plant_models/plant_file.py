@@ -40,7 +40,7 @@ names that are no identifiers (the whole string), Python keywords, start with
 (``nominal``, ``disturbance``) or a variable of the plant FMU (``u``, ``x``,
 ``w``, ``time``); numbers that are no finite doubles; texts (descriptions) with
 characters XML cannot hold; units that are not unit names
-(:func:`tpsmc.fmu_variables.unit_problem`); expressions outside the allowed
+(:func:`tpsmc.runtime.variables.unit_problem`); expressions outside the allowed
 grammar (:mod:`plant_models.expressions`); states missing from ``[equations]``;
 ``A``/``B`` that use anything but scheduling variables and parameters; an empty or
 reversed domain; and an LPV form that does not equal the equations with nominal
@@ -63,7 +63,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tpsmc.fmu_variables import PLANT_OWN_NAMES, check_value, unit_problem, xml_text_problem
+from tpsmc.runtime.errors import TPSMCError
+from tpsmc.runtime.variables import PLANT_OWN_NAMES, check_value, unit_problem, xml_text_problem
 
 from . import expressions as ex
 from .base import name_problem, parameter_name_problem, plant_from_module
@@ -103,11 +104,11 @@ SYMPY_MAX_BITS = 100_000
 SYMPY_TIME_LIMIT = 2.0
 
 
-class PlantFileError(ValueError):
+class PlantFileError(TPSMCError, ValueError):
     """A plant file is invalid (the message names the file, the key and what is allowed)."""
 
 
-class TextFileError(ValueError):
+class TextFileError(TPSMCError, ValueError):
     """A text file cannot be read; the message is what it is, without its name (the
     caller adds it): ``"unreadable (No such file or directory)"``, ``"not a regular
     file"``, ``"larger than 1048576 bytes, ..."``, ``"not UTF-8 text"``."""

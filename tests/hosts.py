@@ -126,7 +126,7 @@ def host_config(extracted, name, n_steps, *, extra=(), record_all=True):
     ``(text, {kind: {variable: value reference}})``.  Recorded columns: those of
     :data:`fmu_cases.COLS` (``record_all``)."""
     from fmu_cases import COLS
-    from tpsmc.fmu_variables import closed_loop_wiring
+    from tpsmc.runtime.variables import closed_loop_wiring
     from tpsmc.scenario import load_scenario
     sc = load_scenario(name)
     fm = extracted(name)
@@ -156,8 +156,8 @@ def compile_c_host(source, out, *, target=None, defines=()) -> Path:
     warnings as errors, against fmpy's FMI headers and the FMI function table of
     ``tpsmc/native/fmi_host.h``.  ``target``: a zig target (``"x86_64-windows-gnu"``) to
     cross-compile with zig, default the system compiler; ``defines``: ``-D`` macros."""
-    from tpsmc.build import native as nb
-    from tpsmc.build import toolchain
+    from tpsmc.export import native as nb
+    from tpsmc.export import toolchain
 
     flags = ["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I", str(nb.fmi_headers_dir()),
              "-I", str(REPO / "tpsmc" / "native"), *(f"-D{d}" for d in defines)]

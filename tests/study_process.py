@@ -64,7 +64,7 @@ def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
     runs = out / "runs.jsonl"
     with open(out.parent / f"{out.name}.log", "w") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "tpsmc.sweep", str(study), "--workers", str(workers),
+            [sys.executable, "-m", "tpsmc", "sweep", str(study), "--workers", str(workers),
              "--batch-size", "1", "--out", str(out), "--no-plots", "--no-progress"],
             stdout=subprocess.DEVNULL, stderr=log, start_new_session=True, env=env)
         try:

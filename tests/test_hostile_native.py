@@ -33,11 +33,11 @@ import numpy as np
 import pytest
 
 from fmu_cases import ERROR, NO_NATIVE, OK, make_instance, run_loop, status_of
-from tpsmc import archive
-from tpsmc.build import native as nb
-from tpsmc.build import toolchain
+from tpsmc.cosim import archive
+from tpsmc.export import native as nb
+from tpsmc.export import toolchain
 from tpsmc.cli import main
-from tpsmc.cosim import CoSimulation
+from tpsmc.cosim.master import CoSimulation
 from tpsmc.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
@@ -398,13 +398,13 @@ def bombs(tmp_path_factory, native_fmus):
                 zipfile.ZIP_STORED)
     write("many.fmu", many, rf"has {archive.MAX_ENTRIES + len(files)} entries, more than the "
                             rf"{archive.MAX_ENTRIES} tpsmc opens in one archive "
-                            rf"\(tpsmc.archive.MAX_ENTRIES\)")
+                            rf"\(tpsmc.cosim.archive.MAX_ENTRIES\)")
     huge = declare_size(_zip({**files, "resources/huge.bin": b"x"}), "resources/huge.bin",
                         0xFFFFFFF0)
     write("huge.fmu", huge, rf"its entries declare {0xFFFFFFF0 + sum(map(len, files.values()))} "
                             rf"bytes decompressed, more than the {archive.MAX_ARCHIVE_BYTES} "
                             rf"bytes tpsmc reads or extracts from one archive "
-                            rf"\(tpsmc.archive.MAX_ARCHIVE_BYTES\); refused before anything "
+                            rf"\(tpsmc.cosim.archive.MAX_ARCHIVE_BYTES\); refused before anything "
                             rf"is extracted")
     md = files["modelDescription.xml"]
     write("md_lies.fmu", declare_size(_zip({"modelDescription.xml": md + bytes(BIG)}),
@@ -483,7 +483,7 @@ class TestArchiveBounds:
 
     def test_an_ssp_whose_fmu_is_a_bomb_is_refused(self, bombs, native_fmus, tmp_path,
                                                    private_tmp, capsys):
-        from tpsmc.ssp import export_ssp, simulate_ssp
+        from tpsmc.cosim.ssp import export_ssp, simulate_ssp
 
         ssp = export_ssp(tmp_path / "s.ssp", {"p": native_fmus("fig34").plant_fmu})
         files = {n: zipfile.ZipFile(ssp).read(n) for n in zipfile.ZipFile(ssp).namelist()}
@@ -515,7 +515,7 @@ class TestArchiveBounds:
         (tmp_path / "kept" / "mine.txt").write_text("the user's")
         with pytest.raises(archive.ArchiveError, match=r"decompresses to more than the 1048576 "
                                                        r"bytes tpsmc reads or extracts from one "
-                                                       r"archive \(tpsmc.archive."
+                                                       r"archive \(tpsmc.cosim.archive."
                                                        r"MAX_ARCHIVE_BYTES\), at the entry "
                                                        r"'sub/dir/b.bin'"):
             archive.extract(data, tmp_path / "kept")

@@ -33,9 +33,9 @@ from plant_models import expressions as ex
 from plant_models import ParamInfo, make_params_type
 from plant_models import plant_file as pfm
 from plant_models.plant_file import PlantFileError, parse_plant_text
-from tpsmc import fmi_md
-from tpsmc import fmu_variables as fv
-from tpsmc.build.native import _c_string, native_available
+from tpsmc.export import model_description as fmi_md
+from tpsmc.runtime import variables as fv
+from tpsmc.export.native import _c_string, native_available
 from tpsmc.cli import main
 from tpsmc.scenario import ScenarioError, load_scenario
 
@@ -503,7 +503,7 @@ def test_names_outside_plant_files_are_whole_matches(name, tmp_path):
     with pytest.raises(ConfigurationError, match="instance name .* is not allowed"):
         CoSimulation({name: tmp_path / "none.fmu"}, [])
     from tpsmc.sweep.study import _NAME
-    assert not _NAME.match(name)
+    assert not _NAME.fullmatch(name)
 
 
 # ---------------------------------------------------------------------------

@@ -7,7 +7,7 @@ The references are independent of the code under test: a listing of everything o
 output folder (taken with ``os.lstat``, before and after), the ranges of the FMI and TOML
 integer types (an FMI 2.0 Integer is 32-bit, a TOML integer 64-bit), the rows of the same
 study run without a fault, the process table (``/proc``), and the start values computed
-directly by :func:`tpsmc.closed_loop.closed_loop_start_values`.
+directly by :func:`tpsmc.cosim.closed_loop.closed_loop_start_values`.
 """
 
 import errno
@@ -226,7 +226,7 @@ def test_simulate_and_figures_refuse_a_link_in_their_output_folder(tmp_path, out
 
 
 def test_build_refuses_a_link_in_its_output_folder(tmp_path, outside, capsys):
-    from tpsmc.build.native import native_available
+    from tpsmc.export.native import native_available
 
     out = tmp_path / "out"
     out.mkdir()
@@ -259,8 +259,8 @@ def test_the_fmi_3_plant_carries_w_seed_in_32_bits_too(native3_fmus):
     """So one bound holds in every engine: FMI 2.0 Integer, FMI 3.0 Int32, the library."""
     from fmpy import read_model_description
 
-    from tpsmc.build.native import native_available
-    from tpsmc.fmu_variables import INTEGER_RANGES
+    from tpsmc.export.native import native_available
+    from tpsmc.runtime.variables import INTEGER_RANGES
 
     if not native_available():
         pytest.skip("no C compiler: no native FMI 3.0 plant")
@@ -493,7 +493,7 @@ def test_kill_9_of_a_study_leaves_no_worker_and_no_temporary_folder(tmp_path, bu
     assert sorted(owners) == sorted(killed)  # the killed workers could not remove theirs
     # the next study removes them, and its own workers remove theirs when they end
     small = _fmu_study(tmp_path / "small.toml", fmus, KBAR)
-    proc = subprocess.run([PY, "-m", "tpsmc.sweep", str(small), "--workers", "2", "--out",
+    proc = subprocess.run([PY, "-m", "tpsmc", "sweep", str(small), "--workers", "2", "--out",
                            str(tmp_path / "out2"), "--no-plots", "--no-progress"],
                           env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -625,7 +625,7 @@ def _corrupt_record(path: Path, change) -> None:
 
 
 def test_a_corrupted_design_record_is_computed_again(tmp_path, monkeypatch, scenario_design):
-    from tpsmc.closed_loop import closed_loop_start_values
+    from tpsmc.cosim.closed_loop import closed_loop_start_values
     from tpsmc.sweep.execute import _cached_start_values
 
     monkeypatch.setenv("TPSMC_CACHE_DIR", str(tmp_path / "c"))
@@ -647,8 +647,8 @@ def test_a_corrupted_design_record_is_computed_again(tmp_path, monkeypatch, scen
 
 def test_a_build_whose_start_values_do_not_match_is_built_again(tmp_path, monkeypatch,
                                                                 scenario_design):
-    from tpsmc.build.native import native_available
-    from tpsmc.closed_loop import closed_loop_start_values
+    from tpsmc.export.native import native_available
+    from tpsmc.cosim.closed_loop import closed_loop_start_values
     from tpsmc.sweep.execute import _cached_build
 
     kind = "native" if native_available() else "pythonfmu"

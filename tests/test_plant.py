@@ -9,8 +9,8 @@ import pytest
 import plant_models
 from plant_models.disturbance import Disturbance, eta, splitmix64, uniform01
 from reference_plants import PAPER27_DEFAULTS, paper27_lpv, paper27_rhs
-from tpsmc.errors import PlantDivergedError
-from tpsmc.integrate import n_substeps, rk4_step, step_plant
+from tpsmc.runtime.errors import PlantDivergedError
+from tpsmc.runtime.integrate import n_substeps, rk4_step, step_plant
 
 PLANT = plant_models.get_plant("paper27")
 Paper27Params = PLANT.params_type
@@ -45,7 +45,7 @@ def test_rhs_matches_equation_27_by_hand():
 
 @pytest.mark.parametrize("x1", [-3.0, -1.2, 0.0, 0.5, 3.0])
 def test_nominal_rhs_equals_lpv_form(x1):
-    """f0(x) + b0 u = A(x1) x + B u exactly (the LPV form is exact, SPEC section 1)."""
+    """f0(x) + b0 u = A(x1) x + B u exactly (the LPV form is exact, docs/method.md, section 1)."""
     nominal = Paper27Params().nominal()
     x = np.array([x1, 0.3, -0.7])
     u = -0.4
@@ -103,7 +103,7 @@ def test_uniform_and_eta_ranges_and_moments():
 
 
 def test_paper_disturbance_is_bounded_with_mean_005():
-    """Default w = 0.05 + 0.05 eta = 0.1 xi: |w| <= 0.1, mean 0.05 (SPEC section 1)."""
+    """Default w = 0.05 + 0.05 eta = 0.1 xi: |w| <= 0.1, mean 0.05 (docs/method.md, section 1)."""
     d = Paper27Params().disturbance()
     w = np.array([d(j * 1e-3 + 5e-4) for j in range(20000)])
     assert w.min() >= 0.0 and w.max() < 0.1
@@ -171,7 +171,7 @@ def test_paper_figures_through_the_plant_file_equal_the_hand_written_plant(name,
     the hand-written (27) it replaced, to 1e-12 (observed: the same bits)."""
     import dataclasses
 
-    from tpsmc.metrics import figure_metrics
+    from tpsmc.runtime.metrics import figure_metrics
     from tpsmc.scenario import load_scenario
     from tpsmc.simulate import simulate
     sc = load_scenario(name)

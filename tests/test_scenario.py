@@ -1,5 +1,5 @@
 """Scenarios fig12/fig34/fig56: the paper's parameters, the design step, the figure
-ranges of SPEC section 5, the override names, file validation, report and plots."""
+ranges of docs/method.md, section 5, the override names, file validation, report and plots."""
 
 import json
 import math
@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from tpsmc.control import Adaptation, Surface
-from tpsmc.metrics import figure_metrics
+from tpsmc.runtime.control import Adaptation, Surface
+from tpsmc.runtime.metrics import figure_metrics
 from tpsmc.report import report_markdown, update_report
-from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario, main,
+from tpsmc.scenario import (PAPER_SCENARIOS, Design, Scenario, ScenarioError, load_scenario,
                             scenario_names, scenario_path)
 
-# The paper's parameters (SPEC section 4 table; paper eqs. (30), (31) and section 4 text).
+# The paper's parameters (docs/method.md, section 4 table; paper eqs. (30), (31) and section 4 text).
 PAPER = {
     "fig12": dict(C=(12.0, 7.0, 1.0), k0=5.0, psi=0.05, gamma=0.5, phi=0.1, alpha=0.1,
                   surface=Surface.CONVENTIONAL, adaptation=Adaptation.LINEAR),
@@ -46,7 +46,7 @@ def test_scenarios_carry_the_papers_parameters(name):
     p = sc.plant_params
     assert p.x0 == (0.0, 0.0, -0.35)
     assert (p.d1, p.d2, p.d3, p.db) == (0.3, 0.2, 0.4, 1.0)
-    assert (p.w_offset, p.w_amplitude) == (0.05, 0.05)       # w = 0.1 xi (SPEC section 1)
+    assert (p.w_offset, p.w_amplitude) == (0.05, 0.05)       # w = 0.1 xi (docs/method.md, section 1)
     assert sc.plant.name == "paper27"
     assert sc.stop_time == 10.0 and sc.step == 1e-3
     assert sc.tp == {"grid": [101], "hull": "cno", "sv_tol": 1e-10}
@@ -96,8 +96,8 @@ def test_design_figure_of_the_papers_settings(scenario_design):
     """fig12 (alpha = 0.1, gamma = 0.5, phi = 0.1): the design is feasible well above
     the paper's rate, and the input constraint is what limits it; design_pdc refuses
     the upper end of the bracket."""
-    from tpsmc.errors import InfeasibleDesignError
-    from tpsmc.pdc import design_pdc
+    from tpsmc.runtime.errors import InfeasibleDesignError
+    from tpsmc.design.pdc import design_pdc
 
     sc = load_scenario("fig12")
     d = scenario_design("fig12")
@@ -158,7 +158,7 @@ def test_design_is_deterministic_and_cached(scenario_design):
                                rtol=0, atol=1e-12)
     # ... so the same gains, up to the solver's precision: with the damping sector Clarabel
     # stops at a relative gap of about 1e-7 ("optimal_inaccurate"), which leaves the gains
-    # reproducible to about 1e-5 under round-off changes of the vertices (tpsmc.pdc notes)
+    # reproducible to about 1e-5 under round-off changes of the vertices (tpsmc.design.pdc notes)
     np.testing.assert_allclose(d51.pdc.K, da.pdc.K, atol=1e-4)
     assert a.with_overrides({"pdc.alpha": 0.5}).design().pdc.alpha == 0.5
 
@@ -172,7 +172,7 @@ def test_design_round_trips_through_json(scenario_design):
     np.testing.assert_array_equal(a.table, b.table)
 
 
-# -- the figures (SPEC section 5) -------------------------------------------------
+# -- the figures (docs/method.md, section 5) -------------------------------------------------
 # The paper's ranges are axis limits read from its plots: "about" values are checked
 # with a reading tolerance of 10 % of the plotted axis span; exact statements exactly.
 
@@ -245,7 +245,7 @@ def test_fig56_ranges(scenario_run):
 # -- metrics ------------------------------------------------------------------
 
 def test_figure_metrics_by_hand():
-    from tpsmc.simulate import SimulationResult, result_columns
+    from tpsmc.result import SimulationResult, result_columns
     t = np.arange(6) * 0.5
     cols = result_columns(2)
     data = {c: np.zeros(6) for c in cols}
@@ -437,11 +437,17 @@ def test_report_and_update(scenario_run, tmp_path):
 
 
 def test_cli_prints_a_scenario_and_the_list(capsys):
-    assert main(["fig56"]) == 0
+    from plant_models import bundled_plants
+    from tpsmc.cli import main
+
+    assert main(["info", "fig56", "--toml"]) == 0
     assert Scenario.from_toml(capsys.readouterr().out) == load_scenario("fig56")
-    assert main([]) == 0
-    out = capsys.readouterr().out
-    assert [line.split(":")[0] for line in out.splitlines()] == scenario_names()
+    assert main(["info"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    k = lines.index("bundled plants:")
+    assert lines[0] == "bundled scenarios:"
+    assert [line.split(":")[0].strip() for line in lines[1:k]] == scenario_names()
+    assert [line.split(":")[0].strip() for line in lines[k + 1:]] == bundled_plants()
 
 
 @pytest.mark.parametrize("name", ["fig12", "fig56"])

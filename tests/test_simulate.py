@@ -9,7 +9,8 @@ import pytest
 
 from plant_models.disturbance import Disturbance
 from tpsmc.scenario import load_scenario
-from tpsmc.simulate import read_csv, result_columns, simulate
+from tpsmc.result import read_csv, result_columns
+from tpsmc.simulate import simulate
 
 NOMINAL = {"plant.d1": 0.0, "plant.d2": 0.0, "plant.d3": 0.0, "plant.db": 0.0,
            "plant.w_offset": 0.0, "plant.w_amplitude": 0.0}
@@ -175,7 +176,7 @@ def test_bad_simulation_arguments(scenario_design):
 
 
 def test_controller_and_plant_sizes_must_match():
-    from tpsmc.control import AdaptiveSMC, SMCParams
+    from tpsmc.runtime.control import AdaptiveSMC, SMCParams
     sc = load_scenario("fig34")
     ctrl2 = AdaptiveSMC(np.zeros((1, 2, 2)), np.ones((1, 2, 1)), np.zeros((1, 1, 2)),
                         lambda p: np.ones(1), lambda x: (float(x[0]),),

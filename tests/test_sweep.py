@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from study_process import kill_study_after_rows, read_jsonl
-from tpsmc import metrics as M
+from tpsmc.runtime import metrics as M
 from tpsmc.scenario import load_scenario
 from tpsmc.sweep import Study, StudyError, run_study
 from tpsmc.sweep import samplers as S
@@ -307,7 +307,7 @@ def test_runs_are_allowed_the_steps_the_study_was_allowed(tmp_path):
     """One bound on a run's steps: the study's (Limits, --max-steps), not the scenario's
     max_steps on top of it."""
     import tpsmc
-    from tpsmc.simulate import MAX_STEPS
+    from tpsmc.result import MAX_STEPS
     from tpsmc.sweep import Limits
 
     assert Limits().max_steps == MAX_STEPS
@@ -352,7 +352,7 @@ def local_client():
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     """The controller and plant FMUs of scenario fig56 (built once for this module)."""
-    from tpsmc.build.pythonfmu import build_pythonfmu as build_fmus
+    from tpsmc.export.pythonfmu import build_pythonfmu as build_fmus
 
     built = build_fmus("fig56", tmp_path_factory.mktemp("fmus"))
     return built.controller_fmu, built.plant_fmu
@@ -648,7 +648,7 @@ def test_progress_bar_text_and_log_lines():
 
 
 def test_cli_help_and_errors(tmp_path, capsys):
-    from tpsmc.sweep import main
+    from tpsmc.cli.sweep import main
 
     with pytest.raises(SystemExit) as exc:
         main(["--help"])
@@ -665,7 +665,7 @@ def test_cli_help_and_errors(tmp_path, capsys):
 
 
 def test_cli_runs_a_study_in_process(tmp_path, capsys):
-    from tpsmc.sweep import main
+    from tpsmc.cli.sweep import main
 
     p = _write(tmp_path, LIB_HEAD + """
     [sampling]

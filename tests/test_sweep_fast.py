@@ -3,7 +3,7 @@ the compiled driver against the master, records, kill and resume, limits, the fo
 lock, output names, the cache folders, typed failure causes.
 
 The references: the master path (tpsmc.cosim over the same FMUs, metrics from the
-recorded table by tpsmc.metrics) for the rows of the compiled driver; the master's own
+recorded table by tpsmc.runtime.metrics) for the rows of the compiled driver; the master's own
 value check (tpsmc.cosim.SystemVariables) for the messages of refused values.
 """
 
@@ -23,9 +23,9 @@ import pytest
 
 import fmu_cases
 from study_process import fmu_study_file, kill_study_after_rows, read_jsonl
-from tpsmc.build.native import native_available
-from tpsmc.metrics import METRICS
-from tpsmc.simulate import MAX_STEPS
+from tpsmc.export.native import native_available
+from tpsmc.runtime.metrics import METRICS
+from tpsmc.result import MAX_STEPS
 from tpsmc.sweep import Study, StudyError, run_study
 from tpsmc.sweep.results import row_columns
 
@@ -280,7 +280,7 @@ def test_one_writer_per_study_folder(tmp_path):
                   .replace("controller.kbar = [0.1, 1.0]",
                            "controller.kbar = { start = 0.01, stop = 1.0, num = 400 }"))
     out = tmp_path / "o"
-    first = subprocess.Popen([PY, "-m", "tpsmc.sweep", str(path), "--workers", "1",
+    first = subprocess.Popen([PY, "-m", "tpsmc", "sweep", str(path), "--workers", "1",
                               "--batch-size", "1", "--out", str(out), "--no-plots",
                               "--no-progress"], stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL, start_new_session=True)

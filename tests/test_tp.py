@@ -1,4 +1,4 @@
-"""TP model transformation (tpsmc.tp) against reference LPV models with known results.
+"""TP model transformation (tpsmc.design.tp) against reference LPV models with known results.
 
 The catalogue:
 
@@ -7,12 +7,13 @@ The catalogue:
 * ``tora`` -- the translational oscillator with a rotating actuator (RTAC benchmark:
   R. T. Bupp, D. S. Bernstein, V. T. Coppola, "A benchmark problem for nonlinear
   control design", Int. J. Robust Nonlinear Control 8:307-310, 1998), p = (x3, x4)
-  on [-pi/4, pi/4] x [-0.5, 0.5]; exact ranks 5 and 2 (TPtool example, SPEC/TP_HULLS).
+  on [-pi/4, pi/4] x [-0.5, 0.5]; exact ranks 5 and 2 (TPtool's example).
 * ``wing`` -- the prototypical aeroelastic wing section (T. W. Strganac, J. Ko,
   A. J. Kurdila, 1997-2000; TP form of P. Baranyi, IEEE TIE 51(2) 2004),
   p = (U, alpha) on [15, 45] x [-0.1, 0.1]; exact ranks 3 and 2.
 
-TPtool's CNO tightness (mean of the p1 weight maxima, TP_HULLS.md): TORA 0.747, wing 0.855.
+TPtool's CNO tightness (mean of the p1 weight maxima, measured in GNU Octave; docs/tp.md):
+TORA 0.747, wing 0.855.
 """
 
 import doctest
@@ -23,11 +24,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import tpsmc.lp as lp
-import tpsmc.tp as tp
-from tpsmc.errors import DimensionError, DomainError, ModelError, TPSMCError
-from tpsmc.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, hull_transform, make_grid,
-                      sample_lpv, tp_error, tp_transform)
+import tpsmc.design.lp as lp
+import tpsmc.design.hulls as hulls
+import tpsmc.design.tp as tp
+from tpsmc.runtime.errors import DimensionError, DomainError, ModelError
+from tpsmc.design.tp import (HULLS, TPModel, core_tensor, hosvd_lpv, make_grid, sample_lpv,
+                             tp_error, tp_transform)
+from tpsmc.design.hulls import hull_transform
 
 from reference_plants import paper27_lpv
 
@@ -187,7 +190,7 @@ def test_paper27_two_vertices_and_affine_weights(hull):
                                    rtol=0, atol=1e-12)
     assert_sn_nn(m.U[0])
     np.testing.assert_array_equal(m.vertex_weights(0.5), m.vertex_weights(np.array([0.5])))
-    err_max, err_mean = m.error(n_points=200)
+    err_max, err_mean = tp_error(m.lpv, m, n_points=200)
     assert err_max <= 1e-10 and err_mean <= err_max
 
 
@@ -195,7 +198,7 @@ def test_paper27_snnn_is_a_valid_exact_representation():
     m = model_of("paper27", "snnn")
     assert m.n_vertices == 2
     assert_sn_nn(m.U[0])
-    assert m.error(n_points=200)[0] <= 1e-10
+    assert tp_error(m.lpv, m, n_points=200)[0] <= 1e-10
 
 
 def test_vertex_order_on_an_asymmetric_domain():
@@ -249,14 +252,14 @@ def test_known_ranks_and_round_off_on_the_grid(name):
 
 def test_tora_between_grid_error_is_the_interpolation_error():
     """Linear interpolation of non-polynomial weights limits accuracy between grid
-    points (TP_HULLS: about 2e-4 for TORA at 23 x 23); it is O(step^2)."""
+    points (TPtool reports about 2e-4 for TORA at 23 x 23); it is O(step^2)."""
     m23 = model_of("tora")
     e23 = tp_error(tora_lpv, m23, 400, include_grid=False)[0]
     assert 1e-5 < e23 < 1e-3
     m45 = tp_transform(tora_lpv, TORA_DOMAIN, 45)
     e45 = tp_error(tora_lpv, m45, 400, include_grid=False)[0]
     assert 2.5 < e23 / e45 < 6.0       # step halves: error / ~4
-    emax, emean = m23.error(n_points=400)
+    emax, emean = tp_error(m23.lpv, m23, n_points=400)
     assert emax >= e23 * (1 - 1e-12) and 0 < emean <= emax
 
 
@@ -276,7 +279,7 @@ def test_keep_below_rank_error_bounded_by_discarded_singular_values():
     # the reported error is nonzero and consistent with that bound
     grid_max, _ = tp_error(c["lpv"], m, points=grid_rows(m), include_grid=False)
     assert 1e-6 * discarded < grid_max <= discarded
-    assert m.error(n_points=100)[0] >= grid_max * (1 - 1e-12)
+    assert tp_error(m.lpv, m, n_points=100)[0] >= grid_max * (1 - 1e-12)
 
 
 # ---------------------------------------------------------------------------
@@ -294,11 +297,11 @@ _RATES = {}
 
 
 def decay_rate(key, model_or_vertices, tol=1e-3, **kw):
-    """Cached :func:`tpsmc.pdc.max_decay_rate` (deterministic; Clarabel, as the
+    """Cached :func:`tpsmc.design.decay.max_decay_rate` (deterministic; Clarabel, as the
     reference figures were measured)."""
-    pdc = pytest.importorskip("tpsmc.pdc")
+    decay = pytest.importorskip("tpsmc.design.decay")
     if key not in _RATES:
-        _RATES[key] = pdc.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
+        _RATES[key] = decay.max_decay_rate(model_or_vertices, tol=tol, start=0.5, **kw)
     return _RATES[key]
 
 
@@ -337,7 +340,7 @@ def test_cno_decay_rate_at_least_tptools_best_hull():
 
 
 def pdc_pairs(U):
-    from tpsmc.pdc import overlapping_pairs
+    from tpsmc.design.pdc import overlapping_pairs
     return overlapping_pairs(U)
 
 
@@ -367,11 +370,11 @@ def test_cno_design_figure_beats_the_sum_of_peaks_hull():
 
 def sum_of_peaks_hull(U):
     """The sum-of-peaks CNO alone (tp's search, without the end-pinned candidate)."""
-    Y = tp._affine_coords(U)
+    Y = hulls._affine_coords(U)
     Z = np.column_stack([np.ones(len(Y)), Y])
-    W = tp._cno_search(Z, Z.shape[1], tp._cno_starts(Z, Z.shape[1]))[0]
+    W = hulls._cno_search(Z, Z.shape[1], hulls._cno_starts(Z, Z.shape[1]))[0]
     W = np.where(W < 0.0, 0.0, W)
-    return np.ascontiguousarray(W[:, tp._column_order(W)])
+    return np.ascontiguousarray(W[:, hulls._column_order(W)])
 
 
 @pytest.mark.parametrize("hull", HULLS)
@@ -464,7 +467,7 @@ def test_cno_on_a_dense_grid():
 
 @pytest.mark.parametrize("name", ["tora", "wing"])
 def test_hull_lps_match_the_full_lp(name):
-    """tpsmc.lp's LPs (one persistent HiGHS model, NN rows generated lazily, peak rows
+    """tpsmc.design.lp's LPs (one persistent HiGHS model, NN rows generated lazily, peak rows
     and bounds changed between solves) reach the optimum of the same LP stated in full
     and solved from scratch by scipy.optimize.linprog, for every objective and for
     targets in the order a search visits them."""
@@ -472,7 +475,7 @@ def test_hull_lps_match_the_full_lp(name):
 
     c = CASES[name]
     U = hosvd_lpv(sample_lpv(c["lpv"], c["domain"], c["grid"])).U[0]
-    Z = np.column_stack([np.ones(U.shape[0]), tp._affine_coords(U)])
+    Z = np.column_stack([np.ones(U.shape[0]), hulls._affine_coords(U)])
     g, q = Z.shape
     nth = q * q
     # full LP in x = [theta_1 .. theta_q, tau]: NN on every row, SN
@@ -495,8 +498,8 @@ def test_hull_lps_match_the_full_lp(name):
         P[:, -1] = tau_coef
         return P
 
-    lp_ = lp._LP(Z, q)
-    start = tp._cno_starts(Z, q)[0][0]
+    lp_ = lp.HullLP(Z, q)
+    start = hulls._cno_starts(Z, q)[0][0]
     ends = (0,) + tuple(start[1:-1]) + (g - 1,)
     for targets in (start, ends):
         P = peak_rows(targets, 0.0)
@@ -666,15 +669,13 @@ def test_to_dict_round_trip_is_exact(name):
     for p in P:
         np.testing.assert_array_equal(m.vertex_weights(p), r.vertex_weights(p))
     assert r.lpv is None
-    with pytest.raises(TPSMCError, match=r"no lpv .*tp_error\(lpv, model\)"):
-        r.error()
-    assert tp_error(CASES[name]["lpv"], r, 50) == m.error(50)
+    assert tp_error(CASES[name]["lpv"], r, 50) == tp_error(m.lpv, m, 50)
 
 
 def test_runtime_module_runs_with_numpy_alone():
-    """tpsmc.tp_model (bundled in the controller FMU instead of tpsmc.tp) needs no scipy
-    and does not import the transformation: a model read from its dict gives the same
-    weights in a process where scipy cannot be imported."""
+    """tpsmc.runtime.tp_model (bundled in the controller FMU, unlike tpsmc.design.tp) needs
+    no scipy and does not import the transformation: a model read from its dict gives the
+    same weights in a process where scipy cannot be imported."""
     import subprocess
     import sys
 
@@ -683,16 +684,14 @@ def test_runtime_module_runs_with_numpy_alone():
     code = (
         "import sys, json\n"
         "sys.modules['scipy'] = None\n"            # any scipy import fails
-        "from tpsmc.tp_model import TPModel\n"
+        "from tpsmc.runtime.tp_model import TPModel\n"
         "m = TPModel.from_dict(json.loads(sys.stdin.read()))\n"
         f"print(json.dumps(m.vertex_weights({p!r}).tolist()))\n"
-        "assert 'tpsmc.tp' not in sys.modules and 'tpsmc.lp' not in sys.modules\n")
+        "assert 'tpsmc.design.tp' not in sys.modules and 'tpsmc.design.lp' not in sys.modules\n")
     out = subprocess.run([sys.executable, "-c", code], input=json.dumps(m.to_dict()),
                          capture_output=True, text=True, check=True).stdout
     assert json.loads(out) == m.vertex_weights(p).tolist()
-    from tpsmc.build.pythonfmu import RUNTIME_MODULES
-    assert "tp_model" in RUNTIME_MODULES and "tp" not in RUNTIME_MODULES
-    assert TPModel is __import__("tpsmc.tp_model", fromlist=["TPModel"]).TPModel
+    assert TPModel is __import__("tpsmc.runtime.tp_model", fromlist=["TPModel"]).TPModel
 
 
 def test_from_dict_rejects_bad_input():

@@ -39,7 +39,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-from .errors import TPSMCError, shown
+from .runtime.errors import TPSMCError, shown
 
 __all__ = ["CacheError", "ENV", "cache_root", "cache_dir", "sha256", "write_atomic",
            "read_verified", "write_record", "read_record", "private_tempdir",

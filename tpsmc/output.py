@@ -31,7 +31,7 @@ import secrets
 import stat
 from pathlib import Path
 
-from .errors import TPSMCError, shown
+from .runtime.errors import TPSMCError, shown
 
 __all__ = ["OutputError", "OutputFolder", "write_file", "atomic_file", "output_error"]
 

@@ -26,9 +26,9 @@ File layout (every section but ``[reference]`` required)::
 
     [plant]        # fields of the plant's params_type (e.g. Paper27Params)
     [controller]   # fields of SMCParams
-    [tp]           # grid, hull, sv_tol, keep  (tpsmc.tp.tp_transform; hull = "best":
+    [tp]           # grid, hull, sv_tol, keep  (tpsmc.design.tp.tp_transform; hull = "best":
                    #   chosen by the decay rate it allows, see Scenario.design)
-    [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.pdc.design_pdc)
+    [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.design.pdc.design_pdc)
     [reference]    # optional: type = "harmonic", sin, cos, omega, offset
 
 Omitted plant/controller fields take their dataclass defaults; unknown keys
@@ -50,7 +50,6 @@ import json
 import math
 import numbers
 import re
-import sys
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -63,23 +62,23 @@ from plant_models.base import PlantModel
 from plant_models.expressions import shown
 from plant_models.plant_file import TextFileError, parse_toml, read_text_file
 
-from .control import AdaptiveSMC, SMCParams
-from .errors import TPSMCError
-from .fmu_variables import xml_text_problem
-from .reference import HarmonicReference
-from .simulate import MAX_STEPS, SimulationResult, simulate, step_count
-from .tp_model import HULLS
+from .runtime.control import AdaptiveSMC, SMCParams
+from .runtime.errors import TPSMCError
+from .runtime.variables import xml_text_problem
+from .runtime.reference import HarmonicReference
+from .runtime.tp_model import HULLS
+from .result import MAX_STEPS, SimulationResult, step_count
+from .simulate import simulate
 
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
-    "scenario_path", "main", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name",
-    "add_limit_options", "settings_of",
+    "scenario_path", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name", "SETTINGS",
 ]
 
-#: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.tp.tp_transform`, or
+#: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
 #: ``"best"``: the candidate (hull type and, within ``keep``, number of weighting
 #: functions) with the largest feasible decay rate under the scenario's ``[pdc]``
-#: constraints (:func:`tpsmc.pdc.best_hull`), chosen in :meth:`Scenario.design`.
+#: constraints (:func:`tpsmc.design.hull_choice.best_hull`), chosen in :meth:`Scenario.design`.
 TP_HULLS = HULLS + ("best",)
 
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step", "max_steps")
@@ -274,8 +273,8 @@ def _positive(where: str, v, *, allow_zero=False) -> float:
 
 
 def _check_tp(where: str, tp: dict, n_params: int) -> dict:
-    from .errors import DomainError
-    from .tp import MAX_GRID_POINTS, check_grid_points
+    from .runtime.errors import DomainError
+    from .design.tp import MAX_GRID_POINTS, check_grid_points
     _check_keys(where, tp, _TP_KEYS, required=("grid",))
     grid = tp["grid"]
     grid = [grid] * n_params if _is_int(grid) else grid
@@ -361,16 +360,17 @@ def _check_reference(where: str, ref, n: int):
         raise ScenarioError(f"{where}: {exc}") from exc
 
 
-_SETTINGS = ("stop_time", "step", "max_steps", "max_grid_points")
+#: The settings a command line gives a scenario when it is loaded (:func:`load_scenario`).
+SETTINGS = ("stop_time", "step", "max_steps", "max_grid_points")
 
 
 def _with_settings(data, settings):
     """``data`` with the settings of :func:`load_scenario` applied (None entries kept)."""
     if not settings:
         return data
-    unknown = sorted(set(settings) - set(_SETTINGS))
+    unknown = sorted(set(settings) - set(SETTINGS))
     if unknown:
-        raise ScenarioError(f"settings: unknown key(s) {unknown}; allowed: {list(_SETTINGS)}")
+        raise ScenarioError(f"settings: unknown key(s) {unknown}; allowed: {list(SETTINGS)}")
     if not isinstance(data, dict):
         return data
     data = dict(data)
@@ -427,11 +427,11 @@ class Design:
 
     Attributes
     ----------
-    model : tpsmc.tp.TPModel
-    pdc : tpsmc.pdc.PDCDesign
+    model : tpsmc.design.tp.TPModel
+    pdc : tpsmc.design.pdc.PDCDesign
     selection : dict or None
         With ``[tp] hull = "best"``: how the hull was chosen
-        (:meth:`tpsmc.pdc.HullSelection.to_dict`: the rule, the chosen hull and
+        (:meth:`tpsmc.design.hull_choice.HullSelection.to_dict`: the rule, the chosen hull and
         ``keep``, its decay-rate figure and every candidate's); None otherwise.
     """
 
@@ -450,8 +450,8 @@ class Design:
     @classmethod
     def from_dict(cls, d: dict) -> "Design":
         """Inverse of :meth:`to_dict`."""
-        from .pdc import PDCDesign
-        from .tp_model import TPModel
+        from .design.pdc import PDCDesign
+        from .runtime.tp_model import TPModel
         return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]),
                    d.get("selection"))
 
@@ -483,7 +483,7 @@ def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
     if key in _GAIN_CHECKS:
         msg = _GAIN_CHECKS[key]
     else:
-        from .tp import make_grid
+        from .design.tp import make_grid
         axes = make_grid(plant.lpv_domain, tuple(grid))
         P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
         S = np.asarray(plant.lpv(P), dtype=float).reshape(len(P), plant.n_states, -1)
@@ -519,12 +519,12 @@ class Scenario:
     smc : SMCParams
     tp : dict
         ``grid`` (list of int, one per scheduling parameter), ``hull`` and
-        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.tp.tp_transform``
+        optional ``sv_tol``, ``keep``: arguments of ``tpsmc.design.tp.tp_transform``
         (``hull`` one of :data:`TP_HULLS`; with ``"best"``, ``keep`` bounds the
-        numbers of weighting functions tried, :func:`tpsmc.pdc.best_hull`).
+        numbers of weighting functions tried, :func:`tpsmc.design.hull_choice.best_hull`).
     pdc : dict
         ``alpha`` and optional ``gamma``, ``phi``, ``solver``: arguments of
-        ``tpsmc.pdc.design_pdc``.
+        ``tpsmc.design.pdc.design_pdc``.
     reference : HarmonicReference or None
         ``xd(t)``; None means regulation to 0.
     stop_time, step : float
@@ -736,20 +736,21 @@ class Scenario:
         With ``[tp] hull = "best"`` the hull is chosen first: every hull type (and
         every count of weighting functions ``keep`` allows) is judged by its
         largest feasible decay rate under ``[pdc]``'s gamma, phi, damping and
-        solver (:func:`tpsmc.pdc.best_hull`); the winner is designed at ``[pdc]
+        solver (:func:`tpsmc.design.hull_choice.best_hull`); the winner is designed at ``[pdc]
         alpha``, and :attr:`Design.selection` records the choice and every
         candidate's figure.
 
         Raises
         ------
-        tpsmc.errors.InfeasibleDesignError
+        tpsmc.runtime.errors.InfeasibleDesignError
             The PDC LMIs have no verified solution for ``[pdc]``.
         """
         key = self.design_key()
         if self._design is not None and self._design_key == key:
             return self._design
-        from .pdc import best_hull, design_pdc  # cvxpy: imported on use
-        from .tp import MAX_GRID_POINTS, tp_transform
+        from .design.hull_choice import best_hull
+        from .design.pdc import design_pdc  # cvxpy: imported on use
+        from .design.tp import MAX_GRID_POINTS, tp_transform
         tp_kw = {k: v for k, v in self.tp.items() if k not in ("grid", "max_grid_points")}
         tp_kw["max_grid_points"] = self.tp.get("max_grid_points", MAX_GRID_POINTS)
         if "keep" in tp_kw:
@@ -779,13 +780,13 @@ class Scenario:
             Default: :meth:`design`.  A design whose hull was chosen (``[tp] hull =
             "best"``) carries its figure; it is returned without a new bisection.
         tol : float
-            Bisection tolerance of :func:`tpsmc.pdc.max_decay_rate`.
+            Bisection tolerance of :func:`tpsmc.design.decay.max_decay_rate`.
 
         Returns
         -------
-        tpsmc.pdc.DecayRateResult
+        tpsmc.design.decay.DecayRateResult
         """
-        from .pdc import DecayRateResult, max_decay_rate
+        from .design.decay import DecayRateResult, max_decay_rate
         design = self.design() if design is None else design
         if design.selection is not None:
             return DecayRateResult.from_dict(design.selection["figure"])
@@ -808,56 +809,3 @@ class Scenario:
                        max_steps=self.max_steps if max_steps is None else max_steps)
         res.meta["scenario"] = self.name
         return res
-
-
-def add_limit_options(ap) -> None:
-    """``--max-steps N`` and ``--max-grid-points N`` of an argparse parser (dest
-    ``max_steps``, ``max_grid_points``; default: the scenario's, else
-    :data:`tpsmc.simulate.MAX_STEPS` and :data:`tpsmc.tp.MAX_GRID_POINTS`)."""
-    from .simulate import MAX_STEPS as steps
-    from .tp import MAX_GRID_POINTS as points
-
-    def count(text):
-        import argparse
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-        return v
-
-    ap.add_argument("--max-steps", type=count, metavar="N",
-                    help=f"most communication steps of a run (default: the scenario's "
-                         f"max_steps, else {steps}); a bound on the work, checked first")
-    ap.add_argument("--max-grid-points", type=count, metavar="N",
-                    help=f"most grid points of the TP transformation (default: the scenario's "
-                         f"[tp] max_grid_points, else {points}); checked before sampling")
-
-
-def settings_of(args) -> dict:
-    """The ``settings`` of :func:`load_scenario` from parsed options (``--stop-time``,
-    ``--step`` where the command has them, and those of :func:`add_limit_options`)."""
-    return {k: getattr(args, k, None) for k in _SETTINGS}
-
-
-def main(argv=None) -> int:
-    """``python -m tpsmc.scenario [NAME]``: list the bundled scenarios, or print one as TOML."""
-    import argparse
-    ap = argparse.ArgumentParser(prog="python -m tpsmc.scenario", description=main.__doc__)
-    ap.add_argument("name", nargs="?", help="a scenario (bundled name or TOML file) to print")
-    args = ap.parse_args(argv)
-    if args.name:
-        try:
-            print(load_scenario(args.name).to_toml(), end="")
-        except ScenarioError as exc:
-            print(f"python -m tpsmc.scenario: error: {exc}", file=sys.stderr)
-            return 2
-        return 0
-    for name in scenario_names():
-        print(f"{name}: {load_scenario(name).title}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

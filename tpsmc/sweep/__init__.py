@@ -10,19 +10,18 @@ horizon and step, and the metric settings.  From Python::
     print(result.summary_text())
 
 From the command line: ``tpsmc sweep STUDY.toml [--scheduler ADDRESS]
-[--workers N] [--resume] [--out DIR]`` (:func:`main`).
+[--workers N] [--resume] [--out DIR]`` (:mod:`tpsmc.cli.sweep`).
 
 Modules: :mod:`~tpsmc.sweep.study` (definition), :mod:`~tpsmc.sweep.samplers`,
 :mod:`~tpsmc.sweep.runners` (FMU and library engines, per-worker cache),
 :mod:`~tpsmc.sweep.fast` (the compiled driver of native FMUs),
 :mod:`~tpsmc.sweep.execute` (local pool, Dask, the caches), :mod:`~tpsmc.sweep.results`
 (rows streamed to disk, resume, the folder lock, summary), :mod:`~tpsmc.sweep.progress`, :mod:`~tpsmc.sweep.plots`.  The metrics
-are pure functions in :mod:`tpsmc.metrics`.
+are pure functions in :mod:`tpsmc.runtime.metrics`.
 """
 
-from .cli import main
 from .execute import run_study
 from .results import StudyResult
 from .study import Limits, ParameterSpec, Study, StudyError
 
-__all__ = ["Study", "ParameterSpec", "StudyError", "StudyResult", "Limits", "run_study", "main"]
+__all__ = ["Study", "ParameterSpec", "StudyError", "StudyResult", "Limits", "run_study"]

@@ -38,8 +38,8 @@ from importlib import metadata
 from pathlib import Path
 
 from ..cache import CacheError
-from ..errors import clipped, shown
-from ..metrics import MetricSettings, nan_metrics, run_metrics
+from ..runtime.errors import clipped, shown
+from ..runtime.metrics import MetricSettings, nan_metrics, run_metrics
 from ..output import OutputError
 from .progress import ProgressBar
 from .results import ResultStore, StudyResult, write_record
@@ -109,7 +109,7 @@ def code_digest() -> str:
     and FMI packages, and the C compiler."""
     import importlib.util
 
-    from ..build.native import compiler
+    from ..export.native import compiler
 
     h = hashlib.sha256()
     for pkg in _CODE_PACKAGES:
@@ -132,7 +132,7 @@ def code_digest() -> str:
 def _run_max_steps(study: Study) -> int:
     """The step bound of each run: the library's, or the study's steps where the study
     was allowed more (its own check, against :class:`Limits`, came first)."""
-    from ..simulate import MAX_STEPS
+    from ..result import MAX_STEPS
 
     return max(MAX_STEPS, round(study.stop_time / study.step))
 
@@ -150,8 +150,8 @@ def _cached_build(scenario, fmu_kind: str, log):
     (:func:`tpsmc.cache.read_record`) and the FMU bytes are checked against their hashes:
     an entry that does not match is built again, never used."""
     from .. import cache
-    from ..build import CONTROLLER_FILE, PLANT_FILE, build_fmus
-    from ..closed_loop import closed_loop_start_values
+    from ..export import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    from ..cosim.closed_loop import closed_loop_start_values
 
     key = hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
                          ).hexdigest()[:40]
@@ -215,12 +215,12 @@ def _start_values_of(record) -> dict:
 
 
 def _cached_start_values(scenario, log) -> dict:
-    """:func:`tpsmc.closed_loop.closed_loop_start_values` of ``scenario`` (design step),
+    """:func:`tpsmc.cosim.closed_loop.closed_loop_start_values` of ``scenario`` (design step),
     cached by the scenario's content and :func:`code_digest` in a record that carries its
     own digest (:func:`tpsmc.cache.read_record`): a record that does not match is computed
     again, never used."""
     from .. import cache
-    from ..closed_loop import closed_loop_start_values
+    from ..cosim.closed_loop import closed_loop_start_values
 
     key = hashlib.sha256(f"{_scenario_data(scenario)}\n{code_digest()}".encode()).hexdigest()[:40]
     path = cache.cache_dir("designs") / f"{key}.json"
@@ -241,7 +241,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
 
     For engine ``"fmu"`` the FMU files are read (``[fmus]``, with ``reuse`` the FMUs in
     ``build_dir`` (a resumed study's), or the scenario's FMUs from the per-user cache,
-    built with :func:`tpsmc.build.build_fmus` on the first use: ``study.fmu_kind``) and
+    built with :func:`tpsmc.export.build_fmus` on the first use: ``study.fmu_kind``) and
     their bytes become the payload; the start values (the scenario's design, cached
     too) and the metric settings travel in the spec.  The runner is the compiled
     driver (:class:`tpsmc.sweep.fast.FastSpec`) for FMUs that can take it and
@@ -257,7 +257,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     if study.engine == "library":
         return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
                            _run_max_steps(study)), None
-    from ..build import CONTROLLER_FILE, PLANT_FILE
+    from ..export import CONTROLLER_FILE, PLANT_FILE
 
     start = None
     payload = {}
@@ -265,7 +265,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
         paths = dict(study.fmus) if study.fmus else {
             "controller": str(Path(build_dir) / CONTROLLER_FILE),
             "plant": str(Path(build_dir) / PLANT_FILE)}
-        from ..archive import ArchiveError, read_model_description
+        from ..cosim.archive import ArchiveError, read_model_description
 
         for role, p in paths.items():
             try:
@@ -322,7 +322,7 @@ def _load_scenario(study: Study):
 def _metric_start_values(settings: MetricSettings, controller_vars: dict) -> dict:
     """The study's metric settings as start values of the controller's metric parameters
     (when it has them: FMUs built by an older tpsmc have none)."""
-    from ..fmu_variables import controller_variables  # noqa: F401 - the table names them
+    from ..runtime.variables import controller_variables  # noqa: F401 - the table names them
 
     names = {"start_time": "metrics_start_time", "sigma_band": "sigma_band",
              "settle_band": "settle_band", "divergence_bound": "divergence_bound"}
@@ -366,7 +366,7 @@ def _check_values(study: Study, payload) -> None:
     """Every value the study sets (``[fixed]``, the ends of every ``[parameters]``
     specification) checked against its FMU variable's FMI type before any run: a value
     the type cannot hold (an Integer beyond 32 bits, a non-finite Real, a string) is
-    refused up front with the message of :func:`tpsmc.fmu_variables.check_value`, the
+    refused up front with the message of :func:`tpsmc.runtime.variables.check_value`, the
     master's and ``tpsmc simulate --set``'s; it would be refused in every run.  A value
     outside the range the variable declares (``psi = -1``) is a run of its own that the
     master refuses (status "failed", the study goes on), as the library engine does."""
@@ -389,8 +389,8 @@ def _check_library_values(study: Study) -> None:
     (``plant.w_seed``, an FMI Integer) checked against the types of the plant FMU's
     variable table, with the same message; the library would refuse them in every run.
     Other names are the scenario's, which checks them in the run."""
-    from ..build.common import plant_config
-    from ..fmu_variables import plant_variables
+    from ..export.common import plant_config
+    from ..runtime.variables import plant_variables
 
     scenario = _load_scenario(study)
     try:
@@ -403,10 +403,10 @@ def _check_library_values(study: Study) -> None:
 
 def _check_types(study: Study, fmi_type) -> None:
     """Every value of ``[fixed]`` and the ends of every ``[parameters]`` specification
-    checked with :func:`tpsmc.fmu_variables.check_value` against ``fmi_type(name)`` (an
+    checked with :func:`tpsmc.runtime.variables.check_value` against ``fmi_type(name)`` (an
     FMI type, or None: no FMU variable)."""
     from ..cosim import ConfigurationError
-    from ..fmu_variables import check_value
+    from ..runtime.variables import check_value
 
     def check(where, name, value):
         try:
@@ -426,7 +426,7 @@ def _check_types(study: Study, fmi_type) -> None:
 def _check_record(study: Study, payload) -> None:
     if not study.record:
         return
-    from ..fmu_variables import state_count
+    from ..runtime.variables import state_count
     from .fast import record_columns
 
     if payload:
@@ -899,7 +899,7 @@ def run_study(study, out_dir=None, *, client=None, scheduler: str | None = None,
 def _has_fmus(out_dir: Path) -> bool:
     """Whether the study folder holds the FMUs of a study started before (``fmus/``, no
     link followed)."""
-    from ..build import CONTROLLER_FILE, PLANT_FILE
+    from ..export import CONTROLLER_FILE, PLANT_FILE
     from ..output import OutputFolder
 
     if not out_dir.is_dir():
@@ -918,7 +918,7 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     n_runs = len(study)
     timings = {}
     if write_fmus:
-        from ..build import CONTROLLER_FILE, PLANT_FILE
+        from ..export import CONTROLLER_FILE, PLANT_FILE
 
         with store.folder.folder("fmus") as fmus:
             for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):

@@ -17,7 +17,7 @@ Layout of a study's output folder::
 
 A row holds ``index``, ``param_hash`` (hash of the run's varied values),
 ``status`` (ok / failed / diverged), ``cause`` (why it is not ok, :data:`CAUSES`),
-``message``, the varied parameters, the metrics (:data:`tpsmc.metrics.METRICS`),
+``message``, the varied parameters, the metrics (:data:`tpsmc.runtime.metrics.METRICS`),
 ``elapsed`` (wall time of the run on its worker, s), ``sim_time`` (of the stepping
 alone), ``t_end`` (time reached) and ``worker``.
 
@@ -56,8 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import clipped, shown
-from ..metrics import METRICS
+from ..runtime.errors import clipped, shown
+from ..runtime.metrics import METRICS
 from ..output import OutputError, OutputFolder, atomic_file, output_error
 from .study import Study, StudyError, param_hash
 

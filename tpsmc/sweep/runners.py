@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import shown
-from ..simulate import MAX_STEPS
+from ..runtime.errors import shown
+from ..result import MAX_STEPS
 
 __all__ = [
     "RunOutput", "Runner", "LibrarySpec", "LibraryRunner", "FMUSpec", "FMURunner",
@@ -139,9 +139,9 @@ def failure_message(instance: str, t: float, call: str, status: int, logged: dic
 def failure_cause(logged: dict, *, setup: bool) -> str:
     """The typed cause of a failed FMU run (:data:`tpsmc.sweep.results.CAUSES`):
     "diverged" when a unit logged an error in the category
-    :data:`tpsmc.fmu_variables.LOG_DIVERGED`, else "setup" (the run failed before its
+    :data:`tpsmc.runtime.variables.LOG_DIVERGED`, else "setup" (the run failed before its
     loop: start values, initialization) or "error"."""
-    from ..fmu_variables import LOG_DIVERGED
+    from ..runtime.variables import LOG_DIVERGED
 
     tag = f"] {LOG_DIVERGED}: "
     if any(tag in m for ms in logged.values() for m in ms):
@@ -151,8 +151,8 @@ def failure_cause(logged: dict, *, setup: bool) -> str:
 
 def library_cause(exc: BaseException | None) -> str:
     """The typed cause of a failed library run: "diverged" for
-    :func:`tpsmc.errors.is_divergence`, else "error"."""
-    from ..errors import is_divergence
+    :func:`tpsmc.runtime.errors.is_divergence`, else "error"."""
+    from ..runtime.errors import is_divergence
 
     return "diverged" if is_divergence(exc) else "error"
 
@@ -267,7 +267,7 @@ class FMUSpec:
     The FMU bytes travel separately (the payload ``{"controller": bytes,
     "plant": bytes}``), scattered once to each worker.  ``start_values``
     (``(("plant.d1", 0.3), ...)``) are applied before each run's own values;
-    with a scenario they are :func:`tpsmc.closed_loop.closed_loop_start_values`
+    with a scenario they are :func:`tpsmc.cosim.closed_loop.closed_loop_start_values`
     (computed once, where the study is started, so the workers need neither
     the design step nor cvxpy); without one they are empty and the FMUs run
     with the start values they were built with.
@@ -347,21 +347,21 @@ def extract_fmu(data: bytes, folder) -> str:
     """Extract the FMU ``data`` (bytes already checked against their hash) into ``folder``,
     a private folder of the cache (:func:`tpsmc.cache.private_tempdir`): what is loaded is
     what was checked, never a file another process could replace; within the bounds of
-    :func:`tpsmc.archive.extract`."""
-    from ..archive import extract
+    :func:`tpsmc.cosim.archive.extract`."""
+    from ..cosim.archive import extract
 
     return str(extract(data, folder))
 
 
 class FMURunner(Runner):
     """The FMU closed loop through :class:`tpsmc.cosim.CoSimulation`, wired as
-    :func:`tpsmc.closed_loop.closed_loop` (``plant.x[i] -> controller.x[i]``,
+    :func:`tpsmc.cosim.closed_loop.closed_loop` (``plant.x[i] -> controller.x[i]``,
     ``controller.u -> plant.u``, Gauss-Seidel); instantiated once, ``reset()``
     between runs (done by :meth:`~tpsmc.cosim.CoSimulation.run`)."""
 
     def __init__(self, spec: FMUSpec, payload: dict):
         from .. import cosim
-        from ..fmu_variables import closed_loop_wiring, state_count
+        from ..runtime.variables import closed_loop_wiring, state_count
 
         self.spec = spec
         check_payload(spec.hashes, payload)

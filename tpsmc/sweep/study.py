@@ -54,10 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..build.common import FMU_KINDS
-from ..errors import TPSMCError, clipped, shown
-from ..metrics import METRICS, MetricSettings
-from ..simulate import MAX_STEPS
+from ..export.common import FMU_KINDS
+from ..runtime.errors import TPSMCError, clipped, shown
+from ..runtime.metrics import METRICS, MetricSettings
+from ..result import MAX_STEPS
 from . import samplers
 
 __all__ = ["StudyError", "ParameterSpec", "Study", "Limits", "ENGINES", "METHODS", "RUNNERS",

@@ -1,0 +1,66 @@
+"""``tpsmc build`` (also ``build_fmu.py``): the design step of a scenario and its
+controller and plant FMUs (:func:`tpsmc.export.build_fmus`)."""
+
+from __future__ import annotations
+
+import sys
+
+from .options import (Parser, add_fmi_options, add_fmu_kind_options, add_limit_options,
+                      error_message, settings_of)
+
+__all__ = ["main"]
+
+
+def main(argv=None, prog: str = "tpsmc build") -> int:
+    """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
+    from ..export import DEFAULT_OUT, DEFAULT_SCENARIO, build_fmus
+    from ..runtime.errors import TPSMCError
+    from ..scenario import load_scenario, scenario_names
+
+    ap = Parser(
+        prog=prog,
+        description="Run the design step of a scenario (TP model, PDC gains) and write the "
+                    "controller and plant FMUs (FMI 2.0 or 3.0 co-simulation) and "
+                    "design.json: native FMUs compiled from C when a C compiler is "
+                    "available, else PythonFMU units (force either with --native / "
+                    "--pythonfmu; FMI 3.0 and --platforms are native only).")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--scenario", metavar="NAME",
+                     help=f"a bundled scenario: {', '.join(scenario_names())} "
+                          f"(default {DEFAULT_SCENARIO})")
+    src.add_argument("--config", metavar="FILE.toml", help="a scenario TOML file")
+    ap.add_argument("--out", metavar="DIR",
+                    help=f"output folder (default {DEFAULT_OUT}/<scenario name>)")
+    add_fmu_kind_options(ap)
+    add_fmi_options(ap)
+    add_limit_options(ap)
+    args = ap.parse_args(argv)
+    which = args.config if args.config is not None else (args.scenario or DEFAULT_SCENARIO)
+    try:
+        import warnings
+
+        from ..output import OutputFolder
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # printed below, from res.notes
+            scenario = load_scenario(which, settings=settings_of(args))
+            if args.out is not None:
+                OutputFolder(args.out).close()  # the chosen folder: created, checked
+            res = build_fmus(scenario, args.out, kind=args.fmu_kind,
+                             fmi_version=args.fmi_version, platforms=args.platforms)
+    except (TPSMCError, ValueError, OSError) as exc:
+        print(error_message(f"{prog}: error: ", exc), file=sys.stderr)
+        return 2
+    label = "native (C)" if res.kind == "native" else "PythonFMU"
+    print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0")
+    for note in res.notes:
+        print(f"{prog}: note: {note}", file=sys.stderr)
+    for plat in res.platforms:
+        print(f"  binaries for {plat}: compiled in {res.compile_seconds[plat]:.2f} s")
+    for path, guid in ((res.controller_fmu, res.controller_guid), (res.plant_fmu, res.plant_guid),
+                       (res.design_json, None)):
+        extra = f"  guid {guid}" if guid else ""
+        print(f"  {path}  ({path.stat().st_size} bytes){extra}")
+    if res.kind == "pythonfmu":
+        from ..export.pythonfmu import NOTICE
+        print(NOTICE)
+    return 0
