@@ -42,7 +42,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from tpsmc.runtime.errors import TPSMCError
+from tpsmc.runtime.errors import TPSMCError, shown as _shown
 
 __all__ = [
     "ExpressionError", "FUNCTIONS", "Num", "Name", "Neg", "Bin", "Call", "parse", "names",
@@ -65,7 +65,8 @@ MAX_LENGTH = 10_000
 #: operation in parentheses, and Python's parser refuses more than 200 nested
 #: parentheses in the generated module (clang's default bracket depth is 256).
 MAX_DEPTH = 50
-#: Longest echo of a user's value in a message (characters, :func:`shown`).
+#: Longest echo of a user's value in the messages about plant files (characters,
+#: :func:`tpsmc.runtime.errors.shown`).
 SHOWN_LENGTH = 80
 _ALLOWED = "numbers, the declared names, + - * / ** ( ) and the functions " + \
     ", ".join(FUNCTIONS)
@@ -73,18 +74,6 @@ _ALLOWED = "numbers, the declared names, + - * / ** ( ) and the functions " + \
 
 class ExpressionError(TPSMCError, ValueError):
     """An expression of a plant file is not allowed (the message says where and why)."""
-
-
-def shown(value, limit: int = SHOWN_LENGTH) -> str:
-    """``repr(value)`` for a message: cut in the middle beyond ``limit`` characters, with
-    an ellipsis and the length of the whole (a 10 000-character expression is not
-    echoed whole); the one echo of user input in plant_models' messages."""
-    text = repr(value)
-    if len(text) <= limit:
-        return text
-    keep = max(8, (limit - 5) // 2)
-    length = len(value) if isinstance(value, str) else len(text)
-    return f"{text[:keep]}...{text[-keep:]} ({length} characters)"
 
 
 def _number(where: str, v, text) -> float:
@@ -524,3 +513,8 @@ def to_sympy(tree, symbols: dict):
         return funcs[t.fn](*(cv(a) for a in t.args))
 
     return cv(tree)
+
+
+def shown(value, limit: int = SHOWN_LENGTH) -> str:
+    """:func:`tpsmc.runtime.errors.shown` at the length of plant-file messages."""
+    return _shown(value, limit)

@@ -55,14 +55,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import re
-import stat
-import tomllib
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from tpsmc.files import TextFileError, check_table, parse_toml, read_text_file
 from tpsmc.runtime.errors import TPSMCError
 from tpsmc.runtime.variables import PLANT_OWN_NAMES, check_value, unit_problem, xml_text_problem
 
@@ -71,8 +69,7 @@ from .base import name_problem, parameter_name_problem, plant_from_module
 from .expressions import shown
 
 __all__ = ["PlantFileError", "PlantFile", "Scheduling", "load_plant_file", "parse_plant",
-           "parse_plant_text", "read_plant_text", "read_text_file", "parse_toml",
-           "TextFileError", "FORMAT_VERSION",
+           "parse_plant_text", "read_plant_text", "FORMAT_VERSION",
            "MAX_FILE_BYTES", "CHECK_POINTS", "CHECK_STRATA", "CHECK_RTOL",
            "SYMPY_MAX_TERMS", "SYMPY_MAX_BITS", "SYMPY_TIME_LIMIT"]
 
@@ -106,47 +103,6 @@ SYMPY_TIME_LIMIT = 2.0
 
 class PlantFileError(TPSMCError, ValueError):
     """A plant file is invalid (the message names the file, the key and what is allowed)."""
-
-
-class TextFileError(TPSMCError, ValueError):
-    """A text file cannot be read; the message is what it is, without its name (the
-    caller adds it): ``"unreadable (No such file or directory)"``, ``"not a regular
-    file"``, ``"larger than 1048576 bytes, ..."``, ``"not UTF-8 text"``."""
-
-
-def read_text_file(path, limit: int = MAX_FILE_BYTES) -> str:
-    """The UTF-8 text of the regular file ``path``, read with a bound of ``limit`` bytes.
-
-    Raises
-    ------
-    TextFileError
-    """
-    try:  # O_NONBLOCK: a FIFO is refused below instead of waiting for a writer
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
-    except OSError as exc:
-        raise TextFileError(f"unreadable ({exc.strerror or exc})") from None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise TextFileError("not a regular file")
-        chunks, size = [], 0
-        while size <= limit:
-            chunk = os.read(fd, limit + 1 - size)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            size += len(chunk)
-    except OSError as exc:
-        raise TextFileError(f"unreadable ({exc.strerror or exc})") from None
-    finally:
-        os.close(fd)
-    data = b"".join(chunks)
-    if len(data) > limit:
-        raise TextFileError(f"larger than {limit} bytes, the most a plant or scenario file "
-                            f"may have (plant_models.plant_file.MAX_FILE_BYTES)")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise TextFileError("not UTF-8 text") from None
 
 
 @dataclass(frozen=True)
@@ -297,15 +253,7 @@ def _key_name(name) -> str:
 
 
 def _check_keys(origin, key, table, allowed, required=()):
-    if not isinstance(table, dict):
-        raise PlantFileError(f"{_where(origin, key)} must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise PlantFileError(f"{_where(origin, key)}: unknown key(s) {shown(unknown)}; "
-                             f"allowed: {', '.join(allowed)}")
-    missing = [k for k in required if k not in table]
-    if missing:
-        raise PlantFileError(f"{_where(origin, key)}: missing required key(s) {missing}")
+    check_table(_where(origin, key), table, allowed, required, error=PlantFileError)
 
 
 def _name_problem(value, check=name_problem) -> str | None:
@@ -848,21 +796,9 @@ def read_plant_text(path, *, origin: str | None = None) -> str:
     """The text of the plant file at ``path`` (:func:`read_text_file`), or a
     PlantFileError naming it (``origin``, default the path)."""
     try:
-        return read_text_file(path)
+        return read_text_file(path, MAX_FILE_BYTES, "plant_models.plant_file.MAX_FILE_BYTES")
     except TextFileError as exc:
         raise PlantFileError(f"plant file {_origin_text(origin or str(path))}: {exc}") from None
-
-
-def parse_toml(text: str) -> dict:
-    """The TOML text as data, or a ValueError that says why in one line."""
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"invalid TOML: {exc}") from None
-    except ValueError:  # tomllib: an integer of more than 4300 digits
-        raise ValueError("invalid TOML: a number of more than 4300 digits") from None
-    except RecursionError:
-        raise ValueError("invalid TOML: arrays or tables nested too deeply") from None
 
 
 def parse_plant_text(text: str, origin: str) -> PlantFile:

@@ -10,8 +10,9 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
+
+from waiting import wait_for
 
 __all__ = ["fmu_study_file", "read_jsonl", "kill_study_after_rows", "child_pids"]
 
@@ -68,11 +69,9 @@ def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
              "--batch-size", "1", "--out", str(out), "--no-plots", "--no-progress"],
             stdout=subprocess.DEVNULL, stderr=log, start_new_session=True, env=env)
         try:
-            deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline and proc.poll() is None:
-                if runs.exists() and len(runs.read_text().splitlines()) >= rows:
-                    break
-                time.sleep(0.01)
+            wait_for(lambda: proc.poll() is not None or (
+                runs.exists() and len(runs.read_text().splitlines()) >= rows), timeout,
+                f"{rows} rows of the study", interval=0.01)
             assert proc.poll() is None, (
                 f"the study ended before it could be killed: "
                 f"{(out.parent / f'{out.name}.log').read_text()[-2000:]}")

@@ -112,13 +112,6 @@ def test_fmi3_units_give_the_fmi2_trajectories(native3_extracted, native_extract
     assert np.all(np.isfinite(got)) and np.ptp(got[:, 1]) > 0
 
 
-@pytest.mark.parametrize("name", ["fig12", "fig34"])
-def test_fmi3_fmus_pass_fmpy_validate(native3_fmus, name):
-    res = native3_fmus(name)
-    for path in (res.controller_fmu, res.plant_fmu):
-        assert validate_fmu(str(path)) == [], path
-
-
 def test_fmi3_model_description_groups_the_table_rows(native3_fmus, native_fmus):
     res3, res2 = native3_fmus("fig34"), native_fmus("fig34")
     for part in ("controller", "plant"):

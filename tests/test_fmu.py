@@ -27,7 +27,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, FATAL, OK, X, Instance,
+from fmu_cases import (CASES, COLS, CONTROLLER_ERRORS, ERROR, X, Instance,
                        library, open_pair, run_interleaved, run_loop, status_of,
                        table)
 from tpsmc.cli.build import main as build_main
@@ -44,10 +44,11 @@ from tpsmc.simulate import simulate
 
 
 @pytest.mark.parametrize("name", ["fig34", "fig12"])
-def test_both_fmus_pass_fmpy_validate(built_fmus, name):
-    res = built_fmus(name)
-    assert validate_fmu(str(res.controller_fmu)) == []
-    assert validate_fmu(str(res.plant_fmu)) == []
+def test_both_fmus_pass_fmpy_validate(fmu_build, name):
+    """Every kind of unit: PythonFMU, native FMI 2.0 and native FMI 3.0."""
+    res = fmu_build.fmus(name)
+    for path in (res.controller_fmu, res.plant_fmu):
+        assert validate_fmu(str(path)) == [], path
 
 
 def test_model_description_follows_the_variable_tables(built_fmus, extracted_fmus):

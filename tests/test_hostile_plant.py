@@ -23,8 +23,9 @@ import ctypes
 import json
 import math
 import re
-import threading
-import time
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -416,19 +417,32 @@ def test_a_slow_proof_gives_up_at_the_time_limit(monkeypatch):
 
 
 def test_the_time_limit_interrupts_python_and_leaves_no_exception_behind():
-    def spin():
-        while True:
-            pass
+    """An endless loop under the limit is interrupted (in a child process: a broken limit
+    is a hang, caught by the subprocess timeout), and a call that ends in time leaves no
+    pending interruption behind."""
+    code = textwrap.dedent("""
+        import threading, time
+        import plant_models.plant_file as pfm
 
-    t0 = time.monotonic()
-    with pytest.raises(pfm._OutOfTime):
-        pfm._within(0.05, spin)
-    assert time.monotonic() - t0 < 30  # it ended (the bound is 0.05 s; the machine is shared)
-    assert pfm._within(0.05, lambda: 42) == 42
-    deadline = time.monotonic() + 0.3  # the watchdog of that call must not fire later
-    while time.monotonic() < deadline:
-        sum(range(1000))
-    assert threading.active_count() < 50
+        def spin():
+            while True:
+                pass
+
+        try:
+            pfm._within(0.05, spin)
+            raise SystemExit("the loop was not interrupted")
+        except pfm._OutOfTime:
+            pass
+        assert pfm._within(0.05, lambda: 42) == 42
+        deadline = time.monotonic() + 0.3  # the watchdog of that call must not fire later
+        while time.monotonic() < deadline:
+            sum(range(1000))
+        assert threading.active_count() < 50
+        print("ok")
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
 
 
 # ---------------------------------------------------------------------------
@@ -441,11 +455,13 @@ BIG = "1" * 400
 @pytest.mark.parametrize("text, key", [
     (duffing(x1=f'"x2 + {BIG}*x1 - {BIG}*x1"'), "[equations] x1: the number '1111"),
     (duffing(x1=f'"x2 + {BIG}.0*x1"'), "[equations] x1: the number '1111"),
-    (duffing(c=BIG), "[parameters] c value = 1111"),
-    (duffing(x0=f"[{BIG}, 0.0]"), "[plant] x0[1] = 1111"),
-    (duffing(domain=f"[0.0, {BIG}]"), "[[scheduling]] p1 domain[2] = 1111"),
+    (duffing(c=BIG), "invalid TOML: parameters.c holds the integer 1111"),
+    (duffing(x0=f"[{BIG}, 0.0]"), "invalid TOML: plant.x0 holds the integer 1111"),
+    (duffing(domain=f"[0.0, {BIG}]"), "invalid TOML: scheduling.domain holds the integer "
+                                           "1111"),
     (duffing(x1='"x2 + ' + "1" * 5000 + '*x1"'), "[equations] x1: '"),
-    (duffing(**{"[plant]": f"w_seed = {BIG}"}), "[plant] w_seed = 1111"),
+    (duffing(**{"[plant]": f"w_seed = {BIG}"}), "invalid TOML: plant.w_seed holds the integer "
+                                                "1111"),
     (duffing(**{"[plant]": "w_seed = 4294967296"}), "[plant] w_seed = 4294967296 must be an "
                                                     "integer in the 32-bit range"),
     (DUFFING + "\nbig = " + "1" * 5000, "invalid TOML: a number of more than 4300 digits"),
@@ -590,7 +606,7 @@ def test_unit_names_users_bring_are_accepted(unit):
 def test_files_are_read_with_a_bound(tmp_path, capsys):
     big = tmp_path / "big.toml"
     big.write_text(DUFFING + "#" * pfm.MAX_FILE_BYTES)
-    limit = f"larger than {pfm.MAX_FILE_BYTES} bytes, the most a plant or scenario file may " \
+    limit = f"larger than {pfm.MAX_FILE_BYTES} bytes, the most such a file may " \
             f"have (plant_models.plant_file.MAX_FILE_BYTES)"
     code, _, err = run_cli(["info", "--plant", big], capsys)
     assert code == 2 and f"plant file {big}: {limit}" in err

@@ -19,12 +19,12 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
 
 from study_process import fmu_study_file, kill_study_after_rows, read_jsonl
+from waiting import wait_for
 from tpsmc import cache, output
 from tpsmc.cache import CacheError
 from tpsmc.cli import main
@@ -454,14 +454,6 @@ def _running(pid: int) -> bool:
     return text.rpartition(b")")[2].split()[0] not in (b"Z", b"X")
 
 
-def _wait_for(cond, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.05)
-
-
 @pytest.mark.skipif(not LINUX, reason="reads the process table in /proc")
 def test_kill_9_of_a_study_leaves_no_worker_and_no_temporary_folder(tmp_path, built_fmus):
     """Workers of a killed study ran on for minutes (parent pid 1), and every study left
@@ -483,7 +475,7 @@ def test_kill_9_of_a_study_leaves_no_worker_and_no_temporary_folder(tmp_path, bu
         rows = kill_study_after_rows(path, tmp_path / "out", workers=2, rows=4, group=False,
                                      env=env, killed=killed)
         assert len(killed) == 2 and 4 <= len(rows) < 400
-        _wait_for(lambda: not any(map(_running, killed)), 30, "the workers to die with it")
+        wait_for(lambda: not any(map(_running, killed)), 30, "the workers to die with it")
     finally:
         for pid in killed:
             if _running(pid):
@@ -521,9 +513,9 @@ def test_without_prctl_a_worker_watches_its_parent(tmp_path):
     child = int(proc.stdout)
     try:
         if LINUX:
-            _wait_for(lambda: not _running(child), 20, "the orphan to end")
+            wait_for(lambda: not _running(child), 20, "the orphan to end")
         else:  # pragma: no cover
-            _wait_for(lambda: not cache._process_alive(child), 20, "the orphan to end")
+            wait_for(lambda: not cache._process_alive(child), 20, "the orphan to end")
     finally:
         if LINUX and _running(child):
             os.kill(child, 9)

@@ -15,7 +15,6 @@ double release guarded: unguarded, the controller aborted 5 of 5 fmuCheck runs w
 "free(): corrupted unsorted chunks" (exit 134) here.
 """
 
-import ctypes
 import gc
 import json
 import subprocess
@@ -29,10 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
 
 import hosts
-from fmu_cases import COLS, DISCARD, ERROR, FATAL, NO_NATIVE, OK, Instance, status_of, table
+from fmu_cases import DISCARD, ERROR, FATAL, NO_NATIVE, OK, Instance, status_of, table
 from tpsmc.export import native as nb
 from tpsmc.runtime.integrate import n_substeps, step_plant
 from tpsmc.scenario import load_scenario

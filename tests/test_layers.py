@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: The layers, lowest first: module-name prefixes (a module belongs to the longest prefix).
 LAYERS = (
     ("runtime", ("tpsmc.runtime", "plant_models.base", "plant_models.disturbance")),
-    ("files", ("tpsmc.output", "tpsmc.cache")),
+    ("files", ("tpsmc.output", "tpsmc.cache", "tpsmc.files")),
     ("plants", ("plant_models",)),
     ("design", ("tpsmc.design", "tpsmc.tp", "tpsmc.pdc")),
     ("simulation", ("tpsmc.result", "tpsmc.simulate")),

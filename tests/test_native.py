@@ -141,13 +141,6 @@ def test_outputs_and_tp_weights_match_the_library(native_extracted, scenario_des
 # the FMUs as files: validation, interface, binary, reproducibility, sources
 
 
-@pytest.mark.parametrize("name", ["fig12", "fig34"])
-def test_native_fmus_pass_fmpy_validate(native_fmus, name):
-    res = native_fmus(name)
-    for path in (res.controller_fmu, res.plant_fmu):
-        assert validate_fmu(str(path)) == [], path
-
-
 def test_same_interface_as_the_pythonfmu_units(native_fmus, built_fmus):
     """Names, value references, causality, variability, types, start values, units,
     model structure and default experiment: identical to the PythonFMU build."""

@@ -356,9 +356,9 @@ def _base():
 
 
 @pytest.mark.parametrize("edit, match", [
-    (lambda d: d.update(horizon=3), r"unknown key\(s\) \['horizon'\]; allowed: \['name'"),
+    (lambda d: d.update(horizon=3), r"unknown key\(s\) \['horizon'\]; allowed: name, "),
     (lambda d: d["controller"].update(gain=3), r"\[controller\]: unknown key\(s\) \['gain'\]; "
-                                               r"allowed: \['C', 'adaptation'"),
+                                               r"allowed: C, adaptation"),
     (lambda d: d["plant"].update(mass=1), r"\[plant\]: unknown key\(s\) \['mass'\]"),
     (lambda d: d.pop("pdc"), r"missing required key\(s\) \['pdc'\]"),
     (lambda d: d["controller"].pop("k0"), r"\[controller\]: missing required key\(s\) \['k0'\]"),

@@ -12,13 +12,13 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from study_process import kill_study_after_rows, read_jsonl
+from waiting import wait_for
 from tpsmc.runtime import metrics as M
 from tpsmc.scenario import load_scenario
 from tpsmc.sweep import Study, StudyError, run_study
@@ -292,7 +292,7 @@ def test_study_header_errors(tmp_path):
     with pytest.raises(StudyError, match="study.engine = 'matlab' is not allowed"):
         Study.from_toml(_write(tmp_path, LIB_HEAD.replace('"library"', '"matlab"')
                                + "[parameters]\nplant.d1 = [0]\n"))
-    with pytest.raises(StudyError, match="cannot read study file"):
+    with pytest.raises(StudyError, match=r"study file .*missing.toml': unreadable"):
         Study.from_toml(tmp_path / "missing.toml")
 
 
@@ -454,15 +454,6 @@ def test_failure_isolation_on_local_cluster(tmp_path, local_client, fmus, engine
     assert "1 failed, 1 diverged" in res.summary_text()
 
 
-def _wait_for(pred, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
 def _stop(proc):
     if proc.poll() is None:
         proc.terminate()
@@ -475,7 +466,7 @@ def _stop(proc):
 
 def test_study_on_a_separate_scheduler_and_worker(tmp_path, fmus):
     """A real cluster: scheduler and worker started as separate processes on loopback."""
-    distributed = pytest.importorskip("distributed")
+    pytest.importorskip("distributed")
     sched_file = tmp_path / "scheduler.json"
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
     logs = [open(tmp_path / "scheduler.log", "w"), open(tmp_path / "worker.log", "w")]
@@ -486,8 +477,8 @@ def test_study_on_a_separate_scheduler_and_worker(tmp_path, fmus):
         stdout=logs[0], stderr=subprocess.STDOUT, env=env, cwd=tmp_path)
     procs = [sched]
     try:
-        _wait_for(sched_file.exists, 60, "the scheduler file")
-        _wait_for(lambda: "address" in sched_file.read_text(), 10, "the scheduler address")
+        wait_for(sched_file.exists, 60, "the scheduler file")
+        wait_for(lambda: "address" in sched_file.read_text(), 10, "the scheduler address")
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         worker = subprocess.Popen(
@@ -658,7 +649,7 @@ def test_cli_help_and_errors(tmp_path, capsys):
         assert opt in out
     bad = _write(tmp_path, LIB_HEAD + "[parameters]\ncontroller.kbar = [1]\n[oops]\n")
     assert main([str(bad), "--workers", "0"]) == 2
-    assert "unknown key(s) ['oops'] in [top level]" in capsys.readouterr().err
+    assert "[top level]: unknown key(s) ['oops']; allowed: fixed, fmus" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:  # argparse: one cluster option only
         main([str(bad), "--workers", "1", "--scheduler", "tcp://127.0.0.1:1"])
     assert exc.value.code == 2

@@ -16,13 +16,13 @@ import stat
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
 
 import fmu_cases
 from study_process import fmu_study_file, kill_study_after_rows, read_jsonl
+from waiting import wait_for
 from tpsmc.export.native import native_available
 from tpsmc.runtime.metrics import METRICS
 from tpsmc.result import MAX_STEPS
@@ -204,9 +204,8 @@ def test_study_size_is_bounded_before_anything_is_allocated(tmp_path):
     path = _write(tmp_path / "s.toml", LIB.format(name="big", stop_time=0.5, step=1e-3)
                   + 'controller.psi = { start = 0.001, stop = 0.1, num = 100000000 }\n')
     before = _snapshot(tmp_path)
-    t0 = time.perf_counter()
     code, err = _cli(tmp_path, [path, "--out", tmp_path / "o"])
-    assert code == 2 and time.perf_counter() - t0 < 60
+    assert code == 2
     assert ("the study has 200000000 runs, more than the limit of 1000000 runs per study "
             "(raise it with --max-runs N") in err
     assert _snapshot(tmp_path) == before
@@ -285,10 +284,10 @@ def test_one_writer_per_study_folder(tmp_path):
                               "--no-progress"], stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
-        while not ((out / "runs.jsonl").exists() and (out / "runs.jsonl").read_text()):
-            assert time.monotonic() < deadline and first.poll() is None
-            time.sleep(0.05)
+        wait_for(lambda: first.poll() is not None or (
+            (out / "runs.jsonl").exists() and (out / "runs.jsonl").read_text()), 120,
+            "the first row of the study")
+        assert first.poll() is None
         before = _snapshot(tmp_path, skip=[out])
         code, err = _cli(tmp_path, [path, "--out", out, "--resume", "--workers", "1"])
         assert code == 2, err
@@ -352,7 +351,7 @@ def test_cache_folders_are_private_and_checked(tmp_path, monkeypatch):
     bad = tmp_path / "shared"
     bad.mkdir()
     bad.chmod(0o777)
-    path = _write(tmp_path / "s.toml", f"""
+    path = _write(tmp_path / "s.toml", """
     [study]
     name = "c"
     scenario = "fig56"

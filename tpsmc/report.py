@@ -76,7 +76,7 @@ def report_markdown(names=None, results: dict | None = None) -> str:
             (f"k({_fmt(m['t_end'])})", paper.get("k_end", "-"),
              f"{_fmt(m['k_end'], 6)} (max {_fmt(m['k_max'], 6)})"),
             ("settling time (s)", paper.get("settling_time", "-"), _fmt(m["settling_time"])),
-            (f"final abs(x - xd)", paper.get("final_error", "-"), _fmt(m["final_error"], 3)),
+            ("final abs(x - xd)", paper.get("final_error", "-"), _fmt(m["final_error"], 3)),
         ]
         out.append(f"### {name}: {sc.title}\n")
         out.append(f"kbar = {sc.smc.kbar:g}, h = {sc.step:g} s, seed = "

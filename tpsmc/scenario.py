@@ -48,7 +48,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import numbers
 import re
 from dataclasses import dataclass
 from importlib import resources
@@ -60,14 +59,16 @@ import numpy as np
 from plant_models import PlantError, bundled_plants, get_plant
 from plant_models.base import PlantModel
 from plant_models.expressions import shown
-from plant_models.plant_file import TextFileError, parse_toml, read_text_file
+from plant_models.plant_file import MAX_FILE_BYTES
 
+from .files import TextFileError, check_table, parse_toml, read_text_file
+from .result import MAX_STEPS, SimulationResult, step_count
+from .runtime.checks import is_int, is_real
 from .runtime.control import AdaptiveSMC, SMCParams
 from .runtime.errors import TPSMCError
-from .runtime.variables import xml_text_problem
 from .runtime.reference import HarmonicReference
 from .runtime.tp_model import HULLS
-from .result import MAX_STEPS, SimulationResult, step_count
+from .runtime.variables import xml_text_problem
 from .simulate import simulate
 
 __all__ = [
@@ -155,7 +156,7 @@ def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
             f"scenario {shown(str(name_or_path))} is neither a bundled name {scenario_names()} "
             f"nor an existing TOML file")
     try:
-        text = read_text_file(path)
+        text = read_text_file(path, MAX_FILE_BYTES, "plant_models.plant_file.MAX_FILE_BYTES")
     except TextFileError as exc:
         raise ScenarioError(f"scenario file {shown(str(path))} is {exc}") from None
     return Scenario.from_toml(text, default_name=path.stem, source=str(path),
@@ -171,14 +172,6 @@ def safe_name(text: str) -> str:
 
 # ---------------------------------------------------------------------------
 # value checks
-
-
-def _is_real(v) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
 
 def _plain(v):
@@ -202,12 +195,12 @@ def _coerce_like(where: str, value, default):
         if not isinstance(value, bool):
             raise ScenarioError(f"{where} must be true or false, got {value!r}")
         return value
-    if _is_int(default) and not hasattr(default, "name"):  # int, not an IntEnum
-        if not (_is_int(value) or (_is_real(value) and float(value).is_integer())):
+    if is_int(default) and not hasattr(default, "name"):  # int, not an IntEnum
+        if not (is_int(value) or (is_real(value) and float(value).is_integer())):
             raise ScenarioError(f"{where} must be an integer, got {value!r}")
         return int(value)
     if isinstance(default, float):
-        if not _is_real(value):
+        if not is_real(value):
             raise ScenarioError(f"{where} must be a real number, got {value!r}")
         return float(value)
     if isinstance(default, (tuple, list)):
@@ -218,7 +211,7 @@ def _coerce_like(where: str, value, default):
         if len(value) != len(default):
             raise ScenarioError(
                 f"{where} must have {len(default)} entries, got {len(value)}: {value!r}")
-        if not all(_is_real(v) for v in value):
+        if not all(is_real(v) for v in value):
             raise ScenarioError(f"{where} must contain real numbers only, got {value!r}")
         return tuple(float(v) for v in value)
     return value
@@ -238,15 +231,9 @@ def _fields(cls) -> dict:
 
 def _build(where: str, cls, data: dict):
     """``cls(**data)`` with unknown keys, wrong kinds and constructor errors reported."""
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{where} must be a table (dict), got {type(data).__name__}")
     fields = _fields(cls)
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(fields)}")
-    missing = sorted(k for k, d in fields.items() if d is dataclasses.MISSING and k not in data)
-    if missing:
-        raise ScenarioError(f"{where}: missing required key(s) {missing}")
+    _check_keys(where, data, sorted(fields),
+                sorted(k for k, d in fields.items() if d is dataclasses.MISSING))
     kw = {k: _coerce_like(f"{where} {k}", v, fields[k]) for k, v in data.items()}
     try:
         return cls(**kw)
@@ -255,18 +242,11 @@ def _build(where: str, cls, data: dict):
 
 
 def _check_keys(where: str, data, allowed, required=()):
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{where} must be a table (dict), got {type(data).__name__}")
-    unknown = sorted(set(data) - set(allowed))
-    if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {list(allowed)}")
-    missing = [k for k in required if k not in data]
-    if missing:
-        raise ScenarioError(f"{where}: missing required key(s) {missing}")
+    check_table(where, data, allowed, required, error=ScenarioError)
 
 
 def _positive(where: str, v, *, allow_zero=False) -> float:
-    if not _is_real(v) or not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
+    if not is_real(v) or not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
         rel = ">= 0" if allow_zero else "> 0"
         raise ScenarioError(f"{where} must be a finite real number {rel}, got {v!r}")
     return float(v)
@@ -277,15 +257,15 @@ def _check_tp(where: str, tp: dict, n_params: int) -> dict:
     from .design.tp import MAX_GRID_POINTS, check_grid_points
     _check_keys(where, tp, _TP_KEYS, required=("grid",))
     grid = tp["grid"]
-    grid = [grid] * n_params if _is_int(grid) else grid
+    grid = [grid] * n_params if is_int(grid) else grid
     if (not isinstance(grid, (list, tuple)) or len(grid) != n_params
-            or not all(_is_int(g) and g >= 2 for g in grid)):
+            or not all(is_int(g) and g >= 2 for g in grid)):
         raise ScenarioError(
             f"{where} grid must be an integer >= 2 or a list of {n_params} such integers "
             f"(one per scheduling parameter), got {tp['grid']!r}")
     out = {"grid": [int(g) for g in grid], "hull": tp.get("hull", "cno")}
     limit = tp.get("max_grid_points", MAX_GRID_POINTS)
-    if not _is_int(limit) or limit < 1:
+    if not is_int(limit) or limit < 1:
         raise ScenarioError(f"{where} max_grid_points must be an integer >= 1, got {limit!r}")
     try:  # before anything is sampled (the C B(p) check below samples the grid)
         check_grid_points(out["grid"], n_params, int(limit))
@@ -300,9 +280,9 @@ def _check_tp(where: str, tp: dict, n_params: int) -> dict:
         out["sv_tol"] = _positive(f"{where} sv_tol", tp["sv_tol"], allow_zero=True)
     if "keep" in tp:
         keep = tp["keep"]
-        keep = [keep] * n_params if _is_int(keep) else keep
+        keep = [keep] * n_params if is_int(keep) else keep
         if (not isinstance(keep, (list, tuple)) or len(keep) != n_params
-                or not all(_is_int(k) and k >= 1 for k in keep)):
+                or not all(is_int(k) and k >= 1 for k in keep)):
             raise ScenarioError(
                 f"{where} keep must be an integer >= 1 or a list of {n_params} such integers, "
                 f"got {tp['keep']!r}")
@@ -320,7 +300,7 @@ def _check_pdc(where: str, pdc: dict) -> dict:
             out[key] = _positive(f"{where} {key}", pdc[key])
     if "damping" in pdc:
         v = pdc["damping"]
-        if not _is_real(v) or not math.isfinite(v) or not 0.0 < v < 1.0:
+        if not is_real(v) or not math.isfinite(v) or not 0.0 < v < 1.0:
             raise ScenarioError(
                 f"{where} damping must be a real number in the open interval (0, 1) "
                 f"(a damping-ratio floor), got {v!r}")
@@ -348,9 +328,9 @@ def _check_reference(where: str, ref, n: int):
         if key in kw:
             v = kw[key]
             if (isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != n
-                    or not all(_is_real(e) for e in v)):
+                    or not all(is_real(e) for e in v)):
                 raise ScenarioError(f"{where} {key} must be a list of {n} real numbers, got {v!r}")
-    if "omega" in kw and not _is_real(kw["omega"]):
+    if "omega" in kw and not is_real(kw["omega"]):
         raise ScenarioError(f"{where} omega must be a real number, got {kw['omega']!r}")
     kw.setdefault("sin", [0.0] * n)
     kw.setdefault("cos", [0.0] * n)
@@ -368,9 +348,7 @@ def _with_settings(data, settings):
     """``data`` with the settings of :func:`load_scenario` applied (None entries kept)."""
     if not settings:
         return data
-    unknown = sorted(set(settings) - set(SETTINGS))
-    if unknown:
-        raise ScenarioError(f"settings: unknown key(s) {unknown}; allowed: {list(SETTINGS)}")
+    _check_keys("settings", settings, SETTINGS)
     if not isinstance(data, dict):
         return data
     data = dict(data)
@@ -389,9 +367,9 @@ def _with_settings(data, settings):
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
-    if _is_int(v):
+    if is_int(v):
         return str(int(v))
-    if _is_real(v):
+    if is_real(v):
         v = float(v)
         if not math.isfinite(v):
             return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
@@ -575,14 +553,14 @@ class Scenario:
         self.stop_time = _positive(f"{where} stop_time", data.get("stop_time", 10.0))
         self.step = _positive(f"{where} step", data.get("step", 1e-3))
         max_steps = data.get("max_steps", MAX_STEPS)
-        if not _is_int(max_steps) or max_steps < 1:
+        if not is_int(max_steps) or max_steps < 1:
             raise ScenarioError(f"{where} max_steps must be an integer >= 1, got {max_steps!r}")
         self.max_steps = int(max_steps)
         try:
             self.n_steps = step_count(
                 self.stop_time, self.step, max_steps=self.max_steps,
-                how_to_raise=f"max_steps = N in the scenario file, or the option --max-steps N "
-                             f"of tpsmc simulate, figures and build")
+                how_to_raise="max_steps = N in the scenario file, or the option --max-steps N "
+                             "of tpsmc simulate, figures and build")
         except ValueError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
         self._design: Design | None = None

@@ -137,7 +137,9 @@ def cmd_info(args, log=print) -> int:
 def _is_plant(target: str) -> bool:
     """A bundled plant name (that is no scenario name) or a TOML file with [equations]."""
     from plant_models import bundled_plants
-    from plant_models.plant_file import parse_toml, read_text_file
+    from plant_models.plant_file import MAX_FILE_BYTES
+
+    from ..files import parse_toml, read_text_file
     from ..scenario import scenario_names
     if target in bundled_plants() and target not in scenario_names():
         return True
@@ -145,7 +147,7 @@ def _is_plant(target: str) -> bool:
     if p.suffix.lower() != ".toml" or not p.is_file():
         return False
     try:  # a file that cannot be read or parsed is reported by the scenario loader
-        return "equations" in parse_toml(read_text_file(p))
+        return "equations" in parse_toml(read_text_file(p, MAX_FILE_BYTES))
     except ValueError:
         return False
 

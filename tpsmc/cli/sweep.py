@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..sweep.study import INT64, Limits
+from ..files import TOML_INTEGERS
+from ..sweep.study import Limits
 from .options import Parser, error_message, int_option
 
 __all__ = ["main", "build_parser"]
@@ -55,12 +56,12 @@ def build_parser(prog: str = "tpsmc sweep") -> argparse.ArgumentParser:
     again.add_argument("--overwrite", action="store_true",
                        help="discard earlier results in --out")
     ap.add_argument("--out", metavar="DIR", help="output folder (default ./sweeps/NAME)")
-    ap.add_argument("--batch-size", metavar="N", type=int_option("--batch-size", 1, INT64[1]),
+    ap.add_argument("--batch-size", metavar="N", type=int_option("--batch-size", 1, TOML_INTEGERS[1]),
                     help="runs per task (default: automatic)")
-    ap.add_argument("--max-runs", metavar="N", type=int_option("--max-runs", INT64[0], INT64[1]),
+    ap.add_argument("--max-runs", metavar="N", type=int_option("--max-runs", TOML_INTEGERS[0], TOML_INTEGERS[1]),
                     default=None,
                     help=f"refuse a study of more than N runs (default {defaults.max_runs})")
-    ap.add_argument("--max-steps", metavar="N", type=int_option("--max-steps", INT64[0], INT64[1]),
+    ap.add_argument("--max-steps", metavar="N", type=int_option("--max-steps", TOML_INTEGERS[0], TOML_INTEGERS[1]),
                     default=None,
                     help=f"refuse runs of more than N communication steps (default "
                          f"{defaults.max_steps})")

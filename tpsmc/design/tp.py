@@ -50,9 +50,10 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
+from ..runtime.checks import is_int
 from ..runtime.errors import DimensionError, DomainError, ModelError
 from ..runtime.tp_model import (HULLS, TPModel, WeightTable, check_domain, check_grid,
-                                check_hull, is_int, per_param_ints, make_grid)
+                                check_hull, make_grid, per_param_ints)
 from .hulls import fix_signs, hull_basis
 
 __all__ = [

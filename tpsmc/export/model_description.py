@@ -207,7 +207,7 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
             out.append(f"    <{tag}>")
             for v in outputs:
                 deps = " ".join(str(position[d]) for d in sorted(getattr(v, key), key=position.get))
-                out.append(f"      <Unknown" + _attrs([("index", position[v.name]),
+                out.append("      <Unknown" + _attrs([("index", position[v.name]),
                                                        ("dependencies", deps)]) + "/>")
             out.append(f"    </{tag}>")
     out.append("  </ModelStructure>")

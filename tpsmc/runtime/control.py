@@ -48,7 +48,7 @@ is evaluated once per sample.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import Callable, NamedTuple
 

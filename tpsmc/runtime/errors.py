@@ -79,25 +79,28 @@ __all__ += ["ControllerDivergedError", "is_divergence"]
 SHOWN_LIMIT = 60
 
 
-def clipped(text: str, limit: int = SHOWN_LIMIT) -> str:
+def clipped(text: str, limit: int = SHOWN_LIMIT, length: int | None = None) -> str:
     """``text`` cut in the middle when it is longer than ``limit`` characters:
     ``"first...last (N characters)"``, so that a message that echoes an input stays one
-    short line however long the input is."""
+    short line however long the input is; ``length`` is the N to report (default the
+    length of ``text``)."""
     text = str(text)
     if len(text) <= limit:
         return text
     half = max(1, (limit - 4) // 2)
-    return f"{text[:half]}...{text[-half:]} ({len(text)} characters)"
+    n = len(text) if length is None else length
+    return f"{text[:half]}...{text[-half:]} ({n} characters)"
 
 
 def shown(value, limit: int = SHOWN_LIMIT) -> str:
-    """``repr(value)`` as a message shows it: :func:`clipped` (control characters and
-    newlines are escaped by ``repr``)."""
+    """``repr(value)`` as a message shows it, :func:`clipped` (control characters and
+    newlines are escaped by ``repr``); a cut string reports its own length.  The one
+    echo of a user's value in tpsmc's and plant_models' messages."""
     try:
         text = repr(value)
     except RecursionError:  # a structure nested too deeply to print
         text = f"<{type(value).__name__} nested too deeply to show>"
-    return clipped(text, limit)
+    return clipped(text, limit, len(value) if isinstance(value, str) else None)
 
 
 __all__ += ["SHOWN_LIMIT", "clipped", "shown"]

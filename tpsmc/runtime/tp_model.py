@@ -32,6 +32,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from .checks import is_int
 from .errors import DimensionError, DomainError
 
 __all__ = ["HULLS", "TPModel", "WeightTable", "make_grid"]
@@ -71,10 +72,6 @@ def check_domain(domain) -> tuple[tuple[float, float], ...]:
                 f"domain[{k}] = ({lo!r}, {hi!r}) is empty or inverted; low < high is required")
         out.append((float(lo), float(hi)))
     return tuple(out)
-
-
-def is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
 def per_param_ints(value, N: int, name: str, low: int) -> tuple[int, ...]:

@@ -45,16 +45,15 @@ import functools
 import hashlib
 import json
 import math
-import os
 import re
-import stat
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..export.common import FMU_KINDS
+from ..files import TOML_INTEGERS, TextFileError, check_table, parse_toml, read_text_file
+from ..runtime.checks import is_real
 from ..runtime.errors import TPSMCError, clipped, shown
 from ..runtime.metrics import METRICS, MetricSettings
 from ..result import MAX_STEPS
@@ -77,9 +76,6 @@ _RECORD_KEYS = {"columns", "every"}
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,99}")
 #: Largest study file read (bytes): a 'list' study of a million short runs fits.
 MAX_FILE_BYTES = 64 * 2**20
-#: The range of a TOML integer (64-bit signed): larger ones are refused where a study
-#: file is read, as the TOML standard asks.
-INT64 = (-2**63, 2**63 - 1)
 
 
 @dataclass(frozen=True)
@@ -97,8 +93,8 @@ class Limits:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise StudyError(f"{name} must be an integer >= 1, got {shown(v)}")
-            if v > INT64[1]:  # the runs and steps are counted in 64-bit integers
-                raise StudyError(f"{name} must be at most {INT64[1]}, got {shown(v)}")
+            if v > TOML_INTEGERS[1]:  # the runs and steps are counted in 64-bit integers
+                raise StudyError(f"{name} must be at most {TOML_INTEGERS[1]}, got {shown(v)}")
 
 
 def safe_name(name: str) -> str:
@@ -125,12 +121,8 @@ def param_hash(params: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
 def _number(where: str, v, *, positive=False, nonneg=False) -> float:
-    if not _is_number(v) or not math.isfinite(v):
+    if not is_real(v) or not math.isfinite(v):
         raise StudyError(f"{where} must be a finite number, got {shown(v)}")
     if positive and v <= 0:
         raise StudyError(f"{where} must be > 0, got {shown(v)}")
@@ -140,13 +132,7 @@ def _number(where: str, v, *, positive=False, nonneg=False) -> float:
 
 
 def _check_keys(where: str, d: dict, allowed: set):
-    where = clipped(where)
-    if not isinstance(d, dict):
-        raise StudyError(f"[{where}] must be a table, got {type(d).__name__}")
-    unknown = sorted(set(d) - allowed)
-    if unknown:
-        raise StudyError(f"unknown key(s) {shown(unknown)} in [{where}]; "
-                         f"allowed: {sorted(allowed)}")
+    check_table(f"[{clipped(where)}]", d, sorted(allowed), error=StudyError)
 
 
 def _integer(where: str, v, lo: int, hi: int, what: str = "") -> int:
@@ -157,23 +143,6 @@ def _integer(where: str, v, lo: int, hi: int, what: str = "") -> int:
     return v
 
 
-
-
-def _check_toml_integers(path, data) -> None:
-    """Refuse an integer of the parsed study file outside :data:`INT64` (iteratively: any
-    nesting depth)."""
-    stack = [((), data)]
-    while stack:
-        keys, value = stack.pop()
-        if isinstance(value, dict):
-            stack.extend((keys + (k,), v) for k, v in value.items())
-        elif isinstance(value, list):
-            stack.extend((keys, v) for v in value)
-        elif isinstance(value, int) and not isinstance(value, bool) and \
-                not INT64[0] <= value <= INT64[1]:
-            raise StudyError(f"study file {shown(str(path), 120)}: {clipped(_toml_key(keys))} "
-                             f"holds the integer {shown(value)}, outside the 64-bit range of a "
-                             f"TOML integer [{INT64[0]}, {INT64[1]}]")
 
 
 def _check_name(where: str, name: str) -> str:
@@ -252,7 +221,7 @@ class ParameterSpec:
         where = f"parameter {shown(name)}"
         if isinstance(raw, list):
             raw = {"values": raw}
-        elif _is_number(raw):
+        elif is_real(raw):
             raise StudyError(f"{where} has the single value {shown(raw)}: put constant values in "
                              f"[fixed], or give a list of values")
         if not isinstance(raw, dict):
@@ -271,7 +240,7 @@ class ParameterSpec:
             if not isinstance(values, list) or not values:
                 raise StudyError(f"{where}: values must be a non-empty list, got {shown(values)}")
             for v in values:
-                if not _is_number(v) or not math.isfinite(v):
+                if not is_real(v) or not math.isfinite(v):
                     raise StudyError(f"{where}: values must be finite numbers, got {shown(v)}")
             if "scale" in raw or "integer" in raw:
                 raise StudyError(f"{where}: scale and integer apply to ranges, not to values")
@@ -415,26 +384,12 @@ class Study:
         path = Path(path)
         where = shown(str(path), 120)
         try:
-            with open(path, "rb") as f:
-                if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                    raise StudyError(f"study file {where} is not a regular file")
-                raw = f.read(MAX_FILE_BYTES + 1)
-        except OSError as exc:
-            raise StudyError(f"cannot read study file {where}: "
-                             f"{exc.strerror or exc}") from None
-        if len(raw) > MAX_FILE_BYTES:
-            raise StudyError(f"study file {where} is larger than {MAX_FILE_BYTES} bytes, the "
-                             f"limit of a study file")
-        try:
-            data = tomllib.loads(raw.decode("utf-8"))
-        except UnicodeDecodeError as exc:
-            raise StudyError(f"study file {where} is not UTF-8 text (byte {exc.start}: "
-                             f"{exc.reason})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise StudyError(f"study file {where} is not valid TOML: {exc}") from None
-        except RecursionError:
-            raise StudyError(f"study file {where}: arrays or tables nested too deeply") from None
-        _check_toml_integers(path, data)
+            data = parse_toml(read_text_file(path, MAX_FILE_BYTES,
+                                             "tpsmc.sweep.study.MAX_FILE_BYTES"))
+        except TextFileError as exc:
+            raise StudyError(f"study file {where}: {exc}") from None
+        except ValueError as exc:
+            raise StudyError(f"study file {where}: {exc}") from None
         return cls.from_dict(data, base_dir=path.resolve().parent, source=path.resolve(),
                              default_name=safe_name(path.stem), limits=limits)
 
@@ -529,7 +484,7 @@ class Study:
         fixed = _flatten("fixed", fixed_raw, specs=False)
         for k, v in fixed.items():
             _check_name("fixed", k)
-            if not _is_number(v) or not math.isfinite(v):
+            if not is_real(v) or not math.isfinite(v):
                 raise StudyError(f"fixed value {shown(k)} = {shown(v)} must be a finite number")
 
         sm = data.get("sampling", {})
@@ -544,7 +499,7 @@ class Study:
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
                 raise StudyError(f"sampling.n must be an integer >= 1 for method {shown(method)}, "
                                  f"got {shown(n)}")
-            _integer("sampling.seed", seed, 0, INT64[1],
+            _integer("sampling.seed", seed, 0, TOML_INTEGERS[1],
                      f" for method {shown(method)} (studies are reproducible)")
         elif n is not None or seed is not None:
             raise StudyError(f"sampling.n and sampling.seed apply to 'random' and 'lhs', "
