@@ -44,12 +44,7 @@ A minimum-effort design is tight: its certified decay rate is about
 
 References
 ----------
-G. Zhao, K. Sun, H. Li, The Scientific World Journal 2013, 726963, Theorems 2-3.
-K. Tanaka, H. O. Wang, *Fuzzy Control Systems Design and Analysis*, Wiley 2001,
-chapter 3 (decay rate and input constraint LMIs).
-M. Chilali, P. Gahinet, H-infinity design with pole placement constraints: an
-LMI approach, IEEE Trans. Automatic Control 41(3), 358-367, 1996 (LMI regions,
-the conic sector).
+Those of :mod:`tpsmc.design.lmis`.
 """
 
 from __future__ import annotations
