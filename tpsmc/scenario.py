@@ -295,9 +295,17 @@ def _check_pdc(where: str, pdc: dict) -> dict:
     out = {"alpha": _positive(f"{where} alpha", pdc["alpha"], allow_zero=True)}
     if ("gamma" in pdc) != ("phi" in pdc):
         raise ScenarioError(f"{where}: the input constraint needs both gamma and phi, or neither")
-    for key in ("gamma", "phi"):
-        if key in pdc:
-            out[key] = _positive(f"{where} {key}", pdc[key])
+    if "phi" in pdc:
+        out["phi"] = _positive(f"{where} phi", pdc["phi"])
+    if "gamma" in pdc:
+        g = pdc["gamma"]
+        if isinstance(g, list):  # a bound per input channel
+            if not g:
+                raise ScenarioError(f"{where} gamma must be a number or a list of one number "
+                                    f"per input, got []")
+            out["gamma"] = [_positive(f"{where} gamma[{j + 1}]", v) for j, v in enumerate(g)]
+        else:
+            out["gamma"] = _positive(f"{where} gamma", g)
     if "damping" in pdc:
         v = pdc["damping"]
         if not is_real(v) or not math.isfinite(v) or not 0.0 < v < 1.0:
@@ -548,6 +556,11 @@ class Scenario:
         self.tp: dict = _check_tp(f"{where} [tp]", data["tp"], len(plant.lpv_domain))
         _check_surface_gain(f"{where} [controller] C", plant, self.smc.C, self.tp["grid"])
         self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
+        gamma = self.pdc.get("gamma")
+        if isinstance(gamma, list) and len(gamma) != plant.n_inputs:
+            raise ScenarioError(f"{where} [pdc] gamma: {len(gamma)} bounds for a plant with "
+                                f"{plant.n_inputs} input(s); give one per input, or one number "
+                                f"(the norm form ||u_eq|| <= gamma)")
         self.reference = _check_reference(f"{where} [reference]", data.get("reference"),
                                           plant.n_states)
         self.stop_time = _positive(f"{where} stop_time", data.get("stop_time", 10.0))

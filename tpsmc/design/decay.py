@@ -44,7 +44,8 @@ class DecayRateResult:
         ``gamma``, ``phi``), ``"damping"`` (the pole region), or ``"alpha_max"``
         (nothing up to ``alpha_max``).
     gamma, phi, damping : float or None
-        The constraints the rate was found under.
+        The constraints the rate was found under (``gamma`` a tuple for a bound per
+        input channel).
     n_vertices, n_pairs : int
         Vertex systems and vertex pairs of the LMIs.
     tol : float
@@ -58,7 +59,7 @@ class DecayRateResult:
     bracket: tuple
     n_solves: int
     limit: str
-    gamma: float | None = None
+    gamma: float | tuple | None = None
     phi: float | None = None
     damping: float | None = None
     n_vertices: int = 0
@@ -89,7 +90,9 @@ class DecayRateResult:
     def to_dict(self) -> dict:
         """JSON-able dict (floats, None, lists)."""
         return {"rate": self.rate, "bracket": list(self.bracket), "n_solves": self.n_solves,
-                "limit": self.limit, "gamma": self.gamma, "phi": self.phi,
+                "limit": self.limit,
+                "gamma": list(self.gamma) if isinstance(self.gamma, tuple) else self.gamma,
+                "phi": self.phi,
                 "damping": self.damping, "n_vertices": self.n_vertices,
                 "n_pairs": self.n_pairs, "tol": self.tol,
                 "state_scaling": None if self.state_scaling is None else list(self.state_scaling)}
@@ -105,7 +108,8 @@ class DecayRateResult:
         sc = data.get("state_scaling")
         return cls(rate=data["rate"], bracket=tuple(data["bracket"]),
                    n_solves=int(data["n_solves"]), limit=str(data["limit"]),
-                   gamma=data.get("gamma"), phi=data.get("phi"), damping=data.get("damping"),
+                   gamma=tuple(data["gamma"]) if isinstance(data.get("gamma"), list)
+                   else data.get("gamma"), phi=data.get("phi"), damping=data.get("damping"),
                    n_vertices=int(data.get("n_vertices", 0)),
                    n_pairs=int(data.get("n_pairs", 0)), tol=float(data.get("tol", math.nan)),
                    state_scaling=None if sc is None else tuple(sc))

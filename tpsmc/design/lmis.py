@@ -17,6 +17,11 @@ vertex) such that, with ``L_i(X, M) = X A_i^T + A_i X - M^T B_i^T - B_i M``,
 
       phi^2 I <= X,    [[X, M_i^T], [M_i, gamma^2 I]] >= 0
 
+  (``||u_eq|| <= gamma``), or with a bound per input channel ``gamma_j`` (``|u_eq,j| <=
+  gamma_j``, the j-th row ``M_i[j]`` of ``M_i``)::
+
+      phi^2 I <= X,    [[X, M_i[j]^T], [M_i[j], gamma_j^2]] >= 0   (every vertex, channel)
+
 * damping floor ``zeta`` (optional pole region, Chilali and Gahinet 1996): the
   conic sector of half-angle ``theta = arccos(zeta)`` around the negative real
   axis, with ``E = A_i X - B_i M_i`` on every vertex (strict) and
@@ -86,7 +91,8 @@ how far it is from being violated, in the LMI's own units (those of ``X``):
 * ``damping_pair``: ``-lambda_max(S_theta((A_i X - B_i M_s + A_s X - B_s M_i) / 2))``;
   ``>= -tol``;
 * ``input_X``: ``lambda_min(X - phi^2 I)``; ``>= -tol``;
-* ``input_M``: ``lambda_min([[X, M_i^T], [M_i, gamma^2 I]])``; ``>= -tol``;
+* ``input_M``: ``lambda_min([[X, M_i^T], [M_i, gamma^2 I]])`` (per channel:
+  ``lambda_min([[X, M_i[j]^T], [M_i[j], gamma_j^2]])``); ``>= -tol``;
 
 so a margin ``>= 0`` always means "satisfied".  ``tol`` is ``VERIFY_RTOL``
 times a norm bound of the LMI's terms.  A design that fails verification with
@@ -179,8 +185,9 @@ def _sector(E: np.ndarray, sin_t: float, cos_t: float) -> np.ndarray:
 
 
 def lmi_problem(A, B, rate: float, pairs, ratio2: float | None, objective: str, sector=None):
-    """The normalized SDP (X >= I); ratio2 = (gamma / phi)^2 or None; sector =
-    ``(sin theta_d, cos theta_d)`` of the damping sector, or None.
+    """The normalized SDP (X >= I); ratio2 = (gamma / phi)^2 (the norm form of the input
+    constraint), an array of m ``(gamma_j / phi)^2`` (a bound per input channel), or None;
+    sector = ``(sin theta_d, cos theta_d)`` of the damping sector, or None.
 
     The LMIs are affine in ``z = [x, vec M_0, ..., vec M_{r-1}, eta]`` (``x``: the
     coordinates of X in :func:`_sym_basis`).  Their coefficient matrices are
@@ -196,16 +203,18 @@ def lmi_problem(A, B, rate: float, pairs, ratio2: float | None, objective: str, 
 
     r, n, _ = A.shape
     m = B.shape[2]
+    channels = ratio2 is not None and np.ndim(ratio2) == 1   # a bound per input channel
+    n_eta = r * m if channels else r
     EX = _sym_basis(n)                               # (nx, n, n)
     EM = np.eye(m * n).reshape(m * n, m, n)          # (m n, m, n), C order
     nx, nm = len(EX), m * n
-    n_var = nx + r * nm + r + (1 if objective == "max" else 0)
+    n_var = nx + r * nm + n_eta + (1 if objective == "max" else 0)
     col_x = np.arange(nx)
 
     def col_m(i):
         return nx + i * nm + np.arange(nm)
 
-    col_eta = nx + r * nm + np.arange(r)
+    col_eta = nx + r * nm + np.arange(n_eta)
 
     def vecs(mats):                                  # (k, d, d) -> (d*d, k)
         return mats.reshape(len(mats), -1).T
@@ -246,19 +255,36 @@ def lmi_problem(A, B, rate: float, pairs, ratio2: float | None, objective: str, 
         for i, s in pairs:                                                # E = (E_is + E_si) / 2
             add_block(2 * n, [(-0.5 * (SX[i] + SX[s]), col_x),
                               (0.5 * SM[i], col_m(s)), (0.5 * SM[s], col_m(i))], zero_2n)
-    d = n + m
-    big = np.zeros((nx, d, d))
-    big[:, :n, :n] = EX
-    BX = vecs(big)
-    big = np.zeros((nm, d, d))
-    big[:, n:, :n] = EM
-    big[:, :n, n:] = np.transpose(EM, (0, 2, 1))
-    BM = vecs(big)
-    big = np.zeros((1, d, d))
-    big[0, n:, n:] = np.eye(m)
-    BE = vecs(big)
-    for i in range(r):                                                    # [[X, M^T], [M, eta I]]
-        add_block(d, [(BX, col_x), (BM, col_m(i)), (BE, col_eta[i:i + 1])], np.zeros((d, d)))
+    if channels:                                  # [[X, M_i[j]^T], [M_i[j], eta_ij]] per channel
+        d = n + 1
+        big = np.zeros((nx, d, d))
+        big[:, :n, :n] = EX
+        BX = vecs(big)
+        big = np.zeros((1, d, d))
+        big[0, n, n] = 1.0
+        BE = vecs(big)
+        for i in range(r):
+            for j in range(m):
+                big = np.zeros((nm, d, d))
+                big[:, n, :n] = EM[:, j, :]
+                big[:, :n, n] = EM[:, j, :]
+                add_block(d, [(BX, col_x), (vecs(big), col_m(i)),
+                              (BE, col_eta[i * m + j:i * m + j + 1])], np.zeros((d, d)))
+    else:
+        d = n + m
+        big = np.zeros((nx, d, d))
+        big[:, :n, :n] = EX
+        BX = vecs(big)
+        big = np.zeros((nm, d, d))
+        big[:, n:, :n] = EM
+        big[:, :n, n:] = np.transpose(EM, (0, 2, 1))
+        BM = vecs(big)
+        big = np.zeros((1, d, d))
+        big[0, n:, n:] = np.eye(m)
+        BE = vecs(big)
+        for i in range(r):                                                # [[X, M^T], [M, eta I]]
+            add_block(d, [(BX, col_x), (BM, col_m(i)), (BE, col_eta[i:i + 1])],
+                      np.zeros((d, d)))
 
     F = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(offset, n_var))
@@ -270,12 +296,15 @@ def lmi_problem(A, B, rate: float, pairs, ratio2: float | None, objective: str, 
         cons.append(cp.reshape(expr, (d, d), order="C") >> 0)
         o += d * d
     eta = z[col_eta[0]:col_eta[-1] + 1]
+    # per channel, each eta_ij is bounded relative to its own channel's ratio (j fastest)
+    weight = np.tile(np.asarray(ratio2, dtype=float) / np.max(ratio2), r) if channels else 1.0
     if objective == "sum":
         if ratio2 is not None:
-            cons.append(eta <= ratio2 * (1.0 - INPUT_MARGIN_REL))
+            bound = np.tile(np.asarray(ratio2, dtype=float), r) if channels else ratio2
+            cons.append(eta <= bound * (1.0 - INPUT_MARGIN_REL))
         obj = cp.Minimize(cp.sum(eta))
-    else:  # "max": the smallest common effort bound, for diagnosis
-        cons.append(eta <= z[n_var - 1])
+    else:  # "max": the smallest common effort bound (per channel: in the ratios' proportions)
+        cons.append(eta <= weight * z[n_var - 1])
         obj = cp.Minimize(z[n_var - 1])
 
     def values():
@@ -334,7 +363,10 @@ def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=(),
     B : 3D array, shape (r, n, m)
     K : 3D array, shape (r, m, n)
     X : 2D array, shape (n, n)
-    alpha, gamma, phi : float
+    alpha, phi : float
+    gamma : float or sequence of m floats
+        The norm form ``||u_eq|| <= gamma``, or a bound per input channel
+        ``|u_eq,j| <= gamma_j`` (``input_M`` then has one LMI per vertex and channel).
     pairs : sequence of (int, int)
     damping : float, optional
         Damping floor zeta in (0, 1): also evaluate the sector LMIs of
@@ -394,9 +426,16 @@ def verify_pdc(A, B, K, X, *, alpha: float, gamma=None, phi=None, pairs=(),
                 (st + ct) * (nX * (nA[i] + nA[s]) + nBM[i][s] + nBM[s][i]))
     if gamma is not None:
         add("input_X", (), _lmin(X - phi ** 2 * np.eye(n)), max(nX, phi ** 2))
-        for i in range(len(A)):
-            blk = np.block([[X, M[i].T], [M[i], gamma ** 2 * np.eye(m)]])
-            add("input_M", (i,), _lmin(blk), max(nX, gamma ** 2) + np.linalg.norm(M[i], 2))
+        if np.ndim(gamma) == 0:
+            for i in range(len(A)):
+                blk = np.block([[X, M[i].T], [M[i], gamma ** 2 * np.eye(m)]])
+                add("input_M", (i,), _lmin(blk), max(nX, gamma ** 2) + np.linalg.norm(M[i], 2))
+        else:
+            for i in range(len(A)):
+                for j, g in enumerate(gamma):
+                    row = M[i][j:j + 1]
+                    blk = np.block([[X, row.T], [row, np.array([[g ** 2]])]])
+                    add("input_M", (i, j), _lmin(blk), max(nX, g ** 2) + np.linalg.norm(row))
     margins, failed = {}, []
     for fam in _FAMILIES:
         recs = [d for d in details if d["family"] == fam]

@@ -25,6 +25,9 @@ instead the *minimum-effort* design::
                eta_i <= gamma^2                            (if gamma, phi given)
                the decay LMIs at the design rate alpha + delta
 
+(with a bound per input channel: one ``eta_ij`` per vertex and channel,
+``[[X, M_i[j]^T], [M_i[j], eta_ij]] >= 0`` and ``eta_ij <= gamma_j^2``)
+
 with ``s = phi^2`` (or ``s = 1`` without the input constraint) and
 ``delta = DECAY_MARGIN_REL * alpha + DECAY_MARGIN_ABS``.  ``eta_i`` bounds
 ``max ||K_i x||^2`` over the invariant ellipsoid ``x^T X^-1 x <= 1``, which
@@ -64,7 +67,7 @@ from .lmis import (certified_rate, check_matrix, input_gain_bound, lmi_problem, 
 
 __all__ = [
     "PDCDesign", "design_pdc", "overlapping_pairs", "DesignProblem", "vertices_of",
-    "check_scalar", "resolve_pairs", "resolve_solvers", "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS",
+    "check_scalar", "check_gamma", "resolve_pairs", "resolve_solvers", "DECAY_MARGIN_REL", "DECAY_MARGIN_ABS",
     "DAMPING_MARGIN_REL", "OVERLAP_TOL", "DEFAULT_SOLVERS",
 ]
 
@@ -106,8 +109,11 @@ class PDCDesign:
         ``X = X^T > 0``; ``V = x^T X^-1 x`` is the Lyapunov function.
     M : 3D array, shape (r, m, n)
         ``M_i = K_i X`` (recomputed from K and X, as verified).
-    alpha, gamma, phi : float (gamma, phi may be None)
-        The requested decay rate and input constraint.
+    alpha, phi : float (phi may be None)
+        The requested decay rate and the radius of the initial states.
+    gamma : float, tuple of m floats or None
+        The requested input bound: the norm form ``||u_eq|| <= gamma``, or a bound per
+        input channel ``|u_eq,j| <= gamma[j]``.
     damping : float or None
         The requested damping floor zeta (conic-sector pole region of
         half-angle ``arccos(zeta)``), None when not imposed.
@@ -146,7 +152,7 @@ class PDCDesign:
     X: np.ndarray
     M: np.ndarray
     alpha: float
-    gamma: float | None
+    gamma: float | tuple | None
     phi: float | None
     solver: str
     status: str
@@ -213,7 +219,9 @@ class PDCDesign:
         return {
             "format": _FORMAT,
             "K": self.K.tolist(), "X": self.X.tolist(), "M": self.M.tolist(),
-            "alpha": self.alpha, "gamma": self.gamma, "phi": self.phi,
+            "alpha": self.alpha,
+            "gamma": list(self.gamma) if isinstance(self.gamma, tuple) else self.gamma,
+            "phi": self.phi,
             "solver": self.solver, "status": self.status, "objective": self.objective,
             "margins": dict(self.margins),
             "pairs": [list(p) for p in self.pairs],
@@ -246,7 +254,9 @@ class PDCDesign:
         return cls(
             K=np.asarray(data["K"], dtype=float), X=np.asarray(data["X"], dtype=float),
             M=np.asarray(data["M"], dtype=float), alpha=float(data["alpha"]),
-            gamma=None if data["gamma"] is None else float(data["gamma"]),
+            gamma=None if data["gamma"] is None else
+            tuple(float(g) for g in data["gamma"]) if isinstance(data["gamma"], list)
+            else float(data["gamma"]),
             phi=None if data["phi"] is None else float(data["phi"]),
             solver=str(data["solver"]), status=str(data["status"]),
             objective=float(data["objective"]), margins=dict(data["margins"]),
@@ -314,6 +324,20 @@ def check_scalar(name: str, value, *, positive: bool) -> float:
         allowed = "finite and > 0" if positive else "finite and >= 0"
         raise DomainError(f"{name} must be {allowed}; got {value!r}")
     return v
+
+
+def check_gamma(gamma, m: int):
+    """The input bound: a float > 0 (the norm form, ``||u_eq|| <= gamma``), or a tuple of
+    ``m`` floats > 0 (a bound per input channel, ``|u_eq,j| <= gamma_j``)."""
+    if isinstance(gamma, (Sequence, np.ndarray)) and not isinstance(gamma, str):
+        vals = list(np.ravel(np.asarray(gamma, dtype=object)))
+        if len(vals) != m:
+            raise DimensionError(
+                f"gamma must be one number (the norm form ||u_eq|| <= gamma) or m = {m} "
+                f"numbers (a bound per input channel); got {len(vals)}: {gamma!r}")
+        return tuple(check_scalar(f"gamma[{j + 1}]", v, positive=True)
+                     for j, v in enumerate(vals))
+    return check_scalar("gamma", gamma, positive=True)
 
 
 def _check_damping(value) -> float | None:
@@ -504,7 +528,9 @@ def design_pdc(model_or_vertices, *, alpha, gamma=None, phi=None, solver=None,
         Decay rate, finite and >= 0: ``V(t) <= V(0) exp(-2 alpha t)``.
     gamma, phi : float, optional
         Input constraint of Theorem 3, ``||u_eq|| <= gamma`` whenever
-        ``||x(0)|| <= phi``; give both or neither (both > 0).
+        ``||x(0)|| <= phi``; give both or neither (both > 0).  For a plant with m
+        inputs ``gamma`` may also be m numbers, a bound per input channel:
+        ``|u_eq,j| <= gamma[j]``.
     solver : str, optional
         A cvxpy solver name.  Default: Clarabel, then SCS (with tight
         tolerances, :data:`SCS_SETTINGS`) if Clarabel fails or its solution does
@@ -570,7 +596,7 @@ class DesignProblem:
                 f"the input constraint needs both gamma and phi; {given} was given but "
                 f"{missing} is None (give both, or neither for the decay-rate design only)")
         if gamma is not None:
-            gamma = check_scalar("gamma", gamma, positive=True)
+            gamma = check_gamma(gamma, B.shape[2])
             phi = check_scalar("phi", phi, positive=True)
         self.A, self.B = A, B
         self.gamma, self.phi = gamma, phi
@@ -582,7 +608,8 @@ class DesignProblem:
             theta_d = (1.0 - DAMPING_MARGIN_REL) * math.acos(self.damping)
             self.sector = (math.sin(theta_d), math.cos(theta_d))
         has_input = gamma is not None
-        self.ratio2 = (gamma / phi) ** 2 if has_input else None
+        self.ratio2 = None if not has_input else (gamma / phi) ** 2 if np.ndim(gamma) == 0 \
+            else (np.asarray(gamma) / phi) ** 2
         self.scale = phi ** 2 if has_input else 1.0
 
     @staticmethod
@@ -686,11 +713,25 @@ def _diagnose(A, B, alpha, gamma, phi, rate, pairs, solvers, log, damping=None, 
                 family="damping", suggestion="lower damping")
     # decay (and damping) feasible; phi^2 I <= X alone always is (the LMIs are
     # homogeneous), so the input constraint fails through [[X, M_i^T], [M_i, gamma^2 I]] >= 0.
-    mm, _ = _attempt(A, B, rate, pairs, None, 1.0, "max", solvers, damped_check, sector)
     lmis = "decay-rate LMIs" if damping is None else "decay-rate and damping LMIs"
     at = f"alpha = {alpha!r}" + ("" if damping is None else f", damping = {damping!r}")
     relax = ("raise gamma, lower phi, or lower alpha" if damping is None
              else "raise gamma, lower phi, lower alpha, or lower damping")
+    if np.ndim(gamma) == 1:
+        ratio2 = (np.asarray(gamma) / phi) ** 2
+        mm, _ = _attempt(A, B, rate, pairs, ratio2, 1.0, "max", solvers, damped_check, sector)
+        need = ""
+        if mm is not None:  # the bounds in their proportions must grow by this factor
+            factor = math.sqrt(max(mm["value"], 0.0) / float(np.max(ratio2)))
+            need = (f"; at this {'alpha' if damping is None else 'alpha and damping'} every "
+                    f"gamma_j must grow by a factor >= {factor:.4g} (or phi shrink by it)")
+        raise InfeasibleDesignError(
+            f"PDC design failed in the input constraint (Theorem 3, a bound per input "
+            f"channel: phi^2 I <= X and [[X, M_i[j]^T], [M_i[j], gamma_j^2]] >= 0) with "
+            f"gamma = {list(gamma)!r}, phi = {phi!r}: the {lmis} alone are feasible at {at}, "
+            f"the input constraint is not ({main}){need}. Relax: {relax}.",
+            family="input", suggestion=relax)
+    mm, _ = _attempt(A, B, rate, pairs, None, 1.0, "max", solvers, damped_check, sector)
     need = ""
     if mm is not None:
         ratio = math.sqrt(max(mm["value"], 0.0))  # min over X >= I of max_i ||K_i X K_i^T||
