@@ -296,15 +296,17 @@ def lmi_problem(A, B, rate: float, pairs, ratio2: float | None, objective: str, 
         cons.append(cp.reshape(expr, (d, d), order="C") >> 0)
         o += d * d
     eta = z[col_eta[0]:col_eta[-1] + 1]
-    # per channel, each eta_ij is bounded relative to its own channel's ratio (j fastest)
-    weight = np.tile(np.asarray(ratio2, dtype=float) / np.max(ratio2), r) if channels else 1.0
     if objective == "sum":
         if ratio2 is not None:
             bound = np.tile(np.asarray(ratio2, dtype=float), r) if channels else ratio2
             cons.append(eta <= bound * (1.0 - INPUT_MARGIN_REL))
         obj = cp.Minimize(cp.sum(eta))
-    else:  # "max": the smallest common effort bound (per channel: in the ratios' proportions)
+    elif channels:  # "max" per channel: the smallest bound in the ratios' proportions
+        weight = np.tile(np.asarray(ratio2, dtype=float) / np.max(ratio2), r)  # j fastest
         cons.append(eta <= weight * z[n_var - 1])
+        obj = cp.Minimize(z[n_var - 1])
+    else:  # "max": the smallest common effort bound, for diagnosis
+        cons.append(eta <= z[n_var - 1])
         obj = cp.Minimize(z[n_var - 1])
 
     def values():
