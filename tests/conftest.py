@@ -54,7 +54,9 @@ def scenario_run(scenario_design):
 #
 # * ``built_fmus`` / ``extracted_fmus``: the PythonFMU build (tpsmc.export.pythonfmu);
 # * ``native_fmus`` / ``native_extracted``: the native C build (tpsmc.export.native);
-# * ``native3_fmus`` / ``native3_extracted``: the native build as FMI 3.0;
+# * ``native3_fmus`` / ``native3_extracted``: the native build as FMI 3.0 (scalars, the
+#   default layout);
+# * ``native3a_fmus`` / ``native3a_extracted``: FMI 3.0 with arrays (``fmi3_arrays=True``);
 # * ``fmu_build``: parametrized over the build kind ("pythonfmu", "native", "native3"), an
 #   ``fmu_cases.FMUBuild`` for the tests of the behaviour both builds share.  The
 #   native kind is skipped where no native FMU can be built (no C compiler).
@@ -144,6 +146,24 @@ def native3_extracted(tmp_path_factory, native3_fmus):
     return _extractor(tmp_path_factory, native3_fmus, "n3unzip")
 
 
+@pytest.fixture(scope="session")
+def native3a_fmus(tmp_path_factory, scenario_design):
+    """``native3a_fmus(name) -> tpsmc.export.BuildResult``: the native FMI 3.0 FMUs with
+    array variables (``fmi3_arrays=True``) of the bundled scenario ``name``."""
+    from tpsmc.export.native import build_native
+
+    def build(scenario, out, design=None):
+        return build_native(scenario, out, design=design, fmi_version=3, fmi3_arrays=True)
+
+    return _builder(tmp_path_factory, scenario_design, build, "native3a")
+
+
+@pytest.fixture(scope="session")
+def native3a_extracted(tmp_path_factory, native3a_fmus):
+    """``native3a_extracted(name)``: as ``extracted_fmus``, of ``native3a_fmus(name)``."""
+    return _extractor(tmp_path_factory, native3a_fmus, "n3aunzip")
+
+
 @pytest.fixture(scope="session", params=[
     "pythonfmu",
     pytest.param("native", marks=pytest.mark.skipif(not native_available(),
@@ -161,7 +181,8 @@ def fmu_build(request):
 def _fmu_build(request):
     fixtures = {"pythonfmu": ("built_fmus", "extracted_fmus"),
                 "native": ("native_fmus", "native_extracted"),
-                "native3": ("native3_fmus", "native3_extracted")}[request.param]
+                "native3": ("native3_fmus", "native3_extracted"),
+                "native3a": ("native3a_fmus", "native3a_extracted")}[request.param]
     return fmu_cases.FMUBuild(fmu_cases.BUILD_KINDS[request.param],
                               *map(request.getfixturevalue, fixtures))
 

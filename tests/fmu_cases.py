@@ -116,9 +116,9 @@ class Fmi3Adapter:
     there.
     """
 
-    def __init__(self, slave, table):
+    def __init__(self, slave, table, arrays=False):
         self.slave = slave
-        self.vars = fmi3_variables(table)
+        self.vars = fmi3_variables(table, arrays=arrays)
         self.element = {}  # FMI 2.0 vr -> (Fmi3Variable, offset)
         for var in self.vars:
             for k, row in enumerate(var.rows):
@@ -209,7 +209,7 @@ class Instance3(Instance):
     """An FMI 3.0 instance (FMU3Slave) with the interface of :class:`Instance`: the
     names and value references of the FMI 2.0 table rows (``x[1]``, ``K[1,2]``)."""
 
-    def __init__(self, unpacked, name, table):
+    def __init__(self, unpacked, name, table, arrays=False):
         from fmpy.fmi3 import FMU3Slave
         udir, md = unpacked
         self.md = md
@@ -218,7 +218,7 @@ class Instance3(Instance):
         slave = FMU3Slave(guid=md.guid, unzipDirectory=udir,
                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         slave.instantiate(loggingOn=True, logMessage=self._logger3)
-        self.fmu = Fmi3Adapter(slave, table)
+        self.fmu = Fmi3Adapter(slave, table, arrays)
 
     def _logger3(self, env, status, category, message):
         self.log.append((status, (category or b"").decode(), message.decode()))
@@ -246,7 +246,7 @@ def make_instance(build, extracted, part, label):
     ``part`` of a build (``BuildResult``) and its unpacked FMUs."""
     if build.fmi_version == 3:
         table = build.controller_table if part == "controller" else build.plant_table
-        return Instance3(extracted[part], label, table)
+        return Instance3(extracted[part], label, table, build.fmi3_arrays)
     return Instance(extracted[part], label)
 
 
@@ -388,6 +388,13 @@ BUILD_KINDS = {
                          instance_prefix="n3", builder=lambda sc, out, design=None:
                          build_native_fmus(sc, out, design=design, fmi_version=3),
                          cli_flag="--native", fmi_version=3, cli_extra=("--fmi-version", "3")),
+    "native3a": BuildKind("native3a", refused_step=ERROR, refused_setter=ERROR,
+                          invalid_at_init=ERROR, outputs_when_invalid="error",
+                          instance_prefix="n3a", builder=lambda sc, out, design=None:
+                          build_native_fmus(sc, out, design=design, fmi_version=3,
+                                            fmi3_arrays=True),
+                          cli_flag="--native", fmi_version=3,
+                          cli_extra=("--fmi-version", "3", "--fmi3-arrays")),
 }
 
 

@@ -7,9 +7,11 @@ give their trajectories to 1e-12; bit for bit observed), the variable tables
 ``tests/native_host/host.c`` / ``host3.c`` (the FMI 3.0 one also cross-compiled
 for Windows and run under wine).
 
-Every invalid-input and state case of the FMI 2.0 units runs on the FMI 3.0
-units too: the ``fmu_build`` tests of ``tests/test_fmu.py`` take the "native3"
-build (through ``fmu_cases.Fmi3Adapter``).  Tests that need zig, wine or
+The tests here are of the array layout (``fmi3_arrays=True``, the "native3a"
+fixtures); the default scalar layout has the FMI 2.0 interface, and every
+invalid-input and state case of the FMI 2.0 units runs on it: the ``fmu_build``
+tests of ``tests/test_fmu.py`` take the "native3" build (through
+``fmu_cases.Fmi3Adapter``); tests/test_third_party_hosts.py runs it in the hosts.  Tests that need zig, wine or
 readelf skip with the reason where those are missing
 (``tests/native_host/run_wine_check.sh`` installs wine and zig and runs them).
 """
@@ -98,10 +100,10 @@ def loop3(ctrl, plant, h, n):
 
 
 @pytest.mark.parametrize("name", TRAJECTORY_SCENARIOS)
-def test_fmi3_units_give_the_fmi2_trajectories(native3_extracted, native_extracted, name):
+def test_fmi3_units_give_the_fmi2_trajectories(native3a_extracted, native_extracted, name):
     h = load_scenario(name).step
     n = 1000
-    c3, p3 = (Unit3(native3_extracted(name)[k], f"{k}3", loggingOn=False).init()
+    c3, p3 = (Unit3(native3a_extracted(name)[k], f"{k}3", loggingOn=False).init()
               for k in ("controller", "plant"))
     got = loop3(c3, p3, h, n)
     c2 = Instance(native_extracted(name)["controller"], "c2").init()
@@ -113,14 +115,14 @@ def test_fmi3_units_give_the_fmi2_trajectories(native3_extracted, native_extract
 
 
 @pytest.mark.parametrize("name", ["fig12", "fig34"])
-def test_fmi3_fmus_pass_fmpy_validate(native3_fmus, name):
-    res = native3_fmus(name)
+def test_fmi3_fmus_pass_fmpy_validate(native3a_fmus, name):
+    res = native3a_fmus(name)
     for path in (res.controller_fmu, res.plant_fmu):
         assert validate_fmu(str(path)) == [], path
 
 
-def test_fmi3_model_description_groups_the_table_rows(native3_fmus, native_fmus):
-    res3, res2 = native3_fmus("fig34"), native_fmus("fig34")
+def test_fmi3_model_description_groups_the_table_rows(native3a_fmus, native_fmus):
+    res3, res2 = native3a_fmus("fig34"), native_fmus("fig34")
     for part in ("controller", "plant"):
         md3 = read_model_description(getattr(res3, f"{part}_fmu"))
         md2 = read_model_description(getattr(res2, f"{part}_fmu"))
@@ -166,8 +168,8 @@ def test_fmi3_grouping_refuses_rows_that_are_not_one_array():
 # FMI 3.0 rules the FMI 2.0 tests do not cover
 
 
-def test_fmi3_calls_follow_the_fmi3_state_machine(native3_extracted):
-    fm = native3_extracted("fig34")
+def test_fmi3_calls_follow_the_fmi3_state_machine(native3a_extracted):
+    fm = native3a_extracted("fig34")
     c = Unit3(fm["controller"], "sm")
     # no get in Instantiated; no Terminate before Step Mode
     assert status_of(c.s.getFloat64, [c.vr["u"]]) == ERROR
@@ -194,8 +196,8 @@ def test_fmi3_calls_follow_the_fmi3_state_machine(native3_extracted):
     c.s.freeInstance()
 
 
-def test_fmi3_instantiation_refuses_what_the_fmu_does_not_provide(native3_extracted):
-    udir, md = native3_extracted("fig34")["plant"]
+def test_fmi3_instantiation_refuses_what_the_fmu_does_not_provide(native3a_extracted):
+    udir, md = native3a_extracted("fig34")["plant"]
     log = []
     cb = lambda env, status, cat, msg: log.append(msg.decode())
     for kw, text in (({"eventModeUsed": True}, "eventModeUsed = true is not allowed"),
@@ -222,10 +224,10 @@ def _readelf(path, *args):
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_binary_reader_agrees_with_readelf(native_extracted, native3_extracted, version):
+def test_binary_reader_agrees_with_readelf(native_extracted, native3a_extracted, version):
     if shutil.which("readelf") is None:
         pytest.skip("readelf (binutils) is not installed")
-    ext = native_extracted if version == 2 else native3_extracted
+    ext = native_extracted if version == 2 else native3a_extracted
     udir, md = ext("fig34")["controller"]
     folder = toolchain.binary_folder(toolchain.HOST_PLATFORM, version)
     so = Path(udir) / "binaries" / folder / f"{md.coSimulation.modelIdentifier}.so"
@@ -249,14 +251,16 @@ def test_binary_reader_agrees_with_readelf(native_extracted, native3_extracted, 
 
 @pytest.fixture(scope="session")
 def all_platforms(tmp_path_factory, scenario_design):
-    """fig34 built for every platform, FMI 3.0 and 2.0 (needs zig)."""
+    """fig34 built for every platform, FMI 3.0 (array layout, for the array host
+    configuration of ``host3_config``) and 2.0 (needs zig)."""
     if not toolchain.cross_available():
         pytest.skip(NO_ZIG)
     out = {}
     for version in (3, 2):
         d = tmp_path_factory.mktemp(f"all{version}")
         out[version] = nb.build_native(load_scenario("fig34"), d, design=scenario_design("fig34"),
-                                       fmi_version=version, platforms="all")
+                                       fmi_version=version, platforms="all",
+                                       fmi3_arrays=version == 3)
     return out
 
 
@@ -298,7 +302,7 @@ def test_every_platform_binary_passes_its_checks(all_platforms, version, tmp_pat
 
 def test_cross_builds_are_reproducible(all_platforms, scenario_design, tmp_path):
     again = nb.build_native(load_scenario("fig34"), tmp_path, design=scenario_design("fig34"),
-                            fmi_version=3, platforms="all")
+                            fmi_version=3, platforms="all", fmi3_arrays=True)
     for a, b in ((again.controller_fmu, all_platforms[3].controller_fmu),
                  (again.plant_fmu, all_platforms[3].plant_fmu)):
         assert a.read_bytes() == b.read_bytes(), a.name
@@ -337,14 +341,14 @@ def test_platform_and_version_options_are_validated(capsys, tmp_path):
     assert exc.value.code == 2
 
 
-def test_ssp_and_container_refuse_fmi3_units_plainly(native3_fmus, scenario_design,
+def test_ssp_and_container_refuse_fmi3_units_plainly(native3a_fmus, scenario_design,
                                                      tmp_path):
     """FMPy's SSP simulator is FMI 2.0 only; FMPy's container maps a container variable to a
     whole component variable, so the container's element-wise interface (plant.x[1],
     controller.K[1,2]) cannot be built over FMI 3.0 arrays (docs/cosimulation.md)."""
     from tpsmc.cosim.container import build_container
     from tpsmc.cosim.ssp import export_ssp
-    res = native3_fmus("fig34")
+    res = native3a_fmus("fig34")
     sc = load_scenario("fig34")
     with pytest.raises(ConfigurationError, match="container export does not support FMI 3.0"):
         build_container(res, sc, tmp_path / "c.fmu", design=scenario_design("fig34"))
@@ -363,7 +367,7 @@ def _table(res):
 
 
 @pytest.mark.parametrize("name", TRAJECTORY_SCENARIOS)
-def test_the_master_runs_the_fmi3_closed_loop_as_the_fmi2_one(native3_fmus, native_fmus,
+def test_the_master_runs_the_fmi3_closed_loop_as_the_fmi2_one(native3a_fmus, native_fmus,
                                                               scenario_design, name):
     """closed_loop over the FMI 3.0 units equals closed_loop over the FMI 2.0 units bit for
     bit, with array elements set as start values (controller.K[1,2], plant.x0[2]: FMI 3.0
@@ -373,7 +377,7 @@ def test_the_master_runs_the_fmi3_closed_loop_as_the_fmi2_one(native3_fmus, nati
     sc = load_scenario(name).with_overrides({"stop_time": 2.0})
     extra = {"controller.K[1,2]": 0.9, "plant.x0[2]": 0.05}
     runs = {}
-    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
+    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3a_fmus)):
         with closed_loop(fmus(name), sc, design=scenario_design(name),
                          parameters=extra) as cl:
             first, second = cl.run(), cl.run()
@@ -383,11 +387,11 @@ def test_the_master_runs_the_fmi3_closed_loop_as_the_fmi2_one(native3_fmus, nati
     assert np.array_equal(_table(runs["fmi3"]), _table(runs["fmi2"]))
     assert np.ptp(runs["fmi3"]["x1"]) > 0 and len(runs["fmi3"].table) == 2001
     # the start values arrived: a different K[1,2] gives a different trajectory
-    with closed_loop(native3_fmus(name), sc, design=scenario_design(name)) as cl:
+    with closed_loop(native3a_fmus(name), sc, design=scenario_design(name)) as cl:
         assert not np.array_equal(_table(cl.run()), _table(runs["fmi3"]))
 
 
-def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fmus,
+def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3a_fmus,
                                                                       native_fmus):
     """Only x[1] and x[2] of the controller are connected; x[3] is a start value of the
     run (0.2).  FMI 3.0 writes x whole each step: x[3] must stay 0.2 as in FMI 2.0."""
@@ -395,7 +399,7 @@ def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fm
     conns = [("plant.x[1]", "controller.x[1]"), ("plant.x[2]", "controller.x[2]"),
              ("controller.u", "plant.u")]
     out = {}
-    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
+    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3a_fmus)):
         res = fmus("fig34")
         with CoSimulation({"plant": res.plant_fmu, "controller": res.controller_fmu}, conns,
                           step=1e-3, stop_time=0.5,
@@ -404,7 +408,7 @@ def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fm
             out[kind] = cs.run(start_values={"controller.x[3]": 0.2})
     assert np.array_equal(_table(out["fmi3"]), _table(out["fmi2"]))
     full = {}
-    res = native3_fmus("fig34")
+    res = native3a_fmus("fig34")
     with CoSimulation({"plant": res.plant_fmu, "controller": res.controller_fmu},
                       conns + [("plant.x[3]", "controller.x[3]")], step=1e-3, stop_time=0.5,
                       record={"u": "controller.u"}) as cs:
@@ -412,11 +416,11 @@ def test_a_partly_connected_fmi3_input_array_keeps_its_other_elements(native3_fm
     assert not np.array_equal(full["u"], out["fmi3"]["u"])  # x[3] = 0.2 mattered
 
 
-def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3_fmus, scenario_design):
+def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3a_fmus, scenario_design):
     from tpsmc.cosim.closed_loop import closed_loop
     from tpsmc.cosim.fmi import FMUCallError
     sc = load_scenario("fig34").with_overrides({"stop_time": 1.0, "plant.x0[3]": -30.0})
-    with closed_loop(native3_fmus("fig34"), sc, design=scenario_design("fig34")) as cl:
+    with closed_loop(native3a_fmus("fig34"), sc, design=scenario_design("fig34")) as cl:
         with pytest.raises(FMUCallError) as info:
             cl.run()
         err = info.value
@@ -427,10 +431,10 @@ def test_an_fmi3_unit_failing_mid_run_reports_like_fmi2(native3_fmus, scenario_d
         assert cl.run(start_values={"plant.x0[3]": -0.35}).success  # instantiated anew
 
 
-def test_simulate_fmus_runs_fmi3_units(native3_fmus, native_fmus, tmp_path, capsys):
+def test_simulate_fmus_runs_fmi3_units(native3a_fmus, native_fmus, tmp_path, capsys):
     from tpsmc.cli import main
     from tpsmc.result import read_csv
-    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3_fmus)):
+    for kind, fmus in (("fmi2", native_fmus), ("fmi3", native3a_fmus)):
         assert main(["simulate", "--scenario", "fig12", "--fmus", str(fmus("fig12").out_dir),
                      "--stop-time", "0.5", "--out", str(tmp_path / kind), "--no-plot",
                      "--set", "controller.ref_sin[1]=0.5"]) == 0
@@ -481,12 +485,12 @@ def _rows(stdout):
 
 
 @pytest.mark.parametrize("name", PAPER_SCENARIOS)
-def test_host3_without_python_runs_the_fmi3_loop_as_fmi2(native3_extracted, native_extracted,
+def test_host3_without_python_runs_the_fmi3_loop_as_fmi2(native3a_extracted, native_extracted,
                                                          name, tmp_path):
     host = _compile_host3(tmp_path / "host3")
     n = round(load_scenario(name).stop_time / load_scenario(name).step)  # the whole horizon
     cfg = tmp_path / "loop.cfg"
-    cfg.write_text(host3_config(native3_extracted, name, n) + "checkpoint 400\nreset\n")
+    cfg.write_text(host3_config(native3a_extracted, name, n) + "checkpoint 400\nreset\n")
     proc = subprocess.run([str(host), str(cfg)], capture_output=True, text=True, env={},
                           timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -531,13 +535,13 @@ def test_windows_binary_runs_under_wine_as_on_linux(all_platforms, tmp_path_fact
 FMUSIM = Path("/work/fmusim-bin/fmusim")
 
 
-def test_fmusim_runs_the_fmi3_plant_as_the_fmi2_one(native3_fmus, native_fmus, tmp_path):
+def test_fmusim_runs_the_fmi3_plant_as_the_fmi2_one(native3a_fmus, native_fmus, tmp_path):
     """fmusim (an independent, strict FMI 2.0/3.0 host): the same plant rows from both."""
     exe = shutil.which("fmusim") or (str(FMUSIM) if FMUSIM.is_file() else None)
     if exe is None:
         pytest.skip("fmusim is not installed (shared/tools/fmusim/build.sh)")
     rows = {}
-    for version, res in ((2, native_fmus("fig34")), (3, native3_fmus("fig34"))):
+    for version, res in ((2, native_fmus("fig34")), (3, native3a_fmus("fig34"))):
         out = tmp_path / f"plant{version}.csv"
         proc = subprocess.run([exe, "--interface-type", "cs", "--stop-time", "1",
                                "--output-interval", "1e-3", "--start-value", "u", "0.5",

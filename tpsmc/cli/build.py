@@ -46,12 +46,14 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
             if args.out is not None:
                 OutputFolder(args.out).close()  # the chosen folder: created, checked
             res = build_fmus(scenario, args.out, kind=args.fmu_kind,
-                             fmi_version=args.fmi_version, platforms=args.platforms)
+                             fmi_version=args.fmi_version, platforms=args.platforms,
+                             fmi3_arrays=args.fmi3_arrays)
     except (TPSMCError, ValueError, OSError) as exc:
         print(error_message(f"{prog}: error: ", exc), file=sys.stderr)
         return 2
     label = "native (C)" if res.kind == "native" else "PythonFMU"
-    print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0")
+    layout = (" (arrays)" if res.fmi3_arrays else " (scalars)") if res.fmi_version == 3 else ""
+    print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0{layout}")
     for note in res.notes:
         print(f"{prog}: note: {note}", file=sys.stderr)
     for plat in res.platforms:

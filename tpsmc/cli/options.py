@@ -138,10 +138,15 @@ def add_fmu_kind_options(ap: argparse.ArgumentParser) -> None:
 
 
 def add_fmi_options(ap: argparse.ArgumentParser) -> None:
-    """``--fmi-version {2,3}`` (dest ``fmi_version``) and ``--platforms`` (dest ``platforms``)."""
+    """``--fmi-version {2,3}`` (dest ``fmi_version``), ``--fmi3-arrays`` (dest
+    ``fmi3_arrays``) and ``--platforms`` (dest ``platforms``)."""
     from ..export.toolchain import PLATFORMS
     ap.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                     help="FMI version of the FMUs (default 2; 3 is native only)")
+    ap.add_argument("--fmi3-arrays", action="store_true",
+                    help="FMI 3.0: declare x, xd, C, K, ... as array variables (default: "
+                         "every variable a scalar named as in FMI 2.0, x[1], K[2,3], which "
+                         "every FMI 3.0 host reads)")
     ap.add_argument("--platforms", metavar="LIST", default=None,
                     help=f"native binaries for: host (default), all, or a comma-separated "
                          f"list of {', '.join(PLATFORMS)} (other than the host: needs "

@@ -94,8 +94,8 @@ from .system import (Connection, SystemVariables, is_instance_name, parse_connec
 
 __all__ = ["CoSimulation", "simulate_fmus"]
 
-_ALGORITHMS = ("gauss-seidel", "jacobi")
-_INITIAL_INPUTS = ("exchange", "zero")
+_ALGORITHMS = ("gauss-seidel", "jacobi", "sequential")
+_INITIAL_INPUTS = ("exchange", "zero", "propagate")
 _ON_ERROR = ("raise", "return")
 
 
@@ -213,6 +213,8 @@ class CoSimulation:
             self.system = SystemVariables({n: i.variables for n, i in self._instances.items()})
             self.connections = self.system.check_connections(parse_connections(connections))
             self.order = self._check_order(order)
+            if algorithm != "gauss-seidel" and initial_inputs == "propagate":
+                self._propagation_order = self._feedthrough_order()
             self.parameters = dict(parameters or {})
             self.system.resolve_values(self.parameters)  # validate names and values now
             self.columns, self._record = self.system.check_record(record)
@@ -259,6 +261,12 @@ class CoSimulation:
             return order
         if self.algorithm == "jacobi":
             return names
+        return self._feedthrough_order()
+
+    def _feedthrough_order(self) -> list[str]:
+        """The topological order of the direct-feedthrough graph (ties: instances without
+        direct feedthrough first, then declaration order); an algebraic loop is an error."""
+        names = list(self._instances)
         edges = self._feedthrough_edges()
         preds = {n: set() for n in names}
         for a, b, _ in edges:
@@ -316,7 +324,7 @@ class CoSimulation:
                 di, _ = split_name(c.destination)
                 if si == name and pos[di] <= pos[si]:
                     backward = True
-            if self.algorithm == "jacobi":
+            if self.algorithm != "gauss-seidel":
                 inst.read_in_exchange, inst.read_after_step = False, bool(all_read)
             else:
                 inst.read_in_exchange = bool(all_read) and feed
@@ -501,21 +509,34 @@ class CoSimulation:
                 inst.api.exit_initialization(inst, t0)
             execute = self._execute
             execute([op for inst in insts for op in self._read_ops(inst)], t0)
-            steps = [(inst, inst.f_do_step, inst.component, inst.step_args) for inst in insts]
             gs = self.algorithm == "gauss-seidel"
-            if gs:
-                before = [op for inst in insts for op in
-                          self._set_ops(inst) + (self._read_ops(inst) if inst.read_in_exchange else [])]
-                after = [op for inst in insts if inst.read_after_step for op in self._read_ops(inst)]
+            if self.algorithm != "gauss-seidel" and self.initial_inputs == "propagate":
+                # the start values propagated along the connections at t0, source before
+                # destination, as a host does in initialization mode
+                execute([op for name in self._propagation_order
+                         for op in self._set_ops(self._instances[name])
+                         + self._read_ops(self._instances[name])], t0)
+            # one communication step: stages of (inputs to set, instances to step,
+            # outputs to read after them)
+            if self.algorithm == "sequential":
+                stages = [(self._set_ops(inst), [inst], self._read_ops(inst)) for inst in insts]
             else:
-                before = [op for inst in insts for op in self._set_ops(inst)]
-                after = [op for inst in insts for op in self._read_ops(inst)]
+                sets = [] if gs else [op for inst in insts for op in self._set_ops(inst)]
+                reads = [op for inst in insts if inst.read_after_step
+                         for op in self._read_ops(inst)]
+                stages = [(sets, insts, reads)]
+            stages = [(sets, [(inst, inst.f_do_step, inst.component, inst.step_args)
+                              for inst in group], reads) for sets, group, reads in stages]
+            exchange = [op for inst in insts for op in
+                        self._set_ops(inst) + (self._read_ops(inst) if inst.read_in_exchange
+                                               else [])] if gs else []
+            zero_first = not gs and self.initial_inputs == "zero"
             flat = data.reshape(-1)  # row k, column j at flat[k * ncol + j]
             rec_items = [(j, buf, idx) for j, (buf, idx) in enumerate(rec, 1)]
             for k in range(n_steps + 1):
                 t = t0 + k * h
                 if gs:
-                    execute(before, t)
+                    execute(exchange, t)
                 base = k * ncol
                 flat[base] = t
                 for j, buf, idx in rec_items:
@@ -523,19 +544,19 @@ class CoSimulation:
                 rows = k + 1
                 if k == n_steps:
                     break
-                if not gs:
-                    if k == 0 and self.initial_inputs == "zero":
-                        self._zero(before, t)
+                for sets, steps, reads in stages:
+                    if k == 0 and zero_first:
+                        self._zero(sets, t)
                     else:
-                        execute(before, t)
-                for inst, do_step, comp, extra in steps:
-                    s = do_step(comp, t, h, *extra) if extra else do_step(comp, t, h, 1)
-                    if s > 1:
-                        raise inst.fail(inst.do_step_name, s, t, f"step size {h!r} s")
-                    if extra and inst.step_flags[1].value:
-                        raise inst.fail(inst.do_step_name, s, t, "the FMU asked to terminate "
-                                        "the simulation (terminateSimulation)")
-                execute(after, t + h)
+                        execute(sets, t)
+                    for inst, do_step, comp, extra in steps:
+                        s = do_step(comp, t, h, *extra) if extra else do_step(comp, t, h, 1)
+                        if s > 1:
+                            raise inst.fail(inst.do_step_name, s, t, f"step size {h!r} s")
+                        if extra and inst.step_flags[1].value:
+                            raise inst.fail(inst.do_step_name, s, t, "the FMU asked to "
+                                            "terminate the simulation (terminateSimulation)")
+                    execute(reads, t + h)
         except FMUCallError as exc:
             error = exc
         finally:

@@ -38,7 +38,8 @@ PYTHONFMU_FMI3 = ("FMI 3.0 is native-only: the PythonFMU units are FMI 2.0 (Pyth
 
 
 def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "auto",
-               design=None, fmi_version: int = 2, platforms=None) -> BuildResult:
+               design=None, fmi_version: int = 2, platforms=None,
+               fmi3_arrays: bool = False) -> BuildResult:
     """Run the design step of a scenario and write its controller and plant FMUs.
 
     Parameters
@@ -60,6 +61,10 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "
     platforms : None, "host", "all", str or sequence of str
         Native: the platforms of the binaries (:mod:`tpsmc.export.toolchain`);
         default the host's.
+    fmi3_arrays : bool
+        FMI 3.0: the rows of one base name as one array variable (``x``, ``K``);
+        default every variable a scalar with the FMI 2.0 name (``x[1]``), which every
+        FMI 3.0 host reads (docs/hosts.md).
 
     Returns
     -------
@@ -81,6 +86,8 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"fmi_version = {fmi_version!r} is not allowed; allowed: "
                          f"{', '.join(map(str, FMI_VERSIONS))}")
+    if fmi3_arrays and fmi_version != 3:
+        raise ValueError("fmi3_arrays applies to FMI 3.0 FMUs (fmi_version=3)")
     names = parse_platforms(platforms)
     scenario = as_scenario(scenario_or_path)
     if kind == "auto":
@@ -94,4 +101,4 @@ def build_fmus(scenario_or_path=DEFAULT_SCENARIO, out_dir=None, *, kind: str = "
                              f"PythonFMU units carry PythonFMU's own binaries (linux64, win64)")
         return build_pythonfmu(scenario, out_dir, design=design)
     return build_native(scenario, out_dir, design=design, fmi_version=fmi_version,
-                        platforms=names)
+                        platforms=names, fmi3_arrays=fmi3_arrays)

@@ -63,6 +63,8 @@ class BuildResult:
         What the build could not do and why (e.g. no cross compiler).
     compile_seconds : dict
         Native: ``{platform: seconds the compiler ran for both FMUs}``.
+    fmi3_arrays : bool
+        FMI 3.0: the array layout (else every variable a scalar with its FMI 2.0 name).
     """
 
     scenario: str
@@ -80,6 +82,7 @@ class BuildResult:
     platforms: tuple = ()
     notes: tuple = ()
     compile_seconds: dict = field(default_factory=dict, repr=False)
+    fmi3_arrays: bool = False
 
 
 def as_scenario(scenario_or_path):

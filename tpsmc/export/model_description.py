@@ -15,12 +15,19 @@ written here from the variable table (:mod:`tpsmc.runtime.variables`):
   with an empty GUID and every other file of the archive (names and bytes),
   formatted as a UUID in braces.
 
-FMI 3.0 (:func:`model_description` with ``fmi_version=3``): the rows of one base
-name (``x[1]``, ``x[2]``, ...; ``K[1,1]`` ... ``K[r,n]``) become one array
-variable with ``<Dimension start=.../>`` (:func:`fmi3_variables`, the one place
-that groups them; the native build generates its C lookups from it); its value
-reference is that of its first row, so scalars keep their FMI 2.0 value
-references; ``time`` is the independent variable (value reference: the table's
+FMI 3.0 (:func:`model_description` with ``fmi_version=3``) has two layouts
+(:func:`fmi3_variables`, the one place that decides them; the native build
+generates its C lookups from it):
+
+* scalars (the default): every row is one FMI 3.0 scalar variable with the
+  name and value reference of the FMI 2.0 unit (``x[1]``, ``K[2,3]``), so the
+  two versions have the same interface and every FMI 3.0 host can read it,
+  also those that get and set one value per value reference;
+* arrays (``fmi3_arrays=True``): the rows of one base name (``x[1]``,
+  ``x[2]``, ...; ``K[1,1]`` ... ``K[r,n]``) become one array variable with
+  ``<Dimension start=.../>``; its value reference is that of its first row.
+
+In both, ``time`` is the independent variable (value reference: the table's
 length); Real/Integer/Boolean are Float64/Int32/Boolean; ModelStructure lists
 ``Output`` and ``InitialUnknown`` elements by value reference.
 
@@ -141,7 +148,7 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
                       capabilities: dict | None = None, log_categories: dict | None = None,
                       generation_tool: str = "tpsmc", version: str | None = None,
                       author: str | None = None, license: str | None = None,
-                      fmi_version: int = 2) -> bytes:
+                      fmi_version: int = 2, fmi3_arrays: bool = False) -> bytes:
     """The ``modelDescription.xml`` of a co-simulation FMU, as UTF-8 bytes.
 
     Parameters
@@ -160,8 +167,11 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
         ``{name: description}``.
     generation_tool, version, author, license : str
     fmi_version : {2, 3}
-        FMI 3.0: arrays (:func:`fmi3_variables`), ``instantiationToken``, the
-        FMI 3.0 CoSimulation attributes (``canGetAndSetFMUState`` ...).
+        FMI 3.0: the variables of :func:`fmi3_variables`, ``instantiationToken``,
+        the FMI 3.0 CoSimulation attributes (``canGetAndSetFMUState`` ...).
+    fmi3_arrays : bool
+        FMI 3.0: the rows of one base name as one array variable (default: every
+        row a scalar, the names of the FMI 2.0 unit).
     """
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"fmi_version = {fmi_version!r} is not allowed; allowed: "
@@ -171,7 +181,10 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
             model_name=model_name, model_identifier=model_identifier, variables=variables,
             guid=guid, description=description, default_experiment=default_experiment,
             capabilities=capabilities, log_categories=log_categories,
-            generation_tool=generation_tool, version=version, author=author, license=license)
+            generation_tool=generation_tool, version=version, author=author, license=license,
+            arrays=fmi3_arrays)
+    if fmi3_arrays:
+        raise ValueError("fmi3_arrays applies to FMI 3.0 model descriptions (fmi_version=3)")
     variables = tuple(variables)
     check_table(variables)
     position = {v.name: i + 1 for i, v in enumerate(variables)}
@@ -304,13 +317,17 @@ def _array_description(base: str, rows, dims) -> str:
     return "; ".join(f"{v.name}: {v.description}" for v in rows)
 
 
-def fmi3_variables(variables) -> tuple:
-    """The FMI 3.0 variables of a table: its rows grouped by base name into arrays.
+def fmi3_variables(variables, *, arrays: bool = True) -> tuple:
+    """The FMI 3.0 variables of a table: its rows grouped by base name into arrays, or
+    (``arrays=False``) every row a scalar of its own name.
 
     Parameters
     ----------
     variables : sequence of tpsmc.runtime.variables.Variable
         A checked table (value reference = position).
+    arrays : bool
+        Group the rows of one base name (default); False: the scalar layout, one
+        variable per row (``x[1]``, ``K[2,3]``), the value references of the table.
 
     Returns
     -------
@@ -326,6 +343,9 @@ def fmi3_variables(variables) -> tuple:
     """
     variables = tuple(variables)
     check_table(variables)
+    if not arrays:
+        return tuple(Fmi3Variable(v.name, v.vr, FMI3_TYPES[v.type], (), (v,), v.description,
+                                  v.dependencies, v.initial_dependencies) for v in variables)
     groups: list = []
     seen: dict = {}
     for v in variables:
@@ -394,10 +414,10 @@ def fmi3_variables(variables) -> tuple:
 
 def _model_description_3(*, model_name, model_identifier, variables, guid, description,
                          default_experiment, capabilities, log_categories, generation_tool,
-                         version, author, license) -> bytes:
+                         version, author, license, arrays) -> bytes:
     """The FMI 3.0 ``modelDescription.xml`` (see :func:`model_description`)."""
     variables = tuple(variables)
-    fvars = fmi3_variables(variables)
+    fvars = fmi3_variables(variables, arrays=arrays)
     vr_of = {fv.name: fv.vr for fv in fvars}
     time_vr = len(variables)
     out = ['<?xml version="1.0" encoding="UTF-8"?>']

@@ -391,7 +391,8 @@ def shared_constants() -> list[str]:
 
 def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
                      plant=None, design_data: dict | None = None,
-                     default_step: float = 1e-3, fmi_version: int = 2) -> dict:
+                     default_step: float = 1e-3, fmi_version: int = 2,
+                     fmi3_arrays: bool = False) -> dict:
     """The generated C files of one FMU.
 
     Parameters
@@ -409,6 +410,8 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         the first step uses it, as :class:`tpsmc.runtime.units.PlantUnit`).
     fmi_version : {2, 3}
         3 adds the FMI 3.0 variables (:func:`_fmi3_sources`).
+    fmi3_arrays : bool
+        FMI 3.0: the array layout (:func:`tpsmc.export.model_description.fmi3_variables`).
 
     Returns
     -------
@@ -525,7 +528,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
                                [int(p[bound] is not None) for p in params] or [0], per_line=12))
         data.append(_with_helpers(pf.c_rhs()))
     if fmi_version == 3:
-        cfg3, data3 = _fmi3_sources(table)
+        cfg3, data3 = _fmi3_sources(table, fmi3_arrays)
         cfg[-2:-2] = cfg3
         data += data3
     return {"model_config.h": "\n".join(cfg), "model_data.c": "\n".join(data)}
@@ -535,17 +538,18 @@ _FMI3_TYPE_CODE = {"Float64": "FMI3_TYPE_FLOAT64", "Int32": "FMI3_TYPE_INT32",
                    "Boolean": "FMI3_TYPE_BOOLEAN"}
 
 
-def _fmi3_sources(table) -> tuple[list, list]:
+def _fmi3_sources(table, arrays: bool) -> tuple[list, list]:
     """The FMI 3.0 additions to model_config.h and model_data.c: the variables of
-    :func:`tpsmc.export.model_description.fmi3_variables` (the one grouping of the table's rows into
-    arrays) as ``FMI3_VARIABLES`` (value reference, type, first index among the
-    variables of its type, element count, name) and the lookup ``FMI3_VR_TO_VARIABLE``."""
+    :func:`tpsmc.export.model_description.fmi3_variables` (the one place that decides the
+    layout: scalars, or the rows of one base name as arrays) as ``FMI3_VARIABLES`` (value
+    reference, type, first index among the variables of its type, element count, name)
+    and the lookup ``FMI3_VR_TO_VARIABLE``."""
     from .model_description import fmi3_variables
-    fvars = fmi3_variables(table)
+    fvars = fmi3_variables(table, arrays=arrays)
     idx = _type_indices(table)
     time_vr = len(table)
-    cfg = [f"/* FMI 3.0: {len(fvars)} variables (arrays of the rows of one base name), and "
-           f"time */", f"#define FMI3_N_VARIABLES {len(fvars)}", f"#define FMI3_TIME_VR {time_vr}",
+    layout = "arrays of the rows of one base name" if arrays else "scalars"
+    cfg = [f"/* FMI 3.0: {len(fvars)} variables ({layout}), and time */", f"#define FMI3_N_VARIABLES {len(fvars)}", f"#define FMI3_TIME_VR {time_vr}",
            ""]
     rows, lookup = [], [-1] * (time_vr + 1)
     for k, f in enumerate(fvars):
@@ -673,12 +677,14 @@ def _with_source_files(md: bytes, files) -> bytes:
     return (text[:m.start()] + "\n".join(block) + text[m.end():]).encode("utf-8")
 
 
-def _model_description(kind: str, table, guid: str, fmi_version: int = 2, **kw) -> bytes:
+def _model_description(kind: str, table, guid: str, fmi_version: int = 2,
+                       fmi3_arrays: bool = False, **kw) -> bytes:
     from . import model_description as fmi_md
     if fmi_version == 3:
         cats = {k: v.replace("fmi2", "fmi3") for k, v in fv.LOG_CATEGORIES.items()}
         return fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES3,
-                                        log_categories=cats, fmi_version=3, **kw)
+                                        log_categories=cats, fmi_version=3,
+                                        fmi3_arrays=fmi3_arrays, **kw)
     md = fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES,
                                   log_categories=dict(fv.LOG_CATEGORIES), **kw)
     return _with_source_files(md, compiled_sources(kind))
@@ -688,7 +694,7 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
                      description: str = "", plant=None,
                      design_data: dict | None = None,
                      default_experiment: dict | None = None, fmi_version: int = 2,
-                     platforms=None) -> NativeFMU:
+                     platforms=None, fmi3_arrays: bool = False) -> NativeFMU:
     """Generate, compile, check and package one native FMU.
 
     Parameters
@@ -709,6 +715,8 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     platforms : sequence of str, optional
         Platform names (:data:`tpsmc.export.toolchain.PLATFORMS`) to compile
         for; default the host platform.  Every name must be buildable here.
+    fmi3_arrays : bool
+        FMI 3.0: the array layout (default: scalars, the FMI 2.0 names).
 
     Returns
     -------
@@ -731,14 +739,17 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
     out_path.parent.mkdir(parents=True, exist_ok=True)
     de = dict(default_experiment or {})
     step = float(de.get("stepSize", 1e-3))
+    if fmi3_arrays and fmi_version != 3:
+        raise NativeBuildError("fmi3_arrays applies to FMI 3.0 FMUs (fmi_version=3)")
     md_kw = dict(model_name=model_name, model_identifier=model_identifier,
                  description=description, default_experiment=de or None,
-                 fmi_version=fmi_version)
+                 fmi_version=fmi_version, fmi3_arrays=bool(fmi3_arrays))
 
     def sources(guid):
         gen = generate_sources(kind, table, model_identifier=model_identifier, guid=guid,
                                plant=plant, design_data=design_data,
-                               default_step=step, fmi_version=fmi_version)
+                               default_step=step, fmi_version=fmi_version,
+                               fmi3_arrays=bool(fmi3_arrays))
         files = {f"sources/{k}": v.encode("utf-8")
                  for k, v in _all_sources(kind, gen, fmi_version).items()}
         if fmi_version == 3:
@@ -789,7 +800,7 @@ def buildable_platforms(platforms) -> tuple[tuple, str | None]:
 
 
 def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: int = 2,
-                 platforms=None) -> BuildResult:
+                 platforms=None, fmi3_arrays: bool = False) -> BuildResult:
     """Build the native controller and plant FMUs of a scenario.
 
     Parameters
@@ -807,6 +818,9 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
         The platforms of the binaries (:func:`tpsmc.export.toolchain.parse_platforms`);
         default the host's.  Without the cross compiler the host platform is built
         alone, with a :class:`UserWarning` (and ``notes``) saying what to install.
+    fmi3_arrays : bool
+        FMI 3.0: the array layout (:func:`tpsmc.export.model_description.fmi3_variables`);
+        default every variable a scalar with its FMI 2.0 name.
 
     Returns
     -------
@@ -821,6 +835,8 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
         that fails its checks.
     """
     fmi_version = _check_fmi_version(fmi_version)
+    if fmi3_arrays and fmi_version != 3:
+        raise NativeBuildError("fmi3_arrays applies to FMI 3.0 FMUs (fmi_version=3)")
     try:
         names, note = buildable_platforms(platforms)
     except toolchain.ToolchainError as exc:
@@ -837,7 +853,8 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
     data = controller_design_data(design.model, scenario.plant)
     de = default_experiment(scenario)
     texts = model_texts(scenario, "compiled from C")
-    common = dict(default_experiment=de, fmi_version=fmi_version, platforms=names)
+    common = dict(default_experiment=de, fmi_version=fmi_version, platforms=names,
+                  fmi3_arrays=bool(fmi3_arrays))
     ctrl = build_native_fmu(
         "controller", ctable, out / CONTROLLER_FILE, model_identifier=CONTROLLER_IDENTIFIER,
         model_name="TPSMC_Controller", design_data=data, description=texts["controller"],
@@ -852,4 +869,5 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
     return BuildResult(scenario.name, "native", out, ctrl.path, plant.path, design_path,
                        ctrl.guid, plant.guid, "native", ctable, ptable,
                        fmi_version=fmi_version, platforms=names,
-                       notes=(note,) if note else (), compile_seconds=seconds)
+                       notes=(note,) if note else (), compile_seconds=seconds,
+                       fmi3_arrays=bool(fmi3_arrays))
