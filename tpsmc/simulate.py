@@ -1,9 +1,12 @@
 """Reference closed-loop simulation: plant + controller with the sampled-data
 semantics of docs/method.md, section 6.
 
-At each communication point ``t_k = t0 + k h`` the controller samples the
-plant state ``x(t_k)`` and the reference ``xd(t_k)``, outputs ``u_k`` (held
-over the step) and advances its memory; the plant is integrated over
+At each communication point ``t_k = t0 + k h`` the controller
+(:meth:`tpsmc.runtime.control.AdaptiveSMC.step`) samples the plant state ``x(t_k)``
+and the reference ``xd(t_k)`` if ``t_k`` is one of its sample instants (every
+communication point with ``sample_period = 0``, else ``t0 + j sample_period``),
+outputs ``u`` (held until its next sample instant) and advances its memory
+over the hold; the plant is integrated over
 ``[t_k, t_k + h]`` with RK4 on ``ceil(h / internal_step)`` substeps, the
 disturbance sampled at each substep's midpoint.  A co-simulation of the
 controller and plant FMUs (Gauss-Seidel, plant outputs first) computes the
@@ -13,6 +16,7 @@ same sequence of operations, so both agree to round-off.
 from __future__ import annotations
 
 import time as _time
+import warnings
 
 import numpy as np
 
@@ -53,7 +57,15 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
     -------
     SimulationResult
         With ``success=False`` and every row before the failure when the plant
-        diverges or the controller fails (e.g. ``p`` leaves the TP domain).
+        diverges or the controller fails (e.g. ``p`` leaves the TP domain, or a step
+        passes a sample instant of the controller: ``h`` must divide its
+        ``sample_period``).
+
+    Warns
+    -----
+    UserWarning
+        Once, when ``h`` is longer than the controller's ``sample_period``: it then
+        samples at every communication point (:meth:`AdaptiveSMC.rate_message`).
     """
     n_steps = step_count(stop_time, h, start_time=t0, max_steps=max_steps,
                          names=("stop_time", "h", "t0"),
@@ -78,7 +90,10 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
         xd = zero if reference is None else reference(t)
         try:
             if k < n_steps:
+                before = state
                 out, state = controller.step(state, x, xd if reference is not None else None, h)
+                if state.every_point and not before.every_point:
+                    warnings.warn(controller.rate_message(t, h), UserWarning, stacklevel=2)
             else:
                 out = controller.output(state, x, xd if reference is not None else None)
         except (TPSMCError, ValueError, ArithmeticError) as exc:

@@ -94,9 +94,12 @@ def as_scenario(scenario_or_path):
 
 
 def default_experiment(scenario) -> dict:
-    """The DefaultExperiment of both FMUs: the scenario's horizon and step."""
+    """The DefaultExperiment of both FMUs: the scenario's horizon, and as the step the
+    controller's sample period when it has one (``sample_period > 0``), else the
+    scenario's step."""
+    ts = float(scenario.smc.sample_period)
     return {"startTime": 0.0, "stopTime": float(scenario.stop_time),
-            "stepSize": float(scenario.step)}
+            "stepSize": ts if ts > 0.0 else float(scenario.step)}
 
 
 def controller_config(scenario, design) -> dict:

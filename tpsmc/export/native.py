@@ -243,6 +243,8 @@ _CONTROLLER_ROLES = {
     "SMCParams.surface": ("CTRL_SURFACE", "Integer"),
     "SMCParams.adaptation": ("CTRL_ADAPTATION", "Integer"),
     "SMCParams.internal_step": ("CTRL_INTERNAL_STEP", "Real"),
+    "SMCParams.sample_period": ("CTRL_SAMPLE_PERIOD", "Real"),
+    "SMCParams.computation_delay": ("CTRL_COMPUTATION_DELAY", "Integer"),
     "PDCDesign.K": ("CTRL_K", "Real"),
     "HarmonicReference.offset": ("CTRL_REF_OFFSET", "Real"),
     "HarmonicReference.sin": ("CTRL_REF_SIN", "Real"),

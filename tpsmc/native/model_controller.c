@@ -11,10 +11,13 @@
  *   k' = 0 | kbar |sigma| | (22)           (adaptation 0 | 1 | 2)
  *   xd_used(t) = xd + ref_offset + ref_sin sin(ref_omega t) + ref_cos cos(ref_omega t)
  *
- * Sampled data: outputs from the inputs at the communication point; doStep
- * integrates the integral term along the nominal prediction
- * x' = A(p) x + B(p) u_k (RK4 on ceil(h / internal_step) substeps) and takes
- * one Euler step of k.
+ * Sampled data (AdaptiveSMC.evaluate, step): at a sample instant (every
+ * communication point with sample_period = 0, else t_s + k sample_period) the
+ * outputs come from the inputs there, and doStep integrates the integral term
+ * along the nominal prediction x' = A(p) x + B(p) u (u the applied control; RK4
+ * on ceil(H / internal_step) substeps over the hold H) and takes one Euler step
+ * of k; between sample instants the outputs are held.  computation_delay = 1
+ * applies the control of a sample from the next one on.
  */
 #include <math.h>
 #include <stdio.h>
@@ -211,6 +214,18 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
     if (!(RV(c, CTRL_INTERNAL_STEP) > 0.0)) {
         tpsmc_format(err, len, "invalid parameters: internal_step must be finite and > 0 s, got %s",
                  tpsmc_fmt(num, RV(c, CTRL_INTERNAL_STEP)));
+        return 1;
+    }
+    if (!(isfinite(RV(c, CTRL_SAMPLE_PERIOD)) && RV(c, CTRL_SAMPLE_PERIOD) >= 0.0)) {
+        tpsmc_format(err, len, "invalid parameters: sample_period must be finite and >= 0 s "
+                     "(0: every communication point), got %s",
+                     tpsmc_fmt(num, RV(c, CTRL_SAMPLE_PERIOD)));
+        return 1;
+    }
+    if (IV(c, CTRL_COMPUTATION_DELAY) != 0 && IV(c, CTRL_COMPUTATION_DELAY) != 1) {
+        tpsmc_format(err, len, "invalid parameters: computation_delay = %d is not allowed; "
+                     "allowed: 0 (the control applied at its sample instant), 1 (from the "
+                     "next)", (int)IV(c, CTRL_COMPUTATION_DELAY));
         return 1;
     }
     if (IV(c, CTRL_SURFACE) != SURFACE_CONVENTIONAL && IV(c, CTRL_SURFACE) != SURFACE_INTEGRAL) {
@@ -413,7 +428,40 @@ void model_initialize_memory(ModelInstance *c)
         c->s.mem.x_init[j] = 0.0;
     }
     c->s.mem.has_x_init = 0;
+    for (j = 0; j < 5; j++) {
+        c->s.mem.held[j] = 0.0;
+        c->s.mem.pending[j] = 0.0;
+    }
+    c->s.mem.has_held = 0;
+    c->s.mem.has_pending = 0;
+    c->s.mem.sample_start = 0.0;
+    c->s.mem.n_samples = 0.0;
+    c->s.mem.every_point = 0;
     metric_reset(&c->s.mem.acc);
+}
+
+/* ---- the sample instants (AdaptiveSMC.next_sample, is_sample) ------------ */
+
+static double time_tolerance(double t)
+{
+    return TPSMC_TIME_RTOL * fmax(1.0, fabs(t));
+}
+
+/* 1 and the next sample instant in *next, or 0: the next communication point */
+static int next_sample(const ModelInstance *c, double *next)
+{
+    double ts = RV(c, CTRL_SAMPLE_PERIOD);
+    if (ts == 0.0 || c->s.mem.every_point || !c->s.mem.has_held) {
+        return 0;
+    }
+    *next = c->s.mem.sample_start + c->s.mem.n_samples * ts;
+    return 1;
+}
+
+static int is_sample(const ModelInstance *c, double t)
+{
+    double next = 0.0;
+    return !next_sample(c, &next) || t >= next - time_tolerance(next);
 }
 
 /* ---- the control law (AdaptiveSMC._law) ---------------------------------- */
@@ -502,22 +550,72 @@ static void nan_outputs(ModelInstance *c)
     metric_nan_outputs(c);
 }
 
+static Output from_array(const double *v)
+{
+    Output o;
+    o.u = v[0];
+    o.u_eq = v[1];
+    o.u_as = v[2];
+    o.sigma = v[3];
+    o.k = v[4];
+    return o;
+}
+
+static void to_array(const Output *o, double *v)
+{
+    v[0] = o->u;
+    v[1] = o->u_eq;
+    v[2] = o->u_as;
+    v[3] = o->sigma;
+    v[4] = o->k;
+}
+
+/* The outputs at the communication point t (AdaptiveSMC.evaluate): *sampled = 1 and
+ * the law's control in *computed at a sample instant, else the held outputs.
+ * 0, or 1 (error) / 2 (diverged) with err. */
+static int evaluate(const ModelInstance *c, double t, const double *x, const double *xd,
+                    double *w, Output *out, Output *computed, int *sampled, char *err)
+{
+    if (!is_sample(c, t)) {
+        *sampled = 0;
+        *out = from_array(c->s.mem.held);
+        return 0;
+    }
+    *sampled = 1;
+    if (vertex_weights(x, w, err)) {
+        return 2;
+    }
+    if (law(c, x, xd, w, computed, err)) {
+        return 1;
+    }
+    *out = *computed;
+    if (IV(c, CTRL_COMPUTATION_DELAY)) {
+        static const double none[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
+        Output a = from_array(c->s.mem.has_pending ? c->s.mem.pending : none);
+        out->u = a.u;
+        out->u_eq = a.u_eq;
+        out->u_as = a.u_as;
+    }
+    return 0;
+}
+
 fmi2Status model_calculate_outputs(ModelInstance *c)
 {
     double x[N_STATES], xd[N_STATES], w[N_VERTICES], e[N_STATES];
     char err[ERR_SIZE], ts[TPSMC_FMT_SIZE];
     MetricAcc acc;
-    Output o;
-    int j;
+    Output o, computed;
+    int j, sampled, status;
     if (inputs(c, c->s.time, x, xd, err)) {
         nan_outputs(c);
         return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
-    if (vertex_weights(x, w, err)) {
+    status = evaluate(c, c->s.time, x, xd, w, &o, &computed, &sampled, err);
+    if (status == 2) {
         nan_outputs(c);
         return tpsmc_diverged(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
-    if (law(c, x, xd, w, &o, err)) {
+    if (status) {
         nan_outputs(c);
         return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
@@ -635,22 +733,44 @@ static int nominal_integral(const ModelInstance *c, const double *x, const doubl
 fmi2Status model_do_step(ModelInstance *c, double t, double h)
 {
     double x[N_STATES], xd[N_STATES], w[N_VERTICES], acc[N_STATES], integral[N_STATES], k;
-    double e[N_STATES];
+    double e[N_STATES], ts = RV(c, CTRL_SAMPLE_PERIOD), hold, next = 0.0;
     char err[ERR_SIZE];
-    Output o;
-    int j, finite = 1;
+    Output o, computed;
+    int j, finite = 1, sampled, status, every;
     if (inputs(c, t, x, xd, err)) {
         return tpsmc_step_error(c, t, h, "refused", "%s", err);
     }
-    if (vertex_weights(x, w, err)) {
+    status = evaluate(c, t, x, xd, w, &o, &computed, &sampled, err);
+    if (status == 2) {
         return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
     }
-    if (law(c, x, xd, w, &o, err)) {
+    if (status) {
         return tpsmc_step_error(c, t, h, "failed", "%s", err);
     }
+    for (j = 0; j < N_STATES; j++) {
+        e[j] = x[j] - xd[j];
+    }
+    if (!sampled) { /* between sample instants: the outputs are held */
+        next_sample(c, &next);
+        if (t + h > next + time_tolerance(next)) {
+            char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], d[TPSMC_FMT_SIZE], f[TPSMC_FMT_SIZE];
+            char g[TPSMC_FMT_SIZE];
+            return tpsmc_step_error(
+                c, t, h, "failed", "the step from t = %s s over h = %s s passes the sample "
+                "instant %s s: with sample_period = %s s the controller samples at t = %s s + "
+                "k %s s and needs a communication point on each (choose h dividing "
+                "sample_period, or sample_period = 0 to sample at every communication point)",
+                tpsmc_fmt(a, t), tpsmc_fmt(b, h), tpsmc_fmt(d, next), tpsmc_fmt(f, ts),
+                tpsmc_fmt(g, c->s.mem.sample_start), tpsmc_fmt(f, ts));
+        }
+        metric_advance(c, &c->s.mem.acc, t, x, e, o.u, o.sigma, o.k);
+        return fmi2OK;
+    }
+    every = c->s.mem.every_point || (ts > 0.0 && h > ts + time_tolerance(ts));
+    hold = (ts == 0.0 || every) ? h : ts;
     memcpy(integral, c->s.mem.integral, sizeof integral);
-    if (IV(c, CTRL_SURFACE) == SURFACE_INTEGRAL) {
-        int status = nominal_integral(c, x, w, o.u_eq, o.u_as, h, acc, err);
+    if (IV(c, CTRL_SURFACE) == SURFACE_INTEGRAL) {  /* along the applied (held) control */
+        status = nominal_integral(c, x, w, o.u_eq, o.u_as, hold, acc, err);
         if (status == 2) {
             return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
         }
@@ -661,7 +781,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
             integral[j] = integral[j] + acc[j];
         }
     }
-    k = c->s.mem.k + h * k_rate(c, o.sigma, c->s.mem.k);
+    k = c->s.mem.k + hold * k_rate(c, computed.sigma, c->s.mem.k);
     for (j = 0; j < N_STATES; j++) {
         finite &= isfinite(integral[j]) != 0;
     }
@@ -677,9 +797,26 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     }
     memcpy(c->s.mem.integral, integral, sizeof integral);
     c->s.mem.k = k;
-    for (j = 0; j < N_STATES; j++) {
-        e[j] = x[j] - xd[j];
+    if (!c->s.mem.has_held) {
+        c->s.mem.sample_start = t;
     }
+    to_array(&o, c->s.mem.held);
+    c->s.mem.has_held = 1;
+    if (IV(c, CTRL_COMPUTATION_DELAY)) {
+        to_array(&computed, c->s.mem.pending);
+        c->s.mem.has_pending = 1;
+    }
+    c->s.mem.n_samples += 1.0;
+    if (every && !c->s.mem.every_point) {
+        char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], d[TPSMC_FMT_SIZE];
+        tpsmc_log(c, fmi2Warning, "the communication step h = %s s at t = %s s is longer than "
+                  "sample_period = %s s: from t = %s s on the controller samples at every "
+                  "communication point (every %s s), not every %s s; choose a communication "
+                  "step that divides sample_period for the controller's own rate",
+                  tpsmc_fmt(a, h), tpsmc_fmt(b, t), tpsmc_fmt(d, ts), tpsmc_fmt(b, t),
+                  tpsmc_fmt(a, h), tpsmc_fmt(d, ts));
+    }
+    c->s.mem.every_point = every;
     metric_advance(c, &c->s.mem.acc, t, x, e, o.u, o.sigma, o.k);
     return fmi2OK;
 }

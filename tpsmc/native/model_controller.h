@@ -55,6 +55,13 @@ typedef struct {
     double integral[N_STATES];   /* int (A(p) x + B(p) u_eq) dt of (11) */
     double x_init[N_STATES];     /* x(t0), taken at the first step */
     int has_x_init;
+    double held[5];              /* the outputs held since the last sample (u .. k) */
+    int has_held;
+    double pending[5];           /* computation_delay = 1: the control of the last sample */
+    int has_pending;
+    double sample_start;         /* the first sample's time (has_held: taken) */
+    double n_samples;            /* samples taken (a whole number) */
+    int every_point;             /* sampling at every communication point */
     MetricAcc acc;
 } ModelMemory;
 

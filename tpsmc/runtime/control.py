@@ -23,19 +23,35 @@ weighting functions) and the PDC gains ``K_i``; the scheduling variables
 
 Sampled-data semantics (docs/method.md, section 6)
 ---------------------------------------
-The controller samples ``x(t_k)`` (and ``xd(t_k)``) at each communication
-point, outputs ``u_k`` held over ``[t_k, t_k + h)``, then advances its memory:
+The controller samples ``x(t_k)`` (and ``xd(t_k)``) at its sample instants,
+outputs ``u_k`` held (zero-order hold) until the next one, and advances its
+memory over the hold interval ``H`` at once:
 
+* the sample instants: every communication point (``sample_period = 0``, the
+  default; ``H = h``), or ``t_k = t_s + k T_s`` for ``sample_period = T_s > 0``
+  (``t_s`` the first communication point; ``H = T_s``).  A communication point
+  between two instants returns the held outputs and leaves the memory alone.
+  A step that would pass an instant without a communication point on it is
+  refused (:class:`ControllerError`); a step longer than ``T_s`` taken at an
+  instant makes the controller sample at every communication point from then
+  on (``H = h``), which :meth:`AdaptiveSMC.step` reports once
+  (:attr:`ControllerState.every_point`, :meth:`AdaptiveSMC.rate_message`);
 * the integral term of (11) is integrated along the *nominal* trajectory
-  predicted from ``x(t_k)`` with the held inputs (``x' = A(p) x + B(p) u_k``,
-  integrand ``A(p) x + B(p) u_eq,k``), classical RK4 on ``ceil(h /
-  internal_step)`` substeps.  This is the paper's reading of the integral as a
-  "trajectory of the nominal system" (Remark 1) made exact for a held input:
-  without uncertainty and disturbance ``sigma`` stays zero to round-off;
+  predicted from ``x(t_k)`` with the held (applied) inputs
+  (``x' = A(p) x + B(p) u``, integrand ``A(p) x + B(p) u_eq``), classical RK4
+  on ``ceil(H / internal_step)`` substeps.  This is the paper's reading of the
+  integral as a "trajectory of the nominal system" (Remark 1) made exact for a
+  held input: without uncertainty and disturbance ``sigma`` stays zero to
+  round-off;
 * the adaptive gain is advanced by one explicit Euler step with
-  ``sigma(t_k)``: ``k_{k+1} = k_k + h k'(sigma_k, k_k)``.
+  ``sigma(t_k)``: ``k_{k+1} = k_k + H k'(sigma_k, k_k)``;
+* ``computation_delay = 1``: the control computed at ``t_k`` is applied over
+  ``[t_{k+1}, t_{k+2})`` (0 before the first is applied); ``u``, ``u_eq`` and
+  ``u_as`` are the applied control, ``sigma`` and ``k`` those of the latest
+  sample, and the nominal prediction of the integral uses the applied control.
 
-Both converge to the continuous-time laws as ``h -> 0``.
+Both converge to the continuous-time laws as ``h, T_s -> 0``.  With ``T_s = h``
+the controller computes exactly what it computes with ``sample_period = 0``.
 
 The memory (``x(t0)``, the integral term, ``k``, time, step count) is an
 explicit :class:`ControllerState`; :class:`AdaptiveSMC` itself holds only
@@ -60,12 +76,21 @@ from .integrate import n_substeps
 
 __all__ = [
     "Surface", "Adaptation", "SMCParams", "ControllerState", "ControlOutput", "Evaluation",
-    "AdaptiveSMC", "sat", "CB_RTOL",
+    "AdaptiveSMC", "sat", "CB_RTOL", "TIME_RTOL", "time_tolerance",
 ]
 
 #: ``C B(p)`` counts as not invertible when ``|C B(p)| <= CB_RTOL * sum|C| * sum|B(p)|``
 #: (Assumption 2).  (The native controller uses the same value.)
 CB_RTOL = 1e-12
+#: Relative tolerance of two times being the same instant (a communication point on a
+#: sample instant, a step that continues the last one): ``|a - b| <= TIME_RTOL max(1, |b|)``.
+#: (The native FMUs use the same value.)
+TIME_RTOL = 1e-9
+
+
+def time_tolerance(t: float) -> float:
+    """How far a time may lie from ``t`` and still be ``t`` (:data:`TIME_RTOL`)."""
+    return TIME_RTOL * max(1.0, abs(t))
 
 
 class Surface(IntEnum):
@@ -157,6 +182,11 @@ class SMCParams:
     adaptation : Adaptation or int or str
     internal_step : float
         Largest RK4 substep (s) of the nominal prediction of the integral term.
+    sample_period : float
+        The controller's sample period ``T_s >= 0`` (s); 0 samples at every
+        communication point (see the module documentation).
+    computation_delay : int
+        0, or 1: the control computed at a sample instant is applied from the next.
     """
 
     C: tuple
@@ -168,6 +198,8 @@ class SMCParams:
     surface: Surface = Surface.INTEGRAL
     adaptation: Adaptation = Adaptation.LINEAR
     internal_step: float = 1e-3
+    sample_period: float = 0.0
+    computation_delay: int = 0
 
     def __post_init__(self):
         C = np.asarray(self.C, dtype=float).reshape(-1)
@@ -191,6 +223,17 @@ class SMCParams:
         if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0.0):
             raise ControllerError(f"internal_step must be finite and > 0 s, got {step!r}")
         object.__setattr__(self, "internal_step", float(step))
+        ts = self.sample_period
+        if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not math.isfinite(ts) \
+                or ts < 0.0:
+            raise ControllerError(f"sample_period must be finite and >= 0 s (0: every "
+                                  f"communication point), got {ts!r}")
+        object.__setattr__(self, "sample_period", float(ts))
+        d = self.computation_delay
+        if isinstance(d, bool) or d not in (0, 1):
+            raise ControllerError(f"computation_delay = {d!r} is not allowed; allowed: 0 (the "
+                                  f"control applied at its sample instant), 1 (from the next)")
+        object.__setattr__(self, "computation_delay", int(d))
         object.__setattr__(self, "surface", _enum(Surface, self.surface, "surface"))
         object.__setattr__(self, "adaptation", _enum(Adaptation, self.adaptation, "adaptation"))
 
@@ -202,7 +245,8 @@ class SMCParams:
         return {"C": list(self.C), "k0": self.k0, "kbar": self.kbar, "psi": self.psi,
                 "eps": self.eps, "mu": self.mu, "surface": self.surface.name.lower(),
                 "adaptation": self.adaptation.name.lower(),
-                "internal_step": self.internal_step}
+                "internal_step": self.internal_step, "sample_period": self.sample_period,
+                "computation_delay": self.computation_delay}
 
     @classmethod
     def from_dict(cls, d: dict) -> "SMCParams":
@@ -216,7 +260,7 @@ class ControllerState:
     Attributes
     ----------
     t : float
-        Time of the next sample.
+        Time of the next communication point.
     k : float
         Adaptive switching gain.
     integral : 1-D array, length n
@@ -225,6 +269,18 @@ class ControllerState:
         ``x(t0)``, captured at the first :meth:`AdaptiveSMC.advance`.
     n_steps : int
         Number of communication steps taken.
+    held : ControlOutput or None
+        The outputs held since the last sample (None before the first).
+    pending : ControlOutput or None
+        ``computation_delay = 1``: the control computed at the last sample, applied
+        from the next one.
+    sample_start : float or None
+        The time of the first sample (the origin of the sample instants).
+    n_samples : int
+        Number of samples taken.
+    every_point : bool
+        The controller samples at every communication point, since a step longer
+        than ``sample_period`` was taken at a sample instant.
     """
 
     t: float
@@ -232,22 +288,44 @@ class ControllerState:
     integral: np.ndarray
     x_init: np.ndarray | None = None
     n_steps: int = 0
+    held: "ControlOutput | None" = None
+    pending: "ControlOutput | None" = None
+    sample_start: float | None = None
+    n_samples: int = 0
+    every_point: bool = False
 
     def copy(self) -> "ControllerState":
-        return ControllerState(self.t, self.k, self.integral.copy(),
-                               None if self.x_init is None else self.x_init.copy(), self.n_steps)
+        return replace(self, integral=self.integral.copy(),
+                       x_init=None if self.x_init is None else self.x_init.copy())
 
     def to_dict(self) -> dict:
         """JSON-serializable form (floats round-trip exactly through ``repr``)."""
         return {"t": self.t, "k": self.k, "integral": self.integral.tolist(),
                 "x_init": None if self.x_init is None else self.x_init.tolist(),
-                "n_steps": self.n_steps}
+                "n_steps": self.n_steps,
+                "held": None if self.held is None else list(self.held),
+                "pending": None if self.pending is None else list(self.pending),
+                "sample_start": self.sample_start, "n_samples": self.n_samples,
+                "every_point": self.every_point}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ControllerState":
         x_init = d.get("x_init")
+
+        def output(v):
+            if v is None:
+                return None
+            if len(v) != len(ControlOutput._fields):
+                raise ValueError(f"a held output has {len(ControlOutput._fields)} entries, "
+                                 f"got {len(v)}")
+            return ControlOutput(*map(float, v))
+
+        start = d.get("sample_start")
         return cls(float(d["t"]), float(d["k"]), np.array(d["integral"], dtype=float),
-                   None if x_init is None else np.array(x_init, dtype=float), int(d["n_steps"]))
+                   None if x_init is None else np.array(x_init, dtype=float), int(d["n_steps"]),
+                   output(d.get("held")), output(d.get("pending")),
+                   None if start is None else float(start), int(d.get("n_samples", 0)),
+                   bool(d.get("every_point", False)))
 
     def __eq__(self, other):
         if not isinstance(other, ControllerState):
@@ -265,13 +343,26 @@ class ControlOutput(NamedTuple):
     k: float
 
 
+#: The control applied before the first one computed arrives (``computation_delay = 1``).
+_NO_CONTROL = ControlOutput(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
 class Evaluation(NamedTuple):
-    """What :meth:`AdaptiveSMC.evaluate` computed at one sample: the outputs, the checked
-    sample ``x`` and the vertex weights there."""
+    """What :meth:`AdaptiveSMC.evaluate` computed at one communication point: the outputs,
+    the checked input ``x``, and at a sample instant the vertex weights there and the
+    control the law computed (``computed``; with ``computation_delay = 1`` it is applied
+    from the next sample on, ``output`` holds the applied one); between sample instants
+    ``weights`` and ``computed`` are None and ``output`` is the held one."""
 
     output: ControlOutput
     x: np.ndarray
-    weights: np.ndarray
+    weights: np.ndarray | None
+    computed: ControlOutput | None = None
+
+    @property
+    def sampled(self) -> bool:
+        """True at a sample instant."""
+        return self.computed is not None
 
 
 class AdaptiveSMC:
@@ -432,22 +523,53 @@ class AdaptiveSMC:
         u_as = -k * switch / CB
         return ControlOutput(u_eq + u_as, u_eq, u_as, sigma, k), Bp
 
+    def next_sample(self, state: ControllerState) -> float | None:
+        """The next sample instant of ``state``; None: the next communication point."""
+        ts = self.params.sample_period
+        if ts == 0.0 or state.every_point or state.sample_start is None:
+            return None
+        return state.sample_start + state.n_samples * ts
+
+    def is_sample(self, state: ControllerState) -> bool:
+        """True if the communication point ``state.t`` is a sample instant."""
+        nxt = self.next_sample(state)
+        return nxt is None or state.t >= nxt - time_tolerance(nxt)
+
     def evaluate(self, state: ControllerState, x, xd=None) -> "Evaluation":
-        """The control outputs at sample ``x`` (and reference ``xd``) for ``state``, with
-        what :meth:`step` needs to advance from them without evaluating the law again.
+        """The control outputs at the communication point ``state.t`` with input ``x``
+        (and reference ``xd``), with what :meth:`step` needs to advance from them without
+        evaluating the law again: at a sample instant the law at ``x``, between sample
+        instants the held outputs.
 
         ``xd`` only enters the conventional surface; None means 0.
         """
         x = self._check_x(x)
         if xd is not None:
             xd = self._check_x(xd, "xd")
+        if not self.is_sample(state):
+            return Evaluation(state.held, x, None, None)
         w = self.vertex_weights(x)
-        return Evaluation(self._law(state, x, xd, w)[0], x, w)
+        computed = self._law(state, x, xd, w)[0]
+        if self.params.computation_delay:
+            a = state.pending if state.pending is not None else _NO_CONTROL
+            return Evaluation(ControlOutput(a.u, a.u_eq, a.u_as, computed.sigma, computed.k),
+                              x, w, computed)
+        return Evaluation(computed, x, w, computed)
 
     def output(self, state: ControllerState, x, xd=None) -> ControlOutput:
-        """The control outputs at sample ``x`` (and reference ``xd``) for ``state``
-        (:meth:`evaluate`'s ``output``)."""
+        """The control outputs at the communication point ``state.t`` with input ``x``
+        (and reference ``xd``) (:meth:`evaluate`'s ``output``)."""
         return self.evaluate(state, x, xd).output
+
+    def rate_message(self, t: float, h: float) -> str:
+        """What :meth:`step` reports once when a step of ``h`` at the sample instant ``t``
+        is longer than the sample period (:attr:`ControllerState.every_point`)."""
+        ts = self.params.sample_period
+        return (f"the communication step h = {h!r} s at t = {t!r} s is longer than "
+                f"sample_period = {ts!r} s: from t = {t!r} s on the controller samples at "
+                f"every communication point (every {h!r} s), not every {ts!r} s; choose a "
+                f"communication step that divides sample_period for the controller's own "
+                f"rate")
 
     def k_rate(self, sigma: float, k: float) -> float:
         """``k'`` of the selected adaptation law."""
@@ -464,28 +586,54 @@ class AdaptiveSMC:
 
     def step(self, state: ControllerState, x, xd, h: float, *,
              evaluated: "Evaluation | None" = None) -> tuple[ControlOutput, ControllerState]:
-        """Outputs at ``x`` and the state advanced over the hold interval ``h``.
+        """Outputs at the communication point ``state.t`` and the state after the step
+        ``[state.t, state.t + h]``.
 
-        Returns ``(output, new_state)``; ``state`` is not modified.  ``evaluated``:
-        what :meth:`evaluate` returned for this very ``state``, ``x`` and ``xd`` (a host
-        that read the outputs first); the law is then not evaluated again.
+        At a sample instant the memory advances over the hold interval (the sample
+        period, or ``h`` when the controller samples at every communication point);
+        between instants only the time does.  Returns ``(output, new_state)``;
+        ``state`` is not modified.  ``evaluated``: what :meth:`evaluate` returned for
+        this very ``state``, ``x`` and ``xd`` (a host that read the outputs first); the
+        law is then not evaluated again.
+
+        Raises
+        ------
+        ControllerError
+            ``h`` not finite and > 0, or a step between two sample instants that passes
+            the next one (no communication point on it).
         """
         if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
             raise ControllerError(f"communication step h must be finite and > 0 s, got {h!r}")
         if evaluated is None:
             evaluated = self.evaluate(state, x, xd)
-        out, x, w = evaluated
+        out, x, w, computed = evaluated
+        t = state.t
+        ts = self.params.sample_period
+        if computed is None:  # between sample instants: the outputs are held
+            nxt = self.next_sample(state)
+            if t + h > nxt + time_tolerance(nxt):
+                raise ControllerError(
+                    f"the step from t = {t!r} s over h = {h!r} s passes the sample instant "
+                    f"{nxt!r} s: with sample_period = {ts!r} s the controller samples at "
+                    f"t = {state.sample_start!r} s + k {ts!r} s and needs a communication "
+                    f"point on each (choose h dividing sample_period, or sample_period = 0 "
+                    f"to sample at every communication point)")
+            return out, replace(state, t=t + h, n_steps=state.n_steps + 1)
+        every = state.every_point or (ts > 0.0 and h > ts + time_tolerance(ts))
+        hold = h if ts == 0.0 or every else ts
         x_init = x.copy() if state.x_init is None else state.x_init
         integral = state.integral
-        if self.params.surface is Surface.INTEGRAL:
-            integral = integral + self._nominal_integral(x, w, out.u_eq, out.u_as, h)
-        k = state.k + h * self.k_rate(out.sigma, state.k)
+        if self.params.surface is Surface.INTEGRAL:  # along the applied (held) control
+            integral = integral + self._nominal_integral(x, w, out.u_eq, out.u_as, hold)
+        k = state.k + hold * self.k_rate(computed.sigma, state.k)
         if not math.isfinite(k) or not np.isfinite(integral).all():
             raise ControllerDivergedError(
-                f"controller memory became non-finite at t = {state.t!r} s (k = {k!r}, "
+                f"controller memory became non-finite at t = {t!r} s (k = {k!r}, "
                 f"integral = {np.asarray(integral).tolist()})")
-        n_steps = state.n_steps + 1
-        new = ControllerState(state.t + h, k, integral, x_init, n_steps)
+        new = ControllerState(t + h, k, integral, x_init, state.n_steps + 1, out,
+                              computed if self.params.computation_delay else None,
+                              t if state.sample_start is None else state.sample_start,
+                              state.n_samples + 1, every)
         return out, new
 
     def advance(self, state: ControllerState, x, xd, h: float) -> ControllerState:

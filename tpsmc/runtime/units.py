@@ -59,7 +59,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import CB_RTOL, AdaptiveSMC, ControllerState, ControlOutput, Evaluation, SMCParams
+from .control import (CB_RTOL, TIME_RTOL, AdaptiveSMC, ControllerState, ControlOutput,
+                      Evaluation, SMCParams)
 from .errors import TPSMCError, is_divergence
 from .integrate import n_substeps, step_plant
 from .metrics import MetricAccumulator, MetricSettings
@@ -70,9 +71,9 @@ from .variables import controller_variables, plant_variables
 __all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
            "STATE_VERSION", "state_format", "state_to_bytes", "state_from_bytes"]
 
-#: Relative tolerance of the "communication point continues the last step" check (and of
-#: the native FMUs' stop-time check, which use the same value).
-TIME_RTOL = 1e-9
+#: TIME_RTOL (tpsmc.runtime.control): the relative tolerance of the "communication point
+#: continues the last step" check, of the stop-time check and of the sample instants (the
+#: native FMUs use the same value).
 #: Version of the :meth:`get_state` format.
 STATE_VERSION = 1
 
@@ -562,6 +563,9 @@ class ControllerUnit(_Unit):
                                         evaluated=evaluated)
         except _ERRORS as exc:
             return _failed(self, exc, f"do_step(t = {t!r} s, h = {h!r} s) failed: {exc}")
+        if state.every_point and not self._current_state().every_point:
+            self.messages.append(Message("warning", f"{self.kind}: "
+                                         + self._smc.rate_message(float(t), float(h))))
         self._acc = self._sample(self._acc, float(t), inp, out)
         self._state = state
         self._advance_time(float(t), float(h))

@@ -35,6 +35,13 @@ value references in this order::
     ref_sin[1..n],
     ref_cos[1..n],
     ref_omega
+    metrics_start_time, parameter  fixed   MetricSettings (the online study metrics)
+    sigma_band, settle_band,
+    divergence_bound
+    ise_x, ise_e, ...  output     discrete    RunMetrics (tpsmc.runtime.metrics)
+    sample_period      parameter  fixed       SMCParams.sample_period (s; 0 = every
+                                              communication point)
+    computation_delay  parameter  fixed       Integer: 0 none, 1 one sample
 
 The reference used by the controller at time ``t`` is
 ``xd_used(t) = xd + ref_offset + ref_sin sin(ref_omega t) + ref_cos cos(ref_omega t)``
@@ -490,15 +497,15 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     sig_init = xs + xds + Cs + ["surface"] + refs
     uas_init = sig_init + ["k0", "psi"]
     outputs = [
-        ("u", "control u = u_eq + u_as, held over the communication step (12), (21)",
-         xs + xds, uas_init + Ks),
+        ("u", "control u = u_eq + u_as, held until the next sample instant (12), (21)",
+         xs + xds, uas_init + Ks + ["computation_delay"]),
         ("u_eq", "TP-PDC equivalent control u_eq = -(sum_i w_i(p) K_i) x (10)",
-         xs, xs + Ks),
+         xs, xs + Ks + ["computation_delay"]),
         ("u_as", "adaptive switching control u_as = -k (C B(p))^-1 sat(sigma / psi) (29)",
-         xs + xds, uas_init),
+         xs + xds, uas_init + ["computation_delay"]),
         ("sigma", "sliding variable: C (x - xd) (conventional) or the integral surface (11)",
          xs + xds, sig_init),
-        ("k", "adaptive switching gain k at the communication point", (), ("k0",)),
+        ("k", "adaptive switching gain k at the last sample instant", (), ("k0",)),
     ]
     for name, desc, deps, init_deps in outputs:
         t.add(name, "output", "continuous", "Real", None, "1", desc, f"ControlOutput.{name}",
@@ -554,6 +561,16 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     for name, unit, desc in _METRIC_OUTPUTS:
         t.add(name, "output", "discrete", "Real", None, unit, desc, f"RunMetrics.{name}",
               dependencies=xs + xds, initial_dependencies=metric_init)
+    # appended: the controller's own sample period and computation delay
+    t.add("sample_period", "parameter", "fixed", "Real", smc.get("sample_period", 0.0), "s",
+          "sample period Ts >= 0 of the controller: the law, the adaptation and the integral "
+          "surface run at t_s + k Ts, the outputs are held in between; 0 = every "
+          "communication point", "SMCParams.sample_period", min=0.0)
+    t.add("computation_delay", "parameter", "fixed", "Integer",
+          int(smc.get("computation_delay", 0)), "",
+          "0 = the control computed at a sample instant is applied at once, 1 = from the next "
+          "sample instant on (one-sample computation delay)", "SMCParams.computation_delay",
+          min=0, max=1)
     rows = tuple(t.rows)
     check_table(rows)
     return rows
