@@ -464,9 +464,9 @@ def test_invalid_tunable_values_mid_run_and_recovery(fmu_build):
     vr = c.vars["C[1]"].valueReference
     assert status_of(c.fmu.setReal, [vr], [9.0]) == kind.refused_setter
     assert c.get(["C[1]"]) == [5.0]
-    # FMI 3.0 sets the array C as a whole: the refusal names the array
-    fixed = "C is a fixed parameter" if kind.fmi_version == 3 else "C[1] is a fixed parameter"
-    assert fixed in c.errors()[-1]
+    # (the FMI 3.0 array layout sets the array C as a whole: there the refusal names C,
+    # tests/test_fmi3.py)
+    assert "C[1] is a fixed parameter" in c.errors()[-1]
     assert status_of(c.fmu.setReal, [c.vars["u"].valueReference], [1.0]) == kind.refused_setter
     assert "u is an output and cannot be set" in c.errors()[-1]
     if kind.native:
