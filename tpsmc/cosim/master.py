@@ -48,7 +48,19 @@ Stepping (communication points ``t_k = t0 + k h``, ``k = 0..N``)
     step, then all outputs are read.  Every connection carries a one-step
     delay for outputs with direct feedthrough.  ``initial_inputs="zero"``
     sets every connected input to 0 before the first step instead of the
-    initial outputs (what ``fmpy.ssp.simulation.simulate_ssp`` does).
+    initial outputs (what ``fmpy.ssp.simulation.simulate_ssp`` does);
+    ``initial_inputs="propagate"`` first propagates the initial outputs along
+    the connections at ``t0``, source before destination (the Gauss-Seidel
+    exchange of ``t0``, as libcosim, Ecos and fmu-manipulation-toolbox's
+    container do in initialization).
+``algorithm="sequential"``
+    Instance by instance in ``order``: set the instance's inputs from the
+    latest values of their sources, ``doStep(t_k, h)``, read its outputs.  An
+    instance after its source gets the source's value at ``t_{k+1}`` for its
+    step from ``t_k`` (PathSim's co-simulation blocks, in block order); one
+    before its source gets the value at ``t_k`` (computed from the source's
+    inputs of ``t_{k-1}`` for a direct-feedthrough output).  Recorded as for
+    Jacobi; ``initial_inputs`` as for Jacobi.
 
 Recorded values: row ``k`` holds the values at ``t_k`` as they were
 exchanged (Gauss-Seidel: after the exchange at ``t_k``; Jacobi: as read
@@ -119,8 +131,8 @@ class CoSimulation:
         Default stop time (s) of :meth:`run`.
     start_time : float
         Default start time ``t0`` (s).
-    algorithm : {"gauss-seidel", "jacobi"}
-        See the module documentation.
+    algorithm : {"gauss-seidel", "jacobi", "sequential"}
+        See the module documentation (docs/hosts.md: the order of each host).
     order : list of str, optional
         Instance order of the exchange and of ``doStep`` (default: see the
         module documentation).
@@ -132,9 +144,11 @@ class CoSimulation:
         Variables to record: names ``"instance.variable"`` (the column names),
         or a mapping ``{column: "instance.variable"}`` of short aliases.
         Default: every output of every instance.
-    initial_inputs : {"exchange", "zero"}
-        Jacobi only: the inputs of the first step come from the initial
-        outputs ("exchange") or are 0 ("zero", as ``fmpy``'s SSP simulator).
+    initial_inputs : {"exchange", "zero", "propagate"}
+        Jacobi and sequential: the inputs of the first step come from the initial
+        outputs ("exchange"), are 0 ("zero", as ``fmpy``'s SSP simulator), or the
+        initial outputs propagated along the connections at ``t0``, sources first
+        ("propagate": an algebraic loop is then an error).
     logging_on : bool
         Instantiate with ``loggingOn`` so that the FMUs' messages reach the
         logger callback (needed for the error reports).
@@ -370,20 +384,27 @@ class CoSimulation:
 
     def schedule(self) -> list[str]:
         """Human-readable description of one communication step."""
-        lines = [f"algorithm: {self.algorithm}; order: {' -> '.join(self.order)}"]
+        lines = [f"algorithm: {self.algorithm}; order: {' -> '.join(self.order)}; "
+                 f"initial inputs: {self.initial_inputs}"]
         for name in self.order:
             inst = self._instances[name]
             ins = [c.source + " -> " + c.destination for c in self.connections
                    if split_name(c.destination)[0] == name]
-            what = []
-            if ins:
-                what.append("set " + ", ".join(ins))
+            what = ["set " + ", ".join(ins)] if ins else []
+            if self.algorithm == "sequential":
+                what.append("doStep")
+                if inst.read_after_step:
+                    what.append("read outputs")
+                lines.append(f"  {name}: " + "; ".join(what))
+                continue
             if inst.read_in_exchange:
                 what.append("read outputs")
             lines.append(f"  exchange {name}: " + ("; ".join(what) or "-"))
-        for name in self.order:
-            inst = self._instances[name]
-            lines.append(f"  doStep {name}" + ("; read outputs" if inst.read_after_step else ""))
+        if self.algorithm != "sequential":
+            for name in self.order:
+                inst = self._instances[name]
+                lines.append(f"  doStep {name}" + ("; read outputs" if inst.read_after_step
+                                                   else ""))
         if self.delayed_connections:
             lines.append("  delayed by one step: " + ", ".join(map(str, self.delayed_connections)))
         return lines

@@ -483,7 +483,7 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     t = _Table()
     for j in range(n):
         t.add(element(STATE, j + 1), "input", "continuous", "Real", 0.0, "1",
-              f"plant state x{j + 1} sampled at the communication point", "x", (j,))
+              f"plant state x{j + 1}, sampled at the controller's sample instants", "x", (j,))
     for j in range(n):
         t.add(f"xd[{j + 1}]", "input", "continuous", "Real", 0.0, "1",
               f"reference xd{j + 1}, added to the internal harmonic reference "
