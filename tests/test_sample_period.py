@@ -276,3 +276,46 @@ def test_the_default_step_of_the_model_descriptions_is_the_sample_period(tmp_pat
     md = read_model_description(res.controller_fmu)
     start = {v.name: v.start for v in md.modelVariables}
     assert start["sample_period"] == "0.005" and start["computation_delay"] == "0"
+
+
+# -- studies ------------------------------------------------------------------
+
+
+def test_a_study_varies_the_sample_period_as_the_library(tmp_path):
+    """studies/sample_period.toml on a 2 s horizon through ``tpsmc sweep`` (the FMU
+    engine): each run's metrics and recorded trajectory are those of the library loop
+    with that sample period."""
+    import csv
+    import subprocess
+    import sys
+
+    from tpsmc.runtime import metrics as M
+    from tpsmc.sweep.study import Study
+
+    root = Path(__file__).resolve().parent.parent / "studies"
+    study = Study.from_toml(root / "sample_period.toml")
+    assert study.engine == "fmu" and study.scenario == "fig34" and len(study) == 4
+    assert set(study.parameter_names) <= set(load_scenario("fig34").override_names())
+    text = (root / "sample_period.toml").read_text(encoding="utf-8")
+    short = tmp_path / "short.toml"
+    short.write_text(text.replace("stop_time = 10.0", "stop_time = 2.0"), encoding="utf-8")
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "tpsmc", "sweep", str(short), "--out",
+                           str(out), "--workers", "0", "--no-progress", "--no-plots"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(out / "results.csv", newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    settings = M.MetricSettings(start_time=1.0, sigma_band=0.005, settle_band=0.02)
+    sc = load_scenario("fig34")
+    for row in rows:
+        ts = float(row["controller.sample_period"])
+        ref = sc.with_overrides({"controller.sample_period": ts}).simulate(h=1e-3,
+                                                                        stop_time=2.0)
+        want = M.run_metrics(ref.table, settings)
+        for key in ("max_abs_sigma", "tv_u", "ise_x", "k_final"):
+            assert float(row[key]) == pytest.approx(want[key], rel=1e-12, abs=1e-15), key
+        rec = np.genfromtxt(out / "records" / f"run_{int(row['index']):07d}.csv",
+                            delimiter=",", names=True)
+        for col in ("x3", "u", "sigma"):
+            np.testing.assert_allclose(rec[col], ref.table[col], rtol=0, atol=1e-12)

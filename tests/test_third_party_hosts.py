@@ -269,3 +269,23 @@ def test_the_fmi2_container_of_controller_and_plant_runs_as_our_jacobi_master(un
     assert len(out) == N + 1
     got = {c: out[c] for c in RECORD}
     _assert_same(got, _master(res, "jacobi", "propagate"), RECORD)
+
+
+# ---------------------------------------------------------------------------
+# the hosts' orders in our master, without the hosts
+
+
+@needs_native
+def test_without_feedthrough_every_order_is_the_gauss_seidel_loop(native_fmus):
+    """computation_delay = 1: u does not depend on the x just set, so the Jacobi orders
+    give the Gauss-Seidel loop bit for bit; "propagate" starts from the Gauss-Seidel
+    exchange of t0 (row 0 equal), "exchange" from the initial outputs (u at x = 0)."""
+    res = native_fmus("fig34")
+    gs = _master(res, "gauss-seidel", computation_delay=1)
+    for initial in ("exchange", "propagate"):
+        jac = _master(res, "jacobi", initial, computation_delay=1)
+        for c in ("x1", "x2", "x3", "w"):
+            np.testing.assert_array_equal(jac[c], gs[c], err_msg=f"{initial} {c}")
+    plain_gs, prop = _master(res, "gauss-seidel"), _master(res, "jacobi", "propagate")
+    exch = _master(res, "jacobi", "exchange")
+    assert prop["u"][0] == plain_gs["u"][0] != exch["u"][0] == 0.0
