@@ -19,6 +19,7 @@ and nothing else.  The hosts:
 A host that cannot be installed or loaded here skips with the reason.
 """
 
+import csv
 import importlib
 import json
 import shutil
@@ -289,3 +290,38 @@ def test_without_feedthrough_every_order_is_the_gauss_seidel_loop(native_fmus):
     plain_gs, prop = _master(res, "gauss-seidel"), _master(res, "jacobi", "propagate")
     exch = _master(res, "jacobi", "exchange")
     assert prop["u"][0] == plain_gs["u"][0] != exch["u"][0] == 0.0
+
+
+# ---------------------------------------------------------------------------
+# every layout: fmpy validate, fmusim (the FMU Compliance Checker: tests/test_hosts.py)
+
+
+def test_every_unit_validates_and_runs_in_fmusim_with_the_library_numbers(every_unit,
+                                                                          tmp_path):
+    """Both FMI 3.0 layouts and the FMI 2.0 units: no problem in ``fmpy validate``; in
+    fmusim (u = 0, x = xd = 0 inputs) the plant gives the library's open loop and the
+    controller the library's law."""
+    import hosts
+    from fmpy.validation import validate_fmu
+    from test_hosts import controller_reference, plant_reference
+
+    from tpsmc.scenario import load_scenario
+
+    hosts.need("fmusim")
+    if every_unit.kind == "pythonfmu":
+        hosts.need("libpython")
+    sc = load_scenario("fig34")
+    refs = {"plant": plant_reference(), "controller": controller_reference(sc.design())}
+    for part in ("plant", "controller"):
+        fmu = getattr(every_unit, f"{part}_fmu")
+        assert validate_fmu(str(fmu)) == [], fmu
+        out = tmp_path / f"{part}.csv"
+        proc = hosts.fmusim_run(fmu, out)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        with open(out, newline="", encoding="utf-8") as f:
+            header, *rows = list(csv.reader(f))
+        # a row's cells flattened: fmusim writes an FMI 3.0 array as one cell "v1 v2 v3"
+        flat = np.array([[float(v) for cell in row for v in cell.split()] for row in rows])
+        width = refs[part].shape[1]
+        got = flat[:, :width]
+        np.testing.assert_allclose(got, refs[part], rtol=0, atol=1e-12)
