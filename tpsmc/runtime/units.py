@@ -19,12 +19,15 @@ Semantics
   computed at the master's ``t``.  After it, the unit's time is ``t0 + n h``
   while every step had the same ``h`` (no drift, the same numbers as
   :func:`tpsmc.simulate.simulate`), else ``t + h``.
-* Controller.  The outputs are a function of the current inputs (direct
+* Controller.  At a sample instant (every communication point with
+  ``sample_period = 0``) the outputs are a function of the current inputs (direct
   feedthrough), computed when first read after a change and cached:
   ``AdaptiveSMC.output(state, x, xd_used(t))`` with
-  ``xd_used(t) = xd + HarmonicReference(ref_*)(t)`` at the unit's time.
-  ``do_step(t, h)`` advances the :class:`~tpsmc.runtime.control.ControllerState` with
-  ``AdaptiveSMC.step`` using the inputs set for the communication point ``t``.
+  ``xd_used(t) = xd + HarmonicReference(ref_*)(t)`` at the unit's time; between
+  sample instants they are the held ones.  ``do_step(t, h)`` advances the
+  :class:`~tpsmc.runtime.control.ControllerState` with ``AdaptiveSMC.step`` using the
+  inputs set for the communication point ``t``; when that step makes the controller
+  sample at every communication point (``h > sample_period``), a warning says so once.
 * Plant.  ``do_step(t, h)`` calls :func:`tpsmc.runtime.integrate.step_plant` with the
   plant's ``rhs`` and the held input ``u``; the outputs ``x`` are the state at
   the communication point (no direct feedthrough).  ``w`` is the disturbance
