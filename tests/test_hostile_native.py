@@ -302,9 +302,10 @@ class TestFmi3Accessors:
             f"FMU has no {fmi_type} variables)" for op in ("Get", "Set")]
         c.fmu.freeInstance()
 
-    def test_the_types_with_variables_keep_their_values_and_checks(self, native3_fmus,
-                                                                   native3_extracted):
-        c = make_instance(native3_fmus("fig34"), native3_extracted("fig34"), "controller",
+    def test_the_types_with_variables_keep_their_values_and_checks(self, native3a_fmus,
+                                                                   native3a_extracted):
+        # the array layout: C is one Float64 array of 3, set and read whole
+        c = make_instance(native3a_fmus("fig34"), native3a_extracted("fig34"), "controller",
                           "t_typed")
         s = c.fmu.slave
         vr = {v.name: v.valueReference for v in c.md.modelVariables}
