@@ -63,6 +63,8 @@ class BuildResult:
         What the build could not do and why (e.g. no cross compiler).
     compile_seconds : dict
         Native: ``{platform: seconds the compiler ran for both FMUs}``.
+    fmi3_arrays : bool
+        FMI 3.0: the array layout (else every variable a scalar with its FMI 2.0 name).
     """
 
     scenario: str
@@ -80,6 +82,7 @@ class BuildResult:
     platforms: tuple = ()
     notes: tuple = ()
     compile_seconds: dict = field(default_factory=dict, repr=False)
+    fmi3_arrays: bool = False
 
 
 def as_scenario(scenario_or_path):
@@ -91,9 +94,12 @@ def as_scenario(scenario_or_path):
 
 
 def default_experiment(scenario) -> dict:
-    """The DefaultExperiment of both FMUs: the scenario's horizon and step."""
+    """The DefaultExperiment of both FMUs: the scenario's horizon, and as the step the
+    controller's sample period when it has one (``sample_period > 0``), else the
+    scenario's step."""
+    ts = float(scenario.smc.sample_period)
     return {"startTime": 0.0, "stopTime": float(scenario.stop_time),
-            "stepSize": float(scenario.step)}
+            "stepSize": ts if ts > 0.0 else float(scenario.step)}
 
 
 def controller_config(scenario, design) -> dict:
