@@ -410,3 +410,36 @@ done:
     res->elapsed = now() - started;
     return res->status;
 }
+
+/* A block of n runs: run r takes the start values of row r of the per-unit matrices
+ * real_values[u] (n x base->n_real[u]), integer_values[u], boolean_values[u] (the value
+ * references are base's), writes its result to results[r], its final values to row r
+ * of final_values (n x base->n_final) and its wall time (reset to the end) to wall[r].
+ * It stops after the first run that fails (whose messages the caller then reads):
+ * the number of runs done. */
+EXPORT long long tpsmc_driver_run_block(Driver *d, const RunSpec *base, long long n,
+                                        const double *const *real_values,
+                                        const int *const *integer_values,
+                                        const int *const *boolean_values, RunResult *results,
+                                        double *final_values, double *wall,
+                                        double *ctrl_values, double *plant_values)
+{
+    RunSpec s = *base;
+    long long r;
+    int u;
+    for (r = 0; r < n; r++) {
+        double started = now();
+        for (u = 0; u < N_UNITS; u++) {
+            s.real_value[u] = real_values[u] + r * base->n_real[u];
+            s.integer_value[u] = integer_values[u] + r * base->n_integer[u];
+            s.boolean_value[u] = boolean_values[u] + r * base->n_boolean[u];
+        }
+        s.final_value = final_values + r * base->n_final;
+        tpsmc_driver_run(d, &s, &results[r], ctrl_values, plant_values);
+        wall[r] = now() - started;
+        if (results[r].status != 0) {
+            return r + 1;
+        }
+    }
+    return n;
+}

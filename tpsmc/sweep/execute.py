@@ -37,6 +37,8 @@ from collections import deque
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
 from ..cache import CacheError
 from ..runtime.errors import clipped, shown
 from ..runtime.metrics import MetricSettings, nan_metrics, run_metrics
@@ -466,6 +468,34 @@ def _decimate(table, every: int, complete: bool):
     return table[keep]
 
 
+def _outcome(out, settings: MetricSettings) -> tuple:
+    """``(status, cause, message, metrics, sim_time, t_end)`` of a run's
+    :class:`~tpsmc.sweep.runners.RunOutput`: the metrics the runner computed (or those of its
+    table), a state beyond the divergence bound as status "diverged", cause "bound"."""
+    metrics = nan_metrics()
+    status, message, sim_time, cause = out.status, out.message, out.sim_time, out.cause
+    table = out.table
+    t_end = math.nan
+    if out.t_end is not None:
+        t_end = out.t_end
+    elif table is not None and len(table):
+        t_end = float(table["time"][-1])
+    if status == "ok":
+        metrics = dict(out.metrics) if out.metrics is not None else run_metrics(table, settings)
+        if metrics["diverged"]:
+            status, cause, message = "diverged", "bound", _bound_message(settings)
+    else:
+        metrics["diverged"] = 1.0 if status == "diverged" else 0.0
+        if not cause:
+            cause = "diverged" if status == "diverged" else "error"
+    return status, cause, message, metrics, sim_time, t_end
+
+
+def _bound_message(settings: MetricSettings) -> str:
+    return (f"state left max_i |x_i| <= divergence_bound = {settings.divergence_bound:g} "
+            f"or became non-finite")
+
+
 def run_one(runner, index: int, sample: dict, fixed: dict, settings: MetricSettings,
             record: tuple = (), every: int = 0):
     """Run one parameter set and compute its row (never raises).
@@ -480,23 +510,8 @@ def run_one(runner, index: int, sample: dict, fixed: dict, settings: MetricSetti
     try:
         out = runner.run({**fixed, **sample}, record_every=every) if record else \
             runner.run({**fixed, **sample})
-        status, message, sim_time, cause = out.status, out.message, out.sim_time, out.cause
         table = out.table
-        if out.t_end is not None:
-            t_end = out.t_end
-        elif table is not None and len(table):
-            t_end = float(table["time"][-1])
-        if status == "ok":
-            metrics = dict(out.metrics) if out.metrics is not None else \
-                run_metrics(table, settings)
-            if metrics["diverged"]:
-                status, cause = "diverged", "bound"
-                message = (f"state left max_i |x_i| <= divergence_bound = "
-                           f"{settings.divergence_bound:g} or became non-finite")
-        else:
-            metrics["diverged"] = 1.0 if status == "diverged" else 0.0
-            if not cause:
-                cause = "diverged" if status == "diverged" else "error"
+        status, cause, message, metrics, sim_time, t_end = _outcome(out, settings)
     except Exception as exc:  # noqa: BLE001 - a run never stops the study
         status, message, cause = "failed", f"{type(exc).__name__}: {exc}", "error"
     row = {"index": index, "param_hash": param_hash(sample), "status": status,
@@ -525,6 +540,12 @@ def failed_row(index: int, sample: dict, message: str, cause: str = "worker") ->
             "worker": _worker_name()}
 
 
+def _failed_block(study: Study, row: dict):
+    from .blocks import Block
+
+    return Block.from_rows(study, [row])
+
+
 def _items(study: Study, batch: list) -> list:
     """``(index, sample)`` of a batch of run indices (or of pairs already)."""
     if batch and not isinstance(batch[0], (int,)):
@@ -541,16 +562,92 @@ def _items(study: Study, batch: list) -> list:
     return out
 
 
-def run_batch(spec, payload, study, batch: list) -> list:
+def _indices(batch) -> np.ndarray:
+    """The run indices of a batch (indices, or ``(index, sample)`` pairs)."""
+    if len(batch) and not isinstance(batch[0], (int, np.integer)):
+        return np.array([i for i, _ in batch], dtype=np.int64)
+    return np.asarray(batch, dtype=np.int64)
+
+
+_FORMATS: dict = {}
+
+
+def _block_format(study, kinds):
+    """The :class:`~tpsmc.sweep.blocks.BlockFormat` of ``study`` on this worker (cached)."""
+    from .blocks import BlockFormat
+
+    key = (study.digest(), kinds, _worker_name())
+    fmt = _FORMATS.get(key)
+    if fmt is None:
+        if len(_FORMATS) > 8:
+            _FORMATS.clear()
+        fmt = _FORMATS[key] = BlockFormat(study, kinds, _worker_name())
+    return fmt
+
+
+def _compiled_block(runner, study, index: np.ndarray):
+    """The :class:`~tpsmc.sweep.blocks.Block` of the runs ``index`` in one call of the
+    compiled driver (:meth:`tpsmc.sweep.fast.FastRunner.run_block`), its rows formatted by
+    the compiled formatter: the rows :func:`run_one` gives, but for the timings.  None when
+    the block must go run by run (a value the master's check refuses, values the formatter
+    does not write as Python does)."""
+    from .blocks import STATUS_CODES, exact_column, format_block, numeric_columns
+
+    columns = [exact_column(c) for c in study.sample_columns(index)]
+    if any(c is None for c in columns):
+        return None
+    names = study.parameter_names
+    out = runner.run_block(study.fixed, names, columns)
+    if out is None:
+        return None
+    ok, final, wall, sim, t_end, failures = out
+    n = len(index)
+    metric_names = list(nan_metrics())
+    final_names = runner.final_names
+    src = [final_names.index("k" if m == "k_final" else m) for m in metric_names]
+    values = np.empty((n, 1 + len(numeric_columns(study))))
+    values[:, 0] = index
+    p = len(names)
+    for j, (col, _) in enumerate(columns):
+        values[:, 1 + j] = col
+    metrics = values[:, 1 + p:1 + p + len(metric_names)]
+    metrics[:] = final[:, src]
+    values[:, -3], values[:, -2], values[:, -1] = wall, sim, t_end
+    status = np.zeros(n, dtype=np.int8)
+    strings = {}
+    div = metric_names.index("diverged")
+    bound = ok & (metrics[:, div] != 0)  # nan counts: the state became non-finite
+    if bound.any():
+        status[bound] = STATUS_CODES["diverged"]
+        message = _bound_message(study.metrics)
+        for r in np.flatnonzero(bound).tolist():
+            strings[r] = ("diverged", "bound", message)
+    for r, run in failures.items():
+        st, cause, message, m, sim_time, t = _outcome(run, study.metrics)
+        status[r] = STATUS_CODES[st]
+        strings[r] = (st, cause, message)
+        metrics[r] = [m[k] for k in metric_names]
+        values[r, -2], values[r, -1] = sim_time, t
+    kinds = tuple(kind for _, kind in columns)
+    from .fast import _load_driver
+
+    return format_block(_load_driver(), _block_format(study, kinds), index, values, status,
+                        strings)
+
+
+def run_batch(spec, payload, study, batch: list):
     """Run ``batch`` (run indices, or ``(index, sample)`` pairs) with this process's cached
-    runner; a list of rows, or of ``(row, record)`` when the study records.
+    runner: a :class:`~tpsmc.sweep.blocks.Block` of their rows (and recorded
+    trajectories).  Runs of the compiled driver go as one block
+    (:func:`_compiled_block`), the others one by one (:func:`run_one`).
 
     Raises
     ------
     tpsmc.cache.CacheError
         The runner cannot be set up because the cache cannot be written (no space left):
         that is no result of the runs, so none is recorded."""
-    items = _items(study, batch)
+    from .blocks import Block
+
     record, every = tuple(study.record), study.record_every
     try:
         runner = get_runner(spec, payload)
@@ -558,9 +655,26 @@ def run_batch(spec, payload, study, batch: list) -> list:
         raise
     except Exception as exc:  # noqa: BLE001
         msg = f"runner setup failed on {_worker_name()}: {type(exc).__name__}: {exc}"
-        rows = [failed_row(i, s, msg, "setup") for i, s in items]
-        return [(r, None) for r in rows] if record else rows
-    return [run_one(runner, i, s, study.fixed, study.metrics, record, every) for i, s in items]
+        return Block.from_rows(study, [failed_row(i, s, msg, "setup")
+                                       for i, s in _items(study, batch)])
+    if not record and hasattr(runner, "run_block") and len(batch):
+        index = _indices(batch)
+        try:
+            block = _compiled_block(runner, study, index)
+        except Exception as exc:  # noqa: BLE001 - the runs go one by one, never lost
+            import warnings
+
+            warnings.warn(f"the compiled block of runs {index[0]}..{index[-1]} failed "
+                          f"({type(exc).__name__}: {exc}); they run one by one",
+                          RuntimeWarning, stacklevel=2)
+            block = None
+        if block is not None:
+            return block
+    rows = [run_one(runner, i, s, study.fixed, study.metrics, record, every)
+            for i, s in _items(study, batch)]
+    if record:
+        return Block.from_rows(study, [r for r, _ in rows], {r["index"]: t for r, t in rows})
+    return Block.from_rows(study, rows)
 
 
 # ---------------------------------------------------------------------------
@@ -690,7 +804,7 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
                     i, s = _items(study, [item])[0]
                     row = failed_row(i, s, f"the worker process died in this run: "
                                            f"{type(exc).__name__}: {exc}")
-                    rows = [(row, None)] if study.record else [row]
+                    rows = _failed_block(study, row)
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = new_pool(workers)
                 on_rows(rows)
@@ -754,7 +868,7 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
                 i, s = _items(study, [item])[0]
                 row = failed_row(i, s, f"task failed on the cluster: "
                                        f"{type(exc).__name__}: {exc}")
-                rows = [(row, None)] if study.record else [row]
+                rows = _failed_block(study, row)
             futures.pop(fut)
             fut.release()
             on_rows(rows)
@@ -930,18 +1044,16 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     first = []
     records = []
 
-    def on_rows(new):
-        if study.record:
+    def on_rows(block):
+        if block.records:
             if not records:
                 records.append(store.folder.folder("records"))
-            for row, rec in new:
-                if rec is not None:
-                    write_record(records[0], row["index"], rec, study.record)
-            new = [row for row, _ in new]
-        store.append(new)
+            for index, rec in block.records:
+                write_record(records[0], index, rec, study.record)
+        store.append_block(block)
         if not first:
             first.append(time.perf_counter())
-        bar.update(r["status"] for r in new)
+        bar.update_counts(block.status)
 
     started = time.perf_counter()
     timings["prepare"] = started - t_start
@@ -992,6 +1104,7 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     result = StudyResult(study, store.rows(), out_dir, wall,
                          n_workers if n_pending else 0, n_pending)
     result._counts = store.counts()
+    result._source = store.column
     result.files["csv"] = store.write_csv()
     parquet = store.write_parquet()
     if parquet is not None:

@@ -46,9 +46,10 @@ CALLS = ("", "fmi2Reset", "fmi2SetupExperiment", "fmi2SetReal", "fmi2SetInteger"
 _LOOP_CALLS = ("fmi2GetReal", "fmi2DoStep")
 _UNITS = ("controller", "plant")
 _STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-#: The driver's sources (tpsmc/native/): the driver and the FMI function table it shares
-#: with the C test hosts.
-_DRIVER_FILES = ("driver.c", "fmi_host.h")
+#: The driver's sources (tpsmc/native/): the driver, the FMI function table it shares
+#: with the C test hosts, the row formatter of the blocks (with its generated constants,
+#: :func:`tpsmc.sweep.blocks.c_tables`).
+_DRIVER_FILES = ("driver.c", "fmi_host.h", "rows.c")
 _DRIVER_FLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-shared",
                  "-fvisibility=hidden")
 
@@ -84,6 +85,13 @@ class _RunResult(ctypes.Structure):
                 ("recorded", ctypes.c_longlong), ("elapsed", ctypes.c_double)]
 
 
+_RESULT_DTYPE = np.dtype({
+    "names": [f for f, _ in _RunResult._fields_],
+    "formats": [{ctypes.c_int: np.int32, ctypes.c_double: np.float64,
+                 ctypes.c_longlong: np.int64}[t] for _, t in _RunResult._fields_],
+    "offsets": [getattr(_RunResult, f).offset for f, _ in _RunResult._fields_],
+    "itemsize": ctypes.sizeof(_RunResult)})
+
 _LIBRARY = None
 
 
@@ -102,7 +110,10 @@ def driver_library() -> Path:
     from ..export.native import NativeBuildError, compiler, fmi_headers_dir
 
     native = resources.files("tpsmc") / "native"
+    from .blocks import c_tables
+
     files = {name: (native / name).read_bytes() for name in _DRIVER_FILES}
+    files["rows_tables.h"] = c_tables().encode()
     cc = compiler()
     if cc is None:
         raise NativeBuildError("the study driver needs a C compiler ($CC, gcc or cc)")
@@ -126,7 +137,8 @@ def driver_library() -> Path:
             for name, data in files.items():
                 (tmp / name).write_bytes(data)
         out = tmp / "driver.so"
-        cmd = [cc, *_DRIVER_FLAGS, "-I", str(hdr), "driver.c", "-o", out.name, "-ldl"]
+        cmd = [cc, *_DRIVER_FLAGS, "-I", str(hdr), "-I", ".", "driver.c", "rows.c", "-o",
+               out.name, "-ldl"]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
         if proc.returncode != 0 or not out.is_file():
             raise NativeBuildError(f"compiling the study driver failed (exit {proc.returncode}):"
@@ -153,6 +165,18 @@ def _load_driver():
                                          ctypes.POINTER(_RunResult),
                                          ctypes.POINTER(ctypes.c_double),
                                          ctypes.POINTER(ctypes.c_double)]
+        p = ctypes.c_void_p
+        lib.tpsmc_driver_run_block.restype = ctypes.c_longlong
+        lib.tpsmc_driver_run_block.argtypes = [p, ctypes.POINTER(_RunSpec), ctypes.c_longlong,
+                                               p, p, p, p, p, p, p, p]
+        lib.tpsmc_format_rows.restype = ctypes.c_longlong
+        lib.tpsmc_format_rows.argtypes = [
+            ctypes.c_longlong, ctypes.c_int, p, ctypes.c_int, p, p, ctypes.c_char_p,
+            ctypes.c_char_p, p, ctypes.c_int, p, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+            ctypes.c_char_p, ctypes.c_char_p, ctypes.c_longlong, p]
+        lib.tpsmc_format_doubles.restype = None
+        lib.tpsmc_format_doubles.argtypes = [ctypes.c_longlong, p, ctypes.c_int,
+                                             ctypes.c_char_p, p]
         lib.tpsmc_driver_message_count.restype = ctypes.c_long
         lib.tpsmc_driver_message_count.argtypes = [ctypes.c_void_p, ctypes.c_int]
         lib.tpsmc_driver_message.restype = ctypes.c_int
@@ -465,21 +489,145 @@ class FastRunner(Runner):
         self._lib.tpsmc_driver_run(self._driver, ctypes.byref(rs), ctypes.byref(res),
                                    self._cvals, self._pvals)
         table = None if buf is None else self._table(buf[:res.recorded], params)
-        t_end = spec.step * (res.rows - 1) if res.rows else math.nan
-        if res.status == 0:
-            vals = dict(zip(self._final_names, self._final))
+        final = [float(v) for v in self._final] if res.status == 0 else None
+        return self._output(res.status, res.unit, res.call, res.time, res.rows, res.elapsed,
+                            final, setup, table)
+
+    def _output(self, status, unit, call, t, rows, elapsed, final, setup, table) -> RunOutput:
+        """The :class:`RunOutput` of a run the driver returned (its status, failing unit,
+        call and time, rows exchanged, elapsed time, final values), as the master's."""
+        spec = self.spec
+        t_end = spec.step * (rows - 1) if rows else math.nan
+        if status == 0:
+            vals = dict(zip(self._final_names, final))
             metrics = {m: float(vals[m]) for m in METRIC_OUTPUTS if m != "last_outside_time"}
             metrics["k_final"] = float(vals["k"])
-            return RunOutput("ok", "", table, res.elapsed, setup, t_end=t_end, metrics=metrics)
-        unit = _UNITS[res.unit] if 0 <= res.unit < 2 else "driver"
-        call = CALLS[res.call] if 0 <= res.call < len(CALLS) else str(res.call)
+            return RunOutput("ok", "", table, elapsed, setup, t_end=t_end, metrics=metrics)
+        unit = _UNITS[unit] if 0 <= unit < 2 else "driver"
+        call = CALLS[call] if 0 <= call < len(CALLS) else str(call)
         logged = {u: self._messages(i) for i, u in enumerate(_UNITS)}
         detail = f"step size {spec.step!r} s" if call == "fmi2DoStep" else ""
-        message = failure_message(unit, res.time, call, res.status, logged, detail)
-        cause = failure_cause(logged, setup=res.rows == 0 and call not in _LOOP_CALLS)
+        message = failure_message(unit, t, call, status, logged, detail)
+        cause = failure_cause(logged, setup=rows == 0 and call not in _LOOP_CALLS)
         status = "diverged" if cause == "diverged" else "failed"
-        return RunOutput(status, message, table, res.elapsed, setup, t_end=t_end, cause=cause,
-                         failed_at=res.time)
+        return RunOutput(status, message, table, elapsed, setup, t_end=t_end, cause=cause,
+                         failed_at=t)
+
+    # -- a block of runs -------------------------------------------------------
+    def _block_starts(self, fixed: dict, names: list, columns: list):
+        """The start values of a block: ``{(unit, kind): (vrs, matrix)}`` (the spec's
+        values, ``fixed``, then the varied ``columns``), or None when a value is refused by
+        :meth:`tpsmc.cosim.master.SystemVariables.resolve_values` (the master's check; the
+        runs then go one by one for its message).  A column is checked at its least and
+        greatest value (the checks are monotone: type, range, declared bounds), and
+        integer and boolean variables for integral and 0/1 values."""
+        try:
+            patch = self._arrays(self.system.resolve_values(fixed))
+            varied = []
+            for name, col in zip(names, columns):
+                values, kind = col
+                inst, var = self.system.variable(name)
+                fmi = "Integer" if var.type == "Enumeration" else var.type
+                if not np.isfinite(values).all():
+                    return None
+                cast = int if kind == "int" else float
+                for v in {float(values.min()), float(values.max())}:
+                    self.system.resolve_values({name: cast(v)})
+                if fmi in ("Integer", "Boolean") and not (values == np.round(values)).all():
+                    return None
+                if fmi == "Boolean" and not np.isin(values, (0.0, 1.0)).all():
+                    return None
+                if fmi not in ("Real", "Integer", "Boolean"):
+                    return None
+                varied.append((_UNITS.index(inst), fmi, var.valueReference, values))
+        except Exception:  # noqa: BLE001 - any refusal: the runs one by one, the master's check
+            return None
+        n = len(columns[0][0]) if columns else 0
+        out = {}
+        for i in range(2):
+            for kind in ("Real", "Integer", "Boolean"):
+                vrs, vals = self._base_arrays[(i, kind)]
+                vrs, cols = list(vrs), list(vals)
+                slots = dict(self._slots[(i, kind)])
+                sets = [(vr, v) for vr, v in zip(*patch[i][kind])] + [
+                    (vr, col) for u, k, vr, col in varied if u == i and k == kind]
+                for vr, v in sets:
+                    j = slots.get(vr)
+                    if j is None:
+                        slots[vr] = len(vrs)
+                        vrs.append(vr)
+                        cols.append(v)
+                    else:
+                        cols[j] = v
+                dtype = np.float64 if kind == "Real" else np.int32
+                m = np.empty((n, max(1, len(vrs))), dtype=dtype)
+                for j, v in enumerate(cols):
+                    m[:, j] = int(bool(v)) if kind == "Boolean" and np.isscalar(v) else v
+                out[(i, kind)] = (vrs, m)
+        return out
+
+    def run_block(self, fixed: dict, names: list, columns: list):
+        """Runs of the start values ``fixed`` and the varied ``columns``
+        (``[(float64 array, kind), ...]`` of ``names``, one row per run), all in one call
+        of the driver (``tpsmc_driver_run_block``; after a failed run, its messages are read
+        and the block goes on after it).
+
+        Returns None when a value needs the master's check run by run (:meth:`run` then);
+        else ``(ok, final, wall, sim_time, t_end, failures)``: whether each run completed,
+        the final values (:attr:`final_names`), the wall time of each run in the driver
+        (reset to the end), its stepping time (:attr:`RunOutput.sim_time`), its end time,
+        and ``{run: RunOutput}`` of the runs that did not complete."""
+        starts = self._block_starts(fixed, names, columns)
+        if starts is None:
+            return None
+        n = len(columns[0][0]) if columns else 0
+        rs = _RunSpec()
+        ctypes.pointer(rs)[0] = self._template
+        ptrs = {k: (ctypes.c_void_p * 2)() for k in ("Real", "Integer", "Boolean")}
+        for i in range(2):
+            for kind, (count, vr_field) in (("Real", ("n_real", "real_vr")),
+                                            ("Integer", ("n_integer", "integer_vr")),
+                                            ("Boolean", ("n_boolean", "boolean_vr"))):
+                vrs, m = starts[(i, kind)]
+                vr_arr = _u32(vrs)
+                getattr(rs, count)[i] = len(vrs)
+                getattr(rs, vr_field)[i] = vr_arr
+                starts[(i, kind)] = (vr_arr, m)
+                ptrs[kind][i] = m.ctypes.data
+        n_final = len(self._final_names)
+        results = np.zeros(max(1, n), dtype=_RESULT_DTYPE)
+        final = np.full((max(1, n), n_final), np.nan)
+        wall = np.zeros(max(1, n))
+        failures = {}
+        r = 0
+        while r < n:
+            for kind, (name_n, _) in (("Real", ("n_real", 0)), ("Integer", ("n_integer", 0)),
+                                      ("Boolean", ("n_boolean", 0))):
+                for i in range(2):
+                    m = starts[(i, kind)][1]
+                    ptrs[kind][i] = m.ctypes.data + r * m.strides[0]
+            done = self._lib.tpsmc_driver_run_block(
+                self._driver, ctypes.byref(rs), n - r, ptrs["Real"], ptrs["Integer"],
+                ptrs["Boolean"], results[r:].ctypes.data, final[r:].ctypes.data,
+                wall[r:].ctypes.data, ctypes.addressof(self._cvals),
+                ctypes.addressof(self._pvals))
+            r += int(done)
+            last = results[r - 1]
+            if done and last["status"] != 0:
+                failures[r - 1] = self._output(int(last["status"]), int(last["unit"]),
+                                               int(last["call"]), float(last["time"]),
+                                               int(last["rows"]), float(last["elapsed"]),
+                                               None, 0.0, None)
+            elif not done:  # pragma: no cover - the driver runs at least one run
+                raise RuntimeError("the study driver ran no run of the block")
+        results, final, wall = results[:n], final[:n], wall[:n]
+        t_end = np.where(results["rows"] > 0, self.spec.step * (results["rows"] - 1), np.nan)
+        return results["status"] == 0, final, wall, results["elapsed"].copy(), t_end, failures
+
+    @property
+    def final_names(self) -> list[str]:
+        """The controller outputs read at the end of a run: the metric outputs and ``k``."""
+        return list(self._final_names)
 
     def _messages(self, unit: int) -> list[str]:
         """The messages unit logged in the last run, as the master keeps them

@@ -62,6 +62,17 @@ class ProgressBar:
             self.counts[s] = self.counts.get(s, 0) + 1
         self._draw()
 
+    def update_counts(self, codes) -> None:
+        """Count finished runs given as status codes (an int array of
+        :data:`tpsmc.sweep.blocks.STATUS_CODES`) and redraw."""
+        import numpy as np
+
+        counts = np.bincount(np.asarray(codes, dtype=np.int64), minlength=3)
+        for name, k in (("ok", 0), ("failed", 1), ("diverged", 2)):
+            self.counts[name] = self.counts.get(name, 0) + int(counts[k])
+        self.done += int(counts.sum())
+        self._draw()
+
     def text(self) -> str:
         frac = self.done / self.total if self.total else 1.0
         filled = int(round(frac * self.width))

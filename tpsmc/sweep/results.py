@@ -45,12 +45,12 @@ import csv
 import datetime as _dt
 import errno
 import heapq
+import io
 import json
 import math
 import os
 import socket
 import stat
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,6 +79,8 @@ CAUSES = {
 _INFO_COLUMNS = ["elapsed", "sim_time", "t_end", "worker", "param_hash", "cause", "message"]
 #: The files and subfolders of a study folder (checked when the folder is opened).
 _FOLDERS = ("fmus", "plots", "records")
+#: This session's results.csv lines, block by block (removed when the study closes).
+_PART = ".results.csv.part"
 _WRITTEN = ("manifest.json", "study.toml", "runs.jsonl", "results.csv", "results.parquet",
             "summary.json", "summary.txt") + _FOLDERS
 
@@ -200,9 +202,20 @@ class ResultStore:
         self.folder: OutputFolder | None = None
         self._file = None
         self._end = 0                                       # size of runs.jsonl
-        self._offsets = array("q", [-1]) * self.n_runs   # byte offset of each run's row
+        self._offsets = np.full(self.n_runs, -1, dtype=np.int64)  # each run's row in it
         self._counts = {s: 0 for s in STATUSES}
         self._lock = None
+        from .blocks import numeric_columns
+
+        # the numbers and the status of every run done (read by the summary and the plots
+        # without parsing the rows again); untouched pages of runs not done cost nothing
+        self._names = numeric_columns(study)
+        self._values = np.empty((self.n_runs, len(self._names)))
+        self._status = np.zeros(self.n_runs, dtype=np.int8)
+        self._n_loaded = 0        # rows found by resume (not in this session's CSV parts)
+        self._part = None         # this session's results.csv lines, block by block
+        self._parts: list = []    # (first index, offset in the part file, index, csv_ends)
+        self._part_end = 0
 
     # -- opening -------------------------------------------------------------
     def open(self, *, resume: bool = False, overwrite: bool = False) -> int:
@@ -253,6 +266,8 @@ class ResultStore:
                 done = 0
             self._file = self.folder.open_append("runs.jsonl")
             self._end = os.fstat(self._file.fileno()).st_size
+            self.folder.unlink(_PART)  # of a study that was killed
+            self._n_loaded = done
         except BaseException:
             self.close()
             raise
@@ -318,6 +333,7 @@ class ResultStore:
         n = self.n_runs
         done = dropped = 0
         needs_rewrite = False
+        hashes = {}
         with self.folder.open_read("runs.jsonl") as f:
             size = os.fstat(f.fileno()).st_size
             lineno, pos = 0, 0
@@ -343,28 +359,54 @@ class ResultStore:
                                      f"restore it, or start the study again with --overwrite")
                 index, phash = row["index"], row["param_hash"]
                 if not (isinstance(index, int) and not isinstance(index, bool)
-                        and 0 <= index < n) or phash != param_hash(self.study.sample(index)):
-                    raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno}: run "
-                                     f"{shown(index)} with parameter hash {shown(phash)} is "
-                                     f"not a run of this study")
+                        and 0 <= index < n):
+                    self._not_a_run(lineno, index, phash)
                 if self._offsets[index] >= 0:
                     dropped += 1
                     needs_rewrite = True
                     continue
+                hashes[index] = (phash, lineno)
                 self._offsets[index] = start
                 self._counts[row["status"]] += 1
+                self._status[index] = STATUSES.index(row["status"])
+                self._values[index] = [_number(row.get(c)) for c in self._names]
                 done += 1
+        self._check_hashes(hashes)
         if needs_rewrite:
             self._rewrite()
         return done
 
+    def _not_a_run(self, lineno, index, phash):
+        raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno}: run "
+                         f"{shown(index)} with parameter hash {shown(phash)} is "
+                         f"not a run of this study")
+
+    def _check_hashes(self, hashes: dict, chunk: int = 4096) -> None:
+        """Every row's parameter hash against the study's samples (``hashes``: index ->
+        (hash, line)), the samples computed chunk by chunk."""
+        order = sorted(hashes)
+        k = 0
+        while k < len(order):
+            lo = order[k]
+            j = k
+            while j + 1 < len(order) and order[j + 1] < lo + chunk:
+                j += 1
+            samples = self.study.samples_range(lo, order[j] + 1)
+            for i in order[k:j + 1]:
+                phash, lineno = hashes[i]
+                if phash != param_hash(samples[i - lo]):
+                    self._not_a_run(lineno, i, phash)
+            k = j + 1
+
     def _rewrite(self) -> None:
         """runs.jsonl again with only the kept rows (offsets updated), streamed."""
-        offsets = array("q", self._offsets)
+        offsets = self._offsets.copy()
         with self.folder.open_read("runs.jsonl") as src, \
                 self.folder.atomic("runs.jsonl") as dst:
-            order = sorted((off, i) for i, off in enumerate(self._offsets) if off >= 0)
-            for off, i in order:
+            done = np.flatnonzero(self._offsets >= 0)
+            order = done[np.argsort(self._offsets[done], kind="stable")].tolist()
+            for i in order:
+                off = int(self._offsets[i])
                 src.seek(off)
                 line = src.readline()
                 offsets[i] = dst.tell()
@@ -375,12 +417,12 @@ class ResultStore:
 
     # -- state -----------------------------------------------------------------
     def is_done(self, index: int) -> bool:
-        return self._offsets[index] >= 0
+        return bool(self._offsets[index] >= 0)
 
-    def pending(self):
+    def pending(self, chunk: int = 1 << 16):
         """The indices of the runs not done, in order (a generator)."""
-        offsets = self._offsets
-        return (i for i in range(self.n_runs) if offsets[i] < 0)
+        for a in range(0, self.n_runs, chunk):
+            yield from (np.flatnonzero(self._offsets[a:a + chunk] < 0) + a).tolist()
 
     @property
     def n_done(self) -> int:
@@ -391,26 +433,29 @@ class ResultStore:
 
     # -- writing -------------------------------------------------------------
     def append(self, rows) -> None:
-        """Append finished rows and make them durable (write + fsync).
+        """Append finished rows (dicts) and make them durable: :meth:`append_block` of their
+        :meth:`tpsmc.sweep.blocks.Block.from_rows`."""
+        from .blocks import Block
+
+        rows = list(rows)
+        if rows:
+            self.append_block(Block.from_rows(self.study, rows))
+
+    def append_block(self, block) -> None:
+        """Append a finished :class:`~tpsmc.sweep.blocks.Block` and make it durable (one
+        write and one fsync of its lines); its CSV lines go to this session's part of
+        ``results.csv``.
 
         All or nothing: when a write or the fsync fails (no space left), the file is cut
         back to its last complete row and the rows count as not done (resume runs them
         again); the error is an :class:`tpsmc.output.OutputError` naming the file."""
         if self._file is None:
             raise RuntimeError("ResultStore.append before open()")
-        lines, placed = [], []
-        pos = self._end
-        for row in rows:
-            i = row["index"]
-            if self._offsets[i] >= 0:  # pragma: no cover - a run is submitted once
-                continue
-            line = (json.dumps(row, allow_nan=True) + "\n").encode("utf-8")
-            placed.append((i, pos, row["status"]))
-            lines.append(line)
-            pos += len(line)
-        if not lines:
+        if not len(block):
             return
-        data = memoryview(b"".join(lines))
+        if (self._offsets[block.index] >= 0).any():  # pragma: no cover - submitted once
+            raise RuntimeError("a run was returned twice")
+        data = memoryview(block.jsonl)
         fd = self._file.fileno()
         try:
             while data:
@@ -422,15 +467,33 @@ class ResultStore:
             except OSError:  # resume drops a last line cut short
                 pass
             raise output_error(self.runs_path, exc) from None
-        self._end = pos
-        for i, off, status in placed:
-            self._offsets[i] = off
-            self._counts[status] += 1
+        starts = np.concatenate(([0], block.json_ends[:-1]))
+        self._offsets[block.index] = self._end + starts
+        self._end += len(block.jsonl)
+        for name, k in zip(STATUSES, np.bincount(block.status, minlength=len(STATUSES))):
+            self._counts[name] += int(k)
+        self._status[block.index] = block.status
+        self._values[block.index] = block.values
+        if self._part is None:
+            self._part = self.folder.open_append(_PART)
+        data = memoryview(block.csv)
+        try:
+            while data:
+                data = data[self._part.write(data):]
+        except OSError as exc:
+            raise output_error(self.out_dir / _PART, exc) from None
+        self._parts.append((int(block.index[0]), self._part_end, block.index, block.csv_ends))
+        self._part_end += len(block.csv)
 
     def close(self) -> None:
         if self._file is not None:
             self._file.close()
             self._file = None
+        if self._part is not None:
+            self._part.close()
+            self._part = None
+            with contextlib.suppress(OSError):
+                self.folder.unlink(_PART)
         if self._lock is not None:
             self._lock.release()
             self._lock = None
@@ -443,15 +506,68 @@ class ResultStore:
         """A :class:`RowSequence` over the rows done (by index)."""
         return RowSequence(self.runs_path, self._offsets)
 
+    def column(self, name: str):
+        """Column ``name`` of the runs done, in index order, from the numbers kept per
+        block (floats; ``status`` as an object array), or None for the text columns."""
+        done = self._offsets >= 0
+        if name == "status":
+            return np.array(STATUSES, dtype=object)[self._status[done]]
+        if name in self._names:
+            return self._values[done, self._names.index(name)]
+        return None
+
     def write_csv(self, path=None) -> Path:
-        """Every row once, sorted by index, in :func:`row_columns` order (streamed)."""
+        """Every row once, sorted by index, in :func:`row_columns` order: this session's
+        blocks copied from their CSV lines, the rows found by resume formatted from
+        ``runs.jsonl``."""
         cols = row_columns(self.study)
-        with self._atomic(path, "results.csv", "w", newline="", encoding="utf-8") as (f, path):
-            w = csv.writer(f)
-            w.writerow(cols)
-            for row in self.rows():
-                w.writerow([_csv_value(row.get(c, "")) for c in cols])
+        header = io.StringIO()
+        csv.writer(header).writerow(cols)
+        with self._atomic(path, "results.csv", "wb") as (f, path):
+            f.write(header.getvalue().encode("utf-8"))
+            parts = sorted(self._parts, key=lambda p: p[0])
+            if not parts and not self._n_loaded:
+                return path
+            with contextlib.ExitStack() as stack:
+                src = stack.enter_context(self.folder.open_read(_PART)) if parts else None
+                if not self._n_loaded:  # every row is in the parts: copied block by block
+                    for _, off, index, ends in parts:
+                        src.seek(off)
+                        f.write(src.read(int(ends[-1])))
+                    return path
+                self._merge_csv(f, src, parts, cols)
         return path
+
+    def _merge_csv(self, f, src, parts, cols) -> None:
+        """The rows of the parts and the rows found by resume, in index order."""
+        part_of = np.full(self.n_runs, -1, dtype=np.int64)
+        pos_of = np.zeros(self.n_runs, dtype=np.int64)
+        for k, (_, _, index, _) in enumerate(parts):
+            part_of[index] = k
+            pos_of[index] = np.arange(len(index))
+        done = np.flatnonzero(self._offsets >= 0)
+        which = part_of[done]
+        # runs of consecutive rows from one part, or single resumed rows
+        cut = np.flatnonzero((np.diff(which) != 0) | (which[1:] < 0)
+                             | (np.diff(pos_of[done]) != 1)) + 1
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        with open(self.runs_path, "rb") as runs:
+            for seg in np.split(done, cut):
+                k = int(part_of[seg[0]])
+                if k < 0:
+                    runs.seek(int(self._offsets[seg[0]]))
+                    row = json.loads(runs.readline())
+                    w.writerow([_csv_value(row.get(c, "")) for c in cols])
+                    f.write(buf.getvalue().encode("utf-8"))
+                    buf.seek(0)
+                    buf.truncate()
+                    continue
+                _, off, _, ends = parts[k]
+                a, b = int(pos_of[seg[0]]), int(pos_of[seg[-1]])
+                start = int(ends[a - 1]) if a else 0
+                src.seek(off + start)
+                f.write(src.read(int(ends[b]) - start))
 
     @contextlib.contextmanager
     def _atomic(self, path, default: str, mode: str, **kw):
@@ -497,6 +613,10 @@ def _arrow_table(pa, schema, cols, rows):
     return pa.Table.from_pydict(data, schema=schema)
 
 
+def _number(v) -> float:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
 def _csv_value(v):
     if isinstance(v, float):
         return repr(v)
@@ -509,8 +629,9 @@ class RowSequence:
 
     def __init__(self, runs_path, offsets):
         self.runs_path = Path(runs_path)
-        self._index = array("q", (i for i, off in enumerate(offsets) if off >= 0))
-        self._offsets = array("q", (offsets[i] for i in self._index))
+        offsets = np.asarray(offsets, dtype=np.int64)
+        self._index = np.flatnonzero(offsets >= 0)
+        self._offsets = offsets[self._index]
 
     def __len__(self) -> int:
         return len(self._index)
@@ -523,12 +644,12 @@ class RowSequence:
         if not 0 <= k < len(self):
             raise IndexError("row index out of range")
         with open(self.runs_path, "rb") as f:
-            f.seek(self._offsets[k])
+            f.seek(int(self._offsets[k]))
             return json.loads(f.readline())
 
     def __iter__(self):
         with open(self.runs_path, "rb") as f:
-            for off in self._offsets:
+            for off in self._offsets.tolist():
                 f.seek(off)
                 yield json.loads(f.readline())
 
@@ -572,6 +693,8 @@ class StudyResult:
     timings: dict = field(default_factory=dict)
     _columns: dict = field(default_factory=dict, repr=False)
     _counts: dict | None = field(default=None, repr=False)
+    _source: object = field(default=None, repr=False)
+    """``source(name)``: a column kept by the study (:meth:`ResultStore.column`) or None."""
 
     def counts(self) -> dict:
         if self._counts is None:
@@ -587,6 +710,10 @@ class StudyResult:
     def array(self, name: str) -> np.ndarray:
         """Column ``name`` of every row as an array (floats; "status" and other text as
         an object array), read once and kept."""
+        if name not in self._columns and self._source is not None:
+            kept = self._source(name)
+            if kept is not None:
+                self._columns[name] = kept
         if name not in self._columns:
             values = [r.get(name) for r in self.rows]
             if name in ("status", "cause", "message", "worker", "param_hash"):

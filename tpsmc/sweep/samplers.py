@@ -114,6 +114,56 @@ def zip_points(columns) -> list[tuple]:
     return list(zip(*columns))
 
 
+def typed_values(values) -> np.ndarray:
+    """``values`` as an array that keeps their Python types: int64 when all are ints
+    (within 64 bits), float64 when all are floats, else an object array."""
+    values = list(values)
+    if all(type(v) is int for v in values) and all(-2**63 <= v < 2**63 for v in values):
+        return np.array(values, dtype=np.int64)
+    if all(type(v) is float for v in values):
+        return np.array(values, dtype=np.float64)
+    out = np.empty(len(values), dtype=object)
+    out[:] = values
+    return out
+
+
+def scale_unit_array(u, *, low=None, high=None, scale: str = "linear", integer: bool = False,
+                     values=None) -> np.ndarray:
+    """:func:`scale_unit` as an array (int64 for integers, float64 for reals, the
+    :func:`typed_values` of ``values``): the same values."""
+    u = np.asarray(u, dtype=float).reshape(-1)
+    if np.any((u < 0.0) | (u >= 1.0)):
+        raise ValueError("unit coordinates must lie in [0, 1)")
+    if values is not None:
+        values = list(values)
+        if not values:
+            raise ValueError("values must not be empty")
+        idx = np.minimum((u * len(values)).astype(int), len(values) - 1)
+        return typed_values(values)[idx]
+    if low is None or high is None:
+        raise ValueError("low and high are required unless values are given")
+    if integer:
+        if int(low) != low or int(high) != high or high < low:
+            raise ValueError(f"integer range needs integers low <= high, got low = {low!r}, "
+                             f"high = {high!r}")
+        span = int(high) - int(low) + 1
+        if max(abs(int(low)), abs(int(high))) < 2**53:
+            return int(low) + np.minimum((u * span).astype(np.int64), span - 1)
+        out = np.empty(len(u), dtype=object)  # beyond the exact doubles: Python integers
+        out[:] = [int(low) + min(int(v * span), span - 1) for v in u]
+        return out
+    if not (math.isfinite(low) and math.isfinite(high) and high > low):
+        raise ValueError(f"range needs finite low < high, got low = {low!r}, high = {high!r}")
+    if scale == "linear":
+        return low + u * (high - low)
+    if scale == "log":
+        if low <= 0.0:
+            raise ValueError(f"scale 'log' needs low > 0, got low = {low!r}")
+        a, b = math.log(low), math.log(high)
+        return np.exp(a + u * (b - a))
+    raise ValueError(f"scale = {scale!r} is not allowed; allowed: 'linear', 'log'")
+
+
 def scale_unit(u, *, low=None, high=None, scale: str = "linear", integer: bool = False,
                values=None) -> list:
     """Map unit coordinates ``u`` in ``[0, 1)`` to parameter values.
@@ -137,30 +187,5 @@ def scale_unit(u, *, low=None, high=None, scale: str = "linear", integer: bool =
     list of float or int
         Equal strata of ``u`` map to equal-probability strata of the value.
     """
-    u = np.asarray(u, dtype=float).reshape(-1)
-    if np.any((u < 0.0) | (u >= 1.0)):
-        raise ValueError("unit coordinates must lie in [0, 1)")
-    if values is not None:
-        values = list(values)
-        if not values:
-            raise ValueError("values must not be empty")
-        idx = np.minimum((u * len(values)).astype(int), len(values) - 1)
-        return [values[i] for i in idx]
-    if low is None or high is None:
-        raise ValueError("low and high are required unless values are given")
-    if integer:
-        if int(low) != low or int(high) != high or high < low:
-            raise ValueError(f"integer range needs integers low <= high, got low = {low!r}, "
-                             f"high = {high!r}")
-        span = int(high) - int(low) + 1
-        return [int(low) + min(int(v * span), span - 1) for v in u]
-    if not (math.isfinite(low) and math.isfinite(high) and high > low):
-        raise ValueError(f"range needs finite low < high, got low = {low!r}, high = {high!r}")
-    if scale == "linear":
-        return [float(v) for v in low + u * (high - low)]
-    if scale == "log":
-        if low <= 0.0:
-            raise ValueError(f"scale 'log' needs low > 0, got low = {low!r}")
-        a, b = math.log(low), math.log(high)
-        return [float(v) for v in np.exp(a + u * (b - a))]
-    raise ValueError(f"scale = {scale!r} is not allowed; allowed: 'linear', 'log'")
+    return scale_unit_array(u, low=low, high=high, scale=scale, integer=integer,
+                            values=values).tolist()

@@ -325,10 +325,14 @@ class ParameterSpec:
 
     def from_unit(self, u) -> list:
         """Values for unit coordinates ``u`` (random and LHS sampling)."""
+        return self.from_unit_array(u).tolist()
+
+    def from_unit_array(self, u) -> np.ndarray:
+        """:meth:`from_unit` as an array (:func:`tpsmc.sweep.samplers.scale_unit_array`)."""
         if self.values is not None:
-            return samplers.scale_unit(u, values=self.values)
-        return samplers.scale_unit(u, low=self.low, high=self.high, scale=self.scale,
-                                   integer=self.integer)
+            return samplers.scale_unit_array(u, values=self.values)
+        return samplers.scale_unit_array(u, low=self.low, high=self.high, scale=self.scale,
+                                         integer=self.integer)
 
     def to_dict(self) -> dict:
         d = {}
@@ -666,6 +670,33 @@ class Study:
             unit = self._lhs_unit[start:stop]
         columns = [p.from_unit(unit[:, j]) for j, p in enumerate(self.parameters)]
         return [dict(zip(names, pt)) for pt in zip(*columns)]
+
+    @functools.cached_property
+    def _typed_axes(self) -> list:
+        return [samplers.typed_values(a) for a in self._axes]
+
+    def sample_columns(self, index) -> list[np.ndarray]:
+        """The varied values of the runs ``index`` (ascending run indices) as one column per
+        parameter (:func:`tpsmc.sweep.samplers.typed_values`: int64, float64 or object):
+        the values of :meth:`samples_range`, computed for those runs only."""
+        idx = np.asarray(index, dtype=np.int64).reshape(-1)
+        if self.method == "grid":
+            rest, cols = idx.copy(), []
+            for a in reversed(self._typed_axes):
+                cols.append(a[rest % len(a)])
+                rest //= len(a)
+            return cols[::-1]
+        if self.method == "list":
+            return [a[idx] for a in self._typed_axes]
+        d = len(self.parameters)
+        if self.method == "random":
+            cuts = np.flatnonzero(np.diff(idx) != 1) + 1  # consecutive runs: one draw each
+            parts = [samplers.uniform_unit_rows(int(c[0]), int(c[-1]) + 1, d, self.seed)
+                     for c in np.split(idx, cuts) if len(c)]
+            unit = np.concatenate(parts) if parts else np.empty((0, d))
+        else:
+            unit = self._lhs_unit[idx]
+        return [p.from_unit_array(unit[:, j]) for j, p in enumerate(self.parameters)]
 
     def iter_samples(self, start: int = 0, chunk: int = 4096):
         """``(index, sample)`` of every run from ``start`` on, computed chunk by chunk."""
