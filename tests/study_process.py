@@ -53,8 +53,8 @@ def child_pids(pid: int) -> list[int]:
 
 def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
                           timeout: float = 120.0, group: bool = True, env=None,
-                          killed: list | None = None) -> list[dict]:
-    """Start ``tpsmc sweep study --out out`` (one run per task), SIGKILL its process group
+                          killed: list | None = None, batch_size: int = 1) -> list[dict]:
+    """Start ``tpsmc sweep study --out out`` (``batch_size`` runs per task), SIGKILL its process group
     once ``out/runs.jsonl`` holds ``rows`` lines, and return the complete rows written by
     then (a line the kill cut short is left in the file, not returned).
 
@@ -65,7 +65,7 @@ def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
     with open(out.parent / f"{out.name}.log", "w") as log:
         proc = subprocess.Popen(
             [sys.executable, "-m", "tpsmc", "sweep", str(study), "--workers", str(workers),
-             "--batch-size", "1", "--out", str(out), "--no-plots", "--no-progress"],
+             "--batch-size", str(batch_size), "--out", str(out), "--no-plots", "--no-progress"],
             stdout=subprocess.DEVNULL, stderr=log, start_new_session=True, env=env)
         try:
             deadline = time.monotonic() + timeout

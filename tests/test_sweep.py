@@ -738,7 +738,8 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_others_complete(tmp_pat
                                       dashboard_address="127.0.0.1:0",
                                       silence_logs=logging.CRITICAL) as cluster, \
                 distributed.Client(cluster) as client:
-            _execute_dask(client, _CrashSpec(), None, study, [batch], rows.extend)
+            _execute_dask(client, _CrashSpec(), None, study, [batch],
+                          lambda block: rows.extend(block.rows()))
     cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     by_index = {r["index"]: r for r in rows}
     assert sorted(by_index) == [0, 1, 2]

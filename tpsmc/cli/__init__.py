@@ -51,14 +51,25 @@ import argparse
 import sys
 
 from ..runtime.errors import TPSMCError, clipped
-from .info import add_info_options, cmd_info
 from .options import PROG, CLIError, Parser, error_message, parse_assignment
-from .run import add_run_options, cmd_figures, cmd_simulate, summary_row
 
 __all__ = ["main", "build_parser", "parse_assignment", "summary_row", "CLIError", "PROG"]
 
 
+def __getattr__(name):
+    # the commands are imported when they run: `tpsmc sweep` needs neither the
+    # co-simulation engines nor the design layer
+    if name == "summary_row":
+        from .run import summary_row
+
+        return summary_row
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from .info import add_info_options
+    from .run import add_run_options
+
     ap = Parser(
         prog=PROG,
         description="TP-model-based adaptive (integral) sliding-mode control (Zhao, Sun, Li 2013) "
@@ -175,6 +186,9 @@ def _main(argv=None) -> int:
         return sweep_main(argv[1:], prog=f"{PROG} sweep")
     ap = build_parser()
     args = ap.parse_args(argv)
+    from .info import cmd_info
+    from .run import cmd_figures, cmd_simulate
+
     try:
         if args.command == "simulate":
             return cmd_simulate(args)

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..runtime.metrics import METRICS
 
-__all__ = ["Block", "BlockFormat", "c_tables", "format_block", "csv_field", "STATUS_CODES",
+__all__ = ["Block", "BlockFormat", "row_columns", "INFO_COLUMNS", "c_tables", "format_block", "csv_field", "STATUS_CODES",
            "numeric_columns", "INFO_NUMBERS"]
 
 #: Status of a run -> its code in :attr:`Block.status` (the order of
@@ -43,11 +43,18 @@ __all__ = ["Block", "BlockFormat", "c_tables", "format_block", "csv_field", "STA
 STATUS_CODES = {"ok": 0, "failed": 1, "diverged": 2}
 #: The numeric run information columns of a row, after the metrics.
 INFO_NUMBERS = ("elapsed", "sim_time", "t_end")
+#: The run information columns of a row (``results.csv``: after the metrics).
+INFO_COLUMNS = ("elapsed", "sim_time", "t_end", "worker", "param_hash", "cause", "message")
 #: Integers whose doubles are exact: larger ones are formatted by Python.
 _EXACT_INT = 2 ** 53
 
 # the operations of rows.c (enum OP_*)
 _TEXT, _FLOAT, _FLOAT_JSON, _INTEGER, _STRING, _HASH = range(6)
+
+
+def row_columns(study) -> list[str]:
+    """CSV column order: index, status, parameters, metrics, run information."""
+    return ["index", "status", *study.parameter_names, *METRICS, *INFO_COLUMNS]
 
 
 def numeric_columns(study) -> list[str]:
@@ -105,8 +112,6 @@ class Block:
     def from_rows(cls, study, rows, records=None) -> "Block":
         """The block of the row dicts ``rows`` (sorted by index here), formatted by
         ``json.dumps`` and :mod:`csv` (``records``: ``{index: table}``)."""
-        from .results import row_columns
-
         rows = sorted(rows, key=lambda r: r["index"])
         names = numeric_columns(study)
         cols = row_columns(study)
@@ -180,8 +185,6 @@ class BlockFormat:
     ``"float"`` (the JSON of ``1`` and ``1.0`` differ)."""
 
     def __init__(self, study, kinds: tuple, worker: str):
-        from .results import row_columns
-
         self.names = list(study.parameter_names)
         self.kinds = tuple(kinds)
         text: list = []

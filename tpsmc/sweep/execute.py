@@ -144,23 +144,20 @@ def _scenario_data(scenario) -> str:
     return json.dumps(scenario.to_dict(embed_plant=True), sort_keys=True)
 
 
-def _cached_build(scenario, fmu_kind: str, log):
-    """``(payload, start_values)`` of the scenario's FMUs, from the per-user cache
-    (:mod:`tpsmc.cache`, ``builds/<key>``) or built and stored there.  The key hashes the
-    scenario (plant embedded), the kind and :func:`code_digest`; the index ``build.json``
-    (the start values, the hashes of the FMU bytes) carries its own digest
-    (:func:`tpsmc.cache.read_record`) and the FMU bytes are checked against their hashes:
-    an entry that does not match is built again, never used."""
-    from .. import cache
-    from ..export import CONTROLLER_FILE, PLANT_FILE, build_fmus
-    from ..cosim.closed_loop import closed_loop_start_values
+def _build_key(scenario, fmu_kind: str) -> str:
+    return hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
+                          ).hexdigest()[:40]
 
-    key = hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
-                         ).hexdigest()[:40]
+
+def _read_build(key: str, log, what: str):
+    """``(payload, start_values)`` of the cache entry ``builds/<key>``, or None when it is
+    missing or does not match its hashes."""
+    from .. import cache
+    from ..export.common import CONTROLLER_FILE, PLANT_FILE
+
     folder = cache.cache_dir("builds", key)
-    index = folder / "build.json"
     try:
-        meta = cache.read_record(index)
+        meta = cache.read_record(folder / "build.json")
         start = _start_values_of(meta["start_values"])
         payload = {}
         for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
@@ -168,34 +165,118 @@ def _cached_build(scenario, fmu_kind: str, log):
             if data is None:
                 raise ValueError(f"{name} does not match its hash")
             payload[role] = data
-        if log:
-            log(f"FMUs of scenario {scenario.name!r} from the cache ({folder})")
-        return payload, start
     except (ValueError, KeyError, TypeError):
-        pass
+        return None
     if log:
-        log(f"building the FMUs of scenario {scenario.name!r} (design step and build; cached "
-            f"for the next study)")
-    tmp = cache.private_tempdir("build-")
-    try:
-        design = scenario.design()
-        with cache.writing(tmp):
-            built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
-        if log:
-            kind = "native" if built.kind == "native" else "PythonFMU"
-            log(f"built {kind} FMUs")
-        payload = {"controller": Path(built.controller_fmu).read_bytes(),
-                   "plant": Path(built.plant_fmu).read_bytes()}
-        start = closed_loop_start_values(scenario, design)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
-        cache.write_atomic(folder / name, payload[role])
-    cache.write_record(index, {
-        "scenario": scenario.name, "kind": fmu_kind,
-        "sha256": {r: content_hash(b) for r, b in payload.items()},
-        "start_values": _start_values_record(start)})
+        log(f"FMUs of scenario {what} from the cache ({folder})")
     return payload, start
+
+
+def _source_key(study: Study) -> str | None:
+    """The key of a study's scenario build by what it is made from, read without the
+    scenario being parsed (no plant expressions, no design layer): the bytes of the
+    scenario file (or of the bundled scenario), of the plant file it names (a bundled
+    plant, an inline plant or the default one is part of :func:`code_digest`), the FMU
+    kind and :func:`code_digest`.  None when the scenario names its plant some other way
+    (a Python reference), or a file cannot be read: the scenario is then parsed."""
+    import tomllib
+
+    from plant_models import bundled_plants
+
+    from ..scenario import scenario_names, scenario_path
+
+    ref = study.scenario
+    try:
+        if ref in scenario_names():
+            text, base, tag = scenario_path(ref).read_bytes(), None, f"bundled {ref}"
+        else:
+            path = Path(ref)
+            if not path.is_file() or path.stat().st_size > 2**20:
+                return None
+            text, base, tag = path.read_bytes(), path.parent, "file"
+        plant = tomllib.loads(text.decode("utf-8")).get("plant_model")
+        if plant is None or isinstance(plant, dict) or plant in bundled_plants():
+            plant_bytes = b""
+        elif isinstance(plant, str) and (plant.endswith(".toml") or "/" in plant
+                                         or "\\" in plant):
+            p = Path(plant)
+            if not p.is_absolute() and base is not None:
+                p = base / p
+            if not p.is_file() or p.stat().st_size > 2**20:
+                return None
+            plant_bytes = p.read_bytes()
+        else:
+            return None
+    except (OSError, ValueError, TypeError):
+        return None
+    h = hashlib.sha256()
+    for part in (tag.encode(), text, repr(plant).encode(), plant_bytes,
+                 study.fmu_kind.encode(), code_digest().encode()):
+        h.update(len(part).to_bytes(8, "little") + part)
+    return h.hexdigest()[:40]
+
+
+def _cached_build_by_source(study: Study, log):
+    """:func:`_cached_build` of the study's scenario found by :func:`_source_key` (a record
+    ``builds-by-source/<key>.json`` naming the build): None on a miss."""
+    from .. import cache
+
+    key = _source_key(study)
+    if key is None:
+        return None
+    try:
+        build = cache.read_record(cache.cache_dir("builds-by-source") / f"{key}.json")["build"]
+        if not (isinstance(build, str) and len(build) == 40):
+            return None
+    except (ValueError, KeyError, TypeError):
+        return None
+    return _read_build(build, log, shown(study.scenario))
+
+
+def _cached_build(scenario, fmu_kind: str, log, source_key: str | None = None):
+    """``(payload, start_values)`` of the scenario's FMUs, from the per-user cache
+    (:mod:`tpsmc.cache`, ``builds/<key>``) or built and stored there.  The key hashes the
+    scenario (plant embedded), the kind and :func:`code_digest`; the index ``build.json``
+    (the start values, the hashes of the FMU bytes) carries its own digest
+    (:func:`tpsmc.cache.read_record`) and the FMU bytes are checked against their hashes:
+    an entry that does not match is built again, never used.  With ``source_key``
+    (:func:`_source_key`) the entry is also recorded under it, for the next study to find
+    without parsing the scenario."""
+    from .. import cache
+    from ..export import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    from ..cosim.closed_loop import closed_loop_start_values
+
+    key = _build_key(scenario, fmu_kind)
+    found = _read_build(key, log, repr(scenario.name))
+    if found is None:
+        if log:
+            log(f"building the FMUs of scenario {scenario.name!r} (design step and build; "
+                f"cached for the next study)")
+        tmp = cache.private_tempdir("build-")
+        try:
+            design = scenario.design()
+            with cache.writing(tmp):
+                built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
+            if log:
+                kind = "native" if built.kind == "native" else "PythonFMU"
+                log(f"built {kind} FMUs")
+            payload = {"controller": Path(built.controller_fmu).read_bytes(),
+                       "plant": Path(built.plant_fmu).read_bytes()}
+            start = closed_loop_start_values(scenario, design)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        folder = cache.cache_dir("builds", key)
+        for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
+            cache.write_atomic(folder / name, payload[role])
+        cache.write_record(folder / "build.json", {
+            "scenario": scenario.name, "kind": fmu_kind,
+            "sha256": {r: content_hash(b) for r, b in payload.items()},
+            "start_values": _start_values_record(start)})
+        found = payload, start
+    if source_key is not None:
+        cache.write_record(cache.cache_dir("builds-by-source") / f"{source_key}.json",
+                           {"build": key})
+    return found
 
 
 def _start_values_record(start: dict) -> list:
@@ -255,7 +336,10 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     spec : LibrarySpec, FMUSpec or FastSpec
     payload : dict of bytes or None
     """
-    scenario = None if study.scenario is None else _load_scenario(study)
+    cached = None
+    if study.engine == "fmu" and not (study.fmus or reuse) and study.scenario is not None:
+        cached = _cached_build_by_source(study, log)  # the scenario is not even parsed
+    scenario = None if study.scenario is None or cached is not None else _load_scenario(study)
     if study.engine == "library":
         return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
                            _run_max_steps(study)), None
@@ -278,9 +362,11 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             except OSError as exc:
                 raise StudyError(f"fmus.{role}: cannot read {shown(p, 120)}: "
                                  f"{exc.strerror}") from None
+    elif cached is not None:
+        payload, start = cached
     else:
         try:
-            payload, start = _cached_build(scenario, study.fmu_kind, log)
+            payload, start = _cached_build(scenario, study.fmu_kind, log, _source_key(study))
         except Exception as exc:
             from ..cache import CacheError
 
@@ -289,7 +375,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             raise
     start_values = ()
     built = {role: read_fmu_variables(data) for role, data in payload.items()}
-    if scenario is not None:
+    if scenario is not None or cached is not None:
         if start is None:
             start = _cached_start_values(scenario, log)
         # only the values the FMUs do not already start with (fewer FMI calls per run)
@@ -629,9 +715,9 @@ def _compiled_block(runner, study, index: np.ndarray):
         metrics[r] = [m[k] for k in metric_names]
         values[r, -2], values[r, -1] = sim_time, t
     kinds = tuple(kind for _, kind in columns)
-    from .fast import _load_driver
+    from .fast import load_driver
 
-    return format_block(_load_driver(), _block_format(study, kinds), index, values, status,
+    return format_block(load_driver(), _block_format(study, kinds), index, values, status,
                         strings)
 
 
@@ -1114,7 +1200,7 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
                             + "\n")
     result.files["summary"] = store.folder.write_text("summary.txt",
                                                       result.summary_text() + "\n")
-    if plots:
+    if plots and store.n_done > 1:  # one run has no plot (matplotlib is not imported)
         from .plots import plot_study
 
         with store.folder.folder("plots") as folder:

@@ -36,7 +36,7 @@ from ..runtime.variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wir
 from .runners import (FMUSpec, Runner, RunOutput, check_payload, describe, extract_fmu,
                       failure_cause, failure_message, harmonic_xd, read_fmu_variables)
 
-__all__ = ["FastSpec", "FastRunner", "fast_path_problem", "driver_library", "CALLS",
+__all__ = ["FastSpec", "FastRunner", "fast_path_problem", "driver_library", "load_driver", "CALLS",
            "record_columns"]
 
 #: The FMI calls a run can fail in (the driver's CALL_* codes, in order).
@@ -151,7 +151,8 @@ def driver_library() -> Path:
     return lib
 
 
-def _load_driver():
+def load_driver():
+    """The compiled driver loaded through ctypes (once per process), its functions typed."""
     global _LIBRARY
     if _LIBRARY is None:
         lib = ctypes.CDLL(str(driver_library()))
@@ -307,7 +308,7 @@ class FastRunner(Runner):
         problem = fast_path_problem(payload)
         if problem:
             raise ValueError(f"the FMUs cannot take the compiled driver: {problem}")
-        lib = _load_driver()
+        lib = load_driver()
         self._lib = lib
         try:
             self._tmp = cache.private_tempdir("fmus-")

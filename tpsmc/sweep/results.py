@@ -57,8 +57,8 @@ from pathlib import Path
 import numpy as np
 
 from ..runtime.errors import clipped, shown
-from ..runtime.metrics import METRICS
 from ..output import OutputError, OutputFolder, atomic_file, output_error
+from .blocks import Block, numeric_columns, row_columns
 from .study import Study, StudyError, param_hash
 
 __all__ = ["ResultStore", "StudyResult", "StudyLock", "RowSequence", "row_columns",
@@ -76,18 +76,12 @@ CAUSES = {
     "error": "failed",        # another failure during the run (e.g. a refused step)
     "worker": "failed",       # the worker process died in the run, or its task failed
 }
-_INFO_COLUMNS = ["elapsed", "sim_time", "t_end", "worker", "param_hash", "cause", "message"]
 #: The files and subfolders of a study folder (checked when the folder is opened).
 _FOLDERS = ("fmus", "plots", "records")
 #: This session's results.csv lines, block by block (removed when the study closes).
 _PART = ".results.csv.part"
 _WRITTEN = ("manifest.json", "study.toml", "runs.jsonl", "results.csv", "results.parquet",
             "summary.json", "summary.txt") + _FOLDERS
-
-
-def row_columns(study: Study) -> list[str]:
-    """CSV column order: index, status, parameters, metrics, run information."""
-    return ["index", "status", *study.parameter_names, *METRICS, *_INFO_COLUMNS]
 
 
 def _manifest(study: Study, engine_info: dict) -> dict:
@@ -205,8 +199,6 @@ class ResultStore:
         self._offsets = np.full(self.n_runs, -1, dtype=np.int64)  # each run's row in it
         self._counts = {s: 0 for s in STATUSES}
         self._lock = None
-        from .blocks import numeric_columns
-
         # the numbers and the status of every run done (read by the summary and the plots
         # without parsing the rows again); untouched pages of runs not done cost nothing
         self._names = numeric_columns(study)
@@ -435,8 +427,6 @@ class ResultStore:
     def append(self, rows) -> None:
         """Append finished rows (dicts) and make them durable: :meth:`append_block` of their
         :meth:`tpsmc.sweep.blocks.Block.from_rows`."""
-        from .blocks import Block
-
         rows = list(rows)
         if rows:
             self.append_block(Block.from_rows(self.study, rows))
