@@ -4,6 +4,7 @@ processes, as a user's kill -9 would)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -13,7 +14,8 @@ import textwrap
 import time
 from pathlib import Path
 
-__all__ = ["fmu_study_file", "read_jsonl", "kill_study_after_rows", "child_pids"]
+__all__ = ["fmu_study_file", "read_jsonl", "kill_study_after_rows", "child_pids",
+           "dask_cluster"]
 
 
 def fmu_study_file(path: Path, fmus, body: str, *, scenario: str = "fig56",
@@ -89,3 +91,45 @@ def kill_study_after_rows(study: Path, out: Path, *, workers: int, rows: int,
                 proc.wait(10)
     lines = runs.read_text().splitlines(keepends=True)
     return [json.loads(line) for line in lines if line.endswith("\n") and line.strip()]
+
+
+@contextlib.contextmanager
+def dask_cluster(folder: Path, *, workers: int = 2, timeout: float = 120.0, env=None):
+    """A Dask cluster of separate processes on this machine: ``dask scheduler --host
+    127.0.0.1 --port 0`` and ``dask worker --nthreads 1 --nworkers WORKERS`` (TCP on the
+    loopback), their logs in ``folder``; yields the scheduler's address once every worker
+    has joined.  The processes (their process groups) are killed on leaving, also on an
+    error."""
+    dask = Path(sys.executable).parent / "dask"
+    command = [str(dask)] if dask.exists() else [sys.executable, "-m", "dask"]
+    folder.mkdir(parents=True, exist_ok=True)
+    sched_file = folder / "scheduler.json"
+    procs = []
+    try:
+        for args, name in ((["scheduler", "--host", "127.0.0.1", "--port", "0",
+                             "--dashboard-address", "127.0.0.1:0",
+                             "--scheduler-file", str(sched_file)], "scheduler"),
+                           (["worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
+                             "--nworkers", str(workers), "--host", "127.0.0.1",
+                             "--no-dashboard"],
+                            "worker")):
+            with open(folder / f"{name}.log", "w") as log:
+                procs.append(subprocess.Popen(command + args, stdout=log, stderr=log,
+                                              start_new_session=True, env=env))
+            if name == "scheduler":
+                deadline = time.monotonic() + timeout
+                while not (sched_file.exists() and sched_file.stat().st_size):
+                    assert time.monotonic() < deadline and procs[0].poll() is None, \
+                        (folder / "scheduler.log").read_text()[-2000:]
+                    time.sleep(0.05)
+        address = json.loads(sched_file.read_text())["address"]
+        from distributed import Client
+
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(workers, timeout=timeout)
+        yield address
+    finally:
+        for proc in reversed(procs):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

@@ -14,6 +14,7 @@
  * Plain C99 (with the compiler's 128-bit integers); no global mutable state.
  */
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "rows_tables.h"
@@ -113,6 +114,11 @@ strip:
     }
 }
 
+static const char DIGITS2[] =
+    "00010203040506070809101112131415161718192021222324252627282930313233343536373839"
+    "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
+    "8081828384858687888990919293949596979899";
+
 /* repr(v) into out (at most 32 bytes); the length.  json: NaN, Infinity, -Infinity
  * (json.dumps), else nan, inf, -inf (repr). */
 static int format_double(double v, int json, char *out)
@@ -139,6 +145,12 @@ static int format_double(double v, int json, char *out)
         return n + 3;
     }
     shortest(v, &digits, &exp10);
+    while (digits >= 100) {
+        int two = (int)(digits % 100);
+        digits /= 100;
+        d[nd++] = DIGITS2[2 * two + 1];
+        d[nd++] = DIGITS2[2 * two];
+    }
     while (digits > 0) {
         d[nd++] = (char)('0' + digits % 10);
         digits /= 10;
@@ -290,9 +302,17 @@ enum {
     OP_HASH = 5        /* the run's parameter hash: 16 hex digits */
 };
 
+#define MAX_VALUES 4096
+
+/* a run's numbers as text, each formatted once for all the programs of the row */
+typedef struct {
+    char text[MAX_VALUES][32];
+    int len[MAX_VALUES];    /* 0: not formatted yet (or not finite) */
+} Cells;
+
 static long long run_program(const int *ops, int n_ops, const char *text, const double *row,
                              const long long *str_off, const int *str_len, const char *strings,
-                             const char *hash, char *out)
+                             const char *hash, Cells *cells, char *out)
 {
     long long n = 0;
     int i;
@@ -304,14 +324,22 @@ static long long run_program(const int *ops, int n_ops, const char *text, const 
             n += op[3];
             break;
         case OP_FLOAT:
-            n += format_double(row[op[1]], 0, out + n);
-            break;
         case OP_FLOAT_JSON:
-            n += format_double(row[op[1]], 1, out + n);
+        case OP_INTEGER: {
+            int j = op[1];
+            double v = row[j];
+            if (cells->len[j] == 0) {
+                if (v != v || v > 1.7976931348623157e308 || v < -1.7976931348623157e308) {
+                    n += format_double(v, op[0] == OP_FLOAT_JSON, out + n);
+                    break;
+                }
+                cells->len[j] = op[0] == OP_INTEGER ? format_integer(v, cells->text[j])
+                                                    : format_double(v, 0, cells->text[j]);
+            }
+            memcpy(out + n, cells->text[j], (size_t)cells->len[j]);
+            n += cells->len[j];
             break;
-        case OP_INTEGER:
-            n += format_integer(row[op[1]], out + n);
-            break;
+        }
         case OP_STRING:
             memcpy(out + n, strings + str_off[op[1]], (size_t)str_len[op[1]]);
             n += str_len[op[1]];
@@ -329,19 +357,28 @@ static long long run_program(const int *ops, int n_ops, const char *text, const 
 
 /* The rows of n runs: values (n x n_values, row-major), per-run strings (n x n_strings
  * offsets into strings and lengths); the hash program makes each run's hash text (into
- * scratch), the row program its line (into out, capacity bytes; ends[r] = the end of
- * line r).  The bytes written, or -1 when out or scratch is too small or an operation
- * is unknown. */
-ROWS_EXPORT long long tpsmc_format_rows(long long n, int n_values, const double *values,
-                                        int n_strings, const long long *str_off,
-                                        const int *str_len, const char *strings,
-                                        const char *text, const int *hash_ops, int n_hash_ops,
-                                        const int *row_ops, int n_row_ops, int row_bound,
-                                        int hash_bound, char *scratch, char *out,
-                                        long long capacity, long long *ends)
+ * scratch, hash_bound bytes), the two row programs its two lines (into out[k], capacity[k]
+ * bytes, a line at most bound[k] bytes besides its strings; ends[k][r] = the end of line
+ * r).  0, or -1 when a buffer is too small or an operation is unknown. */
+ROWS_EXPORT int tpsmc_format_rows(long long n, int n_values, const double *values,
+                                  int n_strings, const long long *str_off, const int *str_len,
+                                  const char *strings, const char *text, const int *hash_ops,
+                                  int n_hash_ops, int hash_bound, char *scratch,
+                                  const int *const *row_ops, const int *n_row_ops,
+                                  const int *bound, char *const *out,
+                                  const long long *capacity, long long *const *ends)
 {
-    long long r, pos = 0;
+    long long r, pos[2] = {0, 0};
     char hash[16];
+    Cells *cells;
+    int k;
+    if (n_values > MAX_VALUES) {
+        return -1;
+    }
+    cells = (Cells *)malloc(sizeof(Cells));
+    if (cells == NULL) {
+        return -1;
+    }
     memset(hash, '0', sizeof hash);
     for (r = 0; r < n; r++) {
         const double *row = values + r * n_values;
@@ -349,27 +386,36 @@ ROWS_EXPORT long long tpsmc_format_rows(long long n, int n_values, const double 
         const int *sl = str_len + r * n_strings;
         long long len, strings_len = 0;
         int j;
+        memset(cells->len, 0, sizeof(int) * (size_t)n_values);
         for (j = 0; j < n_strings; j++) {
             strings_len += sl[j];
         }
         if (n_hash_ops > 0) {
-            len = run_program(hash_ops, n_hash_ops, text, row, so, sl, strings, hash, scratch);
+            len = run_program(hash_ops, n_hash_ops, text, row, so, sl, strings, hash, cells,
+                              scratch);
             if (len < 0 || len > hash_bound) {
+                free(cells);
                 return -1;
             }
             sha256_hex16(scratch, len, hash);
         }
-        if (pos + row_bound + strings_len > capacity) {
-            return -1;
+        for (k = 0; k < 2; k++) {
+            if (pos[k] + bound[k] + strings_len > capacity[k]) {
+                free(cells);
+                return -1;
+            }
+            len = run_program(row_ops[k], n_row_ops[k], text, row, so, sl, strings, hash, cells,
+                              out[k] + pos[k]);
+            if (len < 0) {
+                free(cells);
+                return -1;
+            }
+            pos[k] += len;
+            ends[k][r] = pos[k];
         }
-        len = run_program(row_ops, n_row_ops, text, row, so, sl, strings, hash, out + pos);
-        if (len < 0) {
-            return -1;
-        }
-        pos += len;
-        ends[r] = pos;
     }
-    return pos;
+    free(cells);
+    return 0;
 }
 
 /* repr() of n doubles, each in a 32-byte slot of out (for the tests); lengths in lens */

@@ -280,20 +280,21 @@ class BlockFormat:
             pool = b"".join(parts)
         extra = int(lens.sum())
         scratch = ctypes.create_string_buffer(self._bounds[0] + 1)
-        out = []
-        for prog, n_ops, bound in ((self._json, self._n_ops[1], self._bounds[1]),
-                                   (self._csv, self._n_ops[2], self._bounds[2])):
-            capacity = n * bound + extra + 1
-            buf = ctypes.create_string_buffer(capacity)
-            ends = np.empty(n, dtype=np.int64)
-            got = lib.tpsmc_format_rows(
-                n, values.shape[1], values.ctypes.data, 6, offs.ctypes.data, lens.ctypes.data,
-                pool, self._text, self._hash.ctypes.data, self._n_ops[0], prog.ctypes.data,
-                n_ops, bound, self._bounds[0], scratch, buf, capacity, ends.ctypes.data)
-            if got < 0:  # pragma: no cover - the bounds are computed from the programs
-                raise RuntimeError("the row formatter ran out of room")
-            out += [buf.raw[:got], ends]
-        return tuple(out)
+        bounds = (self._bounds[1], self._bounds[2])
+        capacity = (ctypes.c_longlong * 2)(*(n * b + extra + 1 for b in bounds))
+        bufs = [np.empty(c, dtype=np.uint8) for c in capacity]  # not cleared: written over
+        ends = [np.empty(n, dtype=np.int64) for _ in range(2)]
+        progs = (ctypes.c_void_p * 2)(self._json.ctypes.data, self._csv.ctypes.data)
+        got = lib.tpsmc_format_rows(
+            n, values.shape[1], values.ctypes.data, 6, offs.ctypes.data, lens.ctypes.data,
+            pool, self._text, self._hash.ctypes.data, self._n_ops[0], self._bounds[0], scratch,
+            progs, (ctypes.c_int * 2)(self._n_ops[1], self._n_ops[2]),
+            (ctypes.c_int * 2)(*bounds), (ctypes.c_void_p * 2)(*(b.ctypes.data for b in bufs)),
+            capacity, (ctypes.c_void_p * 2)(*(e.ctypes.data for e in ends)))
+        if got != 0:  # pragma: no cover - the bounds are computed from the programs
+            raise RuntimeError("the row formatter ran out of room")
+        size = [int(e[-1]) if n else 0 for e in ends]
+        return bufs[0][:size[0]].tobytes(), ends[0], bufs[1][:size[1]].tobytes(), ends[1]
 
 
 def format_block(lib, fmt: BlockFormat, index, values, status, strings, records=None) -> Block:

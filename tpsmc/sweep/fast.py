@@ -170,11 +170,10 @@ def load_driver():
         lib.tpsmc_driver_run_block.restype = ctypes.c_longlong
         lib.tpsmc_driver_run_block.argtypes = [p, ctypes.POINTER(_RunSpec), ctypes.c_longlong,
                                                p, p, p, p, p, p, p, p]
-        lib.tpsmc_format_rows.restype = ctypes.c_longlong
+        lib.tpsmc_format_rows.restype = ctypes.c_int
         lib.tpsmc_format_rows.argtypes = [
             ctypes.c_longlong, ctypes.c_int, p, ctypes.c_int, p, p, ctypes.c_char_p,
-            ctypes.c_char_p, p, ctypes.c_int, p, ctypes.c_int, ctypes.c_int, ctypes.c_int,
-            ctypes.c_char_p, ctypes.c_char_p, ctypes.c_longlong, p]
+            ctypes.c_char_p, p, ctypes.c_int, ctypes.c_int, ctypes.c_char_p, p, p, p, p, p, p]
         lib.tpsmc_format_doubles.restype = None
         lib.tpsmc_format_doubles.argtypes = [ctypes.c_longlong, p, ctypes.c_int,
                                              ctypes.c_char_p, p]

@@ -44,7 +44,6 @@ import contextlib
 import csv
 import datetime as _dt
 import errno
-import heapq
 import io
 import json
 import math
@@ -727,9 +726,11 @@ class StudyResult:
         ok = (self.array("status") == "ok") & np.isfinite(z)
         idx = np.flatnonzero(ok)
         key = z[idx] if sense == "min" else -z[idx]
-        if limit is not None:
-            best = heapq.nsmallest(limit, zip(key.tolist(), idx.tolist()))
-            return [i for _, i in best]
+        if limit is not None and len(key) > limit:  # the limit best, ties by index
+            kth = np.partition(key, limit - 1)[limit - 1]
+            keep = key <= kth
+            idx, key = idx[keep], key[keep]
+            return idx[np.lexsort((idx, key))][:limit].tolist()
         order = np.lexsort((idx, key))
         return idx[order].tolist()
 
