@@ -29,7 +29,6 @@ import io
 import json
 import math
 from dataclasses import dataclass, field
-from fractions import Fraction
 
 import numpy as np
 
@@ -362,14 +361,14 @@ def c_tables() -> str:
     of the first 8)."""
     his, los, logs = [], [], []
     for e in range(POW10_RANGE[0], POW10_RANGE[1] + 1):
-        p = Fraction(10) ** e
-        l2 = (p.numerator.bit_length() - p.denominator.bit_length())
-        while Fraction(2) ** l2 > p:
-            l2 -= 1
-        while Fraction(2) ** (l2 + 1) <= p:
-            l2 += 1
-        g = p / Fraction(2) ** (l2 + 1 - 128)
-        gi = -((-g.numerator) // g.denominator)
+        p = 10 ** abs(e)
+        # floor(log2 10^e): 10^|e| is a power of two only for e = 0
+        l2 = p.bit_length() - 1 if e >= 0 else -p.bit_length()
+        shift = l2 + 1 - 128          # g = ceil(10^e / 2^shift)
+        if e >= 0:
+            gi = p << -shift if shift <= 0 else -((-p) >> shift)
+        else:
+            gi = -((-(1 << -shift)) // p)
         if not 2 ** 127 <= gi < 2 ** 128:  # pragma: no cover - by construction
             raise AssertionError(e)
         his.append(gi >> 64)
