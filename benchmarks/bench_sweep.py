@@ -14,7 +14,8 @@ private cache folder (``TPSMC_CACHE_DIR``):
    overhead ``(wall - stepping) / stepping`` on one worker, stepping being the runs'
    own ``sim_time`` (start values, initialization, the steps; target < 10 %), and
    2 workers / 1 worker (target >= 1.9x);
-4. ``tpsmc sweep`` as a user runs it (a subprocess): the first study of the scenario
+4. ``tpsmc sweep`` as a user runs it (a subprocess, bytecode cached as Python does by
+   default): the first study of the scenario
    (design step and FMU build fill the cache), then a cached one-run study: from the
    process start to its first row (the one run of 0.1 s, so about the start of the
    first block; target 0.3 s) and to its exit (target < 1 s);
@@ -116,9 +117,11 @@ def _cli(tmp: Path, text: str, name: str, *extra, workers: int = 2):
     out = tmp / name
     runs = out / "runs.jsonl"
     t0 = time.perf_counter()
+    # as on a user's machine, the modules' bytecode is cached (written by the first run)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     proc = subprocess.Popen([sys.executable, "-m", "tpsmc", "sweep", str(path), "--out",
                              str(out), "--no-progress", "--workers", str(workers), *extra],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     first = None
     while proc.poll() is None:
         if first is None and runs.exists() and runs.stat().st_size > 0:

@@ -458,16 +458,12 @@ def _check_values(study: Study, payload) -> None:
     master's and ``tpsmc simulate --set``'s; it would be refused in every run.  A value
     outside the range the variable declares (``psi = -1``) is a run of its own that the
     master refuses (status "failed", the study goes on), as the library engine does."""
-    import io
-
-    from fmpy.model_description import read_model_description
-
     from ..cosim import SystemVariables
+    from .runners import model_description
 
     models = {}
     for role, data in payload.items():
-        md = read_model_description(io.BytesIO(data), validate=False)
-        models[role] = {v.name: v for v in md.modelVariables}
+        models[role] = {v.name: v for v in model_description(data).modelVariables}
     system = SystemVariables(models)
     _check_types(study, lambda name: system.variable(name)[1].type)
 

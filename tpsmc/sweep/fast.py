@@ -34,7 +34,8 @@ import numpy as np
 from .. import cache
 from ..runtime.variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
 from .runners import (FMUSpec, Runner, RunOutput, check_payload, describe, extract_fmu,
-                      failure_cause, failure_message, harmonic_xd, read_fmu_variables)
+                      failure_cause, failure_message, harmonic_xd, model_description,
+                      read_fmu_variables)
 
 __all__ = ["FastSpec", "FastRunner", "fast_path_problem", "driver_library", "load_driver", "CALLS",
            "record_columns"]
@@ -191,12 +192,6 @@ def load_driver():
 # which FMUs can take the fast path
 
 
-def _model_description(data: bytes):
-    from fmpy.model_description import read_model_description
-
-    return read_model_description(io.BytesIO(data), validate=False)
-
-
 def _binary(md) -> str:
     return f"binaries/linux64/{md.coSimulation.modelIdentifier}.so"
 
@@ -219,7 +214,7 @@ def fast_path_problem(payload: dict) -> str | None:
         if data is None:
             return f"no {role} FMU"
         try:
-            md = _model_description(data)
+            md = model_description(data)
         except Exception as exc:  # noqa: BLE001 - any unreadable FMU keeps the master
             return f"the {role} FMU cannot be read: {exc}"
         if md.fmiVersion != "2.0" or md.coSimulation is None:
@@ -314,7 +309,7 @@ class FastRunner(Runner):
             mds, libs, guids, uris = {}, [], [], []
             for role in _UNITS:
                 data = payload[role]
-                md = _model_description(data)
+                md = model_description(data)
                 folder = self._tmp / role
                 with cache.writing(self._tmp):  # from the verified bytes, into a private folder
                     extract_fmu(data, folder)

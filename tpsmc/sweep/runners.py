@@ -26,6 +26,7 @@ the controller is defined), and the reason.
 from __future__ import annotations
 
 import atexit
+import functools
 import hashlib
 import time
 import traceback
@@ -40,6 +41,7 @@ from ..result import MAX_STEPS
 __all__ = [
     "RunOutput", "Runner", "LibrarySpec", "LibraryRunner", "FMUSpec", "FMURunner",
     "get_runner", "clear_runner_cache", "content_hash", "read_fmu_variables", "describe",
+    "model_description",
     "extract_fmu",
     "failure_message", "failure_cause", "library_cause", "harmonic_xd",
 ]
@@ -310,13 +312,20 @@ class FMUSpec:
                 "start_values_sha256": content_hash(repr(self.start_values).encode())}
 
 
-def read_fmu_variables(fmu_bytes: bytes) -> dict:
-    """``{variable: (causality, start)}`` of an FMU given as bytes (read in memory)."""
+@functools.lru_cache(maxsize=8)
+def model_description(fmu_bytes: bytes):
+    """The fmpy model description of an FMU given as bytes (read in memory, not validated;
+    kept for the few FMUs of a study: read once per process, not per check)."""
     import io
 
     from fmpy.model_description import read_model_description
 
-    md = read_model_description(io.BytesIO(fmu_bytes), validate=False)
+    return read_model_description(io.BytesIO(fmu_bytes), validate=False)
+
+
+def read_fmu_variables(fmu_bytes: bytes) -> dict:
+    """``{variable: (causality, start)}`` of an FMU given as bytes (read in memory)."""
+    md = model_description(fmu_bytes)
     out = {}
     for v in md.modelVariables:
         start = v.start
