@@ -10,7 +10,7 @@ private cache folder (``TPSMC_CACHE_DIR``):
 2. N runs of 10 s (10,000 steps; default N = 300) on 1 and 2 local workers: runs per
    second, 2 workers / 1 worker (target >= 1.9x), the per-run cost against the host's
    (steps x its per-step cost); for comparison a few runs through the Python master;
-3. M runs of 0.1 s (100 steps; default M = 40,000) on 1 and 2 workers: the per-run
+3. M runs of 0.1 s (100 steps; default M = 100,000) on 1 and 2 workers: the per-run
    overhead ``(wall - stepping) / stepping`` on one worker, stepping being the runs'
    own ``sim_time`` (start values, initialization, the steps; target < 10 %), and
    2 workers / 1 worker (target >= 1.9x);
@@ -29,7 +29,7 @@ private cache folder (``TPSMC_CACHE_DIR``):
    scheduler`` and ``dask worker --nworkers 2``, TCP on 127.0.0.1): runs per second
    beside the local pool's, and the rows equal to the local pool's (checked).
 
-Run: ``python benchmarks/bench_sweep.py [--runs 300] [--short-runs 40000]
+Run: ``python benchmarks/bench_sweep.py [--runs 300] [--short-runs 100000]
 [--million 1000000] [--dask-runs 100000] [--skip ...]``.  On a shared machine the
 figures vary from run to run; the load average is printed beside each.
 """
@@ -202,8 +202,8 @@ def _kill_at_random(study: Path, out: Path, n: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=300, help="runs of 10 s (default 300)")
-    ap.add_argument("--short-runs", type=int, default=40_000,
-                    help="runs of 0.1 s (default 40000)")
+    ap.add_argument("--short-runs", type=int, default=100_000,
+                    help="runs of 0.1 s (default 100000)")
     ap.add_argument("--master-runs", type=int, default=10,
                     help="runs of 10 s through the Python master (default 10)")
     ap.add_argument("--million", type=int, default=1_000_000,

@@ -34,7 +34,6 @@ import socket
 import sys
 import time
 from collections import deque
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -122,13 +121,31 @@ def code_digest() -> str:
         for p in sorted(root.rglob("*")):
             if p.suffix in (".py", ".c", ".h", ".toml") and "__pycache__" not in p.parts:
                 h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    versions = _installed_versions(_VERSIONED)
     for name in _VERSIONED:
-        try:
-            h.update(f"{name}={metadata.version(name)}\n".encode())
-        except metadata.PackageNotFoundError:
-            h.update(f"{name}=-\n".encode())
+        h.update(f"{name}={versions.get(name, '-')}\n".encode())
     h.update(f"cc={compiler()}\n".encode())
     return h.hexdigest()
+
+
+def _installed_versions(names) -> dict:
+    """``{name: version}`` of the installed distributions ``names``, read from the names of
+    their ``NAME-VERSION.dist-info`` folders on ``sys.path`` (the first found, as
+    :mod:`importlib.metadata` finds them; without importing it: a study starts sooner)."""
+    wanted = {n.lower().replace("-", "_"): n for n in names}
+    out = {}
+    for entry in sys.path:
+        try:
+            files = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for f in files:
+            if f.endswith(".dist-info"):
+                dist, _, version = f[:-len(".dist-info")].partition("-")
+                name = wanted.get(dist.lower().replace("-", "_").replace(".", "_"))
+                if name is not None and name not in out:
+                    out[name] = version
+    return out
 
 
 def _run_max_steps(study: Study) -> int:
