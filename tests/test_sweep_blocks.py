@@ -291,3 +291,30 @@ def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
     assert not (tmp_path / "o1" / "plots").exists()
     rows = read_jsonl(tmp_path / "o1" / "runs.jsonl")
     assert [r["status"] for r in rows] == ["ok"]
+
+
+@pytest.mark.parametrize("method, parameters", [
+    ("grid", {"controller.kbar": [0.01, 0.1, 1], "controller.psi":
+              {"start": 1e-3, "stop": 5e-2, "num": 4, "scale": "log"}, "plant.w_seed": [3, 9]}),
+    ("list", {"controller.kbar": [0.5, 1, 2.5], "plant.w_seed": [1, 2, 3]}),
+    ("random", {"controller.kbar": {"low": 0.01, "high": 1.0, "scale": "log"},
+                "plant.w_seed": {"low": -5, "high": 2**60, "integer": True},
+                "plant.d1": {"values": [0.1, 2, 0.3]}}),
+    ("lhs", {"controller.kbar": {"low": 0.01, "high": 1.0},
+             "plant.w_seed": {"low": 0, "high": 9, "integer": True}}),
+])
+def test_sample_columns_are_the_samples_with_their_types(method, parameters):
+    """The columns of a block's samples: the values of samples_range, ints as ints (int64
+    or, beyond 2^53 or mixed with floats, Python objects), in any order of indices."""
+    sampling = {"method": method} | ({"n": 40, "seed": 3} if method in ("random", "lhs")
+                                     else {})
+    study = Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
+                             "sampling": sampling, "parameters": parameters})
+    index = [i for i in range(len(study)) if i % 5 != 1]
+    columns = study.sample_columns(index)
+    for k, i in enumerate(index):
+        got = {p: c[k] for p, c in zip(study.parameter_names, columns)}
+        want = study.sample(i)
+        assert {p: type(v) for p, v in want.items()} == {
+            p: type(v.item() if hasattr(v, "item") else v) for p, v in got.items()}
+        assert {p: (v.item() if hasattr(v, "item") else v) for p, v in got.items()} == want

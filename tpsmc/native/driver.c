@@ -3,7 +3,8 @@
  * 2.0 functions, with no Python in the step loop.
  *
  * It dlopens the two FMU binaries (extracted by the caller), instantiates each
- * once, and runs one closed loop per call of tpsmc_driver_run: fmi2Reset, the
+ * once, and runs one closed loop per call of tpsmc_driver_run (or a block of them per
+ * call of tpsmc_driver_run_block, each run's start values a row of a matrix): fmi2Reset, the
  * start values, fmi2SetupExperiment, initialization, then the Gauss-Seidel loop
  * of tpsmc.cosim.master for the wiring of tpsmc.runtime.variables.closed_loop_wiring (the
  * value references are given by the caller, read from the model descriptions):

@@ -2,8 +2,10 @@
 
 :class:`FastRunner` runs the controller and plant FMUs of a study through their own FMI
 2.0 functions, called by a small C library (``tpsmc/native/driver.c``, compiled on first
-use into the per-user cache, :mod:`tpsmc.cache`) once per run through ctypes: fmi2Reset,
-the start values, initialization, the Gauss-Seidel loop of :mod:`tpsmc.cosim.master` for the
+use into the per-user cache, :mod:`tpsmc.cache`) through ctypes, once per run
+(:meth:`FastRunner.run`) or once per block of runs (:meth:`FastRunner.run_block`: the
+start values of every run of the block as one matrix per unit and type, the final values
+and statuses out as arrays): fmi2Reset, the start values, initialization, the Gauss-Seidel loop of :mod:`tpsmc.cosim.master` for the
 wiring of :func:`tpsmc.runtime.variables.closed_loop_wiring` (value references read from the
 model descriptions), optional decimated recording into a buffer, and the controller's
 metric outputs read at the end (the online metrics, equal to :func:`tpsmc.runtime.metrics.run_metrics`
@@ -85,6 +87,10 @@ class _RunResult(ctypes.Structure):
                 ("time", ctypes.c_double), ("rows", ctypes.c_longlong),
                 ("recorded", ctypes.c_longlong), ("elapsed", ctypes.c_double)]
 
+
+#: The start values of a kind in a _RunSpec: its count and value-reference fields.
+_START_FIELDS = {"Real": ("n_real", "real_vr"), "Integer": ("n_integer", "integer_vr"),
+                 "Boolean": ("n_boolean", "boolean_vr")}
 
 _RESULT_DTYPE = np.dtype({
     "names": [f for f, _ in _RunResult._fields_],
@@ -578,17 +584,13 @@ class FastRunner(Runner):
         n = len(columns[0][0]) if columns else 0
         rs = _RunSpec()
         ctypes.pointer(rs)[0] = self._template
-        ptrs = {k: (ctypes.c_void_p * 2)() for k in ("Real", "Integer", "Boolean")}
-        for i in range(2):
-            for kind, (count, vr_field) in (("Real", ("n_real", "real_vr")),
-                                            ("Integer", ("n_integer", "integer_vr")),
-                                            ("Boolean", ("n_boolean", "boolean_vr"))):
-                vrs, m = starts[(i, kind)]
-                vr_arr = _u32(vrs)
-                getattr(rs, count)[i] = len(vrs)
-                getattr(rs, vr_field)[i] = vr_arr
-                starts[(i, kind)] = (vr_arr, m)
-                ptrs[kind][i] = m.ctypes.data
+        keep = []   # the value-reference arrays the spec points to
+        for (i, kind), (vrs, _) in starts.items():
+            count, field = _START_FIELDS[kind]
+            keep.append(_u32(vrs))
+            getattr(rs, count)[i] = len(vrs)
+            getattr(rs, field)[i] = keep[-1]
+        ptrs = {kind: (ctypes.c_void_p * 2)() for kind in _START_FIELDS}
         n_final = len(self._final_names)
         results = np.zeros(max(1, n), dtype=_RESULT_DTYPE)
         final = np.full((max(1, n), n_final), np.nan)
@@ -596,11 +598,8 @@ class FastRunner(Runner):
         failures = {}
         r = 0
         while r < n:
-            for kind, (name_n, _) in (("Real", ("n_real", 0)), ("Integer", ("n_integer", 0)),
-                                      ("Boolean", ("n_boolean", 0))):
-                for i in range(2):
-                    m = starts[(i, kind)][1]
-                    ptrs[kind][i] = m.ctypes.data + r * m.strides[0]
+            for (i, kind), (_, m) in starts.items():  # the start values of run r on
+                ptrs[kind][i] = m.ctypes.data + r * m.strides[0]
             done = self._lib.tpsmc_driver_run_block(
                 self._driver, ctypes.byref(rs), n - r, ptrs["Real"], ptrs["Integer"],
                 ptrs["Boolean"], results[r:].ctypes.data, final[r:].ctypes.data,
