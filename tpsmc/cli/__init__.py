@@ -56,13 +56,16 @@ from .options import PROG, CLIError, Parser, error_message, parse_assignment
 __all__ = ["main", "build_parser", "parse_assignment", "summary_row", "CLIError", "PROG"]
 
 
+_LAZY = {"summary_row": "run", "cmd_simulate": "run", "cmd_figures": "run", "cmd_info": "info"}
+
+
 def __getattr__(name):
     # the commands are imported when they run: `tpsmc sweep` needs neither the
     # co-simulation engines nor the design layer
-    if name == "summary_row":
-        from .run import summary_row
+    if name in _LAZY:
+        import importlib
 
-        return summary_row
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -186,16 +189,14 @@ def _main(argv=None) -> int:
         return sweep_main(argv[1:], prog=f"{PROG} sweep")
     ap = build_parser()
     args = ap.parse_args(argv)
-    from .info import cmd_info
-    from .run import cmd_figures, cmd_simulate
-
+    commands = sys.modules[__name__]  # the commands through the module (__getattr__)
     try:
         if args.command == "simulate":
-            return cmd_simulate(args)
+            return commands.cmd_simulate(args)
         if args.command == "figures":
-            return cmd_figures(args)
+            return commands.cmd_figures(args)
         if args.command == "info":
-            return cmd_info(args)
+            return commands.cmd_info(args)
     except (CLIError, TPSMCError, ValueError, OSError) as exc:
         print(error_message(f"{PROG} {args.command}: error: ", exc), file=sys.stderr)
         return 2
