@@ -1161,9 +1161,10 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     try:
         if n_pending:
             size = batch_size or study.batch_size or None
-            # a task (a block of the compiled driver) of at most about 5e5 steps, 1..10000
-            # runs: short runs in large blocks (the per-block work is spread over many runs)
-            cap = max(1, min(10_000, 500_000 // max(1, round(study.stop_time / study.step))))
+            # a task (a block of the compiled driver) of at most about 5e5 steps, 1..5000
+            # runs: short runs in large blocks (the per-block work is spread over many
+            # runs), the rows of the blocks in flight a few MB each
+            cap = max(1, min(5000, 500_000 // max(1, round(study.stop_time / study.step))))
             if client is None:
                 n_workers = (os.cpu_count() or 1) if workers is None else workers
                 n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
