@@ -173,6 +173,26 @@ class StudyLock:
 # the store
 
 
+class _SampleHashes:
+    """:func:`tpsmc.sweep.study.param_hash` of a study's runs by index, the samples computed
+    a chunk of consecutive runs at a time (a few chunks kept: the rows of a study folder
+    come block by block)."""
+
+    def __init__(self, study: Study, chunk: int = 4096, keep: int = 8):
+        self.study, self.chunk, self.keep = study, chunk, keep
+        self._chunks: dict = {}
+
+    def hash_of(self, index: int) -> str:
+        lo = index - index % self.chunk
+        samples = self._chunks.pop(lo, None)
+        if samples is None:
+            samples = self.study.samples_range(lo, lo + self.chunk)
+            if len(self._chunks) >= self.keep:
+                self._chunks.pop(next(iter(self._chunks)))
+        self._chunks[lo] = samples  # the most recent last
+        return param_hash(samples[index - lo])
+
+
 class ResultStore:
     """The output folder of one study (see the module docstring).
 
@@ -324,7 +344,7 @@ class ResultStore:
         n = self.n_runs
         done = dropped = 0
         needs_rewrite = False
-        hashes = {}
+        samples = _SampleHashes(self.study)
         with self.folder.open_read("runs.jsonl") as f:
             size = os.fstat(f.fileno()).st_size
             lineno, pos = 0, 0
@@ -356,13 +376,13 @@ class ResultStore:
                     dropped += 1
                     needs_rewrite = True
                     continue
-                hashes[index] = (phash, lineno)
+                if phash != samples.hash_of(index):
+                    self._not_a_run(lineno, index, phash)
                 self._offsets[index] = start
                 self._counts[row["status"]] += 1
                 self._status[index] = STATUSES.index(row["status"])
                 self._values[index] = [_number(row.get(c)) for c in self._names]
                 done += 1
-        self._check_hashes(hashes)
         if needs_rewrite:
             self._rewrite()
         return done
@@ -371,23 +391,6 @@ class ResultStore:
         raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno}: run "
                          f"{shown(index)} with parameter hash {shown(phash)} is "
                          f"not a run of this study")
-
-    def _check_hashes(self, hashes: dict, chunk: int = 4096) -> None:
-        """Every row's parameter hash against the study's samples (``hashes``: index ->
-        (hash, line)), the samples computed chunk by chunk."""
-        order = sorted(hashes)
-        k = 0
-        while k < len(order):
-            lo = order[k]
-            j = k
-            while j + 1 < len(order) and order[j + 1] < lo + chunk:
-                j += 1
-            samples = self.study.samples_range(lo, order[j] + 1)
-            for i in order[k:j + 1]:
-                phash, lineno = hashes[i]
-                if phash != param_hash(samples[i - lo]):
-                    self._not_a_run(lineno, i, phash)
-            k = j + 1
 
     def _rewrite(self) -> None:
         """runs.jsonl again with only the kept rows (offsets updated), streamed."""
