@@ -62,29 +62,29 @@ def default_out_dir(study: Study) -> Path:
     return Path.cwd() / "sweeps" / study.name
 
 
-def _batch_size(remaining: int, n_workers: int, max_size: int) -> int:
-    return max(1, min(max_size, math.ceil(remaining / (4 * max(1, n_workers)))))
+def _batch_size(remaining: int, n_workers: int, max_size: int, min_size: int = 1) -> int:
+    return max(1, min_size, min(max_size, math.ceil(remaining / (4 * max(1, n_workers)))))
 
 
 def make_batches(items: list, n_workers: int, batch_size: int | None = None,
-                 max_size: int = 25) -> list:
+                 max_size: int = 25, min_size: int = 1) -> list:
     """Split the pending runs into tasks.
 
     With ``batch_size``, chunks of that size.  Otherwise guided
     self-scheduling: each task takes ``ceil(remaining / (4 * n_workers))``
-    runs (at most ``max_size``, at least 1), so the first tasks are large
-    (little per-task overhead) and the last ones single runs (the workers
-    finish together).
+    runs (at most ``max_size``, at least ``min_size``), so the first tasks are large
+    (little per-task overhead) and the last ones small (the workers finish together).
     """
-    return list(iter_batches(iter(items), len(items), n_workers, batch_size, max_size))
+    return list(iter_batches(iter(items), len(items), n_workers, batch_size, max_size,
+                             min_size))
 
 
 def iter_batches(items, total: int, n_workers: int, batch_size: int | None = None,
-                 max_size: int = 25):
+                 max_size: int = 25, min_size: int = 1):
     """:func:`make_batches` as a generator over an iterator of ``total`` items."""
     remaining = total
     while remaining > 0:
-        size = batch_size or _batch_size(remaining, n_workers, max_size)
+        size = batch_size or _batch_size(remaining, n_workers, max_size, min_size)
         batch = []
         for item in items:
             batch.append(item)
@@ -1164,13 +1164,17 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
             # a task (a block of the compiled driver) of at most about 5e5 steps, 1..5000
             # runs: short runs in large blocks (the per-block work is spread over many
             # runs), the rows of the blocks in flight a few MB each
-            cap = max(1, min(5000, 500_000 // max(1, round(study.stop_time / study.step))))
+            steps = max(1, round(study.stop_time / study.step))
+            cap = max(1, min(5000, 500_000 // steps))
+            # and of at least about 2e4 steps: the last tasks of short runs are not single
+            # runs, each paying a task's fixed cost
+            floor = max(1, min(cap, 20_000 // steps))
             if client is None:
                 n_workers = (os.cpu_count() or 1) if workers is None else workers
                 n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
                 # in this process too: rows written (and fsync'ed) per task, not per run
                 batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
-                                       size, cap)
+                                       size, cap, floor)
                 t_exec = time.perf_counter()
                 timings["cluster"] = t_exec - started
                 bar.start()
@@ -1181,7 +1185,8 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
                     _execute_pool(n_workers, spec, payload, study, batches, on_rows, log)
             else:
                 n_workers = _n_workers(client)
-                batches = iter_batches(store.pending(), n_pending, n_workers, size, cap)
+                batches = iter_batches(store.pending(), n_pending, n_workers, size, cap,
+                                       floor)
                 t_exec = time.perf_counter()
                 timings["cluster"] = t_exec - started
                 bar.start()
