@@ -34,8 +34,9 @@ import socket
 import sys
 import time
 from collections import deque
-from importlib import metadata
 from pathlib import Path
+
+import numpy as np
 
 from ..cache import CacheError
 from ..runtime.errors import clipped, shown
@@ -61,29 +62,29 @@ def default_out_dir(study: Study) -> Path:
     return Path.cwd() / "sweeps" / study.name
 
 
-def _batch_size(remaining: int, n_workers: int, max_size: int) -> int:
-    return max(1, min(max_size, math.ceil(remaining / (4 * max(1, n_workers)))))
+def _batch_size(remaining: int, n_workers: int, max_size: int, min_size: int = 1) -> int:
+    return max(1, min_size, min(max_size, math.ceil(remaining / (4 * max(1, n_workers)))))
 
 
 def make_batches(items: list, n_workers: int, batch_size: int | None = None,
-                 max_size: int = 25) -> list:
+                 max_size: int = 25, min_size: int = 1) -> list:
     """Split the pending runs into tasks.
 
     With ``batch_size``, chunks of that size.  Otherwise guided
     self-scheduling: each task takes ``ceil(remaining / (4 * n_workers))``
-    runs (at most ``max_size``, at least 1), so the first tasks are large
-    (little per-task overhead) and the last ones single runs (the workers
-    finish together).
+    runs (at most ``max_size``, at least ``min_size``), so the first tasks are large
+    (little per-task overhead) and the last ones small (the workers finish together).
     """
-    return list(iter_batches(iter(items), len(items), n_workers, batch_size, max_size))
+    return list(iter_batches(iter(items), len(items), n_workers, batch_size, max_size,
+                             min_size))
 
 
 def iter_batches(items, total: int, n_workers: int, batch_size: int | None = None,
-                 max_size: int = 25):
+                 max_size: int = 25, min_size: int = 1):
     """:func:`make_batches` as a generator over an iterator of ``total`` items."""
     remaining = total
     while remaining > 0:
-        size = batch_size or _batch_size(remaining, n_workers, max_size)
+        size = batch_size or _batch_size(remaining, n_workers, max_size, min_size)
         batch = []
         for item in items:
             batch.append(item)
@@ -120,13 +121,31 @@ def code_digest() -> str:
         for p in sorted(root.rglob("*")):
             if p.suffix in (".py", ".c", ".h", ".toml") and "__pycache__" not in p.parts:
                 h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    versions = _installed_versions(_VERSIONED)
     for name in _VERSIONED:
-        try:
-            h.update(f"{name}={metadata.version(name)}\n".encode())
-        except metadata.PackageNotFoundError:
-            h.update(f"{name}=-\n".encode())
+        h.update(f"{name}={versions.get(name, '-')}\n".encode())
     h.update(f"cc={compiler()}\n".encode())
     return h.hexdigest()
+
+
+def _installed_versions(names) -> dict:
+    """``{name: version}`` of the installed distributions ``names``, read from the names of
+    their ``NAME-VERSION.dist-info`` folders on ``sys.path`` (the first found, as
+    :mod:`importlib.metadata` finds them; without importing it: a study starts sooner)."""
+    wanted = {n.lower().replace("-", "_"): n for n in names}
+    out = {}
+    for entry in sys.path:
+        try:
+            files = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for f in files:
+            if f.endswith(".dist-info"):
+                dist, _, version = f[:-len(".dist-info")].partition("-")
+                name = wanted.get(dist.lower().replace("-", "_").replace(".", "_"))
+                if name is not None and name not in out:
+                    out[name] = version
+    return out
 
 
 def _run_max_steps(study: Study) -> int:
@@ -142,23 +161,20 @@ def _scenario_data(scenario) -> str:
     return json.dumps(scenario.to_dict(embed_plant=True), sort_keys=True)
 
 
-def _cached_build(scenario, fmu_kind: str, log):
-    """``(payload, start_values)`` of the scenario's FMUs, from the per-user cache
-    (:mod:`tpsmc.cache`, ``builds/<key>``) or built and stored there.  The key hashes the
-    scenario (plant embedded), the kind and :func:`code_digest`; the index ``build.json``
-    (the start values, the hashes of the FMU bytes) carries its own digest
-    (:func:`tpsmc.cache.read_record`) and the FMU bytes are checked against their hashes:
-    an entry that does not match is built again, never used."""
-    from .. import cache
-    from ..export import CONTROLLER_FILE, PLANT_FILE, build_fmus
-    from ..cosim.closed_loop import closed_loop_start_values
+def _build_key(scenario, fmu_kind: str) -> str:
+    return hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
+                          ).hexdigest()[:40]
 
-    key = hashlib.sha256(f"{_scenario_data(scenario)}\n{fmu_kind}\n{code_digest()}".encode()
-                         ).hexdigest()[:40]
+
+def _read_build(key: str, log, what: str):
+    """``(payload, start_values)`` of the cache entry ``builds/<key>``, or None when it is
+    missing or does not match its hashes."""
+    from .. import cache
+    from ..export.common import CONTROLLER_FILE, PLANT_FILE
+
     folder = cache.cache_dir("builds", key)
-    index = folder / "build.json"
     try:
-        meta = cache.read_record(index)
+        meta = cache.read_record(folder / "build.json")
         start = _start_values_of(meta["start_values"])
         payload = {}
         for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
@@ -166,34 +182,118 @@ def _cached_build(scenario, fmu_kind: str, log):
             if data is None:
                 raise ValueError(f"{name} does not match its hash")
             payload[role] = data
-        if log:
-            log(f"FMUs of scenario {scenario.name!r} from the cache ({folder})")
-        return payload, start
     except (ValueError, KeyError, TypeError):
-        pass
+        return None
     if log:
-        log(f"building the FMUs of scenario {scenario.name!r} (design step and build; cached "
-            f"for the next study)")
-    tmp = cache.private_tempdir("build-")
-    try:
-        design = scenario.design()
-        with cache.writing(tmp):
-            built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
-        if log:
-            kind = "native" if built.kind == "native" else "PythonFMU"
-            log(f"built {kind} FMUs")
-        payload = {"controller": Path(built.controller_fmu).read_bytes(),
-                   "plant": Path(built.plant_fmu).read_bytes()}
-        start = closed_loop_start_values(scenario, design)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
-        cache.write_atomic(folder / name, payload[role])
-    cache.write_record(index, {
-        "scenario": scenario.name, "kind": fmu_kind,
-        "sha256": {r: content_hash(b) for r, b in payload.items()},
-        "start_values": _start_values_record(start)})
+        log(f"FMUs of scenario {what} from the cache ({folder})")
     return payload, start
+
+
+def _source_key(study: Study) -> str | None:
+    """The key of a study's scenario build by what it is made from, read without the
+    scenario being parsed (no plant expressions, no design layer): the bytes of the
+    scenario file (or of the bundled scenario), of the plant file it names (a bundled
+    plant, an inline plant or the default one is part of :func:`code_digest`), the FMU
+    kind and :func:`code_digest`.  None when the scenario names its plant some other way
+    (a Python reference), or a file cannot be read: the scenario is then parsed."""
+    import tomllib
+
+    from plant_models import bundled_plants
+
+    from ..scenario import scenario_names, scenario_path
+
+    ref = study.scenario
+    try:
+        if ref in scenario_names():
+            text, base, tag = scenario_path(ref).read_bytes(), None, f"bundled {ref}"
+        else:
+            path = Path(ref)
+            if not path.is_file() or path.stat().st_size > 2**20:
+                return None
+            text, base, tag = path.read_bytes(), path.parent, "file"
+        plant = tomllib.loads(text.decode("utf-8")).get("plant_model")
+        if plant is None or isinstance(plant, dict) or plant in bundled_plants():
+            plant_bytes = b""
+        elif isinstance(plant, str) and (plant.endswith(".toml") or "/" in plant
+                                         or "\\" in plant):
+            p = Path(plant)
+            if not p.is_absolute() and base is not None:
+                p = base / p
+            if not p.is_file() or p.stat().st_size > 2**20:
+                return None
+            plant_bytes = p.read_bytes()
+        else:
+            return None
+    except (OSError, ValueError, TypeError):
+        return None
+    h = hashlib.sha256()
+    for part in (tag.encode(), text, repr(plant).encode(), plant_bytes,
+                 study.fmu_kind.encode(), code_digest().encode()):
+        h.update(len(part).to_bytes(8, "little") + part)
+    return h.hexdigest()[:40]
+
+
+def _cached_build_by_source(study: Study, log):
+    """:func:`_cached_build` of the study's scenario found by :func:`_source_key` (a record
+    ``builds-by-source/<key>.json`` naming the build): None on a miss."""
+    from .. import cache
+
+    key = _source_key(study)
+    if key is None:
+        return None
+    try:
+        build = cache.read_record(cache.cache_dir("builds-by-source") / f"{key}.json")["build"]
+        if not (isinstance(build, str) and len(build) == 40):
+            return None
+    except (ValueError, KeyError, TypeError):
+        return None
+    return _read_build(build, log, shown(study.scenario))
+
+
+def _cached_build(scenario, fmu_kind: str, log, source_key: str | None = None):
+    """``(payload, start_values)`` of the scenario's FMUs, from the per-user cache
+    (:mod:`tpsmc.cache`, ``builds/<key>``) or built and stored there.  The key hashes the
+    scenario (plant embedded), the kind and :func:`code_digest`; the index ``build.json``
+    (the start values, the hashes of the FMU bytes) carries its own digest
+    (:func:`tpsmc.cache.read_record`) and the FMU bytes are checked against their hashes:
+    an entry that does not match is built again, never used.  With ``source_key``
+    (:func:`_source_key`) the entry is also recorded under it, for the next study to find
+    without parsing the scenario."""
+    from .. import cache
+    from ..export import CONTROLLER_FILE, PLANT_FILE, build_fmus
+    from ..cosim.closed_loop import closed_loop_start_values
+
+    key = _build_key(scenario, fmu_kind)
+    found = _read_build(key, log, repr(scenario.name))
+    if found is None:
+        if log:
+            log(f"building the FMUs of scenario {scenario.name!r} (design step and build; "
+                f"cached for the next study)")
+        tmp = cache.private_tempdir("build-")
+        try:
+            design = scenario.design()
+            with cache.writing(tmp):
+                built = build_fmus(scenario, tmp, kind=fmu_kind, design=design)
+            if log:
+                kind = "native" if built.kind == "native" else "PythonFMU"
+                log(f"built {kind} FMUs")
+            payload = {"controller": Path(built.controller_fmu).read_bytes(),
+                       "plant": Path(built.plant_fmu).read_bytes()}
+            start = closed_loop_start_values(scenario, design)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        folder = cache.cache_dir("builds", key)
+        for role, name in (("controller", CONTROLLER_FILE), ("plant", PLANT_FILE)):
+            cache.write_atomic(folder / name, payload[role])
+        cache.write_record(folder / "build.json", {
+            "scenario": scenario.name, "kind": fmu_kind,
+            "sha256": {r: content_hash(b) for r, b in payload.items()},
+            "start_values": _start_values_record(start)})
+        found = payload, start
+    if source_key is not None:
+        cache.write_record(cache.cache_dir("builds-by-source") / f"{source_key}.json",
+                           {"build": key})
+    return found
 
 
 def _start_values_record(start: dict) -> list:
@@ -253,7 +353,10 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     spec : LibrarySpec, FMUSpec or FastSpec
     payload : dict of bytes or None
     """
-    scenario = None if study.scenario is None else _load_scenario(study)
+    cached = None
+    if study.engine == "fmu" and not (study.fmus or reuse) and study.scenario is not None:
+        cached = _cached_build_by_source(study, log)  # the scenario is not even parsed
+    scenario = None if study.scenario is None or cached is not None else _load_scenario(study)
     if study.engine == "library":
         return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
                            _run_max_steps(study)), None
@@ -276,9 +379,11 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             except OSError as exc:
                 raise StudyError(f"fmus.{role}: cannot read {shown(p, 120)}: "
                                  f"{exc.strerror}") from None
+    elif cached is not None:
+        payload, start = cached
     else:
         try:
-            payload, start = _cached_build(scenario, study.fmu_kind, log)
+            payload, start = _cached_build(scenario, study.fmu_kind, log, _source_key(study))
         except Exception as exc:
             from ..cache import CacheError
 
@@ -287,7 +392,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             raise
     start_values = ()
     built = {role: read_fmu_variables(data) for role, data in payload.items()}
-    if scenario is not None:
+    if scenario is not None or cached is not None:
         if start is None:
             start = _cached_start_values(scenario, log)
         # only the values the FMUs do not already start with (fewer FMI calls per run)
@@ -370,16 +475,12 @@ def _check_values(study: Study, payload) -> None:
     master's and ``tpsmc simulate --set``'s; it would be refused in every run.  A value
     outside the range the variable declares (``psi = -1``) is a run of its own that the
     master refuses (status "failed", the study goes on), as the library engine does."""
-    import io
-
-    from fmpy.model_description import read_model_description
-
     from ..cosim import SystemVariables
+    from .runners import model_description
 
     models = {}
     for role, data in payload.items():
-        md = read_model_description(io.BytesIO(data), validate=False)
-        models[role] = {v.name: v for v in md.modelVariables}
+        models[role] = {v.name: v for v in model_description(data).modelVariables}
     system = SystemVariables(models)
     _check_types(study, lambda name: system.variable(name)[1].type)
 
@@ -466,6 +567,34 @@ def _decimate(table, every: int, complete: bool):
     return table[keep]
 
 
+def _outcome(out, settings: MetricSettings) -> tuple:
+    """``(status, cause, message, metrics, sim_time, t_end)`` of a run's
+    :class:`~tpsmc.sweep.runners.RunOutput`: the metrics the runner computed (or those of its
+    table), a state beyond the divergence bound as status "diverged", cause "bound"."""
+    metrics = nan_metrics()
+    status, message, sim_time, cause = out.status, out.message, out.sim_time, out.cause
+    table = out.table
+    t_end = math.nan
+    if out.t_end is not None:
+        t_end = out.t_end
+    elif table is not None and len(table):
+        t_end = float(table["time"][-1])
+    if status == "ok":
+        metrics = dict(out.metrics) if out.metrics is not None else run_metrics(table, settings)
+        if metrics["diverged"]:
+            status, cause, message = "diverged", "bound", _bound_message(settings)
+    else:
+        metrics["diverged"] = 1.0 if status == "diverged" else 0.0
+        if not cause:
+            cause = "diverged" if status == "diverged" else "error"
+    return status, cause, message, metrics, sim_time, t_end
+
+
+def _bound_message(settings: MetricSettings) -> str:
+    return (f"state left max_i |x_i| <= divergence_bound = {settings.divergence_bound:g} "
+            f"or became non-finite")
+
+
 def run_one(runner, index: int, sample: dict, fixed: dict, settings: MetricSettings,
             record: tuple = (), every: int = 0):
     """Run one parameter set and compute its row (never raises).
@@ -480,23 +609,8 @@ def run_one(runner, index: int, sample: dict, fixed: dict, settings: MetricSetti
     try:
         out = runner.run({**fixed, **sample}, record_every=every) if record else \
             runner.run({**fixed, **sample})
-        status, message, sim_time, cause = out.status, out.message, out.sim_time, out.cause
         table = out.table
-        if out.t_end is not None:
-            t_end = out.t_end
-        elif table is not None and len(table):
-            t_end = float(table["time"][-1])
-        if status == "ok":
-            metrics = dict(out.metrics) if out.metrics is not None else \
-                run_metrics(table, settings)
-            if metrics["diverged"]:
-                status, cause = "diverged", "bound"
-                message = (f"state left max_i |x_i| <= divergence_bound = "
-                           f"{settings.divergence_bound:g} or became non-finite")
-        else:
-            metrics["diverged"] = 1.0 if status == "diverged" else 0.0
-            if not cause:
-                cause = "diverged" if status == "diverged" else "error"
+        status, cause, message, metrics, sim_time, t_end = _outcome(out, settings)
     except Exception as exc:  # noqa: BLE001 - a run never stops the study
         status, message, cause = "failed", f"{type(exc).__name__}: {exc}", "error"
     row = {"index": index, "param_hash": param_hash(sample), "status": status,
@@ -525,6 +639,12 @@ def failed_row(index: int, sample: dict, message: str, cause: str = "worker") ->
             "worker": _worker_name()}
 
 
+def _failed_block(study: Study, row: dict):
+    from .blocks import Block
+
+    return Block.from_rows(study, [row])
+
+
 def _items(study: Study, batch: list) -> list:
     """``(index, sample)`` of a batch of run indices (or of pairs already)."""
     if batch and not isinstance(batch[0], (int,)):
@@ -541,16 +661,92 @@ def _items(study: Study, batch: list) -> list:
     return out
 
 
-def run_batch(spec, payload, study, batch: list) -> list:
+def _indices(batch) -> np.ndarray:
+    """The run indices of a batch (indices, or ``(index, sample)`` pairs)."""
+    if len(batch) and not isinstance(batch[0], (int, np.integer)):
+        return np.array([i for i, _ in batch], dtype=np.int64)
+    return np.asarray(batch, dtype=np.int64)
+
+
+_FORMATS: dict = {}
+
+
+def _block_format(study, kinds):
+    """The :class:`~tpsmc.sweep.blocks.BlockFormat` of ``study`` on this worker (cached)."""
+    from .blocks import BlockFormat
+
+    key = (study.digest(), kinds, _worker_name())
+    fmt = _FORMATS.get(key)
+    if fmt is None:
+        if len(_FORMATS) > 8:
+            _FORMATS.clear()
+        fmt = _FORMATS[key] = BlockFormat(study, kinds, _worker_name())
+    return fmt
+
+
+def _compiled_block(runner, study, index: np.ndarray):
+    """The :class:`~tpsmc.sweep.blocks.Block` of the runs ``index`` in one call of the
+    compiled driver (:meth:`tpsmc.sweep.fast.FastRunner.run_block`), its rows formatted by
+    the compiled formatter: the rows :func:`run_one` gives, but for the timings.  None when
+    the block must go run by run (a value the master's check refuses, values the formatter
+    does not write as Python does)."""
+    from .blocks import STATUS_CODES, exact_column, format_block, numeric_columns
+
+    columns = [exact_column(c) for c in study.sample_columns(index)]
+    if any(c is None for c in columns):
+        return None
+    names = study.parameter_names
+    out = runner.run_block(study.fixed, names, columns)
+    if out is None:
+        return None
+    ok, final, wall, sim, t_end, failures = out
+    n = len(index)
+    metric_names = list(nan_metrics())
+    final_names = runner.final_names
+    src = [final_names.index("k" if m == "k_final" else m) for m in metric_names]
+    values = np.empty((n, 1 + len(numeric_columns(study))))
+    values[:, 0] = index
+    p = len(names)
+    for j, (col, _) in enumerate(columns):
+        values[:, 1 + j] = col
+    metrics = values[:, 1 + p:1 + p + len(metric_names)]
+    metrics[:] = final[:, src]
+    values[:, -3], values[:, -2], values[:, -1] = wall, sim, t_end
+    status = np.zeros(n, dtype=np.int8)
+    strings = {}
+    div = metric_names.index("diverged")
+    bound = ok & (metrics[:, div] != 0)  # nan counts: the state became non-finite
+    if bound.any():
+        status[bound] = STATUS_CODES["diverged"]
+        message = _bound_message(study.metrics)
+        for r in np.flatnonzero(bound).tolist():
+            strings[r] = ("diverged", "bound", message)
+    for r, run in failures.items():
+        st, cause, message, m, sim_time, t = _outcome(run, study.metrics)
+        status[r] = STATUS_CODES[st]
+        strings[r] = (st, cause, message)
+        metrics[r] = [m[k] for k in metric_names]
+        values[r, -2], values[r, -1] = sim_time, t
+    kinds = tuple(kind for _, kind in columns)
+    from .fast import load_driver
+
+    return format_block(load_driver(), _block_format(study, kinds), index, values, status,
+                        strings)
+
+
+def run_batch(spec, payload, study, batch: list):
     """Run ``batch`` (run indices, or ``(index, sample)`` pairs) with this process's cached
-    runner; a list of rows, or of ``(row, record)`` when the study records.
+    runner: a :class:`~tpsmc.sweep.blocks.Block` of their rows (and recorded
+    trajectories).  Runs of the compiled driver go as one block
+    (:func:`_compiled_block`), the others one by one (:func:`run_one`).
 
     Raises
     ------
     tpsmc.cache.CacheError
         The runner cannot be set up because the cache cannot be written (no space left):
         that is no result of the runs, so none is recorded."""
-    items = _items(study, batch)
+    from .blocks import Block
+
     record, every = tuple(study.record), study.record_every
     try:
         runner = get_runner(spec, payload)
@@ -558,9 +754,26 @@ def run_batch(spec, payload, study, batch: list) -> list:
         raise
     except Exception as exc:  # noqa: BLE001
         msg = f"runner setup failed on {_worker_name()}: {type(exc).__name__}: {exc}"
-        rows = [failed_row(i, s, msg, "setup") for i, s in items]
-        return [(r, None) for r in rows] if record else rows
-    return [run_one(runner, i, s, study.fixed, study.metrics, record, every) for i, s in items]
+        return Block.from_rows(study, [failed_row(i, s, msg, "setup")
+                                       for i, s in _items(study, batch)])
+    if not record and hasattr(runner, "run_block") and len(batch):
+        index = _indices(batch)
+        try:
+            block = _compiled_block(runner, study, index)
+        except Exception as exc:  # noqa: BLE001 - the runs go one by one, never lost
+            import warnings
+
+            warnings.warn(f"the compiled block of runs {index[0]}..{index[-1]} failed "
+                          f"({type(exc).__name__}: {exc}); they run one by one",
+                          RuntimeWarning, stacklevel=2)
+            block = None
+        if block is not None:
+            return block
+    rows = [run_one(runner, i, s, study.fixed, study.metrics, record, every)
+            for i, s in _items(study, batch)]
+    if record:
+        return Block.from_rows(study, [r for r, _ in rows], {r["index"]: t for r, t in rows})
+    return Block.from_rows(study, rows)
 
 
 # ---------------------------------------------------------------------------
@@ -690,7 +903,7 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
                     i, s = _items(study, [item])[0]
                     row = failed_row(i, s, f"the worker process died in this run: "
                                            f"{type(exc).__name__}: {exc}")
-                    rows = [(row, None)] if study.record else [row]
+                    rows = _failed_block(study, row)
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = new_pool(workers)
                 on_rows(rows)
@@ -754,7 +967,7 @@ def _execute_dask(client, spec, payload, study, batches, on_rows):
                 i, s = _items(study, [item])[0]
                 row = failed_row(i, s, f"task failed on the cluster: "
                                        f"{type(exc).__name__}: {exc}")
-                rows = [(row, None)] if study.record else [row]
+                rows = _failed_block(study, row)
             futures.pop(fut)
             fut.release()
             on_rows(rows)
@@ -930,18 +1143,16 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     first = []
     records = []
 
-    def on_rows(new):
-        if study.record:
+    def on_rows(block):
+        if block.records:
             if not records:
                 records.append(store.folder.folder("records"))
-            for row, rec in new:
-                if rec is not None:
-                    write_record(records[0], row["index"], rec, study.record)
-            new = [row for row, _ in new]
-        store.append(new)
+            for index, rec in block.records:
+                write_record(records[0], index, rec, study.record)
+        store.append_block(block)
         if not first:
             first.append(time.perf_counter())
-        bar.update(r["status"] for r in new)
+        bar.update_counts(block.status)
 
     started = time.perf_counter()
     timings["prepare"] = started - t_start
@@ -950,14 +1161,20 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     try:
         if n_pending:
             size = batch_size or study.batch_size or None
-            # short runs in larger tasks: at most about 2e5 steps per task, 25..1000 runs
-            cap = max(25, min(1000, 200_000 // max(1, round(study.stop_time / study.step))))
+            # a task (a block of the compiled driver) of at most about 5e5 steps, 1..5000
+            # runs: short runs in large blocks (the per-block work is spread over many
+            # runs), the rows of the blocks in flight a few MB each
+            steps = max(1, round(study.stop_time / study.step))
+            cap = max(1, min(5000, 500_000 // steps))
+            # and of at least about 2e4 steps: the last tasks of short runs are not single
+            # runs, each paying a task's fixed cost
+            floor = max(1, min(cap, 20_000 // steps))
             if client is None:
                 n_workers = (os.cpu_count() or 1) if workers is None else workers
                 n_workers = max(1, min(n_workers, n_pending)) if workers != 0 else 0
                 # in this process too: rows written (and fsync'ed) per task, not per run
                 batches = iter_batches(store.pending(), n_pending, max(1, n_workers),
-                                       size, cap)
+                                       size, cap, floor)
                 t_exec = time.perf_counter()
                 timings["cluster"] = t_exec - started
                 bar.start()
@@ -968,7 +1185,8 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
                     _execute_pool(n_workers, spec, payload, study, batches, on_rows, log)
             else:
                 n_workers = _n_workers(client)
-                batches = iter_batches(store.pending(), n_pending, n_workers, size, cap)
+                batches = iter_batches(store.pending(), n_pending, n_workers, size, cap,
+                                       floor)
                 t_exec = time.perf_counter()
                 timings["cluster"] = t_exec - started
                 bar.start()
@@ -992,6 +1210,7 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
     result = StudyResult(study, store.rows(), out_dir, wall,
                          n_workers if n_pending else 0, n_pending)
     result._counts = store.counts()
+    result._source = store.column
     result.files["csv"] = store.write_csv()
     parquet = store.write_parquet()
     if parquet is not None:
@@ -1001,7 +1220,7 @@ def _run_and_finish(study, store, spec, payload, write_fmus: bool, done: int, t_
                             + "\n")
     result.files["summary"] = store.folder.write_text("summary.txt",
                                                       result.summary_text() + "\n")
-    if plots:
+    if plots and store.n_done > 1:  # one run has no plot (matplotlib is not imported)
         from .plots import plot_study
 
         with store.folder.folder("plots") as folder:
