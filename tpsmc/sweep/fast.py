@@ -448,7 +448,6 @@ class FastRunner(Runner):
         """One run with the start values ``params`` (over the spec's); ``record_every`` > 0
         records every that many communication points (and the last) in ``table``."""
         started = time.perf_counter()
-        spec = self.spec
         try:
             arrays = self._start_arrays(params)
         except Exception as exc:  # noqa: BLE001 - the master's check, the master's message
