@@ -294,6 +294,13 @@ class PlantModel:
         text of its module.
     reference : str
         How a scenario names it: a bundled name, a file path or a Python reference.
+    state_units : tuple of str
+        The unit of each state (``"1"`` where none is given).
+    region : tuple of (low, high) or None
+        The box of the states where a derived LPV form holds (a plant file's
+        ``[region]``).  A plant with a region and ``lpv = None`` has no LPV form yet:
+        it is derived (:mod:`plant_models.embedding`, chosen by
+        :func:`tpsmc.design.embedding.best_embedding`).
     """
 
     name: str
@@ -313,8 +320,12 @@ class PlantModel:
     source: Any = None
     module_source: str | None = None
     reference: str = ""
+    state_units: tuple[str, ...] = ()
+    region: tuple | None = None
 
     def __post_init__(self):
+        if not self.state_units:
+            object.__setattr__(self, "state_units", ("1",) * self.n_states)
         if not self.scheduling_names:
             object.__setattr__(self, "scheduling_names",
                                tuple(f"p{k + 1}" for k in range(len(self.lpv_domain))))
@@ -359,7 +370,7 @@ def plant_from_module(module, *, source=None, reference: str = "", module_source
     (names), ``DOMAIN``, ``X0``, ``PARAMETERS`` (dicts: name, value, unit,
     description, min, max, tunable, nominal), ``DISTURBANCE_DEFAULTS``,
     ``DIGEST``, ``rhs(t, x, u, w, p)`` and ``scheduling(x)`` (and ``lpv(P)`` where the
-    design step needs it; the FMUs do not).
+    design step needs it; the FMUs do not), and may define ``STATE_UNITS``.
     """
     params = [(ParamInfo(d["name"], d.get("unit", ""), d.get("description", ""),
                          d.get("min"), d.get("max"), bool(d.get("tunable", True)),
@@ -377,4 +388,5 @@ def plant_from_module(module, *, source=None, reference: str = "", module_source
         scheduling_names=tuple(module.SCHEDULING),
         lpv_dep=None if dep is None else np.array(dep, dtype=bool),
         digest=module.DIGEST, source=source, module_source=module_source,
-        reference=reference or module.NAME)
+        reference=reference or module.NAME,
+        state_units=tuple(getattr(module, "STATE_UNITS", ())))

@@ -86,6 +86,7 @@ def python_module(pf) -> str:
              "import math as _math", "", "import numpy as _np", ""]
     meta = {
         "NAME": pf.name, "DESCRIPTION": pf.description, "STATES": tuple(pf.states),
+        "STATE_UNITS": tuple(pf.state_units),
         "SCHEDULING": tuple(s.name for s in pf.scheduling),
         "DOMAIN": tuple(s.domain for s in pf.scheduling), "X0": tuple(pf.x0),
         "PARAMETERS": tuple(pf.parameter_dicts()), "DISTURBANCE_DEFAULTS": pf.disturbance_defaults,

@@ -29,6 +29,13 @@ computed as the user wrote it:
 :func:`evaluate` computes a tree on numpy arrays (for sampling the LPV form and
 checking it against the equations); it need not match the printers to the last
 bit.
+
+For the LPV forms tpsmc derives (:mod:`plant_models.embedding`): :func:`to_text` prints
+a tree in the plant-file syntax (``parse(to_text(t))`` gives ``t`` back),
+:func:`derivative` differentiates one (:func:`simplified` folds the zeros and ones
+of the result), and :func:`from_sympy` turns a SymPy expression into a tree of the
+closed set of nodes above, refusing what the printers cannot write (SymPy's own
+printers never write generated code).
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ __all__ = [
     "ExpressionError", "FUNCTIONS", "Num", "Name", "Neg", "Bin", "Call", "parse", "names",
     "substitute", "to_python", "to_c", "evaluate", "PYTHON_HELPERS", "C_HELPERS", "c_helpers",
     "MAX_LENGTH", "MAX_DEPTH", "SHOWN_LENGTH", "shown", "expansion_size", "to_sympy",
+    "from_sympy", "to_text", "depth", "simplified", "derivative",
 ]
 
 #: The functions a plant file may call: name -> number of arguments.
@@ -524,3 +532,335 @@ def to_sympy(tree, symbols: dict):
         return funcs[t.fn](*(cv(a) for a in t.args))
 
     return cv(tree)
+
+
+# ---------------------------------------------------------------------------
+# trees made by tpsmc: printed as plant-file text, differentiated, from SymPy
+
+
+def depth(tree) -> int:
+    """The nesting depth of a tree (a name or a number: 0), as :func:`parse` counts it."""
+    if isinstance(tree, (Num, Name)):
+        return 0
+    if isinstance(tree, Neg):
+        return 1 + depth(tree.operand)
+    if isinstance(tree, Bin):
+        return 1 + max(depth(tree.left), depth(tree.right))
+    return 1 + max((depth(a) for a in tree.args), default=0)
+
+
+#: Binding strength of each node in the plant-file syntax (Python's): sums, products,
+#: the unary minus, powers, atoms.
+_PREC = {"+": 1, "-": 1, "*": 2, "/": 2, "**": 4}
+
+
+def _prec(tree) -> int:
+    if isinstance(tree, Bin):
+        return _PREC[tree.op]
+    if isinstance(tree, Neg):
+        return 3
+    return 5
+
+
+def _number_text(v: float) -> str:
+    if v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return repr(v)
+
+
+def to_text(tree) -> str:
+    """The tree as a plant-file expression, with the fewest parentheses that keep its
+    operation order: :func:`parse` of the text gives the same tree (a number below 0
+    is written ``-2``, which parses as ``Neg(Num(2.0))``: the same value)."""
+    if isinstance(tree, Num):
+        text = _number_text(abs(tree.value))
+        return f"-{text}" if tree.value < 0 or (tree.value == 0 and math.copysign(1, tree.value) < 0) \
+            else text
+    if isinstance(tree, Name):
+        return tree.id
+    if isinstance(tree, Call):
+        return f"{tree.fn}({', '.join(to_text(a) for a in tree.args)})"
+    if isinstance(tree, Neg):
+        inner = to_text(tree.operand)
+        if _prec(tree.operand) < 4 or (isinstance(tree.operand, Num) and tree.operand.value < 0):
+            inner = f"({inner})"
+        return f"-{inner}"
+    p = _PREC[tree.op]
+    left, right = to_text(tree.left), to_text(tree.right)
+    lp, rp = _prec(tree.left), _prec(tree.right)
+    if isinstance(tree.left, Num) and tree.left.value < 0:
+        lp = 3
+    if isinstance(tree.right, Num) and tree.right.value < 0:
+        rp = 3
+    if lp < p or (tree.op == "**" and lp <= p):
+        left = f"({left})"
+    if rp < p or (rp == p and tree.op != "**"):
+        right = f"({right})"
+    space = " " if tree.op in "+-" else ""
+    return f"{left}{space}{tree.op}{space}{right}"
+
+
+def _is_num(t, v=None) -> bool:
+    return isinstance(t, Num) and (v is None or t.value == v)
+
+
+def _fold(op: str, a, b):
+    """``a op b`` with numbers computed, zeros and ones dropped (``0*x`` is 0: the trees
+    here are mathematics, of finite values)."""
+    if _is_num(a) and _is_num(b):
+        with np.errstate(all="ignore"):
+            v = float(evaluate(Bin(op, a, b), {}))
+        if math.isfinite(v):
+            return Num(v) if v >= 0 else Neg(Num(-v))
+    if op == "+":
+        if _is_num(a, 0.0):
+            return b
+        if _is_num(b, 0.0):
+            return a
+        if isinstance(b, Neg):
+            return _fold("-", a, b.operand)
+    elif op == "-":
+        if _is_num(b, 0.0):
+            return a
+        if _is_num(a, 0.0):
+            return _negate(b)
+        if isinstance(b, Neg):
+            return _fold("+", a, b.operand)
+    elif op == "*":
+        if _is_num(a, 0.0) or _is_num(b, 0.0):
+            return Num(0.0)
+        if _is_num(a, 1.0):
+            return b
+        if _is_num(b, 1.0):
+            return a
+        if isinstance(a, Neg) or isinstance(b, Neg):
+            a2 = a.operand if isinstance(a, Neg) else a
+            b2 = b.operand if isinstance(b, Neg) else b
+            prod = _fold("*", a2, b2)
+            return prod if isinstance(a, Neg) == isinstance(b, Neg) else _negate(prod)
+    elif op == "/":
+        if _is_num(a, 0.0):
+            return Num(0.0)
+        if _is_num(b, 1.0):
+            return a
+        if isinstance(a, Neg):
+            return _negate(_fold("/", a.operand, b))
+    elif op == "**":
+        if _is_num(b, 0.0):
+            return Num(1.0)
+        if _is_num(b, 1.0):
+            return a
+    return Bin(op, a, b)
+
+
+def _negate(t):
+    if isinstance(t, Neg):
+        return t.operand
+    if _is_num(t, 0.0):
+        return Num(0.0)
+    return Neg(t)
+
+
+def simplified(tree):
+    """The tree with the operations on numbers computed and the zeros and ones dropped
+    (``0*sin(t) + x1`` -> ``x1``, ``--x`` -> ``x``); the result has the same value
+    wherever the tree is finite."""
+    if isinstance(tree, (Num, Name)):
+        return tree
+    if isinstance(tree, Neg):
+        inner = simplified(tree.operand)
+        if _is_num(inner):
+            return Num(0.0) if inner.value == 0 else Neg(inner)
+        return _negate(inner)
+    if isinstance(tree, Bin):
+        return _fold(tree.op, simplified(tree.left), simplified(tree.right))
+    args = tuple(simplified(a) for a in tree.args)
+    if all(_is_num(a) for a in args):
+        v = float(evaluate(Call(tree.fn, args), {}))
+        if math.isfinite(v):
+            return Num(v) if v >= 0 else Neg(Num(-v))
+    return Call(tree.fn, args)
+
+
+def derivative(tree, name: str):
+    """d tree / d name, as a simplified tree (:func:`simplified`).
+
+    ``abs`` has the derivative ``sign``, ``sign`` 0 (both almost everywhere); ``min``
+    and ``max`` are written ``(a + b)/2 -+ |a - b|/2`` first; ``sinc'(a) = (cos(a) -
+    sinc(a))/a`` (not finite at ``a = 0``).
+    """
+    def d(t):
+        if isinstance(t, Num):
+            return Num(0.0)
+        if isinstance(t, Name):
+            return Num(1.0 if t.id == name else 0.0)
+        if name not in names(t):
+            return Num(0.0)
+        if isinstance(t, Neg):
+            return _negate(d(t.operand))
+        if isinstance(t, Bin):
+            a, b = t.left, t.right
+            if t.op in "+-":
+                return _fold(t.op, d(a), d(b))
+            if t.op == "*":
+                return _fold("+", _fold("*", d(a), b), _fold("*", a, d(b)))
+            if t.op == "/":
+                return _fold("-", _fold("/", d(a), b),
+                             _fold("/", _fold("*", a, d(b)), _fold("*", b, b)))
+            if name not in names(b):  # a**c: c a**(c - 1) a'
+                return _fold("*", _fold("*", b, _fold("**", a, _fold("-", b, Num(1.0)))), d(a))
+            # a**b = exp(b log a)
+            return _fold("*", t, _fold("+", _fold("*", d(b), Call("log", (a,))),
+                                       _fold("/", _fold("*", b, d(a)), a)))
+        fn, args = t.fn, t.args
+        if fn in ("min", "max"):
+            a, b = args
+            half = Num(0.5)
+            mean = _fold("*", half, _fold("+", a, b))
+            spread = _fold("*", half, Call("abs", (_fold("-", a, b),)))
+            return d(_fold("-" if fn == "min" else "+", mean, spread))
+        if fn == "atan2":
+            y, x = args
+            return _fold("/", _fold("-", _fold("*", x, d(y)), _fold("*", y, d(x))),
+                         _fold("+", _fold("*", x, x), _fold("*", y, y)))
+        a = args[0]
+        da = d(a)
+        outer = {
+            "sin": lambda: Call("cos", (a,)),
+            "cos": lambda: _negate(Call("sin", (a,))),
+            "tan": lambda: _fold("/", Num(1.0), _fold("**", Call("cos", (a,)), Num(2.0))),
+            "exp": lambda: t,
+            "log": lambda: _fold("/", Num(1.0), a),
+            "sqrt": lambda: _fold("/", Num(0.5), t),
+            "abs": lambda: Call("sign", (a,)),
+            "sign": lambda: Num(0.0),
+            "tanh": lambda: _fold("-", Num(1.0), _fold("**", t, Num(2.0))),
+            "atan": lambda: _fold("/", Num(1.0), _fold("+", Num(1.0), _fold("**", a, Num(2.0)))),
+            "sinh": lambda: Call("cosh", (a,)),
+            "cosh": lambda: Call("sinh", (a,)),
+            "sinc": lambda: _fold("/", _fold("-", Call("cos", (a,)), t), a),
+        }[fn]()
+        return _fold("*", outer, da)
+
+    return simplified(d(tree))
+
+
+def _negated_first(tree):
+    """``-tree`` with the minus on the first factor of a product or quotient (``-a*b/c``
+    rather than ``-(a*b/c)``: the same value)."""
+    if isinstance(tree, Bin) and tree.op in "*/":
+        return Bin(tree.op, _negated_first(tree.left), tree.right)
+    if isinstance(tree, Num):
+        return Neg(tree)
+    return Neg(tree)
+
+
+def from_sympy(expr, names_of: dict | None = None):
+    """The SymPy expression ``expr`` as a tree of :class:`Num`, :class:`Name`,
+    :class:`Neg`, :class:`Bin` and :class:`Call` nodes (the functions of
+    :data:`FUNCTIONS`; ``sec``, ``csc``, ``cot`` as quotients, ``sqrt`` as itself,
+    numbers and constants such as ``pi`` as doubles).
+
+    Parameters
+    ----------
+    expr : sympy.Expr
+    names_of : dict, optional
+        SymPy symbol -> name in the tree (default: the symbol's name).
+
+    Raises
+    ------
+    ExpressionError
+        ``expr`` holds what the printers cannot write (a ``Piecewise``, an unevaluated
+        integral, a function outside :data:`FUNCTIONS`, a complex or infinite number),
+        or nests deeper than :data:`MAX_DEPTH`.
+    """
+    import sympy as sp
+    names_of = names_of or {}
+    funcs = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.exp: "exp", sp.log: "log",
+             sp.Abs: "abs", sp.sign: "sign", sp.tanh: "tanh", sp.atan: "atan",
+             sp.atan2: "atan2", sp.sinh: "sinh", sp.cosh: "cosh", sp.sinc: "sinc"}
+
+    def number(v) -> object:
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ExpressionError(f"{shown(str(v))} is not a real number") from None
+        if not math.isfinite(f):
+            raise ExpressionError(f"{shown(str(v))} is not a finite double")
+        return Num(f) if f >= 0 else Neg(Num(-f))
+
+    def product(factors):
+        out = None
+        for f in factors:
+            out = f if out is None else Bin("*", out, f)
+        return Num(1.0) if out is None else out
+
+    def cv(e):
+        if e.is_Number or e.is_NumberSymbol:
+            return number(e)
+        if e.is_Symbol:
+            return Name(names_of.get(e, e.name))
+        if e.is_Add:
+            terms = e.as_ordered_terms()
+            positive = [t for t in terms if not _negative(t)]
+            if positive:  # a positive term first: 1 - x**2, not -x**2 + 1
+                terms = [positive[0]] + [t for t in terms if t is not positive[0]]
+            out = cv(terms[0])
+            for term in terms[1:]:
+                c, rest = term.as_coeff_Mul()
+                if c.is_Number and c < 0:
+                    out = Bin("-", out, cv(-term))
+                else:
+                    out = Bin("+", out, cv(term))
+            return out
+        if e.is_Mul:
+            c, rest = e.as_coeff_Mul()
+            if c.is_Number and c < 0:
+                return _negated_first(cv(-e))
+            num, den = [], []
+            for f in sp.Mul.make_args(e):
+                b, x = f.as_base_exp()
+                if x.is_Number and x < 0:
+                    den.append(cv(b if x == -1 else b ** (-x)))
+                else:
+                    num.append(cv(f))
+            top = product(num)
+            return top if not den else Bin("/", top, product(den))
+        if e.is_Pow:
+            b, x = e.as_base_exp()
+            if x == sp.Rational(1, 2):
+                return Call("sqrt", (cv(b),))
+            if x.is_Number and x < 0:
+                return Bin("/", Num(1.0), cv(b ** (-x)))
+            if b == sp.E:
+                return Call("exp", (cv(x),))
+            return Bin("**", cv(b), cv(x))
+        if isinstance(e, (sp.Min, sp.Max)):
+            fn = "min" if isinstance(e, sp.Min) else "max"
+            args = [cv(a) for a in e.args]
+            out = args[0]
+            for a in args[1:]:
+                out = Call(fn, (out, a))
+            return out
+        if isinstance(e, sp.sec):
+            return Bin("/", Num(1.0), Call("cos", (cv(e.args[0]),)))
+        if isinstance(e, sp.csc):
+            return Bin("/", Num(1.0), Call("sin", (cv(e.args[0]),)))
+        if isinstance(e, sp.cot):
+            a = cv(e.args[0])
+            return Bin("/", Call("cos", (a,)), Call("sin", (a,)))
+        fn = funcs.get(e.func)
+        if fn is not None and len(e.args) == FUNCTIONS[fn]:
+            return Call(fn, tuple(cv(a) for a in e.args))
+        raise ExpressionError(f"{shown(str(e))} cannot be written as a plant-file expression "
+                              f"(allowed: {_ALLOWED})")
+
+    def _negative(term):
+        c, _ = term.as_coeff_Mul()
+        return bool(c.is_Number and c < 0)
+
+    tree = cv(sp.sympify(expr))
+    if depth(tree) > MAX_DEPTH:
+        raise ExpressionError(f"{shown(str(expr))} nests operations more than {MAX_DEPTH} "
+                              f"levels deep (plant_models.expressions.MAX_DEPTH)")
+    return tree

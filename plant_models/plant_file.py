@@ -69,6 +69,8 @@ from tpsmc.runtime.variables import PLANT_OWN_NAMES, check_value, unit_problem, 
 from . import expressions as ex
 from .base import name_problem, parameter_name_problem, plant_from_module
 from .expressions import shown
+from .nominal import SplitError, nominal_split
+from .time_limit import OutOfTime, within
 
 __all__ = ["PlantFileError", "PlantFile", "Scheduling", "load_plant_file", "parse_plant",
            "parse_plant_text", "read_plant_text", "read_text_file", "parse_toml",
@@ -84,7 +86,12 @@ FORMAT_VERSION = 1
 MAX_FILE_BYTES = 1 << 20
 _PLANT_KEYS = ("name", "description", "states", "input", "disturbance", "time", "x0",
                "w_offset", "w_amplitude", "w_hold", "w_seed", "internal_step")
-_TOP_KEYS = ("plant", "parameters", "equations", "scheduling", "lpv", "format", "version")
+_TOP_KEYS = ("plant", "parameters", "equations", "scheduling", "lpv", "region", "format",
+             "version")
+_STATE_KEYS = ("name", "unit", "description")
+#: Keys of an [lpv] entry written as a table: ``expr(p) + integral over lambda in [0, 1]
+#: of integral(lambda p)`` (the FTC embedding where it has no closed form).
+_ENTRY_KEYS = ("expr", "integral")
 _PARAM_KEYS = ("value", "unit", "description", "min", "max", "nominal", "tunable")
 _SCHED_KEYS = ("name", "expr", "domain", "description")
 #: Points of the state region where the LPV form is compared with the equations (at
@@ -161,6 +168,23 @@ class Scheduling:
 
 
 @dataclass(frozen=True)
+class Entry:
+    """An entry of ``[lpv]`` written as a table: ``expr(p) + integral over lambda in
+    [0, 1] of integrand(lambda p)``, the FTC embedding where its integral has no closed
+    form; the integrand uses only scheduling variables that are states, and the integral
+    is computed by Gauss-Legendre quadrature (:func:`plant_models.ftc.segment_mean`)."""
+
+    expr: object
+    integrand: object
+
+
+def _entry_names(entry) -> set:
+    if isinstance(entry, Entry):
+        return ex.names(entry.expr) | ex.names(entry.integrand)
+    return ex.names(entry)
+
+
+@dataclass(frozen=True)
 class PlantFile:
     """A checked plant file.
 
@@ -176,8 +200,10 @@ class PlantFile:
     equations : dict
         State -> expression tree of its derivative.
     scheduling : tuple of Scheduling
+        Empty for a plant whose LPV form is derived (``[region]``, no ``[lpv]``).
     A, B : nested tuples of expression trees
-        The LPV form with the parameters at their nominal values.
+        The LPV form with the parameters at their nominal values (an entry of A may be
+        an :class:`Entry`); empty for a plant whose form is derived.
     x0 : tuple of float
     disturbance_defaults : dict
         ``w_offset, w_amplitude, w_hold, w_seed, internal_step``.
@@ -188,7 +214,16 @@ class PlantFile:
         How the LPV form was checked: ``"proved equal (sympy)"``, or ``"numerically at
         N points"`` followed by why the SymPy proof was skipped or gave up (``"; the
         symbolic proof was skipped: equation x2 expands to about 8e+05 terms, more than
-        the 2000 it attempts (plant_models.plant_file.SYMPY_MAX_TERMS)"``).
+        the 2000 it attempts (plant_models.plant_file.SYMPY_MAX_TERMS)"``); empty for
+        a plant whose form is derived.
+    region : tuple of (low, high) or None
+        ``[region]``: the box of the states where a derived form must hold.
+    state_units, state_descriptions : tuple of str
+        Per state (``"1"`` and ``""`` unless the file gives them).
+    f0, g : tuple of trees or None
+        With ``[region]``: the nominal plant split as ``dx/dt = f0(x) + g(x) u``
+        (:func:`plant_models.nominal.nominal_split`; the parameters whose nominal value
+        is their value stay names).
     """
 
     name: str
@@ -208,6 +243,17 @@ class PlantFile:
     definition: dict = field(repr=False)
     digest: str = ""
     symbolic: str = ""
+    region: tuple | None = None
+    state_units: tuple = ()
+    state_descriptions: tuple = ()
+    f0: tuple | None = field(default=None, repr=False)
+    g: tuple | None = field(default=None, repr=False)
+
+    @property
+    def derived(self) -> bool:
+        """True when the file has no ``[lpv]``: its form is derived from [equations] and
+        [region] (:mod:`plant_models.embedding`), the plant itself has none yet."""
+        return not self.scheduling
 
     @property
     def parameter_names(self) -> tuple:
@@ -225,10 +271,12 @@ class PlantFile:
         n, N = len(self.states), len(self.scheduling)
         names = [s.name for s in self.scheduling]
         dep = np.zeros((n, n + 1, N), dtype=bool)
+        if self.derived:
+            return dep
         for i in range(n):
             row = list(self.A[i]) + [self.B[i]]
             for j, tree in enumerate(row):
-                used = ex.names(tree)
+                used = _entry_names(tree)
                 for k, nm in enumerate(names):
                     dep[i, j, k] = nm in used
         return dep
@@ -238,6 +286,10 @@ class PlantFile:
 
     def lpv(self, p) -> np.ndarray:
         """``S(p) = [A(p) B(p)]``: ``p`` (N,) -> (n, n+1); (K, N) -> (K, n, n+1)."""
+        if self.derived:
+            raise ValueError(f"plant {self.name} has no LPV form: it is derived from its "
+                             f"[equations] and [region] (plant_models.embedding, tpsmc embed, "
+                             f"or a scenario's design)")
         P = np.asarray(p, dtype=float)
         single = P.ndim <= 1
         N = len(self.scheduling)
@@ -250,8 +302,23 @@ class PlantFile:
         S = np.empty((P.shape[0], n, n + 1))
         for i in range(n):
             for j, tree in enumerate(list(self.A[i]) + [self.B[i]]):
-                S[:, i, j] = np.broadcast_to(ex.evaluate(tree, env), (P.shape[0],))
+                if isinstance(tree, Entry):
+                    S[:, i, j] = self._entry_value(tree, env, P, f"[lpv] A[{i + 1}][{j + 1}]")
+                else:
+                    S[:, i, j] = np.broadcast_to(ex.evaluate(tree, env), (P.shape[0],))
         return S[0] if single else S
+
+    def _entry_value(self, entry: Entry, env: dict, P: np.ndarray, key: str) -> np.ndarray:
+        from .ftc import segment_mean
+        names = [s.name for s in self.scheduling]
+        K = P.shape[0]
+
+        def integrand(Y):
+            vals = ex.evaluate(entry.integrand, {nm: Y[:, k] for k, nm in enumerate(names)})
+            return np.broadcast_to(np.asarray(vals, dtype=float), (Y.shape[0],))
+
+        closed = np.broadcast_to(np.asarray(ex.evaluate(entry.expr, env), dtype=float), (K,))
+        return closed + segment_mean(integrand, P, what=f"{key} integral")
 
     # -- generated code ------------------------------------------------------
     def python_module(self) -> str:
@@ -275,7 +342,8 @@ class PlantFile:
         plant = plant_from_module(module, source=self, reference=reference or self.origin,
                                   module_source=src)
         import dataclasses
-        return dataclasses.replace(plant, lpv=self.lpv)
+        return dataclasses.replace(plant, lpv=None if self.derived else self.lpv,
+                                   region=self.region)
 
 
 def _where(origin: str, key: str) -> str:
@@ -381,8 +449,18 @@ def parse_plant(data: dict, origin: str) -> PlantFile:
 
 
 def _parse_plant(data: dict, origin: str) -> PlantFile:
-    _check_keys(origin, "the file", data, _TOP_KEYS, required=("plant", "equations",
-                                                               "scheduling", "lpv"))
+    _check_keys(origin, "the file", data, _TOP_KEYS, required=("plant", "equations"))
+    given = [k for k in ("scheduling", "lpv") if k in data]
+    if len(given) == 1:
+        missing = "[lpv]" if given == ["scheduling"] else "[[scheduling]]"
+        raise PlantFileError(f"{_where(origin, 'the file')}: {missing} is missing; a hand-written "
+                             f"LPV form needs both [[scheduling]] and [lpv] (or neither, and "
+                             f"[region]: the form is then derived from [equations])")
+    if not given and "region" not in data:
+        raise PlantFileError(f"{_where(origin, 'the file')}: missing [[scheduling]] and [lpv], "
+                             f"or [region]: write the quasi-LPV form by hand, or give the region "
+                             f"of the states ([region] x1 = [low, high], ...) and tpsmc derives "
+                             f"it from [equations]")
     if data.get("format", "tpsmc-plant") != "tpsmc-plant" or \
             data.get("version", FORMAT_VERSION) != FORMAT_VERSION:
         raise PlantFileError(f"{_where(origin, 'format/version')}: {shown(data.get('format'))} "
@@ -392,11 +470,23 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
     _check_keys(origin, "[plant]", plant, _PLANT_KEYS, required=("name", "states"))
     name = _ident(origin, "[plant] name", plant["name"])
     description = _text(origin, "[plant] description", plant.get("description"))
-    states = plant["states"]
-    if not isinstance(states, list) or not states:
+    states_raw = plant["states"]
+    if not isinstance(states_raw, list) or not states_raw:
         raise PlantFileError(f"{_where(origin, '[plant] states')} must be a non-empty list of "
-                             f"names, got {shown(states)}")
-    states = tuple(_ident(origin, f"[plant] states[{j + 1}]", s) for j, s in enumerate(states))
+                             f"names, got {shown(states_raw)}")
+    states, state_units, state_descriptions = [], [], []
+    for j, st in enumerate(states_raw):
+        key = f"[plant] states[{j + 1}]"
+        if isinstance(st, dict):
+            _check_keys(origin, key, st, _STATE_KEYS, required=("name",))
+            states.append(_ident(origin, f"{key} name", st["name"]))
+            state_units.append(_unit(origin, f"{key} unit", st.get("unit")))
+            state_descriptions.append(_text(origin, f"{key} description", st.get("description")))
+        else:
+            states.append(_ident(origin, key, st))
+            state_units.append("1")
+            state_descriptions.append("")
+    states = tuple(states)
     special = {}
     for key, default in (("input", "u"), ("disturbance", "w"), ("time", "t")):
         special[key] = _ident(origin, f"[plant] {key}", plant.get(key, default))
@@ -455,10 +545,10 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
                        "description": desc, "min": lo, "max": hi, "tunable": tunable})
     pnames = tuple(p["name"] for p in params)
     # scheduling
-    sched_raw = data["scheduling"]
+    sched_raw = data.get("scheduling", [])
     if isinstance(sched_raw, dict):
         sched_raw = [sched_raw]
-    if not isinstance(sched_raw, list) or not sched_raw:
+    if not isinstance(sched_raw, list) or (not sched_raw and "scheduling" in data):
         raise PlantFileError(f"{_where(origin, '[[scheduling]]')}: at least one scheduling "
                              f"variable is needed ([[scheduling]] tables with name, expr, domain)")
     snames = []
@@ -515,8 +605,88 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
             hint = (f" ({bad[0]!r} is a scheduling variable: [equations] may use the states, "
                     f"the input, the disturbance, the time and the parameters)") if bad else ""
             raise PlantFileError(f"{exc}{hint}") from None
-    # LPV form
-    lpv = data["lpv"]
+    region = None if "region" not in data else _parse_region(origin, data["region"], states)
+    if "lpv" in data:
+        A, B, A_raw, B_raw = _parse_lpv(origin, data["lpv"], states, scheds, pnames, set(seen),
+                                        nominal)
+    else:
+        A, B, A_raw, B_raw = (), (), None, None
+    split = None
+    if region is not None:
+        try:
+            split = nominal_split(equations, states, special["input"], special["disturbance"],
+                                  special["time"], params, region,
+                                  {st: eqs_raw[st] for st in states})
+        except SplitError as exc:
+            raise PlantFileError(f"plant file {origin}: {exc}") from None
+    if any(u != "1" for u in state_units) or any(state_descriptions):
+        states_def = [{"name": st, "unit": un, **({"description": de} if de else {})}
+                      for st, un, de in zip(states, state_units, state_descriptions)]
+    else:
+        states_def = list(states)
+    definition = {
+        "format": "tpsmc-plant", "version": FORMAT_VERSION,
+        "plant": {"name": name, "description": description, "states": states_def,
+                  **special, "x0": list(x0), **dist},
+        "parameters": {p["name"]: {k: v for k, v in p.items() if k != "name" and v is not None}
+                       for p in params},
+        "equations": {s: _canonical(eqs_raw[s]) for s in states},
+        "scheduling": [{"name": s.name, "expr": _canonical(r["expr"]), "domain": list(s.domain),
+                        **({"description": s.description} if s.description else {})}
+                       for s, r in zip(scheds, sched_raw)],
+    }
+    if A_raw is not None:
+        definition["lpv"] = {"A": [[_canonical(a) for a in row] for row in A_raw],
+                             "B": [_canonical(b) for b in B_raw]}
+    else:
+        del definition["scheduling"]
+    if region is not None:
+        definition["region"] = {st: list(b) for st, b in zip(states, region)}
+    digest = hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()
+    pf = PlantFile(name, description, origin, states, special["input"], special["disturbance"],
+                   special["time"], tuple(params), equations, tuple(scheds), A, B, x0, dist,
+                   definition, digest, region=region, state_units=tuple(state_units),
+                   state_descriptions=tuple(state_descriptions),
+                   f0=None if split is None else split[0], g=None if split is None else split[1])
+    if A_raw is not None:
+        object.__setattr__(pf, "symbolic", _check_lpv(pf))
+    return pf
+
+
+def _canonical(text):
+    if isinstance(text, dict):
+        return {k: _canonical(v) for k, v in text.items()}
+    return text.strip() if isinstance(text, str) else repr(float(text))
+
+
+def _parse_region(origin, raw, states) -> tuple:
+    """The ``[region]`` table: ``state = [low, high]`` for every state, low <= 0 <= high."""
+    _check_keys(origin, "[region]", raw, states)
+    missing = [st for st in states if st not in raw]
+    if missing:
+        raise PlantFileError(f"{_where(origin, '[region]')}: state(s) {missing} missing; [region] "
+                             f"bounds every state: {', '.join(f'{st} = [low, high]' for st in states)}")
+    out = []
+    for st in states:
+        key = f"[region] {st}"
+        b = raw[st]
+        if not isinstance(b, list) or len(b) != 2:
+            raise PlantFileError(f"{_where(origin, key)} must be [low, high], got {shown(b)}")
+        lo, hi = _real(origin, f"{key}[1]", b[0]), _real(origin, f"{key}[2]", b[1])
+        if not lo < hi:
+            raise PlantFileError(f"{_where(origin, key)} = {shown(b)} is empty or reversed: it must "
+                                 f"be [low, high] with low < high")
+        if not lo <= 0.0 <= hi:
+            raise PlantFileError(f"{_where(origin, key)} = {shown(b)} does not hold 0: the region "
+                                 f"must hold the origin, the nominal equilibrium (the derived "
+                                 f"form integrates along the segment from 0 to x)")
+        out.append((lo, hi))
+    return tuple(out)
+
+
+def _parse_lpv(origin, lpv, states, scheds, pnames, seen, nominal):
+    """``[lpv]``: the trees of A and B (nominal parameters; an entry written as a table
+    is an :class:`Entry`) and the raw values."""
     _check_keys(origin, "[lpv]", lpv, ("A", "B"), required=("A", "B"))
     A_raw, B_raw = lpv["A"], lpv["B"]
     if not isinstance(A_raw, list) or len(A_raw) != len(states) or \
@@ -528,12 +698,15 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
     if not isinstance(B_raw, list) or len(B_raw) != len(states):
         raise PlantFileError(f"{_where(origin, '[lpv] B')} must be n = {len(states)} expressions "
                              f"(single input)")
+    snames = [sc.name for sc in scheds]
     lpv_names = set(snames) | set(pnames)
+    state_scheds = {sc.name for sc in scheds if isinstance(sc.expr, ex.Name)
+                    and sc.expr.id in states}
 
     def lpv_tree(text, key):
         where = _where(origin, key)
         try:
-            tree = ex.parse(text, where, set(seen))
+            tree = ex.parse(text, where, seen)
         except ex.ExpressionError:
             tree = None
         if tree is not None:
@@ -545,33 +718,24 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
                     + (f" ({', '.join(pnames)})" if pnames else ""))
         return ex.substitute(ex.parse(text, where, lpv_names), nominal)
 
-    A = tuple(tuple(lpv_tree(A_raw[i][j], f"[lpv] A[{i + 1}][{j + 1}]")
+    def entry(value, key):
+        if not isinstance(value, dict):
+            return lpv_tree(value, key)
+        _check_keys(origin, key, value, _ENTRY_KEYS, required=("integral",))
+        integrand = lpv_tree(value["integral"], f"{key} integral")
+        scaled = sorted(ex.names(integrand) & (set(snames) - state_scheds))
+        if scaled:
+            raise PlantFileError(
+                f"{_where(origin, f'{key} integral')} = {shown(value['integral'])} uses "
+                f"{', '.join(scaled)}, which is no state: the integral runs along the segment "
+                f"from 0 to x (lambda x for lambda in [0, 1]), so it may use only the "
+                f"scheduling variables that are states (p = x_j)")
+        return Entry(lpv_tree(value.get("expr", 0.0), f"{key} expr"), integrand)
+
+    A = tuple(tuple(entry(A_raw[i][j], f"[lpv] A[{i + 1}][{j + 1}]")
                     for j in range(len(states))) for i in range(len(states)))
     B = tuple(lpv_tree(B_raw[i], f"[lpv] B[{i + 1}]") for i in range(len(states)))
-    definition = {
-        "format": "tpsmc-plant", "version": FORMAT_VERSION,
-        "plant": {"name": name, "description": description, "states": list(states),
-                  **special, "x0": list(x0), **dist},
-        "parameters": {p["name"]: {k: v for k, v in p.items() if k != "name" and v is not None}
-                       for p in params},
-        "equations": {s: _canonical(eqs_raw[s]) for s in states},
-        "scheduling": [{"name": s.name, "expr": _canonical(r["expr"]), "domain": list(s.domain),
-                        **({"description": s.description} if s.description else {})}
-                       for s, r in zip(scheds, sched_raw)],
-        "lpv": {"A": [[_canonical(a) for a in row] for row in A_raw],
-                "B": [_canonical(b) for b in B_raw]},
-    }
-    digest = hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()
-    pf = PlantFile(name, description, origin, states, special["input"], special["disturbance"],
-                   special["time"], tuple(params), equations, tuple(scheds), A, B, x0, dist,
-                   definition, digest)
-    how = _check_lpv(pf)
-    object.__setattr__(pf, "symbolic", how)
-    return pf
-
-
-def _canonical(text):
-    return text.strip() if isinstance(text, str) else repr(float(text))
+    return A, B, A_raw, B_raw
 
 
 #: Candidate states drawn per scale of the search (at most _SCALES scales), and in the
@@ -726,53 +890,6 @@ def _check_lpv(pf: PlantFile) -> str:
     return "proved equal (sympy)" if proved else f"numerically at {K} points; {why}"
 
 
-class _OutOfTime(BaseException):
-    """Raised in a thread whose SymPy proof ran out of time: a BaseException, so that no
-    ``except Exception`` on the way (SymPy has none catching more) holds it up."""
-
-
-def _raise_in(thread_id: int, exc) -> None:
-    """Make ``exc`` (an exception class; None: the pending one is dropped) be raised in the
-    thread ``thread_id`` the next time it runs Python code (CPython's
-    ``PyThreadState_SetAsyncExc``)."""
-    import ctypes
-    ctypes.pythonapi.PyThreadState_SetAsyncExc(
-        ctypes.c_ulong(thread_id), None if exc is None else ctypes.py_object(exc))
-
-
-def _within(seconds: float, fn):
-    """``fn()`` in this thread, or :class:`_OutOfTime` raised in it once ``seconds`` have
-    passed (by a watchdog thread, once; a thread cannot be stopped from outside, but it
-    can be made to raise).  A C call in progress finishes first: the work has to be
-    bounded in size as well."""
-    import threading
-    target = threading.get_ident()
-    lock = threading.Lock()
-    done = []
-    stop = threading.Event()
-
-    def watchdog():
-        if not stop.wait(seconds):
-            with lock:
-                if not done:
-                    _raise_in(target, _OutOfTime)
-
-    threading.Thread(target=watchdog, name="tpsmc-sympy-time-limit", daemon=True).start()
-    try:
-        return fn()
-    finally:
-        # the one timeout may arrive during this hand-over: caught here, and none after it
-        while True:
-            try:
-                with lock:
-                    done.append(True)
-                    _raise_in(target, None)
-                break
-            except _OutOfTime:
-                pass
-        stop.set()
-
-
 def _symbolic_proof(pf: PlantFile) -> tuple[bool, str]:
     """``(True, "")`` when SymPy's ``expand`` shows that [lpv] equals [equations] (nominal
     parameters, zero disturbance), else ``(False, why not)``.
@@ -786,6 +903,11 @@ def _symbolic_proof(pf: PlantFile) -> tuple[bool, str]:
         import sympy as sp
     except ImportError:
         return False, 'no symbolic proof: SymPy is not installed (pip install "tpsmc[symbolic]")'
+    for i, row in enumerate(pf.A):
+        for j, entry in enumerate(row):
+            if isinstance(entry, Entry):
+                return False, (f"no symbolic proof: [lpv] A[{i + 1}][{j + 1}] is an integral "
+                               f"(computed by Gauss-Legendre quadrature)")
     pvals = {s.name: s.nominal_expr for s in pf.scheduling}
     nominal = pf.nominal_values()
     differences = []
@@ -820,8 +942,8 @@ def _symbolic_proof(pf: PlantFile) -> tuple[bool, str]:
         return None
 
     try:
-        unequal = _within(SYMPY_TIME_LIMIT, prove)
-    except _OutOfTime:
+        unequal = within(SYMPY_TIME_LIMIT, prove)
+    except OutOfTime:
         sp.core.cache.clear_cache()  # nothing half-computed stays for later proofs
         return False, (f"the symbolic proof gave up after {SYMPY_TIME_LIMIT:g} s "
                        f"(plant_models.plant_file.SYMPY_TIME_LIMIT)")

@@ -32,6 +32,7 @@ import pytest
 from plant_models import expressions as ex
 from plant_models import ParamInfo, make_params_type
 from plant_models import plant_file as pfm
+from plant_models import time_limit
 from plant_models.plant_file import PlantFileError, parse_plant_text
 from tpsmc.export import model_description as fmi_md
 from tpsmc.runtime import variables as fv
@@ -421,10 +422,10 @@ def test_the_time_limit_interrupts_python_and_leaves_no_exception_behind():
             pass
 
     t0 = time.monotonic()
-    with pytest.raises(pfm._OutOfTime):
-        pfm._within(0.05, spin)
+    with pytest.raises(time_limit.OutOfTime):
+        time_limit.within(0.05, spin)
     assert time.monotonic() - t0 < 30  # it ended (the bound is 0.05 s; the machine is shared)
-    assert pfm._within(0.05, lambda: 42) == 42
+    assert time_limit.within(0.05, lambda: 42) == 42
     deadline = time.monotonic() + 0.3  # the watchdog of that call must not fire later
     while time.monotonic() < deadline:
         sum(range(1000))

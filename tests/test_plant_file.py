@@ -89,7 +89,10 @@ def test_bundled_plants_load_and_are_proved_equal():
     ({"plant.states": ["x1", "sin"]}, r"\[plant\] states\[2\] = 'sin' is not allowed: it is the "
                                       r"name of a function"),
     ({"plant.mass": 1.0}, r"\[plant\]: unknown key\(s\) \['mass'\]; allowed: name, description"),
-    ({"lpv": None}, r"the file: missing required key\(s\) \['lpv'\]"),
+    ({"lpv": None}, r"the file: \[lpv\] is missing; a hand-written LPV form needs both "
+                    r"\[\[scheduling\]\] and \[lpv\] \(or neither, and \[region\]"),
+    ({"lpv": None, "scheduling": None}, r"the file: missing \[\[scheduling\]\] and \[lpv\], "
+                                        r"or \[region\]"),
 ])
 def test_a_bad_plant_file_is_a_clear_error_naming_the_key(edits, match):
     with pytest.raises(PlantFileError, match=match) as info:

@@ -433,18 +433,25 @@ class Design:
         With ``[tp] hull = "best"``: how the hull was chosen
         (:meth:`tpsmc.design.hull_choice.HullSelection.to_dict`: the rule, the chosen hull and
         ``keep``, its decay-rate figure and every candidate's); None otherwise.
+    embedding : dict or None
+        For a plant whose LPV form is derived: how the form was chosen
+        (:meth:`tpsmc.design.embedding.EmbeddingSelection.to_dict`: the rule, the chosen
+        candidate, its figure and every candidate's); None otherwise.
     """
 
     model: Any
     pdc: Any
     selection: dict | None = None
+    embedding: dict | None = None
 
     def to_dict(self) -> dict:
-        """JSON-able form (``{"model": ..., "pdc": ...}``, and ``"selection"`` when
-        the hull was chosen by the design)."""
+        """JSON-able form (``{"model": ..., "pdc": ...}``, ``"selection"`` when the
+        hull was chosen by the design, ``"embedding"`` when the LPV form was)."""
         d = {"model": self.model.to_dict(), "pdc": self.pdc.to_dict()}
         if self.selection is not None:
             d["selection"] = self.selection
+        if self.embedding is not None:
+            d["embedding"] = self.embedding
         return d
 
     @classmethod
@@ -453,7 +460,7 @@ class Design:
         from .design.pdc import PDCDesign
         from .runtime.tp_model import TPModel
         return cls(TPModel.from_dict(d["model"]), PDCDesign.from_dict(d["pdc"]),
-                   d.get("selection"))
+                   d.get("selection"), d.get("embedding"))
 
 
 def _resolve_plant(where: str, ref, source) -> PlantModel:
@@ -476,32 +483,87 @@ def _resolve_plant(where: str, ref, source) -> PlantModel:
 _GAIN_CHECKS: dict = {}
 
 
+def _surface_gain_problem(lpv, domain, n: int, names, C, grid) -> str | None:
+    """Why ``C B(p)`` violates Assumption 2 on the grid (None: it does not): it must be
+    away from 0, of one sign."""
+    from .design.tp import make_grid
+    axes = make_grid(domain, tuple(grid))
+    P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+    S = np.asarray(lpv(P), dtype=float).reshape(len(P), n, -1)
+    CB = S[:, :, n] @ np.asarray(C, dtype=float)
+    scale = np.abs(C).sum() * np.abs(S[:, :, n]).sum(axis=1)
+    lo, hi = int(np.argmin(CB)), int(np.argmax(CB))
+    bad = ~(np.abs(CB) > 1e-12 * scale)
+    if bad.any() or CB[lo] * CB[hi] <= 0.0:
+        q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
+        names = ", ".join(names)
+        return (f"C B(p) ranges over [{float(CB[lo])!r}, {float(CB[hi])!r}] on the domain of "
+                f"({names}) (e.g. {float(CB[q])!r} at ({names}) = {P[q].tolist()}); "
+                f"Assumption 2 needs C B(p) != 0, of one sign, over the whole domain")
+    return None
+
+
 def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
     """Assumption 2 on the plant's LPV form: ``C B(p)`` away from 0, of one sign, on the
     grid of the scheduling variables that the TP model samples."""
     key = (plant.digest or plant.reference, tuple(C), tuple(grid))
-    if key in _GAIN_CHECKS:
-        msg = _GAIN_CHECKS[key]
-    else:
-        from .design.tp import make_grid
-        axes = make_grid(plant.lpv_domain, tuple(grid))
-        P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
-        S = np.asarray(plant.lpv(P), dtype=float).reshape(len(P), plant.n_states, -1)
-        CB = S[:, :, plant.n_states] @ np.asarray(C, dtype=float)
-        scale = np.abs(C).sum() * np.abs(S[:, :, plant.n_states]).sum(axis=1)
-        lo, hi = int(np.argmin(CB)), int(np.argmax(CB))
-        bad = ~(np.abs(CB) > 1e-12 * scale)
-        msg = None
-        if bad.any() or CB[lo] * CB[hi] <= 0.0:
-            q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
-            names = ", ".join(plant.scheduling_names)
-            msg = (f"{where} = {list(C)} is not allowed: C B(p) ranges over "
-                   f"[{float(CB[lo])!r}, {float(CB[hi])!r}] on the domain of ({names}) (e.g. "
-                   f"{float(CB[q])!r} at ({names}) = {P[q].tolist()}); Assumption 2 needs "
-                   f"C B(p) != 0, of one sign, over the whole domain")
-        _GAIN_CHECKS[key] = msg
-    if msg is not None:
-        raise ScenarioError(msg)
+    if key not in _GAIN_CHECKS:
+        problem = _surface_gain_problem(plant.lpv, plant.lpv_domain, plant.n_states,
+                                        plant.scheduling_names, C, grid)
+        _GAIN_CHECKS[key] = None if problem is None else (
+            f"{where} = {list(C)} is not allowed: {problem}"
+            + ("; the domain is the image of the plant file's [region]: choose a region "
+               "where C B(x) keeps its sign" if plant.region is not None else ""))
+    if _GAIN_CHECKS[key] is not None:
+        raise ScenarioError(_GAIN_CHECKS[key])
+
+
+def _derived_plant(where: str, plant: PlantModel, tp, pdc: dict, C):
+    """The best derived form of ``plant`` (a plant file with [region] and no [lpv]) for
+    the scenario's [tp] and [pdc] constraints, among the forms where ``C B(p)`` keeps
+    its sign (:func:`tpsmc.design.embedding.derived_plant`); and the choice's record."""
+    from plant_models.plant_file import PlantFileError
+
+    from .cache import CacheError
+    from .design.embedding import derived_plant
+    from .design.tp import MAX_GRID_POINTS
+    from .runtime.errors import DomainError
+    key = f"{where} [tp]"
+    _check_keys(key, tp, _TP_KEYS, required=("grid",))
+    why = (f"plant {plant.name} derives its LPV form ([region], no [lpv]), whose number of "
+           f"scheduling variables comes with the form chosen")
+    if not _is_int(tp["grid"]) or tp["grid"] < 2:
+        raise ScenarioError(f"{key} grid = {tp['grid']!r} is not allowed: {why}, so grid must "
+                            f"be one integer >= 2 (the points per scheduling variable)")
+    keep = tp.get("keep")
+    if keep is not None and (not _is_int(keep) or keep < 1):
+        raise ScenarioError(f"{key} keep = {keep!r} is not allowed: {why}, so keep must be one "
+                            f"integer >= 1")
+    checked = _check_tp(key, tp, 1)  # the other keys, as for any plant
+    n = plant.n_states
+
+    def admissible(candidate):
+        d = candidate.plant_file
+        grid = [tp["grid"]] * len(d.scheduling)
+        try:
+            from .design.tp import check_grid_points
+            check_grid_points(grid, len(grid), checked.get("max_grid_points", MAX_GRID_POINTS))
+        except DomainError:
+            return None  # skipped as too large by the judge, with its reason
+        return _surface_gain_problem(d.lpv, candidate.domain, n,
+                                     [s.name for s in d.scheduling], C, grid)
+
+    hull = checked["hull"]
+    try:
+        return derived_plant(plant, int(tp["grid"]), hull=hull,
+                             sv_tol=checked.get("sv_tol", 1e-10), keep=keep,
+                             gamma=pdc.get("gamma"), phi=pdc.get("phi"),
+                             damping=pdc.get("damping"), solver=pdc.get("solver"),
+                             max_grid_points=checked.get("max_grid_points"),
+                             admissible=admissible,
+                             admissible_key=json.dumps([float(c) for c in C]))
+    except (DomainError, PlantFileError, CacheError) as exc:
+        raise ScenarioError(f"{where} plant_model: {exc}") from None
 
 
 class Scenario:
@@ -567,9 +629,16 @@ class Scenario:
             raise ScenarioError(
                 f"{where} [controller] C must have n = {plant.n_states} entries for plant "
                 f"{plant.name!r}, got {len(self.smc.C)}")
+        self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
+        self.region_plant: PlantModel | None = None
+        self.embedding: dict | None = None
+        if plant.lpv is None and plant.region is not None:
+            self.region_plant = plant
+            plant, self.embedding = _derived_plant(where, plant, data["tp"], self.pdc,
+                                                   self.smc.C)
+            self.plant = plant
         self.tp: dict = _check_tp(f"{where} [tp]", data["tp"], len(plant.lpv_domain))
         _check_surface_gain(f"{where} [controller] C", plant, self.smc.C, self.tp["grid"])
-        self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
         self.reference = _check_reference(f"{where} [reference]", data.get("reference"),
                                           plant.n_states)
         self.stop_time = _positive(f"{where} stop_time", data.get("stop_time", 10.0))
@@ -609,8 +678,9 @@ class Scenario:
 
         ``plant_model`` is the reference the scenario was given (a bundled name, a
         plant file path, ``"package.module:NAME"``); with ``embed_plant`` a plant from
-        a plant file is written inline instead (its checked content), so that the
-        data stand alone (a study's workers have no plant file).
+        a plant file is written inline instead (its checked content; for a plant whose
+        form is derived, the chosen form as a plant file), so that the data stand alone
+        (a study's workers have no plant file, and derive nothing).
         """
         params = {f.name: _plain(getattr(self.plant_params, f.name))
                   for f in dataclasses.fields(self.plant_params)}
@@ -622,6 +692,11 @@ class Scenario:
              "step": self.step,
              "plant": params, "controller": _plain(self.smc.to_dict()),
              "tp": _plain(dict(self.tp)), "pdc": dict(self.pdc)}
+        if self.region_plant is not None and not embed_plant:
+            # the form is chosen on load: one number of points per scheduling variable
+            d["tp"]["grid"] = self.tp["grid"][0]
+            if "keep" in d["tp"]:
+                d["tp"]["keep"] = self.tp["keep"][0]
         if self.max_steps != MAX_STEPS:
             d["max_steps"] = self.max_steps
         if ref is not None:
@@ -630,6 +705,8 @@ class Scenario:
 
     def _plant_data(self, embed: bool):
         ref = self.plant_ref
+        if embed and self.region_plant is not None:  # the chosen form, an ordinary plant file
+            return self.plant.source.definition
         if embed and isinstance(ref, str) and self.plant.is_generated \
                 and ref not in bundled_plants():
             return self.plant.source.definition
@@ -717,7 +794,8 @@ class Scenario:
                     f"override {name!r}: index {index} out of range; {base} has elements "
                     f"1..{len(cur)} (FMI notation, 1-based)")
             cur[index - 1] = value
-        new = Scenario(d, default_name=self.name, source=self.source, plant=self.plant)
+        new = Scenario(d, default_name=self.name, source=self.source,
+                       plant=self.region_plant or self.plant)
         if self._design is not None and new.design_key() == self._design_key:
             new._design, new._design_key = self._design, self._design_key
         return new
@@ -767,7 +845,7 @@ class Scenario:
             model = tp_transform(self.plant.lpv, self.plant.lpv_domain, grid,
                                  dep=self.plant.lpv_dep, **tp_kw)
         pdc = design_pdc(model, **self.pdc)
-        self._design, self._design_key = Design(model, pdc, selection), key
+        self._design, self._design_key = Design(model, pdc, selection, self.embedding), key
         return self._design
 
     def design_figure(self, design: Design | None = None, *, tol: float = 1e-3):
@@ -790,6 +868,8 @@ class Scenario:
         design = self.design() if design is None else design
         if design.selection is not None:
             return DecayRateResult.from_dict(design.selection["figure"])
+        if design.embedding is not None:  # judged with the same [tp] and [pdc] constraints
+            return DecayRateResult.from_dict(design.embedding["figure"])
         kw = {k: v for k, v in self.pdc.items() if k in ("gamma", "phi", "damping", "solver")}
         return max_decay_rate(design.model, tol=tol, **kw)
 
