@@ -62,10 +62,11 @@ import numpy as np
 from . import expressions as ex
 from .ftc import segment_mean
 from .nominal import region_points
-from .plant_file import (SYMPY_MAX_TERMS, PlantFile, PlantFileError, parse_plant)
+from .plant_file import SYMPY_MAX_TERMS, Entry, PlantFile, PlantFileError, parse_plant
 from .time_limit import OutOfTime, within
 
 __all__ = ["Candidate", "Derivation", "derive_candidates", "derived_plant_data",
+           "plant_file_text", "region_only",
            "MAX_FORMS", "MAX_TERM_FORMS", "MAX_CANDIDATES", "INTEGRATE_TIME_LIMIT",
            "SIMPLIFY_TIME_LIMIT", "DERIVE_TIME_LIMIT", "VERIFY_RTOL"]
 
@@ -170,6 +171,12 @@ class _Context:
             self.state_syms = tuple(self.sym[s] for s in self.states)
             self.lam = sympy.Dummy("lam", positive=True)
         self._integrals: dict = {}
+        self.B = list(pf.g)
+        if sympy is not None:  # g as SymPy writes it: -eps*cos(x3)/(...), not -(eps*...)
+            try:
+                self.B = [self.tree(self.sympy_of(b)) for b in pf.g]
+            except ex.ExpressionError:
+                pass
 
     def values(self, tree) -> np.ndarray:
         return np.broadcast_to(np.asarray(ex.evaluate(tree, self.env), dtype=float),
@@ -196,7 +203,7 @@ class _Context:
         return ex.from_sympy(expr, {s: s.name for s in self.sym.values()})
 
     def sympy_of(self, tree):
-        return ex.to_sympy(tree, self.sym)
+        return ex.to_sympy(tree, self.sym, sinc_function=True)
 
 
 def _zero():
@@ -336,7 +343,7 @@ def _ftc_form(ctx: _Context, deadline: float, notes: list) -> _Form:
                     sym_A = None
                 else:
                     sym_A[i][j] = sym
-    B = [pf.g[i] for i in range(n)]
+    B = list(ctx.B)
     sym_B = [ctx.sympy_of(b) for b in B] if sym_A is not None else None
     return _Form("ftc", "ftc", (), A, B, sym_A, sym_B)
 
@@ -347,6 +354,9 @@ def _ftc_entry(ctx: _Context, D):
     sp = ctx.sp
     if not D.free_symbols & set(ctx.state_syms):
         return (ctx.tree(D), None), D
+    whole = _closed_integral(ctx, D)  # terms may have closed integrals only together
+    if whole is not None:
+        return (whole, None), ctx.sympy_of(whole)
     closed, rest = [], []
     for term in _terms(ctx, D):
         c = _closed_integral(ctx, term)
@@ -456,14 +466,15 @@ def _ftc_option(ctx: _Context, T) -> _Option:
         if not D.free_symbols & set(ctx.state_syms):
             parts.append((j, D, None))
             continue
-        c = _closed_integral(ctx, D)
-        if c is not None:
-            q = ctx.sympy_of(c)
+        (closed, integrand), _ = _ftc_entry(ctx, D)
+        q = ctx.sympy_of(closed)
+        if integrand is None:
             parts.append((j, q, None))
             deps |= _deps(ctx, q)
         else:
-            parts.append((j, sp.Integer(0), D))
-            deps |= _deps(ctx, D)
+            d = ctx.sympy_of(integrand)
+            parts.append((j, q, d))
+            deps |= _deps(ctx, q) | _deps(ctx, d)
     return _Option("ftc", "ftc", tuple(parts), frozenset(deps))
 
 
@@ -584,9 +595,9 @@ def _term_forms(ctx: _Context, deadline: float, notes: list) -> list:
         label = "terms(" + "; ".join(f"{s}: {', '.join(c)}" for s, c in labels.items()) + ")"
         choices = tuple({"equation": ctx.states[i], "term": text, "column": opts[k].column}
                         for (i, text, opts), k in zip(slots, combo))
-        forms.append(_Form("terms", label, choices, A, list(pf.g),
+        forms.append(_Form("terms", label, choices, A, list(ctx.B),
                            sym_A if all_closed else None,
-                           [ctx.sympy_of(b) for b in pf.g] if all_closed else None))
+                           [ctx.sympy_of(b) for b in ctx.B] if all_closed else None))
     return forms
 
 
@@ -853,10 +864,14 @@ def derive_candidates(pf: PlantFile, *, max_candidates: int = MAX_CANDIDATES,
             except PlantFileError as exc:
                 notes.append(f"{label}: not built: {exc}")
                 continue
-            if _same_as_earlier(derived, candidates):
+            new = Candidate(label, form.form, mode, form.choices, derived)
+            same = _same_as_earlier(derived, candidates)
+            if same is not None:  # keep the one with fewer quadratures
+                if _integrals(derived) < _integrals(candidates[same].plant_file):
+                    candidates[same] = new
                 continue
             seen.append(key)
-            candidates.append(Candidate(label, form.form, mode, form.choices, derived))
+            candidates.append(new)
         else:
             continue
         break
@@ -866,10 +881,14 @@ def derive_candidates(pf: PlantFile, *, max_candidates: int = MAX_CANDIDATES,
     return Derivation(tuple(candidates), tuple(notes), time.monotonic() - t0)
 
 
-def _same_as_earlier(derived: PlantFile, candidates) -> bool:
-    """A candidate whose scheduling and samples equal an earlier one's (the ftc form and
-    a term-wise one often coincide)."""
-    for c in candidates:
+def _integrals(pf: PlantFile) -> int:
+    return sum(isinstance(e, Entry) for row in pf.A for e in row)
+
+
+def _same_as_earlier(derived: PlantFile, candidates) -> int | None:
+    """The index of an earlier candidate whose scheduling and samples equal this one's
+    (the ftc form and a term-wise one often coincide), or None."""
+    for k, c in enumerate(candidates):
         other = c.plant_file
         if [(s.expr, s.domain) for s in other.scheduling] != \
                 [(s.expr, s.domain) for s in derived.scheduling]:
@@ -879,6 +898,84 @@ def _same_as_earlier(derived: PlantFile, candidates) -> bool:
         hi = np.array([s.domain[1] for s in derived.scheduling])
         P = rng.uniform(lo, hi, size=(64, len(lo)))
         a, b = derived.lpv(P), other.lpv(P)
-        if np.allclose(a, b, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(b).max()))):
-            return True
-    return False
+        if np.allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, float(np.abs(b).max()))):
+            return k
+    return None
+
+
+def region_only(pf: PlantFile) -> PlantFile:
+    """``pf`` (a plant file with ``[region]``) without its hand-written ``[[scheduling]]``
+    and ``[lpv]``: the plant whose form is derived (what ``tpsmc embed`` compares the
+    hand-written form with)."""
+    if pf.region is None:
+        raise PlantFileError(f"plant file {pf.origin}: no [region]: the LPV form is derived "
+                             f"for a region of the states ([region] x1 = [low, high], ...)")
+    if pf.derived:
+        return pf
+    data = copy.deepcopy(pf.definition)
+    data.pop("scheduling", None)
+    data.pop("lpv", None)
+    return parse_plant(data, pf.origin)
+
+
+def _toml_string(text: str) -> str:
+    """A TOML basic string of ``text`` (JSON's escapes, which TOML shares, and DEL)."""
+    import json
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return _toml_string(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(e) for e in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(e)}" for k, e in v.items()) + " }"
+    raise ValueError(f"cannot write a {type(v).__name__} to a plant file")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "a").isalnum() and k.isascii() else _toml_string(k)
+
+
+def _printable(text: str) -> str:
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+
+
+def plant_file_text(data: dict, header=()) -> str:
+    """The plant-file content ``data`` (:attr:`PlantFile.definition`, or
+    :func:`derived_plant_data`) as TOML text that :func:`plant_models.plant_file.parse_plant_text`
+    reads back to the same content; ``header``: comment lines put on top (each cut to one
+    line)."""
+    from tpsmc.runtime.errors import clipped
+
+    lines = [f"# {clipped(_printable(h), 200)}".rstrip() for h in header]
+    if lines:
+        lines.append("")
+    for key in ("format", "version"):
+        if key in data:
+            lines.append(f"{key} = {_toml_value(data[key])}")
+    lines += ["", "[plant]"]
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data["plant"].items()]
+    if data.get("parameters"):
+        lines += ["", "[parameters]"]
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data["parameters"].items()]
+    lines += ["", "[equations]"]
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data["equations"].items()]
+    if "region" in data:
+        lines += ["", "[region]"]
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data["region"].items()]
+    for sched in data.get("scheduling", ()):
+        lines += ["", "[[scheduling]]"]
+        lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in sched.items()]
+    if "lpv" in data:
+        A, B = data["lpv"]["A"], data["lpv"]["B"]
+        rows = [_toml_value(row) for row in A]
+        lines += ["", "[lpv]", "A = [" + (",\n     ".join(rows)) + "]", f"B = {_toml_value(B)}"]
+    return "\n".join(lines) + "\n"

@@ -508,16 +508,19 @@ def expansion_size(tree) -> tuple[int, int]:
     return work, bits
 
 
-def to_sympy(tree, symbols: dict):
+def to_sympy(tree, symbols: dict, *, sinc_function: bool = False):
     """The tree as a SymPy expression (``symbols``: name -> SymPy symbol); SymPy must
-    be installed.  Used only for the optional symbolic check of a plant file, which
-    bounds the tree's :func:`expansion_size` first (SymPy computes powers of numbers
-    exactly while it builds the expression)."""
+    be installed.  Used for the optional symbolic check of a plant file, which bounds
+    the tree's :func:`expansion_size` first (SymPy computes powers of numbers exactly
+    while it builds the expression), and for the derived forms.  ``sinc(a)`` is
+    ``sin(a)/a`` (what ``expand`` can cancel), or with ``sinc_function`` SymPy's
+    ``sinc`` (finite at 0, as the printers compute it)."""
     import sympy as sp
     funcs = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log,
              "sqrt": sp.sqrt, "abs": sp.Abs, "sign": sp.sign, "tanh": sp.tanh,
              "atan": sp.atan, "atan2": sp.atan2, "sinh": sp.sinh, "cosh": sp.cosh,
-             "min": sp.Min, "max": sp.Max, "sinc": lambda a: sp.sin(a) / a}
+             "min": sp.Min, "max": sp.Max,
+             "sinc": sp.sinc if sinc_function else (lambda a: sp.sin(a) / a)}
 
     def cv(t):
         if isinstance(t, Num):

@@ -35,8 +35,9 @@ def _duffing(**edits):
 
 
 def test_bundled_plants_load_and_are_proved_equal():
-    assert bundled_plants() == ["duffing", "paper27", "tora"]
-    for name in bundled_plants():
+    assert bundled_plants() == ["duffing", "duffing_derived", "paper27", "paper27_derived",
+                                "pendulum", "tora", "tora_derived"]
+    for name in ("duffing", "paper27", "tora"):
         plant = get_plant(name)
         assert plant.is_generated and plant.source.symbolic == "proved equal (sympy)", name
         assert plant.digest == plant.source.digest and len(plant.digest) == 64
@@ -129,8 +130,8 @@ def test_files_that_cannot_be_read(tmp_path):
     bad.write_text("[plant\nname = 1")
     with pytest.raises(PlantFileError, match=r"bad.toml: invalid TOML"):
         load_plant_file(bad)
-    with pytest.raises(PlantError, match=r"unknown plant 'pendulum': neither a bundled plant"):
-        get_plant("pendulum")
+    with pytest.raises(PlantError, match=r"unknown plant 'cartpole': neither a bundled plant"):
+        get_plant("cartpole")
     with pytest.raises(PlantError, match=r"cannot import module 'no_such_module'"):
         get_plant("no_such_module:PLANT")
     with pytest.raises(PlantError, match=r"math.pi is float, not a plant_models.PlantModel"):

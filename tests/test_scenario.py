@@ -26,7 +26,7 @@ PAPER = {
 
 
 def test_bundled_names():
-    assert scenario_names() == ["duffing", "fig12", "fig34", "fig56", "tora"]
+    assert scenario_names() == ["duffing", "fig12", "fig34", "fig56", "pendulum", "tora"]
     assert PAPER_SCENARIOS == ("fig12", "fig34", "fig56")
 
 
@@ -365,7 +365,7 @@ def _base():
     (lambda d: d["pdc"].pop("phi"), r"needs both gamma and phi, or neither"),
     (lambda d: d["tp"].update(keep=0), r"\[tp\] keep must be an integer >= 1"),
     (lambda d: d["tp"].update(grid=[11, 11]), r"list of 1 such integers"),
-    (lambda d: d.update(plant_model="pendulum"), r"plant_model: unknown plant 'pendulum'"),
+    (lambda d: d.update(plant_model="cartpole"), r"plant_model: unknown plant 'cartpole'"),
     (lambda d: d.update(reference={"type": "square"}), r"type must be 'harmonic' or 'zero'"),
     (lambda d: d.update(reference={"type": "harmonic", "sin": [1.0]}),
      r"\[reference\] sin must be a list of 3 real numbers"),
@@ -401,7 +401,7 @@ def test_zero_reference_means_none_and_pdc_without_input_constraint():
 
 def test_load_errors(tmp_path):
     with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['duffing', "
-                                            r"'fig12', 'fig34', 'fig56', 'tora'\] nor an existing "
+                                            r"'fig12', 'fig34', 'fig56', 'pendulum', 'tora'\] nor an existing "
                                             r"TOML file"):
         load_scenario("fig99")
     bad = tmp_path / "bad.toml"

@@ -46,8 +46,18 @@ def _state_names(table) -> list[str]:
     return [c for c in table.dtype.names if re.fullmatch(r"x[0-9]+", c)]
 
 
+def _state_label(name: str, unit: str, reference: bool = False) -> str:
+    """The legend entry of a state: ``x1(t)`` / ``xd1(t)`` for the paper's names,
+    ``angle(t) [rad]`` / ``angle_d(t) [rad]`` for a plant's own."""
+    if re.fullmatch(r"x[0-9]+", name):
+        text = f"xd{name[1:]}(t)" if reference else f"{name}(t)"
+    else:
+        text = f"{name}_d(t)" if reference else f"{name}(t)"
+    return text if unit in ("", "1") else f"{text} [{unit}]"
+
+
 def plot_result(result, *, name: str | None = None, title: str | None = None,
-                reference: bool = True):
+                reference: bool = True, states=None, units=None):
     """Draw one run in the paper's four-panel layout.
 
     Parameters
@@ -60,6 +70,9 @@ def plot_result(result, *, name: str | None = None, title: str | None = None,
         Figure title.
     reference : bool
         Draw ``xd`` (dashed) in the states panel when it is not identically 0.
+    states, units : sequence of str, optional
+        The plant's state names and units for the legend (default ``x1``, ``x2``, ...
+        without units): ``angle(t) [rad]``.
 
     Returns
     -------
@@ -72,12 +85,17 @@ def plot_result(result, *, name: str | None = None, title: str | None = None,
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
     for ax, (kind, caption) in zip(axes.ravel(), panels):
         if kind == "states":
-            for i, c in enumerate(_state_names(tab)):
+            columns = _state_names(tab)
+            names = list(states) if states is not None else columns
+            unit_list = list(units) if units is not None else ["1"] * len(columns)
+            for i, c in enumerate(columns):
                 color = _COLORS[i % len(_COLORS)]
-                ax.plot(t, tab[c], color=color, lw=1.2, label=f"{c}(t)")
+                ax.plot(t, tab[c], color=color, lw=1.2,
+                        label=_state_label(names[i], unit_list[i]))
                 xd = tab[f"xd{c[1:]}"]
                 if reference and np.any(xd != 0.0):
-                    ax.plot(t, xd, color=color, lw=1.0, ls="--", label=f"xd{c[1:]}(t)")
+                    ax.plot(t, xd, color=color, lw=1.0, ls="--",
+                            label=_state_label(names[i], unit_list[i], reference=True))
             ax.legend(fontsize=7, ncol=2, loc="best")
             ax.set_ylabel("x(t)")
         else:
@@ -99,7 +117,11 @@ def scenario_png(scenario, result, *, dpi: int = 80) -> bytes:
     """The figure of ``result`` (a run of ``scenario``) as PNG bytes."""
     from .output import png_bytes
 
-    fig = plot_result(result, name=scenario.name, title=f"{scenario.name}: {scenario.title}")
+    plant = scenario.plant
+    what = scenario.title or plant.description
+    fig = plot_result(result, name=scenario.name,
+                      title=f"{scenario.name}: {what}" if what else scenario.name,
+                      states=plant.state_names, units=plant.state_units)
     try:
         return png_bytes(fig, dpi=dpi)
     finally:

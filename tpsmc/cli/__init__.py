@@ -11,6 +11,8 @@ Commands (``tpsmc COMMAND --help`` for each)::
     tpsmc sweep     STUDY.toml [--workers N | --scheduler ADDRESS] [--out DIR]
                     [--resume | --overwrite]
     tpsmc info      [--plant] NAME | FILE.toml | FILE.fmu | FILE.ssp
+    tpsmc embed     PLANT.toml | --scenario FILE.toml [--out DERIVED.toml] [--grid N]
+                    [--hull H] [--gamma G --phi P] [--damping Z]
 
 ``build``, ``simulate`` and ``figures`` also take ``--max-steps N`` and
 ``--max-grid-points N`` (bounds on the work, checked before anything is
@@ -51,6 +53,7 @@ import argparse
 import sys
 
 from ..runtime.errors import TPSMCError, clipped
+from .embed import add_embed_options, cmd_embed
 from .info import add_info_options, cmd_info
 from .options import PROG, CLIError, Parser, error_message, parse_assignment
 from .run import add_run_options, cmd_figures, cmd_simulate, summary_row
@@ -88,6 +91,18 @@ def build_parser() -> argparse.ArgumentParser:
                                    "variables, parameters, equations, design summary; without "
                                    "a target, the bundled scenarios and plants.")
     add_info_options(p)
+    p = sub.add_parser("embed", help="derive a plant's quasi-LPV form from its equations and "
+                                     "[region], write it as a plant file",
+                       description="Derive the quasi-LPV form of a plant file that gives "
+                                   "[region] (plant_models.embedding): the candidate forms "
+                                   "(the FTC embedding, term-wise factorizations, scheduling "
+                                   "on states or on nonlinear factors) are judged by the "
+                                   "largest feasible decay rate of their PDC design, and the "
+                                   "best is written as an ordinary plant file with "
+                                   "[[scheduling]] and [lpv], every candidate's figure in its "
+                                   "header. A hand-written [lpv] in the file is judged too, "
+                                   "for comparison.")
+    add_embed_options(p)
     return ap
 
 
@@ -182,6 +197,8 @@ def _main(argv=None) -> int:
             return cmd_figures(args)
         if args.command == "info":
             return cmd_info(args)
+        if args.command == "embed":
+            return cmd_embed(args)
     except (CLIError, TPSMCError, ValueError, OSError) as exc:
         print(error_message(f"{PROG} {args.command}: error: ", exc), file=sys.stderr)
         return 2

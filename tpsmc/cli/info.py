@@ -24,10 +24,12 @@ def add_info_options(p) -> None:
 def _info_bundled(log=print) -> int:
     from plant_models import bundled_plants, get_plant
 
-    from ..scenario import load_scenario, scenario_names
+    from plant_models.plant_file import parse_toml
+
+    from ..scenario import scenario_names, scenario_path
     log("bundled scenarios:")
-    for name in scenario_names():
-        log(f"  {name}: {load_scenario(name).title}")
+    for name in scenario_names():  # the titles only: a derived plant is not derived here
+        log(f"  {name}: {parse_toml(scenario_path(name).read_text(encoding='utf-8')).get('title', '')}")
     log("bundled plants:")
     for name in bundled_plants():
         log(f"  {name}: {get_plant(name).description}")
@@ -36,6 +38,8 @@ def _info_bundled(log=print) -> int:
 
 def _info_scenario(target, *, design: bool, log=print) -> int:
     import numpy as np
+    from plant_models.expressions import to_text
+
     from ..cosim.closed_loop import closed_loop_start_values
     from ..scenario import load_scenario
     sc = load_scenario(target)
@@ -44,6 +48,9 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
         log(f"  {sc.description}")
     log(f"  plant {sc.plant.name} ({sc.plant.n_states} states, {sc.plant.n_inputs} input): "
         f"{sc.plant.description}")
+    if sc.embedding is not None:
+        log("  scheduling (derived): " + ", ".join(
+            f"{s.name} = {to_text(s.expr)} on {list(s.domain)}" for s in sc.plant.source.scheduling))
     log(f"  horizon {sc.stop_time:g} s, communication step {sc.step:g} s")
     log("  plant parameters:")
     for f, v in sc.plant_params.__dict__.items():
@@ -57,6 +64,8 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
         log(f"  design: {d.model.n_vertices} vertex systems; PDC solver {d.pdc.solver} "
             f"({d.pdc.status}), margins {d.pdc.margins}")
         log(f"  design figure ({d.model.hull} hull): {sc.design_figure(d).describe()}")
+        if d.embedding is not None:
+            _log_embedding(d.embedding, log)
         for i in range(A.shape[0]):
             log(f"    vertex {i + 1}: A = {np.round(A[i], 6).tolist()}, B = "
                 f"{np.round(B[i].ravel(), 6).tolist()}, K = {np.round(d.pdc.K[i].ravel(), 6).tolist()}")
@@ -65,6 +74,22 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
             + ", ".join(f"{k}={v!r}" for k, v in vals.items()))
     log("  --set names: " + ", ".join(sc.override_names()))
     return 0
+
+
+def _log_embedding(sel: dict, log) -> None:
+    """The choice of a derived LPV form: every candidate and its figure."""
+    log(f"  LPV form derived from [equations] on [region]: {sel['label']} chosen among "
+        f"{len(sel['candidates'])} candidates ({sel['rule']}):")
+    for k, rec in enumerate(sel["candidates"]):
+        sched = ", ".join(f"{s['name']} = {s['expr']}" for s in rec["scheduling"])
+        if rec["skipped"]:
+            what = f"skipped: {rec['skipped']}"
+        else:
+            rate = "infeasible at alpha = 0" if rec["rate"] is None else f"{rec['rate']:.6g}"
+            what = f"{rec['n_vertices']} vertices, largest feasible decay rate {rate}"
+        log(f"    {'*' if k == sel['index'] else ' '} {rec['label']} ({sched}): {what}")
+    for note in sel.get("notes", ()):
+        log(f"      note: {note}")
 
 
 def _info_fmu(path: Path, log=print) -> int:
@@ -156,8 +181,13 @@ def _info_plant(target: str, log=print) -> int:
     pf = plant.source
     d = pf.definition
     log(f"plant {plant.name}: {plant.description}")
-    log(f"  from {pf.origin}; digest {plant.digest[:16]}; [lpv] = [equations]: {pf.symbolic}")
-    log(f"  states ({plant.n_states}, FMU x[1]..x[{plant.n_states}]): {', '.join(pf.states)}; "
+    if pf.derived:
+        log(f"  from {pf.origin}; digest {plant.digest[:16]}; the LPV form is derived from "
+            f"[equations] on [region] (tpsmc embed, or a scenario's design)")
+    else:
+        log(f"  from {pf.origin}; digest {plant.digest[:16]}; [lpv] = [equations]: {pf.symbolic}")
+    states = [s if u == "1" else f"{s} [{u}]" for s, u in zip(pf.states, pf.state_units)]
+    log(f"  states ({plant.n_states}, FMU x[1]..x[{plant.n_states}]): {', '.join(states)}; "
         f"input {pf.input}, disturbance {pf.disturbance}, time {pf.time}")
     log("  parameters:")
     for prm in pf.parameters:
@@ -172,8 +202,27 @@ def _info_plant(target: str, log=print) -> int:
     log("  equations:")
     for s_, text in d["equations"].items():
         log(f"    d{s_}/dt = {text}")
-    log("  scheduling:")
-    for sch in d["scheduling"]:
-        log(f"    {sch['name']} = {sch['expr']} on {sch['domain']}")
-    log("  LPV form (nominal parameters): A = " + str(d["lpv"]["A"]) + ", B = " + str(d["lpv"]["B"]))
+    if pf.region is not None:
+        from plant_models.expressions import to_text
+        log("  region: " + ", ".join(f"{s} in {list(b)}" for s, b in zip(pf.states, pf.region)))
+        log(f"  nominal split dx/dt = f0(x) + g(x) {pf.input}: f0 = "
+            f"[{', '.join(to_text(t) for t in pf.f0)}], g = [{', '.join(to_text(t) for t in pf.g)}]")
+    if not pf.derived:
+        log("  scheduling:")
+        for sch in d["scheduling"]:
+            log(f"    {sch['name']} = {sch['expr']} on {sch['domain']}")
+        log("  LPV form (nominal parameters): A = " + str(d["lpv"]["A"]) + ", B = "
+            + str(d["lpv"]["B"]))
+        return 0
+    from plant_models.embedding import derive_candidates
+    derivation = derive_candidates(pf)
+    log(f"  candidate forms ({len(derivation.candidates)}, derived in "
+        f"{derivation.seconds:.2f} s; a design chooses among them by the decay rate they "
+        f"allow: tpsmc embed {pf.origin}):")
+    for c in derivation.candidates:
+        sch = ", ".join(f"{s.name} = {to_text(s.expr)} on {list(s.domain)}"
+                        for s in c.plant_file.scheduling)
+        log(f"    {c.label}: {sch}")
+    for note in derivation.notes:
+        log(f"    note: {note}")
     return 0
