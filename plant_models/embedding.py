@@ -640,6 +640,30 @@ def _really(ctx: _Context, entries) -> list:
     return out
 
 
+def _neutral_value(ctx: _Context, entries, state: str):
+    """A number for ``state`` (on which no entry depends) that leaves every entry's value
+    as it is at the context's points: 0, or another point of its range."""
+    j = ctx.states.index(state)
+    lo, hi = ctx.region[j]
+    for v in (0.0, 0.5 * hi, 0.5 * lo, hi, lo):
+        ok = True
+        for closed, integrand in entries:
+            if state not in ex.names(closed) | (ex.names(integrand) if integrand else set()):
+                continue
+            fixed = (ex.simplified(ex.substitute(closed, {state: v})),
+                     None if integrand is None else
+                     ex.simplified(ex.substitute(integrand, {state: v})))
+            a, b = ctx.entry_values((closed, integrand)), ctx.entry_values(fixed)
+            with np.errstate(invalid="ignore"):
+                if not np.all(np.abs(a - b) <= 1e-12 * (np.abs(a) + 1.0)):
+                    ok = False
+                    break
+        if ok:
+            return ex.Num(v) if v >= 0 else ex.Neg(ex.Num(-v))
+    raise _Skip(f"the entries name {state} but do not depend on it, and no value of it "
+                f"leaves them finite")
+
+
 def _fresh_names(ctx: _Context, count: int) -> list:
     taken = set(ctx.states) | set(ctx.pf.parameter_names) | {
         ctx.pf.input, ctx.pf.disturbance, ctx.pf.time} | set(ex.FUNCTIONS)
@@ -675,11 +699,17 @@ def _state_candidate(ctx: _Context, form: _Form):
                 f"(one vertex system)")
     names = _fresh_names(ctx, len(scheduled))
     ren = dict(zip(scheduled, (ex.Name(nm) for nm in names)))
+    # a state that is named but does not move the value (cos(x2)**2 + sin(x2)**2) is given
+    # a value where the entries stay what they are
+    named = set().union(*(ex.names(c) | (ex.names(d) if d is not None else set())
+                          for c, d in entries)) & set(ctx.states)
+    for s in sorted(named - set(scheduled)):
+        ren[s] = _neutral_value(ctx, entries, s)
     sched = [{"name": nm, "expr": s, "domain": list(ctx.pf.region[ctx.states.index(s)]),
               "description": f"the state {s}"} for nm, s in zip(names, scheduled)]
 
     def rn(t):
-        return None if t is None else ex.substitute(t, ren)
+        return None if t is None else ex.simplified(ex.substitute(t, ren))
 
     A = [[_entry_data(rn(form.A[i][j][0]), rn(form.A[i][j][1])) for j in range(n)]
          for i in range(n)]
@@ -702,7 +732,9 @@ def _factor_candidate(ctx: _Context, form: _Form):
             written.append((e, None, None))
             continue
         a, r = e.as_independent(*ctx.state_syms, as_Add=True)
-        c, phi = r.as_independent(*ctx.state_syms, as_Mul=True)
+        c, phi = sp.factor_terms(r).as_independent(*ctx.state_syms, as_Mul=True)
+        if c == 0:  # a sum without a common factor free of the states
+            c, phi = sp.Integer(1), r
         k = None
         for idx, other in enumerate(factors):
             try:

@@ -657,10 +657,13 @@ def _fold(op: str, a, b):
 
 
 def _negate(t):
+    """``-t``, the minus on the first factor of a product (``-a*b``, the same value)."""
     if isinstance(t, Neg):
         return t.operand
     if _is_num(t, 0.0):
         return Num(0.0)
+    if isinstance(t, Bin) and t.op in "*/":
+        return Bin(t.op, _negate(t.left), t.right)
     return Neg(t)
 
 

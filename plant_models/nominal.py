@@ -56,7 +56,7 @@ def region_points(region, rng, count: int = REGION_POINTS) -> np.ndarray:
 
 
 def _fmt(a) -> str:
-    return "[" + ", ".join(f"{v:.6g}" for v in np.atleast_1d(a)) + "]"
+    return "[" + ", ".join(f"{v + 0.0:.6g}" for v in np.atleast_1d(a)) + "]"
 
 
 def nominal_split(equations: dict, states, input_name: str, disturbance: str, time: str,
@@ -119,7 +119,7 @@ def nominal_split(equations: dict, states, input_name: str, disturbance: str, ti
                 raise SplitError(
                     f"[equations] {s} = {text}: its {name}(x) (nominal parameters, zero "
                     f"disturbance{', u = 0' if name == 'f0' else ', the factor of u'}) is "
-                    f"{V[q]!r} at {where(q)}, {time} = {t[q]:.6g}, a point of [region]: it "
+                    f"{float(V[q])!r} at {where(q)}, {time} = {t[q]:.6g}, a point of [region]: it "
                     f"must be finite all over the region")
         with np.errstate(all="ignore"):
             G = A0 + G0 * u

@@ -40,7 +40,7 @@ pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
 #: Scenarios whose FMI 3.0 trajectories are compared with the FMI 2.0 ones; a plant
 #: file's scenario can be appended here.
 #: FMI 3.0 against FMI 2.0 through FMPy's FMU3Slave: the paper's scenarios and a plant file
-TRAJECTORY_SCENARIOS = [*PAPER_SCENARIOS, "tora"]
+TRAJECTORY_SCENARIOS = [*PAPER_SCENARIOS, "tora", "pendulum"]
 NO_ZIG = "the cross compiler is not installed (pip install ziglang)"
 NO_WINE = "wine is not installed (apt-get install wine64; see tests/native_host/run_wine_check.sh)"
 
@@ -112,7 +112,7 @@ def test_fmi3_units_give_the_fmi2_trajectories(native3_extracted, native_extract
     assert np.all(np.isfinite(got)) and np.ptp(got[:, 1]) > 0
 
 
-@pytest.mark.parametrize("name", ["fig12", "fig34"])
+@pytest.mark.parametrize("name", ["fig12", "fig34", "pendulum"])
 def test_fmi3_fmus_pass_fmpy_validate(native3_fmus, name):
     res = native3_fmus(name)
     for path in (res.controller_fmu, res.plant_fmu):

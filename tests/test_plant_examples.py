@@ -1,7 +1,8 @@
 """The bundled plant-file examples (and the test plants) through the whole pipeline: the
 library engine, the master over native FMUs and over PythonFMU units agree; every FMU
 passes fmpy validate; the closed loop regulates; a study varies a plant-file parameter;
-a plant written in Python gets PythonFMU units."""
+a plant written in Python gets PythonFMU units.  ``pendulum`` has a derived LPV form: its
+controller FMUs carry the derived scheduling p(x)."""
 
 from pathlib import Path
 
@@ -17,7 +18,8 @@ from tpsmc.scenario import load_scenario
 
 PLANTS = Path(__file__).parent / "plants"
 #: scenario -> the share of |x(0)| left at the end (the closed loop regulates)
-EXAMPLES = {"duffing": 0.05, "tora": 0.1, str(PLANTS / "chain8_scenario.toml"): 0.5}
+EXAMPLES = {"duffing": 0.05, "tora": 0.1, str(PLANTS / "chain8_scenario.toml"): 0.5,
+            "pendulum": 0.01}
 
 
 @pytest.fixture(scope="module")
