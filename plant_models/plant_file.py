@@ -30,6 +30,18 @@
     A = [["0", "1"], ["-1 - k3*p1", "-c"]]
     B = ["0", "1"]
 
+    [region]                        # optional: the box of the states (holding 0) where
+    x1 = [-2.0, 2.0]                #   the design must hold; without [[scheduling]] and
+    x2 = [-5.0, 5.0]                #   [lpv] the form is derived (plant_models.embedding)
+
+A state may be a table ``{ name = "angle", unit = "rad", description = "..." }``; an
+entry of ``A`` may be a table ``{ expr = "...", integral = "..." }``: ``expr(p)`` plus
+the integral over lambda in [0, 1] of ``integral(lambda p)`` (:class:`Entry`, the FTC
+embedding where it has no closed form; its integrand uses only scheduling variables
+that are states).  A file with ``[region]`` and no ``[lpv]`` has its nominal plant
+split as ``f0(x) + g(x) u`` and checked when it is loaded
+(:func:`plant_models.nominal.nominal_split`); its form is derived on use.
+
 :func:`load_plant_file` reads (at most :data:`MAX_FILE_BYTES`), checks and compiles
 it (:class:`PlantFile`, then a :class:`plant_models.base.PlantModel`).  Everything
 is checked when the file is loaded, each failure a :class:`PlantFileError` of one

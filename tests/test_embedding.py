@@ -362,7 +362,8 @@ def test_the_choice_is_the_largest_decay_rate_and_records_every_candidate():
     assert [r["label"] for r in recs] == [c.label for c in derivation.candidates]
     judged = [r for r in recs if r["skipped"] is None]
     assert len(judged) == 4
-    assert any(r["skipped"] and r["skipped"].startswith("not judged: 4 candidates")
+    assert any(r["skipped"] and r["skipped"].startswith("not judged: the 4 candidates with the "
+                                                        "fewest scheduling variables")
                or r["skipped"] and "vertices > max_vertices = 4" in r["skipped"] for r in recs)
     # each judged figure is that of its own TP model, and the chosen one is the largest
     for r, c in zip(recs, derivation.candidates):

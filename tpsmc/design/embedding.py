@@ -170,9 +170,9 @@ def best_embedding(candidates, grid, *, hull: str = "cno", sv_tol: float = 1e-10
     for _, _, i in viable:
         rec, c = records[i], candidates[i]
         if len(judged) >= max_judged:
-            rec["skipped"] = (f"not judged: {max_judged} candidates with fewer scheduling "
-                              f"variables or vertices were (max_judged, "
-                              f"tpsmc.design.embedding.MAX_JUDGED)")
+            rec["skipped"] = (f"not judged: the {max_judged} candidates with the fewest "
+                              f"scheduling variables, then vertices, were (max_judged = "
+                              f"{max_judged}, tpsmc.design.embedding.MAX_JUDGED)")
             continue
         g = [grid] * len(c.domain)
         try:
