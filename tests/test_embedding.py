@@ -523,6 +523,10 @@ def test_tpsmc_embed_writes_an_ordinary_plant_file(tmp_path, capsys):
     (["embed", "--scenario", "fig34"], r"scenario fig34: its plant paper27 has a hand-written"),
     (["embed", "--scenario", "pendulum", "--grid", "5"], r"--scenario judges with the "
                                                          r"scenario's \[tp\] and \[pdc\]"),
+    (["embed", str(BUNDLED / "pendulum.toml"), "--out", str(BUNDLED)], r"is a folder: give the "
+                                                                       r"path of the plant file"),
+    (["embed", str(BUNDLED / "pendulum.toml"), "--out", "/no/such/folder/p.toml"],
+     r"the folder '/no/such/folder' does not exist"),
 ])
 def test_tpsmc_embed_refuses_bad_input(argv, match, capsys):
     from tpsmc.cli import main
@@ -635,3 +639,30 @@ def test_the_fmus_carry_a_derived_nonlinear_scheduling(tmp_path):
         got = np.array(run.table.tolist())
         np.testing.assert_allclose(got, np.array(lib.table.tolist()), rtol=0, atol=1e-9,
                                    err_msg=f"{kind} FMI {version}")
+
+
+def test_the_choice_with_the_best_hull_records_each_hull():
+    from tpsmc.design.embedding import best_embedding
+    from tpsmc.design.hull_choice import best_hull
+    cands = derive_candidates(get_plant("duffing_derived").source).candidates
+    sel = best_embedding(cands, 11, hull="best", gamma=10.0, phi=1.6)
+    for rec, c in zip(sel.to_dict()["candidates"], cands):
+        alone = best_hull(c.lpv, c.domain, [11], dep=c.dep, gamma=10.0, phi=1.6)
+        assert (rec["hull"], rec["rate"]) == (alone.hull, alone.figure.rate)
+
+
+def test_a_choice_is_made_once_and_then_read_from_the_cache(monkeypatch):
+    import plant_models.embedding as pe
+    from tpsmc.design import embedding as de
+    plant = get_plant("duffing_derived")
+    first, sel = de.derived_plant(plant, 15, gamma=10.0, phi=1.6)
+    de._CHOSEN.clear()  # a new process: only the per-user cache remains
+
+    def no_derivation(*a, **k):
+        raise AssertionError("derived again")
+    monkeypatch.setattr(pe, "derive_candidates", no_derivation)
+    again, sel2 = de.derived_plant(plant, 15, gamma=10.0, phi=1.6)
+    assert again.digest == first.digest and sel2 == sel
+    assert again.source.symbolic == "proved equal (sympy)"  # parsed and checked again
+    with pytest.raises(AssertionError, match="derived again"):  # other settings: a new choice
+        de.derived_plant(plant, 17, gamma=10.0, phi=1.6)

@@ -111,6 +111,16 @@ def cmd_embed(args, log=print) -> int:
     def progress(msg):
         print(f"tpsmc embed: {msg}", file=sys.stderr)
 
+    if args.out is not None:  # before the work: a folder or a missing folder is refused now
+        from ..runtime.errors import shown
+        out = Path(args.out)
+        if out.is_dir():
+            raise CLIError(f"--out {shown(args.out, 120)} is a folder: give the path of the "
+                           f"plant file to write")
+        if not out.parent.is_dir():
+            raise CLIError(f"--out {shown(args.out, 120)}: the folder "
+                           f"{shown(str(out.parent), 120)} does not exist")
+
     hand = None
     if args.scenario is not None:
         from ..scenario import load_scenario

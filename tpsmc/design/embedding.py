@@ -24,7 +24,7 @@ from typing import Any
 
 from ..runtime.errors import DomainError, ModelError
 from .decay import DecayRateResult, max_decay_rate
-from .hull_choice import BEST_MAX_VERTICES, best_hull
+from .hull_choice import BEST_MAX_VERTICES, best_hull, pick_by_figure
 
 __all__ = ["best_embedding", "EmbeddingSelection", "MAX_JUDGED", "RULE"]
 
@@ -198,13 +198,7 @@ def best_embedding(candidates, grid, *, hull: str = "cno", sv_tol: float = 1e-10
     if not judged:
         raise DomainError("best_embedding: every candidate was skipped: "
                           + "; ".join(f"{r['label']}: {r['skipped']}" for r in records))
-    feasible = [i for i in judged if figures[i].rate is not None]
-    if feasible:
-        top = max(figures[i].rate for i in feasible)
-        near = [i for i in feasible if figures[i].rate >= top - tol * max(1.0, top)]
-        pick = min(near, key=lambda i: (models[i].n_vertices, i))
-    else:
-        pick = judged[0]
+    pick = pick_by_figure(judged, figures, models, tol)
     return EmbeddingSelection(index=pick, candidate=candidates[pick], model=models[pick],
                               figure=figures[pick], candidates=tuple(records),
                               notes=tuple(notes))

@@ -19,7 +19,7 @@ import numpy as np
 from ..runtime.errors import DomainError
 from .decay import DecayRateResult, max_decay_rate
 
-__all__ = ["best_hull", "HullSelection", "BEST_MAX_VERTICES"]
+__all__ = ["best_hull", "HullSelection", "BEST_MAX_VERTICES", "pick_by_figure"]
 
 
 #: Largest vertex count :func:`best_hull` designs for (more are skipped).
@@ -171,16 +171,23 @@ def best_hull(lpv, domain, grid, *, hulls=None, sv_tol: float = 1e-10, keep=None
     if not tried:
         raise DomainError("best_hull: every candidate was skipped: "
                           + "; ".join(f"{r['hull']} {r['keep']}: {r['skipped']}" for r in records))
-    feasible = [i for i in tried if figures[i].rate is not None]
-    if feasible:
-        top = max(figures[i].rate for i in feasible)
-        near = [i for i in feasible if figures[i].rate >= top - tol * max(1.0, top)]
-        pick = min(near, key=lambda i: (models[i].n_vertices, i))
-    else:
-        pick = tried[0]
+    pick = pick_by_figure(tried, figures, models, tol)
     cnt = counts[pick // len(hulls)]
     return HullSelection(hull=records[pick]["hull"], keep=None if cnt is None else tuple(cnt),
                          model=models[pick], figure=figures[pick], candidates=tuple(records))
+
+
+def pick_by_figure(tried, figures, models, tol: float) -> int:
+    """The index among ``tried`` (indices into ``figures`` and ``models``) with the largest
+    feasible decay rate; ties (rates within ``tol``, which the bisection cannot tell
+    apart) go to fewer vertices, then to the earlier index; when none is feasible at
+    ``alpha = 0``, the first tried."""
+    feasible = [i for i in tried if figures[i].rate is not None]
+    if not feasible:
+        return tried[0]
+    top = max(figures[i].rate for i in feasible)
+    near = [i for i in feasible if figures[i].rate >= top - tol * max(1.0, top)]
+    return min(near, key=lambda i: (models[i].n_vertices, i))
 
 
 def _same_model(a, b) -> bool:
