@@ -45,8 +45,8 @@ def within(seconds: float, fn):
                 if not done:
                     raise_in(target, _Interrupt)
 
-    threading.Thread(target=watchdog, name="tpsmc-sympy-time-limit", daemon=True).start()
-    try:
+    try:  # the watchdog may fire before start() returns: inside the try
+        threading.Thread(target=watchdog, name="tpsmc-time-limit", daemon=True).start()
         return fn()
     except _Interrupt:
         raise OutOfTime(f"out of time after {seconds:g} s") from None
