@@ -666,3 +666,45 @@ def test_a_choice_is_made_once_and_then_read_from_the_cache(monkeypatch):
     assert again.source.symbolic == "proved equal (sympy)"  # parsed and checked again
     with pytest.raises(AssertionError, match="derived again"):  # other settings: a new choice
         de.derived_plant(plant, 17, gamma=10.0, phi=1.6)
+
+
+def test_every_engine_takes_a_derived_plant(tmp_path, capsys):
+    """``tpsmc simulate`` of the pendulum (derived form) through the library, the master,
+    the container and the SSP engine: the FMU engines agree with the library (the SSP
+    master, a Jacobi loop, to its own order), and the PNG is written."""
+    import csv
+    from tpsmc.cli import main
+    rows = {}
+    for engine in ("library", "master", "container", "ssp"):
+        out = tmp_path / engine
+        assert main(["simulate", "--scenario", "pendulum", "--engine", engine, "--stop-time",
+                     "0.2", "--out", str(out)] + (["--no-plot"] if engine != "master" else [])) == 0
+        with open(out / "pendulum.csv") as f:
+            rows[engine] = np.array([[float(v) for v in r] for r in list(csv.reader(f))[1:]])
+    capsys.readouterr()
+    assert (tmp_path / "master" / "pendulum.png").read_bytes()[:4] == b"\x89PNG"
+    for engine in ("master", "container"):
+        np.testing.assert_allclose(rows[engine], rows["library"], rtol=0, atol=1e-12)
+    assert rows["ssp"].shape[1] == rows["library"].shape[1]
+    assert np.abs(rows["ssp"][-1, 1] - rows["library"][-1, 1]) < 5e-2  # Jacobi, u(0) = 0
+
+
+def test_the_core_samples_a_callable_plant_on_the_tp_grid():
+    """``ftc_form`` of callables (a plant FMU's derivatives, say) sampled on the TP grid by
+    the design's own sampler; its TP model is the one of the plant file's derived form."""
+    from tpsmc.design.tp import sample_lpv, tp_transform
+    plant = get_plant("pendulum")
+    nominal = plant.default_params().nominal()
+
+    def f(X, u):
+        return np.array([plant.rhs(0.0, x, u, 0.0, nominal) for x in X])
+
+    form = ftc_form(lambda X: f(X, 0.0), lambda X: f(X, 1.0) - f(X, 0.0), plant.region)
+    assert form.scheduled == (0,) and form.domain == ((-3.0, 3.0),)
+    S = sample_lpv(form.lpv, form.domain, [21], form.dep)
+    derived = derive_candidates(plant.source).candidates[0].plant_file
+    np.testing.assert_allclose(S, sample_lpv(derived.lpv, form.domain, [21], derived.lpv_dep()),
+                               rtol=0, atol=1e-9)
+    a = tp_transform(form.lpv, form.domain, 21, dep=form.dep)
+    b = tp_transform(derived.lpv, form.domain, 21, dep=derived.lpv_dep())
+    np.testing.assert_allclose(a.core, b.core, atol=1e-8)
