@@ -225,7 +225,11 @@ def _closed_integral(ctx: _Context, D):
     lam = ctx.lam
     scaled = D.subs({s: lam * s for s in ctx.state_syms}, simultaneous=True)
     result = None
-    if _integrable(sp, scaled, lam):
+    try:
+        integrable = _integrable(sp, scaled, lam)
+    except Exception:  # noqa: BLE001 - SymPy cannot tell: the quadrature stands
+        integrable = False
+    if integrable:
         try:
             r = within(INTEGRATE_TIME_LIMIT,
                        lambda: sp.integrate(scaled, (lam, 0, 1), conds="none"))
@@ -860,9 +864,16 @@ def derive_candidates(pf: PlantFile, *, max_candidates: int = MAX_CANDIDATES,
                      'form, its entries by quadrature where they are not constant')
     ctx = _Context(pf, sympy)
     deadline = t0 + time_limit
-    forms = [_ftc_form(ctx, deadline, notes)]
-    if sympy is not None:
-        forms += _term_forms(ctx, deadline, notes)
+    try:
+        forms = [_ftc_form(ctx, deadline, notes)]
+        if sympy is not None:
+            forms += _term_forms(ctx, deadline, notes)
+    except Exception as exc:  # noqa: BLE001 - SymPy failed on the way: the quadrature stands
+        notes.append(f"SymPy failed ({type(exc).__name__}): only the ftc form, its entries by "
+                     f"quadrature where they are not constant")
+        ctx.sp = None
+        ctx.B = list(pf.g)
+        forms = [_ftc_form(ctx, deadline, notes)]
     candidates, seen = [], []
     for form in forms:
         for mode in ("state", "factor"):

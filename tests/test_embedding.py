@@ -708,3 +708,18 @@ def test_the_core_samples_a_callable_plant_on_the_tp_grid():
     a = tp_transform(form.lpv, form.domain, 21, dep=form.dep)
     b = tp_transform(derived.lpv, form.domain, 21, dep=derived.lpv_dep())
     np.testing.assert_allclose(a.core, b.core, atol=1e-8)
+
+
+def test_a_failing_sympy_leaves_the_ftc_form_by_quadrature(monkeypatch):
+    sp = pytest.importorskip("sympy")
+
+    def broken(*a, **k):
+        raise RuntimeError("no")
+    monkeypatch.setattr(sp, "expand", broken)
+    monkeypatch.setattr(sp, "diff", broken)
+    derivation = derive_candidates(get_plant("pendulum").source)
+    assert [c.label for c in derivation.candidates] == ["ftc/state"]
+    assert "SymPy failed (RuntimeError): only the ftc form" in derivation.notes[-1]
+    P = np.linspace(-3, 3, 13)[:, None]
+    np.testing.assert_allclose(derivation.candidates[0].lpv(P)[:, 1, 0],
+                               -9.81 * np.sinc(P[:, 0] / np.pi), atol=1e-12)
