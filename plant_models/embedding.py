@@ -76,12 +76,15 @@ MAX_FORMS = 256
 MAX_TERM_FORMS = 12
 #: Candidates (forms times schedulings) returned.
 MAX_CANDIDATES = 24
-#: Seconds SymPy's ``integrate`` may take on one term of one entry.
-INTEGRATE_TIME_LIMIT = 0.5
+#: Seconds SymPy's ``integrate`` may take on one entry (or one term of it).  A bound, not
+#: a budget: what is attempted at all is decided by the integrand's shape (no
+#: ``integrate`` on trigonometric denominators), and the integrals attempted take well
+#: under a second, so the forms do not depend on the machine's load.
+INTEGRATE_TIME_LIMIT = 5.0
 #: Seconds one other SymPy step may take (an expansion, a cancellation).
-SIMPLIFY_TIME_LIMIT = 1.0
-#: Seconds after which no new form is started.
-DERIVE_TIME_LIMIT = 8.0
+SIMPLIFY_TIME_LIMIT = 5.0
+#: Seconds after which no new form is started (a bound on a large plant's work).
+DERIVE_TIME_LIMIT = 30.0
 #: A closed-form integral must equal its quadrature to this, relative to the
 #: integrand's magnitude, at every check point.
 VERIFY_RTOL = 1e-10
