@@ -42,7 +42,7 @@ pytestmark = pytest.mark.skipif(not nb.native_available(), reason=NO_NATIVE)
 #: Scenarios whose FMI 3.0 trajectories are compared with the FMI 2.0 ones; a plant
 #: file's scenario can be appended here.
 #: FMI 3.0 against FMI 2.0 through FMPy's FMU3Slave: the paper's scenarios and a plant file
-TRAJECTORY_SCENARIOS = [*PAPER_SCENARIOS, "tora"]
+TRAJECTORY_SCENARIOS = [*PAPER_SCENARIOS, "tora", "pendulum"]
 NO_ZIG = "the cross compiler is not installed (pip install ziglang)"
 NO_WINE = "wine is not installed (apt-get install wine64; see tests/native_host/run_wine_check.sh)"
 
@@ -114,7 +114,7 @@ def test_fmi3_units_give_the_fmi2_trajectories(native3a_extracted, native_extrac
     assert np.all(np.isfinite(got)) and np.ptp(got[:, 1]) > 0
 
 
-@pytest.mark.parametrize("name", ["fig12", "fig34"])
+@pytest.mark.parametrize("name", ["fig12", "fig34", "pendulum"])
 def test_fmi3_array_fmus_pass_fmpy_validate(native3a_fmus, name):
     """The array layout (--fmi3-arrays); the scalar one is in test_fmu.py with every kind."""
     res = native3a_fmus(name)

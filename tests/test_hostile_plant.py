@@ -422,18 +422,18 @@ def test_the_time_limit_interrupts_python_and_leaves_no_exception_behind():
     pending interruption behind."""
     code = textwrap.dedent("""
         import threading, time
-        import plant_models.plant_file as pfm
+        from plant_models import time_limit
 
         def spin():
             while True:
                 pass
 
         try:
-            pfm._within(0.05, spin)
+            time_limit.within(0.05, spin)
             raise SystemExit("the loop was not interrupted")
-        except pfm._OutOfTime:
+        except time_limit.OutOfTime:
             pass
-        assert pfm._within(0.05, lambda: 42) == 42
+        assert time_limit.within(0.05, lambda: 42) == 42
         deadline = time.monotonic() + 0.3  # the watchdog of that call must not fire later
         while time.monotonic() < deadline:
             sum(range(1000))

@@ -11,6 +11,8 @@ Commands (``tpsmc COMMAND --help`` for each)::
     tpsmc sweep     STUDY.toml [--workers N | --scheduler ADDRESS] [--out DIR]
                     [--resume | --overwrite]
     tpsmc info      [--plant] NAME | FILE.toml | FILE.fmu | FILE.ssp
+    tpsmc embed     PLANT.toml | --scenario FILE.toml [--out DERIVED.toml] [--grid N]
+                    [--hull H] [--gamma G --phi P] [--damping Z]
 
 ``build``, ``simulate`` and ``figures`` also take ``--max-steps N`` and
 ``--max-grid-points N`` (bounds on the work, checked before anything is
@@ -56,7 +58,8 @@ from .options import PROG, CLIError, Parser, error_message, parse_assignment
 __all__ = ["main", "build_parser", "parse_assignment", "summary_row", "CLIError", "PROG"]
 
 
-_LAZY = {"summary_row": "run", "cmd_simulate": "run", "cmd_figures": "run", "cmd_info": "info"}
+_LAZY = {"summary_row": "run", "cmd_simulate": "run", "cmd_figures": "run", "cmd_info": "info",
+         "cmd_embed": "embed"}
 
 
 def __getattr__(name):
@@ -70,6 +73,7 @@ def __getattr__(name):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .embed import add_embed_options
     from .info import add_info_options
     from .run import add_run_options
 
@@ -102,6 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
                                    "variables, parameters, equations, design summary; without "
                                    "a target, the bundled scenarios and plants.")
     add_info_options(p)
+    p = sub.add_parser("embed", help="derive a plant's quasi-LPV form from its equations and "
+                                     "[region], write it as a plant file",
+                       description="Derive the quasi-LPV form of a plant file that gives "
+                                   "[region] (plant_models.embedding): the candidate forms "
+                                   "(the FTC embedding, term-wise factorizations, scheduling "
+                                   "on states or on nonlinear factors) are judged by the "
+                                   "largest feasible decay rate of their PDC design, and the "
+                                   "best is written as an ordinary plant file with "
+                                   "[[scheduling]] and [lpv], every candidate's figure in its "
+                                   "header. A hand-written [lpv] in the file is judged too, "
+                                   "for comparison.")
+    add_embed_options(p)
     return ap
 
 
@@ -197,6 +213,8 @@ def _main(argv=None) -> int:
             return commands.cmd_figures(args)
         if args.command == "info":
             return commands.cmd_info(args)
+        if args.command == "embed":
+            return commands.cmd_embed(args)
     except (CLIError, TPSMCError, ValueError, OSError) as exc:
         print(error_message(f"{PROG} {args.command}: error: ", exc), file=sys.stderr)
         return 2
