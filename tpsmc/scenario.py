@@ -30,6 +30,7 @@ File layout (every section but ``[reference]`` required)::
                    #   chosen by the decay rate it allows, see Scenario.design)
     [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.design.pdc.design_pdc)
     [reference]    # optional: type = "harmonic", sin, cos, omega, offset
+    [plant_fmu]    # optional: co-simulate a plant FMU tpsmc did not build (see below)
 
 Omitted plant/controller fields take their dataclass defaults; unknown keys
 are errors.  The design (TP model + PDC gains) depends only on
@@ -37,10 +38,33 @@ are errors.  The design (TP model + PDC gains) depends only on
 computed on first use and cached on the scenario object, and carried over by
 :meth:`Scenario.with_overrides` when those inputs do not change.
 
+A plant FMU from another tool (``[plant_fmu]``, :class:`PlantFmuSpec`, docs/plant_fmus.md)::
+
+    [plant_fmu]
+    path = "Crane.fmu"                 # relative to the scenario file
+    states = ["trolley.s", "trolley.v", "rope.angle", "rope.rate"]   # x[1..n], FMU names
+    input = "motor.force"              # the FMU input that receives u
+    interface = "auto"                 # "me", "cs" or "auto" (ME where the FMU has it)
+    solver = "rk4"                     # ME: "rk4" (substeps of [plant] internal_step) or
+    tolerance = 1e-8                   #   "cvode" (relative tolerance)
+    region = { "trolley.s" = [-1.0, 1.0], "rope.angle" = [-0.6, 0.6] }
+    [plant_fmu.start]                  # start values by the FMU's own names; those of
+    "rope.length" = 1.2                #   states are x(0) (they become [plant] x0)
+
+The controller is designed from ``plant_model`` (the plant file the FMU is checked
+against, :mod:`tpsmc.cosim.plant_fmu`); the FMU engines co-simulate the controller FMU
+with the plant FMU.  The table's form is checked here (the file exists, the keys, the
+kinds of the values, region keys among the states, x(0) given once); the names and
+values against the FMU's model description when the FMU is opened
+(:func:`tpsmc.cosim.plant_fmu.open_plant_fmu`, which every command calls right after
+loading the scenario).  The plant FMU has no disturbance input, so ``[plant]
+w_offset`` and ``w_amplitude`` must be 0.
+
 Flat override names (also the FMU variable names): ``"plant.<field>"``,
 ``"controller.<field>"``, ``"tp.<key>"``, ``"pdc.<key>"``,
 ``"reference.<key>"``, ``"step"``, ``"stop_time"``; array elements in FMI
-notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``.
+notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``; with a plant FMU,
+``"plant_fmu.start.<FMU name>"`` (a state's name sets its entry of ``plant.x0``).
 """
 
 from __future__ import annotations
@@ -74,6 +98,7 @@ from .simulate import simulate
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
     "scenario_path", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name", "SETTINGS",
+    "PlantFmuSpec", "PLANT_FMU_INTERFACES", "PLANT_FMU_SOLVERS", "PLANT_FMU_START",
 ]
 
 #: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
@@ -83,7 +108,7 @@ __all__ = [
 TP_HULLS = HULLS + ("best",)
 
 _TOP_KEYS = ("name", "title", "description", "plant_model", "stop_time", "step", "max_steps")
-_SECTIONS = ("plant", "controller", "tp", "pdc", "reference")
+_SECTIONS = ("plant", "controller", "tp", "pdc", "reference", "plant_fmu")
 _TP_KEYS = ("grid", "hull", "sv_tol", "keep", "max_grid_points")
 #: What a scenario name may be: it names files (``<out>/<name>.csv``, the build folder
 #: ``build/fmus/<name>``), so a single plain file name: letters, digits, ``_``, ``-``,
@@ -340,6 +365,178 @@ def _check_reference(where: str, ref, n: int):
         raise ScenarioError(f"{where}: {exc}") from exc
 
 
+# ---------------------------------------------------------------------------
+# [plant_fmu]: a plant FMU tpsmc did not build
+
+#: ``[plant_fmu] interface``: the FMU's Model Exchange or Co-Simulation interface, or
+#: "auto" (Model Exchange where the FMU has it and the master can integrate it).
+PLANT_FMU_INTERFACES = ("auto", "me", "cs")
+#: ``[plant_fmu] solver``: how the master integrates a Model Exchange plant
+#: (:class:`tpsmc.cosim.model_exchange.Integrator`).
+PLANT_FMU_SOLVERS = ("rk4", "cvode")
+#: The prefix of the override names of the plant FMU's start values.
+PLANT_FMU_START = "plant_fmu.start."
+_PLANT_FMU_KEYS = ("path", "states", "input", "interface", "solver", "tolerance", "region",
+                   "start")
+#: Longest FMU variable name a scenario may give (characters).
+_MAX_FMU_NAME = 1000
+
+
+@dataclass(frozen=True)
+class PlantFmuSpec:
+    """The ``[plant_fmu]`` table of a scenario, its form checked (not yet against the FMU:
+    :func:`tpsmc.cosim.plant_fmu.open_plant_fmu`).
+
+    Attributes
+    ----------
+    path : str
+        The FMU file, absolute (the table's ``path`` relative to the scenario file).
+    states : tuple of str
+        The FMU variables of ``x[1..n]``.
+    input : str
+        The FMU input that receives ``u``.
+    interface : {"auto", "me", "cs"}
+    solver : {"rk4", "cvode"}
+    tolerance : float
+        CVODE's relative tolerance.
+    region : dict
+        State name -> ``(low, high)``: where the plant is probed (any subset of the states).
+    start : dict
+        FMU variable name -> start value (the states' start values are the scenario's
+        ``[plant] x0`` and are not kept here).
+    """
+
+    path: str
+    states: tuple
+    input: str
+    interface: str = "auto"
+    solver: str = "rk4"
+    tolerance: float = 1e-8
+    region: dict = dataclasses.field(default_factory=dict)
+    start: dict = dataclasses.field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """The table (plain data; ``path`` absolute)."""
+        return {"path": self.path, "states": list(self.states), "input": self.input,
+                "interface": self.interface, "solver": self.solver,
+                "tolerance": self.tolerance,
+                "region": {k: list(v) for k, v in self.region.items()},
+                "start": dict(self.start)}
+
+
+def _fmu_name(where: str, value) -> str:
+    if not isinstance(value, str) or not value or len(value) > _MAX_FMU_NAME:
+        raise ScenarioError(f"{where} must be the name of an FMU variable (a non-empty string "
+                            f"of at most {_MAX_FMU_NAME} characters), got {shown(value)}")
+    problem = xml_text_problem(value)
+    if problem is not None:
+        raise ScenarioError(f"{where} = {shown(value)} is not allowed: {problem}")
+    return value
+
+
+def _check_plant_fmu(where: str, table, source, plant: PlantModel,
+                     plant_data: dict) -> tuple[PlantFmuSpec, dict]:
+    """The :class:`PlantFmuSpec` of ``table`` and the ``[plant]`` data with the states'
+    start values as ``x0``."""
+    _check_keys(where, table, _PLANT_FMU_KEYS, required=("path", "states", "input"))
+    path = table["path"]
+    if not isinstance(path, str) or not path:
+        raise ScenarioError(f"{where} path must be the FMU's file name, got {shown(path)}")
+    full = Path(path) if Path(path).is_absolute() or not source else \
+        Path(source).parent / path
+    if not full.is_file():
+        raise ScenarioError(f"{where} path = {shown(path, 120)}: no such file "
+                            f"({shown(str(full), 120)}"
+                            + (", relative to the scenario file)" if source else ")"))
+    states = table["states"]
+    n = plant.n_states
+    if not isinstance(states, list) or len(states) != n:
+        raise ScenarioError(f"{where} states must list the {n} FMU variables of x[1..{n}] "
+                            f"(plant {plant.name!r} has {n} states), got {shown(states)}")
+    states = tuple(_fmu_name(f"{where} states[{j + 1}]", v) for j, v in enumerate(states))
+    twice = sorted({v for v in states if states.count(v) > 1})
+    if twice:
+        raise ScenarioError(f"{where} states name {shown(twice)} more than once")
+    inp = _fmu_name(f"{where} input", table["input"])
+    if inp in states:
+        raise ScenarioError(f"{where} input = {shown(inp)} is also one of the states")
+    interface = table.get("interface", "auto")
+    if interface not in PLANT_FMU_INTERFACES:
+        raise ScenarioError(f"{where} interface = {shown(interface)} is not allowed; allowed: "
+                            f"{', '.join(PLANT_FMU_INTERFACES)}")
+    solver = table.get("solver", "rk4")
+    if solver not in PLANT_FMU_SOLVERS:
+        raise ScenarioError(f"{where} solver = {shown(solver)} is not allowed; allowed: "
+                            f"{', '.join(PLANT_FMU_SOLVERS)}")
+    tol = table.get("tolerance", 1e-8)
+    if not is_real(tol) or not 0.0 < tol < 1.0:
+        raise ScenarioError(f"{where} tolerance must be a real number > 0 and < 1, got "
+                            f"{shown(tol)}")
+    region = table.get("region", {})
+    if not isinstance(region, dict):
+        raise ScenarioError(f"{where} region must be a table of state name -> [low, high], "
+                            f"got {shown(region)}")
+    out_region = {}
+    for key, bounds in region.items():
+        if key not in states:
+            raise ScenarioError(f"{where} region: {shown(key)} is not one of the states "
+                                f"{list(states)}")
+        if (not isinstance(bounds, (list, tuple)) or len(bounds) != 2
+                or not all(is_real(b) and math.isfinite(b) for b in bounds)
+                or not bounds[0] < bounds[1]):
+            raise ScenarioError(f"{where} region {shown(key)} must be [low, high] with finite "
+                                f"low < high, got {shown(bounds)}")
+        out_region[key] = (float(bounds[0]), float(bounds[1]))
+    start = table.get("start", {})
+    if not isinstance(start, dict):
+        raise ScenarioError(f"{where} start must be a table of FMU variable name -> value, "
+                            f"got {shown(start)}")
+    values, x0_given = {}, {}
+    for key, value in start.items():
+        name = _fmu_name(f"{where} start key", key)
+        if isinstance(value, (list, dict)) or not (isinstance(value, (bool, str)) or is_real(value)):
+            raise ScenarioError(f"{where} start {shown(name)} must be a number, a boolean or a "
+                                f"string, got {shown(value)}")
+        if name == inp:
+            raise ScenarioError(f"{where} start {shown(name)}: the input receives the "
+                                f"controller's u, it takes no start value")
+        if name in states:
+            if isinstance(value, bool) or not is_real(value) or not math.isfinite(value):
+                raise ScenarioError(f"{where} start {shown(name)} (state x[{states.index(name) + 1}]) "
+                                    f"must be a finite real number, got {shown(value)}")
+            x0_given[states.index(name)] = float(value)
+        else:
+            values[name] = value
+    plant_data = dict(plant_data)
+    given = plant_data.get("x0")
+    if x0_given and (given is None or (isinstance(given, list) and len(given) == n)):
+        # (another [plant] x0 is refused by the parameter class, with its message)
+        if given is not None:
+            for j, v in x0_given.items():
+                if not (is_real(given[j]) and float(given[j]) == v):
+                    raise ScenarioError(
+                        f"{where} start {shown(states[j])} = {v!r} and [plant] x0[{j + 1}] = "
+                        f"{shown(given[j])} both give x{j + 1}(0); give it once")
+        x0 = list(plant.default_params().x0 if given is None else given)
+        for j, v in x0_given.items():
+            x0[j] = v
+        plant_data["x0"] = x0
+    spec = PlantFmuSpec(str(full.resolve()), states, inp, interface, solver, float(tol),
+                        out_region, values)
+    return spec, plant_data
+
+
+def _check_no_disturbance(where: str, params) -> None:
+    """A plant FMU has no disturbance input: the plant file's must be off."""
+    for key in ("w_offset", "w_amplitude"):
+        v = getattr(params, key, 0.0)
+        if v != 0.0:
+            raise ScenarioError(
+                f"{where} [plant] {key} = {v!r} is not allowed with [plant_fmu]: the plant FMU "
+                f"has no disturbance input, so the co-simulation could not apply it; set "
+                f"w_offset = 0 and w_amplitude = 0")
+
+
 #: The settings a command line gives a scenario when it is loaded (:func:`load_scenario`).
 SETTINGS = ("stop_time", "step", "max_steps", "max_grid_points")
 
@@ -539,7 +736,15 @@ class Scenario:
         self.description: str = data.get("description", "")
         self.source = source
         self.plant = plant
-        self.plant_params = _build(f"{where} [plant]", plant.params_type, data.get("plant", {}))
+        plant_data = data.get("plant", {})
+        self.plant_fmu: PlantFmuSpec | None = None
+        if "plant_fmu" in data:
+            self.plant_fmu, plant_data = _check_plant_fmu(
+                f"{where} [plant_fmu]", data["plant_fmu"], source, plant,
+                plant_data if isinstance(plant_data, dict) else {})
+        self.plant_params = _build(f"{where} [plant]", plant.params_type, plant_data)
+        if self.plant_fmu is not None:
+            _check_no_disturbance(where, self.plant_params)
         self.smc: SMCParams = _build(f"{where} [controller]", SMCParams, data["controller"])
         if len(self.smc.C) != plant.n_states:
             raise ScenarioError(
@@ -604,6 +809,8 @@ class Scenario:
             d["max_steps"] = self.max_steps
         if ref is not None:
             d["reference"] = ref
+        if self.plant_fmu is not None:
+            d["plant_fmu"] = self.plant_fmu.to_dict()
         return d
 
     def _plant_data(self, embed: bool):
@@ -642,6 +849,8 @@ class Scenario:
                 if isinstance(cur, list):
                     names += [f"{sec}.{key}[{i + 1}]" for i in range(len(cur))]
         names.append("max_steps")
+        if self.plant_fmu is not None:
+            names += [PLANT_FMU_START + k for k in self.plant_fmu.start]
         return names
 
     def with_overrides(self, overrides: dict) -> "Scenario":
@@ -673,6 +882,13 @@ class Scenario:
             value = _plain(value)
             if not isinstance(name, str):
                 raise ScenarioError(f"override name must be a string, got {name!r}")
+            if self.plant_fmu is not None and name.startswith(PLANT_FMU_START):
+                key = name[len(PLANT_FMU_START):]  # any FMU name: the FMU checks it
+                if key in self.plant_fmu.states:   # a state's start value is x(0)
+                    d["plant"]["x0"][self.plant_fmu.states.index(key)] = value
+                else:
+                    d["plant_fmu"]["start"][key] = value
+                continue
             m = _INDEXED.fullmatch(name)
             base, index = (m["base"], int(m["index"])) if m else (name, None)
             if base not in allowed:

@@ -7,6 +7,13 @@ scenario's values as start values (:func:`closed_loop_start_values`, read off
 the variable tables) and results in the columns of
 :func:`tpsmc.simulate.simulate`.  The SSP export, the container FMU and the
 studies use the same wiring and start values.
+
+A scenario with a plant FMU from another tool (``[plant_fmu]``,
+:mod:`tpsmc.cosim.plant_fmu`) runs the controller FMU with that FMU instead: the
+same connections by the FMU's own names (:func:`loop_wiring`: ``plant.<states[i]>
+-> controller.x[i]``, ``controller.u -> plant.<input>``), its ``[plant_fmu.start]``
+and ``x(0)`` as start values, through Model Exchange integrated by the master or
+through Co-Simulation; the table's ``w`` column is 0 (the FMU has no disturbance).
 """
 
 from __future__ import annotations
@@ -18,13 +25,31 @@ from typing import Mapping
 import numpy as np
 
 from ..export.common import controller_config, plant_config
-from ..runtime.variables import closed_loop_wiring, controller_variables, plant_variables
+from ..runtime.variables import (CONTROL, DISTURBANCE, STATE, Wiring, closed_loop_wiring,
+                                 controller_variables, element, plant_variables)
 from ..result import SimulationResult, result_columns
 from .fmi import ConfigurationError
 from .master import CoSimulation
 
 __all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
-           "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring"]
+           "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring", "loop_wiring"]
+
+
+def loop_wiring(scenario) -> Wiring:
+    """The connections and recorded columns of the scenario's closed loop:
+    :func:`tpsmc.runtime.variables.closed_loop_wiring`, with a plant FMU (``[plant_fmu]``)
+    its own names for ``x[i]`` and ``u`` (and no ``w``)."""
+    n = scenario.plant.n_states
+    wiring = closed_loop_wiring(n)
+    spec = scenario.plant_fmu
+    if spec is None:
+        return wiring
+    rename = {f"plant.{element(STATE, j + 1)}": f"plant.{s}" for j, s in enumerate(spec.states)}
+    rename[f"plant.{CONTROL}"] = f"plant.{spec.input}"
+    connections = tuple((rename.get(a, a), rename.get(b, b)) for a, b in wiring.connections)
+    record = {c: rename.get(v, v) for c, v in wiring.record.items()
+              if v != f"plant.{DISTURBANCE}"}
+    return Wiring(n, connections, record)
 
 
 def closed_loop_start_values(scenario, design=None) -> dict:
@@ -44,13 +69,20 @@ def closed_loop_start_values(scenario, design=None) -> dict:
         with its start value there: the plant parameters (arrays element-wise,
         1-based: ``plant.x0[3]``), the sliding-mode constants, the integer codes
         of ``surface`` and ``adaptation``, the gains ``K[i,j]`` (vertex i, state
-        j) and the reference ``ref_*`` (zero when the scenario has none).
+        j) and the reference ``ref_*`` (zero when the scenario has none).  With a plant
+        FMU (``[plant_fmu]``) the plant's are its ``[plant_fmu.start]`` and its states at
+        ``x(0)``, by the FMU's names (``plant.rope.length``).
     """
     design = scenario.design() if design is None else design
     out = {}
-    for prefix, table in (
-            ("plant", plant_variables(scenario.plant, plant_config(scenario))),
-            ("controller", controller_variables(controller_config(scenario, design)))):
+    tables = [("controller", controller_variables(controller_config(scenario, design)))]
+    if scenario.plant_fmu is None:
+        tables.insert(0, ("plant", plant_variables(scenario.plant, plant_config(scenario))))
+    else:  # the plant FMU's own start values and x(0), by its names
+        from .plant_fmu import open_plant_fmu
+        start = open_plant_fmu(scenario).start_values(scenario.plant_params.x0)
+        out.update({f"plant.{k}": v for k, v in start.items()})
+    for prefix, table in tables:
         out.update({f"{prefix}.{v.name}": v.start for v in table if v.causality == "parameter"})
     return out
 
@@ -119,10 +151,16 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
     must therefore hold the scenario's TP model, and the plant FMU the
     scenario's plant model (native FMUs carry no configuration to compare).
 
+    With a plant FMU (``[plant_fmu]``) the plant must be that FMU (the same bytes), and
+    its right-hand side must agree with the plant file the controller was designed from
+    (:func:`tpsmc.cosim.plant_fmu.check_agreement`).
+
     Raises
     ------
     ConfigurationError
         Missing files or FMUs built for a different TP model or plant.
+    tpsmc.cosim.plant_fmu.PlantFmuError
+        The plant FMU does not fit the scenario or disagrees with the plant file.
     """
     from .archive import ArchiveError, open_archive, read_member
 
@@ -160,6 +198,16 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
                 f"the controller FMU {ctrl} was built with another TP model (scenario "
                 f"{ccfg.get('scenario')!r}, settings {ccfg.get('design_settings', {}).get('tp')}) "
                 f"than scenario {scenario.name!r} uses ({scenario.tp}); {hint}")
+    if scenario.plant_fmu is not None:
+        from .plant_fmu import check_agreement, open_plant_fmu
+        fmu = open_plant_fmu(scenario)
+        import hashlib
+        if hashlib.sha256(plant.read_bytes()).hexdigest() != fmu.digest():
+            raise ConfigurationError(
+                f"the plant FMU {plant} is not the FMU of scenario {scenario.name!r} "
+                f"([plant_fmu] path = {scenario.plant_fmu.path})")
+        check_agreement(scenario, fmu)
+        return ctrl, plant
     pcfg = config(plant, "tpsmc_plant.json")
     if pcfg is not None and pcfg.get("plant_digest") != digest:
         raise ConfigurationError(
@@ -183,7 +231,8 @@ def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
     Returns
     -------
     structured ndarray
-        Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w``.
+        Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w`` (``w`` 0 with a plant
+        FMU, which has no disturbance).
     """
     n = scenario.plant.n_states
     cols = result_columns(n)
@@ -201,6 +250,8 @@ def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
             out[c] = table[c]
         elif source.get(c) in have:
             out[c] = table[source[c]]
+        elif c == "w" and scenario.plant_fmu is not None:
+            out[c] = 0.0  # a plant FMU has no disturbance
         else:
             raise ConfigurationError(
                 f"closed-loop table has neither {c!r} nor {source.get(c)!r}; columns: {sorted(have)}")
@@ -213,13 +264,24 @@ class _ClosedLoop(CoSimulation):
     def __init__(self, paths, scenario, **kwargs):
         self.scenario = scenario
         self.n_states = scenario.plant.n_states
-        wiring = closed_loop_wiring(self.n_states)
+        wiring = loop_wiring(scenario)
         design = kwargs.pop("design", None)
         design = scenario.design() if design is None else design
+        if scenario.plant_fmu is not None and not isinstance(paths, (Mapping, tuple, list)) \
+                and not hasattr(paths, "plant_fmu"):
+            paths = (paths, scenario.plant_fmu.path)  # the controller FMU alone
         ctrl, plant = check_closed_loop_fmus(paths, scenario, design)
         params = closed_loop_start_values(scenario, design)
         params.update(kwargs.pop("parameters", None) or {})
         meta = {"scenario": scenario.name, **kwargs.pop("meta", {})}
+        if scenario.plant_fmu is not None:
+            from .plant_fmu import open_plant_fmu
+            fmu = open_plant_fmu(scenario)
+            kwargs.setdefault("states", {"plant": list(fmu.states)})
+            if fmu.interface == "me":
+                kwargs.setdefault("model_exchange", {
+                    "plant": fmu.integrator(scenario.plant_params.internal_step)})
+            meta.setdefault("plant_interface", fmu.interface)
         super().__init__({"plant": plant, "controller": ctrl}, wiring.connections,
                          step=kwargs.pop("step", scenario.step),
                          stop_time=kwargs.pop("stop_time", scenario.stop_time),
@@ -245,7 +307,8 @@ def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
     Parameters
     ----------
     build_result_or_paths : tpsmc.export.BuildResult or (controller, plant) or mapping
-        The two FMUs (``tpsmc.export.build_fmus``).
+        The two FMUs (``tpsmc.export.build_fmus``); with a plant FMU (``[plant_fmu]``)
+        the controller FMU alone may be given (the plant is the scenario's FMU).
     scenario : tpsmc.scenario.Scenario
         Its plant parameters, controller constants, design gains and reference
         become start values (:func:`closed_loop_start_values`); its ``step``

@@ -394,6 +394,9 @@ class FMUInstance:
         # PythonFMU units release their slave on fmi2Fatal (see free())
         self.pythonfmu = (Path(unzip_dir) / "resources" / "slavemodule.txt").is_file()
         self.inputs = [n for n, v in self.variables.items() if v.causality == "input"]
+        #: The variables that are states (never directly dependent on an input; see the
+        #: master's ``states``).
+        self.state_variables: set[str] = set()
         self.messages: deque[str] = deque(maxlen=_MAX_MESSAGES)
         self.fmu = None
         self.component = None
@@ -423,7 +426,10 @@ class FMUInstance:
 
     # -- model structure -------------------------------------------------------
     def depends_on_inputs(self, var_name: str) -> bool:
-        """True if reading ``var_name`` may change when an input is set."""
+        """True if reading ``var_name`` may change when an input is set (never for one of
+        :attr:`state_variables`)."""
+        if var_name in self.state_variables:
+            return False
         v = self.variables[var_name]
         if v.causality == "output":
             return bool(self._deps.get(var_name, set(self.inputs)))

@@ -2,7 +2,9 @@
 
 :class:`CoSimulation` connects any set of FMI 2.0 and FMI 3.0 co-simulation
 FMUs, runs them with a fixed communication step and records chosen variables
-into a result table.  It is generic: nothing in it knows the controller and
+into a result table.  Model Exchange FMUs take part too: the master integrates
+them itself over each communication step (``model_exchange``,
+:mod:`tpsmc.cosim.model_exchange`).  It is generic: nothing in it knows the controller and
 plant of this project; :func:`tpsmc.cosim.closed_loop.closed_loop` is the thin layer
 that wires those two.
 
@@ -132,6 +134,17 @@ class CoSimulation:
         Variables to record: names ``"instance.variable"`` (the column names),
         or a mapping ``{column: "instance.variable"}`` of short aliases.
         Default: every output of every instance.
+    model_exchange : mapping of str -> tpsmc.cosim.model_exchange.Integrator, optional
+        Instances run through their Model Exchange interface, integrated by the
+        master with the given integrator over each communication step (RK4 on
+        substeps, or CVODE); the FMU must have no events
+        (:mod:`tpsmc.cosim.model_exchange`).  Their continuous states may be given
+        start values whatever their causality (set in Continuous-Time Mode).
+    states : mapping of str -> list of str, optional
+        Variables of an instance that are its states: they never depend directly on
+        its inputs, and they may be the source of a connection whatever their
+        causality (a plant's local states).  The continuous states of a Model
+        Exchange instance are states without being named here.
     initial_inputs : {"exchange", "zero"}
         Jacobi only: the inputs of the first step come from the initial
         outputs ("exchange") or are 0 ("zero", as ``fmpy``'s SSP simulator).
@@ -159,8 +172,10 @@ class CoSimulation:
                  start_time: float = 0.0, algorithm: str = "gauss-seidel",
                  order: Iterable[str] | None = None, parameters: Mapping | None = None,
                  record=None, initial_inputs: str = "exchange", logging_on: bool = True,
-                 meta: dict | None = None, max_steps: int = MAX_STEPS):
+                 meta: dict | None = None, max_steps: int = MAX_STEPS,
+                 model_exchange: Mapping | None = None, states: Mapping | None = None):
         from .archive import extract, read_model_description
+        from .model_exchange import MEInstance
 
         if algorithm not in _ALGORITHMS:
             raise ConfigurationError(f"algorithm = {algorithm!r} is not allowed; allowed: {list(_ALGORITHMS)}")
@@ -184,7 +199,14 @@ class CoSimulation:
         self._instances: dict[str, FMUInstance] = {}
         self._closed = False
         self._runs = 0
+        model_exchange = dict(model_exchange or {})
+        states = {k: list(v) for k, v in dict(states or {}).items()}
         try:
+            unknown = sorted(set(model_exchange) - set(instances)) + \
+                sorted(set(states) - set(instances))
+            if unknown:
+                raise ConfigurationError(f"model_exchange and states name instances that do "
+                                         f"not exist: {unknown}; instances: {list(instances)}")
             extracted: dict[Path, tuple] = {}
             for name, path in instances.items():
                 if not is_instance_name(name):
@@ -197,20 +219,32 @@ class CoSimulation:
                 key = p.resolve()
                 if key not in extracted:
                     md = read_model_description(p)
+                    kind = "model exchange" if name in model_exchange else "co-simulation"
+                    interface = md.modelExchange if name in model_exchange else md.coSimulation
                     if not (md.fmiVersion == "2.0" or md.fmiVersion.startswith("3.")) \
-                            or md.coSimulation is None:
+                            or interface is None:
                         raise ConfigurationError(
                             f"FMU of instance {name!r} ({p}) must be an FMI 2.0 or 3.0 "
-                            f"co-simulation FMU, got fmiVersion {md.fmiVersion!r}"
-                            + ("" if md.coSimulation is not None else " without CoSimulation"))
+                            f"{kind} FMU, got fmiVersion {md.fmiVersion!r}"
+                            + ("" if interface is not None else
+                               f" without {kind.title().replace(' ', '')}"))
                     if p.is_dir():
                         unzip = str(p)
                     else:
                         unzip = extract(p, Path(self._tmp) / f"{len(extracted)}_{p.stem}")
                     extracted[key] = (md, str(unzip))
                 md, unzip = extracted[key]
-                self._instances[name] = FMUInstance(name, p, md, unzip, logging_on)
-            self.system = SystemVariables({n: i.variables for n, i in self._instances.items()})
+                if name in model_exchange:
+                    inst = MEInstance(name, p, md, unzip, logging_on, model_exchange[name])
+                else:
+                    inst = FMUInstance(name, p, md, unzip, logging_on)
+                inst.state_variables = inst.state_variables | set(states.get(name, ()))
+                self._instances[name] = inst
+            self.system = SystemVariables(
+                {n: i.variables for n, i in self._instances.items()},
+                states={n: i.state_variables for n, i in self._instances.items()},
+                settable_states={n: set(i.states) for n, i in self._instances.items()
+                                 if isinstance(i, MEInstance)})
             self.connections = self.system.check_connections(parse_connections(connections))
             self.order = self._check_order(order)
             self.parameters = dict(parameters or {})

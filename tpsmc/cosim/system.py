@@ -91,10 +91,20 @@ class SystemVariables:
     ----------
     models : mapping of str -> mapping of str -> fmpy ModelVariable
         Instance name -> {variable name: variable} (from the model descriptions).
+    states : mapping of str -> set of str, optional
+        Instance name -> the variables that are its states: they may be the source of a
+        connection whatever their causality (a plant's local states).
+    settable_states : mapping of str -> set of str, optional
+        Instance name -> the continuous states that take start values whatever their
+        causality and initial (a Model Exchange instance sets them as continuous
+        states).
     """
 
-    def __init__(self, models: Mapping[str, Mapping]):
+    def __init__(self, models: Mapping[str, Mapping], *, states: Mapping | None = None,
+                 settable_states: Mapping | None = None):
         self.models = {name: dict(vs) for name, vs in models.items()}
+        self.states = {name: set(vs) for name, vs in dict(states or {}).items()}
+        self.settable_states = {name: set(vs) for name, vs in dict(settable_states or {}).items()}
 
     def variable_names(self, causality: str | None = None) -> list[str]:
         """Every ``"instance.variable"`` name (optionally of one causality)."""
@@ -129,15 +139,16 @@ class SystemVariables:
         return inst_name, v
 
     def check_connections(self, conns: list[Connection]) -> list[Connection]:
-        """``conns`` checked: known names, output -> input, matching types, one source per input."""
+        """``conns`` checked: known names, output (or state) -> input, matching types, one
+        source per input."""
         seen: dict[str, Connection] = {}
         for c in conns:
             si, sv = self.variable(c.source)
             di, dv = self.variable(c.destination)
-            if sv.causality != "output":
+            if sv.causality != "output" and sv.name not in self.states.get(si, ()):
                 raise ConfigurationError(
-                    f"connection {c}: the source must be an output, {c.source!r} has "
-                    f"causality {sv.causality!r}")
+                    f"connection {c}: the source must be an output (or a state of the "
+                    f"instance), {c.source!r} has causality {sv.causality!r}")
             if dv.causality != "input":
                 raise ConfigurationError(
                     f"connection {c}: the destination must be an input, {c.destination!r} has "
@@ -214,9 +225,11 @@ class SystemVariables:
             inst, v = self.variable(name)
             if v.variability == "constant":
                 raise ConfigurationError(f"cannot set {name!r}: it is a constant")
-            if not (v.causality in ("parameter", "input") or v.initial in ("exact", "approx")):
+            if not (v.causality in ("parameter", "input") or v.initial in ("exact", "approx")
+                    or v.name in self.settable_states.get(inst, ())):
                 raise ConfigurationError(
                     f"cannot set {name!r} (causality {v.causality!r}, initial {v.initial!r}); "
-                    f"allowed: parameters, inputs and variables with initial 'exact' or 'approx'")
+                    f"allowed: parameters, inputs, variables with initial 'exact' or 'approx' "
+                    f"and the continuous states of a Model Exchange instance")
             out.setdefault(inst, []).append((v, self.coerce(name, v, value)))
         return out
