@@ -23,7 +23,9 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
                     "controller and plant FMUs (FMI 2.0 or 3.0 co-simulation) and "
                     "design.json: native FMUs compiled from C when a C compiler is "
                     "available, else PythonFMU units (force either with --native / "
-                    "--pythonfmu; FMI 3.0 and --platforms are native only).")
+                    "--pythonfmu; FMI 3.0 and --platforms are native only).  A scenario "
+                    "with a plant FMU from another tool ([plant_fmu]) gets the controller "
+                    "FMU for it and <scenario>.ssp wiring the two by the FMU's names.")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--scenario", metavar="NAME",
                      help=f"a bundled scenario: {', '.join(scenario_names())} "
@@ -43,24 +45,58 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # printed below, from res.notes
             scenario = load_scenario(which, settings=settings_of(args))
+            agreement = None
+            if scenario.plant_fmu is not None:  # before anything is written
+                from ..cosim.plant_fmu import check_agreement, open_plant_fmu
+                agreement = check_agreement(scenario, open_plant_fmu(scenario))
             if args.out is not None:
                 OutputFolder(args.out).close()  # the chosen folder: created, checked
             res = build_fmus(scenario, args.out, kind=args.fmu_kind,
                              fmi_version=args.fmi_version, platforms=args.platforms)
+            ssp = _plant_fmu_ssp(scenario, res) if agreement is not None else None
     except (TPSMCError, ValueError, OSError) as exc:
         print(error_message(f"{prog}: error: ", exc), file=sys.stderr)
         return 2
     label = "native (C)" if res.kind == "native" else "PythonFMU"
+    if agreement is not None:
+        print(f"scenario {res.scenario}: wrote the {label} controller FMU, FMI "
+              f"{res.fmi_version}.0, for the plant FMU {res.plant_fmu}")
+        print(f"  {agreement.describe()}")
+        _print_files(res, ssp)
+        return 0
     print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0")
     for note in res.notes:
         print(f"{prog}: note: {note}", file=sys.stderr)
     for plat in res.platforms:
         print(f"  binaries for {plat}: compiled in {res.compile_seconds[plat]:.2f} s")
-    for path, guid in ((res.controller_fmu, res.controller_guid), (res.plant_fmu, res.plant_guid),
-                       (res.design_json, None)):
+    _print_files(res, None)
+    return 0
+
+
+def _plant_fmu_ssp(scenario, res):
+    """The SSP of the controller FMU and the scenario's plant FMU, wired by the FMU's names
+    (``<out>/<scenario>.ssp``), or the reason why there is none."""
+    from ..cosim.plant_fmu import open_plant_fmu
+    from ..cosim.ssp import export_closed_loop_ssp
+    if open_plant_fmu(scenario).md.coSimulation is None:
+        return ("no SSP: the plant FMU has no Co-Simulation interface, and an SSP's tools "
+                "co-simulate Co-Simulation FMUs")
+    return export_closed_loop_ssp((res.controller_fmu, res.plant_fmu), scenario,
+                                  res.out_dir / f"{scenario.name}.ssp", fmi3=True)
+
+
+def _print_files(res, ssp) -> None:
+    rows = [(res.controller_fmu, res.controller_guid)]
+    if res.plant_guid:
+        rows.append((res.plant_fmu, res.plant_guid))
+    rows.append((res.design_json, None))
+    if ssp is not None and not isinstance(ssp, str):
+        rows.append((ssp, None))
+    for path, guid in rows:
         extra = f"  guid {guid}" if guid else ""
         print(f"  {path}  ({path.stat().st_size} bytes){extra}")
+    if isinstance(ssp, str):
+        print(f"  {ssp}")
     if res.kind == "pythonfmu":
         from ..export.pythonfmu import NOTICE
         print(NOTICE)
-    return 0

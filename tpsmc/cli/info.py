@@ -38,7 +38,8 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
     import numpy as np
     from ..cosim.closed_loop import closed_loop_start_values
     from ..scenario import load_scenario
-    sc = load_scenario(target)
+    from .run import checked_plant_fmu
+    sc = checked_plant_fmu(load_scenario(target))
     log(f"scenario {sc.name}: {sc.title}")
     if sc.description:
         log(f"  {sc.description}")
@@ -51,6 +52,8 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
     log("  controller: " + ", ".join(f"{k} = {v!r}" for k, v in sc.smc.to_dict().items()))
     log(f"  reference: {'none (regulation to 0)' if sc.reference is None else sc.reference.to_dict()}")
     log(f"  TP transformation: {sc.tp}; PDC design: {sc.pdc}")
+    if sc.plant_fmu is not None:
+        _info_plant_fmu(sc, log)
     if design:
         d = sc.design()
         A, B = d.model.vertex_matrices()
@@ -65,6 +68,29 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
             + ", ".join(f"{k}={v!r}" for k, v in vals.items()))
     log("  --set names: " + ", ".join(sc.override_names()))
     return 0
+
+
+def _info_plant_fmu(sc, log) -> None:
+    """The plant FMU of a scenario: the mapping, and the form derived from the FMU (the
+    affinity in u, f0 and g at x(0), the Jacobians), its agreement with the plant file."""
+    import numpy as np
+    from ..cosim.plant_fmu import affine_form, check_agreement, open_plant_fmu, open_probe, \
+        region_points
+    fmu = open_plant_fmu(sc)
+    for line in fmu.describe():
+        log(f"  {line}")
+    log(f"  {check_agreement(sc, fmu).describe()}")
+    x0 = np.asarray(sc.plant_params.x0, dtype=float)
+    with open_probe(fmu, stop_time=sc.stop_time) as probe:
+        form = affine_form(probe, region_points(fmu, 32))
+        at = affine_form(probe, x0[None, :])
+        A, B = probe.jacobian(x0[None, :], 0.0)
+        log(f"  derived form dx/dt = f0(x) + g(x) u: affine in u at {len(form.f0)} points of "
+            f"the region (largest deviation {form.deviation:.2g}; u = 0, +-{form.amplitude!r}, "
+            f"{2 * form.amplitude!r})")
+        log(f"    at x(0) = {x0.tolist()}: f0 = {at.f0[0].tolist()}, g = {at.g[0].tolist()}")
+        log(f"    Jacobians at x(0), u = 0 ({probe.method}): A = {np.round(A[0], 9).tolist()}, "
+            f"B = {np.round(B[0], 9).tolist()}")
 
 
 def _info_fmu(path: Path, log=print) -> int:

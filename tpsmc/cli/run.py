@@ -16,7 +16,7 @@ from .options import (PROG, CLIError, add_fmu_kind_options, add_limit_options,
                       parse_assignment, positive_float, settings_of)
 
 __all__ = ["add_run_options", "run_scenario", "summary_row", "print_summary", "write_summary",
-           "cmd_simulate", "cmd_figures"]
+           "cmd_simulate", "cmd_figures", "checked_plant_fmu"]
 
 
 def _split_sets(scenario, assignments):
@@ -24,10 +24,12 @@ def _split_sets(scenario, assignments):
     allowed = set(scenario.override_names())
     overrides, fmu_values = {}, {}
     fmu_names = _fmu_only_names(scenario)
+    from ..scenario import PLANT_FMU_START
     for text in assignments or ():
         name, value = parse_assignment(text)
-        if name in allowed:
-            overrides[name] = value
+        if name in allowed or (scenario.plant_fmu is not None
+                               and name.startswith(PLANT_FMU_START)):
+            overrides[name] = value  # a plant FMU's names are checked when it is opened
         elif name in fmu_names:
             fmu_values[name] = value
         else:
@@ -84,10 +86,20 @@ def add_run_options(p, *, single: bool):
 
 def _scenario(name_or_path, overrides, args):
     """The scenario with the command's --stop-time, --step and limits (applied when it is
-    loaded, so that the file is judged with them) and the --set overrides."""
+    loaded, so that the file is judged with them) and the --set overrides; a plant FMU
+    (``[plant_fmu]``) checked against the FMU (:func:`tpsmc.cosim.plant_fmu.open_plant_fmu`)."""
     from ..scenario import load_scenario
     sc = load_scenario(name_or_path, settings=settings_of(args))
-    return sc.with_overrides(dict(overrides)) if overrides else sc
+    sc = sc.with_overrides(dict(overrides)) if overrides else sc
+    return checked_plant_fmu(sc)
+
+
+def checked_plant_fmu(scenario):
+    """``scenario``, its plant FMU (if any) checked against the FMU's model description."""
+    if scenario.plant_fmu is not None:
+        from ..cosim.plant_fmu import open_plant_fmu
+        open_plant_fmu(scenario)
+    return scenario
 
 
 def _fmus_for(scenario, args, out: Path, log):
@@ -96,6 +108,8 @@ def _fmus_for(scenario, args, out: Path, log):
     if fmus_dir:
         d = Path(fmus_dir)
         ctrl, plant = d / CONTROLLER_FILE, d / PLANT_FILE
+        if scenario.plant_fmu is not None:  # the plant is the scenario's own FMU
+            plant = Path(scenario.plant_fmu.path)
         missing = [str(p) for p in (ctrl, plant) if not p.is_file()]
         if missing:
             raise CLIError(f"--fmus {shown(str(d), 120)}: missing {shown(missing, 120)} (build "
@@ -107,8 +121,12 @@ def _fmus_for(scenario, args, out: Path, log):
     res = build_fmus(scenario, where, kind=getattr(args, "fmu_kind", "auto"),
                      design=scenario.design())
     kind = "native" if res.kind == "native" else "PythonFMU"
-    log(f"  built {kind} FMUs {res.controller_fmu} and {res.plant_fmu} "
-        f"({time.perf_counter() - t:.1f} s)")
+    if scenario.plant_fmu is not None:
+        log(f"  built the {kind} controller FMU {res.controller_fmu} for the plant FMU "
+            f"{res.plant_fmu} ({time.perf_counter() - t:.1f} s)")
+    else:
+        log(f"  built {kind} FMUs {res.controller_fmu} and {res.plant_fmu} "
+            f"({time.perf_counter() - t:.1f} s)")
     return res.controller_fmu, res.plant_fmu
 
 
@@ -123,7 +141,11 @@ def run_scenario(scenario, engine_name: str, out: Path, *, fmu_values=None, args
     """
     from ..output import OutputFolder
 
+    from ..cosim.engines import plant_fmu_problem
     eng = engine(engine_name)
+    problem = plant_fmu_problem(engine_name, scenario)
+    if problem is not None:  # before anything is built
+        raise CLIError(problem)
     fmu_values = dict(fmu_values or {})
     if fmu_values and not eng.uses_fmus:
         raise CLIError(f"--set {shown(sorted(fmu_values))}: FMU variables need an FMU engine "
@@ -235,7 +257,7 @@ def cmd_simulate(args, log=print, err=None) -> int:
     err = sys.stderr if err is None else err
     base = _scenario(args.scenario, {}, args)
     overrides, fmu_values = _split_sets(base, args.set)
-    sc = base.with_overrides(overrides) if overrides else base
+    sc = checked_plant_fmu(base.with_overrides(overrides)) if overrides else base
     from ..output import OutputFolder
     with OutputFolder(args.out) as out:
         log(f"scenario {sc.name}: {sc.title}")

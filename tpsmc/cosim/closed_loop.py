@@ -32,24 +32,30 @@ from .fmi import ConfigurationError
 from .master import CoSimulation
 
 __all__ = ["closed_loop", "closed_loop_start_values", "closed_loop_layout",
-           "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring", "loop_wiring"]
+           "check_closed_loop_fmus", "check_start_values", "closed_loop_wiring", "loop_wiring",
+           "plant_fmu_wiring", "plant_fmu_options"]
 
 
 def loop_wiring(scenario) -> Wiring:
     """The connections and recorded columns of the scenario's closed loop:
-    :func:`tpsmc.runtime.variables.closed_loop_wiring`, with a plant FMU (``[plant_fmu]``)
-    its own names for ``x[i]`` and ``u`` (and no ``w``)."""
-    n = scenario.plant.n_states
-    wiring = closed_loop_wiring(n)
+    :func:`tpsmc.runtime.variables.closed_loop_wiring`, or with a plant FMU
+    (``[plant_fmu]``) :func:`plant_fmu_wiring`."""
     spec = scenario.plant_fmu
     if spec is None:
-        return wiring
-    rename = {f"plant.{element(STATE, j + 1)}": f"plant.{s}" for j, s in enumerate(spec.states)}
-    rename[f"plant.{CONTROL}"] = f"plant.{spec.input}"
+        return closed_loop_wiring(scenario.plant.n_states)
+    return plant_fmu_wiring(spec.states, spec.input)
+
+
+def plant_fmu_wiring(states, input_name: str) -> Wiring:
+    """:func:`tpsmc.runtime.variables.closed_loop_wiring` with a plant FMU's own names for
+    ``x[i]`` (``states[i]``) and ``u`` (``input_name``), and no ``w``."""
+    wiring = closed_loop_wiring(len(states))
+    rename = {f"plant.{element(STATE, j + 1)}": f"plant.{s}" for j, s in enumerate(states)}
+    rename[f"plant.{CONTROL}"] = f"plant.{input_name}"
     connections = tuple((rename.get(a, a), rename.get(b, b)) for a, b in wiring.connections)
     record = {c: rename.get(v, v) for c, v in wiring.record.items()
               if v != f"plant.{DISTURBANCE}"}
-    return Wiring(n, connections, record)
+    return Wiring(len(states), connections, record)
 
 
 def closed_loop_start_values(scenario, design=None) -> dict:
@@ -84,6 +90,16 @@ def closed_loop_start_values(scenario, design=None) -> dict:
         out.update({f"plant.{k}": v for k, v in start.items()})
     for prefix, table in tables:
         out.update({f"{prefix}.{v.name}": v.start for v in table if v.causality == "parameter"})
+    return out
+
+
+def plant_fmu_options(states, interface: str, integrator) -> dict:
+    """The arguments of :class:`tpsmc.cosim.master.CoSimulation` that run a plant FMU:
+    its ``states`` (connectable whatever their causality) and, through Model Exchange
+    (``interface == "me"``), the master's ``integrator``."""
+    out = {"states": {"plant": list(states)}}
+    if interface == "me":
+        out["model_exchange"] = {"plant": integrator}
     return out
 
 
@@ -277,10 +293,10 @@ class _ClosedLoop(CoSimulation):
         if scenario.plant_fmu is not None:
             from .plant_fmu import open_plant_fmu
             fmu = open_plant_fmu(scenario)
-            kwargs.setdefault("states", {"plant": list(fmu.states)})
-            if fmu.interface == "me":
-                kwargs.setdefault("model_exchange", {
-                    "plant": fmu.integrator(scenario.plant_params.internal_step)})
+            for key, value in plant_fmu_options(
+                    fmu.states, fmu.interface,
+                    fmu.integrator(scenario.plant_params.internal_step)).items():
+                kwargs.setdefault(key, value)
             meta.setdefault("plant_interface", fmu.interface)
         super().__init__({"plant": plant, "controller": ctrl}, wiring.connections,
                          step=kwargs.pop("step", scenario.step),

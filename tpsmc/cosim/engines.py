@@ -14,6 +14,11 @@ container  FMPy's container FMU of both FMUs in ``fmpy.simulate_fmu``      yes
 ssp        an SSP 1.0 archive in FMPy's SSP simulator (Jacobi, zero start) yes
 library    :meth:`tpsmc.scenario.Scenario.simulate` (no FMU)               no
 ========== =============================================================== =====
+
+A scenario with a plant FMU from another tool (``[plant_fmu]``) runs in the master (the
+plant through Model Exchange, integrated by the master, or Co-Simulation) and in the SSP
+engine where the plant FMU is an FMI 2.0 Co-Simulation FMU (FMPy's SSP simulator runs
+no other); the container and library engines refuse it (:func:`plant_fmu_problem`).
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from pathlib import Path
 from typing import Callable
 
 from ..runtime.errors import TPSMCError
+from .fmi import ConfigurationError
 
-__all__ = ["Engine", "ENGINES", "RunFailed", "engine"]
+__all__ = ["Engine", "ENGINES", "RunFailed", "engine", "plant_fmu_problem"]
 
 
 class RunFailed(TPSMCError, RuntimeError):
@@ -59,7 +65,36 @@ class Engine:
     run: Callable
 
 
+def plant_fmu_problem(engine_name: str, scenario) -> str | None:
+    """Why engine ``engine_name`` cannot run ``scenario`` with its plant FMU (None: it can,
+    or the scenario has none)."""
+    if scenario.plant_fmu is None or engine_name == "master":
+        return None
+    where = f"scenario {scenario.name!r} co-simulates the plant FMU {scenario.plant_fmu.path}"
+    if engine_name == "ssp":
+        from .plant_fmu import open_plant_fmu
+        fmu = open_plant_fmu(scenario)
+        if fmu.fmi_version == "2.0" and fmu.interface == "cs":
+            return None
+        what = f"FMI {fmu.fmi_version} " + ("Model Exchange" if fmu.interface == "me"
+                                            else "Co-Simulation")
+        return (f"{where} ({what}); the ssp engine runs FMPy's SSP simulator, which runs FMI "
+                f"2.0 Co-Simulation FMUs only: use --engine master")
+    if engine_name == "library":
+        return (f"{where}; the library engine would simulate the plant file instead: use "
+                f"--engine master (or ssp for an FMI 2.0 Co-Simulation plant FMU)")
+    return (f"{where}; the {engine_name} engine wires tpsmc's own plant FMU: use --engine "
+            f"master (or ssp for an FMI 2.0 Co-Simulation plant FMU)")
+
+
+def _refuse_plant_fmu(name: str, scenario) -> None:
+    problem = plant_fmu_problem(name, scenario)
+    if problem is not None:
+        raise ConfigurationError(problem)
+
+
 def _library(scenario, fmus, out, fmu_values, log):
+    _refuse_plant_fmu("library", scenario)
     res = scenario.simulate()
     if not res.success:
         raise RunFailed(f"scenario {scenario.name}: {res.message}", res)
@@ -79,6 +114,7 @@ def _master(scenario, fmus, out, fmu_values, log):
 
 
 def _ssp(scenario, fmus, out, fmu_values, log):
+    _refuse_plant_fmu("ssp", scenario)
     from .closed_loop import check_start_values
     from .ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
     fmu_values = check_start_values(fmus, fmu_values)  # bad input: before anything is written
@@ -95,6 +131,7 @@ def _ssp(scenario, fmus, out, fmu_values, log):
 
 
 def _container(scenario, fmus, out, fmu_values, log):
+    _refuse_plant_fmu("container", scenario)
     from fmpy import simulate_fmu
 
     from .closed_loop import check_start_values, closed_loop_layout

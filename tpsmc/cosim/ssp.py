@@ -56,8 +56,8 @@ import numpy as np
 
 from ..result import MAX_STEPS, SimulationResult, step_count
 from .closed_loop import (check_closed_loop_fmus, closed_loop_layout, closed_loop_start_values,
-                          closed_loop_wiring)
-from .fmi import ConfigurationError
+                          loop_wiring)
+from .fmi import CONNECTION_KIND, ConfigurationError
 from .system import SystemVariables, parse_connections
 
 __all__ = ["export_ssp", "export_closed_loop_ssp", "simulate_ssp", "simulate_closed_loop_ssp",
@@ -100,7 +100,8 @@ def _literal(kind: str, value) -> str:
 def export_ssp(path, instances: Mapping[str, object], connections=(), *,
                parameters: Mapping | None = None, outputs=None, name: str = "System",
                start_time: float = 0.0, stop_time: float | None = None,
-               description: str | None = None) -> Path:
+               description: str | None = None, states: Mapping | None = None,
+               fmi3: bool = False) -> Path:
     """Write an SSP 1.0 archive of connected FMUs.
 
     Parameters
@@ -123,6 +124,12 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
     start_time, stop_time : float
         The SSD's DefaultExperiment.
     description : str, optional
+    states : mapping of str -> list of str, optional
+        Variables of a component that are its states, which may be the source of a
+        connection whatever their causality (as for the master).
+    fmi3 : bool
+        Allow FMI 3.0 components (scalar variables): the archive is valid SSP 1.0,
+        but FMPy's SSP simulator cannot run it (:func:`simulate_ssp` refuses it).
 
     Returns
     -------
@@ -136,7 +143,7 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
     """
     path = Path(path)
     # validate everything with the master's checks (names, causalities, types, values)
-    check = _Checker(instances, connections, parameters or {}, outputs)
+    check = _Checker(instances, connections, parameters or {}, outputs, states, fmi3)
     conns, params, outs, models = check.conns, check.params, check.outputs, check.models
 
     sources = {}
@@ -170,8 +177,7 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
         for kind, var in kinds:
             v = models[comp][var]
             con = ET.SubElement(connectors, _q("ssd", "Connector"), {"name": var, "kind": kind})
-            t = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer",
-                 "Boolean": "Boolean"}[v.type]
+            t = CONNECTION_KIND[v.type]
             ET.SubElement(con, _q("ssc", t))
         if not len(connectors):
             el.remove(connectors)
@@ -215,9 +221,8 @@ def export_ssp(path, instances: Mapping[str, object], connections=(), *,
 class _Checker:
     """Validate an SSP export against the FMUs' model descriptions (no instantiation)."""
 
-    def __init__(self, instances, connections, parameters, outputs):
+    def __init__(self, instances, connections, parameters, outputs, states=None, fmi3=False):
         from .archive import read_model_description
-        from .fmi import CONNECTION_KIND
         from .system import is_instance_name
 
         if not isinstance(instances, Mapping) or not instances:
@@ -231,11 +236,11 @@ class _Checker:
             if not p.is_file():
                 raise ConfigurationError(f"FMU of component {comp!r} not found: {str(p)!r}")
             md = read_model_description(p)
-            if md.fmiVersion.startswith("3."):
+            if md.fmiVersion.startswith("3.") and not fmi3:
                 raise ConfigurationError(f"FMU of component {comp!r} ({p}): {_FMI3_REFUSAL}")
             models[comp] = {v.name: v for v in md.modelVariables}
         self.models = models
-        system = SystemVariables(models)
+        system = SystemVariables(models, states=states)
         self.conns = system.check_connections(parse_connections(connections))
         self.params = {}
         for comp, items in system.resolve_values(parameters).items():
@@ -252,8 +257,12 @@ class _Checker:
             self.outputs.append(full)
 
 
-def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None) -> Path:
+def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None,
+                          fmi3: bool = False) -> Path:
     """The controller and plant FMUs with the connections and start values of ``scenario``.
+
+    With a plant FMU (``[plant_fmu]``) the plant is that FMU, wired by its own names
+    (:func:`tpsmc.cosim.closed_loop.loop_wiring`).
 
     Parameters
     ----------
@@ -263,6 +272,8 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
         The ``.ssp`` to write.
     design : tpsmc.scenario.Design, optional
         Default ``scenario.design()`` (its gains become ``controller.K[i,j]``).
+    fmi3 : bool
+        Allow FMI 3.0 FMUs (see :func:`export_ssp`).
 
     Returns
     -------
@@ -270,13 +281,16 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
     """
     design = scenario.design() if design is None else design
     ctrl, plant = check_closed_loop_fmus(build_result_or_paths, scenario, design)
-    wiring = closed_loop_wiring(scenario.plant.n_states)
+    wiring = loop_wiring(scenario)
+    spec = scenario.plant_fmu
     return export_ssp(path, {"plant": plant, "controller": ctrl}, wiring.connections,
                       parameters=closed_loop_start_values(scenario, design),
                       outputs=wiring.outputs,
                       name=f"tpsmc_{scenario.name}", start_time=0.0, stop_time=scenario.stop_time,
                       description=f"tpsmc closed loop, scenario {scenario.name}: "
-                                  f"{scenario.title} (communication step {scenario.step!r} s)")
+                                  f"{scenario.title} (communication step {scenario.step!r} s)",
+                      states=None if spec is None else {"plant": list(spec.states)},
+                      fmi3=fmi3)
 
 
 def read_parameters(path) -> dict:

@@ -13,6 +13,9 @@ Two builds write the same interface into the same folder layout::
 * :func:`tpsmc.export.pythonfmu.build_pythonfmu`: PythonFMU units, which need
   Python and numpy in the host (docs/fmus.md).
 
+A scenario with a plant FMU from another tool (``[plant_fmu]``, docs/plant_fmus.md) gets
+the controller FMU alone (its plant is that FMU).
+
 :func:`build_fmus` picks one (``kind="auto"``: native where it can be built
 here, else PythonFMU).  What both share (file names, configurations, the
 result, design.json) is in :mod:`tpsmc.export.common`.

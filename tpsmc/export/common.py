@@ -22,6 +22,7 @@ __all__ = [
     "BuildResult", "CONTROLLER_FILE", "PLANT_FILE", "DESIGN_FILE", "DEFAULT_OUT",
     "DEFAULT_SCENARIO", "FMU_KINDS", "as_scenario", "default_experiment", "controller_config",
     "plant_config", "model_texts", "json_bytes", "write_design_json", "write_atomic",
+    "plant_fmu_path",
 ]
 
 #: File names in a build folder (the same for both builds).
@@ -50,6 +51,9 @@ class BuildResult:
     scenario : str
     kind : {"pythonfmu", "native"}
     out_dir, controller_fmu, plant_fmu, design_json : Path
+        With a plant FMU from another tool (the scenario's ``[plant_fmu]``) the build
+        writes the controller FMU alone and ``plant_fmu`` is that FMU
+        (:func:`plant_fmu_path`), ``plant_guid`` empty and ``plant_table`` ``()``.
     controller_guid, plant_guid : str
     runtime : str
         PythonFMU: the name of the bundled runtime package (``_tpsmc_rt_<d8>``);
@@ -88,6 +92,12 @@ def as_scenario(scenario_or_path):
     if isinstance(scenario_or_path, Scenario):
         return scenario_or_path
     return load_scenario(scenario_or_path)
+
+
+def plant_fmu_path(scenario) -> Path:
+    """The plant FMU of a scenario with ``[plant_fmu]`` (another tool's: tpsmc builds the
+    controller FMU for it, not a plant FMU)."""
+    return Path(scenario.plant_fmu.path)
 
 
 def default_experiment(scenario) -> dict:

@@ -70,7 +70,7 @@ from ..runtime.errors import TPSMCError
 from . import toolchain
 from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_scenario,
                      controller_config, default_experiment, model_texts, plant_config,
-                     write_design_json)
+                     plant_fmu_path, write_design_json)
 
 __all__ = [
     "NativeBuildError", "NativeFMU", "CFLAGS", "LDFLAGS", "CONTROLLER_IDENTIFIER",
@@ -811,7 +811,9 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
     Returns
     -------
     BuildResult
-        ``kind = runtime = "native"``; ``platforms`` built, ``notes``.
+        ``kind = runtime = "native"``; ``platforms`` built, ``notes``.  A scenario with a
+        plant FMU (``[plant_fmu]``) gets the controller FMU alone: ``plant_fmu`` is then
+        its plant FMU (:func:`tpsmc.export.common.plant_fmu_path`).
 
     Raises
     ------
@@ -842,14 +844,19 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
         "controller", ctable, out / CONTROLLER_FILE, model_identifier=CONTROLLER_IDENTIFIER,
         model_name="TPSMC_Controller", design_data=data, description=texts["controller"],
         **common)
-    plant = build_native_fmu(
-        "plant", ptable, out / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
-        model_name="TPSMC_Plant", plant=scenario.plant, description=texts["plant"],
-        **common)
-    design_path = write_design_json(out, scenario, design, runtime="native",
-                                    guids={CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid})
-    seconds = {p: ctrl.compile_seconds[p] + plant.compile_seconds[p] for p in names}
-    return BuildResult(scenario.name, "native", out, ctrl.path, plant.path, design_path,
-                       ctrl.guid, plant.guid, "native", ctable, ptable,
+    if scenario.plant_fmu is None:
+        plant = build_native_fmu(
+            "plant", ptable, out / PLANT_FILE, model_identifier=PLANT_IDENTIFIER,
+            model_name="TPSMC_Plant", plant=scenario.plant, description=texts["plant"],
+            **common)
+        plant_path, plant_guid, plant_seconds = plant.path, plant.guid, plant.compile_seconds
+        guids = {CONTROLLER_FILE: ctrl.guid, PLANT_FILE: plant.guid}
+    else:  # the plant is the scenario's own plant FMU
+        plant_path, plant_guid, plant_seconds, ptable = plant_fmu_path(scenario), "", {}, ()
+        guids = {CONTROLLER_FILE: ctrl.guid}
+    design_path = write_design_json(out, scenario, design, runtime="native", guids=guids)
+    seconds = {p: ctrl.compile_seconds[p] + plant_seconds.get(p, 0.0) for p in names}
+    return BuildResult(scenario.name, "native", out, ctrl.path, plant_path, design_path,
+                       ctrl.guid, plant_guid, "native", ctable, ptable,
                        fmi_version=fmi_version, platforms=names,
                        notes=(note,) if note else (), compile_seconds=seconds)

@@ -61,7 +61,7 @@ from .. import __version__
 from ..runtime.variables import LOG_CATEGORIES, controller_variables, plant_variables
 from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_scenario,
                      controller_config, json_bytes, model_texts, plant_config,
-                     write_design_json)
+                     plant_fmu_path, write_design_json)
 from .model_description import finalize_fmu
 
 __all__ = ["build_pythonfmu", "runtime_package", "render_script", "runtime_modules",
@@ -267,7 +267,9 @@ def build_pythonfmu(scenario_or_path, out_dir=None, *, design=None) -> BuildResu
     Returns
     -------
     BuildResult
-        ``kind = "pythonfmu"``, ``runtime`` the bundled runtime package's name.
+        ``kind = "pythonfmu"``, ``runtime`` the bundled runtime package's name.  A
+        scenario with a plant FMU (``[plant_fmu]``) gets the controller unit alone:
+        ``plant_fmu`` is then its plant FMU.
 
     Raises
     ------
@@ -300,10 +302,14 @@ def build_pythonfmu(scenario_or_path, out_dir=None, *, design=None) -> BuildResu
     cguid = _build_one("controller", ccfg, ctable, runtime, ctrl_path,
                        {"model_name": "TPSMC_Controller", "model_identifier": "TPSMC_Controller",
                         "description": texts["controller"], **common})
-    pguid = _build_one("plant", pcfg, ptable, runtime, plant_path,
-                       {"model_name": "TPSMC_Plant", "model_identifier": "TPSMC_Plant",
-                        "description": texts["plant"], **common})
-    design_path = write_design_json(out, scenario, design, runtime=runtime[0],
-                                    guids={CONTROLLER_FILE: cguid, PLANT_FILE: pguid})
+    if scenario.plant_fmu is None:
+        pguid = _build_one("plant", pcfg, ptable, runtime, plant_path,
+                           {"model_name": "TPSMC_Plant", "model_identifier": "TPSMC_Plant",
+                            "description": texts["plant"], **common})
+        guids = {CONTROLLER_FILE: cguid, PLANT_FILE: pguid}
+    else:  # the plant is the scenario's own plant FMU
+        plant_path, pguid, ptable = plant_fmu_path(scenario), "", ()
+        guids = {CONTROLLER_FILE: cguid}
+    design_path = write_design_json(out, scenario, design, runtime=runtime[0], guids=guids)
     return BuildResult(scenario.name, "pythonfmu", out, ctrl_path, plant_path, design_path,
                        cguid, pguid, runtime[0], ctable, ptable)

@@ -138,8 +138,12 @@ def _run_max_steps(study: Study) -> int:
 
 
 def _scenario_data(scenario) -> str:
-    """The scenario as canonical JSON, its plant file embedded (it stands alone)."""
-    return json.dumps(scenario.to_dict(embed_plant=True), sort_keys=True)
+    """The scenario as canonical JSON, its plant file embedded (it stands alone), with the
+    content hash of its plant FMU (``[plant_fmu]``), whose bytes the runs use."""
+    data = scenario.to_dict(embed_plant=True)
+    if scenario.plant_fmu is not None:
+        data["plant_fmu"]["sha256"] = content_hash(Path(scenario.plant_fmu.path).read_bytes())
+    return json.dumps(data, sort_keys=True)
 
 
 def _cached_build(scenario, fmu_kind: str, log):
@@ -254,6 +258,7 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     payload : dict of bytes or None
     """
     scenario = None if study.scenario is None else _load_scenario(study)
+    plant_fmu = () if scenario is None else _plant_fmu_of(study, scenario)
     if study.engine == "library":
         return LibrarySpec(_scenario_data(scenario), study.stop_time, study.step,
                            _run_max_steps(study)), None
@@ -296,8 +301,14 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     metrics = _metric_start_values(study.metrics, built.get("controller", {}))
     start_values = tuple(sorted(dict(start_values, **metrics).items()))
     hashes = tuple(sorted((role, content_hash(b)) for role, b in payload.items()))
-    spec = FMUSpec(hashes, study.stop_time, study.step, start_values, _run_max_steps(study))
-    if study.runner != "master":
+    spec = FMUSpec(hashes, study.stop_time, study.step, start_values, _run_max_steps(study),
+                   plant_fmu)
+    if plant_fmu:  # the compiled driver wires tpsmc's own pair only
+        if study.runner == "compiled":
+            raise StudyError("study.runner = 'compiled': the compiled driver runs tpsmc's own "
+                             "controller and plant FMUs; the scenario's plant FMU "
+                             "([plant_fmu]) runs in the master: use runner 'auto' or 'master'")
+    elif study.runner != "master":
         from .fast import FastSpec, fast_path_problem
 
         problem = fast_path_problem(payload)
@@ -307,6 +318,30 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             raise StudyError(f"study.runner = 'compiled': {problem}; use runner 'auto' or "
                              f"'master'")
     return spec, payload
+
+
+def _plant_fmu_of(study: Study, scenario) -> tuple:
+    """:attr:`FMUSpec.plant_fmu` of a scenario with a plant FMU (``()`` without), the FMU
+    checked against the scenario and the plant file (a StudyError naming study.scenario
+    otherwise); a plant FMU runs with engine "fmu" only."""
+    if scenario.plant_fmu is None:
+        return ()
+    from ..cosim.plant_fmu import check_agreement, open_plant_fmu
+    if study.engine == "library":
+        raise StudyError(f"study.engine = 'library' would simulate the plant file of scenario "
+                         f"{scenario.name!r}, which co-simulates the plant FMU "
+                         f"{scenario.plant_fmu.path}: use engine 'fmu'")
+    if study.fmus:
+        raise StudyError(f"[fmus]: scenario {scenario.name!r} names its plant FMU "
+                         f"([plant_fmu]); a study of it builds the controller FMU for it")
+    try:
+        fmu = open_plant_fmu(scenario)
+        check_agreement(scenario, fmu)
+    except ValueError as exc:  # PlantFmuError, ArchiveError
+        raise StudyError(f"study.scenario: {exc}") from None
+    integrator = fmu.integrator(scenario.plant_params.internal_step)
+    return (tuple(fmu.states), fmu.input, fmu.interface,
+            (integrator.method, integrator.internal_step, integrator.tolerance))
 
 
 def _load_scenario(study: Study):

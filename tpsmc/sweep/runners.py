@@ -278,11 +278,17 @@ class FMUSpec:
     step: float
     start_values: tuple = ()
     max_steps: int = MAX_STEPS  # the bound of one run (the study's steps passed its own)
+    plant_fmu: tuple = ()
+    """A plant FMU from another tool (a scenario's ``[plant_fmu]``): ``(states, input,
+    interface, (method, internal_step, tolerance))``, wired by its names
+    (:func:`tpsmc.cosim.closed_loop.plant_fmu_wiring`); ``()``: tpsmc's own plant FMU."""
 
     @property
     def key(self) -> str:
         text = (f"fmu\n{self.hashes!r}\n{self.stop_time!r}\n{self.step!r}\n"
                 f"{self.start_values!r}\n{self.max_steps!r}")
+        if self.plant_fmu:
+            text += f"\n{self.plant_fmu!r}"
         return content_hash(text.encode())
 
     def make_runner(self, payload) -> "FMURunner":
@@ -293,6 +299,9 @@ class FMUSpec:
         known = {role: {name for name, (causality, _) in read_fmu_variables(data).items()
                         if causality in ("parameter", "input")}
                  for role, data in payload.items()}
+        if self.plant_fmu:  # a plant FMU's states take x(0); its input is the loop's
+            states, inp = self.plant_fmu[0], self.plant_fmu[1]
+            known["plant"] = (known.get("plant", set()) | set(states)) - {inp}
         bad = []
         for n in names:
             inst, _, var = n.partition(".")
@@ -343,6 +352,14 @@ def harmonic_xd(values: dict, times: np.ndarray, n: int) -> np.ndarray | None:
     return off + sin * np.sin(omega * t) + cos * np.cos(omega * t)
 
 
+def _with_zero_w(table: np.ndarray) -> np.ndarray:
+    out = np.empty(len(table), dtype=table.dtype.descr + [("w", float)])
+    for c in table.dtype.names:
+        out[c] = table[c]
+    out["w"] = 0.0
+    return out
+
+
 def extract_fmu(data: bytes, folder) -> str:
     """Extract the FMU ``data`` (bytes already checked against their hash) into ``folder``,
     a private folder of the cache (:func:`tpsmc.cache.private_tempdir`): what is loaded is
@@ -378,13 +395,22 @@ class FMURunner(Runner):
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
                                      if k.startswith("controller.")})
-            self.n = state_count(read_fmu_variables(payload["plant"]))
-            wiring = closed_loop_wiring(self.n)
+            options = {}
+            if spec.plant_fmu:  # a plant FMU from another tool, wired by its names
+                from ..cosim.closed_loop import plant_fmu_options, plant_fmu_wiring
+                from ..cosim.model_exchange import Integrator
+                states, inp, interface, integrator = spec.plant_fmu
+                self.n = len(states)
+                wiring = plant_fmu_wiring(states, inp)
+                options = plant_fmu_options(states, interface, Integrator(*integrator))
+            else:
+                self.n = state_count(read_fmu_variables(payload["plant"]))
+                wiring = closed_loop_wiring(self.n)
             self.loop = cosim.CoSimulation(
                 {"plant": paths["plant"], "controller": paths["controller"]},
                 wiring.connections, step=spec.step, stop_time=spec.stop_time,
                 parameters=dict(spec.start_values), record=wiring.record,
-                max_steps=spec.max_steps)
+                max_steps=spec.max_steps, **options)
         except BaseException:
             self.close()
             raise
@@ -416,6 +442,8 @@ class FMURunner(Runner):
         sim = res.elapsed  # initialization and stepping, without the reset
         setup = time.perf_counter() - started - sim
         table = self._with_reference(res.table, params)
+        if self.spec.plant_fmu and "w" not in table.dtype.names:
+            table = _with_zero_w(table)  # a plant FMU has no disturbance
         if res.success:
             return RunOutput("ok", "", table, sim, setup)
         error = res.error
