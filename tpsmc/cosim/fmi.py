@@ -574,7 +574,7 @@ class TypedIO:
         ``{variable name: position in the buffer}``.  FMI 3.0: every array that holds one
         of them, whole."""
         ctype = inst.api.ctypes[io_type]
-        if inst.api is Fmi2Api:
+        if inst.api.version == "2.0":
             return cls([v.valueReference for v in variables], ctype), \
                 {v.name: j for j, v in enumerate(variables)}
         base, vrs, sizes = {}, [], []

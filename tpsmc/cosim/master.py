@@ -377,7 +377,7 @@ class CoSimulation:
             inst.input_io, inst.input_map, inst.input_fill = {}, {}, {}
             for io_type, items in by_type.items():
                 targets = [dv for dv, _, _ in items]
-                if inst.api is Fmi3Api:  # every element of the arrays concerned
+                if inst.api.version == "3.0":  # every element of the arrays concerned
                     vrs = {dv.valueReference for dv in targets}
                     covered = [e for e in inst.variables.values() if e.valueReference in vrs]
                 else:

@@ -32,8 +32,8 @@ What the master does not do is handle events, so an FMU that needs it is
 refused with the reason: event indicators (state events) when the instance is
 created; a time event before the stop time (announced by the event iteration)
 at initialization; a step event (``fmi*CompletedIntegratorStep`` asking for
-Event Mode) or ``terminateSimulation`` during the run; array states (FMI 3.0)
-when it is created.  A state that becomes non-finite stops the run with an
+Event Mode) or ``terminateSimulation`` during the run.  An FMI 3.0 array state is
+seen element by element (``x[1]``, ``x[2]``), as the master sees every array.  A state that becomes non-finite stops the run with an
 error in the log category :data:`tpsmc.runtime.variables.LOG_DIVERGED`.
 """
 
@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from ..runtime.integrate import n_substeps
 from ..runtime.variables import LOG_DIVERGED
 from .fmi import (ConfigurationError, CoSimulationError, Fmi2Api, Fmi3Api, FMUCallError,
-                  FMUInstance)
+                  FMUInstance, fmi3_elements)
 
 __all__ = ["Integrator", "INTEGRATORS", "MEInstance", "ModelExchangeRefused", "EventNotSupported",
            "continuous_states", "model_exchange_problem", "MAX_EVENT_ITERATIONS"]
@@ -120,26 +120,28 @@ class EventNotSupported(ModelExchangeRefused):
 
 
 def continuous_states(md, where: str) -> list:
-    """``[(state variable, derivative variable)]`` of a model description, in the order of
-    the FMU's continuous-state vector (its ``Derivatives`` / ``ContinuousStateDerivative``
-    list).
-
-    Raises
-    ------
-    ConfigurationError
-        An FMI 3.0 array state (the master handles scalar states).
-    """
+    """``[(state, derivative)]`` of a model description, in the order of the FMU's
+    continuous-state vector (its ``Derivatives`` / ``ContinuousStateDerivative`` list):
+    FMPy's variables, an FMI 3.0 array state element by element (``x[1]``, ``x[2]``:
+    :class:`tpsmc.cosim.fmi.Fmi3Element`, row-major)."""
     out = []
+    elements = None
     for unknown in md.derivatives:
         der = unknown.variable
         state = der.derivative
         if state is None:  # pragma: no cover - FMPy resolves it or refuses the file
             raise ConfigurationError(f"{where}: derivative {der.name!r} names no state")
-        if getattr(state, "dimensions", None):
-            raise ConfigurationError(
-                f"{where}: the continuous state {state.name!r} is an array; the master "
-                f"integrates FMUs with scalar states")
-        out.append((state, der))
+        if not getattr(state, "dimensions", None):
+            out.append((state, der))
+            continue
+        if elements is None:
+            elements = list(fmi3_elements(md, where).values())
+        xs = [e for e in elements if e.variable is state]
+        ds = [e for e in elements if e.variable is der]
+        if len(xs) != len(ds):
+            raise ConfigurationError(f"{where}: the array state {state.name!r} has "
+                                     f"{len(xs)} elements, its derivative {len(ds)}")
+        out += list(zip(xs, ds))
     return out
 
 

@@ -454,8 +454,9 @@ class ModelExchangeProbe(_Probe):
             inst = self.inst
             self._initialize(self.t0, fmu.start)
             self._perm = [inst.state_index[s] for s in fmu.states]
-            self.method = "directional derivatives" if fmu.provides_directional_derivatives \
-                else "central differences"
+            scalar = all(getattr(inst.variables[s], "size", 1) == 1 for s in fmu.states)
+            self.method = "directional derivatives" if \
+                fmu.provides_directional_derivatives and scalar else "central differences"
         except BaseException:
             self.close()
             raise
@@ -493,13 +494,14 @@ class ModelExchangeProbe(_Probe):
         """``(A, B)``: ``df/dx`` (K, n, n) and ``df/du`` (K, n), from the FMU's directional
         derivatives where it provides them (``fmi2GetDirectionalDerivative`` /
         ``fmi3GetDirectionalDerivative``: the derivatives as unknowns, states and input
-        as knowns), else by central differences."""
-        if not self.fmu.provides_directional_derivatives:
+        as knowns; scalar states), else by central differences."""
+        inst = self.inst
+        if not self.fmu.provides_directional_derivatives or any(
+                getattr(inst.variables[s], "size", 1) > 1 for s in self.fmu.states):
             return super().jacobian(X, U, t)
         from ctypes import c_double, c_uint
         X, U, T = _points(X, U, t, self.n)
         K, n = X.shape
-        inst = self.inst
         ders = [inst.derivative_vrs[p] for p in self._perm]
         knowns = [inst.state_vrs[p] for p in self._perm] + \
             [inst.variables[self.fmu.input].valueReference]

@@ -10,8 +10,9 @@ binary of a platform and FMI version must be:
   PE ``AMD64``, Mach-O ``CPU_TYPE_X86_64``/``CPU_TYPE_ARM64``) and a shared
   library (ELF ``ET_DYN``, a PE DLL, ``MH_DYLIB``);
 * every common and Co-Simulation function of its FMI version exported (the
-  names of ``fmi2Functions.h`` or ``fmi3Functions.h``), and nothing that is
-  not an FMI function of that version;
+  names of ``fmi2Functions.h`` or ``fmi3Functions.h``; an FMU with Model Exchange
+  too: those functions as well), and nothing that is not an FMI function of that
+  version;
 * no library beyond the platform's C runtime: ``libc.so.6`` and ``libm.so.6``;
   ``KERNEL32.dll`` and the C runtime DLLs (``msvcrt.dll``, ``ucrtbase.dll`` or
   the ``api-ms-win-crt-*`` forwarders); ``/usr/lib/libSystem.B.dylib`` -- so
@@ -188,11 +189,13 @@ def inspect_binary(data) -> BinaryInfo:
     raise BinaryFormatError(f"not an ELF, PE or 64-bit Mach-O file (starts with {data[:4]!r})")
 
 
-def fmi_function_names(fmi_version: int, header_dir=None, *, required: bool = True) -> frozenset:
+def fmi_function_names(fmi_version: int, header_dir=None, *, required: bool = True,
+                       model_exchange: bool = False) -> frozenset:
     """The FMI functions of ``fmi{fmi_version}Functions.h`` (fmpy's copy by default).
 
     ``required=True``: what a Co-Simulation FMU must export -- the sections "Common
-    Functions" and "... Co-Simulation" of the header; ``False``: every function it
+    Functions" and "... Co-Simulation" of the header, with ``model_exchange`` also
+    "... Model Exchange" (an FMU with both interfaces); ``False``: every function it
     declares (Model Exchange and Scheduled Execution too)."""
     if header_dir is None:
         import fmpy
@@ -204,7 +207,8 @@ def fmi_function_names(fmi_version: int, header_dir=None, *, required: bool = Tr
     # the header's sections: "/****...\n<title>\n****/" then declarations
     for part in re.split(r"/\*{10,}\s*\n", text):
         title = part.splitlines()[0].strip() if part.strip() else ""
-        if not required or title == "Common Functions" or title.endswith("Co-Simulation"):
+        if not required or title == "Common Functions" or title.endswith("Co-Simulation") \
+                or (model_exchange and title.endswith("Model Exchange")):
             names.update(decl.findall(part))
     if not names:
         raise BinaryFormatError(f"no FMI{fmi_version}_Export declarations in {header_dir}")
@@ -230,9 +234,11 @@ def allowed_import(fmt: str, name: str) -> bool:
     return bool(_ALLOWED_IMPORTS[fmt].match(name))
 
 
-def check_binary(data, platform: str, fmi_version: int, *, header_dir=None) -> list[str]:
+def check_binary(data, platform: str, fmi_version: int, *, header_dir=None,
+                 model_exchange: bool = False) -> list[str]:
     """The problems of a binary for ``platform`` (a :data:`tpsmc.export.toolchain.PLATFORMS`
-    name) and FMI ``fmi_version``; empty when it passes every check."""
+    name) and FMI ``fmi_version`` (``model_exchange``: with Model Exchange beside
+    Co-Simulation); empty when it passes every check."""
     from .toolchain import PLATFORMS
     want = PLATFORMS[platform]
     try:
@@ -245,7 +251,8 @@ def check_binary(data, platform: str, fmi_version: int, *, header_dir=None) -> l
                         f"{want.format} {want.arch}")
     if not info.shared:
         problems.append(f"{platform}: the binary is not a shared library")
-    missing = sorted(fmi_function_names(fmi_version, header_dir) - info.exports)
+    missing = sorted(fmi_function_names(fmi_version, header_dir,
+                                        model_exchange=model_exchange) - info.exports)
     extra = sorted(info.exports - fmi_function_names(fmi_version, header_dir, required=False)
                    - LINKER_SYMBOLS[info.format])
     if missing:

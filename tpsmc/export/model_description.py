@@ -9,8 +9,12 @@ written here from the variable table (:mod:`tpsmc.runtime.variables`):
   descriptions, min/max and exact start values (``repr`` of the float);
 * UnitDefinitions of the units used; LogCategories; DefaultExperiment;
 * ModelStructure: Outputs with their direct dependencies on inputs (``""``
-  when none, e.g. the plant's ``x``), InitialUnknowns (every output) with
+  when none, e.g. the plant's ``x``), Derivatives (the rows that declare the state
+  they are the derivative of: the native plant's ``der(x[i])``, with the states and
+  inputs they depend on), InitialUnknowns (every output and derivative) with
   the inputs and parameters their initial values depend on;
+* with ``model_exchange`` capabilities, a ``<ModelExchange>`` element beside
+  ``<CoSimulation>`` (one FMU with both interfaces, its derivatives declared);
 * a GUID derived from the content: SHA-256 over the model description written
   with an empty GUID and every other file of the archive (names and bytes),
   formatted as a UUID in braces.
@@ -51,6 +55,16 @@ __all__ = [
 
 #: Time stamp of every archive entry (the earliest a zip file can hold).
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+#: FMI 2.0 ModelExchange attributes, in the order of the standard.
+_ME_ORDER = ("modelIdentifier", "needsExecutionTool", "completedIntegratorStepNotNeeded",
+             "canBeInstantiatedOnlyOncePerProcess", "canNotUseMemoryManagementFunctions",
+             "canGetAndSetFMUstate", "canSerializeFMUstate", "providesDirectionalDerivative")
+#: FMI 3.0 ModelExchange attributes.
+_ME3_ORDER = ("modelIdentifier", "needsExecutionTool", "canBeInstantiatedOnlyOncePerProcess",
+              "canGetAndSetFMUState", "canSerializeFMUState", "providesDirectionalDerivatives",
+              "providesAdjointDerivatives", "providesPerElementDependencies",
+              "needsCompletedIntegratorStep", "providesEvaluateDiscreteStates")
 
 _CS_ORDER = ("modelIdentifier", "needsExecutionTool", "canHandleVariableCommunicationStepSize",
              "canInterpolateInputs", "maxOutputDerivativeOrder", "canRunAsynchronuously",
@@ -98,6 +112,17 @@ def _attrs(pairs) -> str:
     return "".join(out)
 
 
+def _interface_xml(tag: str, capabilities, model_identifier: str, order) -> str:
+    """``<CoSimulation .../>`` or ``<ModelExchange .../>`` with the attributes in the
+    standard's order."""
+    attrs = dict(capabilities or {})
+    attrs["modelIdentifier"] = model_identifier
+    unknown = sorted(set(attrs) - set(order))
+    if unknown:
+        raise ValueError(f"unknown {tag} attribute(s) {unknown}; allowed: {list(order)}")
+    return f"  <{tag}" + _attrs([(k, attrs[k]) for k in order if k in attrs]) + "/>"
+
+
 def _units_xml(variables) -> list:
     used = sorted({v.unit for v in variables if v.unit})
     if not used:
@@ -141,7 +166,7 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
                       capabilities: dict | None = None, log_categories: dict | None = None,
                       generation_tool: str = "tpsmc", version: str | None = None,
                       author: str | None = None, license: str | None = None,
-                      fmi_version: int = 2) -> bytes:
+                      fmi_version: int = 2, model_exchange: dict | None = None) -> bytes:
     """The ``modelDescription.xml`` of a co-simulation FMU, as UTF-8 bytes.
 
     Parameters
@@ -162,6 +187,10 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
     fmi_version : {2, 3}
         FMI 3.0: arrays (:func:`fmi3_variables`), ``instantiationToken``, the
         FMI 3.0 CoSimulation attributes (``canGetAndSetFMUState`` ...).
+    model_exchange : dict, optional
+        ModelExchange attributes besides ``modelIdentifier`` (the same identifier as
+        Co-Simulation: one binary serves both): the FMU also has a Model Exchange
+        interface; the table's state derivatives are declared.
     """
     if fmi_version not in FMI_VERSIONS:
         raise ValueError(f"fmi_version = {fmi_version!r} is not allowed; allowed: "
@@ -171,7 +200,8 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
             model_name=model_name, model_identifier=model_identifier, variables=variables,
             guid=guid, description=description, default_experiment=default_experiment,
             capabilities=capabilities, log_categories=log_categories,
-            generation_tool=generation_tool, version=version, author=author, license=license)
+            generation_tool=generation_tool, version=version, author=author, license=license,
+            model_exchange=model_exchange)
     variables = tuple(variables)
     check_table(variables)
     position = {v.name: i + 1 for i, v in enumerate(variables)}
@@ -181,12 +211,9 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
         ("description", description or None), ("author", author), ("version", version),
         ("license", license), ("generationTool", generation_tool),
         ("variableNamingConvention", "structured"), ("numberOfEventIndicators", 0)]) + ">")
-    cs = dict(capabilities or {})
-    cs["modelIdentifier"] = model_identifier
-    unknown = sorted(set(cs) - set(_CS_ORDER))
-    if unknown:
-        raise ValueError(f"unknown CoSimulation attribute(s) {unknown}; allowed: {list(_CS_ORDER)}")
-    out.append("  <CoSimulation" + _attrs([(k, cs[k]) for k in _CS_ORDER if k in cs]) + "/>")
+    if model_exchange is not None:
+        out.append(_interface_xml("ModelExchange", model_exchange, model_identifier, _ME_ORDER))
+    out.append(_interface_xml("CoSimulation", capabilities, model_identifier, _CS_ORDER))
     out += _units_xml(variables)
     out += _log_categories_xml(log_categories)
     out += _default_experiment_xml(default_experiment)
@@ -197,15 +224,21 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
             ("causality", v.causality), ("variability", v.variability),
             ("initial", v.initial)]) + ">")
         out.append(f"      <{v.type}" + _attrs([
-            ("unit", v.unit or None), ("min", v.min), ("max", v.max), ("start", v.start)]) + "/>")
+            ("unit", v.unit or None), ("min", v.min), ("max", v.max),
+            ("derivative", None if v.derivative is None else position[v.derivative]),
+            ("start", v.start)]) + "/>")
         out.append("    </ScalarVariable>")
     out.append("  </ModelVariables>")
     out.append("  <ModelStructure>")
     outputs = [v for v in variables if v.causality == "output"]
-    for tag, key in (("Outputs", "dependencies"), ("InitialUnknowns", "initial_dependencies")):
-        if outputs:
+    derivatives = [v for v in variables if v.derivative is not None]
+    for tag, key, unknowns in (("Outputs", "dependencies", outputs),
+                               ("Derivatives", "dependencies", derivatives),
+                               ("InitialUnknowns", "initial_dependencies",
+                                sorted(outputs + derivatives, key=lambda v: position[v.name]))):
+        if unknowns:
             out.append(f"    <{tag}>")
-            for v in outputs:
+            for v in unknowns:
                 deps = " ".join(str(position[d]) for d in sorted(getattr(v, key), key=position.get))
                 out.append("      <Unknown" + _attrs([("index", position[v.name]),
                                                        ("dependencies", deps)]) + "/>")
@@ -216,6 +249,7 @@ def model_description(*, model_name: str, model_identifier: str, variables, guid
 
 
 _ELEMENT = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)\[([0-9]+(?:,[0-9]+)*)\]")
+_DERIVATIVE_ELEMENT = re.compile(r"der\(([A-Za-z_][A-Za-z0-9_]*)\[([0-9]+(?:,[0-9]+)*)\]\)")
 
 
 @dataclass(frozen=True)
@@ -253,6 +287,14 @@ class Fmi3Variable:
         return self.rows[0]
 
     @property
+    def derivative(self) -> str | None:
+        """A state derivative: the FMI 3.0 variable (name) of its state."""
+        d = self.first.derivative
+        if d is None:
+            return None
+        return _split_element(d)[0] if self.dims else d
+
+    @property
     def size(self) -> int:
         n = 1
         for d in self.dims:
@@ -261,6 +303,9 @@ class Fmi3Variable:
 
 
 def _split_element(name: str):
+    m = _DERIVATIVE_ELEMENT.fullmatch(name)
+    if m is not None:  # der(x[2]) is element 2 of the array der(x)
+        return f"der({m.group(1)})", tuple(int(i) for i in m.group(2).split(","))
     m = _ELEMENT.fullmatch(name)
     if m is None:
         return name, ()
@@ -377,7 +422,7 @@ def fmi3_variables(variables) -> tuple:
     result = []
     for base, dims, rows in out:
         first = rows[0]
-        if first.causality == "output":
+        if first.causality in ("output", "local"):
             deps = set()
             ideps = set()
             for v in rows:
@@ -394,7 +439,7 @@ def fmi3_variables(variables) -> tuple:
 
 def _model_description_3(*, model_name, model_identifier, variables, guid, description,
                          default_experiment, capabilities, log_categories, generation_tool,
-                         version, author, license) -> bytes:
+                         version, author, license, model_exchange=None) -> bytes:
     """The FMI 3.0 ``modelDescription.xml`` (see :func:`model_description`)."""
     variables = tuple(variables)
     fvars = fmi3_variables(variables)
@@ -406,13 +451,9 @@ def _model_description_3(*, model_name, model_identifier, variables, guid, descr
         ("description", description or None), ("author", author), ("version", version),
         ("license", license), ("generationTool", generation_tool),
         ("variableNamingConvention", "structured")]) + ">")
-    cs = dict(capabilities or {})
-    cs["modelIdentifier"] = model_identifier
-    unknown = sorted(set(cs) - set(_CS3_ORDER))
-    if unknown:
-        raise ValueError(f"unknown FMI 3.0 CoSimulation attribute(s) {unknown}; allowed: "
-                         f"{list(_CS3_ORDER)}")
-    out.append("  <CoSimulation" + _attrs([(k, cs[k]) for k in _CS3_ORDER if k in cs]) + "/>")
+    if model_exchange is not None:
+        out.append(_interface_xml("ModelExchange", model_exchange, model_identifier, _ME3_ORDER))
+    out.append(_interface_xml("CoSimulation", capabilities, model_identifier, _CS3_ORDER))
     out += _units_xml(variables)
     out += _log_categories_xml(log_categories)
     out += _default_experiment_xml(default_experiment)
@@ -431,7 +472,9 @@ def _model_description_3(*, model_name, model_identifier, variables, guid, descr
         attrs = _attrs([
             ("name", fv.name), ("valueReference", fv.vr), ("description", fv.description or None),
             ("causality", v.causality), ("variability", v.variability), ("initial", v.initial),
-            ("unit", v.unit or None), ("min", v.min), ("max", v.max), ("start", start)])
+            ("unit", v.unit or None), ("min", v.min), ("max", v.max),
+            ("derivative", None if fv.derivative is None else vr_of[fv.derivative]),
+            ("start", start)])
         if fv.dims:
             out.append(f"    <{fv.type}{attrs}>")
             out += [f'      <Dimension start="{d}"/>' for d in fv.dims]
@@ -441,8 +484,12 @@ def _model_description_3(*, model_name, model_identifier, variables, guid, descr
     out.append("  </ModelVariables>")
     out.append("  <ModelStructure>")
     outputs = [fv for fv in fvars if fv.first.causality == "output"]
-    for tag, key in (("Output", "dependencies"), ("InitialUnknown", "initial_dependencies")):
-        for fv in outputs:
+    derivatives = [fv for fv in fvars if fv.derivative is not None]
+    for tag, key, unknowns in (("Output", "dependencies", outputs),
+                               ("ContinuousStateDerivative", "dependencies", derivatives),
+                               ("InitialUnknown", "initial_dependencies",
+                                sorted(outputs + derivatives, key=lambda fv: fv.vr))):
+        for fv in unknowns:
             deps = " ".join(str(vr_of[d]) for d in getattr(fv, key))
             out.append(f"    <{tag}" + _attrs([("valueReference", fv.vr),
                                                ("dependencies", deps)]) + "/>")

@@ -14,6 +14,10 @@ Hand-written, shipped as package data in ``tpsmc/native/``:
 ``fmi2_glue.c``, ``fmi3_glue.c``
     The FMI 2.0 and the FMI 3.0 Co-Simulation functions, once for every model
     (``fmi_version`` chooses which one an FMU is compiled with).
+``fmi2_me.c``, ``fmi3_me.c``
+    The Model Exchange functions, compiled into the FMUs whose model provides them
+    (:data:`MODEL_EXCHANGE`: the plant, one FMU with both interfaces; its table has
+    the state derivatives ``der(x[i])``).
 ``glue_common.c``
     What the two glues share (logging, checks, time bookkeeping, FMU states).
 ``tpsmc_native.h``
@@ -74,7 +78,8 @@ from .common import (CONTROLLER_FILE, DEFAULT_OUT, PLANT_FILE, BuildResult, as_s
 
 __all__ = [
     "NativeBuildError", "NativeFMU", "CFLAGS", "LDFLAGS", "CONTROLLER_IDENTIFIER",
-    "PLANT_IDENTIFIER", "CAPABILITIES", "CAPABILITIES3", "FMI_VERSIONS", "compiled_sources",
+    "PLANT_IDENTIFIER", "CAPABILITIES", "CAPABILITIES3", "ME_CAPABILITIES", "ME_CAPABILITIES3",
+    "MODEL_EXCHANGE", "FMI_VERSIONS", "compiled_sources", "plant_table",
     "native_available",
     "native_unavailable_reason", "fmi_headers_dir", "compiler", "controller_design_data",
     "shared_constants",
@@ -97,6 +102,10 @@ PLANT_IDENTIFIER = "TPSMC_Plant_native"
 
 #: Per FMI version: the glue compiled into the FMU (with glue_common.c).
 _GLUE = {2: "fmi2_glue.c", 3: "fmi3_glue.c"}
+#: The models that provide Model Exchange beside Co-Simulation (TPSMC_MODEL_EXCHANGE).
+MODEL_EXCHANGE = ("plant",)
+#: Per FMI version: the Model Exchange functions of those models.
+_ME_GLUE = {2: "fmi2_me.c", 3: "fmi3_me.c"}
 _COMMON_FILES = ("tpsmc_native.h", "glue_common.c")
 _MODEL_FILES = {"controller": ("model_controller.h", "model_controller.c"),
                 "plant": ("model_plant.h", "model_plant.c")}
@@ -259,17 +268,18 @@ _CONTROLLER_ARRAYS = {"CTRL_X", "CTRL_XD", "CTRL_C", "CTRL_K", "CTRL_REF_OFFSET"
 #: Plant roles by what a field is, for any plant (the plant's own parameters are the
 #: vector PLANT_PARAM, in declaration order).
 _PLANT_ROLES = {"u": ("PLANT_U", "Real"), "x": ("PLANT_X", "Real"), "w": ("PLANT_W", "Real"),
+                "dx": ("PLANT_DX", "Real"),
                 "x0": ("PLANT_X0", "Real"), "w_offset": ("PLANT_W_OFFSET", "Real"),
                 "w_amplitude": ("PLANT_W_AMPLITUDE", "Real"),
                 "w_hold": ("PLANT_W_HOLD", "Real"), "w_seed": ("PLANT_W_SEED", "Integer"),
                 "internal_step": ("PLANT_INTERNAL_STEP", "Real")}
-_PLANT_ARRAYS = {"PLANT_X", "PLANT_X0", "PLANT_PARAM"}
+_PLANT_ARRAYS = {"PLANT_X", "PLANT_X0", "PLANT_PARAM", "PLANT_DX"}
 
 
 def _plant_roles(plant) -> dict:
     """field -> (role, C type) of the plant table of ``plant`` (fields ``<Params>.<name>``)."""
     prefix = plant.params_type.__name__ + "."
-    roles = {k if k in ("u", "x", "w") else prefix + k: v for k, v in _PLANT_ROLES.items()}
+    roles = {k if k in ("u", "x", "w", "dx") else prefix + k: v for k, v in _PLANT_ROLES.items()}
     for k, name in enumerate(plant.source.parameter_names):
         roles[prefix + name] = ("PLANT_PARAM", "Real", k)
     return roles
@@ -278,7 +288,8 @@ def _plant_roles(plant) -> dict:
 _KIND = {("parameter", "fixed"): "KIND_PARAMETER_FIXED",
          ("parameter", "tunable"): "KIND_PARAMETER_TUNABLE",
          ("input", "continuous"): "KIND_INPUT", ("input", "discrete"): "KIND_INPUT",
-         ("output", "continuous"): "KIND_OUTPUT", ("output", "discrete"): "KIND_OUTPUT"}
+         ("output", "continuous"): "KIND_OUTPUT", ("output", "discrete"): "KIND_OUTPUT",
+         ("local", "continuous"): "KIND_OUTPUT"}  # a state derivative: computed, read only
 
 
 def _hexf(v: float) -> str:
@@ -455,8 +466,11 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     else:
         m = len(plant.source.parameter_names)
         cfg += [f"#define PLANT_N_STATES {n}", f"#define PLANT_N_PARAMS {m}",
-                "#define PLANT_N_PARAMS_ALLOC (PLANT_N_PARAMS > 0 ? PLANT_N_PARAMS : 1)", "",
-                '#include "model_plant.h"']
+                "#define PLANT_N_PARAMS_ALLOC (PLANT_N_PARAMS > 0 ? PLANT_N_PARAMS : 1)", ""]
+        if kind in MODEL_EXCHANGE:
+            cfg += ["/* Model Exchange beside Co-Simulation (fmi2_me.c / fmi3_me.c). */",
+                    "#define TPSMC_MODEL_EXCHANGE 1", ""]
+        cfg.append('#include "model_plant.h"')
     cfg += ["", "#endif", ""]
 
     data = [head, "#include <math.h>", "", '#include "tpsmc_native.h"', "",
@@ -588,7 +602,8 @@ def _with_helpers(code: str) -> str:
 
 def _all_sources(kind: str, generated: dict, fmi_version: int = 2) -> dict:
     """Every file of ``sources/`` (name -> text), FMI headers included."""
-    names = (_GLUE[fmi_version],) + _COMMON_FILES + _MODEL_FILES[kind]
+    names = (_GLUE[fmi_version],) + _COMMON_FILES + _MODEL_FILES[kind] + \
+        ((_ME_GLUE[fmi_version],) if kind in MODEL_EXCHANGE else ())
     files = {name: _source_text(name) for name in names}
     hdr = fmi_headers_dir()
     for h in _FMI_HEADERS[fmi_version]:
@@ -600,7 +615,8 @@ def _all_sources(kind: str, generated: dict, fmi_version: int = 2) -> dict:
 def compiled_sources(kind: str, fmi_version: int = 2) -> list[str]:
     """The C files compiled into a ``kind`` FMU (the ``<SourceFiles>`` or
     ``buildDescription.xml`` list)."""
-    return [_GLUE[fmi_version], "glue_common.c", _MODEL_FILES[kind][1], "model_data.c"]
+    me = [_ME_GLUE[fmi_version]] if kind in MODEL_EXCHANGE else []
+    return [_GLUE[fmi_version], *me, "glue_common.c", _MODEL_FILES[kind][1], "model_data.c"]
 
 
 def compile_sources(src_dir, kind: str, out_path, *, extra_flags=(), fmi_version: int = 2,
@@ -660,27 +676,60 @@ CAPABILITIES3 = {
 }
 
 
+#: ModelExchange capabilities of the native FMUs that provide it (FMI 2.0): no event
+#: indicators, completedIntegratorStep not needed, the FMU states as for Co-Simulation.
+ME_CAPABILITIES = {
+    "needsExecutionTool": False, "completedIntegratorStepNotNeeded": True,
+    "canBeInstantiatedOnlyOncePerProcess": False, "canNotUseMemoryManagementFunctions": False,
+    "canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
+    "providesDirectionalDerivative": False,
+}
+#: The same, FMI 3.0.
+ME_CAPABILITIES3 = {
+    "needsExecutionTool": False, "canBeInstantiatedOnlyOncePerProcess": False,
+    "canGetAndSetFMUState": True, "canSerializeFMUState": True,
+    "providesDirectionalDerivatives": False, "providesAdjointDerivatives": False,
+    "providesPerElementDependencies": False, "needsCompletedIntegratorStep": False,
+    "providesEvaluateDiscreteStates": False,
+}
+
+
+def plant_table(scenario) -> tuple:
+    """The native plant FMU's variable table: :func:`tpsmc.runtime.variables.plant_variables`
+    with the state derivatives of its Model Exchange interface."""
+    return fv.plant_variables(scenario.plant, plant_config(scenario), state_derivatives=True)
+
+
 def _with_source_files(md: bytes, files) -> bytes:
-    """Declare the C sources in ``<CoSimulation>`` (FMI 2.0 ``SourceFiles``)."""
+    """Declare the C sources in ``<CoSimulation>`` and, where there is one,
+    ``<ModelExchange>`` (FMI 2.0 ``SourceFiles``)."""
     text = md.decode("utf-8")
-    m = re.search(r"^([ \t]*)<CoSimulation([^>]*?)/>[ \t]*$", text, flags=re.M)
-    if m is None:
-        raise NativeBuildError("the model description has no <CoSimulation .../> element")
-    ind = m.group(1)
-    block = [f"{ind}<CoSimulation{m.group(2)}>", f"{ind}  <SourceFiles>"]
-    block += [f'{ind}    <File name="{f}"/>' for f in files]
-    block += [f"{ind}  </SourceFiles>", f"{ind}</CoSimulation>"]
-    return (text[:m.start()] + "\n".join(block) + text[m.end():]).encode("utf-8")
+    for tag in ("ModelExchange", "CoSimulation"):
+        m = re.search(rf"^([ \t]*)<{tag}([^>]*?)/>[ \t]*$", text, flags=re.M)
+        if m is None:
+            if tag == "CoSimulation":
+                raise NativeBuildError("the model description has no <CoSimulation .../> "
+                                       "element")
+            continue
+        ind = m.group(1)
+        block = [f"{ind}<{tag}{m.group(2)}>", f"{ind}  <SourceFiles>"]
+        block += [f'{ind}    <File name="{f}"/>' for f in files]
+        block += [f"{ind}  </SourceFiles>", f"{ind}</{tag}>"]
+        text = text[:m.start()] + "\n".join(block) + text[m.end():]
+    return text.encode("utf-8")
 
 
 def _model_description(kind: str, table, guid: str, fmi_version: int = 2, **kw) -> bytes:
     from . import model_description as fmi_md
+    me = kind in MODEL_EXCHANGE
     if fmi_version == 3:
         cats = {k: v.replace("fmi2", "fmi3") for k, v in fv.LOG_CATEGORIES.items()}
         return fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES3,
-                                        log_categories=cats, fmi_version=3, **kw)
+                                        log_categories=cats, fmi_version=3,
+                                        model_exchange=ME_CAPABILITIES3 if me else None, **kw)
     md = fmi_md.model_description(variables=table, guid=guid, capabilities=CAPABILITIES,
-                                  log_categories=dict(fv.LOG_CATEGORIES), **kw)
+                                  log_categories=dict(fv.LOG_CATEGORIES),
+                                  model_exchange=ME_CAPABILITIES if me else None, **kw)
     return _with_source_files(md, compiled_sources(kind))
 
 
@@ -760,7 +809,8 @@ def build_native_fmu(kind: str, table, out_path, *, model_identifier: str, model
                                   fmi_version=fmi_version, platform=plat)
             seconds[plat] = time.perf_counter() - t0
             data = lib.read_bytes()
-            problems = check_binary(data, plat, fmi_version)
+            problems = check_binary(data, plat, fmi_version,
+                                    model_exchange=kind in MODEL_EXCHANGE)
             if problems:
                 raise NativeBuildError(f"the {kind} binary fails its checks: "
                                        + "; ".join(problems))
@@ -835,7 +885,7 @@ def build_native(scenario_or_path, out_dir=None, *, design=None, fmi_version: in
     out.mkdir(parents=True, exist_ok=True)
     design = scenario.design() if design is None else design
     ctable = fv.controller_variables(controller_config(scenario, design))
-    ptable = fv.plant_variables(scenario.plant, plant_config(scenario))
+    ptable = plant_table(scenario)
     data = controller_design_data(design.model, scenario.plant)
     de = default_experiment(scenario)
     texts = model_texts(scenario, "compiled from C")

@@ -1,7 +1,8 @@
 /* FMI 2.0 Co-Simulation glue of the tpsmc native FMUs, written once for all
  * models (see tpsmc_native.h); what it shares with the FMI 3.0 glue
  * (fmi3_glue.c) is in glue_common.c.  Here: the FMI 2.0 entry points,
- * instantiation (Co-Simulation only, the binary's GUID, a logger, the host's
+ * instantiation (Co-Simulation, and Model Exchange for the models that provide it,
+ * whose functions are in fmi2_me.c; the binary's GUID, a logger, the host's
  * allocator), get/set of the scalar variables by value reference, and the
  * delivery of messages to the host's variadic logger.
  */
@@ -137,9 +138,21 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         return NULL;
     }
     memcpy(c->instance_name, name, len + 1);
+#if defined(TPSMC_MODEL_EXCHANGE)
+    /* the model provides Model Exchange too (fmi2_me.c) */
+    c->model_exchange = fmuType == fmi2ModelExchange;
+    if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange) {
+#else
     if (fmuType != fmi2CoSimulation) {
-        tpsmc_error(c, "fmi2Instantiate: %s supports Co-Simulation only, fmuType = %d "
-                    "(Model Exchange) is not allowed", MODEL_IDENTIFIER_STRING, (int)fmuType);
+#endif
+        tpsmc_error(c, "fmi2Instantiate: fmuType = %d is not allowed: %s supports %s",
+                    (int)fmuType, MODEL_IDENTIFIER_STRING,
+#if defined(TPSMC_MODEL_EXCHANGE)
+                    "Model Exchange (0) and Co-Simulation (1)"
+#else
+                    "Co-Simulation (1) only"
+#endif
+        );
         glue_release(c, c->instance_name);
         glue_release(c, f);
         return NULL;

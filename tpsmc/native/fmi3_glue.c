@@ -6,8 +6,10 @@
  *     no Event Mode (hasEventMode = false: eventModeUsed must be false), no
  *     intermediate update (requiredIntermediateVariables must be empty);
  *     earlyReturnAllowed is accepted, a step never returns early.  A NULL
- *     logMessage means no messages.  Model Exchange and Scheduled Execution
- *     are not provided (NULL);
+ *     logMessage means no messages.  Scheduled Execution is not provided
+ *     (NULL); Model Exchange only for the models that provide it
+ *     (TPSMC_MODEL_EXCHANGE: fmi3InstantiateModelExchange here, the Model
+ *     Exchange functions and Event Mode in fmi3_me.c), else NULL;
  *   - the allowed states of FMI 3.0: get in Initialization Mode, Step Mode
  *     and Terminated (not in Instantiated), set in Instantiated,
  *     Initialization Mode and Step Mode, Terminate from Step Mode, Reset and
@@ -119,6 +121,82 @@ static void log_refusal(fmi3InstanceEnvironment env, fmi3LogMessageCallback log_
     }
 }
 
+/* A new instance for instanceName (NULL, logged, when out of memory). */
+static Fmi3Instance *new_instance(fmi3String instanceName, fmi3Boolean loggingOn,
+                                  fmi3InstanceEnvironment instanceEnvironment,
+                                  fmi3LogMessageCallback logMessage, const char *fn)
+{
+    Fmi3Instance *f;
+    ModelInstance *c;
+    const char *name = instanceName == NULL ? "" : instanceName;
+    size_t len = strlen(name);
+    char text[128];
+    f = (Fmi3Instance *)calloc(1, sizeof(Fmi3Instance));
+    if (f == NULL) {
+        snprintf(text, sizeof text, "%s: out of memory", fn);
+        log_refusal(instanceEnvironment, logMessage, text);
+        return NULL;
+    }
+    f->env = instanceEnvironment;
+    f->log_message = logMessage;
+    c = &f->m;
+    c->host = &FMI3_HOST;
+    c->logging_on = loggingOn ? 1 : 0;
+    c->instance_name = (char *)calloc(1, len + 1);
+    if (c->instance_name == NULL) {
+        free(f);
+        return NULL;
+    }
+    memcpy(c->instance_name, name, len + 1);
+    return f;
+}
+
+/* Is the instantiation token this binary's?  If not, log why. */
+static int token_ok(ModelInstance *c, fmi3String instantiationToken, const char *fn)
+{
+    if (instantiationToken == NULL || strcmp(instantiationToken, INSTANTIATION_TOKEN) != 0) {
+        tpsmc_error(c, "%s: instantiation token '%s' does not match this binary's '%s' "
+                    "(model description and binary of different builds)", fn,
+                    instantiationToken == NULL ? "(null)" : instantiationToken,
+                    INSTANTIATION_TOKEN);
+        return 0;
+    }
+    return 1;
+}
+
+/* The instance at its start state, or (ok == 0) released. */
+static fmi3Instance started(Fmi3Instance *f, int ok)
+{
+    ModelInstance *c = &f->m;
+    if (!ok) {
+        free(c->instance_name);
+        free(f);
+        return NULL;
+    }
+    glue_set_start_state(c);
+    tpsmc_log(c, fmi2OK, "instantiated %s (%s)", MODEL_IDENTIFIER_STRING,
+              c->model_exchange ? "Model Exchange" : "Co-Simulation");
+    return (fmi3Instance)f;
+}
+
+#if defined(TPSMC_MODEL_EXCHANGE)
+/* the model provides Model Exchange too (fmi3_me.c) */
+FMI3_Export fmi3Instance fmi3InstantiateModelExchange(
+    fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
+    fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
+    fmi3LogMessageCallback logMessage)
+{
+    Fmi3Instance *f = new_instance(instanceName, loggingOn, instanceEnvironment, logMessage,
+                                   "fmi3InstantiateModelExchange");
+    (void)resourcePath;
+    (void)visible;
+    if (f == NULL) {
+        return NULL;
+    }
+    f->m.model_exchange = 1;
+    return started(f, token_ok(&f->m, instantiationToken, "fmi3InstantiateModelExchange"));
+}
+#else
 FMI3_Export fmi3Instance fmi3InstantiateModelExchange(
     fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
     fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
@@ -134,6 +212,8 @@ FMI3_Export fmi3Instance fmi3InstantiateModelExchange(
     return NULL;
 }
 
+#endif
+
 FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
     fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
     fmi3Boolean visible, fmi3Boolean loggingOn, fmi3Boolean eventModeUsed,
@@ -141,52 +221,32 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
     size_t nRequiredIntermediateVariables, fmi3InstanceEnvironment instanceEnvironment,
     fmi3LogMessageCallback logMessage, fmi3IntermediateUpdateCallback intermediateUpdate)
 {
-    Fmi3Instance *f;
+    static const char *const fn = "fmi3InstantiateCoSimulation";
+    Fmi3Instance *f = new_instance(instanceName, loggingOn, instanceEnvironment, logMessage,
+                                   fn);
     ModelInstance *c;
-    const char *name = instanceName == NULL ? "" : instanceName;
-    size_t len = strlen(name);
+    int ok = 0;
     (void)resourcePath;
     (void)visible;
     (void)earlyReturnAllowed;  /* allowed; a step never returns early */
     (void)requiredIntermediateVariables;
     (void)intermediateUpdate;
-    f = (Fmi3Instance *)calloc(1, sizeof(Fmi3Instance));
     if (f == NULL) {
-        log_refusal(instanceEnvironment, logMessage, "fmi3InstantiateCoSimulation: out of memory");
         return NULL;
     }
-    f->env = instanceEnvironment;
-    f->log_message = logMessage;
     c = &f->m;
-    c->host = &FMI3_HOST;
-    c->logging_on = loggingOn ? 1 : 0;
-    c->instance_name = (char *)calloc(1, len + 1);
-    if (c->instance_name == NULL) {
-        free(f);
-        return NULL;
-    }
-    memcpy(c->instance_name, name, len + 1);
-    if (instantiationToken == NULL || strcmp(instantiationToken, INSTANTIATION_TOKEN) != 0) {
-        tpsmc_error(c, "fmi3InstantiateCoSimulation: instantiation token '%s' does not match "
-                    "this binary's '%s' (model description and binary of different builds)",
-                    instantiationToken == NULL ? "(null)" : instantiationToken,
-                    INSTANTIATION_TOKEN);
+    if (!token_ok(c, instantiationToken, fn)) {
     } else if (eventModeUsed) {
-        tpsmc_error(c, "fmi3InstantiateCoSimulation: eventModeUsed = true is not allowed: "
-                    "%s has no Event Mode (hasEventMode = false)", MODEL_IDENTIFIER_STRING);
+        tpsmc_error(c, "%s: eventModeUsed = true is not allowed: %s has no Event Mode "
+                    "(hasEventMode = false)", fn, MODEL_IDENTIFIER_STRING);
     } else if (nRequiredIntermediateVariables > 0) {
-        tpsmc_error(c, "fmi3InstantiateCoSimulation: %lu required intermediate variables "
-                    "given; %s provides no intermediate update (providesIntermediateUpdate = "
-                    "false)", (unsigned long)nRequiredIntermediateVariables,
-                    MODEL_IDENTIFIER_STRING);
+        tpsmc_error(c, "%s: %lu required intermediate variables given; %s provides no "
+                    "intermediate update (providesIntermediateUpdate = false)", fn,
+                    (unsigned long)nRequiredIntermediateVariables, MODEL_IDENTIFIER_STRING);
     } else {
-        glue_set_start_state(c);
-        tpsmc_log(c, fmi2OK, "instantiated %s", MODEL_IDENTIFIER_STRING);
-        return (fmi3Instance)f;
+        ok = 1;
     }
-    free(c->instance_name);
-    free(f);
-    return NULL;
+    return started(f, ok);
 }
 
 FMI3_Export fmi3Instance fmi3InstantiateScheduledExecution(
@@ -245,12 +305,14 @@ FMI3_Export fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
     return (fmi3Status)glue_exit_initialization(c, "fmi3EnterInitializationMode");
 }
 
+#if !defined(TPSMC_MODEL_EXCHANGE)  /* else fmi3_me.c */
 FMI3_Export fmi3Status fmi3EnterEventMode(fmi3Instance instance)
 {
     BEGIN("fmi3EnterEventMode", ANY_STATE)
     return (fmi3Status)tpsmc_error(c, "fmi3EnterEventMode: %s has no Event Mode "
                                    "(hasEventMode = false)", MODEL_IDENTIFIER_STRING);
 }
+#endif
 
 FMI3_Export fmi3Status fmi3Terminate(fmi3Instance instance)
 {
@@ -759,6 +821,7 @@ FMI3_Export fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance)
     return unsupported(instance, "fmi3EvaluateDiscreteStates", NO_EVENTS);
 }
 
+#if !defined(TPSMC_MODEL_EXCHANGE)  /* else fmi3_me.c */
 FMI3_Export fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance,
                                                 fmi3Boolean *discreteStatesNeedUpdate,
                                                 fmi3Boolean *terminateSimulation,
@@ -775,10 +838,12 @@ FMI3_Export fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance,
     (void)nextEventTime;
     return unsupported(instance, "fmi3UpdateDiscreteStates", NO_EVENTS);
 }
+#endif
 
 /* ------------------------------------------------------------------------ */
-/* Model Exchange (never instantiated)                                       */
+/* Model Exchange: never instantiated here (else fmi3_me.c)                  */
 
+#if !defined(TPSMC_MODEL_EXCHANGE)
 FMI3_Export fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
 {
     return unsupported(instance, "fmi3EnterContinuousTimeMode", NO_ME);
@@ -859,6 +924,7 @@ FMI3_Export fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance,
     (void)nContinuousStates;
     return unsupported(instance, "fmi3GetNumberOfContinuousStates", NO_ME);
 }
+#endif
 
 /* ------------------------------------------------------------------------ */
 /* Co-Simulation                                                             */

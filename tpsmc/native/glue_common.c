@@ -36,7 +36,7 @@
 #include "tpsmc_native.h"
 
 #define STATE_MAGIC 0x54505343u        /* "TPSC": a serialized state */
-#define STATE_VERSION 2u
+#define STATE_VERSION 3u
 #define STATE_HANDLE_MAGIC 0x54505348u /* "TPSH": a live state handle */
 
 /* ------------------------------------------------------------------------ */
@@ -330,6 +330,12 @@ int glue_settable(const ModelInstance *c, int kind, const char *name, char *why,
                  name);
         return 0;
     }
+    if (kind == KIND_PARAMETER_TUNABLE && c->model_exchange &&
+        c->s.phase == PHASE_STEP_COMPLETE && !c->s.me_event_mode) {
+        snprintf(why, len, "%s is a tunable parameter: through Model Exchange it changes in "
+                 "Event Mode only, not in Continuous-Time Mode", name);
+        return 0;
+    }
     return 1;
 }
 
@@ -393,6 +399,7 @@ fmi2Status glue_exit_initialization(ModelInstance *c, const char *enter_fn)
     c->s.memory_valid = 1;
     c->s.outputs_valid = 0;
     c->s.phase = PHASE_STEP_COMPLETE;
+    c->s.me_event_mode = c->model_exchange ? 1 : 0;  /* Model Exchange: Event Mode */
     return fmi2OK;
 }
 
@@ -411,6 +418,10 @@ fmi2Status glue_do_step(ModelInstance *c, double t, double h)
     fmi2Status status;
     double expected;
     char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE];
+    if (c->model_exchange) {
+        return tpsmc_step_error(c, t, h, "refused", "this instance is Model Exchange: the "
+                                "host integrates it (do_step is a Co-Simulation function)");
+    }
     if (c->s.phase != PHASE_STEP_COMPLETE) {
         return tpsmc_step_error(c, t, h, "refused", "do_step before exit_initialization_mode "
                                 "(phase '%s')", glue_phase_name(c->s.phase));
@@ -603,6 +614,8 @@ static int state_contents_ok(ModelInstance *c, const ModelState *s, const char *
         bad = "memory_valid", value = s->memory_valid;
     } else if (s->outputs_valid != 0 && s->outputs_valid != 1) {
         bad = "outputs_valid", value = s->outputs_valid;
+    } else if (s->me_event_mode != 0 && s->me_event_mode != (c->model_exchange ? 1 : 0)) {
+        bad = "me_event_mode", value = s->me_event_mode;
     }
     for (k = 0; bad == NULL && k < N_BOOLEANS; k++) {
         if (s->b[k] != fmi2True && s->b[k] != fmi2False) {
@@ -768,3 +781,28 @@ fmi2Status glue_deserialize(ModelInstance *c, const unsigned char *in, size_t si
     *state = h;
     return fmi2OK;
 }
+
+/* ------------------------------------------------------------------------ */
+/* Model Exchange                                                            */
+
+#if defined(TPSMC_MODEL_EXCHANGE)
+int glue_me_mode(ModelInstance *c, const char *fn, int event_mode, int either)
+{
+    if (!c->model_exchange) {
+        tpsmc_error(c, "%s is a Model Exchange function; this instance is Co-Simulation", fn);
+        return 0;
+    }
+    if (c->s.phase != PHASE_STEP_COMPLETE) {
+        tpsmc_error(c, "%s is not allowed in phase '%s' (after initialization only)", fn,
+                    glue_phase_name(c->s.phase));
+        return 0;
+    }
+    if (!either && c->s.me_event_mode != event_mode) {
+        tpsmc_error(c, "%s is allowed in %s only, the instance is in %s", fn,
+                    event_mode ? "Event Mode" : "Continuous-Time Mode",
+                    c->s.me_event_mode ? "Event Mode" : "Continuous-Time Mode");
+        return 0;
+    }
+    return 1;
+}
+#endif

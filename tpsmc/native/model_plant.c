@@ -9,6 +9,13 @@
  * integrated over each communication step by classical RK4 on
  * ceil(h / internal_step) equal substeps, u held, w sampled at each
  * substep's midpoint.
+ *
+ * Model Exchange: the host integrates x' = f(t, x, u, w); w is a discrete state,
+ * the value of the hold interval j = floor(t / w_hold) in effect, updated in Event
+ * Mode; with w_amplitude != 0 every hold boundary (j + 1) w_hold is a time event (with
+ * w_amplitude = 0, w = w_offset and there is none).  The outputs der(x[i]) are
+ * f(t, x, u, w) with the w output: through Co-Simulation the first RK4 stage of the
+ * next step.
  */
 #include <math.h>
 #include <stdint.h>
@@ -162,11 +169,51 @@ void model_initialize_memory(ModelInstance *c)
     for (j = 0; j < N; j++) {
         c->s.mem.x[j] = RV(c, PLANT_X0[j]);
     }
+    c->s.mem.me_w_valid = 0;
+}
+
+/* Model Exchange: the hold interval in effect at c->s.time (a boundary reached to the
+ * glue's time tolerance counts as passed) and its disturbance into the memory. */
+static int me_disturbance(ModelInstance *c, const Params *p, char *err, size_t len)
+{
+    double t = c->s.time, q;
+    char a[TPSMC_FMT_SIZE];
+    if (t < 0.0) {
+        tpsmc_format(err, len, "disturbance time must be >= 0 s, got %s", tpsmc_fmt(a, t));
+        return 1;
+    }
+    q = floor(t / p->w_hold);
+    if ((q + 1.0) * p->w_hold <= t + TPSMC_TIME_RTOL * fmax(1.0, fabs(t))) {
+        q += 1.0;
+    }
+    if (!(q < 9.2e18)) {
+        tpsmc_format(err, len, "disturbance index floor(t / w_hold) at t = %s s is beyond 2^63",
+                     tpsmc_fmt(a, t));
+        return 1;
+    }
+    c->s.mem.me_index = q;
+    c->s.mem.me_w = p->w_offset + p->w_amplitude *
+        (2.0 * ((double)(splitmix64(p->seed, (uint64_t)q) >> 11) * 0x1p-53) - 1.0);
+    c->s.mem.me_w_valid = 1;
+    return 0;
+}
+
+/* der(x[i]) = f(t, x, u, w) with the w output. */
+static fmi2Status derivative_outputs(ModelInstance *c, const Params *p, double w)
+{
+    double dx[N];
+    int j;
+    rhs(p, c->s.time, c->s.mem.x, RV(c, PLANT_U), w, dx);
+    for (j = 0; j < N; j++) {
+        RV(c, PLANT_DX[j]) = dx[j];
+    }
+    return fmi2OK;
 }
 
 /* x: the state at the communication point; w: the disturbance at the midpoint
  * of the first substep after it, dt = h / ceil(h / internal_step) with h the
- * last step size (the default experiment's before the first step). */
+ * last step size (the default experiment's before the first step).  Model Exchange:
+ * x at the current time, w the discrete state in effect. */
 fmi2Status model_calculate_outputs(ModelInstance *c)
 {
     Params p;
@@ -178,6 +225,14 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
         RV(c, PLANT_X[j]) = c->s.mem.x[j];
     }
     params(c, &p);
+    if (c->model_exchange) {
+        if (!c->s.mem.me_w_valid && me_disturbance(c, &p, err, sizeof err)) {
+            RV(c, PLANT_W) = NAN;
+            return tpsmc_error(c, "w at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
+        }
+        RV(c, PLANT_W) = c->s.mem.me_w;
+        return derivative_outputs(c, &p, c->s.mem.me_w);
+    }
     if (n == 0) {
         tpsmc_format(err, sizeof err, "step h = %s s needs more than 1e+09 substeps",
                  tpsmc_fmt(ts, h));
@@ -187,7 +242,7 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
         return tpsmc_error(c, "w at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
     RV(c, PLANT_W) = w;
-    return fmi2OK;
+    return derivative_outputs(c, &p, w);
 }
 
 /* "failed, the plant state is kept at [x]" (for error messages only) */
@@ -235,5 +290,29 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
                                 tpsmc_fmt_vector(err, sizeof err, x, N));
     }
     memcpy(c->s.mem.x, x, sizeof x);
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------------ */
+/* Model Exchange                                                            */
+
+const short *const MODEL_DERIVATIVES = PLANT_DX;
+
+double *model_continuous_states(ModelInstance *c)
+{
+    return c->s.mem.x;
+}
+
+fmi2Status model_event_update(ModelInstance *c, int *next_defined, double *next_time)
+{
+    Params p;
+    char err[VEC_TEXT], ts[TPSMC_FMT_SIZE];
+    params(c, &p);
+    if (me_disturbance(c, &p, err, sizeof err)) {
+        return tpsmc_error(c, "event update at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
+    }
+    *next_defined = p.w_amplitude != 0.0;
+    *next_time = *next_defined ? (c->s.mem.me_index + 1.0) * p.w_hold : 0.0;
+    c->s.outputs_valid = 0;
     return fmi2OK;
 }

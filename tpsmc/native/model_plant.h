@@ -24,9 +24,21 @@ extern const unsigned char PLANT_PARAM_HAS_MAX[PLANT_N_PARAMS_ALLOC];
  * operation order (prm: the parameters in declaration order). */
 void plant_rhs(double t, const double *x, double u, double w, const double *prm, double *dx);
 
-/* The plant's memory: its state at the current communication point. */
+/* The derivatives der(x[1..n]) among the Reals (generated): Model Exchange. */
+extern const short PLANT_DX[PLANT_N_STATES];
+
+/* The plant's memory: its state at the current communication point (Model Exchange:
+ * the continuous states at the current time) and, through Model Exchange, the
+ * disturbance in effect, a discrete state updated in Event Mode. */
 typedef struct {
     double x[PLANT_N_STATES];
+    double me_w;            /* the disturbance w of the hold interval me_index */
+    double me_index;        /* floor(t / w_hold) of that interval */
+    int me_w_valid;         /* me_w is the one of the current parameters */
 } ModelMemory;
+
+/* Model Exchange (the generated model_config.h defines TPSMC_MODEL_EXCHANGE): the
+ * continuous states are x. */
+#define MODEL_N_CONTINUOUS PLANT_N_STATES
 
 #endif

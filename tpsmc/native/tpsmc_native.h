@@ -3,6 +3,9 @@
  * Every FMU is compiled from
  *   fmi2_glue.c or    the FMI 2.0 or the FMI 3.0 Co-Simulation functions (one
  *   fmi3_glue.c       glue per standard version, written once for every model)
+ *   fmi2_me.c or      the Model Exchange functions, for the models that provide
+ *   fmi3_me.c         them (the plant: TPSMC_MODEL_EXCHANGE): one FMU with both
+ *                     interfaces, chosen at instantiation
  *   glue_common.c     what both glues share: logging, number formatting, the
  *                     parameter checks, the doStep checks and time bookkeeping,
  *                     FMU state copy and serialization
@@ -109,6 +112,8 @@ typedef struct {
     int memory_valid;         /* mem matches the parameters (before stepping) */
     int params_valid;         /* the parameters were checked since the last change */
     int outputs_valid;        /* outputs match inputs, parameters and mem */
+    int me_event_mode;        /* Model Exchange, after initialization: 1 in Event Mode,
+                                 0 in Continuous-Time Mode (the phase is step complete) */
 } ModelState;
 
 #define TPSMC_MESSAGE_SIZE 1024
@@ -136,6 +141,7 @@ struct ModelInstance {
     const GlueHost *host;
     char *instance_name;
     int logging_on;
+    int model_exchange;  /* instantiated for Model Exchange (else Co-Simulation) */
     char last_message[TPSMC_MESSAGE_SIZE];  /* the last error or warning */
     char param_error[TPSMC_MESSAGE_SIZE];   /* why the parameters are invalid */
     /* The FMU state handles this instance gave out and has not freed (glue_common.c):
@@ -279,5 +285,23 @@ fmi2Status model_calculate_outputs(ModelInstance *c);
  * step checked).  Only the memory may change.  On failure: log, return
  * fmi2Error; the glue restores the memory. */
 fmi2Status model_do_step(ModelInstance *c, double t, double h);
+
+/* ---- Model Exchange: what the models that provide it implement ---------- */
+#if defined(TPSMC_MODEL_EXCHANGE)
+/* The model's MODEL_N_CONTINUOUS continuous states: the part of its memory the
+ * host integrates (at time c->s.time). */
+double *model_continuous_states(ModelInstance *c);
+/* Event Mode at c->s.time (parameters valid): update the discrete states; *next_defined
+ * and *next_time give the next time event.  On failure: log, return fmi2Error. */
+fmi2Status model_event_update(ModelInstance *c, int *next_defined, double *next_time);
+/* The outputs written by model_calculate_outputs include the derivatives of the
+ * continuous states at c->s.time, in the Reals MODEL_DERIVATIVES[0..n-1]. */
+extern const short *const MODEL_DERIVATIVES;
+
+/* ---- glue_common.c, Model Exchange ---- */
+/* Is the instance after initialization in the mode (event 1, continuous time 0)?  If
+ * not, log why (fn names the call) and return 0. */
+int glue_me_mode(ModelInstance *c, const char *fn, int event_mode, int either);
+#endif
 
 #endif /* TPSMC_NATIVE_H */

@@ -48,6 +48,9 @@ Plant (``plant_models`` plant with ``n`` states), value references in this order
     w                  output     continuous  disturbance sample (see fmu_runtime)
     <params fields>    parameter  fixed/tunable   the fields of plant.params_type,
                                                in dataclass order, arrays 1-based
+    der(x[1..n])       local      continuous  dx/dt (the native plant FMU only, which has
+                                              Model Exchange beside Co-Simulation:
+                                              ``plant_variables(..., state_derivatives=True)``)
 
 All names follow the library field names; arrays in FMI structured notation
 (``x[1]``, ``K[2,3]``), 1-based.
@@ -147,7 +150,7 @@ def unit_problem(unit) -> str | None:
                 f"{' '.join(_UNIT_SYMBOLS)})")
     return None
 
-_CAUSALITIES = ("parameter", "input", "output")
+_CAUSALITIES = ("parameter", "input", "output", "local")
 _VARIABILITIES = ("fixed", "tunable", "discrete", "continuous")
 _TYPES = ("Real", "Integer", "Boolean")
 
@@ -279,7 +282,7 @@ class Variable:
         FMI name, structured notation (``"x[1]"``, ``"K[2,3]"``).
     vr : int
         Value reference = position in the table.
-    causality : {"parameter", "input", "output"}
+    causality : {"parameter", "input", "output", "local"}
     variability : {"fixed", "tunable", "discrete", "continuous"}
     type : {"Real", "Integer", "Boolean"}
     start : float, int, bool or None
@@ -307,6 +310,10 @@ class Variable:
     initial_dependencies : tuple of str or None
         Outputs only: inputs and parameters the initial value depends on
         (ModelStructure/InitialUnknowns).
+    derivative : str or None
+        A state derivative (Model Exchange): the name of the state it is the derivative
+        of (``der(x[1])``: ``"x[1]"``); its ``dependencies`` are then the states and
+        inputs it depends on (ModelStructure/Derivatives).
     """
 
     name: str
@@ -324,6 +331,7 @@ class Variable:
     max: Any = None
     dependencies: tuple | None = None
     initial_dependencies: tuple | None = None
+    derivative: str | None = None
 
     def to_dict(self) -> dict:
         """Plain data (lists for tuples), for JSON and code generators."""
@@ -590,7 +598,8 @@ _METRIC_OUTPUTS = (
 )
 
 
-def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
+def plant_variables(plant, config: dict, *,
+                    state_derivatives: bool = False) -> tuple[Variable, ...]:
     """The plant FMU's variable table.
 
     Parameters
@@ -604,6 +613,11 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     config : dict
         ``{"params": {field: value}}``: the start values (missing fields take
         the dataclass defaults).
+    state_derivatives : bool
+        Append the state derivatives ``der(x[1..n])`` (local, depending on ``u`` and
+        the states): the rows the Model Exchange interface of the native plant FMU
+        needs (its value references follow the others, so the rest of the table is
+        the same).
 
     Returns
     -------
@@ -668,6 +682,14 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     init_deps = {element(STATE, j + 1): (x0[j],) for j in range(n)}
     init_deps[DISTURBANCE] = tuple(nm for nm in ("w_offset", "w_amplitude", "w_hold", "w_seed",
                                          "internal_step") if nm in names)
+    params = [v.name for v in t.rows if v.causality == "parameter"]
+    if state_derivatives:
+        xs = [element(STATE, j + 1) for j in range(n)]
+        for j, sname in enumerate(plant.state_names):
+            t.add(f"der({xs[j]})", "local", "continuous", "Real", None, "1/s",
+                  f"derivative of the plant state {sname} (Model Exchange)", "dx", (j,),
+                  dependencies=[CONTROL] + xs, initial_dependencies=[CONTROL] + params)
+            t.rows[-1] = dataclasses.replace(t.rows[-1], derivative=xs[j])
     rows = tuple(dataclasses.replace(v, initial_dependencies=init_deps[v.name])
                  if v.name in init_deps else v for v in t.rows)
     check_table(rows)
@@ -682,6 +704,8 @@ if METRIC_OUTPUTS != ONLINE_METRICS:  # pragma: no cover - a table edit that for
 
 
 _STRUCTURED_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+(,[0-9]+)*\])?")
+#: A state derivative's name: ``der(<structured name>)``.
+_DERIVATIVE_NAME = re.compile(r"der\((?P<state>[^()]+)\)")
 
 
 def check_table(table) -> None:
@@ -689,9 +713,15 @@ def check_table(table) -> None:
     names = set()
     for i, v in enumerate(table):
         where = f"variable {shown(v.name)}"
-        if not isinstance(v.name, str) or not _STRUCTURED_NAME.fullmatch(v.name):
+        m = _DERIVATIVE_NAME.fullmatch(v.name) if isinstance(v.name, str) else None
+        plain = m.group("state") if m else v.name
+        if not isinstance(plain, str) or not _STRUCTURED_NAME.fullmatch(plain):
             raise ValueError(f"{where}: not an FMI structured name (an identifier, optionally "
-                             f"with 1-based indices: x[1], K[2,3])")
+                             f"with 1-based indices: x[1], K[2,3]; der(x[1]) for a "
+                             f"derivative)")
+        if (m is None) != (v.derivative is None) or (m and m.group("state") != v.derivative):
+            raise ValueError(f"{where}: a state derivative is named der(<state>) and declares "
+                             f"that state, and only it (derivative = {v.derivative!r})")
         if v.vr != i:
             raise ValueError(f"{where}: value reference {v.vr} is not its position {i}")
         if v.name in names:
@@ -719,16 +749,26 @@ def check_table(table) -> None:
                 raise ValueError(f"{where}: needs a start value")
             if v.type == "Real" and not math.isfinite(v.start):
                 raise ValueError(f"{where}: start value {v.start!r} is not finite")
-        if v.causality == "output":
+        if v.causality == "local" and (v.derivative is None or v.type != "Real"
+                                       or v.variability != "continuous"):
+            raise ValueError(f"{where}: a local variable of a table is a state derivative, a "
+                             f"continuous Real")
+        if v.causality in ("output", "local"):
             if v.start is not None:
-                raise ValueError(f"{where}: a calculated output has no start value")
+                raise ValueError(f"{where}: a calculated {v.causality} has no start value")
             if v.dependencies is None or v.initial_dependencies is None:
-                raise ValueError(f"{where}: an output needs dependencies and initial_dependencies")
+                raise ValueError(f"{where}: an {v.causality} needs dependencies and "
+                                 f"initial_dependencies")
     kinds = {v.name: v.causality for v in table}
+    states = {v.derivative for v in table if v.derivative is not None}
     for v in table:
+        if v.derivative is not None and kinds.get(v.derivative) not in ("output", "local"):
+            raise ValueError(f"variable {v.name!r}: its state {v.derivative!r} is not an "
+                             f"output or local variable of the table")
         for dep in v.dependencies or ():
-            if kinds.get(dep) != "input":
-                raise ValueError(f"variable {v.name!r}: dependency {dep!r} is not an input")
+            if kinds.get(dep) != "input" and not (v.derivative is not None and dep in states):
+                raise ValueError(f"variable {v.name!r}: dependency {dep!r} is not an input"
+                                 + (" or a state" if v.derivative is not None else ""))
         for dep in v.initial_dependencies or ():
             if kinds.get(dep) not in ("input", "parameter"):
                 raise ValueError(
