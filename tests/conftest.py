@@ -11,6 +11,8 @@ module reuses them:
 Treat the returned objects as read-only.
 """
 
+from pathlib import Path
+
 import fmu_cases
 import pytest
 
@@ -206,3 +208,32 @@ def private_cache(tmp_path_factory):
         os.environ.pop("TPSMC_CACHE_DIR", None)
     else:
         os.environ["TPSMC_CACHE_DIR"] = old
+
+
+# ---------------------------------------------------------------------------
+# plant FMUs that tpsmc did not build (tests/test_plant_fmus.py, tests/test_model_exchange.py):
+# CasADi's FMI 3.0 Model Exchange units and a PythonFMU Co-Simulation unit written as a
+# user writes one, each built once per session
+
+
+@pytest.fixture(scope="session")
+def casadi_fmus(tmp_path_factory):
+    """``{"pendulum": path, "arm": path}``: the CasADi FMUs of ``tests/casadi_plants.py``;
+    skipped where CasADi (or a C compiler) is missing, saying which."""
+    import casadi_plants
+
+    problem = casadi_plants.casadi_problem()
+    if problem:
+        pytest.skip(f"CasADi plant FMUs cannot be built here: {problem}")
+    out = tmp_path_factory.mktemp("casadi")
+    return {"pendulum": casadi_plants.build_pendulum(out), "arm": casadi_plants.build_arm(out)}
+
+
+@pytest.fixture(scope="session")
+def user_cart_fmu(tmp_path_factory):
+    """``UserCart.fmu``: the PythonFMU plant of ``tests/fmus/UserCart.py`` (Co-Simulation,
+    FMI 2.0), built as its user builds it (PythonFMU's builder, nothing changed)."""
+    from pythonfmu.builder import FmuBuilder
+
+    out = tmp_path_factory.mktemp("user_cart")
+    return Path(FmuBuilder.build_FMU(Path(__file__).parent / "fmus" / "UserCart.py", dest=out))

@@ -143,7 +143,8 @@ def test_outputs_and_tp_weights_match_the_library(native_extracted, scenario_des
 
 def test_same_interface_as_the_pythonfmu_units(native_fmus, built_fmus):
     """Names, value references, causality, variability, types, start values, units,
-    model structure and default experiment: identical to the PythonFMU build."""
+    model structure and default experiment: identical to the PythonFMU build, but for
+    the native plant's Model Exchange interface: its state derivatives, appended."""
     nat, py = native_fmus("fig34"), built_fmus("fig34")
     for kind in ("controller", "plant"):
         a = read_model_description(getattr(nat, f"{kind}_fmu"))
@@ -153,10 +154,15 @@ def test_same_interface_as_the_pythonfmu_units(native_fmus, built_fmus):
             return [(v.name, v.valueReference, v.causality, v.variability, v.type, v.start,
                      v.unit, v.description) for v in md.modelVariables]
 
-        assert rows(a) == rows(b)
+        extra = rows(a)[len(rows(b)):]
+        assert rows(a)[:len(rows(b))] == rows(b)
+        n = 3 if kind == "plant" else 0
+        assert [r[:3] for r in extra] == [(f"der(x[{j}])", len(rows(b)) + j - 1, "local")
+                                         for j in range(1, n + 1)]
+        assert (a.modelExchange is not None) == (kind == "plant") and b.modelExchange is None
         for attr in ("outputs", "initialUnknowns"):
             assert [(u.variable.name, [d.name for d in u.dependencies or []])
-                    for u in getattr(a, attr)] == \
+                    for u in getattr(a, attr) if not u.variable.name.startswith("der(")] == \
                    [(u.variable.name, [d.name for d in u.dependencies or []])
                     for u in getattr(b, attr)]
         de_a, de_b = a.defaultExperiment, b.defaultExperiment

@@ -44,6 +44,8 @@ A plant FMU from another tool (``[plant_fmu]``, :class:`PlantFmuSpec`, docs/plan
     path = "Crane.fmu"                 # relative to the scenario file
     states = ["trolley.s", "trolley.v", "rope.angle", "rope.rate"]   # x[1..n], FMU names
     input = "motor.force"              # the FMU input that receives u
+    # x0 = ["s0", "v0", "a0", "r0"]    # optional: FMU parameters that take x(0) (else the
+                                       #   states take it as start values)
     interface = "auto"                 # "me", "cs" or "auto" (ME where the FMU has it)
     solver = "rk4"                     # ME: "rk4" (substeps of [plant] internal_step) or
     tolerance = 1e-8                   #   "cvode" (relative tolerance)
@@ -376,8 +378,8 @@ PLANT_FMU_INTERFACES = ("auto", "me", "cs")
 PLANT_FMU_SOLVERS = ("rk4", "cvode")
 #: The prefix of the override names of the plant FMU's start values.
 PLANT_FMU_START = "plant_fmu.start."
-_PLANT_FMU_KEYS = ("path", "states", "input", "interface", "solver", "tolerance", "region",
-                   "start")
+_PLANT_FMU_KEYS = ("path", "states", "input", "x0", "interface", "solver", "tolerance",
+                   "region", "start")
 #: Longest FMU variable name a scenario may give (characters).
 _MAX_FMU_NAME = 1000
 
@@ -395,6 +397,9 @@ class PlantFmuSpec:
         The FMU variables of ``x[1..n]``.
     input : str
         The FMU input that receives ``u``.
+    x0 : tuple of str
+        FMU variables (parameters) that take ``x(0)``, one per state; ``()``: the states
+        take it as start values.
     interface : {"auto", "me", "cs"}
     solver : {"rk4", "cvode"}
     tolerance : float
@@ -409,6 +414,7 @@ class PlantFmuSpec:
     path: str
     states: tuple
     input: str
+    x0: tuple = ()
     interface: str = "auto"
     solver: str = "rk4"
     tolerance: float = 1e-8
@@ -418,7 +424,7 @@ class PlantFmuSpec:
     def to_dict(self) -> dict:
         """The table (plain data; ``path`` absolute)."""
         return {"path": self.path, "states": list(self.states), "input": self.input,
-                "interface": self.interface, "solver": self.solver,
+                "x0": list(self.x0), "interface": self.interface, "solver": self.solver,
                 "tolerance": self.tolerance,
                 "region": {k: list(v) for k, v in self.region.items()},
                 "start": dict(self.start)}
@@ -460,6 +466,14 @@ def _check_plant_fmu(where: str, table, source, plant: PlantModel,
     inp = _fmu_name(f"{where} input", table["input"])
     if inp in states:
         raise ScenarioError(f"{where} input = {shown(inp)} is also one of the states")
+    x0_names = table.get("x0", [])
+    if not isinstance(x0_names, list) or len(x0_names) not in (0, n):
+        raise ScenarioError(f"{where} x0 must list the {n} FMU variables that take x(0), or "
+                            f"be left out (the states take it), got {shown(x0_names)}")
+    x0_names = tuple(_fmu_name(f"{where} x0[{j + 1}]", v) for j, v in enumerate(x0_names))
+    clash = sorted({v for v in x0_names if x0_names.count(v) > 1 or v in states or v == inp})
+    if clash:
+        raise ScenarioError(f"{where} x0 names {shown(clash)} twice, or a state or the input")
     interface = table.get("interface", "auto")
     if interface not in PLANT_FMU_INTERFACES:
         raise ScenarioError(f"{where} interface = {shown(interface)} is not allowed; allowed: "
@@ -500,6 +514,9 @@ def _check_plant_fmu(where: str, table, source, plant: PlantModel,
         if name == inp:
             raise ScenarioError(f"{where} start {shown(name)}: the input receives the "
                                 f"controller's u, it takes no start value")
+        if name in x0_names:
+            raise ScenarioError(f"{where} start {shown(name)} is x0[{x0_names.index(name) + 1}]: "
+                                f"give x(0) as a state's start value or in [plant] x0")
         if name in states:
             if isinstance(value, bool) or not is_real(value) or not math.isfinite(value):
                 raise ScenarioError(f"{where} start {shown(name)} (state x[{states.index(name) + 1}]) "
@@ -521,8 +538,8 @@ def _check_plant_fmu(where: str, table, source, plant: PlantModel,
         for j, v in x0_given.items():
             x0[j] = v
         plant_data["x0"] = x0
-    spec = PlantFmuSpec(str(full.resolve()), states, inp, interface, solver, float(tol),
-                        out_region, values)
+    spec = PlantFmuSpec(str(full.resolve()), states, inp, x0_names, interface, solver,
+                        float(tol), out_region, values)
     return spec, plant_data
 
 

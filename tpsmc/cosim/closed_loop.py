@@ -253,7 +253,7 @@ def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
     n = scenario.plant.n_states
     cols = result_columns(n)
     have = set(table.dtype.names)
-    source = {"time": "time", **closed_loop_wiring(n).record}
+    source = {"time": "time", **loop_wiring(scenario).record}
     out = np.empty(len(table), dtype=[(c, float) for c in cols])
     ref = scenario.reference
     t = table["time"]

@@ -10,8 +10,11 @@ description (:class:`PlantFmu`):
   Exchange where the FMU has it and the master can integrate it, else Co-Simulation);
 * every state a Real (Float64) continuous variable of causality output or local; through
   Model Exchange the states are exactly the FMU's continuous states (in any order);
-  through Co-Simulation a state output must not depend directly on the input and every
-  state must take the scenario's ``x(0)`` as a start value (initial exact or approx);
+  through Co-Simulation a state output must not be declared to depend directly on the
+  input (an FMU that declares no dependencies is taken at the mapping's word) and every
+  state must take the scenario's ``x(0)`` as a start value (initial exact or approx, or
+  a declared start equal to it) unless ``[plant_fmu] x0`` names the FMU parameters that
+  take it;
 * the input a Real (Float64) continuous input;
 * every start value of ``[plant_fmu.start]`` names a variable that takes one and is
   checked against its type and range (:func:`tpsmc.runtime.variables.check_value`).
@@ -131,6 +134,7 @@ class PlantFmu:
         self.states = tuple(spec.states)
         self.input = spec.input
         self._check_states(x0)
+        self._check_x0()
         self._check_input()
         self.start = self._check_start(spec.start)
         self.nominal_x = np.array([self._nominal(s) for s in self.states])
@@ -179,12 +183,12 @@ class PlantFmu:
         for j, name in enumerate(self.states):
             key = f"states[{j + 1}]"
             v = self._variable(key, name)
-            if v.type not in _REALS or v.variability != "continuous":
-                raise PlantFmuError(f"{where}: {key} = {shown(name)} is a {v.variability} "
-                                    f"{v.type}; a state must be a continuous Real (Float64)")
             if v.causality not in ("output", "local"):
                 raise PlantFmuError(f"{where}: {key} = {shown(name)} has causality "
                                     f"{v.causality!r}; a state is an output or a local variable")
+            if v.type not in _REALS or v.variability != "continuous":
+                raise PlantFmuError(f"{where}: {key} = {shown(name)} is a {v.variability} "
+                                    f"{v.type}; a state must be a continuous Real (Float64)")
         if self.interface == "me":
             try:
                 fmu_states = [s.name for s, _ in continuous_states(self.md, where)]
@@ -205,22 +209,30 @@ class PlantFmu:
         for j, name in enumerate(self.states):
             v = self.variables[name]
             base = getattr(v, "variable", v).name
-            d = deps.get(base, ())
-            if d is None or any(getattr(x, "name", None) == self.spec.input for x in d):
+            d = deps.get(base) or ()  # no dependencies declared: the mapping says it is a state
+            if any(getattr(x, "name", None) == self.spec.input for x in d):
                 raise PlantFmuError(
                     f"{where}: states[{j + 1}] = {shown(name)} depends directly on the input "
-                    f"{shown(self.spec.input)} (ModelStructure"
-                    + (", no dependencies declared" if d is None else "") + "); a state of "
-                    f"the plant has no direct feedthrough")
-            if v.initial not in ("exact", "approx") and v.causality not in ("parameter",):
+                    f"{shown(self.spec.input)} (its ModelStructure says so); a state of the "
+                    f"plant has no direct feedthrough")
+            if v.initial not in ("exact", "approx") and not self.spec.x0:
                 start = None if v.start is None else float(v.start)
                 if x0 is None or start != float(x0[j]):
                     raise PlantFmuError(
                         f"{where}: states[{j + 1}] = {shown(name)} cannot take the scenario's "
                         f"x{j + 1}(0) = {None if x0 is None else float(x0[j])!r} (through "
                         f"Co-Simulation x(0) is set as start values, and its initial is "
-                        f"{v.initial!r}); use the Model Exchange interface or an FMU whose "
-                        f"states take start values")
+                        f"{v.initial!r}); name the FMU parameters that take it ([plant_fmu] "
+                        f"x0), or use the Model Exchange interface")
+
+    def _check_x0(self) -> None:
+        for j, name in enumerate(self.spec.x0):
+            v = self._variable(f"x0[{j + 1}]", name)
+            if v.type not in _REALS or not (v.causality in ("parameter", "input")
+                                            or v.initial in ("exact", "approx")):
+                raise PlantFmuError(f"{self.where}: x0[{j + 1}] = {shown(name)} is a {v.type} "
+                                    f"of causality {v.causality!r} (initial {v.initial!r}); it "
+                                    f"must be a Real (Float64) that takes a start value")
 
     def _check_input(self) -> None:
         v = self._variable("input", self.input)
@@ -241,7 +253,7 @@ class PlantFmu:
             try:
                 resolved = self._system().resolve_values({f"{INSTANCE}.{name}": value})
             except ConfigurationError as exc:
-                raise PlantFmuError(f"{self.where}: start: {exc}") from None
+                raise PlantFmuError(f"{self.where}: start {shown(name)}: {exc}") from None
             [(_, out[name])] = resolved[INSTANCE]
         return out
 
@@ -256,10 +268,10 @@ class PlantFmu:
 
     # -- what the co-simulation needs ------------------------------------------
     def start_values(self, x0) -> dict:
-        """FMU start values ``{name: value}``: ``[plant_fmu.start]`` and the states at
-        ``x0``."""
+        """FMU start values ``{name: value}``: ``[plant_fmu.start]`` and ``x0`` (as the
+        start values of the states, or of ``[plant_fmu] x0``)."""
         out = dict(self.start)
-        for name, v in zip(self.states, x0):
+        for name, v in zip(self.spec.x0 or self.states, x0):
             out[name] = float(v)
         return out
 
@@ -375,14 +387,15 @@ class _Probe:
             self.close()
             raise
 
-    def _initialize(self, t0: float, values: dict) -> None:
+    def _initialize(self, t0: float, values: dict, stop: float | None = None) -> None:
         """Setup, start values, initialization (the lifecycle of the master's run)."""
         inst = self.inst
+        stop = self.stop if stop is None else stop
         resolved = self.fmu._system().resolve_values(
             {f"{INSTANCE}.{k}": v for k, v in values.items()})
-        inst.api.setup(inst, t0, self.stop)
+        inst.api.setup(inst, t0, stop)
         inst.api.set_values(inst, resolved.get(INSTANCE, []), t0)
-        inst.api.enter_initialization(inst, t0, self.stop)
+        inst.api.enter_initialization(inst, t0, stop)
         inst.state = "initialized"
         inst.api.exit_initialization(inst, t0)
 
@@ -391,6 +404,11 @@ class _Probe:
         s = self._u_set(*self._u_io.args(self.inst.component))
         if s > 1:
             raise self.inst.fail(f"set the input {self.fmu.input}", s, t)
+
+    def resolution(self, X) -> np.ndarray:
+        """The absolute resolution (K, n) of :meth:`f` at the points: 0 (the FMU's own
+        values)."""
+        return np.zeros_like(np.atleast_2d(np.asarray(X, dtype=float)))
 
     def jacobian(self, X, U, t=0.0):
         """``(A, B)``: ``df/dx`` (K, n, n) and ``df/du`` (K, n) at the points, by central
@@ -558,9 +576,7 @@ class CoSimulationProbe(_Probe):
         if self._used:
             inst.reset()
         self._used = True
-        values = dict(self.fmu.start)
-        values.update({s: float(v) for s, v in zip(self.fmu.states, x)})
-        self._initialize(t, values)
+        self._initialize(t, self.fmu.start_values(x), t + 4.0 * CS_PROBE_STEP)
         self._set_u(u, t)
         s = inst.f_do_step(inst.component, t, h, *inst.step_args) if inst.step_args else \
             inst.f_do_step(inst.component, t, h, 1)
@@ -571,6 +587,13 @@ class CoSimulationProbe(_Probe):
             raise inst.fail("get the states", s, t + h)
         inst.terminate()
         return np.array([self._x_io.buf[i] for i in self._x_at])
+
+    def resolution(self, X) -> np.ndarray:
+        """The absolute resolution (K, n) of :meth:`f`: the round-off of the states over
+        the short step, ``16 eps max(|x|, nominal) / CS_PROBE_STEP``."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        eps = float(np.finfo(float).eps)
+        return 16.0 * eps * np.maximum(np.abs(X), self.fmu.nominal_x) / CS_PROBE_STEP
 
     def f(self, X, U, t=0.0) -> np.ndarray:
         """``dx/dt`` (K, n) at the points (see the class documentation)."""
@@ -627,7 +650,8 @@ def affine_form(probe, X, t=0.0, *, amplitude: float | None = None,
     ``f`` is evaluated at ``u = 0, a, -a, 2 a`` (``a``: ``amplitude``, default the input's
     nominal value): ``f0 = f(x, 0)``, ``g = (f(x, a) - f(x, -a)) / (2 a)``, and both
     ``f(x, a)`` and ``f(x, 2 a)`` must equal ``f0 + g u`` to ``rtol`` times the larger of
-    the terms' magnitudes and the state derivative's magnitude over the points.
+    the terms' magnitudes and the state derivative's magnitude over the points, plus the
+    probe's resolution (:meth:`CoSimulationProbe.resolution`).
 
     Raises
     ------
@@ -643,17 +667,19 @@ def affine_form(probe, X, t=0.0, *, amplitude: float | None = None,
     F = probe.f(np.tile(X, (4, 1)), np.repeat(us, K), np.tile(T, 4)).reshape(4, K, n)
     f0, fp, fm, f2 = F
     g = (fp - fm) / (2.0 * a)
+    noise = 4.0 * probe.resolution(X)
     worst = 0.0
     for u, fu in ((a, fp), (2.0 * a, f2)):
         pred = f0 + g * u
         scale = np.maximum(np.abs(f0).max(axis=0) + np.abs(g * u).max(axis=0), 1e-300)
-        dev = np.abs(fu - pred) / np.maximum(np.maximum(np.abs(fu), np.abs(pred)), scale)
+        dev = np.maximum(np.abs(fu - pred) - noise, 0.0) / \
+            np.maximum(np.maximum(np.abs(fu), np.abs(pred)), scale)
         k, j = np.unravel_index(int(np.argmax(dev)), dev.shape)
         worst = max(worst, float(dev[k, j]))
         if not dev[k, j] <= rtol:  # NaN fails too
             raise PlantFmuError(
                 f"{fmu.where}: d({fmu.states[j]})/dt is not affine in the input {fmu.input}: "
-                f"at {_point_text(fmu, X[k], T[k])} it is {float(fu[k, j])!r} for u = {u!r}, "
+                f"at {_point_text(fmu, X[k], T[k])}, it is {float(fu[k, j])!r} for u = {u!r}, "
                 f"but f0(x) + g(x) u = {float(pred[k, j])!r} (f0 from u = 0, g from u = "
                 f"+-{a!r}); tpsmc's controllers need dx/dt = f0(x) + g(x) u")
     return AffineForm(f0, g, worst, a)
@@ -731,11 +757,13 @@ def check_agreement(scenario, fmu: PlantFmu | None = None, *,
                                                 params), dtype=float) for k in range(K)])
     with open_probe(fmu, stop_time=float(scenario.stop_time)) as probe:
         F_fmu = probe.f(X, U, T)
+        noise = probe.resolution(X)
         method = ("Model Exchange (fmi*GetDerivatives)" if fmu.interface == "me" else
                   f"Co-Simulation steps of {CS_PROBE_STEP!r} s, extrapolated")
     rtol = AGREEMENT_RTOL if fmu.interface == "me" else CS_AGREEMENT_RTOL
     scale = np.maximum(np.nanmax(np.abs(F_file), axis=0), 1e-300)
-    dev = np.abs(F_fmu - F_file) / np.maximum(np.maximum(np.abs(F_file), np.abs(F_fmu)), scale)
+    dev = np.maximum(np.abs(F_fmu - F_file) - noise, 0.0) / \
+        np.maximum(np.maximum(np.abs(F_file), np.abs(F_fmu)), scale)
     dev = np.where(np.isnan(dev), np.inf, dev)
     k, j = np.unravel_index(int(np.argmax(dev)), dev.shape)
     if not dev[k, j] <= rtol:
@@ -743,7 +771,7 @@ def check_agreement(scenario, fmu: PlantFmu | None = None, *,
         raise PlantFmuError(
             f"{fmu.where}: the plant FMU and the plant file {origin} disagree: "
             f"d({fmu.states[j]})/dt (x{j + 1}' of the plant file, "
-            f"{plant.state_names[j]}) at {_point_text(fmu, X[k], T[k], U[k])} is "
+            f"{plant.state_names[j]}) at {_point_text(fmu, X[k], T[k], U[k])}: "
             f"{float(F_fmu[k, j])!r} from the FMU and {float(F_file[k, j])!r} from the plant "
             f"file (relative deviation {float(dev[k, j]):.3g}, tolerance {rtol:g}); check "
             f"[plant_fmu] states, input and start against the plant file and [plant]")
