@@ -263,6 +263,7 @@ class MEInstance(FMUInstance):
         self.pending_states: dict[int, float] = {}
         self.stop_time = math.inf
         self.x = [0.0] * self.nx
+        self._now = self._at = None  # the time and states set in the FMU (None: unknown)
         self._solver = None
         self._substeps = {}
         self.needs_completed = bool(md.modelExchange.needsCompletedIntegratorStep)
@@ -309,6 +310,7 @@ class MEInstance(FMUInstance):
 
     def reset(self) -> None:
         self._solver = None
+        self._now = self._at = None
         self.pending_states.clear()
         super().reset()
 
@@ -350,23 +352,9 @@ class MEInstance(FMUInstance):
                 self.xbuf[k] = v
             self._check(self.f_set_states(self.component, self.xbuf, self.nx), "set_states", t0)
         self.x = list(self.xbuf[:self.nx])
+        self._now, self._at = t0, self.x  # what the FMU holds
 
     # -- integration -----------------------------------------------------------
-    def _f(self, t: float, x: list) -> list:
-        """dx/dt at (t, x) with the inputs as set."""
-        comp = self.component
-        s = self.f_set_time(comp, t)
-        if s > 1:
-            raise self.fail(self._names["set_time"], s, t)
-        self.xbuf[:] = x
-        s = self.f_set_states(comp, self.xbuf, self.nx)
-        if s > 1:
-            raise self.fail(self._names["set_states"], s, t)
-        s = self.f_derivatives(comp, self.dxbuf, self.nx)
-        if s > 1:
-            raise self.fail(self._names["derivatives"], s, t)
-        return self.dxbuf[:]
-
     def _end_step(self, t: float, t_end: float, x: list) -> int:
         """The state at ``t_end`` set in the FMU (non-finite: diverged), the step
         completed."""
@@ -376,9 +364,13 @@ class MEInstance(FMUInstance):
                                       + ", ".join(f"{n} = {v!r}" for n, v in zip(self.states, x)))
             raise self.fail(self.do_step_name, 3, t, "the continuous states became non-finite")
         comp = self.component
-        self._check(self.f_set_time(comp, t_end), "set_time", t_end)
-        self.xbuf[:] = x
-        self._check(self.f_set_states(comp, self.xbuf, self.nx), "set_states", t_end)
+        if t_end != self._now:
+            self._check(self.f_set_time(comp, t_end), "set_time", t_end)
+            self._now = t_end
+        if x is not self._at:
+            self.xbuf[:] = x
+            self._check(self.f_set_states(comp, self.xbuf, self.nx), "set_states", t_end)
+            self._at = x
         self.x = x
         if self.needs_completed:
             s = self.f_completed(comp, True, byref(self._enter), byref(self._terminate))
@@ -396,7 +388,10 @@ class MEInstance(FMUInstance):
     def _rk4_step(self, comp, t: float, h: float, *_) -> int:
         """RK4 over ``[t, t + h]``: the operation order of
         :func:`tpsmc.runtime.integrate.rk4_step` on the substeps of
-        :func:`tpsmc.runtime.integrate.n_substeps`."""
+        :func:`tpsmc.runtime.integrate.n_substeps`.  Each stage sets the time and the
+        states and gets the derivatives; a time or state the FMU holds already is not set
+        again (the second stage's time is the third's, the first stage of a step is the
+        end of the last)."""
         if self.nx == 0:
             return self._end_step(t, t + h, [])
         n = self._substeps.get(h)
@@ -409,17 +404,52 @@ class MEInstance(FMUInstance):
         dt = h / n
         half = 0.5 * dt
         sixth = dt / 6.0
-        f = self._f
-        x = self.x
+        set_time, set_states, derivatives = self.f_set_time, self.f_set_states, \
+            self.f_derivatives
+        xb, db, nx = self.xbuf, self.dxbuf, self.nx
+        x, now, at = self.x, self._now, self._at
         for i in range(n):
             ti = t + i * dt
-            k1 = f(ti, x)
-            k2 = f(ti + half, [a + half * b for a, b in zip(x, k1)])
-            k3 = f(ti + half, [a + half * b for a, b in zip(x, k2)])
-            k4 = f(ti + dt, [a + dt * b for a, b in zip(x, k3)])
+            tm = ti + half
+            te = ti + dt
+            if ti != now and (s := set_time(comp, ti)) > 1:
+                self._failed("set_time", ti, s)
+            if x is not at:
+                xb[:] = x
+                if (s := set_states(comp, xb, nx)) > 1:
+                    self._failed("set_states", ti, s)
+            if (s := derivatives(comp, db, nx)) > 1:
+                self._failed("derivatives", ti, s)
+            k1 = db[:]
+            if (s := set_time(comp, tm)) > 1:
+                self._failed("set_time", tm, s)
+            xb[:] = [a + half * b for a, b in zip(x, k1)]
+            if (s := set_states(comp, xb, nx)) > 1 or (s := derivatives(comp, db, nx)) > 1:
+                self._failed("derivatives", tm, s)
+            k2 = db[:]
+            xb[:] = [a + half * b for a, b in zip(x, k2)]
+            if (s := set_states(comp, xb, nx)) > 1 or (s := derivatives(comp, db, nx)) > 1:
+                self._failed("derivatives", tm, s)
+            k3 = db[:]
+            if (s := set_time(comp, te)) > 1:
+                self._failed("set_time", te, s)
+            xb[:] = [a + dt * b for a, b in zip(x, k3)]
+            if (s := set_states(comp, xb, nx)) > 1 or (s := derivatives(comp, db, nx)) > 1:
+                self._failed("derivatives", te, s)
+            k4 = db[:]
             x = [a + sixth * (b1 + 2.0 * (b2 + b3) + b4)
                  for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+            now, at = te, None  # the FMU holds the last stage's states
+        self._now, self._at = now, at
         return self._end_step(t, t + h, x)
+
+    def _failed(self, which: str, t: float, status: int):
+        """Raise the failure of the raw call ``which`` at ``t`` (its status and the FMU's
+        log; set_states and derivatives are reported together, as one evaluation)."""
+        names = self._names
+        call = names[which] if which != "derivatives" else \
+            f"{names['set_states']}/{names['derivatives']}"
+        raise self.fail(call, status, t, "in the master's RK4 integration")
 
     def _cvode(self, t: float):
         """FMPy's CVODE solver over this instance (created on the first step of a run)."""
@@ -459,6 +489,7 @@ class MEInstance(FMUInstance):
             return self._end_step(t, t + h, [])
         self.xbuf[:] = self.x
         self._check(self.f_set_states(comp, self.xbuf, self.nx), "set_states", t)
+        self._now = self._at = None
         try:
             if self._solver is None:
                 self._solver = self._cvode(t)
@@ -470,5 +501,6 @@ class MEInstance(FMUInstance):
         except Exception as exc:  # noqa: BLE001 - FMPy's solver raises plain exceptions
             raise self.fail("CVode", 3, t, f"{type(exc).__name__}: {exc}") from None
         self._check(self.f_get_states(comp, self.xbuf, self.nx), "get_states", t + h)
+        self._now = self._at = None  # the solver set both
         return self._end_step(t, t + h, list(self.xbuf[:self.nx]))
 
