@@ -38,6 +38,13 @@ no FMU).
 that are no scenario field (``controller.K[1,2]``, ``controller.ref_sin[1]``)
 are passed to the FMUs as start values (FMU engines only).
 
+A scenario with a plant FMU from another tool (``[plant_fmu]``, docs/plant_fmus.md):
+``simulate`` and ``figures`` build the controller FMU for it and run the loop in the
+master (``ssp`` where the plant FMU is an FMI 2.0 Co-Simulation FMU; the other engines
+refuse it), ``build`` writes the controller FMU and ``<scenario>.ssp`` wiring the two by
+the FMU's names, ``info`` prints the mapping and the form derived from the FMU; the FMU
+is checked against the scenario and its plant file first (exit 2 with the reason).
+
 Failures.  Bad input: a message on stderr and exit status 2, nothing
 written.  A run that fails part-way (an FMU error, a diverging plant): the
 message (FMU instance, time, FMI call, status, the FMU's log) on stderr,

@@ -78,7 +78,8 @@ def add_run_options(p, *, single: bool):
                    help="; ".join(f"{e.name}: {e.description}" for e in ENGINES.values()))
     p.add_argument("--fmus", metavar="DIR",
                    help="use the controller and plant FMUs in DIR (from `tpsmc build`) instead of "
-                        "building them into <out>/fmus/<scenario>")
+                        "building them into <out>/fmus/<scenario> (a scenario with "
+                        "[plant_fmu]: the controller FMU in DIR, the plant its own FMU)")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG figures")
     add_fmu_kind_options(p)
     add_limit_options(p)
