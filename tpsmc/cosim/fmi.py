@@ -447,11 +447,14 @@ class FMUInstance:
         if status >= 1:
             _log.debug("FMU %s: %s", self.name, text)
 
+    #: The interface of the model description the instance runs (its modelIdentifier).
+    interface = "coSimulation"
+
     def load(self, slave_class):
         """FMPy's slave object (loads the shared library)."""
         try:
             return slave_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               modelIdentifier=getattr(self.md, self.interface).modelIdentifier,
                                instanceName=self.name)
         except Exception as exc:
             raise FMUCallError(self.name, math.nan, "load shared library", -1, self.messages,

@@ -89,8 +89,8 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from ..result import MAX_STEPS, SimulationResult, step_count
-from .fmi import (ConfigurationError, CoSimulationError, Fmi3Api, FMUCallError, FMUInstance,
-                  TypedIO, UnknownVariableError)
+from .fmi import (ConfigurationError, CoSimulationError, FMUCallError, FMUInstance, TypedIO,
+                  UnknownVariableError)
 from .system import (Connection, SystemVariables, is_instance_name, parse_connections,
                      split_name)
 

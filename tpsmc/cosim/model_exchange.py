@@ -276,17 +276,13 @@ class MEInstance(FMUInstance):
         return super().depends_on_inputs(var_name)
 
     # -- FMI -------------------------------------------------------------------
+    interface = "modelExchange"
+
     def load(self, slave_class):
+        """FMPy's ``FMU2Model`` / ``FMU3Model`` (the adapter asks for the slave)."""
         from fmpy.fmi2 import FMU2Model
         from fmpy.fmi3 import FMU3Model
-        model_class = FMU3Model if self.api is Fmi3MEApi else FMU2Model
-        try:
-            return model_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=self.md.modelExchange.modelIdentifier,
-                               instanceName=self.name)
-        except Exception as exc:
-            raise FMUCallError(self.name, math.nan, "load shared library", -1, self.messages,
-                               str(exc)) from exc
+        return super().load(FMU3Model if self.api is Fmi3MEApi else FMU2Model)
 
     def instantiate(self) -> None:
         super().instantiate()

@@ -8,13 +8,10 @@
  * there the host sets time and continuous states and gets the derivatives (the
  * model's outputs der(x[i]), computed with the other outputs);
  * fmi2CompletedIntegratorStep never asks for Event Mode (no step events), and there are
- * no event indicators.  Every function checks that the instance is Model Exchange and
- * in a mode that allows the call, and reports why not with fmi2Error.
+ * no event indicators.  The checks (a Model Exchange instance, in a mode that allows the
+ * call) are glue_common.c's, shared with the FMI 3.0 functions (fmi3_me.c); here the
+ * FMI 2.0 signatures and types.
  */
-#include <math.h>
-#include <stdio.h>
-#include <string.h>
-
 #include "fmi2Functions.h"
 #include "tpsmc_native.h"
 
@@ -27,11 +24,7 @@
 FMI2_Export fmi2Status fmi2EnterEventMode(fmi2Component comp)
 {
     ME_INSTANCE(c, comp)
-    if (!glue_me_mode(c, "fmi2EnterEventMode", 0, 1)) {
-        return fmi2Error;
-    }
-    c->s.me_event_mode = 1;
-    return fmi2OK;
+    return glue_me_switch(c, "fmi2EnterEventMode", 1);
 }
 
 FMI2_Export fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *info)
@@ -40,17 +33,10 @@ FMI2_Export fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *
     double next = 0.0;
     fmi2Status status;
     ME_INSTANCE(c, comp)
-    if (!glue_me_mode(c, "fmi2NewDiscreteStates", 1, 0)) {
-        return fmi2Error;
-    }
     if (info == NULL) {
         return tpsmc_error(c, "fmi2NewDiscreteStates: eventInfo must not be NULL");
     }
-    if (!glue_parameters_ok(c)) {
-        return tpsmc_error(c, "fmi2NewDiscreteStates: the parameters are invalid (%s)",
-                           c->param_error);
-    }
-    status = model_event_update(c, &defined, &next);
+    status = glue_me_event_update(c, "fmi2NewDiscreteStates", &defined, &next);
     if (status > fmi2Warning) {
         return status;
     }
@@ -66,11 +52,7 @@ FMI2_Export fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *
 FMI2_Export fmi2Status fmi2EnterContinuousTimeMode(fmi2Component comp)
 {
     ME_INSTANCE(c, comp)
-    if (!glue_me_mode(c, "fmi2EnterContinuousTimeMode", 1, 0)) {
-        return fmi2Error;
-    }
-    c->s.me_event_mode = 0;
-    return fmi2OK;
+    return glue_me_switch(c, "fmi2EnterContinuousTimeMode", 0);
 }
 
 FMI2_Export fmi2Status fmi2CompletedIntegratorStep(fmi2Component comp,
@@ -78,133 +60,51 @@ FMI2_Export fmi2Status fmi2CompletedIntegratorStep(fmi2Component comp,
                                                    fmi2Boolean *enterEventMode,
                                                    fmi2Boolean *terminateSimulation)
 {
+    int enter = 0, terminate = 0;
+    fmi2Status status;
     ME_INSTANCE(c, comp)
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (!glue_me_mode(c, "fmi2CompletedIntegratorStep", 0, 0)) {
-        return fmi2Error;
-    }
     if (enterEventMode == NULL || terminateSimulation == NULL) {
         return tpsmc_error(c, "fmi2CompletedIntegratorStep: enterEventMode and "
                            "terminateSimulation must not be NULL");
     }
-    *enterEventMode = fmi2False;   /* no step events */
-    *terminateSimulation = fmi2False;
-    return fmi2OK;
+    status = glue_me_completed(c, "fmi2CompletedIntegratorStep", &enter, &terminate);
+    *enterEventMode = enter ? fmi2True : fmi2False;
+    *terminateSimulation = terminate ? fmi2True : fmi2False;
+    return status;
 }
 
 FMI2_Export fmi2Status fmi2SetTime(fmi2Component comp, fmi2Real time)
 {
-    char a[TPSMC_FMT_SIZE];
     ME_INSTANCE(c, comp)
-    if (!c->model_exchange) {
-        return tpsmc_error(c, "fmi2SetTime is a Model Exchange function; this instance is "
-                           "Co-Simulation");
-    }
-    if (c->s.phase == PHASE_TERMINATED || c->s.phase == PHASE_INSTANTIATED) {
-        return tpsmc_error(c, "fmi2SetTime is not allowed in phase '%s'",
-                           glue_phase_name(c->s.phase));
-    }
-    if (!isfinite(time)) {
-        return tpsmc_error(c, "fmi2SetTime: time = %s s is not finite", tpsmc_fmt(a, time));
-    }
-    c->s.time = time;
-    c->s.outputs_valid = 0;
-    return fmi2OK;
+    return glue_me_set_time(c, "fmi2SetTime", time);
 }
 
 FMI2_Export fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[],
                                                size_t nx)
 {
-    double *states;
-    size_t k;
     ME_INSTANCE(c, comp)
-    if (!glue_me_mode(c, "fmi2SetContinuousStates", 0, 0)) {
-        return fmi2Error;
-    }
-    if (nx != (size_t)MODEL_N_CONTINUOUS || x == NULL) {
-        return tpsmc_error(c, "fmi2SetContinuousStates: nx = %lu (x %s), this FMU has %d "
-                           "continuous states", (unsigned long)nx, x == NULL ? "NULL" : "given",
-                           MODEL_N_CONTINUOUS);
-    }
-    states = model_continuous_states(c);
-    for (k = 0; k < nx; k++) {
-        states[k] = x[k];
-    }
-    c->s.outputs_valid = 0;
-    return fmi2OK;
-}
-
-/* The n values of the continuous states (or their derivatives, derivatives != 0). */
-static fmi2Status continuous_values(ModelInstance *c, const char *fn, fmi2Real out[], size_t n,
-                                    int derivatives)
-{
-    size_t k;
-    if (c->s.phase == PHASE_INSTANTIATED || c->s.phase == PHASE_TERMINATED) {
-        return tpsmc_error(c, "%s is not allowed in phase '%s'", fn,
-                           glue_phase_name(c->s.phase));
-    }
-    if (!c->model_exchange) {
-        return tpsmc_error(c, "%s is a Model Exchange function; this instance is "
-                           "Co-Simulation", fn);
-    }
-    if (n != (size_t)MODEL_N_CONTINUOUS || out == NULL) {
-        return tpsmc_error(c, "%s: nx = %lu (array %s), this FMU has %d continuous states",
-                           fn, (unsigned long)n, out == NULL ? "NULL" : "given",
-                           MODEL_N_CONTINUOUS);
-    }
-    if (derivatives) {
-        fmi2Status status = glue_update_outputs(c);
-        if (status > fmi2Warning) {
-            return status;
-        }
-        for (k = 0; k < n; k++) {
-            out[k] = RV(c, MODEL_DERIVATIVES[k]);
-            if (!isfinite(out[k])) {
-                char a[TPSMC_FMT_SIZE], v[512];
-                return tpsmc_diverged(c, "%s at t = %s s: the derivatives are not finite at "
-                                      "x = %s (an input or state out of the plant's domain)",
-                                      fn, tpsmc_fmt(a, c->s.time),
-                                      tpsmc_fmt_vector(v, sizeof v, model_continuous_states(c),
-                                                       MODEL_N_CONTINUOUS));
-            }
-        }
-        return status;
-    }
-    for (k = 0; k < n; k++) {
-        out[k] = model_continuous_states(c)[k];
-    }
-    return fmi2OK;
+    return glue_me_set_states(c, "fmi2SetContinuousStates", x, nx, 0);
 }
 
 FMI2_Export fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t nx)
 {
     ME_INSTANCE(c, comp)
-    return continuous_values(c, "fmi2GetDerivatives", derivatives, nx, 1);
+    return glue_me_values(c, "fmi2GetDerivatives", derivatives, nx, ME_DERIVATIVES);
 }
 
 FMI2_Export fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx)
 {
     ME_INSTANCE(c, comp)
-    return continuous_values(c, "fmi2GetContinuousStates", x, nx, 0);
+    return glue_me_values(c, "fmi2GetContinuousStates", x, nx, ME_STATES);
 }
 
 FMI2_Export fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp,
                                                          fmi2Real x_nominal[], size_t nx)
 {
-    size_t k;
     ME_INSTANCE(c, comp)
-    if (!c->model_exchange) {
-        return tpsmc_error(c, "fmi2GetNominalsOfContinuousStates is a Model Exchange "
-                           "function; this instance is Co-Simulation");
-    }
-    if (nx != (size_t)MODEL_N_CONTINUOUS || x_nominal == NULL) {
-        return tpsmc_error(c, "fmi2GetNominalsOfContinuousStates: nx = %lu, this FMU has %d "
-                           "continuous states", (unsigned long)nx, MODEL_N_CONTINUOUS);
-    }
-    for (k = 0; k < nx; k++) {
-        x_nominal[k] = 1.0;
-    }
-    return fmi2OK;
+    return glue_me_values(c, "fmi2GetNominalsOfContinuousStates", x_nominal, nx,
+                          ME_NOMINALS);
 }
 
 FMI2_Export fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real eventIndicators[],
@@ -212,9 +112,5 @@ FMI2_Export fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real event
 {
     ME_INSTANCE(c, comp)
     (void)eventIndicators;
-    if (ni != 0) {
-        return tpsmc_error(c, "fmi2GetEventIndicators: ni = %lu, this FMU has no event "
-                           "indicators (numberOfEventIndicators = 0)", (unsigned long)ni);
-    }
-    return fmi2OK;
+    return glue_me_event_indicators(c, "fmi2GetEventIndicators", ni);
 }

@@ -9,13 +9,10 @@
  * model's outputs der(x[i]), computed with the other outputs);
  * fmi3CompletedIntegratorStep never asks for Event Mode (no step events), and there are
  * no event indicators.  A Co-Simulation instance of the same FMU has no Event Mode
- * (hasEventMode = false) and refuses these functions, as does a call in a state that
- * does not allow it (fmi3Error, the reason logged).
+ * (hasEventMode = false).  The checks are glue_common.c's, shared with the FMI 2.0
+ * functions (fmi2_me.c); here the FMI 3.0 signatures and types.
  */
-#include <math.h>
 #include <stdbool.h>
-#include <stdio.h>
-#include <string.h>
 
 #include "fmi3Functions.h"
 #include "tpsmc_native.h"
@@ -26,20 +23,12 @@
         return fmi3Error;                                                       \
     }
 
-/* Allowed before initialization ends (Initialization Mode) and after it, not when
- * instantiated or terminated, on a Model Exchange instance. */
-static int me_running(ModelInstance *c, const char *fn, int terminated_ok)
+/* *p = value where the host asked for it. */
+static void put(fmi3Boolean *p, int value)
 {
-    if (!c->model_exchange) {
-        tpsmc_error(c, "%s is a Model Exchange function; this instance is Co-Simulation", fn);
-        return 0;
+    if (p != NULL) {
+        *p = value ? fmi3True : fmi3False;
     }
-    if (c->s.phase == PHASE_INSTANTIATED ||
-        (c->s.phase == PHASE_TERMINATED && !terminated_ok)) {
-        tpsmc_error(c, "%s is not allowed in phase '%s'", fn, glue_phase_name(c->s.phase));
-        return 0;
-    }
-    return 1;
 }
 
 FMI3_Export fmi3Status fmi3EnterEventMode(fmi3Instance instance)
@@ -50,11 +39,7 @@ FMI3_Export fmi3Status fmi3EnterEventMode(fmi3Instance instance)
                                        "%s has no Event Mode (hasEventMode = false)",
                                        MODEL_IDENTIFIER_STRING);
     }
-    if (!glue_me_mode(c, "fmi3EnterEventMode", 0, 1)) {
-        return fmi3Error;
-    }
-    c->s.me_event_mode = 1;
-    return fmi3OK;
+    return (fmi3Status)glue_me_switch(c, "fmi3EnterEventMode", 1);
 }
 
 FMI3_Export fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance,
@@ -69,32 +54,15 @@ FMI3_Export fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance,
     double next = 0.0;
     fmi2Status status;
     ME_INSTANCE(c, instance)
-    if (!glue_me_mode(c, "fmi3UpdateDiscreteStates", 1, 0)) {
-        return fmi3Error;
-    }
-    if (!glue_parameters_ok(c)) {
-        return (fmi3Status)tpsmc_error(c, "fmi3UpdateDiscreteStates: the parameters are "
-                                       "invalid (%s)", c->param_error);
-    }
-    status = model_event_update(c, &defined, &next);
+    status = glue_me_event_update(c, "fmi3UpdateDiscreteStates", &defined, &next);
     if (status > fmi2Warning) {
         return (fmi3Status)status;
     }
-    if (discreteStatesNeedUpdate != NULL) {
-        *discreteStatesNeedUpdate = fmi3False;
-    }
-    if (terminateSimulation != NULL) {
-        *terminateSimulation = fmi3False;
-    }
-    if (nominalsOfContinuousStatesChanged != NULL) {
-        *nominalsOfContinuousStatesChanged = fmi3False;
-    }
-    if (valuesOfContinuousStatesChanged != NULL) {
-        *valuesOfContinuousStatesChanged = fmi3False;
-    }
-    if (nextEventTimeDefined != NULL) {
-        *nextEventTimeDefined = defined ? fmi3True : fmi3False;
-    }
+    put(discreteStatesNeedUpdate, 0);
+    put(terminateSimulation, 0);
+    put(nominalsOfContinuousStatesChanged, 0);
+    put(valuesOfContinuousStatesChanged, 0);
+    put(nextEventTimeDefined, defined);
     if (nextEventTime != NULL) {
         *nextEventTime = next;
     }
@@ -104,11 +72,7 @@ FMI3_Export fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance,
 FMI3_Export fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance)
 {
     ME_INSTANCE(c, instance)
-    if (!glue_me_mode(c, "fmi3EnterContinuousTimeMode", 1, 0)) {
-        return fmi3Error;
-    }
-    c->s.me_event_mode = 0;
-    return fmi3OK;
+    return (fmi3Status)glue_me_switch(c, "fmi3EnterContinuousTimeMode", 0);
 }
 
 FMI3_Export fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
@@ -116,96 +80,33 @@ FMI3_Export fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
                                                    fmi3Boolean *enterEventMode,
                                                    fmi3Boolean *terminateSimulation)
 {
+    int enter = 0, terminate = 0;
+    fmi2Status status;
     ME_INSTANCE(c, instance)
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (!glue_me_mode(c, "fmi3CompletedIntegratorStep", 0, 0)) {
-        return fmi3Error;
-    }
     if (enterEventMode == NULL || terminateSimulation == NULL) {
         return (fmi3Status)tpsmc_error(c, "fmi3CompletedIntegratorStep: enterEventMode and "
                                        "terminateSimulation must not be NULL");
     }
-    *enterEventMode = fmi3False;   /* no step events */
-    *terminateSimulation = fmi3False;
-    return fmi3OK;
+    status = glue_me_completed(c, "fmi3CompletedIntegratorStep", &enter, &terminate);
+    put(enterEventMode, enter);
+    put(terminateSimulation, terminate);
+    return (fmi3Status)status;
 }
 
 FMI3_Export fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time)
 {
-    char a[TPSMC_FMT_SIZE];
     ME_INSTANCE(c, instance)
-    if (!me_running(c, "fmi3SetTime", 0)) {
-        return fmi3Error;
-    }
-    if (!isfinite(time)) {
-        return (fmi3Status)tpsmc_error(c, "fmi3SetTime: time = %s s is not finite",
-                                       tpsmc_fmt(a, time));
-    }
-    c->s.time = time;
-    c->s.outputs_valid = 0;
-    return fmi3OK;
+    return (fmi3Status)glue_me_set_time(c, "fmi3SetTime", time);
 }
 
 FMI3_Export fmi3Status fmi3SetContinuousStates(fmi3Instance instance,
                                                const fmi3Float64 continuousStates[],
                                                size_t nContinuousStates)
 {
-    size_t k;
     ME_INSTANCE(c, instance)
-    if (!glue_me_mode(c, "fmi3SetContinuousStates", 0, 1)) {
-        return fmi3Error;
-    }
-    if (nContinuousStates != (size_t)MODEL_N_CONTINUOUS || continuousStates == NULL) {
-        return (fmi3Status)tpsmc_error(c, "fmi3SetContinuousStates: nContinuousStates = %lu "
-                                       "(array %s), this FMU has %d continuous states",
-                                       (unsigned long)nContinuousStates,
-                                       continuousStates == NULL ? "NULL" : "given",
-                                       MODEL_N_CONTINUOUS);
-    }
-    for (k = 0; k < nContinuousStates; k++) {
-        model_continuous_states(c)[k] = continuousStates[k];
-    }
-    c->s.outputs_valid = 0;
-    return fmi3OK;
-}
-
-/* The n continuous states, or their derivatives (derivatives != 0). */
-static fmi3Status continuous_values(ModelInstance *c, const char *fn, fmi3Float64 out[],
-                                    size_t n, int derivatives)
-{
-    size_t k;
-    if (!me_running(c, fn, !derivatives)) {
-        return fmi3Error;
-    }
-    if (n != (size_t)MODEL_N_CONTINUOUS || out == NULL) {
-        return (fmi3Status)tpsmc_error(c, "%s: nContinuousStates = %lu (array %s), this FMU "
-                                       "has %d continuous states", fn, (unsigned long)n,
-                                       out == NULL ? "NULL" : "given", MODEL_N_CONTINUOUS);
-    }
-    if (!derivatives) {
-        for (k = 0; k < n; k++) {
-            out[k] = model_continuous_states(c)[k];
-        }
-        return fmi3OK;
-    }
-    {
-        fmi2Status status = glue_update_outputs(c);
-        if (status > fmi2Warning) {
-            return (fmi3Status)status;
-        }
-        for (k = 0; k < n; k++) {
-            out[k] = RV(c, MODEL_DERIVATIVES[k]);
-            if (!isfinite(out[k])) {
-                char a[TPSMC_FMT_SIZE], v[512];
-                return (fmi3Status)tpsmc_diverged(
-                    c, "%s at t = %s s: the derivatives are not finite at x = %s (an input or "
-                    "state out of the plant's domain)", fn, tpsmc_fmt(a, c->s.time),
-                    tpsmc_fmt_vector(v, sizeof v, model_continuous_states(c),
-                                     MODEL_N_CONTINUOUS));
-            }
-        }
-        return (fmi3Status)status;
-    }
+    return (fmi3Status)glue_me_set_states(c, "fmi3SetContinuousStates", continuousStates,
+                                          nContinuousStates, 1);
 }
 
 FMI3_Export fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance,
@@ -213,8 +114,8 @@ FMI3_Export fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance,
                                                          size_t nContinuousStates)
 {
     ME_INSTANCE(c, instance)
-    return continuous_values(c, "fmi3GetContinuousStateDerivatives", derivatives,
-                             nContinuousStates, 1);
+    return (fmi3Status)glue_me_values(c, "fmi3GetContinuousStateDerivatives", derivatives,
+                                      nContinuousStates, ME_DERIVATIVES);
 }
 
 FMI3_Export fmi3Status fmi3GetContinuousStates(fmi3Instance instance,
@@ -222,30 +123,17 @@ FMI3_Export fmi3Status fmi3GetContinuousStates(fmi3Instance instance,
                                                size_t nContinuousStates)
 {
     ME_INSTANCE(c, instance)
-    return continuous_values(c, "fmi3GetContinuousStates", continuousStates,
-                             nContinuousStates, 0);
+    return (fmi3Status)glue_me_values(c, "fmi3GetContinuousStates", continuousStates,
+                                      nContinuousStates, ME_STATES);
 }
 
 FMI3_Export fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance,
                                                          fmi3Float64 nominals[],
                                                          size_t nContinuousStates)
 {
-    size_t k;
     ME_INSTANCE(c, instance)
-    if (!c->model_exchange) {
-        return (fmi3Status)tpsmc_error(c, "fmi3GetNominalsOfContinuousStates is a Model "
-                                       "Exchange function; this instance is Co-Simulation");
-    }
-    if (nContinuousStates != (size_t)MODEL_N_CONTINUOUS || nominals == NULL) {
-        return (fmi3Status)tpsmc_error(c, "fmi3GetNominalsOfContinuousStates: "
-                                       "nContinuousStates = %lu, this FMU has %d continuous "
-                                       "states", (unsigned long)nContinuousStates,
-                                       MODEL_N_CONTINUOUS);
-    }
-    for (k = 0; k < nContinuousStates; k++) {
-        nominals[k] = 1.0;
-    }
-    return fmi3OK;
+    return (fmi3Status)glue_me_values(c, "fmi3GetNominalsOfContinuousStates", nominals,
+                                      nContinuousStates, ME_NOMINALS);
 }
 
 FMI3_Export fmi3Status fmi3GetEventIndicators(fmi3Instance instance,
@@ -254,11 +142,17 @@ FMI3_Export fmi3Status fmi3GetEventIndicators(fmi3Instance instance,
 {
     ME_INSTANCE(c, instance)
     (void)eventIndicators;
-    if (nEventIndicators != 0) {
-        return (fmi3Status)tpsmc_error(c, "fmi3GetEventIndicators: nEventIndicators = %lu, "
-                                       "this FMU has no event indicators",
-                                       (unsigned long)nEventIndicators);
+    return (fmi3Status)glue_me_event_indicators(c, "fmi3GetEventIndicators",
+                                                nEventIndicators);
+}
+
+/* *n = count of this instance (NULL: an error). */
+static fmi3Status count(ModelInstance *c, const char *fn, size_t *n, size_t value)
+{
+    if (n == NULL) {
+        return (fmi3Status)tpsmc_error(c, "%s: the count must not be NULL", fn);
     }
+    *n = value;
     return fmi3OK;
 }
 
@@ -266,22 +160,13 @@ FMI3_Export fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance,
                                                       size_t *nEventIndicators)
 {
     ME_INSTANCE(c, instance)
-    if (nEventIndicators == NULL) {
-        return (fmi3Status)tpsmc_error(c, "fmi3GetNumberOfEventIndicators: "
-                                       "nEventIndicators must not be NULL");
-    }
-    *nEventIndicators = 0;
-    return fmi3OK;
+    return count(c, "fmi3GetNumberOfEventIndicators", nEventIndicators, 0);
 }
 
 FMI3_Export fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance,
                                                        size_t *nContinuousStates)
 {
     ME_INSTANCE(c, instance)
-    if (nContinuousStates == NULL) {
-        return (fmi3Status)tpsmc_error(c, "fmi3GetNumberOfContinuousStates: "
-                                       "nContinuousStates must not be NULL");
-    }
-    *nContinuousStates = (size_t)(c->model_exchange ? MODEL_N_CONTINUOUS : 0);
-    return fmi3OK;
+    return count(c, "fmi3GetNumberOfContinuousStates", nContinuousStates,
+                 (size_t)(c->model_exchange ? MODEL_N_CONTINUOUS : 0));
 }

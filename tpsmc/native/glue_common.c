@@ -783,10 +783,12 @@ fmi2Status glue_deserialize(ModelInstance *c, const unsigned char *in, size_t si
 }
 
 /* ------------------------------------------------------------------------ */
-/* Model Exchange                                                            */
+/* Model Exchange: what fmi2_me.c and fmi3_me.c share                        */
 
 #if defined(TPSMC_MODEL_EXCHANGE)
-int glue_me_mode(ModelInstance *c, const char *fn, int event_mode, int either)
+/* Is the instance Model Exchange and after initialization in the mode (event_mode 1:
+ * Event Mode, 0: Continuous-Time Mode; either: both)?  If not, log why. */
+static int me_mode(ModelInstance *c, const char *fn, int event_mode, int either)
 {
     if (!c->model_exchange) {
         tpsmc_error(c, "%s is a Model Exchange function; this instance is Co-Simulation", fn);
@@ -804,5 +806,146 @@ int glue_me_mode(ModelInstance *c, const char *fn, int event_mode, int either)
         return 0;
     }
     return 1;
+}
+
+/* Is the instance Model Exchange, instantiated and initialized or initializing (and,
+ * terminated_ok, perhaps terminated)?  If not, log why. */
+static int me_running(ModelInstance *c, const char *fn, int terminated_ok)
+{
+    if (!c->model_exchange) {
+        tpsmc_error(c, "%s is a Model Exchange function; this instance is Co-Simulation", fn);
+        return 0;
+    }
+    if (c->s.phase == PHASE_INSTANTIATED ||
+        (c->s.phase == PHASE_TERMINATED && !terminated_ok)) {
+        tpsmc_error(c, "%s is not allowed in phase '%s'", fn, glue_phase_name(c->s.phase));
+        return 0;
+    }
+    return 1;
+}
+
+/* Is n the number of continuous states and the array given?  If not, log why. */
+static int me_size(ModelInstance *c, const char *fn, const void *array, size_t n)
+{
+    if (n != (size_t)MODEL_N_CONTINUOUS || array == NULL) {
+        tpsmc_error(c, "%s: %lu values (array %s), this FMU has %d continuous states", fn,
+                    (unsigned long)n, array == NULL ? "NULL" : "given", MODEL_N_CONTINUOUS);
+        return 0;
+    }
+    return 1;
+}
+
+fmi2Status glue_me_switch(ModelInstance *c, const char *fn, int to_event_mode)
+{
+    if (!me_mode(c, fn, !to_event_mode, to_event_mode)) {
+        return fmi2Error;
+    }
+    c->s.me_event_mode = to_event_mode;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_event_update(ModelInstance *c, const char *fn, int *next_defined,
+                                double *next_time)
+{
+    if (!me_mode(c, fn, 1, 0)) {
+        return fmi2Error;
+    }
+    if (!glue_parameters_ok(c)) {
+        return tpsmc_error(c, "%s: the parameters are invalid (%s)", fn, c->param_error);
+    }
+    return model_event_update(c, next_defined, next_time);
+}
+
+fmi2Status glue_me_completed(ModelInstance *c, const char *fn, int *enter_event_mode,
+                             int *terminate)
+{
+    if (!me_mode(c, fn, 0, 0)) {
+        return fmi2Error;
+    }
+    *enter_event_mode = 0; /* no step events */
+    *terminate = 0;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_set_time(ModelInstance *c, const char *fn, double t)
+{
+    char a[TPSMC_FMT_SIZE];
+    if (!me_running(c, fn, 0)) {
+        return fmi2Error;
+    }
+    if (!isfinite(t)) {
+        return tpsmc_error(c, "%s: time = %s s is not finite", fn, tpsmc_fmt(a, t));
+    }
+    c->s.time = t;
+    c->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_set_states(ModelInstance *c, const char *fn, const double *x, size_t n,
+                              int either_mode)
+{
+    size_t k;
+    if (!me_mode(c, fn, 0, either_mode) || !me_size(c, fn, x, n)) {
+        return fmi2Error;
+    }
+    for (k = 0; k < n; k++) {
+        model_continuous_states(c)[k] = x[k];
+    }
+    c->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_values(ModelInstance *c, const char *fn, double *out, size_t n, int what)
+{
+    size_t k;
+    if (what != ME_NOMINALS && (!me_running(c, fn, what == ME_STATES))) {
+        return fmi2Error;
+    }
+    if (what == ME_NOMINALS && !c->model_exchange) {
+        return tpsmc_error(c, "%s is a Model Exchange function; this instance is "
+                           "Co-Simulation", fn);
+    }
+    if (!me_size(c, fn, out, n)) {
+        return fmi2Error;
+    }
+    if (what == ME_NOMINALS) {
+        for (k = 0; k < n; k++) {
+            out[k] = 1.0;
+        }
+        return fmi2OK;
+    }
+    if (what == ME_STATES) {
+        for (k = 0; k < n; k++) {
+            out[k] = model_continuous_states(c)[k];
+        }
+        return fmi2OK;
+    }
+    {
+        fmi2Status status = glue_update_outputs(c);
+        if (status > fmi2Warning) {
+            return status;
+        }
+        for (k = 0; k < n; k++) {
+            out[k] = RV(c, MODEL_DERIVATIVES[k]);
+            if (!isfinite(out[k])) {
+                char a[TPSMC_FMT_SIZE], v[512];
+                return tpsmc_diverged(c, "%s at t = %s s: the derivatives are not finite at "
+                                      "x = %s (an input or state out of the plant's domain)",
+                                      fn, tpsmc_fmt(a, c->s.time),
+                                      tpsmc_fmt_vector(v, sizeof v, model_continuous_states(c),
+                                                       MODEL_N_CONTINUOUS));
+            }
+        }
+        return status;
+    }
+}
+
+fmi2Status glue_me_event_indicators(ModelInstance *c, const char *fn, size_t n)
+{
+    if (n != 0) {
+        return tpsmc_error(c, "%s: %lu event indicators asked for, this FMU has none", fn,
+                           (unsigned long)n);
+    }
+    return fmi2OK;
 }
 #endif

@@ -298,10 +298,32 @@ fmi2Status model_event_update(ModelInstance *c, int *next_defined, double *next_
  * continuous states at c->s.time, in the Reals MODEL_DERIVATIVES[0..n-1]. */
 extern const short *const MODEL_DERIVATIVES;
 
-/* ---- glue_common.c, Model Exchange ---- */
-/* Is the instance after initialization in the mode (event 1, continuous time 0)?  If
- * not, log why (fn names the call) and return 0. */
-int glue_me_mode(ModelInstance *c, const char *fn, int event_mode, int either);
+/* ---- glue_common.c: the Model Exchange functions of both glues ----
+ * Each checks that the instance is Model Exchange and in a state that allows the call
+ * (else it logs why, naming fn, and returns fmi2Error). */
+/* fmi*EnterEventMode (to_event_mode 1, from Continuous-Time Mode or Event Mode) and
+ * fmi*EnterContinuousTimeMode (0, from Event Mode). */
+fmi2Status glue_me_switch(ModelInstance *c, const char *fn, int to_event_mode);
+/* fmi2NewDiscreteStates / fmi3UpdateDiscreteStates (Event Mode, parameters valid). */
+fmi2Status glue_me_event_update(ModelInstance *c, const char *fn, int *next_defined,
+                                double *next_time);
+/* fmi*CompletedIntegratorStep (Continuous-Time Mode): never a step event. */
+fmi2Status glue_me_completed(ModelInstance *c, const char *fn, int *enter_event_mode,
+                             int *terminate);
+/* fmi*SetTime (after instantiation, not terminated; a finite time). */
+fmi2Status glue_me_set_time(ModelInstance *c, const char *fn, double t);
+/* fmi*SetContinuousStates (Continuous-Time Mode, or either_mode also Event Mode). */
+fmi2Status glue_me_set_states(ModelInstance *c, const char *fn, const double *x, size_t n,
+                              int either_mode);
+/* The n continuous states (ME_STATES), their derivatives (ME_DERIVATIVES: non-finite
+ * ones are an error in the category TPSMC_LOG_DIVERGED) or their nominal values
+ * (ME_NOMINALS: 1). */
+#define ME_STATES 0
+#define ME_DERIVATIVES 1
+#define ME_NOMINALS 2
+fmi2Status glue_me_values(ModelInstance *c, const char *fn, double *out, size_t n, int what);
+/* fmi*GetEventIndicators: this FMU has none (n must be 0). */
+fmi2Status glue_me_event_indicators(ModelInstance *c, const char *fn, size_t n);
 #endif
 
 #endif /* TPSMC_NATIVE_H */
