@@ -756,9 +756,11 @@ class Scenario:
         plant_data = data.get("plant", {})
         self.plant_fmu: PlantFmuSpec | None = None
         if "plant_fmu" in data:
-            self.plant_fmu, plant_data = _check_plant_fmu(
+            self.plant_fmu, merged = _check_plant_fmu(
                 f"{where} [plant_fmu]", data["plant_fmu"], source, plant,
                 plant_data if isinstance(plant_data, dict) else {})
+            if isinstance(plant_data, dict):  # else refused below, as without [plant_fmu]
+                plant_data = merged
         self.plant_params = _build(f"{where} [plant]", plant.params_type, plant_data)
         if self.plant_fmu is not None:
             _check_no_disturbance(where, self.plant_params)
