@@ -394,6 +394,9 @@ class FMUInstance:
         # PythonFMU units release their slave on fmi2Fatal (see free())
         self.pythonfmu = (Path(unzip_dir) / "resources" / "slavemodule.txt").is_file()
         self.inputs = [n for n, v in self.variables.items() if v.causality == "input"]
+        #: The variables that are states (never directly dependent on an input; see the
+        #: master's ``states``).
+        self.state_variables: set[str] = set()
         self.messages: deque[str] = deque(maxlen=_MAX_MESSAGES)
         self.fmu = None
         self.component = None
@@ -423,7 +426,10 @@ class FMUInstance:
 
     # -- model structure -------------------------------------------------------
     def depends_on_inputs(self, var_name: str) -> bool:
-        """True if reading ``var_name`` may change when an input is set."""
+        """True if reading ``var_name`` may change when an input is set (never for one of
+        :attr:`state_variables`)."""
+        if var_name in self.state_variables:
+            return False
         v = self.variables[var_name]
         if v.causality == "output":
             return bool(self._deps.get(var_name, set(self.inputs)))
@@ -441,11 +447,14 @@ class FMUInstance:
         if status >= 1:
             _log.debug("FMU %s: %s", self.name, text)
 
+    #: The interface of the model description the instance runs (its modelIdentifier).
+    interface = "coSimulation"
+
     def load(self, slave_class):
         """FMPy's slave object (loads the shared library)."""
         try:
             return slave_class(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               modelIdentifier=getattr(self.md, self.interface).modelIdentifier,
                                instanceName=self.name)
         except Exception as exc:
             raise FMUCallError(self.name, math.nan, "load shared library", -1, self.messages,
@@ -568,7 +577,7 @@ class TypedIO:
         ``{variable name: position in the buffer}``.  FMI 3.0: every array that holds one
         of them, whole."""
         ctype = inst.api.ctypes[io_type]
-        if inst.api is Fmi2Api:
+        if inst.api.version == "2.0":
             return cls([v.valueReference for v in variables], ctype), \
                 {v.name: j for j, v in enumerate(variables)}
         base, vrs, sizes = {}, [], []

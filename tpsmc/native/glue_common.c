@@ -36,7 +36,7 @@
 #include "tpsmc_native.h"
 
 #define STATE_MAGIC 0x54505343u        /* "TPSC": a serialized state */
-#define STATE_VERSION 2u
+#define STATE_VERSION 3u
 #define STATE_HANDLE_MAGIC 0x54505348u /* "TPSH": a live state handle */
 
 /* ------------------------------------------------------------------------ */
@@ -330,6 +330,12 @@ int glue_settable(const ModelInstance *c, int kind, const char *name, char *why,
                  name);
         return 0;
     }
+    if (kind == KIND_PARAMETER_TUNABLE && c->model_exchange &&
+        c->s.phase == PHASE_STEP_COMPLETE && !c->s.me_event_mode) {
+        snprintf(why, len, "%s is a tunable parameter: through Model Exchange it changes in "
+                 "Event Mode only, not in Continuous-Time Mode", name);
+        return 0;
+    }
     return 1;
 }
 
@@ -393,6 +399,7 @@ fmi2Status glue_exit_initialization(ModelInstance *c, const char *enter_fn)
     c->s.memory_valid = 1;
     c->s.outputs_valid = 0;
     c->s.phase = PHASE_STEP_COMPLETE;
+    c->s.me_event_mode = c->model_exchange ? 1 : 0;  /* Model Exchange: Event Mode */
     return fmi2OK;
 }
 
@@ -411,6 +418,10 @@ fmi2Status glue_do_step(ModelInstance *c, double t, double h)
     fmi2Status status;
     double expected;
     char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE];
+    if (c->model_exchange) {
+        return tpsmc_step_error(c, t, h, "refused", "this instance is Model Exchange: the "
+                                "host integrates it (do_step is a Co-Simulation function)");
+    }
     if (c->s.phase != PHASE_STEP_COMPLETE) {
         return tpsmc_step_error(c, t, h, "refused", "do_step before exit_initialization_mode "
                                 "(phase '%s')", glue_phase_name(c->s.phase));
@@ -603,6 +614,8 @@ static int state_contents_ok(ModelInstance *c, const ModelState *s, const char *
         bad = "memory_valid", value = s->memory_valid;
     } else if (s->outputs_valid != 0 && s->outputs_valid != 1) {
         bad = "outputs_valid", value = s->outputs_valid;
+    } else if (s->me_event_mode != 0 && s->me_event_mode != (c->model_exchange ? 1 : 0)) {
+        bad = "me_event_mode", value = s->me_event_mode;
     }
     for (k = 0; bad == NULL && k < N_BOOLEANS; k++) {
         if (s->b[k] != fmi2True && s->b[k] != fmi2False) {
@@ -768,3 +781,171 @@ fmi2Status glue_deserialize(ModelInstance *c, const unsigned char *in, size_t si
     *state = h;
     return fmi2OK;
 }
+
+/* ------------------------------------------------------------------------ */
+/* Model Exchange: what fmi2_me.c and fmi3_me.c share                        */
+
+#if defined(TPSMC_MODEL_EXCHANGE)
+/* Is the instance Model Exchange and after initialization in the mode (event_mode 1:
+ * Event Mode, 0: Continuous-Time Mode; either: both)?  If not, log why. */
+static int me_mode(ModelInstance *c, const char *fn, int event_mode, int either)
+{
+    if (!c->model_exchange) {
+        tpsmc_error(c, "%s is a Model Exchange function; this instance is Co-Simulation", fn);
+        return 0;
+    }
+    if (c->s.phase != PHASE_STEP_COMPLETE) {
+        tpsmc_error(c, "%s is not allowed in phase '%s' (after initialization only)", fn,
+                    glue_phase_name(c->s.phase));
+        return 0;
+    }
+    if (!either && c->s.me_event_mode != event_mode) {
+        tpsmc_error(c, "%s is allowed in %s only, the instance is in %s", fn,
+                    event_mode ? "Event Mode" : "Continuous-Time Mode",
+                    c->s.me_event_mode ? "Event Mode" : "Continuous-Time Mode");
+        return 0;
+    }
+    return 1;
+}
+
+/* Is the instance Model Exchange, instantiated and initialized or initializing (and,
+ * terminated_ok, perhaps terminated)?  If not, log why. */
+static int me_running(ModelInstance *c, const char *fn, int terminated_ok)
+{
+    if (!c->model_exchange) {
+        tpsmc_error(c, "%s is a Model Exchange function; this instance is Co-Simulation", fn);
+        return 0;
+    }
+    if (c->s.phase == PHASE_INSTANTIATED ||
+        (c->s.phase == PHASE_TERMINATED && !terminated_ok)) {
+        tpsmc_error(c, "%s is not allowed in phase '%s'", fn, glue_phase_name(c->s.phase));
+        return 0;
+    }
+    return 1;
+}
+
+/* Is n the number of continuous states and the array given?  If not, log why. */
+static int me_size(ModelInstance *c, const char *fn, const void *array, size_t n)
+{
+    if (n != (size_t)MODEL_N_CONTINUOUS || array == NULL) {
+        tpsmc_error(c, "%s: %lu values (array %s), this FMU has %d continuous states", fn,
+                    (unsigned long)n, array == NULL ? "NULL" : "given", MODEL_N_CONTINUOUS);
+        return 0;
+    }
+    return 1;
+}
+
+fmi2Status glue_me_switch(ModelInstance *c, const char *fn, int to_event_mode)
+{
+    if (!me_mode(c, fn, !to_event_mode, to_event_mode)) {
+        return fmi2Error;
+    }
+    c->s.me_event_mode = to_event_mode;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_event_update(ModelInstance *c, const char *fn, int *next_defined,
+                                double *next_time)
+{
+    if (!me_mode(c, fn, 1, 0)) {
+        return fmi2Error;
+    }
+    if (!glue_parameters_ok(c)) {
+        return tpsmc_error(c, "%s: the parameters are invalid (%s)", fn, c->param_error);
+    }
+    return model_event_update(c, next_defined, next_time);
+}
+
+fmi2Status glue_me_completed(ModelInstance *c, const char *fn, int *enter_event_mode,
+                             int *terminate)
+{
+    if (!me_mode(c, fn, 0, 0)) {
+        return fmi2Error;
+    }
+    *enter_event_mode = 0; /* no step events */
+    *terminate = 0;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_set_time(ModelInstance *c, const char *fn, double t)
+{
+    char a[TPSMC_FMT_SIZE];
+    if (!me_running(c, fn, 0)) {
+        return fmi2Error;
+    }
+    if (!isfinite(t)) {
+        return tpsmc_error(c, "%s: time = %s s is not finite", fn, tpsmc_fmt(a, t));
+    }
+    c->s.time = t;
+    c->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_set_states(ModelInstance *c, const char *fn, const double *x, size_t n,
+                              int either_mode)
+{
+    size_t k;
+    if (!me_mode(c, fn, 0, either_mode) || !me_size(c, fn, x, n)) {
+        return fmi2Error;
+    }
+    for (k = 0; k < n; k++) {
+        model_continuous_states(c)[k] = x[k];
+    }
+    c->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+fmi2Status glue_me_values(ModelInstance *c, const char *fn, double *out, size_t n, int what)
+{
+    size_t k;
+    if (what != ME_NOMINALS && (!me_running(c, fn, what == ME_STATES))) {
+        return fmi2Error;
+    }
+    if (what == ME_NOMINALS && !c->model_exchange) {
+        return tpsmc_error(c, "%s is a Model Exchange function; this instance is "
+                           "Co-Simulation", fn);
+    }
+    if (!me_size(c, fn, out, n)) {
+        return fmi2Error;
+    }
+    if (what == ME_NOMINALS) {
+        for (k = 0; k < n; k++) {
+            out[k] = 1.0;
+        }
+        return fmi2OK;
+    }
+    if (what == ME_STATES) {
+        for (k = 0; k < n; k++) {
+            out[k] = model_continuous_states(c)[k];
+        }
+        return fmi2OK;
+    }
+    {
+        fmi2Status status = glue_update_outputs(c);
+        if (status > fmi2Warning) {
+            return status;
+        }
+        for (k = 0; k < n; k++) {
+            out[k] = RV(c, MODEL_DERIVATIVES[k]);
+            if (!isfinite(out[k])) {
+                char a[TPSMC_FMT_SIZE], v[512];
+                return tpsmc_diverged(c, "%s at t = %s s: the derivatives are not finite at "
+                                      "x = %s (an input or state out of the plant's domain)",
+                                      fn, tpsmc_fmt(a, c->s.time),
+                                      tpsmc_fmt_vector(v, sizeof v, model_continuous_states(c),
+                                                       MODEL_N_CONTINUOUS));
+            }
+        }
+        return status;
+    }
+}
+
+fmi2Status glue_me_event_indicators(ModelInstance *c, const char *fn, size_t n)
+{
+    if (n != 0) {
+        return tpsmc_error(c, "%s: %lu event indicators asked for, this FMU has none", fn,
+                           (unsigned long)n);
+    }
+    return fmi2OK;
+}
+#endif

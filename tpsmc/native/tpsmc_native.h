@@ -3,6 +3,9 @@
  * Every FMU is compiled from
  *   fmi2_glue.c or    the FMI 2.0 or the FMI 3.0 Co-Simulation functions (one
  *   fmi3_glue.c       glue per standard version, written once for every model)
+ *   fmi2_me.c or      the Model Exchange functions, for the models that provide
+ *   fmi3_me.c         them (the plant: TPSMC_MODEL_EXCHANGE): one FMU with both
+ *                     interfaces, chosen at instantiation
  *   glue_common.c     what both glues share: logging, number formatting, the
  *                     parameter checks, the doStep checks and time bookkeeping,
  *                     FMU state copy and serialization
@@ -109,6 +112,8 @@ typedef struct {
     int memory_valid;         /* mem matches the parameters (before stepping) */
     int params_valid;         /* the parameters were checked since the last change */
     int outputs_valid;        /* outputs match inputs, parameters and mem */
+    int me_event_mode;        /* Model Exchange, after initialization: 1 in Event Mode,
+                                 0 in Continuous-Time Mode (the phase is step complete) */
 } ModelState;
 
 #define TPSMC_MESSAGE_SIZE 1024
@@ -136,6 +141,7 @@ struct ModelInstance {
     const GlueHost *host;
     char *instance_name;
     int logging_on;
+    int model_exchange;  /* instantiated for Model Exchange (else Co-Simulation) */
     char last_message[TPSMC_MESSAGE_SIZE];  /* the last error or warning */
     char param_error[TPSMC_MESSAGE_SIZE];   /* why the parameters are invalid */
     /* The FMU state handles this instance gave out and has not freed (glue_common.c):
@@ -279,5 +285,45 @@ fmi2Status model_calculate_outputs(ModelInstance *c);
  * step checked).  Only the memory may change.  On failure: log, return
  * fmi2Error; the glue restores the memory. */
 fmi2Status model_do_step(ModelInstance *c, double t, double h);
+
+/* ---- Model Exchange: what the models that provide it implement ---------- */
+#if defined(TPSMC_MODEL_EXCHANGE)
+/* The model's MODEL_N_CONTINUOUS continuous states: the part of its memory the
+ * host integrates (at time c->s.time). */
+double *model_continuous_states(ModelInstance *c);
+/* Event Mode at c->s.time (parameters valid): update the discrete states; *next_defined
+ * and *next_time give the next time event.  On failure: log, return fmi2Error. */
+fmi2Status model_event_update(ModelInstance *c, int *next_defined, double *next_time);
+/* The outputs written by model_calculate_outputs include the derivatives of the
+ * continuous states at c->s.time, in the Reals MODEL_DERIVATIVES[0..n-1]. */
+extern const short *const MODEL_DERIVATIVES;
+
+/* ---- glue_common.c: the Model Exchange functions of both glues ----
+ * Each checks that the instance is Model Exchange and in a state that allows the call
+ * (else it logs why, naming fn, and returns fmi2Error). */
+/* fmi*EnterEventMode (to_event_mode 1, from Continuous-Time Mode or Event Mode) and
+ * fmi*EnterContinuousTimeMode (0, from Event Mode). */
+fmi2Status glue_me_switch(ModelInstance *c, const char *fn, int to_event_mode);
+/* fmi2NewDiscreteStates / fmi3UpdateDiscreteStates (Event Mode, parameters valid). */
+fmi2Status glue_me_event_update(ModelInstance *c, const char *fn, int *next_defined,
+                                double *next_time);
+/* fmi*CompletedIntegratorStep (Continuous-Time Mode): never a step event. */
+fmi2Status glue_me_completed(ModelInstance *c, const char *fn, int *enter_event_mode,
+                             int *terminate);
+/* fmi*SetTime (after instantiation, not terminated; a finite time). */
+fmi2Status glue_me_set_time(ModelInstance *c, const char *fn, double t);
+/* fmi*SetContinuousStates (Continuous-Time Mode, or either_mode also Event Mode). */
+fmi2Status glue_me_set_states(ModelInstance *c, const char *fn, const double *x, size_t n,
+                              int either_mode);
+/* The n continuous states (ME_STATES), their derivatives (ME_DERIVATIVES: non-finite
+ * ones are an error in the category TPSMC_LOG_DIVERGED) or their nominal values
+ * (ME_NOMINALS: 1). */
+#define ME_STATES 0
+#define ME_DERIVATIVES 1
+#define ME_NOMINALS 2
+fmi2Status glue_me_values(ModelInstance *c, const char *fn, double *out, size_t n, int what);
+/* fmi*GetEventIndicators: this FMU has none (n must be 0). */
+fmi2Status glue_me_event_indicators(ModelInstance *c, const char *fn, size_t n);
+#endif
 
 #endif /* TPSMC_NATIVE_H */
