@@ -30,7 +30,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .disturbance import Disturbance
+from .disturbance import ChannelDisturbances, Disturbance
 
 __all__ = ["PlantModel", "ParamInfo", "make_params_type", "plant_from_module", "RESERVED",
            "DISTURBANCE_PARAMETERS", "PARAMS_METHODS", "MAX_NAME_LENGTH", "name_problem",
@@ -133,9 +133,43 @@ def _check_integer(name: str, value) -> int:
     return check_value(name, "Integer", value)
 
 
+def _disturbance_real(name: str, v) -> float:
+    """A disturbance setting (``w_offset``, ``w_amplitude``, ``w_hold``, or one channel's),
+    checked: finite, ``w_hold > 0``, ``w_amplitude >= 0``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) \
+            or not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    v = float(v)
+    if name.startswith("w_hold") and v <= 0.0:
+        raise ValueError(f"{name} must be > 0 s, got {v!r}")
+    if name.startswith("w_amplitude") and v < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {v!r}")
+    return v
+
+
+def _disturbance_seed(name: str, seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, float, np.number)) or (
+            isinstance(seed, (float, np.floating))
+            and not (math.isfinite(seed) and float(seed).is_integer())):
+        raise ValueError(f"{name} must be an integer, got {seed!r}")
+    return int(_check_integer(name, seed))
+
+
+def _channels(value, m: int, name: str, *, seed: bool = False) -> tuple:
+    """The default of a per-channel disturbance setting: ``value`` (a sequence of m), or a
+    number for every channel (a seed s: s, s + 1, ..., s + m - 1)."""
+    if isinstance(value, (int, float, np.number)) and not isinstance(value, bool):
+        return tuple(int(value) + j for j in range(m)) if seed else (float(value),) * m
+    value = tuple(value)
+    if len(value) != m:
+        raise ValueError(f"{name} must have one entry per input channel, m = {m}, got "
+                         f"{list(value)!r}")
+    return tuple(int(v) for v in value) if seed else tuple(float(v) for v in value)
+
+
 def make_params_type(class_name: str, n_states: int, x0, parameters, *,
-                     w_offset: float = 0.0, w_amplitude: float = 0.0, w_hold: float = 1e-3,
-                     w_seed: int = 0, internal_step: float = 1e-3):
+                     w_offset=0.0, w_amplitude=0.0, w_hold=1e-3, w_seed=0,
+                     internal_step: float = 1e-3, n_inputs: int = 1):
     """A frozen dataclass of a plant's parameters, with its metadata.
 
     Parameters
@@ -149,7 +183,14 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
     parameters : sequence of (ParamInfo, default value)
         The plant's own parameters, in declaration order.
     w_offset, w_amplitude, w_hold, w_seed, internal_step :
-        Defaults of the disturbance generator and the integrator step.
+        Defaults of the disturbance generator and the integrator step.  With
+        ``n_inputs = m > 1`` the generator's settings are per input channel, each a
+        sequence of m values (a number for w_offset, w_amplitude or w_hold applies to
+        every channel; a single seed s gives the channels the seeds s, s + 1, ...).
+    n_inputs : int
+        The number m >= 1 of input channels: a plant with m > 1 inputs has one
+        disturbance per channel, ``w = (w_1, ..., w_m)``
+        (:class:`plant_models.disturbance.ChannelDisturbances`).
 
     Returns
     -------
@@ -164,7 +205,8 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
     Constructing an object checks every value (finite, within ``min``/``max``,
     ``x0`` of ``n_states`` entries, ``w_hold > 0``, ``w_amplitude >= 0``, an
     integer seed in the 32-bit range of the plant FMU's FMI Integer ``w_seed``,
-    ``internal_step > 0``) and raises ValueError naming it.  A name of
+    ``internal_step > 0``; per channel, with m entries each, for m > 1 inputs) and
+    raises ValueError naming it.  A name of
     ``parameters`` that :func:`parameter_name_problem` refuses is a ValueError here.
     """
     own = tuple(info for info, _ in parameters)
@@ -178,23 +220,54 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
     x0 = tuple(float(v) for v in x0)
     if len(x0) != n_states:
         raise ValueError(f"x0 must have {n_states} entries, got {len(x0)}")
-    infos = (
-        ParamInfo("x0", "1", "initial state x(0)"),
-        *own,
-        ParamInfo("w_offset", "1", "disturbance offset: w = w_offset + w_amplitude * eta_j",
-                  tunable=True, nominal=0.0),
-        ParamInfo("w_amplitude", "1", "disturbance amplitude (eta_j uniform on [-1, 1))",
-                  min=0.0, tunable=True, nominal=0.0),
-        ParamInfo("w_hold", "s", "hold time of each disturbance value", min=0.0),
-        ParamInfo("w_seed", "", "seed of the counter-based disturbance generator (SplitMix64)"),
-        ParamInfo("internal_step", "s", "largest internal RK4 step of the plant"),
-    )
-    defaults = {"x0": x0, **{i.name: float(v) for i, v in parameters},
-                "w_offset": float(w_offset), "w_amplitude": float(w_amplitude),
-                "w_hold": float(w_hold), "w_seed": int(w_seed),
+    m = int(n_inputs)
+    if isinstance(n_inputs, bool) or m != n_inputs or m < 1:
+        raise ValueError(f"n_inputs must be an integer >= 1, got {n_inputs!r}")
+    if m == 1:
+        infos = (
+            ParamInfo("x0", "1", "initial state x(0)"),
+            *own,
+            ParamInfo("w_offset", "1", "disturbance offset: w = w_offset + w_amplitude * eta_j",
+                      tunable=True, nominal=0.0),
+            ParamInfo("w_amplitude", "1", "disturbance amplitude (eta_j uniform on [-1, 1))",
+                      min=0.0, tunable=True, nominal=0.0),
+            ParamInfo("w_hold", "s", "hold time of each disturbance value", min=0.0),
+            ParamInfo("w_seed", "", "seed of the counter-based disturbance generator "
+                                    "(SplitMix64)"),
+            ParamInfo("internal_step", "s", "largest internal RK4 step of the plant"),
+        )
+        dist = {"w_offset": float(w_offset), "w_amplitude": float(w_amplitude),
+                "w_hold": float(w_hold), "w_seed": int(w_seed)}
+    else:
+        infos = (
+            ParamInfo("x0", "1", "initial state x(0)"),
+            *own,
+            ParamInfo("w_offset", "1", "disturbance offset of input channel j: w_j = "
+                                       "w_offset[j] + w_amplitude[j] * eta_j", tunable=True,
+                      nominal=(0.0,) * m),
+            ParamInfo("w_amplitude", "1", "disturbance amplitude of input channel j (eta_j "
+                                          "uniform on [-1, 1))", min=0.0, tunable=True,
+                      nominal=(0.0,) * m),
+            ParamInfo("w_hold", "s", "hold time of each disturbance value of input channel j",
+                      min=0.0),
+            ParamInfo("w_seed", "", "seed of the counter-based disturbance generator "
+                                    "(SplitMix64) of input channel j"),
+            ParamInfo("internal_step", "s", "largest internal RK4 step of the plant"),
+        )
+        dist = {"w_offset": _channels(w_offset, m, "w_offset"),
+                "w_amplitude": _channels(w_amplitude, m, "w_amplitude"),
+                "w_hold": _channels(w_hold, m, "w_hold"),
+                "w_seed": _channels(w_seed, m, "w_seed", seed=True)}
+    defaults = {"x0": x0, **{i.name: float(v) for i, v in parameters}, **dist,
                 "internal_step": float(internal_step)}
-    fields = [(i.name, tuple if i.name == "x0" else int if i.name == "w_seed" else float,
-               dataclasses.field(default=defaults[i.name])) for i in infos]
+
+    def field_type(name):
+        if name == "x0" or (m > 1 and name in DISTURBANCE_PARAMETERS):
+            return tuple
+        return int if name == "w_seed" else float
+
+    fields = [(i.name, field_type(i.name), dataclasses.field(default=defaults[i.name]))
+              for i in infos]
     by_name = {i.name: i for i in infos}
     nominal_changes = {i.name: i.nominal for i in infos if i.nominal is not None}
 
@@ -214,7 +287,9 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
                 raise ValueError(f"{info.name} must be finite, got {v!r}")
             _check_range(info, v)
             object.__setattr__(self, info.name, v)
-        for name in ("w_offset", "w_amplitude", "w_hold", "internal_step"):
+        scalars = ("w_offset", "w_amplitude", "w_hold", "internal_step") if m == 1 else \
+            ("internal_step",)
+        for name in scalars:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) \
                     or not math.isfinite(v):
@@ -222,24 +297,30 @@ def make_params_type(class_name: str, n_states: int, x0, parameters, *,
             object.__setattr__(self, name, float(v))
         if self.internal_step <= 0.0:
             raise ValueError(f"internal_step must be > 0 s, got {self.internal_step!r}")
-        if self.w_hold <= 0.0:
-            raise ValueError(f"w_hold must be > 0 s, got {self.w_hold!r}")
-        if self.w_amplitude < 0.0:
-            raise ValueError(f"w_amplitude must be >= 0, got {self.w_amplitude!r}")
-        seed = self.w_seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, float, np.number)) or (
-                isinstance(seed, (float, np.floating))
-                and not (math.isfinite(seed) and float(seed).is_integer())):
-            raise ValueError(f"w_seed must be an integer, got {seed!r}")
-        object.__setattr__(self, "w_seed", int(_check_integer("w_seed", seed)))
+        if m == 1:
+            for name in ("w_hold", "w_amplitude"):
+                _disturbance_real(name, getattr(self, name))
+            object.__setattr__(self, "w_seed", _disturbance_seed("w_seed", self.w_seed))
+            return
+        for name in DISTURBANCE_PARAMETERS:
+            v = getattr(self, name)
+            if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != m:
+                raise ValueError(f"{name} must have one entry per input channel, m = {m}, "
+                                 f"got {v!r}")
+            check = _disturbance_seed if name == "w_seed" else _disturbance_real
+            object.__setattr__(self, name, tuple(check(f"{name}[{j + 1}]", e)
+                                                 for j, e in enumerate(v)))
 
     def nominal(self):
         """The nominal plant: every parameter at its nominal value, no disturbance."""
         return dataclasses.replace(self, **nominal_changes)
 
-    def disturbance(self) -> Disturbance:
-        """A fresh disturbance generator for these settings."""
-        return Disturbance(self.w_offset, self.w_amplitude, self.w_hold, self.w_seed)
+    def disturbance(self):
+        """A fresh disturbance generator for these settings: a :class:`Disturbance`
+        (one input), a :class:`ChannelDisturbances` (one per input channel)."""
+        if m == 1:
+            return Disturbance(self.w_offset, self.w_amplitude, self.w_hold, self.w_seed)
+        return ChannelDisturbances(self.w_offset, self.w_amplitude, self.w_hold, self.w_seed)
 
     cls = dataclasses.make_dataclass(
         class_name, fields, frozen=True,
@@ -259,17 +340,19 @@ class PlantModel:
     name : str
         Identifier (``[A-Za-z_][A-Za-z0-9_]*``).
     n_states, n_inputs : int
-        ``n >= 1`` states, one input.
+        ``n >= 1`` states, ``1 <= m <= n`` inputs.
     state_names : tuple of str
     rhs : callable
         ``rhs(t, x, u, w, params) -> dx`` (1-D array of length ``n_states``);
-        ``u`` a float, ``w`` the scalar disturbance.  A domain error inside
-        (``log`` of a negative number, a division by 0) gives NaN entries.
+        with one input ``u`` a float and ``w`` the scalar disturbance, with m > 1
+        inputs ``u`` and ``w`` sequences of m floats (the disturbance of each input
+        channel).  A domain error inside (``log`` of a negative number, a division by
+        0) gives NaN entries.
     params_type : type
         Frozen dataclass of the plant parameters (:func:`make_params_type`).
     lpv : callable
         ``lpv(p) -> S(p) = [A(p) B(p)]`` of the *nominal* plant, shape
-        ``(n, n+1)``; vectorized: ``p`` of shape ``(K, N)`` gives ``(K, n, n+1)``.
+        ``(n, n+m)``; vectorized: ``p`` of shape ``(K, N)`` gives ``(K, n, n+m)``.
     lpv_domain : tuple of (low, high)
         Domain of the scheduling variables.
     scheduling : callable
@@ -279,7 +362,7 @@ class PlantModel:
     description : str
     scheduling_names : tuple of str
         Names of the N scheduling variables.
-    lpv_dep : bool array (n, n+1, N) or None
+    lpv_dep : bool array (n, n+m, N) or None
         Which entries of ``S`` depend on which scheduling variable (speeds up
         the TP transformation; None: unknown).
     digest : str
@@ -294,6 +377,8 @@ class PlantModel:
         text of its module.
     reference : str
         How a scenario names it: a bundled name, a file path or a Python reference.
+    input_names : tuple of str
+        The names of the m inputs (default ``("u",)`` for one input, ``u1..um``).
     """
 
     name: str
@@ -313,11 +398,23 @@ class PlantModel:
     source: Any = None
     module_source: str | None = None
     reference: str = ""
+    input_names: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not self.scheduling_names:
             object.__setattr__(self, "scheduling_names",
                                tuple(f"p{k + 1}" for k in range(len(self.lpv_domain))))
+        m = self.n_inputs
+        if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= self.n_states:
+            raise ValueError(f"plant {self.name!r}: n_inputs = {m!r} is not allowed: a plant "
+                             f"has 1 <= m <= n = {self.n_states} inputs (m > n inputs cannot "
+                             f"make the m x m matrix C B(p) of the sliding surface invertible)")
+        if not self.input_names:
+            object.__setattr__(self, "input_names", ("u",) if m == 1 else
+                               tuple(f"u{j + 1}" for j in range(m)))
+        elif len(self.input_names) != m:
+            raise ValueError(f"plant {self.name!r}: {len(self.input_names)} input names for "
+                             f"n_inputs = {m}")
 
     @property
     def n_scheduling(self) -> int:
@@ -359,17 +456,20 @@ def plant_from_module(module, *, source=None, reference: str = "", module_source
     (names), ``DOMAIN``, ``X0``, ``PARAMETERS`` (dicts: name, value, unit,
     description, min, max, tunable, nominal), ``DISTURBANCE_DEFAULTS``,
     ``DIGEST``, ``rhs(t, x, u, w, p)`` and ``scheduling(x)`` (and ``lpv(P)`` where the
-    design step needs it; the FMUs do not).
+    design step needs it; the FMUs do not), and for a plant with several inputs
+    ``INPUTS`` (their names).
     """
     params = [(ParamInfo(d["name"], d.get("unit", ""), d.get("description", ""),
                          d.get("min"), d.get("max"), bool(d.get("tunable", True)),
                          d.get("nominal")), d["value"]) for d in module.PARAMETERS]
     cls_name = "".join(part.capitalize() for part in module.NAME.split("_")) + "Params"
+    inputs = tuple(getattr(module, "INPUTS", ("u",)))
     cls, infos = make_params_type(cls_name, len(module.STATES), module.X0, params,
-                                  **module.DISTURBANCE_DEFAULTS)
+                                  **module.DISTURBANCE_DEFAULTS, n_inputs=len(inputs))
     dep = getattr(module, "LPV_DEP", None)
     return PlantModel(
-        name=module.NAME, n_states=len(module.STATES), n_inputs=1,
+        name=module.NAME, n_states=len(module.STATES), n_inputs=len(inputs),
+        input_names=inputs if len(inputs) > 1 else (),
         state_names=tuple(module.STATES), rhs=module.rhs, params_type=cls,
         lpv=getattr(module, "lpv", None),
         lpv_domain=tuple((float(a), float(b)) for a, b in module.DOMAIN),

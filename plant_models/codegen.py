@@ -9,7 +9,8 @@ they are inside every FMU (``resources/<runtime>/plant_model.py``,
 
 Names in the generated code carry a prefix, so a plant's names cannot clash with
 the language: states ``x_<name>``, parameters ``p_<name>``, the time ``t_``, the
-input ``u_``, the disturbance ``w_``.
+input ``u_`` and the disturbance ``w_`` (with m > 1 inputs ``u_<name>`` and
+``w_<name>``).
 
 Nothing a plant file writes reaches the generated code but through a printer that
 makes it inert: names as identifiers checked again here
@@ -63,12 +64,50 @@ def python_literal(value) -> str:
 
 def _renamer(pf):
     """name -> generated identifier, for every name of the plant file ``pf``."""
-    for nm in (*pf.states, *pf.parameter_names, pf.time, pf.input, pf.disturbance):
+    for nm in (*pf.states, *pf.parameter_names, pf.time, *pf.input_names,
+               *pf.disturbance_names):
         _identifier(nm)
     table = {s: f"x_{s}" for s in pf.states}
     table.update({p: f"p_{p}" for p in pf.parameter_names})
-    table.update({pf.time: "t_", pf.input: "u_", pf.disturbance: "w_"})
+    table[pf.time] = "t_"
+    if pf.n_inputs == 1:
+        table.update({pf.input: "u_", pf.disturbance: "w_"})
+    else:
+        table.update({u: f"u_{u}" for u in pf.input_names})
+        table.update({w: f"w_{w}" for w in pf.disturbance_names})
     return table.__getitem__
+
+
+def _channel_lines(pf, used, indent: str, python: bool) -> list:
+    """The lines that bind the inputs and disturbances ``used`` by the generated code: one
+    input ``u``, ``w`` (floats), or m > 1 entries of the sequences ``u``, ``w``."""
+    ren = _renamer(pf)
+    if pf.n_inputs == 1:
+        out = []
+        for name, arg in ((pf.input, "u"), (pf.disturbance, "w")):
+            if name in used:
+                out.append(f"{indent}{ren(name)} = {arg}" if python else
+                           f"{indent}const double {ren(name)} = {arg}[0];")
+        return out
+    out = []
+    for names, arg in ((pf.input_names, "u"), (pf.disturbance_names, "w")):
+        if not any(nm in used for nm in names):
+            continue
+        if python:
+            out.append(f"{indent}{arg}_ = {arg}.tolist() if type({arg}) is _ndarray else "
+                       f"[float(e) for e in {arg}]")
+            out.append(f"{indent}" + ", ".join(ren(nm) if nm in used else "_" for nm in names)
+                       + f" = {arg}_")
+        else:
+            out += [f"{indent}const double {ren(nm)} = {arg}[{j}];"
+                    for j, nm in enumerate(names) if nm in used]
+    return out
+
+
+def _channels_used(pf, used) -> dict:
+    """``{"u": bool, "w": bool}``: the generated code uses an input, a disturbance."""
+    return {"u": any(nm in used for nm in pf.input_names),
+            "w": any(nm in used for nm in pf.disturbance_names)}
 
 
 def _used(trees) -> set:
@@ -91,6 +130,8 @@ def python_module(pf) -> str:
         "PARAMETERS": tuple(pf.parameter_dicts()), "DISTURBANCE_DEFAULTS": pf.disturbance_defaults,
         "DIGEST": pf.digest, "LPV_DEP": pf.lpv_dep_lists(),
     }
+    if pf.n_inputs > 1:
+        meta["INPUTS"] = tuple(pf.input_names)
     for key, value in meta.items():
         lines.append(f"{key} = {python_literal(value)}")
     lines += ["", "_NAN = float('nan')", "_ndarray = _np.ndarray", "", "", ex.PYTHON_HELPERS, ""]
@@ -104,9 +145,9 @@ def python_module(pf) -> str:
     for s in pf.parameter_names:
         if s in used:
             lines.append(f"    {ren(s)} = p.{s}")
-    for name, arg in ((pf.time, "t"), (pf.input, "u"), (pf.disturbance, "w")):
-        if name in used:
-            lines.append(f"    {ren(name)} = {arg}")
+    if pf.time in used:
+        lines.append(f"    {ren(pf.time)} = t")
+    lines += _channel_lines(pf, used, "    ", True)
     lines.append("    try:")
     for i, s in enumerate(pf.states):
         lines.append(f"        d{i} = {ex.to_python(pf.equations[s], ren)}")
@@ -140,19 +181,19 @@ def c_rhs(pf) -> str:
     used = _used(trees)
     out = [f"/* dx/dt of plant {_identifier(pf.name)}, in the operation order of the plant "
            f"file. */",
-           "void plant_rhs(double t, const double *x, double u, double w, const double *prm, "
-           "double *dx)", "{"]
+           "void plant_rhs(double t, const double *x, const double *u, const double *w, "
+           "const double *prm, double *dx)", "{"]
     for j, s in enumerate(pf.states):
         if s in used:
             out.append(f"    const double {ren(s)} = x[{j}];")
     for k, s in enumerate(pf.parameter_names):
         if s in used:
             out.append(f"    const double {ren(s)} = prm[{k}];")
-    for name, arg in ((pf.time, "t"), (pf.input, "u"), (pf.disturbance, "w")):
-        if name in used:
-            out.append(f"    const double {ren(name)} = {arg};")
-    unused = [a for name, a in ((pf.time, "t"), (pf.input, "u"), (pf.disturbance, "w"))
-              if name not in used]
+    if pf.time in used:
+        out.append(f"    const double {ren(pf.time)} = t;")
+    out += _channel_lines(pf, used, "    ", False)
+    channels = _channels_used(pf, used)
+    unused = ([] if pf.time in used else ["t"]) + [a for a in ("u", "w") if not channels[a]]
     if not any(s in used for s in pf.states):
         unused.append("x")
     if not any(s in used for s in pf.parameter_names):

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["splitmix64", "uniform01", "eta", "Disturbance"]
+__all__ = ["splitmix64", "uniform01", "eta", "Disturbance", "ChannelDisturbances"]
 
 _MASK = 0xFFFFFFFFFFFFFFFF
 _GOLDEN = 0x9E3779B97F4A7C15
@@ -117,3 +117,32 @@ class Disturbance:
     def __call__(self, t: float) -> float:
         """``w(t)``."""
         return self.value_at_index(self.index(t))
+
+
+class ChannelDisturbances:
+    """The disturbances of a plant with ``m > 1`` input channels: one :class:`Disturbance`
+    per channel, each with its own offset, amplitude, hold time and seed;
+    ``w(t) = (w_1(t), ..., w_m(t))``.
+
+    Parameters
+    ----------
+    offsets, amplitudes, holds, seeds : sequences of m values
+        The settings of the channels, in channel order (see :class:`Disturbance`).
+    """
+
+    __slots__ = ("channels",)
+
+    def __init__(self, offsets, amplitudes, holds, seeds):
+        settings = [tuple(v) for v in (offsets, amplitudes, holds, seeds)]
+        m = len(settings[0])
+        if m < 1 or any(len(v) != m for v in settings):
+            raise ValueError(f"the disturbance settings of the channels must all have the same "
+                             f"length m >= 1, got {[len(v) for v in settings]}")
+        self.channels = tuple(Disturbance(*c) for c in zip(*settings))
+
+    def __len__(self) -> int:
+        return len(self.channels)
+
+    def __call__(self, t: float) -> tuple:
+        """``(w_1(t), ..., w_m(t))``."""
+        return tuple(d(t) for d in self.channels)

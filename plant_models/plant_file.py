@@ -7,7 +7,10 @@
     description = "forced Duffing oscillator"
     states = ["x1", "x2"]           # n >= 1 state names: FMU variables x[1]..x[n]
     input = "u"                     # optional (default "u"): the single control input
+                                    #   (or inputs = ["tau1", "tau2"]: m inputs)
     disturbance = "w"               # optional (default "w"): the scalar disturbance
+                                    #   (m inputs: disturbances = [...], default w1..wm,
+                                    #   one per input channel)
     time = "t"                      # optional (default "t")
     x0 = [1.0, 0.0]                 # optional defaults of the plant parameters every
     w_offset = 0.0                  #   plant has (x0, w_offset, w_amplitude, w_hold,
@@ -28,7 +31,11 @@
 
     [lpv]                           # nominal quasi-LPV form dx/dt = A(p) x + B(p) u
     A = [["0", "1"], ["-1 - k3*p1", "-c"]]
-    B = ["0", "1"]
+    B = ["0", "1"]                  # m inputs: n rows of m entries, [["0", "0"], ...]
+
+With m > 1 inputs the disturbance generator's settings ``w_offset``, ``w_amplitude``,
+``w_hold`` and ``w_seed`` are lists of m values, one per input channel (default 0, 0,
+1e-3 and the seeds 0..m-1).
 
 :func:`load_plant_file` reads (at most :data:`MAX_FILE_BYTES`), checks and compiles
 it (:class:`PlantFile`, then a :class:`plant_models.base.PlantModel`).  Everything
@@ -80,7 +87,8 @@ FORMAT_VERSION = 1
 #: (:func:`read_text_file`), never whole whatever its size.
 MAX_FILE_BYTES = 1 << 20
 _PLANT_KEYS = ("name", "description", "states", "input", "disturbance", "time", "x0",
-               "w_offset", "w_amplitude", "w_hold", "w_seed", "internal_step")
+               "w_offset", "w_amplitude", "w_hold", "w_seed", "internal_step", "inputs",
+               "disturbances")
 _TOP_KEYS = ("plant", "parameters", "equations", "scheduling", "lpv", "format", "version")
 _PARAM_KEYS = ("value", "unit", "description", "min", "max", "nominal", "tunable")
 _SCHED_KEYS = ("name", "expr", "domain", "description")
@@ -127,6 +135,7 @@ class PlantFile:
         Where it was read from (a path or ``"<bundled paper27>"``).
     states : tuple of str
     input, disturbance, time : str
+        The names of the (first) input, its disturbance and the time.
     parameters : tuple of dict
         ``name, value, nominal, unit, description, min, max, tunable`` per parameter.
     equations : dict
@@ -164,6 +173,28 @@ class PlantFile:
     definition: dict = field(repr=False)
     digest: str = ""
     symbolic: str = ""
+    inputs: tuple = ()
+    disturbances: tuple = ()
+
+    @property
+    def input_names(self) -> tuple:
+        """The names of the m inputs (``inputs``, or the one ``input``)."""
+        return self.inputs or (self.input,)
+
+    @property
+    def disturbance_names(self) -> tuple:
+        """The names of the disturbances, one per input channel."""
+        return self.disturbances or (self.disturbance,)
+
+    @property
+    def n_inputs(self) -> int:
+        """m, the number of inputs."""
+        return len(self.input_names)
+
+    def B_row(self, i: int) -> tuple:
+        """Row ``i`` of B: the m trees of the inputs (B is a column of trees for one input,
+        n rows of m trees for m > 1)."""
+        return tuple(self.B[i]) if self.inputs and len(self.inputs) > 1 else (self.B[i],)
 
     @property
     def parameter_names(self) -> tuple:
@@ -177,12 +208,12 @@ class PlantFile:
 
     # -- the LPV form -------------------------------------------------------
     def lpv_dep(self) -> np.ndarray:
-        """(n, n+1, N) bool: entry (i, j) of [A B] depends on scheduling variable k."""
+        """(n, n+m, N) bool: entry (i, j) of [A B] depends on scheduling variable k."""
         n, N = len(self.states), len(self.scheduling)
         names = [s.name for s in self.scheduling]
-        dep = np.zeros((n, n + 1, N), dtype=bool)
+        dep = np.zeros((n, n + self.n_inputs, N), dtype=bool)
         for i in range(n):
-            row = list(self.A[i]) + [self.B[i]]
+            row = list(self.A[i]) + list(self.B_row(i))
             for j, tree in enumerate(row):
                 used = ex.names(tree)
                 for k, nm in enumerate(names):
@@ -193,7 +224,7 @@ class PlantFile:
         return self.lpv_dep().astype(int).tolist()
 
     def lpv(self, p) -> np.ndarray:
-        """``S(p) = [A(p) B(p)]``: ``p`` (N,) -> (n, n+1); (K, N) -> (K, n, n+1)."""
+        """``S(p) = [A(p) B(p)]``: ``p`` (N,) -> (n, n+m); (K, N) -> (K, n, n+m)."""
         P = np.asarray(p, dtype=float)
         single = P.ndim <= 1
         N = len(self.scheduling)
@@ -203,9 +234,9 @@ class PlantFile:
         P = P.reshape(-1, N)
         env = {s.name: P[:, k] for k, s in enumerate(self.scheduling)}
         n = len(self.states)
-        S = np.empty((P.shape[0], n, n + 1))
+        S = np.empty((P.shape[0], n, n + self.n_inputs))
         for i in range(n):
-            for j, tree in enumerate(list(self.A[i]) + [self.B[i]]):
+            for j, tree in enumerate(list(self.A[i]) + list(self.B_row(i))):
                 S[:, i, j] = np.broadcast_to(ex.evaluate(tree, env), (P.shape[0],))
         return S[0] if single else S
 
@@ -345,29 +376,27 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
         raise PlantFileError(f"{_where(origin, '[plant] states')} must be a non-empty list of "
                              f"names, got {shown(states)}")
     states = tuple(_ident(origin, f"[plant] states[{j + 1}]", s) for j, s in enumerate(states))
-    special = {}
-    for key, default in (("input", "u"), ("disturbance", "w"), ("time", "t")):
-        special[key] = _ident(origin, f"[plant] {key}", plant.get(key, default))
+    inputs, disturbances = _input_names(origin, plant, len(states))
+    m = len(inputs)
+    special = {"input": inputs[0], "disturbance": disturbances[0],
+               "time": _ident(origin, "[plant] time", plant.get("time", "t"))}
     n = len(states)
     x0 = plant.get("x0", [0.0] * n)
     if not isinstance(x0, list) or len(x0) != n:
         raise PlantFileError(f"{_where(origin, '[plant] x0')} must be a list of n = {n} numbers, "
                              f"got {shown(x0)}")
     x0 = tuple(_real(origin, f"[plant] x0[{j + 1}]", v) for j, v in enumerate(x0))
-    dist = {"w_offset": _real(origin, "[plant] w_offset", plant.get("w_offset", 0.0)),
-            "w_amplitude": _real(origin, "[plant] w_amplitude", plant.get("w_amplitude", 0.0),
-                                 nonneg=True),
-            "w_hold": _real(origin, "[plant] w_hold", plant.get("w_hold", 1e-3), positive=True),
-            "internal_step": _real(origin, "[plant] internal_step",
-                                   plant.get("internal_step", 1e-3), positive=True)}
-    seed = plant.get("w_seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise PlantFileError(f"{_where(origin, '[plant] w_seed')} = {shown(seed)} must be an "
-                             f"integer")
-    try:  # the plant FMUs' w_seed is an FMI Integer
-        dist["w_seed"] = check_value(_where(origin, "[plant] w_seed"), "Integer", seed)
-    except ValueError as exc:
-        raise PlantFileError(str(exc)) from None
+    if m == 1:
+        dist = {"w_offset": _real(origin, "[plant] w_offset", plant.get("w_offset", 0.0)),
+                "w_amplitude": _real(origin, "[plant] w_amplitude",
+                                     plant.get("w_amplitude", 0.0), nonneg=True),
+                "w_hold": _real(origin, "[plant] w_hold", plant.get("w_hold", 1e-3),
+                                positive=True),
+                "internal_step": _real(origin, "[plant] internal_step",
+                                       plant.get("internal_step", 1e-3), positive=True)}
+        dist["w_seed"] = _seed(origin, "[plant] w_seed", plant.get("w_seed", 0))
+    else:
+        dist = _channel_settings(origin, plant, m)
     # parameters
     raw = data.get("parameters", {})
     _check_keys(origin, "[parameters]", raw, list(raw))
@@ -416,8 +445,8 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
         snames.append(_ident(origin, f"{key} name", s["name"]))
     # every name once
     seen = {}
-    for kind, group in (("state", states), ("input", [special["input"]]),
-                        ("disturbance", [special["disturbance"]]), ("time", [special["time"]]),
+    for kind, group in (("state", states), ("input", inputs),
+                        ("disturbance", disturbances), ("time", [special["time"]]),
                         ("parameter", pnames), ("scheduling variable", snames)):
         for nm in group:
             if nm in seen:
@@ -451,8 +480,7 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
         raise PlantFileError(f"{_where(origin, '[equations]')}: state(s) {missing} missing; "
                              f"[equations] needs one expression dx/dt per state "
                              f"({', '.join(states)})")
-    eq_names = set(states) | set(pnames) | {special["input"], special["disturbance"],
-                                            special["time"]}
+    eq_names = set(states) | set(pnames) | set(inputs) | set(disturbances) | {special["time"]}
     equations = {}
     for s in states:
         where = _where(origin, f"[equations] {s}")
@@ -471,11 +499,18 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
             not all(isinstance(r, list) and len(r) == len(states) for r in A_raw):
         raise PlantFileError(f"{_where(origin, '[lpv] A')} must be n x n = {len(states)} x "
                              f"{len(states)} expressions (a list of rows)")
-    if isinstance(B_raw, list) and all(isinstance(b, list) and len(b) == 1 for b in B_raw):
+    if m == 1 and isinstance(B_raw, list) and all(isinstance(b, list) and len(b) == 1
+                                                  for b in B_raw):
         B_raw = [b[0] for b in B_raw]  # a column written as [[b1], [b2], ...]
-    if not isinstance(B_raw, list) or len(B_raw) != len(states):
+    if m == 1 and (not isinstance(B_raw, list) or len(B_raw) != len(states)
+                   or any(isinstance(b, list) for b in B_raw)):
         raise PlantFileError(f"{_where(origin, '[lpv] B')} must be n = {len(states)} expressions "
-                             f"(single input)")
+                             f"(single input: one per state, or n rows of one, [[b1], [b2], ...])")
+    if m > 1 and (not isinstance(B_raw, list) or len(B_raw) != len(states) or
+                  not all(isinstance(r, list) and len(r) == m for r in B_raw)):
+        raise PlantFileError(f"{_where(origin, '[lpv] B')} must be n x m = {len(states)} x {m} "
+                             f"expressions (a list of n rows of m entries, one column per input "
+                             f"{', '.join(inputs)}), got {shown(B_raw)}")
     lpv_names = set(snames) | set(pnames)
 
     def lpv_tree(text, key):
@@ -495,11 +530,18 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
 
     A = tuple(tuple(lpv_tree(A_raw[i][j], f"[lpv] A[{i + 1}][{j + 1}]")
                     for j in range(len(states))) for i in range(len(states)))
-    B = tuple(lpv_tree(B_raw[i], f"[lpv] B[{i + 1}]") for i in range(len(states)))
+    if m == 1:
+        B = tuple(lpv_tree(B_raw[i], f"[lpv] B[{i + 1}]") for i in range(len(states)))
+    else:
+        B = tuple(tuple(lpv_tree(B_raw[i][j], f"[lpv] B[{i + 1}][{j + 1}]") for j in range(m))
+                  for i in range(len(states)))
     definition = {
         "format": "tpsmc-plant", "version": FORMAT_VERSION,
         "plant": {"name": name, "description": description, "states": list(states),
-                  **special, "x0": list(x0), **dist},
+                  **(special if m == 1 else {"inputs": list(inputs),
+                                              "disturbances": list(disturbances),
+                                              "time": special["time"]}),
+                  "x0": list(x0), **dist},
         "parameters": {p["name"]: {k: v for k, v in p.items() if k != "name" and v is not None}
                        for p in params},
         "equations": {s: _canonical(eqs_raw[s]) for s in states},
@@ -507,15 +549,91 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
                         **({"description": s.description} if s.description else {})}
                        for s, r in zip(scheds, sched_raw)],
         "lpv": {"A": [[_canonical(a) for a in row] for row in A_raw],
-                "B": [_canonical(b) for b in B_raw]},
+                "B": [_canonical(b) if m == 1 else [_canonical(e) for e in b] for b in B_raw]},
     }
     digest = hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()
     pf = PlantFile(name, description, origin, states, special["input"], special["disturbance"],
                    special["time"], tuple(params), equations, tuple(scheds), A, B, x0, dist,
-                   definition, digest)
+                   definition, digest, inputs=inputs if m > 1 else (),
+                   disturbances=disturbances if m > 1 else ())
     how = _check_lpv(pf)
     object.__setattr__(pf, "symbolic", how)
     return pf
+
+
+def _input_names(origin, plant: dict, n: int) -> tuple:
+    """``(inputs, disturbances)``: the names of the m inputs (``input = "u"``, or
+    ``inputs = [...]``) and of their disturbances (one: ``disturbance``, default ``w``; m > 1:
+    ``disturbances``, default ``w1..wm``)."""
+    for one, many in (("input", "inputs"), ("disturbance", "disturbances")):
+        if one in plant and many in plant:
+            raise PlantFileError(f"{_where(origin, f'[plant] {one}')} and {many} are both given: "
+                                 f"name one input with {one} = \"...\", or m inputs with "
+                                 f"{many} = [...]")
+    if "inputs" not in plant:
+        inputs = (_ident(origin, "[plant] input", plant.get("input", "u")),)
+    else:
+        raw = plant["inputs"]
+        if not isinstance(raw, list) or not raw:
+            raise PlantFileError(f"{_where(origin, '[plant] inputs')} must be a non-empty list of "
+                                 f"names, got {shown(raw)}")
+        inputs = tuple(_ident(origin, f"[plant] inputs[{j + 1}]", u) for j, u in enumerate(raw))
+    m = len(inputs)
+    if m > n:
+        raise PlantFileError(f"{_where(origin, '[plant] inputs')}: m = {m} inputs for n = {n} "
+                             f"states is not allowed: the m x m matrix C B(p) of the sliding "
+                             f"surface (C m x n, B(p) n x m) has rank <= n < m and is never "
+                             f"invertible; a plant has at most as many inputs as states")
+    if m == 1:
+        if "disturbances" in plant:
+            raw = plant["disturbances"]
+            if not isinstance(raw, list) or len(raw) != 1:
+                raise PlantFileError(f"{_where(origin, '[plant] disturbances')} must be a list of "
+                                     f"m = 1 name (one per input), got {shown(raw)}")
+            return inputs, (_ident(origin, "[plant] disturbances[1]", raw[0]),)
+        return inputs, (_ident(origin, "[plant] disturbance", plant.get("disturbance", "w")),)
+    if "disturbance" in plant:
+        raise PlantFileError(f"{_where(origin, '[plant] disturbance')}: a plant with m = {m} "
+                             f"inputs has one disturbance per input channel: name them with "
+                             f"disturbances = [...] (m names; default "
+                             f"{', '.join(f'w{j + 1}' for j in range(m))})")
+    raw = plant.get("disturbances", [f"w{j + 1}" for j in range(m)])
+    if not isinstance(raw, list) or len(raw) != m:
+        raise PlantFileError(f"{_where(origin, '[plant] disturbances')} must be a list of m = {m} "
+                             f"names (one per input channel), got {shown(raw)}")
+    return inputs, tuple(_ident(origin, f"[plant] disturbances[{j + 1}]", w)
+                         for j, w in enumerate(raw))
+
+
+def _seed(origin, key: str, seed) -> int:
+    """A disturbance seed: an integer in the range of the plant FMU's FMI Integer."""
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise PlantFileError(f"{_where(origin, key)} = {shown(seed)} must be an integer")
+    try:  # the plant FMUs' w_seed is an FMI Integer
+        return check_value(_where(origin, key), "Integer", seed)
+    except ValueError as exc:
+        raise PlantFileError(str(exc)) from None
+
+
+def _channel_settings(origin, plant: dict, m: int) -> dict:
+    """The disturbance settings of m > 1 input channels (lists of m values) and
+    ``internal_step``."""
+    out = {}
+    for key, default, kw in (("w_offset", 0.0, {}), ("w_amplitude", 0.0, {"nonneg": True}),
+                             ("w_hold", 1e-3, {"positive": True})):
+        raw = plant.get(key, [default] * m)
+        if not isinstance(raw, list) or len(raw) != m:
+            raise PlantFileError(f"{_where(origin, f'[plant] {key}')} must be a list of m = {m} "
+                                 f"numbers (one per input channel), got {shown(raw)}")
+        out[key] = [_real(origin, f"[plant] {key}[{j + 1}]", v, **kw) for j, v in enumerate(raw)]
+    out["internal_step"] = _real(origin, "[plant] internal_step",
+                                 plant.get("internal_step", 1e-3), positive=True)
+    raw = plant.get("w_seed", list(range(m)))
+    if not isinstance(raw, list) or len(raw) != m:
+        raise PlantFileError(f"{_where(origin, '[plant] w_seed')} must be a list of m = {m} "
+                             f"integers (one seed per input channel), got {shown(raw)}")
+    out["w_seed"] = [_seed(origin, f"[plant] w_seed[{j + 1}]", v) for j, v in enumerate(raw)]
+    return {k: out[k] for k in ("w_offset", "w_amplitude", "w_hold", "internal_step", "w_seed")}
 
 
 def _canonical(text):
@@ -638,11 +756,14 @@ def _check_lpv(pf: PlantFile) -> str:
     X, P = _state_points(pf, rng)
     K, n = X.shape
     t = np.where(rng.uniform(size=K) < 0.1, 0.0, 10.0 ** rng.uniform(-2.0, 3.0, size=K))
-    u = rng.choice([-1.0, 1.0], size=K) * 10.0 ** rng.uniform(-2.0, 1.0, size=K) * \
-        (1.0 + np.abs(X).max(axis=1))
+    m = pf.n_inputs
+    U = rng.choice([-1.0, 1.0], size=(K, m)) * 10.0 ** rng.uniform(-2.0, 1.0, size=(K, m)) * \
+        (1.0 + np.abs(X).max(axis=1))[:, None]
+    u = U[:, 0]
     env = {s: X[:, j] for j, s in enumerate(pf.states)}
     env.update(pf.nominal_values())
-    env.update({pf.time: t, pf.input: u, pf.disturbance: 0.0})
+    env.update({pf.time: t, **{nm: U[:, j] for j, nm in enumerate(pf.input_names)},
+                **{nm: 0.0 for nm in pf.disturbance_names}})
     S = pf.lpv(P)
     F, G = np.empty((n, K)), np.empty((n, K))
     excess = np.zeros((n, K))  # |f - g| / tolerance where they differ; inf: one is not finite
@@ -650,9 +771,10 @@ def _check_lpv(pf: PlantFile) -> str:
         for i, s in enumerate(pf.states):
             f = np.broadcast_to(ex.evaluate(pf.equations[s], env), (K,))
             terms = S[:, i, :n] * X
-            g = terms.sum(axis=1) + S[:, i, n] * u
-            tol = CHECK_RTOL * (np.abs(terms).sum(axis=1) + np.abs(S[:, i, n] * u) + np.abs(f)) \
-                + 1e-12
+            inputs = S[:, i, n:] * U
+            g = terms.sum(axis=1) + inputs.sum(axis=1)
+            tol = CHECK_RTOL * (np.abs(terms).sum(axis=1) + np.abs(inputs).sum(axis=1)
+                                + np.abs(f)) + 1e-12
             finite = np.isfinite(f) & np.isfinite(g)
             # an infinite value on one side only (9**9**9 = inf) is a mismatch, and so is NaN
             bad = ~((f == g) | (finite & (np.abs(f - g) <= tol)))
@@ -665,7 +787,9 @@ def _check_lpv(pf: PlantFile) -> str:
         raise PlantFileError(
             f"plant file {pf.origin}: [lpv] does not equal [equations] with nominal "
             f"parameters and zero disturbance: equation {s} at x = {_fmt(X[q])}, "
-            f"{pf.input} = {u[q]:.6g}, {pf.time} = {t[q]:.6g} "
+            + (f"{pf.input} = {u[q]:.6g}" if m == 1 else
+               f"({', '.join(pf.input_names)}) = {_fmt(U[q])}")
+            + f", {pf.time} = {t[q]:.6g} "
             f"({', '.join(sc.name for sc in pf.scheduling)} = {_fmt(P[q])}): [equations] "
             f"gives {F[i, q]:.10g}, A(p) x + B(p) u gives {G[i, q]:.10g} (difference "
             f"{F[i, q] - G[i, q]:.3g}; the largest relative difference, at one of the {n_bad} "
@@ -738,8 +862,12 @@ def _symbolic_proof(pf: PlantFile) -> tuple[bool, str]:
     nominal = pf.nominal_values()
     differences = []
     for i, s in enumerate(pf.states):
-        f = ex.substitute(ex.substitute(pf.equations[s], nominal), {pf.disturbance: 0.0})
-        g = ex.Bin("*", ex.substitute(pf.B[i], pvals), ex.Name(pf.input))
+        f = ex.substitute(ex.substitute(pf.equations[s], nominal),
+                          {nm: 0.0 for nm in pf.disturbance_names})
+        g = None
+        for b, nm in reversed(list(zip(pf.B_row(i), pf.input_names))):
+            term = ex.Bin("*", ex.substitute(b, pvals), ex.Name(nm))
+            g = term if g is None else ex.Bin("+", term, g)
         for j in reversed(range(len(pf.states))):
             g = ex.Bin("+", ex.Bin("*", ex.substitute(pf.A[i][j], pvals),
                                    ex.Name(pf.states[j])), g)
@@ -751,7 +879,8 @@ def _symbolic_proof(pf: PlantFile) -> tuple[bool, str]:
                            f"attempts (plant_models.plant_file.SYMPY_MAX_BITS)")
         differences.append((s, diff, terms))
     symbols = {nm: sp.Symbol(nm, real=True) for nm in
-               (*pf.states, pf.input, pf.disturbance, pf.time, *pf.parameter_names)}
+               (*pf.states, *pf.input_names, *pf.disturbance_names, pf.time,
+                *pf.parameter_names)}
 
     def prove():  # -> None (equal) or (equation, why not)
         for s, diff, terms in differences:

@@ -342,9 +342,9 @@ def test_nonfinite_model_or_gains_are_rejected(which):
 def test_mismatched_sizes_are_rejected():
     with pytest.raises(DimensionError, match=r"C must have n = 3 entries, got 2"):
         make(_params(C=(1.0, 1.0)))
-    with pytest.raises(DimensionError, match=r"B must have shape \(r, n, 1\) = \(2, 3, 1\)"):
+    with pytest.raises(DimensionError, match=r"B must have shape \(r, n, m\) = \(2, 3, 1\)"):
         make(_params(), B=(np.zeros((3, 2)), np.zeros((3, 2))))
-    with pytest.raises(DimensionError, match=r"K must have shape \(r, 1, n\) = \(2, 1, 3\)"):
+    with pytest.raises(DimensionError, match=r"K must have shape \(r, m, n\) = \(2, 1, 3\)"):
         make(_params(), K=(np.zeros((1, 2)), np.zeros((1, 2))))
     with pytest.raises(DimensionError, match=r"A must have shape \(r, n, n\)"):
         make(_params(), A=(np.zeros((3, 2)), np.zeros((3, 2))))

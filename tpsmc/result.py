@@ -84,10 +84,14 @@ def step_count(stop_time, step, *, start_time=0.0, max_steps: int = MAX_STEPS,
     return n
 
 
-def result_columns(n: int) -> list[str]:
-    """Column names of a result table of an ``n``-state loop."""
-    return (["time"] + [f"x{i + 1}" for i in range(n)] + [f"xd{i + 1}" for i in range(n)]
-            + ["u", "u_eq", "u_as", "sigma", "k", "w"])
+def result_columns(n: int, m: int = 1) -> list[str]:
+    """Column names of a result table of an ``n``-state, ``m``-input loop: ``time``,
+    ``x1..xn``, ``xd1..xdn``, then ``u, u_eq, u_as, sigma, k, w`` (one input) or per
+    quantity its m channels (``u1..um, u_eq1..u_eqm, ..., w1..wm``)."""
+    tail = ["u", "u_eq", "u_as", "sigma", "k", "w"]
+    if m > 1:
+        tail = [f"{q}{j + 1}" for q in tail for j in range(m)]
+    return ["time"] + [f"x{i + 1}" for i in range(n)] + [f"xd{i + 1}" for i in range(n)] + tail
 
 
 @dataclass
@@ -99,7 +103,8 @@ class SimulationResult:
     table : structured ndarray
         One row per communication point: time, x1..xn, xd1..xdn, u, u_eq,
         u_as, sigma, k (all at ``t_k``), and w (the disturbance applied in the
-        first substep after ``t_k``).  The last row is the final sample, with
+        first substep after ``t_k``); with m > 1 inputs each of u .. w as its m
+        channels (``u1..um``, ..., :func:`result_columns`).  The last row is the final sample, with
         the outputs the controller would apply there.
     success : bool
         False when the run stopped early; ``table`` then holds every row up
@@ -139,6 +144,23 @@ class SimulationResult:
         """``x`` as an array of shape (rows, n)."""
         names = [c for c in self.columns if c.startswith("x") and not c.startswith("xd")]
         return np.column_stack([self.table[c] for c in names])
+
+    @property
+    def n_inputs(self) -> int:
+        """m, the number of inputs (a column ``u``: 1, else the columns ``u1..um``)."""
+        cols = set(self.columns)
+        m = 1
+        while "u" not in cols and f"u{m + 1}" in cols:
+            m += 1
+        return m
+
+    def channel(self, quantity: str) -> np.ndarray:
+        """``quantity`` (``"u"``, ``"u_eq"``, ``"u_as"``, ``"sigma"``, ``"k"``, ``"w"``) as an
+        array of shape (rows, m)."""
+        m = self.n_inputs
+        if m == 1:
+            return np.asarray(self.table[quantity], dtype=float)[:, None]
+        return np.column_stack([self.table[f"{quantity}{j + 1}"] for j in range(m)])
 
     def to_csv(self, path) -> None:
         """Write the table in the FMI cross-check CSV format (header of quoted names)."""

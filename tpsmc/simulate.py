@@ -70,16 +70,19 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
     n_steps = step_count(stop_time, h, start_time=t0, max_steps=max_steps,
                          names=("stop_time", "h", "t0"),
                          how_to_raise="simulate(..., max_steps=N)")
-    n = plant.n_states
+    n, m = plant.n_states, plant.n_inputs
     if controller.n_states != n:
         raise ValueError(f"controller has {controller.n_states} states, plant {plant.name!r} has {n}")
+    if controller.n_inputs != m:
+        raise ValueError(f"controller has {controller.n_inputs} inputs, plant {plant.name!r} "
+                         f"has {m}")
     n_substeps(h, plant_params.internal_step)  # validates
     rhs = plant.rhs
     dist = plant_params.disturbance()
     dt = h / n_substeps(h, plant_params.internal_step)
     state = controller.initial_state(t0) if controller_state is None else controller_state.copy()
     x = np.array(plant_params.x0, dtype=float)
-    cols = result_columns(n)
+    cols = result_columns(n, m)
     data = np.full((n_steps + 1, len(cols)), np.nan)
     zero = np.zeros(n)
     started = _time.perf_counter()
@@ -104,7 +107,10 @@ def simulate(plant, plant_params, controller: AdaptiveSMC, *, stop_time: float =
         row[0] = t
         row[1:1 + n] = x
         row[1 + n:1 + 2 * n] = xd
-        row[1 + 2 * n:] = (out.u, out.u_eq, out.u_as, out.sigma, out.k, w)
+        if m == 1:
+            row[1 + 2 * n:] = (out.u, out.u_eq, out.u_as, out.sigma, out.k, w)
+        else:
+            row[1 + 2 * n:] = (*out.u, *out.u_eq, *out.u_as, *out.sigma, *out.k, *w)
         if k == n_steps:
             break
         try:

@@ -110,18 +110,19 @@ def controller_config(scenario, design) -> dict:
     Everything the controller needs and the start values of its variables:
     the TP model (``TPModel.to_dict()``), the plant it was designed for (its
     name, content digest and scheduling variables; the code of ``p = p(x)`` is
-    the plant's, bundled or compiled beside), the PDC gains ``K`` (r, 1, n), the
+    the plant's, bundled or compiled beside), the PDC gains ``K`` (r, m, n), the
     sliding-mode constants, the reference (the internal harmonic reference
     starts as the scenario's, zeros when it has none) and the default
-    experiment.
+    experiment; with m > 1 inputs ``n_inputs``.
     """
     model, pdc = design.model, design.pdc
     K = pdc.K
-    n = scenario.plant.n_states
-    if K.ndim != 3 or K.shape[1] != 1 or K.shape[2] != n:
-        raise ValueError(f"the controller FMU needs single-input gains K of shape (r, 1, {n}), "
-                         f"got {K.shape}")
-    return {
+    n, m = scenario.plant.n_states, scenario.plant.n_inputs
+    if K.ndim != 3 or K.shape[1] != m or K.shape[2] != n:
+        raise ValueError(f"the controller FMU needs the gains K of shape (r, m, n) = (r, {m}, "
+                         f"{n}) of the plant's {m} input(s), got {K.shape}")
+    extra = {} if m == 1 else {"n_inputs": m}
+    return {**extra,
         "format": "tpsmc-controller-fmu", "version": 1,
         "scenario": scenario.name, "title": scenario.title,
         "plant_model": scenario.plant.name, "plant_digest": scenario.plant.digest,

@@ -198,14 +198,16 @@ def controller_design_data(model, plant) -> dict:
     Returns
     -------
     dict
-        ``A`` (r, n*n), ``B`` (r, n), per parameter ``lo, hi, tol, inv, gm1, U``
-        exactly as :meth:`tpsmc.design.tp.TPModel.vertex_weights` uses them, the names of
-        the scheduling variables and the C code of ``tp_scheduling``.
+        ``A`` (r, n*n), ``B`` (r, n*m, entry (l, j) at l m + j), per parameter ``lo, hi,
+        tol, inv, gm1, U`` exactly as :meth:`tpsmc.design.tp.TPModel.vertex_weights` uses
+        them, the names of the scheduling variables and the C code of ``tp_scheduling``.
     """
     A, B = model.vertex_matrices()
     r, n, _ = A.shape
-    if B.shape != (r, n, 1):
-        raise NativeBuildError(f"the native controller is single-input; B has shape {B.shape}")
+    m = B.shape[2]
+    if B.shape != (r, n, m) or not 1 <= m <= n:
+        raise NativeBuildError(f"B has shape {B.shape}; the native controller needs (r, n, m) "
+                               f"with 1 <= m <= n")
     _need_generated(plant)
     if plant.n_states != n or plant.n_scheduling != model.n_params:
         raise NativeBuildError(
@@ -214,9 +216,9 @@ def controller_design_data(model, plant) -> dict:
     params = [{"lo": float(t.lo), "hi": float(t.hi), "tol": float(t.tol), "inv": float(t.inv),
                "gm1": int(t.gm1), "U": np.asarray(t.U, dtype=float)}
               for t in model.weight_tables()]
-    return {"A": A.reshape(r, n * n), "B": B.reshape(r, n), "params": params,
+    return {"A": A.reshape(r, n * n), "B": B.reshape(r, n * m), "params": params,
             "names": list(plant.scheduling_names), "scheduling_c": plant.source.c_scheduling(),
-            "n_states": n, "n_vertices": r}
+            "n_states": n, "n_vertices": r, "n_inputs": m}
 
 
 def _need_generated(plant) -> None:
@@ -254,9 +256,25 @@ _CONTROLLER_ROLES = {
     **{f"MetricSettings.{k}": (f"CTRL_M_{k.upper()}", "Real")
        for k in ("start_time", "sigma_band", "settle_band", "divergence_bound")},
     **{f"RunMetrics.{k}": (f"CTRL_OUT_{k.upper()}", "Real") for k in fv.METRIC_OUTPUTS},
+    # m > 1 inputs only: the switching law and the metrics of each channel
+    "SMCParams.switching": ("CTRL_SWITCHING", "Integer"),
+    **{f"RunMetrics.{k}": (f"CTRL_OUT_{k.upper()}", "Real") for k in fv.CHANNEL_METRIC_OUTPUTS},
 }
-_CONTROLLER_ARRAYS = {"CTRL_X", "CTRL_XD", "CTRL_C", "CTRL_K", "CTRL_REF_OFFSET",
-                      "CTRL_REF_SIN", "CTRL_REF_COS"}
+#: The array roles of the controller and the size of each (in the C names of the sizes);
+#: the quantities of the input channels are arrays of N_INPUTS (one input: one entry, the
+#: scalar variable).
+_CONTROLLER_ARRAYS = {
+    "CTRL_X": "N_STATES", "CTRL_XD": "N_STATES", "CTRL_C": "N_INPUTS * N_STATES",
+    "CTRL_K": "N_VERTICES * N_INPUTS * N_STATES", "CTRL_REF_OFFSET": "N_STATES",
+    "CTRL_REF_SIN": "N_STATES", "CTRL_REF_COS": "N_STATES",
+    **{role: "N_INPUTS" for role in ("CTRL_U", "CTRL_U_EQ", "CTRL_U_AS", "CTRL_SIGMA",
+                                     "CTRL_K_OUT", "CTRL_K0", "CTRL_KBAR", "CTRL_PSI",
+                                     "CTRL_EPS", "CTRL_MU")},
+    **{f"CTRL_OUT_{k.upper()}": "N_INPUTS" for k in fv.CHANNEL_METRIC_OUTPUTS},
+}
+#: The roles a controller of one input does not have.
+_MULTI_INPUT_ROLES = {"CTRL_SWITCHING"} | {f"CTRL_OUT_{k.upper()}"
+                                           for k in fv.CHANNEL_METRIC_OUTPUTS}
 
 #: Plant roles by what a field is, for any plant (the plant's own parameters are the
 #: vector PLANT_PARAM, in declaration order).
@@ -265,7 +283,11 @@ _PLANT_ROLES = {"u": ("PLANT_U", "Real"), "x": ("PLANT_X", "Real"), "w": ("PLANT
                 "w_amplitude": ("PLANT_W_AMPLITUDE", "Real"),
                 "w_hold": ("PLANT_W_HOLD", "Real"), "w_seed": ("PLANT_W_SEED", "Integer"),
                 "internal_step": ("PLANT_INTERNAL_STEP", "Real")}
-_PLANT_ARRAYS = {"PLANT_X", "PLANT_X0", "PLANT_PARAM"}
+_PLANT_ARRAYS = {"PLANT_X": "PLANT_N_STATES", "PLANT_X0": "PLANT_N_STATES",
+                 "PLANT_PARAM": "PLANT_N_PARAMS_ALLOC",
+                 **{role: "PLANT_N_INPUTS" for role in ("PLANT_U", "PLANT_W", "PLANT_W_OFFSET",
+                                                        "PLANT_W_AMPLITUDE", "PLANT_W_HOLD",
+                                                        "PLANT_W_SEED")}}
 
 
 def _plant_roles(plant) -> dict:
@@ -312,14 +334,16 @@ def _type_indices(table) -> dict[str, dict[int, int]]:
     return out
 
 
-def _roles(kind: str, table, plant, n: int, r: int | None):
+def _roles(kind: str, table, plant, n: int, r: int | None, m: int = 1):
     if kind == "controller":
         roles, arrays = _CONTROLLER_ROLES, _CONTROLLER_ARRAYS
         n_params = 0
+        optional = _MULTI_INPUT_ROLES if m == 1 else set()
     else:
         _need_generated(plant)
         roles, arrays = _plant_roles(plant), _PLANT_ARRAYS
         n_params = len(plant.source.parameter_names)
+        optional = set()
     idx = _type_indices(table)
     scalars: dict[str, int] = {}
     vectors: dict[str, dict[int, int]] = {}
@@ -335,15 +359,27 @@ def _roles(kind: str, table, plant, n: int, r: int | None):
         i = idx[v.type][v.vr]
         if role in arrays:
             if role == "CTRL_K":
-                if len(v.index) != 3 or v.index[1] != 0:
-                    raise NativeBuildError(f"gain {v.name!r} index {v.index} is not (i, 0, j)")
-                pos = v.index[0] * n + v.index[2]
+                if len(v.index) != 3 or not 0 <= v.index[1] < m:
+                    raise NativeBuildError(f"gain {v.name!r} index {v.index} is not (i, a, j) "
+                                           f"with a < m = {m}")
+                pos = (v.index[0] * m + v.index[1]) * n + v.index[2]
+            elif role == "CTRL_C" and m > 1:
+                if len(v.index) != 2:
+                    raise NativeBuildError(f"surface entry {v.name!r} index {v.index} is not "
+                                           f"(i, j)")
+                pos = v.index[0] * n + v.index[1]
             elif fixed:
                 pos = fixed[0]
+            elif not v.index and arrays[role] in ("N_INPUTS", "PLANT_N_INPUTS") and m == 1:
+                pos = 0  # the scalar variable of one input
             else:
                 if len(v.index) != 1:
                     raise NativeBuildError(f"variable {v.name!r} index {v.index} is not (j,)")
                 pos = v.index[0]
+            if pos in vectors.get(role, {}) and not v.index:
+                raise NativeBuildError(
+                    f"variable {v.name!r} (field {v.field!r}) has the role {role} of another "
+                    f"variable: each model quantity must appear once in the table")
             if pos in vectors.get(role, {}):
                 raise NativeBuildError(
                     f"variable {v.name!r} repeats entry {pos} of {role}: each model quantity "
@@ -357,11 +393,18 @@ def _roles(kind: str, table, plant, n: int, r: int | None):
                     f"variable {v.name!r} (field {v.field!r}) has the role {role} of another "
                     f"variable: each model quantity must appear once in the table")
             scalars[role] = i
-    missing = sorted(set(r_[0] for r_ in roles.values()) - set(scalars) - set(vectors))
+    present = set(scalars) | set(vectors)
+    extra = sorted(present & optional)
+    if extra:
+        raise NativeBuildError(f"the {kind} table of one input has variables for {extra}")
+    missing = sorted(set(r_[0] for r_ in roles.values()) - present - optional)
     if missing:
         raise NativeBuildError(f"the {kind} table lacks variables for {missing}")
+    sizes = {"N_STATES": n, "PLANT_N_STATES": n, "N_INPUTS": m, "PLANT_N_INPUTS": m,
+             "N_INPUTS * N_STATES": m * n, "N_VERTICES * N_INPUTS * N_STATES": (r or 0) * m * n,
+             "PLANT_N_PARAMS_ALLOC": n_params}
     for role, entries in vectors.items():
-        size = n * r if role == "CTRL_K" else n_params if role == "PLANT_PARAM" else n
+        size = sizes[arrays[role]]
         if sorted(entries) != list(range(size)):
             raise NativeBuildError(f"{role} needs entries 0..{size - 1}, got {sorted(entries)}")
     return scalars, {k: [e[j] for j in range(len(e))] for k, e in vectors.items()}
@@ -378,14 +421,14 @@ def _array(ctype: str, name: str, values, fmt=str, per_line: int = 4) -> str:
 def shared_constants() -> list[str]:
     """``#define`` lines of the constants and enumerations the C models share with the
     Python code, from their Python definitions (so nothing is kept in sync by hand)."""
-    from ..runtime.control import CB_RTOL, Adaptation, Surface
+    from ..runtime.control import CB_RTOL, Adaptation, Surface, Switching
     from ..runtime.units import TIME_RTOL
     from ..runtime.integrate import MAX_SUBSTEPS, SUBSTEP_SLACK
     lines = ["/* Shared with the Python code (tpsmc.runtime.integrate, tpsmc.runtime.control, tpsmc.runtime.units). */"]
     for name, value in (("TPSMC_SUBSTEP_SLACK", SUBSTEP_SLACK), ("TPSMC_MAX_SUBSTEPS", MAX_SUBSTEPS),
                         ("TPSMC_TIME_RTOL", TIME_RTOL), ("TPSMC_CB_RTOL", CB_RTOL)):
         lines.append(f"#define {name} {_hexf(value)} /* {value!r} */")
-    for enum in (Surface, Adaptation):
+    for enum in (Surface, Adaptation, Switching):
         lines += [f"#define {enum.__name__.upper()}_{m.name} {int(m)}" for m in enum]
     lines.append(f"#define TPSMC_LOG_DIVERGED {_c_string(fv.LOG_DIVERGED)}")
     return lines
@@ -427,9 +470,11 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         if design_data is None:
             raise NativeBuildError("the controller needs design_data (controller_design_data)")
         n, r = design_data["n_states"], design_data["n_vertices"]
+        m = design_data.get("n_inputs", 1)
     else:
         n, r = sum(1 for v in table if v.field == "x"), None
-    scalars, vectors = _roles(kind, table, plant, n, r)
+        m = plant.n_inputs
+    scalars, vectors = _roles(kind, table, plant, n, r, m)
     by_type = {t: [v for v in table if v.type == t] for t in ("Real", "Integer", "Boolean")}
     max_vr = max(v.vr for v in table)
     head = ("/* Generated by tpsmc.export.native from tpsmc.runtime.variables and the plant file: "
@@ -454,12 +499,12 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
     cfg.append("")
     if kind == "controller":
         U_size = sum(p["U"].size for p in design_data["params"])
-        cfg += [f"#define N_STATES {n}", f"#define N_VERTICES {r}",
+        cfg += [f"#define N_STATES {n}", f"#define N_INPUTS {m}", f"#define N_VERTICES {r}",
                 f"#define N_PARAMS {len(design_data['params'])}",
                 f"#define TP_U_SIZE {U_size}", "", '#include "model_controller.h"']
     else:
-        m = len(plant.source.parameter_names)
-        cfg += [f"#define PLANT_N_STATES {n}", f"#define PLANT_N_PARAMS {m}",
+        cfg += [f"#define PLANT_N_STATES {n}", f"#define PLANT_N_INPUTS {m}",
+                f"#define PLANT_N_PARAMS {len(plant.source.parameter_names)}",
                 "#define PLANT_N_PARAMS_ALLOC (PLANT_N_PARAMS > 0 ? PLANT_N_PARAMS : 1)", "",
                 '#include "model_plant.h"']
     cfg += ["", "#endif", ""]
@@ -492,10 +537,9 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         for i, v in enumerate(by_type[t]):
             lookup[v.vr] = i
         data.append(_array("short", f"VR_TO_{label}[MAX_VR + 1]", lookup, per_line=12))
+    arrays = _CONTROLLER_ARRAYS if kind == "controller" else _PLANT_ARRAYS
     for role, entries in sorted(vectors.items()):
-        size = {"CTRL_K": "N_VERTICES * N_STATES", "PLANT_PARAM": "PLANT_N_PARAMS_ALLOC"}.get(
-            role, "N_STATES" if kind == "controller" else "PLANT_N_STATES")
-        data.append(_array("short", f"{role}[{size}]", entries, per_line=12))
+        data.append(_array("short", f"{role}[{arrays[role]}]", entries, per_line=12))
     if kind == "controller":
         dd = design_data
         lines = ["const TPParameter TP_PARAMETERS[N_PARAMS] = {"]
@@ -509,7 +553,7 @@ def generate_sources(kind: str, table, *, model_identifier: str, guid: str,
         Uflat = np.concatenate([p["U"].reshape(-1) for p in dd["params"]])
         data.append(_array("double", "TP_U[TP_U_SIZE]", Uflat, _hexf, per_line=3))
         for name, M, inner in (("TP_A", dd["A"], "N_STATES * N_STATES"),
-                               ("TP_B", dd["B"], "N_STATES")):
+                               ("TP_B", dd["B"], "N_STATES * N_INPUTS")):
             rows = ["    {" + ", ".join(_hexf(x) for x in row) + "}," for row in np.asarray(M)]
             data.append(f"const double {name}[N_VERTICES][{inner}] = {{\n" + "\n".join(rows)
                         + "\n};\n")

@@ -6,6 +6,9 @@
  *
  *   u    = u_eq + u_as,  u_eq = -(sum_i w_i(p) K_i) x,
  *   u_as = -k (C B(p))^-1 sat(sigma / psi),          p = p(x) (tp_scheduling),
+ *   (N_INPUTS = m > 1: u_as = -(C B(p))^-1 [k_j sat(sigma_j / psi_j)]_j, or with
+ *   switching 1 [k_j sigma_j / (||sigma|| + psi_j)]_j, (C B(p))^-1 by LU with partial
+ *   pivoting: lu_factor, lu_solve of tpsmc.runtime.control),
  *   sigma = C (x - xd_used)                (surface 0, conventional)
  *   sigma = C (x - x(t0) - integral)       (surface 1, integral (11))
  *   k' = 0 | kbar |sigma| | (22)           (adaptation 0 | 1 | 2)
@@ -121,6 +124,111 @@ static double dot(const double *a, const double *b)
     return s;
 }
 
+/* sum_l a[l] b[l * stride], l < N_STATES (a row of C times a column of B(p)) */
+static double dot_stride(const double *a, const double *b, int stride)
+{
+    double s = 0.0;
+    int l;
+    for (l = 0; l < N_STATES; l++) {
+        s += a[l] * b[l * stride];
+    }
+    return s;
+}
+
+static double abs_sum(const double *v, int len)
+{
+    double s = 0.0;
+    int j;
+    for (j = 0; j < len; j++) {
+        s += fabs(v[j]);
+    }
+    return s;
+}
+
+/* C B(p) (m x m, row-major) from the blended B(p) (tpsmc.runtime.control.AdaptiveSMC
+ * .surface_gain) */
+static void surface_gain(const double *C, const double *Bp, double *CB)
+{
+    int i, j;
+    for (i = 0; i < N_INPUTS; i++) {
+        for (j = 0; j < N_INPUTS; j++) {
+            CB[i * N_INPUTS + j] = dot_stride(C + i * N_STATES, Bp + j, N_INPUTS);
+        }
+    }
+}
+
+/* The LU factorization with partial pivoting of the m x m matrix a (row-major, in place;
+ * perm the rows, *swaps their parity) (tpsmc.runtime.control.lu_factor): 0, or 1 with the
+ * column *col and its *pivot when a pivot is not above tol. */
+static int lu_factor(double *a, int *perm, int *swaps, double tol, int *col, double *pivot)
+{
+    int i, j, k;
+    *swaps = 0;
+    for (i = 0; i < N_INPUTS; i++) {
+        perm[i] = i;
+    }
+    for (k = 0; k < N_INPUTS; k++) {
+        int p = k;
+        double best = fabs(a[k * N_INPUTS + k]), piv;
+        for (i = k + 1; i < N_INPUTS; i++) {
+            double v = fabs(a[i * N_INPUTS + k]);
+            if (v > best) {
+                p = i;
+                best = v;
+            }
+        }
+        if (!(best > tol && best > 0.0)) {
+            *col = k;
+            *pivot = a[p * N_INPUTS + k];
+            return 1;
+        }
+        if (p != k) {
+            int q = perm[k];
+            for (j = 0; j < N_INPUTS; j++) {
+                double t = a[k * N_INPUTS + j];
+                a[k * N_INPUTS + j] = a[p * N_INPUTS + j];
+                a[p * N_INPUTS + j] = t;
+            }
+            perm[k] = perm[p];
+            perm[p] = q;
+            *swaps += 1;
+        }
+        piv = a[k * N_INPUTS + k];
+        for (i = k + 1; i < N_INPUTS; i++) {
+            double l = a[i * N_INPUTS + k] / piv;
+            a[i * N_INPUTS + k] = l;
+            for (j = k + 1; j < N_INPUTS; j++) {
+                a[i * N_INPUTS + j] = a[i * N_INPUTS + j] - l * a[k * N_INPUTS + j];
+            }
+        }
+    }
+    return 0;
+}
+
+/* v = M^-1 r from lu_factor's LU and perm (tpsmc.runtime.control.lu_solve) */
+static void lu_solve(const double *lu, const int *perm, const double *r, double *v)
+{
+    double y[N_INPUTS];
+    int i, j;
+    for (i = 0; i < N_INPUTS; i++) {
+        y[i] = r[perm[i]];
+    }
+    for (i = 1; i < N_INPUTS; i++) {
+        double s = y[i];
+        for (j = 0; j < i; j++) {
+            s = s - lu[i * N_INPUTS + j] * y[j];
+        }
+        y[i] = s;
+    }
+    for (i = N_INPUTS - 1; i >= 0; i--) {
+        double s = y[i];
+        for (j = i + 1; j < N_INPUTS; j++) {
+            s = s - lu[i * N_INPUTS + j] * v[j];
+        }
+        v[i] = s / lu[i * N_INPUTS + i];
+    }
+}
+
 static double sat(double s)
 {
     return (-1.0 <= s && s <= 1.0) ? s : (s > 0.0 ? 1.0 : -1.0);
@@ -141,6 +249,34 @@ static void gather(const ModelInstance *c, const short *idx, int n, double *out)
 
 /* ---- parameters (SMCParams, AdaptiveSMC, ControllerUnit._build) ---------- */
 
+/* The weight of vertex i (= (i_1, ..., i_N) in C order) at the grid point g. */
+static double grid_weight(const int *g, int i)
+{
+    double wprod = 1.0;
+    int rest = i, k;
+    for (k = N_PARAMS - 1; k >= 0; k--) {
+        const TPParameter *tp = &TP_PARAMETERS[k];
+        int ik = rest % tp->n_weights;
+        rest /= tp->n_weights;
+        wprod *= TP_U[tp->offset + g[k] * tp->n_weights + ik];
+    }
+    return wprod;
+}
+
+/* The next grid point in C order (the last parameter fastest); 0 after the last. */
+static int next_grid_point(int *g)
+{
+    int k;
+    for (k = N_PARAMS - 1; k >= 0; k--) {
+        if (++g[k] <= TP_PARAMETERS[k].gm1) {
+            return 1;
+        }
+        g[k] = 0;
+    }
+    return 0;
+}
+
+#if N_INPUTS == 1
 /* min and max of C B(p) over the grid points (tpsmc.runtime.units.surface_gain_range:
  * C B(p) is multilinear on every grid cell, so the grid holds its extremes). */
 static void surface_gain_range(const double *C, double *lo, double *hi)
@@ -154,19 +290,10 @@ static void surface_gain_range(const double *C, double *lo, double *hi)
     for (k = 0; k < N_PARAMS; k++) {
         g[k] = 0;
     }
-    for (;;) {
+    do {
         double v = 0.0;
         for (i = 0; i < N_VERTICES; i++) {
-            /* vertex i = (i_1, ..., i_N) in C order */
-            double wprod = 1.0;
-            int rest = i;
-            for (k = N_PARAMS - 1; k >= 0; k--) {
-                const TPParameter *tp = &TP_PARAMETERS[k];
-                int ik = rest % tp->n_weights;
-                rest /= tp->n_weights;
-                wprod *= TP_U[tp->offset + g[k] * tp->n_weights + ik];
-            }
-            v += CB[i] * wprod;
+            v += CB[i] * grid_weight(g, i);
         }
         if (first || v < *lo) {
             *lo = v;
@@ -175,40 +302,132 @@ static void surface_gain_range(const double *C, double *lo, double *hi)
             *hi = v;
         }
         first = 0;
-        for (k = N_PARAMS - 1; k >= 0; k--) {
-            if (++g[k] <= TP_PARAMETERS[k].gm1) {
-                break;
-            }
-            g[k] = 0;
-        }
-        if (k < 0) {
-            break;
-        }
-    }
+    } while (next_grid_point(g));
 }
+#else
+/* "[[a, b], [c, d]]" of the m x n matrix C into buf (messages) */
+static const char *fmt_matrix(char *buf, size_t len, const double *C)
+{
+    size_t used = 0;
+    int i;
+    buf[0] = '\0';
+    for (i = 0; i < N_INPUTS && used + 1 < len; i++) {
+        char row[VEC_TEXT];
+        tpsmc_fmt_vector(row, sizeof row, C + i * N_STATES, N_STATES);
+        tpsmc_format(buf + used, len - used, "%s%s%s", i == 0 ? "[" : ", ", row,
+                     i == N_INPUTS - 1 ? "]" : "");
+        used = strlen(buf);
+    }
+    return buf;
+}
+
+/* Why C is not allowed for m > 1 inputs (tpsmc.runtime.units.surface_grid_problem): C B(p)
+ * singular at a grid point, or det C B(p) of both signs on the grid; 0 if allowed. */
+static int surface_grid_problem(const double *C, char *err, size_t len)
+{
+    double CB[N_VERTICES][N_INPUTS * N_INPUTS], first_p[N_PARAMS];
+    int g[N_PARAMS];
+    int i, j, k, first_sign = 0;
+    for (i = 0; i < N_VERTICES; i++) {
+        surface_gain(C, TP_B[i], CB[i]);
+    }
+    for (k = 0; k < N_PARAMS; k++) {
+        g[k] = 0;
+    }
+    do {
+        double a[N_INPUTS * N_INPUTS], Bg[N_STATES * N_INPUTS], p[N_PARAMS], pivot = 0.0;
+        int perm[N_INPUTS], swaps = 0, col = 0, sign;
+        for (j = 0; j < N_INPUTS * N_INPUTS; j++) {
+            a[j] = 0.0;
+        }
+        for (j = 0; j < N_STATES * N_INPUTS; j++) {
+            Bg[j] = 0.0;
+        }
+        for (i = 0; i < N_VERTICES; i++) {
+            double wi = grid_weight(g, i);
+            for (j = 0; j < N_INPUTS * N_INPUTS; j++) {
+                a[j] += CB[i][j] * wi;
+            }
+            for (j = 0; j < N_STATES * N_INPUTS; j++) {
+                Bg[j] += TP_B[i][j] * wi;
+            }
+        }
+        for (k = 0; k < N_PARAMS; k++) {
+            const TPParameter *tp = &TP_PARAMETERS[k];
+            p[k] = tp->lo + (double)g[k] * ((tp->hi - tp->lo) / (double)tp->gm1);
+        }
+        if (lu_factor(a, perm, &swaps, TPSMC_CB_RTOL * abs_sum(C, N_INPUTS * N_STATES) *
+                      abs_sum(Bg, N_STATES * N_INPUTS), &col, &pivot)) {
+            char cs[2 * VEC_TEXT], ps[VEC_TEXT], num[TPSMC_FMT_SIZE];
+            tpsmc_format(err, len, "C = %s is not allowed: C B(p) is singular at p = %s of the "
+                         "TP grid (its LU factorization meets the pivot %s in column %d); "
+                         "C B(p) must be invertible over the whole domain (Assumption 2)",
+                         fmt_matrix(cs, sizeof cs, C),
+                         tpsmc_fmt_vector(ps, sizeof ps, p, N_PARAMS), tpsmc_fmt(num, pivot),
+                         col + 1);
+            return 1;
+        }
+        sign = swaps % 2 ? -1 : 1;
+        for (k = 0; k < N_INPUTS; k++) {
+            if (a[k * N_INPUTS + k] < 0.0) {
+                sign = -sign;
+            }
+        }
+        if (first_sign == 0) {
+            first_sign = sign;
+            memcpy(first_p, p, sizeof p);
+        } else if (sign != first_sign) {
+            char cs[2 * VEC_TEXT], ps[VEC_TEXT], fs[VEC_TEXT];
+            tpsmc_format(err, len, "C = %s is not allowed: det C B(p) changes sign on the TP "
+                         "domain (between p = %s and p = %s), so C B(p) is singular between "
+                         "them; C B(p) must be invertible over the whole domain "
+                         "(Assumption 2)", fmt_matrix(cs, sizeof cs, C),
+                         tpsmc_fmt_vector(fs, sizeof fs, first_p, N_PARAMS),
+                         tpsmc_fmt_vector(ps, sizeof ps, p, N_PARAMS));
+            return 1;
+        }
+    } while (next_grid_point(g));
+    return 0;
+}
+#endif
 
 int model_check_parameters(ModelInstance *c, char *err, size_t len)
 {
     static const char *const names[] = {"k0", "kbar", "psi", "eps", "mu"};
-    const int idx[] = {CTRL_K0, CTRL_KBAR, CTRL_PSI, CTRL_EPS, CTRL_MU};
-    double C[N_STATES], lo = 0.0, hi = 0.0, scale, sumC = 0.0, maxB = 0.0;
-    char num[TPSMC_FMT_SIZE], num2[TPSMC_FMT_SIZE], text[VEC_TEXT];
-    int j, i, any = 0;
-    gather(c, CTRL_C, N_STATES, C);
-    for (j = 0; j < N_STATES; j++) {
-        any |= C[j] != 0.0;
-    }
-    if (!any) {
-        tpsmc_format(err, len, "invalid parameters: C = 0 gives C B(p) = 0: the surface must be "
-                 "nonzero");
-        return 1;
-    }
-    for (j = 0; j < (int)(sizeof idx / sizeof idx[0]); j++) {
-        double v = RV(c, idx[j]);
-        if (v < 0.0) {
-            tpsmc_format(err, len, "invalid parameters: %s must be finite and >= 0, got %s", names[j],
-                     tpsmc_fmt(num, v));
+    const short *const idx[] = {CTRL_K0, CTRL_KBAR, CTRL_PSI, CTRL_EPS, CTRL_MU};
+    double C[N_INPUTS * N_STATES];
+    char num[TPSMC_FMT_SIZE];
+    int j, i;
+    gather(c, CTRL_C, N_INPUTS * N_STATES, C);
+    for (i = 0; i < N_INPUTS; i++) {
+        int any = 0;
+        for (j = 0; j < N_STATES; j++) {
+            any |= C[i * N_STATES + j] != 0.0;
+        }
+        if (!any) {
+#if N_INPUTS == 1
+            tpsmc_format(err, len, "invalid parameters: C = 0 gives C B(p) = 0: the surface must "
+                         "be nonzero");
+#else
+            tpsmc_format(err, len, "invalid parameters: row %d of C is 0: C B(p) is singular; "
+                         "every row of the surface must be nonzero", i + 1);
+#endif
             return 1;
+        }
+    }
+    for (i = 0; i < (int)(sizeof idx / sizeof idx[0]); i++) {
+        for (j = 0; j < N_INPUTS; j++) {
+            double v = RV(c, idx[i][j]);
+            if (v < 0.0) {
+#if N_INPUTS == 1
+                tpsmc_format(err, len, "invalid parameters: %s must be finite and >= 0, got %s",
+                             names[i], tpsmc_fmt(num, v));
+#else
+                tpsmc_format(err, len, "invalid parameters: %s[%d] must be finite and >= 0, "
+                             "got %s", names[i], j + 1, tpsmc_fmt(num, v));
+#endif
+                return 1;
+            }
         }
     }
     if (!(RV(c, CTRL_INTERNAL_STEP) > 0.0)) {
@@ -238,28 +457,44 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
                  "0 (fixed), 1 (linear), 2 (sigma)", (int)IV(c, CTRL_ADAPTATION));
         return 1;
     }
-    /* Assumption 2 over the whole TP domain */
-    surface_gain_range(C, &lo, &hi);
-    for (j = 0; j < N_STATES; j++) {
-        sumC += fabs(C[j]);
-    }
-    for (i = 0; i < N_VERTICES; i++) {
-        double s = 0.0;
-        for (j = 0; j < N_STATES; j++) {
-            s += fabs(TP_B[i][j]);
-        }
-        if (s > maxB) {
-            maxB = s;
-        }
-    }
-    scale = sumC * maxB;
-    if (!(lo * hi > 0.0 && fmin(fabs(lo), fabs(hi)) > TPSMC_CB_RTOL * scale)) {
-        tpsmc_format(err, len, "C = %s is not allowed: C B(p) ranges over [%s, %s] on the TP domain "
-                 "and must stay away from 0 (C B(p) invertible, Assumption 2)",
-                 tpsmc_fmt_vector(text, sizeof text, C, N_STATES), tpsmc_fmt(num, lo),
-                 tpsmc_fmt(num2, hi));
+#if N_INPUTS > 1
+    if (IV(c, CTRL_SWITCHING) != SWITCHING_COMPONENTWISE &&
+        IV(c, CTRL_SWITCHING) != SWITCHING_UNIT_VECTOR) {
+        tpsmc_format(err, len, "invalid parameters: switching = %d is not allowed; allowed: "
+                     "0 (componentwise), 1 (unit_vector)", (int)IV(c, CTRL_SWITCHING));
         return 1;
     }
+    /* Assumption 2 on the TP grid */
+    if (surface_grid_problem(C, err, len)) {
+        return 1;
+    }
+#else
+    {   /* Assumption 2 over the whole TP domain */
+        double lo = 0.0, hi = 0.0, sumC = 0.0, maxB = 0.0, scale;
+        char num2[TPSMC_FMT_SIZE], text[VEC_TEXT];
+        surface_gain_range(C, &lo, &hi);
+        for (j = 0; j < N_STATES; j++) {
+            sumC += fabs(C[j]);
+        }
+        for (i = 0; i < N_VERTICES; i++) {
+            double s = 0.0;
+            for (j = 0; j < N_STATES; j++) {
+                s += fabs(TP_B[i][j]);
+            }
+            if (s > maxB) {
+                maxB = s;
+            }
+        }
+        scale = sumC * maxB;
+        if (!(lo * hi > 0.0 && fmin(fabs(lo), fabs(hi)) > TPSMC_CB_RTOL * scale)) {
+            tpsmc_format(err, len, "C = %s is not allowed: C B(p) ranges over [%s, %s] on the TP "
+                         "domain and must stay away from 0 (C B(p) invertible, Assumption 2)",
+                         tpsmc_fmt_vector(text, sizeof text, C, N_STATES), tpsmc_fmt(num, lo),
+                         tpsmc_fmt(num2, hi));
+            return 1;
+        }
+    }
+#endif
     /* the metric settings (tpsmc.runtime.metrics.MetricSettings, in the names of the FMU) */
     if (RV(c, CTRL_M_START_TIME) < 0.0) {
         tpsmc_format(err, len, "invalid parameters: metrics_start_time must be >= 0 s, got %s",
@@ -288,8 +523,12 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
 
 static void metric_reset(MetricAcc *a)
 {
+    int j;
     memset(a, 0, sizeof *a);
-    a->t_first = a->t_last = a->fx_last = a->fe_last = a->u_last = NAN;
+    a->t_first = a->t_last = a->fx_last = a->fe_last = NAN;
+    for (j = 0; j < N_INPUTS; j++) {
+        a->u_last[j] = NAN;
+    }
     a->settle_time = a->last_outside = NAN;
 }
 
@@ -339,13 +578,34 @@ static int all_finite(const double *v)
     return 1;
 }
 
-/* MetricAccumulator.advanced: the sample at t (state x, error e, u, sigma, k) */
-static void metric_advance(const ModelInstance *c, MetricAcc *a, double t, const double *x,
-                           const double *e, double u, double sigma, double k)
+/* max_j |v_j| over the input channels (one input: |v|, as the Python scalar code) */
+static double channel_max_abs(const double *v)
 {
-    int finite_x = all_finite(x), finite_e = all_finite(e);
+#if N_INPUTS == 1
+    return fabs(v[0]);
+#else
+    double m = 0.0;
+    int j;
+    for (j = 0; j < N_INPUTS; j++) {
+        double b = fabs(v[j]);
+        if (b > m) {
+            m = b;
+        }
+    }
+    return m;
+#endif
+}
+
+/* MetricAccumulator.advanced: the sample at t (state x, error e, the outputs o) */
+static void metric_advance(const ModelInstance *c, MetricAcc *a, double t, const double *x,
+                           const double *e, const Output *o)
+{
+    int finite_x = all_finite(x), finite_e = all_finite(e), finite_o = 1, j;
     double fx, fe, au;
-    if (!(finite_x && finite_e && isfinite(u) && isfinite(sigma) && isfinite(k))) {
+    for (j = 0; j < N_INPUTS; j++) {
+        finite_o &= isfinite(o->u[j]) && isfinite(o->sigma[j]) && isfinite(o->k[j]);
+    }
+    if (!(finite_x && finite_e && finite_o)) {
         a->nonfinite = 1;
     }
     if (!finite_x || max_abs(x) > RV(c, CTRL_M_DIVERGENCE_BOUND)) {
@@ -359,17 +619,48 @@ static void metric_advance(const ModelInstance *c, MetricAcc *a, double t, const
         double d = t - a->t_last;
         nsum(&a->ise_x, &a->ise_x_c, d * (fx + a->fx_last) / 2.0);
         nsum(&a->ise_e, &a->ise_e_c, d * (fe + a->fe_last) / 2.0);
-        nsum(&a->tv_u, &a->tv_u_c, fabs(u - a->u_last));
+#if N_INPUTS == 1
+        nsum(&a->tv_u, &a->tv_u_c, fabs(o->u[0] - a->u_last[0]));
+#else
+        {
+            double var = 0.0;
+            for (j = 0; j < N_INPUTS; j++) {
+                double dj = fabs(o->u[j] - a->u_last[j]);
+                nsum(&a->ch_tv_u[j], &a->ch_tv_u_c[j], dj);
+                var += dj;
+            }
+            nsum(&a->tv_u, &a->tv_u_c, var);
+        }
+#endif
     }
-    au = fabs(u);
+    au = channel_max_abs(o->u);
     if (a->n == 0 || au > a->max_abs_u) {
         a->max_abs_u = au;
     }
+#if N_INPUTS > 1
+    for (j = 0; j < N_INPUTS; j++) {
+        double b = fabs(o->u[j]);
+        if (a->n == 0 || b > a->ch_max_abs_u[j]) {
+            a->ch_max_abs_u[j] = b;
+        }
+    }
+#endif
     if (t >= RV(c, CTRL_M_START_TIME)) {
-        double as = fabs(sigma);
+        double as = channel_max_abs(o->sigma);
         if (a->n_after == 0 || as > a->max_abs_sigma) {
             a->max_abs_sigma = as;
         }
+#if N_INPUTS > 1
+        for (j = 0; j < N_INPUTS; j++) {
+            double b = fabs(o->sigma[j]);
+            if (a->n_after == 0 || b > a->ch_max_abs_sigma[j]) {
+                a->ch_max_abs_sigma[j] = b;
+            }
+            if (b <= RV(c, CTRL_M_SIGMA_BAND)) {
+                a->ch_inside[j]++;
+            }
+        }
+#endif
         a->n_after++;
         if (as <= RV(c, CTRL_M_SIGMA_BAND)) {
             a->n_inside++;
@@ -388,7 +679,9 @@ static void metric_advance(const ModelInstance *c, MetricAcc *a, double t, const
     a->t_last = t;
     a->fx_last = fx;
     a->fe_last = fe;
-    a->u_last = u;
+    for (j = 0; j < N_INPUTS; j++) {
+        a->u_last[j] = o->u[j];
+    }
 }
 
 /* MetricAccumulator.values into the metric outputs */
@@ -405,6 +698,19 @@ static void metric_outputs(ModelInstance *c, const MetricAcc *a)
         ok && a->n_after ? (double)a->n_inside / (double)a->n_after : NAN;
     RV(c, CTRL_OUT_DIVERGED) = a->diverged ? 1.0 : 0.0;
     RV(c, CTRL_OUT_LAST_OUTSIDE_TIME) = ok ? a->last_outside : NAN;
+#if N_INPUTS > 1
+    {
+        int j;
+        for (j = 0; j < N_INPUTS; j++) {
+            RV(c, CTRL_OUT_MAX_ABS_U_CHANNEL[j]) = ok ? a->ch_max_abs_u[j] : NAN;
+            RV(c, CTRL_OUT_TV_U_CHANNEL[j]) = ok ? a->ch_tv_u[j] + a->ch_tv_u_c[j] : NAN;
+            RV(c, CTRL_OUT_MAX_ABS_SIGMA_CHANNEL[j]) = ok && a->n_after ? a->ch_max_abs_sigma[j]
+                                                                       : NAN;
+            RV(c, CTRL_OUT_SLIDING_FRACTION_CHANNEL[j]) =
+                ok && a->n_after ? (double)a->ch_inside[j] / (double)a->n_after : NAN;
+        }
+    }
+#endif
 }
 
 static void metric_nan_outputs(ModelInstance *c)
@@ -417,21 +723,29 @@ static void metric_nan_outputs(ModelInstance *c)
     for (j = 0; j < sizeof idx / sizeof idx[0]; j++) {
         RV(c, idx[j]) = NAN;
     }
+#if N_INPUTS > 1
+    for (j = 0; j < N_INPUTS; j++) {
+        RV(c, CTRL_OUT_MAX_ABS_U_CHANNEL[j]) = NAN;
+        RV(c, CTRL_OUT_TV_U_CHANNEL[j]) = NAN;
+        RV(c, CTRL_OUT_MAX_ABS_SIGMA_CHANNEL[j]) = NAN;
+        RV(c, CTRL_OUT_SLIDING_FRACTION_CHANNEL[j]) = NAN;
+    }
+#endif
 }
 
 void model_initialize_memory(ModelInstance *c)
 {
     int j;
-    c->s.mem.k = RV(c, CTRL_K0);
+    for (j = 0; j < N_INPUTS; j++) {
+        c->s.mem.k[j] = RV(c, CTRL_K0[j]);
+    }
     for (j = 0; j < N_STATES; j++) {
         c->s.mem.integral[j] = 0.0;
         c->s.mem.x_init[j] = 0.0;
     }
     c->s.mem.has_x_init = 0;
-    for (j = 0; j < 5; j++) {
-        c->s.mem.held[j] = 0.0;
-        c->s.mem.pending[j] = 0.0;
-    }
+    memset(&c->s.mem.held, 0, sizeof c->s.mem.held);
+    memset(&c->s.mem.pending, 0, sizeof c->s.mem.pending);
     c->s.mem.has_held = 0;
     c->s.mem.has_pending = 0;
     c->s.mem.sample_start = 0.0;
@@ -466,36 +780,50 @@ static int is_sample(const ModelInstance *c, double t)
 
 /* ---- the control law (AdaptiveSMC._law) ---------------------------------- */
 
-typedef struct {
-    double u, u_eq, u_as, sigma, k;
-} Output;
+#if N_INPUTS > 1
+static double sum_squares_channels(const double *v)
+{
+    double s = 0.0;
+    int j;
+    for (j = 0; j < N_INPUTS; j++) {
+        s += v[j] * v[j];
+    }
+    return s;
+}
+#endif
 
 static int law(const ModelInstance *c, const double *x, const double *xd, const double *w,
                Output *out, char *err)
 {
-    double C[N_STATES], K[N_VERTICES * N_STATES], Kp[N_STATES], Bp[N_STATES], e[N_STATES];
-    double CB, scale, sumC = 0.0, sumB = 0.0, sigma, sw, psi = RV(c, CTRL_PSI);
-    int j;
-    gather(c, CTRL_C, N_STATES, C);
-    gather(c, CTRL_K, N_VERTICES * N_STATES, K);
-    blend(w, &TP_B[0][0], N_STATES, N_STATES, Bp);
-    CB = dot(C, Bp);
-    for (j = 0; j < N_STATES; j++) {
-        sumC += fabs(C[j]);
-        sumB += fabs(Bp[j]);
-    }
-    scale = sumC * sumB;
-    if (!(fabs(CB) > TPSMC_CB_RTOL * scale && fabs(CB) > 0.0)) {
+    double C[N_INPUTS * N_STATES], K[N_VERTICES * N_INPUTS * N_STATES];
+    double Kp[N_INPUTS * N_STATES], Bp[N_STATES * N_INPUTS], e[N_STATES];
+    double CB[N_INPUTS * N_INPUTS], r[N_INPUTS], sw[N_INPUTS], scale, pivot = 0.0;
+    int j, perm[N_INPUTS], swaps = 0, col = 0;
+    gather(c, CTRL_C, N_INPUTS * N_STATES, C);
+    gather(c, CTRL_K, N_VERTICES * N_INPUTS * N_STATES, K);
+    blend(w, &TP_B[0][0], N_STATES * N_INPUTS, N_STATES * N_INPUTS, Bp);
+    surface_gain(C, Bp, CB);
+    scale = abs_sum(C, N_INPUTS * N_STATES) * abs_sum(Bp, N_STATES * N_INPUTS);
+    if (lu_factor(CB, perm, &swaps, TPSMC_CB_RTOL * scale, &col, &pivot)) {
         char num[TPSMC_FMT_SIZE], ps[VEC_TEXT];
         double p[N_PARAMS];
         tp_scheduling(x, p);
+#if N_INPUTS == 1
         tpsmc_format(err, ERR_SIZE, "C B(p) = %s at p = %s is not invertible (Assumption 2); choose "
-                 "C with C B(p) != 0 over the whole domain", tpsmc_fmt(num, CB),
+                 "C with C B(p) != 0 over the whole domain", tpsmc_fmt(num, pivot),
                  tpsmc_fmt_vector(ps, sizeof ps, p, N_PARAMS));
+#else
+        tpsmc_format(err, ERR_SIZE, "C B(p) at p = %s is not invertible (Assumption 2): its LU "
+                     "factorization meets the pivot %s in column %d; choose C with C B(p) "
+                     "nonsingular over the whole domain",
+                     tpsmc_fmt_vector(ps, sizeof ps, p, N_PARAMS), tpsmc_fmt(num, pivot), col + 1);
+#endif
         return 1;
     }
-    blend(w, K, N_STATES, N_STATES, Kp);
-    out->u_eq = -dot(Kp, x);
+    blend(w, K, N_INPUTS * N_STATES, N_INPUTS * N_STATES, Kp);
+    for (j = 0; j < N_INPUTS; j++) {
+        out->u_eq[j] = -dot(Kp + j * N_STATES, x);
+    }
     if (IV(c, CTRL_SURFACE) == SURFACE_CONVENTIONAL) {
         for (j = 0; j < N_STATES; j++) {
             e[j] = x[j] - xd[j];
@@ -506,12 +834,32 @@ static int law(const ModelInstance *c, const double *x, const double *xd, const 
             e[j] = x[j] - x0[j] - c->s.mem.integral[j];
         }
     }
-    sigma = dot(C, e);
-    sw = psi > 0.0 ? sat(sigma / psi) : sign(sigma);
-    out->sigma = sigma;
-    out->k = c->s.mem.k;
-    out->u_as = -c->s.mem.k * sw / CB;
-    out->u = out->u_eq + out->u_as;
+    for (j = 0; j < N_INPUTS; j++) {
+        out->sigma[j] = dot(C + j * N_STATES, e);
+        out->k[j] = c->s.mem.k[j];
+    }
+#if N_INPUTS > 1
+    if (IV(c, CTRL_SWITCHING) == SWITCHING_UNIT_VECTOR) {
+        double norm = sqrt(sum_squares_channels(out->sigma));
+        for (j = 0; j < N_INPUTS; j++) {
+            double d = norm + RV(c, CTRL_PSI[j]);
+            sw[j] = d > 0.0 ? out->sigma[j] / d : 0.0;
+        }
+    } else
+#endif
+    {
+        for (j = 0; j < N_INPUTS; j++) {
+            double psi = RV(c, CTRL_PSI[j]);
+            sw[j] = psi > 0.0 ? sat(out->sigma[j] / psi) : sign(out->sigma[j]);
+        }
+    }
+    for (j = 0; j < N_INPUTS; j++) {
+        r[j] = -c->s.mem.k[j] * sw[j];
+    }
+    lu_solve(CB, perm, r, out->u_as);
+    for (j = 0; j < N_INPUTS; j++) {
+        out->u[j] = out->u_eq[j] + out->u_as[j];
+    }
     return 0;
 }
 
@@ -543,31 +891,14 @@ static int inputs(const ModelInstance *c, double t, double *x, double *xd, char 
 static void nan_outputs(ModelInstance *c)
 {
     int j;
-    for (j = 0; j < 5; j++) {
-        const int idx[] = {CTRL_U, CTRL_U_EQ, CTRL_U_AS, CTRL_SIGMA, CTRL_K_OUT};
-        RV(c, idx[j]) = NAN;
+    for (j = 0; j < N_INPUTS; j++) {
+        RV(c, CTRL_U[j]) = NAN;
+        RV(c, CTRL_U_EQ[j]) = NAN;
+        RV(c, CTRL_U_AS[j]) = NAN;
+        RV(c, CTRL_SIGMA[j]) = NAN;
+        RV(c, CTRL_K_OUT[j]) = NAN;
     }
     metric_nan_outputs(c);
-}
-
-static Output from_array(const double *v)
-{
-    Output o;
-    o.u = v[0];
-    o.u_eq = v[1];
-    o.u_as = v[2];
-    o.sigma = v[3];
-    o.k = v[4];
-    return o;
-}
-
-static void to_array(const Output *o, double *v)
-{
-    v[0] = o->u;
-    v[1] = o->u_eq;
-    v[2] = o->u_as;
-    v[3] = o->sigma;
-    v[4] = o->k;
 }
 
 /* The outputs at the communication point t (AdaptiveSMC.evaluate): *sampled = 1 and
@@ -578,7 +909,7 @@ static int evaluate(const ModelInstance *c, double t, const double *x, const dou
 {
     if (!is_sample(c, t)) {
         *sampled = 0;
-        *out = from_array(c->s.mem.held);
+        *out = c->s.mem.held;
         return 0;
     }
     *sampled = 1;
@@ -590,11 +921,12 @@ static int evaluate(const ModelInstance *c, double t, const double *x, const dou
     }
     *out = *computed;
     if (IV(c, CTRL_COMPUTATION_DELAY)) {
-        static const double none[5] = {0.0, 0.0, 0.0, 0.0, 0.0};
-        Output a = from_array(c->s.mem.has_pending ? c->s.mem.pending : none);
-        out->u = a.u;
-        out->u_eq = a.u_eq;
-        out->u_as = a.u_as;
+        int j;
+        for (j = 0; j < N_INPUTS; j++) {
+            out->u[j] = c->s.mem.has_pending ? c->s.mem.pending.u[j] : 0.0;
+            out->u_eq[j] = c->s.mem.has_pending ? c->s.mem.pending.u_eq[j] : 0.0;
+            out->u_as[j] = c->s.mem.has_pending ? c->s.mem.pending.u_as[j] : 0.0;
+        }
     }
     return 0;
 }
@@ -619,62 +951,72 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
         nan_outputs(c);
         return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
-    RV(c, CTRL_U) = o.u;
-    RV(c, CTRL_U_EQ) = o.u_eq;
-    RV(c, CTRL_U_AS) = o.u_as;
-    RV(c, CTRL_SIGMA) = o.sigma;
-    RV(c, CTRL_K_OUT) = o.k;
+    for (j = 0; j < N_INPUTS; j++) {
+        RV(c, CTRL_U[j]) = o.u[j];
+        RV(c, CTRL_U_EQ[j]) = o.u_eq[j];
+        RV(c, CTRL_U_AS[j]) = o.u_as[j];
+        RV(c, CTRL_SIGMA[j]) = o.sigma[j];
+        RV(c, CTRL_K_OUT[j]) = o.k[j];
+    }
     /* the metrics of the completed steps and of this sample */
     for (j = 0; j < N_STATES; j++) {
         e[j] = x[j] - xd[j];
     }
     acc = c->s.mem.acc;
-    metric_advance(c, &acc, c->s.time, x, e, o.u, o.sigma, o.k);
+    metric_advance(c, &acc, c->s.time, x, e, &o);
     metric_outputs(c, &acc);
     return fmi2OK;
 }
 
 /* ---- the step (AdaptiveSMC.step, _nominal_integral, k_rate) -------------- */
 
-static double k_rate(const ModelInstance *c, double sigma, double k)
+/* k' of channel j with a = |sigma_j| (or ||sigma||) (tpsmc.runtime.control._k_rate) */
+static double k_rate(const ModelInstance *c, int j, double a, double k)
 {
-    double a = fabs(sigma);
     switch (IV(c, CTRL_ADAPTATION)) {
     case ADAPTATION_LINEAR:
-        return RV(c, CTRL_KBAR) * a;
+        return RV(c, CTRL_KBAR[j]) * a;
     case ADAPTATION_SIGMA:
-        if (k > RV(c, CTRL_MU)) {
-            double d = a - RV(c, CTRL_EPS);
-            return RV(c, CTRL_KBAR) * a * sign(d);
+        if (k > RV(c, CTRL_MU[j])) {
+            double d = a - RV(c, CTRL_EPS[j]);
+            return RV(c, CTRL_KBAR[j]) * a * sign(d);
         }
-        return RV(c, CTRL_MU);
+        return RV(c, CTRL_MU[j]);
     default:
         return 0.0;
     }
 }
 
-/* d = A(p) xh + B(p) (u_eq + u_as) and z = A(p) xh + B(p) u_eq at weights w */
-static void nominal_rhs(const double *xh, const double *w, double u_eq, double u_as, double *d,
-                        double *z)
+/* d = A(p) xh + B(p) (u_eq + u_as) and z = A(p) xh + B(p) u_eq at weights w, B(p) v added
+ * channel by channel */
+static void nominal_rhs(const double *xh, const double *w, const double *u_eq,
+                        const double *u_as, double *d, double *z)
 {
-    double Ap[N_STATES * N_STATES], Bp[N_STATES];
-    int a, b;
+    double Ap[N_STATES * N_STATES], Bp[N_STATES * N_INPUTS];
+    int a, b, j;
     blend(w, &TP_A[0][0], N_STATES * N_STATES, N_STATES * N_STATES, Ap);
-    blend(w, &TP_B[0][0], N_STATES, N_STATES, Bp);
+    blend(w, &TP_B[0][0], N_STATES * N_INPUTS, N_STATES * N_INPUTS, Bp);
     for (a = 0; a < N_STATES; a++) {
         double s = 0.0;
         for (b = 0; b < N_STATES; b++) {
             s += Ap[a * N_STATES + b] * xh[b];
         }
-        z[a] = s + Bp[a] * u_eq;
-        d[a] = z[a] + Bp[a] * u_as;
+        for (j = 0; j < N_INPUTS; j++) {
+            s = s + Bp[a * N_INPUTS + j] * u_eq[j];
+        }
+        z[a] = s;
+        for (j = 0; j < N_INPUTS; j++) {
+            s = s + Bp[a * N_INPUTS + j] * u_as[j];
+        }
+        d[a] = s;
     }
 }
 
 /* The increment of the integral term over [t, t + h] (AdaptiveSMC._nominal_integral);
  * 1 on a bad step, 2 when the prediction leaves the TP domain (err says why). */
 static int nominal_integral(const ModelInstance *c, const double *x, const double *w0,
-                            double u_eq, double u_as, double h, double *acc, char *err)
+                            const double *u_eq, const double *u_as, double h, double *acc,
+                            char *err)
 {
     double xh[N_STATES], x2[N_STATES], x3[N_STATES], x4[N_STATES], w[N_VERTICES];
     double d1[N_STATES], d2[N_STATES], d3[N_STATES], d4[N_STATES];
@@ -732,7 +1074,8 @@ static int nominal_integral(const ModelInstance *c, const double *x, const doubl
 
 fmi2Status model_do_step(ModelInstance *c, double t, double h)
 {
-    double x[N_STATES], xd[N_STATES], w[N_VERTICES], acc[N_STATES], integral[N_STATES], k;
+    double x[N_STATES], xd[N_STATES], w[N_VERTICES], acc[N_STATES], integral[N_STATES];
+    double k[N_INPUTS], a_rate[N_INPUTS];
     double e[N_STATES], ts = RV(c, CTRL_SAMPLE_PERIOD), hold, next = 0.0;
     char err[ERR_SIZE];
     Output o, computed;
@@ -763,7 +1106,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
                 tpsmc_fmt(a, t), tpsmc_fmt(b, h), tpsmc_fmt(d, next), tpsmc_fmt(f, ts),
                 tpsmc_fmt(g, c->s.mem.sample_start), tpsmc_fmt(f, ts));
         }
-        metric_advance(c, &c->s.mem.acc, t, x, e, o.u, o.sigma, o.k);
+        metric_advance(c, &c->s.mem.acc, t, x, e, &o);
         return fmi2OK;
     }
     every = c->s.mem.every_point || (ts > 0.0 && h > ts + time_tolerance(ts));
@@ -781,29 +1124,50 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
             integral[j] = integral[j] + acc[j];
         }
     }
-    k = c->s.mem.k + hold * k_rate(c, computed.sigma, c->s.mem.k);
+#if N_INPUTS > 1
+    if (IV(c, CTRL_SWITCHING) == SWITCHING_UNIT_VECTOR) {
+        double norm = sqrt(sum_squares_channels(computed.sigma));
+        for (j = 0; j < N_INPUTS; j++) {
+            a_rate[j] = norm;
+        }
+    } else
+#endif
+    {
+        for (j = 0; j < N_INPUTS; j++) {
+            a_rate[j] = fabs(computed.sigma[j]);
+        }
+    }
+    for (j = 0; j < N_INPUTS; j++) {
+        k[j] = c->s.mem.k[j] + hold * k_rate(c, j, a_rate[j], c->s.mem.k[j]);
+        finite &= isfinite(k[j]) != 0;
+    }
     for (j = 0; j < N_STATES; j++) {
         finite &= isfinite(integral[j]) != 0;
     }
-    if (!isfinite(k) || !finite) {
-        char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], v[VEC_TEXT];
+    if (!finite) {
+        char a[TPSMC_FMT_SIZE], v[VEC_TEXT], kv[VEC_TEXT];
+#if N_INPUTS == 1
+        tpsmc_fmt(kv, k[0]);
+#else
+        tpsmc_fmt_vector(kv, sizeof kv, k, N_INPUTS);
+#endif
         return tpsmc_step_diverged(c, t, h, "failed", "controller memory became non-finite at "
                                 "t = %s s (k = %s, integral = %s)", tpsmc_fmt(a, t),
-                                tpsmc_fmt(b, k), tpsmc_fmt_vector(v, sizeof v, integral, N_STATES));
+                                kv, tpsmc_fmt_vector(v, sizeof v, integral, N_STATES));
     }
     if (!c->s.mem.has_x_init) {
         memcpy(c->s.mem.x_init, x, sizeof x);
         c->s.mem.has_x_init = 1;
     }
     memcpy(c->s.mem.integral, integral, sizeof integral);
-    c->s.mem.k = k;
+    memcpy(c->s.mem.k, k, sizeof k);
     if (!c->s.mem.has_held) {
         c->s.mem.sample_start = t;
     }
-    to_array(&o, c->s.mem.held);
+    c->s.mem.held = o;
     c->s.mem.has_held = 1;
     if (IV(c, CTRL_COMPUTATION_DELAY)) {
-        to_array(&computed, c->s.mem.pending);
+        c->s.mem.pending = computed;
         c->s.mem.has_pending = 1;
     }
     c->s.mem.n_samples += 1.0;
@@ -817,6 +1181,6 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
                   tpsmc_fmt(a, h), tpsmc_fmt(d, ts));
     }
     c->s.mem.every_point = every;
-    metric_advance(c, &c->s.mem.acc, t, x, e, o.u, o.sigma, o.k);
+    metric_advance(c, &c->s.mem.acc, t, x, e, &o);
     return fmi2OK;
 }

@@ -5,6 +5,7 @@
  *   x' = f(t, x, u, w, prm)             (plant_rhs, generated in model_data.c)
  *   w(t) = w_offset + w_amplitude * eta_j,  j = floor(t / w_hold),
  *   eta_j = 2 * (SplitMix64(w_seed, j) >> 11) * 2^-53 - 1,
+ *   (with PLANT_N_INPUTS > 1 inputs u, w and the generator's settings per channel),
  *
  * integrated over each communication step by classical RK4 on
  * ceil(h / internal_step) equal substeps, u held, w sampled at each
@@ -24,12 +25,18 @@
 #endif
 
 #define N PLANT_N_STATES
+#define M PLANT_N_INPUTS
 #define VEC_TEXT 512
+
+/* The disturbance generator of one input channel. */
+typedef struct {
+    double w_offset, w_amplitude, w_hold;
+    uint64_t seed;
+} Channel;
 
 typedef struct {
     double prm[PLANT_N_PARAMS_ALLOC];
-    double w_offset, w_amplitude, w_hold;
-    uint64_t seed;
+    Channel ch[M];
 } Params;
 
 static void params(const ModelInstance *c, Params *p)
@@ -41,11 +48,13 @@ static void params(const ModelInstance *c, Params *p)
     if (PLANT_N_PARAMS == 0) {
         p->prm[0] = 0.0;
     }
-    p->w_offset = RV(c, PLANT_W_OFFSET);
-    p->w_amplitude = RV(c, PLANT_W_AMPLITUDE);
-    p->w_hold = RV(c, PLANT_W_HOLD);
-    /* the seed modulo 2^64 (two's complement of a negative Integer) */
-    p->seed = (uint64_t)(int64_t)IV(c, PLANT_W_SEED);
+    for (k = 0; k < M; k++) {
+        p->ch[k].w_offset = RV(c, PLANT_W_OFFSET[k]);
+        p->ch[k].w_amplitude = RV(c, PLANT_W_AMPLITUDE[k]);
+        p->ch[k].w_hold = RV(c, PLANT_W_HOLD[k]);
+        /* the seed modulo 2^64 (two's complement of a negative Integer) */
+        p->ch[k].seed = (uint64_t)(int64_t)IV(c, PLANT_W_SEED[k]);
+    }
 }
 
 /* The (j+1)-th SplitMix64 output of state seed (plant_models.disturbance). */
@@ -57,9 +66,9 @@ static uint64_t splitmix64(uint64_t seed, uint64_t j)
     return z ^ (z >> 31);
 }
 
-/* w(t) (plant_models.disturbance.Disturbance); 1 (and err) for t < 0 or an
+/* w(t) of one channel (plant_models.disturbance.Disturbance); 1 (and err) for t < 0 or an
  * index beyond 2^63. */
-static int disturbance(const Params *p, double t, double *w, char *err, size_t len)
+static int channel_disturbance(const Channel *p, double t, double *w, char *err, size_t len)
 {
     double q;
     double xi;
@@ -79,12 +88,26 @@ static int disturbance(const Params *p, double t, double *w, char *err, size_t l
     return 0;
 }
 
-static void rhs(const Params *p, double t, const double *x, double u, double w, double *dx)
+/* w(t) of every channel (plant_models.disturbance.ChannelDisturbances) */
+static int disturbance(const Params *p, double t, double *w, char *err, size_t len)
+{
+    int k;
+    for (k = 0; k < M; k++) {
+        if (channel_disturbance(&p->ch[k], t, &w[k], err, len)) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+static void rhs(const Params *p, double t, const double *x, const double *u, const double *w,
+                double *dx)
 {
     plant_rhs(t, x, u, w, p->prm, dx);
 }
 
-static void rk4(const Params *p, double t, double *x, double u, double w, double dt)
+static void rk4(const Params *p, double t, double *x, const double *u, const double *w,
+                double dt)
 {
     double k1[N], k2[N], k3[N], k4[N], y[N];
     int j;
@@ -143,16 +166,35 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
                  tpsmc_fmt(num, RV(c, PLANT_INTERNAL_STEP)));
         return 1;
     }
-    if (RV(c, PLANT_W_HOLD) <= 0.0) {
+#if M == 1
+    if (RV(c, PLANT_W_HOLD[0]) <= 0.0) {
         tpsmc_format(err, len, "invalid parameters: w_hold must be > 0 s, got %s",
-                 tpsmc_fmt(num, RV(c, PLANT_W_HOLD)));
+                 tpsmc_fmt(num, RV(c, PLANT_W_HOLD[0])));
         return 1;
     }
-    if (RV(c, PLANT_W_AMPLITUDE) < 0.0) {
+    if (RV(c, PLANT_W_AMPLITUDE[0]) < 0.0) {
         tpsmc_format(err, len, "invalid parameters: w_amplitude must be >= 0, got %s",
-                 tpsmc_fmt(num, RV(c, PLANT_W_AMPLITUDE)));
+                 tpsmc_fmt(num, RV(c, PLANT_W_AMPLITUDE[0])));
         return 1;
     }
+#else
+    /* per channel, in the order of the Python parameter class: every amplitude, then
+     * every hold time */
+    for (k = 0; k < M; k++) {
+        if (RV(c, PLANT_W_AMPLITUDE[k]) < 0.0) {
+            tpsmc_format(err, len, "invalid parameters: w_amplitude[%d] must be >= 0, got %s",
+                         k + 1, tpsmc_fmt(num, RV(c, PLANT_W_AMPLITUDE[k])));
+            return 1;
+        }
+    }
+    for (k = 0; k < M; k++) {
+        if (RV(c, PLANT_W_HOLD[k]) <= 0.0) {
+            tpsmc_format(err, len, "invalid parameters: w_hold[%d] must be > 0 s, got %s",
+                         k + 1, tpsmc_fmt(num, RV(c, PLANT_W_HOLD[k])));
+            return 1;
+        }
+    }
+#endif
     return 0;
 }
 
@@ -171,7 +213,7 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
 {
     Params p;
     char err[VEC_TEXT], ts[TPSMC_FMT_SIZE];
-    double h = c->s.n_steps > 0 ? c->s.h_last : DEFAULT_STEP_SIZE, w = 0.0;
+    double h = c->s.n_steps > 0 ? c->s.h_last : DEFAULT_STEP_SIZE, w[M];
     long n = n_substeps(h, RV(c, PLANT_INTERNAL_STEP));
     int j;
     for (j = 0; j < N; j++) {
@@ -182,11 +224,15 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
         tpsmc_format(err, sizeof err, "step h = %s s needs more than 1e+09 substeps",
                  tpsmc_fmt(ts, h));
     }
-    if (n == 0 || disturbance(&p, c->s.time + 0.5 * (h / (double)n), &w, err, sizeof err)) {
-        RV(c, PLANT_W) = NAN;
+    if (n == 0 || disturbance(&p, c->s.time + 0.5 * (h / (double)n), w, err, sizeof err)) {
+        for (j = 0; j < M; j++) {
+            RV(c, PLANT_W[j]) = NAN;
+        }
         return tpsmc_error(c, "w at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
-    RV(c, PLANT_W) = w;
+    for (j = 0; j < M; j++) {
+        RV(c, PLANT_W[j]) = w[j];
+    }
     return fmi2OK;
 }
 
@@ -202,13 +248,16 @@ static const char *kept_text(const ModelInstance *c, char *buf, size_t len)
 fmi2Status model_do_step(ModelInstance *c, double t, double h)
 {
     Params p;
-    double x[N], u = RV(c, PLANT_U), dt, w;
+    double x[N], u[M], dt, w[M];
     long n = n_substeps(h, RV(c, PLANT_INTERNAL_STEP)), i;
     char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], kept[VEC_TEXT], text[VEC_TEXT], err[VEC_TEXT];
     int j, finite = 1;
-    if (!isfinite(u)) {
-        return tpsmc_step_error(c, t, h, "refused", "input u = %s is not finite",
-                                tpsmc_fmt(a, u));
+    for (j = 0; j < M; j++) {
+        u[j] = RV(c, PLANT_U[j]);
+        if (!isfinite(u[j])) {
+            return tpsmc_step_error(c, t, h, "refused", "input %s = %s is not finite",
+                                    REAL_NAME[PLANT_U[j]], tpsmc_fmt(a, u[j]));
+        }
     }
     if (n == 0) {
         return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept),
@@ -220,7 +269,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     memcpy(x, c->s.mem.x, sizeof x);
     for (i = 0; i < n; i++) {
         double ti = t + (double)i * dt;
-        if (disturbance(&p, ti + 0.5 * dt, &w, err, sizeof err)) {
+        if (disturbance(&p, ti + 0.5 * dt, w, err, sizeof err)) {
             return tpsmc_step_error(c, t, h, kept_text(c, kept, sizeof kept), "%s", err);
         }
         rk4(&p, ti, x, u, w, dt);
@@ -231,7 +280,12 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     if (!finite) {
         return tpsmc_step_diverged(c, t, h, kept_text(c, kept, sizeof kept),
                                 "plant state became non-finite in the step from t = %s s "
-                                "to %s s (u = %s): %s", tpsmc_fmt(a, t), tpsmc_fmt(b, t + h), tpsmc_fmt(text, u),
+                                "to %s s (u = %s): %s", tpsmc_fmt(a, t), tpsmc_fmt(b, t + h),
+#if M == 1
+                                tpsmc_fmt(text, u[0]),
+#else
+                                tpsmc_fmt_vector(text, sizeof text, u, M),
+#endif
                                 tpsmc_fmt_vector(err, sizeof err, x, N));
     }
     memcpy(c->s.mem.x, x, sizeof x);

@@ -3,7 +3,9 @@
  * plant_models.disturbance).
  *
  * Included by the generated model_config.h after the sizes (PLANT_N_STATES,
- * PLANT_N_PARAMS) and the variable indices (PLANT_*).
+ * PLANT_N_INPUTS, PLANT_N_PARAMS) and the variable indices (PLANT_*).  The quantities of
+ * the input channels (u, w and the disturbance settings) are arrays of PLANT_N_INPUTS (one
+ * input: each holds the index of the scalar variable).
  */
 #ifndef TPSMC_MODEL_PLANT_H
 #define TPSMC_MODEL_PLANT_H
@@ -12,6 +14,12 @@
 extern const short PLANT_X[PLANT_N_STATES];
 extern const short PLANT_X0[PLANT_N_STATES];
 extern const short PLANT_PARAM[PLANT_N_PARAMS_ALLOC];     /* the plant file's parameters */
+extern const short PLANT_U[PLANT_N_INPUTS];
+extern const short PLANT_W[PLANT_N_INPUTS];
+extern const short PLANT_W_OFFSET[PLANT_N_INPUTS];
+extern const short PLANT_W_AMPLITUDE[PLANT_N_INPUTS];
+extern const short PLANT_W_HOLD[PLANT_N_INPUTS];
+extern const short PLANT_W_SEED[PLANT_N_INPUTS];             /* among the Integers */
 
 /* The plant file's parameters: names and allowed ranges (generated). */
 extern const char *const PLANT_PARAM_NAME[PLANT_N_PARAMS_ALLOC];
@@ -22,7 +30,8 @@ extern const unsigned char PLANT_PARAM_HAS_MAX[PLANT_N_PARAMS_ALLOC];
 
 /* dx/dt = f(t, x, u, w, prm), generated from the plant file's [equations] in their
  * operation order (prm: the parameters in declaration order). */
-void plant_rhs(double t, const double *x, double u, double w, const double *prm, double *dx);
+void plant_rhs(double t, const double *x, const double *u, const double *w, const double *prm,
+               double *dx);
 
 /* The plant's memory: its state at the current communication point. */
 typedef struct {

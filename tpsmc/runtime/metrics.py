@@ -4,7 +4,9 @@ Every function takes plain arrays (sample times and signal values) and
 returns a float; :func:`run_metrics` applies the standard set of a
 parameter study to a result table with the columns of
 :func:`tpsmc.result.result_columns` (``time``, ``x1..xn``, optionally
-``xd1..xdn``, ``u``, ``sigma``, ``k``).
+``xd1..xdn``, ``u``, ``sigma``, ``k``; with m > 1 inputs ``u1..um``, ``sigma1..sigmam``,
+``k1..km``: the metrics of ``u`` and ``sigma`` then combine the channels, see
+:data:`METRICS`).
 
 Conventions
 -----------
@@ -33,7 +35,7 @@ __all__ = [
     "ise", "iae", "max_abs", "total_variation", "settling_time", "fraction_within",
     "final_value", "exceeds_bound", "MetricSettings", "METRICS", "run_metrics",
     "nan_metrics", "table_signals", "figure_metrics", "SETTLE_FRACTION", "ONLINE_METRICS",
-    "MetricAccumulator", "online_metrics",
+    "MetricAccumulator", "online_metrics", "CHANNEL_METRICS",
 ]
 
 
@@ -243,13 +245,15 @@ class MetricSettings:
 METRICS = {
     "ise_x": "int ||x||^2 dt over the run",
     "ise_e": "int ||x - xd||^2 dt over the run (tracking error; xd = 0 without a reference)",
-    "max_abs_u": "max |u| over the run",
-    "max_abs_sigma": "max |sigma| for t >= start_time",
-    "k_final": "adaptive gain k at the end",
-    "tv_u": "total variation of u, sum |u[k+1] - u[k]| (chattering)",
+    "max_abs_u": "max |u| over the run (m > 1 inputs: over every channel)",
+    "max_abs_sigma": "max |sigma| for t >= start_time (m > 1 inputs: over every channel)",
+    "k_final": "adaptive gain k at the end (m > 1 inputs: the largest of the channels)",
+    "tv_u": "total variation of u, sum |u[k+1] - u[k]| (chattering; m > 1 inputs: summed "
+            "over the channels)",
     "settling_time": "first time after which max_i |x_i - xd_i| <= settle_band up to the end "
                      "(nan: not settled)",
-    "sliding_fraction": "fraction of samples with t >= start_time where |sigma| <= sigma_band",
+    "sliding_fraction": "fraction of samples with t >= start_time where |sigma| <= sigma_band "
+                        "(m > 1 inputs: max_j |sigma_j| <= sigma_band)",
     "diverged": "1 if the state became non-finite or left |x_i| <= divergence_bound, else 0",
 }
 
@@ -259,12 +263,36 @@ def table_signals(table) -> dict:
 
     ``table`` is a structured array (or a mapping of column arrays) with the
     columns ``time``, ``x1..xn``, optionally ``xd1..xdn`` (0 when absent),
-    ``u``, ``sigma`` and ``k``.
+    ``u``, ``sigma`` and ``k`` (1-D), or with m > 1 inputs ``u1..um``,
+    ``sigma1..sigmam`` and ``k1..km`` (``u``, ``sigma``, ``k`` of shape (rows, m)).
     """
     names = list(table.dtype.names) if hasattr(table, "dtype") else list(table)
     n = 0
     while f"x{n + 1}" in names:
         n += 1
+    m = 0
+    while "u" not in names and f"u{m + 1}" in names:
+        m += 1
+    if m > 1:
+        missing = [c for c in ("time", "x1") + tuple(f"{q}{j}" for q in ("u", "sigma", "k")
+                                                       for j in range(1, m + 1))
+                   if c not in names]
+        if missing:
+            raise ValueError(f"result table lacks the column(s) {missing}; it has {names}")
+
+        def channels(q):
+            return np.column_stack([np.asarray(table[f"{q}{j}"], dtype=float)
+                                    for j in range(1, m + 1)])
+
+        t = np.asarray(table["time"], dtype=float)
+        x = np.column_stack([np.asarray(table[f"x{i + 1}"], dtype=float) for i in range(n)])
+        if all(f"xd{i + 1}" in names for i in range(n)):
+            xd = np.column_stack([np.asarray(table[f"xd{i + 1}"], dtype=float)
+                                  for i in range(n)])
+        else:
+            xd = np.zeros_like(x)
+        return {"t": t, "x": x, "e": x - xd, "u": channels("u"), "sigma": channels("sigma"),
+                "k": channels("k")}
     missing = [c for c in ("time", "x1", "u", "sigma", "k") if c not in names]
     if missing:
         raise ValueError(f"result table lacks the column(s) {missing}; it has {names}")
@@ -313,7 +341,7 @@ def run_metrics(table, settings: MetricSettings | None = None) -> dict:
     out["ise_e"] = ise(t, sig["e"])
     out["max_abs_u"] = max_abs(t, sig["u"])
     out["max_abs_sigma"] = max_abs(t, sig["sigma"], s.start_time)
-    out["k_final"] = final_value(sig["k"])
+    out["k_final"] = final_value(sig["k"]) if sig["k"].ndim == 1 else float(sig["k"][-1].max())
     out["tv_u"] = total_variation(sig["u"])
     out["settling_time"] = settling_time(t, sig["e"], s.settle_band)
     out["sliding_fraction"] = fraction_within(t, sig["sigma"], s.sigma_band, s.start_time)
@@ -360,12 +388,13 @@ def figure_metrics(table, *, t0: float | None = None,
     t_settle = settling_time(t, e, settle_fraction * err0) if err0 > 0.0 else float(t[0])
     after = s[t >= t_settle] if math.isfinite(t_settle) else s[:0]
     has_t0 = t0 is None or abs(t[0] - t0) <= 1e-12 * max(1.0, abs(t0))
+    s0 = s[0] if s.ndim == 1 else s[0][np.argmax(np.abs(s[0]))]  # m > 1: the largest |sigma_j|
     return {
         "rows": int(t.size), "t_end": float(t[-1]),
-        "sigma0": float(s[0]) if has_t0 else math.nan,
+        "sigma0": float(s0) if has_t0 else math.nan,
         "max_abs_sigma": float(np.abs(s).max()),
         "u_min": float(u.min()), "u_max": float(u.max()),
-        "k0": float(k[0]), "k_end": float(k[-1]), "k_max": float(k.max()),
+        "k0": float(np.max(k[0])), "k_end": float(np.max(k[-1])), "k_max": float(k.max()),
         "settling_time": t_settle,
         "final_error": float(np.linalg.norm(e[-1])),
         "final_abs_x": float(np.linalg.norm(x[-1])),
@@ -383,6 +412,10 @@ def figure_metrics(table, *, t0: float | None = None,
 #: (nan while there was none).
 ONLINE_METRICS = ("ise_x", "ise_e", "max_abs_u", "max_abs_sigma", "tv_u", "settling_time",
                   "sliding_fraction", "diverged", "last_outside_time")
+#: With m > 1 inputs the online metrics of each input channel j as well, named
+#: ``<name>[j]`` (the controller FMU's outputs ``max_abs_u_channel[j]``, ...).
+CHANNEL_METRICS = ("max_abs_u_channel", "max_abs_sigma_channel", "tv_u_channel",
+                   "sliding_fraction_channel")
 
 
 def _nsum(s: float, c: float, v: float) -> tuple[float, float]:
@@ -415,7 +448,10 @@ class MetricAccumulator:
     """The standard metrics of a run (:func:`run_metrics`), one sample at a time.
 
     The samples are the communication points ``t_0..t_N`` of a run with their
-    state ``x``, tracking error ``e = x - xd``, ``u``, ``sigma`` and ``k``.
+    state ``x``, tracking error ``e = x - xd``, ``u``, ``sigma`` and ``k`` (floats, or
+    with ``m > 1`` inputs sequences of m: the combined metrics take the largest
+    ``|u_j|``, ``|sigma_j|`` and add the variations of the channels, in channel order,
+    and the metrics of every channel, :data:`CHANNEL_METRICS`, are kept besides).
     :meth:`advanced` returns the accumulator with one more sample (the object
     itself is never changed); :meth:`values` the metrics of the samples so far,
     equal to :func:`run_metrics` on the table of those samples up to round-off
@@ -431,33 +467,48 @@ class MetricAccumulator:
     Parameters
     ----------
     settings : MetricSettings
+    n_inputs : int
+        m, the number of entries of ``u``, ``sigma``, ``k`` (1: floats).
     """
 
-    __slots__ = ("settings", "_s")
+    __slots__ = ("settings", "_s", "_ch", "n_inputs")
     #: Names of the state fields (the FMU state and the C struct hold the same fields).
     FIELDS = ("n", "n_after", "n_inside", "t_first", "t_last", "fx_last", "fe_last", "u_last",
               "ise_x", "ise_x_c", "ise_e", "ise_e_c", "tv_u", "tv_u_c", "max_abs_u",
               "max_abs_sigma", "settle_time", "last_outside", "outside_last", "diverged",
               "nonfinite")
+    #: m > 1 inputs: the state fields of the channels (m values each; ``u_last`` too has m).
+    CHANNEL_FIELDS = ("ch_max_abs_u", "ch_max_abs_sigma", "ch_tv_u", "ch_tv_u_c", "ch_inside")
 
-    def __init__(self, settings: MetricSettings | None = None, state=None):
+    def __init__(self, settings: MetricSettings | None = None, state=None, n_inputs: int = 1,
+                 channels=None):
         self.settings = MetricSettings() if settings is None else settings
+        self.n_inputs = m = int(n_inputs)
         if state is None:
             nan = math.nan
-            state = (0, 0, 0, nan, nan, nan, nan, nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                     0.0, nan, nan, False, False, False)
+            state = (0, 0, 0, nan, nan, nan, nan, nan if m == 1 else (nan,) * m, 0.0, 0.0,
+                     0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nan, nan, False, False, False)
         if len(state) != len(self.FIELDS):
             raise ValueError(f"a metric accumulator state has {len(self.FIELDS)} fields, "
                              f"got {len(state)}")
         self._s = tuple(state)
+        if m > 1 and channels is None:
+            channels = ((0.0,) * m, (0.0,) * m, (0.0,) * m, (0.0,) * m, (0,) * m)
+        if m > 1 and (len(channels) != len(self.CHANNEL_FIELDS)
+                      or any(len(c) != m for c in channels)):
+            raise ValueError(f"a metric accumulator of m = {m} inputs has "
+                             f"{len(self.CHANNEL_FIELDS)} channel fields of m entries")
+        self._ch = None if m == 1 else tuple(tuple(c) for c in channels)
 
     @property
     def n(self) -> int:
         """Samples accumulated."""
         return self._s[0]
 
-    def advanced(self, t: float, x, e, u: float, sigma: float, k: float) -> "MetricAccumulator":
+    def advanced(self, t: float, x, e, u, sigma, k) -> "MetricAccumulator":
         """The accumulator with the sample at time ``t`` added (``t`` after the last one)."""
+        if self._ch is not None:
+            return self._advanced_channels(t, x, e, u, sigma, k)
         (n, n_after, n_inside, t_first, t_last, fx_last, fe_last, u_last, ise_x, ise_x_c,
          ise_e, ise_e_c, tv, tv_c, max_u, max_sigma, settle, last_out, out_last, diverged,
          nonfinite) = self._s
@@ -498,6 +549,67 @@ class MetricAccumulator:
                                      ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u, max_sigma,
                                      settle, last_out, out_last, diverged, nonfinite))
 
+    def _advanced_channels(self, t, x, e, u, sigma, k) -> "MetricAccumulator":
+        """:meth:`advanced` of m > 1 inputs (model_controller.c ``metric_advance``, the same
+        operations)."""
+        (n, n_after, n_inside, t_first, t_last, fx_last, fe_last, u_last, ise_x, ise_x_c,
+         ise_e, ise_e_c, tv, tv_c, max_u, max_sigma, settle, last_out, out_last, diverged,
+         nonfinite) = self._s
+        ch_u, ch_sigma, ch_tv, ch_tv_c, ch_inside = (list(c) for c in self._ch)
+        s = self.settings
+        m = self.n_inputs
+        t = float(t)
+        u, sigma, k = ([float(v) for v in q] for q in (u, sigma, k))
+        finite_x = all(math.isfinite(a) for a in x)
+        finite_e = all(math.isfinite(a) for a in e)
+        if not (finite_x and finite_e and all(math.isfinite(v) for v in u + sigma + k)):
+            nonfinite = True
+        if not finite_x or _max_abs(x) > s.divergence_bound:
+            diverged = True
+        fx, fe = _sum_squares(x), _sum_squares(e)
+        if n == 0:
+            t_first = t
+        else:
+            d = t - t_last
+            ise_x, ise_x_c = _nsum(ise_x, ise_x_c, d * (fx + fx_last) / 2.0)
+            ise_e, ise_e_c = _nsum(ise_e, ise_e_c, d * (fe + fe_last) / 2.0)
+            var = 0.0
+            for j in range(m):
+                dj = abs(u[j] - u_last[j])
+                ch_tv[j], ch_tv_c[j] = _nsum(ch_tv[j], ch_tv_c[j], dj)
+                var += dj
+            tv, tv_c = _nsum(tv, tv_c, var)
+        au = _max_abs(u)
+        if n == 0 or au > max_u:
+            max_u = au
+        for j in range(m):
+            a = abs(u[j])
+            if n == 0 or a > ch_u[j]:
+                ch_u[j] = a
+        if t >= s.start_time:
+            a_sigma = _max_abs(sigma)
+            if n_after == 0 or a_sigma > max_sigma:
+                max_sigma = a_sigma
+            for j in range(m):
+                a = abs(sigma[j])
+                if n_after == 0 or a > ch_sigma[j]:
+                    ch_sigma[j] = a
+                if a <= s.sigma_band:
+                    ch_inside[j] += 1
+            n_after += 1
+            if a_sigma <= s.sigma_band:
+                n_inside += 1
+        if not finite_e or _max_abs(e) > s.settle_band:
+            out_last, last_out = True, t
+        else:
+            if out_last or n == 0:
+                settle = t
+            out_last = False
+        return MetricAccumulator(s, (n + 1, n_after, n_inside, t_first, t, fx, fe, tuple(u),
+                                     ise_x, ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u, max_sigma,
+                                     settle, last_out, out_last, diverged, nonfinite), m,
+                                 (ch_u, ch_sigma, ch_tv, ch_tv_c, ch_inside))
+
     def values(self) -> dict:
         """``{name: float}`` of :data:`ONLINE_METRICS` for the samples so far: the values of
         :func:`run_metrics` (nan but ``diverged`` when a sample was not finite; nan before
@@ -506,6 +618,9 @@ class MetricAccumulator:
          max_sigma, settle, last_out, out_last, diverged, nonfinite) = self._s
         nan = math.nan
         out = dict.fromkeys(ONLINE_METRICS, nan)
+        if self._ch is not None:
+            out.update(dict.fromkeys((f"{name}[{j + 1}]" for name in CHANNEL_METRICS
+                                      for j in range(self.n_inputs)), nan))
         out["diverged"] = 1.0 if diverged else 0.0
         if n == 0 or nonfinite:
             return out
@@ -515,37 +630,69 @@ class MetricAccumulator:
         if n_after:
             out["max_abs_sigma"] = max_sigma
             out["sliding_fraction"] = n_inside / n_after
+        if self._ch is not None:
+            ch_u, ch_sigma, ch_tv, ch_tv_c, ch_inside = self._ch
+            for j in range(self.n_inputs):
+                out[f"max_abs_u_channel[{j + 1}]"] = ch_u[j]
+                out[f"tv_u_channel[{j + 1}]"] = ch_tv[j] + ch_tv_c[j]
+                out[f"max_abs_sigma_channel[{j + 1}]"] = ch_sigma[j] if n_after else nan
+                out[f"sliding_fraction_channel[{j + 1}]"] = \
+                    ch_inside[j] / n_after if n_after else nan
         return out
 
     def to_list(self) -> list:
-        """The state as JSON-able data (:meth:`from_list` restores it)."""
-        return [bool(v) if isinstance(v, bool) else v for v in self._s]
+        """The state as JSON-able data (:meth:`from_list` restores it; m > 1 inputs: the
+        channel fields follow, ``u_last`` and each of them a list of m)."""
+        out = [list(v) if isinstance(v, tuple) else bool(v) if isinstance(v, bool) else v
+               for v in self._s]
+        return out if self._ch is None else out + [list(c) for c in self._ch]
 
     @classmethod
-    def from_list(cls, settings: MetricSettings, data) -> "MetricAccumulator":
+    def from_list(cls, settings: MetricSettings, data, n_inputs: int = 1) -> "MetricAccumulator":
         data = list(data)
-        if len(data) != len(cls.FIELDS):
-            raise ValueError(f"a metric accumulator state has {len(cls.FIELDS)} fields, "
-                             f"got {len(data)}")
+        m = int(n_inputs)
+        size = len(cls.FIELDS) + (0 if m == 1 else len(cls.CHANNEL_FIELDS))
+        if len(data) != size:
+            raise ValueError(f"a metric accumulator state of m = {m} input(s) has {size} "
+                             f"fields, got {len(data)}")
         ints = [int(v) for v in data[:3]]
-        floats = [float(v) for v in data[3:18]]
-        flags = [bool(v) for v in data[18:]]
-        return cls(settings, ints + floats + flags)
+        if m == 1:
+            floats = [float(v) for v in data[3:18]]
+        else:
+            floats = [float(v) if i != 7 else tuple(float(e) for e in _entries(v, m))
+                      for i, v in enumerate(data[3:18], 3)]
+        flags = [bool(v) for v in data[18:21]]
+        if m == 1:
+            return cls(settings, ints + floats + flags)
+        ch = [tuple(float(e) for e in _entries(c, m)) for c in data[21:25]] + \
+            [tuple(int(e) for e in _entries(data[25], m))]
+        return cls(settings, ints + floats + flags, m, ch)
 
     def __eq__(self, other):
         """Same settings and state (nan equal to nan)."""
         if not isinstance(other, MetricAccumulator) or self.settings != other.settings:
             return NotImplemented if not isinstance(other, MetricAccumulator) else False
-        return all(a == b or (a != a and b != b) for a, b in zip(self._s, other._s))
+        a = self.to_list()
+        b = other.to_list()
+        flat = lambda v: [e for q in v for e in (q if isinstance(q, list) else [q])]  # noqa: E731
+        return len(a) == len(b) and all(x == y or (x != x and y != y)
+                                        for x, y in zip(flat(a), flat(b)))
 
     __hash__ = None
+
+
+def _entries(v, m: int) -> list:
+    if not isinstance(v, (list, tuple)) or len(v) != m:
+        raise ValueError(f"a channel field of a metric accumulator has m = {m} entries, got "
+                         f"{v!r}")
+    return list(v)
 
 
 def online_metrics(table, settings: MetricSettings | None = None) -> dict:
     """:class:`MetricAccumulator` over every row of a result table (see
     :func:`table_signals`): the online counterpart of :func:`run_metrics`."""
     sig = table_signals(table)
-    acc = MetricAccumulator(settings)
+    acc = MetricAccumulator(settings, n_inputs=1 if sig["u"].ndim == 1 else sig["u"].shape[1])
     for i in range(sig["t"].size):
         acc = acc.advanced(sig["t"][i], sig["x"][i], sig["e"][i], sig["u"][i],
                            sig["sigma"][i], sig["k"][i])

@@ -62,8 +62,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import (CB_RTOL, TIME_RTOL, AdaptiveSMC, ControllerState, ControlOutput,
-                      Evaluation, SMCParams)
+from .control import (CB_RTOL, CHANNEL_FIELDS, TIME_RTOL, AdaptiveSMC, ControllerState,
+                      ControlOutput, Evaluation, SMCParams, lu_factor)
 from .errors import TPSMCError, is_divergence
 from .integrate import n_substeps, step_plant
 from .metrics import MetricAccumulator, MetricSettings
@@ -71,7 +71,8 @@ from .reference import HarmonicReference
 from .tp_model import TPModel
 from .variables import controller_variables, plant_variables
 
-__all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range", "TIME_RTOL",
+__all__ = ["Message", "ControllerUnit", "PlantUnit", "surface_gain_range",
+           "surface_grid_problem", "TIME_RTOL",
            "STATE_VERSION", "state_format", "state_to_bytes", "state_from_bytes"]
 
 #: TIME_RTOL (tpsmc.runtime.control): the relative tolerance of the "communication point
@@ -158,6 +159,89 @@ def surface_gain_range(model: TPModel, C) -> tuple[float, float]:
     for U in model.U:
         T = np.tensordot(T, U, axes=([0], [1]))
     return float(T.min()), float(T.max())
+
+
+def _grid_weights(model: TPModel) -> tuple[np.ndarray, list]:
+    """The vertex weights at every grid point of the TP model, ``(G, r)``, the grid points
+    in C order (the last parameter fastest), each weight the product of the weighting
+    functions from the last parameter to the first (model_controller.c ``grid_weight``),
+    and the grid points' values ``lo + g ((hi - lo) / (grid - 1))``."""
+    tables = model.weight_tables()
+    sizes = [t.U.shape[1] for t in tables]
+    grids = [t.gm1 + 1 for t in tables]
+    G = np.stack(np.meshgrid(*[np.arange(g) for g in grids], indexing="ij"), -1).reshape(-1, len(grids))
+    V = np.stack(np.meshgrid(*[np.arange(s_) for s_ in sizes], indexing="ij"), -1).reshape(-1, len(sizes))
+    W = np.ones((len(G), len(V)))
+    for k in reversed(range(len(tables))):
+        W = W * np.asarray(tables[k].U, dtype=float)[G[:, k]][:, V[:, k]]
+    points = [[t.lo + int(g[k]) * ((t.hi - t.lo) / t.gm1) for k, t in enumerate(tables)]
+              for g in G]
+    return W, points
+
+
+def _grid_blend(W: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """``sum_i W[:, i] V_i`` vertex by vertex (sequential sums, model_controller.c)."""
+    terms = W[:, :, None] * V.reshape(V.shape[0], -1)[None, :, :]
+    return np.add.accumulate(terms, axis=1)[:, -1, :]
+
+
+def surface_grid_problem(model: TPModel, C) -> str | None:
+    """Why the m x n surface ``C`` of a TP model with m > 1 inputs is not allowed (None: it
+    is): ``C B(p)`` singular at a grid point of the TP domain (a pivot of its LU
+    factorization not above ``CB_RTOL sum|C| sum|B(p)|``, the run-time law's test,
+    :func:`tpsmc.runtime.control.lu_factor`), or ``det C B(p)`` of both signs on the grid
+    (``C B(p)`` is then singular between grid points, which are the points the weighting
+    functions are sampled at).  A necessary condition: ``C B(p)`` is not multilinear in
+    ``p`` for m > 1, so the grid proves nothing between its points; the design's vertex
+    test (:func:`tpsmc.design.surface.surface_report`) covers the whole hull where it holds.
+    The native controller checks the same, in the same operation order."""
+    A, B = model.vertex_matrices()
+    r, n, m = B.shape
+    C = np.asarray(C, dtype=float).reshape(m, n)
+    # C B_i of every vertex, each entry summed term by term (model_controller.c)
+    CB_v = np.array([[[float(np.add.accumulate(C[i] * B[v][:, j])[-1]) for j in range(m)]
+                      for i in range(m)] for v in range(r)])
+    W, points = _grid_weights(model)
+    CB = _grid_blend(W, CB_v)
+    Bg = _grid_blend(W, B)
+    sumC = float(np.add.accumulate(np.abs(C).reshape(-1))[-1])
+    sumB = np.add.accumulate(np.abs(Bg), axis=1)[:, -1]
+    first_sign, first_at = 0, None
+    for g, p in enumerate(points):
+        lu, col, pivot = lu_factor(CB[g].reshape(m, m).tolist(), CB_RTOL * sumC * float(sumB[g]))
+        if lu is None:
+            return (f"C = {C.tolist()} is not allowed: C B(p) is singular at p = {p} of the "
+                    f"TP grid (its LU factorization meets the pivot {pivot!r} in column "
+                    f"{col + 1}); C B(p) must be invertible over the whole domain "
+                    f"(Assumption 2)")
+        sign = _det_sign(lu, col)
+        if first_at is None:
+            first_sign, first_at = sign, p
+        elif sign != first_sign:
+            return (f"C = {C.tolist()} is not allowed: det C B(p) changes sign on the TP "
+                    f"domain (between p = {first_at} and p = {p}), so C B(p) is singular "
+                    f"between them; C B(p) must be invertible over the whole domain "
+                    f"(Assumption 2)")
+    return None
+
+
+def _det_sign(lu, perm) -> float:
+    """The sign of the determinant of a matrix from its LU factorization: the signs of the
+    pivots and the parity of the row permutation."""
+    sign = 1.0
+    for k in range(len(lu)):
+        if lu[k][k] < 0.0:
+            sign = -sign
+    seen = [False] * len(perm)
+    for i in range(len(perm)):  # parity: each cycle of length c is c - 1 swaps
+        j, c = i, 0
+        while not seen[j]:
+            seen[j] = True
+            j = perm[j]
+            c += 1
+        if c and (c - 1) % 2:
+            sign = -sign
+    return sign
 
 
 def _coerce(var, value):
@@ -424,6 +508,10 @@ class ControllerUnit(_Unit):
             raise ValueError(f"the TP model has {r} vertices and {n} states, the configuration "
                              f"says {config['n_vertices']} and {config['n_states']}")
         self.n_states, self.n_vertices = n, r
+        self.n_inputs = m = B.shape[2]
+        if m != int(config.get("n_inputs", 1)):
+            raise ValueError(f"the TP model has {m} inputs, the configuration says "
+                             f"{config.get('n_inputs', 1)}")
         self._A, self._B = A, B
         if plant.n_states != n or plant.n_scheduling != self.model.n_params:
             raise ValueError(f"the plant {plant.name!r} ({plant.n_states} states, "
@@ -438,20 +526,24 @@ class ControllerUnit(_Unit):
         pick = lambda field: [v.vr for v in sorted((v for v in vs if v.field == field),
                                                    key=lambda v: v.index)]
         self._vr_x, self._vr_xd = pick("x"), pick("xd")
-        # output vr -> position in ControlOutput (field "ControlOutput.<name>")
-        self._out_index = {v.vr: ControlOutput._fields.index(v.field.split(".", 1)[1])
+        # output vr -> (position in ControlOutput, input channel or None) (field
+        # "ControlOutput.<name>", index () for one input, (j,) for m > 1)
+        self._out_index = {v.vr: (ControlOutput._fields.index(v.field.split(".", 1)[1]),
+                                  v.index[0] if v.index else None)
                            for v in vs if v.field.startswith("ControlOutput.")}
         self._vr_C = pick("SMCParams.C")
         self._vr_K = pick("PDCDesign.K")
         self._vr_ref = {k: pick(f"HarmonicReference.{k}")
                         for k in ("offset", "sin", "cos", "omega")}
-        self._vr_smc = {v.field.split(".", 1)[1]: v.vr for v in vs
-                        if v.field.startswith("SMCParams.") and v.field != "SMCParams.C"}
+        # SMCParams field -> its vrs (one, or m per-channel entries)
+        self._vr_smc = {}
+        for v in sorted(vs, key=lambda v: v.index):
+            if v.field.startswith("SMCParams.") and v.field != "SMCParams.C":
+                self._vr_smc.setdefault(v.field.split(".", 1)[1], []).append(v.vr)
         self._vr_msettings = {v.field.split(".", 1)[1]: v.vr for v in vs
                               if v.field.startswith("MetricSettings.")}
-        # metric output vr -> name (field "RunMetrics.<name>")
-        self._metric_index = {v.vr: v.field.split(".", 1)[1] for v in vs
-                              if v.field.startswith("RunMetrics.")}
+        # metric output vr -> its name (field "RunMetrics.<name>"; a channel's: name[j])
+        self._metric_index = {v.vr: v.name for v in vs if v.field.startswith("RunMetrics.")}
         self._out_index = {vr: i for vr, i in self._out_index.items()
                            if vr not in self._metric_index}
         self._state: ControllerState | None = None
@@ -464,16 +556,27 @@ class ControllerUnit(_Unit):
     # -- configuration ---------------------------------------------------------
     def _build(self) -> str | None:
         val = self._values
-        kw = {name: val[vr] for name, vr in self._vr_smc.items()}
-        prm = SMCParams(C=tuple(val[vr] for vr in self._vr_C), **kw)
-        K = np.array([val[vr] for vr in self._vr_K]).reshape(self.n_vertices, 1, self.n_states)
+        m, n = self.n_inputs, self.n_states
+        kw = {name: (val[vrs[0]] if m == 1 or name not in CHANNEL_FIELDS
+                     else tuple(val[vr] for vr in vrs))
+              for name, vrs in self._vr_smc.items()}
+        C = [val[vr] for vr in self._vr_C]
+        C = tuple(C) if m == 1 else tuple(tuple(C[i * n:(i + 1) * n]) for i in range(m))
+        prm = SMCParams(C=C, **kw)
+        K = np.array([val[vr] for vr in self._vr_K]).reshape(self.n_vertices, m, n)
         smc = AdaptiveSMC(self._A, self._B, K, self._weights, self.plant.scheduling, prm,
                           bounds=self._bounds, names=self.plant.scheduling_names)
-        lo, hi = surface_gain_range(self.model, prm.C)
-        scale = float(np.abs(prm.C).sum() * np.abs(self._B).sum(axis=1).max())
-        if not (lo * hi > 0.0 and min(abs(lo), abs(hi)) > CB_RTOL * scale):
-            return (f"C = {list(prm.C)} is not allowed: C B(p) ranges over [{lo!r}, {hi!r}] on "
-                    f"the TP domain and must stay away from 0 (C B(p) invertible, Assumption 2)")
+        if m > 1:
+            problem = surface_grid_problem(self.model, prm.C)
+            if problem is not None:
+                return problem
+        else:
+            lo, hi = surface_gain_range(self.model, prm.C)
+            scale = float(np.abs(prm.C).sum() * np.abs(self._B).sum(axis=1).max())
+            if not (lo * hi > 0.0 and min(abs(lo), abs(hi)) > CB_RTOL * scale):
+                return (f"C = {list(prm.C)} is not allowed: C B(p) ranges over [{lo!r}, "
+                        f"{hi!r}] on the TP domain and must stay away from 0 (C B(p) "
+                        f"invertible, Assumption 2)")
         ref = HarmonicReference(sin=[val[vr] for vr in self._vr_ref["sin"]],
                                 cos=[val[vr] for vr in self._vr_ref["cos"]],
                                 omega=val[self._vr_ref["omega"][0]],
@@ -485,10 +588,10 @@ class ControllerUnit(_Unit):
         self._smc, self._ref = smc, ref
         restored, self._restored_acc = self._restored_acc, None
         if restored is not None:
-            self._acc = MetricAccumulator.from_list(msettings, restored)
+            self._acc = MetricAccumulator.from_list(msettings, restored, m)
         elif self._acc is None or self._acc.settings != msettings:
             # the settings are fixed parameters: they change only before the first step
-            self._acc = MetricAccumulator(msettings)
+            self._acc = MetricAccumulator(msettings, n_inputs=m)
         return None
 
     def controller(self) -> AdaptiveSMC | None:
@@ -536,7 +639,9 @@ class ControllerUnit(_Unit):
                                       self._cache.output).values()
                 self._metric_cache = (self._cache, values)
             return float(self._metric_cache[1][name])
-        return float(self._cache.output[self._out_index[var.vr]])
+        pos, j = self._out_index[var.vr]
+        value = self._cache.output[pos]
+        return float(value if j is None else value[j])
 
     @staticmethod
     def _sample(acc: MetricAccumulator, t: float, inp, out: ControlOutput) -> MetricAccumulator:
@@ -610,8 +715,12 @@ class PlantUnit(_Unit):
         self.config = config
         super().__init__(plant_variables(plant, config), config["default_experiment"]["stepSize"])
         vs = self.variables
-        self._vr_u = self.index["u"]
+        self.n_inputs = plant.n_inputs
+        self._vr_u = [v.vr for v in sorted((v for v in vs if v.field == "u"),
+                                           key=lambda v: v.index)]
         self._vr_x = [v.vr for v in sorted((v for v in vs if v.field == "x"),
+                                           key=lambda v: v.index)]
+        self._vr_w = [v.vr for v in sorted((v for v in vs if v.field == "w"),
                                            key=lambda v: v.index)]
         prefix = plant.params_type.__name__ + "."
         self._fields = {}
@@ -642,27 +751,34 @@ class PlantUnit(_Unit):
 
     def _output(self, var):
         if self._cache is None:  # x and w at the current time (until a set or a step)
-            self._cache = self._state_now().tolist() + [self._disturbance_now()]
-        return self._cache[var.index[0] if var.field == "x" else -1]
+            self._cache = self._state_now().tolist() + self._disturbance_now()
+        if var.field == "x":
+            return self._cache[var.index[0]]
+        return self._cache[self.plant.n_states + (var.index[0] if var.index else 0)]
 
-    def _disturbance_now(self) -> float:
-        """w: the disturbance of the first substep after the current time."""
+    def _disturbance_now(self) -> list:
+        """w: the disturbance of the first substep after the current time (m values)."""
+        m = self.n_inputs
         if self._configure() is not None:
-            return math.nan
+            return [math.nan] * m
         h = self.default_step if self._h_last is None else self._h_last
         try:
             dt = h / n_substeps(h, self._params.internal_step)
-            return float(self._dist(self._time + 0.5 * dt))
+            w = self._dist(self._time + 0.5 * dt)
+            return [float(w)] if m == 1 else [float(v) for v in w]
         except _ERRORS as exc:
             self._error(f"w at t = {self._time!r} s: {exc}")
-            return math.nan
+            return [math.nan] * m
 
     def do_step(self, t: float, h: float) -> bool:
         """Integrate the plant over ``[t, t + h]``; False (with a message) on error."""
         err = self._check_step(t, h)
-        u = self._values[self._vr_u]
-        if err is None and not math.isfinite(u):
-            err = f"input u = {u!r} is not finite"
+        us = [self._values[vr] for vr in self._vr_u]
+        u = us[0] if self.n_inputs == 1 else us
+        if err is None:
+            bad = next((j for j, v in enumerate(us) if not math.isfinite(v)), None)
+            if bad is not None:
+                err = f"input {self.variables[self._vr_u[bad]].name} = {us[bad]!r} is not finite"
         if err is not None:
             return self._error(f"do_step(t = {t!r} s, h = {h!r} s) refused: {err}")
         prm = self._params

@@ -68,14 +68,15 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from .control import Adaptation, ControlOutput, Surface
+from .control import Adaptation, ControlOutput, Surface, Switching
 from .errors import shown
 from .metrics import ONLINE_METRICS, MetricSettings
 
 __all__ = [
     "Variable", "LOG_CATEGORIES", "LOG_DIVERGED", "SURFACE_CODES", "ADAPTATION_CODES", "UNITS",
-    "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring", "closed_loop_wiring",
-    "element", "state_count", "controller_variables", "plant_variables",
+    "SWITCHING_CODES", "CONTROL_OUTPUTS", "STATE", "CONTROL", "DISTURBANCE", "Wiring",
+    "closed_loop_wiring", "element", "state_count", "input_count", "channel",
+    "controller_variables", "plant_variables", "CHANNEL_METRIC_OUTPUTS",
     "check_table", "check_value", "INTEGER_RANGES", "REAL_RANGES", "METRIC_OUTPUTS",
     "TIME", "PLANT_OWN_NAMES", "unit_problem", "MAX_UNIT_LENGTH", "xml_text_problem",
 ]
@@ -85,6 +86,9 @@ SURFACE_CODES = {int(m): m.name.lower() for m in Surface}
 #: Integer codes of the ``adaptation`` parameter (the values of
 #: :class:`tpsmc.runtime.control.Adaptation`).
 ADAPTATION_CODES = {int(m): m.name.lower() for m in Adaptation}
+#: Integer codes of the ``switching`` parameter of a controller with m > 1 inputs (the values
+#: of :class:`tpsmc.runtime.control.Switching`).
+SWITCHING_CODES = {int(m): m.name.lower() for m in Switching}
 #: The controller's outputs, in table order: the fields of :class:`tpsmc.runtime.control.ControlOutput`.
 CONTROL_OUTPUTS = ControlOutput._fields
 
@@ -398,24 +402,36 @@ TIME = "time"
 PLANT_OWN_NAMES = (CONTROL, STATE, DISTURBANCE, TIME)
 
 
+def channel(name: str, j: int, m: int) -> str:
+    """The FMU variable of input channel ``j`` (1-based) of a quantity of m channels: the
+    scalar ``name`` of one input (``u``), ``name[j]`` of m > 1 (``u[2]``)."""
+    return name if m == 1 else element(name, j)
+
+
 @dataclass(frozen=True)
 class Wiring:
-    """How the controller and plant FMUs of an ``n``-state loop are connected and recorded.
+    """How the controller and plant FMUs of an ``n``-state, ``m``-input loop are connected
+    and recorded.
 
     Attributes
     ----------
     connections : tuple of (str, str)
         ``("plant.x[i]", "controller.x[i]")`` for i = 1..n, then
-        ``("controller.u", "plant.u")``: source output -> destination input.
+        ``("controller.u", "plant.u")`` (m > 1: ``controller.u[j] -> plant.u[j]``):
+        source output -> destination input.
     record : dict
         Result column -> ``"instance.variable"``, in the columns of
-        :func:`tpsmc.simulate.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
-        ``sigma``, ``k``, ``w``; ``xd1..xdn`` are not FMU outputs).
+        :func:`tpsmc.result.result_columns` (``x1..xn``, ``u``, ``u_eq``, ``u_as``,
+        ``sigma``, ``k``, ``w``, m > 1: ``u1..um``, ...; ``xd1..xdn`` are not FMU
+        outputs).
+    m : int
+        The number of inputs.
     """
 
     n: int
     connections: tuple
     record: dict
+    m: int = 1
 
     @property
     def outputs(self) -> list[str]:
@@ -423,23 +439,31 @@ class Wiring:
         return list(self.record.values())
 
 
-def closed_loop_wiring(n: int) -> Wiring:
-    """The closed loop of the controller and plant tables with ``n`` states.
+def closed_loop_wiring(n: int, m: int = 1) -> Wiring:
+    """The closed loop of the controller and plant tables with ``n`` states and ``m``
+    inputs.
 
     Derived from the names the tables declare (:func:`controller_variables`,
     :func:`plant_variables`): the plant's state outputs feed the controller's
-    state inputs, the controller's control output feeds the plant's input.
+    state inputs, the controller's control outputs feed the plant's inputs.
     """
     if int(n) != n or n < 1:
         raise ValueError(f"n = {n!r} states is not allowed: it must be an integer >= 1")
-    n = int(n)
+    if isinstance(m, bool) or int(m) != m or not 1 <= m <= n:
+        raise ValueError(f"m = {m!r} inputs is not allowed: it must be an integer, "
+                         f"1 <= m <= n = {n}")
+    n, m = int(n), int(m)
     xs = [element(STATE, j) for j in range(1, n + 1)]
+    us = [channel(CONTROL, j, m) for j in range(1, m + 1)]
     conns = tuple((f"plant.{x}", f"controller.{x}") for x in xs) + \
-        ((f"controller.{CONTROL}", f"plant.{CONTROL}"),)
+        tuple((f"controller.{u}", f"plant.{u}") for u in us)
     record = {f"x{j}": f"plant.{x}" for j, x in enumerate(xs, 1)}
-    record.update({name: f"controller.{name}" for name in CONTROL_OUTPUTS})
-    record["w"] = f"plant.{DISTURBANCE}"
-    return Wiring(n, conns, record)
+    for name in CONTROL_OUTPUTS:
+        record.update({name if m == 1 else f"{name}{j}": f"controller.{channel(name, j, m)}"
+                       for j in range(1, m + 1)})
+    record.update({DISTURBANCE if m == 1 else f"{DISTURBANCE}{j}":
+                   f"plant.{channel(DISTURBANCE, j, m)}" for j in range(1, m + 1)})
+    return Wiring(n, conns, record, m)
 
 
 def state_count(names) -> int:
@@ -454,6 +478,21 @@ def state_count(names) -> int:
     return n
 
 
+def input_count(names) -> int:
+    """The number of inputs ``m`` of a plant table from its variable names: 1 for the scalar
+    ``u``, else the ``u[j]`` present for j = 1..m."""
+    names = set(names)
+    if CONTROL in names:
+        return 1
+    m = 0
+    while element(CONTROL, m + 1) in names:
+        m += 1
+    if m == 0:
+        raise ValueError(f"no input variable {CONTROL} or {element(CONTROL, 1)}, ... among "
+                         f"{sorted(names)[:10]}")
+    return m
+
+
 def controller_variables(config: dict) -> tuple[Variable, ...]:
     """The controller FMU's variable table for a design.
 
@@ -461,9 +500,10 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     ----------
     config : dict
         The controller configuration (``tpsmc.export.controller_config``): keys
-        ``n_states``, ``n_vertices``, ``smc`` (``SMCParams.to_dict()``), ``K``
-        (nested list, shape ``(r, 1, n)``) and ``reference`` (a
-        ``HarmonicReference.to_dict()`` or None); these give the start values.
+        ``n_states``, ``n_vertices``, ``n_inputs`` (default 1), ``smc``
+        (``SMCParams.to_dict()``), ``K`` (nested list, shape ``(r, m, n)``) and
+        ``reference`` (a ``HarmonicReference.to_dict()`` or None); these give the start
+        values.
 
     Returns
     -------
@@ -472,14 +512,35 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     """
     n = int(config["n_states"])
     r = int(config["n_vertices"])
+    m = int(config.get("n_inputs", 1))
     smc = config["smc"]
     K = config["K"]
-    if len(K) != r or any(len(Ki) != 1 or len(Ki[0]) != n for Ki in K):
-        raise ValueError(f"K must have shape (r, 1, n) = ({r}, 1, {n}) (single input)")
+    if len(K) != r or any(len(Ki) != m or any(len(row) != n for row in Ki) for Ki in K):
+        raise ValueError(f"K must have shape (r, m, n) = ({r}, {m}, {n})")
     ref = config.get("reference") or {}
     if ref and ref.get("type", "harmonic") != "harmonic":
         raise ValueError(f"the controller FMU supports a harmonic reference only, got {ref!r}")
-    C = _vec(smc, "C", n)
+    if m == 1:
+        C = [_vec(smc, "C", n)]
+    else:
+        C = smc.get("C")
+        if not isinstance(C, (list, tuple)) or len(C) != m or any(
+                not isinstance(row, (list, tuple)) or len(row) != n for row in C):
+            raise ValueError(f"C must be an m x n = {m} x {n} matrix (a list of m rows)")
+        C = [[float(e) for e in row] for row in C]
+
+    def ch(name, j):  # the variable of channel j: the scalar name of one input
+        return name if m == 1 else element(name, j + 1)
+
+    def per_channel(key, default=0.0):
+        v = smc.get(key, default)
+        if m == 1:
+            return [v]
+        v = list(v) if isinstance(v, (list, tuple)) else [v] * m
+        if len(v) != m:
+            raise ValueError(f"{key} must have m = {m} entries, got {len(v)}")
+        return v
+
     t = _Table()
     for j in range(n):
         t.add(element(STATE, j + 1), "input", "continuous", "Real", 0.0, "1",
@@ -492,39 +553,61 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     xds = [f"xd[{j + 1}]" for j in range(n)]
     refs = ([f"ref_offset[{j + 1}]" for j in range(n)] + [f"ref_sin[{j + 1}]" for j in range(n)]
             + [f"ref_cos[{j + 1}]" for j in range(n)] + ["ref_omega"])
-    Cs = [f"C[{j + 1}]" for j in range(n)]
-    Ks = [f"K[{i + 1},{j + 1}]" for i in range(r) for j in range(n)]
+    if m == 1:
+        Cs = [f"C[{j + 1}]" for j in range(n)]
+        Ks = [f"K[{i + 1},{j + 1}]" for i in range(r) for j in range(n)]
+    else:
+        Cs = [element("C", i + 1, j + 1) for i in range(m) for j in range(n)]
+        Ks = [element("K", v + 1, i + 1, j + 1) for v in range(r) for i in range(m)
+              for j in range(n)]
     sig_init = xs + xds + Cs + ["surface"] + refs
-    uas_init = sig_init + ["k0", "psi"]
+    uas_init = sig_init + [ch("k0", j) for j in range(m)] + [ch("psi", j) for j in range(m)] \
+        + ([] if m == 1 else ["switching"])
     outputs = [
         ("u", "control u = u_eq + u_as, held until the next sample instant (12), (21)",
          xs + xds, uas_init + Ks + ["computation_delay"]),
         ("u_eq", "TP-PDC equivalent control u_eq = -(sum_i w_i(p) K_i) x (10)",
          xs, xs + Ks + ["computation_delay"]),
-        ("u_as", "adaptive switching control u_as = -k (C B(p))^-1 sat(sigma / psi) (29)",
+        ("u_as", "adaptive switching control u_as = -k (C B(p))^-1 sat(sigma / psi) (29)"
+         if m == 1 else "adaptive switching control u_as = -(C B(p))^-1 [k_j sat(sigma_j / "
+         "psi_j)]_j (29), or the unit-vector law",
          xs + xds, uas_init + ["computation_delay"]),
         ("sigma", "sliding variable: C (x - xd) (conventional) or the integral surface (11)",
          xs + xds, sig_init),
-        ("k", "adaptive switching gain k at the last sample instant", (), ("k0",)),
+        ("k", "adaptive switching gain k at the last sample instant", (),
+         tuple(ch("k0", j) for j in range(m))),
     ]
     for name, desc, deps, init_deps in outputs:
-        t.add(name, "output", "continuous", "Real", None, "1", desc, f"ControlOutput.{name}",
-              dependencies=deps, initial_dependencies=init_deps)
-    for j in range(n):
-        t.add(f"C[{j + 1}]", "parameter", "fixed", "Real", C[j], "1",
-              f"sliding-surface row vector C, entry {j + 1}", "SMCParams.C", (j,))
-    t.add("k0", "parameter", "fixed", "Real", smc["k0"], "1",
-          "initial switching gain k(t0) >= 0", "SMCParams.k0", min=0.0)
-    t.add("kbar", "parameter", "tunable", "Real", smc.get("kbar", 0.0), "1/s",
-          "adaptation rate kbar >= 0 of (13) and (22)", "SMCParams.kbar", min=0.0)
-    t.add("psi", "parameter", "tunable", "Real", smc.get("psi", 0.0), "1",
-          "boundary-layer width psi >= 0 of sat(sigma / psi) (29); 0 means sign(sigma)",
-          "SMCParams.psi", min=0.0)
-    t.add("eps", "parameter", "tunable", "Real", smc.get("eps", 0.0), "1",
-          "threshold eps >= 0 of the sigma-adaptation (22)", "SMCParams.eps", min=0.0)
-    t.add("mu", "parameter", "tunable", "Real", smc.get("mu", 0.0), "1/s",
-          "lower gain bound and recovery rate mu >= 0 of the sigma-adaptation (22)",
-          "SMCParams.mu", min=0.0)
+        for j in range(m):
+            text = desc if m == 1 else f"{desc}, input channel {j + 1}"
+            t.add(ch(name, j), "output", "continuous", "Real", None, "1", text,
+                  f"ControlOutput.{name}", () if m == 1 else (j,),
+                  dependencies=deps, initial_dependencies=init_deps)
+    if m == 1:
+        for j in range(n):
+            t.add(f"C[{j + 1}]", "parameter", "fixed", "Real", C[0][j], "1",
+                  f"sliding-surface row vector C, entry {j + 1}", "SMCParams.C", (j,))
+    else:
+        for i in range(m):
+            for j in range(n):
+                t.add(element("C", i + 1, j + 1), "parameter", "fixed", "Real", C[i][j], "1",
+                      f"sliding-surface matrix C, row {i + 1} (input channel), column {j + 1} "
+                      f"(state)", "SMCParams.C", (i, j))
+    channel_params = (
+        ("k0", "fixed", "1", "initial switching gain k(t0) >= 0", 0.0),
+        ("kbar", "tunable", "1/s", "adaptation rate kbar >= 0 of (13) and (22)", 0.0),
+        ("psi", "tunable", "1", "boundary-layer width psi >= 0 of sat(sigma / psi) (29); 0 "
+                                "means sign(sigma)", 0.0),
+        ("eps", "tunable", "1", "threshold eps >= 0 of the sigma-adaptation (22)", 0.0),
+        ("mu", "tunable", "1/s", "lower gain bound and recovery rate mu >= 0 of the "
+                                 "sigma-adaptation (22)", 0.0),
+    )
+    for key, var, unit, desc, default in channel_params:
+        vals = per_channel(key, smc[key] if key == "k0" else default)
+        for j in range(m):
+            t.add(ch(key, j), "parameter", var, "Real", vals[j], unit,
+                  desc if m == 1 else f"{desc}, input channel {j + 1}", f"SMCParams.{key}",
+                  () if m == 1 else (j,), min=0.0)
     t.add("surface", "parameter", "fixed", "Integer",
           _code(smc.get("surface", "integral"), SURFACE_CODES, "surface"), "",
           "sliding surface: 0 = conventional C (x - xd) (TPASMC), 1 = integral (11) (TPAISMC)",
@@ -537,10 +620,16 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
           "largest RK4 substep (> 0) of the nominal prediction of the integral term",
           "SMCParams.internal_step")
     for i in range(r):
-        for j in range(n):
-            t.add(f"K[{i + 1},{j + 1}]", "parameter", "tunable", "Real", K[i][0][j], "1",
-                  f"PDC gain of vertex {i + 1}, state {j + 1} (u_eq = -(sum_i w_i K_i) x)",
-                  "PDCDesign.K", (i, 0, j))
+        for a in range(m):
+            for j in range(n):
+                if m == 1:
+                    t.add(f"K[{i + 1},{j + 1}]", "parameter", "tunable", "Real", K[i][0][j], "1",
+                          f"PDC gain of vertex {i + 1}, state {j + 1} (u_eq = -(sum_i w_i K_i) x)",
+                          "PDCDesign.K", (i, 0, j))
+                else:
+                    t.add(element("K", i + 1, a + 1, j + 1), "parameter", "tunable", "Real",
+                          K[i][a][j], "1", f"PDC gain of vertex {i + 1}, input channel {a + 1}, "
+                          f"state {j + 1} (u_eq = -(sum_i w_i K_i) x)", "PDCDesign.K", (i, a, j))
     for key, label in (("offset", "offset"), ("sin", "sine amplitude"),
                        ("cos", "cosine amplitude")):
         vals = _vec(ref, key, n)
@@ -557,8 +646,10 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
     for name, key, unit, desc in _METRIC_PARAMETERS:
         t.add(name, "parameter", "fixed", "Real", ms[key], unit, desc, f"MetricSettings.{key}",
               min=None if key == "start_time" else 0.0)
-    metric_init = xs + xds + uas_init + Ks + [m[0] for m in _METRIC_PARAMETERS]
+    metric_init = xs + xds + uas_init + Ks + [m_[0] for m_ in _METRIC_PARAMETERS]
     for name, unit, desc in _METRIC_OUTPUTS:
+        if m > 1 and name in _CHANNEL_COMBINED:
+            desc = f"{desc}, {_CHANNEL_COMBINED[name]}"
         t.add(name, "output", "discrete", "Real", None, unit, desc, f"RunMetrics.{name}",
               dependencies=xs + xds, initial_dependencies=metric_init)
     # appended: the controller's own sample period and computation delay
@@ -571,6 +662,17 @@ def controller_variables(config: dict) -> tuple[Variable, ...]:
           "0 = the control computed at a sample instant is applied at once, 1 = from the next "
           "sample instant on (one-sample computation delay)", "SMCParams.computation_delay",
           min=0, max=1)
+    if m > 1:  # several inputs: the switching law and the metrics of each input channel
+        t.add("switching", "parameter", "fixed", "Integer",
+              _code(smc.get("switching", "componentwise"), SWITCHING_CODES, "switching"), "",
+              "switching law of the m inputs: 0 = componentwise -(C B)^-1 [k_j sat(sigma_j / "
+              "psi_j)]_j (29), 1 = unit vector -(C B)^-1 [k_j sigma_j / (||sigma|| + psi_j)]_j",
+              "SMCParams.switching", min=0, max=1)
+        for name, unit, desc in _CHANNEL_METRIC_OUTPUTS:
+            for j in range(m):
+                t.add(element(name, j + 1), "output", "discrete", "Real", None, unit,
+                      f"{desc}, input channel {j + 1}", f"RunMetrics.{name}", (j,),
+                      dependencies=xs + xds, initial_dependencies=metric_init)
     rows = tuple(t.rows)
     check_table(rows)
     return rows
@@ -607,6 +709,26 @@ _METRIC_OUTPUTS = (
 )
 
 
+#: With m > 1 inputs: how the combined metric outputs take the channels.
+_CHANNEL_COMBINED = {
+    "max_abs_u": "over every input channel",
+    "max_abs_sigma": "over every input channel",
+    "tv_u": "summed over the input channels",
+    "sliding_fraction": "the sliding mode counting as kept while max_j |sigma_j| <= sigma_band",
+}
+
+#: With m > 1 inputs: the metric outputs of each input channel j (``max_abs_u_channel[j]``,
+#: ...), appended to the table (tpsmc.runtime.metrics.CHANNEL_METRICS).
+_CHANNEL_METRIC_OUTPUTS = (
+    ("max_abs_u_channel", "1", "max |u_j| over the samples so far"),
+    ("max_abs_sigma_channel", "1", "max |sigma_j| over the samples with t >= "
+                                   "metrics_start_time (nan before the first)"),
+    ("tv_u_channel", "1", "total variation sum |u_j[k+1] - u_j[k]| over the samples so far"),
+    ("sliding_fraction_channel", "1", "share of the samples with t >= metrics_start_time "
+                                      "where |sigma_j| <= sigma_band (nan before the first)"),
+)
+
+
 def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     """The plant FMU's variable table.
 
@@ -628,9 +750,7 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
         In value-reference order (see the module docstring).
     """
     n = plant.n_states
-    if plant.n_inputs != 1:
-        raise ValueError(f"the plant FMU supports single-input plants, {plant.name!r} has "
-                         f"{plant.n_inputs} inputs")
+    m = plant.n_inputs
     clash = [f.name for f in dataclasses.fields(plant.params_type) if f.name in PLANT_OWN_NAMES]
     if clash:
         raise ValueError(f"plant {plant.name!r}: parameter {clash[0]!r} has the name of a "
@@ -640,17 +760,25 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     cls = plant.params_type
     defaults = plant.default_params()
     t = _Table()
-    t.add(CONTROL, "input", "continuous", "Real", 0.0, "1",
-          "control input u, held over the communication step", "u")
+    if m == 1:
+        t.add(CONTROL, "input", "continuous", "Real", 0.0, "1",
+              "control input u, held over the communication step", "u")
+    else:
+        for j, uname in enumerate(plant.input_names):
+            t.add(element(CONTROL, j + 1), "input", "continuous", "Real", 0.0, "1",
+                  f"control input {uname} (input channel {j + 1}), held over the "
+                  f"communication step", "u", (j,))
     # the outputs precede the parameters; their initial dependencies are filled
     # in below, once the parameter names are known
     for j, sname in enumerate(plant.state_names):
         t.add(element(STATE, j + 1), "output", "continuous", "Real", None, "1",
               f"plant state {sname} (no direct feedthrough from u)", "x", (j,),
               dependencies=())
-    t.add(DISTURBANCE, "output", "continuous", "Real", None, "1",
-          "disturbance applied in the first internal substep after the communication "
-          "point (midpoint sample)", "w", dependencies=())
+    for j in range(m):
+        t.add(channel(DISTURBANCE, j + 1, m), "output", "continuous", "Real", None, "1",
+              "disturbance applied in the first internal substep after the communication "
+              "point (midpoint sample)" + ("" if m == 1 else f", input channel {j + 1}"),
+              "w", () if m == 1 else (j,), dependencies=())
     for f in dataclasses.fields(cls):
         value = params.get(f.name, getattr(defaults, f.name))
         pi = info.get(f.name)
@@ -659,15 +787,28 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
         var = "tunable" if pi is not None and pi.tunable else "fixed"
         field = f"{cls.__name__}.{f.name}"
         default = getattr(defaults, f.name)
-        if isinstance(default, (tuple, list)):
+        if isinstance(default, (tuple, list)) and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in default):
+            value = list(value)  # the seeds of m > 1 input channels: FMI Integers
+            if len(value) != len(default):
+                raise ValueError(f"{f.name} must have {len(default)} entries, got {len(value)}")
+            for j, v in enumerate(value):
+                t.add(f"{f.name}[{j + 1}]", "parameter", var, "Integer",
+                      check_value(f"{f.name}[{j + 1}]", "Integer", v), "",
+                      desc.replace("channel j", f"channel {j + 1}"), field, (j,))
+        elif isinstance(default, (tuple, list)):
             value = [float(v) for v in value]
             if len(value) != len(default):
                 raise ValueError(f"{f.name} must have {len(default)} entries, got {len(value)}")
             if f.name == "x0":
                 unit = unit or "1"  # the unit of the states
+            per_channel = f.name != "x0" and "channel j" in desc
             for j, v in enumerate(value):
-                t.add(f"{f.name}[{j + 1}]", "parameter", var, "Real", v, unit,
-                      f"{desc}, entry {j + 1}", field, (j,))
+                text = desc.replace("channel j", f"channel {j + 1}") if per_channel else \
+                    f"{desc}, entry {j + 1}"
+                lo = None if pi is None or not per_channel else pi.min
+                t.add(f"{f.name}[{j + 1}]", "parameter", var, "Real", v, unit or "1", text,
+                      field, (j,), min=lo)
         elif isinstance(default, bool):
             t.add(f.name, "parameter", var, "Boolean", bool(value), "", desc, field)
         elif isinstance(default, int):
@@ -683,8 +824,11 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
     if not all(nm in names for nm in x0):
         raise ValueError(f"plant {plant.name!r}: params_type needs a field x0 with {n} entries")
     init_deps = {element(STATE, j + 1): (x0[j],) for j in range(n)}
-    init_deps[DISTURBANCE] = tuple(nm for nm in ("w_offset", "w_amplitude", "w_hold", "w_seed",
-                                         "internal_step") if nm in names)
+    for j in range(1, m + 1):
+        init_deps[channel(DISTURBANCE, j, m)] = tuple(
+            nm for nm in (*(channel(w, j, m) for w in ("w_offset", "w_amplitude", "w_hold",
+                                                      "w_seed")), "internal_step")
+            if nm in names)
     rows = tuple(dataclasses.replace(v, initial_dependencies=init_deps[v.name])
                  if v.name in init_deps else v for v in t.rows)
     check_table(rows)
@@ -693,6 +837,8 @@ def plant_variables(plant, config: dict) -> tuple[Variable, ...]:
 
 #: The names of the controller's metric outputs, in table order.
 METRIC_OUTPUTS = tuple(m[0] for m in _METRIC_OUTPUTS)
+#: The base names of the metric outputs of each input channel of m > 1 inputs.
+CHANNEL_METRIC_OUTPUTS = tuple(m[0] for m in _CHANNEL_METRIC_OUTPUTS)
 if METRIC_OUTPUTS != ONLINE_METRICS:  # pragma: no cover - a table edit that forgot the library
     raise RuntimeError(f"the controller's metric outputs {METRIC_OUTPUTS} are not "
                        f"tpsmc.runtime.metrics.ONLINE_METRICS {ONLINE_METRICS}")
