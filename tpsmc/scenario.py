@@ -25,7 +25,9 @@ File layout (every section but ``[reference]`` required)::
     step = 1e-3                    # communication step h (s)
 
     [plant]        # fields of the plant's params_type (e.g. Paper27Params)
-    [controller]   # fields of SMCParams
+    [controller]   # fields of SMCParams; with m > 1 inputs C is m rows of n numbers and
+                   #   k0, kbar, psi, eps, mu a number or m numbers (one per channel);
+                   #   without C the surface is C = B(p_c)^+ (tpsmc.design.surface)
     [tp]           # grid, hull, sv_tol, keep  (tpsmc.design.tp.tp_transform; hull = "best":
                    #   chosen by the decay rate it allows, see Scenario.design)
     [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.design.pdc.design_pdc)
@@ -40,7 +42,8 @@ computed on first use and cached on the scenario object, and carried over by
 Flat override names (also the FMU variable names): ``"plant.<field>"``,
 ``"controller.<field>"``, ``"tp.<key>"``, ``"pdc.<key>"``,
 ``"reference.<key>"``, ``"step"``, ``"stop_time"``; array elements in FMI
-notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``.
+notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``, with m > 1 inputs
+``"controller.kbar[2]"``, ``"controller.C[2,3]"``.
 """
 
 from __future__ import annotations
@@ -91,7 +94,7 @@ _TP_KEYS = ("grid", "hull", "sv_tol", "keep", "max_grid_points")
 SCENARIO_NAME = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9_.+-]{0,99}")
 _PDC_KEYS = ("alpha", "gamma", "phi", "damping", "solver")
 _REF_KEYS = ("type", "sin", "cos", "omega", "offset")
-_INDEXED = re.compile(r"(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]")
+_INDEXED = re.compile(r"(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+(?:,[0-9]+)?)\]")
 
 
 class ScenarioError(TPSMCError, ValueError):
@@ -229,12 +232,15 @@ def _fields(cls) -> dict:
     return out
 
 
-def _build(where: str, cls, data: dict):
-    """``cls(**data)`` with unknown keys, wrong kinds and constructor errors reported."""
+def _build(where: str, cls, data: dict, checked: dict | None = None):
+    """``cls(**data, **checked)`` with unknown keys, wrong kinds and constructor errors
+    reported (``checked``: values the caller checked itself)."""
     fields = _fields(cls)
-    _check_keys(where, data, sorted(fields),
+    checked = checked or {}
+    _check_keys(where, {**data, **checked}, sorted(fields),
                 sorted(k for k, d in fields.items() if d is dataclasses.MISSING))
     kw = {k: _coerce_like(f"{where} {k}", v, fields[k]) for k, v in data.items()}
+    kw.update(checked)
     try:
         return cls(**kw)
     except (TypeError, ValueError) as exc:
@@ -463,31 +469,71 @@ _GAIN_CHECKS: dict = {}
 
 
 def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
-    """Assumption 2 on the plant's LPV form: ``C B(p)`` away from 0, of one sign, on the
-    grid of the scheduling variables that the TP model samples."""
+    """Assumption 2 on the plant's LPV form: ``C B(p)`` invertible on the grid of the
+    scheduling variables that the TP model samples
+    (:func:`tpsmc.design.surface.check_surface`)."""
     key = (plant.digest or plant.reference, tuple(C), tuple(grid))
     if key in _GAIN_CHECKS:
         msg = _GAIN_CHECKS[key]
     else:
-        from .design.tp import make_grid
-        axes = make_grid(plant.lpv_domain, tuple(grid))
-        P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
-        S = np.asarray(plant.lpv(P), dtype=float).reshape(len(P), plant.n_states, -1)
-        CB = S[:, :, plant.n_states] @ np.asarray(C, dtype=float)
-        scale = np.abs(C).sum() * np.abs(S[:, :, plant.n_states]).sum(axis=1)
-        lo, hi = int(np.argmin(CB)), int(np.argmax(CB))
-        bad = ~(np.abs(CB) > 1e-12 * scale)
-        msg = None
-        if bad.any() or CB[lo] * CB[hi] <= 0.0:
-            q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
-            names = ", ".join(plant.scheduling_names)
-            msg = (f"{where} = {list(C)} is not allowed: C B(p) ranges over "
-                   f"[{float(CB[lo])!r}, {float(CB[hi])!r}] on the domain of ({names}) (e.g. "
-                   f"{float(CB[q])!r} at ({names}) = {P[q].tolist()}); Assumption 2 needs "
-                   f"C B(p) != 0, of one sign, over the whole domain")
+        from .design.surface import check_surface
+        try:
+            check_surface(where, plant, C, grid, error=ScenarioError)
+            msg = None
+        except ScenarioError as exc:
+            msg = str(exc)
         _GAIN_CHECKS[key] = msg
     if msg is not None:
         raise ScenarioError(msg)
+
+
+def _check_controller(where: str, plant: PlantModel, data) -> SMCParams:
+    """The ``[controller]`` table as :class:`SMCParams` for the plant's m inputs: ``C`` a row
+    of n numbers (one input) or m rows (omitted: ``B(p_c)^+``,
+    :func:`tpsmc.design.surface.default_surface`); with m > 1 inputs ``k0, kbar, psi, eps,
+    mu`` each a number (every channel) or m numbers."""
+    from .runtime.control import CHANNEL_FIELDS
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where} must be a table, got {shown(data)}")
+    n, m = plant.n_states, plant.n_inputs
+    data = dict(data)
+    if "C" not in data:
+        from .design.surface import default_surface
+        from .runtime.errors import SlidingSurfaceError
+        try:
+            data["C"] = default_surface(plant).tolist()
+        except SlidingSurfaceError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    if m == 1:
+        if "switching" in data:
+            raise ScenarioError(f"{where} switching is for plants with m > 1 inputs (the "
+                                f"unit-vector law); with one input the law is (29)")
+        smc = _build(where, SMCParams, data)
+        if smc.n_inputs != 1 or len(smc.C) != n:
+            got = len(smc.C) if smc.n_inputs == 1 else f"{smc.n_inputs} rows"
+            raise ScenarioError(f"{where} C must have n = {n} entries for plant "
+                                f"{plant.name!r}, got {got}")
+        return smc
+    C = data["C"]
+    if isinstance(C, (str, bytes)) or not isinstance(C, (list, tuple)) or len(C) != m or any(
+            isinstance(r, (str, bytes)) or not isinstance(r, (list, tuple)) or len(r) != n
+            or not all(is_real(v) for v in r) for r in C):
+        raise ScenarioError(f"{where} C must be m x n = {m} x {n} numbers (a list of m rows of "
+                            f"n, one row per input) for plant {plant.name!r}, got {shown(C)}")
+    channels = {}
+    for name in CHANNEL_FIELDS:
+        if name not in data:
+            continue
+        v = data.pop(name)
+        many = isinstance(v, (list, tuple))
+        if (many and len(v) != m) or not all(is_real(e) for e in (v if many else [v])):
+            raise ScenarioError(f"{where} {name} must be a real number or a list of m = {m} "
+                                f"real numbers (one per input channel), got {shown(v)}")
+        channels[name] = tuple(float(e) for e in v) if many else float(v)
+    if "k0" not in channels:
+        raise ScenarioError(f"{where}: missing required key(s) ['k0']")
+    data["C"] = [list(r) for r in C]
+    return _build(where, SMCParams, data, channels)
 
 
 class Scenario:
@@ -548,11 +594,8 @@ class Scenario:
         self.source = source
         self.plant = plant
         self.plant_params = _build(f"{where} [plant]", plant.params_type, data.get("plant", {}))
-        self.smc: SMCParams = _build(f"{where} [controller]", SMCParams, data["controller"])
-        if len(self.smc.C) != plant.n_states:
-            raise ScenarioError(
-                f"{where} [controller] C must have n = {plant.n_states} entries for plant "
-                f"{plant.name!r}, got {len(self.smc.C)}")
+        self.smc: SMCParams = _check_controller(f"{where} [controller]", plant,
+                                                data["controller"])
         self.tp: dict = _check_tp(f"{where} [tp]", data["tp"], len(plant.lpv_domain))
         _check_surface_gain(f"{where} [controller] C", plant, self.smc.C, self.tp["grid"])
         self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
@@ -652,7 +695,10 @@ class Scenario:
             for key in keys:
                 names.append(f"{sec}.{key}")
                 cur = d[sec].get(key) if sec in d else None
-                if isinstance(cur, list):
+                if isinstance(cur, list) and cur and isinstance(cur[0], list):
+                    names += [f"{sec}.{key}[{i + 1},{j + 1}]" for i in range(len(cur))
+                              for j in range(len(cur[i]))]
+                elif isinstance(cur, list):
                     names += [f"{sec}.{key}[{i + 1}]" for i in range(len(cur))]
         names.append("max_steps")
         return names
@@ -687,7 +733,8 @@ class Scenario:
             if not isinstance(name, str):
                 raise ScenarioError(f"override name must be a string, got {name!r}")
             m = _INDEXED.fullmatch(name)
-            base, index = (m["base"], int(m["index"])) if m else (name, None)
+            base, index = (m["base"], [int(i) for i in m["index"].split(",")]) if m else \
+                (name, None)
             if base not in allowed:
                 raise ScenarioError(
                     f"unknown override {name!r} for scenario {self.name!r}; allowed: "
@@ -703,11 +750,20 @@ class Scenario:
             cur = target.get(key)
             if not isinstance(cur, list):
                 raise ScenarioError(f"override {name!r}: {base} is not an array")
-            if not 1 <= index <= len(cur):
-                raise ScenarioError(
-                    f"override {name!r}: index {index} out of range; {base} has elements "
-                    f"1..{len(cur)} (FMI notation, 1-based)")
-            cur[index - 1] = value
+            for depth, i in enumerate(index):
+                last = depth == len(index) - 1
+                nested = bool(cur) and isinstance(cur[0], list)
+                if last == nested:
+                    dims = "two indices [i,j]" if nested else "one index [i]"
+                    raise ScenarioError(f"override {name!r}: {base} takes {dims}")
+                if not 1 <= i <= len(cur):
+                    raise ScenarioError(
+                        f"override {name!r}: index {i} out of range; {base} has elements "
+                        f"1..{len(cur)} (FMI notation, 1-based)")
+                if last:
+                    cur[i - 1] = value
+                else:
+                    cur = cur[i - 1]
         new = Scenario(d, default_name=self.name, source=self.source, plant=self.plant)
         if self._design is not None and new.design_key() == self._design_key:
             new._design, new._design_key = self._design, self._design_key

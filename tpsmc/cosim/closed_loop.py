@@ -183,12 +183,13 @@ def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
     Returns
     -------
     structured ndarray
-        Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w``.
+        Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w`` (m > 1 inputs: each
+        of u .. w as its m channels, :func:`tpsmc.result.result_columns`).
     """
-    n = scenario.plant.n_states
-    cols = result_columns(n)
+    n, m = scenario.plant.n_states, scenario.plant.n_inputs
+    cols = result_columns(n, m)
     have = set(table.dtype.names)
-    source = {"time": "time", **closed_loop_wiring(n).record}
+    source = {"time": "time", **closed_loop_wiring(n, m).record}
     out = np.empty(len(table), dtype=[(c, float) for c in cols])
     ref = scenario.reference
     t = table["time"]
@@ -213,7 +214,7 @@ class _ClosedLoop(CoSimulation):
     def __init__(self, paths, scenario, **kwargs):
         self.scenario = scenario
         self.n_states = scenario.plant.n_states
-        wiring = closed_loop_wiring(self.n_states)
+        wiring = closed_loop_wiring(self.n_states, scenario.plant.n_inputs)
         design = kwargs.pop("design", None)
         design = scenario.design() if design is None else design
         ctrl, plant = check_closed_loop_fmus(paths, scenario, design)
@@ -260,7 +261,7 @@ def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
     -------
     CoSimulation
         Connections ``plant.x[i] -> controller.x[i]``, ``controller.u ->
-        plant.u``; Gauss-Seidel by default (plant outputs read first, then
+        plant.u`` (m > 1 inputs: ``controller.u[j] -> plant.u[j]``); Gauss-Seidel by default (plant outputs read first, then
         the controller, then the plant's input; see :mod:`tpsmc.cosim.master`).  Its
         results have the columns of :func:`tpsmc.simulate.simulate` (time,
         x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w), ``xd`` evaluated from

@@ -87,7 +87,8 @@ _CONTAINER_BINARIES = {"darwin64": "container_fmu.dylib", "linux64": "container_
 
 def container_variables(scenario) -> tuple[list[str], dict]:
     """``(outputs, parameters)`` of the container for ``scenario``: FMU variable names."""
-    return closed_loop_wiring(scenario.plant.n_states).outputs, closed_loop_start_values(scenario)
+    wiring = closed_loop_wiring(scenario.plant.n_states, scenario.plant.n_inputs)
+    return wiring.outputs, closed_loop_start_values(scenario)
 
 
 def _platforms(files: dict) -> set:
@@ -177,7 +178,7 @@ def build_container(build_result_or_paths, scenario, path=None, *, design=None) 
     ctrl_path, plant_path = (p.resolve() for p in
                              check_closed_loop_fmus(build_result_or_paths, scenario, design))
     path = Path(path) if path is not None else ctrl_path.parent / CONTAINER_FILE
-    wiring = closed_loop_wiring(scenario.plant.n_states)
+    wiring = closed_loop_wiring(scenario.plant.n_states, scenario.plant.n_inputs)
     h = float(scenario.step)
     outputs = wiring.outputs
     params = closed_loop_start_values(scenario, design)

@@ -270,7 +270,7 @@ def export_closed_loop_ssp(build_result_or_paths, scenario, path, *, design=None
     """
     design = scenario.design() if design is None else design
     ctrl, plant = check_closed_loop_fmus(build_result_or_paths, scenario, design)
-    wiring = closed_loop_wiring(scenario.plant.n_states)
+    wiring = closed_loop_wiring(scenario.plant.n_states, scenario.plant.n_inputs)
     return export_ssp(path, {"plant": plant, "controller": ctrl}, wiring.connections,
                       parameters=closed_loop_start_values(scenario, design),
                       outputs=wiring.outputs,
