@@ -80,8 +80,15 @@ def plot_result(result, *, name: str | None = None, title: str | None = None,
                     ax.plot(t, xd, color=color, lw=1.0, ls="--", label=f"xd{c[1:]}(t)")
             ax.legend(fontsize=7, ncol=2, loc="best")
             ax.set_ylabel("x(t)")
-        else:
+        elif kind in tab.dtype.names:
             ax.plot(t, tab[kind], color="tab:blue", lw=0.9)
+            ax.set_ylabel({"sigma": "sigma(t)", "u": "u(t)", "k": "k(t)"}[kind])
+        else:  # m > 1 inputs: one curve per input channel
+            channels = [c for c in tab.dtype.names if re.fullmatch(rf"{kind}[0-9]+", c)]
+            for j, c in enumerate(channels):
+                ax.plot(t, tab[c], color=_COLORS[j % len(_COLORS)], lw=0.9,
+                        label=f"{kind}_{c[len(kind):]}(t)")
+            ax.legend(fontsize=7, ncol=2, loc="best")
             ax.set_ylabel({"sigma": "sigma(t)", "u": "u(t)", "k": "k(t)"}[kind])
             if kind == "k":
                 ax.ticklabel_format(axis="y", useOffset=False)

@@ -42,7 +42,9 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
     log(f"scenario {sc.name}: {sc.title}")
     if sc.description:
         log(f"  {sc.description}")
-    log(f"  plant {sc.plant.name} ({sc.plant.n_states} states, {sc.plant.n_inputs} input): "
+    m = sc.plant.n_inputs
+    log(f"  plant {sc.plant.name} ({sc.plant.n_states} states, {m} input{'s' if m > 1 else ''}"
+        + ("" if m == 1 else f" {', '.join(sc.plant.input_names)}") + f"): "
         f"{sc.plant.description}")
     log(f"  horizon {sc.stop_time:g} s, communication step {sc.step:g} s")
     log("  plant parameters:")
@@ -57,9 +59,16 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
         log(f"  design: {d.model.n_vertices} vertex systems; PDC solver {d.pdc.solver} "
             f"({d.pdc.status}), margins {d.pdc.margins}")
         log(f"  design figure ({d.model.hull} hull): {sc.design_figure(d).describe()}")
+        if m > 1 or sc.smc.n_inputs > 1:
+            from ..design.surface import surface_report
+            rep = surface_report(d.model, sc.plant, sc.smc.C, sc.tp["grid"])
+            log(f"  sliding surface C = {np.round(np.asarray(sc.smc.C), 6).tolist()}: "
+                + rep.text(sc.plant.scheduling_names))
+        shape = (lambda a: a.ravel()) if m == 1 else (lambda a: a)
         for i in range(A.shape[0]):
             log(f"    vertex {i + 1}: A = {np.round(A[i], 6).tolist()}, B = "
-                f"{np.round(B[i].ravel(), 6).tolist()}, K = {np.round(d.pdc.K[i].ravel(), 6).tolist()}")
+                f"{np.round(shape(B[i]), 6).tolist()}, K = "
+                f"{np.round(shape(d.pdc.K[i]), 6).tolist()}")
         vals = closed_loop_start_values(sc, d)
         log(f"  FMU start values ({len(vals)}): "
             + ", ".join(f"{k}={v!r}" for k, v in vals.items()))
@@ -159,8 +168,12 @@ def _info_plant(target: str, log=print) -> int:
     d = pf.definition
     log(f"plant {plant.name}: {plant.description}")
     log(f"  from {pf.origin}; digest {plant.digest[:16]}; [lpv] = [equations]: {pf.symbolic}")
+    m = plant.n_inputs
+    inputs = f"input {pf.input}, disturbance {pf.disturbance}" if m == 1 else \
+        (f"inputs (FMU u[1]..u[{m}]) {', '.join(pf.input_names)}, disturbances (FMU w[1].."
+         f"w[{m}]) {', '.join(pf.disturbance_names)}")
     log(f"  states ({plant.n_states}, FMU x[1]..x[{plant.n_states}]): {', '.join(pf.states)}; "
-        f"input {pf.input}, disturbance {pf.disturbance}, time {pf.time}")
+        f"{inputs}, time {pf.time}")
     log("  parameters:")
     for prm in pf.parameters:
         rng = "" if prm["min"] is None and prm["max"] is None else \

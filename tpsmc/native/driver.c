@@ -98,11 +98,12 @@ typedef struct {
     const unsigned int *boolean_vr[N_UNITS];
     const int *boolean_value[N_UNITS];
     /* wiring: plant output plant_x_vr[i] -> controller input ctrl_x_vr[i];
-     * controller output ctrl_read_vr[0] (u) -> plant input plant_u_vr */
+     * controller outputs ctrl_read_vr[0..n_u-1] (u) -> plant inputs plant_u_vr[0..n_u-1] */
     int n_x;
     const unsigned int *plant_x_vr;
     const unsigned int *ctrl_x_vr;
-    unsigned int plant_u_vr;
+    int n_u;
+    const unsigned int *plant_u_vr;
     /* the controller's outputs read at every point (u first), the plant's outputs read
      * after initialization and after every step (its x first) */
     int n_ctrl_read;
@@ -365,7 +366,7 @@ EXPORT int tpsmc_driver_run(Driver *d, const RunSpec *s, RunResult *res, double 
         if (st > fmi2Warning) {
             FAIL(0, CALL_GET_REAL, t, st);
         }
-        st = plant->fn.set_real(plant->c, &s->plant_u_vr, 1, cr);
+        st = plant->fn.set_real(plant->c, s->plant_u_vr, (size_t)s->n_u, cr);
         if (st > fmi2Warning) {
             FAIL(1, CALL_SET_REAL, t, st);
         }

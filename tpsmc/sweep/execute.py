@@ -426,14 +426,16 @@ def _check_types(study: Study, fmi_type) -> None:
 def _check_record(study: Study, payload) -> None:
     if not study.record:
         return
-    from ..runtime.variables import state_count
+    from ..runtime.variables import input_count, state_count
     from .fast import record_columns
 
     if payload:
-        n = state_count(read_fmu_variables(payload["plant"]))
+        names = read_fmu_variables(payload["plant"])
+        n, m = state_count(names), input_count(names)
     else:
-        n = _load_scenario(study).plant.n_states
-    allowed = record_columns(n)
+        plant = _load_scenario(study).plant
+        n, m = plant.n_states, plant.n_inputs
+    allowed = record_columns(n, m)
     bad = [c for c in study.record if c not in allowed]
     if bad:
         raise StudyError(f"record.columns {shown(bad, 120)} are not columns of the closed loop; "

@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import cache
-from ..runtime.variables import CONTROL_OUTPUTS, METRIC_OUTPUTS, closed_loop_wiring, state_count
+from ..runtime.variables import (METRIC_OUTPUTS, channel, closed_loop_wiring, input_count,
+                                 state_count)
 from .runners import (FMUSpec, Runner, RunOutput, check_payload, describe, extract_fmu,
                       failure_cause, failure_message, harmonic_xd, read_fmu_variables)
 
@@ -68,7 +69,8 @@ class _RunSpec(ctypes.Structure):
         ("n_boolean", ctypes.c_int * 2), ("boolean_vr", ctypes.POINTER(ctypes.c_uint) * 2),
         ("boolean_value", ctypes.POINTER(ctypes.c_int) * 2),
         ("n_x", ctypes.c_int), ("plant_x_vr", ctypes.POINTER(ctypes.c_uint)),
-        ("ctrl_x_vr", ctypes.POINTER(ctypes.c_uint)), ("plant_u_vr", ctypes.c_uint),
+        ("ctrl_x_vr", ctypes.POINTER(ctypes.c_uint)), ("n_u", ctypes.c_int),
+        ("plant_u_vr", ctypes.POINTER(ctypes.c_uint)),
         ("n_ctrl_read", ctypes.c_int), ("ctrl_read_vr", ctypes.POINTER(ctypes.c_uint)),
         ("n_plant_read", ctypes.c_int), ("plant_read_vr", ctypes.POINTER(ctypes.c_uint)),
         ("n_final", ctypes.c_int), ("final_vr", ctypes.POINTER(ctypes.c_uint)),
@@ -220,11 +222,12 @@ def fast_path_problem(payload: dict) -> str | None:
 
 
 #: Columns a study can record (``[record] columns``): the closed loop's table columns.
-def record_columns(n: int) -> list[str]:
-    """The columns of a recorded trajectory of an ``n``-state loop (besides ``time``)."""
+def record_columns(n: int, m: int = 1) -> list[str]:
+    """The columns of a recorded trajectory of an ``n``-state, ``m``-input loop (besides
+    ``time``)."""
     from ..result import result_columns
 
-    return [c for c in result_columns(n) if c != "time"]
+    return [c for c in result_columns(n, m) if c != "time"]
 
 
 @dataclass(frozen=True)
@@ -300,7 +303,8 @@ class FastRunner(Runner):
                 uris.append((folder / "resources").as_uri().encode())
             self.system = SystemVariables({r: {v.name: v for v in md.modelVariables}
                                            for r, md in mds.items()})
-            self.n = state_count(read_fmu_variables(payload["plant"]))
+            plant_vars = read_fmu_variables(payload["plant"])
+            self.n, self.m = state_count(plant_vars), input_count(plant_vars)
             self._ctrl_start = {k: v for k, (_, v) in read_fmu_variables(
                 payload["controller"]).items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
@@ -322,7 +326,7 @@ class FastRunner(Runner):
 
     # -- set-up ----------------------------------------------------------------
     def _wire(self, mds) -> None:
-        wiring = closed_loop_wiring(self.n)
+        wiring = closed_loop_wiring(self.n, self.m)
         vr = {role: {v.name: v.valueReference for v in md.modelVariables}
               for role, md in mds.items()}
 
@@ -332,12 +336,13 @@ class FastRunner(Runner):
 
         to_ctrl = [(s, d) for s, d in wiring.connections if s.startswith("plant.")]
         to_plant = [(s, d) for s, d in wiring.connections if s.startswith("controller.")]
-        if len(to_plant) != 1:
-            raise ValueError(f"the closed loop must feed one controller output to the plant, "
-                             f"got {to_plant}")
-        # controller reads: u first (fed to the plant), then the other outputs of the table
-        self._ctrl_names = [to_plant[0][0].split(".", 1)[1]] + [
-            c for c in CONTROL_OUTPUTS if c != to_plant[0][0].split(".", 1)[1]]
+        if len(to_plant) != self.m:
+            raise ValueError(f"the closed loop must feed m = {self.m} controller outputs to "
+                             f"the plant, got {to_plant}")
+        # controller reads: u first (fed to the plant), then the other outputs it records
+        fed = [s.split(".", 1)[1] for s, _ in to_plant]
+        self._ctrl_names = fed + [v.split(".", 1)[1] for v in wiring.record.values()
+                                  if v.startswith("controller.") and v.split(".", 1)[1] not in fed]
         self._plant_names = [s.split(".", 1)[1] for s, _ in to_ctrl] + [
             v.split(".", 1)[1] for v in wiring.record.values()
             if v.startswith("plant.") and v not in dict(to_ctrl)]
@@ -349,11 +354,12 @@ class FastRunner(Runner):
         self._n_x = len(to_ctrl)
         self._plant_x_vr = _u32([ref(s) for s, _ in to_ctrl])
         self._ctrl_x_vr = _u32([ref(d) for _, d in to_ctrl])
-        self._plant_u_vr = ref(to_plant[0][1])
+        self._plant_u_vr = _u32([ref(d) for _, d in to_plant])
         self._ctrl_read_all = _u32([vr["controller"][c] for c in self._ctrl_names])
-        self._ctrl_read_u = _u32([vr["controller"][self._ctrl_names[0]]])
+        self._ctrl_read_u = _u32([vr["controller"][c] for c in fed])
         self._plant_read = _u32([vr["plant"][p] for p in self._plant_names])
-        self._final_names = list(METRIC_OUTPUTS) + ["k"]
+        self._k_names = [channel("k", j, self.m) for j in range(1, self.m + 1)]
+        self._final_names = list(METRIC_OUTPUTS) + self._k_names
         self._final_vr = _u32([vr["controller"][m] for m in self._final_names])
         self._final = (ctypes.c_double * len(self._final_names))()
         self._cvals = (ctypes.c_double * len(self._ctrl_names))()
@@ -363,8 +369,8 @@ class FastRunner(Runner):
         t.t0, t.h, t.stop_time = 0.0, spec.step, spec.stop_time
         t.n_steps = round(spec.stop_time / spec.step)
         t.n_x, t.plant_x_vr, t.ctrl_x_vr = self._n_x, self._plant_x_vr, self._ctrl_x_vr
-        t.plant_u_vr = self._plant_u_vr
-        t.n_ctrl_read, t.ctrl_read_vr = 1, self._ctrl_read_u
+        t.n_u, t.plant_u_vr = self.m, self._plant_u_vr
+        t.n_ctrl_read, t.ctrl_read_vr = self.m, self._ctrl_read_u
         t.n_plant_read, t.plant_read_vr = len(self._plant_names), self._plant_read
         t.n_final, t.final_vr, t.final_value = len(self._final_names), self._final_vr, \
             self._final
@@ -469,7 +475,7 @@ class FastRunner(Runner):
         if res.status == 0:
             vals = dict(zip(self._final_names, self._final))
             metrics = {m: float(vals[m]) for m in METRIC_OUTPUTS if m != "last_outside_time"}
-            metrics["k_final"] = float(vals["k"])
+            metrics["k_final"] = max(float(vals[k]) for k in self._k_names)
             return RunOutput("ok", "", table, res.elapsed, setup, t_end=t_end, metrics=metrics)
         unit = _UNITS[res.unit] if 0 <= res.unit < 2 else "driver"
         call = CALLS[res.call] if 0 <= res.call < len(CALLS) else str(res.call)
@@ -502,7 +508,7 @@ class FastRunner(Runner):
         """The recorded rows in the columns of :func:`tpsmc.result.result_columns`."""
         from ..result import result_columns
 
-        cols = result_columns(self.n)
+        cols = result_columns(self.n, self.m)
         table = np.empty(len(buf), dtype=[(c, float) for c in cols])
         table["time"] = buf[:, 0]
         nc = len(self._ctrl_names)

@@ -361,7 +361,7 @@ class FMURunner(Runner):
 
     def __init__(self, spec: FMUSpec, payload: dict):
         from .. import cosim
-        from ..runtime.variables import closed_loop_wiring, state_count
+        from ..runtime.variables import closed_loop_wiring, input_count, state_count
 
         self.spec = spec
         check_payload(spec.hashes, payload)
@@ -378,8 +378,9 @@ class FMURunner(Runner):
             self._ctrl_start = {k: v for k, (_, v) in ctrl_vars.items()}
             self._ctrl_start.update({k.split(".", 1)[1]: v for k, v in spec.start_values
                                      if k.startswith("controller.")})
-            self.n = state_count(read_fmu_variables(payload["plant"]))
-            wiring = closed_loop_wiring(self.n)
+            plant_vars = read_fmu_variables(payload["plant"])
+            self.n = state_count(plant_vars)
+            wiring = closed_loop_wiring(self.n, input_count(plant_vars))
             self.loop = cosim.CoSimulation(
                 {"plant": paths["plant"], "controller": paths["controller"]},
                 wiring.connections, step=spec.step, stop_time=spec.stop_time,
