@@ -11,6 +11,8 @@ module reuses them:
 Treat the returned objects as read-only.
 """
 
+from pathlib import Path
+
 import fmu_cases
 import pytest
 
@@ -227,3 +229,58 @@ def private_cache(tmp_path_factory):
         os.environ.pop("TPSMC_CACHE_DIR", None)
     else:
         os.environ["TPSMC_CACHE_DIR"] = old
+
+
+# ---------------------------------------------------------------------------
+# several inputs (tests/test_mimo_fmus.py): the scenarios of m > 1 inputs on a short
+# horizon, their designs and every build kind of their FMUs, once per session
+
+#: The scenarios of several inputs: the bundled examples and the 3-input test plant.
+MIMO_SCENARIOS = {"three_inputs": str(Path(__file__).resolve().parent / "plants"
+                                      / "three_inputs_scenario.toml"),
+                  "arm2": "arm2", "wing2": "wing2"}
+#: Their horizon in the FMU tests (s).
+MIMO_STOP_TIME = 0.2
+
+
+@pytest.fixture(scope="session")
+def mimo_scenario():
+    """``mimo_scenario(name) -> (Scenario, Design)``: a scenario of :data:`MIMO_SCENARIOS`
+    with the horizon :data:`MIMO_STOP_TIME` and its design (computed once)."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            sc = load_scenario(MIMO_SCENARIOS[name]).with_overrides(
+                {"stop_time": MIMO_STOP_TIME})
+            cache[name] = (sc, sc.design())
+        return cache[name]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def mimo_fmus(tmp_path_factory, mimo_scenario):
+    """``mimo_fmus(name, kind) -> BuildResult``: the FMUs of ``mimo_scenario(name)`` of the
+    build kind ``kind`` ("pythonfmu", "native" FMI 2.0, "native3" FMI 3.0 scalars,
+    "native3a" FMI 3.0 arrays), built once per session."""
+    from tpsmc.export.native import build_native
+    from tpsmc.export.pythonfmu import build_pythonfmu
+
+    kinds = {"pythonfmu": lambda sc, out, d: build_pythonfmu(sc, out, design=d),
+             "native": lambda sc, out, d: build_native(sc, out, design=d),
+             "native3": lambda sc, out, d: build_native(sc, out, design=d, fmi_version=3),
+             "native3a": lambda sc, out, d: build_native(sc, out, design=d, fmi_version=3,
+                                                         fmi3_arrays=True)}
+    builds = {}
+
+    def get(name, kind):
+        if kind != "pythonfmu" and not native_available():
+            pytest.skip(fmu_cases.NO_NATIVE)
+        if (name, kind) not in builds:
+            sc, design = mimo_scenario(name)
+            builds[name, kind] = kinds[kind](sc, tmp_path_factory.mktemp(f"mimo_{kind}_{name}"),
+                                             design)
+        return builds[name, kind]
+
+    return get
