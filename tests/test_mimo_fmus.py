@@ -161,7 +161,7 @@ def test_fmucheck_finds_no_error(mimo_fmus, kind, tmp_path):
 
 # -- the other engines --------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ("three_inputs", "arm2"))
+@pytest.mark.parametrize("name", NAMES)
 def test_ssp_run_equals_the_master_jacobi_with_zero_start(mimo_fmus, mimo_scenario, name,
                                                            tmp_path):
     from tpsmc.cosim.ssp import export_closed_loop_ssp, simulate_closed_loop_ssp
@@ -177,10 +177,11 @@ def test_ssp_run_equals_the_master_jacobi_with_zero_start(mimo_fmus, mimo_scenar
         np.testing.assert_allclose(ssp[c], jac[c][1:], rtol=1e-11, atol=1e-13, err_msg=c)
 
 
-def test_container_runs_the_loop_of_the_master(mimo_fmus, mimo_scenario, tmp_path):
+@pytest.mark.parametrize("name", NAMES)
+def test_container_runs_the_loop_of_the_master(mimo_fmus, mimo_scenario, name, tmp_path):
     from tpsmc.cosim.engines import engine
-    sc, design, ref = library(mimo_scenario, "three_inputs")
-    b = mimo_fmus("three_inputs", "native")
+    sc, design, ref = library(mimo_scenario, name)
+    b = mimo_fmus(name, "native")
     res, _ = engine("container").run(sc, (b.controller_fmu, b.plant_fmu), tmp_path, {},
                                       lambda *a: None)
     for c in ref.columns:
@@ -334,3 +335,16 @@ def test_a_saved_state_continues_the_loop_exactly(mimo_fmus, mimo_scenario, kind
     assert len(cols) == 6
     for i in inst.values():
         i.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ("native", "pythonfmu"))
+@pytest.mark.parametrize("name, horizon", [("arm2", 5.0), ("wing2", 3.0)])
+def test_the_examples_regulate_through_the_fmus_over_their_horizon(mimo_fmus, mimo_scenario,
+                                                                   name, horizon, kind):
+    sc, design, ref = library(mimo_scenario, name, stop_time=horizon)
+    with closed_loop(mimo_fmus(name, kind), sc, design=design) as cl:
+        res = cl.run()
+    assert_equal_tables(res.table, ref.table, ref.columns)
+    x = res.states()
+    assert np.abs(x[-1]).max() < 0.03 * np.abs(x[0]).max()

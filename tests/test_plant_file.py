@@ -35,11 +35,13 @@ def _duffing(**edits):
 
 
 def test_bundled_plants_load_and_are_proved_equal():
-    assert bundled_plants() == ["duffing", "paper27", "tora"]
-    for name in bundled_plants():
+    assert bundled_plants() == ["arm2", "duffing", "paper27", "tora", "wing2"]
+    for name in ("duffing", "paper27", "tora"):
         plant = get_plant(name)
         assert plant.is_generated and plant.source.symbolic == "proved equal (sympy)", name
         assert plant.digest == plant.source.digest and len(plant.digest) == 64
+    for name in ("arm2", "wing2"):  # rational in p: compared at the points, not expanded
+        assert get_plant(name).source.symbolic.startswith("numerically at 1000 points"), name
 
 
 # -- what a plant file may not say, each with its own message -----------------------

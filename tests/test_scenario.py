@@ -26,7 +26,7 @@ PAPER = {
 
 
 def test_bundled_names():
-    assert scenario_names() == ["duffing", "fig12", "fig34", "fig56", "tora"]
+    assert scenario_names() == ["arm2", "duffing", "fig12", "fig34", "fig56", "tora", "wing2"]
     assert PAPER_SCENARIOS == ("fig12", "fig34", "fig56")
 
 
