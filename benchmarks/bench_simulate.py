@@ -43,14 +43,16 @@ def bench(name: str, repeat: int, stop_time: float | None) -> dict:
     r = result["r"]
     assert r.success, r.message
     X = r.states()
-    U = r["u"]
-    ts = r["time"]
     plant, params = sc.plant, sc.plant_params
+    m = plant.n_inputs
+    U = r["u"] if m == 1 else r.channel("u")   # one input: floats; m inputs: rows of m
+    w = 0.05 if m == 1 else (0.05,) * m
+    ts = r["time"]
     rhs = plant.rhs
 
     def rhs_only():
         for i in range(n):
-            rhs(ts[i], X[i], U[i], 0.05, params)
+            rhs(ts[i], X[i], U[i], w, params)
 
     def plant_only():
         dist = params.disturbance()
@@ -68,7 +70,7 @@ def bench(name: str, repeat: int, stop_time: float | None) -> dict:
     t_rhs = best_time(rhs_only, repeat)
     t_plant = best_time(plant_only, repeat)
     t_ctrl = best_time(ctrl_only, repeat)
-    return {"name": name, "n": n, "design": t_design, "loop": t_loop, "rhs": t_rhs,
+    return {"name": f"{name} (m={m})", "n": n, "design": t_design, "loop": t_loop, "rhs": t_rhs,
             "plant": t_plant, "ctrl": t_ctrl}
 
 
@@ -78,11 +80,11 @@ def main(argv=None) -> None:
     ap.add_argument("--stop-time", type=float, default=None)
     args = ap.parse_args(argv)
     rows = [bench(name, args.repeat, args.stop_time) for name in scenario_names()]
-    print(f"{'scenario':8} {'steps':>6} {'design s':>9} {'wall s':>7} {'us/step':>8} "
+    print(f"{'scenario':14} {'steps':>6} {'design s':>9} {'wall s':>7} {'us/step':>8} "
           f"{'rhs us':>7} {'loop/rhs':>9} {'plant/rhs':>10} {'ctrl/rhs':>9}")
     for b in rows:
         n = b["n"]
-        print(f"{b['name']:8} {n:6d} {b['design']:9.3f} {b['loop']:7.3f} "
+        print(f"{b['name']:14} {n:6d} {b['design']:9.3f} {b['loop']:7.3f} "
               f"{1e6 * b['loop'] / n:8.1f} {1e6 * b['rhs'] / n:7.2f} "
               f"{b['loop'] / b['rhs']:9.1f} {b['plant'] / b['rhs']:10.1f} "
               f"{b['ctrl'] / b['rhs']:9.1f}")

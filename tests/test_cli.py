@@ -133,8 +133,9 @@ def test_fmu_error_mid_run_fails_cleanly(fmu_dir, tmp_path, capsys):
     (["--set", "controller.kbr=1"], "unknown name.*close matches: \\['controller.kbar'"),
     (["--set", "controller.psi=-1"], "psi must be finite and >= 0, got -1"),
     (["--set", "kbar"], "--set expects name=value"),
-    (["--scenario", "fig99"], r"scenario 'fig99' is neither a bundled name \['duffing', 'fig12', "
-                              r"'fig34', 'fig56', 'tora'\] nor an existing TOML file"),
+    (["--scenario", "fig99"], r"scenario 'fig99' is neither a bundled name \['arm2', 'duffing', "
+                              r"'fig12', 'fig34', 'fig56', 'tora', 'wing2'\] nor an existing "
+                              r"TOML file"),
 ])
 def test_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, capsys, argv, match):
     import re

@@ -78,7 +78,8 @@ def test_the_native_plant_is_compiled_from_the_plant_file(runs):
     from tpsmc.export.model_description import read_fmu
     build = runs("tora")["builds"]["native"]
     src = read_fmu(build.plant_fmu)["sources/model_data.c"].decode()
-    assert "void plant_rhs(double t, const double *x, double u, double w, const double *prm" in src
+    assert ("void plant_rhs(double t, const double *x, const double *u, const double *w, "
+            "const double *prm") in src
     assert "sin(x_x3)" in src and "p_eps" in src
     ctrl = read_fmu(build.controller_fmu)["sources/model_data.c"].decode()
     assert "void tp_scheduling(const double *x, double *p)" in ctrl

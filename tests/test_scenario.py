@@ -400,9 +400,9 @@ def test_zero_reference_means_none_and_pdc_without_input_constraint():
 
 
 def test_load_errors(tmp_path):
-    with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['duffing', "
-                                            r"'fig12', 'fig34', 'fig56', 'tora'\] nor an existing "
-                                            r"TOML file"):
+    with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['arm2', "
+                                            r"'duffing', 'fig12', 'fig34', 'fig56', 'tora', "
+                                            r"'wing2'\] nor an existing TOML file"):
         load_scenario("fig99")
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")

@@ -159,7 +159,7 @@ def check_surface(where: str, plant, C, grid, error=SlidingSurfaceError) -> Surf
         bad = ~(np.abs(CB) > 1e-12 * scale)
         if bad.any() or CB[lo] * CB[hi] <= 0.0:
             q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
-            raise error(f"{where} = {list(C.reshape(-1))} is not allowed: C B(p) ranges over "
+            raise error(f"{where} = {C.reshape(-1).tolist()} is not allowed: C B(p) ranges over "
                         f"[{float(CB[lo])!r}, {float(CB[hi])!r}] on the domain of ({names}) "
                         f"(e.g. {float(CB[q])!r} at ({names}) = {P[q].tolist()}); Assumption 2 "
                         f"needs C B(p) != 0, of one sign, over the whole domain")

@@ -506,63 +506,25 @@ class MetricAccumulator:
         return self._s[0]
 
     def advanced(self, t: float, x, e, u, sigma, k) -> "MetricAccumulator":
-        """The accumulator with the sample at time ``t`` added (``t`` after the last one)."""
-        if self._ch is not None:
-            return self._advanced_channels(t, x, e, u, sigma, k)
+        """The accumulator with the sample at time ``t`` added (``t`` after the last one);
+        with m > 1 inputs in the operation order of model_controller.c ``metric_advance``
+        (the channels in order)."""
         (n, n_after, n_inside, t_first, t_last, fx_last, fe_last, u_last, ise_x, ise_x_c,
          ise_e, ise_e_c, tv, tv_c, max_u, max_sigma, settle, last_out, out_last, diverged,
          nonfinite) = self._s
         s = self.settings
-        t, u, sigma, k = float(t), float(u), float(sigma), float(k)
-        finite_x = all(math.isfinite(a) for a in x)
-        finite_e = all(math.isfinite(a) for a in e)
-        if not (finite_x and finite_e and math.isfinite(u) and math.isfinite(sigma)
-                and math.isfinite(k)):
-            nonfinite = True
-        if not finite_x or _max_abs(x) > s.divergence_bound:
-            diverged = True
-        fx, fe = _sum_squares(x), _sum_squares(e)
-        if n == 0:
-            t_first = t
-        else:
-            d = t - t_last
-            ise_x, ise_x_c = _nsum(ise_x, ise_x_c, d * (fx + fx_last) / 2.0)
-            ise_e, ise_e_c = _nsum(ise_e, ise_e_c, d * (fe + fe_last) / 2.0)
-            tv, tv_c = _nsum(tv, tv_c, abs(u - u_last))
-        au = abs(u)
-        if n == 0 or au > max_u:
-            max_u = au
-        if t >= s.start_time:
-            a_sigma = abs(sigma)
-            if n_after == 0 or a_sigma > max_sigma:
-                max_sigma = a_sigma
-            n_after += 1
-            if a_sigma <= s.sigma_band:
-                n_inside += 1
-        if not finite_e or _max_abs(e) > s.settle_band:
-            out_last, last_out = True, t
-        else:
-            if out_last or n == 0:
-                settle = t
-            out_last = False
-        return MetricAccumulator(s, (n + 1, n_after, n_inside, t_first, t, fx, fe, u, ise_x,
-                                     ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u, max_sigma,
-                                     settle, last_out, out_last, diverged, nonfinite))
-
-    def _advanced_channels(self, t, x, e, u, sigma, k) -> "MetricAccumulator":
-        """:meth:`advanced` of m > 1 inputs (model_controller.c ``metric_advance``, the same
-        operations)."""
-        (n, n_after, n_inside, t_first, t_last, fx_last, fe_last, u_last, ise_x, ise_x_c,
-         ise_e, ise_e_c, tv, tv_c, max_u, max_sigma, settle, last_out, out_last, diverged,
-         nonfinite) = self._s
-        ch_u, ch_sigma, ch_tv, ch_tv_c, ch_inside = (list(c) for c in self._ch)
-        s = self.settings
-        m = self.n_inputs
+        one = self._ch is None
         t = float(t)
-        u, sigma, k = ([float(v) for v in q] for q in (u, sigma, k))
+        if one:
+            u, sigma, k = float(u), float(sigma), float(k)
+            values = (u, sigma, k)
+        else:
+            u, sigma, k = ([float(v) for v in q] for q in (u, sigma, k))
+            ch_u, ch_sigma, ch_tv, ch_tv_c, ch_inside = (list(c) for c in self._ch)
+            values = u + sigma + k
         finite_x = all(math.isfinite(a) for a in x)
         finite_e = all(math.isfinite(a) for a in e)
-        if not (finite_x and finite_e and all(math.isfinite(v) for v in u + sigma + k)):
+        if not (finite_x and finite_e and all(math.isfinite(v) for v in values)):
             nonfinite = True
         if not finite_x or _max_abs(x) > s.divergence_bound:
             diverged = True
@@ -573,29 +535,33 @@ class MetricAccumulator:
             d = t - t_last
             ise_x, ise_x_c = _nsum(ise_x, ise_x_c, d * (fx + fx_last) / 2.0)
             ise_e, ise_e_c = _nsum(ise_e, ise_e_c, d * (fe + fe_last) / 2.0)
-            var = 0.0
-            for j in range(m):
-                dj = abs(u[j] - u_last[j])
-                ch_tv[j], ch_tv_c[j] = _nsum(ch_tv[j], ch_tv_c[j], dj)
-                var += dj
+            if one:
+                var = abs(u - u_last)
+            else:
+                var = 0.0
+                for j, (a, b) in enumerate(zip(u, u_last)):
+                    dj = abs(a - b)
+                    ch_tv[j], ch_tv_c[j] = _nsum(ch_tv[j], ch_tv_c[j], dj)
+                    var += dj
             tv, tv_c = _nsum(tv, tv_c, var)
-        au = _max_abs(u)
+        au = abs(u) if one else _max_abs(u)
         if n == 0 or au > max_u:
             max_u = au
-        for j in range(m):
-            a = abs(u[j])
-            if n == 0 or a > ch_u[j]:
-                ch_u[j] = a
+        if not one:
+            for j, a in enumerate(u):
+                if n == 0 or abs(a) > ch_u[j]:
+                    ch_u[j] = abs(a)
         if t >= s.start_time:
-            a_sigma = _max_abs(sigma)
+            a_sigma = abs(sigma) if one else _max_abs(sigma)
             if n_after == 0 or a_sigma > max_sigma:
                 max_sigma = a_sigma
-            for j in range(m):
-                a = abs(sigma[j])
-                if n_after == 0 or a > ch_sigma[j]:
-                    ch_sigma[j] = a
-                if a <= s.sigma_band:
-                    ch_inside[j] += 1
+            if not one:
+                for j, a in enumerate(sigma):
+                    a = abs(a)
+                    if n_after == 0 or a > ch_sigma[j]:
+                        ch_sigma[j] = a
+                    if a <= s.sigma_band:
+                        ch_inside[j] += 1
             n_after += 1
             if a_sigma <= s.sigma_band:
                 n_inside += 1
@@ -605,9 +571,12 @@ class MetricAccumulator:
             if out_last or n == 0:
                 settle = t
             out_last = False
-        return MetricAccumulator(s, (n + 1, n_after, n_inside, t_first, t, fx, fe, tuple(u),
-                                     ise_x, ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u, max_sigma,
-                                     settle, last_out, out_last, diverged, nonfinite), m,
+        state = (n + 1, n_after, n_inside, t_first, t, fx, fe, u if one else tuple(u), ise_x,
+                 ise_x_c, ise_e, ise_e_c, tv, tv_c, max_u, max_sigma, settle, last_out,
+                 out_last, diverged, nonfinite)
+        if one:
+            return MetricAccumulator(s, state)
+        return MetricAccumulator(s, state, self.n_inputs,
                                  (ch_u, ch_sigma, ch_tv, ch_tv_c, ch_inside))
 
     def values(self) -> dict:
