@@ -457,7 +457,8 @@ def test_a_region_where_c_b_changes_sign_is_refused(tmp_path):
     sc.update(plant_model=str(tmp_path / "p.toml"))
     sc["tp"]["grid"] = 21
     with pytest.raises(ScenarioError, match=r"plant_model: plant duffing_derived: no derived form "
-                                            r"is admissible: ftc/state: left out: C B\(p\) ranges "
+                                            r"is admissible: ftc/state: left out: C = \[1.0, 1.0\] is "
+                                                r"not allowed: C B\(p\) ranges "
                                             r"over \[-0.41.*Assumption 2 needs C B\(p\) != 0"):
         Scenario.from_dict(sc)
 

@@ -35,12 +35,18 @@ def _duffing(**edits):
 
 
 def test_bundled_plants_load_and_are_proved_equal():
-    assert bundled_plants() == ["duffing", "duffing_derived", "paper27", "paper27_derived",
-                                "pendulum", "tora", "tora_derived"]
+    assert bundled_plants() == ["arm2", "duffing", "duffing_derived", "paper27",
+                                "paper27_derived", "pendulum", "tora", "tora_derived", "wing2"]
     for name in ("duffing", "paper27", "tora"):
         plant = get_plant(name)
         assert plant.is_generated and plant.source.symbolic == "proved equal (sympy)", name
         assert plant.digest == plant.source.digest and len(plant.digest) == 64
+    # arm2 is rational in p: compared at the points, SymPy's expand does not reduce it
+    assert get_plant("arm2").source.symbolic.startswith("numerically at 1000 points; no "
+                                                        "symbolic proof")
+    # wing2's proof takes about the time limit: proved, or compared at the points
+    how = get_plant("wing2").source.symbolic
+    assert how == "proved equal (sympy)" or how.startswith("numerically at 1000 points"), how
 
 
 # -- what a plant file may not say, each with its own message -----------------------

@@ -26,7 +26,8 @@ PAPER = {
 
 
 def test_bundled_names():
-    assert scenario_names() == ["duffing", "fig12", "fig34", "fig56", "pendulum", "tora"]
+    assert scenario_names() == ["arm2", "duffing", "fig12", "fig34", "fig56", "pendulum", "tora",
+                                "wing2"]
     assert PAPER_SCENARIOS == ("fig12", "fig34", "fig56")
 
 
@@ -400,9 +401,9 @@ def test_zero_reference_means_none_and_pdc_without_input_constraint():
 
 
 def test_load_errors(tmp_path):
-    with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['duffing', "
-                                            r"'fig12', 'fig34', 'fig56', 'pendulum', 'tora'\] nor an existing "
-                                            r"TOML file"):
+    with pytest.raises(ScenarioError, match=r"'fig99' is neither a bundled name \['arm2', "
+                                            r"'duffing', 'fig12', 'fig34', 'fig56', 'pendulum', "
+                                            r"'tora', 'wing2'\] nor an existing TOML file"):
         load_scenario("fig99")
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")

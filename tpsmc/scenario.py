@@ -25,7 +25,9 @@ File layout (every section but ``[reference]`` required)::
     step = 1e-3                    # communication step h (s)
 
     [plant]        # fields of the plant's params_type (e.g. Paper27Params)
-    [controller]   # fields of SMCParams
+    [controller]   # fields of SMCParams; with m > 1 inputs C is m rows of n numbers and
+                   #   k0, kbar, psi, eps, mu a number or m numbers (one per channel);
+                   #   without C the surface is C = B(p_c)^+ (tpsmc.design.surface)
     [tp]           # grid, hull, sv_tol, keep  (tpsmc.design.tp.tp_transform; hull = "best":
                    #   chosen by the decay rate it allows, see Scenario.design)
     [pdc]          # alpha, gamma, phi, damping, solver (tpsmc.design.pdc.design_pdc)
@@ -65,7 +67,8 @@ w_offset`` and ``w_amplitude`` must be 0.
 Flat override names (also the FMU variable names): ``"plant.<field>"``,
 ``"controller.<field>"``, ``"tp.<key>"``, ``"pdc.<key>"``,
 ``"reference.<key>"``, ``"step"``, ``"stop_time"``; array elements in FMI
-notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``; with a plant FMU,
+notation, 1-based: ``"plant.x0[3]"``, ``"controller.C[1]"``, with m > 1 inputs
+``"controller.kbar[2]"``, ``"controller.C[2,3]"``; with a plant FMU,
 ``"plant_fmu.start.<FMU name>"`` (a state's name sets its entry of ``plant.x0``).
 """
 
@@ -78,6 +81,7 @@ import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -118,7 +122,7 @@ _TP_KEYS = ("grid", "hull", "sv_tol", "keep", "max_grid_points")
 SCENARIO_NAME = re.compile(r"[A-Za-z0-9_+][A-Za-z0-9_.+-]{0,99}")
 _PDC_KEYS = ("alpha", "gamma", "phi", "damping", "solver")
 _REF_KEYS = ("type", "sin", "cos", "omega", "offset")
-_INDEXED = re.compile(r"(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+)\]")
+_INDEXED = re.compile(r"(?P<base>[A-Za-z_][A-Za-z0-9_.]*)\[(?P<index>[0-9]+(?:,[0-9]+)?)\]")
 
 
 class ScenarioError(TPSMCError, ValueError):
@@ -256,12 +260,15 @@ def _fields(cls) -> dict:
     return out
 
 
-def _build(where: str, cls, data: dict):
-    """``cls(**data)`` with unknown keys, wrong kinds and constructor errors reported."""
+def _build(where: str, cls, data: dict, checked: dict | None = None):
+    """``cls(**data, **checked)`` with unknown keys, wrong kinds and constructor errors
+    reported (``checked``: values the caller checked itself)."""
     fields = _fields(cls)
-    _check_keys(where, data, sorted(fields),
+    checked = checked or {}
+    _check_keys(where, {**data, **checked}, sorted(fields),
                 sorted(k for k, d in fields.items() if d is dataclasses.MISSING))
     kw = {k: _coerce_like(f"{where} {k}", v, fields[k]) for k, v in data.items()}
+    kw.update(checked)
     try:
         return cls(**kw)
     except (TypeError, ValueError) as exc:
@@ -280,8 +287,8 @@ def _positive(where: str, v, *, allow_zero=False) -> float:
 
 
 def _check_tp(where: str, tp: dict, n_params: int) -> dict:
-    from .runtime.errors import DomainError
     from .design.tp import MAX_GRID_POINTS, check_grid_points
+    from .runtime.errors import DomainError
     _check_keys(where, tp, _TP_KEYS, required=("grid",))
     grid = tp["grid"]
     grid = [grid] * n_params if is_int(grid) else grid
@@ -683,39 +690,25 @@ def _resolve_plant(where: str, ref, source) -> PlantModel:
 _GAIN_CHECKS: dict = {}
 
 
-def _surface_gain_problem(lpv, domain, n: int, names, C, grid) -> str | None:
-    """Why ``C B(p)`` violates Assumption 2 on the grid (None: it does not): it must be
-    away from 0, of one sign."""
-    from .design.tp import make_grid
-    axes = make_grid(domain, tuple(grid))
-    P = np.stack([a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij")], axis=1)
-    S = np.asarray(lpv(P), dtype=float).reshape(len(P), n, -1)
-    CB = S[:, :, n] @ np.asarray(C, dtype=float)
-    scale = np.abs(C).sum() * np.abs(S[:, :, n]).sum(axis=1)
-    lo, hi = int(np.argmin(CB)), int(np.argmax(CB))
-    bad = ~(np.abs(CB) > 1e-12 * scale)
-    if bad.any() or CB[lo] * CB[hi] <= 0.0:
-        q = int(np.argmax(bad)) if bad.any() else (lo if abs(CB[lo]) < abs(CB[hi]) else hi)
-        names = ", ".join(names)
-        return (f"C B(p) ranges over [{float(CB[lo])!r}, {float(CB[hi])!r}] on the domain of "
-                f"({names}) (e.g. {float(CB[q])!r} at ({names}) = {P[q].tolist()}); "
-                f"Assumption 2 needs C B(p) != 0, of one sign, over the whole domain")
-    return None
-
-
 def _check_surface_gain(where: str, plant: PlantModel, C, grid) -> None:
-    """Assumption 2 on the plant's LPV form: ``C B(p)`` away from 0, of one sign, on the
-    grid of the scheduling variables that the TP model samples."""
+    """Assumption 2 on the plant's LPV form: ``C B(p)`` invertible on the grid of the
+    scheduling variables that the TP model samples
+    (:func:`tpsmc.design.surface.check_surface`)."""
     key = (plant.digest or plant.reference, tuple(C), tuple(grid))
-    if key not in _GAIN_CHECKS:
-        problem = _surface_gain_problem(plant.lpv, plant.lpv_domain, plant.n_states,
-                                        plant.scheduling_names, C, grid)
-        _GAIN_CHECKS[key] = None if problem is None else (
-            f"{where} = {list(C)} is not allowed: {problem}"
-            + ("; the domain is the image of the plant file's [region]: choose a region "
-               "where C B(x) keeps its sign" if plant.region is not None else ""))
-    if _GAIN_CHECKS[key] is not None:
-        raise ScenarioError(_GAIN_CHECKS[key])
+    if key in _GAIN_CHECKS:
+        msg = _GAIN_CHECKS[key]
+    else:
+        from .design.surface import check_surface
+        try:
+            check_surface(where, plant, C, grid, error=ScenarioError)
+            msg = None
+        except ScenarioError as exc:
+            msg = str(exc) + ("; the domain is the image of the plant file's [region]: choose "
+                              "a region where C B(x) keeps its sign"
+                              if getattr(plant, "region", None) is not None else "")
+        _GAIN_CHECKS[key] = msg
+    if msg is not None:
+        raise ScenarioError(msg)
 
 
 def _derived_plant(where: str, plant: PlantModel, tp, pdc: dict, C):
@@ -726,6 +719,7 @@ def _derived_plant(where: str, plant: PlantModel, tp, pdc: dict, C):
 
     from .cache import CacheError
     from .design.embedding import derived_plant
+    from .design.surface import check_surface
     from .design.tp import MAX_GRID_POINTS
     from .runtime.errors import DomainError
     key = f"{where} [tp]"
@@ -750,8 +744,14 @@ def _derived_plant(where: str, plant: PlantModel, tp, pdc: dict, C):
             check_grid_points(grid, len(grid), checked.get("max_grid_points", MAX_GRID_POINTS))
         except DomainError:
             return None  # skipped as too large by the judge, with its reason
-        return _surface_gain_problem(d.lpv, candidate.domain, n,
-                                     [s.name for s in d.scheduling], C, grid)
+        form = SimpleNamespace(name=d.name, lpv=d.lpv, lpv_domain=candidate.domain,
+                               n_states=n, n_inputs=1,
+                               scheduling_names=[s.name for s in d.scheduling])
+        try:
+            check_surface("C", form, C, grid, error=ScenarioError)
+        except ScenarioError as exc:
+            return str(exc)
+        return None
 
     hull = checked["hull"]
     try:
@@ -764,6 +764,60 @@ def _derived_plant(where: str, plant: PlantModel, tp, pdc: dict, C):
                              admissible_key=json.dumps([float(c) for c in C]))
     except (DomainError, PlantFileError, CacheError) as exc:
         raise ScenarioError(f"{where} plant_model: {exc}") from None
+
+
+def _check_controller(where: str, plant: PlantModel, data) -> SMCParams:
+    """The ``[controller]`` table as :class:`SMCParams` for the plant's m inputs: ``C`` a row
+    of n numbers (one input) or m rows (omitted: ``B(p_c)^+``,
+    :func:`tpsmc.design.surface.default_surface`); with m > 1 inputs ``k0, kbar, psi, eps,
+    mu`` each a number (every channel) or m numbers."""
+    from .runtime.control import CHANNEL_FIELDS
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where} must be a table, got {shown(data)}")
+    n, m = plant.n_states, plant.n_inputs
+    data = dict(data)
+    if "C" not in data and plant.lpv is None:
+        raise ScenarioError(f"{where}: missing required key(s) ['C']: plant {plant.name!r} "
+                            f"derives its LPV form, and the candidate forms are judged with "
+                            f"the sliding surface, so C is given (the default B(p_c)^+ needs "
+                            f"the form first)")
+    if "C" not in data:
+        from .design.surface import default_surface
+        from .runtime.errors import SlidingSurfaceError
+        try:
+            data["C"] = default_surface(plant).tolist()
+        except SlidingSurfaceError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    if m == 1:
+        if "switching" in data:
+            raise ScenarioError(f"{where} switching is for plants with m > 1 inputs (the "
+                                f"unit-vector law); with one input the law is (29)")
+        smc = _build(where, SMCParams, data)
+        if smc.n_inputs != 1 or len(smc.C) != n:
+            got = len(smc.C) if smc.n_inputs == 1 else f"{smc.n_inputs} rows"
+            raise ScenarioError(f"{where} C must have n = {n} entries for plant "
+                                f"{plant.name!r}, got {got}")
+        return smc
+    C = data["C"]
+    if isinstance(C, (str, bytes)) or not isinstance(C, (list, tuple)) or len(C) != m or any(
+            isinstance(r, (str, bytes)) or not isinstance(r, (list, tuple)) or len(r) != n
+            or not all(is_real(v) for v in r) for r in C):
+        raise ScenarioError(f"{where} C must be m x n = {m} x {n} numbers (a list of m rows of "
+                            f"n, one row per input) for plant {plant.name!r}, got {shown(C)}")
+    channels = {}
+    for name in CHANNEL_FIELDS:
+        if name not in data:
+            continue
+        v = data.pop(name)
+        many = isinstance(v, (list, tuple))
+        if (many and len(v) != m) or not all(is_real(e) for e in (v if many else [v])):
+            raise ScenarioError(f"{where} {name} must be a real number or a list of m = {m} "
+                                f"real numbers (one per input channel), got {shown(v)}")
+        channels[name] = tuple(float(e) for e in v) if many else float(v)
+    if "k0" not in channels:
+        raise ScenarioError(f"{where}: missing required key(s) ['k0']")
+    data["C"] = [list(r) for r in C]
+    return _build(where, SMCParams, data, channels)
 
 
 class Scenario:
@@ -834,11 +888,8 @@ class Scenario:
         self.plant_params = _build(f"{where} [plant]", plant.params_type, plant_data)
         if self.plant_fmu is not None:
             _check_no_disturbance(where, self.plant_params)
-        self.smc: SMCParams = _build(f"{where} [controller]", SMCParams, data["controller"])
-        if len(self.smc.C) != plant.n_states:
-            raise ScenarioError(
-                f"{where} [controller] C must have n = {plant.n_states} entries for plant "
-                f"{plant.name!r}, got {len(self.smc.C)}")
+        self.smc: SMCParams = _check_controller(f"{where} [controller]", plant,
+                                                data["controller"])
         self.pdc: dict = _check_pdc(f"{where} [pdc]", data["pdc"])
         gamma = self.pdc.get("gamma")
         if isinstance(gamma, list) and len(gamma) != plant.n_inputs:
@@ -955,7 +1006,10 @@ class Scenario:
             for key in keys:
                 names.append(f"{sec}.{key}")
                 cur = d[sec].get(key) if sec in d else None
-                if isinstance(cur, list):
+                if isinstance(cur, list) and cur and isinstance(cur[0], list):
+                    names += [f"{sec}.{key}[{i + 1},{j + 1}]" for i in range(len(cur))
+                              for j in range(len(cur[i]))]
+                elif isinstance(cur, list):
                     names += [f"{sec}.{key}[{i + 1}]" for i in range(len(cur))]
         names.append("max_steps")
         if self.plant_fmu is not None:
@@ -999,7 +1053,8 @@ class Scenario:
                     d["plant_fmu"]["start"][key] = value
                 continue
             m = _INDEXED.fullmatch(name)
-            base, index = (m["base"], int(m["index"])) if m else (name, None)
+            base, index = (m["base"], [int(i) for i in m["index"].split(",")]) if m else \
+                (name, None)
             if base not in allowed:
                 raise ScenarioError(
                     f"unknown override {name!r} for scenario {self.name!r}; allowed: "
@@ -1015,11 +1070,20 @@ class Scenario:
             cur = target.get(key)
             if not isinstance(cur, list):
                 raise ScenarioError(f"override {name!r}: {base} is not an array")
-            if not 1 <= index <= len(cur):
-                raise ScenarioError(
-                    f"override {name!r}: index {index} out of range; {base} has elements "
-                    f"1..{len(cur)} (FMI notation, 1-based)")
-            cur[index - 1] = value
+            for depth, i in enumerate(index):
+                last = depth == len(index) - 1
+                nested = bool(cur) and isinstance(cur[0], list)
+                if last == nested:
+                    dims = "two indices [i,j]" if nested else "one index [i]"
+                    raise ScenarioError(f"override {name!r}: {base} takes {dims}")
+                if not 1 <= i <= len(cur):
+                    raise ScenarioError(
+                        f"override {name!r}: index {i} out of range; {base} has elements "
+                        f"1..{len(cur)} (FMI notation, 1-based)")
+                if last:
+                    cur[i - 1] = value
+                else:
+                    cur = cur[i - 1]
         new = Scenario(d, default_name=self.name, source=self.source,
                        plant=self.region_plant or self.plant)
         if self._design is not None and new.design_key() == self._design_key:

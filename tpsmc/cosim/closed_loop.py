@@ -42,7 +42,7 @@ def loop_wiring(scenario) -> Wiring:
     (``[plant_fmu]``) :func:`plant_fmu_wiring`."""
     spec = scenario.plant_fmu
     if spec is None:
-        return closed_loop_wiring(scenario.plant.n_states)
+        return closed_loop_wiring(scenario.plant.n_states, scenario.plant.n_inputs)
     return plant_fmu_wiring(spec.states, spec.input)
 
 
@@ -248,10 +248,11 @@ def closed_loop_layout(table: np.ndarray, scenario) -> np.ndarray:
     -------
     structured ndarray
         Columns ``time, x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w`` (``w`` 0 with a plant
-        FMU, which has no disturbance).
+        FMU, which has no disturbance; m > 1 inputs: each of u .. w as its m channels,
+        :func:`tpsmc.result.result_columns`).
     """
-    n = scenario.plant.n_states
-    cols = result_columns(n)
+    n, m = scenario.plant.n_states, scenario.plant.n_inputs
+    cols = result_columns(n, m)
     have = set(table.dtype.names)
     source = {"time": "time", **loop_wiring(scenario).record}
     out = np.empty(len(table), dtype=[(c, float) for c in cols])
@@ -339,7 +340,7 @@ def closed_loop(build_result_or_paths, scenario, **kwargs) -> CoSimulation:
     -------
     CoSimulation
         Connections ``plant.x[i] -> controller.x[i]``, ``controller.u ->
-        plant.u``; Gauss-Seidel by default (plant outputs read first, then
+        plant.u`` (m > 1 inputs: ``controller.u[j] -> plant.u[j]``); Gauss-Seidel by default (plant outputs read first, then
         the controller, then the plant's input; see :mod:`tpsmc.cosim.master`).  Its
         results have the columns of :func:`tpsmc.simulate.simulate` (time,
         x1..xn, xd1..xdn, u, u_eq, u_as, sigma, k, w), ``xd`` evaluated from
