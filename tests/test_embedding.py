@@ -13,13 +13,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from edits import edited
 
 import plant_models
 from plant_models import expressions as ex
 from plant_models import get_plant
 from plant_models.embedding import derive_candidates, plant_file_text, region_only
 from plant_models.ftc import QUAD_RTOL, ftc_form, segment_mean
-from plant_models.plant_file import PlantFileError, load_plant_file, parse_plant, parse_plant_text
+from plant_models.plant_file import (
+    PlantFileError,
+    load_plant_file,
+    parse_plant,
+    parse_plant_text,
+)
 from tpsmc.runtime.errors import ModelError
 from tpsmc.scenario import Scenario, ScenarioError, load_scenario
 
@@ -180,17 +186,7 @@ def test_ftc_form_needs_the_origin_as_equilibrium():
 # -- what a derived plant file may not say, each with its text -------------------------
 
 def _region_plant(**edits):
-    d = _data("duffing_derived")
-    for path, value in edits.items():
-        keys = path.split(".")
-        target = d
-        for k in keys[:-1]:
-            target = target[k]
-        if value is None:
-            del target[keys[-1]]
-        else:
-            target[keys[-1]] = value
-    return d
+    return edited(_data("duffing_derived"), edits)
 
 
 @pytest.mark.parametrize("edits, match", [
@@ -556,8 +552,9 @@ def test_tpsmc_info_shows_the_candidates_and_the_choice(capsys):
 
 
 def test_figures_speak_the_plants_language():
-    from tpsmc.plotting import plot_result, scenario_png
     import matplotlib.pyplot as plt
+
+    from tpsmc.plotting import plot_result, scenario_png
     sc = load_scenario("pendulum")
     run = sc.simulate(stop_time=0.2)
     fig = plot_result(run, states=sc.plant.state_names, units=sc.plant.state_units)
@@ -613,10 +610,11 @@ def test_the_fmus_carry_a_derived_nonlinear_scheduling(tmp_path):
     """The factor form of the derived Duffing plant (p1 = x1**2, written by the derivation)
     in the controller FMUs of every kind: their closed loops equal the library's."""
     from fmpy.validation import validate_fmu
+
     from tpsmc.cosim.closed_loop import closed_loop
     from tpsmc.export import build_fmus
-    from tpsmc.export.native import native_available
     from tpsmc.export.model_description import read_fmu
+    from tpsmc.export.native import native_available
     cands = derive_candidates(get_plant("duffing_derived").source).candidates
     factor = next(c for c in cands if c.label == "ftc/factor").plant_file
     path = tmp_path / "duffing_factor.toml"
@@ -674,6 +672,7 @@ def test_every_engine_takes_a_derived_plant(tmp_path, capsys):
     the container and the SSP engine: the FMU engines agree with the library (the SSP
     master, a Jacobi loop, to its own order), and the PNG is written."""
     import csv
+
     from tpsmc.cli import main
     rows = {}
     for engine in ("library", "master", "container", "ssp"):

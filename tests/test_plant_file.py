@@ -1,13 +1,13 @@
 """Plant files (plant_models.plant_file): the checks when a file is loaded, the generated
 code against the expressions, plants of 1 to 8 states and 1 to 3 scheduling variables."""
 
-import copy
 import math
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from edits import edited
 
 from plant_models import PlantError, bundled_plants, get_plant
 from plant_models import expressions as ex
@@ -21,17 +21,7 @@ DUFFING = tomllib.loads((Path(__import__("plant_models").__file__).parent / "pla
 
 
 def _duffing(**edits):
-    d = copy.deepcopy(DUFFING)
-    for path, value in edits.items():
-        keys = path.split(".")
-        target = d
-        for k in keys[:-1]:
-            target = target[k]
-        if value is None:
-            del target[keys[-1]]
-        else:
-            target[keys[-1]] = value
-    return d
+    return edited(DUFFING, edits)
 
 
 def test_bundled_plants_load_and_are_proved_equal():
