@@ -3,21 +3,24 @@
 Commands (``tpsmc COMMAND --help`` for each)::
 
     tpsmc build     [--scenario NAME | --config FILE.toml] [--out DIR]
-                    [--native | --pythonfmu] [--fmi-version {2,3}] [--platforms LIST]
+                    [--native | --pythonfmu] [--fmi-version {2,3}] [--fmi3-arrays]
+                    [--platforms LIST]
     tpsmc simulate  --scenario NAME [--set name=value ...] [--stop-time T] [--step H]
                     [--out DIR] [--engine {master,ssp,container,library}] [--fmus DIR]
-                    [--native | --pythonfmu]
-    tpsmc figures   [--out DIR] [--scenarios NAME ...] [--stop-time T] [--engine ...]
+                    [--no-plot] [--native | --pythonfmu]
+    tpsmc figures   [--out DIR] [--scenarios NAME ...] [--stop-time T] [--step H]
+                    [--engine ...] [--fmus DIR] [--no-plot] [--native | --pythonfmu]
     tpsmc sweep     STUDY.toml [--workers N | --scheduler ADDRESS] [--out DIR]
                     [--resume | --overwrite]
-    tpsmc info      [--plant] NAME | FILE.toml | FILE.fmu | FILE.ssp
+    tpsmc info      [--plant] [--no-design] [--toml] NAME | FILE.toml | FILE.fmu | FILE.ssp
     tpsmc embed     PLANT.toml | --scenario FILE.toml [--out DERIVED.toml] [--grid N]
                     [--hull H] [--gamma G --phi P] [--damping Z]
 
 ``build``, ``simulate`` and ``figures`` also take ``--max-steps N`` and
 ``--max-grid-points N`` (bounds on the work, checked before anything is
 allocated).  ``figures`` runs the paper's scenarios (fig12, fig34, fig56) unless
-``--scenarios`` names others (bundled ``duffing``, ``tora``, or TOML files).
+``--scenarios`` names others (bundled ``duffing``, ``tora``, ``pendulum``, ``arm2``,
+``wing2``, or TOML files).
 
 ``simulate`` and ``figures`` build the controller and plant FMUs of each
 scenario (``<out>/fmus/<scenario>/``, or use ``--fmus DIR``), co-simulate them
