@@ -20,17 +20,14 @@ Sections (``--section``, default all):
 ``objectives``
     Why the default CNO's objective: TORA's and the wing's first parameter under the
     LP objectives the search can use, with the same peak rows (those of the
-    sum-of-peaks search): the sum of the peaks (the previous default), the smallest
+    sum-of-peaks search): the sum of the peaks (the search's start and fallback), the smallest
     peak (CLOSE's LP), the domain ends pinned to 1 with the smallest other peak, and
     the default (ends pinned, the vertices' distances from the sampled points
     balanced).  Per objective: the maxima, the largest vertex distance (in the
     model's units) and the decay rate.
 ``lp``
     The hull LPs (HiGHS through highspy, one persistent model per search): time per
-    hull and the number of LPs.  Until commit f4fdbcb a dense simplex written in numpy
-    solved the sum-of-peaks LPs (linprog the rest); this section measured it there:
-    it won the sum-of-peaks search alone by 1.5-6 ms and lost every other hull by 2-5x
-    (the default CNO on TORA: 39.8 ms against 7.7 ms), so it was removed.
+    hull and the number of LPs.
 ``pipeline``
     The time of each pipeline step for growing grids and parameter counts (sample one
     point at a time / vectorized, HOSVD, hull, core; ratio/pt = (hosvd + hull + core) /
@@ -262,7 +259,7 @@ def bench_objectives(args) -> None:
         pin = np.ones(q)
         pin[[0, -1]] = 0.0
         lp_ = lp.HullLP(Z, q)
-        cases = [("sum of peaks (the previous default)", W_sum),
+        cases = [("sum of peaks", W_sum),
                  ("smallest peak (CLOSE's LP)", lp_.max_min_peaks(rows)),
                  ("ends pinned, smallest other peak", lp_.balanced_peaks(ends, pin)),
                  ("ends pinned, distances balanced (default)",
@@ -289,7 +286,7 @@ def bench_lp(args) -> None:
 
     print(f"Hull LPs: best of {args.repeat}; ms per hull of the parameter with the most "
           f"functions (LPs solved, each with its constraint-generation rounds, in brackets); "
-          f"'peaks': the sum-of-peaks search alone (the previous default CNO)")
+          f"'peaks': the sum-of-peaks search alone (where the default CNO starts)")
 
     def peaks(U):
         Z = np.column_stack([np.ones(U.shape[0]), hulls._affine_coords(U)])
