@@ -1,8 +1,8 @@
 """Hand-written reference implementations of bundled plants, independent of the plant-file
 compiler (plant_models.plant_file / codegen): the tests compare the generated code with them.
 
-``paper27_rhs`` is the plant (27) of Zhao, Sun, Li (2013) exactly as tpsmc implemented it by
-hand before plant files existed (same operation order), ``paper27_lpv`` its nominal LPV form
+``paper27_rhs`` is the plant (27) of Zhao, Sun, Li (2013) written by hand in the operation
+order of its plant file, ``paper27_lpv`` its nominal LPV form
 (docs/method.md, section 1).
 """
 
