@@ -85,7 +85,7 @@ def test_native_closed_loop_equals_the_library_bit_for_bit(tmp_path, name):
     """Every bundled scenario (and the 1- and 8-state test plants) over its whole horizon:
     the native FMUs in the master give the library's numbers exactly.  The library sums
     the control law term by term in index order, as model_controller.c does (numpy's @
-    went through BLAS: up to 1.7e-13 apart on fig12 before, docs/native.md)."""
+    would go through BLAS, whose order and fused multiply-adds differ, docs/native.md)."""
     sc = load_scenario(name)
     design = sc.design()
     ref = sc.simulate(design=design)

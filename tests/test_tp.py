@@ -346,7 +346,7 @@ def pdc_pairs(U):
 
 def test_cno_design_figure_beats_the_sum_of_peaks_hull():
     """TORA: at least TPtool's best figure (0.279); TORA and the wing: above the
-    sum-of-peaks CNO (the previous default), whose weakest vertex is farther out.
+    sum-of-peaks CNO (the search's start), whose weakest vertex is farther out.
     The wing's entries (up to ~2e3 next to 1) defeat Clarabel in its own coordinates
     with every hull, so its figure is taken in balanced coordinates."""
     ours = decay_rate(("tora", "cno"), model_of("tora"))

@@ -192,8 +192,8 @@ def lmi_problem(A, B, rate: float, pairs, ratio2: float | None, objective: str, 
     The LMIs are affine in ``z = [x, vec M_0, ..., vec M_{r-1}, eta]`` (``x``: the
     coordinates of X in :func:`_sym_basis`).  Their coefficient matrices are
     assembled here with numpy into one sparse matrix, so that cvxpy compiles one
-    sparse product per LMI instead of a tree of small matrix products (about
-    3x faster compilation, which dominates the solve time).
+    sparse product per LMI instead of a tree of small matrix products (faster to
+    compile, and compilation dominates the solve time).
     Every block is written as ``S_k(z) >= 0`` (the negative-semidefinite decay
     LMIs with their sign flipped).  Returns the problem and ``values()`` ->
     ``(X, M)`` as numpy arrays (None without a solution).

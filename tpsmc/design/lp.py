@@ -7,9 +7,7 @@ weight points in affine coordinates; SN and NN are linear constraints on
 the NN rows lazily; they are solved by HiGHS through its own Python API
 (``highspy``), on one persistent model per search (:class:`_HighsModel`) whose
 costs, bounds and peak rows change between solves, so each LP starts from the
-previous basis.  (A hand-written dense simplex for the sum-of-peaks LPs was
-faster for those alone, but the default CNO's balanced LPs made HiGHS the
-faster solver by 2-5x over every hull: ``benchmarks/bench_tp.py --section lp``.)
+previous basis (``benchmarks/bench_tp.py --section lp`` prints the time per hull).
 
 HiGHS is run single-threaded, without presolve and with feasibility tolerances of
 1e-10; the same LPs in the same order give the same solution bits.

@@ -359,7 +359,7 @@ def _left_svd(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Wide matrices go through a tall-skinny QR of M.T in blocks (M M^T = R^T R, so
     the SVD of R^T has M's U and singular values, backward stable), which keeps
     every LAPACK call small: on a shared machine multithreaded BLAS can make one
-    big SVD 50 times slower than these.
+    big SVD many times slower than these.
     """
     g, W = M.shape
     if W <= 2 * g:
