@@ -170,6 +170,8 @@ class FTCForm:
         Which entry of ``[A B]`` depends on which scheduling variable.
     f0, g, jacobian : callable
         What the form was made of (vectorized, (K, n) -> (K, n), (K, n, n)).
+    rtol : float
+        The accuracy of the quadrature (:func:`segment_mean`).
     """
 
     n: int
@@ -179,6 +181,7 @@ class FTCForm:
     f0: Callable
     g: Callable
     jacobian: Callable
+    rtol: float = QUAD_RTOL
 
     def states(self, P) -> np.ndarray:
         """The states of the scheduling points ``P`` (K, N): the others 0."""
@@ -191,18 +194,19 @@ class FTCForm:
         """``S(p) = [A(p) B(p)]``: ``p`` (N,) -> (n, n+1), (K, N) -> (K, n, n+1)."""
         P = np.asarray(P, dtype=float)
         single = P.ndim <= 1
-        S = _samples(self.jacobian, self.g, self.states(P))
+        S = _samples(self.jacobian, self.g, self.states(P), self.rtol)
         return S[0] if single else S
 
 
-def _samples(jac, g, X) -> np.ndarray:
-    A = segment_mean(jac, X, what="df0/dx")
+def _samples(jac, g, X, rtol: float = QUAD_RTOL) -> np.ndarray:
+    A = segment_mean(jac, X, rtol=rtol, what="df0/dx")
     B = np.asarray(g(X), dtype=float).reshape(X.shape[0], X.shape[1], 1)
     return np.concatenate([A, B], axis=2)
 
 
 def ftc_form(f0: Callable, g: Callable, region, *, jacobian: Callable | None = None,
-             probes: int = 64, seed: int = 0) -> FTCForm:
+             probes: int = 64, seed: int = 0, rtol: float = QUAD_RTOL,
+             dep_rtol: float = 1e-12) -> FTCForm:
     """The FTC embedding of ``dx/dt = f0(x) + g(x) u`` on ``region``.
 
     Parameters
@@ -216,7 +220,12 @@ def ftc_form(f0: Callable, g: Callable, region, *, jacobian: Callable | None = N
     probes : int
         Random points of the region at which the dependence on each state is probed
         (the state moved to another random value: an entry that changes by more than
-        1e-12 of its scale depends on it).
+        ``dep_rtol`` of its scale depends on it).
+    rtol : float
+        The accuracy of the quadrature (:func:`segment_mean`): looser for a Jacobian
+        known to fewer digits (central differences).
+    dep_rtol : float
+        The tolerance of the dependence probe (above the Jacobian's noise).
 
     Returns
     -------
@@ -240,13 +249,13 @@ def ftc_form(f0: Callable, g: Callable, region, *, jacobian: Callable | None = N
     jac = jacobian if jacobian is not None else difference_jacobian(f0, box[:, 1] - box[:, 0])
     rng = np.random.default_rng(seed)
     X = rng.uniform(box[:, 0], box[:, 1], size=(probes, n))
-    S = _samples(jac, g, X)
+    S = _samples(jac, g, X, rtol)
     scale = np.abs(S).max(axis=0) + 1e-300
     depends = np.zeros((n, n + 1, n), dtype=bool)
     for j in range(n):
         Y = X.copy()
         Y[:, j] = rng.uniform(box[j, 0], box[j, 1], size=probes)
-        depends[:, :, j] = (np.abs(_samples(jac, g, Y) - S) > 1e-12 * scale).any(axis=0)
+        depends[:, :, j] = (np.abs(_samples(jac, g, Y, rtol) - S) > dep_rtol * scale).any(axis=0)
     scheduled = tuple(int(j) for j in range(n) if depends[:, :, j].any())
     return FTCForm(n, scheduled, tuple((float(box[j, 0]), float(box[j, 1])) for j in scheduled),
-                   depends[:, :, list(scheduled)], f0, g, jac)
+                   depends[:, :, list(scheduled)], f0, g, jac, rtol)

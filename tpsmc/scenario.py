@@ -82,7 +82,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -104,7 +104,7 @@ from .simulate import simulate
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
     "scenario_path", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name", "SETTINGS",
-    "PlantFmuSpec", "PLANT_FMU_INTERFACES", "PLANT_FMU_SOLVERS", "PLANT_FMU_START",
+    "PlantFmuSpec", "FMU_SCENARIO_LOADER", "PLANT_FMU_INTERFACES", "PLANT_FMU_SOLVERS", "PLANT_FMU_START",
 ]
 
 #: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
@@ -155,7 +155,8 @@ def scenario_path(name: str):
     return _bundled_dir() / f"{name}.toml"
 
 
-def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
+def load_scenario(name_or_path, *, settings: dict | None = None,
+                  plant_from_fmu: Callable | None = None) -> "Scenario":
     """Load a bundled scenario by name (``"fig12"``, ...) or a TOML file by path.
 
     Parameters
@@ -168,6 +169,11 @@ def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
         file's (``max_steps``, ``[tp] max_grid_points``), applied before the
         scenario is checked, so that a file is judged with them (the command line's
         ``--stop-time``, ``--step``, ``--max-steps``, ``--max-grid-points``).
+    plant_from_fmu : callable, optional
+        ``plant_from_fmu(spec, where, name) -> PlantModel``: the plant of a scenario with
+        ``[plant_fmu]`` and no ``plant_model``, designed from the FMU (what
+        :data:`FMU_SCENARIO_LOADER` passes); without it such a scenario is a
+        ScenarioError that names the loader.
 
     Returns
     -------
@@ -180,7 +186,8 @@ def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
     """
     if isinstance(name_or_path, str) and name_or_path in scenario_names():
         text = scenario_path(name_or_path).read_text(encoding="utf-8")
-        return Scenario.from_toml(text, default_name=name_or_path, settings=settings)
+        return Scenario.from_toml(text, default_name=name_or_path, settings=settings,
+                                  plant_from_fmu=plant_from_fmu)
     path = Path(name_or_path)
     if not path.exists():  # a folder or a FIFO is refused as such when it is read
         raise ScenarioError(
@@ -191,7 +198,7 @@ def load_scenario(name_or_path, *, settings: dict | None = None) -> "Scenario":
     except TextFileError as exc:
         raise ScenarioError(f"scenario file {shown(str(path))} is {exc}") from None
     return Scenario.from_toml(text, default_name=path.stem, source=str(path),
-                              settings=settings)
+                              settings=settings, plant_from_fmu=plant_from_fmu)
 
 
 def safe_name(text: str) -> str:
@@ -385,6 +392,9 @@ def _check_reference(where: str, ref, n: int):
 # ---------------------------------------------------------------------------
 # [plant_fmu]: a plant FMU tpsmc did not build
 
+#: What loads a scenario whose plant is designed from its plant FMU (``[plant_fmu]``
+#: without ``plant_model``): above this module, since it opens the FMU.
+FMU_SCENARIO_LOADER = "tpsmc.cosim.fmu_design.load_any_scenario"
 #: ``[plant_fmu] interface``: the FMU's Model Exchange or Co-Simulation interface, or
 #: "auto" (Model Exchange where the FMU has it and the master can integrate it).
 PLANT_FMU_INTERFACES = ("auto", "me", "cs")
@@ -455,10 +465,17 @@ def _fmu_name(where: str, value) -> str:
     return value
 
 
-def _check_plant_fmu(where: str, table, source, plant: PlantModel,
+def _check_plant_fmu(where: str, table, source, plant: PlantModel | None,
                      plant_data: dict) -> tuple[PlantFmuSpec, dict]:
     """The :class:`PlantFmuSpec` of ``table`` and the ``[plant]`` data with the states'
-    start values as ``x0``."""
+    start values as ``x0``.
+
+    ``plant`` None: the scenario has no ``plant_model`` and its plant is designed from the
+    FMU; then ``n`` is the number of ``states``, every state needs a ``region`` that holds
+    0 (the FTC form is taken about the origin), and the ``[plant]`` data are returned as
+    given (the x(0) defaults are the FMU's, known once it is opened)."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where} must be a table, got {shown(table)}")
     _check_keys(where, table, _PLANT_FMU_KEYS, required=("path", "states", "input"))
     path = table["path"]
     if not isinstance(path, str) or not path:
@@ -470,7 +487,13 @@ def _check_plant_fmu(where: str, table, source, plant: PlantModel,
                             f"({shown(str(full), 120)}"
                             + (", relative to the scenario file)" if source else ")"))
     states = table["states"]
-    n = plant.n_states
+    if plant is None:
+        if not isinstance(states, list) or not states:
+            raise ScenarioError(f"{where} states must list the FMU variables of x[1..n] (at "
+                                f"least one), got {shown(states)}")
+        n = len(states)
+    else:
+        n = plant.n_states
     if not isinstance(states, list) or len(states) != n:
         raise ScenarioError(f"{where} states must list the {n} FMU variables of x[1..{n}] "
                             f"(plant {plant.name!r} has {n} states), got {shown(states)}")
@@ -516,6 +539,19 @@ def _check_plant_fmu(where: str, table, source, plant: PlantModel,
             raise ScenarioError(f"{where} region {shown(key)} must be [low, high] with finite "
                                 f"low < high, got {shown(bounds)}")
         out_region[key] = (float(bounds[0]), float(bounds[1]))
+    if plant is None:  # designed from the FMU: the region is the form's domain
+        missing = [s for s in states if s not in out_region]
+        if missing:
+            raise ScenarioError(
+                f"{where} region has no bounds for {shown(missing)}: without plant_model the "
+                f"controller is designed from the FMU on the region, so region gives every "
+                f"state [low, high] (holding 0)")
+        for key, (lo, hi) in out_region.items():
+            if not lo <= 0.0 <= hi:
+                raise ScenarioError(
+                    f"{where} region {shown(key)} = [{lo!r}, {hi!r}] does not hold 0: the "
+                    f"design from the FMU embeds f0(x) = A(x) x about the origin (the "
+                    f"equilibrium), so each interval must hold 0")
     start = table.get("start", {})
     if not isinstance(start, dict):
         raise ScenarioError(f"{where} start must be a table of FMU variable name -> value, "
@@ -541,6 +577,9 @@ def _check_plant_fmu(where: str, table, source, plant: PlantModel,
             values[name] = value
     plant_data = dict(plant_data)
     given = plant_data.get("x0")
+    if plant is None:
+        return PlantFmuSpec(str(full.resolve()), states, inp, x0_names, interface, solver,
+                            float(tol), out_region, values), plant_data
     if x0_given and (given is None or (isinstance(given, list) and len(given) == n)):
         # (another [plant] x0 is refused by the parameter class, with its message)
         if given is not None:
@@ -848,13 +887,20 @@ class Scenario:
     """
 
     def __init__(self, data: dict, *, default_name: str = "scenario", source: str | None = None,
-                 plant: PlantModel | None = None):
+                 plant: PlantModel | None = None, plant_from_fmu: Callable | None = None):
         where = f"scenario {shown(data.get('name', default_name))}" if isinstance(data, dict) \
             else "scenario"
         if not isinstance(data, dict):
             raise ScenarioError(f"{where} must be a dict, got {type(data).__name__}")
+        from_fmu = "plant_model" not in data and "plant_fmu" in data
+        if from_fmu and plant is None and plant_from_fmu is None:
+            raise ScenarioError(
+                f"{where} has [plant_fmu] and no plant_model: its controller is designed from "
+                f"the plant FMU, which {FMU_SCENARIO_LOADER} loads (as the tpsmc commands "
+                f"do); tpsmc.scenario opens no FMU")
         _check_keys(where, data, _TOP_KEYS + _SECTIONS,
-                    required=("plant_model", "controller", "tp", "pdc"))
+                    required=("controller", "tp", "pdc") if from_fmu else
+                    ("plant_model", "controller", "tp", "pdc"))
         for key in ("name", "title", "description"):
             if key in data and not isinstance(data[key], str):
                 raise ScenarioError(f"{where} {key} must be a string, got {shown(data[key])}")
@@ -869,8 +915,14 @@ class Scenario:
                 f"(<out>/<name>.csv, build/fmus/<name>/), so it must be one plain file name "
                 f"of letters, digits, '_', '-', '+' and '.', not starting with '.' or '-', "
                 f"at most 100 characters")
-        self.plant_ref = data["plant_model"]
-        if plant is None:
+        self.plant_ref = data.get("plant_model")
+        self._plant_from_fmu = plant_from_fmu if from_fmu else None
+        if plant is None and from_fmu:
+            spec, _ = _check_plant_fmu(f"{where} [plant_fmu]", data["plant_fmu"], source, None,
+                                       {})
+            plant = plant_from_fmu(spec, f"{where} [plant_fmu]", safe_name(
+                data["name"] if isinstance(data.get("name"), str) else default_name))
+        elif plant is None:
             plant = _resolve_plant(where, self.plant_ref, source)
         self.name: str = name
         self.title: str = data.get("title", "")
@@ -931,13 +983,16 @@ class Scenario:
 
     @classmethod
     def from_toml(cls, text: str, *, default_name: str = "scenario",
-                  source: str | None = None, settings: dict | None = None) -> "Scenario":
-        """Scenario from TOML text (``settings``: see :func:`load_scenario`)."""
+                  source: str | None = None, settings: dict | None = None,
+                  plant_from_fmu: Callable | None = None) -> "Scenario":
+        """Scenario from TOML text (``settings``, ``plant_from_fmu``: see
+        :func:`load_scenario`)."""
         try:
             data = parse_toml(text)
         except ValueError as exc:
             raise ScenarioError(f"scenario {shown(source or default_name)}: {exc}") from None
-        return cls(_with_settings(data, settings), default_name=default_name, source=source)
+        return cls(_with_settings(data, settings), default_name=default_name, source=source,
+                   plant_from_fmu=plant_from_fmu)
 
     def to_dict(self, *, embed_plant: bool = False) -> dict:
         """Plain data (lists, floats, strings); ``from_dict(to_dict())`` equals ``self``.
@@ -969,7 +1024,15 @@ class Scenario:
             d["reference"] = ref
         if self.plant_fmu is not None:
             d["plant_fmu"] = self.plant_fmu.to_dict()
+        if self.designed_from_fmu:  # the plant is the FMU's
+            del d["plant_model"]
         return d
+
+    @property
+    def designed_from_fmu(self) -> bool:
+        """Whether the plant is designed from the plant FMU (``[plant_fmu]`` without
+        ``plant_model``, loaded by :data:`FMU_SCENARIO_LOADER`)."""
+        return self.plant_ref is None and self.plant_fmu is not None
 
     def _plant_data(self, embed: bool):
         ref = self.plant_ref
@@ -1084,8 +1147,12 @@ class Scenario:
                     cur[i - 1] = value
                 else:
                     cur = cur[i - 1]
-        new = Scenario(d, default_name=self.name, source=self.source,
-                       plant=self.region_plant or self.plant)
+        if self.designed_from_fmu:  # the start values may change the FMU's plant
+            new = Scenario(d, default_name=self.name, source=self.source,
+                           plant_from_fmu=self._plant_from_fmu)
+        else:
+            new = Scenario(d, default_name=self.name, source=self.source,
+                           plant=self.region_plant or self.plant)
         if self._design is not None and new.design_key() == self._design_key:
             new._design, new._design_key = self._design, self._design_key
         return new

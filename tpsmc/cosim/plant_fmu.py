@@ -51,7 +51,7 @@ from .model_exchange import (Integrator, MEInstance, continuous_states,
 from .system import SystemVariables
 
 __all__ = [
-    "PlantFmuError", "PlantFmu", "open_plant_fmu", "ModelExchangeProbe", "CoSimulationProbe",
+    "PlantFmuError", "PlantFmu", "open_plant_fmu", "plant_fmu_of", "ModelExchangeProbe", "CoSimulationProbe",
     "open_probe", "affine_form", "AffineForm", "region_points", "check_agreement",
     "Agreement", "AFFINE_RTOL", "AGREEMENT_POINTS", "AGREEMENT_RTOL", "CS_AGREEMENT_RTOL",
     "CS_PROBE_STEP", "FD_STEP", "INSTANCE",
@@ -329,20 +329,27 @@ def open_plant_fmu(scenario) -> PlantFmu:
     tpsmc.cosim.archive.ArchiveError
         The file is no FMU.
     """
-    from .archive import read_model_description
-
     spec = scenario.plant_fmu
     if spec is None:
         raise PlantFmuError(f"scenario {scenario.name!r} has no [plant_fmu]")
+    x0 = tuple(float(v) for v in scenario.plant_params.x0)
+    return plant_fmu_of(spec, f"scenario {scenario.name!r} [plant_fmu]", x0=x0)
+
+
+def plant_fmu_of(spec, where: str, *, x0=None) -> PlantFmu:
+    """The :class:`PlantFmu` of a ``[plant_fmu]`` table (:class:`tpsmc.scenario.PlantFmuSpec`),
+    checked against the FMU; ``where`` names the table in messages, ``x0`` the scenario's
+    x(0) (None: not known yet; it is checked for Co-Simulation states).  The last one
+    opened is kept (a study opens the same one over and over)."""
+    from .archive import read_model_description
+
     path = Path(spec.path)
     st = path.stat()
-    x0 = tuple(float(v) for v in scenario.plant_params.x0)
-    key = (repr(spec), st.st_mtime_ns, st.st_size, x0)
+    key = (repr(spec), st.st_mtime_ns, st.st_size, x0, where)
     if key not in _OPENED:
         md = read_model_description(path)
-        where = f"scenario {scenario.name!r} [plant_fmu], FMU {shown(str(path), 120)}"
-        _OPENED.clear()  # one at a time: a study opens the same one over and over
-        _OPENED[key] = PlantFmu(spec, md, where, x0=x0)
+        _OPENED.clear()
+        _OPENED[key] = PlantFmu(spec, md, f"{where}, FMU {shown(str(path), 120)}", x0=x0)
     return _OPENED[key]
 
 
