@@ -486,8 +486,17 @@ def _blend_full_rank(W: np.ndarray, W_safe: np.ndarray) -> np.ndarray:
     return W_safe
 
 
+#: Weights within this of a column's largest count as its peak (the first of them is
+#: taken): the order of the columns does not hang on round-off between equal peaks (an
+#: even function's weighting function peaks at both ends of its interval).
+PEAK_TOL = 1e-9
+
+
 def _column_order(W: np.ndarray) -> np.ndarray:
-    peak = np.argmax(W, axis=0)
+    """The canonical order of the weighting functions: by where each first comes within
+    :data:`PEAK_TOL` of its largest value, then by their values from the last grid
+    point back."""
+    peak = np.argmax(W >= W.max(axis=0) - PEAK_TOL, axis=0)
     keys = [np.arange(W.shape[1])] + [-W[i] for i in range(W.shape[0] - 1, -1, -1)] + [peak]
     return np.lexsort(keys)
 
