@@ -15,7 +15,7 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
     """Command line: ``tpsmc build [--scenario NAME | --config FILE.toml] [--out DIR]``."""
     from ..export import DEFAULT_OUT, DEFAULT_SCENARIO, build_fmus
     from ..runtime.errors import TPSMCError
-    from ..scenario import load_scenario, scenario_names
+    from ..scenario import scenario_names
 
     ap = Parser(
         prog=prog,
@@ -44,11 +44,14 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
         from ..output import OutputFolder
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # printed below, from res.notes
-            scenario = load_scenario(which, settings=settings_of(args))
+            from ..cosim.fmu_design import load_any_scenario
+            scenario = load_any_scenario(which, settings=settings_of(args))
             agreement = None
             if scenario.plant_fmu is not None:  # before anything is written
                 from ..cosim.plant_fmu import check_agreement, open_plant_fmu
-                agreement = check_agreement(scenario, open_plant_fmu(scenario))
+                fmu = open_plant_fmu(scenario)
+                agreement = "designed from the plant FMU (no plant file)" \
+                    if scenario.designed_from_fmu else check_agreement(scenario, fmu).describe()
             if args.out is not None:
                 OutputFolder(args.out).close()  # the chosen folder: created, checked
             res = build_fmus(scenario, args.out, kind=args.fmu_kind,
@@ -63,7 +66,7 @@ def main(argv=None, prog: str = "tpsmc build") -> int:
     if agreement is not None:
         print(f"scenario {res.scenario}: wrote the {label} controller FMU, FMI "
               f"{res.fmi_version}.0{layout}, for the plant FMU {res.plant_fmu}")
-        print(f"  {agreement.describe()}")
+        print(f"  {agreement}")
         _print_files(res, ssp)
         return 0
     print(f"scenario {res.scenario}: wrote {label} FMUs, FMI {res.fmi_version}.0{layout}")

@@ -41,9 +41,9 @@ def _info_scenario(target, *, design: bool, log=print) -> int:
     from plant_models.expressions import to_text
 
     from ..cosim.closed_loop import closed_loop_start_values
-    from ..scenario import load_scenario
+    from ..cosim.fmu_design import load_any_scenario
     from .run import checked_plant_fmu
-    sc = checked_plant_fmu(load_scenario(target))
+    sc = checked_plant_fmu(load_any_scenario(target))
     log(f"scenario {sc.name}: {sc.title}")
     if sc.description:
         log(f"  {sc.description}")
@@ -106,14 +106,21 @@ def _log_embedding(sel: dict, log) -> None:
 
 def _info_plant_fmu(sc, log) -> None:
     """The plant FMU of a scenario: the mapping, and the form derived from the FMU (the
-    affinity in u, f0 and g at x(0), the Jacobians), its agreement with the plant file."""
+    affinity in u, f0 and g at x(0), the Jacobians), its agreement with the plant file, or
+    the FTC form the design takes from the FMU (without plant file)."""
     import numpy as np
     from ..cosim.plant_fmu import affine_form, check_agreement, open_plant_fmu, open_probe, \
         region_points
     fmu = open_plant_fmu(sc)
     for line in fmu.describe():
         log(f"  {line}")
-    log(f"  {check_agreement(sc, fmu).describe()}")
+    if sc.designed_from_fmu:
+        from ..cosim.fmu_design import fmu_form_of
+        for line in fmu_form_of(sc.plant_fmu, f"scenario {sc.name!r} [plant_fmu]",
+                                sc.plant.name).describe():
+            log(f"  {line}")
+    else:
+        log(f"  {check_agreement(sc, fmu).describe()}")
     x0 = np.asarray(sc.plant_params.x0, dtype=float)
     with open_probe(fmu, stop_time=sc.stop_time) as probe:
         form = affine_form(probe, region_points(fmu, 32))
@@ -188,8 +195,8 @@ def cmd_info(args, log=print) -> int:
     if getattr(args, "plant", False) or _is_plant(target):
         return _info_plant(target, log)
     if getattr(args, "toml", False):
-        from ..scenario import load_scenario
-        log(load_scenario(target).to_toml().rstrip("\n"))
+        from ..cosim.fmu_design import load_any_scenario
+        log(load_any_scenario(target).to_toml().rstrip("\n"))
         return 0
     return _info_scenario(target, design=not args.no_design, log=log)
 

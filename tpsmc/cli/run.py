@@ -89,8 +89,8 @@ def _scenario(name_or_path, overrides, args):
     """The scenario with the command's --stop-time, --step and limits (applied when it is
     loaded, so that the file is judged with them) and the --set overrides; a plant FMU
     (``[plant_fmu]``) checked against the FMU (:func:`tpsmc.cosim.plant_fmu.open_plant_fmu`)."""
-    from ..scenario import load_scenario
-    sc = load_scenario(name_or_path, settings=settings_of(args))
+    from ..cosim.fmu_design import load_any_scenario
+    sc = load_any_scenario(name_or_path, settings=settings_of(args))
     sc = sc.with_overrides(dict(overrides)) if overrides else sc
     return checked_plant_fmu(sc)
 

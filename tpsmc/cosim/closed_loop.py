@@ -169,7 +169,8 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
 
     With a plant FMU (``[plant_fmu]``) the plant must be that FMU (the same bytes), and
     its right-hand side must agree with the plant file the controller was designed from
-    (:func:`tpsmc.cosim.plant_fmu.check_agreement`).
+    (:func:`tpsmc.cosim.plant_fmu.check_agreement`; a scenario designed from the FMU has
+    none).
 
     Raises
     ------
@@ -222,7 +223,8 @@ def check_closed_loop_fmus(build_result_or_paths, scenario, design=None) -> tupl
             raise ConfigurationError(
                 f"the plant FMU {plant} is not the FMU of scenario {scenario.name!r} "
                 f"([plant_fmu] path = {scenario.plant_fmu.path})")
-        check_agreement(scenario, fmu)
+        if not scenario.designed_from_fmu:
+            check_agreement(scenario, fmu)
         return ctrl, plant
     pcfg = config(plant, "tpsmc_plant.json")
     if pcfg is not None and pcfg.get("plant_digest") != digest:

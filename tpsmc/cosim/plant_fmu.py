@@ -747,8 +747,12 @@ def check_agreement(scenario, fmu: PlantFmu | None = None, *,
     Raises
     ------
     PlantFmuError
-        They disagree: the message names the state, the point and both values.
+        They disagree: the message names the state, the point and both values; or the
+        scenario has no plant file (its plant is designed from the FMU).
     """
+    if getattr(scenario, "designed_from_fmu", False):
+        raise PlantFmuError(f"scenario {scenario.name!r} has no plant_model: its plant is "
+                            f"designed from the plant FMU, there is no plant file to agree with")
     fmu = open_plant_fmu(scenario) if fmu is None else fmu
     key = (fmu.digest(), repr(fmu.spec), scenario.plant.digest, repr(scenario.plant_params),
            float(scenario.stop_time), int(points))

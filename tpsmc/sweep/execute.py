@@ -444,7 +444,8 @@ def _plant_fmu_of(study: Study, scenario) -> tuple:
                          f"([plant_fmu]); a study of it builds the controller FMU for it")
     try:
         fmu = open_plant_fmu(scenario)
-        check_agreement(scenario, fmu)
+        if not scenario.designed_from_fmu:  # else there is no plant file to agree with
+            check_agreement(scenario, fmu)
     except ValueError as exc:  # PlantFmuError, ArchiveError
         raise StudyError(f"study.scenario: {exc}") from None
     integrator = fmu.integrator(scenario.plant_params.internal_step)
@@ -454,11 +455,12 @@ def _plant_fmu_of(study: Study, scenario) -> tuple:
 
 def _load_scenario(study: Study):
     """The study's scenario (a StudyError naming study.scenario when it cannot be read)."""
-    from ..scenario import ScenarioError, load_scenario
+    from ..cosim.fmu_design import load_any_scenario
+    from ..scenario import ScenarioError
 
     try:
-        return load_scenario(study.scenario)
-    except ScenarioError as exc:
+        return load_any_scenario(study.scenario)
+    except (ScenarioError, ValueError) as exc:  # PlantFmuError, ArchiveError
         raise StudyError(f"study.scenario: {exc}") from None
 
 
