@@ -11,6 +11,12 @@ a plant FMU at the TP grid costs.
     derivatives, against the design from the equivalent plant file in the same run
     (the part of a design from the FMU that probes; target for the whole design from
     the FMU: < 5 s).
+(c) The whole design from that FMU alone (``[plant_fmu]`` without ``plant_model``:
+    tpsmc.cosim.fmu_design, the FTC form of its derivatives, then the TP model and the
+    PDC gains), each in a fresh process with an empty cache (cold) and again with the
+    samples cached (warm), against the design from the equivalent plant file in the same
+    run: with ``[region]`` (its forms derived and judged, the usual way) and its
+    state-scheduled form alone (the form the FMU design builds).  Target: < 5 s.
 
 Usage::
 
@@ -103,6 +109,77 @@ def _probe_costs(grid: int, repeat: int, folder: Path) -> dict:
             "evaluations": 4 * points, "jacobian_columns": (sc.plant.n_states + 1) * points}
 
 
+_COLD = r"""
+import json, sys, time, tomllib
+sys.path.insert(0, {tests!r})
+kind, fmu, grid = sys.argv[1], sys.argv[2], int(sys.argv[3])
+t0 = time.perf_counter()
+import numpy as np
+from tpsmc.scenario import Scenario
+from tpsmc.cosim.fmu_design import fmu_plant
+t_import = time.perf_counter() - t0
+states = ["arm.angle", "arm.rate", "motor.torque"]
+region = [[-0.7, 0.7], [-2.0, 2.0], [-5.0, 5.0]]
+data = {{"name": "arm", "stop_time": 5.0, "step": 1e-3, "plant": {{"x0": [0.4, 0.0, 0.0]}},
+        "controller": {{"C": [1.0, 1.0, 0.2], "k0": 0.05, "kbar": 1.0, "psi": 0.01}},
+        "tp": {{"grid": grid}}, "pdc": {{"alpha": 0.5}}}}
+out = {{}}
+for rep in ("cold", "warm"):
+    t = time.perf_counter()
+    if kind == "fmu":
+        data["plant_fmu"] = {{"path": fmu, "states": states, "input": "drive.voltage",
+                             "region": dict(zip(states, region))}}
+        sc = Scenario(data, plant_from_fmu=fmu_plant)
+    else:
+        from plant_models.plant_file import parse_plant
+        pf = tomllib.loads(open({arm!r}).read())
+        pf.pop("scheduling"); pf.pop("lpv")
+        pf["region"] = dict(zip(["angle", "rate", "torque"], region))
+        if kind == "state":
+            from plant_models.embedding import derive_candidates
+            [c] = [c for c in derive_candidates(parse_plant(pf, "arm")).candidates
+                   if c.scheduling_mode == "state"]
+            plant = c.plant_file.plant_model()
+            t = time.perf_counter()  # the design of the form alone
+            sc = Scenario({{**data, "plant_model": "arm"}}, plant=plant)
+        else:
+            sc = Scenario({{**data, "plant_model": pf}})
+    d = sc.design()
+    out[rep] = time.perf_counter() - t
+    if kind == "fmu":  # the next one finds the samples in the cache, not in this process
+        import tpsmc.cosim.fmu_design as fd, tpsmc.cosim.plant_fmu as pfm
+        fd._FORMS.clear(); pfm._OPENED.clear()
+        out["K"] = np.asarray(d.pdc.K).tolist()
+    out["vertices"] = int(d.model.n_vertices)
+out["import"] = t_import
+print(json.dumps(out))
+"""
+
+
+def _design_costs(grid: int, folder: Path) -> dict:
+    """Design times of (c), each in a fresh process with an empty cache."""
+    import json
+    import os
+    import subprocess
+
+    import casadi_plants
+    problem = casadi_plants.casadi_problem()
+    if problem:
+        return {"skipped": problem}
+    fmu_path = casadi_plants.build_arm(folder / "casadi_c")
+    code = _COLD.format(tests=str(HERE.parent / "tests"),
+                        arm=str(HERE.parent / "tests" / "plants" / "arm.toml"))
+    out = {}
+    for kind in ("fmu", "region", "state"):
+        cache = folder / f"cache_{kind}"
+        cache.mkdir(mode=0o700)
+        env = dict(os.environ, TPSMC_CACHE_DIR=str(cache))
+        run = subprocess.run([sys.executable, "-c", code, kind, str(fmu_path), str(grid)],
+                             capture_output=True, text=True, env=env, check=True)
+        out[kind] = json.loads(run.stdout.strip().splitlines()[-1])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--stop-time", type=float, default=2.0)
@@ -112,6 +189,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="tpsmc_bench_plant_fmu_") as tmp:
         loops = _loop_costs(args.stop_time, args.repeat, Path(tmp))
         probes = _probe_costs(args.grid, args.repeat, Path(tmp))
+        designs = _design_costs(args.grid, Path(tmp))
 
     n = loops["n_steps"]
     best = loops["best"]
@@ -141,6 +219,22 @@ def main(argv=None) -> int:
     print(f"    probing / plant-file design: {probes['probe'] / probes['design']:.2f}x; "
           f"probing + plant-file design: {probes['probe'] + probes['design']:.2f} s "
           f"(the target of the whole design from the FMU: < 5 s)")
+    print()
+    if "skipped" in designs:
+        print(f"(c) skipped: {designs['skipped']}")
+        return 0
+    f, r, st = designs["fmu"], designs["region"], designs["state"]
+    print(f"(c) the design of the CasADi arm (load + TP model + PDC, grid {args.grid} per "
+          f"scheduling variable), each in a fresh process, empty cache then warm")
+    print(f"    from the FMU alone:                        cold {f['cold']:.3f} s, warm "
+          f"{f['warm']:.3f} s ({f['vertices']} vertices; target < 5 s: "
+          f"{'met' if f['cold'] < 5 else 'NOT met'})")
+    print(f"    from the plant file with [region] (derived): cold {r['cold']:.3f} s, warm "
+          f"{r['warm']:.3f} s ({r['vertices']} vertices)")
+    print(f"    from its state-scheduled form (design only): cold {st['cold']:.3f} s, warm "
+          f"{st['warm']:.3f} s")
+    print(f"    FMU / plant file with [region] (cold): {f['cold'] / r['cold']:.2f}x; "
+          f"FMU / state-scheduled form (cold): {f['cold'] / st['cold']:.2f}x")
     return 0
 
 

@@ -18,13 +18,15 @@ from typing import Callable
 
 import numpy as np
 
+from tpsmc.runtime.errors import TPSMCError
+
 from .base import PlantModel, name_problem, plant_from_module
 from .codegen import python_literal
 
 __all__ = ["SampledSource", "sampled_plant", "state_identifiers", "SampledPlantError"]
 
 
-class SampledPlantError(ValueError):
+class SampledPlantError(TPSMCError, ValueError):
     """The right-hand side of a sampled plant was asked for: it is the FMU's."""
 
 
