@@ -56,8 +56,11 @@ A plant FMU from another tool (``[plant_fmu]``, :class:`PlantFmuSpec`, docs/plan
     "rope.length" = 1.2                #   states are x(0) (they become [plant] x0)
 
 The controller is designed from ``plant_model`` (the plant file the FMU is checked
-against, :mod:`tpsmc.cosim.plant_fmu`); the FMU engines co-simulate the controller FMU
-with the plant FMU.  The table's form is checked here (the file exists, the keys, the
+against, :mod:`tpsmc.cosim.plant_fmu`), or, without ``plant_model``, from the FMU alone
+(:mod:`tpsmc.cosim.fmu_design`: ``region`` then gives every state an interval holding 0;
+:data:`FMU_SCENARIO_LOADER` loads such a scenario, :func:`load_scenario` refuses it
+naming that function); the FMU engines co-simulate the controller FMU with the plant
+FMU.  The table's form is checked here (the file exists, the keys, the
 kinds of the values, region keys among the states, x(0) given once); the names and
 values against the FMU's model description when the FMU is opened
 (:func:`tpsmc.cosim.plant_fmu.open_plant_fmu`, which every command calls right after

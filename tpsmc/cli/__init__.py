@@ -46,6 +46,8 @@ master (``ssp`` where the plant FMU is an FMI 2.0 Co-Simulation FMU; the other e
 refuse it), ``build`` writes the controller FMU and ``<scenario>.ssp`` wiring the two by
 the FMU's names, ``info`` prints the mapping and the form derived from the FMU; the FMU
 is checked against the scenario and its plant file first (exit 2 with the reason).
+Without ``plant_model`` the controller is designed from the FMU alone (its Model
+Exchange derivatives on ``[plant_fmu] region``; ``info`` prints the form).
 
 Failures.  Bad input: a message on stderr and exit status 2, nothing
 written.  A run that fails part-way (an FMU error, a diverging plant): the
