@@ -374,3 +374,38 @@ step = 1e-3
     t = got.table
     ise = float(np.trapezoid(t["x1"] ** 2 + t["x2"] ** 2, t["time"]))
     assert float(rows[0]["ise_x"]) == pytest.approx(ise, rel=1e-9)
+
+
+def test_central_differences_where_the_fmu_has_no_directional_derivatives(native_fmus):
+    """tpsmc's own native plant FMU of scenario duffing (Model Exchange, no directional
+    derivatives): the Jacobians by central differences, the form the analytic FTC form
+    ``A21 = -1 - k3 x1^2`` to 1e-7, and the design that of the plant file
+    duffing_derived's state-scheduled form to 1e-6."""
+    from plant_models import get_plant
+    from tpsmc.cosim.fmu_design import fmu_plant
+    built = native_fmus("duffing")
+    data = {"name": "duffing_from_fmu", "stop_time": 1.0, "step": 1e-3,
+            "plant": {"x0": [1.5, 0.0]},
+            "plant_fmu": {"path": str(built.plant_fmu), "states": ["x[1]", "x[2]"],
+                          "input": "u", "region": {"x[1]": [-2.0, 2.0], "x[2]": [-5.0, 5.0]},
+                          "start": {"w_offset": 0.0, "w_amplitude": 0.0, "dk": 0.0}},
+            "controller": {"C": [1.0, 1.0], "k0": 0.05, "kbar": 1.0, "psi": 0.01},
+            "tp": {"grid": 11}, "pdc": {"alpha": 0.5}}
+    sc = Scenario(data, plant_from_fmu=fmu_plant)
+    form = fmu_form_of(sc.plant_fmu, f"scenario {sc.name!r} [plant_fmu]", sc.plant.name)
+    assert form.method == "central differences"
+    assert sc.plant.lpv_domain == ((-2.0, 2.0),)
+    P = np.linspace(-2.0, 2.0, 9)[:, None]
+    S = sc.plant.lpv(P)
+    np.testing.assert_allclose(S[:, 1, 0], -1.0 - P[:, 0] ** 2, rtol=1e-7)
+    np.testing.assert_allclose(S[:, :, 1:], np.tile([[1.0, 0.0], [-0.3, 1.0]], (9, 1, 1)),
+                               rtol=1e-7, atol=1e-9)
+    pf = get_plant("duffing_derived").source
+    [cand] = [c for c in derive_candidates(pf).candidates if c.scheduling_mode == "state"]
+    ref = Scenario({**{k: v for k, v in data.items() if k != "plant_fmu"},
+                    "plant_model": "duffing_derived"}, plant=cand.plant_file.plant_model())
+    d, r = sc.design(), ref.design()
+    for a, b in zip(d.model.vertex_matrices(), r.model.vertex_matrices()):
+        assert np.abs(a - b).max() <= 1e-6 * np.abs(b).max()
+    K, KR = np.asarray(d.pdc.K), np.asarray(r.pdc.K)
+    assert np.abs(K - KR).max() <= 1e-6 * np.abs(KR).max()

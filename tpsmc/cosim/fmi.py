@@ -221,6 +221,12 @@ _FMI3_CTYPES = {"Float64": c_double, "Float32": c_float, "Int8": c_int8, "UInt8"
                 "Int64": c_int64, "UInt64": c_uint64, "Boolean": c_bool}
 
 
+def _stop_time(stop):
+    """The stop time an FMU is given: None (not defined) for an open end (``inf``: a probe
+    that evaluates the right-hand side at points, no run)."""
+    return stop if stop is not None and math.isfinite(stop) else None
+
+
 class Fmi2Api:
     """FMI 2.0 through FMPy's ``FMU2Slave``: the per-version part of the master."""
 
@@ -270,7 +276,8 @@ class Fmi2Api:
 
     @staticmethod
     def setup(inst, t0, stop):
-        inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment, None, t0, stop)
+        inst.call("fmi2SetupExperiment", t0, inst.fmu.setupExperiment, None, t0,
+                  _stop_time(stop))
 
     @staticmethod
     def enter_initialization(inst, t0, stop):
@@ -351,7 +358,7 @@ class Fmi3Api:
     @staticmethod
     def enter_initialization(inst, t0, stop):
         inst.call("fmi3EnterInitializationMode", t0, inst.fmu.enterInitializationMode,
-                  None, t0, stop)
+                  None, t0, _stop_time(stop))
 
     @staticmethod
     def exit_initialization(inst, t0):

@@ -14,7 +14,8 @@ the FMU, and its quasi-LPV form is derived from the FMU's right-hand side
    ``B(x) = g(x)`` (:func:`plant_models.ftc.ftc_form`, Gauss-Legendre quadrature by the
    rule the plant files' ``{ integral = ... }`` entries use), scheduled on the states on
    which ``A`` or ``B`` depend (found at random points of the region, to
-   :data:`DEP_RTOL`; the others are held at 0 when sampled), each on its interval of
+   :data:`DEP_RTOL`; the others are held at 0 when sampled, and so is, per entry of ``[A B]``, every
+   scheduling variable it does not depend on), each on its interval of
    ``[plant_fmu] region``; a form that depends on no state is scheduled on ``x[1]``
    (one vertex system), as a plant file's is;
 4. the plant a :class:`plant_models.base.PlantModel` (:mod:`plant_models.sampled`)
@@ -213,23 +214,42 @@ class FmuForm:
 
     def lpv(self, P) -> np.ndarray:
         """``S(p) = [A(p) B(p)]`` at the scheduling points ``P``: (N,) -> (n, n+1),
-        (K, N) -> (K, n, n+1); each point computed once."""
+        (K, N) -> (K, n, n+1).
+
+        Each entry is taken at the point with the scheduling variables it does not depend
+        on (:attr:`plant_models.ftc.FTCForm.dep`) set to 0: so it is exactly constant
+        along them, as the mask says (central differences would otherwise leave their
+        noise there), and an entry that depends on none is computed once.  Each point is
+        computed once."""
         P = np.asarray(P, dtype=float)
         single = P.ndim <= 1
         N = len(self.form.scheduled)
         if (single and P.size != N) or (not single and (P.ndim != 2 or P.shape[1] != N)):
             raise ValueError(f"p must have N = {N} entries per point, got shape {P.shape}")
-        P = np.ascontiguousarray(P.reshape(-1, N))
+        P = P.reshape(-1, N)
+        dep = self.form.dep
+        out = np.empty((P.shape[0],) + dep.shape[:2])
+        for pattern in sorted({tuple(bool(b) for b in dep[i, j])
+                               for i in range(dep.shape[0]) for j in range(dep.shape[1])}):
+            keep = np.array(pattern, dtype=bool)
+            Q = np.where(keep, P, 0.0)
+            S = self._at_points(Q)
+            mask = (dep == keep).all(axis=2)
+            out[:, mask] = S[:, mask]
+        return out[0] if single else out
+
+    def _at_points(self, P) -> np.ndarray:
+        """The form's samples at the points ``P`` (K, N), each computed once."""
+        P = np.ascontiguousarray(P, dtype=float) + 0.0  # -0.0 is 0.0
         keys = [row.tobytes().hex() for row in P]
-        todo = [i for i, k in enumerate(keys) if k not in self._samples]
+        todo = list({k: i for i, k in enumerate(keys) if k not in self._samples}.values())
         if todo:
             with self._sampler.opened():
                 S = self.form.lpv(P[todo])
             for i, s in zip(todo, S):
                 self._samples[keys[i]] = s
             self._save()
-        out = np.stack([self._samples[k] for k in keys])
-        return out[0] if single else out
+        return np.stack([self._samples[k] for k in keys])
 
     def describe(self) -> list:
         """The derived form, as lines of text."""
