@@ -409,3 +409,18 @@ def test_central_differences_where_the_fmu_has_no_directional_derivatives(native
         assert np.abs(a - b).max() <= 1e-6 * np.abs(b).max()
     K, KR = np.asarray(d.pdc.K), np.asarray(r.pdc.K)
     assert np.abs(K - KR).max() <= 1e-6 * np.abs(KR).max()
+
+
+def test_the_library_engine_has_no_plant_file_to_simulate(designs):
+    from tpsmc.cosim.engines import plant_fmu_problem
+    sc, ref = designs("pendulum")
+    assert "the library engine has no plant file to simulate (its plant is designed from " \
+           "the FMU)" in plant_fmu_problem("library", sc)
+    assert "the library engine would simulate the plant file instead" in \
+        plant_fmu_problem("library", ref)
+    assert plant_fmu_problem("master", sc) is None
+    with pytest.raises(ValueError, match="its right-hand side is the FMU's"):
+        sc.plant.rhs(0.0, np.zeros(2), 0.0, 0.0, sc.plant_params)
+    with pytest.raises(ScenarioError, match="has no plant file to simulate: its plant is the "
+                       "FMU .*; co-simulate it"):
+        sc.simulate()

@@ -107,7 +107,8 @@ from .simulate import simulate
 __all__ = [
     "Scenario", "Design", "ScenarioError", "load_scenario", "scenario_names",
     "scenario_path", "PAPER_SCENARIOS", "TP_HULLS", "SCENARIO_NAME", "safe_name", "SETTINGS",
-    "PlantFmuSpec", "FMU_SCENARIO_LOADER", "PLANT_FMU_INTERFACES", "PLANT_FMU_SOLVERS", "PLANT_FMU_START",
+    "PlantFmuSpec", "FMU_SCENARIO_LOADER", "PLANT_FMU_INTERFACES", "PLANT_FMU_SOLVERS",
+    "PLANT_FMU_START",
 ]
 
 #: Allowed ``[tp] hull`` values: a hull type of :func:`tpsmc.design.tp.tp_transform`, or
@@ -1242,7 +1243,13 @@ class Scenario:
     def simulate(self, *, h: float | None = None, stop_time: float | None = None,
                  design: Design | None = None, max_steps: int | None = None) -> SimulationResult:
         """Closed-loop run with :func:`tpsmc.simulate.simulate` (defaults: ``step``,
-        ``stop_time``, ``max_steps``)."""
+        ``stop_time``, ``max_steps``); a scenario designed from its plant FMU has no plant
+        to simulate here (a ScenarioError: co-simulate it)."""
+        if self.designed_from_fmu:
+            raise ScenarioError(
+                f"scenario {self.name!r} has no plant file to simulate: its plant is the FMU "
+                f"{self.plant_fmu.path}; co-simulate it (tpsmc.cosim.closed_loop.closed_loop, "
+                f"tpsmc simulate --engine master)")
         res = simulate(self.plant, self.plant_params, self.controller(design),
                        stop_time=self.stop_time if stop_time is None else stop_time,
                        h=self.step if h is None else h, reference=self.reference,

@@ -81,8 +81,11 @@ def plant_fmu_problem(engine_name: str, scenario) -> str | None:
         return (f"{where} ({what}); the ssp engine runs FMPy's SSP simulator, which runs FMI "
                 f"2.0 Co-Simulation FMUs only: use --engine master")
     if engine_name == "library":
-        return (f"{where}; the library engine would simulate the plant file instead: use "
-                f"--engine master (or ssp for an FMI 2.0 Co-Simulation plant FMU)")
+        instead = ("has no plant file to simulate (its plant is designed from the FMU)"
+                   if getattr(scenario, "designed_from_fmu", False) else
+                   "would simulate the plant file instead")
+        return (f"{where}; the library engine {instead}: use --engine master (or ssp for "
+                f"an FMI 2.0 Co-Simulation plant FMU)")
     return (f"{where}; the {engine_name} engine wires tpsmc's own plant FMU: use --engine "
             f"master (or ssp for an FMI 2.0 Co-Simulation plant FMU)")
 

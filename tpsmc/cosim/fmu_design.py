@@ -14,9 +14,9 @@ the FMU, and its quasi-LPV form is derived from the FMU's right-hand side
    ``B(x) = g(x)`` (:func:`plant_models.ftc.ftc_form`, Gauss-Legendre quadrature by the
    rule the plant files' ``{ integral = ... }`` entries use), scheduled on the states on
    which ``A`` or ``B`` depend (found at random points of the region, to
-   :data:`DEP_RTOL`; the others are held at 0 when sampled, and so is, per entry of ``[A B]``, every
-   scheduling variable it does not depend on), each on its interval of
-   ``[plant_fmu] region``; a form that depends on no state is scheduled on ``x[1]``
+   :data:`DEP_RTOL`; the others are held at 0 when sampled, and so is, per entry of
+   ``[A B]``, every scheduling variable it does not depend on), each on its interval
+   of ``[plant_fmu] region``; a form that depends on no state is scheduled on ``x[1]``
    (one vertex system), as a plant file's is;
 4. the plant a :class:`plant_models.base.PlantModel` (:mod:`plant_models.sampled`)
    whose ``lpv`` samples the FMU; the samples are computed once per point and kept in

@@ -51,7 +51,8 @@ from .model_exchange import (Integrator, MEInstance, continuous_states,
 from .system import SystemVariables
 
 __all__ = [
-    "PlantFmuError", "PlantFmu", "open_plant_fmu", "plant_fmu_of", "ModelExchangeProbe", "CoSimulationProbe",
+    "PlantFmuError", "PlantFmu", "open_plant_fmu", "plant_fmu_of", "ModelExchangeProbe",
+    "CoSimulationProbe",
     "open_probe", "affine_form", "AffineForm", "region_points", "check_agreement",
     "Agreement", "AFFINE_RTOL", "AGREEMENT_POINTS", "AGREEMENT_RTOL", "CS_AGREEMENT_RTOL",
     "CS_PROBE_STEP", "FD_STEP", "INSTANCE",

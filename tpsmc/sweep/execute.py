@@ -435,6 +435,10 @@ def _plant_fmu_of(study: Study, scenario) -> tuple:
     if scenario.plant_fmu is None:
         return ()
     from ..cosim.plant_fmu import check_agreement, open_plant_fmu
+    if study.engine == "library" and scenario.designed_from_fmu:
+        raise StudyError(f"study.engine = 'library': scenario {scenario.name!r} has no plant "
+                         f"file to simulate (its plant is designed from the plant FMU "
+                         f"{scenario.plant_fmu.path}): use engine 'fmu'")
     if study.engine == "library":
         raise StudyError(f"study.engine = 'library' would simulate the plant file of scenario "
                          f"{scenario.name!r}, which co-simulates the plant FMU "
