@@ -23,27 +23,32 @@ from tpsmc.runtime.errors import TPSMCError
 from .base import PlantModel, name_problem, plant_from_module
 from .codegen import python_literal
 
-__all__ = ["SampledSource", "sampled_plant", "state_identifiers", "SampledPlantError"]
+__all__ = ["SampledSource", "sampled_plant", "state_identifiers", "identifier",
+           "SampledPlantError"]
 
 
 class SampledPlantError(TPSMCError, ValueError):
     """The right-hand side of a sampled plant was asked for: it is the FMU's."""
 
 
+def identifier(raw, fallback: str) -> str:
+    """``raw`` made an identifier that :func:`plant_models.base.name_problem` accepts:
+    every character that is no ASCII letter, digit or ``_`` becomes ``_``, a leading
+    digit gets ``x_``; ``fallback`` where that is still no name (a keyword, empty)."""
+    text = "".join(c if (c.isascii() and (c.isalnum() or c == "_")) else "_"
+                   for c in str(raw))[:50].strip("_") or fallback
+    if text[0].isdigit():
+        text = "x_" + text
+    return fallback if name_problem(text) is not None else text
+
+
 def state_identifiers(names) -> tuple:
-    """Identifiers for the states named ``names`` (an FMU's: ``pend.angle``): every
-    character that is no letter, digit or ``_`` becomes ``_``, a leading digit gets
-    ``x_``, and clashes get ``_2``, ``_3`` (each checked by
-    :func:`plant_models.base.name_problem`; a name that cannot be made one becomes
-    ``x<j>``)."""
+    """Identifiers for the states named ``names`` (an FMU's: ``pend.angle`` becomes
+    ``pend_angle``, :func:`identifier`; ``x<j>`` where none can be made), clashes
+    numbered ``_2``, ``_3``."""
     out = []
     for j, raw in enumerate(names):
-        text = "".join(c if (c.isascii() and (c.isalnum() or c == "_")) else "_"
-                       for c in str(raw))[:50].strip("_") or f"x{j + 1}"
-        if text[0].isdigit():
-            text = "x_" + text
-        if name_problem(text) is not None:
-            text = f"x{j + 1}"
+        text = identifier(raw, f"x{j + 1}")
         base, k = text, 2
         while text in out:
             text = f"{base}_{k}"

@@ -424,3 +424,22 @@ def test_the_library_engine_has_no_plant_file_to_simulate(designs):
     with pytest.raises(ScenarioError, match="has no plant file to simulate: its plant is the "
                        "FMU .*; co-simulate it"):
         sc.simulate()
+
+
+def test_the_names_in_the_generated_code_are_identifiers(casadi_fmus):
+    """The FMU's and the scenario's names become identifiers before they reach the
+    generated scheduling code: ``pend.angle`` -> ``pend_angle``, clashes numbered, a
+    keyword or an empty name replaced; the plant of scenario ``pend.v2-x`` is
+    ``pend_v2_x``."""
+    from plant_models.sampled import identifier, state_identifiers
+    assert state_identifiers(["pend.angle", "pend angle", "3x", "class", "", "é"]) == \
+        ("pend_angle", "pend_angle_2", "x_3x", "x4", "x5", "x6")
+    assert identifier("a-b+c.d", "z") == "a_b_c_d"
+    data = scenario_data("pendulum", casadi_fmus["pendulum"])
+    data["name"] = "pend.v2-x"
+    sc = load_any_scenario_data(data)
+    assert sc.plant.name == "pend_v2_x"
+    assert sc.plant.state_names == ("pend_angle", "pend_rate")
+    code = sc.plant.source.c_scheduling()
+    assert "p[0] = x[0];" in code and "x[1]" not in code
+    assert sc.plant.scheduling(np.array([0.25, -1.0])) == (0.25,)

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from plant_models.ftc import QUAD_RTOL, ftc_form
-from plant_models.sampled import SampledSource, sampled_plant, state_identifiers
+from plant_models.sampled import SampledSource, identifier, sampled_plant, state_identifiers
 
 from ..runtime.errors import shown
 from .plant_fmu import (AGREEMENT_POINTS, PlantFmuError, ModelExchangeProbe, affine_form,
@@ -163,7 +163,7 @@ class FmuForm:
         self._load()
         start = _state_starts(fmu)
         self.source = SampledSource(
-            name=name, states=state_identifiers(fmu.states), scheduled=form.scheduled,
+            name=identifier(name, "plant_fmu"), states=state_identifiers(fmu.states), scheduled=form.scheduled,
             domain=form.domain, x0=start, digest=self.digest,
             origin=str(fmu.path),
             description=f"plant FMU {fmu.path.name} (FTC form of its derivatives)",
