@@ -443,3 +443,19 @@ def test_the_names_in_the_generated_code_are_identifiers(casadi_fmus):
     code = sc.plant.source.c_scheduling()
     assert "p[0] = x[0];" in code and "x[1]" not in code
     assert sc.plant.scheduling(np.array([0.25, -1.0])) == (0.25,)
+
+
+def test_the_samples_are_kept_in_the_cache_between_processes(casadi_fmus):
+    """A new form of the same FMU, mapping and settings (the next process) finds the
+    samples in the per-user cache: the same values, no evaluation of the FMU for them."""
+    from tpsmc.cosim.fmu_design import FmuForm
+    sc = Scenario(scenario_data("arm", casadi_fmus["arm"]), plant_from_fmu=_loader_plant())
+    where = f"scenario {sc.name!r} [plant_fmu]"
+    form = fmu_form_of(sc.plant_fmu, where, sc.plant.name)
+    P = np.array([[0.15, 0.25], [-0.35, 0.45]])
+    first = form.lpv(P)
+    again = FmuForm(form.fmu, where, sc.plant.name)
+    assert again.digest == form.digest
+    count = again.evaluations
+    np.testing.assert_array_equal(again.lpv(P), first)
+    assert again.evaluations == count
