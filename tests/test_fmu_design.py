@@ -236,6 +236,9 @@ def test_the_samples_are_computed_once(casadi_fmus):
 
 
 def test_tpsmc_scenario_names_the_loader(casadi_fmus, tmp_path):
+    import importlib
+    module, _, attr = FMU_SCENARIO_LOADER.rpartition(".")
+    assert getattr(importlib.import_module(module), attr) is load_any_scenario
     path = write_scenario(tmp_path, scenario_data("pendulum", casadi_fmus["pendulum"]))
     with pytest.raises(ScenarioError, match=r"has \[plant_fmu\] and no plant_model: .* "
                        + FMU_SCENARIO_LOADER.replace(".", r"\.") + " loads"):
