@@ -435,6 +435,10 @@ def _plant_fmu_of(study: Study, scenario) -> tuple:
     if scenario.plant_fmu is None:
         return ()
     from ..cosim.plant_fmu import check_agreement, open_plant_fmu
+    if study.engine == "library" and scenario.designed_from_fmu:
+        raise StudyError(f"study.engine = 'library': scenario {scenario.name!r} has no plant "
+                         f"file to simulate (its plant is designed from the plant FMU "
+                         f"{scenario.plant_fmu.path}): use engine 'fmu'")
     if study.engine == "library":
         raise StudyError(f"study.engine = 'library' would simulate the plant file of scenario "
                          f"{scenario.name!r}, which co-simulates the plant FMU "
@@ -444,7 +448,8 @@ def _plant_fmu_of(study: Study, scenario) -> tuple:
                          f"([plant_fmu]); a study of it builds the controller FMU for it")
     try:
         fmu = open_plant_fmu(scenario)
-        check_agreement(scenario, fmu)
+        if not scenario.designed_from_fmu:  # else there is no plant file to agree with
+            check_agreement(scenario, fmu)
     except ValueError as exc:  # PlantFmuError, ArchiveError
         raise StudyError(f"study.scenario: {exc}") from None
     integrator = fmu.integrator(scenario.plant_params.internal_step)
@@ -454,11 +459,12 @@ def _plant_fmu_of(study: Study, scenario) -> tuple:
 
 def _load_scenario(study: Study):
     """The study's scenario (a StudyError naming study.scenario when it cannot be read)."""
-    from ..scenario import ScenarioError, load_scenario
+    from ..cosim.fmu_design import load_any_scenario
+    from ..scenario import ScenarioError
 
     try:
-        return load_scenario(study.scenario)
-    except ScenarioError as exc:
+        return load_any_scenario(study.scenario)
+    except (ScenarioError, ValueError) as exc:  # PlantFmuError, ArchiveError
         raise StudyError(f"study.scenario: {exc}") from None
 
 
