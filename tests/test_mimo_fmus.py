@@ -348,3 +348,31 @@ def test_the_examples_regulate_through_the_fmus_over_their_horizon(mimo_fmus, mi
     assert_equal_tables(res.table, ref.table, ref.columns)
     x = res.states()
     assert np.abs(x[-1]).max() < 0.03 * np.abs(x[0]).max()
+
+
+# -- the native plant's Model Exchange interface, per input channel -----------------------
+
+@pytest.mark.parametrize("kind", ["native", "native3"])
+def test_model_exchange_of_several_inputs_is_the_cosimulation_trajectory(mimo_fmus, kind):
+    """arm2's plant FMU through Model Exchange under fmpy's CVODE (each channel's hold
+    boundaries are time events; the channels hold for 50 and 30 ms, so their events
+    interleave) and through Co-Simulation: the same states to 1e-6 and the same w."""
+    from fmpy import read_model_description, simulate_fmu
+
+    build = mimo_fmus("arm2", kind)
+    md = read_model_description(str(build.plant_fmu))
+    assert md.modelExchange is not None and md.numberOfContinuousStates == 4
+    xs, ws = [f"x[{j}]" for j in range(1, 5)], ["w[1]", "w[2]"]
+    common = dict(stop_time=0.2, output_interval=1e-3, output=xs + ws,
+                  start_values={"u[1]": 0.3, "u[2]": -0.2, "w_hold[2]": 0.03})
+    cs = simulate_fmu(str(build.plant_fmu), fmi_type="CoSimulation", **common)
+    me = simulate_fmu(str(build.plant_fmu), fmi_type="ModelExchange", solver="CVode",
+                      relative_tolerance=1e-10, record_events=False, **common)
+    assert len(cs) == len(me) == 201
+    for x in xs:
+        np.testing.assert_allclose(me[x], cs[x], rtol=0, atol=1e-6, err_msg=x)
+    for w in ws:
+        np.testing.assert_array_equal(me[w], cs[w], err_msg=w)
+    # each channel changes at its own hold boundaries: 5 and 7 values over 0.2 s
+    assert [np.unique(cs[w]).size for w in ws] == [5, 7]
+    assert np.ptp(cs["x[1]"]) > 1e-3
