@@ -662,6 +662,11 @@ def _all_sources(kind: str, generated: dict, fmi_version: int = 2) -> dict:
     return files
 
 
+#: The translation unit compile_sources compiles: it includes the compiled sources (written
+#: beside them for the compilation only; the FMU lists them, its importers compile those).
+_UNIT = "tpsmc_unit.c"
+
+
 def compiled_sources(kind: str, fmi_version: int = 2) -> list[str]:
     """The C files compiled into a ``kind`` FMU (the ``<SourceFiles>`` or
     ``buildDescription.xml`` list)."""
@@ -685,12 +690,19 @@ def compile_sources(src_dir, kind: str, out_path, *, extra_flags=(), fmi_version
     out_path = out_path.resolve()
     name = f"out{toolchain.PLATFORMS[platform].suffix}"
     try:
-        cmd = toolchain.compile_command(platform, compiled_sources(kind, fmi_version), name,
-                                        extra_flags=extra_flags)
+        cmd = toolchain.compile_command(platform, [_UNIT], name, extra_flags=extra_flags)
     except toolchain.ToolchainError as exc:
         raise NativeBuildError(str(exc)) from None
-    # relative paths in the sources folder: no temporary path enters the binary
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=src_dir)
+    # the sources as one translation unit, so that the compiler inlines across them (the
+    # glue's calls of the model, the model's of its generated functions); relative paths
+    # in the sources folder: no temporary path enters the binary
+    unit = src_dir / _UNIT
+    unit.write_text("".join(f'#include "{f}"\n' for f in compiled_sources(kind, fmi_version)),
+                    encoding="utf-8")
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=src_dir)
+    finally:
+        unit.unlink()
     built = src_dir / name
     if proc.returncode != 0 or not built.is_file():
         raise NativeBuildError(

@@ -92,7 +92,9 @@ CROSS_INSTALL_HINT = ('pip install ziglang (or pip install "tpsmc[cross]"): zig\
 
 #: Compiler flags of every binary (C99, warnings are errors, no FMA contraction so that
 #: the operation order and rounding are the Python ones, only the FMI functions exported).
-CFLAGS = ("-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-ffp-contract=off",
+#: -O3 unrolls and vectorizes the short fixed-size loops of the models (lanes of
+#: independent operations; without -ffast-math no floating-point operation is reordered).
+CFLAGS = ("-O3", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fPIC", "-ffp-contract=off",
           "-fvisibility=hidden")
 #: Linker flags of the host (GNU ld) build: a shared object that resolves every symbol
 #: against libc and libm.

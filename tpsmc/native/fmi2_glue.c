@@ -239,7 +239,8 @@ static fmi2Status check_get(ModelInstance *c, const char *fn, size_t nvr,
     return fmi2OK;
 }
 
-#define DEFINE_GET(FN, TYPE, NTYPE, VR_TO, KIND, STORE, LABEL)                      \
+/* DEFERRED(idx): is the output idx of the type one of the model's deferred outputs? */
+#define DEFINE_GET(FN, TYPE, NTYPE, VR_TO, KIND, STORE, LABEL, DEFERRED)            \
     FMI2_Export fmi2Status FN(fmi2Component comp, const fmi2ValueReference vr[],      \
                               size_t nvr, TYPE value[])                               \
     {                                                                                 \
@@ -257,8 +258,9 @@ static fmi2Status check_get(ModelInstance *c, const char *fn, size_t nvr,
                 return tpsmc_error(c, #FN ": unknown " LABEL " value reference %u",   \
                                    (unsigned)vr[k]);                                  \
             }                                                                         \
-            if (needs_outputs(KIND[idx])) {                                           \
-                status = glue_update_outputs(c);                                           \
+            if (needs_outputs(KIND[idx]) && c->s.outputs_valid != OUTPUTS_ALL &&      \
+                (!c->s.outputs_valid || DEFERRED(idx))) {                             \
+                status = glue_update_outputs(c, DEFERRED(idx));                       \
                 if (status > fmi2Warning) {                                           \
                     return status;                                                    \
                 }                                                                     \
@@ -268,11 +270,14 @@ static fmi2Status check_get(ModelInstance *c, const char *fn, size_t nvr,
         return status;                                                                \
     }
 
-DEFINE_GET(fmi2GetReal, fmi2Real, N_REALS, VR_TO_REAL, REAL_KIND, c->s.r, "Real")
+#define NOT_DEFERRED(idx) 0
+#define REAL_DEFERRED(idx) c->real_deferred[idx]
+DEFINE_GET(fmi2GetReal, fmi2Real, N_REALS, VR_TO_REAL, REAL_KIND, c->s.r, "Real",
+           REAL_DEFERRED)
 DEFINE_GET(fmi2GetInteger, fmi2Integer, N_INTEGERS, VR_TO_INTEGER, INTEGER_KIND, c->s.i,
-           "Integer")
+           "Integer", NOT_DEFERRED)
 DEFINE_GET(fmi2GetBoolean, fmi2Boolean, N_BOOLEANS, VR_TO_BOOLEAN, BOOLEAN_KIND, c->s.b,
-           "Boolean")
+           "Boolean", NOT_DEFERRED)
 
 FMI2_Export fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[],
                                      size_t nvr, fmi2String value[])

@@ -372,11 +372,15 @@ static const unsigned char *kinds_of(int type)
                                                                          : BOOLEAN_KIND;
 }
 
-/* Outputs current before an output is read. */
+/* Outputs current before an output is read (the deferred ones too if v has one). */
 static fmi2Status before_get(ModelInstance *c, int type, const Fmi3Variable *v)
 {
     if (kinds_of(type)[v->first] == KIND_OUTPUT) {
-        return glue_update_outputs(c);
+        int deferred = 0, j;
+        for (j = 0; type == FMI3_TYPE_FLOAT64 && j < v->count; j++) {
+            deferred |= c->real_deferred[v->first + j];
+        }
+        return glue_update_outputs(c, deferred);
     }
     return fmi2OK;
 }

@@ -243,6 +243,13 @@ void glue_release(ModelInstance *c, void *p)
 
 void glue_set_start_state(ModelInstance *c)
 {
+    if (!c->real_deferred_known) {
+        int k;
+        for (k = 0; k < N_REALS; k++) {
+            c->real_deferred[k] = KIND_OUTPUT == REAL_KIND[k] && model_output_deferred(k);
+        }
+        c->real_deferred_known = 1;
+    }
     memset(&c->s, 0, sizeof c->s);
     if (N_REALS > 0) {
         memcpy(c->s.r, REAL_START, sizeof(fmi2Real) * (size_t)N_REALS);
@@ -294,23 +301,31 @@ int glue_parameters_ok(ModelInstance *c)
     return 0;
 }
 
-fmi2Status glue_update_outputs(ModelInstance *c)
+fmi2Status glue_update_outputs(ModelInstance *c, int deferred)
 {
-    fmi2Status status;
-    if (c->s.outputs_valid) {
+    fmi2Status status = fmi2OK;
+    if (c->s.outputs_valid == OUTPUTS_ALL || (c->s.outputs_valid && !deferred)) {
         return fmi2OK;
     }
-    if (!c->s.memory_valid) {
-        model_initialize_memory(c);
-        c->s.memory_valid = 1;
+    if (!c->s.outputs_valid) {
+        if (!c->s.memory_valid) {
+            model_initialize_memory(c);
+            c->s.memory_valid = 1;
+        }
+        if (!glue_parameters_ok(c)) {
+            return tpsmc_error(c, "outputs at t = %s s: the parameters are invalid (%s)",
+                               tpsmc_fmt((char[TPSMC_FMT_SIZE]){0}, c->s.time),
+                               c->param_error);
+        }
+        status = model_calculate_outputs(c);
+        if (status > fmi2Warning) {
+            return status;
+        }
+        c->s.outputs_valid = OUTPUTS_PROMPT;
     }
-    if (!glue_parameters_ok(c)) {
-        return tpsmc_error(c, "outputs at t = %s s: the parameters are invalid (%s)",
-                           tpsmc_fmt((char[TPSMC_FMT_SIZE]){0}, c->s.time), c->param_error);
-    }
-    status = model_calculate_outputs(c);
-    if (status <= fmi2Warning) {
-        c->s.outputs_valid = 1;
+    if (deferred) {
+        model_calculate_deferred_outputs(c);
+        c->s.outputs_valid = OUTPUTS_ALL;
     }
     return status;
 }
@@ -414,7 +429,6 @@ fmi2Status glue_terminate(ModelInstance *c, const char *fn)
 
 fmi2Status glue_do_step(ModelInstance *c, double t, double h)
 {
-    ModelMemory saved;
     fmi2Status status;
     double expected;
     char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE];
@@ -431,14 +445,14 @@ fmi2Status glue_do_step(ModelInstance *c, double t, double h)
                                 "allowed: it must be finite and > 0", tpsmc_fmt(a, h));
     }
     expected = c->s.time;
-    if (!(isfinite(t) && fabs(t - expected) <= TPSMC_TIME_RTOL * fmax(1.0, fabs(expected)))) {
+    if (!(isfinite(t) && fabs(t - expected) <= tpsmc_time_tolerance(expected))) {
         return tpsmc_step_error(c, t, h, "refused", "communication point t = %s s does not "
                                 "continue the last step: expected t = %s s (%s)",
                                 tpsmc_fmt(a, t), tpsmc_fmt(b, expected),
                                 c->s.n_steps == 0 ? "the start time" : "the end of the last step");
     }
     if (c->s.stop_time_defined &&
-        t + h > c->s.stop_time + TPSMC_TIME_RTOL * fmax(1.0, fabs(c->s.stop_time))) {
+        t + h > c->s.stop_time + tpsmc_time_tolerance(c->s.stop_time)) {
         return tpsmc_step_error(c, t, h, "refused", "the step ends past the stop time %s s of "
                                 "%s", tpsmc_fmt(a, c->s.stop_time), c->host->setup_function);
     }
@@ -446,10 +460,8 @@ fmi2Status glue_do_step(ModelInstance *c, double t, double h)
         return tpsmc_step_error(c, t, h, "refused", "cannot step while the parameters are "
                                 "invalid (%s)", c->param_error);
     }
-    saved = c->s.mem; /* a failed step leaves the memory as it was */
-    status = model_do_step(c, t, h);
+    status = model_do_step(c, t, h);  /* a failed step leaves the memory as it was */
     if (status > fmi2Warning) {
-        c->s.mem = saved;
         return status;
     }
     c->s.n_steps++;
@@ -612,7 +624,7 @@ static int state_contents_ok(ModelInstance *c, const ModelState *s, const char *
         bad = "stop_time_defined", value = s->stop_time_defined;
     } else if (s->memory_valid != 0 && s->memory_valid != 1) {
         bad = "memory_valid", value = s->memory_valid;
-    } else if (s->outputs_valid != 0 && s->outputs_valid != 1) {
+    } else if (s->outputs_valid < 0 || s->outputs_valid > OUTPUTS_ALL) {
         bad = "outputs_valid", value = s->outputs_valid;
     } else if (s->me_event_mode != 0 && s->me_event_mode != (c->model_exchange ? 1 : 0)) {
         bad = "me_event_mode", value = s->me_event_mode;
@@ -921,7 +933,7 @@ fmi2Status glue_me_values(ModelInstance *c, const char *fn, double *out, size_t 
         return fmi2OK;
     }
     {
-        fmi2Status status = glue_update_outputs(c);
+        fmi2Status status = glue_update_outputs(c, 1);
         if (status > fmi2Warning) {
             return status;
         }

@@ -713,15 +713,17 @@ static void metric_outputs(ModelInstance *c, const MetricAcc *a)
 #endif
 }
 
+/* The metric outputs (per channel too for N_INPUTS > 1: the CTRL_OUT_*_CHANNEL arrays). */
+static const short METRIC_OUT[] = {CTRL_OUT_ISE_X, CTRL_OUT_ISE_E, CTRL_OUT_MAX_ABS_U,
+                                   CTRL_OUT_MAX_ABS_SIGMA, CTRL_OUT_TV_U, CTRL_OUT_SETTLING_TIME,
+                                   CTRL_OUT_SLIDING_FRACTION, CTRL_OUT_DIVERGED,
+                                   CTRL_OUT_LAST_OUTSIDE_TIME};
+
 static void metric_nan_outputs(ModelInstance *c)
 {
-    const int idx[] = {CTRL_OUT_ISE_X, CTRL_OUT_ISE_E, CTRL_OUT_MAX_ABS_U,
-                       CTRL_OUT_MAX_ABS_SIGMA, CTRL_OUT_TV_U, CTRL_OUT_SETTLING_TIME,
-                       CTRL_OUT_SLIDING_FRACTION, CTRL_OUT_DIVERGED,
-                       CTRL_OUT_LAST_OUTSIDE_TIME};
     size_t j;
-    for (j = 0; j < sizeof idx / sizeof idx[0]; j++) {
-        RV(c, idx[j]) = NAN;
+    for (j = 0; j < sizeof METRIC_OUT / sizeof METRIC_OUT[0]; j++) {
+        RV(c, METRIC_OUT[j]) = NAN;
     }
 #if N_INPUTS > 1
     for (j = 0; j < N_INPUTS; j++) {
@@ -746,6 +748,7 @@ void model_initialize_memory(ModelInstance *c)
     c->s.mem.has_x_init = 0;
     memset(&c->s.mem.held, 0, sizeof c->s.mem.held);
     memset(&c->s.mem.pending, 0, sizeof c->s.mem.pending);
+    memset(&c->s.mem.point, 0, sizeof c->s.mem.point);
     c->s.mem.has_held = 0;
     c->s.mem.has_pending = 0;
     c->s.mem.sample_start = 0.0;
@@ -758,7 +761,7 @@ void model_initialize_memory(ModelInstance *c)
 
 static double time_tolerance(double t)
 {
-    return TPSMC_TIME_RTOL * fmax(1.0, fabs(t));
+    return tpsmc_time_tolerance(t);
 }
 
 /* 1 and the next sample instant in *next, or 0: the next communication point */
@@ -866,8 +869,9 @@ static int law(const ModelInstance *c, const double *x, const double *xd, const 
 /* The samples x and xd_used(t) (ControllerUnit._inputs); 1 if an input is not finite. */
 static int inputs(const ModelInstance *c, double t, double *x, double *xd, char *err)
 {
-    double omega = RV(c, CTRL_REF_OMEGA);
-    double st = sin(omega * t), ct = cos(omega * t);
+    double a = RV(c, CTRL_REF_OMEGA) * t;
+    /* sin(+-0) = +-0 and cos(+-0) = 1 exactly (C99 F.9.1): no call for a constant xd */
+    double st = a == 0.0 ? a : sin(a), ct = a == 0.0 ? 1.0 : cos(a);
     int j;
     gather(c, CTRL_X, N_STATES, x);
     gather(c, CTRL_XD, N_STATES, xd);
@@ -931,41 +935,74 @@ static int evaluate(const ModelInstance *c, double t, const double *x, const dou
     return 0;
 }
 
+/* The communication point t into *pt: the inputs there (ControllerUnit._inputs) and the
+ * outputs (evaluate).  0, or with err: 1 an input is not finite, 2 the law failed,
+ * 3 diverged. */
+static int point_at(const ModelInstance *c, double t, Point *pt, char *err)
+{
+    int status;
+    pt->t = t;
+    if (inputs(c, t, pt->x, pt->xd, err)) {
+        return 1;
+    }
+    status = evaluate(c, t, pt->x, pt->xd, pt->w, &pt->out, &pt->computed, &pt->sampled, err);
+    return status == 2 ? 3 : status ? 2 : 0;
+}
+
 fmi2Status model_calculate_outputs(ModelInstance *c)
 {
-    double x[N_STATES], xd[N_STATES], w[N_VERTICES], e[N_STATES];
     char err[ERR_SIZE], ts[TPSMC_FMT_SIZE];
-    MetricAcc acc;
-    Output o, computed;
-    int j, sampled, status;
-    if (inputs(c, c->s.time, x, xd, err)) {
-        nan_outputs(c);
-        return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
-    }
-    status = evaluate(c, c->s.time, x, xd, w, &o, &computed, &sampled, err);
-    if (status == 2) {
-        nan_outputs(c);
-        return tpsmc_diverged(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
-    }
+    const Output *o = &c->s.mem.point.out;
+    int j, status = point_at(c, c->s.time, &c->s.mem.point, err);
     if (status) {
         nan_outputs(c);
+        if (status == 3) {
+            return tpsmc_diverged(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
+        }
         return tpsmc_error(c, "outputs at t = %s s: %s", tpsmc_fmt(ts, c->s.time), err);
     }
     for (j = 0; j < N_INPUTS; j++) {
-        RV(c, CTRL_U[j]) = o.u[j];
-        RV(c, CTRL_U_EQ[j]) = o.u_eq[j];
-        RV(c, CTRL_U_AS[j]) = o.u_as[j];
-        RV(c, CTRL_SIGMA[j]) = o.sigma[j];
-        RV(c, CTRL_K_OUT[j]) = o.k[j];
+        RV(c, CTRL_U[j]) = o->u[j];
+        RV(c, CTRL_U_EQ[j]) = o->u_eq[j];
+        RV(c, CTRL_U_AS[j]) = o->u_as[j];
+        RV(c, CTRL_SIGMA[j]) = o->sigma[j];
+        RV(c, CTRL_K_OUT[j]) = o->k[j];
     }
-    /* the metrics of the completed steps and of this sample */
-    for (j = 0; j < N_STATES; j++) {
-        e[j] = x[j] - xd[j];
-    }
-    acc = c->s.mem.acc;
-    metric_advance(c, &acc, c->s.time, x, e, &o);
-    metric_outputs(c, &acc);
     return fmi2OK;
+}
+
+/* The deferred outputs are the metrics: those of the completed steps and of this sample. */
+int model_output_deferred(int idx)
+{
+    size_t j;
+    for (j = 0; j < sizeof METRIC_OUT / sizeof METRIC_OUT[0]; j++) {
+        if (idx == METRIC_OUT[j]) {
+            return 1;
+        }
+    }
+#if N_INPUTS > 1
+    for (j = 0; j < N_INPUTS; j++) {
+        if (idx == CTRL_OUT_MAX_ABS_U_CHANNEL[j] || idx == CTRL_OUT_TV_U_CHANNEL[j] ||
+            idx == CTRL_OUT_MAX_ABS_SIGMA_CHANNEL[j] ||
+            idx == CTRL_OUT_SLIDING_FRACTION_CHANNEL[j]) {
+            return 1;
+        }
+    }
+#endif
+    return 0;
+}
+
+void model_calculate_deferred_outputs(ModelInstance *c)
+{
+    const Point *pt = &c->s.mem.point;
+    double e[N_STATES];
+    MetricAcc acc = c->s.mem.acc;
+    int j;
+    for (j = 0; j < N_STATES; j++) {
+        e[j] = pt->x[j] - pt->xd[j];
+    }
+    metric_advance(c, &acc, pt->t, pt->x, e, &pt->out);
+    metric_outputs(c, &acc);
 }
 
 /* ---- the step (AdaptiveSMC.step, _nominal_integral, k_rate) -------------- */
@@ -1074,26 +1111,38 @@ static int nominal_integral(const ModelInstance *c, const double *x, const doubl
 
 fmi2Status model_do_step(ModelInstance *c, double t, double h)
 {
-    double x[N_STATES], xd[N_STATES], w[N_VERTICES], acc[N_STATES], integral[N_STATES];
+    double acc[N_STATES], integral[N_STATES];
     double k[N_INPUTS], a_rate[N_INPUTS];
     double e[N_STATES], ts = RV(c, CTRL_SAMPLE_PERIOD), hold, next = 0.0;
     char err[ERR_SIZE];
-    Output o, computed;
-    int j, finite = 1, sampled, status, every;
-    if (inputs(c, t, x, xd, err)) {
-        return tpsmc_step_error(c, t, h, "refused", "%s", err);
+    Point fresh;
+    const Point *pt = &c->s.mem.point;
+    const double *x, *xd, *w;
+    const Output *op, *cp;
+    int j, finite = 1, status, every;
+    if (!(c->s.outputs_valid && memcmp(&pt->t, &t, sizeof t) == 0)) {
+        /* the outputs at t are not current (the same t to the bit): evaluated here */
+        status = point_at(c, t, &fresh, err);
+        if (status == 1) {
+            return tpsmc_step_error(c, t, h, "refused", "%s", err);
+        }
+        if (status == 3) {
+            return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
+        }
+        if (status) {
+            return tpsmc_step_error(c, t, h, "failed", "%s", err);
+        }
+        pt = &fresh;
     }
-    status = evaluate(c, t, x, xd, w, &o, &computed, &sampled, err);
-    if (status == 2) {
-        return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
-    }
-    if (status) {
-        return tpsmc_step_error(c, t, h, "failed", "%s", err);
-    }
+    x = pt->x;
+    xd = pt->xd;
+    w = pt->w;
+    op = &pt->out;
+    cp = &pt->computed;
     for (j = 0; j < N_STATES; j++) {
         e[j] = x[j] - xd[j];
     }
-    if (!sampled) { /* between sample instants: the outputs are held */
+    if (!pt->sampled) { /* between sample instants: the outputs are held */
         next_sample(c, &next);
         if (t + h > next + time_tolerance(next)) {
             char a[TPSMC_FMT_SIZE], b[TPSMC_FMT_SIZE], d[TPSMC_FMT_SIZE], f[TPSMC_FMT_SIZE];
@@ -1106,14 +1155,14 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
                 tpsmc_fmt(a, t), tpsmc_fmt(b, h), tpsmc_fmt(d, next), tpsmc_fmt(f, ts),
                 tpsmc_fmt(g, c->s.mem.sample_start), tpsmc_fmt(f, ts));
         }
-        metric_advance(c, &c->s.mem.acc, t, x, e, &o);
+        metric_advance(c, &c->s.mem.acc, t, x, e, op);
         return fmi2OK;
     }
     every = c->s.mem.every_point || (ts > 0.0 && h > ts + time_tolerance(ts));
     hold = (ts == 0.0 || every) ? h : ts;
     memcpy(integral, c->s.mem.integral, sizeof integral);
     if (IV(c, CTRL_SURFACE) == SURFACE_INTEGRAL) {  /* along the applied (held) control */
-        status = nominal_integral(c, x, w, o.u_eq, o.u_as, hold, acc, err);
+        status = nominal_integral(c, x, w, op->u_eq, op->u_as, hold, acc, err);
         if (status == 2) {
             return tpsmc_step_diverged(c, t, h, "failed", "%s", err);
         }
@@ -1126,7 +1175,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     }
 #if N_INPUTS > 1
     if (IV(c, CTRL_SWITCHING) == SWITCHING_UNIT_VECTOR) {
-        double norm = sqrt(sum_squares_channels(computed.sigma));
+        double norm = sqrt(sum_squares_channels(cp->sigma));
         for (j = 0; j < N_INPUTS; j++) {
             a_rate[j] = norm;
         }
@@ -1134,7 +1183,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
 #endif
     {
         for (j = 0; j < N_INPUTS; j++) {
-            a_rate[j] = fabs(computed.sigma[j]);
+            a_rate[j] = fabs(cp->sigma[j]);
         }
     }
     for (j = 0; j < N_INPUTS; j++) {
@@ -1156,7 +1205,7 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
                                 kv, tpsmc_fmt_vector(v, sizeof v, integral, N_STATES));
     }
     if (!c->s.mem.has_x_init) {
-        memcpy(c->s.mem.x_init, x, sizeof x);
+        memcpy(c->s.mem.x_init, x, sizeof c->s.mem.x_init);
         c->s.mem.has_x_init = 1;
     }
     memcpy(c->s.mem.integral, integral, sizeof integral);
@@ -1164,10 +1213,10 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
     if (!c->s.mem.has_held) {
         c->s.mem.sample_start = t;
     }
-    c->s.mem.held = o;
+    c->s.mem.held = *op;
     c->s.mem.has_held = 1;
     if (IV(c, CTRL_COMPUTATION_DELAY)) {
-        c->s.mem.pending = computed;
+        c->s.mem.pending = *cp;
         c->s.mem.has_pending = 1;
     }
     c->s.mem.n_samples += 1.0;
@@ -1181,6 +1230,6 @@ fmi2Status model_do_step(ModelInstance *c, double t, double h)
                   tpsmc_fmt(a, h), tpsmc_fmt(d, ts));
     }
     c->s.mem.every_point = every;
-    metric_advance(c, &c->s.mem.acc, t, x, e, &o);
+    metric_advance(c, &c->s.mem.acc, t, x, e, op);
     return fmi2OK;
 }

@@ -77,6 +77,17 @@ typedef struct {
     double u[N_INPUTS], u_eq[N_INPUTS], u_as[N_INPUTS], sigma[N_INPUTS], k[N_INPUTS];
 } Output;
 
+/* The communication point of the current outputs (model_calculate_outputs): its inputs,
+ * weights and control, which the step from it takes over while the outputs are current. */
+typedef struct {
+    double t;
+    double x[N_STATES], xd[N_STATES];   /* the inputs; xd_used(t) */
+    double w[N_VERTICES];               /* the vertex weights at x (at a sample instant) */
+    Output out;                         /* the outputs */
+    Output computed;                    /* the law's control (at a sample instant) */
+    int sampled;                        /* t is a sample instant */
+} Point;
+
 /* The controller's memory (tpsmc.runtime.control.ControllerState without t and
  * n_steps, which the glue keeps), and the metrics of the completed steps. */
 typedef struct {
@@ -92,6 +103,7 @@ typedef struct {
     double n_samples;            /* samples taken (a whole number) */
     int every_point;             /* sampling at every communication point */
     MetricAcc acc;
+    Point point;                 /* where the current outputs were computed */
 } ModelMemory;
 
 #endif

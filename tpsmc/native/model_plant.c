@@ -229,7 +229,7 @@ static int me_disturbance(ModelInstance *c, const Params *p, char *err, size_t l
     for (k = 0; k < M; k++) {
         const Channel *ch = &p->ch[k];
         q = floor(t / ch->w_hold);
-        if ((q + 1.0) * ch->w_hold <= t + TPSMC_TIME_RTOL * fmax(1.0, fabs(t))) {
+        if ((q + 1.0) * ch->w_hold <= t + tpsmc_time_tolerance(t)) {
             q += 1.0;
         }
         if (!(q < 9.2e18)) {
@@ -245,25 +245,11 @@ static int me_disturbance(ModelInstance *c, const Params *p, char *err, size_t l
     return 0;
 }
 
-/* der(x[i]) = f(t, x, u, w) with the w outputs. */
-static fmi2Status derivative_outputs(ModelInstance *c, const Params *p, const double *w)
-{
-    double dx[N], u[M];
-    int j;
-    for (j = 0; j < M; j++) {
-        u[j] = RV(c, PLANT_U[j]);
-    }
-    rhs(p, c->s.time, c->s.mem.x, u, w, dx);
-    for (j = 0; j < N; j++) {
-        RV(c, PLANT_DX[j]) = dx[j];
-    }
-    return fmi2OK;
-}
-
 /* x: the state at the communication point; w: the disturbance at the midpoint
  * of the first substep after it, dt = h / ceil(h / internal_step) with h the
  * last step size (the default experiment's before the first step).  Model Exchange:
- * x at the current time, w the discrete state in effect. */
+ * x at the current time, w the discrete state in effect.  The derivatives are the
+ * deferred outputs (model_calculate_deferred_outputs). */
 fmi2Status model_calculate_outputs(ModelInstance *c)
 {
     Params p;
@@ -285,7 +271,7 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
         for (j = 0; j < M; j++) {
             RV(c, PLANT_W[j]) = c->s.mem.me_w[j];
         }
-        return derivative_outputs(c, &p, c->s.mem.me_w);
+        return fmi2OK;
     }
     if (n == 0) {
         tpsmc_format(err, sizeof err, "step h = %s s needs more than 1e+09 substeps",
@@ -300,7 +286,35 @@ fmi2Status model_calculate_outputs(ModelInstance *c)
     for (j = 0; j < M; j++) {
         RV(c, PLANT_W[j]) = w[j];
     }
-    return derivative_outputs(c, &p, w);
+    return fmi2OK;
+}
+
+int model_output_deferred(int idx)
+{
+    int j;
+    for (j = 0; j < N; j++) {
+        if (idx == PLANT_DX[j]) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* der(x[i]) = f(t, x, u, w) with the w outputs (model_calculate_outputs wrote them). */
+void model_calculate_deferred_outputs(ModelInstance *c)
+{
+    Params p;
+    double dx[N], u[M], w[M];
+    int j;
+    params(c, &p);
+    for (j = 0; j < M; j++) {
+        u[j] = RV(c, PLANT_U[j]);
+        w[j] = RV(c, PLANT_W[j]);
+    }
+    rhs(&p, c->s.time, c->s.mem.x, u, w, dx);
+    for (j = 0; j < N; j++) {
+        RV(c, PLANT_DX[j]) = dx[j];
+    }
 }
 
 /* "failed, the plant state is kept at [x]" (for error messages only) */

@@ -11,7 +11,8 @@
  * (rows_tables.h) from exact integer arithmetic.  The parameter hash is the first 16
  * hex digits of the SHA-256 of the run's hash text (tpsmc.sweep.study.param_hash).
  *
- * Plain C99 (with the compiler's 128-bit integers); no global mutable state.
+ * Plain C99 (with the compiler's 128-bit integers; on x86-64 with GCC or Clang also the
+ * SHA extensions where the CPU has them, detected at run time); no global mutable state.
  */
 #include <stdint.h>
 #include <stdlib.h>
@@ -257,8 +258,76 @@ static void sha256_block(uint32_t *hs, const unsigned char *p)
     hs[4] += e; hs[5] += f; hs[6] += g; hs[7] += h;
 }
 
+/* The same block function with the x86 SHA extensions, where the CPU has them (asked
+ * once per block of rows, cpu_has_sha): about three times faster. */
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <cpuid.h>
+#include <immintrin.h>
+#define ROWS_HAVE_SHA_NI 1
+
+/* Does this CPU have the SHA extensions (and SSSE3, SSE4.1, which the code uses too)? */
+static int cpu_has_sha(void)
+{
+    unsigned int a, b, c, d;
+    if (!__get_cpuid(1, &a, &b, &c, &d) || !(c & (1u << 9)) || !(c & (1u << 19))) {
+        return 0;
+    }
+    if (__get_cpuid_max(0, NULL) < 7) {
+        return 0;
+    }
+    __cpuid_count(7, 0, a, b, c, d);
+    return (b >> 29) & 1u;
+}
+
+__attribute__((target("sha,ssse3,sse4.1")))
+static void sha256_block_ni(uint32_t *hs, const unsigned char *p)
+{
+    const __m128i swap = _mm_set_epi64x(0x0c0d0e0f08090a0bLL, 0x0405060700010203LL);
+    __m128i m[4], s0, s1, t, abef, cdgh;
+    int i;
+    t = _mm_shuffle_epi32(_mm_loadu_si128((const __m128i *)hs), 0xB1);        /* b a d c */
+    s1 = _mm_shuffle_epi32(_mm_loadu_si128((const __m128i *)(hs + 4)), 0x1B); /* h g f e */
+    s0 = _mm_alignr_epi8(t, s1, 8);      /* a b e f (high to low) */
+    s1 = _mm_blend_epi16(s1, t, 0xF0);   /* c d g h */
+    abef = s0;
+    cdgh = s1;
+    for (i = 0; i < 4; i++) {
+        m[i] = _mm_shuffle_epi8(_mm_loadu_si128((const __m128i *)(p + 16 * i)), swap);
+    }
+    for (i = 0; i < 16; i++) {  /* rounds 4i .. 4i+3 */
+        t = _mm_add_epi32(m[i & 3], _mm_loadu_si128((const __m128i *)(ROWS_SHA256_K + 4 * i)));
+        s1 = _mm_sha256rnds2_epu32(s1, s0, t);
+        s0 = _mm_sha256rnds2_epu32(s0, s1, _mm_shuffle_epi32(t, 0x0E));
+        if (i < 12) {  /* the words of rounds 4i+16 .. 4i+19 */
+            __m128i x = _mm_sha256msg1_epu32(m[i & 3], m[(i + 1) & 3]);
+            x = _mm_add_epi32(x, _mm_alignr_epi8(m[(i + 3) & 3], m[(i + 2) & 3], 4));
+            m[i & 3] = _mm_sha256msg2_epu32(x, m[(i + 3) & 3]);
+        }
+    }
+    s0 = _mm_add_epi32(s0, abef);
+    s1 = _mm_add_epi32(s1, cdgh);
+    t = _mm_shuffle_epi32(s0, 0x1B);     /* f e b a -> */
+    s1 = _mm_shuffle_epi32(s1, 0xB1);
+    _mm_storeu_si128((__m128i *)hs, _mm_blend_epi16(t, s1, 0xF0));          /* a b c d */
+    _mm_storeu_si128((__m128i *)(hs + 4), _mm_alignr_epi8(s1, t, 8));       /* e f g h */
+}
+#endif
+
+typedef void (*Sha256Block)(uint32_t *hs, const unsigned char *p);
+
+/* sha256_block, or its SHA-extension form where this CPU has it */
+static Sha256Block sha256_block_function(void)
+{
+#if defined(ROWS_HAVE_SHA_NI)
+    if (cpu_has_sha()) {
+        return sha256_block_ni;
+    }
+#endif
+    return sha256_block;
+}
+
 /* the first 16 hex digits of SHA-256(text[0..len)) */
-static void sha256_hex16(const char *text, long long len, char *hex)
+static void sha256_hex16(Sha256Block block_fn, const char *text, long long len, char *hex)
 {
     static const char xd[] = "0123456789abcdef";
     uint32_t hs[8];
@@ -268,7 +337,7 @@ static void sha256_hex16(const char *text, long long len, char *hex)
     int i, rest;
     memcpy(hs, ROWS_SHA256_H0, sizeof hs);
     while (len - done >= 64) {
-        sha256_block(hs, (const unsigned char *)text + done);
+        block_fn(hs, (const unsigned char *)text + done);
         done += 64;
     }
     rest = (int)(len - done);
@@ -276,13 +345,13 @@ static void sha256_hex16(const char *text, long long len, char *hex)
     memcpy(block, text + done, (size_t)rest);
     block[rest] = 0x80;
     if (rest >= 56) {
-        sha256_block(hs, block);
+        block_fn(hs, block);
         memset(block, 0, sizeof block);
     }
     for (i = 0; i < 8; i++) {
         block[56 + i] = (unsigned char)(bits >> (56 - 8 * i));
     }
-    sha256_block(hs, block);
+    block_fn(hs, block);
     for (i = 0; i < 8; i++) {
         hex[2 * i] = xd[(hs[i / 4] >> (28 - 8 * (i % 4))) & 0xf];
         hex[2 * i + 1] = xd[(hs[i / 4] >> (24 - 8 * (i % 4))) & 0xf];
@@ -371,6 +440,7 @@ ROWS_EXPORT int tpsmc_format_rows(long long n, int n_values, const double *value
     long long r, pos[2] = {0, 0};
     char hash[16];
     Cells *cells;
+    Sha256Block block = n_hash_ops > 0 ? sha256_block_function() : sha256_block;
     int k;
     if (n_values > MAX_VALUES) {
         return -1;
@@ -397,7 +467,7 @@ ROWS_EXPORT int tpsmc_format_rows(long long n, int n_values, const double *value
                 free(cells);
                 return -1;
             }
-            sha256_hex16(scratch, len, hash);
+            sha256_hex16(block, scratch, len, hash);
         }
         for (k = 0; k < 2; k++) {
             if (pos[k] + bound[k] + strings_len > capacity[k]) {

@@ -95,6 +95,12 @@ extern const short FMI3_VR_TO_VARIABLE[FMI3_TIME_VR + 1];
 #endif
 
 /* The complete state of an instance (plain data: copied with memcpy). */
+/* The levels of ModelState.outputs_valid: the prompt outputs (those a communication point
+ * needs) or all of them, the deferred ones too (model_output_deferred: computed only when
+ * one of them is read). */
+#define OUTPUTS_PROMPT 1
+#define OUTPUTS_ALL 2
+
 typedef struct {
     fmi2Real r[N_REALS_ALLOC];
     fmi2Integer i[N_INTEGERS_ALLOC];
@@ -111,7 +117,8 @@ typedef struct {
     int phase;                /* Phase */
     int memory_valid;         /* mem matches the parameters (before stepping) */
     int params_valid;         /* the parameters were checked since the last change */
-    int outputs_valid;        /* outputs match inputs, parameters and mem */
+    int outputs_valid;        /* the outputs match inputs, parameters and mem: 0 none,
+                                 OUTPUTS_PROMPT all but the deferred ones, OUTPUTS_ALL */
     int me_event_mode;        /* Model Exchange, after initialization: 1 in Event Mode,
                                  0 in Continuous-Time Mode (the phase is step complete) */
 } ModelState;
@@ -148,7 +155,17 @@ struct ModelInstance {
      * a handle is found here by pointer equality before it is read. */
     void **states;
     size_t n_states, states_capacity;
+    /* model_output_deferred of every Real (filled once, by the first start state) */
+    unsigned char real_deferred[N_REALS_ALLOC];
+    int real_deferred_known;
 };
+
+/* The tolerance of a time t: TPSMC_TIME_RTOL max(1, |t|) (1 for a NaN t, as fmax). */
+static inline double tpsmc_time_tolerance(double t)
+{
+    double a = t < 0.0 ? -t : t;
+    return TPSMC_TIME_RTOL * (a > 1.0 ? a : 1.0);
+}
 
 /* Variable access by generated index, e.g. RV(c, CTRL_PSI). */
 #define RV(c, idx) ((c)->s.r[(idx)])
@@ -228,8 +245,10 @@ void glue_set_start_state(ModelInstance *c);
 /* Are the parameters valid?  Checked once after each change, the reason
  * logged when found and kept in param_error. */
 int glue_parameters_ok(ModelInstance *c);
-/* Make the outputs current (lazily: after a set or a step). */
-fmi2Status glue_update_outputs(ModelInstance *c);
+/* Make the outputs current (lazily: after a set or a step): all of them (deferred 1) or
+ * all but the model's deferred outputs (deferred 0: the outputs a communication point
+ * needs). */
+fmi2Status glue_update_outputs(ModelInstance *c, int deferred);
 /* May a variable of this kind be set now?  If not, write why. */
 int glue_settable(const ModelInstance *c, int kind, const char *name, char *why, size_t len);
 /* Bookkeeping after a value of this kind was stored. */
@@ -281,9 +300,20 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len);
  * parameters are valid).  On failure: log, return fmi2Error. */
 fmi2Status model_calculate_outputs(ModelInstance *c);
 
+/* Is the Real output of index idx a deferred one: written by
+ * model_calculate_deferred_outputs, only when one of them is read (what a
+ * communication point does not need: the controller's metrics, the plant's
+ * derivatives)?  model_calculate_outputs writes the others. */
+int model_output_deferred(int idx);
+/* Write the deferred outputs, after model_calculate_outputs succeeded (from the
+ * same inputs, parameters and memory).  Never fails. */
+void model_calculate_deferred_outputs(ModelInstance *c);
+
 /* Advance the memory over [t, t + h) with the inputs held (parameters valid,
- * step checked).  Only the memory may change.  On failure: log, return
- * fmi2Error; the glue restores the memory. */
+ * step checked).  Only the memory may change, and only once the step
+ * succeeded: on failure, log and return fmi2Error with the memory as it was.
+ * The outputs at t may be current (outputs_valid): then they were written
+ * from the same inputs, parameters and memory. */
 fmi2Status model_do_step(ModelInstance *c, double t, double h);
 
 /* ---- Model Exchange: what the models that provide it implement ---------- */
@@ -294,8 +324,8 @@ double *model_continuous_states(ModelInstance *c);
 /* Event Mode at c->s.time (parameters valid): update the discrete states; *next_defined
  * and *next_time give the next time event.  On failure: log, return fmi2Error. */
 fmi2Status model_event_update(ModelInstance *c, int *next_defined, double *next_time);
-/* The outputs written by model_calculate_outputs include the derivatives of the
- * continuous states at c->s.time, in the Reals MODEL_DERIVATIVES[0..n-1]. */
+/* The outputs (model_calculate_outputs and the deferred ones) include the derivatives of
+ * the continuous states at c->s.time, in the Reals MODEL_DERIVATIVES[0..n-1]. */
 extern const short *const MODEL_DERIVATIVES;
 
 /* ---- glue_common.c: the Model Exchange functions of both glues ----
