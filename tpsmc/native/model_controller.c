@@ -391,6 +391,13 @@ static int surface_grid_problem(const double *C, char *err, size_t len)
 }
 #endif
 
+/* Is C (to the bit) the surface last found allowed? */
+static int surface_known_allowed(const ModelInstance *c, const double *C)
+{
+    return c->cache.has_allowed_C &&
+           memcmp(c->cache.allowed_C, C, sizeof c->cache.allowed_C) == 0;
+}
+
 int model_check_parameters(ModelInstance *c, char *err, size_t len)
 {
     static const char *const names[] = {"k0", "kbar", "psi", "eps", "mu"};
@@ -465,11 +472,11 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
         return 1;
     }
     /* Assumption 2 on the TP grid */
-    if (surface_grid_problem(C, err, len)) {
+    if (!surface_known_allowed(c, C) && surface_grid_problem(C, err, len)) {
         return 1;
     }
 #else
-    {   /* Assumption 2 over the whole TP domain */
+    if (!surface_known_allowed(c, C)) {   /* Assumption 2 over the whole TP domain */
         double lo = 0.0, hi = 0.0, sumC = 0.0, maxB = 0.0, scale;
         char num2[TPSMC_FMT_SIZE], text[VEC_TEXT];
         surface_gain_range(C, &lo, &hi);
@@ -495,6 +502,8 @@ int model_check_parameters(ModelInstance *c, char *err, size_t len)
         }
     }
 #endif
+    memcpy(c->cache.allowed_C, C, sizeof C);
+    c->cache.has_allowed_C = 1;
     /* the metric settings (tpsmc.runtime.metrics.MetricSettings, in the names of the FMU) */
     if (RV(c, CTRL_M_START_TIME) < 0.0) {
         tpsmc_format(err, len, "invalid parameters: metrics_start_time must be >= 0 s, got %s",

@@ -77,6 +77,14 @@ typedef struct {
     double u[N_INPUTS], u_eq[N_INPUTS], u_as[N_INPUTS], sigma[N_INPUTS], k[N_INPUTS];
 } Output;
 
+/* What an instance keeps across Reset and state changes, not part of its state: results
+ * of pure functions of the parameters.  The last surface C found allowed (Assumption 2
+ * over the TP domain, a check over the whole grid): runs of the same C skip it. */
+typedef struct {
+    double allowed_C[N_INPUTS * N_STATES];
+    int has_allowed_C;
+} ModelCache;
+
 /* The communication point of the current outputs (model_calculate_outputs): its inputs,
  * weights and control, which the step from it takes over while the outputs are current. */
 typedef struct {

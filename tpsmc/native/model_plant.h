@@ -46,6 +46,11 @@ typedef struct {
     int me_w_valid;         /* me_w is the one of the current parameters */
 } ModelMemory;
 
+/* What an instance keeps across Reset, not part of its state: nothing for the plant. */
+typedef struct {
+    int unused;
+} ModelCache;
+
 /* Model Exchange (the generated model_config.h defines TPSMC_MODEL_EXCHANGE): the
  * continuous states are x. */
 #define MODEL_N_CONTINUOUS PLANT_N_STATES

@@ -155,6 +155,7 @@ struct ModelInstance {
      * a handle is found here by pointer equality before it is read. */
     void **states;
     size_t n_states, states_capacity;
+    ModelCache cache;    /* the model's, kept across Reset (the model header) */
     /* model_output_deferred of every Real (filled once, by the first start state) */
     unsigned char real_deferred[N_REALS_ALLOC];
     int real_deferred_known;
