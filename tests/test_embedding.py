@@ -723,3 +723,14 @@ def test_a_failing_sympy_leaves_the_ftc_form_by_quadrature(monkeypatch):
     P = np.linspace(-3, 3, 13)[:, None]
     np.testing.assert_allclose(derivation.candidates[0].lpv(P)[:, 1, 0],
                                -9.81 * np.sinc(P[:, 0] / np.pi), atol=1e-12)
+
+
+def test_a_derived_plant_needs_its_surface_given():
+    """The candidates are judged with C, so a scenario of a derived plant gives C (the
+    default B(p_c)^+ needs the form first)."""
+    sc = load_scenario("duffing").to_dict()
+    sc.update(plant_model="duffing_derived")
+    del sc["controller"]["C"]
+    with pytest.raises(ScenarioError, match=r"\[controller\]: missing required key\(s\) \['C'\]: "
+                                            r"plant 'duffing_derived' derives its LPV form"):
+        Scenario.from_dict(sc)

@@ -155,3 +155,15 @@ def test_an_lpv_form_with_the_wrong_input_matrix_is_refused():
     with pytest.raises(PlantFileError, match=r"\[lpv\] does not equal \[equations\].*equation x2 "
                                              r"at x = .*\(u1, u2\) = \["):
         parse(B='[["1", "0"], ["0", "1"]]')
+
+
+def test_a_region_with_several_inputs_is_a_clear_error():
+    """Derived forms ([region]) are for one input: with m = 2 the file is refused, with the
+    way out, whether or not it also writes [lpv]."""
+    region = '\n[region]\nx1 = [-1.0, 1.0]\nx2 = [-1.0, 1.0]\n'
+    derived = BASE.format(plant=PLANT, B=B_OK).split("\n[[scheduling]]")[0] + region
+    for text in (derived, BASE.format(plant=PLANT, B=B_OK) + region):
+        with pytest.raises(PlantFileError, match=r"two.toml: \[region\]: the LPV form is derived "
+                                                 r"for plants of one input; plant two has m = 2 "
+                                                 r"inputs \(u1, u2\): write its form by hand"):
+            parse(text=text)
