@@ -73,12 +73,18 @@ static uint64_t splitmix64(uint64_t seed, uint64_t j)
     return z ^ (z >> 31);
 }
 
+/* The value of one channel in its hold interval q = floor(t / w_hold), q < 2^63. */
+static double channel_value(const Channel *p, double q)
+{
+    double xi = (double)(splitmix64(p->seed, (uint64_t)q) >> 11) * 0x1p-53;
+    return p->w_offset + p->w_amplitude * (2.0 * xi - 1.0);
+}
+
 /* w(t) of one channel (plant_models.disturbance.Disturbance); 1 (and err) for t < 0 or an
  * index beyond 2^63. */
 static int channel_disturbance(const Channel *p, double t, double *w, char *err, size_t len)
 {
     double q;
-    double xi;
     char a[TPSMC_FMT_SIZE];
     if (t < 0.0) {
         tpsmc_format(err, len, "disturbance time must be >= 0 s, got %s", tpsmc_fmt(a, t));
@@ -90,8 +96,7 @@ static int channel_disturbance(const Channel *p, double t, double *w, char *err,
                  tpsmc_fmt(a, t));
         return 1;
     }
-    xi = (double)(splitmix64(p->seed, (uint64_t)q) >> 11) * 0x1p-53;
-    *w = p->w_offset + p->w_amplitude * (2.0 * xi - 1.0);
+    *w = channel_value(p, q);
     return 0;
 }
 
@@ -238,8 +243,7 @@ static int me_disturbance(ModelInstance *c, const Params *p, char *err, size_t l
             return 1;
         }
         c->s.mem.me_index[k] = q;
-        c->s.mem.me_w[k] = ch->w_offset + ch->w_amplitude *
-            (2.0 * ((double)(splitmix64(ch->seed, (uint64_t)q) >> 11) * 0x1p-53) - 1.0);
+        c->s.mem.me_w[k] = channel_value(ch, q);
     }
     c->s.mem.me_w_valid = 1;
     return 0;
