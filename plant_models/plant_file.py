@@ -594,17 +594,17 @@ def _parse_plant(data: dict, origin: str) -> PlantFile:
                     f"the input, the disturbance, the time and the parameters)") if bad else ""
             raise PlantFileError(f"{exc}{hint}") from None
     region = None if "region" not in data else _parse_region(origin, data["region"], states)
+    if region is not None and m > 1:
+        raise PlantFileError(f"{_where(origin, '[region]')}: the LPV form is derived for plants "
+                             f"of one input; plant {name} has m = {m} inputs "
+                             f"({', '.join(inputs)}): write its form by hand ([[scheduling]] "
+                             f"and [lpv], B of n rows of m entries)")
     if "lpv" in data:
         A, B, A_raw, B_raw = _parse_lpv(origin, data["lpv"], states, inputs, scheds, pnames,
                                         set(seen), nominal)
     else:
         A, B, A_raw, B_raw = (), (), None, None
     split = None
-    if region is not None and m > 1:
-        raise PlantFileError(f"{_where(origin, '[region]')}: the LPV form is derived for plants "
-                             f"of one input; plant {name} has m = {m} inputs "
-                             f"({', '.join(inputs)}): write its form by hand ([[scheduling]] "
-                             f"and [lpv], B of n rows of m entries)")
     if region is not None:
         try:
             split = nominal_split(equations, states, special["input"], special["disturbance"],
