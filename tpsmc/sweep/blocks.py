@@ -84,7 +84,9 @@ class Block:
         :data:`STATUS_CODES` of each run.
     values : float64 array (runs x :func:`numeric_columns`)
     jsonl, csv : bytes
-        The rows as ``runs.jsonl`` lines and as ``results.csv`` lines (``\\r\\n``).
+        The rows as ``runs.jsonl`` lines and as ``results.csv`` lines (``\\r\\n``); a
+        block handed over by a worker of the local pool holds memoryviews of the shared
+        buffers instead (:mod:`tpsmc.sweep.handover`), valid while it is written.
     json_ends, csv_ends : int64 arrays
         The end of each run's line in ``jsonl`` / ``csv``.
     records : list
@@ -105,7 +107,7 @@ class Block:
 
     def rows(self) -> list[dict]:
         """The rows as dicts (parsed from :attr:`jsonl`)."""
-        return [json.loads(line) for line in self.jsonl.splitlines()]
+        return [json.loads(line) for line in bytes(self.jsonl).splitlines()]
 
     @classmethod
     def from_rows(cls, study, rows, records=None) -> "Block":

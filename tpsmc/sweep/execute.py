@@ -833,16 +833,21 @@ def _execute_serial(spec, payload, study, batches, on_rows):
 
 _WORKER_ARGS = None
 _PARENT = None
+_SHARED = None
 
 
-def _pool_init(spec, payload, study, parent: int):
+def _pool_init(spec, payload, study, parent: int, shared=None):
     """Set up a worker of the local pool: it dies with the study process ``parent``
-    (:func:`_die_with_parent`), leaves Ctrl-C to it, and closes its runners (their
-    temporary folders in the cache) when it ends normally (the pool's workers end through
-    ``os._exit``, which skips ``atexit``)."""
-    global _WORKER_ARGS, _PARENT
+    (:func:`_die_with_parent`), leaves Ctrl-C to it, takes a slot of the shared block
+    buffers ``shared`` (:class:`tpsmc.sweep.handover.SharedBlocks`), and closes its
+    runners (their temporary folders in the cache) when it ends normally (the pool's
+    workers end through ``os._exit``, which skips ``atexit``)."""
+    global _WORKER_ARGS, _PARENT, _SHARED
     _WORKER_ARGS = (spec, payload, study)
     _PARENT = parent
+    _SHARED = shared
+    if shared is not None:
+        shared.claim()
     import signal
     from multiprocessing import util
 
@@ -882,15 +887,25 @@ def _die_with_parent(parent: int, poll: float = 1.0) -> None:
 
 
 def _pool_batch(batch):
+    """The block of ``batch`` on a worker of the local pool: a reference to it in the
+    shared buffers, or (when it does not go there) the block itself."""
     if os.getppid() != _PARENT:  # the study process is gone: nobody takes the rows
         os._exit(1)
-    return run_batch(*_WORKER_ARGS, batch)
+    block = run_batch(*_WORKER_ARGS, batch)
+    if _SHARED is not None:
+        ref = _SHARED.put(block)
+        if ref is not None:
+            return ref
+    return block
 
 
 def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None):
     """The batches on a local pool of ``workers`` forked processes.
 
-    At most ``4 * workers`` tasks are in flight.  A worker that dies breaks the pool:
+    At most ``4 * workers`` tasks are in flight.  A worker hands its finished blocks over
+    through buffers shared with this process (:mod:`tpsmc.sweep.handover`; the pipe
+    carries a reference), or through the pipe where a block does not fit.  A worker that
+    dies breaks the pool:
     the tasks in flight then are put aside, a new pool runs the others, and the ones put
     aside run again one run per task at the end; a run that kills its worker again is
     recorded as failed with the reason, the others complete.
@@ -899,11 +914,25 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
+    from .handover import SharedBlockRef, SharedBlocks
+
     ctx = multiprocessing.get_context("fork")
+    shared = SharedBlocks(workers, ctx.Lock())
 
     def new_pool(n):
+        shared.reset()  # no worker of an earlier pool is alive: its buffers are free
         return ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_pool_init,
-                                   initargs=(spec, payload, study, os.getpid()))
+                                   initargs=(spec, payload, study, os.getpid(), shared))
+
+    def take(result):
+        """on_rows of a worker's result: a block, or a reference into the buffers."""
+        if isinstance(result, SharedBlockRef):
+            try:
+                on_rows(shared.block(result))
+            finally:
+                shared.release(result)
+        else:
+            on_rows(result)
 
     batches = iter(batches)
     suspects: deque = deque()
@@ -931,7 +960,7 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
                     broken = True
                     suspects.append(batch)
                     continue
-                on_rows(rows)
+                take(rows)
             if broken:
                 suspects.extend(in_flight.values())
                 in_flight.clear()
@@ -952,9 +981,10 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
                     rows = _failed_block(study, row)
                     pool.shutdown(wait=True, cancel_futures=True)
                     pool = new_pool(workers)
-                on_rows(rows)
+                take(rows)
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+        shared.close()
 
 
 def _execute_dask(client, spec, payload, study, batches, on_rows):
