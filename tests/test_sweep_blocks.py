@@ -266,7 +266,8 @@ sys.exit(code)
 def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
     """The second study of a scenario (design and FMUs in the cache) runs without cvxpy,
     scipy, matplotlib, sympy or the design layer: its cache key is computed from the bytes
-    of the scenario, not from the parsed scenario; a one-run study writes no plot."""
+    of the scenario, not from the parsed scenario; a one-run study writes no plot.  Nor
+    does resuming it: the FMUs come from its folder, the start values from the cache."""
     import subprocess
 
     study = tmp_path / "one.toml"
@@ -279,15 +280,16 @@ def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
     cache.mkdir(mode=0o700)
     env = dict(os.environ, TPSMC_CACHE_DIR=str(cache))
     outs = []
-    for k in range(2):
+    for k, extra in ((0, ()), (1, ()), (1, ("--resume",))):
         proc = subprocess.run([sys.executable, str(script), "sweep", str(study), "--out",
-                               str(tmp_path / f"o{k}"), "--workers", "1"],
+                               str(tmp_path / f"o{k}"), "--workers", "1", *extra],
                               capture_output=True, text=True, timeout=600, cwd=tmp_path,
                               env=env)
         assert proc.returncode == 0, proc.stderr[-2000:]
         outs.append(proc.stdout)
     assert "HEAVY [" in outs[0] and "'cvxpy'" in outs[0]  # the first study designs and builds
     assert "HEAVY []" in outs[1], outs[1]
+    assert "HEAVY []" in outs[2], outs[2]
     assert not (tmp_path / "o1" / "plots").exists()
     rows = read_jsonl(tmp_path / "o1" / "runs.jsonl")
     assert [r["status"] for r in rows] == ["ok"]

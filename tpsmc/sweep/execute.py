@@ -358,8 +358,9 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
     payload : dict of bytes or None
     """
     cached = None
-    if study.engine == "fmu" and not (study.fmus or reuse) and study.scenario is not None:
-        # the scenario is not even parsed; builds of scenarios with a plant FMU are not
+    if study.engine == "fmu" and not study.fmus and study.scenario is not None:
+        # the scenario is not even parsed (a resumed study takes the start values from
+        # there, its FMUs from its folder); builds of scenarios with a plant FMU are not
         # recorded by source (the plant FMU's bytes are not in the key)
         cached = _cached_build_by_source(study, log)
     scenario = None if study.scenario is None or cached is not None else _load_scenario(study)
@@ -386,6 +387,8 @@ def prepare_engine(study: Study, build_dir: Path | None = None, *, reuse: bool =
             except OSError as exc:
                 raise StudyError(f"fmus.{role}: cannot read {shown(p, 120)}: "
                                  f"{exc.strerror}") from None
+        if cached is not None:
+            start = cached[1]
     elif cached is not None:
         payload, start = cached
     else:
