@@ -209,14 +209,19 @@ def test_a_study_of_blocks_writes_every_run_once_and_the_csv_of_its_rows(tmp_pat
 
 
 def test_a_resumed_study_merges_old_rows_and_new_blocks_into_one_csv(tmp_path, native_fmus):
-    """runs.jsonl cut to every third row (and a line cut short): the resumed study runs
-    only the others, and its results.csv is that of the study run at once."""
+    """runs.jsonl cut to every third row (and a line cut short), one kept row a failed
+    run with a message of quotes, a comma, a newline and non-ASCII text: the resumed study
+    runs only the others, and its results.csv is the csv module's text of the rows of
+    runs.jsonl in index order (and that of the study run at once)."""
     fmus = native_fmus("fig56")
     body = _RANDOM.format(method="lhs")
     path, full = _study_rows(tmp_path, fmus, body, "full", workers=1, batch_size=40)
     runs = tmp_path / "full" / "runs.jsonl"
     lines = runs.read_bytes().splitlines(keepends=True)
     kept = [line for line in lines if json.loads(line)["index"] % 3 == 0]
+    odd = json.loads(kept[5])
+    odd.update(status="failed", cause="fmu", message='say "x", then\nstop é中')
+    kept[5] = (json.dumps(odd, allow_nan=True) + "\n").encode()
     runs.write_bytes(b"".join(kept) + lines[1][:30])
     again = run_study(path, tmp_path / "full", workers=2, resume=True, batch_size=25,
                       progress=False, plots=False, log=lambda m: None)
@@ -226,6 +231,14 @@ def test_a_resumed_study_merges_old_rows_and_new_blocks_into_one_csv(tmp_path, n
     with open(tmp_path / "full" / "results.csv", newline="") as f:
         table = list(csv.DictReader(f))
     ref = sorted(rows, key=lambda r: r["index"])
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    cols = row_columns(Study.from_toml(path))
+    w.writerow(cols)
+    for r in ref:
+        w.writerow([repr(v) if isinstance(v, float) else v for v in (r[c] for c in cols)])
+    assert (tmp_path / "full" / "results.csv").read_bytes() == buf.getvalue().encode()
+    assert again.counts()["failed"] == 1
     assert [int(t["index"]) for t in table] == list(range(300))
     for t, r in zip(table, ref):
         assert t["param_hash"] == r["param_hash"] and t["worker"] == r["worker"]

@@ -47,6 +47,7 @@ import errno
 import io
 import json
 import math
+import operator
 import os
 import socket
 import stat
@@ -223,9 +224,9 @@ class ResultStore:
         self._names = numeric_columns(study)
         self._values = np.empty((self.n_runs, len(self._names)))
         self._status = np.zeros(self.n_runs, dtype=np.int8)
-        self._n_loaded = 0        # rows found by resume (not in this session's CSV parts)
         self._part = None         # this session's results.csv lines, block by block
         self._parts: list = []    # (first index, offset in the part file, index, csv_ends)
+        self._ordered = True      # each part ascending, the parts apart (no resumed rows)
         self._part_end = 0
 
     # -- opening -------------------------------------------------------------
@@ -257,6 +258,7 @@ class ResultStore:
             for name in _WRITTEN:  # refused up front, not after the runs
                 self._present(name, folder=name in _FOLDERS)
             exists = self._present("manifest.json") or self._present("runs.jsonl")
+            self.folder.unlink(_PART)  # of a study that was killed
             if resume:
                 done = self._check_and_load()
             else:
@@ -277,8 +279,6 @@ class ResultStore:
                 done = 0
             self._file = self.folder.open_append("runs.jsonl")
             self._end = os.fstat(self._file.fileno()).st_size
-            self.folder.unlink(_PART)  # of a study that was killed
-            self._n_loaded = done
         except BaseException:
             self.close()
             raise
@@ -345,21 +345,37 @@ class ResultStore:
         done = dropped = 0
         needs_rewrite = False
         samples = _SampleHashes(self.study)
+        cells = operator.itemgetter(*row_columns(self.study))  # a row's CSV fields
+        numbers = operator.itemgetter(*self._names)
+        scan = json.JSONDecoder().scan_once  # one row from a line's start (C), see below
+        lines: list = []  # this chunk's CSV lines (str), written as one part
+        chunk: list = []  # and their run indices
+        writer = csv.writer(_Lines(lines))
         with self.folder.open_read("runs.jsonl") as f:
             size = os.fstat(f.fileno()).st_size
             lineno, pos = 0, 0
             for raw in f:
                 lineno += 1
                 start, pos = pos, pos + len(raw)
-                if not raw.strip():
-                    needs_rewrite = True
-                    continue
                 complete = raw.endswith(b"\n")
-                try:
-                    row = json.loads(raw)
-                    problem = self._check_row(row, lineno)
-                except (ValueError, RecursionError):
-                    row, problem = None, "not a run row"
+                row = None
+                if complete:  # the common case: one JSON object that ends at the newline
+                    try:
+                        text = raw.decode("utf-8")
+                        row, stop = scan(text, 0)
+                        if stop != len(text) - 1:
+                            row = None
+                    except (UnicodeDecodeError, ValueError, StopIteration, RecursionError):
+                        row = None
+                if row is None:  # anything else: json.loads of the line, as it reads it
+                    if not raw.strip():
+                        needs_rewrite = True
+                        continue
+                    try:
+                        row = json.loads(raw)
+                    except (ValueError, RecursionError):
+                        row = None
+                problem = "not a run row" if row is None else self._check_row(row, lineno)
                 if problem is not None or not complete:
                     if pos >= size:  # the last line: a write cut short when the process died
                         dropped += 1
@@ -381,11 +397,39 @@ class ResultStore:
                 self._offsets[index] = start
                 self._counts[row["status"]] += 1
                 self._status[index] = STATUSES.index(row["status"])
-                self._values[index] = [_number(row.get(c)) for c in self._names]
+                values = numbers(row)
+                if not set(map(type, values)) <= _NUMBER_TYPES:  # bools, texts: nan
+                    values = [_number(v) for v in values]
+                self._values[index] = values
+                writer.writerow(cells(row))  # csv writes a float as its repr
+                chunk.append(index)
                 done += 1
+                if len(chunk) == _LOAD_CHUNK:
+                    self._append_part(np.array(chunk, dtype=np.int64), lines)
+                    chunk.clear()
+                    lines.clear()
+        if chunk:
+            self._append_part(np.array(chunk, dtype=np.int64), lines)
         if needs_rewrite:
             self._rewrite()
         return done
+
+    def _append_part(self, index, lines) -> None:
+        """The CSV lines (str) of the runs ``index`` (loaded by resume, in runs.jsonl's
+        order) into this session's part of results.csv."""
+        data = [line.encode("utf-8") for line in lines]
+        ends = np.cumsum([len(x) for x in data], dtype=np.int64)
+        if self._part is None:
+            self._part = self.folder.open_append(_PART)
+        buf = memoryview(b"".join(data))
+        try:
+            while buf:
+                buf = buf[self._part.write(buf):]
+        except OSError as exc:
+            raise output_error(self.out_dir / _PART, exc) from None
+        self._parts.append((int(index[0]), self._part_end, index, ends))
+        self._part_end += int(ends[-1])
+        self._ordered = False
 
     def _not_a_run(self, lineno, index, phash):
         raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno}: run "
@@ -509,29 +553,30 @@ class ResultStore:
         return None
 
     def write_csv(self, path=None) -> Path:
-        """Every row once, sorted by index, in :func:`row_columns` order: this session's
-        blocks copied from their CSV lines, the rows found by resume formatted from
-        ``runs.jsonl``."""
+        """Every row once, sorted by index, in :func:`row_columns` order, copied from the
+        CSV lines of this session's blocks and of the rows resume loaded (formatted as it
+        read them)."""
         cols = row_columns(self.study)
         header = io.StringIO()
         csv.writer(header).writerow(cols)
         with self._atomic(path, "results.csv", "wb") as (f, path):
             f.write(header.getvalue().encode("utf-8"))
             parts = sorted(self._parts, key=lambda p: p[0])
-            if not parts and not self._n_loaded:
+            if not parts:
                 return path
             with contextlib.ExitStack() as stack:
-                src = stack.enter_context(self.folder.open_read(_PART)) if parts else None
-                if not self._n_loaded:  # every row is in the parts: copied block by block
+                src = stack.enter_context(self.folder.open_read(_PART))
+                if self._ordered:  # the blocks of one session: copied block by block
                     for _, off, index, ends in parts:
                         src.seek(off)
                         f.write(src.read(int(ends[-1])))
                     return path
-                self._merge_csv(f, src, parts, cols)
+                self._merge_csv(f, src, parts)
         return path
 
-    def _merge_csv(self, f, src, parts, cols) -> None:
-        """The rows of the parts and the rows found by resume, in index order."""
+    def _merge_csv(self, f, src, parts) -> None:
+        """The rows of the parts in index order: each stretch of consecutive runs that are
+        consecutive lines of one part copied at once."""
         part_of = np.full(self.n_runs, -1, dtype=np.int64)
         pos_of = np.zeros(self.n_runs, dtype=np.int64)
         for k, (_, _, index, _) in enumerate(parts):
@@ -539,27 +584,15 @@ class ResultStore:
             pos_of[index] = np.arange(len(index))
         done = np.flatnonzero(self._offsets >= 0)
         which = part_of[done]
-        # runs of consecutive rows from one part, or single resumed rows
-        cut = np.flatnonzero((np.diff(which) != 0) | (which[1:] < 0)
-                             | (np.diff(pos_of[done]) != 1)) + 1
-        buf = io.StringIO()
-        w = csv.writer(buf)
-        with open(self.runs_path, "rb") as runs:
-            for seg in np.split(done, cut):
-                k = int(part_of[seg[0]])
-                if k < 0:
-                    runs.seek(int(self._offsets[seg[0]]))
-                    row = json.loads(runs.readline())
-                    w.writerow([_csv_value(row.get(c, "")) for c in cols])
-                    f.write(buf.getvalue().encode("utf-8"))
-                    buf.seek(0)
-                    buf.truncate()
-                    continue
-                _, off, _, ends = parts[k]
-                a, b = int(pos_of[seg[0]]), int(pos_of[seg[-1]])
-                start = int(ends[a - 1]) if a else 0
-                src.seek(off + start)
-                f.write(src.read(int(ends[b]) - start))
+        if (which < 0).any():  # pragma: no cover - every row done is in a part
+            raise RuntimeError("a run done has no line in the parts of results.csv")
+        cut = np.flatnonzero((np.diff(which) != 0) | (np.diff(pos_of[done]) != 1)) + 1
+        for seg in np.split(done, cut):
+            _, off, _, ends = parts[int(part_of[seg[0]])]
+            a, b = int(pos_of[seg[0]]), int(pos_of[seg[-1]])
+            start = int(ends[a - 1]) if a else 0
+            src.seek(off + start)
+            f.write(src.read(int(ends[b]) - start))
 
     @contextlib.contextmanager
     def _atomic(self, path, default: str, mode: str, **kw):
@@ -609,10 +642,18 @@ def _number(v) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
-def _csv_value(v):
-    if isinstance(v, float):
-        return repr(v)
-    return v
+#: Rows loaded by resume per part of results.csv.
+_LOAD_CHUNK = 4096
+#: The types of a row's numbers that are stored as they are (others: :func:`_number`).
+_NUMBER_TYPES = {float, int}
+
+
+class _Lines:
+    """A file for :func:`csv.writer` that keeps each row's line (the writer writes a row
+    in one call)."""
+
+    def __init__(self, lines: list):
+        self.write = lines.append
 
 
 class RowSequence:
