@@ -488,6 +488,40 @@ ROWS_EXPORT int tpsmc_format_rows(long long n, int n_values, const double *value
     return 0;
 }
 
+/* The parameter hashes of n rows of values (n x n_values, row-major) by the hash
+ * program, 16 hex digits each into out (n x 16 bytes): the hashes tpsmc_format_rows
+ * writes into the rows.  0, or -1 when a hash text exceeds hash_bound (scratch holds
+ * hash_bound bytes) or the program is bad. */
+ROWS_EXPORT int tpsmc_hash_rows(long long n, int n_values, const double *values,
+                                const char *text, const int *hash_ops, int n_hash_ops,
+                                int hash_bound, char *scratch, char *out)
+{
+    Sha256Block block = sha256_block_function();
+    Cells *cells;
+    char hash[16];
+    long long r, len;
+    if (n_values > MAX_VALUES) {
+        return -1;
+    }
+    cells = (Cells *)malloc(sizeof(Cells));
+    if (cells == NULL) {
+        return -1;
+    }
+    memset(hash, '0', sizeof hash);
+    for (r = 0; r < n; r++) {
+        memset(cells->len, 0, sizeof(int) * (size_t)n_values);
+        len = run_program(hash_ops, n_hash_ops, text, values + r * n_values, NULL, NULL, NULL,
+                          hash, cells, scratch);
+        if (len < 0 || len > hash_bound) {
+            free(cells);
+            return -1;
+        }
+        sha256_hex16(block, scratch, len, out + 16 * r);
+    }
+    free(cells);
+    return 0;
+}
+
 /* repr() of n doubles, each in a 32-byte slot of out (for the tests); lengths in lens */
 ROWS_EXPORT void tpsmc_format_doubles(long long n, const double *v, int json, char *out,
                                       int *lens)

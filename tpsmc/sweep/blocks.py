@@ -256,6 +256,21 @@ class BlockFormat:
         self._ok_off = np.concatenate([[0], np.cumsum(self._ok_len)[:-1]]).astype(np.int64)
         self.n_values = len(col)  # the index and the numeric columns
 
+    def hashes(self, lib, values) -> list[str]:
+        """The parameter hashes (:func:`tpsmc.sweep.study.param_hash`) of the rows of
+        ``values`` (runs x (1 + numeric columns), only the parameter columns read)."""
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        n = len(values)
+        out = np.empty(16 * n, dtype=np.uint8)
+        scratch = ctypes.create_string_buffer(self._bounds[0] + 1)
+        got = lib.tpsmc_hash_rows(n, values.shape[1], values.ctypes.data, self._text,
+                                  self._hash.ctypes.data, self._n_ops[0], self._bounds[0],
+                                  scratch, out.ctypes.data)
+        if got != 0:  # pragma: no cover - the bound is computed from the program
+            raise RuntimeError("the hash text ran out of room")
+        text = out.tobytes().decode("ascii")
+        return [text[16 * r:16 * r + 16] for r in range(n)]
+
     def format(self, lib, index, values, strings=None):
         """``(jsonl, json_ends, csv, csv_ends)`` of the runs ``index`` with the number
         matrix ``values`` (runs x (1 + numeric columns): the index first).  ``strings``:

@@ -183,6 +183,9 @@ def load_driver():
         lib.tpsmc_format_rows.argtypes = [
             ctypes.c_longlong, ctypes.c_int, p, ctypes.c_int, p, p, ctypes.c_char_p,
             ctypes.c_char_p, p, ctypes.c_int, ctypes.c_int, ctypes.c_char_p, p, p, p, p, p, p]
+        lib.tpsmc_hash_rows.restype = ctypes.c_int
+        lib.tpsmc_hash_rows.argtypes = [ctypes.c_longlong, ctypes.c_int, p, ctypes.c_char_p,
+                                        p, ctypes.c_int, ctypes.c_int, ctypes.c_char_p, p]
         lib.tpsmc_format_doubles.restype = None
         lib.tpsmc_format_doubles.argtypes = [ctypes.c_longlong, p, ctypes.c_int,
                                              ctypes.c_char_p, p]

@@ -175,23 +175,48 @@ class StudyLock:
 
 
 class _SampleHashes:
-    """:func:`tpsmc.sweep.study.param_hash` of a study's runs by index, the samples computed
-    a chunk of consecutive runs at a time (a few chunks kept: the rows of a study folder
-    come block by block)."""
+    """:func:`tpsmc.sweep.study.param_hash` of a study's runs by index, computed a chunk of
+    consecutive runs at a time (a few chunks kept: the rows of a study folder come block by
+    block): by the compiled row formatter where it writes the values as Python does
+    (:func:`tpsmc.sweep.blocks.exact_column`) and the driver is at hand, else in Python."""
 
     def __init__(self, study: Study, chunk: int = 4096, keep: int = 8):
         self.study, self.chunk, self.keep = study, chunk, keep
         self._chunks: dict = {}
+        self._compiled = None  # (driver, {kinds: BlockFormat}), False: Python only
 
     def hash_of(self, index: int) -> str:
         lo = index - index % self.chunk
-        samples = self._chunks.pop(lo, None)
-        if samples is None:
-            samples = self.study.samples_range(lo, lo + self.chunk)
+        hashes = self._chunks.pop(lo, None)
+        if hashes is None:
+            hashes = self._hashes(lo, min(lo + self.chunk, len(self.study)))
             if len(self._chunks) >= self.keep:
                 self._chunks.pop(next(iter(self._chunks)))
-        self._chunks[lo] = samples  # the most recent last
-        return param_hash(samples[index - lo])
+        self._chunks[lo] = hashes  # the most recent last
+        return hashes[index - lo]
+
+    def _hashes(self, lo: int, hi: int) -> list[str]:
+        from .blocks import BlockFormat, exact_column
+
+        if self._compiled is None:
+            try:
+                from .fast import load_driver
+
+                self._compiled = (load_driver(), {})
+            except Exception:  # noqa: BLE001 - no compiler, no driver: hashed in Python
+                self._compiled = False
+        columns = [exact_column(c) for c in self.study.sample_columns(np.arange(lo, hi))]
+        if self._compiled and all(c is not None for c in columns):
+            lib, formats = self._compiled
+            kinds = tuple(kind for _, kind in columns)
+            fmt = formats.get(kinds)
+            if fmt is None:
+                fmt = formats[kinds] = BlockFormat(self.study, kinds, "")
+            values = np.zeros((hi - lo, fmt.n_values))
+            for j, (col, _) in enumerate(columns):
+                values[:, 1 + j] = col
+            return fmt.hashes(lib, values)
+        return [param_hash(s) for s in self.study.samples_range(lo, hi)]
 
 
 class ResultStore:
