@@ -163,6 +163,55 @@ def test_a_value_the_master_refuses_sends_the_block_run_by_run(tmp_path, native_
     assert "is outside the range [0.0, inf] the variable declares" in ref[1]["message"]
 
 
+def test_a_column_repeating_its_value_is_written_as_each_value_alone():
+    """The formatter reuses a column's text while the next rows hold the same bits there:
+    runs of equal values, a value one ulp apart, 0.0 after -0.0, NaN and infinities
+    between equal values, a value back after others, integer columns: each line is json.dumps of its row and each
+    CSV line the csv module's."""
+    from tpsmc.sweep.blocks import BlockFormat, format_block, numeric_columns
+
+    study = Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
+                             "sampling": {"method": "list"},
+                             "parameters": {"controller.kbar": [0.5] * 9,
+                                            "plant.w_seed": [3, 3, 4, 3, 3, 3, 5, 5, 3]}})
+    names = numeric_columns(study)
+    pattern = [0.25, 0.25, float(np.nextafter(0.25, 1)), -0.0, 0.0, math.nan, 0.0, math.inf,
+               0.25]
+    rng = np.random.default_rng(2)
+    n = len(pattern)
+    values = np.empty((n, 1 + len(names)))
+    values[:, 0] = np.arange(n)
+    for j, name in enumerate(names):
+        if name == "controller.kbar":
+            values[:, 1 + j] = 0.5
+        elif name == "plant.w_seed":
+            values[:, 1 + j] = [3, 3, 4, 3, 3, 3, 5, 5, 3]
+        elif j % 2:
+            values[:, 1 + j] = pattern
+        else:
+            values[:, 1 + j] = rng.choice([1e-7, 0.1, 2.5e16, -3.0], size=n)
+    fmt = BlockFormat(study, ("float", "int"), "w:1")
+    block = format_block(_driver(), fmt, np.arange(n), values, np.zeros(n, dtype=np.int8), {})
+    cols = row_columns(study)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    want = []
+    for r in range(n):
+        row = {"index": r, "param_hash": param_hash(study.sample(r)), "status": "ok",
+               "cause": "", "message": ""}
+        for j, name in enumerate(names):
+            v = float(values[r, 1 + j])
+            row[name] = int(v) if name == "plant.w_seed" else v
+        row["worker"] = "w:1"
+        got = list(json.loads(block.jsonl.splitlines()[r]))
+        assert sorted(got) == sorted(row)
+        row = {c: row[c] for c in got}  # in the line's key order (run_one's)
+        want.append(json.dumps(row, allow_nan=True) + "\n")
+        w.writerow([repr(v) if isinstance(v, float) else v for v in (row[c] for c in cols)])
+    assert block.jsonl.decode().splitlines(keepends=True) == want
+    assert block.csv.decode() == buf.getvalue()
+
+
 def test_csv_fields_are_quoted_as_the_csv_module_quotes_them():
     for text in ["", "plain", "a,b", 'say "x"', "two\nlines", "cr\r", " lead"]:
         buf = io.StringIO()

@@ -373,10 +373,14 @@ enum {
 
 #define MAX_VALUES 4096
 
-/* a run's numbers as text, each formatted once for all the programs of the row */
+/* a run's numbers as text, each formatted once for all the programs of the row; and the
+ * last finite value of each column with its text, reused while the next rows hold the
+ * same bits in that column (a constant t_end, a metric many runs share) */
 typedef struct {
     char text[MAX_VALUES][32];
     int len[MAX_VALUES];    /* 0: not formatted yet (or not finite) */
+    uint64_t last_bits[MAX_VALUES];
+    int last_len[MAX_VALUES];   /* 0: none yet */
 } Cells;
 
 static long long run_program(const int *ops, int n_ops, const char *text, const double *row,
@@ -398,12 +402,22 @@ static long long run_program(const int *ops, int n_ops, const char *text, const 
             int j = op[1];
             double v = row[j];
             if (cells->len[j] == 0) {
+                uint64_t bits;
                 if (v != v || v > 1.7976931348623157e308 || v < -1.7976931348623157e308) {
                     n += format_double(v, op[0] == OP_FLOAT_JSON, out + n);
                     break;
                 }
-                cells->len[j] = op[0] == OP_INTEGER ? format_integer(v, cells->text[j])
-                                                    : format_double(v, 0, cells->text[j]);
+                /* a column is written by one kind of operation (integer, or float in
+                 * either form: the same text when finite), so its last text fits */
+                memcpy(&bits, &v, sizeof bits);
+                if (cells->last_len[j] == 0 || cells->last_bits[j] != bits) {
+                    cells->len[j] = op[0] == OP_INTEGER ? format_integer(v, cells->text[j])
+                                                        : format_double(v, 0, cells->text[j]);
+                    cells->last_bits[j] = bits;
+                    cells->last_len[j] = cells->len[j];
+                } else {
+                    cells->len[j] = cells->last_len[j];
+                }
             }
             memcpy(out + n, cells->text[j], (size_t)cells->len[j]);
             n += cells->len[j];
@@ -449,6 +463,7 @@ ROWS_EXPORT int tpsmc_format_rows(long long n, int n_values, const double *value
     if (cells == NULL) {
         return -1;
     }
+    memset(cells->last_len, 0, sizeof(int) * (size_t)n_values);
     memset(hash, '0', sizeof hash);
     for (r = 0; r < n; r++) {
         const double *row = values + r * n_values;
@@ -507,6 +522,7 @@ ROWS_EXPORT int tpsmc_hash_rows(long long n, int n_values, const double *values,
     if (cells == NULL) {
         return -1;
     }
+    memset(cells->last_len, 0, sizeof(int) * (size_t)n_values);
     memset(hash, '0', sizeof hash);
     for (r = 0; r < n; r++) {
         memset(cells->len, 0, sizeof(int) * (size_t)n_values);

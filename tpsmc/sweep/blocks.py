@@ -256,6 +256,15 @@ class BlockFormat:
         self._ok_off = np.concatenate([[0], np.cumsum(self._ok_len)[:-1]]).astype(np.int64)
         self.n_values = len(col)  # the index and the numeric columns
 
+    def _buffers(self, capacity) -> list:
+        """The two output buffers of :meth:`format`, at least ``capacity`` bytes each: kept
+        from call to call (not cleared: written over; the lines are copied out), so that a
+        block's megabytes are not new pages to fault in each time."""
+        bufs = getattr(self, "_bufs", None)
+        if bufs is None or any(len(b) < c for b, c in zip(bufs, capacity)):
+            bufs = self._bufs = [np.empty(c, dtype=np.uint8) for c in capacity]
+        return bufs
+
     def hashes(self, lib, values) -> list[str]:
         """The parameter hashes (:func:`tpsmc.sweep.study.param_hash`) of the rows of
         ``values`` (runs x (1 + numeric columns), only the parameter columns read)."""
@@ -298,7 +307,7 @@ class BlockFormat:
         scratch = ctypes.create_string_buffer(self._bounds[0] + 1)
         bounds = (self._bounds[1], self._bounds[2])
         capacity = (ctypes.c_longlong * 2)(*(n * b + extra + 1 for b in bounds))
-        bufs = [np.empty(c, dtype=np.uint8) for c in capacity]  # not cleared: written over
+        bufs = self._buffers(capacity)
         ends = [np.empty(n, dtype=np.int64) for _ in range(2)]
         progs = (ctypes.c_void_p * 2)(self._json.ctypes.data, self._csv.ctypes.data)
         got = lib.tpsmc_format_rows(
