@@ -162,3 +162,49 @@ def test_a_study_whose_blocks_take_both_ways_writes_the_rows_of_the_serial_study
     assert [{k: v for k, v in r.items() if k not in drop} for r in rows["pool"]] == [
         {k: v for k, v in r.items() if k not in drop} for r in rows["serial"]]
     assert [r["index"] for r in rows["pool"]] == list(range(1500))
+
+
+def _rss_shmem_kib() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("RssShmem:"):
+                return int(line.split()[1])
+    raise AssertionError("no RssShmem in /proc/self/status")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
+def test_a_released_buffer_leaves_the_study_process_resident_set():
+    """A block of about 6 MB read in the parent counts in its resident shared memory until
+    it is released; then the pages are the worker's alone (and its data still there)."""
+    ctx = multiprocessing.get_context("fork")
+    shared = SharedBlocks(1, ctx.Lock(), per_worker=1)
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_child_one, args=(shared, child))
+    proc.start()
+    ref = parent.recv()
+    before = _rss_shmem_kib()
+    block = shared.block(ref)
+    assert bytes(block.jsonl) == _big_block().jsonl  # every page read
+    del block
+    read = _rss_shmem_kib()
+    shared.release(ref)
+    after = _rss_shmem_kib()
+    parent.send("done")
+    proc.join(30)
+    assert read - before > 4000 and read - after > 4000, (before, read, after)
+    shared.close()
+
+
+def _big_block() -> Block:
+    n = 6000
+    line = b"x" * 999 + b"\n"
+    ends = np.arange(1, n + 1, dtype=np.int64) * len(line)
+    return Block(np.arange(n, dtype=np.int64), np.zeros(n, dtype=np.int8), np.zeros((n, 1)),
+                 line * n, ends, b"", np.zeros(n, dtype=np.int64))
+
+
+def _child_one(shared: SharedBlocks, conn) -> None:
+    shared.claim()
+    conn.send(shared.put(_big_block()))
+    conn.recv()  # the parent has released the buffer: the pages stay this process's
+    conn.close()

@@ -15,7 +15,9 @@ picks a buffer of its slot whose flag is clear, sets the flag, copies the block 
 returns a :class:`SharedBlockRef` (a few numbers) through the pipe instead of the block
 (:meth:`SharedBlocks.put`).  The study process reads the block in place
 (:meth:`SharedBlocks.block`: the rows are written to the study folder straight from the
-mapping) and clears the flag (:meth:`SharedBlocks.release`).  Only the worker sets a
+mapping) and clears the flag (:meth:`SharedBlocks.release`, which also drops the buffer's
+pages from the study process's resident set: its size does not grow with the number of
+workers).  Only the worker sets a
 flag of its slot and only the study process clears it, so no flag needs a lock; the
 pipe message that carries a reference orders the copy before the read.
 
@@ -42,6 +44,8 @@ BUFFER_BYTES = 8 << 20
 #: Buffers per worker: the blocks a worker may have handed over and not yet released.
 BUFFERS_PER_WORKER = 3
 _ALIGN = 8
+#: madvise advice that drops the study process's pages of a written buffer (Linux, macOS).
+_DONTNEED = getattr(mmap, "MADV_DONTNEED", None)
 
 
 def _aligned(n: int) -> int:
@@ -83,14 +87,15 @@ class SharedBlocks:
                  buffer_bytes: int | None = None):
         per_worker = BUFFERS_PER_WORKER if per_worker is None else per_worker
         buffer_bytes = BUFFER_BYTES if buffer_bytes is None else buffer_bytes
-        if n_slots < 1 or per_worker < 1 or buffer_bytes < _ALIGN:
+        if n_slots < 1 or per_worker < 1 or buffer_bytes < 1:
             raise ValueError(f"SharedBlocks: n_slots = {n_slots}, per_worker = {per_worker} "
                              f"and buffer_bytes = {buffer_bytes} must be positive")
         self.n_slots = n_slots
         self.per_worker = per_worker
-        self.buffer_bytes = _aligned(buffer_bytes)
+        page = mmap.PAGESIZE
+        self.buffer_bytes = -(-buffer_bytes // page) * page
         n_buffers = n_slots * per_worker
-        self._header = _aligned(8 * (n_buffers + 1))
+        self._header = -(-8 * (n_buffers + 1) // page) * page
         self._map = mmap.mmap(-1, self._header + n_buffers * self.buffer_bytes)
         # flags[k]: buffer k holds a block not yet released; flags[n_buffers]: next slot
         self._flags = np.frombuffer(self._map, dtype=np.int64, count=n_buffers + 1)
@@ -163,8 +168,16 @@ class SharedBlocks:
             np.frombuffer(view, np.int64, n, offsets["csv_ends"]).copy())
 
     def release(self, ref: SharedBlockRef) -> None:
-        """The block of ``ref`` is written: its buffer is free for its worker again."""
+        """The block of ``ref`` is written: its buffer is free for its worker again, and its
+        pages leave this process's resident set (the worker keeps them: the memory is
+        shared, not freed; the study process's size does not grow with the workers')."""
         self._flags[ref.buffer] = 0
+        if _DONTNEED is not None:
+            try:
+                self._map.madvise(_DONTNEED, self._header + ref.buffer * self.buffer_bytes,
+                                  self.buffer_bytes)
+            except OSError:  # pragma: no cover - advice only
+                pass
 
     def reset(self) -> None:
         """Clear every flag and slot (between pools: no worker of the last one is alive)."""
