@@ -163,6 +163,55 @@ def test_a_value_the_master_refuses_sends_the_block_run_by_run(tmp_path, native_
     assert "is outside the range [0.0, inf] the variable declares" in ref[1]["message"]
 
 
+def test_a_column_repeating_its_value_is_written_as_each_value_alone():
+    """The formatter reuses a column's text while the next rows hold the same bits there:
+    runs of equal values, a value one ulp apart, 0.0 after -0.0, NaN and infinities
+    between equal values, a value back after others, integer columns: each line is json.dumps of its row and each
+    CSV line the csv module's."""
+    from tpsmc.sweep.blocks import BlockFormat, format_block, numeric_columns
+
+    study = Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
+                             "sampling": {"method": "list"},
+                             "parameters": {"controller.kbar": [0.5] * 9,
+                                            "plant.w_seed": [3, 3, 4, 3, 3, 3, 5, 5, 3]}})
+    names = numeric_columns(study)
+    pattern = [0.25, 0.25, float(np.nextafter(0.25, 1)), -0.0, 0.0, math.nan, 0.0, math.inf,
+               0.25]
+    rng = np.random.default_rng(2)
+    n = len(pattern)
+    values = np.empty((n, 1 + len(names)))
+    values[:, 0] = np.arange(n)
+    for j, name in enumerate(names):
+        if name == "controller.kbar":
+            values[:, 1 + j] = 0.5
+        elif name == "plant.w_seed":
+            values[:, 1 + j] = [3, 3, 4, 3, 3, 3, 5, 5, 3]
+        elif j % 2:
+            values[:, 1 + j] = pattern
+        else:
+            values[:, 1 + j] = rng.choice([1e-7, 0.1, 2.5e16, -3.0], size=n)
+    fmt = BlockFormat(study, ("float", "int"), "w:1")
+    block = format_block(_driver(), fmt, np.arange(n), values, np.zeros(n, dtype=np.int8), {})
+    cols = row_columns(study)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    want = []
+    for r in range(n):
+        row = {"index": r, "param_hash": param_hash(study.sample(r)), "status": "ok",
+               "cause": "", "message": ""}
+        for j, name in enumerate(names):
+            v = float(values[r, 1 + j])
+            row[name] = int(v) if name == "plant.w_seed" else v
+        row["worker"] = "w:1"
+        got = list(json.loads(block.jsonl.splitlines()[r]))
+        assert sorted(got) == sorted(row)
+        row = {c: row[c] for c in got}  # in the line's key order (run_one's)
+        want.append(json.dumps(row, allow_nan=True) + "\n")
+        w.writerow([repr(v) if isinstance(v, float) else v for v in (row[c] for c in cols)])
+    assert block.jsonl.decode().splitlines(keepends=True) == want
+    assert block.csv.decode() == buf.getvalue()
+
+
 def test_csv_fields_are_quoted_as_the_csv_module_quotes_them():
     for text in ["", "plain", "a,b", 'say "x"', "two\nlines", "cr\r", " lead"]:
         buf = io.StringIO()
@@ -209,14 +258,19 @@ def test_a_study_of_blocks_writes_every_run_once_and_the_csv_of_its_rows(tmp_pat
 
 
 def test_a_resumed_study_merges_old_rows_and_new_blocks_into_one_csv(tmp_path, native_fmus):
-    """runs.jsonl cut to every third row (and a line cut short): the resumed study runs
-    only the others, and its results.csv is that of the study run at once."""
+    """runs.jsonl cut to every third row (and a line cut short), one kept row a failed
+    run with a message of quotes, a comma, a newline and non-ASCII text: the resumed study
+    runs only the others, and its results.csv is the csv module's text of the rows of
+    runs.jsonl in index order (and that of the study run at once)."""
     fmus = native_fmus("fig56")
     body = _RANDOM.format(method="lhs")
     path, full = _study_rows(tmp_path, fmus, body, "full", workers=1, batch_size=40)
     runs = tmp_path / "full" / "runs.jsonl"
     lines = runs.read_bytes().splitlines(keepends=True)
     kept = [line for line in lines if json.loads(line)["index"] % 3 == 0]
+    odd = json.loads(kept[5])
+    odd.update(status="failed", cause="fmu", message='say "x", then\nstop é中')
+    kept[5] = (json.dumps(odd, allow_nan=True) + "\n").encode()
     runs.write_bytes(b"".join(kept) + lines[1][:30])
     again = run_study(path, tmp_path / "full", workers=2, resume=True, batch_size=25,
                       progress=False, plots=False, log=lambda m: None)
@@ -226,6 +280,14 @@ def test_a_resumed_study_merges_old_rows_and_new_blocks_into_one_csv(tmp_path, n
     with open(tmp_path / "full" / "results.csv", newline="") as f:
         table = list(csv.DictReader(f))
     ref = sorted(rows, key=lambda r: r["index"])
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    cols = row_columns(Study.from_toml(path))
+    w.writerow(cols)
+    for r in ref:
+        w.writerow([repr(v) if isinstance(v, float) else v for v in (r[c] for c in cols)])
+    assert (tmp_path / "full" / "results.csv").read_bytes() == buf.getvalue().encode()
+    assert again.counts()["failed"] == 1
     assert [int(t["index"]) for t in table] == list(range(300))
     for t, r in zip(table, ref):
         assert t["param_hash"] == r["param_hash"] and t["worker"] == r["worker"]
@@ -266,7 +328,8 @@ sys.exit(code)
 def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
     """The second study of a scenario (design and FMUs in the cache) runs without cvxpy,
     scipy, matplotlib, sympy or the design layer: its cache key is computed from the bytes
-    of the scenario, not from the parsed scenario; a one-run study writes no plot."""
+    of the scenario, not from the parsed scenario; a one-run study writes no plot.  Nor
+    does resuming it: the FMUs come from its folder, the start values from the cache."""
     import subprocess
 
     study = tmp_path / "one.toml"
@@ -279,18 +342,50 @@ def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
     cache.mkdir(mode=0o700)
     env = dict(os.environ, TPSMC_CACHE_DIR=str(cache))
     outs = []
-    for k in range(2):
+    for k, extra in ((0, ()), (1, ()), (1, ("--resume",))):
         proc = subprocess.run([sys.executable, str(script), "sweep", str(study), "--out",
-                               str(tmp_path / f"o{k}"), "--workers", "1"],
+                               str(tmp_path / f"o{k}"), "--workers", "1", *extra],
                               capture_output=True, text=True, timeout=600, cwd=tmp_path,
                               env=env)
         assert proc.returncode == 0, proc.stderr[-2000:]
         outs.append(proc.stdout)
     assert "HEAVY [" in outs[0] and "'cvxpy'" in outs[0]  # the first study designs and builds
     assert "HEAVY []" in outs[1], outs[1]
+    assert "HEAVY []" in outs[2], outs[2]
     assert not (tmp_path / "o1" / "plots").exists()
     rows = read_jsonl(tmp_path / "o1" / "runs.jsonl")
     assert [r["status"] for r in rows] == ["ok"]
+
+
+@pytest.mark.parametrize("method, parameters", [
+    ("grid", {"controller.kbar": [0.01, 0.1, 1], "controller.psi":
+              {"start": 1e-3, "stop": 5e-2, "num": 4, "scale": "log"}, "plant.w_seed": [3, 9]}),
+    ("list", {"controller.kbar": [0.5, 1, 2.5], "plant.w_seed": [1, 2, 3]}),
+    ("random", {"controller.kbar": {"low": 0.01, "high": 1.0, "scale": "log"},
+                "plant.w_seed": {"low": -5, "high": 2**60, "integer": True},
+                "plant.d1": {"values": [0.1, 2, 0.3]}}),
+    ("lhs", {"controller.kbar": {"low": 0.01, "high": 1.0},
+             "plant.w_seed": {"low": 0, "high": 9, "integer": True}}),
+])
+def test_the_hashes_resume_checks_rows_by_are_param_hash_of_the_samples(method, parameters):
+    """The parameter hashes resume compares with each row's (computed by the compiled
+    formatter where it writes the values as Python does, else in Python; ints beyond 2^53
+    and mixed columns take Python) are param_hash of the samples, by run index and in
+    chunks that end before the last run."""
+    from tpsmc.sweep.results import _SampleHashes
+
+    sampling = {"method": method} | ({"n": 40, "seed": 3} if method in ("random", "lhs")
+                                     else {})
+    study = Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
+                             "sampling": sampling, "parameters": parameters})
+    want = [param_hash(study.sample(i)) for i in range(len(study))]
+    compiled = _SampleHashes(study, chunk=7)
+    python = _SampleHashes(study, chunk=7)
+    python._compiled = False
+    order = sorted(range(len(study)), key=lambda i: (i * 11) % len(study))
+    assert [compiled.hash_of(i) for i in order] == [want[i] for i in order]
+    assert [python.hash_of(i) for i in order] == [want[i] for i in order]
+    assert compiled._compiled  # the driver took the exact columns
 
 
 @pytest.mark.parametrize("method, parameters", [

@@ -84,7 +84,9 @@ class Block:
         :data:`STATUS_CODES` of each run.
     values : float64 array (runs x :func:`numeric_columns`)
     jsonl, csv : bytes
-        The rows as ``runs.jsonl`` lines and as ``results.csv`` lines (``\\r\\n``).
+        The rows as ``runs.jsonl`` lines and as ``results.csv`` lines (``\\r\\n``); a
+        block handed over by a worker of the local pool holds memoryviews of the shared
+        buffers instead (:mod:`tpsmc.sweep.handover`), valid while it is written.
     json_ends, csv_ends : int64 arrays
         The end of each run's line in ``jsonl`` / ``csv``.
     records : list
@@ -105,7 +107,7 @@ class Block:
 
     def rows(self) -> list[dict]:
         """The rows as dicts (parsed from :attr:`jsonl`)."""
-        return [json.loads(line) for line in self.jsonl.splitlines()]
+        return [json.loads(line) for line in bytes(self.jsonl).splitlines()]
 
     @classmethod
     def from_rows(cls, study, rows, records=None) -> "Block":
@@ -254,6 +256,30 @@ class BlockFormat:
         self._ok_off = np.concatenate([[0], np.cumsum(self._ok_len)[:-1]]).astype(np.int64)
         self.n_values = len(col)  # the index and the numeric columns
 
+    def _buffers(self, capacity) -> list:
+        """The two output buffers of :meth:`format`, at least ``capacity`` bytes each: kept
+        from call to call (not cleared: written over; the lines are copied out), so that a
+        block's megabytes are not new pages to fault in each time."""
+        bufs = getattr(self, "_bufs", None)
+        if bufs is None or any(len(b) < c for b, c in zip(bufs, capacity)):
+            bufs = self._bufs = [np.empty(c, dtype=np.uint8) for c in capacity]
+        return bufs
+
+    def hashes(self, lib, values) -> list[str]:
+        """The parameter hashes (:func:`tpsmc.sweep.study.param_hash`) of the rows of
+        ``values`` (runs x (1 + numeric columns), only the parameter columns read)."""
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        n = len(values)
+        out = np.empty(16 * n, dtype=np.uint8)
+        scratch = ctypes.create_string_buffer(self._bounds[0] + 1)
+        got = lib.tpsmc_hash_rows(n, values.shape[1], values.ctypes.data, self._text,
+                                  self._hash.ctypes.data, self._n_ops[0], self._bounds[0],
+                                  scratch, out.ctypes.data)
+        if got != 0:  # pragma: no cover - the bound is computed from the program
+            raise RuntimeError("the hash text ran out of room")
+        text = out.tobytes().decode("ascii")
+        return [text[16 * r:16 * r + 16] for r in range(n)]
+
     def format(self, lib, index, values, strings=None):
         """``(jsonl, json_ends, csv, csv_ends)`` of the runs ``index`` with the number
         matrix ``values`` (runs x (1 + numeric columns): the index first).  ``strings``:
@@ -281,7 +307,7 @@ class BlockFormat:
         scratch = ctypes.create_string_buffer(self._bounds[0] + 1)
         bounds = (self._bounds[1], self._bounds[2])
         capacity = (ctypes.c_longlong * 2)(*(n * b + extra + 1 for b in bounds))
-        bufs = [np.empty(c, dtype=np.uint8) for c in capacity]  # not cleared: written over
+        bufs = self._buffers(capacity)
         ends = [np.empty(n, dtype=np.int64) for _ in range(2)]
         progs = (ctypes.c_void_p * 2)(self._json.ctypes.data, self._csv.ctypes.data)
         got = lib.tpsmc_format_rows(
