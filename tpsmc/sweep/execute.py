@@ -908,10 +908,9 @@ def _execute_pool(workers: int, spec, payload, study, batches, on_rows, log=None
     At most ``4 * workers`` tasks are in flight.  A worker hands its finished blocks over
     through buffers shared with this process (:mod:`tpsmc.sweep.handover`; the pipe
     carries a reference), or through the pipe where a block does not fit.  A worker that
-    dies breaks the pool:
-    the tasks in flight then are put aside, a new pool runs the others, and the ones put
-    aside run again one run per task at the end; a run that kills its worker again is
-    recorded as failed with the reason, the others complete.
+    dies breaks the pool: the tasks in flight then are put aside, a new pool runs the
+    others, and the ones put aside run again one run per task at the end; a run that kills
+    its worker again is recorded as failed with the reason, the others complete.
     """
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
