@@ -357,7 +357,8 @@ def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
     assert [r["status"] for r in rows] == ["ok"]
 
 
-@pytest.mark.parametrize("method, parameters", [
+#: Samplings of every method, with int, float, log and mixed parameters.
+_SAMPLINGS = [
     ("grid", {"controller.kbar": [0.01, 0.1, 1], "controller.psi":
               {"start": 1e-3, "stop": 5e-2, "num": 4, "scale": "log"}, "plant.w_seed": [3, 9]}),
     ("list", {"controller.kbar": [0.5, 1, 2.5], "plant.w_seed": [1, 2, 3]}),
@@ -366,7 +367,17 @@ def test_a_cached_study_imports_no_design_solver_or_plotting_module(tmp_path):
                 "plant.d1": {"values": [0.1, 2, 0.3]}}),
     ("lhs", {"controller.kbar": {"low": 0.01, "high": 1.0},
              "plant.w_seed": {"low": 0, "high": 9, "integer": True}}),
-])
+]
+
+
+def _sampling_study(method, parameters) -> Study:
+    sampling = {"method": method} | ({"n": 40, "seed": 3} if method in ("random", "lhs")
+                                     else {})
+    return Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
+                            "sampling": sampling, "parameters": parameters})
+
+
+@pytest.mark.parametrize("method, parameters", _SAMPLINGS)
 def test_the_hashes_resume_checks_rows_by_are_param_hash_of_the_samples(method, parameters):
     """The parameter hashes resume compares with each row's (computed by the compiled
     formatter where it writes the values as Python does, else in Python; ints beyond 2^53
@@ -374,10 +385,7 @@ def test_the_hashes_resume_checks_rows_by_are_param_hash_of_the_samples(method, 
     chunks that end before the last run."""
     from tpsmc.sweep.results import _SampleHashes
 
-    sampling = {"method": method} | ({"n": 40, "seed": 3} if method in ("random", "lhs")
-                                     else {})
-    study = Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
-                             "sampling": sampling, "parameters": parameters})
+    study = _sampling_study(method, parameters)
     want = [param_hash(study.sample(i)) for i in range(len(study))]
     compiled = _SampleHashes(study, chunk=7)
     python = _SampleHashes(study, chunk=7)
@@ -388,23 +396,11 @@ def test_the_hashes_resume_checks_rows_by_are_param_hash_of_the_samples(method, 
     assert compiled._compiled  # the driver took the exact columns
 
 
-@pytest.mark.parametrize("method, parameters", [
-    ("grid", {"controller.kbar": [0.01, 0.1, 1], "controller.psi":
-              {"start": 1e-3, "stop": 5e-2, "num": 4, "scale": "log"}, "plant.w_seed": [3, 9]}),
-    ("list", {"controller.kbar": [0.5, 1, 2.5], "plant.w_seed": [1, 2, 3]}),
-    ("random", {"controller.kbar": {"low": 0.01, "high": 1.0, "scale": "log"},
-                "plant.w_seed": {"low": -5, "high": 2**60, "integer": True},
-                "plant.d1": {"values": [0.1, 2, 0.3]}}),
-    ("lhs", {"controller.kbar": {"low": 0.01, "high": 1.0},
-             "plant.w_seed": {"low": 0, "high": 9, "integer": True}}),
-])
+@pytest.mark.parametrize("method, parameters", _SAMPLINGS)
 def test_sample_columns_are_the_samples_with_their_types(method, parameters):
     """The columns of a block's samples: the values of samples_range, ints as ints (int64
     or, beyond 2^53 or mixed with floats, Python objects), in any order of indices."""
-    sampling = {"method": method} | ({"n": 40, "seed": 3} if method in ("random", "lhs")
-                                     else {})
-    study = Study.from_dict({"study": {"name": "s", "scenario": "fig56", "stop_time": 0.1},
-                             "sampling": sampling, "parameters": parameters})
+    study = _sampling_study(method, parameters)
     index = [i for i in range(len(study)) if i % 5 != 1]
     columns = study.sample_columns(index)
     for k, i in enumerate(index):

@@ -383,6 +383,21 @@ typedef struct {
     int last_len[MAX_VALUES];   /* 0: none yet */
 } Cells;
 
+/* The cells of rows of n_values numbers (no last values yet); NULL when n_values is
+ * beyond MAX_VALUES or there is no memory. */
+static Cells *new_cells(int n_values)
+{
+    Cells *cells;
+    if (n_values > MAX_VALUES) {
+        return NULL;
+    }
+    cells = (Cells *)malloc(sizeof(Cells));
+    if (cells != NULL) {
+        memset(cells->last_len, 0, sizeof(int) * (size_t)n_values);
+    }
+    return cells;
+}
+
 static long long run_program(const int *ops, int n_ops, const char *text, const double *row,
                              const long long *str_off, const int *str_len, const char *strings,
                              const char *hash, Cells *cells, char *out)
@@ -456,14 +471,10 @@ ROWS_EXPORT int tpsmc_format_rows(long long n, int n_values, const double *value
     Cells *cells;
     Sha256Block block = n_hash_ops > 0 ? sha256_block_function() : sha256_block;
     int k;
-    if (n_values > MAX_VALUES) {
-        return -1;
-    }
-    cells = (Cells *)malloc(sizeof(Cells));
+    cells = new_cells(n_values);
     if (cells == NULL) {
         return -1;
     }
-    memset(cells->last_len, 0, sizeof(int) * (size_t)n_values);
     memset(hash, '0', sizeof hash);
     for (r = 0; r < n; r++) {
         const double *row = values + r * n_values;
@@ -515,14 +526,10 @@ ROWS_EXPORT int tpsmc_hash_rows(long long n, int n_values, const double *values,
     Cells *cells;
     char hash[16];
     long long r, len;
-    if (n_values > MAX_VALUES) {
-        return -1;
-    }
-    cells = (Cells *)malloc(sizeof(Cells));
+    cells = new_cells(n_values);
     if (cells == NULL) {
         return -1;
     }
-    memset(cells->last_len, 0, sizeof(int) * (size_t)n_values);
     memset(hash, '0', sizeof hash);
     for (r = 0; r < n; r++) {
         memset(cells->len, 0, sizeof(int) * (size_t)n_values);
