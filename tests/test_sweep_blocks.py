@@ -212,6 +212,42 @@ def test_a_column_repeating_its_value_is_written_as_each_value_alone():
     assert block.csv.decode() == buf.getvalue()
 
 
+def test_one_block_format_formats_blocks_on_several_threads_at_once():
+    """A Dask worker may run tasks on several threads, each formatting its block with the
+    worker's one BlockFormat (the formatter runs without the GIL): every block's lines are
+    those it has when formatted alone."""
+    import threading
+
+    from tpsmc.sweep.blocks import BlockFormat, numeric_columns
+
+    study = _sampling_study("lhs", {"controller.kbar": {"low": 0.01, "high": 1.0},
+                                    "plant.w_seed": {"low": 0, "high": 9, "integer": True}})
+    fmt = BlockFormat(study, ("float", "int"), "w:1")
+    rng = np.random.default_rng(4)
+    n = 4000
+    inputs = []
+    for k in range(2):
+        values = rng.standard_normal((n, 1 + len(numeric_columns(study))))
+        values[:, 0] = np.arange(n)
+        values[:, 2] = rng.integers(0, 10, size=n)
+        inputs.append(values)
+    alone = [fmt.format(_driver(), np.arange(n), v) for v in inputs]
+    bad = []
+
+    def work(k):
+        for _ in range(40):
+            got = fmt.format(_driver(), np.arange(n), inputs[k])
+            if got[0] != alone[k][0] or got[2] != alone[k][2]:
+                bad.append(k)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not bad
+
+
 def test_csv_fields_are_quoted_as_the_csv_module_quotes_them():
     for text in ["", "plain", "a,b", 'say "x"', "two\nlines", "cr\r", " lead"]:
         buf = io.StringIO()

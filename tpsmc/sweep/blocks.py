@@ -28,6 +28,7 @@ import functools
 import io
 import json
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -255,14 +256,16 @@ class BlockFormat:
         self._ok_len = np.array([len(s) for s in ok], dtype=np.int32)
         self._ok_off = np.concatenate([[0], np.cumsum(self._ok_len)[:-1]]).astype(np.int64)
         self.n_values = len(col)  # the index and the numeric columns
+        self._local = threading.local()  # the output buffers of each thread (_buffers)
 
     def _buffers(self, capacity) -> list:
-        """The two output buffers of :meth:`format`, at least ``capacity`` bytes each: kept
-        from call to call (not cleared: written over; the lines are copied out), so that a
-        block's megabytes are not new pages to fault in each time."""
-        bufs = getattr(self, "_bufs", None)
+        """The two output buffers of :meth:`format` on this thread, at least ``capacity``
+        bytes each: kept from call to call (not cleared: written over; the lines are copied
+        out), so that a block's megabytes are not new pages to fault in each time.  Per
+        thread: a Dask worker may format blocks on several threads at once."""
+        bufs = getattr(self._local, "buffers", None)
         if bufs is None or any(len(b) < c for b, c in zip(bufs, capacity)):
-            bufs = self._bufs = [np.empty(c, dtype=np.uint8) for c in capacity]
+            bufs = self._local.buffers = [np.empty(c, dtype=np.uint8) for c in capacity]
         return bufs
 
     def hashes(self, lib, values) -> list[str]:
