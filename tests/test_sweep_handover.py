@@ -76,6 +76,7 @@ def test_a_block_goes_through_the_pipe_without_a_slot_too_large_or_with_records(
     assert shared.claim() == 0
     assert shared.put(_block(200)) is None  # about 20 kB: larger than a buffer
     assert shared.put(_block(3, records=[(0, {"t": [0.0]})])) is None
+    assert shared.put(_block(0)) is None
     ref = shared.put(block)
     assert ref is not None
     _assert_same(shared.block(ref), block)

@@ -117,8 +117,9 @@ class SharedBlocks:
 
     def put(self, block: Block) -> SharedBlockRef | None:
         """Copy ``block`` into a free buffer of this worker's slot: its reference, or None
-        when it must go through the pipe (no slot, no free buffer, too large, records)."""
-        if self._slot < 0 or block.records:
+        when it must go through the pipe (no slot, no free buffer, too large, records, no
+        runs)."""
+        if self._slot < 0 or block.records or not len(block):
             return None
         n = len(block)
         values = np.ascontiguousarray(block.values, dtype=np.float64).reshape(n, -1)
