@@ -605,6 +605,13 @@ def test_resume_rejects_an_incomplete_row(tmp_path):
     store.runs_path.write_text(json.dumps(bad) + "\n" + json.dumps(_full_row(study, 2)) + "\n")
     with pytest.raises(StudyError, match=r"line 1 is corrupt \(status '' is not one of"):
         ResultStore(tmp_path / "o", study, {"engine": "test"}).open(resume=True)
+    # so is a metric that is an integer beyond the doubles (json reads any integer)
+    big = json.dumps(_full_row(study, 1)).replace('"ise_e": NaN', '"ise_e": 1' + "0" * 400)
+    assert "0" * 400 in big
+    store.runs_path.write_text(big + "\n" + json.dumps(_full_row(study, 2)) + "\n")
+    with pytest.raises(StudyError, match=r"line 1 is corrupt \(a number beyond the range of a "
+                                         r"double\)"):
+        ResultStore(tmp_path / "o", study, {"engine": "test"}).open(resume=True)
     # the same incomplete row as the last line is a write cut short: dropped, rerun
     store.runs_path.write_text(json.dumps(_full_row(study, 0)) + "\n" + json.dumps(
         {"index": 1, "param_hash": param_hash(study.sample(1))}) + "\n")

@@ -406,9 +406,7 @@ class ResultStore:
                         dropped += 1
                         needs_rewrite = True
                         continue
-                    raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno} is "
-                                     f"corrupt ({problem or 'cut short'}): {shown(raw)}; "
-                                     f"restore it, or start the study again with --overwrite")
+                    raise self._corrupt(lineno, problem or "cut short", raw)
                 index, phash = row["index"], row["param_hash"]
                 if not (isinstance(index, int) and not isinstance(index, bool)
                         and 0 <= index < n):
@@ -425,7 +423,11 @@ class ResultStore:
                 values = numbers(row)
                 if not set(map(type, values)) <= _NUMBER_TYPES:  # bools, texts: nan
                     values = [_number(v) for v in values]
-                self._values[index] = values
+                try:
+                    self._values[index] = values
+                except OverflowError:  # an integer beyond the doubles
+                    raise self._corrupt(lineno, "a number beyond the range of a double",
+                                        raw) from None
                 writer.writerow(cells(row))  # csv writes a float as its repr
                 chunk.append(index)
                 done += 1
@@ -455,6 +457,11 @@ class ResultStore:
         self._parts.append((int(index[0]), self._part_end, index, ends))
         self._part_end += int(ends[-1])
         self._ordered = False
+
+    def _corrupt(self, lineno: int, problem: str, raw: bytes) -> StudyError:
+        return StudyError(f"{shown(str(self.runs_path), 120)} line {lineno} is corrupt "
+                          f"({problem}): {shown(raw)}; restore it, or start the study again "
+                          f"with --overwrite")
 
     def _not_a_run(self, lineno, index, phash):
         raise StudyError(f"{shown(str(self.runs_path), 120)} line {lineno}: run "
