@@ -174,11 +174,14 @@ def _rss_shmem_kib() -> int:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
-def test_a_released_buffer_leaves_the_study_process_resident_set():
+@pytest.mark.parametrize("resident, dropped", [(0, True), (None, False)])
+def test_a_released_buffer_leaves_the_study_process_resident_set(resident, dropped):
     """A block of about 6 MB read in the parent counts in its resident shared memory until
-    it is released; then the pages are the worker's alone (and its data still there)."""
+    it is released; then, with more buffers than the resident bound allows, the pages are
+    the worker's alone (and its data still there); within the bound (one 8 MB buffer, the
+    default 64 MB) they stay."""
     ctx = multiprocessing.get_context("fork")
-    shared = SharedBlocks(1, ctx.Lock(), per_worker=1)
+    shared = SharedBlocks(1, ctx.Lock(), per_worker=1, resident_bytes=resident)
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_child_one, args=(shared, child))
     proc.start()
@@ -192,7 +195,8 @@ def test_a_released_buffer_leaves_the_study_process_resident_set():
     after = _rss_shmem_kib()
     parent.send("done")
     proc.join(30)
-    assert read - before > 4000 and read - after > 4000, (before, read, after)
+    assert read - before > 4000, (before, read, after)
+    assert (read - after > 4000) == dropped, (before, read, after)
     shared.close()
 
 

@@ -15,9 +15,9 @@ picks a buffer of its slot whose flag is clear, sets the flag, copies the block 
 returns a :class:`SharedBlockRef` (a few numbers) through the pipe instead of the block
 (:meth:`SharedBlocks.put`).  The study process reads the block in place
 (:meth:`SharedBlocks.block`: the rows are written to the study folder straight from the
-mapping) and clears the flag (:meth:`SharedBlocks.release`, which also drops the buffer's
-pages from the study process's resident set: its size does not grow with the number of
-workers).  Only the worker sets a
+mapping) and clears the flag (:meth:`SharedBlocks.release`; with more than
+:data:`RESIDENT_BYTES` of buffers in all it also drops the buffer's pages from the study
+process's resident set, so that its size does not grow with the number of workers).  Only the worker sets a
 flag of its slot and only the study process clears it, so no flag needs a lock; the
 pipe message that carries a reference orders the copy before the read.
 
@@ -37,7 +37,8 @@ import numpy as np
 
 from .blocks import Block
 
-__all__ = ["SharedBlocks", "SharedBlockRef", "BUFFER_BYTES", "BUFFERS_PER_WORKER"]
+__all__ = ["SharedBlocks", "SharedBlockRef", "BUFFER_BYTES", "BUFFERS_PER_WORKER",
+           "RESIDENT_BYTES"]
 
 #: Bytes of one buffer: a block of 5,000 runs of the bundled studies is about 5 MB.
 BUFFER_BYTES = 8 << 20
@@ -46,6 +47,9 @@ BUFFERS_PER_WORKER = 3
 _ALIGN = 8
 #: madvise advice that drops the study process's pages of a written buffer (Linux, macOS).
 _DONTNEED = getattr(mmap, "MADV_DONTNEED", None)
+#: Buffers of at most this many bytes in all stay in the study process's resident set
+#: (2 workers: 48 MB); beyond, a written buffer's pages are dropped from it.
+RESIDENT_BYTES = 64 << 20
 
 
 def _aligned(n: int) -> int:
@@ -84,9 +88,10 @@ class SharedBlocks:
     multiprocessing context."""
 
     def __init__(self, n_slots: int, lock, *, per_worker: int | None = None,
-                 buffer_bytes: int | None = None):
+                 buffer_bytes: int | None = None, resident_bytes: int | None = None):
         per_worker = BUFFERS_PER_WORKER if per_worker is None else per_worker
         buffer_bytes = BUFFER_BYTES if buffer_bytes is None else buffer_bytes
+        resident_bytes = RESIDENT_BYTES if resident_bytes is None else resident_bytes
         if n_slots < 1 or per_worker < 1 or buffer_bytes < 1:
             raise ValueError(f"SharedBlocks: n_slots = {n_slots}, per_worker = {per_worker} "
                              f"and buffer_bytes = {buffer_bytes} must be positive")
@@ -97,6 +102,9 @@ class SharedBlocks:
         n_buffers = n_slots * per_worker
         self._header = -(-8 * (n_buffers + 1) // page) * page
         self._map = mmap.mmap(-1, self._header + n_buffers * self.buffer_bytes)
+        # few buffers stay mapped in this process (no page faults as it reads them again);
+        # many are dropped from it once written (its size does not grow with the workers)
+        self._drop = _DONTNEED if n_buffers * self.buffer_bytes > resident_bytes else None
         # flags[k]: buffer k holds a block not yet released; flags[n_buffers]: next slot
         self._flags = np.frombuffer(self._map, dtype=np.int64, count=n_buffers + 1)
         self._lock = lock
@@ -169,13 +177,13 @@ class SharedBlocks:
             np.frombuffer(view, np.int64, n, offsets["csv_ends"]).copy())
 
     def release(self, ref: SharedBlockRef) -> None:
-        """The block of ``ref`` is written: its buffer is free for its worker again, and its
-        pages leave this process's resident set (the worker keeps them: the memory is
-        shared, not freed; the study process's size does not grow with the workers')."""
+        """The block of ``ref`` is written: its buffer is free for its worker again; with
+        buffers of more than ``resident_bytes`` in all, its pages also leave this process's
+        resident set (the worker keeps them: the memory is shared, not freed)."""
         self._flags[ref.buffer] = 0
-        if _DONTNEED is not None:
+        if self._drop is not None:
             try:
-                self._map.madvise(_DONTNEED, self._header + ref.buffer * self.buffer_bytes,
+                self._map.madvise(self._drop, self._header + ref.buffer * self.buffer_bytes,
                                   self.buffer_bytes)
             except OSError:  # pragma: no cover - advice only
                 pass
