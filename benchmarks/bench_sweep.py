@@ -7,10 +7,13 @@ private cache folder (``TPSMC_CACHE_DIR``):
 
 1. the bound: the C test host (``tests/native_host/host.c``: dlopen, FMI calls, the
    Gauss-Seidel loop, no Python) driving the same closed loop: seconds per step;
-2. N runs of 10 s (10,000 steps; default N = 300) on 1 and 2 local workers: runs per
+2. N runs of 10 s (10,000 steps; default N = 300) on 1 and 2 local workers, the two
+   alternated ``--repeat`` times (default 2) and the fastest study of each reported beside
+   all (the host's speed drifts within seconds): runs per
    second, 2 workers / 1 worker (target >= 1.9x), the per-run cost against the host's
    (steps x its per-step cost); for comparison a few runs through the Python master;
-3. M runs of 0.1 s (100 steps; default M = 100,000) on 1 and 2 workers: the per-run
+3. M runs of 0.1 s (100 steps; default M = 100,000) on 1 and 2 workers, alternated as in
+   2: the per-run
    overhead ``(wall - stepping) / stepping`` on one worker, stepping being the runs'
    own ``sim_time`` (start values, initialization, the steps; target < 10 %), and
    2 workers / 1 worker (target >= 1.9x);
@@ -30,7 +33,7 @@ private cache folder (``TPSMC_CACHE_DIR``):
    beside the local pool's, and the rows equal to the local pool's (checked).
 
 Run: ``python benchmarks/bench_sweep.py [--runs 300] [--short-runs 100000]
-[--million 1000000] [--dask-runs 100000] [--skip ...]``.  On a shared machine the
+[--million 1000000] [--dask-runs 100000] [--repeat 2] [--skip ...]``.  On a shared machine the
 figures vary from run to run; the load average is printed beside each.
 """
 
@@ -210,6 +213,9 @@ def main(argv=None) -> int:
                     help="runs of 0.1 s of section 5 (default 1000000)")
     ap.add_argument("--dask-runs", type=int, default=100_000,
                     help="runs of 0.1 s on the Dask cluster (default 100000)")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="studies of sections 2 and 3 per worker count, alternated; the "
+                         "fastest of each is reported (default 2)")
     ap.add_argument("--skip", nargs="*", default=(), choices=("long", "short", "start",
                                                               "million", "dask"),
                     help="sections not to run")
@@ -241,14 +247,21 @@ def main(argv=None) -> int:
         hosts = [_host_loop(_Build, tmp, sc, 60_000)]
 
         def scaling(n, stop_time, name):
-            out = {}
+            """1 and 2 workers, alternated ``args.repeat`` times: of each, the fastest study
+            (the least disturbed, as the C host's figure) and every rate."""
+            out, rates = {}, {1: [], 2: []}
+            for k in range(args.repeat):
+                for workers in (1, 2):
+                    load = load_average()
+                    tag = f"{name}{workers}_{k}"
+                    res, wall, stepping = _study(tmp, study_text(fmus, n, stop_time, name=tag),
+                                                 tag, workers)
+                    rates[workers].append((len(res.rows) / wall, (wall - stepping) / stepping))
+                    if workers not in out or rates[workers][-1][0] > out[workers][0]:
+                        out[workers] = (rates[workers][-1][0], wall, stepping, load)
+                    hosts.append(_host_loop(_Build, tmp, sc, 60_000))
             for workers in (1, 2):
-                load = load_average()
-                res, wall, stepping = _study(tmp, study_text(fmus, n, stop_time,
-                                                             name=f"{name}{workers}"),
-                                             f"{name}{workers}", workers)
-                out[workers] = (len(res.rows) / wall, wall, stepping, load)
-                hosts.append(_host_loop(_Build, tmp, sc, 60_000))
+                out[workers] += (rates[workers],)
             return out
 
         long = scaling(args.runs, 10.0, "long") if "long" not in args.skip else None
@@ -266,23 +279,27 @@ def main(argv=None) -> int:
             print(f"\n2. {args.runs} runs of 10 s ({steps} steps), compiled driver:")
             for w in (1, 2):
                 print(f"   {w} worker{'s' if w > 1 else ' '}: {long[w][0]:8.2f} runs/s "
-                      f"(load average before: {long[w][3]})")
+                      f"(load average before: {long[w][3]}; of "
+                      f"{', '.join(f'{r:.2f}' for r, _ in long[w][4])})")
             print(f"   2 workers / 1 worker = {long[2][0] / long[1][0]:.2f}x (target >= 1.9x)")
             print(f"   per-run cost on 1 worker / (steps x C host per step) = "
                   f"{per_run / bound:.2f}x (the bound {bound * 1e3:.2f} ms)")
             print(f"   Python master, 1 worker: {master_per_run * 1e3:7.1f} ms per run = "
                   f"{master_per_run / bound:.1f}x the bound ({args.master_runs} runs)")
         if short:
-            rate, wall, stepping, load = short[1]
+            rate, wall, stepping, load, _ = short[1]
+            each = ", ".join(f"{r:.0f}" for r, _ in short[1][4])
             n = args.short_runs
             print(f"\n3. {n} runs of 0.1 s (100 steps), blocks in the compiled driver:")
-            print(f"   1 worker : {rate:8.0f} runs/s; per run {wall / n * 1e6:.1f} us, of it "
-                  f"stepping (start values, initialization, 100 steps) "
-                  f"{stepping / n * 1e6:.1f} us (load average before: {load})")
+            print(f"   1 worker : {rate:8.0f} runs/s (of {each}); per run "
+                  f"{wall / n * 1e6:.1f} us, of it stepping (start values, initialization, "
+                  f"100 steps) {stepping / n * 1e6:.1f} us (load average before: {load})")
             print(f"   per-run overhead (wall - stepping) / stepping = "
-                  f"{100 * (wall - stepping) / stepping:.1f} % (target < 10 %); per-run cost / "
+                  f"{100 * (wall - stepping) / stepping:.1f} % (target < 10 %; of each study: "
+                  f"{', '.join(f'{100 * o:.1f} %' for _, o in short[1][4])}); per-run cost / "
                   f"(100 x C host per step) = {wall / n / (100 * t_host):.2f}x")
-            print(f"   2 workers: {short[2][0]:8.0f} runs/s; 2 workers / 1 worker = "
+            print(f"   2 workers: {short[2][0]:8.0f} runs/s (of "
+                  f"{', '.join(f'{r:.0f}' for r, _ in short[2][4])}); 2 workers / 1 worker = "
                   f"{short[2][0] / rate:.2f}x (target >= 1.9x; load average before: "
                   f"{short[2][3]})")
 
