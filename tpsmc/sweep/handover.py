@@ -52,8 +52,8 @@ _DONTNEED = getattr(mmap, "MADV_DONTNEED", None)
 RESIDENT_BYTES = 64 << 20
 
 
-def _aligned(n: int) -> int:
-    return (n + _ALIGN - 1) // _ALIGN * _ALIGN
+def _aligned(n: int, align: int = _ALIGN) -> int:
+    return (n + align - 1) // align * align
 
 
 @dataclass(frozen=True)
@@ -97,10 +97,9 @@ class SharedBlocks:
                              f"and buffer_bytes = {buffer_bytes} must be positive")
         self.n_slots = n_slots
         self.per_worker = per_worker
-        page = mmap.PAGESIZE
-        self.buffer_bytes = -(-buffer_bytes // page) * page
+        self.buffer_bytes = _aligned(buffer_bytes, mmap.PAGESIZE)
         n_buffers = n_slots * per_worker
-        self._header = -(-8 * (n_buffers + 1) // page) * page
+        self._header = _aligned(8 * (n_buffers + 1), mmap.PAGESIZE)
         self._map = mmap.mmap(-1, self._header + n_buffers * self.buffer_bytes)
         # few buffers stay mapped in this process (no page faults as it reads them again);
         # many are dropped from it once written (its size does not grow with the workers)

@@ -445,18 +445,23 @@ class ResultStore:
         """The CSV lines (str) of the runs ``index`` (loaded by resume, in runs.jsonl's
         order) into this session's part of results.csv."""
         data = [line.encode("utf-8") for line in lines]
-        ends = np.cumsum([len(x) for x in data], dtype=np.int64)
+        self._write_part(b"".join(data), index, np.cumsum([len(x) for x in data],
+                                                           dtype=np.int64))
+        self._ordered = False
+
+    def _write_part(self, data, index, ends) -> None:
+        """Append the CSV lines ``data`` of the runs ``index`` (line ends ``ends``) to this
+        session's part of results.csv and record where they are."""
         if self._part is None:
             self._part = self.folder.open_append(_PART)
-        buf = memoryview(b"".join(data))
+        buf = memoryview(data)
         try:
             while buf:
                 buf = buf[self._part.write(buf):]
         except OSError as exc:
             raise output_error(self.out_dir / _PART, exc) from None
         self._parts.append((int(index[0]), self._part_end, index, ends))
-        self._part_end += int(ends[-1])
-        self._ordered = False
+        self._part_end += len(data)
 
     def _corrupt(self, lineno: int, problem: str, raw: bytes) -> StudyError:
         return StudyError(f"{shown(str(self.runs_path), 120)} line {lineno} is corrupt "
@@ -542,16 +547,7 @@ class ResultStore:
             self._counts[name] += int(k)
         self._status[block.index] = block.status
         self._values[block.index] = block.values
-        if self._part is None:
-            self._part = self.folder.open_append(_PART)
-        data = memoryview(block.csv)
-        try:
-            while data:
-                data = data[self._part.write(data):]
-        except OSError as exc:
-            raise output_error(self.out_dir / _PART, exc) from None
-        self._parts.append((int(block.index[0]), self._part_end, block.index, block.csv_ends))
-        self._part_end += len(block.csv)
+        self._write_part(block.csv, block.index, block.csv_ends)
 
     def close(self) -> None:
         if self._file is not None:
